@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 
@@ -15,7 +16,7 @@ from mpcil.demos import cache as demo_cache
 from mpcil.demos.synthetic import generate
 from mpcil.human import DriverParams, HumanDriver, calibrated_params, steady_state_gain
 from mpcil.human import calibrate as cal
-from mpcil.human.driver import RoadPreview, pulse_kernel
+from mpcil.human.driver import CarResponse, RoadPreview, heading_pulse, lateral_pulse
 from mpcil.human.params import FREE_PARAMETERS, load_calibration, params_path
 from mpcil.metrics.context import MetricContext
 from mpcil.plants import make_plant
@@ -32,27 +33,44 @@ def short() -> Track:
 
 
 # ---------------------------------------------------------------------- building blocks
-def test_pulse_kernel_is_a_unit_bell() -> None:
-    w = pulse_kernel(0.8, 0.02)
-    assert w.size == 40 and w.sum() == pytest.approx(1.0, abs=1e-15)
-    np.testing.assert_allclose(w, w[::-1], atol=1e-15)  # symmetric
-    assert np.argmax(w) in (19, 20)  # peak mid-way
-    assert w[0] < 0.02 * w.max()  # +-3 std of the bell span the duration: exp(-4.5) = 0.011
+def test_pulses_have_the_documented_shapes() -> None:
+    w = heading_pulse(1.0, 0.02)  # sin^2 bell: symmetric, peak 1 mid-way, area T/2
+    assert w.size == 50 and w.max() == pytest.approx(1.0, abs=1e-3)
+    np.testing.assert_allclose(w, w[::-1], atol=1e-15)
+    assert np.argmax(w) in (24, 25) and w[0] < 0.01
+    assert w.sum() * 0.02 == pytest.approx(0.5, rel=1e-12)
+    x = lateral_pulse(2.0, 0.02)  # doublet: zero area, antisymmetric, peak |.| 1
+    assert x.size == 100 and abs(x.sum()) < 1e-12 and np.abs(x).max() == pytest.approx(1.0)
+    np.testing.assert_allclose(x, -x[::-1], atol=1e-12)
+    assert x[:50].sum() > 0  # out to the left first
+    with pytest.raises(ValueError, match="at least 2 steps"):
+        heading_pulse(0.01, 0.02)
 
 
-def test_road_preview_offset_on_an_arc_is_kappa_d2_over_2() -> None:
+def test_road_preview_mean_kappa_on_an_arc() -> None:
     kappa = 1 / 300.0
     track = Track.from_curves([Curve(kappa=kappa, arc=200.0, entry=50.0, exit=50.0)],
                               [50.0, 50.0])
     prev = RoadPreview.of(track)
     s = np.array([120.0, 160.0])  # on the arc, 10 and 50 m past its start at 100 m
-    for dist in (10.0, 27.8):
-        np.testing.assert_allclose(prev.road_offset(s, dist, np.zeros(2)),
-                                   kappa * dist**2 / 2, rtol=1e-4)
-    # heading error phi turns the whole view: -D phi
-    np.testing.assert_allclose(prev.road_offset(s, 10.0, np.full(2, 0.01)),
-                               kappa * 50 - 0.1, rtol=1e-4)
     np.testing.assert_allclose(prev.mean_kappa(s, 20.0), kappa, rtol=1e-9)
+    np.testing.assert_allclose(prev.kappa_at(s), kappa, rtol=1e-12)
+    # over the clothoid (50-100 m) the mean of a linear ramp is its mid value
+    np.testing.assert_allclose(prev.mean_kappa(np.array([60.0]), 20.0), kappa * 20 / 50, rtol=1e-6)
+
+
+def test_car_response_settles_to_the_steady_state_gain(short: Track) -> None:
+    """A unit-area steering impulse turns the course by v / G rad and then d grows at v chi."""
+    plant = make_plant("bicycle", short)
+    resp = CarResponse.measure(plant, tau_nm=0.1)
+    g = steady_state_gain(plant)
+    assert resp.chi(np.array([3.9]))[0] == pytest.approx(V_X / g, rel=3e-3)
+    assert resp.chi(np.array([-0.1]))[0] == 0.0 and resp.d(np.array([0.0]))[0] == 0.0
+    slope = (resp.d(np.array([6.0])) - resp.d(np.array([5.0])))[0]
+    assert slope == pytest.approx(V_X * resp.g_chi[-1], rel=1e-12)
+    # prediction weights: a command long past has settled into the seen course (no effect)
+    w_chi, w_d = resp.prediction_weights(1.0, n_past=100, n_future=50, dt=0.02)
+    assert abs(w_chi[0]) < 1e-4 * np.abs(w_chi).max() and abs(w_d[0]) < 1e-3 * np.abs(w_d).max()
 
 
 def test_steady_state_gain_equals_bicycle_theory(short: Track) -> None:
@@ -68,8 +86,10 @@ def test_params_validation() -> None:
         DriverParams.from_dict({"offset_mean": -0.5, "speed": 3.0})
     with pytest.raises(ValueError, match="tau_nm must be > 0"):
         DriverParams(tau_nm=0.0).validate()
-    with pytest.raises(ValueError, match="far_share"):
-        DriverParams(far_share=1.5).validate()
+    with pytest.raises(ValueError, match="correction_gain must be in"):
+        DriverParams(correction_gain=1.5).validate()
+    with pytest.raises(ValueError, match="acc_leak must be >= 0"):
+        DriverParams(acc_leak=-1.0).validate()
     assert DriverParams.from_dict(DriverParams().as_dict()) == DriverParams()
 
 
@@ -89,11 +109,43 @@ def test_noise_free_driver_takes_a_curve_smoothly(short: Track) -> None:
                                                                     **QUIET))
     lap = driver.drive(n_laps=1, seed=0)[0]
     g = driver.gain
-    on_arc = (lap.sigma > 95) & (lap.sigma < 115)  # the arc is 50-90 m; its steering ~G kappa
-    assert np.max(np.abs(lap.d)) < 0.3  # stays near its line (0 m) through the curve
+    assert np.max(np.abs(lap.d)) < 0.4  # stays near its line (0 m) through a tight (R 250 m) curve
+    # the arc is 50-90 m: anticipatory steering ~G kappa, reached before the arc ends
     assert np.mean(lap.delta[(lap.sigma > 60) & (lap.sigma < 85)]) == pytest.approx(
         g * 0.004, rel=0.25)
-    assert np.all(np.abs(lap.delta[on_arc]) < 1.5 * g * 0.004)
+    assert np.all(np.abs(lap.delta) < 2.0 * g * 0.004)
+    assert lap.meta["n_corrections"] == len(lap.meta["correction_sigma"]) <= 6
+
+
+def test_preferred_position_keeps_a_margin_to_the_lane_line(short: Track) -> None:
+    driver = HumanDriver(make_plant("bicycle", short), DriverParams(edge_margin=0.4))
+    limit = short.lane_width / 2 - 0.4
+    x = np.linspace(-4.0, 4.0, 801)
+    y, slope = driver._edge_limit(x)
+    assert np.all(np.abs(y) < limit) and np.all(np.diff(y) > 0)  # bounded, monotone
+    inside = np.abs(x) <= limit - 0.4
+    np.testing.assert_array_equal(y[inside], x[inside])  # the identity well inside the lane
+    np.testing.assert_allclose(slope[1:-1], (y[2:] - y[:-2]) / (x[2:] - x[:-2]), atol=2e-3)
+    with pytest.raises(ValueError, match="edge_margin"):
+        HumanDriver(make_plant("bicycle", short), DriverParams(edge_margin=1.75))
+
+
+def test_noise_free_driver_comes_to_rest(monkeypatch) -> None:
+    """The calibration's guard: after a curve the calibrated driver without noise stops
+    correcting; a driver whose internal model thinks the car responds half as much
+    over-corrects (effective gain ~1.7) and oscillates, which the guard counts."""
+    plant = make_plant("pacejka", cal.rest_track())
+    g = steady_state_gain(plant)
+    params = calibrated_params("pacejka")
+    assert cal.late_corrections(params, plant, g) <= cal.REST_ALLOWED
+    measure = CarResponse.measure
+
+    def underestimated(plant, tau_nm, dt=0.02):
+        r = measure(plant, tau_nm, dt)
+        return dataclasses.replace(r, g_chi=0.5 * r.g_chi, g_d=0.5 * r.g_d)
+
+    monkeypatch.setattr(CarResponse, "measure", staticmethod(underestimated))
+    assert cal.late_corrections(params, plant, g) > 5
 
 
 def test_recording_layout(short: Track) -> None:
@@ -131,6 +183,7 @@ def test_loss_and_parameter_mapping() -> None:
     assert cal.loss(exact) == 0.0
     assert cal.loss({**exact, "srr": exact["srr"] + 3.0}) == pytest.approx(1.0)
     assert cal.loss({**exact, "off_road": 2.0}) == pytest.approx(2 * cal.OFF_ROAD_COST)
+    assert cal.loss({**exact, "late_corrections": 3.0}) == pytest.approx(2 * cal.REST_COST)
     for p in FREE_PARAMETERS:
         for x in (p.low, 0.5 * (p.low + p.high), p.high):
             assert cal.from_unit(cal.to_unit(x, p), p) == pytest.approx(x, rel=1e-12)
@@ -145,7 +198,8 @@ def test_calibrate_smoke_writes_a_record(short: Track, tmp_path) -> None:
                            log=lines.append)
     evals = [line for line in lines if line.startswith("eval")]
     assert 7 <= record["evaluations"] <= 8 + 6 and len(evals) == record["evaluations"]
-    assert lines[0].startswith("-- stage 'steering'") and evals[0].startswith("eval    1/8")
+    assert lines[0].startswith("-- stage 'explore'") and evals[0].startswith("eval    1/8")
+    assert "late_corrections" in record["achieved"] and isinstance(record["comes_to_rest"], bool)
     best = min(float(line.split()[3]) for line in evals)
     assert record["loss"] == pytest.approx(best, rel=1e-3)  # the record is the best evaluation
     assert set(record["achieved"]) >= {t.key for t in cal.targets()}
@@ -162,6 +216,7 @@ def test_shipped_calibration_is_the_default() -> None:
     rec = data["calibrations"]["pacejka"]
     assert calibrated_params("pacejka") == DriverParams.from_dict(rec["params"])
     assert rec["seed"] == 0 and rec["n_laps"] == 10 and rec["targets"]["srr"] == 19.5
+    assert rec["comes_to_rest"] is True
 
 
 def test_default_demonstrations_reproduce_the_calibration(tmp_path) -> None:
@@ -172,16 +227,14 @@ def test_default_demonstrations_reproduce_the_calibration(tmp_path) -> None:
                      cache_dir=tmp_path)
     stats = metrics.compute(MetricContext(demos.laps, demos), cal.METRIC_NAMES)
     assert stats["off_road"] == 0.0
-    for key, value in rec["achieved"].items():
-        assert stats[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    for key in (t.key for t in cal.targets()):
+        assert stats[key] == pytest.approx(rec["achieved"][key], rel=1e-9, abs=1e-12), key
+    assert rec["achieved"]["late_corrections"] <= cal.REST_ALLOWED
     for t in cal.targets():
         assert rec["pass"][t.key] == (abs(stats[t.key] - t.paper) <= t.tolerance + 1e-12)
-    # human-like ranges even where a statistic misses the paper's tolerance (docs/human.md)
-    assert abs(stats["lateral_deviation_mean"] + 0.54) <= 0.05
-    assert abs(stats["lateral_deviation_std"] - 0.39) <= 0.05
-    assert 10.0 < stats["srr"] < 25.0
-    assert stats["lateral_jerk_mean"] < 0.25
-    assert abs(stats["cl_likelihood"] - 1.22) <= 0.15
+    # every statistic within DESIGN.md's tolerance of the paper's human row
+    for t in cal.targets():
+        assert abs(stats[t.key] - t.paper) <= t.tolerance + 1e-12, t.key
 
 
 # ---------------------------------------------------------------------- demonstrations cache

@@ -1,6 +1,6 @@
 """Calibrate the synthetic human driver to the paper's human row (Table 1; DESIGN.md).
 
-    python -m mpcil.human.calibrate [--plant pacejka] [--seed 0] [--budget 120]
+    python -m mpcil.human.calibrate [--plant pacejka] [--seed 0] [--budget 100]
 
 Procedure (docs/human.md, "Calibration"):
 
@@ -10,16 +10,21 @@ Procedure (docs/human.md, "Calibration"):
 2. The laps are measured with mpcil's own registered metrics (``mpcil.metrics.compute`` on a
    ``MetricContext`` whose rollouts and demonstrations are the laps themselves): lateral
    deviation mean/std, SRR, lateral jerk mean/std, CL likelihood, off-road steps.
-3. Loss = sum over statistics of ``weight * ((value - paper) / tolerance)^2`` + 25 per off-road
-   step (a lap that does not finish costs 1e4).
-4. Bounded Nelder-Mead (scipy) over the free parameters mapped to [0, 1] (log scale where the
-   range spans decades), in three stages that share ``--budget`` evaluations (40/35/25 %):
-   the steering parameters on SRR and jerk, the lateral-position parameters on d and the CL
-   likelihood, then all parameters on all statistics. The first stage starts at the existing
-   calibration of the plant, else of the default plant (``DriverParams()`` with
-   ``--from-nominal`` or when there is none); each next stage at
-   the previous stage's best; the result is the evaluation with the lowest full loss.
-5. The best parameters, the achieved statistics, targets, seed and date go to
+3. Human-likeness guard: the same driver without noise drives a test road (one curve, then a
+   600 m straight) and must come to rest: at most one correction on the last 300 m
+   (:func:`late_corrections`). A driver whose corrections sustain themselves (a limit cycle,
+   e.g. a 0.6-1.4 Hz weave that the two metric filters treat differently) is rejected.
+4. Loss = sum over statistics of ``weight * ((value - paper) / tolerance)^2`` + 25 per off-road
+   step + 10 per late correction beyond one (a lap that does not finish costs 1e4).
+5. Search over the free parameters mapped to [0, 1] (log scale where the range spans decades),
+   in stages that share ``--budget`` evaluations: a scrambled-Sobol exploration of the steering
+   parameters (seeded by ``--seed``; only when starting from the nominal values), bounded
+   Nelder-Mead on the steering parameters (SRR and jerk), on the lateral-position parameters
+   (d and the CL likelihood), then on all parameters and statistics. Each stage starts at the
+   previous stage's best; the result is the evaluation with the lowest full loss. The first
+   stage starts at the existing calibration of the plant, else of the default plant
+   (``DriverParams()`` with ``--from-nominal`` or when there is none).
+6. The best parameters, the achieved statistics, targets, seed and date go to
    ``mpcil/resources/human_params.json`` (entry per plant), which is the driver's default.
 """
 
@@ -86,7 +91,11 @@ def targets() -> tuple[Target, ...]:
 
 METRIC_NAMES = ("lateral_deviation", "srr", "lateral_jerk", "cl_likelihood", "off_road")
 OFF_ROAD_COST = 25.0
+REST_COST = 10.0
 FAILED_COST = 1e4
+REST_STRAIGHT = 600.0  # m, straight after the guard's curve
+REST_WINDOW = 300.0  # m, final part of it on which the noise-free driver must be (nearly) still
+REST_ALLOWED = 1  # corrections allowed there (a tolerated residual drift may trigger one)
 
 
 def measure(laps: list, track: Any) -> dict[str, float]:
@@ -99,13 +108,32 @@ def measure(laps: list, track: Any) -> dict[str, float]:
     return metrics.compute(MetricContext(laps, demos), METRIC_NAMES)
 
 
+def rest_track() -> Any:
+    """The guard's road: 100 m straight, a left curve (R 400 m, 60 m arc, 40 m clothoids),
+    then a ``REST_STRAIGHT`` straight."""
+    from mpcil.track import Curve, Track
+
+    return Track.from_curves([Curve(kappa=1 / 400.0, arc=60.0, entry=40.0, exit=40.0)],
+                             [100.0, REST_STRAIGHT], name="rest-guard")
+
+
+def late_corrections(params: DriverParams, plant: Any, gain: float) -> int:
+    """Corrections of the noise-free driver (no accumulator/motor noise, no drift, one lap) on
+    the last ``REST_WINDOW`` m of :func:`rest_track` (``plant`` must be on that road)."""
+    quiet = params.with_values(acc_noise=0.0, motor_noise=0.0, offset_std=0.0, wander_std=0.0)
+    lap = HumanDriver(plant, quiet, gain=gain).drive(1, seed=0)[0]
+    start = plant.track.length - REST_WINDOW
+    return int(sum(s >= start for s in lap.meta["correction_sigma"]))
+
+
 def loss(stats: dict[str, float], tgts: tuple[Target, ...] | None = None) -> float:
-    """Weighted normalised squared error + off-road cost (see the module docstring)."""
+    """Weighted normalised squared error + off-road and guard costs (module docstring)."""
     total = 0.0
     for t in tgts or targets():
         if t.tolerance > 0:
             total += t.weight * ((stats[t.key] - t.paper) / t.tolerance) ** 2
-    return total + OFF_ROAD_COST * stats["off_road"]
+    late = stats.get("late_corrections", 0.0)
+    return total + OFF_ROAD_COST * stats["off_road"] + REST_COST * max(0.0, late - REST_ALLOWED)
 
 
 def passes(stats: dict[str, float], t: Target) -> bool:
@@ -140,14 +168,17 @@ class Evaluation:
     seconds: float
 
 
-def evaluate(params: DriverParams, plant: Any, gain: float, n_laps: int, seed: int) -> Evaluation:
-    """Drive the laps with ``params`` and measure them (common random numbers via ``seed``)."""
+def evaluate(params: DriverParams, plant: Any, gain: float, n_laps: int, seed: int,
+             rest_plant: Any = None) -> Evaluation:
+    """Drive the laps with ``params`` and measure them (common random numbers via ``seed``);
+    with ``rest_plant`` (a plant on :func:`rest_track`) also the guard's ``late_corrections``."""
     t0 = time.perf_counter()
     try:
         laps = HumanDriver(plant, params, gain=gain).drive(n_laps, seed=seed)
+        late = late_corrections(params, rest_plant, gain) if rest_plant is not None else 0
     except RuntimeError:
         return Evaluation(params, None, FAILED_COST, time.perf_counter() - t0)
-    stats = measure(laps, plant.track)
+    stats = {**measure(laps, plant.track), "late_corrections": float(late)}
     return Evaluation(params, stats, loss(stats), time.perf_counter() - t0)
 
 
@@ -159,44 +190,54 @@ def _progress_line(i: int, budget: int, ev: Evaluation, best: float) -> str:
         body = (f"d {s['lateral_deviation_mean']:+.3f}/{s['lateral_deviation_std']:.3f}  "
                 f"srr {s['srr']:5.2f}  jerk {s['lateral_jerk_mean']:.3f}/"
                 f"{s['lateral_jerk_std']:.3f}  cl {s['cl_likelihood']:.3f}  "
-                f"off {s['off_road']:.0f}")
+                f"off {s['off_road']:.0f}  late {s['late_corrections']:.0f}")
     return f"eval {i:4d}/{budget}  loss {ev.loss:9.3f}  best {best:9.3f}  | {body}  ({ev.seconds:.1f} s)"
 
 
 @dataclass(frozen=True)
 class Stage:
-    """One Nelder-Mead run: these parameters, fitted to these statistics (+ off-road cost)."""
+    """One search stage: these parameters, fitted to these statistics (+ off-road/guard costs),
+    by ``method`` ``"sobol"`` (seeded exploration of the whole range, the start included) or
+    ``"nelder-mead"`` (bounded, from the previous stage's best)."""
 
     name: str
     params: tuple[str, ...]
     keys: tuple[str, ...]
     share: float  # of the evaluation budget
+    method: str = "nelder-mead"
 
+
+STEERING = ("far_time", "anticipation", "acc_gain", "acc_noise", "acc_leak", "refractory",
+            "correction_gain", "motor_noise", "pulse_duration", "lateral_pulse")
+POSITION = ("offset_mean", "offset_std", "cut_gain", "wander_std")
+STEERING_KEYS = ("srr", "lateral_jerk_mean", "lateral_jerk_std")
+POSITION_KEYS = ("lateral_deviation_mean", "lateral_deviation_std", "cl_likelihood")
 
 STAGES: tuple[Stage, ...] = (
-    Stage("steering", ("anticipation", "acc_gain", "acc_noise", "motor_noise", "pulse_duration"),
-          ("srr", "lateral_jerk_mean", "lateral_jerk_std"), 0.4),
-    Stage("position", ("offset_mean", "offset_std", "cut_gain", "wander_std"),
-          ("lateral_deviation_mean", "lateral_deviation_std", "cl_likelihood"), 0.35),
+    Stage("explore", STEERING, STEERING_KEYS, 0.25, method="sobol"),
+    Stage("steering", STEERING, STEERING_KEYS, 0.3),
+    Stage("position", POSITION, POSITION_KEYS, 0.25),
     Stage("joint", tuple(p.name for p in FREE_PARAMETERS),
-          tuple(t.key for t in targets() if t.tolerance > 0), 0.25),
+          tuple(t.key for t in targets() if t.tolerance > 0), 0.2),
 )
 
 
-def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 120, n_laps: int = 10,
+def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 100, n_laps: int = 10,
               start: DriverParams | None = None, log: Callable[[str], None] = print,
               free: tuple[FreeParameter, ...] = FREE_PARAMETERS, track: Any = None,
               history_path: str | Path | None = None,
-              stages: tuple[Stage, ...] = STAGES) -> dict[str, Any]:
+              stages: tuple[Stage, ...] = STAGES, explore: bool | None = None) -> dict[str, Any]:
     """Fit the free driver parameters within ``budget`` evaluations.
 
-    Stages (bounded Nelder-Mead each, module docstring): the steering parameters on SRR and
-    jerk, then the lateral-position parameters on d and the CL likelihood, then all of them
-    on every statistic; each stage starts from the previous stage's best. The result is the
+    Stages (module docstring): a Sobol exploration of the steering parameters (``explore``;
+    default: only without a ``start``), Nelder-Mead on the steering parameters for SRR and
+    jerk, on the lateral-position parameters for d and the CL likelihood, then on all of them
+    for every statistic; each stage starts from the previous stage's best. The result is the
     evaluation with the lowest full loss. ``track`` defaults to ``Track.paper()``;
     ``history_path`` (optional) receives one JSON line per evaluation. Returns the calibration
     record (what :func:`write` stores)."""
     from scipy.optimize import minimize
+    from scipy.stats import qmc
 
     from mpcil.plants import make_plant
     from mpcil.track import Track
@@ -205,32 +246,36 @@ def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 120, n_l
     custom_track = track is not None
     track = track if custom_track else Track.paper()
     plant = make_plant(plant_name, track)
+    rest_plant = make_plant(plant_name, rest_track())
     gain = steady_state_gain(plant)
+    explore = start is None if explore is None else explore
     current = (start or DriverParams()).validate()
     tgts = targets()
     by_name = {p.name: p for p in free}
     history: list[Evaluation] = []
     best: list[Evaluation] = []  # lowest full loss so far
+    active = [st for st in stages if st.method != "sobol" or explore]
+    shares = sum(st.share for st in active)
     n_done = 0
 
-    for stage in stages:
+    for stage in active:
         names = [n for n in stage.params if n in by_name]
         if not names:
             continue
         params = tuple(by_name[n] for n in names)
         stage_targets = tuple(t for t in tgts if t.key in stage.keys)
-        stage_budget = max(len(names) + 2, int(round(stage.share * budget)))
+        stage_budget = max(len(names) + 2, int(round(stage.share / shares * budget)))
         stage_budget = min(stage_budget, budget - n_done)
-        if stage_budget < len(names) + 2:
+        if stage_budget < min(len(names) + 2, 4):
             break
         base = current
         x0 = np.clip([to_unit(getattr(base, p.name), p) for p in params], 0.0, 1.0)
         stage_best: list[tuple[float, DriverParams]] = []
         log(f"-- stage {stage.name!r}: {', '.join(names)} -> {', '.join(stage.keys)} "
-            f"({stage_budget} evaluations)")
+            f"({stage_budget} evaluations, {stage.method})")
 
         def objective(u: np.ndarray) -> float:
-            ev = evaluate(make_params(u, base, params), plant, gain, n_laps, seed)
+            ev = evaluate(make_params(u, base, params), plant, gain, n_laps, seed, rest_plant)
             history.append(ev)
             if not best or ev.loss < best[0].loss:
                 best[:] = [ev]
@@ -247,15 +292,23 @@ def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 120, n_l
                                          "stats": ev.stats}) + "\n")
             return part
 
-        # initial simplex: the start plus 0.15 of the unit range along each axis (inwards)
-        simplex = [x0]
-        for i in range(len(params)):
-            x = x0.copy()
-            x[i] = x[i] + 0.15 if x[i] <= 0.85 else x[i] - 0.15
-            simplex.append(x)
-        minimize(objective, x0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * len(params),
-                 options={"maxfev": stage_budget, "initial_simplex": np.array(simplex),
-                          "xatol": 2e-3, "fatol": 1e-3, "adaptive": True})
+        if stage.method == "sobol":
+            points = qmc.Sobol(len(params), scramble=True, seed=seed).random(stage_budget - 1)
+            for u in np.vstack([x0[None], points]):
+                objective(u)
+        elif stage.method == "nelder-mead":
+            # initial simplex: the start plus 0.15 of the unit range along each axis (inwards)
+            simplex = [x0]
+            for i in range(len(params)):
+                x = x0.copy()
+                x[i] = x[i] + 0.15 if x[i] <= 0.85 else x[i] - 0.15
+                simplex.append(x)
+            minimize(objective, x0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * len(params),
+                     options={"maxfev": stage_budget, "initial_simplex": np.array(simplex),
+                              "xatol": 2e-3, "fatol": 1e-3, "adaptive": True})
+        else:
+            raise ValueError(f"stage {stage.name!r}: unknown method {stage.method!r}; "
+                             f"accepted: 'sobol', 'nelder-mead'")
         n_done = len(history)
         current = stage_best[0][1]
     if not best or best[0].stats is None:
@@ -270,6 +323,7 @@ def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 120, n_l
         "targets": {t.key: t.paper for t in tgts},
         "tolerances": {t.key: t.tolerance for t in tgts},
         "pass": {t.key: passes(ev.stats, t) for t in tgts},
+        "comes_to_rest": ev.stats["late_corrections"] <= REST_ALLOWED,
         "loss": ev.loss,
         "plant": plant_name,
         "plant_config": plant.describe(),
@@ -280,11 +334,12 @@ def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 120, n_l
         "evaluations": len(history),
         "budget": budget,
         "stages": [{"name": st.name, "params": list(st.params), "statistics": list(st.keys),
-                    "share": st.share} for st in stages],
+                    "share": st.share, "method": st.method} for st in active],
         "wall_time_s": round(wall, 1),
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "command": f"python -m mpcil.human.calibrate --plant {plant_name} --seed {seed} "
-                   f"--budget {budget} --n-laps {n_laps}",
+                   f"--budget {budget} --n-laps {n_laps}"
+                   + (" --from-nominal" if start is None else ""),
     }
 
 
@@ -316,15 +371,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mpcil.human.calibrate", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--plant", default="pacejka", help="plant to calibrate on (default pacejka)")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the laps (common random numbers)")
-    ap.add_argument("--budget", type=int, default=120, help="max objective evaluations")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="seed of the laps (common random numbers) and of the exploration")
+    ap.add_argument("--budget", type=int, default=100, help="max objective evaluations")
     ap.add_argument("--n-laps", type=int, default=10, help="laps per evaluation (paper: 10)")
     ap.add_argument("--output", default=None, help="JSON file (default: the shipped "
                                                   "mpcil/resources/human_params.json)")
     ap.add_argument("--history", default=None,
                     help="append one JSON line per evaluation to this file")
     ap.add_argument("--from-nominal", action="store_true",
-                    help="start at DriverParams() even if a calibration of this plant exists")
+                    help="start at DriverParams() (with the exploration stage) even if a "
+                         "calibration of this plant exists")
     args = ap.parse_args(argv)
     if args.budget < 2 or args.n_laps < 2:
         ap.error("--budget and --n-laps must be at least 2")
@@ -342,6 +399,8 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(table(record))
     print()
+    print(f"noise-free driver comes to rest: {record['comes_to_rest']} "
+          f"({record['achieved']['late_corrections']:.0f} late corrections)")
     print("calibrated parameters: " + ", ".join(
         f"{k}={record['params'][k]:.4g}" for k in record["free"]))
     print(f"wrote {path}  ({record['evaluations']} evaluations, "

@@ -2,29 +2,32 @@
 
 A stochastic lane-keeping driver built from the driver-modelling literature (docs/human.md):
 
-* **Two-point visual control** (Salvucci & Gray 2004). The driver looks at a near point
-  ``D_n`` metres ahead and a far point ``v * T_f`` ahead, on its *preferred path*
-  ``d_ref(sigma)``. Their visual angles ``theta = atan(y(D) / D)``, with ``y(D)`` the lateral
-  offset of the path point in the vehicle frame, map to a desired steering angle
-  ``delta* = k_n theta_n + k_f theta_f``. The gains are set from the car's steady-state steering
-  gain ``G`` (the driver knows its car): on a curve of curvature kappa, ``theta ~ D kappa / 2``,
-  so ``k_f = 2 G s_f / D_f`` and ``k_n = 2 G (1 - s_f) / D_n`` give the steady-state steering
-  ``G kappa``, a share ``s_f`` of it anticipated by the far point.
-* **Prediction and intermittent corrections from an evidence accumulator** (Markkula et al.
-  2018). The driver predicts its (delayed) view ``tau_p + T_a`` ahead with a simple internal
-  model of the car, assuming the wheel goes to ``M`` (where the already-launched adjustments
-  will bring it). The prediction error ``eps`` is the adjustment that would make the predicted
-  ``delta*`` agree with the plan (``delta*(pred(M + eps)) = M + eps``); it is accumulated,
-  ``dA = k_A eps dt + s_A dW``; when ``|A| >= 1`` an adjustment of amplitude
-  ``K eps (1 + s_m xi)`` (signal-dependent motor noise) is launched and ``A`` is reset. Each
-  adjustment is a bell-shaped (gaussian) steering-rate pulse of duration ``T_pulse``; pulses
-  superpose.
-* A **perception-action delay** ``tau_p`` (the driver sees the state ``tau_p`` seconds old) and a
+* **Two-level steering** (Donges 1978): an *anticipatory* open-loop part that steers the
+  curvature of the preferred path previewed over the next ``far_time`` seconds (the far point,
+  Salvucci & Gray 2004), ``delta_ff = G * mean(kappa_path)``, plus a *compensatory* part of
+  discrete corrections. ``G`` is the car's steady-state steering gain (the driver knows its car).
+* **Intermittent corrections from an evidence accumulator** (Markkula et al. 2018). The driver
+  predicts, with an internal model of its car, the lateral error from its preferred path
+  ``anticipation`` seconds ahead (counting the corrections already launched); the prediction is
+  accumulated, ``dA = (k_A e - lambda A) dt + s_A dW`` (``lambda``: leak, which makes small errors
+  tolerable: satisficing, Boer 1999); when ``|A| >= 1`` a correction is launched, ``A`` is reset
+  and held at 0 for a ``refractory`` period.
+* **Pulse corrections** (the pulse control model of Zhang et al. 2018): a
+  correction is a heading pulse (a raised-cosine wheel-angle pulse, duration ``pulse_duration``:
+  a change of course) plus a lateral pulse (a smooth zero-area wheel-angle doublet, duration
+  ``lateral_pulse``: a shift of lateral position); the steering *rate* of each is a sequence of
+  bell-shaped lobes (Benderius & Markkula 2014). Their amplitudes null ``correction_gain`` times
+  the predicted course and lateral errors at the end of the pulses, with signal-dependent motor
+  noise ``(1 + s_m xi)`` (Harris & Wolpert 1998).
+* The internal model is the car's measured response (course ``phi + beta`` and ``d``) to a
+  steering impulse, like ``G`` (:class:`CarResponse`).
+* A **perception-action delay** ``delay`` (the driver sees the state that many seconds late) and a
   first-order **neuromuscular lag** ``tau_nm`` between the motor command and the wheel.
 * A **preferred lateral position** ``d_ref = o_lap + w(t) + c * v^2 kbar(sigma)``: a per-lap
-  offset ``o_lap ~ N(o_mean, o_std)``, a slow smoothed Ornstein-Uhlenbeck drift ``w`` and
-  curve cutting proportional to the curve's lateral acceleration (``kbar`` = mean curvature
-  over the next ``v * T_c`` metres); positive ``d`` is to the left, so cutting moves inside.
+  offset ``o_lap ~ N(offset_mean, offset_std)``, a slow smoothed Ornstein-Uhlenbeck drift ``w``
+  and curve cutting proportional to the curve's lateral acceleration (``kbar`` = mean curvature
+  over the next ``v * cut_preview`` metres); positive ``d`` is to the left, so cutting moves
+  inside.
 
 The car is simulated at ``internal_dt`` (0.02 s) on the plant and recorded at 10 Hz.
 """
@@ -34,7 +37,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtr, ndtri
+from scipy.special import ndtri
 
 from mpcil.human.params import DriverParams, calibrated_params
 from mpcil.plants.base import Plant
@@ -43,52 +46,63 @@ from mpcil.trajectory import Trajectory
 from mpcil.vehicle import DT
 
 INTERNAL_DT = 0.02
-YAW_LAG = 0.25  # s, yaw-rate response time the driver's internal prediction assumes
+RESPONSE_HORIZON = 4.0  # s, measured length of the car's impulse response (settled by ~1 s)
+PAST_WINDOW = 2.0  # s, commands older than this have settled into the seen course
+SETTLE = 0.5  # s, after the end of a pulse at which its course/position errors are nulled
+EDGE_SOFT = 0.4  # m, width of the zone in which the preferred position bends towards its limit
 
 
 @dataclass(frozen=True)
 class RoadPreview:
-    """Tables of the curvature's first and second integrals, for exact look-ahead geometry.
+    """Tables along the road for the driver's look-ahead (grid ``ds``, extended ``beyond``).
 
-    ``K1(s) = int_0^s kappa``, ``K2(s) = int_0^s K1``; the lateral offset, in the vehicle frame,
-    of the centreline point ``D`` ahead of a car with heading error ``phi`` is
-    ``-D phi + K2(s + D) - K2(s) - D K1(s)`` (small angles).
+    ``K1(s) = int_0^s kappa``; the preferred path's cut ``cut(s) = c v^2 (K1(s+L) - K1(s)) / L``
+    (mean curvature over the cutting window ``L``), its slope ``cut1 = d cut / ds``, and the
+    mean *path* curvature ``kappa + cut''`` over the anticipation window ``L_f`` ahead.
     """
 
     sigma: np.ndarray
     k1: np.ndarray
-    k2: np.ndarray
+    kappa: np.ndarray
 
     @classmethod
     def of(cls, track: Track, beyond: float = 300.0, ds: float = 0.25) -> "RoadPreview":
         s = np.arange(0.0, track.length + beyond + ds, ds)
         k = track.kappa(s)
         k1 = np.concatenate([[0.0], np.cumsum(0.5 * (k[1:] + k[:-1]) * ds)])
-        k2 = np.concatenate([[0.0], np.cumsum(0.5 * (k1[1:] + k1[:-1]) * ds)])
-        return cls(s, k1, k2)
+        return cls(s, k1, k)
 
     def K1(self, s: np.ndarray) -> np.ndarray:
         return np.interp(s, self.sigma, self.k1)
-
-    def K2(self, s: np.ndarray) -> np.ndarray:
-        return np.interp(s, self.sigma, self.k2)
 
     def mean_kappa(self, s: np.ndarray, length: float) -> np.ndarray:
         """Mean curvature over ``[s, s + length]``."""
         return (self.K1(s + length) - self.K1(s)) / length
 
-    def road_offset(self, s: np.ndarray, dist: float, phi: np.ndarray) -> np.ndarray:
-        return -dist * phi + self.K2(s + dist) - self.K2(s) - dist * self.K1(s)
+    def kappa_at(self, s: np.ndarray) -> np.ndarray:
+        return np.interp(s, self.sigma, self.kappa)
 
 
-def pulse_kernel(duration: float, dt: float) -> np.ndarray:
-    """Per-step increments of a unit steering adjustment whose rate is a gaussian bell centred
-    in ``[0, duration]`` with std ``duration / 6`` (sums to 1)."""
-    n = max(1, int(np.ceil(duration / dt)))
-    edges = np.arange(n + 1) * dt
-    cdf = ndtr((edges - duration / 2) / (duration / 6))
-    w = np.diff(cdf)
-    return w / w.sum()
+def heading_pulse(duration: float, dt: float) -> np.ndarray:
+    """Per-step wheel angle of a unit heading pulse: ``sin^2(pi t / T)`` sampled at step centres
+    over ``duration`` (peak 1; its rate is two bell-like lobes of ``T/2``)."""
+    n = int(round(duration / dt))
+    if n < 2:
+        raise ValueError(f"pulse duration {duration} s must span at least 2 steps of {dt} s")
+    t = (np.arange(n) + 0.5) / n
+    return np.sin(np.pi * t) ** 2
+
+
+def lateral_pulse(duration: float, dt: float) -> np.ndarray:
+    """Per-step wheel angle of a unit lateral pulse: the zero-area doublet
+    ``d/dt sin^4(pi t / T)`` (out one way, then the other; peak |.| 1, zero rate at both ends)."""
+    n = int(round(duration / dt))
+    if n < 4:
+        raise ValueError(f"lateral pulse duration {duration} s must span at least 4 steps of {dt} s")
+    t = (np.arange(n) + 0.5) / n
+    x = np.sin(np.pi * t) ** 3 * np.cos(np.pi * t)
+    x -= x.mean()
+    return x / np.abs(x).max()
 
 
 def steady_state_gain(plant: Plant, delta: float = 0.004, settle: float = 6.0,
@@ -102,6 +116,68 @@ def steady_state_gain(plant: Plant, delta: float = 0.004, settle: float = 6.0,
     if not np.isfinite(yaw_rate) or yaw_rate <= 0:
         raise RuntimeError(f"plant {plant.name!r} gave no positive yaw rate for a left steer")
     return plant.v_x * delta / yaw_rate
+
+
+@dataclass(frozen=True)
+class CarResponse:
+    """The driver's internal model: the car's response to a unit-area motor-command impulse.
+
+    ``chi(t)``: change of course ``phi + beta`` (rad per rad s), ``d(t)``: of lateral position
+    (m per rad s), ``t`` after the impulse, through the neuromuscular lag ``tau_nm``; measured on
+    the plant (difference of two runs, one with a small impulse), extrapolated beyond the
+    measured horizon as settled (constant course, ``d`` growing at ``v chi``). Measured past the
+    road's finish, where the road is straight.
+    """
+
+    t: np.ndarray
+    g_chi: np.ndarray
+    g_d: np.ndarray
+    v: float
+
+    @classmethod
+    def measure(cls, plant: Plant, tau_nm: float, dt: float = INTERNAL_DT,
+                horizon: float = RESPONSE_HORIZON, size: float = 1e-3) -> "CarResponse":
+        n = int(round(horizon / dt))
+        lag = 1.0 - np.exp(-dt / tau_nm)
+        s0 = np.zeros((2, 6))
+        s0[:, 2] = plant.track.length + 1.0  # past the finish the road is straight
+        state = plant.initial_state(s0)
+        wheel = np.zeros(2)
+        chi, d = np.zeros(n + 1), np.zeros(n + 1)
+        for k in range(n):
+            command = np.array([0.0, size / dt if k == 0 else 0.0])
+            wheel += lag * (command - wheel)
+            state = plant.step(state, wheel, "delta", dt=dt)
+            obs = plant.observe(state)
+            chi[k + 1] = (obs[1, 4] + obs[1, 0] - obs[0, 4] - obs[0, 0]) / size
+            d[k + 1] = (obs[1, 3] - obs[0, 3]) / size
+        if not (np.all(np.isfinite(chi)) and chi[-1] > 0):
+            raise RuntimeError(f"plant {plant.name!r}: no positive course response to a left steer")
+        return cls(np.arange(n + 1) * dt, chi, d, plant.v_x)
+
+    def chi(self, x: np.ndarray) -> np.ndarray:
+        return np.interp(x, self.t, self.g_chi, left=0.0)
+
+    def d(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        tail = self.g_d[-1] + self.v * self.g_chi[-1] * (x - self.t[-1])
+        return np.where(x <= self.t[-1], np.interp(x, self.t, self.g_d, left=0.0), tail)
+
+    def prediction_weights(self, horizon: float, n_past: int, n_future: int, dt: float
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """Weights ``(w_chi, w_d)`` over the motor commands from ``n_past`` steps before the seen
+        instant to ``n_future`` after it: the change of course and of ``d`` (beyond ``v chi T``)
+        that they cause between the seen instant and ``horizon`` s later."""
+        tr = (np.arange(-n_past, n_future) + 0.5) * dt  # time of each command after the seen instant
+        w_chi = (self.chi(horizon - tr) - self.chi(-tr)) * dt
+        w_d = (self.d(horizon - tr) - self.d(-tr) - self.v * horizon * self.chi(-tr)) * dt
+        return w_chi, w_d
+
+    def effect(self, pulse: np.ndarray, start: float, horizon: float, dt: float) -> np.ndarray:
+        """``(course, d)`` change at ``horizon`` of a unit ``pulse`` of commands from ``start``."""
+        tt = start + (np.arange(pulse.size) + 0.5) * dt
+        return np.array([np.sum(pulse * self.chi(horizon - tt)),
+                         np.sum(pulse * self.d(horizon - tt))]) * dt
 
 
 class HumanDriver:
@@ -127,87 +203,60 @@ class HumanDriver:
         self.h = float(internal_dt)
         self.record_dt = float(record_dt)
         self.every = int(round(ratio))
+        if self.track.lane_width / 2.0 <= self.params.edge_margin:
+            raise ValueError(f"edge_margin ({self.params.edge_margin} m) must be smaller than half "
+                             f"the lane width ({self.track.lane_width / 2.0} m)")
         self.preview = RoadPreview.of(self.track)
         self.gain = float(gain) if gain is not None else steady_state_gain(plant, dt=self.h)
+        self.response = CarResponse.measure(plant, self.params.tau_nm, dt=self.h)
+        self._heading = heading_pulse(self.params.pulse_duration, self.h)
+        self._lateral = lateral_pulse(self.params.lateral_pulse, self.h)
+        self._build_tables()
 
     # ------------------------------------------------------------------ perception
+    def _build_tables(self) -> None:
+        """Preferred-path tables along the road: cut, its slope, anticipatory path curvature."""
+        p, pv, v = self.params, self.preview, self.plant.v_x
+        s = pv.sigma
+        length_c, length_f = v * p.cut_preview, v * p.far_time
+        scale = p.cut_gain * v**2
+
+        def cut1_at(x: np.ndarray) -> np.ndarray:  # d cut / d sigma
+            return scale * (pv.kappa_at(x + length_c) - pv.kappa_at(x)) / length_c
+
+        self._cut = scale * pv.mean_kappa(s, length_c)
+        self._cut1 = cut1_at(s)
+        # mean of kappa + cut'' over the anticipation window
+        self._ff_kappa = pv.mean_kappa(s, length_f) + (cut1_at(s + length_f) - self._cut1) / length_f
+
+    def _edge_limit(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Soft limit of a preferred position to ``|d| < lane_width / 2 - edge_margin``: the
+        identity up to ``EDGE_SOFT`` m before the limit, then a tanh bend; and its slope."""
+        b = self.track.lane_width / 2.0 - self.params.edge_margin
+        a = max(0.0, b - EDGE_SOFT)
+        over = np.abs(x) > a
+        t = np.tanh((np.abs(x) - a) / (b - a))
+        y = np.where(over, np.sign(x) * (a + (b - a) * t), x)
+        return y, np.where(over, 1.0 - t**2, 1.0)
+
     def preferred_offset(self, sigma: np.ndarray, offset: np.ndarray) -> np.ndarray:
-        """``d_ref``: per-lap offset (+ drift, passed in ``offset``) plus curve cutting."""
-        p = self.params
-        v = self.plant.v_x
-        kbar = self.preview.mean_kappa(sigma, v * p.cut_preview)
-        return offset + p.cut_gain * v**2 * kbar
+        """``d_ref``: per-lap offset (+ drift, passed in ``offset``) plus curve cutting, kept
+        ``edge_margin`` inside the lane line."""
+        return self._edge_limit(offset + np.interp(sigma, self.preview.sigma, self._cut))[0]
 
-    def _two_point(self, sigma: np.ndarray, d: np.ndarray, phi: np.ndarray,
-                   offset: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``delta* = k_n atan(y_n / D_n) + k_f atan(y_f / D_f)`` and its partial derivatives
-        with respect to ``d`` and ``phi`` (all (B,))."""
-        p = self.params
-        v = self.plant.v_x
-        d_n, d_f = p.near_distance, v * p.far_time
-        k_f = 2.0 * self.gain * p.far_share / d_f
-        k_n = 2.0 * self.gain * (1.0 - p.far_share) / d_n
-        cut_len = v * p.cut_preview
-        b = sigma.size
-        q1 = np.concatenate([sigma, sigma + d_n, sigma + d_n + cut_len,
-                             sigma + d_f, sigma + d_f + cut_len])
-        q2 = np.concatenate([sigma, sigma + d_n, sigma + d_f])
-        k1 = self.preview.K1(q1).reshape(5, b)
-        k2 = self.preview.K2(q2).reshape(3, b)
-        out, dd, dphi = np.zeros(b), np.zeros(b), np.zeros(b)
-        for j, (dist, k) in enumerate(((d_n, k_n), (d_f, k_f))):
-            d_ref = offset + p.cut_gain * v**2 * (k1[2 + 2 * j] - k1[1 + 2 * j]) / cut_len
-            y = d_ref - d - dist * phi + k2[1 + j] - k2[0] - dist * k1[0]
-            out += k * np.arctan2(y, dist)
-            w = k * dist / (dist**2 + y**2)  # d/dy of k atan(y / dist)
-            dd -= w
-            dphi -= w * dist
-        return out, dd, dphi
+    def anticipatory_steering(self, sigma: np.ndarray) -> np.ndarray:
+        """``delta_ff = G * mean path curvature over the next v * far_time`` m (Donges 1978)."""
+        return self.gain * np.interp(sigma, self.preview.sigma, self._ff_kappa)
 
-    def desired_steering(self, obs: np.ndarray, offset: np.ndarray) -> np.ndarray:
-        """Two-point steering ``delta* = k_n theta_n + k_f theta_f`` from observations (B, 6)."""
-        return self._two_point(obs[:, 2], obs[:, 3], obs[:, 4], offset)[0]
-
-    def _predict(self, obs: np.ndarray, planned: np.ndarray, horizon: float
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float]:
-        """Predicted ``(sigma, d, phi)`` after ``horizon`` and the sensitivities
-        ``d d / d planned``, ``d phi / d planned`` (scalars: the prediction is affine in it)."""
-        v = self.plant.v_x
-        sigma, d, phi, r0 = obs[:, 2], obs[:, 3], obs[:, 4], obs[:, 1]
-        if horizon <= 0:
-            return sigma, d, phi, 0.0, 0.0
-        b = sigma.size
-        k1 = self.preview.K1(np.concatenate(
-            [sigma, sigma + v * horizon / 2, sigma + v * horizon])).reshape(3, b)
-        r_end = v * planned / self.gain
-        phis, sens = [], []
-        for j, t in ((1, horizon / 2), (2, horizon)):
-            lagged = YAW_LAG * (1.0 - np.exp(-t / YAW_LAG))  # int_0^t exp(-s / YAW_LAG) ds
-            phis.append(phi + r_end * t + (r0 - r_end) * lagged - (k1[j] - k1[0]))
-            sens.append(v / self.gain * (t - lagged))
-        phi_mid, phi_end = phis
-        d_pred = d + v * horizon * (phi + 4.0 * phi_mid + phi_end) / 6.0
-        dd_dm = v * horizon * (4.0 * sens[0] + sens[1]) / 6.0
-        return sigma + v * horizon, d_pred, phi_end, dd_dm, sens[1]
-
-    def predict(self, obs: np.ndarray, planned: np.ndarray, horizon: float) -> np.ndarray:
-        """The driver's prediction of its observation ``horizon`` s ahead if the wheel goes to
-        ``planned``: yaw rate relaxing (``YAW_LAG``) to ``v planned / G``, heading integrating
-        yaw rate minus road curvature, ``d`` integrating ``v phi`` (Simpson)."""
-        out = obs.copy()
-        out[:, 2], out[:, 3], out[:, 4], _, _ = self._predict(obs, planned, horizon)
-        return out
-
-    def steering_error(self, seen: np.ndarray, planned: np.ndarray,
-                       offset: np.ndarray) -> np.ndarray:
-        """Prediction error in steering units: the adjustment ``g`` that makes the predicted
-        two-point steering agree with the planned wheel angle, ``delta*(pred(M+g)) = M + g``
-        (one Newton step; the relation is affine in ``g`` up to the arctan)."""
-        horizon = self.params.delay + self.params.anticipation
-        sigma, d, phi, dd_dm, dphi_dm = self._predict(seen, planned, horizon)
-        target, dt_dd, dt_dphi = self._two_point(sigma, d, phi, offset)
-        slope = dt_dd * dd_dm + dt_dphi * dphi_dm - 1.0  # < 0: steering more reduces the need
-        return -(target - planned) / np.minimum(slope, -1e-6)
+    def errors(self, obs: np.ndarray, offset: np.ndarray, offset_rate: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Course error ``phi + beta - d_ref'`` (rad) and lateral error ``d - d_ref`` (m)."""
+        sigma = obs[:, 2]
+        d_ref, slope = self._edge_limit(offset + np.interp(sigma, self.preview.sigma, self._cut))
+        e_d = obs[:, 3] - d_ref
+        e_chi = obs[:, 4] + obs[:, 0] - slope * (np.interp(sigma, self.preview.sigma, self._cut1)
+                                                 + offset_rate / self.plant.v_x)
+        return e_chi, e_d
 
     # ------------------------------------------------------------------ driving
     def drive(self, n_laps: int = 10, seed: int = 0, progress: bool = False,
@@ -232,30 +281,42 @@ class HumanDriver:
         # whose stationary std is wander_std; started in its stationary distribution
         wander = p.wander_std * rng.standard_normal(b)
         wander_drive = wander + p.wander_std * rng.standard_normal(b)
+        wander_rate = np.zeros(b)
         acc_noise = rng.standard_normal((n_max, b))
-        motor_noise = rng.standard_normal((n_max, b))
+        motor_noise = rng.standard_normal((n_max, 2, b))
         wander_noise = rng.standard_normal((n_max, b))
 
-        kernel = pulse_kernel(p.pulse_duration, h)
-        n_k = kernel.size
-        ring = np.zeros((b, n_k))
-        cols = np.arange(n_k)
         n_delay = int(round(p.delay / h))
+        n_past = int(round(PAST_WINDOW / h))
+        heading, lateral = self._heading, self._lateral
+        n_pulse = max(heading.size, lateral.size)
+        t_cue = p.delay + p.anticipation
+        t_end = p.delay + n_pulse * h + SETTLE
+        n_cue, n_end = int(round(t_cue / h)), int(round(t_end / h))
+        cue_chi, cue_d = self.response.prediction_weights(t_cue, n_past, n_cue, h)
+        end_chi, end_d = self.response.prediction_weights(t_end, n_past, n_end, h)
+        effect = np.column_stack([self.response.effect(heading, p.delay, t_end, h),
+                                  self.response.effect(lateral, p.delay, t_end, h)])
+        sizing = -p.correction_gain * np.linalg.inv(effect)  # amplitudes from (course, d) errors
+
         lag = 1.0 - np.exp(-h / p.tau_nm)
         w_decay = np.exp(-h / p.wander_tau)
         w_kick = np.sqrt(2.0) * p.wander_std * np.sqrt(1.0 - w_decay**2)
+        n_refractory = int(round(p.refractory / h))
 
         s0 = np.zeros((b, 6))
         s0[:, 3] = self.preferred_offset(np.zeros(b), lap_offset + wander)
         state = self.plant.initial_state(s0)
         obs = self.plant.observe(state)
         history = np.repeat(obs[None], n_delay + 1, axis=0)  # ring of past observations
+        # motor commands of the corrections, per step; index base + k is step k
+        base = n_past + n_delay + 1
+        commands = np.zeros((base + n_max + n_end + n_pulse + 1, b))
         accumulator = np.zeros(b)
-        planned = np.zeros(b)  # M: wheel angle once launched adjustments complete
-        command = np.zeros(b)  # motor command (sum of pulses so far)
+        hold = np.zeros(b, dtype=int)
         delta = np.zeros(b)  # wheel angle after the neuromuscular lag
         records: list[np.ndarray] = []
-        n_decisions = np.zeros(b, dtype=int)
+        decision_sigma: list[list[float]] = [[] for _ in range(b)]
 
         bar = None
         if progress:
@@ -264,19 +325,29 @@ class HumanDriver:
             bar = tqdm(total=round(length), desc=f"human laps x{b}", unit="m", leave=False)
         for k in range(n_max):
             seen = history[(k - n_delay) % (n_delay + 1)] if n_delay else obs
-            error = self.steering_error(seen, planned, lap_offset + wander)
-            accumulator += p.acc_gain * error * h + p.acc_noise * np.sqrt(h) * acc_noise[k]
+            offset = lap_offset + wander
+            e_chi, e_d = self.errors(seen, offset, wander_rate)
+            k0 = base + k - n_delay - n_past
+            cue = e_d + v * t_cue * e_chi + cue_d @ commands[k0:k0 + cue_d.size]
+            accumulator += ((p.acc_gain * cue - p.acc_leak * accumulator) * h
+                            + p.acc_noise * np.sqrt(h) * acc_noise[k])
+            accumulator[hold > 0] = 0.0
+            hold -= 1
             decide = np.abs(accumulator) >= 1.0
             if decide.any():
                 idx = np.flatnonzero(decide)
-                amp = p.correction_gain * error[idx] * (1.0 + p.motor_noise * motor_noise[k, idx])
-                ring[idx[:, None], (k + cols[None, :]) % n_k] += amp[:, None] * kernel[None, :]
-                planned[idx] += amp
+                window = commands[k0:k0 + end_d.size, idx]
+                pred = np.vstack([e_chi[idx] + end_chi @ window,
+                                  e_d[idx] + v * t_end * e_chi[idx] + end_d @ window])
+                amp = (sizing @ pred) * (1.0 + p.motor_noise * motor_noise[k, :, idx].T)
+                commands[base + k:base + k + heading.size, idx] += heading[:, None] * amp[0]
+                commands[base + k:base + k + lateral.size, idx] += lateral[:, None] * amp[1]
                 accumulator[idx] = 0.0
-                n_decisions[idx] += 1
-            slot = k % n_k
-            command += ring[:, slot]
-            ring[:, slot] = 0.0
+                hold[idx] = n_refractory
+                for i in idx:
+                    decision_sigma[i].append(float(seen[i, 2]))
+            # the driver extrapolates its progress over the delay (it knows its speed)
+            command = self.anticipatory_steering(seen[:, 2] + v * p.delay) + commands[base + k]
             delta += lag * (command - delta)
 
             if k % self.every == 0:
@@ -288,7 +359,9 @@ class HumanDriver:
             obs = self.plant.observe(state)
             if n_delay:
                 history[(k + 1) % (n_delay + 1)] = obs
-            wander += (1.0 - w_decay) * (wander_drive - wander)
+            step = (1.0 - w_decay) * (wander_drive - wander)
+            wander += step
+            wander_rate = step / h
             wander_drive = wander_drive * w_decay + w_kick * wander_noise[k]
             if bar is not None and k % 50 == 0:
                 bar.n = int(min(length, obs[:, 2].min()))
@@ -297,22 +370,24 @@ class HumanDriver:
             bar.n = round(length)
             bar.close()
         data = np.stack(records, axis=1)  # (B, T, 7)
-        if not np.all(data[:, -1, 2] >= length):
-            worst = int(np.argmin(data[:, -1, 2]))
+        if not (np.all(np.isfinite(data)) and np.all(data[:, -1, 2] >= length)):
+            finite = np.where(np.isfinite(data[:, :, 2]), data[:, :, 2], -np.inf)
+            worst = int(np.argmin(finite.max(axis=1)))
             raise RuntimeError(
                 f"lap {worst} did not reach the road's end ({length:.0f} m) within {horizon:.0f} s:"
-                f" it stopped at sigma = {data[worst, -1, 2]:.1f} m with max |d| = "
-                f"{np.abs(data[worst, :, 3]).max():.2f} m (driver parameters {p.as_dict()})")
-        return [self._trajectory(data[i], i, seed, lap_offset[i], int(n_decisions[i]))
+                f" it stopped at sigma = {finite[worst].max():.1f} m with max |d| = "
+                f"{np.nanmax(np.abs(data[worst, :, 3])):.2f} m (driver parameters {p.as_dict()})")
+        return [self._trajectory(data[i], i, seed, lap_offset[i], decision_sigma[i])
                 for i in range(b)]
 
     def _trajectory(self, rec: np.ndarray, lap: int, seed: int, offset: float,
-                    n_decisions: int) -> Trajectory:
+                    decisions: list[float]) -> Trajectory:
         n = int(np.searchsorted(rec[:, 2], self.track.length, side="right"))
         rec = rec[:max(n, 2)]
         t = np.arange(rec.shape[0]) * self.record_dt
         meta = {"source": "synthetic", "lap": lap, "seed": seed, "plant": self.plant.name,
-                "lap_offset": float(offset), "n_corrections": n_decisions}
+                "lap_offset": float(offset), "n_corrections": len(decisions),
+                "correction_sigma": [round(x, 2) for x in decisions]}
         return Trajectory(t=t, beta=rec[:, 0], yaw_rate=rec[:, 1], sigma=rec[:, 2], d=rec[:, 3],
                           phi=rec[:, 4], delta=rec[:, 5], a_y=rec[:, 6], action=rec[:, 5].copy(),
                           dt=self.record_dt, lane_width=self.track.lane_width,

@@ -21,27 +21,29 @@ DEFAULT_PLANT = "pacejka"
 class DriverParams:
     """All parameters of :class:`mpcil.human.driver.HumanDriver` (SI units, road-wheel rad)."""
 
-    # -- two-point visual control (Salvucci & Gray 2004)
-    near_distance: float = 10.0  # m, near point ahead of the driver
-    far_time: float = 2.0  # s, time headway of the far point (1-4 s)
-    far_share: float = 0.8  # share of the curve's steady-state steering carried by the far point
+    # -- anticipatory steering (Donges 1978; far point, Salvucci & Gray 2004)
+    far_time: float = 1.2  # s, preview window of the path curvature steered open loop
     # -- timing (perception-action delay; neuromuscular lag)
     delay: float = 0.2  # s, 0.15-0.25
     tau_nm: float = 0.1  # s, first-order neuromuscular lag
     # -- intermittent control (Markkula et al. 2018)
-    acc_gain: float = 1500.0  # 1/(rad s): evidence accumulation rate per rad of prediction error
+    acc_gain: float = 8.0  # 1/(m s): evidence accumulation rate per m of predicted lateral error
     acc_noise: float = 0.3  # 1/sqrt(s): accumulator noise; the decision threshold is 1
-    anticipation: float = 0.5  # s, prediction beyond the delay (internal model of the car)
-    correction_gain: float = 1.0  # adjustment amplitude / prediction error at decision
-    pulse_duration: float = 0.8  # s, duration of one bell-shaped steering-rate pulse
-    motor_noise: float = 0.15  # relative std of a pulse's amplitude (signal-dependent noise)
+    acc_leak: float = 1.0  # 1/s: accumulator leak (errors below leak/gain are tolerated)
+    refractory: float = 0.5  # s, accumulator held at 0 after a decision
+    anticipation: float = 1.2  # s, prediction horizon beyond the delay (internal model of the car)
+    correction_gain: float = 0.7  # share of the predicted error a correction removes
+    pulse_duration: float = 1.2  # s, heading pulse (raised cosine of the wheel angle)
+    lateral_pulse: float = 2.0  # s, lateral pulse (zero-area wheel-angle doublet)
+    motor_noise: float = 0.2  # relative std of a pulse's amplitude (signal-dependent noise)
     # -- preferred lateral position
     offset_mean: float = -0.66  # m, preferred offset (negative = right of the centreline)
     offset_std: float = 0.18  # m, spread of the per-lap preferred offset
     cut_gain: float = 1.0  # m per m/s^2 of curve lateral acceleration v^2 kappa: curve cutting
     cut_preview: float = 2.0  # s, curvature window ahead over which cutting is planned
-    wander_std: float = 0.12  # m, stationary std of the slow drift of the preferred position
+    wander_std: float = 0.15  # m, stationary std of the slow drift of the preferred position
     wander_tau: float = 8.0  # s, time constant of that drift (Ornstein-Uhlenbeck)
+    edge_margin: float = 0.4  # m, the preferred position stays this far inside the lane line
 
     def as_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in asdict(self).items()}
@@ -60,16 +62,18 @@ class DriverParams:
 
     def validate(self) -> "DriverParams":
         """Raise ``ValueError`` if a parameter is outside its physically meaningful range."""
-        positive = ("near_distance", "far_time", "tau_nm", "acc_gain", "pulse_duration",
+        positive = ("far_time", "tau_nm", "acc_gain", "pulse_duration", "lateral_pulse",
                     "wander_tau", "cut_preview", "correction_gain")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"driver parameter {name} must be > 0, got {getattr(self, name)}")
-        for name in ("acc_noise", "motor_noise", "offset_std", "wander_std", "delay", "cut_gain"):
+        for name in ("acc_noise", "acc_leak", "refractory", "anticipation", "motor_noise",
+                     "offset_std", "wander_std", "delay", "cut_gain", "edge_margin"):
             if getattr(self, name) < 0:
                 raise ValueError(f"driver parameter {name} must be >= 0, got {getattr(self, name)}")
-        if not 0.0 <= self.far_share <= 1.0:
-            raise ValueError(f"far_share must be in [0, 1], got {self.far_share}")
+        if self.correction_gain > 1.0:
+            raise ValueError(f"correction_gain must be in (0, 1] (a correction removes at most "
+                             f"the predicted error), got {self.correction_gain}")
         return self
 
 
@@ -93,18 +97,33 @@ FREE_PARAMETERS: tuple[FreeParameter, ...] = (
                   "curve cutting towards the inside (Spacek 2005), up to ~1 m on tight curves"),
     FreeParameter("wander_std", 0.0, 0.3, False,
                   "slow lane-position drift, SDLP 0.15-0.30 m (Verster & Roth 2011)"),
-    FreeParameter("anticipation", 0.1, 1.2, False,
-                  "prediction horizon beyond the delay: drivers anticipate ~0.5-1 s with an "
+    FreeParameter("far_time", 0.5, 2.5, False,
+                  "anticipatory preview of the path curvature: far point / tangent point "
+                  "1-4 s ahead (Land & Lee 1994; Salvucci & Gray 2004; Donges 1978)"),
+    FreeParameter("anticipation", 0.3, 2.0, False,
+                  "prediction horizon beyond the delay: drivers anticipate ~0.5-2 s with an "
                   "internal model of the car (Markkula et al. 2018, prediction primitives)"),
-    FreeParameter("acc_gain", 200.0, 6000.0, True,
+    FreeParameter("acc_gain", 1.0, 50.0, True,
                   "evidence accumulation rate (Markkula et al. 2018, fitted per driver)"),
-    FreeParameter("acc_noise", 0.0, 1.5, False,
+    FreeParameter("acc_noise", 0.0, 1.0, False,
                   "accumulator noise (Markkula et al. 2018, fitted per driver)"),
-    FreeParameter("motor_noise", 0.0, 0.6, False,
+    FreeParameter("acc_leak", 0.0, 3.0, False,
+                  "leaky evidence accumulation (Usher & McClelland 2001): small errors are "
+                  "tolerated (satisficing, Boer 1999)"),
+    FreeParameter("refractory", 0.2, 1.0, False,
+                  "psychological refractory period between corrections, 0.2-1 s "
+                  "(Welford 1952; intermittent control, Gawthrop et al. 2011)"),
+    FreeParameter("correction_gain", 0.5, 1.0, False,
+                  "share of the predicted error a correction removes (Markkula et al. 2018: "
+                  "adjustment amplitudes proportional to the predicted error)"),
+    FreeParameter("motor_noise", 0.0, 0.5, False,
                   "signal-dependent motor noise (Harris & Wolpert 1998)"),
-    FreeParameter("pulse_duration", 0.3, 1.5, False,
-                  "bell-shaped steering corrections of roughly constant duration "
-                  "(Benderius & Markkula 2014)"),
+    FreeParameter("pulse_duration", 0.5, 2.0, False,
+                  "heading pulse: two bell-shaped steering-rate lobes of 0.25-1.0 s each "
+                  "(Benderius & Markkula 2014; Markkula et al. 2018 ~0.4 s)"),
+    FreeParameter("lateral_pulse", 1.0, 3.0, False,
+                  "lateral pulse (wheel-angle doublet, the pulse control model's sine "
+                  "component; Zhang et al. 2018), lobes 0.5-1.5 s"),
 )
 
 
