@@ -293,7 +293,10 @@ def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 100, n_l
             return part
 
         if stage.method == "sobol":
-            points = qmc.Sobol(len(params), scramble=True, seed=seed).random(stage_budget - 1)
+            # the first n points of a base-2 block: the same points as .random(n), balanced
+            n_points = stage_budget - 1
+            block = math.ceil(math.log2(max(n_points, 1)))
+            points = qmc.Sobol(len(params), scramble=True, seed=seed).random_base2(block)[:n_points]
             for u in np.vstack([x0[None], points]):
                 objective(u)
         elif stage.method == "nelder-mead":

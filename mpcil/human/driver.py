@@ -12,8 +12,8 @@ A stochastic lane-keeping driver built from the driver-modelling literature (doc
   accumulated, ``dA = (k_A e - lambda A) dt + s_A dW`` (``lambda``: leak, which makes small errors
   tolerable: satisficing, Boer 1999); when ``|A| >= 1`` a correction is launched, ``A`` is reset
   and held at 0 for a ``refractory`` period.
-* **Pulse corrections** (the pulse control model of Zhang et al. 2018): a
-  correction is a heading pulse (a raised-cosine wheel-angle pulse, duration ``pulse_duration``:
+* **Pulse corrections** (the pulse control model of Zhang et al. 2018): a correction is a
+  heading pulse (a raised-cosine wheel-angle pulse, duration ``pulse_duration``:
   a change of course) plus a lateral pulse (a smooth zero-area wheel-angle doublet, duration
   ``lateral_pulse``: a shift of lateral position); the steering *rate* of each is a sequence of
   bell-shaped lobes (Benderius & Markkula 2014). Their amplitudes null ``correction_gain`` times
@@ -26,8 +26,9 @@ A stochastic lane-keeping driver built from the driver-modelling literature (doc
 * A **preferred lateral position** ``d_ref = o_lap + w(t) + c * v^2 kbar(sigma)``: a per-lap
   offset ``o_lap ~ N(offset_mean, offset_std)``, a slow smoothed Ornstein-Uhlenbeck drift ``w``
   and curve cutting proportional to the curve's lateral acceleration (``kbar`` = mean curvature
-  over the next ``v * cut_preview`` metres); positive ``d`` is to the left, so cutting moves
-  inside.
+  over the next ``v * cut_preview`` metres), bent softly to stay ``edge_margin`` inside the lane
+  line (drivers keep a margin to the lane edge; Godthelp 1986); positive ``d`` is to the left,
+  so cutting moves inside.
 
 The car is simulated at ``internal_dt`` (0.02 s) on the plant and recorded at 10 Hz.
 """
@@ -98,7 +99,8 @@ def lateral_pulse(duration: float, dt: float) -> np.ndarray:
     ``d/dt sin^4(pi t / T)`` (out one way, then the other; peak |.| 1, zero rate at both ends)."""
     n = int(round(duration / dt))
     if n < 4:
-        raise ValueError(f"lateral pulse duration {duration} s must span at least 4 steps of {dt} s")
+        raise ValueError(f"lateral pulse duration {duration} s must span at least 4 steps "
+                         f"of {dt} s")
     t = (np.arange(n) + 0.5) / n
     x = np.sin(np.pi * t) ** 3 * np.cos(np.pi * t)
     x -= x.mean()
@@ -168,7 +170,7 @@ class CarResponse:
         """Weights ``(w_chi, w_d)`` over the motor commands from ``n_past`` steps before the seen
         instant to ``n_future`` after it: the change of course and of ``d`` (beyond ``v chi T``)
         that they cause between the seen instant and ``horizon`` s later."""
-        tr = (np.arange(-n_past, n_future) + 0.5) * dt  # time of each command after the seen instant
+        tr = (np.arange(-n_past, n_future) + 0.5) * dt  # command times after the seen instant
         w_chi = (self.chi(horizon - tr) - self.chi(-tr)) * dt
         w_d = (self.d(horizon - tr) - self.d(-tr) - self.v * horizon * self.chi(-tr)) * dt
         return w_chi, w_d
@@ -227,7 +229,8 @@ class HumanDriver:
         self._cut = scale * pv.mean_kappa(s, length_c)
         self._cut1 = cut1_at(s)
         # mean of kappa + cut'' over the anticipation window
-        self._ff_kappa = pv.mean_kappa(s, length_f) + (cut1_at(s + length_f) - self._cut1) / length_f
+        self._ff_kappa = (pv.mean_kappa(s, length_f)
+                          + (cut1_at(s + length_f) - self._cut1) / length_f)
 
     def _edge_limit(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Soft limit of a preferred position to ``|d| < lane_width / 2 - edge_margin``: the
