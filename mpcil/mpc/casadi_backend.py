@@ -106,7 +106,10 @@ class CasadiBackend(Backend):
         self.engine = "c" if self._lib is not None else "ipopt"
         self._ref = _IpoptReference(problem, opts) if self._lib is None else None
         self._pool = ThreadPoolExecutor(int(opts["threads"])) if int(opts["threads"]) > 1 else None
-        self._nis = 5 + 2 * problem.nx
+        self._nis = 5 + 2 * int(np.isfinite(problem.x_max).sum())  # slots per stage (NIS in C)
+        if self._lib is not None and self._lib.mpcil_nis() != self._nis:
+            raise RuntimeError(f"compiled CasADi solver has {self._lib.mpcil_nis()} inequality "
+                               f"slots per stage, expected {self._nis}: stale library cache?")
         self._opts = self._opts_vector()
         self._warm_scale = np.array([_WARM_SCALE[s] for s in problem.state_names])
         self._prev: dict[str, np.ndarray] | None = None

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -37,6 +38,17 @@ def cache_dir(kind: str) -> Path:
         raise ValueError(f"cache kind must be a non-empty directory name, got {kind!r}")
     root = os.environ.get("MPCIL_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mpcil")
     return Path(root) / kind
+
+
+def cpu_signature() -> str:
+    """The CPU's machine type, model name and feature flags: part of the cache key of libraries
+    built with ``-march=native``."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = [ln for ln in f if ln.startswith(("model name", "flags"))][:2]
+    except OSError:
+        lines = []
+    return platform.machine() + "".join(lines)
 
 
 def find_compiler() -> str | None:

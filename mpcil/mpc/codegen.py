@@ -30,10 +30,14 @@ import numpy as np
 from mpcil.model import bicycle_ode
 from mpcil.mpc.cbuild import build_shared_library, find_compiler
 from mpcil.mpc.cbuild import cache_dir as _cache_dir
+from mpcil.mpc.cbuild import cpu_signature
 from mpcil.mpc.problem import MPCProblem
 from mpcil.mpc.sqp_csource import C_SOURCE
 
-CFLAGS = ("-O3", "-fPIC", "-shared", "-std=c99", "-fno-math-errno")
+CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-std=c99", "-fno-math-errno",
+          "-fno-trapping-math", "-fassociative-math", "-fno-signed-zeros")
+"""``-march=native`` (the library is cached per CPU, :func:`cpu_signature`) and reassociation
+(vectorised 6 x 6 loops); no ``-ffinite-math-only``: the solver's NaN checks stay valid."""
 
 
 def cache_dir() -> Path:
@@ -137,9 +141,11 @@ def model_functions(problem: MPCProblem, window: CurvatureWindow) -> tuple[ca.Fu
     xu = ca.vertcat(x, u)
     jac = ca.densify(ca.jacobian(xn, xu))
     hes = ca.densify(ca.hessian(ca.dot(lam, xn), xu)[0])
-    f_step = ca.Function("mpc_f", [x, u, kp], [xn])
-    f_jac = ca.Function("mpc_jac", [x, u, kp], [xn, jac])
-    f_jh = ca.Function("mpc_jh", [x, u, lam, kp], [xn, jac, hes])
+    # common-subexpression elimination: ~5 % fewer instructions in mpc_jac, ~20 % in mpc_jh
+    cse = {"cse": True}
+    f_step = ca.Function("mpc_f", [x, u, kp], [ca.cse(xn)], cse)
+    f_jac = ca.Function("mpc_jac", [x, u, kp], ca.cse([xn, jac]), cse)
+    f_jh = ca.Function("mpc_jh", [x, u, lam, kp], ca.cse([xn, jac, hes]), cse)
     return f_step, f_jac, f_jh
 
 
@@ -158,6 +164,7 @@ def library_source(problem: MPCProblem, window: CurvatureWindow) -> str:
         finally:
             os.chdir(cwd)
     defs = [f"#define NX {problem.nx}", f"#define NH {problem.horizon}",
+            f"#define NBX {int(np.isfinite(problem.x_max).sum())}",
             f"#define NKP {window.n_params}"]
     for f in functions:
         name = f.name().upper()
@@ -172,7 +179,7 @@ def build_library(source: str, cflags: tuple[str, ...] | None = None,
     """Compile ``source`` into a shared library (cached, :mod:`mpcil.mpc.cbuild`) with
     ``cflags`` (default :data:`CFLAGS`). ``None`` with a warning when no C compiler works."""
     return build_shared_library(
-        source, "mpcil_sqp", CFLAGS if cflags is None else cflags,
+        source, "mpcil_sqp", CFLAGS if cflags is None else cflags, extra_key=(cpu_signature(),),
         directory=Path(directory) if directory is not None else cache_dir(),
         compiler=find_compiler(), what="the CasADi backend",
         fallback="the CasADi backend falls back to the interpreted solver (IPOPT, slow)",

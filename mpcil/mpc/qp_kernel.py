@@ -14,12 +14,11 @@ once with the machine's C compiler and cached in ``$MPCIL_CACHE`` (default ``~/.
 from __future__ import annotations
 
 import ctypes
-import platform
 from pathlib import Path
 
 import numpy as np
 
-from mpcil.mpc.cbuild import build_shared_library, find_compiler
+from mpcil.mpc.cbuild import build_shared_library, cpu_signature, find_compiler
 from mpcil.mpc.cbuild import cache_dir as _cache_dir
 
 C_SOURCE = r"""
@@ -554,16 +553,6 @@ def cache_dir() -> Path:
     return _cache_dir("qp")
 
 
-def _cpu_signature() -> str:
-    """The CPU's model and feature flags: ``-march=native`` binaries are cached per CPU."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            lines = [ln for ln in f if ln.startswith(("model name", "flags"))][:2]
-    except OSError:
-        lines = []
-    return platform.machine() + "".join(lines)
-
-
 _LIB: ctypes.CDLL | None = None
 _TRIED = False
 
@@ -574,7 +563,7 @@ def load() -> ctypes.CDLL | None:
     if _TRIED:
         return _LIB
     _TRIED = True
-    lib = build_shared_library(C_SOURCE, "mpcil_qp", CFLAGS, extra_key=(_cpu_signature(),),
+    lib = build_shared_library(C_SOURCE, "mpcil_qp", CFLAGS, extra_key=(cpu_signature(),),
                                directory=cache_dir(), compiler=find_compiler(),
                                what="the qp kernel", fallback="the qp backend uses its torch engine",
                                stacklevel=3)

@@ -1,7 +1,7 @@
 """C source of the CasADi backend's solver: SQP + Riccati interior point + IFT adjoint.
 
 The text below is completed by :mod:`mpcil.mpc.codegen` with the problem sizes (``NX``, ``NH``
-= horizon) and the CasADi-generated model functions (``mpc_jac``: RK4 step and its Jacobian;
+= horizon, ``NBX`` = boxed states) and the CasADi-generated model functions (``mpc_jac``: RK4 step and its Jacobian;
 ``mpc_jh``: the same plus the Hessian of ``lambda^T f``), then compiled once and cached.
 
 Per sample (paper sec. 3.2 and 4.3), with the stage variables ``x_1..x_N``, ``u_0..u_{N-1}`` and
@@ -12,7 +12,8 @@ the lane slacks ``s_1..s_N``:
   quadratic, so this is Gauss-Newton) by a Mehrotra predictor-corrector interior point whose
   Newton systems are solved by a Riccati recursion (nu = 1: no matrix inverse). Slacks are
   eliminated stage-wise by a Schur complement; from the second QP on the interior point starts
-  from the previous duals (restarted cold if that stalls). Full steps, halved only while the
+  from the previous duals (restarted cold if that stalls); the first QP of a cold start is
+  solved to ``QPTOL_COLD`` only (inexact SQP), every later one to ``qp_tol``. Full steps, halved only while the
   defects of the new point blow up. Convergence: the NLP's KKT residual at the new point with
   the QP's multipliers (or the step) below ``tol``.
 - ``mpc_vjp``: the implicit function theorem on the KKT conditions at the solution: the exact
@@ -27,9 +28,18 @@ C_SOURCE = r"""
 #include <string.h>
 
 #define NU1 (NX + 1)
-#define NIS (5 + 2 * NX) /* inequality slots per stage: u up/lo, 2 per boxed state, lane x3 */
+#define NIS (5 + 2 * NBX) /* inequality slots per stage: u up/lo, 2 per boxed state, lane x3 */
 #define ID 3             /* index of d in x */
 #define IPHI 4           /* index of phi in x */
+#ifndef COLD_TMIN
+#define COLD_TMIN 1.0
+#endif
+#ifndef COLD_MU0
+#define COLD_MU0 1.0
+#endif
+#ifndef QPTOL_COLD
+#define QPTOL_COLD 1e-5
+#endif
 
 enum { INIT_COLD = 0, INIT_WARM = 1, INIT_WARM_DUAL = 2 }; /* initial guess of a sample */
 enum { ST_OK = 0, ST_MAXITER = 1, ST_QPFAIL = 2, ST_NAN = 3, ST_RICCATI = 4 };
@@ -57,6 +67,7 @@ typedef struct {
     double e[NH][NX];                                    /* linear dynamics residual */
     double b[NH + 1][NIS], rp[NH + 1][NIS], sg[NH + 1][NIS], w[NH + 1][NIS];
     double dt[NH + 1][NIS], dl[NH + 1][NIS];
+    double it[NH + 1][NIS], il[NH + 1][NIS];             /* 1 / t, 1 / lambda (interior point) */
     int upin[NH];                                        /* u_k at a bound (backward only) */
 } work_t;
 
@@ -93,7 +104,7 @@ static void set_problem(prob_t *pb, const double *opts, const double *th) {
     pb->nbx = 0;
     for (j = 0; j < NX; j++) {
         pb->xmax[j] = opts[O_XMAX + j];
-        if (isfinite(pb->xmax[j])) pb->bidx[pb->nbx++] = j;
+        if (isfinite(pb->xmax[j]) && pb->nbx < NBX) pb->bidx[pb->nbx++] = j;
     }
     if (pb->cost == 0) { /* weights: (log W_d, log W_phi, log W_u, d_bar) */
         pb->wd = exp(th[0]); pb->wphi = exp(th[1]); pb->wu = exp(th[2]);
@@ -109,7 +120,7 @@ static void set_problem(prob_t *pb, const double *opts, const double *th) {
    0 u<=umax, 1 -u<=umax (k<N); 2+2i / 3+2i box of state bidx[i] (k>=1);
    2+2nbx: d-s<=hw, 3+2nbx: -d-s<=hw, 4+2nbx: -s<=0 (k>=1). */
 static int slot_lo(int k) { return k < NH ? 0 : 2; }
-static int slot_hi(const prob_t *pb, int k) { return k >= 1 ? 5 + 2 * pb->nbx : 2; }
+static int slot_hi(const prob_t *pb, int k) { (void)pb; return k >= 1 ? NIS : 2; }
 static int slot_valid(const prob_t *pb, int k, int i) { return i >= slot_lo(k) && i < slot_hi(pb, k); }
 
 /* right-hand sides b (constraint a^T z <= b in the QP's delta variables) */
@@ -163,35 +174,43 @@ static int riccati_factor(work_t *W) {
             rb = 1.0;
             goto propagate;
         }
+        /* P1 is symmetric: PB = P1 B as a sum of rows */
+        for (j = 0; j < NX; j++) PB[j] = 0.0;
         for (i = 0; i < NX; i++) {
-            double s = 0.0;
-            for (j = 0; j < NX; j++) s += P1[i][j] * W->B[k][j];
-            PB[i] = s;
+            double bi = W->B[k][i];
+            for (j = 0; j < NX; j++) PB[j] += bi * P1[i][j];
         }
         for (i = 0; i < NX; i++) rb += W->B[k][i] * PB[i];
         if (!(rb > 0.0) || !isfinite(rb)) return ST_RICCATI;
         W->Rb[k] = rb;
-        for (j = 0; j < NX; j++) {
-            double s = W->S[k][j];
-            for (i = 0; i < NX; i++) s += PB[i] * W->A[k][i][j];
-            Sb[j] = s;
-            W->K[k][j] = -s / rb;
+        for (j = 0; j < NX; j++) Sb[j] = W->S[k][j];
+        for (i = 0; i < NX; i++) {
+            double pbi = PB[i];
+            for (j = 0; j < NX; j++) Sb[j] += pbi * W->A[k][i][j];
         }
+        for (j = 0; j < NX; j++) W->K[k][j] = -Sb[j] / rb;
     propagate:
         if (k == 0) break;
-        for (i = 0; i < NX; i++)
-            for (j = 0; j < NX; j++) {
-                double s = 0.0;
-                for (l = 0; l < NX; l++) s += P1[i][l] * W->A[k][l][j];
-                PA[i][j] = s;
+        {
+            double (*Pk)[NX] = W->P[k], irb = 1.0 / rb;
+            for (i = 0; i < NX; i++) {          /* PA = P1 A */
+                for (j = 0; j < NX; j++) PA[i][j] = 0.0;
+                for (l = 0; l < NX; l++) {
+                    double pil = P1[i][l];
+                    for (j = 0; j < NX; j++) PA[i][j] += pil * W->A[k][l][j];
+                }
             }
-        for (i = 0; i < NX; i++)
-            for (j = i; j < NX; j++) {
-                double s = W->Q[k][i][j] - Sb[i] * Sb[j] / rb;
-                for (l = 0; l < NX; l++) s += W->A[k][l][i] * PA[l][j];
-                W->P[k][i][j] = s;
-                W->P[k][j][i] = s;
+            for (i = 0; i < NX; i++) {          /* P = Q - Sb Sb^T / rb + A^T P1 A */
+                double sbi = Sb[i] * irb;
+                for (j = 0; j < NX; j++) Pk[i][j] = W->Q[k][i][j] - sbi * Sb[j];
+                for (l = 0; l < NX; l++) {
+                    double ali = W->A[k][l][i];
+                    for (j = 0; j < NX; j++) Pk[i][j] += ali * PA[l][j];
+                }
             }
+            for (i = 0; i < NX; i++)            /* exactly symmetric */
+                for (j = i + 1; j < NX; j++) Pk[j][i] = Pk[i][j];
+        }
     }
     return ST_OK;
 }
@@ -202,19 +221,20 @@ static void riccati_solve(work_t *W) {
     double v[NX];
     memcpy(W->p[NH], W->q[NH], sizeof(W->p[NH]));
     for (k = NH - 1; k >= 0; k--) {
-        double rb = W->r[k];
-        for (i = 0; i < NX; i++) {
-            double s = W->p[k + 1][i];
-            for (j = 0; j < NX; j++) s += W->P[k + 1][i][j] * W->e[k][j];
-            v[i] = s;
+        double rb = W->r[k], skff;
+        for (i = 0; i < NX; i++) v[i] = W->p[k + 1][i];
+        for (j = 0; j < NX; j++) { /* v = p + P e (P symmetric: a sum of rows) */
+            double ej = W->e[k][j];
+            for (i = 0; i < NX; i++) v[i] += ej * W->P[k + 1][j][i];
         }
         for (i = 0; i < NX; i++) rb += W->B[k][i] * v[i];
         W->kff[k] = W->upin[k] ? 0.0 : -rb / W->Rb[k];
         if (k == 0) break;
-        for (j = 0; j < NX; j++) {
-            double s = W->q[k][j] - W->K[k][j] * W->Rb[k] * W->kff[k]; /* Sb^T kff */
-            for (i = 0; i < NX; i++) s += W->A[k][i][j] * v[i];
-            W->p[k][j] = s;
+        skff = W->Rb[k] * W->kff[k];
+        for (j = 0; j < NX; j++) W->p[k][j] = W->q[k][j] - W->K[k][j] * skff; /* Sb^T kff */
+        for (i = 0; i < NX; i++) {
+            double vi = v[i];
+            for (j = 0; j < NX; j++) W->p[k][j] += vi * W->A[k][i][j];
         }
     }
     for (k = 0; k < NH; k++) {
@@ -300,10 +320,10 @@ static double dual_residual(const prob_t *pb, work_t *W, double gx[][NX], const 
             if (fabs(gu[k]) > sc) sc = fabs(gu[k]);
             for (j = 0; j < NX; j++) ru += W->B[k][j] * lamn[j];
             if (fabs(ru) > res) res = fabs(ru);
-            for (j = 0; j < NX; j++) {
-                double s = gxa[j];
-                for (i = 0; i < NX; i++) s += W->A[k][i][j] * lamn[i];
-                lam[j] = s;
+            for (j = 0; j < NX; j++) lam[j] = gxa[j];
+            for (i = 0; i < NX; i++) {
+                double li = lamn[i];
+                for (j = 0; j < NX; j++) lam[j] += li * W->A[k][i][j];
             }
         } else {
             for (j = 0; j < NX; j++) lam[j] = gxa[j];
@@ -338,8 +358,8 @@ static int qp_solve(const prob_t *pb, work_t *W, double X[][NX], const double *U
                 T[k][i] = sl > 1e-3 ? sl : 1e-3;
                 if (Lm[k][i] < 1e-3) Lm[k][i] = 1e-3;
             } else {
-                T[k][i] = sl > 1.0 ? sl : 1.0;
-                Lm[k][i] = 1.0;
+                T[k][i] = sl > COLD_TMIN ? sl : COLD_TMIN;
+                Lm[k][i] = COLD_MU0 / T[k][i];
             }
         }
     }
@@ -373,8 +393,11 @@ static int qp_solve(const prob_t *pb, work_t *W, double X[][NX], const double *U
         best_ok = (res_p <= 100.0 * qptol && res_e <= 100.0 * qptol && res_d <= 100.0 * qptol
                    && mu <= 100.0 * qptol);
         /* Newton matrix */
-        for (k = 0; k <= NH; k++)
-            for (i = slot_lo(k); i < slot_hi(pb, k); i++) W->sg[k][i] = Lm[k][i] / T[k][i];
+        for (k = 0; k <= NH; k++) {
+            int lo = slot_lo(k), hi = slot_hi(pb, k);
+            for (i = lo; i < hi; i++) { W->it[k][i] = 1.0 / T[k][i]; W->il[k][i] = 1.0 / Lm[k][i]; }
+            for (i = lo; i < hi; i++) W->sg[k][i] = Lm[k][i] * W->it[k][i];
+        }
         cost_hessian(pb, W);
         build_newton_matrix(pb, W);
         memset(W->upin, 0, sizeof(W->upin));
@@ -386,9 +409,12 @@ static int qp_solve(const prob_t *pb, work_t *W, double X[][NX], const double *U
                 /* w_i: predictor Sigma r_p ; corrector + (target - dt dl) / t */
                 for (k = 0; k <= NH; k++) {
                     double au, as;
-                    for (i = slot_lo(k); i < slot_hi(pb, k); i++) {
-                        W->w[k][i] = W->sg[k][i] * W->rp[k][i];
-                        if (pass == 1) W->w[k][i] += (target - W->dt[k][i] * W->dl[k][i]) / T[k][i];
+                    {
+                        int lo = slot_lo(k), hi = slot_hi(pb, k);
+                        for (i = lo; i < hi; i++) W->w[k][i] = W->sg[k][i] * W->rp[k][i];
+                        if (pass == 1)
+                            for (i = lo; i < hi; i++)
+                                W->w[k][i] += (target - W->dt[k][i] * W->dl[k][i]) * W->it[k][i];
                     }
                     for (j = 0; j < NX; j++) W->q[k][j] = 0.0;
                     if (k >= 1) {
@@ -407,17 +433,22 @@ static int qp_solve(const prob_t *pb, work_t *W, double X[][NX], const double *U
                 W->dds[0] = 0.0;
                 for (k = 1; k <= NH; k++)
                     W->dds[k] = -(W->qs[k] + W->hds[k] * W->ddx[k][ID]) / W->hss[k];
-                /* dt, dl and the largest step to the boundary */
-                alpha = 1.0;
-                for (k = 0; k <= NH; k++) {
-                    stage_az(pb, W->ddx[k], k < NH ? W->ddu[k] : 0.0, W->dds[k], az);
-                    for (i = slot_lo(k); i < slot_hi(pb, k); i++) {
-                        double dt = -W->rp[k][i] - az[i];
-                        double dl = W->sg[k][i] * az[i] + W->w[k][i] - Lm[k][i];
-                        W->dt[k][i] = dt; W->dl[k][i] = dl;
-                        if (alpha * dt < -T[k][i]) alpha = -T[k][i] / dt;
-                        if (alpha * dl < -Lm[k][i]) alpha = -Lm[k][i] / dl;
+                /* dt, dl and the largest step to the boundary: alpha = min(1, 1 / max ratio) */
+                {
+                    double rmax = 0.0;
+                    for (k = 0; k <= NH; k++) {
+                        int lo = slot_lo(k), hi = slot_hi(pb, k);
+                        stage_az(pb, W->ddx[k], k < NH ? W->ddu[k] : 0.0, W->dds[k], az);
+                        for (i = lo; i < hi; i++) {
+                            double dt = -W->rp[k][i] - az[i];
+                            double dl = W->sg[k][i] * az[i] + W->w[k][i] - Lm[k][i];
+                            double r1 = -dt * W->it[k][i], r2 = -dl * W->il[k][i];
+                            W->dt[k][i] = dt; W->dl[k][i] = dl;
+                            rmax = r1 > rmax ? r1 : rmax;
+                            rmax = r2 > rmax ? r2 : rmax;
+                        }
                     }
+                    alpha = rmax > 1.0 ? 1.0 / rmax : 1.0;
                 }
                 if (pass == 0) {
                     double mua = 0.0, sigma;
@@ -440,10 +471,9 @@ static int qp_solve(const prob_t *pb, work_t *W, double X[][NX], const double *U
                 if (k < NH) W->du[k] += alpha * W->ddu[k];
                 W->ds[k] += alpha * W->dds[k];
                 for (i = slot_lo(k); i < slot_hi(pb, k); i++) {
-                    T[k][i] += alpha * W->dt[k][i];
-                    Lm[k][i] += alpha * W->dl[k][i];
-                    if (T[k][i] < 1e-30) T[k][i] = 1e-30;
-                    if (Lm[k][i] < 1e-30) Lm[k][i] = 1e-30;
+                    double t = T[k][i] + alpha * W->dt[k][i], l = Lm[k][i] + alpha * W->dl[k][i];
+                    T[k][i] = t < 1e-30 ? 1e-30 : t;   /* NaN stays NaN (caught above) */
+                    Lm[k][i] = l < 1e-30 ? 1e-30 : l;
                 }
             }
         }
@@ -508,7 +538,9 @@ static int solve_one(const double *opts, const double *x0, const double *th, con
             memset(W.dx, 0, sizeof(W.dx)); memset(W.du, 0, sizeof(W.du));
             if (defect <= pb.tol && dual_residual(&pb, &W, gx, gu, Lm) <= pb.tol) return ST_OK;
         }
-        st = qp_solve(&pb, &W, X, U, gx, gu, T, Lm, warm, pb.qptol, &nit);
+        /* inexact SQP: the first QP of a cold start (far from the solution) is solved loosely */
+        st = qp_solve(&pb, &W, X, U, gx, gu, T, Lm, warm,
+                      warm ? pb.qptol : (pb.qptol > QPTOL_COLD ? pb.qptol : QPTOL_COLD), &nit);
         *qpiters += nit;
         if (st != ST_OK && warm) { /* warm interior point stalled: restart it cold */
             st = qp_solve(&pb, &W, X, U, gx, gu, T, Lm, 0, pb.qptol, &nit);
