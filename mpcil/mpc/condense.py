@@ -168,9 +168,9 @@ class Condenser:
         self.k_steps = torch.arange(n + 1, dtype=torch.float64) * (problem.v_x * problem.dt)
         self.eye = torch.eye(n, dtype=torch.float64)
         self.nx = nx
-        self._k_steps_np = self.k_steps.numpy()
         kn, kp = problem.track.knots_sigma, problem.track.knots_kappa
-        self._kappa_slopes = np.concatenate([[0.0], np.diff(kp) / np.diff(kn), [0.0]])
+        # curvature slope on each segment (knots[i-1], knots[i]]; zero beyond both ends
+        self.kappa_slopes = np.concatenate([[0.0], np.diff(kp) / np.diff(kn), [0.0]])
 
     def row_slices(self) -> dict[str, slice]:
         n = self.problem.horizon
@@ -208,49 +208,12 @@ class Condenser:
     def __call__(self, x0: torch.Tensor, theta: torch.Tensor) -> CondensedQP:
         return self.condense(self.primitives(x0, theta))
 
-    def primitives_numpy(self, x0: np.ndarray, theta: np.ndarray) -> tuple[dict, dict]:
-        """:meth:`primitives` in numpy, with their derivatives: ``(values, tangents)`` where
-        ``tangents`` holds ``d/d sigma_0`` of ``A, Bu, e, ref`` and ``d c / d theta_j``,
-        ``d tau / d theta_j`` per row group (for the compiled engine's chain rule)."""
-        p, tab = self.problem, self.table
-        n, nx = p.horizon, self.nx
-        bsz = x0.shape[0]
-        sigma = x0[:, 2:3] + self._k_steps_np  # (B, N+1)
-        knots, kap = p.track.knots_sigma, p.track.knots_kappa
-        kappa = np.interp(sigma, knots, kap, left=0.0, right=0.0)
-        # d kappa / d sigma; the outer segments (beyond the ends) have slope 0
-        dkappa = self._kappa_slopes[np.searchsorted(knots, sigma, side="left")]
-        gain = steady_state_steer_gain(p)
-        ref = np.zeros((bsz, n + 1, nx))
-        dref = np.zeros((bsz, n + 1, nx))
-        ref[..., 1], ref[..., 2] = p.v_x * kappa, sigma
-        dref[..., 1], dref[..., 2] = p.v_x * dkappa, 1.0
-        if p.action == "delta_rate":
-            ref[..., 5], dref[..., 5] = gain * kappa, gain * dkappa
-        pos_raw = (sigma[:, :n] - tab.s_min) / tab.ds
-        pos = np.clip(pos_raw, 0.0, tab.n - 1.0)
-        idx = np.minimum(np.floor(pos).astype(np.int64), tab.n - 1)
-        frac = (pos - idx)[..., None]
-        vals, slopes = tab.values_np[idx], tab.slopes_np[idx]
-        row = vals + frac * slopes
-        inside = ((pos_raw > 0.0) & (pos_raw < tab.n - 1.0))[..., None]
-        drow = np.where(inside, slopes / tab.ds, 0.0)
-        k2 = nx * nx
-        c, tau, dc, dtau = self._weights_numpy(theta)
-        values = {"A": np.ascontiguousarray(row[..., :k2].reshape(bsz, n, nx, nx)),
-                  "Bu": np.ascontiguousarray(row[..., k2:k2 + nx]),
-                  "e": np.ascontiguousarray(row[..., k2 + nx:]),
-                  "ref": ref, "dx0": np.ascontiguousarray(x0 - ref[:, 0]), "c": c, "tau": tau}
-        tangents = {"A": drow[..., :k2].reshape(bsz, n, nx, nx), "Bu": drow[..., k2:k2 + nx],
-                    "e": drow[..., k2 + nx:], "ref": dref, "dc": dc, "dtau": dtau}
-        return values, tangents
-
-    def _weights_numpy(self, theta: np.ndarray):
-        """``c``, ``tau`` (B, nv) as :meth:`weights`, and their derivatives w.r.t. each
-        ``theta_j`` (B, n_theta, nv)."""
-        n = self.problem.horizon
+    def group_weights_numpy(self, theta: np.ndarray):
+        """Cost weight ``c`` and target ``tau`` per row group (d, phi, boxes..., u), (B, G), as
+        :meth:`weights` before repetition over the horizon, and their derivatives with respect
+        to each ``theta_j``, (B, n_theta, G): the compiled engine expands them per row."""
         bsz = theta.shape[0]
-        groups = self.n_channels + 1  # row groups: d, phi, boxes..., u
+        groups = self.n_channels + 1
         c = np.zeros((bsz, groups))
         tau = np.zeros((bsz, groups))
         dc = np.zeros((bsz, theta.shape[1], groups))
@@ -266,8 +229,7 @@ class Condenser:
             tau[:, 0], tau[:, 1] = theta[:, 0], theta[:, 1]
             dc[:, 2, -1] = c[:, -1]
             dtau[:, 0, 0], dtau[:, 1, 1] = 1.0, 1.0
-        rep = (lambda a: np.ascontiguousarray(np.repeat(a, n, axis=-1)))
-        return rep(c), rep(tau), rep(dc), rep(dtau)
+        return c, tau, dc, dtau
 
     def condense(self, prim: dict[str, torch.Tensor]) -> CondensedQP:
         """``V = Y u + y0`` from :meth:`primitives` (torch, differentiable)."""

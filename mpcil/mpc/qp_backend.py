@@ -30,7 +30,7 @@ import torch
 
 from mpcil.mpc import qp_kernel
 from mpcil.mpc.backend import Backend, SolveStatus
-from mpcil.mpc.condense import Condenser, CondensedQP
+from mpcil.mpc.condense import Condenser, CondensedQP, steady_state_steer_gain
 from mpcil.mpc.problem import MPCProblem
 
 
@@ -257,6 +257,12 @@ class QPBackend(Backend):
         cd = self.condenser
         self._chan = np.ascontiguousarray(cd.channel_index.numpy().astype(np.int32))
         self._bound = np.ascontiguousarray(cd.bound.numpy())
+        track = problem.track
+        # the kernel's copy of the linearisation: table rows, curvature knots (kept alive here)
+        self._tables = [np.ascontiguousarray(a, dtype=np.float64) for a in
+                        (cd.table.values_np, cd.table.slopes_np, track.knots_sigma,
+                         track.knots_kappa, cd.kappa_slopes)]
+        self._tab_ptrs = self._table_pointers()
         self._inject: np.ndarray | None = None
 
     def inject_failure(self, samples: Any) -> None:
@@ -276,14 +282,21 @@ class QPBackend(Backend):
         return self.condenser(x0, theta)
 
     # ------------------------------------------------------------------ C engine
-    def _ints(self) -> np.ndarray:
-        p = self.problem
-        return np.array([p.horizon, p.nx, self.condenser.n_channels, self.ipm.max_iter], np.int32)
+    def _table_pointers(self) -> np.ndarray:
+        return np.array([qp_kernel.addr(a) for a in self._tables], dtype=np.uint64)
+
+    def _ints(self, need_grad: bool) -> np.ndarray:
+        p, cd = self.problem, self.condenser
+        delta_col = p.state_names.index("delta") if p.action == "delta_rate" else -1
+        return np.array([p.horizon, p.nx, cd.n_channels, self.ipm.max_iter, p.n_theta,
+                         int(need_grad), cd.table.n, len(p.track.knots_sigma), delta_col,
+                         cd.n_channels + 1], np.int32)
 
     def _doubles(self) -> np.ndarray:
-        p, ipm = self.problem, self.ipm
+        p, ipm, tab = self.problem, self.ipm, self.condenser.table
         return np.array([p.lane_penalty_l1, p.lane_penalty_l2, ipm.tol, ipm.tol_gap, ipm.eta,
-                         ipm.lam_slack0])
+                         ipm.lam_slack0, tab.s_min, tab.ds, p.v_x, p.v_x * p.dt,
+                         steady_state_steer_gain(p)])
 
     def _parallel(self, fn: Any, bsz: int, block: int = 1) -> None:
         """Run ``fn(b0, b1)`` on contiguous chunks of the batch (multiples of ``block``) in the
@@ -293,75 +306,47 @@ class QPBackend(Backend):
             fn(0, bsz)
             return
         edges = np.minimum(np.linspace(0, chunks, min(self.threads, chunks) + 1).astype(int) * block, bsz)
-        list(self._pool.map(lambda ab: fn(*ab), zip(edges[:-1], edges[1:])))
+        spans = list(zip(edges[:-1].tolist(), edges[1:].tolist()))
+        futures = [self._pool.submit(fn, *ab) for ab in spans[1:]]
+        fn(*spans[0])  # the calling thread takes the first chunk
+        for f in futures:
+            f.result()
 
-    def _solve_c(self, x0: np.ndarray, theta: np.ndarray, poison: np.ndarray):
+    def _solve_c(self, x0: np.ndarray, theta: np.ndarray, poison: np.ndarray, need_grad: bool):
+        """Linearisation, condensing, IPM and, with ``need_grad``, the unit-seed adjoint
+        ``d u0 / d (x0, theta)`` in the kernel (``u0`` is one scalar per sample, so the VJP of
+        any incoming gradient is a multiple of it)."""
         p = self.problem
-        arr, tangents = self.condenser.primitives_numpy(x0, theta)
+        cg, tg, dcg, dtg = self.condenser.group_weights_numpy(theta)
+        x0 = np.ascontiguousarray(x0, dtype=np.float64)
         if poison.any():
-            arr["dx0"] = arr["dx0"].copy()
-            arr["dx0"][poison] = np.nan
+            x0 = x0.copy()
+            x0[poison, 3] = np.nan  # non-finite QP data: the kernel's failure path
         bsz, n, nx = x0.shape[0], p.horizon, p.nx
-        nv = self.condenser.nv
-        m = 2 * nv + n
-        out = {"M": np.empty((bsz, n + 1, nx, n + 1)), "Y": np.empty((bsz, nv, n)),
-               "y0": np.empty((bsz, nv)), "u": np.empty((bsz, n)), "s": np.empty((bsz, n)),
-               "t": np.empty((bsz, m)), "lam": np.empty((bsz, m)),
-               "iters": np.zeros(bsz, np.int32), "status": np.zeros(bsz, np.int32)}
-        ip, dp = self._ints(), self._doubles()
+        m = 2 * self.condenser.nv + n
+        out = {"u": np.empty((bsz, n)), "s": np.empty((bsz, n)), "t": np.empty((bsz, m)),
+               "lam": np.empty((bsz, m)), "iters": np.zeros(bsz, np.int32),
+               "status": np.zeros(bsz, np.int32), "Jx": np.zeros((bsz, nx)),
+               "Jth": np.zeros((bsz, p.n_theta)), "gok": np.zeros(bsz, np.int32)}
         a = qp_kernel.addr
-        args = [a(ip), a(dp), a(self._chan), a(arr["A"]), a(arr["Bu"]), a(arr["e"]), a(arr["dx0"]),
-                a(arr["ref"]), a(arr["c"]), a(arr["tau"]), a(self._bound)] + \
-               [a(out[k]) for k in ("M", "Y", "y0", "u", "s", "t", "lam", "iters", "status")]
+        args = [a(self._ints(need_grad)), a(self._doubles()), a(self._chan),
+                self._tab_ptrs.__array_interface__["data"][0]] + \
+            [a(v) for v in (x0, cg, tg, dcg, dtg, self._bound)] + \
+            [a(out[k]) for k in ("u", "s", "t", "lam", "iters", "status", "Jx", "Jth", "gok")]
         solve = self._lib.mpcil_qp_solve_blocks
         self._parallel(lambda b0, b1: solve(int(b0), int(b1), *args), bsz, block=8)
-        out["c"], out["tau"], out["A"] = arr["c"], arr["tau"], arr["A"]
-        out["tangents"] = tangents
+        out["need_grad"] = need_grad
         return out
 
-    def _vjp_c(self, ctx: _QPContext, g: np.ndarray):
-        arr, p = ctx.arrays, self.problem
-        bsz, n, nx, nv = g.shape[0], p.horizon, p.nx, self.condenser.nv
-        grads = {"A": np.empty((bsz, n, nx, nx)), "Bu": np.empty((bsz, n, nx)),
-                 "e": np.empty((bsz, n, nx)), "dx0": np.empty((bsz, nx)),
-                 "ref": np.empty((bsz, n + 1, nx)), "c": np.empty((bsz, nv)),
-                 "tau": np.empty((bsz, nv))}
-        ok = np.zeros(bsz, np.int32)
-        g = np.ascontiguousarray(g, dtype=np.float64)
-        ip, dp = self._ints(), self._doubles()
-        a = qp_kernel.addr
-        args = [a(ip), a(dp), a(self._chan)] + [a(arr[k]) for k in ("A", "c", "tau", "M", "Y", "y0",
-                                                                    "u", "t", "lam")] + \
-               [a(g)] + [a(grads[k]) for k in ("A", "Bu", "e", "dx0", "ref", "c", "tau")] + [a(ok)]
-        self._parallel(lambda b0, b1: self._lib.mpcil_qp_vjp(int(b0), int(b1), *args), bsz)
-        return grads, ok.astype(bool)
-
-    def _chain_c(self, ctx: _QPContext, g: np.ndarray):
-        """Gradients of the primitives from the kernel, then the chain rule to ``x0`` (the
-        linearisation point moves with ``sigma_0``) and ``theta``."""
-        grads, ok = self._vjp_c(ctx, g)
-        tan = ctx.arrays["tangents"]
-        g_sigma = sum(np.einsum("bi,bi->b", grads[k].reshape(len(g), -1),
-                                tan[k].reshape(len(g), -1)) for k in ("A", "Bu", "e", "ref"))
-        g_sigma -= np.einsum("bi,bi->b", grads["dx0"], tan["ref"][:, 0])
-        gx = grads["dx0"].copy()
-        gx[:, 2] += g_sigma
-        gth = np.einsum("bjv,bv->bj", tan["dc"], grads["c"]) + \
-            np.einsum("bjv,bv->bj", tan["dtau"], grads["tau"])
-        bad = ~(ok & ctx.ok)
-        gx[bad] = 0.0
-        gth[bad] = 0.0
-        return gx, gth
-
     # ------------------------------------------------------------------ interface
-    def solve(self, x0: np.ndarray, theta: np.ndarray):
+    def solve(self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True):
         p = self.problem
         x0 = np.asarray(x0, dtype=np.float64)
         theta = np.asarray(theta, dtype=np.float64)
         bsz = x0.shape[0]
         poison = self._take_injection(bsz)
         if self.engine == "c":
-            arr = self._solve_c(x0, theta, poison)
+            arr = self._solve_c(x0, theta, poison, need_grad)
             ok = arr["status"] == 0
             u_all, iters = arr["u"], arr["iters"].astype(int)
             ctx = _QPContext(x0.shape, theta.shape, None, None, ok, arr)
@@ -390,7 +375,13 @@ class QPBackend(Backend):
         g = np.asarray(grad_u0, dtype=np.float64).reshape(-1).copy()
         g[~ctx.ok] = 0.0
         if ctx.arrays is not None:
-            return self._chain_c(ctx, g)
+            if not ctx.arrays["need_grad"]:
+                raise RuntimeError("vjp after a solve with need_grad=False")
+            bad = ~(ctx.ok & (ctx.arrays["gok"] != 0))
+            gx, gth = g[:, None] * ctx.arrays["Jx"], g[:, None] * ctx.arrays["Jth"]
+            gx[bad] = 0.0
+            gth[bad] = 0.0
+            return gx, gth
         n = ctx.qp.horizon
         gt = torch.as_tensor(g).reshape(-1, 1)
         grad_u = torch.cat([gt, gt.new_zeros(gt.shape[0], n - 1)], 1)
@@ -426,6 +417,7 @@ class QPBackend(Backend):
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
+        self._tab_ptrs = self._table_pointers()  # addresses of this copy's arrays
         if self.engine == "c":
             self._lib = self._load_kernel()
             if self._lib is None:
@@ -437,4 +429,4 @@ class QPBackend(Backend):
         return qp_kernel.load()
 
     def _make_pool(self) -> ThreadPoolExecutor | None:
-        return ThreadPoolExecutor(self.threads) if self.threads > 1 and self.engine == "c" else None
+        return ThreadPoolExecutor(self.threads - 1) if self.threads > 1 and self.engine == "c" else None

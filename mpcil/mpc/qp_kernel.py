@@ -27,123 +27,25 @@ C_SOURCE = r"""
 #include <string.h>
 
 typedef struct {
-  int N, nx, nc, nv, nl, m, max_iter;
+  int N, nx, nc, nv, nl, m, max_iter, ntheta, need_grad;
   const int *chan;
   double rho1, rho2, tol, tol_gap, eta, lam_slack0;
+  /* linearisation about the centreline (mpcil.mpc.condense): table of [A | B | e] rows on a grid
+     of step ds from s_min, and the piecewise-linear curvature (knots, values, segment slopes) */
+  int n_grid, n_knots, delta_col, n_groups;
+  double s_min, ds, v_x, step, gain;
+  const double *tab_vals, *tab_slopes, *knots, *kappa, *kslope;
 } Dims;
 
 
-/* v = Y u + y0 (triangular state rows, identity u rows) */
-static void matvec(const Dims *d, const double *Y, const double *y0, const double *u, double *v, int add0) {
-  int N = d->N;
-  for (int ch = 0; ch < d->nc; ch++)
-    for (int k = 0; k < N; k++) {
-      const double *yr = Y + (size_t)(ch * N + k) * N;
-      double acc = add0 ? y0[ch * N + k] : 0.0;
-      for (int j = 0; j <= k; j++) acc += yr[j] * u[j];
-      v[ch * N + k] = acc;
-    }
-  for (int k = 0; k < N; k++) v[d->nc * N + k] = (add0 ? y0[d->nc * N + k] : 0.0) + u[k];
-}
-
-/* out = Y^T x */
-static void matvecT(const Dims *d, const double *Y, const double *x, double *out) {
-  int N = d->N;
-  for (int j = 0; j < N; j++) out[j] = x[d->nc * N + j];
-  for (int ch = 0; ch < d->nc; ch++)
-    for (int k = 0; k < N; k++) {
-      const double *yr = Y + (size_t)(ch * N + k) * N;
-      double xr = x[ch * N + k];
-      for (int j = 0; j <= k; j++) out[j] += yr[j] * xr;
-    }
-}
-
-/* K = Y^T diag(om) Y (lower triangle), then Cholesky in place. Returns 0 on success. */
-static int factor(const Dims *d, const double *Y, const double *om, double *K) {
-  int N = d->N;
-  memset(K, 0, sizeof(double) * N * N);
-  for (int ch = 0; ch < d->nc; ch++)
-    for (int k = 0; k < N; k++) {
-      const double *yr = Y + (size_t)(ch * N + k) * N;
-      double w = om[ch * N + k];
-      for (int i = 0; i <= k; i++) {
-        double yi = w * yr[i];
-        double *Ki = K + i * N;
-        for (int j = 0; j <= i; j++) Ki[j] += yi * yr[j];
-      }
-    }
-  for (int k = 0; k < N; k++) K[k * N + k] += om[d->nc * N + k];
-  for (int j = 0; j < N; j++) {
-    double s = K[j * N + j];
-    for (int l = 0; l < j; l++) s -= K[j * N + l] * K[j * N + l];
-    if (!(s > 0.0)) return 1;
-    double r = sqrt(s);
-    K[j * N + j] = r;
-    for (int i = j + 1; i < N; i++) {
-      double t = K[i * N + j];
-      for (int l = 0; l < j; l++) t -= K[i * N + l] * K[j * N + l];
-      K[i * N + j] = t / r;
-    }
-  }
-  return 0;
-}
-
-static void chol_solve(int N, const double *L, double *x) {
-  for (int i = 0; i < N; i++) {
-    double s = x[i];
-    for (int l = 0; l < i; l++) s -= L[i * N + l] * x[l];
-    x[i] = s / L[i * N + i];
-  }
-  for (int i = N - 1; i >= 0; i--) {
-    double s = x[i];
-    for (int l = i + 1; l < N; l++) s -= L[l * N + i] * x[l];
-    x[i] = s / L[i * N + i];
-  }
-}
-
-
-/* reduced weights: w = lam/t, omega, and the lane-slack terms */
-static void weights(const Dims *d, const double *c, const double *t, const double *lam, double *w,
-                    double *om, double *invk, double *beta, double *gp, double *gm, double *invt,
-                    double *invl) {
-  int nv = d->nv, nl = d->nl;
-  for (int i = 0; i < d->m; i++) { invt[i] = 1.0 / t[i]; invl[i] = 1.0 / lam[i]; w[i] = lam[i] * invt[i]; }
-  for (int i = 0; i < nv; i++) om[i] = c[i] + w[i] + w[nv + i];
-  for (int i = 0; i < nl; i++) {
-    double wp = w[i], wm = w[nv + i], q = 2 * d->rho2 + w[2 * nv + i];
-    double ik = 1.0 / (q + wp + wm);
-    invk[i] = ik; beta[i] = (wm - wp) * ik; gp[i] = (q + 2 * wm) * ik; gm[i] = (q + 2 * wp) * ik;
-    om[i] = c[i] + (q * (wp + wm) + 4 * wp * wm) * ik;
-  }
-}
-
-typedef struct {
-  double *v, *rp, *nu, *ru, *rs, *w, *om, *invk, *beta, *gp, *gm, *K, *rhov, *du, *dv, *ds, *dt,
-      *dl, *rcot, *h, *tmp, *invt, *invl, *rowmax2;
-} Work;
-
-
-
-static Work alloc_work(const Dims *d, double **buf) {
-  int nv = d->nv, m = d->m, N = d->N, nl = d->nl;
-  size_t sz = (size_t)nv * 5 + m * 10 + N * 4 + nl * 7 + N * N;
-  double *p = (double *)calloc(sz, sizeof(double));
-  *buf = p;
-  Work W;
-  W.v = p; p += nv; W.rp = p; p += m; W.nu = p; p += nv; W.ru = p; p += N; W.rs = p; p += nl;
-  W.w = p; p += m; W.om = p; p += nv; W.invk = p; p += nl; W.beta = p; p += nl; W.gp = p; p += nl;
-  W.gm = p; p += nl; W.K = p; p += N * N; W.rhov = p; p += nv; W.du = p; p += N; W.dv = p; p += nv;
-  W.ds = p; p += nl; W.dt = p; p += m; W.dl = p; p += m; W.rcot = p; p += m; W.h = p; p += m;
-  W.tmp = p; p += m; W.invt = p; p += m; W.invl = p; p += m; W.rowmax2 = p; p += nv; (void)p;
-  return W;
-}
-
-
-static Dims make_dims(const int *ip, const double *dp, const int *chan) {
+static Dims make_dims(const int *ip, const double *dp, const int *chan, const double *const *tab) {
   Dims d;
-  d.N = ip[0]; d.nx = ip[1]; d.nc = ip[2]; d.max_iter = ip[3];
+  d.N = ip[0]; d.nx = ip[1]; d.nc = ip[2]; d.max_iter = ip[3]; d.ntheta = ip[4]; d.need_grad = ip[5];
   d.nv = (d.nc + 1) * d.N; d.nl = d.N; d.m = 2 * d.nv + d.nl; d.chan = chan;
   d.rho1 = dp[0]; d.rho2 = dp[1]; d.tol = dp[2]; d.tol_gap = dp[3]; d.eta = dp[4]; d.lam_slack0 = dp[5];
+  d.n_grid = ip[6]; d.n_knots = ip[7]; d.delta_col = ip[8]; d.n_groups = ip[9];
+  d.s_min = dp[6]; d.ds = dp[7]; d.v_x = dp[8]; d.step = dp[9]; d.gain = dp[10];
+  d.tab_vals = tab[0]; d.tab_slopes = tab[1]; d.knots = tab[2]; d.kappa = tab[3]; d.kslope = tab[4];
   return d;
 }
 
@@ -155,7 +57,7 @@ static Dims make_dims(const int *ip, const double *dp, const int *chan) {
    arithmetic of BatchedIPM (the torch engine) in the same order, so the engines agree to
    rounding; a lane that has converged (or failed) is frozen by a select, never by a product. */
 #define LB 8
-#define FL for (int l = 0; l < LB; l++)
+#define FL _Pragma("omp simd") for (int l = 0; l < LB; l++)
 
 static void condense_v(const Dims *d, const double *A, const double *Bu, const double *e,
                        const double *dx0, const double *ref, double *M, double *Y, double *y0) {
@@ -200,43 +102,63 @@ static void matvec_v(const Dims *d, const double *Y, const double *y0, const dou
   for (int k = 0; k < N; k++) FL v[(nc * N + k) * LB + l] = (add0 ? y0[(nc * N + k) * LB + l] : 0.0) + u[k * LB + l];
 }
 
+#define NC_MAX 8 /* channels per horizon step (4 or 5 here) */
 static void matvecT_v(const Dims *d, const double *Y, const double *x, double *out) {
+  /* out = Y^T x, one horizon step k at a time: the nc channel rows of step k share the support
+     j <= k, so out (N x LB) stays in L1 while each row is read once */
   int N = d->N, nc = d->nc;
   for (int j = 0; j < N; j++) FL out[j * LB + l] = x[(nc * N + j) * LB + l];
-  for (int ch = 0; ch < nc; ch++)
-    for (int k = 0; k < N; k++) {
-      const double *yr = Y + (size_t)(ch * N + k) * N * LB;
-      const double *xr = x + (ch * N + k) * LB;
-      for (int j = 0; j <= k; j++) FL out[j * LB + l] += yr[j * LB + l] * xr[l];
-    }
+  for (int k = 0; k < N; k++) {
+    const double *yr[NC_MAX], *xr[NC_MAX];
+    for (int ch = 0; ch < nc; ch++) { yr[ch] = Y + (size_t)(ch * N + k) * N * LB; xr[ch] = x + (ch * N + k) * LB; }
+#define TERM(c) yr[c][j * LB + l] * xr[c][l]
+    if (nc == 4)
+      for (int j = 0; j <= k; j++) FL out[j * LB + l] += TERM(0) + TERM(1) + TERM(2) + TERM(3);
+    else if (nc == 5)
+      for (int j = 0; j <= k; j++) FL out[j * LB + l] += TERM(0) + TERM(1) + TERM(2) + TERM(3) + TERM(4);
+    else
+      for (int ch = 0; ch < nc; ch++)
+        for (int j = 0; j <= k; j++) FL out[j * LB + l] += TERM(ch);
+#undef TERM
+  }
 }
 
 static void factor_v(const Dims *d, const double *Y, const double *om, double *K, int *fail) {
+  /* K = Y^T diag(om) Y (lower triangle) as N rank-nc updates, one per horizon step k (the channel
+     rows of step k have support j <= k): K and the nc rows stay in L1. Then Cholesky in place. */
   int N = d->N, nc = d->nc;
   memset(K, 0, sizeof(double) * (size_t)N * N * LB);
-  double yi[LB];
-  for (int ch = 0; ch < nc; ch++)
-    for (int k = 0; k < N; k++) {
-      const double *yr = Y + (size_t)(ch * N + k) * N * LB;
-      const double *w = om + (ch * N + k) * LB;
-      for (int i = 0; i <= k; i++) {
-        FL yi[l] = w[l] * yr[i * LB + l];
-        double *Ki = K + (size_t)i * N * LB;
-        for (int j = 0; j <= i; j++) FL Ki[j * LB + l] += yi[l] * yr[j * LB + l];
-      }
+  double z[NC_MAX][LB];
+  for (int k = 0; k < N; k++) {
+    const double *yr[NC_MAX], *w[NC_MAX];
+    for (int ch = 0; ch < nc; ch++) { yr[ch] = Y + (size_t)(ch * N + k) * N * LB; w[ch] = om + (ch * N + k) * LB; }
+    for (int i = 0; i <= k; i++) {
+      for (int ch = 0; ch < nc; ch++) FL z[ch][l] = w[ch][l] * yr[ch][i * LB + l];
+      double *Ki = K + (size_t)i * N * LB;
+      /* the channel count unrolled (4: delta, 5: delta_rate) so the sums stay in registers */
+#define TERM(c) z[c][l] * yr[c][j * LB + l]
+      if (nc == 4)
+        for (int j = 0; j <= i; j++) FL Ki[j * LB + l] += TERM(0) + TERM(1) + TERM(2) + TERM(3);
+      else if (nc == 5)
+        for (int j = 0; j <= i; j++) FL Ki[j * LB + l] += TERM(0) + TERM(1) + TERM(2) + TERM(3) + TERM(4);
+      else
+        for (int ch = 0; ch < nc; ch++)
+          for (int j = 0; j <= i; j++) FL Ki[j * LB + l] += TERM(ch);
+#undef TERM
     }
+  }
   for (int k = 0; k < N; k++) FL K[((size_t)k * N + k) * LB + l] += om[(nc * N + k) * LB + l];
   double sv[LB], r[LB];
   for (int j = 0; j < N; j++) {
     double *Kj = K + (size_t)j * N * LB;
     FL sv[l] = Kj[j * LB + l];
     for (int q = 0; q < j; q++) FL sv[l] -= Kj[q * LB + l] * Kj[q * LB + l];
-    FL { int bad = !(sv[l] > 0.0); fail[l] |= bad; r[l] = sqrt(bad ? 1.0 : sv[l]); Kj[j * LB + l] = r[l]; }
+    FL { int bad = !(sv[l] > 0.0); fail[l] |= bad; double rt = sqrt(bad ? 1.0 : sv[l]); Kj[j * LB + l] = rt; r[l] = 1.0 / rt; }
     for (int i = j + 1; i < N; i++) {
       double *Ki = K + (size_t)i * N * LB, tv[LB];
       FL tv[l] = Ki[j * LB + l];
       for (int q = 0; q < j; q++) FL tv[l] -= Ki[q * LB + l] * Kj[q * LB + l];
-      FL Ki[j * LB + l] = tv[l] / r[l];
+      FL Ki[j * LB + l] = tv[l] * r[l];
     }
   }
 }
@@ -402,6 +324,60 @@ static void ipm_v(const Dims *d, WorkV *W, const double *Y, const double *y0, co
   for (int j = 0; j < N; j++) FL if (status[l] == 0 && !isfinite(u[j * LB + l])) status[l] = 2;
 }
 
+/* The QP data of a block from x0 and the per-group weights (mpcil.mpc.condense.Condenser, in C):
+   sigma_k = sigma_0 + k v_x dt; x_ref(sigma_k); A, B, e interpolated in the table; dx0; c, tau
+   per row; and, with need_grad, their derivatives in sigma_0 (A, B, e, ref) and theta (c, tau). */
+static void linearise_v(const Dims *d, const double *x0, const double *cg, const double *tg,
+                        const double *dcg, const double *dtg, double *A, double *Bu, double *e,
+                        double *dx0, double *ref, double *c, double *tau, double *tA, double *tB,
+                        double *te, double *tref, double *dc, double *dtau) {
+  int N = d->N, nx = d->nx, k2 = nx * nx, wdt = k2 + 2 * nx, nk = d->n_knots, G = d->n_groups;
+  double top = d->n_grid - 1.0;
+  for (int k = 0; k <= N; k++)
+    for (int l = 0; l < LB; l++) {
+      double sig = x0[2 * LB + l] + k * d->step;
+      int lo = 0, hi = nk;  /* first knot >= sig (numpy searchsorted, side left) */
+      while (lo < hi) { int mid = (lo + hi) / 2; if (d->knots[mid] < sig) lo = mid + 1; else hi = mid; }
+      double dk = d->kslope[lo], kap;
+      if (sig < d->knots[0] || sig > d->knots[nk - 1]) kap = 0.0;
+      else if (lo == 0) kap = d->kappa[0];
+      else kap = d->kappa[lo - 1] + (sig - d->knots[lo - 1]) * dk;
+      double *rk = ref + (size_t)k * nx * LB, *trk = tref + (size_t)k * nx * LB;
+      for (int i = 0; i < nx; i++) { rk[i * LB + l] = 0.0; trk[i * LB + l] = 0.0; }
+      rk[1 * LB + l] = d->v_x * kap; trk[1 * LB + l] = d->v_x * dk;
+      rk[2 * LB + l] = sig; trk[2 * LB + l] = 1.0;
+      if (d->delta_col >= 0) { rk[d->delta_col * LB + l] = d->gain * kap; trk[d->delta_col * LB + l] = d->gain * dk; }
+      if (k == N) continue;
+      double pr = (sig - d->s_min) / d->ds, pos = pr < 0.0 ? 0.0 : (pr > top ? top : pr);
+      int id = (int)floor(pos);
+      if (id > d->n_grid - 1) id = d->n_grid - 1;
+      double fr = pos - id, inside = (pr > 0.0 && pr < top) ? 1.0 / d->ds : 0.0;
+      const double *v = d->tab_vals + (size_t)id * wdt, *sl = d->tab_slopes + (size_t)id * wdt;
+      for (int q = 0; q < k2; q++) {
+        A[((size_t)k * k2 + q) * LB + l] = v[q] + fr * sl[q];
+        tA[((size_t)k * k2 + q) * LB + l] = inside * sl[q];
+      }
+      for (int i = 0; i < nx; i++) {
+        Bu[(k * nx + i) * LB + l] = v[k2 + i] + fr * sl[k2 + i];
+        tB[(k * nx + i) * LB + l] = inside * sl[k2 + i];
+        e[(k * nx + i) * LB + l] = v[k2 + nx + i] + fr * sl[k2 + nx + i];
+        te[(k * nx + i) * LB + l] = inside * sl[k2 + nx + i];
+      }
+    }
+  for (int i = 0; i < nx; i++) FL dx0[i * LB + l] = x0[i * LB + l] - ref[i * LB + l];
+  for (int g = 0; g < G; g++)
+    for (int k = 0; k < N; k++) FL {
+      c[(g * N + k) * LB + l] = cg[g * LB + l];
+      tau[(g * N + k) * LB + l] = tg[g * LB + l];
+    }
+  for (int j = 0; j < d->ntheta; j++)
+    for (int g = 0; g < G; g++)
+      for (int k = 0; k < N; k++) FL {
+        dc[((size_t)j * G * N + g * N + k) * LB + l] = dcg[(j * G + g) * LB + l];
+        dtau[((size_t)j * G * N + g * N + k) * LB + l] = dtg[(j * G + g) * LB + l];
+      }
+}
+
 /* gather sample b's block (n doubles per sample, contiguous) into lane l of a block array */
 static void gather(const double *src, int n, const int *idx, double *dst) {
   for (int l = 0; l < LB; l++) {
@@ -417,134 +393,139 @@ static void scatter(const double *src, int n, const int *idx, int nreal, double 
   }
 }
 
+/* Unit-seed adjoint of u0 at the solution, through the condensing and the linearisation point,
+   to J_x = d u0 / d x0 (nx) and J_th = d u0 / d theta (ntheta), per lane. u0 is a scalar, so the
+   VJP of any incoming gradient g is g * (J_x, J_th): one Cholesky solve per sample, no Jacobian
+   of the solution. Tangents: d(A, Bu, e, ref)/d sigma_0 and d(c, tau)/d theta_j. */
+static void adjoint_v(const Dims *d, WorkV *W, const double *A, const double *M, const double *Y,
+                      const double *y0, const double *c, const double *tau, const double *u,
+                      const double *t, const double *lam, const double *tA, const double *tB,
+                      const double *te, const double *tref, const double *dc, const double *dtau,
+                      double *Jx, double *Jth, int *gok) {
+  int N = d->N, nx = d->nx, nv = d->nv, nc = d->nc, Wd = N + 1;
+  int fail[LB];
+  weights_v(d, c, t, lam, W);
+  FL fail[l] = 0;
+  factor_v(d, Y, W->om, W->K, fail);
+  double *a = W->du, *al = W->dv, *v = W->v, *nu = W->nu, *gc = W->rhov, *gt = W->xi;
+  for (int j = 0; j < N; j++) FL a[j * LB + l] = j == 0 ? 1.0 : 0.0;
+  chol_solve_v(N, W->K, a);
+  matvec_v(d, Y, NULL, a, al, 0);
+  matvec_v(d, Y, y0, u, v, 1);
+  for (int i = 0; i < nv * LB; i++) {
+    double dv = v[i] - tau[i];
+    nu[i] = c[i] * dv + lam[i] - lam[nv * LB + i];
+    gc[i] = -al[i] * dv;
+    gt[i] = al[i] * c[i];
+  }
+  /* reverse sweep through M_{k+1} = A_k M_k + E_k; cur = dL/dM_{k+1} on its live columns (j <= k
+     and the offset column N); the direct part on M_{k+1} (its channel rows) is added on the fly */
+  double *cur = W->rcot, *nxt = W->dt, gs[LB];  /* nx * Wd * LB each (fits: m >= nx * (N + 1)) */
+  FL gs[l] = 0.0;
+  for (int i = 0; i < nx * Wd * LB; i++) cur[i] = 0.0;
+  for (int k = N - 1; k >= 0; k--) {
+    /* direct gradient on M_{k+1} from rows r = ch * N + k of Y (columns j <= k) and y0 (column N) */
+    for (int ch = 0; ch < nc; ch++) {
+      int r = ch * N + k, sidx = d->chan[ch];
+      double *row = cur + (size_t)sidx * Wd * LB;
+      double oa[LB];
+      FL { oa[l] = W->om[r * LB + l] * al[r * LB + l]; row[N * LB + l] -= oa[l];
+           gs[l] -= oa[l] * tref[((k + 1) * nx + sidx) * LB + l]; }
+      for (int j = 0; j <= k; j++) FL row[j * LB + l] -= nu[r * LB + l] * a[j * LB + l] + oa[l] * u[j * LB + l];
+    }
+    const double *Mk = M + (size_t)k * nx * Wd * LB, *ak = A + (size_t)k * nx * nx * LB;
+    for (int i = 0; i < nx; i++) {
+      const double *ci = cur + (size_t)i * Wd * LB;
+      FL gs[l] += ci[k * LB + l] * tB[(k * nx + i) * LB + l] + ci[N * LB + l] * te[(k * nx + i) * LB + l];
+      for (int q = 0; q < nx; q++) {
+        const double *mq = Mk + (size_t)q * Wd * LB;
+        double acc[LB];
+        FL acc[l] = ci[N * LB + l] * mq[N * LB + l];
+        for (int j = 0; j < k; j++) FL acc[l] += ci[j * LB + l] * mq[j * LB + l];
+        FL gs[l] += acc[l] * tA[((k * nx + i) * nx + q) * LB + l];
+      }
+    }
+    for (int q = 0; q < nx; q++) {
+      double *o = nxt + (size_t)q * Wd * LB;
+      for (int j = 0; j < k; j++) FL o[j * LB + l] = 0.0;
+      FL o[N * LB + l] = 0.0;
+      for (int i = 0; i < nx; i++) {
+        const double *aiq = ak + (i * nx + q) * LB, *ci = cur + (size_t)i * Wd * LB;
+        for (int j = 0; j < k; j++) FL o[j * LB + l] += aiq[l] * ci[j * LB + l];
+        FL o[N * LB + l] += aiq[l] * ci[N * LB + l];
+      }
+      for (int j = k; j < N; j++) FL o[j * LB + l] = 0.0;
+    }
+    double *sw = cur; cur = nxt; nxt = sw;
+  }
+  /* dx0 = x0 - ref_0: d/dx0 directly, and -ref_0' through sigma_0; sigma_0 is x0[2] */
+  FL {
+    double gsl = gs[l];
+    for (int q = 0; q < nx; q++) gsl -= cur[((size_t)q * Wd + N) * LB + l] * tref[q * LB + l];
+    gs[l] = gsl;
+  }
+  for (int q = 0; q < nx; q++) FL Jx[q * LB + l] = cur[((size_t)q * Wd + N) * LB + l] + (q == 2 ? gs[l] : 0.0);
+  for (int j = 0; j < d->ntheta; j++) {
+    double acc[LB];
+    FL acc[l] = 0.0;
+    for (int i = 0; i < nv; i++) FL acc[l] += dc[((size_t)j * nv + i) * LB + l] * gc[i * LB + l] + dtau[((size_t)j * nv + i) * LB + l] * gt[i * LB + l];
+    FL Jth[j * LB + l] = acc[l];
+  }
+  FL {
+    int fin = !fail[l];
+    for (int q = 0; q < nx; q++) fin &= isfinite(Jx[q * LB + l]);
+    for (int j = 0; j < d->ntheta; j++) fin &= isfinite(Jth[j * LB + l]);
+    gok[l] = fin;
+  }
+}
+
+/* Solve samples [b0, b1) in blocks of LB lanes: linearise, condense, IPM and (need_grad) the
+   adjoint. Inputs per sample: x0 (nx), per-group cost weights and targets (G) and their theta
+   derivatives (ntheta x G). */
 void mpcil_qp_solve_blocks(int b0, int b1, const int *ip, const double *dp, const int *chan,
-                           const double *A, const double *Bu, const double *e, const double *dx0,
-                           const double *ref, const double *c, const double *tau, const double *bound,
-                           double *M, double *Y, double *y0, double *u, double *s, double *t, double *lam,
-                           int *iters, int *status) {
-  Dims d = make_dims(ip, dp, chan);
-  int N = d.N, nx = d.nx, nv = d.nv, m = d.m, W = N + 1, nl = d.nl;
-  int nA = N * nx * nx, nB = N * nx, nX = nx, nR = (N + 1) * nx, nM = (N + 1) * nx * W, nY = nv * N;
-  size_t blk = (size_t)(nA + 2 * nB + nX + nR + 2 * nv + nM + nY + nv + N + nl + 2 * m) * LB;
-  double *buf = (double *)malloc(blk * sizeof(double));
-  double *bA = buf, *bB = bA + (size_t)nA * LB, *be = bB + (size_t)nB * LB, *bx = be + (size_t)nB * LB;
-  double *br = bx + (size_t)nX * LB, *bc = br + (size_t)nR * LB, *bt = bc + (size_t)nv * LB;
-  double *bM = bt + (size_t)nv * LB, *bY = bM + (size_t)nM * LB, *by0 = bY + (size_t)nY * LB;
-  double *bu = by0 + (size_t)nv * LB, *bs = bu + (size_t)N * LB, *btt = bs + (size_t)nl * LB;
-  double *bl = btt + (size_t)m * LB;
+                           const double *const *tab, const double *x0, const double *cg,
+                           const double *tg, const double *dcg, const double *dtg,
+                           const double *bound, double *u, double *s, double *t, double *lam,
+                           int *iters, int *status, double *Jx, double *Jth, int *gok) {
+  Dims d = make_dims(ip, dp, chan, tab);
+  int N = d.N, nx = d.nx, nv = d.nv, m = d.m, W = N + 1, nl = d.nl, nth = d.ntheta, G = d.n_groups;
+  int nA = N * nx * nx, nB = N * nx, nR = (N + 1) * nx, nM = (N + 1) * nx * W, nY = nv * N;
+  int nIn = nx + 2 * G + 2 * nth * G;
+  size_t blk = (size_t)(nIn + 2 * nA + 4 * nB + nx + 2 * nR + 2 * nv + 2 * nth * nv + nM + nY + nv
+                        + N + nl + 2 * m + nx + nth) * LB;
+  double *buf = (double *)malloc(blk * sizeof(double)), *p = buf;
+#define CARVE(name, n) double *name = p; p += (size_t)(n) * LB;
+  CARVE(bx0, nx) CARVE(bcg, G) CARVE(btg, G) CARVE(bdcg, nth * G) CARVE(bdtg, nth * G)
+  CARVE(bA, nA) CARVE(bB, nB) CARVE(be, nB) CARVE(bdx, nx) CARVE(br, nR) CARVE(bc, nv) CARVE(bt, nv)
+  CARVE(btA, nA) CARVE(btB, nB) CARVE(bte, nB) CARVE(btr, nR) CARVE(bdc, nth * nv) CARVE(bdt, nth * nv)
+  CARVE(bM, nM) CARVE(bY, nY) CARVE(by0, nv) CARVE(bu, N) CARVE(bs, nl) CARVE(btt, m) CARVE(bl, m)
+  CARVE(bJx, nx) CARVE(bJt, nth)
+#undef CARVE
   WorkV Wk;
   double *wbuf = alloc_work_v(&d, &Wk);
-  int idx[LB], it_l[LB], st_l[LB];
+  int idx[LB], it_l[LB], st_l[LB], gk_l[LB];
   for (int s0 = b0; s0 < b1; s0 += LB) {
     int nreal = b1 - s0 < LB ? b1 - s0 : LB;
     for (int l = 0; l < LB; l++) idx[l] = s0 + (l < nreal ? l : nreal - 1);
-    gather(A, nA, idx, bA); gather(Bu, nB, idx, bB); gather(e, nB, idx, be); gather(dx0, nX, idx, bx);
-    gather(ref, nR, idx, br); gather(c, nv, idx, bc); gather(tau, nv, idx, bt);
-    condense_v(&d, bA, bB, be, bx, br, bM, bY, by0);
+    gather(x0, nx, idx, bx0); gather(cg, G, idx, bcg); gather(tg, G, idx, btg);
+    gather(dcg, nth * G, idx, bdcg); gather(dtg, nth * G, idx, bdtg);
+    linearise_v(&d, bx0, bcg, btg, bdcg, bdtg, bA, bB, be, bdx, br, bc, bt, btA, btB, bte, btr, bdc, bdt);
+    condense_v(&d, bA, bB, be, bdx, br, bM, bY, by0);
     ipm_v(&d, &Wk, bY, by0, bc, bt, bound, bu, bs, btt, bl, it_l, st_l);
-    scatter(bM, nM, idx, nreal, M); scatter(bY, nY, idx, nreal, Y); scatter(by0, nv, idx, nreal, y0);
     scatter(bu, N, idx, nreal, u); scatter(bs, nl, idx, nreal, s); scatter(btt, m, idx, nreal, t);
     scatter(bl, m, idx, nreal, lam);
     for (int l = 0; l < nreal; l++) { iters[idx[l]] = it_l[l]; status[idx[l]] = st_l[l]; }
+    if (!d.need_grad) continue;
+    adjoint_v(&d, &Wk, bA, bM, bY, by0, bc, bt, bu, btt, bl, btA, btB, bte, btr, bdc, bdt, bJx, bJt, gk_l);
+    scatter(bJx, nx, idx, nreal, Jx); scatter(bJt, nth, idx, nreal, Jth);
+    for (int l = 0; l < nreal; l++) gok[idx[l]] = gk_l[l] && st_l[l] == 0;
   }
   free(wbuf);
   free(buf);
 }
-
-/* Adjoint of u0 (incoming gradient g[b]) to A, Bu, e, dx0, ref, c, tau. Returns per-sample ok. */
-void mpcil_qp_vjp(int b0, int b1, const int *ip, const double *dp, const int *chan,
-                  const double *A, const double *c, const double *tau, const double *M,
-                  const double *Y, const double *y0, const double *u, const double *t,
-                  const double *lam, const double *g, double *gA, double *gB, double *ge,
-                  double *gdx0, double *gref, double *gc, double *gtau, int *ok) {
-  Dims d = make_dims(ip, dp, chan);
-  int N = d.N, nx = d.nx, nv = d.nv, m = d.m, nl = d.nl, W = N + 1;
-  double *buf;
-  Work Wk = alloc_work(&d, &buf);
-  double *gM = (double *)calloc((size_t)(N + 1) * nx * W + 2 * nx * W, sizeof(double));
-  double *cur = gM + (size_t)(N + 1) * nx * W, *nxt = cur + nx * W;
-  for (int b = b0; b < b1; b++) {
-    const double *Yb = Y + (size_t)b * nv * N, *y0b = y0 + (size_t)b * nv, *cb = c + (size_t)b * nv;
-    const double *taub = tau + (size_t)b * nv, *ub = u + (size_t)b * N, *Mb = M + (size_t)b * (N + 1) * nx * W;
-    const double *Ab = A + (size_t)b * N * nx * nx;
-    double *gAb = gA + (size_t)b * N * nx * nx, *gBb = gB + (size_t)b * N * nx, *geb = ge + (size_t)b * N * nx;
-    double *grefb = gref + (size_t)b * (N + 1) * nx, *gcb = gc + (size_t)b * nv, *gtb = gtau + (size_t)b * nv;
-    memset(gAb, 0, sizeof(double) * N * nx * nx); memset(gBb, 0, sizeof(double) * N * nx);
-    memset(geb, 0, sizeof(double) * N * nx); memset(grefb, 0, sizeof(double) * (N + 1) * nx);
-    memset(gcb, 0, sizeof(double) * nv); memset(gtb, 0, sizeof(double) * nv);
-    memset(gdx0 + (size_t)b * nx, 0, sizeof(double) * nx);
-    ok[b] = 0;
-    if (g[b] == 0.0) { ok[b] = 1; continue; }
-    weights(&d, cb, t + (size_t)b * m, lam + (size_t)b * m, Wk.w, Wk.om, Wk.invk, Wk.beta, Wk.gp, Wk.gm,
-            Wk.invt, Wk.invl);
-    if (factor(&d, Yb, Wk.om, Wk.K)) continue;
-    double *a = Wk.du, *al = Wk.dv;
-    for (int j = 0; j < N; j++) a[j] = 0.0;
-    a[0] = g[b];
-    chol_solve(N, Wk.K, a);
-    matvec(&d, Yb, NULL, a, al, 0);
-    matvec(&d, Yb, y0b, ub, Wk.v, 1);
-    const double *lb = lam + (size_t)b * m;
-    int fin = 1;
-    for (int i = 0; i < nv; i++) {
-      Wk.nu[i] = cb[i] * (Wk.v[i] - taub[i]) + lb[i] - lb[nv + i];
-      gcb[i] = -al[i] * (Wk.v[i] - taub[i]);
-      gtb[i] = al[i] * cb[i];
-      if (!isfinite(al[i])) fin = 0;
-    }
-    if (!fin) { memset(gcb, 0, sizeof(double) * nv); memset(gtb, 0, sizeof(double) * nv); continue; }
-    /* direct gradients on M_{k+1}: state rows of Y (columns j <= k) and of y0 (column N) */
-    memset(gM, 0, sizeof(double) * (size_t)(N + 1) * nx * W);
-    for (int ch = 0; ch < d.nc; ch++) {
-      int sidx = d.chan[ch];
-      for (int k = 0; k < N; k++) {
-        int r = ch * N + k;
-        double oa = Wk.om[r] * al[r];
-        double *row = gM + (size_t)(k + 1) * nx * W + sidx * W;
-        for (int j = 0; j <= k; j++) row[j] = -(Wk.nu[r] * a[j] + oa * ub[j]);
-        row[N] = -oa;
-        grefb[(k + 1) * nx + sidx] = -oa;
-      }
-    }
-    /* reverse sweep through M_{k+1} = A_k M_k + E_k */
-    memcpy(cur, gM + (size_t)N * nx * W, sizeof(double) * nx * W);
-    for (int k = N - 1; k >= 0; k--) {
-      const double *Mk = Mb + (size_t)k * nx * W, *ak = Ab + (size_t)k * nx * nx;
-      for (int i = 0; i < nx; i++) {
-        gBb[k * nx + i] = cur[i * W + k];
-        geb[k * nx + i] = cur[i * W + N];
-        for (int l = 0; l < nx; l++) {
-          double acc = cur[i * W + N] * Mk[l * W + N];
-          for (int j = 0; j < k; j++) acc += cur[i * W + j] * Mk[l * W + j];
-          gAb[(k * nx + i) * nx + l] = acc;
-        }
-      }
-      /* only the columns of M_k that are not structurally zero (j < k, and N) matter */
-      const double *direct = gM + (size_t)k * nx * W;
-      for (int l = 0; l < nx; l++) {
-        double *o = nxt + l * W;
-        const double *dr = direct + l * W;
-        for (int j = 0; j < k; j++) o[j] = dr[j];
-        o[N] = dr[N];
-        for (int i = 0; i < nx; i++) {
-          double a = ak[i * nx + l];
-          const double *ci = cur + i * W;
-          for (int j = 0; j < k; j++) o[j] += a * ci[j];
-          o[N] += a * ci[N];
-        }
-      }
-      double *sw = cur; cur = nxt; nxt = sw;
-    }
-    for (int l = 0; l < nx; l++) gdx0[(size_t)b * nx + l] = cur[l * W + N];
-    (void)nl;
-    ok[b] = 1;
-  }
-  free(gM);
-  free(buf);
-}
 """
 
-CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-std=c99", "-fno-math-errno", "-fno-trapping-math",
+CFLAGS = ("-O3", "-march=native", "-ffp-contract=fast", "-fopenmp-simd", "-fPIC", "-shared", "-std=c99", "-fno-math-errno", "-fno-trapping-math",
           "-fassociative-math", "-fno-signed-zeros")
 
 
@@ -571,10 +552,8 @@ def load() -> ctypes.CDLL | None:
         return None
     dll = ctypes.CDLL(str(lib))
     ptr, c_int = ctypes.c_void_p, ctypes.c_int
-    dll.mpcil_qp_solve_blocks.argtypes = [c_int, c_int] + [ptr] * 20
+    dll.mpcil_qp_solve_blocks.argtypes = [c_int, c_int] + [ptr] * 19
     dll.mpcil_qp_solve_blocks.restype = None
-    dll.mpcil_qp_vjp.argtypes = [c_int, c_int] + [ptr] * 21
-    dll.mpcil_qp_vjp.restype = None
     _LIB = dll
     return dll
 
