@@ -116,7 +116,8 @@ def gradient_error(backend: Any, x0: np.ndarray, theta: np.ndarray, h: float = 1
             minus = [x0.copy(), theta.copy()]
             plus[which][:, j] += h
             minus[which][:, j] -= h
-            fd[:, col] = (backend.solve(*plus)[0] - backend.solve(*minus)[0])[:, 0] / (2 * h)
+            fd[:, col] = (backend.solve(*plus, need_grad=False)[0]
+                          - backend.solve(*minus, need_grad=False)[0])[:, 0] / (2 * h)
             col += 1
     scale = np.abs(fd).max(1)
     ok = status.converged & (scale > 0)

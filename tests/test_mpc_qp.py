@@ -308,3 +308,23 @@ def test_bad_options_raise(track: Track) -> None:
         QPBackend(p, engine="cuda")
     with pytest.raises(ValueError, match="threads"):
         QPBackend(p, threads=0)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_no_grad_forward_skips_the_adjoint_and_matches(track: Track, engine: str) -> None:
+    layer = MPCLayer(track, "delta_rate", 30.0, "setpoint", backend="qp", engine=engine, threads=2)
+    rng = np.random.default_rng(5)
+    x0 = torch.zeros(20, layer.nx, dtype=torch.float64)
+    x0[:, 2] = torch.as_tensor(rng.uniform(0, track.length, 20))
+    x0[:, 3] = torch.as_tensor(rng.normal(0, 0.5, 20))
+    th = torch.as_tensor(rng.normal(0, 0.3, (20, layer.n_theta)))
+    with torch.no_grad():
+        u_ng = layer(x0, th)
+    u = layer(x0.clone().requires_grad_(True), th)
+    np.testing.assert_array_equal(u_ng.numpy(), u.detach().numpy())
+    be = layer.backend
+    _, _, ctx = be.solve(x0.numpy(), th.numpy(), need_grad=False)
+    if ctx.arrays is not None:  # the C engine did no adjoint work and refuses a VJP
+        assert not ctx.arrays["Jx"].any()
+        with pytest.raises(RuntimeError, match="need_grad=False"):
+            be.vjp(ctx, np.ones((20, 1)))

@@ -185,7 +185,8 @@ class CasadiBackend(Backend):
             list(self._pool.map(chunk, range(t)))
 
     # ------------------------------------------------------------------ solve
-    def solve(self, x0: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, SolveStatus, Any]:
+    def solve(self, x0: np.ndarray, theta: np.ndarray,
+              need_grad: bool = True) -> tuple[np.ndarray, SolveStatus, Any]:
         x0, theta = self._check_inputs(x0, theta)
         if self._lib is None:
             b, n, nx = x0.shape[0], self.problem.horizon, self.problem.nx

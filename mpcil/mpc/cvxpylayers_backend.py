@@ -92,7 +92,7 @@ class CvxpyLayersBackend(Backend):
         (u,) = self.layer(yc, oc, qp.Y, qp.y0, solver_args=self.solver_args)
         return u
 
-    def solve(self, x0: np.ndarray, theta: np.ndarray):
+    def solve(self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True):
         p = self.problem
         x0_t = torch.as_tensor(np.asarray(x0, dtype=np.float64)).clone().requires_grad_(True)
         th_t = torch.as_tensor(np.asarray(theta, dtype=np.float64)).clone().requires_grad_(True)

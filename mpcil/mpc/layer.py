@@ -33,10 +33,11 @@ def make_backend(name: str, problem: MPCProblem, **options: Any) -> Backend:
 
 class _MPCFunction(torch.autograd.Function):
     @staticmethod
-    def forward(ctx: Any, x0: torch.Tensor, theta: torch.Tensor, layer: "MPCLayer") -> torch.Tensor:
+    def forward(ctx: Any, x0: torch.Tensor, theta: torch.Tensor, layer: "MPCLayer",
+                need_grad: bool) -> torch.Tensor:
         x0_np = x0.detach().cpu().double().numpy()
         th_np = theta.detach().cpu().double().numpy()
-        u0, status, solver_ctx = layer.backend.solve(x0_np, th_np)
+        u0, status, solver_ctx = layer.backend.solve(x0_np, th_np, need_grad=need_grad)
         layer._record(status)
         ctx.layer, ctx.solver_ctx = layer, solver_ctx
         ctx.dtype, ctx.device = x0.dtype, x0.device
@@ -49,7 +50,7 @@ class _MPCFunction(torch.autograd.Function):
         gx, gth = ctx.layer.backend.vjp(ctx.solver_ctx, g)
         gx_t = torch.as_tensor(gx, dtype=ctx.dtype, device=ctx.device)
         gth_t = torch.as_tensor(gth, dtype=ctx.theta_dtype, device=ctx.device)
-        return gx_t, gth_t, None
+        return gx_t, gth_t, None, None
 
 
 class MPCLayer(torch.nn.Module):
@@ -130,7 +131,8 @@ class MPCLayer(torch.nn.Module):
         if not (torch.isfinite(x0).all() and torch.isfinite(theta).all()):
             bad = (~torch.isfinite(x0).all(1)) | (~torch.isfinite(theta).all(1))
             raise ValueError(f"x0/theta contain non-finite values in samples {bad.nonzero().flatten().tolist()}")
-        return _MPCFunction.apply(x0, theta, self)
+        need_grad = torch.is_grad_enabled() and (x0.requires_grad or theta.requires_grad)
+        return _MPCFunction.apply(x0, theta, self, need_grad)
 
     def extra_repr(self) -> str:
         p = self.problem

@@ -1,14 +1,16 @@
-"""Compiled engine of the ``qp`` backend: condensing, the interior point method and the KKT
-adjoint (through the condensing) in C, the batch split over threads.
+"""Compiled engine of the ``qp`` backend: the linearisation, the condensing, the interior point
+method and the KKT adjoint (through the condensing and the linearisation point) in C, the batch
+split over threads.
 
 It runs exactly the algorithm of :class:`mpcil.mpc.qp_backend.BatchedIPM` (same starting point,
 Mehrotra steps, stopping rule and adjoint) on the data of :mod:`mpcil.mpc.condense`, but
 exploits the structure that batched torch cannot: the output rows at step ``k`` depend on
 ``u_0..u_{k-1}`` only (lower-triangular condensed matrix), the ``u`` rows are the identity, each
-sample stops at its own convergence, and the working set stays in cache. The forward pass runs
-8 samples at once in SIMD lanes; the backward pass one sample at a time. The library is compiled
-once with the machine's C compiler and cached in ``$MPCIL_CACHE`` (default ``~/.cache/mpcil``)
-``/qp``; without a compiler the backend uses the torch engine.
+sample stops at its own convergence, and the working set stays in cache. Everything runs 8
+samples at once in SIMD lanes. ``u0`` is a scalar per sample, so the adjoint runs once with a
+unit seed at the end of the forward and stores ``d u0 / d (x0, theta)``; the backward scales it.
+The library is compiled once with the machine's C compiler and cached in ``$MPCIL_CACHE``
+(default ``~/.cache/mpcil``) ``/qp``; without a compiler the backend uses the torch engine.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ C_SOURCE = r"""
 #include <string.h>
 
 typedef struct {
-  int N, nx, nc, nv, nl, m, max_iter, ntheta, need_grad;
+  int N, nx, nc, nv, nl, m, max_iter, ntheta, need_grad, P;
   const int *chan;
   double rho1, rho2, tol, tol_gap, eta, lam_slack0;
   /* linearisation about the centreline (mpcil.mpc.condense): table of [A | B | e] rows on a grid
@@ -38,10 +40,14 @@ typedef struct {
 } Dims;
 
 
+/* Y holds the channel rows only, packed: row (ch, k) has its k + 1 structurally nonzero entries
+   j = 0..k, at YROW; the u rows are the identity and are not stored */
+#define YROW(d, ch, k) ((size_t)((ch) * (d)->P + (k) * ((k) + 1) / 2) * LB)
+
 static Dims make_dims(const int *ip, const double *dp, const int *chan, const double *const *tab) {
   Dims d;
   d.N = ip[0]; d.nx = ip[1]; d.nc = ip[2]; d.max_iter = ip[3]; d.ntheta = ip[4]; d.need_grad = ip[5];
-  d.nv = (d.nc + 1) * d.N; d.nl = d.N; d.m = 2 * d.nv + d.nl; d.chan = chan;
+  d.nv = (d.nc + 1) * d.N; d.P = d.N * (d.N + 1) / 2; d.nl = d.N; d.m = 2 * d.nv + d.nl; d.chan = chan;
   d.rho1 = dp[0]; d.rho2 = dp[1]; d.tol = dp[2]; d.tol_gap = dp[3]; d.eta = dp[4]; d.lam_slack0 = dp[5];
   d.n_grid = ip[6]; d.n_knots = ip[7]; d.delta_col = ip[8]; d.n_groups = ip[9];
   d.s_min = dp[6]; d.ds = dp[7]; d.v_x = dp[8]; d.step = dp[9]; d.gain = dp[10];
@@ -76,24 +82,23 @@ static void condense_v(const Dims *d, const double *A, const double *Bu, const d
       FL row[k * LB + l] += Bu[(k * nx + i) * LB + l];
       FL row[N * LB + l] += e[(k * nx + i) * LB + l];
     }
-  memset(Y, 0, sizeof(double) * (size_t)nv * N * LB);
   for (int ch = 0; ch < nc; ch++) {
     int sidx = d->chan[ch];
     for (int k = 0; k < N; k++) {
       const double *row = M + ((size_t)(k + 1) * nx + sidx) * W * LB;
-      double *yr = Y + (size_t)(ch * N + k) * N * LB;
+      double *yr = Y + YROW(d, ch, k);
       for (int j = 0; j <= k; j++) FL yr[j * LB + l] = row[j * LB + l];
       FL y0[(ch * N + k) * LB + l] = row[N * LB + l] + ref[((k + 1) * nx + sidx) * LB + l];
     }
   }
-  for (int k = 0; k < N; k++) FL { Y[((size_t)(nc * N + k) * N + k) * LB + l] = 1.0; y0[(nc * N + k) * LB + l] = 0.0; }
+  for (int k = 0; k < N; k++) FL y0[(nc * N + k) * LB + l] = 0.0;
 }
 
 static void matvec_v(const Dims *d, const double *Y, const double *y0, const double *u, double *v, int add0) {
   int N = d->N, nc = d->nc;
   for (int ch = 0; ch < nc; ch++)
     for (int k = 0; k < N; k++) {
-      const double *yr = Y + (size_t)(ch * N + k) * N * LB;
+      const double *yr = Y + YROW(d, ch, k);
       double acc[LB];
       FL acc[l] = add0 ? y0[(ch * N + k) * LB + l] : 0.0;
       for (int j = 0; j <= k; j++) FL acc[l] += yr[j * LB + l] * u[j * LB + l];
@@ -110,7 +115,7 @@ static void matvecT_v(const Dims *d, const double *Y, const double *x, double *o
   for (int j = 0; j < N; j++) FL out[j * LB + l] = x[(nc * N + j) * LB + l];
   for (int k = 0; k < N; k++) {
     const double *yr[NC_MAX], *xr[NC_MAX];
-    for (int ch = 0; ch < nc; ch++) { yr[ch] = Y + (size_t)(ch * N + k) * N * LB; xr[ch] = x + (ch * N + k) * LB; }
+    for (int ch = 0; ch < nc; ch++) { yr[ch] = Y + YROW(d, ch, k); xr[ch] = x + (ch * N + k) * LB; }
 #define TERM(c) yr[c][j * LB + l] * xr[c][l]
     if (nc == 4)
       for (int j = 0; j <= k; j++) FL out[j * LB + l] += TERM(0) + TERM(1) + TERM(2) + TERM(3);
@@ -131,7 +136,7 @@ static void factor_v(const Dims *d, const double *Y, const double *om, double *K
   double z[NC_MAX][LB];
   for (int k = 0; k < N; k++) {
     const double *yr[NC_MAX], *w[NC_MAX];
-    for (int ch = 0; ch < nc; ch++) { yr[ch] = Y + (size_t)(ch * N + k) * N * LB; w[ch] = om + (ch * N + k) * LB; }
+    for (int ch = 0; ch < nc; ch++) { yr[ch] = Y + YROW(d, ch, k); w[ch] = om + (ch * N + k) * LB; }
     for (int i = 0; i <= k; i++) {
       for (int ch = 0; ch < nc; ch++) FL z[ch][l] = w[ch][l] * yr[ch][i * LB + l];
       double *Ki = K + (size_t)i * N * LB;
@@ -252,8 +257,8 @@ static void ipm_v(const Dims *d, WorkV *W, const double *Y, const double *y0, co
   int nv = d->nv, nl = d->nl, m = d->m, N = d->N;
   double ymax[LB], rpmax[LB], mu[LB], lmax[LB], rumax[LB], rsmax[LB], aa[LB], tgt[LB], al[LB];
   int done[LB], fail[LB];
-  FL { ymax[l] = 0.0; done[l] = 0; fail[l] = 0; status[l] = 1; iters[l] = 0; }
-  for (int i = 0; i < nv * N; i++) FL { double a = fabs(Y[i * LB + l]); ymax[l] = a > ymax[l] ? a : ymax[l]; fail[l] |= !isfinite(Y[i * LB + l]); }
+  FL { ymax[l] = 1.0; done[l] = 0; fail[l] = 0; status[l] = 1; iters[l] = 0; }
+  for (int i = 0; i < d->nc * d->P; i++) FL { double a = fabs(Y[i * LB + l]); ymax[l] = a > ymax[l] ? a : ymax[l]; fail[l] |= !isfinite(Y[i * LB + l]); }
   for (int i = 0; i < nv; i++) FL fail[l] |= !(isfinite(y0[i * LB + l]) && isfinite(c[i * LB + l]) && isfinite(tau[i * LB + l]));
   FL if (fail[l]) { status[l] = 2; done[l] = 1; }
   for (int i = 0; i < nv; i++) { W->h[i] = bound[i]; W->h[nv + i] = bound[i]; }
@@ -489,7 +494,7 @@ void mpcil_qp_solve_blocks(int b0, int b1, const int *ip, const double *dp, cons
                            int *iters, int *status, double *Jx, double *Jth, int *gok) {
   Dims d = make_dims(ip, dp, chan, tab);
   int N = d.N, nx = d.nx, nv = d.nv, m = d.m, W = N + 1, nl = d.nl, nth = d.ntheta, G = d.n_groups;
-  int nA = N * nx * nx, nB = N * nx, nR = (N + 1) * nx, nM = (N + 1) * nx * W, nY = nv * N;
+  int nA = N * nx * nx, nB = N * nx, nR = (N + 1) * nx, nM = (N + 1) * nx * W, nY = d.nc * d.P;
   int nIn = nx + 2 * G + 2 * nth * G;
   size_t blk = (size_t)(nIn + 2 * nA + 4 * nB + nx + 2 * nR + 2 * nv + 2 * nth * nv + nM + nY + nv
                         + N + nl + 2 * m + nx + nth) * LB;
