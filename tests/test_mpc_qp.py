@@ -328,3 +328,22 @@ def test_no_grad_forward_skips_the_adjoint_and_matches(track: Track, engine: str
         assert not ctx.arrays["Jx"].any()
         with pytest.raises(RuntimeError, match="need_grad=False"):
             be.vjp(ctx, np.ones((20, 1)))
+
+
+@pytest.mark.skipif("c" not in ENGINES, reason="no C compiler")
+def test_one_lane_build_for_remainders_agrees_with_simd_blocks(track: Track) -> None:
+    be = QPBackend(MPCProblem(track, "delta", 30.0, "weights"), engine="c", threads=2)
+    assert [(p[0] is be._lib1, p[1], p[2]) for p in be._pieces(10)] == \
+        [(False, 0, 8), (True, 8, 10)]
+    assert [(p[0] is be._lib1, p[1], p[2]) for p in be._pieces(21)] == \
+        [(False, 0, 8), (False, 8, 21)]  # a remainder of 5 rides in a padded SIMD block
+    rng = np.random.default_rng(9)
+    x0 = np.zeros((10, be.problem.nx))
+    x0[:, 2] = rng.uniform(0, track.length, 10)
+    x0[:, 3] = rng.normal(0, 0.8, 10)
+    th = rng.normal(0, 0.5, (10, be.problem.n_theta))
+    u, _, ctx = be.solve(x0, th)  # samples 8, 9 on the one-lane build
+    u_blk, _, ctx_blk = be.solve(np.tile(x0[8:], (4, 1)), np.tile(th[8:], (4, 1)))  # in a block
+    np.testing.assert_allclose(u[8:], u_blk[:2], atol=1e-12)
+    for k in ("Jx", "Jth"):
+        np.testing.assert_allclose(ctx.arrays[k][8:], ctx_blk.arrays[k][:2], rtol=1e-9, atol=1e-12)

@@ -249,6 +249,7 @@ class QPBackend(Backend):
         self.condenser = Condenser(problem, table_step)
         self.ipm = BatchedIPM(max_iter, tol, tol_gap)
         self._lib = self._load_kernel() if engine in ("auto", "c") else None
+        self._lib1 = qp_kernel.load(1) if self._lib is not None else None
         if engine == "c" and self._lib is None:
             raise RuntimeError("qp engine 'c' requested but the kernel could not be compiled")
         self.engine = "c" if self._lib is not None else "torch"
@@ -298,17 +299,30 @@ class QPBackend(Backend):
                          ipm.lam_slack0, tab.s_min, tab.ds, p.v_x, p.v_x * p.dt,
                          steady_state_steer_gain(p)])
 
-    def _parallel(self, fn: Any, bsz: int, block: int = 1) -> None:
-        """Run ``fn(b0, b1)`` on contiguous chunks of the batch (multiples of ``block``) in the
-        thread pool (ctypes releases the GIL)."""
-        chunks = -(-bsz // block)
-        if self._pool is None or chunks < 2:
-            fn(0, bsz)
-            return
-        edges = np.minimum(np.linspace(0, chunks, min(self.threads, chunks) + 1).astype(int) * block, bsz)
-        spans = list(zip(edges[:-1].tolist(), edges[1:].tolist()))
-        futures = [self._pool.submit(fn, *ab) for ab in spans[1:]]
-        fn(*spans[0])  # the calling thread takes the first chunk
+    def _pieces(self, bsz: int) -> list[tuple[Any, int, int]]:
+        """``(library, b0, b1)`` pieces of a batch: blocks of ``LANES`` samples split over the
+        threads, and a remainder of 1-2 samples on the one-lane build (a padded SIMD block would
+        cost more)."""
+        lanes = qp_kernel.LANES
+        tail = bsz % lanes if self._lib1 is not None and bsz % lanes <= 2 else 0
+        full = bsz - tail
+        blocks = -(-full // lanes)
+        parts = min(self.threads, blocks)
+        pieces = []
+        if parts:
+            edges = np.minimum(np.linspace(0, blocks, parts + 1).astype(int) * lanes, full).tolist()
+            pieces = [(self._lib, b0, b1) for b0, b1 in zip(edges[:-1], edges[1:])]
+        if tail:
+            pieces.append((self._lib1, full, bsz))
+        return pieces
+
+    def _run(self, pieces: list[tuple[Any, int, int]], args: list[Any]) -> None:
+        """Solve the pieces, the first on the calling thread and the others in the pool (ctypes
+        releases the GIL)."""
+        call = (lambda lib, b0, b1: lib.mpcil_qp_solve_blocks(b0, b1, *args))
+        futures = [self._pool.submit(call, *p) for p in pieces[1:]] if self._pool is not None else []
+        for p in (pieces[:1] if self._pool is not None else pieces):
+            call(*p)
         for f in futures:
             f.result()
 
@@ -333,8 +347,7 @@ class QPBackend(Backend):
                 self._tab_ptrs.__array_interface__["data"][0]] + \
             [a(v) for v in (x0, cg, tg, dcg, dtg, self._bound)] + \
             [a(out[k]) for k in ("u", "s", "t", "lam", "iters", "status", "Jx", "Jth", "gok")]
-        solve = self._lib.mpcil_qp_solve_blocks
-        self._parallel(lambda b0, b1: solve(int(b0), int(b1), *args), bsz, block=8)
+        self._run(self._pieces(bsz), args)
         out["need_grad"] = need_grad
         return out
 
@@ -413,6 +426,7 @@ class QPBackend(Backend):
         state = self.__dict__.copy()
         state["_pool"] = None
         state["_lib"] = None
+        state["_lib1"] = None
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -420,6 +434,7 @@ class QPBackend(Backend):
         self._tab_ptrs = self._table_pointers()  # addresses of this copy's arrays
         if self.engine == "c":
             self._lib = self._load_kernel()
+            self._lib1 = qp_kernel.load(1) if self._lib is not None else None
             if self._lib is None:
                 self.engine = "torch"
         self._pool = self._make_pool()

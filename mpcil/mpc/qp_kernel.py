@@ -62,7 +62,9 @@ static Dims make_dims(const int *ip, const double *dp, const int *chan, const do
    has an inner loop over the LB lanes, which the compiler vectorises. Each lane runs the
    arithmetic of BatchedIPM (the torch engine) in the same order, so the engines agree to
    rounding; a lane that has converged (or failed) is frozen by a select, never by a product. */
-#define LB 8
+#ifndef LB
+#define LB 8 /* SIMD lanes = samples solved together; the library is also built with -DLB=1 */
+#endif
 #define FL _Pragma("omp simd") for (int l = 0; l < LB; l++)
 
 static void condense_v(const Dims *d, const double *A, const double *Bu, const double *e,
@@ -484,6 +486,8 @@ static void adjoint_v(const Dims *d, WorkV *W, const double *A, const double *M,
   }
 }
 
+int mpcil_qp_lanes(void) { return LB; }
+
 /* Solve samples [b0, b1) in blocks of LB lanes: linearise, condense, IPM and (need_grad) the
    adjoint. Inputs per sample: x0 (nx), per-group cost weights and targets (G) and their theta
    derivatives (ntheta x G). */
@@ -539,27 +543,29 @@ def cache_dir() -> Path:
     return _cache_dir("qp")
 
 
-_LIB: ctypes.CDLL | None = None
-_TRIED = False
+LANES = 8  # the SIMD build; a one-lane build serves remainders of 1-2 samples
+_LIBS: dict[int, ctypes.CDLL | None] = {}
 
 
-def load() -> ctypes.CDLL | None:
-    """The compiled kernel (built on first use, cached), or ``None`` with a warning."""
-    global _LIB, _TRIED
-    if _TRIED:
-        return _LIB
-    _TRIED = True
-    lib = build_shared_library(C_SOURCE, "mpcil_qp", CFLAGS, extra_key=(cpu_signature(),),
+def load(lanes: int = LANES) -> ctypes.CDLL | None:
+    """The compiled kernel with ``lanes`` samples per block (8, or 1 for small remainders),
+    built on first use and cached, or ``None`` with a warning (no working compiler)."""
+    if lanes in _LIBS:
+        return _LIBS[lanes]
+    flags = CFLAGS if lanes == LANES else CFLAGS + (f"-DLB={int(lanes)}",)
+    lib = build_shared_library(C_SOURCE, "mpcil_qp", flags, extra_key=(cpu_signature(),),
                                directory=cache_dir(), compiler=find_compiler(),
                                what="the qp kernel", fallback="the qp backend uses its torch engine",
                                stacklevel=3)
-    if lib is None:
-        return None
-    dll = ctypes.CDLL(str(lib))
-    ptr, c_int = ctypes.c_void_p, ctypes.c_int
-    dll.mpcil_qp_solve_blocks.argtypes = [c_int, c_int] + [ptr] * 19
-    dll.mpcil_qp_solve_blocks.restype = None
-    _LIB = dll
+    dll = None
+    if lib is not None:
+        dll = ctypes.CDLL(str(lib))
+        ptr, c_int = ctypes.c_void_p, ctypes.c_int
+        dll.mpcil_qp_solve_blocks.argtypes = [c_int, c_int] + [ptr] * 19
+        dll.mpcil_qp_solve_blocks.restype = None
+        if dll.mpcil_qp_lanes() != lanes:
+            raise RuntimeError(f"qp kernel {lib} has {dll.mpcil_qp_lanes()} lanes, expected {lanes}")
+    _LIBS[lanes] = dll
     return dll
 
 
