@@ -36,6 +36,11 @@ def test_table1_smoke_sweep_leaves_a_parent_nine_children_and_the_table(
     for r in children:
         assert {"cl_likelihood", "off_road", "lateral_jerk_mean", "lateral_deviation_mean",
                 "srr"} <= set(r.data.metrics), r.info.run_name
+    learned = {r.info.run_name: {k for k in r.data.metrics if k.startswith("learned/")}
+               for r in children}
+    assert learned["row2_mpc_bc"] == {"learned/log_W_d", "learned/log_W_phi", "learned/log_W_u",
+                                      "learned/d_bar"}
+    assert learned["row4_nnmpc_sl_rate"] == {"learned/log_W_u"} and not learned["row1_nn_bc"]
 
     table = subprocess.run(
         [python, "-m", "mpcil.table", "--format", "csv", "--tracking-uri", mlflow_uri,
