@@ -76,8 +76,12 @@ def time_layer(layer: Any, x0: np.ndarray, theta: np.ndarray, repeats: int) -> d
 
     xt = torch.as_tensor(x0)
     tt = torch.as_tensor(theta)
-    fwd, fb, cpu, failures = [], [], [], 0
+    fwd, fb, cpu, nograd, failures = [], [], [], [], 0
     for r in range(repeats + 1):  # the first round warms up (compilation, caches)
+        with torch.no_grad():  # a rollout's forward: no gradient will be asked for
+            t0 = time.perf_counter()
+            layer(xt, tt)
+            nograd.append(time.perf_counter() - t0)
         a = xt.clone().requires_grad_(True)
         b = tt.clone().requires_grad_(True)
         t0 = time.perf_counter()
@@ -95,6 +99,7 @@ def time_layer(layer: Any, x0: np.ndarray, theta: np.ndarray, repeats: int) -> d
             cpu.append(c3 - c2)
     n = len(x0)
     return {"fwd_us": 1e6 * statistics.median(fwd) / n, "fwd_bwd_us": 1e6 * statistics.median(fb) / n,
+            "fwd_nograd_us": 1e6 * statistics.median(nograd[1:]) / n,
             "fwd_us_min": 1e6 * min(fwd) / n, "fwd_bwd_us_min": 1e6 * min(fb) / n,
             "fwd_bwd_cpu_us": 1e6 * statistics.median(cpu) / n,
             "iterations_mean": float(np.mean(layer.status.iterations)),
@@ -187,13 +192,14 @@ def markdown(report: dict[str, Any]) -> str:
              f"threads {report['threads']}; wall-clock medians of {report['repeats']} repeats "
              f"(cvxpylayers at most 3); gradient error: worst of 4 samples vs central differences "
              f"(h = 1e-4); CPU = process time summed over threads.", "",
-             "| action | cost | d_la (N) | backend | batch | fwd us/sample | fwd+bwd us/sample "
-             "| fwd+bwd CPU us/sample | x faster than cvxpylayers | grad rel. err vs FD | failures |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| action | cost | d_la (N) | backend | batch | fwd no-grad us/sample | fwd us/sample "
+             "| fwd+bwd us/sample | fwd+bwd CPU us/sample | x faster than cvxpylayers "
+             "| grad rel. err vs FD | failures |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in report["results"]:
         ratio = "" if r["speedup_vs_cvxpylayers"] is None else f"{r['speedup_vs_cvxpylayers']:.1f}"
         lines.append(f"| {r['action']} | {r['cost']} | {r['d_la']:g} ({r['horizon']}) | {r['backend']} "
-                     f"| {r['batch']} | {r['fwd_us']:.0f} | {r['fwd_bwd_us']:.0f} "
+                     f"| {r['batch']} | {r['fwd_nograd_us']:.0f} | {r['fwd_us']:.0f} | {r['fwd_bwd_us']:.0f} "
                      f"| {r['fwd_bwd_cpu_us']:.0f} | {ratio} "
                      f"| {r['grad_rel_err']:.1e} | {r['failures']} |")
     return "\n".join(lines)
