@@ -71,39 +71,57 @@ def states(problem: Any, batch: int, seed: int = 0) -> tuple[np.ndarray, np.ndar
     return x0, theta
 
 
-def time_layer(layer: Any, x0: np.ndarray, theta: np.ndarray, repeats: int) -> dict[str, Any]:
-    import torch
+class Timing:
+    """Timings of one (layer, batch) case, one repeat at a time (:func:`run` interleaves the
+    cases round by round, so that a disturbance of a shared machine hits every case alike and
+    the medians filter it out)."""
 
-    xt = torch.as_tensor(x0)
-    tt = torch.as_tensor(theta)
-    fwd, fb, cpu, nograd, failures = [], [], [], [], 0
-    for r in range(repeats + 1):  # the first round warms up (compilation, caches)
-        with torch.no_grad():  # a rollout's forward: no gradient will be asked for
+    def __init__(self, layer: Any, x0: np.ndarray, theta: np.ndarray) -> None:
+        import torch
+
+        self.layer, self.n = layer, len(x0)
+        self.xt, self.tt = torch.as_tensor(x0), torch.as_tensor(theta)
+        self.fwd: list[float] = []
+        self.fb: list[float] = []
+        self.cpu: list[float] = []
+        self.nograd: list[float] = []
+        self.failures = 0
+        self.u: Any = None
+
+    def once(self, keep: bool = True) -> None:
+        """One repeat: a no-grad forward (what a rollout pays), a forward that prepares the
+        backward, and forward + backward (wall and process time). ``keep=False`` warms up."""
+        import torch
+
+        layer, xt, tt = self.layer, self.xt, self.tt
+        with torch.no_grad():
             t0 = time.perf_counter()
             layer(xt, tt)
-            nograd.append(time.perf_counter() - t0)
-        a = xt.clone().requires_grad_(True)
-        b = tt.clone().requires_grad_(True)
+            t_ng = time.perf_counter() - t0
+        a, b = xt.clone().requires_grad_(True), tt.clone().requires_grad_(True)
         t0 = time.perf_counter()
-        u = layer(a, b)
+        self.u = layer(a, b)
         t1 = time.perf_counter()
-        failures += layer.status.n_failed
-        a = xt.clone().requires_grad_(True)
-        b = tt.clone().requires_grad_(True)
+        self.failures += layer.status.n_failed
+        a, b = xt.clone().requires_grad_(True), tt.clone().requires_grad_(True)
         c2, t2 = time.process_time(), time.perf_counter()
         layer(a, b).sum().backward()
         t3, c3 = time.perf_counter(), time.process_time()
-        if r:
-            fwd.append(t1 - t0)
-            fb.append(t3 - t2)
-            cpu.append(c3 - c2)
-    n = len(x0)
-    return {"fwd_us": 1e6 * statistics.median(fwd) / n, "fwd_bwd_us": 1e6 * statistics.median(fb) / n,
-            "fwd_nograd_us": 1e6 * statistics.median(nograd[1:]) / n,
-            "fwd_us_min": 1e6 * min(fwd) / n, "fwd_bwd_us_min": 1e6 * min(fb) / n,
-            "fwd_bwd_cpu_us": 1e6 * statistics.median(cpu) / n,
-            "iterations_mean": float(np.mean(layer.status.iterations)),
-            "failures": int(failures), "u0_finite": bool(np.isfinite(u.detach().numpy()).all())}
+        if keep:
+            self.nograd.append(t_ng)
+            self.fwd.append(t1 - t0)
+            self.fb.append(t3 - t2)
+            self.cpu.append(c3 - c2)
+
+    def summary(self) -> dict[str, Any]:
+        n, med = self.n, statistics.median
+        return {"fwd_us": 1e6 * med(self.fwd) / n, "fwd_bwd_us": 1e6 * med(self.fb) / n,
+                "fwd_nograd_us": 1e6 * med(self.nograd) / n,
+                "fwd_us_min": 1e6 * min(self.fwd) / n, "fwd_bwd_us_min": 1e6 * min(self.fb) / n,
+                "fwd_bwd_cpu_us": 1e6 * med(self.cpu) / n,
+                "iterations_mean": float(np.mean(self.layer.status.iterations)),
+                "failures": int(self.failures),
+                "u0_finite": bool(np.isfinite(self.u.detach().numpy()).all())}
 
 
 def gradient_error(backend: Any, x0: np.ndarray, theta: np.ndarray, h: float = 1e-4) -> float:
@@ -153,7 +171,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     torch.set_num_threads(args.threads)
     track = Track.paper()
     configs = [parse_config(c) for c in args.configs]
-    results = []
+    cases = []  # (row without timings, Timing, repeats)
     for action, cost, d_la in configs:
         for name in args.backends:
             try:
@@ -169,13 +187,23 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     continue
                 x0, theta = states(p, batch)
                 reps = args.repeats if name != "cvxpylayers" else max(1, min(args.repeats, 3))
-                t = time_layer(layer, x0, theta, reps)
-                row = {"action": action, "cost": cost, "d_la": d_la, "horizon": p.horizon,
-                       "backend": name, "batch": batch, "repeats": reps, "grad_rel_err": grad_err, **t}
-                results.append(row)
-                print(f"# {name:11s} {action}/{cost}/{d_la:g} N={p.horizon} B={batch}: "
-                      f"fwd {t['fwd_us']:.0f} us, fwd+bwd {t['fwd_bwd_us']:.0f} us per sample",
-                      file=sys.stderr)
+                timing = Timing(layer, x0, theta)
+                timing.once(keep=False)  # warm-up: compilation, caches, thread pools
+                cases.append(({"action": action, "cost": cost, "d_la": d_la, "horizon": p.horizon,
+                               "backend": name, "batch": batch, "repeats": reps,
+                               "grad_rel_err": grad_err}, timing, reps))
+    for r in range(max((reps for _, _, reps in cases), default=0)):  # round robin
+        for _, timing, reps in cases:
+            if r < reps:
+                timing.once()
+        print(f"# round {r + 1} of {args.repeats} done", file=sys.stderr)
+    results = []
+    for row, timing, _ in cases:
+        row.update(timing.summary())
+        results.append(row)
+        print(f"# {row['backend']:11s} {row['action']}/{row['cost']}/{row['d_la']:g} "
+              f"N={row['horizon']} B={row['batch']}: fwd {row['fwd_us']:.0f} us, "
+              f"fwd+bwd {row['fwd_bwd_us']:.0f} us per sample", file=sys.stderr)
     for row in results:
         ref = [r for r in results if r["backend"] == "cvxpylayers" and r["batch"] == row["batch"]
                and (r["action"], r["cost"], r["d_la"]) == (row["action"], row["cost"], row["d_la"])]
@@ -190,7 +218,7 @@ def markdown(report: dict[str, Any]) -> str:
     lines = [f"`{report['command']}`", "",
              f"Machine: {m['cpu']}, nproc {m['nproc']}, torch {m['torch']}; "
              f"threads {report['threads']}; wall-clock medians of {report['repeats']} repeats "
-             f"(cvxpylayers at most 3); gradient error: worst of 4 samples vs central differences "
+             f"(cvxpylayers at most 3), the cases interleaved round by round; gradient error: worst of 4 samples vs central differences "
              f"(h = 1e-4); CPU = process time summed over threads.", "",
              "| action | cost | d_la (N) | backend | batch | fwd no-grad us/sample | fwd us/sample "
              "| fwd+bwd us/sample | fwd+bwd CPU us/sample | x faster than cvxpylayers "

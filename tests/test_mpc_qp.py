@@ -347,3 +347,19 @@ def test_one_lane_build_for_remainders_agrees_with_simd_blocks(track: Track) -> 
     np.testing.assert_allclose(u[8:], u_blk[:2], atol=1e-12)
     for k in ("Jx", "Jth"):
         np.testing.assert_allclose(ctx.arrays[k][8:], ctx_blk.arrays[k][:2], rtol=1e-9, atol=1e-12)
+
+
+def test_layer_rejects_bad_shapes_and_non_finite_inputs_by_sample(track: Track) -> None:
+    layer = MPCLayer(track, "delta", 30.0, "weights", backend="qp")
+    x0 = torch.zeros(3, layer.nx, dtype=torch.float64)
+    th = torch.zeros(3, layer.n_theta, dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"x0 must have shape \(B, 5\)"):
+        layer(torch.zeros(3, 6), th)
+    with pytest.raises(ValueError, match=r"theta must have shape \(B, 4\)"):
+        layer(x0, torch.zeros(3, 3))
+    x0[1, 3] = float("nan")
+    with pytest.raises(ValueError, match=r"non-finite values in samples \[1\]"):
+        layer(x0, th)
+    th[2, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"samples \[1, 2\]"):
+        layer(x0.requires_grad_(True), th)

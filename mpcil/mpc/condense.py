@@ -208,29 +208,6 @@ class Condenser:
     def __call__(self, x0: torch.Tensor, theta: torch.Tensor) -> CondensedQP:
         return self.condense(self.primitives(x0, theta))
 
-    def group_weights_numpy(self, theta: np.ndarray):
-        """Cost weight ``c`` and target ``tau`` per row group (d, phi, boxes..., u), (B, G), as
-        :meth:`weights` before repetition over the horizon, and their derivatives with respect
-        to each ``theta_j``, (B, n_theta, G): the compiled engine expands them per row."""
-        bsz = theta.shape[0]
-        groups = self.n_channels + 1
-        c = np.zeros((bsz, groups))
-        tau = np.zeros((bsz, groups))
-        dc = np.zeros((bsz, theta.shape[1], groups))
-        dtau = np.zeros_like(dc)
-        if self.problem.cost == "weights":
-            w = np.exp(theta[:, :3])
-            c[:, 0], c[:, 1], c[:, -1] = 2 * w[:, 0], 2 * w[:, 1], 2 * w[:, 2]
-            tau[:, 0] = theta[:, 3]
-            dc[:, 0, 0], dc[:, 1, 1], dc[:, 2, -1] = c[:, 0], c[:, 1], c[:, -1]
-            dtau[:, 3, 0] = 1.0
-        else:
-            c[:, 0], c[:, 1], c[:, -1] = 2.0, 2.0, 2 * np.exp(theta[:, 2])
-            tau[:, 0], tau[:, 1] = theta[:, 0], theta[:, 1]
-            dc[:, 2, -1] = c[:, -1]
-            dtau[:, 0, 0], dtau[:, 1, 1] = 1.0, 1.0
-        return c, tau, dc, dtau
-
     def condense(self, prim: dict[str, torch.Tensor]) -> CondensedQP:
         """``V = Y u + y0`` from :meth:`primitives` (torch, differentiable)."""
         p = self.problem

@@ -37,6 +37,9 @@ class _MPCFunction(torch.autograd.Function):
                 need_grad: bool) -> torch.Tensor:
         x0_np = x0.detach().cpu().double().numpy()
         th_np = theta.detach().cpu().double().numpy()
+        if not (np.isfinite(x0_np).all() and np.isfinite(th_np).all()):
+            bad = ~(np.isfinite(x0_np).all(1) & np.isfinite(th_np).all(1))
+            raise ValueError(f"x0/theta contain non-finite values in samples {np.flatnonzero(bad).tolist()}")
         u0, status, solver_ctx = layer.backend.solve(x0_np, th_np, need_grad=need_grad)
         layer._record(status)
         ctx.layer, ctx.solver_ctx = layer, solver_ctx
@@ -109,9 +112,11 @@ class MPCLayer(torch.nn.Module):
         return self.problem.n_theta
 
     def _record(self, status: SolveStatus) -> None:
-        self.status = status
-        self.failures += status.n_failed
-        self.solves += status.converged.size
+        # plain attributes (not parameters or submodules): skip nn.Module.__setattr__, which
+        # costs more than a small batch's solve
+        object.__setattr__(self, "status", status)
+        object.__setattr__(self, "failures", self.failures + status.n_failed)
+        object.__setattr__(self, "solves", self.solves + status.converged.size)
 
     def reset_failures(self) -> int:
         """Return and clear the failure counter (training logs it per epoch)."""
@@ -128,9 +133,6 @@ class MPCLayer(torch.nn.Module):
         if theta.shape != (x0.shape[0], self.n_theta):
             raise ValueError(f"theta must have shape (B, {self.n_theta}) with columns "
                              f"{self.theta_names}, got {tuple(theta.shape)}")
-        if not (torch.isfinite(x0).all() and torch.isfinite(theta).all()):
-            bad = (~torch.isfinite(x0).all(1)) | (~torch.isfinite(theta).all(1))
-            raise ValueError(f"x0/theta contain non-finite values in samples {bad.nonzero().flatten().tolist()}")
         need_grad = torch.is_grad_enabled() and (x0.requires_grad or theta.requires_grad)
         return _MPCFunction.apply(x0, theta, self, need_grad)
 

@@ -263,8 +263,8 @@ class QPBackend(Backend):
         self._tables = [np.ascontiguousarray(a, dtype=np.float64) for a in
                         (cd.table.values_np, cd.table.slopes_np, track.knots_sigma,
                          track.knots_kappa, cd.kappa_slopes)]
-        self._tab_ptrs = self._table_pointers()
         self._inject: np.ndarray | None = None
+        self._set_constants()
 
     def inject_failure(self, samples: Any) -> None:
         """Make the next :meth:`solve` fail on ``samples`` (indices or a boolean mask): their QP
@@ -283,21 +283,24 @@ class QPBackend(Backend):
         return self.condenser(x0, theta)
 
     # ------------------------------------------------------------------ C engine
-    def _table_pointers(self) -> np.ndarray:
-        return np.array([qp_kernel.addr(a) for a in self._tables], dtype=np.uint64)
-
-    def _ints(self, need_grad: bool) -> np.ndarray:
-        p, cd = self.problem, self.condenser
+    def _set_constants(self) -> None:
+        """The kernel's per-problem arguments and their addresses, made once (and again after
+        unpickling: addresses belong to this copy's arrays)."""
+        p, cd, ipm, tab = self.problem, self.condenser, self.ipm, self.condenser.table
         delta_col = p.state_names.index("delta") if p.action == "delta_rate" else -1
-        return np.array([p.horizon, p.nx, cd.n_channels, self.ipm.max_iter, p.n_theta,
-                         int(need_grad), cd.table.n, len(p.track.knots_sigma), delta_col,
-                         cd.n_channels + 1], np.int32)
-
-    def _doubles(self) -> np.ndarray:
-        p, ipm, tab = self.problem, self.ipm, self.condenser.table
-        return np.array([p.lane_penalty_l1, p.lane_penalty_l2, ipm.tol, ipm.tol_gap, ipm.eta,
-                         ipm.lam_slack0, tab.s_min, tab.ds, p.v_x, p.v_x * p.dt,
-                         steady_state_steer_gain(p)])
+        ints = [np.array([p.horizon, p.nx, cd.n_channels, ipm.max_iter, p.n_theta, int(grad),
+                          tab.n, len(p.track.knots_sigma), delta_col, cd.n_channels + 1,
+                          {"weights": 0, "setpoint": 1}[p.cost]], np.int32) for grad in (0, 1)]
+        doubles = np.array([p.lane_penalty_l1, p.lane_penalty_l2, ipm.tol, ipm.tol_gap, ipm.eta,
+                            ipm.lam_slack0, tab.s_min, tab.ds, p.v_x, p.v_x * p.dt,
+                            steady_state_steer_gain(p)])
+        tab_ptrs = np.array([qp_kernel.addr(a) for a in self._tables], dtype=np.uint64)
+        self._consts = (ints, doubles, tab_ptrs)  # kept alive with the addresses below
+        a = qp_kernel.addr
+        self._const_args = {grad: [a(ints[int(grad)]), a(doubles), a(self._chan),
+                                   tab_ptrs.__array_interface__["data"][0]]
+                            for grad in (False, True)}
+        self._bound_addr = a(self._bound)
 
     def _pieces(self, bsz: int) -> list[tuple[Any, int, int]]:
         """``(library, b0, b1)`` pieces of a batch: blocks of ``LANES`` samples split over the
@@ -327,26 +330,32 @@ class QPBackend(Backend):
             f.result()
 
     def _solve_c(self, x0: np.ndarray, theta: np.ndarray, poison: np.ndarray, need_grad: bool):
-        """Linearisation, condensing, IPM and, with ``need_grad``, the unit-seed adjoint
-        ``d u0 / d (x0, theta)`` in the kernel (``u0`` is one scalar per sample, so the VJP of
-        any incoming gradient is a multiple of it)."""
+        """Cost weights, linearisation, condensing, IPM and, with ``need_grad``, the unit-seed
+        adjoint ``d u0 / d (x0, theta)`` in the kernel (``u0`` is one scalar per sample, so the
+        VJP of any incoming gradient is a multiple of it). The outputs are views of two fresh
+        buffers (they live on in the context until the backward)."""
         p = self.problem
-        cg, tg, dcg, dtg = self.condenser.group_weights_numpy(theta)
         x0 = np.ascontiguousarray(x0, dtype=np.float64)
+        theta = np.ascontiguousarray(theta, dtype=np.float64)
         if poison.any():
             x0 = x0.copy()
             x0[poison, 3] = np.nan  # non-finite QP data: the kernel's failure path
-        bsz, n, nx = x0.shape[0], p.horizon, p.nx
+        bsz, n, nx, nth = x0.shape[0], p.horizon, p.nx, p.n_theta
         m = 2 * self.condenser.nv + n
-        out = {"u": np.empty((bsz, n)), "s": np.empty((bsz, n)), "t": np.empty((bsz, m)),
-               "lam": np.empty((bsz, m)), "iters": np.zeros(bsz, np.int32),
-               "status": np.zeros(bsz, np.int32), "Jx": np.zeros((bsz, nx)),
-               "Jth": np.zeros((bsz, p.n_theta)), "gok": np.zeros(bsz, np.int32)}
-        a = qp_kernel.addr
-        args = [a(self._ints(need_grad)), a(self._doubles()), a(self._chan),
-                self._tab_ptrs.__array_interface__["data"][0]] + \
-            [a(v) for v in (x0, cg, tg, dcg, dtg, self._bound)] + \
-            [a(out[k]) for k in ("u", "s", "t", "lam", "iters", "status", "Jx", "Jth", "gok")]
+        widths = {"u": n, "s": n, "t": m, "lam": m, "Jx": nx, "Jth": nth}
+        flo = np.zeros(bsz * sum(widths.values()))  # the float outputs, one after the other
+        ints = np.zeros((3, bsz), np.int32)  # iterations, status, gradient ok
+        base_f, base_i = flo.__array_interface__["data"][0], ints.__array_interface__["data"][0]
+        out, addr, off = {}, {}, 0
+        for k, w in widths.items():
+            out[k] = flo[off:off + bsz * w].reshape(bsz, w)
+            addr[k] = base_f + 8 * off
+            off += bsz * w
+        out.update(iters=ints[0], status=ints[1], gok=ints[2])
+        args = self._const_args[bool(need_grad)] + \
+            [x0.__array_interface__["data"][0], theta.__array_interface__["data"][0],
+             self._bound_addr] + [addr[k] for k in ("u", "s", "t", "lam")] + \
+            [base_i, base_i + 4 * bsz] + [addr["Jx"], addr["Jth"], base_i + 8 * bsz]
         self._run(self._pieces(bsz), args)
         out["need_grad"] = need_grad
         return out
@@ -431,7 +440,7 @@ class QPBackend(Backend):
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        self._tab_ptrs = self._table_pointers()  # addresses of this copy's arrays
+        self._set_constants()  # addresses of this copy's arrays
         if self.engine == "c":
             self._lib = self._load_kernel()
             self._lib1 = qp_kernel.load(1) if self._lib is not None else None

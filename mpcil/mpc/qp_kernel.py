@@ -34,7 +34,7 @@ typedef struct {
   double rho1, rho2, tol, tol_gap, eta, lam_slack0;
   /* linearisation about the centreline (mpcil.mpc.condense): table of [A | B | e] rows on a grid
      of step ds from s_min, and the piecewise-linear curvature (knots, values, segment slopes) */
-  int n_grid, n_knots, delta_col, n_groups;
+  int n_grid, n_knots, delta_col, n_groups, cost;
   double s_min, ds, v_x, step, gain;
   const double *tab_vals, *tab_slopes, *knots, *kappa, *kslope;
 } Dims;
@@ -49,7 +49,7 @@ static Dims make_dims(const int *ip, const double *dp, const int *chan, const do
   d.N = ip[0]; d.nx = ip[1]; d.nc = ip[2]; d.max_iter = ip[3]; d.ntheta = ip[4]; d.need_grad = ip[5];
   d.nv = (d.nc + 1) * d.N; d.P = d.N * (d.N + 1) / 2; d.nl = d.N; d.m = 2 * d.nv + d.nl; d.chan = chan;
   d.rho1 = dp[0]; d.rho2 = dp[1]; d.tol = dp[2]; d.tol_gap = dp[3]; d.eta = dp[4]; d.lam_slack0 = dp[5];
-  d.n_grid = ip[6]; d.n_knots = ip[7]; d.delta_col = ip[8]; d.n_groups = ip[9];
+  d.n_grid = ip[6]; d.n_knots = ip[7]; d.delta_col = ip[8]; d.n_groups = ip[9]; d.cost = ip[10];
   d.s_min = dp[6]; d.ds = dp[7]; d.v_x = dp[8]; d.step = dp[9]; d.gain = dp[10];
   d.tab_vals = tab[0]; d.tab_slopes = tab[1]; d.knots = tab[2]; d.kappa = tab[3]; d.kslope = tab[4];
   return d;
@@ -385,6 +385,33 @@ static void linearise_v(const Dims *d, const double *x0, const double *cg, const
       }
 }
 
+/* cost weight and target per row group (d, phi, boxes..., u) from theta, and their theta
+   derivatives (mpcil.mpc.condense.Condenser.weights): cost 0 = "weights", theta = (log W_d,
+   log W_phi, log W_u, d_bar); cost 1 = "setpoint", theta = (d_bar, phi_bar, log W_u) */
+static void group_weights_v(const Dims *d, const double *th, double *cg, double *tg, double *dcg,
+                            double *dtg) {
+  int G = d->n_groups, nth = d->ntheta;
+  for (int i = 0; i < G; i++) FL { cg[i * LB + l] = 0.0; tg[i * LB + l] = 0.0; }
+  for (int i = 0; i < nth * G; i++) FL { dcg[i * LB + l] = 0.0; dtg[i * LB + l] = 0.0; }
+#define DC(j, g) dcg[((j) * G + (g)) * LB + l]
+#define DT(j, g) dtg[((j) * G + (g)) * LB + l]
+  if (d->cost == 0)
+    FL {
+      double c0 = 2.0 * exp(th[0 * LB + l]), c1 = 2.0 * exp(th[1 * LB + l]), cu = 2.0 * exp(th[2 * LB + l]);
+      cg[0 * LB + l] = c0; cg[1 * LB + l] = c1; cg[(G - 1) * LB + l] = cu; tg[0 * LB + l] = th[3 * LB + l];
+      DC(0, 0) = c0; DC(1, 1) = c1; DC(2, G - 1) = cu; DT(3, 0) = 1.0;
+    }
+  else
+    FL {
+      double cu = 2.0 * exp(th[2 * LB + l]);
+      cg[0 * LB + l] = 2.0; cg[1 * LB + l] = 2.0; cg[(G - 1) * LB + l] = cu;
+      tg[0 * LB + l] = th[0 * LB + l]; tg[1 * LB + l] = th[1 * LB + l];
+      DC(2, G - 1) = cu; DT(0, 0) = 1.0; DT(1, 1) = 1.0;
+    }
+#undef DC
+#undef DT
+}
+
 /* gather sample b's block (n doubles per sample, contiguous) into lane l of a block array */
 static void gather(const double *src, int n, const int *idx, double *dst) {
   for (int l = 0; l < LB; l++) {
@@ -488,23 +515,21 @@ static void adjoint_v(const Dims *d, WorkV *W, const double *A, const double *M,
 
 int mpcil_qp_lanes(void) { return LB; }
 
-/* Solve samples [b0, b1) in blocks of LB lanes: linearise, condense, IPM and (need_grad) the
-   adjoint. Inputs per sample: x0 (nx), per-group cost weights and targets (G) and their theta
-   derivatives (ntheta x G). */
+/* Solve samples [b0, b1) in blocks of LB lanes: cost weights, linearisation, condensing, IPM and
+   (need_grad) the adjoint. Inputs per sample: x0 (nx) and theta (ntheta). */
 void mpcil_qp_solve_blocks(int b0, int b1, const int *ip, const double *dp, const int *chan,
-                           const double *const *tab, const double *x0, const double *cg,
-                           const double *tg, const double *dcg, const double *dtg,
+                           const double *const *tab, const double *x0, const double *theta,
                            const double *bound, double *u, double *s, double *t, double *lam,
                            int *iters, int *status, double *Jx, double *Jth, int *gok) {
   Dims d = make_dims(ip, dp, chan, tab);
   int N = d.N, nx = d.nx, nv = d.nv, m = d.m, W = N + 1, nl = d.nl, nth = d.ntheta, G = d.n_groups;
   int nA = N * nx * nx, nB = N * nx, nR = (N + 1) * nx, nM = (N + 1) * nx * W, nY = d.nc * d.P;
-  int nIn = nx + 2 * G + 2 * nth * G;
+  int nIn = nx + nth + 2 * G + 2 * nth * G;
   size_t blk = (size_t)(nIn + 2 * nA + 4 * nB + nx + 2 * nR + 2 * nv + 2 * nth * nv + nM + nY + nv
                         + N + nl + 2 * m + nx + nth) * LB;
   double *buf = (double *)malloc(blk * sizeof(double)), *p = buf;
 #define CARVE(name, n) double *name = p; p += (size_t)(n) * LB;
-  CARVE(bx0, nx) CARVE(bcg, G) CARVE(btg, G) CARVE(bdcg, nth * G) CARVE(bdtg, nth * G)
+  CARVE(bx0, nx) CARVE(bth, nth) CARVE(bcg, G) CARVE(btg, G) CARVE(bdcg, nth * G) CARVE(bdtg, nth * G)
   CARVE(bA, nA) CARVE(bB, nB) CARVE(be, nB) CARVE(bdx, nx) CARVE(br, nR) CARVE(bc, nv) CARVE(bt, nv)
   CARVE(btA, nA) CARVE(btB, nB) CARVE(bte, nB) CARVE(btr, nR) CARVE(bdc, nth * nv) CARVE(bdt, nth * nv)
   CARVE(bM, nM) CARVE(bY, nY) CARVE(by0, nv) CARVE(bu, N) CARVE(bs, nl) CARVE(btt, m) CARVE(bl, m)
@@ -516,8 +541,8 @@ void mpcil_qp_solve_blocks(int b0, int b1, const int *ip, const double *dp, cons
   for (int s0 = b0; s0 < b1; s0 += LB) {
     int nreal = b1 - s0 < LB ? b1 - s0 : LB;
     for (int l = 0; l < LB; l++) idx[l] = s0 + (l < nreal ? l : nreal - 1);
-    gather(x0, nx, idx, bx0); gather(cg, G, idx, bcg); gather(tg, G, idx, btg);
-    gather(dcg, nth * G, idx, bdcg); gather(dtg, nth * G, idx, bdtg);
+    gather(x0, nx, idx, bx0); gather(theta, nth, idx, bth);
+    group_weights_v(&d, bth, bcg, btg, bdcg, bdtg);
     linearise_v(&d, bx0, bcg, btg, bdcg, bdtg, bA, bB, be, bdx, br, bc, bt, btA, btB, bte, btr, bdc, bdt);
     condense_v(&d, bA, bB, be, bdx, br, bM, bY, by0);
     ipm_v(&d, &Wk, bY, by0, bc, bt, bound, bu, bs, btt, bl, it_l, st_l);
@@ -561,7 +586,7 @@ def load(lanes: int = LANES) -> ctypes.CDLL | None:
     if lib is not None:
         dll = ctypes.CDLL(str(lib))
         ptr, c_int = ctypes.c_void_p, ctypes.c_int
-        dll.mpcil_qp_solve_blocks.argtypes = [c_int, c_int] + [ptr] * 19
+        dll.mpcil_qp_solve_blocks.argtypes = [c_int, c_int] + [ptr] * 16
         dll.mpcil_qp_solve_blocks.restype = None
         if dll.mpcil_qp_lanes() != lanes:
             raise RuntimeError(f"qp kernel {lib} has {dll.mpcil_qp_lanes()} lanes, expected {lanes}")
