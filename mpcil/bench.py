@@ -71,10 +71,12 @@ def states(problem: Any, batch: int, seed: int = 0) -> tuple[np.ndarray, np.ndar
     return x0, theta
 
 
+PASSES = 3  # the repeats of every case are split over this many passes of the whole run
+
+
 class Timing:
-    """Timings of one (layer, batch) case, one repeat at a time (:func:`run` interleaves the
-    cases round by round, so that a disturbance of a shared machine hits every case alike and
-    the medians filter it out)."""
+    """Timings of one (layer, batch) case, one repeat at a time (:func:`run` spreads each case's
+    repeats over several passes of the whole run)."""
 
     def __init__(self, layer: Any, x0: np.ndarray, theta: np.ndarray) -> None:
         import torch
@@ -192,11 +194,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 cases.append(({"action": action, "cost": cost, "d_la": d_la, "horizon": p.horizon,
                                "backend": name, "batch": batch, "repeats": reps,
                                "grad_rel_err": grad_err}, timing, reps))
-    for r in range(max((reps for _, _, reps in cases), default=0)):  # round robin
+    # PASSES passes over all cases, each case timed back to back within a pass (warm caches,
+    # after one untimed call) and its repeats spread over the whole run, so that a disturbance
+    # of the shared machine does not fall on one case alone; medians over all passes
+    for k in range(PASSES):
         for _, timing, reps in cases:
-            if r < reps:
-                timing.once()
-        print(f"# round {r + 1} of {args.repeats} done", file=sys.stderr)
+            share = reps // PASSES + (k < reps % PASSES)
+            if share:
+                timing.once(keep=False)
+                for _ in range(share):
+                    timing.once()
+        print(f"# pass {k + 1} of {PASSES} done", file=sys.stderr)
     results = []
     for row, timing, _ in cases:
         row.update(timing.summary())
@@ -218,7 +226,7 @@ def markdown(report: dict[str, Any]) -> str:
     lines = [f"`{report['command']}`", "",
              f"Machine: {m['cpu']}, nproc {m['nproc']}, torch {m['torch']}; "
              f"threads {report['threads']}; wall-clock medians of {report['repeats']} repeats "
-             f"(cvxpylayers at most 3), the cases interleaved round by round; gradient error: worst of 4 samples vs central differences "
+             f"(cvxpylayers at most 3) spread over {PASSES} passes of the run; gradient error: worst of 4 samples vs central differences "
              f"(h = 1e-4); CPU = process time summed over threads.", "",
              "| action | cost | d_la (N) | backend | batch | fwd no-grad us/sample | fwd us/sample "
              "| fwd+bwd us/sample | fwd+bwd CPU us/sample | x faster than cvxpylayers "

@@ -180,7 +180,10 @@ class BatchedIPM:
             # corrector (centring + second-order term)
             rc = t * lam + dt * dl - (sigma * mu.unsqueeze(1)).clamp(min=mu_floor)
             du, ds, dt, dl = direction(rc / t)
-            alpha = (self.eta * self._step(t, dt, lam, dl)).clamp(max=1.0)
+            # step fraction max(eta, 1 - sqrt(mu)) -> 1 as mu -> 0 (Nocedal & Wright sec. 16.6):
+            # a fixed 0.99 caps the final convergence at mu / 100 per iteration
+            eta = torch.clamp(1.0 - mu.unsqueeze(1).sqrt(), min=self.eta)
+            alpha = (eta * self._step(t, dt, lam, dl)).clamp(max=1.0)
             alpha = alpha * (~done).unsqueeze(1)
             u = u + alpha * du
             s = s + alpha * ds

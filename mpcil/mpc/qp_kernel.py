@@ -320,7 +320,10 @@ static void ipm_v(const Dims *d, WorkV *W, const double *Y, const double *y0, co
     for (int i = 0; i < m; i++) FL W->rcot[i * LB + l] = lam[i * LB + l] + (W->dt[i * LB + l] * W->dl[i * LB + l] - tgt[l]) * W->invt[i * LB + l];
     direction_v(d, Y, W);
     max_step_v(m, W, al);
-    FL { double a = d->eta * al[l]; al[l] = a > 1.0 ? 1.0 : a; }
+    /* step fraction max(eta, 1 - sqrt(mu)) -> 1 as mu -> 0 (a fixed 0.99 caps the final rate
+       at mu / 100 per iteration; 1 - mu was faster still but failed more often far outside
+       the lane, where the reduced KKT matrix is worst conditioned) */
+    FL { double e = 1.0 - sqrt(mu[l]); e = e > d->eta ? e : d->eta; double a = e * al[l]; al[l] = a > 1.0 ? 1.0 : a; }
     for (int j = 0; j < N; j++) FL u[j * LB + l] += done[l] ? 0.0 : al[l] * W->du[j * LB + l];
     for (int i = 0; i < nl; i++) FL s[i * LB + l] += done[l] ? 0.0 : al[l] * W->ds[i * LB + l];
     for (int i = 0; i < m; i++) FL {
