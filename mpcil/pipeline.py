@@ -360,9 +360,8 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
         extra["rollout_mpc_failures"] = float(result.rollouts[0].meta["mpc_failures"])
     tracker.log_metrics(extra)
     if result.policy is not None:  # what the policy learned (e.g. the MPC's theta, paper sec. 4.5)
-        info = result.policy.describe()
-        tracker.log_dict(info, "policy.json")
-        tracker.log_metrics(learned_metrics(info))
+        tracker.log_dict(result.policy.describe(), "policy.json")
+        tracker.log_metrics({f"learned/{k}": v for k, v in result.policy.learned_scalars().items()})
     prov = _provenance()
     tracker.set_tags({"mpcil.git_commit": prov["git"]["commit"] or "none",
                       "mpcil.git_dirty": prov["git"]["dirty"]})
@@ -398,16 +397,6 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
             weights = Path(tmp) / "policy_state_dict.pt"
             torch.save(result.policy.state_dict(), weights)
             tracker.log_file(weights)
-
-
-POLICY_INFO_KEYS = ("kind", "action", "horizon", "n_params")
-
-
-def learned_metrics(info: Mapping[str, Any]) -> dict[str, float]:
-    """``learned/<name>`` for the learned scalars of ``Policy.describe()`` (the MPC policy's
-    ``theta``, the NN-MPC's ``log_W_u``), so that they sit beside the row's metrics in MLflow."""
-    return {f"learned/{k}": float(v) for k, v in info.items()
-            if k not in POLICY_INFO_KEYS and isinstance(v, (int, float)) and not isinstance(v, bool)}
 
 
 def _spec_dict(spec: RowSpec) -> dict[str, Any]:

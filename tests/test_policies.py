@@ -122,3 +122,13 @@ def test_nnmpc_policy(track, action):
     pol(s).sum().backward()
     assert pol.log_w_u.grad.abs().item() > 0
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in pol.net.parameters())
+
+
+def test_learned_scalars_are_what_runs_log_as_learned_metrics(track):
+    assert make_policy("nn", track).learned_scalars() == {}
+    mpc = make_policy("mpc", track, action="delta", d_la=30.0)
+    assert mpc.learned_scalars() == {"log_W_d": 0.0, "log_W_phi": 0.0, "log_W_u": 0.0, "d_bar": 0.0}
+    nnmpc = make_policy("nnmpc", track, action="delta_rate", d_la=9.72)
+    assert nnmpc.learned_scalars() == {"log_W_u": 0.0}
+    info = mpc.describe()
+    assert info["kind"] == "mpc" and info["d_bar"] == 0.0 and info["n_params"] == 4

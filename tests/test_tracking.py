@@ -230,10 +230,3 @@ def test_concurrent_first_use_of_a_new_sqlite_store(tmp_path):
         p.join(120)
     assert [p.exitcode for p in procs] == [0, 0]
 
-
-def test_learned_metrics_keep_the_learned_scalars_only() -> None:
-    from mpcil.pipeline import learned_metrics
-
-    info = {"kind": "mpc", "action": "delta", "horizon": 22, "n_params": 4, "log_W_d": -1.5,
-            "d_bar": -0.5, "frozen": True, "note": "x"}
-    assert learned_metrics(info) == {"learned/log_W_d": -1.5, "learned/d_bar": -0.5}

@@ -82,9 +82,14 @@ class Policy(L.LightningModule):
         """Return and reset the MPC fallback counter (0 without an MPC)."""
         return 0 if self.mpc is None else int(self.mpc.reset_failures())
 
+    def learned_scalars(self) -> dict[str, float]:
+        """The policy's learned scalars worth reading directly (the MPC's theta, NN-MPC's
+        log W_u); none for a network alone."""
+        return {}
+
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "action": self.action, "horizon": self.horizon,
-                "n_params": sum(p.numel() for p in self.parameters())}
+                "n_params": sum(p.numel() for p in self.parameters()), **self.learned_scalars()}
 
     # ------------------------------------------------------------------ Lightning
     def _objective(self) -> Objective:

@@ -38,7 +38,5 @@ class MPCPolicy(Policy):
     def param_groups(self) -> list[dict[str, Any]]:
         return [{"params": [self.theta], "lr": self.lr}]
 
-    def describe(self) -> dict[str, Any]:
-        out = super().describe()
-        out.update({n: float(v) for n, v in zip(self.mpc.theta_names, self.theta.detach())})
-        return out
+    def learned_scalars(self) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(self.mpc.theta_names, self.theta.detach())}

@@ -59,7 +59,5 @@ class NNMPCPolicy(Policy):
         return [{"params": list(self.net.parameters()), "lr": self.lr},
                 {"params": [self.log_w_u], "lr": self.mpc_lr}]
 
-    def describe(self) -> dict[str, Any]:
-        out = super().describe()
-        out["log_W_u"] = float(self.log_w_u.detach())
-        return out
+    def learned_scalars(self) -> dict[str, float]:
+        return {"log_W_u": float(self.log_w_u.detach())}
