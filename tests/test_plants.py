@@ -130,18 +130,18 @@ def test_lateral_acceleration_is_from_its_own_dynamics(track):
 
 
 # ---------------------------------------------------------------------- pacejka actuator
-def test_actuator_lag_and_rate_limit(pacejka_straight):
+def test_steer_lag_and_rate_limit(pacejka_straight):
     plant, p = pacejka_straight, pacejka_straight.params
     x = plant.initial_state(np.zeros((2, 6)))
     cmd = np.array([0.02, 0.3])  # small step: linear lag; large step: rate limited
     t = 0.0
-    while t < p.actuator_lag - 1e-12:
+    while t < p.steer_lag - 1e-12:
         x = plant.step(x, cmd, "delta", dt=0.02)
         t += 0.02
     wheel = plant.wheel_angle(x)
     np.testing.assert_array_equal(plant.observe(x)[:, 5], cmd)  # the command is observed
     assert wheel[0] == pytest.approx(0.02 * (1 - math.exp(-1)), rel=1e-5)  # 63 % after tau (RK4)
-    assert wheel[1] == pytest.approx(p.actuator_rate * p.actuator_lag, rel=1e-9)
+    assert wheel[1] == pytest.approx(p.steer_rate_limit * p.steer_lag, rel=1e-9)
     for _ in range(20):
         x = plant.step(x, cmd, "delta")
     np.testing.assert_allclose(plant.wheel_angle(x), cmd, atol=1e-6)
@@ -158,7 +158,7 @@ def test_delta_held_versus_delta_rate_ramped(track):
                                rtol=0, atol=1e-15)
     # the ramp lags the command by about rate * tau
     lag = plant.observe(ramped)[:, 5] - plant.wheel_angle(ramped)
-    assert np.all(np.abs(lag) > 0) and np.all(np.abs(lag) < 0.05 * plant.params.actuator_lag)
+    assert np.all(np.abs(lag) > 0) and np.all(np.abs(lag) < 0.05 * plant.params.steer_lag)
 
 
 def test_any_dt_and_batches(track):
@@ -214,7 +214,7 @@ def test_pacejka_bad_inputs_raise_clear_errors(track):
         PacejkaParams(mass=-1.0)
     with pytest.raises(ValueError, match="v_x"):
         PacejkaPlant(track, v_x=0.0)
-    with pytest.raises(ValueError, match="unknown PacejkaParams field.*accepted: actuator_lag"):
+    with pytest.raises(ValueError, match="unknown PacejkaParams field.*accepted: .*steer_lag"):
         PacejkaPlant(track, params={"friction": 1.0})
     assert make_plant("pacejka", track, params={"mu": 1.0}).params.mu == 1.0
 

@@ -4,7 +4,7 @@ Vehicle Models", 2020): 29 states with sprung and unsprung masses, roll, pitch, 
 tyre compliance, wheel spin and combined-slip magic-formula tyres.
 
 mpcil puts it behind a steering servo (its steering-rate input tracks the commanded road-wheel
-angle: ``ddelta/dt = (delta_cmd - delta) / servo_lag``, limited by the package's own steering
+angle: ``ddelta/dt = (delta_cmd - delta) / steer_lag``, limited by the package's own steering
 constraints) and a PI speed loop (its acceleration input holds ``v_x``), integrates it with RK4
 substeps, and converts its global pose to Frenet coordinates with the track (a local projection
 near the previous ``sigma``). The package is pure Python and scalar, so samples are stepped one
@@ -64,7 +64,7 @@ class CommonRoadPlant(Plant):
         track: the road.
         v_x: speed held by the speed loop (m/s, body longitudinal velocity).
         vehicle: one of ``VEHICLES`` (default the Ford Escort, the package's C-segment car).
-        servo_lag: time constant (s) of the steering servo.
+        steer_lag: time constant (s) of the steering servo.
         speed_gains: ``(k_p, k_i)`` of the PI speed loop (1/s, 1/s^2).
         substep: largest RK4 substep (s), at most ``MAX_SUBSTEP``: the MB model's stiff
             suspension and tyre modes put RK4 at its stability edge near 0.01 s; 0.005 s agrees
@@ -80,7 +80,7 @@ class CommonRoadPlant(Plant):
         track: Track,
         v_x: float = V_X,
         vehicle: str = "ford_escort",
-        servo_lag: float = 0.05,
+        steer_lag: float = 0.05,
         speed_gains: tuple[float, float] = (2.0, 1.0),
         substep: float = 0.005,
         steering_ratio: float = 15.0,
@@ -89,7 +89,7 @@ class CommonRoadPlant(Plant):
         super().__init__(track, v_x)
         if vehicle not in VEHICLES:
             raise ValueError(f"unknown vehicle {vehicle!r}; accepted: {', '.join(VEHICLES)}")
-        for what, value in (("v_x", self.v_x), ("servo_lag", servo_lag), ("substep", substep),
+        for what, value in (("v_x", self.v_x), ("steer_lag", steer_lag), ("substep", substep),
                             ("steering_ratio", steering_ratio)):
             if not value > 0:
                 raise ValueError(f"{what} must be > 0, got {value}")
@@ -105,7 +105,7 @@ class CommonRoadPlant(Plant):
         if not self.tyre_offsets:
             self.p.tire.p_hy1 = 0.0
             self.p.tire.p_vy1 = 0.0
-        self.servo_lag = float(servo_lag)
+        self.steer_lag = float(steer_lag)
         self.speed_gains = (float(speed_gains[0]), float(speed_gains[1]))
         self.substep = float(substep)
         self._steering_ratio = float(steering_ratio)
@@ -119,7 +119,7 @@ class CommonRoadPlant(Plant):
     def _inputs(self, z: np.ndarray) -> tuple[list[float], list[float]]:
         """MB state as a list and the MB inputs: servo steering rate and PI acceleration."""
         mb = z[_HEAD:].tolist()
-        steer_rate = (z[1] - mb[2]) / self.servo_lag
+        steer_rate = (z[1] - mb[2]) / self.steer_lag
         accel = self.speed_gains[0] * (self.v_x - mb[3]) + self.speed_gains[1] * z[2]
         return mb, [float(steer_rate), float(accel)]
 
@@ -230,7 +230,7 @@ class CommonRoadPlant(Plant):
             "v_x": self.v_x,
             "vehicle": self.vehicle,
             "model": "commonroad-vehicle-models multi-body (vehicle_dynamics_mb)",
-            "servo_lag": self.servo_lag,
+            "steer_lag": self.steer_lag,
             "speed_gains": list(self.speed_gains),
             "substep": self.substep,
             "steering_ratio": self._steering_ratio,

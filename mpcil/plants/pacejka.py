@@ -69,8 +69,8 @@ class PacejkaParams:
     stiffness_load: float = 2.0  # p_Ky2
     # steering actuator between the commanded and the actual road-wheel angle
     steering_ratio: float = 15.5  # steering-wheel angle / road-wheel angle
-    actuator_lag: float = 0.08  # s, first-order time constant
-    actuator_rate: float = 0.8  # rad/s at the road wheel (about 710 deg/s at the steering wheel)
+    steer_lag: float = 0.08  # s, first-order time constant
+    steer_rate_limit: float = 0.8  # rad/s at the road wheel (about 710 deg/s at the steering wheel)
     max_wheel_angle: float = 0.6  # rad
     # integration
     substep: float = 0.01  # s, largest RK4 substep inside one plant step
@@ -79,7 +79,7 @@ class PacejkaParams:
         positive = (
             "mass", "yaw_inertia", "lf", "lr", "track_front", "track_rear", "roll_lag", "gravity",
             "nominal_load", "mu", "shape_c", "stiffness_front", "stiffness_rear",
-            "stiffness_load", "steering_ratio", "actuator_lag", "actuator_rate",
+            "stiffness_load", "steering_ratio", "steer_lag", "steer_rate_limit",
             "max_wheel_angle", "substep",
         )
         bad = [n for n in positive if not getattr(self, n) > 0]
@@ -153,7 +153,7 @@ def pacejka_ode(x: Any, cmd_rate: Any, kappa: Any, p: PacejkaParams, v_x: float,
     phi_dot = r - kappa * sigma_dot
     target = lib.fmin(lib.fmax(delta_cmd, -p.max_wheel_angle), p.max_wheel_angle)
     act_dot = lib.fmin(
-        lib.fmax((target - delta_act) / p.actuator_lag, -p.actuator_rate), p.actuator_rate
+        lib.fmax((target - delta_act) / p.steer_lag, -p.steer_rate_limit), p.steer_rate_limit
     )
     lt_dot = (a_y - ay_lt) / p.roll_lag
     return [beta_dot, r_dot, sigma_dot, d_dot, phi_dot, cmd_rate, act_dot, lt_dot]
