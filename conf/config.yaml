@@ -4,7 +4,7 @@
 # Every group and option is documented in docs/config.md.
 defaults:
   - _self_          # first, so that groups and experiment presets override these values
-  - policy: nnmpc
+  - policy: nnmpc   # nn | mpc | nnmpc | human (+ plugins' options)
   - algo: sl
   - action: delta_rate
   - lookahead: d30
@@ -26,6 +26,28 @@ threads: 1
 progress: true
 # `info=metrics` lists the installed metrics and exits (same as `--info metrics`).
 info: null
+
+# The MPC model f of paper sec. 4.2: the nominal car (linear tyres) of the MPC policies
+# (policy.mpc.vehicle), of state cloning's backward pass and of plant=bicycle.
+model:
+  mass: 1420.0              # kg
+  yaw_inertia: 2400.0       # kg m^2
+  lf: 1.05                  # m, CoG to front axle
+  lr: 1.58                  # m, CoG to rear axle
+  cf: 95000.0               # N/rad, front axle cornering stiffness
+  cr: 115000.0              # N/rad, rear axle cornering stiffness
+  steering_ratio: 15.0      # steering-wheel / road-wheel angle
+
+# Training windows cut from the demonstrations (paper sec. 4.1).
+data:
+  ol_seconds: 2.0           # s, open-loop window T (BC, SL)
+  cl_seconds: 10.0          # s, closed-loop window T (SC)
+  overlap: 0.5              # fraction of T two consecutive windows share (paper: T/2)
+
+# What a job returns to a sweeper (hydra/sweeper=optuna): a metric of the run and its sense.
+objective:
+  metric: cl_likelihood     # any metric name of `--info metrics`
+  direction: maximize       # maximize | minimize
 
 hydra:
   job:

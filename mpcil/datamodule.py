@@ -126,6 +126,7 @@ class DemoDataModule(L.LightningDataModule):
         kind: str = "ol",
         ol_seconds: float = OL_SECONDS,
         cl_seconds: float = CL_SECONDS,
+        overlap: float = 0.5,
     ) -> None:
         super().__init__()
         self.action = check_action(action)
@@ -148,12 +149,19 @@ class DemoDataModule(L.LightningDataModule):
         self.laps = laps
         self.track = getattr(demos, "track", None)
         self.digest = getattr(demos, "digest", None)
+        if not 0.0 <= overlap < 1.0:
+            raise ValueError(f"window overlap={overlap!r} must be a fraction in [0, 1) "
+                             "(paper sec. 4.1: 0.5, i.e. T/2)")
         self.ol_steps = int(round(ol_seconds / DT))
         self.cl_steps = int(round(cl_seconds / DT))  # policy steps; cl windows have +1 samples
+        if self.ol_steps < 1 or self.cl_steps < 1:
+            raise ValueError(f"window lengths must be at least one step of {DT} s, got "
+                             f"ol_seconds={ol_seconds!r}, cl_seconds={cl_seconds!r}")
+        self.overlap = float(overlap)
         lengths = [len(lap) for lap in laps]
         rng = np.random.default_rng(self.seed)
-        ol_all = window_index(lengths, self.ol_steps, self.ol_steps // 2)
-        cl_all = window_index(lengths, self.cl_steps + 1, self.cl_steps // 2)
+        ol_all = window_index(lengths, self.ol_steps, self._stride(self.ol_steps))
+        cl_all = window_index(lengths, self.cl_steps + 1, self._stride(self.cl_steps))
         if len(ol_all) < 2 or len(cl_all) < 2:
             raise ValueError(f"demonstrations too short: {len(ol_all)} OL and {len(cl_all)} CL "
                              f"windows from laps of {lengths} samples; need at least 2 of each")
@@ -166,6 +174,10 @@ class DemoDataModule(L.LightningDataModule):
         self.data = {k: self._tensors(k, idx) for k, idx in self.index.items()}
 
     # ------------------------------------------------------------------ building
+    def _stride(self, steps: int) -> int:
+        """Steps between window starts: ``T (1 - overlap)`` (T/2 for the paper's overlap)."""
+        return max(1, int(round(steps * (1.0 - self.overlap))))
+
     def _tensors(self, name: str, idx: WindowIndex) -> dict[str, torch.Tensor]:
         states = [lap.states(self.action) for lap in self.laps]
         rows = np.arange(idx.length)

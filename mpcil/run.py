@@ -26,7 +26,9 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from mpcil.pipeline import ConfigError, RowSpec, file_digest, prepare, run_row, validate
+from mpcil.build import build_row, validate
+from mpcil.configcheck import ConfigError
+from mpcil.pipeline import prepare, run_row
 from mpcil.tracking import (
     KIND_ROW,
     PARENT_ENV,
@@ -62,57 +64,6 @@ def _mark_sweep(status: str) -> None:
             Tracker(info["uri"], info["experiment"]).set_status(info["run_id"], status)
     except Exception:  # noqa: BLE001 - reporting the job's own error matters more
         pass
-
-
-# --------------------------------------------------------------------------- config -> spec
-def _derived_row(cfg: DictConfig) -> str:
-    if cfg.policy.kind == "human":
-        return "human"
-    d_la = cfg.lookahead.d_la
-    d_la = f"{d_la:g}" if isinstance(d_la, (int, float)) else str(d_la)
-    return f"{cfg.policy.kind}_{cfg.algo.name}_{cfg.action.name}_d{d_la}"
-
-
-def spec_from_config(cfg: DictConfig, base_dir: str | os.PathLike | None = None) -> RowSpec:
-    """Build and validate the :class:`RowSpec` of a composed config (no work is done)."""
-    from mpcil.algos import ALGOS
-
-    if OmegaConf.is_missing(cfg.demos, "path"):
-        raise ConfigError("demos=file needs demos.path=<CSV or Parquet file> (docs/demos.md)")
-    algo = str(cfg.algo.name)
-    stages = tuple(str(s) for s in (cfg.algo.get("stages") or ()))
-    if algo in ALGOS and stages != ALGOS[algo]:
-        raise ConfigError(f"algo.stages={list(stages)} does not match algo={algo} "
-                          f"({list(ALGOS[algo])}); pick the algo option with those stages "
-                          f"(accepted: {', '.join(ALGOS)})")
-    threads = cfg.get("threads", 1)
-    if not isinstance(threads, int) or threads < 1:
-        raise ConfigError(f"threads={threads!r} must be an integer >= 1")
-    path = cfg.demos.get("path")
-    if path:
-        p = Path(str(path)).expanduser()
-        path = str(p if p.is_absolute() else Path(base_dir or os.getcwd()) / p)
-    container = OmegaConf.to_container(cfg, resolve=True)
-    spec = RowSpec(
-        row=str(cfg.row) if cfg.get("row") else _derived_row(cfg),
-        policy=str(cfg.policy.kind),
-        algo=algo,
-        action=str(cfg.action.name),
-        d_la=cfg.lookahead.d_la,
-        plant=str(cfg.plant.name),
-        backend=None if cfg.policy.get("backend") is None else str(cfg.policy.backend),
-        seed=cfg.seed,
-        budget=str(cfg.budget.name),
-        demos_source=str(cfg.demos.source),
-        demos_path=path,
-        demos_laps=cfg.demos.get("n_laps"),
-        demos_seed=cfg.demos.get("seed"),
-        policy_options=dict(cfg.policy.get("options") or {}),
-        plant_options=dict(cfg.plant.get("options") or {}),
-        progress=bool(cfg.get("progress", True)),
-        config=container,
-    )
-    return validate(spec)
 
 
 # --------------------------------------------------------------------------- the job
@@ -154,40 +105,38 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
         raise ConfigError("experiment=table1 is a sweep over the Table 1 rows: run it with -m, "
                           "e.g. python -m mpcil.run -m experiment=table1")
     cwd = hc.runtime.cwd
-    spec = spec_from_config(cfg, cwd)
+    row = build_row(cfg, cwd, choices=hc.runtime.choices)
     torch_threads(int(cfg.threads))
     uri = resolve_uri(cfg.tracking.uri, cwd)
     tracker = Tracker(uri, str(cfg.tracking.experiment))
-    extra = None
-    if spec.demos_source == "file":  # an edited file is a new config
-        extra = {"demos_file_sha256": file_digest(spec.demos_path)}
-    key = config_hash(OmegaConf.to_container(cfg, resolve=True), extra)
+    key = config_hash(OmegaConf.to_container(cfg, resolve=True), row.demos.fingerprint() or None)
     if cfg.tracking.get("resume", True):
         done = tracker.find_finished(key)
         if done is not None:
-            print(f"mpcil: {spec.row}: reused run {done.info.run_id} (FINISHED, same config "
+            print(f"mpcil: {row.name}: reused run {done.info.run_id} (FINISHED, same config "
                   f"hash {key[:12]})", flush=True)
-            return {"row": spec.row, "run_id": done.info.run_id, "reused": True}
+            return {"row": row.name, "run_id": done.info.run_id, "reused": True,
+                    "metrics": dict(done.data.metrics)}
     stale = tracker.kill_stale(f"tags.`{TAG_HASH}` = '{key}'")
     if stale:
-        print(f"mpcil: {spec.row}: marked {len(stale)} unfinished run(s) KILLED: "
+        print(f"mpcil: {row.name}: marked {len(stale)} unfinished run(s) KILLED: "
               f"{', '.join(stale)}", flush=True)
-    prepared = prepare(spec)  # bad demos files fail here, before a run exists
+    prepared = prepare(row)  # bad demos files fail here, before a run exists
     parent = _parent_run_id(hc)
-    run = tracker.start_run(spec.row, {TAG_KIND: KIND_ROW, TAG_ROW: spec.row, TAG_HASH: key},
+    run = tracker.start_run(row.name, {TAG_KIND: KIND_ROW, TAG_ROW: row.name, TAG_HASH: key},
                             parent_run_id=parent)
     status = "FAILED"
     try:
         with _TermAsInterrupt():
-            result = run_row(spec, run, prepared)
+            result = run_row(row, run, prepared)
         status = "FINISHED"
     except KeyboardInterrupt:
         status = "KILLED"
         raise
     finally:
         run.finish(status)
-    print(_summary(spec.row, result.metrics, run.run_id), flush=True)
-    return {"row": spec.row, "run_id": run.run_id, "reused": False, "metrics": result.metrics}
+    print(_summary(row.name, result.metrics, run.run_id), flush=True)
+    return {"row": row.name, "run_id": run.run_id, "reused": False, "metrics": result.metrics}
 
 
 def torch_threads(n: int) -> None:

@@ -7,13 +7,31 @@ approximation of the black box, as in the paper.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any, TypeVar
+
+_P = TypeVar("_P")
 
 DT: float = 0.1
 """Sample time of the controllers, of the recorded demonstrations and of RK4 (s)."""
 
 V_X: float = 50.0 / 3.6
 """Constant longitudinal speed, 50 km/h (m/s)."""
+
+
+def _coerce(cls: type[_P], value: Any = None, **overrides: float) -> _P:
+    """``value`` (an instance, a mapping of some fields, or None) with ``overrides`` applied;
+    unknown field names are an error that lists the accepted ones."""
+    if isinstance(value, cls) and not overrides:
+        return value
+    base = asdict(value) if isinstance(value, cls) else dict(value or {})  # type: ignore[call-overload]
+    merged = {**base, **overrides}
+    known = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+    unknown = sorted(set(merged) - set(known))
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; accepted: {', '.join(known)}")
+    return cls(**{k: float(v) for k, v in merged.items()})
 
 
 @dataclass(frozen=True)
@@ -31,6 +49,11 @@ class VehicleParams:
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
 
+    @classmethod
+    def coerce(cls, value: Any = None, **overrides: float) -> Any:
+        """An instance from an instance, a mapping of some fields or None, plus ``overrides``."""
+        return _coerce(cls, value, **overrides)
+
 
 @dataclass(frozen=True)
 class Limits:
@@ -45,3 +68,8 @@ class Limits:
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
+
+    @classmethod
+    def coerce(cls, value: Any = None, **overrides: float) -> Any:
+        """An instance from an instance, a mapping of some fields or None, plus ``overrides``."""
+        return _coerce(cls, value, **overrides)

@@ -1,3 +1,4 @@
-# staged: the stages run in order, each warm-starting the next (paper sec. 4)
-name: bc_sc
-stages: [bc, sc]
+# Staged: the stages run in order, each warm-starting the next (paper sec. 4.5).
+stages:
+  bc: {_target_: mpcil.algos.BehaviouralCloning}
+  sc: {_target_: mpcil.algos.StateCloning, model: ${model}}

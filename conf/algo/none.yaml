@@ -1,3 +1,2 @@
-# No training (the Human row).
-name: none
-stages: []
+# No training (the Human row, or an untrained policy's closed loop).
+stages: {}

@@ -1,3 +1,3 @@
-# closed-loop state cloning: BPTT on the plant with the model's Jacobians (sec. 3.4) (paper sec. 4)
-name: sc
-stages: [sc]
+# Closed-loop state cloning: BPTT on the plant with the model's Jacobians (paper sec. 3.4, eq. 6).
+stages:
+  sc: {_target_: mpcil.algos.StateCloning, model: ${model}}

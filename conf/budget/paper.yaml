@@ -1,2 +1,12 @@
-# The paper's epochs and data (sec. 4.1 and 4.5).
-name: paper
+# The paper's training budget (sec. 4.1 and 4.5); batch sizes in windows (see docs/config.md).
+_target_: mpcil.algos.Budget
+ol_epochs: 25              # epochs of every open-loop stage (BC, SL)
+sc_epochs: 100             # epochs of state cloning
+ol_batch: 64               # OL windows (2 s) per batch
+cl_batch: 10               # CL windows (10 s) per batch
+max_ol_batches: null       # cap on OL batches per epoch (null: all)
+max_cl_batches: null       # cap on CL batches per epoch (null: all)
+val_windows: null          # held-out OL windows (null: one batch)
+cl_val_windows: null       # held-out CL windows (null: one batch)
+sc_grad_clip: 1.0          # SC gradient-norm clip (mpcil's stabilisation; null: none)
+sc_restore_best: true      # SC keeps the weights of its best validation epoch (mpcil's)

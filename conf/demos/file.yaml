@@ -1,5 +1,3 @@
 # A user's recorded laps, CSV or Parquet (schema: docs/demos.md). Set demos.path=...
-source: file
-path: ???
-n_laps: null
-seed: null
+_target_: mpcil.demos.FileDemos
+path: ???                  # relative paths are resolved against the launch directory

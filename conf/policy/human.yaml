@@ -1,4 +1,4 @@
-# The Human row: evaluates the demonstrations' own laps; trains nothing (use algo=none).
-kind: human
-backend: null
-options: {}
+# The Human row: the demonstrations' own laps are its closed-loop data; trains nothing (algo=none).
+_target_: mpcil.policies.HumanPolicy
+action: ${action.name}
+lap: 0                     # the lap replayed when the policy is queried state by state

@@ -10,13 +10,16 @@ visited ``(s_t, a_t)`` (:func:`mpcil.rollout.differentiable_rollout`).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 import torch
 
+from mpcil.model import MPCModel
 from mpcil.plants.base import Plant
 from mpcil.rollout import differentiable_rollout
+from mpcil.vehicle import VehicleParams
 
 D = 3  # column of d in the canonical state
 
@@ -26,18 +29,50 @@ class StateCloning:
 
     name = "sc"
     data = "cl"
+    needs_plant = True
+    learns_mpc_weights = True  # NN-MPC's W_u too (paper sec. 4.5)
 
-    def __init__(self, plant: Plant) -> None:
+    def __init__(self, plant: Plant | None = None,
+                 model: Mapping[str, float] | None = None) -> None:
+        """Args:
+            plant: the black box to roll out on (or :meth:`bind` it later).
+            model: the car of the model f whose Jacobians replace the plant's in the backward
+                pass (:class:`mpcil.vehicle.VehicleParams` fields; None: the nominal car). A
+                policy with an MPC uses its own MPC model instead.
+        """
+        self.plant: Plant | None = None
+        self.model_params = VehicleParams.coerce(model)
+        self._models: dict[tuple[int, str], MPCModel] = {}
+        self.last_valid_fraction = 1.0
+        if plant is not None:
+            self.bind(plant)
+
+    def _model(self, policy: Any) -> MPCModel | None:
+        """f for the backward pass of a policy without an MPC (None: the policy's own MPC)."""
+        if getattr(policy, "mpc", None) is not None:
+            return None
+        plant = self.plant
+        key = (id(plant.track), policy.action)
+        if key not in self._models:
+            self._models[key] = MPCModel(plant.track, policy.action, self.model_params,
+                                         v_x=plant.v_x)
+        return self._models[key]
+
+    def bind(self, plant: Plant) -> "StateCloning":
+        """Roll out on ``plant`` (the training loop binds the row's plant before the stage)."""
         if not isinstance(plant, Plant):
             raise ValueError(f"state cloning needs a mpcil.plants.Plant to roll out on, got "
                              f"{type(plant).__name__}")
         self.plant = plant
-        self.last_valid_fraction = 1.0
+        return self
 
     def loss(self, policy: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        if self.plant is None:
+            raise RuntimeError("StateCloning has no plant: bind(plant) before training")
         target = batch["states"]
         n_steps = target.shape[1] - 1
-        states, valid = differentiable_rollout(policy, self.plant, batch["obs0"], n_steps)
+        states, valid = differentiable_rollout(policy, self.plant, batch["obs0"], n_steps,
+                                               model=self._model(policy))
         err = ((states[:, 1:, D] - target[:, 1:, D].to(states.dtype)) ** 2).sum(1)
         self.last_valid_fraction = float(valid.double().mean())
         if bool(valid.all()):

@@ -13,6 +13,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass, replace
 from datetime import timedelta
+from collections.abc import Mapping
 from typing import Any
 
 import lightning as L
@@ -84,57 +85,85 @@ class Budget:
 
 @dataclass(frozen=True)
 class Stage:
-    """One training stage: an algorithm on OL or CL windows for some epochs."""
+    """One training stage: an objective (loss) on OL or CL windows for some epochs."""
 
-    name: str  # bc | sl | sc
+    name: str  # the stage's label: bc | sl | sc | a plugin's (logged as <name>/train_loss)
     epochs: int
     max_batches: int | None = None
     grad_clip: float | None = None
     restore_best: bool = False
+    objective: Any = None  # the loss object; None: the built-in one named ``name``
+
+    def __post_init__(self) -> None:
+        if self.objective is None:
+            if self.name not in OBJECTIVES:
+                raise ValueError(f"stage {self.name!r} has no objective; built-in ones: "
+                                 f"{', '.join(OBJECTIVES)}")
+            object.__setattr__(self, "objective", OBJECTIVES[self.name]())
 
     @property
     def data(self) -> str:
-        return "cl" if self.name == "sc" else "ol"
+        """``ol`` (2 s windows) or ``cl`` (10 s windows), as the objective declares."""
+        return str(getattr(self.objective, "data", "ol"))
 
     @property
     def learn_mpc_weights(self) -> bool:
         """SC also learns the MPC weights that SL keeps fixed (paper sec. 4.5)."""
-        return self.name == "sc"
+        return bool(getattr(self.objective, "learns_mpc_weights", False))
 
 
-def make_stages(algo: str, budget: Budget | None = None) -> list[Stage]:
-    """Stages of ``algo`` (``bc``, ``sl``, ``sc``, ``sl_bc``, ``bc_sc``, ``sl_sc``; ``none`` for
-    the human replay) at ``budget`` (default: the paper's)."""
+OBJECTIVES: dict[str, type] = {"bc": BehaviouralCloning, "sl": SupervisedLearning,
+                               "sc": StateCloning}
+"""The built-in losses by stage name (what ``make_stages("sl_sc")`` uses)."""
+
+
+def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = None) -> list[Stage]:
+    """The stages of ``algo`` at ``budget`` (default: the paper's).
+
+    Args:
+        algo: a mapping stage label -> objective object, run in its order (what the ``algo``
+            config group builds), or a built-in name (``bc``, ``sl``, ``sc``, ``sl_bc``,
+            ``bc_sc``, ``sl_sc``; ``none`` for no training).
+        budget: epochs and caps; OL stages get ``ol_epochs``, CL stages ``sc_epochs`` with
+            the SC gradient clip and best-epoch restore.
+    """
     budget = budget or Budget.paper()
-    key = (algo or "none").replace("+", "_").lower()
-    if key not in ALGOS:
-        raise ValueError(f"unknown algo {algo!r}; accepted: {', '.join(ALGOS)}")
+    if algo is None or isinstance(algo, str):
+        key = (algo or "none").replace("+", "_").lower()
+        if key not in ALGOS:
+            raise ValueError(f"unknown algo {algo!r}; accepted: {', '.join(ALGOS)}")
+        algo = {name: OBJECTIVES[name]() for name in ALGOS[key]}
     out = []
-    for name in ALGOS[key]:
-        if name == "sc":
+    for name, objective in algo.items():
+        if getattr(objective, "data", "ol") == "cl":
             out.append(Stage(name, budget.sc_epochs, budget.max_cl_batches,
-                             grad_clip=budget.sc_grad_clip, restore_best=budget.sc_restore_best))
+                             grad_clip=budget.sc_grad_clip, restore_best=budget.sc_restore_best,
+                             objective=objective))
         else:
-            out.append(Stage(name, budget.ol_epochs, budget.max_ol_batches))
+            out.append(Stage(name, budget.ol_epochs, budget.max_ol_batches, objective=objective))
     return out
 
 
-def make_datamodule(demos: Any, policy: Any, budget: Budget | None = None, seed: int = 0) -> Any:
-    """The :class:`mpcil.datamodule.DemoDataModule` for ``policy`` at ``budget``."""
+def make_datamodule(demos: Any, policy: Any, budget: Budget | None = None, seed: int = 0,
+                    windows: Mapping[str, float] | None = None) -> Any:
+    """The :class:`mpcil.datamodule.DemoDataModule` for ``policy`` at ``budget``.
+
+    ``windows``: ``ol_seconds``, ``cl_seconds`` and ``overlap`` of the training windows (the
+    ``data`` config node; paper sec. 4.1: 2 s, 10 s and T/2).
+    """
     from mpcil.datamodule import DemoDataModule
 
     budget = budget or Budget.paper()
     return DemoDataModule(demos, policy.action, horizon=policy.horizon, ol_batch=budget.ol_batch,
                           cl_batch=budget.cl_batch, val_windows=budget.val_windows,
-                          cl_val_windows=budget.cl_val_windows, seed=seed)
+                          cl_val_windows=budget.cl_val_windows, seed=seed, **dict(windows or {}))
 
 
 def _objective(stage: Stage, plant: Any) -> Any:
-    if stage.name == "bc":
-        return BehaviouralCloning()
-    if stage.name == "sl":
-        return SupervisedLearning()
-    return StateCloning(plant)
+    objective = stage.objective
+    if getattr(objective, "needs_plant", False):
+        objective.bind(plant)
+    return objective
 
 
 def _check(policy: Any, stages: list[Stage], datamodule: Any, plant: Any) -> None:
@@ -145,19 +174,21 @@ def _check(policy: Any, stages: list[Stage], datamodule: Any, plant: Any) -> Non
     if datamodule.action != policy.action:
         raise ValueError(f"datamodule action {datamodule.action!r} differs from the policy's "
                          f"{policy.action!r}")
-    names = [s.name for s in stages]
-    if "sl" in names:
-        if not getattr(policy, "has_setpoints", False):
-            raise ValueError(f"algo stage sl trains NN setpoints; policy {policy.kind!r} has none "
-                             f"(use policy=nnmpc, or bc / sc)")
-        if datamodule.horizon != policy.horizon:
-            raise ValueError(f"SL targets are at t + N: the datamodule was built with horizon "
-                             f"{datamodule.horizon}, the policy's MPC horizon is {policy.horizon}")
-    if "sc" in names:
-        if plant is None:
-            raise ValueError("state cloning (sc) needs a plant to roll out on")
-        if not same_road(plant.track, policy.track):
-            raise ValueError("the plant's road differs from the policy's; SC needs one track")
+    for stage in stages:
+        objective = stage.objective
+        if getattr(objective, "needs_setpoints", False):
+            if not getattr(policy, "has_setpoints", False):
+                raise ValueError(f"algo stage {stage.name} trains NN setpoints; policy "
+                                 f"{policy.kind!r} has none (use policy=nnmpc, or bc / sc)")
+            if datamodule.horizon != policy.horizon:
+                raise ValueError(f"SL targets are at t + N: the datamodule was built with "
+                                 f"horizon {datamodule.horizon}, the policy's MPC horizon is "
+                                 f"{policy.horizon}")
+        if getattr(objective, "needs_plant", False):
+            if plant is None:
+                raise ValueError(f"stage {stage.name} (closed loop) needs a plant to roll out on")
+            if not same_road(plant.track, policy.track):
+                raise ValueError("the plant's road differs from the policy's; SC needs one track")
 
 
 class _History(L.Callback):

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from mpcil.demos.base import Demonstrations, laps_digest
+from mpcil.demos.sources import FileDemos, SyntheticDemos
 from mpcil.track import Track
 
 KINDS = ("synthetic", "file")
@@ -40,4 +41,4 @@ def load_demos(kind: str = "synthetic", track: Track | None = None, *,
     raise ValueError(f"unknown demos kind {kind!r}; accepted: {', '.join(KINDS)}")
 
 
-__all__ = ["KINDS", "Demonstrations", "laps_digest", "load_demos"]
+__all__ = ["KINDS", "Demonstrations", "FileDemos", "SyntheticDemos", "laps_digest", "load_demos"]

@@ -20,7 +20,7 @@ from mpcil.human import driver as _driver
 from mpcil.human import params as _params
 from mpcil.human.driver import INTERNAL_DT, HumanDriver
 from mpcil.human.params import DriverParams, calibrated_params
-from mpcil.plants import make_plant
+from mpcil.plants import Plant, make_plant
 from mpcil.track import Track
 from mpcil.vehicle import DT
 
@@ -54,7 +54,7 @@ def generation_config(track: Track, plant: Any, params: DriverParams, n_laps: in
     }
 
 
-def generate(track: Track, plant_name: str = "pacejka", n_laps: int = 10, seed: int = 0,
+def generate(track: Track, plant_name: "str | Plant" = "pacejka", n_laps: int = 10, seed: int = 0,
              params: DriverParams | dict[str, float] | None = None, progress: bool = True,
              plant_kwargs: dict[str, Any] | None = None, cache: bool = True,
              cache_dir: str | Path | None = None) -> Demonstrations:
@@ -62,7 +62,7 @@ def generate(track: Track, plant_name: str = "pacejka", n_laps: int = 10, seed: 
 
     Args:
         track: the road.
-        plant_name: a registered plant (``mpcil.plants.PLANTS``).
+        plant_name: a registered plant (``mpcil.plants.PLANTS``) or a plant object.
         n_laps: laps to drive (paper: 10), each from sigma = 0 to the road's end.
         seed: seed of the driver's randomness.
         params: driver parameters (or a dict of overrides on the calibrated set); ``None``:
@@ -74,7 +74,11 @@ def generate(track: Track, plant_name: str = "pacejka", n_laps: int = 10, seed: 
     """
     if int(n_laps) < 1:
         raise ValueError(f"n_laps must be >= 1, got {n_laps}")
-    plant = make_plant(plant_name, track, **(plant_kwargs or {}))
+    if isinstance(plant_name, Plant):  # a plant object (what the app passes)
+        plant = plant_name
+        plant_name = plant.name
+    else:
+        plant = make_plant(plant_name, track, **(plant_kwargs or {}))
     if params is None:
         params = calibrated_params(plant_name)
     elif isinstance(params, dict):

@@ -20,6 +20,7 @@ implicit-function gradient exists.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,13 +37,28 @@ THETA_NAMES = {
 }
 
 
-def horizon_for(d_la: float, v_x: float = V_X, dt: float = DT) -> int:
-    """``N = round(d_la / (v_x dt))`` (paper sec. 4.3): 22 at 30 m, 7 at 9.72 m."""
+HORIZON_ROUNDING = {"round": round, "ceil": math.ceil, "floor": math.floor}
+MAX_HORIZON = 200
+"""Longest horizon accepted (steps; 20 s at 10 Hz, 278 m at 50 km/h): longer is a config error."""
+
+
+def horizon_for(d_la: float, v_x: float = V_X, dt: float = DT, rounding: str = "round") -> int:
+    """``N = round(d_la / (v_x dt))`` (paper sec. 4.3): 22 at 30 m, 7 at 9.72 m.
+
+    ``rounding`` (``round``, ``ceil`` or ``floor``) is how a d_la that is not a whole number of
+    steps maps to N; the paper's 9.72 m is exactly 7 steps, so its rows do not depend on it.
+    """
+    if rounding not in HORIZON_ROUNDING:
+        raise ValueError(f"horizon rounding {rounding!r} is unknown; accepted: "
+                         f"{', '.join(HORIZON_ROUNDING)}")
     if not np.isfinite(d_la) or d_la <= 0:
         raise ValueError(f"lookahead d_la must be a positive number of metres, got {d_la!r}")
-    n = int(round(d_la / (v_x * dt)))
+    n = int(HORIZON_ROUNDING[rounding](d_la / (v_x * dt)))
     if n < 1:
         raise ValueError(f"d_la={d_la} m gives a horizon of {n} steps; accepted: d_la >= {v_x*dt/2:.2f} m")
+    if n > MAX_HORIZON:
+        raise ValueError(f"d_la={d_la} m gives a horizon of {n} steps; accepted: at most "
+                         f"{MAX_HORIZON} steps (d_la <= {MAX_HORIZON * v_x * dt:.0f} m)")
     return n
 
 
@@ -60,12 +76,19 @@ class MPCProblem:
     v_x: float = V_X
     lane_penalty_l1: float = 100.0
     lane_penalty_l2: float = 100.0
+    horizon_rounding: str = "round"
 
     def __post_init__(self) -> None:
         check_action(self.action)
         if self.cost not in COSTS:
             raise ValueError(f"unknown MPC cost {self.cost!r}; accepted: {', '.join(COSTS)}")
-        self.horizon = horizon_for(self.d_la, self.v_x, self.dt)
+        self.params = VehicleParams.coerce(self.params)
+        self.limits = Limits.coerce(self.limits)
+        for name in ("lane_penalty_l1", "lane_penalty_l2"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"MPC {name}={value!r} must be a finite number > 0")
+        self.horizon = horizon_for(self.d_la, self.v_x, self.dt, self.horizon_rounding)
         self.model = MPCModel(self.track, self.action, self.params, self.dt, self.v_x)
         self.state_names = self.model.state_names
         self.nx, self.nu = self.model.nx, self.model.nu

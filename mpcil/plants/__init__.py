@@ -9,6 +9,15 @@ from mpcil.plants.bicycle import BicyclePlant
 from mpcil.track import Track
 
 
+def __getattr__(name: str) -> Any:
+    """``mpcil.plants.PacejkaPlant`` (imported on first use: it builds CasADi functions)."""
+    if name == "PacejkaPlant":
+        from mpcil.plants.pacejka import PacejkaPlant
+
+        return PacejkaPlant
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def _lazy(module: str, cls: str) -> Callable[..., Plant]:
     def make(track: Track, **kwargs: Any) -> Plant:
         import importlib
@@ -32,4 +41,4 @@ def make_plant(name: str, track: Track, **kwargs: Any) -> Plant:
     return PLANTS[name](track, **kwargs)
 
 
-__all__ = ["OBS_NAMES", "PLANTS", "Plant", "BicyclePlant", "make_plant"]
+__all__ = ["OBS_NAMES", "PLANTS", "Plant", "BicyclePlant", "PacejkaPlant", "make_plant"]

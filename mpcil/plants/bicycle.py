@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from mpcil.model import MPCModel
@@ -15,9 +17,14 @@ class BicyclePlant(Plant):
 
     name = "bicycle"
 
-    def __init__(self, track: Track, v_x: float = V_X, params: VehicleParams | None = None) -> None:
+    config_schema = VehicleParams
+    """The keyword arguments ``**overrides`` fill in (the MPC model's car, ``mpc.vehicle``)."""
+
+    def __init__(self, track: Track, v_x: float = V_X,
+                 params: VehicleParams | Mapping[str, float] | None = None,
+                 **overrides: float) -> None:
         super().__init__(track, v_x)
-        self.params = params or VehicleParams()
+        self.params = VehicleParams.coerce(params, **overrides)
         self._models: dict[tuple[str, float], MPCModel] = {}
 
     @property

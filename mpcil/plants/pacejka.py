@@ -170,19 +170,28 @@ class PacejkaPlant(Plant):
     Args:
         track: the road.
         v_x: constant longitudinal speed (m/s).
-        params: vehicle, tyre and actuator parameters, or a mapping of some of their fields
-            (e.g. from ``plant.options.params`` in a config); the rest keep their defaults.
+        params: vehicle, tyre and actuator parameters, or a mapping of some of their fields;
+            the rest keep their defaults.
+        **overrides: :class:`PacejkaParams` fields given one by one (``plant.steer_lag=0.1`` in a
+            config), applied on top of ``params``.
     """
 
     name = "pacejka"
     internal_state_names = INTERNAL_STATES
     CHUNK = 10
 
+    config_schema = PacejkaParams
+    """The keyword arguments ``**overrides`` fill in (what ``conf/plant/pacejka.yaml`` sets)."""
+
     def __init__(self, track: Track, v_x: float = V_X,
-                 params: PacejkaParams | Mapping[str, float] | None = None) -> None:
+                 params: PacejkaParams | Mapping[str, float] | None = None,
+                 **overrides: float) -> None:
         super().__init__(track, v_x)
         if not self.v_x > 0:
             raise ValueError(f"v_x must be > 0 m/s, got {v_x}")
+        if overrides:
+            base = asdict(params) if isinstance(params, PacejkaParams) else dict(params or {})
+            params = {**base, **overrides}
         if isinstance(params, Mapping):
             known = {f.name for f in fields(PacejkaParams)}
             unknown = sorted(set(params) - known)

@@ -11,6 +11,7 @@ policy's ``training_step`` / ``validation_step`` evaluate it and log
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, Protocol
 
 import lightning as L
@@ -19,6 +20,36 @@ import torch
 
 from mpcil.model import check_action, state_names
 from mpcil.track import Track
+
+
+PROBLEM_KEYS = ("lane_penalty_l1", "lane_penalty_l2", "horizon_rounding", "limits", "vehicle")
+"""Keys of the ``mpc`` config node that describe the problem (paper sec. 4.3); the others are
+one mapping of backend options per backend name (``qp``, ``casadi``, ``cvxpylayers``)."""
+
+
+def layer_options(mpc: Mapping[str, Any] | None, backend: str,
+                  extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Keyword options of :class:`mpcil.mpc.MPCLayer` from the ``mpc`` config node.
+
+    Args:
+        mpc: problem keys (``PROBLEM_KEYS``; ``vehicle`` is the model's car) and per-backend
+            option mappings; None for the defaults.
+        backend: the backend in use: only its option mapping is passed on.
+        extra: loose layer options (the keyword arguments of older call sites), applied last.
+    """
+    from mpcil.mpc import BACKENDS
+
+    mpc = dict(mpc or {})
+    unknown = sorted(set(mpc) - set(PROBLEM_KEYS) - set(BACKENDS))
+    if unknown:
+        raise ValueError(f"unknown mpc key(s) {unknown}; accepted: "
+                         f"{', '.join([*PROBLEM_KEYS, *BACKENDS])}")
+    out = {k: mpc[k] for k in PROBLEM_KEYS if k in mpc and k != "vehicle"}
+    if "vehicle" in mpc:
+        out["params"] = mpc["vehicle"]
+    out.update(dict(mpc.get(backend) or {}))
+    out.update(dict(extra or {}))
+    return out
 
 
 class Objective(Protocol):
@@ -33,6 +64,8 @@ class Policy(L.LightningModule):
     """Base class of the policies. Subclasses implement :meth:`forward` and ``param_groups``."""
 
     kind: str = "policy"
+    actions: tuple[str, ...] = ("delta", "delta_rate")  # the actions the policy supports
+    replays_demonstrations: bool = False  # True: trains nothing, its laps are the demos'
     has_setpoints: bool = False  # True for policies whose NN outputs MPC setpoints (SL)
 
     def __init__(self, track: Track, action: str = "delta") -> None:
@@ -81,6 +114,13 @@ class Policy(L.LightningModule):
     def mpc_failures(self) -> int:
         """Return and reset the MPC fallback counter (0 without an MPC)."""
         return 0 if self.mpc is None else int(self.mpc.reset_failures())
+
+    def rollouts(self, plant: Any, progress: bool = False) -> list[Any]:
+        """The row's closed-loop data: one lap on ``plant`` from the centreline, s0 = 0
+        (paper sec. 4.4). The Human row's policy returns the demonstrations' laps instead."""
+        from mpcil.rollout import closed_loop
+
+        return [closed_loop(self, plant, progress=progress)]
 
     def learned_scalars(self) -> dict[str, float]:
         """The policy's learned scalars worth reading directly (the MPC's theta, NN-MPC's

@@ -21,6 +21,7 @@ class HumanPolicy(Policy):
     """Replays the demonstrations ``demos`` (a ``mpcil.demos.Demonstrations``)."""
 
     kind = "human"
+    replays_demonstrations = True  # trains nothing: its laps are the demonstrations'
 
     def __init__(self, demos: Any, action: str = "delta", lap: int = 0) -> None:
         laps = list(getattr(demos, "laps", []) or [])
@@ -45,6 +46,6 @@ class HumanPolicy(Policy):
         u = np.interp(sigma, self._sigma, self._actions)
         return torch.as_tensor(u, dtype=s.dtype, device=s.device).unsqueeze(1)
 
-    def rollouts(self) -> list[Trajectory]:
-        """The recorded laps: the Human row's closed-loop data."""
+    def rollouts(self, plant: Any = None, progress: bool = False) -> list[Trajectory]:
+        """The recorded laps: the Human row's closed-loop data (``plant`` is not driven)."""
         return list(self.laps)

@@ -41,6 +41,15 @@ class MLP(nn.Module):
         return x
 
 
+def check_hidden(hidden: Any) -> tuple[int, ...]:
+    """Hidden layer sizes: a non-empty sequence of integers >= 1 (paper: 64, 32, 16)."""
+    sizes = tuple(hidden) if isinstance(hidden, (list, tuple)) else ()
+    if not sizes or any(isinstance(h, bool) or int(h) != h or h < 1 for h in sizes):
+        raise ValueError(f"hidden={list(hidden) if isinstance(hidden, (list, tuple)) else hidden!r}"
+                         " must be a non-empty list of layer sizes >= 1, e.g. [64, 32, 16]")
+    return tuple(int(h) for h in sizes)
+
+
 def mlp(n_in: int, n_out: int, hidden: tuple[int, ...] = HIDDEN, seed: int = 0) -> MLP:
     """Dense ReLU network ``n_in -> hidden... -> n_out`` (PyTorch default init, seeded, float64)."""
     with torch.random.fork_rng(devices=[]):
@@ -56,6 +65,7 @@ class NNPolicy(Policy):
     """
 
     kind = "nn"
+    actions = ("delta",)  # the actions the policy supports (checked before a run starts)
 
     def __init__(self, track: Track, action: str = "delta", lr: float = 1e-4, seed: int = 0,
                  hidden: tuple[int, ...] = HIDDEN) -> None:
@@ -63,8 +73,10 @@ class NNPolicy(Policy):
         if action != "delta":
             raise ValueError("policy=nn supports only action=delta (paper sec. 4.5: the NN outputs "
                              "the steering angle); use policy=mpc or policy=nnmpc for delta_rate")
+        if not float(lr) > 0:
+            raise ValueError(f"lr={lr!r} must be a learning rate > 0")
         self.lr = float(lr)
-        self.net = mlp(N_FEATURES, 1, tuple(hidden), seed)
+        self.net = mlp(N_FEATURES, 1, check_hidden(hidden), seed)
         self.double()
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:

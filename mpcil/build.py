@@ -1,0 +1,305 @@
+"""From a composed config to the objects of one row: validate, then instantiate (app side).
+
+    cfg = compose("config", overrides=["experiment=row4_nnmpc_sl_rate"], return_hydra_config=True)
+    validate(cfg)                 # ConfigError naming the key and what is accepted, or nothing
+    row = build_row(cfg)          # a mpcil.pipeline.Row of plain objects
+    run_row(row, tracker)
+
+Validation is the constructors' signatures (:mod:`mpcil.configcheck`) plus the few checks that
+span groups (a policy's supported actions, a stage that needs NN setpoints, the MPC horizon a
+look-ahead gives, demonstrations long enough for one window). It runs before any MLflow run
+exists, for every job of a sweep (:mod:`mpcil.preflight`). This module and :mod:`mpcil.run` are
+the only places that know Hydra; the library gets plain objects.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from mpcil.configcheck import ConfigError, check_targets, locate, raise_first
+from mpcil.pipeline import Row
+
+__all__ = ["ConfigError", "build_row", "choices_of", "row_label", "row_params", "validate",
+           "INJECTED", "PARAM_EXCLUDE"]
+
+INJECTED = {"policy": ("track", "demos"), "plant": ("track",), "algo": ("plant",)}
+"""Constructor arguments the app passes itself, per config group (not config keys)."""
+
+PARAM_EXCLUDE = ("hydra", "tracking", "info", "progress", "threads", "objective")
+"""Top-level keys not logged as MLflow params (they do not change a run's result)."""
+
+SEED_LIMIT = 2**32
+
+
+# --------------------------------------------------------------------------- reading the config
+def _container(cfg: Any, resolve: bool = True) -> dict[str, Any]:
+    if isinstance(cfg, DictConfig):
+        out = OmegaConf.to_container(cfg, resolve=resolve)
+    else:
+        out = dict(cfg)
+    out.pop("hydra", None)
+    return out  # type: ignore[return-value]
+
+
+def choices_of(cfg: Any) -> dict[str, str]:
+    """The group choices of a composed config (``policy: nnmpc``, ...).
+
+    From ``cfg.hydra.runtime.choices`` (compose with ``return_hydra_config=True``), else from
+    the running Hydra app, else derived from the targets (``kind`` / ``name`` of the classes).
+    """
+    node = OmegaConf.select(cfg, "hydra.runtime.choices") if isinstance(cfg, DictConfig) else None
+    if node is None:
+        try:
+            from hydra.core.hydra_config import HydraConfig
+
+            node = HydraConfig.get().runtime.choices
+        except (ValueError, ImportError):
+            node = None
+    chosen = {str(k): str(v) for k, v in (node or {}).items() if v is not None}
+    c = _container(cfg)
+
+    def attr(group: str, name: str, default: str) -> str:
+        try:
+            return str(getattr(locate(c[group]["_target_"]), name))
+        except Exception:  # noqa: BLE001 - a best guess for a label only
+            return default
+
+    derived = {
+        "policy": attr("policy", "kind", "policy"),
+        "plant": attr("plant", "name", "plant"),
+        "demos": attr("demos", "source", "demos"),
+        "algo": "_".join((c.get("algo") or {}).get("stages") or {}) or "none",
+        "action": str((c.get("action") or {}).get("name", "")),
+        "budget": "custom",
+    }
+    return {**derived, **{k: v for k, v in chosen.items() if k in derived}}
+
+
+def row_label(cfg: Any, choices: Mapping[str, str] | None = None) -> str:
+    """``cfg.row``, or one derived from the choices (e.g. ``nnmpc_sl_delta_rate_d30``)."""
+    if cfg.get("row"):
+        return str(cfg.row)
+    ch = dict(choices or choices_of(cfg))
+    if _policy_class(cfg) is not None and getattr(_policy_class(cfg), "replays_demonstrations",
+                                                  False):
+        return "human"
+    d_la = cfg.lookahead.d_la
+    d_la = f"{d_la:g}" if isinstance(d_la, (int, float)) else str(d_la)
+    return f"{ch['policy']}_{ch['algo']}_{ch['action']}_d{d_la}"
+
+
+def _is_interpolation(value: Any) -> bool:
+    return isinstance(value, str) and value.startswith("${") and value.endswith("}")
+
+
+def _leaves(raw: Any, res: Any, prefix: str) -> Iterator[tuple[str, Any]]:
+    if isinstance(raw, Mapping):
+        for k, v in raw.items():
+            if _is_interpolation(v):
+                continue  # logged once, where it is defined
+            yield from _leaves(v, res[k], f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(raw, list) and any(isinstance(v, (Mapping, list)) for v in raw):
+        for i, v in enumerate(raw):
+            yield from _leaves(v, res[i], f"{prefix}.{i}")
+    else:
+        yield prefix, res
+
+
+def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The run's MLflow params: the table axes plus every config value under its dotted key.
+
+    The axes: ``row, policy, algo, action, d_la, plant, backend, seed, budget, demos,
+    demos_path, demos_laps, demos_seed``. Then each leaf, e.g. ``budget.ol_epochs``,
+    ``policy.lr``, ``plant.steer_lag`` (an interpolation is logged where it is defined).
+    """
+    ch = dict(choices or choices_of(cfg))
+    c = _container(cfg)
+    demos = c.get("demos") or {}
+    source = ch.get("demos", "demos")
+    is_file = "path" in demos
+    params: dict[str, Any] = {
+        "row": row_label(cfg, ch), "policy": ch["policy"], "algo": ch["algo"],
+        "action": ch["action"], "d_la": float(c["lookahead"]["d_la"]), "plant": ch["plant"],
+        "backend": str(c["policy"].get("backend") or "none"), "seed": c.get("seed"),
+        "budget": ch["budget"], "demos": source,
+        "demos_path": str(demos.get("path")) if is_file else "none",
+        "demos_laps": demos.get("n_laps", "file"), "demos_seed": demos.get("seed", "file"),
+    }
+    raw = {k: v for k, v in _container(cfg, resolve=False).items() if k not in PARAM_EXCLUDE}
+    res = {k: v for k, v in c.items() if k not in PARAM_EXCLUDE}
+    for key, value in _leaves(raw, res, ""):
+        if key not in params:
+            params[key] = value
+    return params
+
+
+# --------------------------------------------------------------------------- validation
+def _policy_class(cfg: Any) -> Any:
+    try:
+        return locate(str(cfg.policy._target_))
+    except Exception:  # noqa: BLE001 - reported by check_targets
+        return None
+
+
+def _int_in(name: str, value: Any, low: int, high: int | None = None) -> None:
+    ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
+    if ok and high is not None:
+        ok = value < high
+    if not ok:
+        span = f">= {low}" if high is None else f"in [{low}, {high})"
+        raise ConfigError(f"{name}={value!r} must be an integer {span}")
+
+
+def _instantiate(node: Any, where: str, _partial_: bool = False, **objects: Any) -> Any:
+    """Instantiate ``node``; ``objects`` (a track, a path) are passed to the constructor as they
+    are (Hydra would turn them into config nodes); errors become one line naming ``where``."""
+    try:
+        factory = instantiate(node, _convert_="all", _partial_=True)
+        return factory if _partial_ else factory(**objects)
+    except Exception as exc:  # noqa: BLE001 - one line naming the node
+        cause = exc.__cause__ or exc
+        raise ConfigError(f"{where}: {cause}") from None
+
+
+def _stage_objectives(cfg: Any) -> dict[str, Any]:
+    stages = cfg.algo.get("stages") or {}
+    if not isinstance(stages, Mapping):
+        raise ConfigError(f"algo.stages must map stage labels to objectives, e.g. "
+                          f"{{bc: {{_target_: mpcil.algos.BehaviouralCloning}}}}; got "
+                          f"{OmegaConf.to_container(stages) if OmegaConf.is_config(stages) else stages!r}")
+    return {str(k): _instantiate(v, f"algo.stages.{k}") for k, v in stages.items()}
+
+
+def _window_counts(lengths: list[int], seconds: float, overlap: float, closed_loop: bool) -> int:
+    """Windows the data module cuts (:class:`mpcil.datamodule.DemoDataModule`): CL windows
+    hold one sample more than their steps."""
+    from mpcil.vehicle import DT
+
+    steps = int(round(seconds / DT))
+    stride = max(1, int(round(steps * (1.0 - overlap))))
+    length = steps + 1 if closed_loop else steps
+    return sum((n - length) // stride + 1 for n in lengths if n >= length)
+
+
+def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
+    """Check a composed config; raise :class:`ConfigError` (one line) on the first problem.
+
+    Nothing is trained, solved or recorded: constructors are checked by signature, the cheap
+    objects (budget, stage objectives, demonstration source) are built, and the checks that
+    span groups are made.
+    """
+    if OmegaConf.is_missing(cfg.demos, "path") if "path" in cfg.demos else False:
+        raise ConfigError("demos=file needs demos.path=<CSV or Parquet file> (docs/demos.md)")
+    try:
+        resolved = _container(cfg)
+    except Exception as exc:  # noqa: BLE001 - interpolation errors
+        raise ConfigError(f"the config does not resolve: {exc}") from None
+    raise_first(check_targets(resolved, injected=INJECTED))
+    _int_in("seed", cfg.get("seed"), 0, SEED_LIMIT)
+    _int_in("threads", cfg.get("threads", 1), 1)
+    if cfg.get("row") is not None and not str(cfg.row).strip():
+        raise ConfigError("row must be a non-empty label (or null to derive one)")
+    d_la = cfg.lookahead.d_la
+    if isinstance(d_la, bool) or not isinstance(d_la, (int, float)) or not math.isfinite(d_la) \
+            or d_la <= 0:
+        raise ConfigError(f"lookahead.d_la={d_la!r} must be a finite distance > 0 (m); "
+                          "e.g. lookahead=d30, lookahead=d9_72 or lookahead.d_la=15")
+    policy_cls = _policy_class(cfg)
+    action = str(cfg.action.name)
+    if action not in ("delta", "delta_rate"):
+        raise ConfigError(f"action.name={action!r} is unknown; accepted: delta, delta_rate")
+    supported = tuple(getattr(policy_cls, "actions", ("delta", "delta_rate")))
+    if action not in supported:
+        raise ConfigError(f"policy {cfg.policy._target_} supports action "
+                          f"{', '.join(supported)}, not action={action} (delta_rate needs an "
+                          "MPC policy: policy=mpc or policy=nnmpc)")
+    if "d_la" in cfg.policy:
+        from mpcil.mpc.problem import horizon_for
+
+        rounding = str(OmegaConf.select(cfg, "policy.mpc.horizon_rounding") or "round")
+        try:
+            horizon_for(float(cfg.policy.d_la), rounding=rounding)
+        except ValueError as exc:
+            raise ConfigError(f"lookahead.d_la={cfg.policy.d_la!r}: {exc}") from None
+    objectives = _stage_objectives(cfg)
+    if objectives and getattr(policy_cls, "replays_demonstrations", False):
+        raise ConfigError(f"policy {cfg.policy._target_} replays the demonstrations and trains "
+                          f"nothing, so it takes no training stages (got algo stages "
+                          f"{', '.join(objectives)}); accepted: algo=none, or experiment=human")
+    for name, objective in objectives.items():
+        if getattr(objective, "needs_setpoints", False) and not getattr(policy_cls,
+                                                                       "has_setpoints", False):
+            raise ConfigError(f"algo stage {name} trains the NN setpoints of policy=nnmpc; "
+                              f"{cfg.policy._target_} has none. Accepted for this policy: "
+                              "bc, sc, bc_sc")
+    budget = _instantiate(cfg.budget, "budget")
+    windows = _container(cfg.data) if "data" in cfg else {}
+    demos = _instantiate(cfg.demos, "demos") if "path" not in cfg.demos else \
+        _instantiate(cfg.demos, "demos", path=_resolve_path(cfg.demos.path, base_dir))
+    trains = bool(objectives) or not getattr(policy_cls, "replays_demonstrations", False)
+    if trains and getattr(demos, "source", "") == "file":
+        _check_file_windows(demos, windows)
+    objective = cfg.get("objective") or {}
+    if objective.get("direction", "maximize") not in ("maximize", "minimize"):
+        raise ConfigError(f"objective.direction={objective.get('direction')!r} is unknown; "
+                          "accepted: maximize, minimize")
+    del budget
+
+
+def _check_file_windows(demos: Any, windows: Mapping[str, float]) -> None:
+    from mpcil.track import Track
+
+    laps = demos.load(Track.paper(), None, progress=False).laps
+    lengths = [len(lap) for lap in laps]
+    for kind, seconds in (("OL", windows.get("ol_seconds", 2.0)),
+                          ("CL", windows.get("cl_seconds", 10.0))):
+        n = _window_counts(lengths, float(seconds), float(windows.get("overlap", 0.5)),
+                           closed_loop=kind == "CL")
+        if n < 2:
+            raise ConfigError(f"demos.path={demos.path}: laps of {lengths} samples give {n} "
+                              f"{kind} window(s) of {seconds:g} s; training needs at least 2 "
+                              f"(record longer laps, or shorten data.{kind.lower()}_seconds)")
+
+
+def _resolve_path(path: Any, base_dir: str | os.PathLike | None) -> str:
+    p = Path(str(path)).expanduser()
+    return str(p if p.is_absolute() else Path(base_dir or os.getcwd()) / p)
+
+
+# --------------------------------------------------------------------------- building
+def build_row(cfg: Any, base_dir: str | os.PathLike | None = None,
+              choices: Mapping[str, str] | None = None) -> Row:
+    """Validate ``cfg`` and instantiate its row (the policy stays a factory: it is built
+    after the demonstrations, which the Human row's policy needs)."""
+    validate(cfg, base_dir)
+    from mpcil.track import Track
+
+    ch = dict(choices or choices_of(cfg))
+    track = Track.paper()
+    plant = _instantiate(cfg.plant, "plant", track=track)
+    demos_kwargs = {"path": _resolve_path(cfg.demos.path, base_dir)} if "path" in cfg.demos else {}
+    policy = _instantiate(cfg.policy, "policy", _partial_=True)
+    if not isinstance(policy, functools.partial):
+        raise ConfigError("policy: its _target_ must be a class or function that builds a policy")
+    return Row(
+        name=row_label(cfg, ch),
+        policy=policy,
+        plant=plant,
+        demos=_instantiate(cfg.demos, "demos", **demos_kwargs),
+        stages=_stage_objectives(cfg),
+        budget=_instantiate(cfg.budget, "budget"),
+        windows=_container(cfg.data) if "data" in cfg else {},
+        seed=int(cfg.seed),
+        params=row_params(cfg, ch),
+        config=_container(cfg),
+        progress=bool(cfg.get("progress", True)),
+        track=track,
+    )

@@ -1,0 +1,227 @@
+"""Check a config's ``_target_`` nodes against the constructors they name, before anything runs.
+
+Every option of the groups ``policy``, ``plant``, ``demos``, ``budget`` and every stage of
+``algo`` is a node ``{_target_: some.Class, key: value, ...}`` that the app instantiates. The
+schema of such a node *is* its target's signature: the keys are the constructor's keyword
+parameters, their types its annotations. So a plugin's plant or policy is validated exactly like
+mpcil's own, with nothing to register. A constructor that takes ``**fields`` names the dataclass
+those fields fill in as ``config_schema`` (e.g. :class:`mpcil.plants.PacejkaPlant`).
+
+    problems = check_targets(config_dict)      # [] when every node is valid
+    raise_first(problems)                      # ConfigError naming the key and what is accepted
+
+Plain Python and OmegaConf-free: the input is a resolved config as nested dicts and lists.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import inspect
+import types
+import typing
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["ConfigError", "Problem", "check_targets", "locate", "raise_first", "target_fields"]
+
+HYDRA_KEYS = ("_target_", "_partial_", "_convert_", "_recursive_", "_args_")
+
+
+class ConfigError(ValueError):
+    """An impossible configuration; the message names the key, the value and what is accepted."""
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One invalid key of a config: where it is and what is wrong."""
+
+    path: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.message}" if self.path else self.message
+
+
+def locate(dotted: str) -> Any:
+    """The object a ``_target_`` names (``pkg.module.Name`` or ``pkg.module.Class.attr``)."""
+    if not isinstance(dotted, str) or not dotted.strip():
+        raise ConfigError(f"_target_={dotted!r} must be a dotted path such as "
+                          "mpcil.plants.PacejkaPlant")
+    parts = dotted.split(".")
+    for cut in range(len(parts), 0, -1):
+        try:
+            obj: Any = importlib.import_module(".".join(parts[:cut]))
+        except ModuleNotFoundError as exc:
+            if exc.name and not ".".join(parts[:cut]).startswith(exc.name):
+                raise  # the module exists but imports something missing: say that
+            continue
+        try:
+            for attr in parts[cut:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            break
+        return obj
+    raise ConfigError(f"_target_={dotted}: cannot import it (is the package that provides it "
+                      "installed?)")
+
+
+def _callable_of(target: Any) -> Callable[..., Any]:
+    return target.__init__ if inspect.isclass(target) else target
+
+
+def _hints(target: Any) -> dict[str, Any]:
+    fn = _callable_of(target)
+    try:
+        return typing.get_type_hints(fn)
+    except Exception:  # noqa: BLE001 - an unresolvable annotation only loses type checks
+        return {}
+
+
+def target_fields(target: Any, injected: Iterable[str] = ()) -> tuple[dict[str, Any], bool]:
+    """Accepted keys of a node for ``target`` -> (name -> annotation or Any, open-ended?).
+
+    ``injected`` are the arguments the app passes itself (``track``, ``demos``); they are not
+    config keys. ``**kwargs`` adds the fields of ``target.config_schema`` when it is a dataclass,
+    else makes the node open-ended (any key accepted).
+    """
+    sig = inspect.signature(_callable_of(target))
+    hints = _hints(target)
+    skip = {"self", *injected}
+    fields: dict[str, Any] = {}
+    open_ended = False
+    for name, p in sig.parameters.items():
+        if name in skip or p.kind is p.VAR_POSITIONAL:
+            continue
+        if p.kind is p.VAR_KEYWORD:
+            schema = getattr(target, "config_schema", None)
+            if schema is not None and dataclasses.is_dataclass(schema):
+                schema_hints = typing.get_type_hints(schema)
+                for f in dataclasses.fields(schema):
+                    fields.setdefault(f.name, schema_hints.get(f.name, Any))
+            else:
+                open_ended = True
+            continue
+        fields[name] = hints.get(name, Any)
+    return fields, open_ended
+
+
+# --------------------------------------------------------------------------- types
+def _type_name(tp: Any) -> str:
+    if tp is type(None):
+        return "null"
+    if isinstance(tp, type):
+        return {"float": "a number", "int": "an integer", "bool": "true or false",
+                "str": "a string"}.get(tp.__name__, tp.__name__)
+    return str(tp).replace("typing.", "")
+
+
+def _matches(value: Any, tp: Any) -> bool | None:
+    """Does ``value`` fit annotation ``tp``? None when the annotation says too little to tell."""
+    if tp is Any or tp is inspect.Parameter.empty:
+        return None
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        results = [_matches(value, a) for a in typing.get_args(tp)]
+        if any(r is True for r in results):
+            return True
+        return None if any(r is None for r in results) else False
+    if origin is typing.Literal:
+        return value in typing.get_args(tp)
+    if tp is type(None):
+        return value is None
+    if tp is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if tp is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if tp is bool:
+        return isinstance(value, bool)
+    if tp is str:
+        return isinstance(value, str)
+    if origin in (tuple, list, Sequence, typing.Sequence) or tp in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            return False
+        args = [a for a in typing.get_args(tp) if a is not Ellipsis]
+        if len(args) == 1:
+            inner = [_matches(v, args[0]) for v in value]
+            return False if any(r is False for r in inner) else True
+        return True
+    if origin in (dict, Mapping, typing.Mapping) or tp in (dict, Mapping):
+        return isinstance(value, Mapping)
+    return None  # a class (e.g. a dataclass or a Track): the constructor checks it
+
+
+def _describe(fields: Mapping[str, Any]) -> str:
+    return ", ".join(fields) if fields else "(no keys)"
+
+
+# --------------------------------------------------------------------------- walk
+def check_node(node: Mapping[str, Any], path: str, injected: Iterable[str] = ()) -> list[Problem]:
+    """Problems of one ``_target_`` node (and of the target nodes nested in it)."""
+    try:
+        target = locate(node["_target_"])
+    except ConfigError as exc:
+        return [Problem(path, str(exc))]
+    except ImportError as exc:
+        return [Problem(path, f"_target_={node['_target_']}: importing it failed: {exc}")]
+    name = node["_target_"]
+    try:
+        fields, open_ended = target_fields(target, injected)
+    except (TypeError, ValueError):
+        return [Problem(path, f"_target_={name} is not callable with keyword arguments")]
+    problems: list[Problem] = []
+    for key, value in node.items():
+        if key in HYDRA_KEYS:
+            continue
+        where = f"{path}.{key}" if path else key
+        if key not in fields:
+            if not open_ended:
+                problems.append(Problem(where, f"unknown key for {name}; accepted: "
+                                               f"{_describe(fields)}"))
+            continue
+        ok = _matches(value, fields[key])
+        if ok is False:
+            problems.append(Problem(where, f"{value!r} is not {_type_name(fields[key])} "
+                                           f"(expected {_type_name(fields[key])})"))
+    problems.extend(check_targets({k: v for k, v in node.items() if k not in HYDRA_KEYS},
+                                  path))
+    return problems
+
+
+def check_targets(config: Any, path: str = "",
+                  injected: Mapping[str, Iterable[str]] | None = None) -> list[Problem]:
+    """Problems of every ``_target_`` node inside ``config`` (nested dicts and lists).
+
+    Args:
+        config: a resolved config (``OmegaConf.to_container(cfg, resolve=True)``).
+        path: the dotted path of ``config`` itself (for the messages).
+        injected: per top-level key, the constructor arguments the app supplies (e.g.
+            ``{"policy": ("track", "demos")}``); they are not expected in the config.
+    """
+    injected = injected or {}
+    problems: list[Problem] = []
+    if isinstance(config, Mapping):
+        if "_target_" in config and path:
+            top = path.split(".")[0]
+            return check_node(config, path, injected.get(top, ()))
+        for key, value in config.items():
+            sub = f"{path}.{key}" if path else str(key)
+            top = sub.split(".")[0]
+            if isinstance(value, Mapping) and "_target_" in value:
+                problems.extend(check_node(value, sub, injected.get(top, ())))
+            elif isinstance(value, (Mapping, list)):
+                problems.extend(check_targets(value, sub, injected))
+    elif isinstance(config, list):
+        for i, value in enumerate(config):
+            problems.extend(check_targets(value, f"{path}.{i}", injected))
+    return problems
+
+
+def raise_first(problems: Sequence[Problem], context: str = "") -> None:
+    """Raise :class:`ConfigError` for the first problem (the rest are counted)."""
+    if not problems:
+        return
+    more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+    prefix = f"{context}: " if context else ""
+    raise ConfigError(f"{prefix}{problems[0]}{more}")

@@ -1,0 +1,84 @@
+"""Where a run's demonstrations come from (group ``demos``): objects the app builds from config.
+
+    SyntheticDemos(n_laps=10, seed=0).load(track, plant)   # the calibrated human on ``plant``
+    FileDemos("my_laps.csv").load(track, plant)             # a user's own laps
+
+Both check their arguments when built, so a bad value is a config error before any run exists,
+and return :class:`mpcil.demos.base.Demonstrations` from :meth:`load`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from mpcil.demos.base import Demonstrations
+from mpcil.track import Track
+
+
+class SyntheticDemos:
+    """The synthetic human driver's laps (paper sec. 4.1: 10 laps at 10 Hz; docs/human.md).
+
+    Args:
+        n_laps: laps to drive (paper: 10).
+        seed: the driver's seed (its noise and per-lap offsets), separate from the training seed.
+        driver: overrides of the driver parameters calibrated on the plant
+            (:class:`mpcil.human.DriverParams` field names; empty: the calibrated set).
+    """
+
+    source = "synthetic"
+
+    def __init__(self, n_laps: int = 10, seed: int = 0,
+                 driver: Mapping[str, float] | None = None) -> None:
+        if isinstance(n_laps, bool) or not isinstance(n_laps, int) or n_laps < 1:
+            raise ValueError(f"demos.n_laps={n_laps!r} must be an integer >= 1 (the paper: 10)")
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+            raise ValueError(f"demos.seed={seed!r} must be an integer in [0, 2^32)")
+        from mpcil.human.params import DriverParams
+
+        self.driver = dict(driver or {})
+        DriverParams().with_values(**self.driver).validate()  # unknown or bad values fail here
+        self.n_laps, self.seed = n_laps, seed
+
+    def load(self, track: Track, plant: Any, progress: bool = True) -> Demonstrations:
+        """Drive ``plant`` on ``track`` (or read the laps from the on-disk cache)."""
+        from mpcil.demos.synthetic import generate
+
+        return generate(track, plant, n_laps=self.n_laps, seed=self.seed,
+                        params=self.driver or None, progress=progress)
+
+    def fingerprint(self) -> dict[str, Any]:
+        """What the resume key needs beyond the config (nothing: the config says it all)."""
+        return {}
+
+
+class FileDemos:
+    """A user's recorded laps, CSV or Parquet (schema and checks: docs/demos.md).
+
+    Args:
+        path: the file; a relative path is taken from the directory the command was run in.
+    """
+
+    source = "file"
+
+    def __init__(self, path: str | Path) -> None:
+        p = Path(str(path)).expanduser()
+        if not p.is_file():
+            raise ValueError(f"demos.path={path}: no such file; accepted: a .csv or .parquet "
+                             "file of laps (docs/demos.md)")
+        self.path = p.resolve()
+
+    def load(self, track: Track, plant: Any = None, progress: bool = True) -> Demonstrations:
+        from mpcil.demos.file import read_demos_file
+
+        return read_demos_file(self.path, track)
+
+    def fingerprint(self) -> dict[str, Any]:
+        """The file's sha256: an edited file is a new config (a new resume key)."""
+        h = hashlib.sha256()
+        with open(self.path, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+        return {"demos_file_sha256": h.hexdigest()}
