@@ -41,11 +41,15 @@ SEED_LIMIT = 2**32
 
 # --------------------------------------------------------------------------- reading the config
 def _container(cfg: Any, resolve: bool = True) -> dict[str, Any]:
+    """``cfg`` as plain dicts and lists, without the ``hydra`` node (whose interpolations only
+    resolve inside a running app)."""
     if isinstance(cfg, DictConfig):
+        if "hydra" in cfg and cfg._get_parent() is None:
+            cfg = OmegaConf.masked_copy(cfg, [str(k) for k in cfg.keys() if k != "hydra"])
         out = OmegaConf.to_container(cfg, resolve=resolve)
     else:
         out = dict(cfg)
-    out.pop("hydra", None)
+    out.pop("hydra", None)  # type: ignore[union-attr]
     return out  # type: ignore[return-value]
 
 
@@ -196,7 +200,7 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
     objects (budget, stage objectives, demonstration source) are built, and the checks that
     span groups are made.
     """
-    if OmegaConf.is_missing(cfg.demos, "path") if "path" in cfg.demos else False:
+    if "path" in cfg.demos.keys() and OmegaConf.is_missing(cfg.demos, "path"):
         raise ConfigError("demos=file needs demos.path=<CSV or Parquet file> (docs/demos.md)")
     try:
         resolved = _container(cfg)
@@ -213,12 +217,14 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
         raise ConfigError(f"lookahead.d_la={d_la!r} must be a finite distance > 0 (m); "
                           "e.g. lookahead=d30, lookahead=d9_72 or lookahead.d_la=15")
     policy_cls = _policy_class(cfg)
+    chosen = choices_of(cfg)
+    policy_name = f"policy={chosen['policy']}"
     action = str(cfg.action.name)
     if action not in ("delta", "delta_rate"):
         raise ConfigError(f"action.name={action!r} is unknown; accepted: delta, delta_rate")
     supported = tuple(getattr(policy_cls, "actions", ("delta", "delta_rate")))
     if action not in supported:
-        raise ConfigError(f"policy {cfg.policy._target_} supports action "
+        raise ConfigError(f"{policy_name} supports action "
                           f"{', '.join(supported)}, not action={action} (delta_rate needs an "
                           "MPC policy: policy=mpc or policy=nnmpc)")
     if "d_la" in cfg.policy:
@@ -231,16 +237,20 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
             raise ConfigError(f"lookahead.d_la={cfg.policy.d_la!r}: {exc}") from None
     objectives = _stage_objectives(cfg)
     if objectives and getattr(policy_cls, "replays_demonstrations", False):
-        raise ConfigError(f"policy {cfg.policy._target_} replays the demonstrations and trains "
+        raise ConfigError(f"{policy_name} replays the demonstrations and trains "
                           f"nothing, so it takes no training stages (got algo stages "
                           f"{', '.join(objectives)}); accepted: algo=none, or experiment=human")
     for name, objective in objectives.items():
         if getattr(objective, "needs_setpoints", False) and not getattr(policy_cls,
                                                                        "has_setpoints", False):
             raise ConfigError(f"algo stage {name} trains the NN setpoints of policy=nnmpc; "
-                              f"{cfg.policy._target_} has none. Accepted for this policy: "
+                              f"{policy_name} has none. Accepted for this policy: "
                               "bc, sc, bc_sc")
-    budget = _instantiate(cfg.budget, "budget")
+    _instantiate(cfg.budget, "budget")
+    if getattr(locate(str(cfg.plant._target_)), "cheap_to_build", False):
+        from mpcil.track import Track
+
+        _instantiate(cfg.plant, "plant", track=Track.paper())  # its own range checks
     windows = _container(cfg.data) if "data" in cfg else {}
     demos = _instantiate(cfg.demos, "demos") if "path" not in cfg.demos else \
         _instantiate(cfg.demos, "demos", path=_resolve_path(cfg.demos.path, base_dir))
@@ -251,7 +261,6 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
     if objective.get("direction", "maximize") not in ("maximize", "minimize"):
         raise ConfigError(f"objective.direction={objective.get('direction')!r} is unknown; "
                           "accepted: maximize, minimize")
-    del budget
 
 
 def _check_file_windows(demos: Any, windows: Mapping[str, float]) -> None:

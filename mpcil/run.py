@@ -100,8 +100,7 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
     hc = HydraConfig.get()
     if cfg.get("info"):
         return {"info": _info(str(cfg.info))}
-    choices = hc.runtime.choices
-    if choices.get("experiment") == "table1" and hc.mode != RunMode.MULTIRUN:
+    if hc.runtime.choices.get("experiment") == "table1" and hc.mode != RunMode.MULTIRUN:
         raise ConfigError("experiment=table1 is a sweep over the Table 1 rows: run it with -m, "
                           "e.g. python -m mpcil.run -m experiment=table1")
     cwd = hc.runtime.cwd
@@ -164,10 +163,38 @@ def _errors() -> tuple[type[BaseException], ...]:
 
 
 @hydra.main(config_path=CONFIG_PATH, config_name="config", version_base="1.3")
-def app(cfg: DictConfig) -> dict[str, Any]:
-    """The Hydra task: errors of the library end as one ``error:`` line, exit code 1."""
+def objective_value(cfg: DictConfig, summary: dict[str, Any]) -> float | None:
+    """The job's objective for a sweeper: ``metrics[objective.metric]``, oriented for the
+    sweeper's own ``direction`` when it has one (optuna minimises by default: a maximised
+    objective is returned negated, so ``hydra/sweeper=optuna`` needs no further keys)."""
+    if "metrics" not in summary:
+        return None
+    name = str(cfg.objective.metric)
+    metrics = summary["metrics"]
+    if name not in metrics:
+        raise ConfigError(f"objective.metric={name} is not a metric of this run; accepted: "
+                          f"{', '.join(sorted(metrics))}")
+    value = float(metrics[name])
+    wanted = str(cfg.objective.direction)
     try:
-        return execute(cfg)
+        sweeper = HydraConfig.get().sweeper
+        direction = OmegaConf.select(sweeper, "direction")
+    except ValueError:
+        direction = None
+    if direction is not None:
+        direction = str(getattr(direction, "name", direction)).lower()
+        if direction != wanted:
+            print(f"mpcil: {summary.get('row')}: objective {name} ({wanted}) = {value:.6g}; "
+                  f"returned as {-value:.6g} to a sweeper that will {direction} it", flush=True)
+            return -value
+    return value
+
+
+def app(cfg: DictConfig) -> float | None:
+    """The Hydra task: runs one job and returns its objective (``objective.metric``) for a
+    sweeper; errors of the library end as one ``error:`` line, exit code 1."""
+    try:
+        return objective_value(cfg, execute(cfg))
     except _errors() as exc:
         _mark_sweep("FAILED")
         _fail(str(exc))
@@ -190,10 +217,17 @@ def _info_flag(argv: list[str]) -> str | None:
 
 
 def main() -> None:
-    """Entry point: ``--info metrics`` is mpcil's; every other argument goes to Hydra."""
+    """Entry point: ``--info metrics`` is mpcil's; every job of the command line is validated
+    (:mod:`mpcil.preflight`) before Hydra launches it; every other argument goes to Hydra."""
     if _info_flag(sys.argv[1:]):
         _info("metrics")
         return
+    from mpcil.preflight import check_command_line
+
+    try:
+        check_command_line(sys.argv[1:], os.getcwd())
+    except ConfigError as exc:
+        _fail(str(exc))
     try:
         app()
     except KeyboardInterrupt:

@@ -1,6 +1,27 @@
 # The calibrated synthetic human driver (docs/human.md) drives the plant; laps cached under $MPCIL_CACHE.
 _target_: mpcil.demos.SyntheticDemos
-n_laps: 10                 # the paper's 10 laps
-seed: 0                    # the driver's seed: the same laps for every row and training seed
-driver: {}                 # overrides of the driver calibrated on this plant (docs/human.md),
-                           # e.g. demos.driver.delay=0.25; keys: mpcil.human.DriverParams
+n_laps: 10                # the paper's 10 laps
+seed: 0                   # the driver's seed: the same laps for every row and training seed
+# The driver's parameters (mpcil.human.DriverParams, SI units, road-wheel rad). null: the value
+# calibrated on this plant (mpcil/resources/human_params.json; docs/human.md lists them), e.g.
+# demos.driver.delay=0.25 changes one and keeps the calibrated rest.
+driver:
+  far_time: null          # s, preview window of the path curvature steered open loop
+  delay: null             # s, 0.15-0.25
+  tau_nm: null            # s, first-order neuromuscular lag
+  acc_gain: null          # 1/(m s): evidence accumulation rate per m of predicted lateral error
+  acc_noise: null         # 1/sqrt(s): accumulator noise; the decision threshold is 1
+  acc_leak: null          # 1/s: accumulator leak (errors below leak/gain are tolerated)
+  refractory: null        # s, accumulator held at 0 after a decision
+  anticipation: null      # s, prediction horizon beyond the delay (internal model of the car)
+  correction_gain: null   # share of the predicted error a correction removes
+  pulse_duration: null    # s, heading pulse (raised cosine of the wheel angle)
+  lateral_pulse: null     # s, lateral pulse (zero-area wheel-angle doublet)
+  motor_noise: null       # relative std of a pulse's amplitude (signal-dependent noise)
+  offset_mean: null       # m, preferred offset (negative = right of the centreline)
+  offset_std: null        # m, spread of the per-lap preferred offset
+  cut_gain: null          # m per m/s^2 of curve lateral acceleration v^2 kappa: curve cutting
+  cut_preview: null       # s, curvature window ahead over which cutting is planned
+  wander_std: null        # m, stationary std of the slow drift of the preferred position
+  wander_tau: null        # s, time constant of that drift (Ornstein-Uhlenbeck)
+  edge_margin: null       # m, the preferred position stays this far inside the lane line

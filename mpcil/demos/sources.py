@@ -25,7 +25,8 @@ class SyntheticDemos:
         n_laps: laps to drive (paper: 10).
         seed: the driver's seed (its noise and per-lap offsets), separate from the training seed.
         driver: overrides of the driver parameters calibrated on the plant
-            (:class:`mpcil.human.DriverParams` field names; empty: the calibrated set).
+            (:class:`mpcil.human.DriverParams` field names; None values and missing keys keep
+            the calibrated value).
     """
 
     source = "synthetic"
@@ -38,8 +39,8 @@ class SyntheticDemos:
             raise ValueError(f"demos.seed={seed!r} must be an integer in [0, 2^32)")
         from mpcil.human.params import DriverParams
 
-        self.driver = dict(driver or {})
-        DriverParams().with_values(**self.driver).validate()  # unknown or bad values fail here
+        self.driver = {k: v for k, v in dict(driver or {}).items() if v is not None}
+        DriverParams.from_dict({**DriverParams().as_dict(), **self.driver}).validate()
         self.n_laps, self.seed = n_laps, seed
 
     def load(self, track: Track, plant: Any, progress: bool = True) -> Demonstrations:

@@ -17,6 +17,7 @@ class BicyclePlant(Plant):
 
     name = "bicycle"
 
+    cheap_to_build = True  # built in the config check (its CasADi functions come on first use)
     config_schema = VehicleParams
     """The keyword arguments ``**overrides`` fill in (the MPC model's car, ``mpc.vehicle``)."""
 

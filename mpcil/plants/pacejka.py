@@ -180,6 +180,7 @@ class PacejkaPlant(Plant):
     internal_state_names = INTERNAL_STATES
     CHUNK = 10
 
+    cheap_to_build = True  # built in the config check (its CasADi functions come on first use)
     config_schema = PacejkaParams
     """The keyword arguments ``**overrides`` fill in (what ``conf/plant/pacejka.yaml`` sets)."""
 

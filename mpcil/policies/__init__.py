@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from mpcil.policies.base import Policy
+from mpcil.policies.base import PROBLEM_KEYS, Policy
 from mpcil.policies.human import HumanPolicy
 from mpcil.policies.mpc import MPCPolicy
 from mpcil.policies.nn import HIDDEN, NNPolicy
@@ -53,10 +53,28 @@ def make_policy(
         if mpc_options:
             raise ValueError(f"policy=nn takes no MPC options, got {sorted(mpc_options)}")
         return NNPolicy(track, action, lr=lr, seed=seed, hidden=tuple(hidden))
+    mpc = _mpc_node(backend, mpc_options)
     if kind == "mpc":
-        return MPCPolicy(track, action, d_la, backend=backend, lr=lr, **mpc_options)
+        return MPCPolicy(track, action, d_la, backend=backend, lr=lr, mpc=mpc)
     return NNMPCPolicy(track, action, d_la, backend=backend, lr=lr, mpc_lr=mpc_lr, seed=seed,
-                       hidden=tuple(hidden), **mpc_options)
+                       hidden=tuple(hidden), mpc=mpc)
+
+
+def _mpc_node(backend: str, options: dict[str, Any]) -> dict[str, Any]:
+    """Loose MPC layer options as the ``mpc`` config node: problem keys at the top, the rest
+    under the backend's name."""
+    node: dict[str, Any] = {}
+    rest: dict[str, Any] = {}
+    for key, value in options.items():
+        if key in PROBLEM_KEYS:
+            node[key] = value
+        elif key == "params":
+            node["vehicle"] = value
+        else:
+            rest[key] = value
+    if rest:
+        node[backend] = rest
+    return node
 
 
 __all__ = ["POLICIES", "HumanPolicy", "MPCPolicy", "NNMPCPolicy", "NNPolicy", "Policy",

@@ -1,0 +1,192 @@
+"""Check a command line's configs before Hydra launches anything (app side).
+
+``python -m mpcil.run [-m] overrides...`` first composes every job the command would run, the
+way Hydra's basic sweeper expands them (``a=1,2 b=x,y`` -> 4 jobs, plus the sweeper params of
+the config, e.g. ``experiment=table1``'s rows), and validates each with
+:func:`mpcil.build.validate`. One bad job stops the launch with one line naming its overrides,
+before a parent MLflow run exists. Sweeps that a sweeper samples (optuna's ``interval(a, b)``)
+are checked at the ends of each range and at every listed choice.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from omegaconf import OmegaConf
+
+from mpcil.configcheck import ConfigError
+
+__all__ = ["CONFIG_DIR", "check_command_line", "compose", "job_overrides", "one_line"]
+
+CONFIG_DIR = Path(__file__).resolve().parent / "conf"
+"""The primary config directory (``mpcil/conf``, the repository's ``conf/``)."""
+
+# Hydra flags after which the next argument is the flag's value, not an override
+_VALUE_FLAGS = {"-cp", "--config-path", "-cn", "--config-name", "-cd", "--config-dir",
+                "--experimental-rerun", "-p", "--package"}
+# Hydra flags that only print something: nothing to check
+_INFO_FLAGS = {"-h", "--help", "--hydra-help", "-c", "--cfg", "-i", "--info", "--version",
+               "-sc", "--shell-completion", "--resolve"}
+MAX_JOBS = 2000
+
+
+def split_argv(argv: Sequence[str]) -> tuple[list[str], bool, bool]:
+    """(overrides, multirun?, only printing?) of a Hydra command line."""
+    overrides, multirun, info = [], False, False
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+            continue
+        flag = arg.split("=", 1)[0]
+        if arg in ("-m", "--multirun"):
+            multirun = True
+        elif flag in _INFO_FLAGS:
+            info = True
+            if arg in ("-c", "--cfg", "-i", "--info", "-p", "--package"):
+                skip = arg in ("-c", "--cfg", "-p", "--package")
+        elif flag in _VALUE_FLAGS:
+            skip = "=" not in arg
+        elif not arg.startswith("-"):
+            overrides.append(arg)
+    return overrides, multirun, info
+
+
+def compose(overrides: Sequence[str], hydra_config: bool = True) -> Any:
+    """Compose the app's config with ``overrides`` through Hydra's compose API."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        return hydra_compose("config", overrides=list(overrides), return_hydra_config=hydra_config)
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3", job_name="mpcil"):
+        return hydra_compose("config", overrides=list(overrides), return_hydra_config=hydra_config)
+
+
+def one_line(exc: BaseException) -> str:
+    """A Hydra / OmegaConf composition error as one line naming the key and what is accepted."""
+    text = str(exc).strip()
+    missing = re.search(r"Could not find '([^']+)'", text)
+    options = re.search(r"Available options in '([^']+)':\n((?:\t.*\n?)+)", text)
+    if missing and options:
+        group, choice = missing.group(1).rsplit("/", 1) if "/" in missing.group(1) \
+            else ("", missing.group(1))
+        names = ", ".join(o.strip() for o in options.group(2).splitlines() if o.strip())
+        return f"{group}={choice}: no such option; accepted: {names}"
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    lines = [ln for ln in lines if not ln.startswith(("object_type", "Config search path",
+                                                      "Set the environment"))]
+    return "; ".join(lines)
+
+
+def _accepted_keys(overrides: Sequence[str], failing: str) -> str:
+    """For ``Could not override 'a.b.c'``: the keys ``a.b`` does have."""
+    key = failing.lstrip("+~").split("=", 1)[0]
+    parent = key.rsplit(".", 1)[0] if "." in key else ""
+    try:
+        from omegaconf import OmegaConf
+
+        cfg = compose([o for o in overrides if o != failing], hydra_config=False)
+        node = OmegaConf.select(cfg, parent) if parent else cfg
+        keys = [str(k) for k in node.keys()] if hasattr(node, "keys") else []
+    except Exception:  # noqa: BLE001 - best effort: the error itself is reported anyway
+        return ""
+    return f"; accepted keys of {parent or 'the config'}: {', '.join(keys)}" if keys else ""
+
+
+def compose_or_explain(overrides: Sequence[str]) -> Any:
+    """Compose, turning a composition error into a one-line :class:`ConfigError`."""
+    try:
+        return compose(overrides)
+    except Exception as exc:  # noqa: BLE001 - Hydra raises several types; all are config errors
+        text = one_line(exc)
+        failing = re.search(r"Could not override '([^']+)'", str(exc))
+        exists = re.search(r"An item is already at '([^']+)'", str(exc))
+        if exists:
+            key = exists.group(1)
+            text = f"{key} is already a config key: set it without '+' ({key}=...)"
+        elif failing:
+            key = failing.group(1)
+            text = f"{key}: no such config key"
+            match = next((o for o in overrides if o.lstrip("+~").split("=", 1)[0] == key), None)
+            if match:
+                text += _accepted_keys(overrides, match)
+        raise ConfigError(text) from None
+
+
+def _expand(override: Any) -> list[str] | None:
+    """The values a sweep override stands for, as ``key=value`` strings (None: not a sweep)."""
+    from hydra.core.override_parser.types import ValueType
+
+    if not override.is_sweep_override():
+        return None
+    key = override.get_key_element()
+    if override.value_type in (ValueType.CHOICE_SWEEP, ValueType.SIMPLE_CHOICE_SWEEP,
+                               ValueType.RANGE_SWEEP, ValueType.GLOB_CHOICE_SWEEP):
+        return [f"{key}={v}" for v in override.sweep_string_iterator()]
+    if override.value_type is ValueType.INTERVAL_SWEEP:
+        iv = override.value()
+        return [f"{key}={iv.start}", f"{key}={iv.end}"]
+    return None
+
+
+def job_overrides(overrides: Sequence[str], multirun: bool) -> list[list[str]]:
+    """The override list of every job the command line runs (one for a plain run)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    if not multirun:
+        return [list(overrides)]
+    parser = OverridesParser.create()
+    parsed = parser.parse_overrides(list(overrides))
+    base = [o.input_line for o in parsed if not o.is_sweep_override()]
+    cfg = compose_or_explain(base)
+    params = OmegaConf.select(cfg, "hydra.sweeper.params")
+    config_sweeps = [f"{k}={v}" for k, v in (OmegaConf.to_container(params) or {}).items()] \
+        if params is not None else []
+    swept: dict[str, list[str]] = {}
+    for o in [*parser.parse_overrides(config_sweeps), *parsed]:
+        values = _expand(o)
+        if values is not None:
+            swept[o.get_key_element()] = values  # the command line wins over the config
+    keys = list(swept)
+    jobs = [base + list(combo) for combo in itertools.product(*(swept[k] for k in keys))]
+    if len(jobs) > MAX_JOBS:
+        raise ConfigError(f"the sweep has {len(jobs)} jobs; accepted: at most {MAX_JOBS} "
+                          "(split it, or use a sweeper that samples)")
+    return jobs
+
+
+def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None = None) -> int:
+    """Validate every job of ``argv``; return the number of jobs checked (0: nothing to check).
+
+    Raises:
+        ConfigError: one line naming the job (its overrides) and the problem.
+    """
+    from mpcil.build import validate
+
+    overrides, multirun, info = split_argv(argv)
+    if info:
+        return 0
+    jobs = job_overrides(overrides, multirun)
+    for i, job in enumerate(jobs):
+        try:
+            cfg = compose_or_explain(job)
+            if not multirun and OmegaConf.select(cfg, "hydra.runtime.choices.experiment") \
+                    == "table1":
+                raise ConfigError("experiment=table1 is a sweep over the Table 1 rows: run it "
+                                  "with -m, e.g. python -m mpcil.run -m experiment=table1")
+            if cfg.get("info"):
+                continue
+            validate(cfg, base_dir)
+        except ConfigError as exc:
+            if multirun:
+                raise ConfigError(f"job {i} of {len(jobs)} ({' '.join(job) or 'defaults'}): "
+                                  f"{exc}") from None
+            raise
+    return len(jobs)
