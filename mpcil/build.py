@@ -206,16 +206,16 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
         resolved = _container(cfg)
     except Exception as exc:  # noqa: BLE001 - interpolation errors
         raise ConfigError(f"the config does not resolve: {exc}") from None
-    raise_first(check_targets(resolved, injected=INJECTED))
-    _int_in("seed", cfg.get("seed"), 0, SEED_LIMIT)
-    _int_in("threads", cfg.get("threads", 1), 1)
-    if cfg.get("row") is not None and not str(cfg.row).strip():
-        raise ConfigError("row must be a non-empty label (or null to derive one)")
     d_la = cfg.lookahead.d_la
     if isinstance(d_la, bool) or not isinstance(d_la, (int, float)) or not math.isfinite(d_la) \
             or d_la <= 0:
         raise ConfigError(f"lookahead.d_la={d_la!r} must be a finite distance > 0 (m); "
                           "e.g. lookahead=d30, lookahead=d9_72 or lookahead.d_la=15")
+    raise_first(check_targets(resolved, injected=INJECTED))
+    _int_in("seed", cfg.get("seed"), 0, SEED_LIMIT)
+    _int_in("threads", cfg.get("threads", 1), 1)
+    if cfg.get("row") is not None and not str(cfg.row).strip():
+        raise ConfigError("row must be a non-empty label (or null to derive one)")
     policy_cls = _policy_class(cfg)
     chosen = choices_of(cfg)
     policy_name = f"policy={chosen['policy']}"
@@ -227,6 +227,12 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
         raise ConfigError(f"{policy_name} supports action "
                           f"{', '.join(supported)}, not action={action} (delta_rate needs an "
                           "MPC policy: policy=mpc or policy=nnmpc)")
+    if "backend" in cfg.policy:
+        from mpcil.mpc import BACKENDS
+
+        if cfg.policy.backend not in BACKENDS:
+            raise ConfigError(f"policy.backend={cfg.policy.backend!r} is unknown for "
+                              f"{policy_name}; accepted: {', '.join(BACKENDS)}")
     if "d_la" in cfg.policy:
         from mpcil.mpc.problem import horizon_for
 
@@ -266,7 +272,10 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
 def _check_file_windows(demos: Any, windows: Mapping[str, float]) -> None:
     from mpcil.track import Track
 
-    laps = demos.load(Track.paper(), None, progress=False).laps
+    try:
+        laps = demos.load(Track.paper(), None, progress=False).laps
+    except (ValueError, OSError) as exc:
+        raise ConfigError(str(exc)) from None
     lengths = [len(lap) for lap in laps]
     for kind, seconds in (("OL", windows.get("ol_seconds", 2.0)),
                           ("CL", windows.get("cl_seconds", 10.0))):

@@ -162,7 +162,6 @@ def _errors() -> tuple[type[BaseException], ...]:
     return (ValueError, MetricError, OmegaConfBaseException, MlflowException, FileNotFoundError)
 
 
-@hydra.main(config_path=CONFIG_PATH, config_name="config", version_base="1.3")
 def objective_value(cfg: DictConfig, summary: dict[str, Any]) -> float | None:
     """The job's objective for a sweeper: ``metrics[objective.metric]``, oriented for the
     sweeper's own ``direction`` when it has one (optuna minimises by default: a maximised
@@ -190,6 +189,7 @@ def objective_value(cfg: DictConfig, summary: dict[str, Any]) -> float | None:
     return value
 
 
+@hydra.main(config_path=CONFIG_PATH, config_name="config", version_base="1.3")
 def app(cfg: DictConfig) -> float | None:
     """The Hydra task: runs one job and returns its objective (``objective.metric``) for a
     sweeper; errors of the library end as one ``error:`` line, exit code 1."""

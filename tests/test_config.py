@@ -1,4 +1,6 @@
-"""Config composition (Hydra compose API) for every preset, and impossible values rejected."""
+"""Config composition (Hydra compose API) for every preset, and impossible values rejected
+before any run exists: by the constructors' signatures (mpcil.configcheck), the cross-group
+checks (mpcil.build.validate) and the command-line pre-flight (mpcil.preflight)."""
 
 from __future__ import annotations
 
@@ -7,8 +9,9 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-from mpcil.pipeline import ConfigError
-from mpcil.run import spec_from_config
+from mpcil.build import build_row, row_params, validate
+from mpcil.configcheck import ConfigError
+from mpcil.preflight import check_command_line
 from mpcil.table import PRESET_ROWS
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
@@ -26,20 +29,21 @@ ROWS = {
 }
 
 
-def _compose(*overrides: str, hydra: bool = False):
+def _compose(*overrides: str, hydra: bool = True):
     with initialize_config_dir(str(CONF), version_base="1.3"):
         return compose("config", overrides=list(overrides), return_hydra_config=hydra)
 
 
 def test_defaults_compose_to_a_valid_row() -> None:
     cfg = _compose()
-    assert (cfg.policy.kind, cfg.algo.name, cfg.action.name) == ("nnmpc", "sl", "delta_rate")
-    assert cfg.lookahead.d_la == 30.0 and cfg.plant.name == "pacejka"
-    assert cfg.demos.source == "synthetic" and cfg.demos.n_laps == 10
-    assert cfg.budget.name == "paper" and cfg.policy.backend == "qp"
+    assert cfg.policy._target_ == "mpcil.policies.NNMPCPolicy"
+    assert list(cfg.algo.stages) == ["sl"] and cfg.action.name == "delta_rate"
+    assert cfg.lookahead.d_la == 30.0 and cfg.plant._target_ == "mpcil.plants.PacejkaPlant"
+    assert cfg.demos.n_laps == 10 and cfg.budget.ol_epochs == 25 and cfg.policy.backend == "qp"
     assert cfg.tracking.experiment == "mpcil"
-    spec = spec_from_config(cfg)
-    assert spec.row == "nnmpc_sl_delta_rate_d30" and spec.seed == 0
+    validate(cfg)
+    params = row_params(cfg)
+    assert params["row"] == "nnmpc_sl_delta_rate_d30" and params["seed"] == 0
 
 
 def test_package_conf_is_the_repository_conf() -> None:
@@ -54,22 +58,23 @@ def test_package_conf_is_the_repository_conf() -> None:
 def test_row_presets(preset: str) -> None:
     cfg = _compose(f"experiment={preset}")
     policy, algo, action, d_la = ROWS[preset]
-    assert (cfg.policy.kind, cfg.algo.name, cfg.action.name) == (policy, algo, action)
-    assert cfg.lookahead.d_la == pytest.approx(d_la)
+    params = row_params(cfg)
+    assert (params["policy"], params["algo"], params["action"]) == (policy, algo, action)
+    assert cfg.lookahead.d_la == pytest.approx(d_la) and params["d_la"] == pytest.approx(d_la)
     assert list(cfg.algo.stages) == algo.split("_")
-    assert cfg.row == preset
-    spec = spec_from_config(cfg)
-    assert (spec.policy, spec.algo, spec.action, spec.d_la) == (policy, algo, action, d_la)
+    assert cfg.row == preset == params["row"]
+    validate(cfg)
 
 
-def test_human_preset_trains_nothing() -> None:
+def test_human_preset_is_a_policy_that_trains_nothing() -> None:
     cfg = _compose("experiment=human")
-    assert (cfg.policy.kind, cfg.algo.name, list(cfg.algo.stages)) == ("human", "none", [])
-    assert spec_from_config(cfg).is_human
+    assert cfg.policy._target_ == "mpcil.policies.HumanPolicy" and dict(cfg.algo.stages) == {}
+    validate(cfg)
+    assert row_params(cfg)["policy"] == "human"
 
 
 def test_table1_sweeps_every_row_with_joblib() -> None:
-    cfg = _compose("experiment=table1", hydra=True)
+    cfg = _compose("experiment=table1")
     params = cfg.hydra.sweeper.params
     assert list(params) == ["+experiment@_global_"]
     rows = params["+experiment@_global_"].split(",")
@@ -78,10 +83,9 @@ def test_table1_sweeps_every_row_with_joblib() -> None:
     assert cfg.hydra.launcher._target_.endswith("JoblibLauncher")
     assert cfg.hydra.launcher.n_jobs == 2
     # a launcher on the command line replaces table1's (e.g. a cluster launcher)
-    basic = _compose("experiment=table1", "hydra/launcher=basic", hydra=True)
+    basic = _compose("experiment=table1", "hydra/launcher=basic")
     assert basic.hydra.launcher._target_.endswith("BasicLauncher")
-    assert _compose("experiment=table1", "hydra.launcher.n_jobs=4",
-                    hydra=True).hydra.launcher.n_jobs == 4
+    assert _compose("experiment=table1", "hydra.launcher.n_jobs=4").hydra.launcher.n_jobs == 4
     # each job composes exactly one row preset on top of table1
     job = _compose("+experiment@_global_=row5_nnmpc_sl_rate_d9_72", "experiment=table1")
     assert (job.row, job.lookahead.d_la, job.action.name) == ("row5_nnmpc_sl_rate_d9_72", 9.72,
@@ -90,7 +94,7 @@ def test_table1_sweeps_every_row_with_joblib() -> None:
 
 def test_default_launcher_is_basic_and_tracking_is_sqlite(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
-    cfg = _compose(hydra=True)
+    cfg = _compose()
     assert cfg.hydra.launcher._target_.endswith("BasicLauncher")
     assert cfg.tracking.uri == "sqlite:///mlflow.db"
     assert cfg.hydra.callbacks.mlflow_sweep._target_ == "mpcil.callbacks.MLflowSweepCallback"
@@ -98,58 +102,133 @@ def test_default_launcher_is_basic_and_tracking_is_sqlite(monkeypatch: pytest.Mo
     assert _compose().tracking.uri == "http://mlflow.example:5000"
 
 
-def test_overrides_reach_the_spec() -> None:
+def test_overrides_reach_the_objects_and_the_params() -> None:
+    """Overriding a value changes what is built, the logged params and the resume hash alike."""
+    from mpcil.build import _container
+    from mpcil.tracking import config_hash
+
+    base = _compose("budget=smoke")
     cfg = _compose("policy=mpc", "algo=bc_sc", "action=delta_rate", "lookahead.d_la=15",
-                   "plant=bicycle", "policy.backend=casadi", "seed=3", "budget=smoke")
-    spec = spec_from_config(cfg)
-    assert (spec.policy, spec.algo, spec.action, spec.d_la, spec.plant, spec.backend, spec.seed,
-            spec.budget) == ("mpc", "bc_sc", "delta_rate", 15.0, "bicycle", "casadi", 3, "smoke")
-    assert spec.config["lookahead"]["d_la"] == 15.0
+                   "plant=bicycle", "policy.backend=casadi", "seed=3", "budget=smoke",
+                   "budget.ol_epochs=3", "policy.lr=3e-4", "policy.mpc.lane_penalty_l1=50",
+                   "model.mass=1500")
+    row = build_row(cfg)
+    assert (row.budget.ol_epochs, row.budget.sc_epochs, row.seed) == (3, 1, 3)
+    assert list(row.stages) == ["bc", "sc"]
+    assert row.plant.params.mass == 1500.0  # plant=bicycle is f: the top-level model's car
+    assert row.stages["sc"].model_params.mass == 1500.0
+    kw = row.policy.keywords
+    assert (kw["backend"], kw["lr"], kw["d_la"], kw["action"]) == ("casadi", 3e-4, 15.0,
+                                                                    "delta_rate")
+    assert kw["mpc"]["lane_penalty_l1"] == 50 and kw["mpc"]["vehicle"]["mass"] == 1500.0
+    p = row.params
+    assert (p["policy"], p["algo"], p["action"], p["d_la"], p["plant"], p["backend"], p["seed"],
+            p["budget"]) == ("mpc", "bc_sc", "delta_rate", 15.0, "bicycle", "casadi", 3, "smoke")
+    assert (p["budget.ol_epochs"], p["policy.lr"], p["policy.mpc.lane_penalty_l1"],
+            p["model.mass"]) == (3, 3e-4, 50, 1500.0)
+    assert "plant.params" not in p and "policy.action" not in p  # interpolations: logged once
+    key = config_hash(_container(cfg))
+    assert key != config_hash(_container(base))
+    assert config_hash(_container(_compose("budget=smoke", "budget.ol_epochs=3"))) != \
+        config_hash(_container(base))
+
+
+def test_learning_rate_override_reaches_the_optimizer() -> None:
+    from mpcil.pipeline import call_with
+    from mpcil.track import Track
+
+    row = build_row(_compose("experiment=row1_nn_bc", "policy.lr=3e-4", "policy.hidden=[8,4]"))
+    policy = call_with(row.policy, track=Track.paper(), demos=None)
+    groups = policy.configure_optimizers().param_groups
+    assert [g["lr"] for g in groups] == [3e-4]
+    assert [layer.out_features for layer in policy.net.layers] == [8, 4, 1]
 
 
 def test_relative_demos_path_resolves_against_launch_dir(tmp_path: Path) -> None:
+    from mpcil.demos import load_demos
+
     laps = tmp_path / "laps.csv"
-    laps.write_text("t\n0\n")
-    spec = spec_from_config(_compose("demos=file", "demos.path=laps.csv"), base_dir=tmp_path)
-    assert spec.demos_path == str(laps) and spec.demos_source == "file"
+    demos = load_demos("synthetic", n_laps=1, progress=False)
+    from mpcil.demos.file import write_demos_file
+
+    write_demos_file(demos, laps)
+    row = build_row(_compose("experiment=human", "demos=file", "demos.path=laps.csv"),
+                    base_dir=tmp_path)
+    assert row.demos.path == laps.resolve() and row.params["demos"] == "file"
 
 
 @pytest.mark.parametrize(
     ("overrides", "needles"),
     [
-        (["policy=nn", "action=delta_rate"], ["action=delta_rate", "accepted: action=delta"]),
+        (["policy=nn", "action=delta_rate"], ["policy=nn", "action=delta_rate", "delta"]),
         (["lookahead.d_la=0"], ["lookahead.d_la=0", "> 0"]),
         (["lookahead.d_la=-9.72"], ["lookahead.d_la=-9.72", "> 0"]),
-        (["lookahead.d_la=far"], ["lookahead.d_la='far'", "not a number"]),
-        (["policy=human"], ["policy=human", "algo=sl", "accepted: algo=none"]),
-        (["policy=human", "algo=bc"], ["policy=human", "algo=bc"]),
-        (["policy=mpc", "algo=sl"], ["algo=sl", "policy=mpc", "bc, sc, bc_sc"]),
-        (["policy=nn", "algo=sl_sc", "action=delta"], ["algo=sl_sc", "policy=nn"]),
+        (["lookahead.d_la=far"], ["lookahead.d_la='far'", "> 0"]),
+        (["lookahead.d_la=5000"], ["lookahead.d_la=5000", "at most 200 steps"]),
+        (["policy=human"], ["policy=human", "trains nothing", "accepted: algo=none"]),
+        (["policy=human", "algo=bc"], ["policy=human", "bc"]),
+        (["policy=mpc", "algo=sl"], ["algo stage sl", "policy=mpc", "bc, sc, bc_sc"]),
+        (["policy=nn", "algo=sl_sc", "action=delta"], ["algo stage sl", "policy=nn"]),
         (["policy.backend=osqp"], ["policy.backend='osqp'", "casadi", "qp"]),
-        (["policy.kind=transformer"], ["policy='transformer'", "nn, mpc, nnmpc, human"]),
-        (["action.name=torque"], ["action='torque'", "delta, delta_rate"]),
-        (["plant.name=carsim"], ["plant='carsim'", "pacejka"]),
-        (["budget.name=huge"], ["budget='huge'", "paper, smoke"]),
-        (["seed=-1"], ["seed=-1", ">= 0"]),
+        (["+policy.kind=transformer"], ["policy.kind", "unknown key", "accepted: action"]),
+        (["action.name=torque"], ["action.name='torque'", "delta, delta_rate"]),
+        (["+plant.carsim=1"], ["plant.carsim", "unknown key", "steer_rate_limit"]),
+        (["plant.steer_lag=-1"], ["plant", "steer_lag"]),
+        (["budget.ol_epochs=1.5"], ["budget.ol_epochs", "1.5", "integer"]),
+        (["budget.ol_epochs=0"], ["budget", "ol_epochs", "positive integer"]),
+        (["seed=-1"], ["seed=-1", "[0, 4294967296)"]),
+        (["seed=4294967296"], ["seed=4294967296", "[0, 4294967296)"]),
         (["demos.n_laps=0"], ["demos.n_laps=0", ">= 1"]),
+        (["+demos.driver.reaction=0.2"], ["unknown driver parameters", "reaction"]),
         (["demos=file"], ["demos=file", "demos.path"]),
         (["demos=file", "demos.path=/nonexistent/laps.csv"],
          ["/nonexistent/laps.csv", "no such file"]),
-        (["algo.stages=[sc]"], ["algo.stages=['sc']", "algo=sl", "accepted:"]),
+        (["+algo.stages.rl._target_=mpcil.algos.Reinforce"], ["algo.stages.rl", "cannot import"]),
         (["threads=0"], ["threads=0", ">= 1"]),
+        (["objective.direction=up"], ["objective.direction='up'", "maximize, minimize"]),
+        (["policy.mpc.horizon_rounding=up"],
+                                                            ["horizon rounding", "ceil"]),
     ],
 )
 def test_impossible_values_are_rejected_with_clear_messages(overrides: list[str],
                                                             needles: list[str]) -> None:
     cfg = _compose(*overrides)
     with pytest.raises(ConfigError) as err:
-        spec_from_config(cfg)
+        validate(cfg)
+    message = str(err.value)
+    assert "\n" not in message
     for needle in needles:
-        assert needle in str(err.value), (needle, str(err.value))
+        assert needle in message, (needle, message)
 
 
-def test_unknown_group_option_fails_at_composition() -> None:
-    from hydra.errors import MissingConfigException
+@pytest.mark.parametrize(
+    ("argv", "needles"),
+    [
+        (["policy=foo"], ["policy=foo: no such option", "accepted: human, mpc, nn, nnmpc"]),
+        (["policy.foo=1"], ["policy.foo: no such config key", "accepted keys of policy",
+                            "lr"]),
+        (["+budget.ol_epochs=5"], ["budget.ol_epochs is already a config key", "without '+'"]),
+        (["budget.ol_epochs=abc"], ["budget.ol_epochs", "'abc'", "integer"]),
+        (["experiment=table1"], ["experiment=table1 is a sweep", "-m"]),
+        (["algo.stages=[sc]"], ["algo.stages=[sc]", "Cannot merge"]),
+        (["-m", "lookahead.d_la=-3,15"], ["job 0 of 2 (lookahead.d_la=-3)", "> 0"]),
+        (["-m", "policy=nnmcp,nn"], ["policy=nnmcp: no such option"]),
+        (["-m", "seed=0,1", "lookahead.d_la=interval(9,300)"],
+         ["lookahead.d_la=300", "at most 200 steps"]),
+    ],
+)
+def test_command_line_preflight_names_the_job_and_the_key(argv: list[str],
+                                                          needles: list[str]) -> None:
+    with pytest.raises(ConfigError) as err:
+        check_command_line(argv)
+    message = str(err.value)
+    assert "\n" not in message
+    for needle in needles:
+        assert needle in message, (needle, message)
 
-    with pytest.raises(MissingConfigException, match="policy/foo"):
-        _compose("policy=foo")
+
+def test_preflight_counts_every_job_of_a_sweep() -> None:
+    assert check_command_line(["budget=smoke"]) == 1
+    assert check_command_line(["-m", "experiment=table1", "seed=0,1,2"]) == 27
+    assert check_command_line(["-m", "policy=nn,mpc", "algo=bc", "action=delta"]) == 2
+    assert check_command_line(["--cfg", "job", "seed=-1"]) == 0  # only printing

@@ -32,7 +32,8 @@ def run_app(python: str, env: dict, cwd: Path, *args: str, timeout: float = 400
 
 
 def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
-    args = ["experiment=row4_nnmpc_sl_rate", *SMOKE, f"tracking.uri={mlflow_uri}",
+    args = ["experiment=row4_nnmpc_sl_rate", *SMOKE, "budget.ol_epochs=3", "policy.lr=3e-4",
+            f"tracking.uri={mlflow_uri}",
             "tracking.experiment=e2e", f"hydra.run.dir={workdir / 'out'}"]
     proc = run_app(python, python_env, workdir, *args)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -48,6 +49,9 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     assert (p["policy"], p["algo"], p["action"], p["plant"], p["backend"], p["seed"],
             p["budget"]) == ("nnmpc", "sl", "delta_rate", "pacejka", "qp", "0", "smoke")
     assert float(p["d_la"]) == 30.0
+    # every config value is a param, overrides included (issue 8)
+    assert p["budget.ol_epochs"] == "3" and float(p["policy.lr"]) == 3e-4
+    assert p["plant.steer_rate_limit"] == "0.8" and p["policy.mpc.lane_penalty_l1"] == "100.0"
     tags = run.data.tags
     assert tags[TAG_KIND] == "row" and tags[TAG_ROW] == "row4_nnmpc_sl_rate"
     assert len(tags[TAG_HASH]) == 64 and tags["mpcil.git_dirty"] in ("True", "False", "None")
@@ -60,7 +64,7 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     assert 0 <= m["cl_likelihood"] < 10
     # training curve with per-epoch steps (smoke budget: 2 OL epochs)
     curve = tracker.client.get_metric_history(run_id, "sl/train_loss")
-    assert sorted(x.step for x in curve) == [0, 1]
+    assert sorted(x.step for x in curve) == [0, 1, 2]  # budget.ol_epochs=3
     assert all(math.isfinite(x.value) and x.value >= 0 for x in curve)
 
     arts = {a.path for a in tracker.client.list_artifacts(run_id)}
@@ -70,7 +74,8 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     dst.mkdir()
     get = lambda name: Path(tracker.client.download_artifacts(run_id, name, str(dst)))  # noqa: E731
     config = yaml.safe_load(get("config.yaml").read_text())
-    assert config["policy"]["kind"] == "nnmpc" and config["budget"]["name"] == "smoke"
+    assert config["policy"]["_target_"] == "mpcil.policies.NNMPCPolicy"
+    assert config["budget"]["ol_epochs"] == 3 and config["policy"]["lr"] == 3e-4
     assert config["row"] == "row4_nnmpc_sl_rate" and "hydra" not in config
     prov = json.loads(get("provenance.json").read_text())
     assert set(prov["git"]) == {"commit", "dirty"} and prov["libraries"]["torch"]
