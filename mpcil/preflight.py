@@ -72,6 +72,8 @@ def compose(overrides: Sequence[str], hydra_config: bool = True) -> Any:
 def one_line(exc: BaseException) -> str:
     """A Hydra / OmegaConf composition error as one line naming the key and what is accepted."""
     text = str(exc).strip()
+    if exc.__cause__ is not None and str(exc.__cause__).strip() not in text:
+        text += "\n" + str(exc.__cause__).strip()
     missing = re.search(r"Could not find '([^']+)'", text)
     options = re.search(r"Available options in '([^']+)':\n((?:\t.*\n?)+)", text)
     if missing and options:
