@@ -4,7 +4,7 @@ Forward: a multiple-shooting SQP on the exact problem of :class:`mpcil.mpc.probl
 (RK4 of f with CasADi-generated derivatives, soft lane with exact L1 + quadratic penalty, hard
 boxes). Each QP (linearised dynamics, the cost's exact Hessian) is solved by a Riccati-based
 Mehrotra interior point. All of it is C: CasADi generates the model code, the solver is
-hand-written (:mod:`mpcil.mpc.sqp_csource`), both are compiled once and cached
+hand-written (``mpcil/mpc/csrc/mpcil_sqp.c``), both are compiled once and cached
 (:mod:`mpcil.mpc.codegen`); the batch is split over ``threads`` threads.
 
 Backward: the implicit function theorem on the KKT conditions at the solution. The exact
@@ -19,6 +19,7 @@ gradients, about two orders of magnitude slower. See docs/mpc_casadi.md.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -117,13 +118,19 @@ class CasadiBackend(Backend):
         self.last_qp_iterations: np.ndarray | None = None  # interior-point iterations per sample
 
     # ------------------------------------------------------------------ helpers
-    def _opts_vector(self) -> np.ndarray:
-        """The C solver's options vector (layout: ``enum O_*`` in :mod:`mpcil.mpc.sqp_csource`)."""
+    def _opts_vector(self) -> codegen.SQPOptions:
+        """The C solver's options (:class:`mpcil.mpc.codegen.SQPOptions`, ``csrc/mpcil_sqp.h``)."""
         p, o = self.problem, self.options
-        head = [o["tol"], o["qp_tol"], o["max_iter"], o["qp_max_iter"], p.u_max, p.half_width,
-                p.lane_penalty_l1, p.lane_penalty_l2, 0.0 if p.cost == "weights" else 1.0,
-                o["sigma_cap"]]
-        return np.ascontiguousarray(np.concatenate([head, p.x_max]), dtype=np.float64)
+        if p.nx > codegen.MAX_NX:
+            raise ValueError(f"the compiled CasADi solver takes at most {codegen.MAX_NX} states, "
+                             f"got {p.nx}")
+        x_max = np.full(codegen.MAX_NX, np.inf)
+        x_max[:p.nx] = p.x_max
+        return codegen.SQPOptions(
+            tol=o["tol"], qp_tol=o["qp_tol"], max_iter=int(o["max_iter"]),
+            qp_max_iter=int(o["qp_max_iter"]), u_max=p.u_max, half_width=p.half_width,
+            rho1=p.lane_penalty_l1, rho2=p.lane_penalty_l2, cost=0 if p.cost == "weights" else 1,
+            n_theta=p.n_theta, sigma_cap=o["sigma_cap"], x_max=(ctypes.c_double * codegen.MAX_NX)(*x_max))
 
     def _check_inputs(self, x0: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = self.problem
@@ -214,10 +221,10 @@ class CasadiBackend(Backend):
         v["X"][...], v["U"][...], v["S"][...], v["T"][...], v["L"][...] = 0.0, 0.0, 0.0, 1.0, 0.0
         v["code"][...] = 0
         self._initial_guess(x0, v)
-        opts, nth = self._opts.ctypes.data, p.n_theta
+        opts = ctypes.byref(self._opts)
 
         def work(m: int, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep, itp, qpp) -> None:
-            self._lib.mpcil_solve(m, opts, x0p, thp, nth, kpp, initp, Xp, Up, Sp, Tp, Lp, codep,
+            self._lib.mpcil_solve(m, opts, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep,
                                   itp, qpp)
 
         addr = {**fb.addr, **ib.addr}
@@ -280,10 +287,10 @@ class CasadiBackend(Backend):
             for k in keys:
                 sb.views[k][...] = d[k][idx]
             src = [sb.addr[k] for k in keys]
-        opts, nth = self._opts.ctypes.data, p.n_theta
+        opts = ctypes.byref(self._opts)
 
         def work(m: int, x0p, thp, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep) -> None:
-            self._lib.mpcil_vjp(m, opts, x0p, thp, nth, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep)
+            self._lib.mpcil_vjp(m, opts, x0p, thp, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep)
 
         self._run(work, src + [ob.addr["gu"], ob.addr["gx"], ob.addr["gth"], cb.addr["code"]],
                   idx.size)

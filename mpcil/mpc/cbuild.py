@@ -2,25 +2,35 @@
 
 Used by the CasADi backend (:mod:`mpcil.mpc.codegen`) and the QP kernel
 (:mod:`mpcil.mpc.qp_kernel`). A library is named ``<name>_<key>.so`` (its source beside it as
-``<name>_<key>.c``), where ``key`` hashes the source, the compiler command and its version, the
-flags and the caller's ``extra_key`` (e.g. the CPU for ``-march=native``). It is built in a
-temporary directory inside the cache directory and moved into place with :func:`os.replace`,
-which is atomic: two processes building at once both produce a complete library and the last
-rename wins. An unwritable cache directory is replaced by a private temporary one (built once
-per process). Without a compiler, or when compilation fails, the caller gets ``None`` and a
-``RuntimeWarning`` saying what it falls back to.
+``<name>_<key>.c``), where ``key`` hashes the source, the files it includes (``includes``, e.g.
+the headers of ``mpcil/mpc/csrc``), the compiler command and its version, the flags and the
+caller's ``extra_key`` (e.g. the CPU for ``-march=native``). It is built in a temporary
+directory inside the cache directory and moved into place with :func:`os.replace`, which is
+atomic: two processes building at once both produce a complete library and the last rename
+wins.
+
+A cached library is trusted only if it verifies (docs/reliability.md, "Kernel cache"): the
+SHA-256 recorded beside it at build time (``<name>_<key>.sha256``) matches its bytes, and the
+library and its checksum are owned by the current user and not group- or world-writable.
+Otherwise one line on stderr says why and it is rebuilt. An unwritable cache directory is
+replaced, with one line on stderr, by a private temporary one (built once per process and
+removed when the process exits). Without a compiler, or when compilation fails, the caller gets
+``None`` and a ``RuntimeWarning`` saying what it falls back to.
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import os
 import platform
 import shutil
+import stat
 import subprocess
+import sys
 import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 COMPILERS = ("cc", "gcc", "clang")
@@ -68,60 +78,145 @@ def compiler_version(cc: str) -> str:
         return "unknown"
 
 
+def _remove_private_dirs() -> None:
+    for private in _PRIVATE_DIRS.values():
+        shutil.rmtree(private, ignore_errors=True)
+
+
+atexit.register(_remove_private_dirs)
+
+
+def _say(message: str) -> None:
+    """One line on stderr (the cache's notices: not warnings, which filters may hide)."""
+    print(f"mpcil: {message}", file=sys.stderr, flush=True)
+
+
 def _writable_dir(directory: Path) -> Path:
     """``directory`` (created) if a temporary directory can be made in it, else a private
-    temporary directory reused for the rest of the process."""
+    temporary directory reused for the rest of the process and removed at exit."""
     if directory in _PRIVATE_DIRS:
         return _PRIVATE_DIRS[directory]
     try:
         directory.mkdir(parents=True, exist_ok=True)
         tempfile.TemporaryDirectory(dir=directory).cleanup()
         return directory
-    except OSError:
+    except OSError as exc:
         private = Path(tempfile.mkdtemp(prefix="mpcil-cbuild-"))
         _PRIVATE_DIRS[directory] = private
+        _say(f"kernel cache {directory} is not writable ({exc.strerror or exc}); building in "
+             f"the private temporary cache {private}, removed when this process exits (set "
+             "$MPCIL_CACHE to a writable directory to keep the build)")
         return private
+
+
+def checksum_path(lib: Path) -> Path:
+    """Where the SHA-256 of ``lib`` is recorded (``<stem>.sha256``, sha256sum format)."""
+    return lib.with_suffix(".sha256")
+
+
+def _sha256(path: Path) -> str:
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest() if hasattr(hashlib, "file_digest") \
+            else hashlib.sha256(f.read()).hexdigest()
+
+
+def verify_library(lib: Path) -> str | None:
+    """Why the cached ``lib`` must not be loaded, or ``None`` if it verifies: its checksum file
+    exists, both are regular files owned by the current user and not group- or world-writable,
+    and the recorded SHA-256 matches the library's bytes."""
+    sums = checksum_path(lib)
+    uid = os.getuid()
+    for path in (lib, sums):
+        try:
+            st = os.lstat(path)
+        except FileNotFoundError:
+            return "missing its checksum file" if path == sums else "missing"
+        except OSError as exc:
+            return f"unreadable ({exc.strerror})"
+        if not stat.S_ISREG(st.st_mode):
+            return f"{path.name} is not a regular file"
+        if st.st_uid != uid:
+            return f"{path.name} is owned by uid {st.st_uid}, not by the current user (uid {uid})"
+        if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+            return (f"{path.name} is group- or world-writable (mode "
+                    f"{stat.S_IMODE(st.st_mode):o})")
+    try:
+        recorded = sums.read_text().split()[0] if sums.stat().st_size else ""
+        actual = _sha256(lib)
+    except (OSError, UnicodeDecodeError, IndexError) as exc:
+        return f"unreadable ({getattr(exc, 'strerror', None) or exc})"
+    if recorded != actual:
+        return "damaged (its SHA-256 differs from the one recorded when it was built)"
+    return None
+
+
+def _cached(lib: Path, what: str) -> Path | None:
+    """``lib`` if it exists and verifies; a damaged or untrusted one is reported (one line)
+    and removed where possible, and ``None`` returned so that it is rebuilt."""
+    if not (lib.exists() or lib.is_symlink()):
+        return None
+    reason = verify_library(lib)
+    if reason is None:
+        return lib
+    _say(f"cached {what} {lib} is {reason}: not loading it, rebuilding")
+    for path in (lib, checksum_path(lib)):
+        try:
+            path.unlink(missing_ok=True)
+        except OSError:
+            pass  # an unwritable directory: the rebuild goes to a private cache
+    return None
 
 
 def build_shared_library(source: str, name: str, cflags: Sequence[str],
                          extra_key: Sequence[str] = (), directory: Path | None = None, *,
                          compiler: str | None = AUTO, what: str = "the C library",
                          fallback: str = "no compiled code is available",
-                         stacklevel: int = 2) -> Path | None:
+                         stacklevel: int = 2,
+                         includes: Mapping[str, str] | None = None) -> Path | None:
     """Compile ``source`` with ``compiler [cflags] source -o lib.so -lm`` into
     ``directory`` (default ``cache_dir(name)``) and return the library's path, reusing a cached
-    build with the same key.
+    build with the same key that verifies (:func:`verify_library`).
 
-    ``compiler``: a command, ``None`` (none available) or :data:`AUTO` (:func:`find_compiler`).
-    Without a compiler or when compilation fails: a ``RuntimeWarning`` ("no C compiler ... found:
-    <fallback>" or "compiling <what> with <cc> failed: <fallback>" with the compiler's errors),
-    attributed ``stacklevel`` frames up from the caller as in :func:`warnings.warn`, and ``None``.
+    ``includes``: files (name -> text) written beside the source for ``#include "name"``; they
+    are part of the key. ``compiler``: a command, ``None`` (none available) or :data:`AUTO`
+    (:func:`find_compiler`). Without a compiler or when compilation fails: a ``RuntimeWarning``
+    ("no C compiler ... found: <fallback>" or "compiling <what> with <cc> failed: <fallback>"
+    with the compiler's errors), attributed ``stacklevel`` frames up from the caller as in
+    :func:`warnings.warn`, and ``None``.
     """
     if not name or not name.replace("_", "").isalnum():
         raise ValueError(f"library name must be letters, digits and '_', got {name!r}")
+    includes = dict(includes or {})
+    for inc in includes:
+        if not inc or os.sep in inc or inc.startswith("."):
+            raise ValueError(f"include file names must be plain file names, got {inc!r}")
     cc = find_compiler() if compiler == AUTO else compiler
     if cc is None:
         warnings.warn(f"no C compiler ($CC, {', '.join(COMPILERS)}) found: {fallback}",
                       RuntimeWarning, stacklevel=stacklevel + 1)
         return None
     cflags = [str(f) for f in cflags]
-    key = hashlib.sha256("\n".join([source, cc, compiler_version(cc), *cflags,
+    parts = [source, *(f"{k}\n{v}" for k, v in sorted(includes.items()))] if includes else [source]
+    key = hashlib.sha256("\n".join([*parts, cc, compiler_version(cc), *cflags,
                                     *map(str, extra_key)]).encode()).hexdigest()[:20]
     stem = f"{name}_{key}"
     directory = Path(directory) if directory is not None else cache_dir(name)
-    lib = directory / f"{stem}.so"
-    if lib.exists():
+    lib = _cached(directory / f"{stem}.so", what)
+    if lib is not None:
         return lib
     directory = _writable_dir(directory)
-    lib = directory / f"{stem}.so"
-    if lib.exists():
+    lib = _cached(directory / f"{stem}.so", what)
+    if lib is not None:
         return lib
+    lib = directory / f"{stem}.so"
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         c_file, out = Path(tmp, f"{stem}.c"), Path(tmp, f"{stem}.so")
         c_file.write_text(source)
-        try:
-            proc = subprocess.run([cc, *cflags, str(c_file), "-o", str(out), "-lm"],
-                                  capture_output=True, text=True)
+        for inc, text in includes.items():
+            Path(tmp, inc).write_text(text)
+        try:  # relative names in the build directory: the library's bytes do not depend on it
+            proc = subprocess.run([shutil.which(cc) or cc, *cflags, c_file.name, "-o", out.name, "-lm"],
+                                  capture_output=True, text=True, cwd=tmp)
             errors = proc.stderr if proc.returncode != 0 or not out.exists() else None
         except OSError as exc:
             errors = str(exc)
@@ -129,10 +224,15 @@ def build_shared_library(source: str, name: str, cflags: Sequence[str],
             warnings.warn(f"compiling {what} with {cc} failed: {fallback}\n{errors[-2000:]}",
                           RuntimeWarning, stacklevel=stacklevel + 1)
             return None
+        os.chmod(out, 0o755)  # whatever the umask: never group- or world-writable
+        sums = Path(tmp, f"{stem}.sha256")
+        sums.write_text(f"{_sha256(out)}  {lib.name}\n")
+        os.chmod(sums, 0o644)
+        os.replace(sums, checksum_path(lib))
         os.replace(out, lib)
         os.replace(c_file, lib.with_suffix(".c"))
     return lib
 
 
-__all__ = ["AUTO", "COMPILERS", "build_shared_library", "cache_dir", "compiler_version",
-           "find_compiler"]
+__all__ = ["AUTO", "COMPILERS", "build_shared_library", "cache_dir", "checksum_path",
+           "compiler_version", "find_compiler", "verify_library"]

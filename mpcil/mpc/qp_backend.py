@@ -2,8 +2,13 @@
 (:mod:`mpcil.mpc.condense`), solved as a batch of dense QPs (float64) by a Mehrotra
 predictor-corrector primal-dual interior point method, and differentiated through the KKT system
 at the solution (OptNet / qpth-style adjoint: one solve with the Cholesky factor of the reduced
-KKT matrix). Two engines run the same algorithm: :class:`BatchedIPM` in batched torch, and the
-compiled kernel of :mod:`mpcil.mpc.qp_kernel` (default when a C compiler exists).
+KKT matrix).
+
+One production engine: the compiled kernel ``csrc/mpcil_qp.c`` (:mod:`mpcil.mpc.qp_kernel`),
+which needs a C compiler. :class:`BatchedIPM` is the same algorithm written as a readable
+batched-torch *reference* (``engine="torch"``): the tests compare the kernel with it to a
+tolerance (not iteration by iteration), and the benchmark shows what compiling buys. It is not a
+fallback: without a compiler the backend raises one line saying what is missing (docs/mpc.md).
 
 The slacks of the soft lane constraint are eliminated analytically from every Newton system, so
 each iteration factorises one ``N x N`` matrix per sample: ``K = Y^T diag(Omega) Y``.
@@ -21,6 +26,7 @@ condensing to ``x0`` and ``theta`` (including the linearisation point's ``sigma_
 
 from __future__ import annotations
 
+import ctypes
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -32,6 +38,11 @@ from mpcil.mpc import qp_kernel
 from mpcil.mpc.backend import Backend, SolveStatus
 from mpcil.mpc.condense import Condenser, CondensedQP, steady_state_steer_gain
 from mpcil.mpc.problem import MPCProblem
+
+
+NO_KERNEL = ("the qp backend needs a working C compiler to build its kernel (none of $CC, cc, "
+             "gcc, clang found, or the build failed: see the warning above); install one, e.g. "
+             "'apt-get install gcc', or pass engine='torch' for the slow pure-torch reference")
 
 
 @dataclass
@@ -47,7 +58,8 @@ class IPMResult:
 
 
 class BatchedIPM:
-    """Batched primal-dual IPM for :class:`CondensedQP` (Mehrotra predictor-corrector).
+    """Batched primal-dual IPM for :class:`CondensedQP` (Mehrotra predictor-corrector): the
+    reference implementation of the kernel's algorithm (``engine="torch"``; docs/mpc.md).
 
     Constraints, flattened per sample as ``[plus (nv) | minus (nv) | slack (n_lane)]``::
 
@@ -223,9 +235,10 @@ class QPBackend(Backend):
     """Batched differentiable QP backend (see the module docstring and docs/mpc.md).
 
     Options:
-        engine: ``"auto"`` (default: the compiled C kernel of :mod:`mpcil.mpc.qp_kernel` when a
-            C compiler is available, else torch), ``"c"`` or ``"torch"``. Both run the same
-            algorithm on the same data and agree to rounding.
+        engine: ``"auto"`` or ``"c"`` (default: the compiled kernel of
+            :mod:`mpcil.mpc.qp_kernel`; without a working C compiler a ``RuntimeError`` says
+            so), or ``"torch"``: the batched-torch reference :class:`BatchedIPM` (same
+            algorithm, 3-30x slower; for tests and comparisons).
         threads: threads over the batch for the C engine (default 2; torch uses its own).
         max_iter: IPM iteration budget (default 40; the batch exits early when all converged).
         tol: tolerance on the KKT residuals (primal absolute, dual relative to the largest
@@ -252,9 +265,9 @@ class QPBackend(Backend):
         self.condenser = Condenser(problem, table_step)
         self.ipm = BatchedIPM(max_iter, tol, tol_gap)
         self._lib = self._load_kernel() if engine in ("auto", "c") else None
+        if engine in ("auto", "c") and self._lib is None:
+            raise RuntimeError(NO_KERNEL)
         self._lib1 = qp_kernel.load(1) if self._lib is not None else None
-        if engine == "c" and self._lib is None:
-            raise RuntimeError("qp engine 'c' requested but the kernel could not be compiled")
         self.engine = "c" if self._lib is not None else "torch"
         self.threads = int(threads)
         self._pool = self._make_pool()
@@ -287,23 +300,24 @@ class QPBackend(Backend):
 
     # ------------------------------------------------------------------ C engine
     def _set_constants(self) -> None:
-        """The kernel's per-problem arguments and their addresses, made once (and again after
-        unpickling: addresses belong to this copy's arrays)."""
+        """The kernel's per-problem configuration (:class:`mpcil.mpc.qp_kernel.QPConfig`, one
+        with and one without the adjoint), made once (and again after unpickling: the pointer
+        fields hold addresses of this copy's arrays)."""
         p, cd, ipm, tab = self.problem, self.condenser, self.ipm, self.condenser.table
         delta_col = p.state_names.index("delta") if p.action == "delta_rate" else -1
-        ints = [np.array([p.horizon, p.nx, cd.n_channels, ipm.max_iter, p.n_theta, int(grad),
-                          tab.n, len(p.track.knots_sigma), delta_col, cd.n_channels + 1,
-                          {"weights": 0, "setpoint": 1}[p.cost]], np.int32) for grad in (0, 1)]
-        doubles = np.array([p.lane_penalty_l1, p.lane_penalty_l2, ipm.tol, ipm.tol_gap, ipm.eta,
-                            ipm.lam_slack0, tab.s_min, tab.ds, p.v_x, p.v_x * p.dt,
-                            steady_state_steer_gain(p)])
-        tab_ptrs = np.array([qp_kernel.addr(a) for a in self._tables], dtype=np.uint64)
-        self._consts = (ints, doubles, tab_ptrs)  # kept alive with the addresses below
         a = qp_kernel.addr
-        self._const_args = {grad: [a(ints[int(grad)]), a(doubles), a(self._chan),
-                                   tab_ptrs.__array_interface__["data"][0]]
-                            for grad in (False, True)}
-        self._bound_addr = a(self._bound)
+        tables = dict(zip(("tab_vals", "tab_slopes", "knots", "kappa", "kslope"),
+                          map(a, self._tables)))
+        self._configs = {grad: qp_kernel.QPConfig(
+            horizon=p.horizon, nx=p.nx, n_channels=cd.n_channels, max_iter=ipm.max_iter,
+            n_theta=p.n_theta, need_grad=int(grad), n_grid=tab.n,
+            n_knots=len(p.track.knots_sigma), delta_col=delta_col, n_groups=cd.n_channels + 1,
+            cost={"weights": 0, "setpoint": 1}[p.cost], reserved=0,
+            rho1=p.lane_penalty_l1, rho2=p.lane_penalty_l2, tol=ipm.tol, tol_gap=ipm.tol_gap,
+            eta=ipm.eta, lam_slack0=ipm.lam_slack0, s_min=tab.s_min, ds=tab.ds, v_x=p.v_x,
+            step=p.v_x * p.dt, gain=steady_state_steer_gain(p), chan=a(self._chan),
+            bound=a(self._bound), **tables) for grad in (False, True)}
+        self._config_refs = {grad: ctypes.byref(c) for grad, c in self._configs.items()}
 
     def _pieces(self, bsz: int) -> list[tuple[Any, int, int]]:
         """``(library, b0, b1)`` pieces of a batch: blocks of ``LANES`` samples split over the
@@ -355,10 +369,12 @@ class QPBackend(Backend):
             addr[k] = base_f + 8 * off
             off += bsz * w
         out.update(iters=ints[0], status=ints[1], gok=ints[2])
-        args = self._const_args[bool(need_grad)] + \
-            [x0.__array_interface__["data"][0], theta.__array_interface__["data"][0],
-             self._bound_addr] + [addr[k] for k in ("u", "s", "t", "lam")] + \
-            [base_i, base_i + 4 * bsz] + [addr["Jx"], addr["Jth"], base_i + 8 * bsz]
+        io = qp_kernel.QPIO(x0=x0.__array_interface__["data"][0],
+                            theta=theta.__array_interface__["data"][0], u=addr["u"],
+                            s=addr["s"], t=addr["t"], lam=addr["lam"], iters=base_i,
+                            status=base_i + 4 * bsz, jac_x0=addr["Jx"], jac_theta=addr["Jth"],
+                            grad_ok=base_i + 8 * bsz)
+        args = [self._config_refs[bool(need_grad)], ctypes.byref(io)]
         self._run(self._pieces(bsz), args)
         out["need_grad"] = need_grad
         return out
@@ -439,6 +455,8 @@ class QPBackend(Backend):
         state["_pool"] = None
         state["_lib"] = None
         state["_lib1"] = None
+        state.pop("_configs", None)  # ctypes structs holding this copy's addresses
+        state.pop("_config_refs", None)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -446,9 +464,9 @@ class QPBackend(Backend):
         self._set_constants()  # addresses of this copy's arrays
         if self.engine == "c":
             self._lib = self._load_kernel()
-            self._lib1 = qp_kernel.load(1) if self._lib is not None else None
             if self._lib is None:
-                self.engine = "torch"
+                raise RuntimeError(NO_KERNEL)
+            self._lib1 = qp_kernel.load(1)
         self._pool = self._make_pool()
 
     @staticmethod

@@ -1,31 +1,18 @@
-"""C source of the CasADi backend's solver: SQP + Riccati interior point + IFT adjoint.
+/* mpcil CasADi backend solver: SQP + Riccati interior point + IFT adjoint (paper sec. 3.2 and
+   4.3; the algorithm is described in mpcil/mpc/casadi_backend.py and docs/mpc_casadi.md).
 
-The text below is completed by :mod:`mpcil.mpc.codegen` with the problem sizes (``NX``, ``NH``
-= horizon, ``NBX`` = boxed states) and the CasADi-generated model functions (``mpc_jac``: RK4 step and its Jacobian;
-``mpc_jh``: the same plus the Hessian of ``lambda^T f``), then compiled once and cached.
-
-Per sample (paper sec. 3.2 and 4.3), with the stage variables ``x_1..x_N``, ``u_0..u_{N-1}`` and
-the lane slacks ``s_1..s_N``:
-
-- ``mpc_solve``: multiple-shooting SQP. Each iteration linearises ``x_{k+1} = f(x_k, u_k)``
-  (RK4, exact CasADi derivatives) and solves the QP with the cost's exact Hessian (the cost is
-  quadratic, so this is Gauss-Newton) by a Mehrotra predictor-corrector interior point whose
-  Newton systems are solved by a Riccati recursion (nu = 1: no matrix inverse). Slacks are
-  eliminated stage-wise by a Schur complement; from the second QP on the interior point starts
-  from the previous duals (restarted cold if that stalls); the first QP of a cold start is
-  solved to ``QPTOL_COLD`` only (inexact SQP), every later one to ``qp_tol``. Full steps, halved only while the
-  defects of the new point blow up. Convergence: the NLP's KKT residual at the new point with
-  the QP's multipliers (or the step) below ``tol``.
-- ``mpc_vjp``: the implicit function theorem on the KKT conditions at the solution: the exact
-  Lagrangian Hessian (cost + ``lambda^T nabla^2 f``) and the active set (the interior point's
-  final ``Sigma = lambda / t``) define one LQ problem; its Riccati factorisation gives
-  ``d u0 / d x0 = K_0`` and one forward sweep the adjoint for ``theta``.
-"""
-
-C_SOURCE = r"""
-/* ---- mpcil CasADi backend solver (see mpcil/mpc/sqp_csource.py) ---- */
+   Not compiled on its own: mpcil/mpc/codegen.py generates a translation unit with the
+   CasADi model functions (mpc_f, mpc_jac, mpc_jh, their MPC_*_SZ_* sizes) and the problem sizes
+   (NX, NH = horizon, NBX = boxed states, NKP = curvature window parameters), which then
+   includes this file. */
 #include <math.h>
 #include <string.h>
+
+#include "mpcil_sqp.h"
+
+#if NX > MPCIL_SQP_MAX_NX
+#error "NX exceeds MPCIL_SQP_MAX_NX (mpcil_sqp.h)"
+#endif
 
 #define NU1 (NX + 1)
 #define NIS (5 + 2 * NBX) /* inequality slots per stage: u up/lo, 2 per boxed state, lane x3 */
@@ -43,10 +30,6 @@ C_SOURCE = r"""
 
 enum { INIT_COLD = 0, INIT_WARM = 1, INIT_WARM_DUAL = 2 }; /* initial guess of a sample */
 enum { ST_OK = 0, ST_MAXITER = 1, ST_QPFAIL = 2, ST_NAN = 3, ST_RICCATI = 4 };
-
-/* options vector layout (double opts[]) */
-enum { O_TOL = 0, O_QPTOL, O_MAXIT, O_QPMAXIT, O_UMAX, O_HW, O_RHO1, O_RHO2, O_COST,
-       O_SIGCAP, O_XMAX };
 
 typedef struct {
     double tol, qptol, umax, hw, rho1, rho2, sigcap;
@@ -94,16 +77,16 @@ static int eval_jh(const double *x, double u, const double *lam, const double *k
     return mpc_jh(arg, res, iw, wk, 0);
 }
 
-static void set_problem(prob_t *pb, const double *opts, const double *th) {
+static void set_problem(prob_t *pb, const mpcil_sqp_options *opts, const double *th) {
     int j;
-    pb->tol = opts[O_TOL]; pb->qptol = opts[O_QPTOL];
-    pb->maxit = (int)opts[O_MAXIT]; pb->qpmaxit = (int)opts[O_QPMAXIT];
-    pb->umax = opts[O_UMAX]; pb->hw = opts[O_HW];
-    pb->rho1 = opts[O_RHO1]; pb->rho2 = opts[O_RHO2];
-    pb->cost = (int)opts[O_COST]; pb->sigcap = opts[O_SIGCAP];
+    pb->tol = opts->tol; pb->qptol = opts->qp_tol;
+    pb->maxit = opts->max_iter; pb->qpmaxit = opts->qp_max_iter;
+    pb->umax = opts->u_max; pb->hw = opts->half_width;
+    pb->rho1 = opts->rho1; pb->rho2 = opts->rho2;
+    pb->cost = opts->cost; pb->sigcap = opts->sigma_cap;
     pb->nbx = 0;
     for (j = 0; j < NX; j++) {
-        pb->xmax[j] = opts[O_XMAX + j];
+        pb->xmax[j] = opts->x_max[j];
         if (isfinite(pb->xmax[j]) && pb->nbx < NBX) pb->bidx[pb->nbx++] = j;
     }
     if (pb->cost == 0) { /* weights: (log W_d, log W_phi, log W_u, d_bar) */
@@ -301,7 +284,8 @@ static void cost_gradient(const prob_t *pb, double X[][NX], const double *U, dou
 static double dual_residual(const prob_t *pb, work_t *W, double gx[][NX], const double *gu,
                             double Lm[][NIS]) {
     int k, i, j;
-    double lam[NX], lamn[NX], res = 0.0, sc = 1.0;
+    /* lamn is set at k = NH before it is read (zero-initialised for -Wmaybe-uninitialized) */
+    double lam[NX], lamn[NX] = {0}, res = 0.0, sc = 1.0;
     for (k = NH; k >= 0; k--) {
         double gxa[NX], au, as;
         for (j = 0; j < NX; j++) gxa[j] = 0.0;
@@ -338,7 +322,7 @@ static double dual_residual(const prob_t *pb, work_t *W, double gx[][NX], const 
 static int qp_solve(const prob_t *pb, work_t *W, double X[][NX], const double *U,
                     double gx[][NX], const double *gu, double T[][NIS], double Lm[][NIS],
                     int warm, double qptol, int *nit) {
-    int k, i, j, it, L = 2 + 2 * pb->nbx, m = 0, best_ok = 0;
+    int k, i, j, it, m = 0, best_ok = 0;
     double mu, az[NIS];
     memset(W->dx, 0, sizeof(W->dx)); memset(W->du, 0, sizeof(W->du));
     set_rhs(pb, W, X, U);
@@ -509,7 +493,7 @@ static double violation(double c[][NX]) {
     return v;
 }
 
-static int solve_one(const double *opts, const double *x0, const double *th, const double *kp,
+static int solve_one(const mpcil_sqp_options *opts, const double *x0, const double *th, const double *kp,
                      double *Xf, double *U, double *Sl, double *Tf, double *Lf, int init,
                      int *iters, int *qpiters) {
     prob_t pb;
@@ -577,7 +561,7 @@ static int solve_one(const double *opts, const double *x0, const double *th, con
 }
 
 /* ------------------------------------------------------------------ IFT adjoint, one sample */
-static int vjp_one(const double *opts, const double *x0, const double *th, const double *kp,
+static int vjp_one(const mpcil_sqp_options *opts, const double *x0, const double *th, const double *kp,
                    const double *Xf, const double *U, const double *Tf, const double *Lf,
                    double gbar, double *gx0, double *gth, int nth) {
     prob_t pb;
@@ -659,10 +643,21 @@ int mpcil_nh(void) { return NH; }
 int mpcil_nis(void) { return NIS; }
 int mpcil_nkp(void) { return NKP_; }
 
-void mpcil_solve(int nb, const double *opts, const double *x0, const double *th, int nth,
+int mpcil_sqp_layout(size_t *out, int n) {
+#define OF(f) offsetof(mpcil_sqp_options, f)
+    const size_t v[] = {sizeof(mpcil_sqp_options), OF(tol), OF(qp_tol), OF(max_iter),
+                        OF(qp_max_iter), OF(u_max), OF(half_width), OF(rho1), OF(rho2), OF(cost),
+                        OF(n_theta), OF(sigma_cap), OF(x_max)};
+#undef OF
+    int count = (int)(sizeof(v) / sizeof(v[0])), i;
+    for (i = 0; i < count && i < n; i++) out[i] = v[i];
+    return count < n ? count : n;
+}
+
+void mpcil_solve(int nb, const mpcil_sqp_options *opts, const double *x0, const double *th,
                  const double *kp, const int *init, double *X, double *U, double *S, double *T,
                  double *Lm, int *status, int *iters, int *qpiters) {
-    int b;
+    int b, nth = opts->n_theta;
     for (b = 0; b < nb; b++)
         status[b] = solve_one(opts, x0 + b * NX, th + b * nth, kp + b * NKP_,
                               X + b * (NH + 1) * NX, U + b * NH, S + b * (NH + 1),
@@ -670,13 +665,12 @@ void mpcil_solve(int nb, const double *opts, const double *x0, const double *th,
                               iters + b, qpiters + b);
 }
 
-void mpcil_vjp(int nb, const double *opts, const double *x0, const double *th, int nth,
+void mpcil_vjp(int nb, const mpcil_sqp_options *opts, const double *x0, const double *th,
                const double *kp, const double *X, const double *U, const double *T,
                const double *Lm, const double *gu, double *gx0, double *gth, int *status) {
-    int b;
+    int b, nth = opts->n_theta;
     for (b = 0; b < nb; b++)
         status[b] = vjp_one(opts, x0 + b * NX, th + b * nth, kp + b * NKP_,
                             X + b * (NH + 1) * NX, U + b * NH, T + b * (NH + 1) * NIS,
                             Lm + b * (NH + 1) * NIS, gu[b], gx0 + b * NX, gth + b * nth, nth);
 }
-"""
