@@ -1,8 +1,14 @@
-"""The shared C build helper: cache reuse, concurrent builds, fallbacks with warnings."""
+"""The shared C build helper: cache reuse, concurrent builds, fallbacks with warnings, and a
+cache that verifies what it loads (docs/reliability.md, "Kernel cache")."""
 
 from __future__ import annotations
 
 import ctypes
+import os
+import pwd
+import shutil
+import subprocess
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -35,7 +41,8 @@ def test_library_is_built_once_and_keyed_by_its_inputs(tmp_path):
     assert lib.stat().st_mtime_ns == mtime
     other = cbuild.build_shared_library(SOURCE, "t", FLAGS, extra_key=("cpu B",), directory=tmp_path)
     assert other is not None and other != lib
-    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".c", ".c", ".so", ".so"]  # no temp left
+    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".c", ".c", ".sha256", ".sha256",
+                                                            ".so", ".so"]  # no temp left
 
 
 @needs_cc
@@ -44,7 +51,7 @@ def test_concurrent_builds_yield_one_complete_library(tmp_path):
         paths = set(pool.map(_build, [str(tmp_path)] * 4))
     assert len(paths) == 1
     assert _twice(Path(paths.pop()), -3.0) == -6.0
-    assert len(list(tmp_path.iterdir())) == 2
+    assert len(list(tmp_path.iterdir())) == 3
 
 
 @needs_cc
@@ -80,3 +87,143 @@ def test_bad_names_are_rejected(monkeypatch, tmp_path):
         cbuild.cache_dir("")
     monkeypatch.setenv("MPCIL_CACHE", str(tmp_path))
     assert cbuild.cache_dir("qp") == tmp_path / "qp"
+
+
+# ---------------------------------------------------------------------- kernel cache integrity
+def _damage_truncated(lib: Path) -> None:
+    data = lib.read_bytes()
+    lib.write_bytes(data[: len(data) // 2])
+
+
+def _damage_random(lib: Path) -> None:
+    lib.write_bytes(os.urandom(lib.stat().st_size))
+
+
+def _damage_empty(lib: Path) -> None:
+    lib.write_bytes(b"")
+
+
+def _no_checksum(lib: Path) -> None:  # a library cached by an older mpcil
+    cbuild.checksum_path(lib).unlink()
+
+
+def _world_writable(lib: Path) -> None:
+    lib.chmod(0o777)
+
+
+def _group_writable_checksum(lib: Path) -> None:
+    cbuild.checksum_path(lib).chmod(0o664)
+
+
+def _foreign_owner(lib: Path) -> None:
+    nobody = pwd.getpwnam("nobody")
+    os.chown(lib, nobody.pw_uid, nobody.pw_gid)
+
+
+CASES = {
+    "truncated": (_damage_truncated, "damaged"),
+    "random bytes": (_damage_random, "damaged"),
+    "empty": (_damage_empty, "damaged"),
+    "no checksum": (_no_checksum, "missing its checksum file"),
+    "world-writable": (_world_writable, "group- or world-writable"),
+    "group-writable checksum": (_group_writable_checksum, "group- or world-writable"),
+    "foreign owner": (_foreign_owner, "owned by uid"),
+}
+
+
+@needs_cc
+@pytest.mark.parametrize("case", list(CASES))
+def test_untrusted_cached_library_is_reported_and_rebuilt(tmp_path, capfd, case):
+    damage, reason = CASES[case]
+    if case == "foreign owner" and os.getuid() != 0:
+        pytest.skip("chown to another user needs root")
+    lib = cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=tmp_path)
+    good = lib.read_bytes()
+    capfd.readouterr()
+    damage(lib)
+    again = cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=tmp_path)
+    err = capfd.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("mpcil: cached the C library") \
+        and reason in err[0] and err[0].endswith("rebuilding"), err
+    assert again == lib and cbuild.verify_library(lib) is None
+    st = lib.stat()
+    assert st.st_uid == os.getuid() and not st.st_mode & 0o022
+    assert len(lib.read_bytes()) == len(good) and _twice(lib, 1.5) == 3.0  # a working library
+    assert cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=tmp_path) == lib
+    assert capfd.readouterr().err == ""  # verified, reused silently
+
+
+@needs_cc
+def test_damaged_qp_kernel_in_the_cache_is_rebuilt(tmp_path, capfd):
+    from mpcil.mpc import qp_kernel
+
+    lib = qp_kernel.build(1, directory=tmp_path)
+    _damage_truncated(lib)
+    capfd.readouterr()
+    assert qp_kernel.build(1, directory=tmp_path) == lib
+    assert "damaged" in capfd.readouterr().err
+    assert qp_kernel.open_library(lib, 1).mpcil_qp_lanes() == 1
+
+
+_BUILD_IN_SUBPROCESS = """
+import sys
+from pathlib import Path
+from mpcil.mpc import cbuild
+lib = cbuild.build_shared_library({source!r}, "t", {flags!r}, directory=Path(sys.argv[1]))
+import ctypes
+f = ctypes.CDLL(str(lib)).mpcil_twice
+f.restype, f.argtypes = ctypes.c_double, [ctypes.c_double]
+print(lib, f(2.0))
+"""
+
+
+def _build_elsewhere(directory: Path, tmpdir: Path) -> subprocess.CompletedProcess:
+    """Build in a fresh process whose temporary files go to ``tmpdir``."""
+    tmpdir.mkdir(exist_ok=True)
+    code = _BUILD_IN_SUBPROCESS.format(source=SOURCE, flags=FLAGS)
+    return subprocess.run([sys.executable, "-c", code, str(directory)], capture_output=True,
+                          text=True, env={**os.environ, "TMPDIR": str(tmpdir)}, timeout=120)
+
+
+def _check_private_build(proc: subprocess.CompletedProcess, directory: Path, tmpdir: Path):
+    assert proc.returncode == 0, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"mpcil: kernel cache {directory} is not "
+                                                   "writable"), proc.stderr
+    assert "private temporary cache" in lines[0]
+    path, value = proc.stdout.split()
+    assert float(value) == 4.0 and Path(path).is_relative_to(tmpdir)
+    assert list(tmpdir.iterdir()) == []  # the private cache is gone with the process
+
+
+@needs_cc
+def test_cache_under_a_file_builds_privately_and_leaves_nothing_behind(tmp_path):
+    (tmp_path / "file").write_text("not a directory")
+    directory = tmp_path / "file" / "cache"
+    _check_private_build(_build_elsewhere(directory, tmp_path / "tmp"), directory,
+                         tmp_path / "tmp")
+
+
+@needs_cc
+@pytest.mark.skipif(shutil.which("chattr") is None, reason="needs chattr")
+def test_read_only_cache_directory_builds_privately_and_leaves_nothing_behind(tmp_path):
+    """A genuinely read-only directory (immutable: even root cannot write in it), holding a
+    damaged library that cannot be removed."""
+    directory = tmp_path / "cache"
+    lib = cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=directory)
+    _damage_truncated(lib)
+    if subprocess.run(["chattr", "+i", str(directory)], capture_output=True).returncode != 0:
+        pytest.skip("this file system does not support chattr +i")
+    try:
+        with pytest.raises(OSError):
+            (directory / "probe").write_text("")
+        proc = _build_elsewhere(directory, tmp_path / "tmp")
+    finally:
+        subprocess.run(["chattr", "-i", str(directory)], check=True)
+    assert proc.returncode == 0, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 2 and "damaged" in lines[0], lines  # one line per fault
+    assert lines[1].startswith(f"mpcil: kernel cache {directory} is not writable")
+    path, value = proc.stdout.split()
+    assert float(value) == 4.0 and Path(path).is_relative_to(tmp_path / "tmp")
+    assert list((tmp_path / "tmp").iterdir()) == []
