@@ -9,6 +9,14 @@ DPP parametrisation (parameters enter affinely, never multiplied together)::
 
 with ``Yc = sqrt(c/2) Y`` and ``yc = sqrt(c/2) (y0 - tau)`` on the cost rows (d, phi, u).
 Gradients: torch autograd through the layer and through the condensing to ``x0`` and ``theta``.
+
+Status: cvxpylayers 1.2 drops the solver's status (diffcp's Clarabel path returns an iterate
+even for an infeasible problem, with no error), so a sample counts as converged only if its
+solution is finite and satisfies the hard boxes ``|Y_hard u + y0_hard| <= b_hard`` to
+``feasibility_tol``; the soft lane is feasible for any start. A start the boxes cannot contain
+(e.g. ``|phi| > 0.8`` rad that one step cannot bring back) is reported as not converged and gets
+the fallback control and a zero gradient, as on the other backends. Iteration counts are not
+exposed by cvxpylayers and are reported as 0.
 """
 
 from __future__ import annotations
@@ -39,16 +47,23 @@ class CvxpyLayersBackend(Backend):
         table_step: grid step (m) of the tabulated linearisation (as for ``qp``).
         solver_args: passed to the layer (default: Clarabel with tight tolerances, dense
             derivative, serial).
+        feasibility_tol: largest violation of a hard box (rad, rad/s) a converged solution may
+            have (default 1e-6; Clarabel's own feasibility tolerance is 1e-11).
     """
 
     name = "cvxpylayers"
 
     def __init__(self, problem: MPCProblem, table_step: float = 0.25,
-                 solver_args: dict[str, Any] | None = None, **options: Any) -> None:
+                 solver_args: dict[str, Any] | None = None, feasibility_tol: float = 1e-6,
+                 **options: Any) -> None:
         if options:
             raise ValueError(f"unknown cvxpylayers backend options {sorted(options)}; accepted: "
-                             "table_step, solver_args")
-        super().__init__(problem, table_step=table_step, solver_args=solver_args)
+                             "table_step, solver_args, feasibility_tol")
+        if not feasibility_tol > 0:
+            raise ValueError(f"feasibility_tol must be > 0, got {feasibility_tol}")
+        super().__init__(problem, table_step=table_step, solver_args=solver_args,
+                         feasibility_tol=feasibility_tol)
+        self.feasibility_tol = float(feasibility_tol)
         import cvxpy as cp
         from cvxpylayers.torch import CvxpyLayer
 
@@ -82,15 +97,24 @@ class CvxpyLayersBackend(Backend):
             "tol_feas": 1e-11, "tol_ktratio": 1e-9, "max_iter": 200,
         }
 
-    def _solve_torch(self, x0: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
-        """All controls ``u`` (B, N), differentiable (torch autograd)."""
+    def _solve_torch(self, x0: torch.Tensor, theta: torch.Tensor) -> tuple[torch.Tensor, Any]:
+        """All controls ``u`` (B, N), differentiable (torch autograd), and the condensed QP."""
         qp = self.condenser(x0, theta)
         rows = torch.as_tensor(self.cost_rows)
         sc = torch.sqrt(0.5 * qp.cost[:, rows])
         yc = sc.unsqueeze(2) * qp.Y[:, rows]
         oc = sc * (qp.y0[:, rows] - qp.target[:, rows])
         (u,) = self.layer(yc, oc, qp.Y, qp.y0, solver_args=self.solver_args)
-        return u
+        return u, qp
+
+    def _feasible(self, qp: Any, u: torch.Tensor) -> np.ndarray:
+        """Per sample: ``u`` finite and within the hard boxes to ``feasibility_tol``."""
+        with torch.no_grad():
+            n = self.problem.horizon
+            v = torch.einsum("bvn,bn->bv", qp.Y[:, n:], u) + qp.y0[:, n:]
+            excess = (v.abs() - qp.bound[n:]).clamp(min=0.0).amax(1)
+            finite = torch.isfinite(u).all(1)
+            return (finite & (excess <= self.feasibility_tol)).numpy().copy()
 
     def solve(self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True):
         p = self.problem
@@ -99,9 +123,9 @@ class CvxpyLayersBackend(Backend):
         bsz = x0_t.shape[0]
         try:
             with torch.enable_grad():  # MPCLayer calls solve() under no_grad
-                u = self._solve_torch(x0_t, th_t)
+                u, qp = self._solve_torch(x0_t, th_t)
                 u0 = u[:, :1]
-            ok = torch.isfinite(u).all(1).numpy().copy()
+            ok = self._feasible(qp, u.detach())
         except Exception:  # noqa: BLE001 - a solver failure must never crash a run
             u0, ok = None, np.zeros(bsz, bool)
         fallback = p.fallback_control(np.asarray(x0))

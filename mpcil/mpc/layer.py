@@ -3,6 +3,16 @@
 Forward solves a batch of MPC problems; backward is the implicit-function-theorem VJP of the
 first control ``u0`` with respect to the initial state ``x0`` and the parameters ``theta``.
 Backends are imported lazily so that optional solvers are needed only when used.
+
+Input handling (the same for every backend, done here so that no backend sees it):
+
+- Floating inputs (float16/32/64, bfloat16) keep their dtype; ``u0`` has the dtype of ``x0``.
+- Integer and bool inputs, and array-likes (numpy arrays, lists), are cast to float64: a state
+  such as ``d = 1`` is a number of metres, not a request for an integer control.
+- Complex inputs are rejected with a ``TypeError``.
+- An empty batch (B = 0) returns a ``(0, nu)`` tensor without calling the backend; it stays on
+  the autograd graph of ``x0`` and ``theta`` (their gradients are empty), and ``status`` is an
+  empty :class:`SolveStatus`.
 """
 
 from __future__ import annotations
@@ -29,6 +39,22 @@ def make_backend(name: str, problem: MPCProblem, **options: Any) -> Backend:
         raise ValueError(f"unknown MPC backend {name!r}; accepted: {', '.join(BACKENDS)}")
     module, cls = BACKENDS[name]
     return getattr(importlib.import_module(module), cls)(problem, **options)
+
+
+def _as_float(value: Any, name: str) -> torch.Tensor:
+    """``value`` as a floating tensor: floats unchanged, integers/bools/array-likes as float64."""
+    if not isinstance(value, torch.Tensor):
+        try:
+            value = torch.as_tensor(np.asarray(value, dtype=np.float64))
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{name} must be a tensor of real numbers, got "
+                            f"{type(value).__name__} ({exc})") from None
+    if value.is_floating_point():
+        return value
+    if value.is_complex():
+        raise TypeError(f"{name} has dtype {value.dtype}; accepted: real tensors (float, or "
+                        "integer/bool, which are cast to float64)")
+    return value.to(torch.float64)
 
 
 class _MPCFunction(torch.autograd.Function):
@@ -124,7 +150,12 @@ class MPCLayer(torch.nn.Module):
         return n
 
     def forward(self, x0: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
-        """``x0`` (B, nx), ``theta`` (B, n_theta) -> ``u0`` (B, nu); differentiable in both."""
+        """``x0`` (B, nx), ``theta`` (B, n_theta) -> ``u0`` (B, nu); differentiable in both.
+
+        Non-float inputs are cast to float64 and B = 0 is allowed (module docstring).
+        """
+        x0 = _as_float(x0, "x0")
+        theta = _as_float(theta, "theta")
         if x0.dim() != 2 or x0.shape[1] != self.nx:
             raise ValueError(f"x0 must have shape (B, {self.nx}) with columns {self.state_names}, "
                              f"got {tuple(x0.shape)}")
@@ -133,6 +164,11 @@ class MPCLayer(torch.nn.Module):
         if theta.shape != (x0.shape[0], self.n_theta):
             raise ValueError(f"theta must have shape (B, {self.n_theta}) with columns "
                              f"{self.theta_names}, got {tuple(theta.shape)}")
+        if x0.shape[0] == 0:
+            self._record(SolveStatus.ok(0))
+            # (0, nu) on the graph of both inputs: backward yields their (empty) gradients
+            zero = x0[:, :1].sum(1, keepdim=True) * 0.0 + theta[:, :1].sum(1, keepdim=True) * 0.0
+            return zero.to(x0.dtype).expand(0, self.problem.nu)
         need_grad = torch.is_grad_enabled() and (x0.requires_grad or theta.requires_grad)
         return _MPCFunction.apply(x0, theta, self, need_grad)
 
