@@ -206,11 +206,13 @@ def test_load_demos_rejects_bad_kind(track) -> None:
         load_demos("file", track)
 
 
-def test_check_command(demos, tmp_path, capsys) -> None:
+def test_check_command(tmp_path, capsys) -> None:
     from mpcil.demos.__main__ import main
+    from mpcil.demos.synthetic import generate
 
-    good = write_demos_file(demos, tmp_path / "laps.csv")
-    # the command checks against Track.paper(): the short test laps lie on its first 150 m
+    # the command checks against Track.paper(), so the laps are driven on it
+    laps = generate(Track.paper(), "bicycle", n_laps=2, seed=0, progress=False)
+    good = write_demos_file(laps, tmp_path / "laps.csv")
     assert main(["check", str(good)]) == 0
     out = capsys.readouterr().out
     assert "2 laps" in out and "srr" in out and "off_road" in out
@@ -218,3 +220,15 @@ def test_check_command(demos, tmp_path, capsys) -> None:
     bad.write_text("lap,t\n0,0\n")
     assert main(["check", str(bad)]) == 2
     assert "missing column(s) sigma, d, phi, delta" in capsys.readouterr().err
+
+
+def test_check_command_rejects_laps_of_another_track(demos, tmp_path, capsys) -> None:
+    """The short test track's laps are kinematically inconsistent with Track.paper()'s
+    curvature; --no-kinematics reads them anyway."""
+    from mpcil.demos.__main__ import main
+
+    path = write_demos_file(demos, tmp_path / "laps.csv")
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "column 'yaw_rate'" in err and "on this track" in err
+    assert main(["check", str(path), "--no-kinematics"]) == 0

@@ -1,10 +1,11 @@
 """Demonstrations from the command line (docs/demos.md).
 
     python -m mpcil.demos export laps.csv [--plant pacejka] [--seed 0] [--n-laps 10]
-    python -m mpcil.demos check my_laps.parquet [--resample]
+    python -m mpcil.demos check my_laps.parquet [--resample] [--no-kinematics]
 
 ``export`` writes the synthetic human's laps in the file schema (an example for your own data);
-``check`` validates a file and prints its human statistics with mpcil's metrics.
+``check`` validates a file (schema, ranges, kinematic consistency: docs/demos.md) and prints
+its human statistics with mpcil's metrics.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     ck = sub.add_parser("check", help="validate a demonstrations file and print its statistics")
     ck.add_argument("path")
     ck.add_argument("--resample", action="store_true", help="resample linearly to 10 Hz")
+    ck.add_argument("--no-kinematics", action="store_true",
+                    help="skip the kinematic consistency checks (data you trust)")
     args = ap.parse_args(argv)
     track = Track.paper()
     if args.cmd == "export":
@@ -47,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {len(demos)} laps ({demos.n_samples} rows) to {path}")
         return 0
     try:
-        demos = read_demos_file(args.path, track, resample=args.resample)
+        demos = read_demos_file(args.path, track, resample=args.resample,
+                                kinematics=not args.no_kinematics)
     except DemosFileError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

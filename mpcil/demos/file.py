@@ -14,11 +14,14 @@ delta      rad   yes       road-wheel steering angle (steering-wheel angle / rat
 beta       rad   no        side-slip angle; kinematic estimate if absent
 yaw_rate   rad/s no        yaw rate; kinematic estimate if absent
 a_y        m/s2  no        lateral acceleration; ``v (d beta/dt + yaw_rate)`` if absent
+steering_  -     no        steering-wheel / road-wheel angle, constant within a lap (the
+ratio                      SRR metric's wheel angle); 15 (or the caller's value) if absent
 =========  ====  ========  ==========================================================
 
-Other columns are ignored. Every problem raises :class:`DemosFileError` with one message that
+Other columns are ignored. Every problem raises :class:`DemosFileError` with one line that
 names the file, the column and the row (1-based data row; for CSV also the file line) and says
-what is accepted.
+what is accepted. Laps are also checked for kinematic consistency
+(:mod:`mpcil.demos.consistency`), which names the likely unit mistake.
 """
 
 from __future__ import annotations
@@ -26,8 +29,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import re
+
 import numpy as np
 
+from mpcil.demos import consistency
 from mpcil.demos.base import Demonstrations
 from mpcil.track import Track
 from mpcil.trajectory import Trajectory
@@ -35,6 +41,9 @@ from mpcil.vehicle import DT
 
 REQUIRED = ("lap", "t", "sigma", "d", "phi", "delta")
 OPTIONAL = ("beta", "yaw_rate", "a_y")
+RATIO_COLUMN = "steering_ratio"
+DEFAULT_STEERING_RATIO = 15.0
+RATIO_RANGE = (5.0, 30.0)  # steering ratios of road cars are 10-25
 SUFFIXES = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
 DT_TOLERANCE = 1e-3  # s
 MIN_SAMPLES = 20  # 2 s: the shortest lap the metrics' filters and the OL windows accept
@@ -61,28 +70,43 @@ class _Reader:
         self.is_csv = SUFFIXES.get(path.suffix.lower()) == "csv"
 
     def fail(self, problem: str, accepted: str, column: str | None = None,
-             row: int | None = None) -> DemosFileError:
+             row: int | None = None, last_row: int | None = None) -> DemosFileError:
+        """One line: file, column, row (or rows ``row``-``last_row``), problem, what is accepted."""
         where = []
         if column is not None:
             where.append(f"column '{column}'")
-        if row is not None:
+        if row is not None and last_row is not None:
+            where.append(f"rows {row + 1}-{last_row + 1}"
+                         + (f" (lines {row + 2}-{last_row + 2})" if self.is_csv else ""))
+        elif row is not None:
             where.append(f"row {row + 1}" + (f" (line {row + 2})" if self.is_csv else ""))
         loc = (", " + ", ".join(where)) if where else ""
-        return DemosFileError(f"demonstrations file '{self.path}'{loc}: {problem}; "
-                              f"accepted: {accepted}")
+        return DemosFileError(_one_line(f"demonstrations file '{self.path}'{loc}: {problem}; "
+                                        f"accepted: {accepted}"))
 
 
-def read_demos_file(path: str | Path, track: Track, steering_ratio: float = 15.0,
-                    resample: bool = False) -> Demonstrations:
+def _one_line(text: str, limit: int | None = None) -> str:
+    """``text`` with control characters shown as escapes and whitespace runs collapsed."""
+    text = re.sub(r"[\x00-\x08\x0b-\x1f\x7f]", lambda m: repr(m.group())[1:-1], text)
+    text = " ".join(text.split())
+    return text if limit is None or len(text) <= limit else text[:limit] + "..."
+
+
+def read_demos_file(path: str | Path, track: Track, steering_ratio: float | None = None,
+                    resample: bool = False, kinematics: bool = True) -> Demonstrations:
     """Read a user's laps (CSV or Parquet, by suffix) into :class:`Demonstrations`.
 
     Args:
         path: ``.csv``, ``.parquet`` or ``.pq`` file with the columns of the module docstring.
         track: the road the laps were driven on (their ``sigma`` must lie on it).
-        steering_ratio: steering-wheel / road-wheel angle, used by the SRR metric.
+        steering_ratio: steering-wheel / road-wheel angle for the SRR metric, for files without
+            a ``steering_ratio`` column (default 15); a file's own column wins, and a
+            different explicit value is an error.
         resample: if False (default) time must be sampled at 0.1 s (+-1 ms); if True each lap
             is linearly interpolated onto a 0.1 s grid from its first sample (source steps
             must be <= 0.5 s; low-pass the data first if it is sampled much faster).
+        kinematics: check every lap for kinematic consistency (docs/demos.md, "Checks"); turn
+            off only for data you trust that was recorded at another speed.
     """
     import pandas as pd
 
@@ -92,40 +116,71 @@ def read_demos_file(path: str | Path, track: Track, steering_ratio: float = 15.0
     if kind is None:
         raise r.fail(f"unsupported file type '{path.suffix or '(none)'}'",
                      "a .csv, .parquet or .pq file")
-    if not path.exists():
-        raise r.fail("the file does not exist", "a path to an existing .csv or .parquet file")
-    if path.is_dir():
-        raise r.fail("is a directory", "a path to a .csv or .parquet file")
-    if path.stat().st_size == 0:
-        raise r.fail("the file is empty", f"a header with columns {', '.join(REQUIRED)} "
-                                         "and at least one lap of rows")
+    _probe(path, r)
     try:
         if kind == "csv":
             frame = pd.read_csv(path, skipinitialspace=True)
         else:
             frame = pd.read_parquet(path)
     except Exception as exc:  # pandas / pyarrow raise many types
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        msg = _one_line(str(exc), 200) or type(exc).__name__
         raise r.fail(f"cannot be parsed as {kind.upper()} ({msg})",
                      f"a {kind.upper()} table with columns {', '.join(REQUIRED)}") from exc
     frame.columns = [str(c).strip() for c in frame.columns]
     missing = [c for c in REQUIRED if c not in frame.columns]
     if missing:
-        raise r.fail(f"missing column(s) {', '.join(missing)} (found: "
-                     f"{', '.join(frame.columns) or 'none'})",
-                     f"required columns {', '.join(REQUIRED)}; optional {', '.join(OPTIONAL)}",
-                     column=missing[0])
+        found = _one_line(", ".join(frame.columns), 120) or "none"
+        raise r.fail(f"missing column(s) {', '.join(missing)} (found: {found})",
+                     f"required columns {', '.join(REQUIRED)}; optional {', '.join(OPTIONAL)}, "
+                     f"{RATIO_COLUMN}", column=missing[0])
     if len(frame) == 0:
         raise r.fail("the file has a header but no rows", "at least one lap of rows")
     present = [c for c in OPTIONAL if c in frame.columns]
-    cols = {c: _numeric(frame[c], c, r) for c in (*REQUIRED, *present)}
+    extra = [RATIO_COLUMN] if RATIO_COLUMN in frame.columns else []
+    cols = {c: _numeric(frame[c], c, r) for c in (*REQUIRED, *present, *extra)}
     _check_values(cols, r, track)
-    laps = [_lap(cols, rows, lap_id, r, track, steering_ratio, resample)
+    laps = [_lap_data(cols, rows, lap_id, r, resample)
             for lap_id, rows in _split_laps(cols["lap"], r)]
-    return Demonstrations(laps, track, source=f"file:{path.name}",
+    ratios = [_steering_ratio(lap, r, steering_ratio) for lap in laps]
+    if kinematics:
+        _check_kinematics(laps, ratios, r, track)
+    trajectories = [_trajectory(lap, ratio, track) for lap, ratio in zip(laps, ratios)]
+    return Demonstrations(trajectories, track, source=f"file:{path.name}",
                           meta={"path": str(path.resolve()), "columns": list(frame.columns),
                                 "computed": [c for c in OPTIONAL if c not in present],
-                                "resampled": bool(resample)})
+                                "steering_ratio_source": "file" if extra else "default",
+                                "resampled": bool(resample), "kinematics_checked": kinematics})
+
+
+def _probe(path: Path, r: _Reader) -> None:
+    """Fail with one line unless ``path`` is a readable, non-empty regular file."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise r.fail("the file does not exist",
+                     "a path to an existing .csv or .parquet file") from None
+    except OSError as exc:
+        raise r.fail(f"cannot be accessed ({exc.strerror or exc})",
+                     "a readable .csv or .parquet file") from None
+    if stat.S_ISDIR(mode):
+        raise r.fail("is a directory", "a path to a .csv or .parquet file")
+    if not stat.S_ISREG(mode):
+        what = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket"
+                if stat.S_ISSOCK(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                else "not a regular file")
+        raise r.fail(f"is {what}, not a regular file",
+                     "a regular .csv or .parquet file (copy a stream to a file first)")
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(1)
+    except OSError as exc:
+        raise r.fail(f"cannot be read ({exc.strerror or exc})",
+                     "a .csv or .parquet file the current user can read") from None
+    if not head:
+        raise r.fail("the file is empty", f"a header with columns {', '.join(REQUIRED)} "
+                                         "and at least one lap of rows")
 
 
 def _numeric(series: Any, column: str, r: _Reader) -> np.ndarray:
@@ -156,7 +211,8 @@ def _check_values(cols: dict[str, np.ndarray], r: _Reader, track: Track) -> None
         over = np.flatnonzero(np.abs(cols[name]) > limit)
         if over.size:
             i = int(over[0])
-            raise r.fail(f"value {cols[name][i]:g} is out of the physical range",
+            raise r.fail(f"value {cols[name][i]:g} is out of the physical range"
+                         + _unit_hint(name, np.max(np.abs(cols[name])), limit),
                          f"|{name}| <= {limit:.4g} {unit}", name, i)
     lo, hi = -SIGMA_MARGIN, track.length + SIGMA_MARGIN
     off = np.flatnonzero((cols["sigma"] < lo) | (cols["sigma"] > hi))
@@ -164,6 +220,26 @@ def _check_values(cols: dict[str, np.ndarray], r: _Reader, track: Track) -> None
         i = int(off[0])
         raise r.fail(f"sigma {cols['sigma'][i]:g} m is not on the track "
                      f"(length {track.length:g} m)", f"{lo:g} <= sigma <= {hi:g} m", "sigma", i)
+
+
+# (factor, mistake) a column out of its range may have; the first that brings it in is named
+_RANGE_MISTAKES = {
+    "d": [(100.0, "a length in cm instead of m (x100)")],
+    "phi": [(consistency.DEG, "an angle in degrees instead of radians (x57.3)")],
+    "delta": [(consistency.DEG, "an angle in degrees instead of radians (x57.3)"),
+              (DEFAULT_STEERING_RATIO * consistency.DEG,
+               "a steering-wheel angle in degrees (x15 x57.3)")],
+    "beta": [(consistency.DEG, "an angle in degrees instead of radians (x57.3)")],
+    "yaw_rate": [(consistency.DEG, "a rate in deg/s instead of rad/s (x57.3)")],
+    "a_y": [(100.0, "an acceleration in cm/s^2 (x100)")],
+}
+
+
+def _unit_hint(column: str, largest: float, limit: float) -> str:
+    for factor, mistake in _RANGE_MISTAKES.get(column, []):
+        if largest / factor <= limit:
+            return f"; likely {mistake}"
+    return ""
 
 
 def _split_laps(lap: np.ndarray, r: _Reader) -> list[tuple[int, np.ndarray]]:
@@ -179,8 +255,16 @@ def _split_laps(lap: np.ndarray, r: _Reader) -> list[tuple[int, np.ndarray]]:
     return [(int(i), np.arange(s, e)) for i, s, e in zip(ids, starts, ends)]
 
 
-def _lap(cols: dict[str, np.ndarray], rows: np.ndarray, lap_id: int, r: _Reader, track: Track,
-         steering_ratio: float, resample: bool) -> Trajectory:
+class _Lap(dict):
+    """One lap's columns (after resampling), with its id and its first and last file rows."""
+
+    lap_id: int
+    first_row: int
+    last_row: int
+
+
+def _lap_data(cols: dict[str, np.ndarray], rows: np.ndarray, lap_id: int, r: _Reader,
+              resample: bool) -> _Lap:
     t = cols["t"][rows]
     if rows.size < MIN_SAMPLES:
         raise r.fail(f"lap {lap_id} has {rows.size} samples", f"at least {MIN_SAMPLES} samples "
@@ -215,13 +299,54 @@ def _lap(cols: dict[str, np.ndarray], rows: np.ndarray, lap_id: int, r: _Reader,
         grid = t[0] + DT * np.arange(int(np.floor((t[-1] - t[0]) / DT + 1e-9)) + 1)
         data = {c: np.interp(grid, t, v) for c, v in data.items()}
         data["t"] = grid
-    data = _complete(data, track)
+    lap = _Lap(data)
+    lap.lap_id, lap.first_row, lap.last_row = lap_id, int(rows[0]), int(rows[-1])
+    return lap
+
+
+def _steering_ratio(lap: _Lap, r: _Reader, given: float | None) -> float:
+    """The lap's steering ratio: its ``steering_ratio`` column, else ``given``, else 15."""
+    if RATIO_COLUMN not in lap:
+        return float(given) if given is not None else DEFAULT_STEERING_RATIO
+    values = lap.pop(RATIO_COLUMN)
+    lo, hi = RATIO_RANGE
+    changed = np.flatnonzero(values != values[0])
+    if changed.size:
+        raise r.fail(f"the steering ratio changes within lap {lap.lap_id} ({values[0]:g} -> "
+                     f"{values[changed[0]]:g})", "one steering ratio per lap", RATIO_COLUMN,
+                     lap.first_row + int(changed[0]))
+    ratio = float(values[0])
+    if not lo <= ratio <= hi:
+        raise r.fail(f"steering ratio {ratio:g} is not a road car's",
+                     f"{lo:g} <= {RATIO_COLUMN} <= {hi:g} (steering-wheel / road-wheel angle)",
+                     RATIO_COLUMN, lap.first_row)
+    if given is not None and float(given) != ratio:
+        raise r.fail(f"the file's steering ratio {ratio:g} differs from the one asked for "
+                     f"({float(given):g})", "either the file's column or steering_ratio=, "
+                     "not two different values", RATIO_COLUMN, lap.first_row)
+    return ratio
+
+
+def _check_kinematics(laps: list[_Lap], ratios: list[float], r: _Reader, track: Track) -> None:
+    """Raise the first kinematic inconsistency, with its likely unit mistake (module doc)."""
+    finding = consistency.diagnose(laps, track, ratios)
+    if finding is None:
+        return
+    lap = laps[finding.lap_index]
+    problem, accepted = finding.describe()
+    laps_note = (f" (in {finding.n_failed_laps} of {len(laps)} laps)" if len(laps) > 1 else "")
+    raise r.fail(f"lap {lap.lap_id}: {problem}{laps_note}", accepted, finding.column,
+                 lap.first_row, lap.last_row)
+
+
+def _trajectory(lap: _Lap, steering_ratio: float, track: Track) -> Trajectory:
+    data = _complete(dict(lap), track)
     return Trajectory(t=data["t"] - data["t"][0], beta=data["beta"],
                       yaw_rate=data["yaw_rate"], sigma=data["sigma"], d=data["d"],
                       phi=data["phi"], delta=data["delta"], a_y=data["a_y"],
                       action=data["delta"].copy(), dt=DT, lane_width=track.lane_width,
                       steering_ratio=steering_ratio,
-                      meta={"source": "file", "lap": lap_id, "t0": float(data["t"][0])})
+                      meta={"source": "file", "lap": lap.lap_id, "t0": float(data["t"][0])})
 
 
 def _complete(data: dict[str, np.ndarray], track: Track) -> dict[str, np.ndarray]:
@@ -248,7 +373,8 @@ def _complete(data: dict[str, np.ndarray], track: Track) -> dict[str, np.ndarray
 
 
 def write_demos_file(demos: Demonstrations, path: str | Path) -> Path:
-    """Write ``demos`` in the schema :func:`read_demos_file` reads (CSV or Parquet by suffix)."""
+    """Write ``demos`` in the schema :func:`read_demos_file` reads (CSV or Parquet by suffix),
+    with every column, the steering ratio included, so that reading it back is exact."""
     import pandas as pd
 
     path = Path(path)
@@ -261,7 +387,8 @@ def write_demos_file(demos: Demonstrations, path: str | Path) -> Path:
         parts.append(pd.DataFrame({
             "lap": np.full(len(lap), i, dtype=np.int64), "t": lap.t, "sigma": lap.sigma,
             "d": lap.d, "phi": lap.phi, "delta": lap.delta, "beta": lap.beta,
-            "yaw_rate": lap.yaw_rate, "a_y": lap.a_y}))
+            "yaw_rate": lap.yaw_rate, "a_y": lap.a_y,
+            RATIO_COLUMN: np.full(len(lap), float(lap.steering_ratio))}))
     frame = pd.concat(parts, ignore_index=True)
     path.parent.mkdir(parents=True, exist_ok=True)
     if kind == "csv":
