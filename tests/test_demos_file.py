@@ -232,3 +232,51 @@ def test_check_command_rejects_laps_of_another_track(demos, tmp_path, capsys) ->
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "column 'yaw_rate'" in err and "on this track" in err
     assert main(["check", str(path), "--no-kinematics"]) == 0
+
+
+# ---------------------------------------------------------------------- round trip of the Human row
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_human_row_metrics_survive_export_and_import(tmp_path, suffix) -> None:
+    """``python -m mpcil.demos export`` then ``demos=file``: every registered metric of the
+    Human row equals the synthetic one (the pacejka plant's steering ratio is 15.5, not the
+    reader's default 15, so the ratio must travel in the file)."""
+    from mpcil import metrics
+    from mpcil.demos.__main__ import main
+    from mpcil.pipeline import RowSpec, run_row
+
+    path = tmp_path / f"laps{suffix}"
+    assert main(["export", str(path), "--plant", "pacejka", "--n-laps", "3"]) == 0
+    synthetic = run_row(RowSpec(row="human", policy="human", demos_laps=3, progress=False))
+    imported = run_row(RowSpec(row="human", policy="human", demos_source="file",
+                               demos_path=str(path), demos_laps=None, demos_seed=None,
+                               progress=False))
+    assert set(synthetic.metrics) == set(imported.metrics)
+    assert set(metrics.names()) <= {k.rsplit("_", 1)[0] for k in synthetic.metrics} | set(
+        synthetic.metrics)
+    for name, value in synthetic.metrics.items():
+        np.testing.assert_allclose(imported.metrics[name], value, rtol=0, atol=1e-9,
+                                   equal_nan=True, err_msg=name)
+    assert imported.rollouts[0].steering_ratio == 15.5
+
+
+def test_files_without_steering_ratio_still_read(demos, track, good_frame, tmp_path) -> None:
+    path = tmp_path / "old.csv"
+    good_frame.drop(columns=["steering_ratio"]).to_csv(path, index=False, float_format="%.17g")
+    assert {lap.steering_ratio for lap in read_demos_file(path, track).laps} == {15.0}
+    assert {lap.steering_ratio
+            for lap in read_demos_file(path, track, steering_ratio=16.0).laps} == {16.0}
+
+
+def test_steering_ratio_column_is_validated(track, good_frame, tmp_path) -> None:
+    frame = good_frame.copy()
+    frame.loc[5, "steering_ratio"] = 16.0
+    path = tmp_path / "ratio.csv"
+    frame.to_csv(path, index=False)
+    _expect(path, track, "column 'steering_ratio'", "row 6 (line 7)", "changes within lap 0")
+    frame["steering_ratio"] = 1.0
+    frame.to_csv(path, index=False)
+    _expect(path, track, "steering ratio 1 is not a road car's", "5 <= steering_ratio <= 30")
+    frame["steering_ratio"] = 15.0
+    frame.to_csv(path, index=False)
+    with pytest.raises(DemosFileError, match="differs from the one asked for"):
+        read_demos_file(path, track, steering_ratio=17.0)

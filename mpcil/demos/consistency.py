@@ -86,10 +86,36 @@ def _window_mean(y: np.ndarray) -> np.ndarray:
     return (c[WINDOW:] - c[:-WINDOW]) / WINDOW
 
 
+def _despiked(x: np.ndarray) -> np.ndarray:
+    """``x`` with isolated spikes (over 8 robust standard deviations from the running median of
+    5 samples) replaced by that median: one bad sample must not pass for a unit mistake, while
+    a rescaled column has no spikes and is left as it is."""
+    if x.size < 5:
+        return x
+    padded = np.pad(x, 2, mode="edge")
+    med = np.median(np.lib.stride_tricks.sliding_window_view(padded, 5), axis=1)
+    res = x - med
+    spread = 1.4826 * float(np.median(np.abs(res)))
+    spikes = np.abs(res) > 8.0 * spread + 1e-12 * (1.0 + float(np.max(np.abs(x))))
+    return np.where(spikes, med, x) if spikes.any() else x
+
+
 def _slope(y: np.ndarray, x: np.ndarray) -> float:
-    """Least-squares ``k`` in ``y ~ k x`` (NaN when ``x`` carries no signal)."""
-    xx = float(x @ x)
-    return float(x @ y) / xx if xx > 1e-18 * max(x.size, 1) else float("nan")
+    """Least-squares ``k`` in ``y ~ k x``, refitted once without the windows whose residual is
+    over 4 robust standard deviations; NaN when ``x`` carries no signal."""
+    keep = np.ones(x.size, bool)
+    k = float("nan")
+    for _ in range(2):
+        xx = float(x[keep] @ x[keep])
+        if not xx > 1e-18 * max(x.size, 1):
+            return float("nan")
+        k = float(x[keep] @ y[keep]) / xx
+        res = np.abs(y - k * x)
+        spread = 1.4826 * float(np.median(res))
+        keep = res <= 4.0 * spread + 1e-15
+        if keep.sum() < 0.5 * x.size:  # no clear majority: keep the plain fit
+            break
+    return k
 
 
 def _scale(implied: np.ndarray, column: np.ndarray) -> float:
@@ -104,9 +130,10 @@ def factors(lap: dict[str, np.ndarray], track: Track) -> dict[str, float]:
     ``lap`` holds ``t, sigma, d, phi, delta`` and optionally ``beta, yaw_rate, a_y`` (SI units);
     a check whose column is absent, or whose signal is too weak to measure, is left out.
     """
-    t, sigma, d, phi, delta = (lap[k] for k in ("t", "sigma", "d", "phi", "delta"))
-    if t.size <= WINDOW + 1:
+    if lap["t"].size <= WINDOW + 1:
         return {}
+    lap = {k: v if k == "t" else _despiked(v) for k, v in lap.items()}
+    t, sigma, d, phi, delta = (lap[k] for k in ("t", "sigma", "d", "phi", "delta"))
     with np.errstate(all="ignore"):
         kappa = track.kappa(sigma)
         s_dot = np.gradient(sigma, t)

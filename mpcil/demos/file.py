@@ -138,7 +138,12 @@ def read_demos_file(path: str | Path, track: Track, steering_ratio: float | None
     present = [c for c in OPTIONAL if c in frame.columns]
     extra = [RATIO_COLUMN] if RATIO_COLUMN in frame.columns else []
     cols = {c: _numeric(frame[c], c, r) for c in (*REQUIRED, *present, *extra)}
-    _check_values(cols, r, track)
+    try:
+        _check_values(cols, r, track)
+    except DemosFileError as out_of_range:
+        if kinematics:  # a unit mistake the checks can name (with its factor) is the better line
+            _explain(cols, r, track, resample, steering_ratio)
+        raise out_of_range
     laps = [_lap_data(cols, rows, lap_id, r, resample)
             for lap_id, rows in _split_laps(cols["lap"], r)]
     ratios = [_steering_ratio(lap, r, steering_ratio) for lap in laps]
@@ -325,6 +330,20 @@ def _steering_ratio(lap: _Lap, r: _Reader, given: float | None) -> float:
                      f"({float(given):g})", "either the file's column or steering_ratio=, "
                      "not two different values", RATIO_COLUMN, lap.first_row)
     return ratio
+
+
+def _explain(cols: dict[str, np.ndarray], r: _Reader, track: Track, resample: bool,
+             steering_ratio: float | None) -> None:
+    """After a range failure: raise the kinematic finding if a unit mistake explains it."""
+    try:
+        laps = [_lap_data(cols, rows, lap_id, r, resample)
+                for lap_id, rows in _split_laps(cols["lap"], r)]
+        ratios = [_steering_ratio(lap, r, steering_ratio) for lap in laps]
+    except DemosFileError:
+        return  # the range error stays the message
+    finding = consistency.diagnose(laps, track, ratios)
+    if finding is not None and finding.correction is not None:
+        _check_kinematics(laps, ratios, r, track)
 
 
 def _check_kinematics(laps: list[_Lap], ratios: list[float], r: _Reader, track: Track) -> None:
