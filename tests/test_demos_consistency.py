@@ -3,6 +3,8 @@ without the optional columns; each unit mistake and swapped pair is named with i
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -35,7 +37,10 @@ def laps(track: Track) -> dict[str, Demonstrations]:
     out = {}
     for plant_name in PLANTS:
         plant = make_plant(plant_name, track)
-        drive = HumanDriver(plant, calibrated_params(plant_name)).drive(n_laps=2, seed=1)
+        with warnings.catch_warnings():  # commonroad borrows the pacejka calibration (as export)
+            warnings.simplefilter("ignore", UserWarning)
+            params = calibrated_params(plant_name)
+        drive = HumanDriver(plant, params).drive(n_laps=2, seed=1)
         out[plant_name] = Demonstrations(drive, track, source=f"test:{plant_name}")
     return out
 

@@ -280,3 +280,80 @@ def test_steering_ratio_column_is_validated(track, good_frame, tmp_path) -> None
     frame.to_csv(path, index=False)
     with pytest.raises(DemosFileError, match="differs from the one asked for"):
         read_demos_file(path, track, steering_ratio=17.0)
+
+
+# ---------------------------------------------------------------------- unreadable files: one line
+def _one_line(path, track, *fragments: str) -> None:
+    msg = _expect(path, track, *fragments)
+    assert "\n" not in msg and "\r" not in msg and len(msg) < 600, msg
+
+
+def test_directory_fifo_and_unreadable_file(track, tmp_path, monkeypatch) -> None:
+    import os
+    from pathlib import Path
+
+    folder = tmp_path / "laps.csv"
+    folder.mkdir()
+    _one_line(folder, track, "is a directory")
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    _one_line(fifo, track, "is a FIFO (named pipe), not a regular file")  # and does not block
+    device = tmp_path / "null.csv"
+    device.symlink_to("/dev/null")
+    _one_line(device, track, "is a device, not a regular file")
+    loop = tmp_path / "loop.csv"
+    loop.symlink_to(loop)
+    _one_line(loop, track, "cannot be accessed (Too many levels of symbolic links)")
+    _one_line(tmp_path / ("x" * 300 + ".csv"), track, "cannot be accessed (File name too long)")
+    locked = tmp_path / "locked.csv"
+    locked.write_text("lap,t,sigma,d,phi,delta\n")
+
+    def denied(self, *args, **kwargs):  # root reads every file: simulate EACCES
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "open", denied)
+    _one_line(locked, track, "cannot be read (Permission denied)", "the current user can read")
+
+
+@pytest.mark.parametrize("name,content,fragment", [
+    ("latin1.csv", "lap,t,sigma,d,phi,delta\n0,0,0,0,0,\xe9\n".encode("latin-1"),
+     "cannot be parsed as CSV ('utf-8' codec can't decode"),
+    ("random.csv", np.random.default_rng(0).bytes(4000), "cannot be parsed as CSV"),
+    ("gzip.csv", __import__("gzip").compress(b"lap,t,sigma,d,phi,delta\n" * 50),
+     "cannot be parsed as CSV"),
+    ("controls.csv", b"la\x01p\x0b,\x1bt\r\n1,2\n", "missing column(s)"),
+])
+def test_binary_or_undecodable_csv(track, tmp_path, name, content, fragment) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    _one_line(path, track, fragment)
+
+
+def test_parquet_named_csv_and_truncated_parquet(demos, track, tmp_path) -> None:
+    good = write_demos_file(demos, tmp_path / "laps.parquet")
+    data = good.read_bytes()
+    as_csv = tmp_path / "laps_really_parquet.csv"
+    as_csv.write_bytes(data)
+    _one_line(as_csv, track, "cannot be parsed as CSV")
+    for n, cut in enumerate((len(data) // 2, len(data) - 10, 8)):
+        truncated = tmp_path / f"truncated{n}.parquet"
+        truncated.write_bytes(data[:cut])
+        _one_line(truncated, track, "cannot be parsed as PARQUET")
+
+
+def test_check_command_prints_one_line_for_unreadable_files(tmp_path, capsys) -> None:
+    import os
+
+    from mpcil.demos.__main__ import main
+
+    fifo = tmp_path / "pipe.parquet"
+    os.mkfifo(fifo)
+    binary = tmp_path / "binary.csv"
+    binary.write_bytes(np.random.default_rng(1).bytes(3000))
+    for path in (fifo, binary, tmp_path):
+        target = path if path != tmp_path else tmp_path / "dir.csv"
+        if path == tmp_path:
+            target.mkdir()
+        assert main(["check", str(target)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: demonstrations file") and err.count("\n") == 1, err
