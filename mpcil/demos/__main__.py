@@ -1,7 +1,7 @@
 """Demonstrations from the command line (docs/demos.md).
 
     python -m mpcil.demos export laps.csv [--plant pacejka] [--seed 0] [--n-laps 10]
-    python -m mpcil.demos check my_laps.parquet [--resample] [--no-kinematics]
+    python -m mpcil.demos check my_laps.parquet [--resample] [--no-kinematics] [--factors]
 
 ``export`` writes the synthetic human's laps in the file schema (an example for your own data);
 ``check`` validates a file (schema, ranges, kinematic consistency: docs/demos.md) and prints
@@ -26,6 +26,22 @@ def _stats(demos) -> str:
     return "\n".join(f"  {k:24s} {v:10.4f}" for k, v in values.items())
 
 
+def _factors(demos) -> str:
+    """The kinematic factors of the file's own columns (computed columns left out)."""
+    from mpcil.demos.consistency import CHECKS, factors
+
+    given = [c for c in ("t", "sigma", "d", "phi", "delta", "beta", "yaw_rate", "a_y")
+             if c not in demos.meta.get("computed", [])]
+    per_lap = [factors({c: getattr(lap, c) for c in given}, demos.track) for lap in demos.laps]
+    lines = ["  kinematic factors (min-max over laps; accepted range):"]
+    for check in CHECKS:
+        values = [f[check.column] for f in per_lap if check.column in f]
+        if values:
+            lines.append(f"    {check.column:10s} {min(values):8.4f} - {max(values):8.4f}   "
+                         f"({check.low:g} - {check.high:g})")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mpcil.demos", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -40,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
     ck.add_argument("--resample", action="store_true", help="resample linearly to 10 Hz")
     ck.add_argument("--no-kinematics", action="store_true",
                     help="skip the kinematic consistency checks (data you trust)")
+    ck.add_argument("--factors", action="store_true",
+                    help="print the measured kinematic factors (min-max over the laps)")
     args = ap.parse_args(argv)
     track = Track.paper()
     if args.cmd == "export":
@@ -57,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(f"{args.path}: {len(demos)} laps, {demos.n_samples} samples, digest "
           f"{demos.digest[:16]}; computed columns: {', '.join(demos.meta['computed']) or 'none'}")
+    if args.factors:
+        print(_factors(demos))
     print(_stats(demos))
     return 0
 
