@@ -1,4 +1,5 @@
-"""MPCLayer input edge cases on every backend: non-float inputs, empty batches, infeasible starts."""
+"""MPCLayer input edge cases on every backend: non-float inputs, empty batches, infeasible
+starts."""
 
 from __future__ import annotations
 

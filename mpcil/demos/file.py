@@ -26,10 +26,9 @@ what is accepted. Laps are also checked for kinematic consistency
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
-
-import re
 
 import numpy as np
 
@@ -105,8 +104,8 @@ def read_demos_file(path: str | Path, track: Track, steering_ratio: float | None
         resample: if False (default) time must be sampled at 0.1 s (+-1 ms); if True each lap
             is linearly interpolated onto a 0.1 s grid from its first sample (source steps
             must be <= 0.5 s; low-pass the data first if it is sampled much faster).
-        kinematics: check every lap for kinematic consistency (docs/demos.md, "Checks"); turn
-            off only for data you trust that was recorded at another speed.
+        kinematics: check every lap for kinematic consistency (docs/demos.md, "Kinematic
+            checks"); turn off only for data you trust that was recorded at another speed.
     """
     import pandas as pd
 
@@ -143,7 +142,7 @@ def read_demos_file(path: str | Path, track: Track, steering_ratio: float | None
     except DemosFileError as out_of_range:
         if kinematics:  # a unit mistake the checks can name (with its factor) is the better line
             _explain(cols, r, track, resample, steering_ratio)
-        raise out_of_range
+        raise out_of_range from None
     laps = [_lap_data(cols, rows, lap_id, r, resample)
             for lap_id, rows in _split_laps(cols["lap"], r)]
     ratios = [_steering_ratio(lap, r, steering_ratio) for lap in laps]
