@@ -30,6 +30,7 @@ from mpcil.track import Track
 from mpcil.vehicle import V_X, VehicleParams
 
 WINDOW = 20  # samples (2 s at 10 Hz) over which increments are compared with integrals
+MIN_SAMPLES = 100  # 10 s: shorter laps measure their factors too loosely and are not checked
 DEG = 180.0 / np.pi
 G = 9.81
 
@@ -128,9 +129,10 @@ def factors(lap: dict[str, np.ndarray], track: Track) -> dict[str, float]:
     """Measured factor (column / what the kinematics imply) of every applicable check.
 
     ``lap`` holds ``t, sigma, d, phi, delta`` and optionally ``beta, yaw_rate, a_y`` (SI units);
-    a check whose column is absent, or whose signal is too weak to measure, is left out.
+    a check whose column is absent, or whose signal is too weak to measure, is left out, and a
+    lap shorter than ``MIN_SAMPLES`` gives no factors.
     """
-    if lap["t"].size <= WINDOW + 1:
+    if lap["t"].size < MIN_SAMPLES:
         return {}
     lap = {k: v if k == "t" else _despiked(v) for k, v in lap.items()}
     t, sigma, d, phi, delta = (lap[k] for k in ("t", "sigma", "d", "phi", "delta"))
@@ -201,8 +203,9 @@ def corrections(present: tuple[str, ...], steering_ratio: float) -> list[Correct
                               _scaled(("delta",), 1.0 / steering_ratio)))
     for c in ANGLES:
         if c in present:
-            unit = "deg/s instead of rad/s" if c == "yaw_rate" else "degrees instead of radians"
-            out.append(Correction((c,), f"an angle in {unit} (x{DEG:.1f})",
+            unit = ("a yaw rate in deg/s instead of rad/s" if c == "yaw_rate"
+                    else "an angle in degrees instead of radians")
+            out.append(Correction((c,), f"{unit} (x{DEG:.1f})",
                                   _scaled((c,), 1.0 / DEG)))
     angles = tuple(c for c in ANGLES if c in present)
     if len(angles) > 1:
