@@ -206,11 +206,13 @@ def test_load_demos_rejects_bad_kind(track) -> None:
         load_demos("file", track)
 
 
-def test_check_command(demos, tmp_path, capsys) -> None:
+def test_check_command(tmp_path, capsys) -> None:
     from mpcil.demos.__main__ import main
+    from mpcil.demos.synthetic import generate
 
-    good = write_demos_file(demos, tmp_path / "laps.csv")
-    # the command checks against Track.paper(): the short test laps lie on its first 150 m
+    # the command checks against Track.paper(), so the laps are driven on it
+    laps = generate(Track.paper(), "bicycle", n_laps=2, seed=0, progress=False)
+    good = write_demos_file(laps, tmp_path / "laps.csv")
     assert main(["check", str(good)]) == 0
     out = capsys.readouterr().out
     assert "2 laps" in out and "srr" in out and "off_road" in out
@@ -218,3 +220,140 @@ def test_check_command(demos, tmp_path, capsys) -> None:
     bad.write_text("lap,t\n0,0\n")
     assert main(["check", str(bad)]) == 2
     assert "missing column(s) sigma, d, phi, delta" in capsys.readouterr().err
+
+
+def test_check_command_rejects_laps_of_another_track(demos, tmp_path, capsys) -> None:
+    """The short test track's laps are kinematically inconsistent with Track.paper()'s
+    curvature; --no-kinematics reads them anyway."""
+    from mpcil.demos.__main__ import main
+
+    path = write_demos_file(demos, tmp_path / "laps.csv")
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "column 'yaw_rate'" in err and "on this track" in err
+    assert main(["check", str(path), "--no-kinematics"]) == 0
+
+
+# ---------------------------------------------------------------------- round trip of the Human row
+@pytest.mark.parametrize("suffix", [".csv", ".parquet"])
+def test_human_row_metrics_survive_export_and_import(tmp_path, suffix) -> None:
+    """``python -m mpcil.demos export`` then ``demos=file``: every registered metric of the
+    Human row equals the synthetic one (the pacejka plant's steering ratio is 15.5, not the
+    reader's default 15, so the ratio must travel in the file)."""
+    from mpcil import metrics
+    from mpcil.demos.__main__ import main
+    from mpcil.pipeline import RowSpec, run_row
+
+    path = tmp_path / f"laps{suffix}"
+    assert main(["export", str(path), "--plant", "pacejka", "--n-laps", "3"]) == 0
+    synthetic = run_row(RowSpec(row="human", policy="human", demos_laps=3, progress=False))
+    imported = run_row(RowSpec(row="human", policy="human", demos_source="file",
+                               demos_path=str(path), demos_laps=None, demos_seed=None,
+                               progress=False))
+    assert set(synthetic.metrics) == set(imported.metrics)
+    assert set(metrics.names()) <= {k.rsplit("_", 1)[0] for k in synthetic.metrics} | set(
+        synthetic.metrics)
+    for name, value in synthetic.metrics.items():
+        np.testing.assert_allclose(imported.metrics[name], value, rtol=0, atol=1e-9,
+                                   equal_nan=True, err_msg=name)
+    assert imported.rollouts[0].steering_ratio == 15.5
+
+
+def test_files_without_steering_ratio_still_read(demos, track, good_frame, tmp_path) -> None:
+    path = tmp_path / "old.csv"
+    good_frame.drop(columns=["steering_ratio"]).to_csv(path, index=False, float_format="%.17g")
+    assert {lap.steering_ratio for lap in read_demos_file(path, track).laps} == {15.0}
+    assert {lap.steering_ratio
+            for lap in read_demos_file(path, track, steering_ratio=16.0).laps} == {16.0}
+
+
+def test_steering_ratio_column_is_validated(track, good_frame, tmp_path) -> None:
+    frame = good_frame.copy()
+    frame.loc[5, "steering_ratio"] = 16.0
+    path = tmp_path / "ratio.csv"
+    frame.to_csv(path, index=False)
+    _expect(path, track, "column 'steering_ratio'", "row 6 (line 7)", "changes within lap 0")
+    frame["steering_ratio"] = 1.0
+    frame.to_csv(path, index=False)
+    _expect(path, track, "steering ratio 1 is not a road car's", "5 <= steering_ratio <= 30")
+    frame["steering_ratio"] = 15.0
+    frame.to_csv(path, index=False)
+    with pytest.raises(DemosFileError, match="differs from the one asked for"):
+        read_demos_file(path, track, steering_ratio=17.0)
+
+
+# ---------------------------------------------------------------------- unreadable files: one line
+def _one_line(path, track, *fragments: str) -> None:
+    msg = _expect(path, track, *fragments)
+    assert "\n" not in msg and "\r" not in msg and len(msg) < 600, msg
+
+
+def test_directory_fifo_and_unreadable_file(track, tmp_path, monkeypatch) -> None:
+    import os
+    from pathlib import Path
+
+    folder = tmp_path / "laps.csv"
+    folder.mkdir()
+    _one_line(folder, track, "is a directory")
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    _one_line(fifo, track, "is a FIFO (named pipe), not a regular file")  # and does not block
+    device = tmp_path / "null.csv"
+    device.symlink_to("/dev/null")
+    _one_line(device, track, "is a device, not a regular file")
+    loop = tmp_path / "loop.csv"
+    loop.symlink_to(loop)
+    _one_line(loop, track, "cannot be accessed (Too many levels of symbolic links)")
+    _one_line(tmp_path / ("x" * 300 + ".csv"), track, "cannot be accessed (File name too long)")
+    locked = tmp_path / "locked.csv"
+    locked.write_text("lap,t,sigma,d,phi,delta\n")
+
+    def denied(self, *args, **kwargs):  # root reads every file: simulate EACCES
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "open", denied)
+    _one_line(locked, track, "cannot be read (Permission denied)", "the current user can read")
+
+
+@pytest.mark.parametrize("name,content,fragment", [
+    ("latin1.csv", "lap,t,sigma,d,phi,delta\n0,0,0,0,0,\xe9\n".encode("latin-1"),
+     "cannot be parsed as CSV ('utf-8' codec can't decode"),
+    ("random.csv", np.random.default_rng(0).bytes(4000), "cannot be parsed as CSV"),
+    ("gzip.csv", __import__("gzip").compress(b"lap,t,sigma,d,phi,delta\n" * 50),
+     "cannot be parsed as CSV"),
+    ("controls.csv", b"la\x01p\x0b,\x1bt\r\n1,2\n", "missing column(s)"),
+])
+def test_binary_or_undecodable_csv(track, tmp_path, name, content, fragment) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    _one_line(path, track, fragment)
+
+
+def test_parquet_named_csv_and_truncated_parquet(demos, track, tmp_path) -> None:
+    good = write_demos_file(demos, tmp_path / "laps.parquet")
+    data = good.read_bytes()
+    as_csv = tmp_path / "laps_really_parquet.csv"
+    as_csv.write_bytes(data)
+    _one_line(as_csv, track, "cannot be parsed as CSV")
+    for n, cut in enumerate((len(data) // 2, len(data) - 10, 8)):
+        truncated = tmp_path / f"truncated{n}.parquet"
+        truncated.write_bytes(data[:cut])
+        _one_line(truncated, track, "cannot be parsed as PARQUET")
+
+
+def test_check_command_prints_one_line_for_unreadable_files(tmp_path, capsys) -> None:
+    import os
+
+    from mpcil.demos.__main__ import main
+
+    fifo = tmp_path / "pipe.parquet"
+    os.mkfifo(fifo)
+    binary = tmp_path / "binary.csv"
+    binary.write_bytes(np.random.default_rng(1).bytes(3000))
+    for path in (fifo, binary, tmp_path):
+        target = path if path != tmp_path else tmp_path / "dir.csv"
+        if path == tmp_path:
+            target.mkdir()
+        assert main(["check", str(target)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: demonstrations file") and err.count("\n") == 1, err
