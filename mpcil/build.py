@@ -287,6 +287,14 @@ def _check_file_windows(demos: Any, windows: Mapping[str, float]) -> None:
                               f"(record longer laps, or shorten data.{kind.lower()}_seconds)")
 
 
+def _logged_config(cfg: Any, demos_kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """The resolved config as logged (``config.yaml``): a file's path made absolute, so that
+    ``python -m mpcil.recompute`` finds the demonstrations from anywhere."""
+    out = _container(cfg)
+    out["demos"] = {**out["demos"], **demos_kwargs}
+    return out
+
+
 def _resolve_path(path: Any, base_dir: str | os.PathLike | None) -> str:
     p = Path(str(path)).expanduser()
     return str(p if p.is_absolute() else Path(base_dir or os.getcwd()) / p)
@@ -317,7 +325,7 @@ def build_row(cfg: Any, base_dir: str | os.PathLike | None = None,
         windows=_container(cfg.data) if "data" in cfg else {},
         seed=int(cfg.seed),
         params=row_params(cfg, ch),
-        config=_container(cfg),
+        config=_logged_config(cfg, demos_kwargs),
         progress=bool(cfg.get("progress", True)),
         track=track,
     )

@@ -221,6 +221,7 @@ def _rollout_frame(rollouts: list[Any]) -> Any:
         frame = pd.DataFrame(cols)
         frame.insert(0, "lap", i)
         frame["lane_width"] = traj.lane_width
+        frame["steering_ratio"] = traj.steering_ratio
         frames.append(frame)
     return pd.concat(frames, ignore_index=True)
 
@@ -276,8 +277,13 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
     plt.close(fig)
     with tempfile.TemporaryDirectory(prefix="mpcil-") as tmp:
         roll = Path(tmp) / "rollout.csv"
-        _rollout_frame(result.rollouts).to_csv(roll, index=False)
+        _rollout_frame(result.rollouts).to_csv(roll, index=False, float_format="%.17g")
         tracker.log_file(roll)
+        if ctx.ol is not None:  # what mpcil.recompute needs for the OL metrics
+            olf = Path(tmp) / "ol_predictions.csv"
+            pd.DataFrame({"pred": np.ravel(ctx.ol[0]), "target": np.ravel(ctx.ol[1])}).to_csv(
+                olf, index=False, float_format="%.17g")
+            tracker.log_file(olf)
         bandf = Path(tmp) / "human_band.csv"
         pd.DataFrame(band.to_columns()).to_csv(bandf, index=False)
         tracker.log_file(bandf)

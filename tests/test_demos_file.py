@@ -242,14 +242,20 @@ def test_human_row_metrics_survive_export_and_import(tmp_path, suffix) -> None:
     reader's default 15, so the ratio must travel in the file)."""
     from mpcil import metrics
     from mpcil.demos.__main__ import main
-    from mpcil.pipeline import RowSpec, run_row
+    from mpcil.demos import FileDemos, SyntheticDemos
+    from mpcil.pipeline import Row, run_row
+    from mpcil.plants import PacejkaPlant
+    from mpcil.policies import HumanPolicy
+    from mpcil.track import Track
 
     path = tmp_path / f"laps{suffix}"
     assert main(["export", str(path), "--plant", "pacejka", "--n-laps", "3"]) == 0
-    synthetic = run_row(RowSpec(row="human", policy="human", demos_laps=3, progress=False))
-    imported = run_row(RowSpec(row="human", policy="human", demos_source="file",
-                               demos_path=str(path), demos_laps=None, demos_seed=None,
-                               progress=False))
+    track = Track.paper()
+    plant = PacejkaPlant(track)
+    synthetic = run_row(Row("human", HumanPolicy, plant, SyntheticDemos(n_laps=3),
+                            progress=False, track=track))
+    imported = run_row(Row("human", HumanPolicy, plant, FileDemos(path), progress=False,
+                           track=track))
     assert set(synthetic.metrics) == set(imported.metrics)
     assert set(metrics.names()) <= {k.rsplit("_", 1)[0] for k in synthetic.metrics} | set(
         synthetic.metrics)

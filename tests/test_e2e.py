@@ -113,3 +113,37 @@ def test_a_bad_demos_file_is_one_clear_error(python, python_env, workdir, mlflow
     assert len(err) == 1 and err[0].startswith("error: ") and "laps.csv" in err[0], proc.stderr
     assert "Traceback" not in proc.stderr + proc.stdout
     assert Tracker(mlflow_uri, "bad").run_count() == 0  # no half-written run
+
+
+def test_recompute_adds_a_new_metric_and_reproduces_the_logged_ones(python, python_env, workdir,
+                                                                    mlflow_uri):
+    """A finished run's metrics are recomputed from its artifacts alone (issue 8, item 7)."""
+    from mpcil.metrics import registry
+    from mpcil.recompute import recompute
+
+    args = ["experiment=row2_mpc_bc", *SMOKE, f"tracking.uri={mlflow_uri}",
+            "tracking.experiment=recompute", f"hydra.run.dir={workdir / 'out2'}"]
+    proc = run_app(python, python_env, workdir, *args)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    (run,) = Tracker(mlflow_uri, "recompute").search()
+    logged = dict(run.data.metrics)
+
+    @registry.register("max_abs_d", source="a test plugin")
+    def max_abs_d(ctx):
+        """Largest |d| of the closed-loop lap (m)."""
+        return float(max(abs(x) for x in ctx.rollouts[0].d))
+
+    try:
+        new = recompute(mlflow_uri, "recompute")
+        assert set(new[run.info.run_id]) == {"max_abs_d"}  # only what the run lacks
+        again = recompute(mlflow_uri, "recompute", metrics=["cl_likelihood", "srr", "ol_error",
+                                                            "lateral_jerk", "off_road"])
+    finally:
+        registry._REGISTRY.pop("max_abs_d", None)
+    for key, value in again[run.info.run_id].items():
+        assert value == pytest.approx(logged[key], rel=1e-9, abs=1e-12), key
+    after = Tracker(mlflow_uri, "recompute").client.get_run(run.info.run_id)
+    assert after.data.metrics["max_abs_d"] == pytest.approx(new[run.info.run_id]["max_abs_d"])
+    assert "max_abs_d" in after.data.tags["mpcil.recomputed"] or \
+        after.data.tags["mpcil.recomputed"].startswith("cl_likelihood")
+    assert after.info.status == "FINISHED"

@@ -1,0 +1,155 @@
+"""Recompute the metrics of finished runs from what they logged (after installing a metric).
+
+    python -m mpcil.recompute                         # every FINISHED row run: missing metrics
+    python -m mpcil.recompute --metrics srr,ttlc      # these metrics, recomputed and overwritten
+    python -m mpcil.recompute --run RUN_ID --dry-run  # print what would be logged
+
+A row run logs its closed-loop laps (``rollout.csv``), its open-loop predictions
+(``ol_predictions.csv``) and its resolved config (``config.yaml``), so every metric of paper
+sec. 4.4 can be evaluated again without training: the demonstrations are rebuilt from the
+config (the synthetic driver's cache, or the file), the laps are read back exactly (CSV with
+17 significant digits) and the registered metrics, plugins included, run on them. Resuming a
+sweep keeps a finished run as it is; this command is how a newly installed metric reaches the
+runs already made. Each run it updates gets the tag ``mpcil.recomputed``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["recompute", "read_rollouts", "main"]
+
+OL_FILE = "ol_predictions.csv"
+ROLLOUT_FILE = "rollout.csv"
+
+
+def read_rollouts(path: str | Path, steering_ratio: float) -> list[Any]:
+    """The laps of a run's ``rollout.csv`` as :class:`mpcil.trajectory.Trajectory` objects."""
+    import pandas as pd
+
+    from mpcil.trajectory import SIGNALS, Trajectory
+
+    frame = pd.read_csv(path)
+    laps = []
+    for _, lap in frame.groupby("lap", sort=True):
+        t = lap["t"].to_numpy(float)
+        dt = float(np.round(np.median(np.diff(t)), 12)) if len(t) > 1 else 0.1
+        cols = {name: lap[name].to_numpy(float) for name in SIGNALS}
+        action = lap["action"].to_numpy(float) if "action" in lap else None
+        ratio = float(lap["steering_ratio"].iloc[0]) if "steering_ratio" in lap else steering_ratio
+        laps.append(Trajectory(**cols, action=action, dt=dt,
+                               lane_width=float(lap["lane_width"].iloc[0]), steering_ratio=ratio))
+    return laps
+
+
+def _context(tracker: Any, run_id: str, tmp: Path) -> Any:
+    import pandas as pd
+    import yaml
+    from hydra.utils import instantiate
+
+    from mpcil.metrics import MetricContext
+    from mpcil.track import Track
+
+    client = tracker.client
+    config = yaml.safe_load(Path(client.download_artifacts(run_id, "config.yaml",
+                                                           str(tmp))).read_text())
+    track = Track.paper()
+    plant = instantiate(config["plant"], _convert_="all", _partial_=True)(track=track)
+    demos = instantiate(config["demos"], _convert_="all").load(track, plant, progress=False)
+    rollouts = read_rollouts(client.download_artifacts(run_id, ROLLOUT_FILE, str(tmp)),
+                             plant.steering_ratio)
+    ol = None
+    names = {a.path for a in client.list_artifacts(run_id)}
+    if OL_FILE in names:
+        frame = pd.read_csv(client.download_artifacts(run_id, OL_FILE, str(tmp)))
+        ol = (frame["pred"].to_numpy(float), frame["target"].to_numpy(float))
+    return MetricContext(rollouts, demos, ol)
+
+
+def recompute(uri: str, experiment: str = "mpcil", run_ids: Iterable[str] | None = None,
+              metrics: Sequence[str] | None = None, dry_run: bool = False,
+              out: Any = None) -> dict[str, dict[str, float]]:
+    """Recompute metrics of row runs and log them; returns ``{run_id: {metric: value}}``.
+
+    Args:
+        uri: the tracking URI. experiment: the MLflow experiment.
+        run_ids: the runs (default: every FINISHED row run of the experiment).
+        metrics: registered metric names to recompute and overwrite (default: the metrics
+            that a run does not have yet, e.g. a newly installed plugin's).
+        dry_run: compute and print, log nothing.
+        out: where progress lines go (default stdout).
+    """
+    from mpcil import metrics as registry
+    from mpcil.tracking import KIND_ROW, TAG_KIND, Tracker
+
+    out = out or sys.stdout
+    tracker = Tracker(uri, experiment, create=False)
+    if run_ids is None:
+        runs = [r for r in tracker.search(f"tags.`{TAG_KIND}` = '{KIND_ROW}'")
+                if r.info.status == "FINISHED"]
+    else:
+        runs = [tracker.client.get_run(r) for r in run_ids]
+    unknown = sorted(set(metrics or ()) - set(registry.names()))
+    if unknown:
+        raise ValueError(f"unknown metric(s) {unknown}; accepted: {', '.join(registry.names())}")
+    results: dict[str, dict[str, float]] = {}
+    for run in runs:
+        run_id, have = run.info.run_id, set(run.data.metrics)
+        if metrics:
+            wanted = list(metrics)
+        else:
+            wanted = [n for n in registry.names()
+                      if n not in have and not any(k.startswith(f"{n}_") for k in have)]
+        if not wanted:
+            print(f"mpcil: {run.info.run_name}: nothing to recompute (run {run_id})", file=out)
+            continue
+        with tempfile.TemporaryDirectory(prefix="mpcil-recompute-") as tmp:
+            ctx = _context(tracker, run_id, Path(tmp))
+        values = registry.compute(ctx, wanted)
+        results[run_id] = values
+        shown = " ".join(f"{k}={v:.4g}" for k, v in values.items())
+        verb = "would log" if dry_run else "logged"
+        print(f"mpcil: {run.info.run_name}: {verb} {shown} (run {run_id})", file=out)
+        if not dry_run:
+            opened = tracker.open_run(run_id)
+            opened.log_metrics(values)
+            opened.set_tags({"mpcil.recomputed": ",".join(wanted)})
+    return results
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from mpcil.tracking import resolve_uri
+
+    parser = argparse.ArgumentParser(prog="python -m mpcil.recompute", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tracking-uri", default=None,
+                        help="MLflow tracking URI (default: $MLFLOW_TRACKING_URI or "
+                             "sqlite:///mlflow.db)")
+    parser.add_argument("--experiment", default="mpcil")
+    parser.add_argument("--run", action="append", dest="runs", help="a run id (repeatable)")
+    parser.add_argument("--metrics", default=None,
+                        help="comma-separated metric names to recompute and overwrite")
+    parser.add_argument("--dry-run", action="store_true")
+    args = parser.parse_args(argv)
+    import os
+
+    uri = resolve_uri(args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI")
+                      or "sqlite:///mlflow.db", os.getcwd())
+    names = [m for m in (args.metrics or "").split(",") if m] or None
+    try:
+        recompute(uri, args.experiment, args.runs, names, args.dry_run)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
