@@ -1,15 +1,17 @@
-"""The example metric plugin plugins/mpcil-ttlc: TLC known answers and entry-point discovery."""
+"""The example metric plugin plugins/mpcil-ttlc: TLC known answers, and entry-point discovery
+after a user-style install (``pip install`` of a copy into a fresh venv, checked in a fresh
+process; the test environment itself is left alone)."""
 
 import json
 import shutil
-import subprocess
 import sys
 import textwrap
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from _venv import Venv
 
 PLUGIN = Path(__file__).resolve().parents[1] / "plugins" / "mpcil-ttlc"
 sys.path.insert(0, str(PLUGIN))  # the pure function is testable without installing
@@ -33,33 +35,16 @@ def test_tlc_known_answers():
         time_to_lane_crossing(np.array([0.0, np.nan, 0.0]), dt, w)
 
 
-def _installed() -> bool:
-    try:
-        metadata.distribution("mpcil-ttlc")
-        return True
-    except metadata.PackageNotFoundError:
-        return False
-
-
 @pytest.fixture(scope="module")
-def installed_plugin(tmp_path_factory):
-    """pip-install the plugin into this interpreter's environment (uninstalled afterwards
-    unless it was already installed)."""
-    if subprocess.run([sys.executable, "-m", "pip", "--version"], capture_output=True).returncode:
-        pytest.skip(f"pip is not available for {sys.executable}; cannot install the plugin")
-    was_installed = _installed()
-    src = tmp_path_factory.mktemp("plugin") / "mpcil-ttlc"
+def plugin_venv(tmp_path_factory) -> Venv:
+    """A fresh venv (seeing mpcil and its dependencies) with a copy of the plugin pip-installed
+    into it; the environment the tests run in is left alone."""
+    root = tmp_path_factory.mktemp("ttlc")
+    src = root / "mpcil-ttlc"
     shutil.copytree(PLUGIN, src)  # build artefacts stay out of the repository
-    proc = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation",
-         "--no-input", "--disable-pip-version-check", "--quiet", str(src)],
-        capture_output=True, text=True, timeout=300,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    yield
-    if not was_installed:
-        subprocess.run([sys.executable, "-m", "pip", "uninstall", "-y", "--quiet", "mpcil-ttlc"],
-                       capture_output=True, timeout=300)
+    venv = Venv(root / "venv")
+    venv.pip_install(src)
+    return venv
 
 
 CHECK = textwrap.dedent("""
@@ -81,11 +66,8 @@ CHECK = textwrap.dedent("""
 """)
 
 
-def test_installed_plugin_is_discovered_and_computed(installed_plugin):
-    proc = subprocess.run([sys.executable, "-c", CHECK], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+def test_installed_plugin_is_discovered_and_computed(plugin_venv, tmp_path):
+    out = json.loads(plugin_venv.run_python(CHECK, cwd=tmp_path).stdout.strip().splitlines()[-1])
     assert "ttlc" in out["names"] and out["names"][:2] == ["ol_error", "cl_likelihood"]
     assert out["source"] == "mpcil-ttlc"
     vals = out["values"]
