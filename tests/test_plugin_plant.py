@@ -206,8 +206,12 @@ COMPOSE = textwrap.dedent("""
     from omegaconf import OmegaConf
     from mpcil.track import Track
 
+    from hydra.core.global_hydra import GlobalHydra
+
     with initialize_config_module("mpcil.conf", version_base="1.3"):
         cfg = compose("config", overrides=sys.argv[1:])
+        sources = [(s.provider, s.full_path())
+                   for s in GlobalHydra.instance().config_loader().get_sources()]
     # Track is a dataclass: passed to instantiate() it would become a config node; bind it to
     # the partial instead
     plant = instantiate(cfg.plant, _partial_=True)(track=Track.paper())
@@ -217,7 +221,7 @@ COMPOSE = textwrap.dedent("""
     import mpcil_kinematic_plant
     print(json.dumps({"plant": OmegaConf.to_container(cfg.plant), "cls": type(plant).__name__,
                       "file": mpcil_kinematic_plant.__file__, "steer_lag": plant.steer_lag,
-                      "state": x.tolist()}))
+                      "state": x.tolist(), "sources": sources}))
 """)
 
 
@@ -229,6 +233,10 @@ def test_hydra_composes_and_instantiates_plant_kinematic(plugin_venv, tmp_path):
     assert out["file"].startswith(str(plugin_venv.site_packages))  # the installed copy
     assert out["plant"]["_target_"] == "mpcil_kinematic_plant.KinematicPlant"
     assert out["cls"] == "KinematicPlant" and out["steer_lag"] == 0.12
+    # the search path: mpcil's configs first, the plugin's appended after them
+    providers = [p for p, _ in out["sources"]]
+    assert ["mpcil-kinematic-plant", "pkg://mpcil_kinematic_plant.conf"] in out["sources"]
+    assert providers.index("main") < providers.index("mpcil-kinematic-plant")
     # the installed plant steps exactly like the source tree's
     ref = KinematicPlant(Track.paper(), steer_lag=0.12)
     x = ref.initial_state(np.array([[0.0, 0.0, 10.0, 0.2, 0.0, 0.0]]))
@@ -246,20 +254,13 @@ def test_without_the_package_plant_kinematic_does_not_compose(tmp_path):
     assert "Available options" in proc.stderr and "pacejka" in proc.stderr
 
 
-def test_app_lists_the_option_the_search_path_and_the_metric(plugin_venv, tmp_path):
+def test_app_lists_the_option_and_the_metric(plugin_venv, tmp_path):
     run = lambda *a: plugin_venv.run([str(plugin_venv.python), "-m", "mpcil.run", *a],  # noqa: E731
                                      cwd=tmp_path)
-    job = run("plant=kinematic", "--cfg", "job")
-    assert job.returncode == 0, job.stderr
-    assert "_target_: mpcil_kinematic_plant.KinematicPlant" in job.stdout
-    search = run("--info", "searchpath")
-    assert search.returncode == 0, search.stderr
-    assert "mpcil-kinematic-plant" in search.stdout
-    assert "pkg://mpcil_kinematic_plant.conf" in search.stdout
     help_ = run("hydra/help=mpcil", "--help")
     assert help_.returncode == 0, help_.stderr
     plant_line = next(ln for ln in help_.stdout.splitlines() if ln.startswith("plant:"))
-    assert "kinematic" in plant_line.split(":", 1)[1].replace(",", " ").split()
+    assert "kinematic" in [o.strip() for o in plant_line.split(":", 1)[1].split(",")]
     metrics = run("--info", "metrics")
     assert metrics.returncode == 0, metrics.stderr
     line = next(ln for ln in metrics.stdout.splitlines()
