@@ -254,9 +254,13 @@ def test_without_the_package_plant_kinematic_does_not_compose(tmp_path):
     assert "Available options" in proc.stderr and "pacejka" in proc.stderr
 
 
-def test_app_lists_the_option_and_the_metric(plugin_venv, tmp_path):
+def test_app_composes_and_lists_the_option_and_the_metric(plugin_venv, tmp_path):
     run = lambda *a: plugin_venv.run([str(plugin_venv.python), "-m", "mpcil.run", *a],  # noqa: E731
                                      cwd=tmp_path)
+    job = run("plant=kinematic", "plant.steer_lag=0.12", "--cfg", "job")
+    assert job.returncode == 0, job.stderr
+    assert "plant:\n  _target_: mpcil_kinematic_plant.KinematicPlant\n" in job.stdout
+    assert "  steer_lag: 0.12\n" in job.stdout
     help_ = run("hydra/help=mpcil", "--help")
     assert help_.returncode == 0, help_.stderr
     plant_line = next(ln for ln in help_.stdout.splitlines() if ln.startswith("plant:"))
