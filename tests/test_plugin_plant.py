@@ -280,18 +280,21 @@ def _app_is_declarative() -> bool:
 @pytest.mark.slow
 @pytest.mark.skipif(not _app_is_declarative(),
                     reason="mpcil's app does not instantiate plant options by _target_ yet")
-def test_smoke_run_on_plant_kinematic(plugin_venv, tmp_path, mlflow_uri):
-    """A whole row at budget=smoke on the installed plant: FINISHED, the plant and the
-    plugin's metric in MLflow."""
+def test_human_row_on_plant_kinematic(plugin_venv, tmp_path, mlflow_uri):
+    """The Human row at budget=smoke on the installed plant (the synthetic human drives it, the
+    metrics judge its laps): FINISHED, on the road, the plugin's metric in MLflow and inside
+    the kinematic model's range of validity."""
     from mpcil.tracking import Tracker
 
     proc = plugin_venv.run(
-        [str(plugin_venv.python), "-m", "mpcil.run", "plant=kinematic", "policy=nn", "algo=bc",
-         "action=delta", "budget=smoke", "demos.n_laps=4", "progress=false",
-         f"tracking.uri={mlflow_uri}", "tracking.experiment=kinematic",
-         f"hydra.run.dir={tmp_path / 'out'}"], cwd=tmp_path, timeout=600)
+        [str(plugin_venv.python), "-m", "mpcil.run", "experiment=human", "plant=kinematic",
+         "budget=smoke", "demos.n_laps=4", "progress=false", f"tracking.uri={mlflow_uri}",
+         "tracking.experiment=kinematic", f"hydra.run.dir={tmp_path / 'out'}"],
+        cwd=tmp_path, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     (run,) = Tracker(mlflow_uri, "kinematic").search()
     assert run.info.status == "FINISHED" and run.data.params["plant"] == "kinematic"
-    peak = run.data.metrics["peak_lateral_acceleration"]
-    assert 0.0 < peak < 0.5 * 0.9 * 9.81  # inside the kinematic model's range of validity
+    m = run.data.metrics
+    assert m["off_road"] == 0
+    # gentle curves at 50 km/h: about 1 m/s^2, far below 0.5 mu g = 4.4 m/s^2
+    assert 0.5 < m["peak_lateral_acceleration"] < 0.5 * 0.9 * 9.81
