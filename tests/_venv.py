@@ -8,7 +8,7 @@ venv also gets a ``.pth`` file that adds the running interpreter's site director
 venv's own site-packages comes first on ``sys.path``: what is installed into it shadows the
 outer environment. pip is the running interpreter's (``pip --python <venv>``), which saves the
 ~13 s of ``ensurepip``; installs use ``--no-deps --no-build-isolation --no-index`` (nothing is
-downloaded).
+downloaded) and ``--ignore-installed``.
 """
 
 from __future__ import annotations
@@ -46,14 +46,17 @@ class Venv:
         )
 
     def pip_install(self, *targets: str | Path) -> None:
-        """``pip install --no-deps --no-build-isolation --no-index`` into this venv."""
+        """``pip install --no-deps --no-build-isolation --no-index --ignore-installed`` into this
+        venv: ``--ignore-installed`` because the outer environment is visible, so pip would
+        otherwise take a same-version install there (e.g. mpcil itself) as already satisfied
+        and install nothing; the outer environment is never modified."""
         if subprocess.run([sys.executable, "-m", "pip", "--version"],
                           capture_output=True).returncode:
             pytest.skip(f"pip is not available for {sys.executable}")
         proc = subprocess.run(
             [sys.executable, "-m", "pip", "--python", str(self.python), "install", "--no-deps",
-             "--no-build-isolation", "--no-index", "--no-input", "--disable-pip-version-check",
-             "--quiet", *map(str, targets)],
+             "--no-build-isolation", "--no-index", "--ignore-installed", "--no-input",
+             "--disable-pip-version-check", "--quiet", *map(str, targets)],
             capture_output=True, text=True, timeout=600,
         )
         assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -54,8 +54,9 @@ def check_scripts(bin_dir: Path, cwd: Path, env: dict | None = None) -> None:
     assert page.startswith("mpcil: MPC-based imitation learning of human-like driving")
     lines = {ln.split(":", 1)[0]: ln.split(":", 1)[1] for ln in page.splitlines()
              if ln.split(":", 1)[0] in GROUPS}
-    for group in GROUPS:  # every group with every option of conf/ (from the package's copy)
-        assert [o.strip() for o in lines[group].split(",")] == options(group), group
+    for group in GROUPS:  # every group with every option of conf/ (installed plugins may add)
+        listed = [o.strip() for o in lines[group].split(",")]
+        assert set(options(group)) <= set(listed) and listed == sorted(listed), group
     for needle in ("--info metrics", "python -m mpcil.table", "docs/index.md", "docs/config.md",
                    "docs/plugins.md", "--cfg job", "-m experiment=table1"):
         assert needle in page, needle

@@ -247,6 +247,10 @@ def test_hydra_composes_and_instantiates_plant_kinematic(plugin_venv, tmp_path):
 
 def test_without_the_package_plant_kinematic_does_not_compose(tmp_path):
     """The control: the test environment itself has no mpcil-kinematic-plant."""
+    probe = subprocess.run([sys.executable, "-c", "import mpcil_kinematic_plant"], cwd=tmp_path,
+                           capture_output=True, timeout=120)
+    if probe.returncode == 0:
+        pytest.skip("mpcil-kinematic-plant is installed in the test environment itself")
     proc = subprocess.run([sys.executable, "-c", COMPOSE, "plant=kinematic"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
