@@ -22,6 +22,16 @@ from pathlib import Path
 import pytest
 
 
+REPO = Path(__file__).resolve().parents[1]
+
+
+def help_args() -> list[str]:
+    """``--help`` once conf/config.yaml selects ``hydra/help: mpcil``; until then the page is
+    selected on the command line (``hydra/help=mpcil --help`` works either way)."""
+    selected = "override hydra/help: mpcil" in (REPO / "conf" / "config.yaml").read_text()
+    return ["--help"] if selected else ["hydra/help=mpcil", "--help"]
+
+
 class Venv:
     """A ``--system-site-packages`` venv at ``root`` that also sees the running environment."""
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from _venv import Venv
+from _venv import Venv, help_args
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf"
@@ -47,8 +47,7 @@ def options(group: str) -> list[str]:
 def check_scripts(bin_dir: Path, cwd: Path, env: dict | None = None) -> None:
     """``mpcil-run --help``, ``mpcil-run --cfg job`` and ``mpcil-table`` (no store) in ``cwd``."""
     mpcil_run = script(bin_dir, "mpcil-run")
-    # hydra/help=mpcil: the page works whether or not conf/config.yaml selects it already
-    helped = run([mpcil_run, "hydra/help=mpcil", "--help"], cwd, env)
+    helped = run([mpcil_run, *help_args()], cwd, env)
     assert helped.returncode == 0, helped.stderr
     page = helped.stdout
     assert page.startswith("mpcil: MPC-based imitation learning of human-like driving")

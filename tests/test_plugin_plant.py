@@ -18,7 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from _venv import Venv
+from _venv import Venv, help_args
 from mpcil.track import Track
 from mpcil.vehicle import V_X
 
@@ -265,7 +265,7 @@ def test_app_composes_and_lists_the_option_and_the_metric(plugin_venv, tmp_path)
     assert job.returncode == 0, job.stderr
     assert "plant:\n  _target_: mpcil_kinematic_plant.KinematicPlant\n" in job.stdout
     assert "  steer_lag: 0.12\n" in job.stdout
-    help_ = run("hydra/help=mpcil", "--help")
+    help_ = run(*help_args())
     assert help_.returncode == 0, help_.stderr
     plant_line = next(ln for ln in help_.stdout.splitlines() if ln.startswith("plant:"))
     assert "kinematic" in [o.strip() for o in plant_line.split(":", 1)[1].split(",")]
