@@ -13,6 +13,7 @@ defaults:
   - budget: paper
   - tracking: sqlite
   - experiment: null
+  - override hydra/help: mpcil     # `--help`: mpcil's page (conf/hydra/help/mpcil.yaml)
   # hydra/launcher: basic (Hydra's default); experiment=table1 selects joblib.
 
 # Row label: the MLflow run name and the key `python -m mpcil.table` maps to the paper's rows.
