@@ -2,6 +2,7 @@
 rollout on plant=bicycle, where the MPC model's Jacobians are the plant's exact ones."""
 
 import importlib.util
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -94,3 +95,81 @@ def test_pacejka_backward_uses_model_jacobians(track):
     loss.backward()
     g = torch.cat([p.grad.flatten() for p in policy.parameters()])
     assert torch.isfinite(g).all() and g.abs().max() > 0
+
+
+# ---------------------------------------------------------------- before/after equality
+# The rollouts and SC gradients below were computed with the code before the closed-loop speed-up
+# (commit c28f50a, `python tests/test_sc_gradient.py --write-reference`) and stored in
+# tests/data/sc_reference.npz; the faster loop must reproduce them.
+REFERENCE = Path(__file__).parent / "data" / "sc_reference.npz"
+REF_STEPS = 40
+REF_CASES = {  # name: (policy, action, d_la, plant)
+    "nn_delta_pacejka": ("nn", "delta", 30.0, "pacejka"),
+    "mpc_delta_rate_pacejka": ("mpc", "delta_rate", 30.0, "pacejka"),
+    "nnmpc_delta_pacejka": ("nnmpc", "delta", 9.72, "pacejka"),
+    "nnmpc_delta_rate_pacejka": ("nnmpc", "delta_rate", 9.72, "pacejka"),
+    "nnmpc_delta_rate_bicycle": ("nnmpc", "delta_rate", 9.72, "bicycle"),
+}
+
+
+def reference_case(name: str) -> dict[str, np.ndarray]:
+    """One case on the paper road: an SC loss over a 40-step rollout of 3 windows (the loss of
+    :class:`mpcil.algos.sc.StateCloning`), its gradients and a no-grad :func:`simulate`."""
+    from mpcil.algos.sc import StateCloning
+    from mpcil.rollout import simulate
+    from mpcil.track import Track
+
+    kind, action, d_la, plant_name = REF_CASES[name]
+    track = Track.paper()
+    plant = make_plant(plant_name, track)
+    kw = {} if kind == "nn" else {"d_la": d_la, "backend": "qp"}
+    policy = make_policy(kind, track, action=action, seed=2, **kw)
+    with torch.no_grad():
+        if kind == "mpc":
+            policy.theta.copy_(torch.tensor([0.3, -0.2, -0.5, -0.1], dtype=torch.float64))
+        if kind == "nnmpc":
+            policy.learn_mpc_weights(True)
+            policy.log_w_u.fill_(-0.3)
+    obs0 = np.array([[0.001, 0.004, 150.0, -0.4, 0.01, 0.003],
+                     [-0.002, -0.006, 410.0, 0.5, -0.015, -0.004],
+                     [0.0, 0.0, 700.0, -0.1, 0.0, 0.0]])
+    if action == "delta":
+        obs0[:, 5] = 0.0
+    nx = policy.nx
+    target = torch.zeros(3, REF_STEPS + 1, nx, dtype=torch.float64)
+    target[:, :, 3] = torch.linspace(-0.5, 0.3, REF_STEPS + 1, dtype=torch.float64)
+    sc = StateCloning(plant)
+    policy.zero_grad()
+    states, valid = differentiable_rollout(policy, plant, obs0, REF_STEPS)
+    loss = sc.loss(policy, {"states": target, "obs0": torch.as_tensor(obs0)})
+    loss.backward()
+    out = {"states": states.detach().numpy(), "valid": valid.numpy(),
+           "loss": np.array(loss.item())}
+    for pname, p in policy.named_parameters():
+        if p.grad is not None:
+            out[f"grad/{pname}"] = p.grad.numpy().copy()
+    sim = simulate(policy, plant, obs0, n_steps=REF_STEPS)
+    out.update({f"sim/{k}": v for k, v in sim.items()})
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(REF_CASES))
+def test_rollout_and_sc_gradient_equal_the_reference(name):
+    ref = np.load(REFERENCE)
+    keys = sorted(k[len(name) + 1:] for k in ref.files if k.startswith(name + "/"))
+    new = reference_case(name)
+    assert sorted(new) == keys
+    for k in keys:
+        # equal to rounding: the MPC kernels are built with -march=native, so another CPU
+        # may differ in the last bits, which a 40-step closed loop amplifies a little
+        np.testing.assert_allclose(new[k], ref[f"{name}/{k}"], rtol=1e-10, atol=1e-13, err_msg=k)
+
+
+if __name__ == "__main__":
+    import sys
+
+    if "--write-reference" in sys.argv:
+        arrays = {f"{n}/{k}": v for n in sorted(REF_CASES) for k, v in reference_case(n).items()}
+        REFERENCE.parent.mkdir(exist_ok=True)
+        np.savez_compressed(REFERENCE, **arrays)
+        print(f"wrote {REFERENCE} ({len(arrays)} arrays)")
