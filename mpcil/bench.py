@@ -10,6 +10,8 @@ Prints a Markdown table; ``--json PATH`` writes all results.
     python -m mpcil.bench --quick         # < 1 minute: fewer repeats, cvxpylayers at batch 1,
                                           # no qp-torch
     python -m mpcil.bench --backends qp --batches 64 --configs delta_rate/setpoint/30
+    python -m mpcil.bench --rollout       # one closed-loop step per policy, solve vs the rest
+                                          # (mpcil.bench_rollout; batches 1,10, 1 thread)
 """
 
 from __future__ import annotations
@@ -243,13 +245,22 @@ def markdown(report: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mpcil.bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rollout", action="store_true",
+                    help="time one closed-loop step per policy (fwd, and fwd+bwd as state cloning "
+                         "runs it), split into the MPC solve and everything else")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="--rollout: steps of the timed window (default 100, an SC window)")
+    ap.add_argument("--plant", default="pacejka", help="--rollout: the plant (default pacejka)")
     ap.add_argument("--quick", action="store_true", help="fewer repeats, cvxpylayers at batch 1 only")
     ap.add_argument("--json", metavar="PATH", help="write the results as JSON")
-    ap.add_argument("--threads", type=int, default=2, help="torch and casadi threads (default 2)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="torch and casadi threads (default 2; --rollout: torch threads, default 1 "
+                         "as in a training run)")
     ap.add_argument("--backends", default=None,
                     help="comma list of qp, qp-torch, casadi, cvxpylayers "
                          "(default: all; --quick: all but qp-torch)")
-    ap.add_argument("--batches", default="1,10,64", help="comma list of batch sizes")
+    ap.add_argument("--batches", default=None,
+                    help="comma list of batch sizes (default 1,10,64; --rollout: 1,10)")
     ap.add_argument("--configs", default=",".join(DEFAULT_CONFIGS),
                     help="comma list of action/cost/d_la (default: %(default)s)")
     ap.add_argument("--repeats", type=int, default=None, help="timing repeats (default 15, quick 3)")
@@ -258,6 +269,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--casadi-warm", action="store_true",
                     help="let the casadi backend warm-start from its previous solution (default: cold)")
     args = ap.parse_args(argv)
+    if args.threads is None:
+        args.threads = 1 if args.rollout else 2
+    if args.batches is None:
+        args.batches = "1,10" if args.rollout else "1,10,64"
+    if args.rollout:
+        return _main_rollout(ap, args)
     if args.backends is None:
         args.backends = ",".join(b for b in BACKENDS if not (args.quick and b == "qp-torch"))
     try:
@@ -281,6 +298,34 @@ def main(argv: list[str] | None = None) -> int:
         args.cvxpy_max_batch = 1 if args.quick else 64
     report = run(args)
     print(markdown(report))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=2)
+    return 0
+
+
+def _main_rollout(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    from mpcil import bench_rollout
+
+    try:
+        args.batches = [int(b) for b in args.batches.split(",") if b]
+        if not args.batches or min(args.batches) < 1:
+            raise ValueError("batch sizes must be positive integers")
+        if args.threads < 1:
+            raise ValueError("--threads must be >= 1")
+        args.steps = bench_rollout.ROLLOUT_STEPS if args.steps is None else args.steps
+        if args.steps < 1:
+            raise ValueError("--steps must be >= 1")
+        from mpcil.plants import PLANTS
+
+        if args.plant not in PLANTS:
+            raise ValueError(f"unknown plant {args.plant!r}; accepted: {', '.join(sorted(PLANTS))}")
+    except ValueError as exc:
+        ap.error(str(exc))
+    if args.repeats is None:
+        args.repeats = 3 if args.quick else 9
+    report = bench_rollout.run(args)
+    print(bench_rollout.markdown(report))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2)

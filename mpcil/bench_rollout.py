@@ -1,0 +1,209 @@
+"""``python -m mpcil.bench --rollout``: the time of one closed-loop step, split into the MPC solve
+and everything else (DESIGN.md, "Training is solver-bound").
+
+For every policy of Table 1 (``nn``/delta, ``mpc``/delta, ``nnmpc``/delta, ``nnmpc``/delta_rate
+at 30 m and 9.72 m) on the default ``pacejka`` plant and every batch size it measures, in one run
+and interleaved, the median over repeats of the time per step of
+
+- **fwd**: :func:`mpcil.rollout.simulate` under ``no_grad`` (what an evaluation lap pays);
+- **fwd+bwd**: what state cloning runs (:class:`mpcil.algos.sc.StateCloning`): the loss over a
+  :func:`mpcil.rollout.differentiable_rollout` and its ``backward()`` (BPTT with the model's
+  Jacobians, paper eq. 6).
+
+The **solve** share is the wall time spent inside the MPC backend's ``solve`` and ``vjp`` (the
+forward solve and the gradient of ``u0``), measured by wrapping those two methods; **other** is
+the rest of the step: plant step, features, network, model Jacobians, tensor glue and autograd.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+ROLLOUT_CASES = (  # (policy, action, d_la, Table 1 rows)
+    ("nn", "delta", 30.0, "1, 7"),
+    ("mpc", "delta", 30.0, "2"),
+    ("nnmpc", "delta", 30.0, "3"),
+    ("nnmpc", "delta_rate", 30.0, "4"),
+    ("nnmpc", "delta_rate", 9.72, "5, 6, 8"),
+)
+ROLLOUT_STEPS = 100  # an SC window: T = 10 s at dt = 0.1 s (paper sec. 4.5)
+PASSES = 3
+
+
+class SolveClock:
+    """Accumulates the wall time spent in a backend's ``solve`` and ``vjp`` while installed
+    (instance attributes that shadow the methods; :meth:`remove` restores them)."""
+
+    def __init__(self, backend: Any) -> None:
+        self.backend, self.seconds, self.calls = backend, 0.0, 0
+
+        def timed(method: Any) -> Any:
+            def call(*args: Any, **kwargs: Any) -> Any:
+                t0 = time.perf_counter()
+                try:
+                    return method(*args, **kwargs)
+                finally:
+                    self.seconds += time.perf_counter() - t0
+                    self.calls += 1
+
+            return call
+
+        backend.solve = timed(type(backend).solve.__get__(backend))
+        backend.vjp = timed(type(backend).vjp.__get__(backend))
+
+    def take(self) -> float:
+        """Seconds accumulated since the last call."""
+        s, self.seconds = self.seconds, 0.0
+        return s
+
+    def remove(self) -> None:
+        del self.backend.solve, self.backend.vjp
+
+
+def start_states(track: Any, batch: int, action: str, seed: int = 0) -> np.ndarray:
+    """Start observations (B, 6) near the centreline, spread along the first part of the road
+    (so that a 100-step window stays on it)."""
+    rng = np.random.default_rng(seed)
+    obs = np.zeros((batch, 6))
+    obs[:, 2] = rng.uniform(0.0, track.length - 400.0, batch)
+    obs[:, 3] = rng.normal(-0.3, 0.3, batch)
+    obs[:, 4] = rng.normal(0.0, 0.005, batch)
+    obs[:, 1] = rng.normal(0.0, 0.005, batch)
+    if action == "delta_rate":
+        obs[:, 5] = rng.normal(0.0, 0.005, batch)
+    return obs
+
+
+class RolloutTiming:
+    """One (policy, batch) case, timed one repeat at a time."""
+
+    def __init__(self, policy: Any, plant: Any, obs0: np.ndarray, n_steps: int,
+                 clock: SolveClock | None) -> None:
+        import torch
+
+        from mpcil.algos.sc import StateCloning
+
+        self.policy, self.plant, self.obs0, self.n = policy, plant, obs0, n_steps
+        self.sc = StateCloning(plant)
+        target = torch.zeros(len(obs0), n_steps + 1, policy.nx, dtype=torch.float64)
+        target[:, :, 3] = -0.3
+        self.batch = {"states": target, "obs0": torch.as_tensor(obs0)}
+        self.clock = clock
+        self.times: dict[str, list[float]] = {k: [] for k in (
+            "fwd", "fwd_solve", "fb", "fb_solve", "fb_fwd", "fb_bwd")}
+        self.failures = 0
+
+    def _solve(self) -> float:
+        return 0.0 if self.clock is None else self.clock.take()
+
+    def once(self, keep: bool = True) -> None:
+        import torch
+
+        from mpcil.rollout import simulate
+
+        policy = self.policy
+        policy.mpc_failures()
+        self._solve()
+        t0 = time.perf_counter()
+        simulate(policy, self.plant, self.obs0, n_steps=self.n)
+        t1 = time.perf_counter()
+        fwd_solve = self._solve()
+        policy.zero_grad(set_to_none=True)
+        t2 = time.perf_counter()
+        loss = self.sc.loss(policy, self.batch)
+        t3 = time.perf_counter()
+        loss.backward()
+        t4 = time.perf_counter()
+        fb_solve = self._solve()
+        self.failures += policy.mpc_failures()
+        if not torch.isfinite(loss):
+            raise RuntimeError("non-finite SC loss in the rollout benchmark")
+        if keep:
+            for k, v in (("fwd", t1 - t0), ("fwd_solve", fwd_solve), ("fb", t4 - t2),
+                         ("fb_solve", fb_solve), ("fb_fwd", t3 - t2), ("fb_bwd", t4 - t3)):
+                self.times[k].append(v / self.n)
+
+    def summary(self) -> dict[str, Any]:
+        med = statistics.median
+        us = {k: 1e6 * med(v) for k, v in self.times.items()}
+        # "other" per repeat, then the median (not the difference of two medians)
+        fwd_other = [a - b for a, b in zip(self.times["fwd"], self.times["fwd_solve"])]
+        fb_other = [a - b for a, b in zip(self.times["fb"], self.times["fb_solve"])]
+        return {"fwd_us": us["fwd"], "fwd_solve_us": us["fwd_solve"],
+                "fwd_other_us": 1e6 * med(fwd_other),
+                "fwd_bwd_us": us["fb"], "fwd_bwd_solve_us": us["fb_solve"],
+                "fwd_bwd_other_us": 1e6 * med(fb_other),
+                "fwd_bwd_fwd_part_us": us["fb_fwd"], "fwd_bwd_bwd_part_us": us["fb_bwd"],
+                "failures": int(self.failures)}
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    import torch
+
+    from mpcil.bench import machine
+    from mpcil.plants import make_plant
+    from mpcil.policies import make_policy
+    from mpcil.track import Track
+
+    torch.set_num_threads(args.threads)
+    track = Track.paper()
+    plant = make_plant(args.plant, track)
+    cases, clocks = [], []
+    for kind, action, d_la, rows in ROLLOUT_CASES:
+        kw = {} if kind == "nn" else {"d_la": d_la, "backend": "qp"}
+        policy = make_policy(kind, track, action=action, seed=0, **kw)
+        if kind == "nnmpc":
+            policy.learn_mpc_weights(True)  # as in SC (paper sec. 4.5)
+        clock = SolveClock(policy.mpc.backend) if policy.mpc is not None else None
+        clocks.append(clock)
+        for batch in args.batches:
+            timing = RolloutTiming(policy, plant, start_states(track, batch, action), args.steps,
+                                   clock)
+            timing.once(keep=False)  # warm-up: compilation, caches
+            cases.append(({"policy": kind, "action": action, "d_la": d_la, "rows": rows,
+                           "horizon": policy.horizon, "batch": batch, "steps": args.steps,
+                           "repeats": args.repeats}, timing))
+    for k in range(PASSES):  # repeats spread over passes of the whole run, as in mpcil.bench
+        for _, timing in cases:
+            share = args.repeats // PASSES + (k < args.repeats % PASSES)
+            for _ in range(share):
+                timing.once()
+        print(f"# pass {k + 1} of {PASSES} done", file=sys.stderr)
+    results = []
+    for row, timing in cases:
+        row.update(timing.summary())
+        results.append(row)
+    for clock in clocks:
+        if clock is not None:
+            clock.remove()
+    command = "python -m mpcil.bench " + " ".join(sys.argv[1:])
+    return {"machine": machine(), "threads": args.threads, "repeats": args.repeats,
+            "plant": args.plant, "command": command.strip(), "results": results}
+
+
+def markdown(report: dict[str, Any]) -> str:
+    m = report["machine"]
+    lines = [f"`{report['command']}`", "",
+             f"Machine: {m['cpu']}, nproc {m['nproc']}, torch {m['torch']}; torch threads "
+             f"{report['threads']}; plant {report['plant']}; us per closed-loop step (all samples "
+             f"of the batch), medians of {report['repeats']} repeats of a "
+             f"{report['results'][0]['steps']}-step window spread over {PASSES} passes; solve = "
+             f"MPC backend solve + vjp, other = everything else.", "",
+             "| policy | action | d_la (N) | rows | batch | fwd us | fwd solve | fwd other "
+             "| fwd+bwd us | fwd+bwd solve | fwd+bwd other | other / solve | failures |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in report["results"]:
+        horizon = f"{r['d_la']:g} ({r['horizon']})" if r["horizon"] else "-"
+        ratio = (f"{r['fwd_bwd_other_us'] / r['fwd_bwd_solve_us']:.2f}"
+                 if r["fwd_bwd_solve_us"] > 0 else "-")
+        lines.append(f"| {r['policy']} | {r['action']} | {horizon} | {r['rows']} | {r['batch']} "
+                     f"| {r['fwd_us']:.0f} | {r['fwd_solve_us']:.0f} | {r['fwd_other_us']:.0f} "
+                     f"| {r['fwd_bwd_us']:.0f} | {r['fwd_bwd_solve_us']:.0f} "
+                     f"| {r['fwd_bwd_other_us']:.0f} | {ratio} | {r['failures']} |")
+    return "\n".join(lines)
