@@ -123,59 +123,196 @@ def closed_loop(policy: Any, plant: Plant, track: Track | None = None, s0: Any =
 
 # ---------------------------------------------------------------------- differentiable rollout
 class _Simulation:
-    """The plant's internal state of a batch rollout, and the visited (s_t, a_t) for backward."""
+    """The plant's internal state of a batch rollout and the visited ``(s_t, a_t)``, written
+    into arrays allocated once: ``states`` (B, T+1, nx) and ``actions`` (T, B, nu)."""
 
-    def __init__(self, plant: Plant, model: MPCModel, obs0: np.ndarray, nx: int) -> None:
-        self.plant, self.model, self.nx = plant, model, nx
+    def __init__(self, plant: Plant, model: MPCModel, obs0: np.ndarray, nx: int,
+                 n_steps: int) -> None:
+        self.plant, self.model, self.nx, self.n = plant, model, nx, n_steps
         self.state = plant.initial_state(obs0)
-        self.last = plant.observe(self.state)[:, :nx]
-        self.valid = np.all(np.isfinite(self.last), axis=1)
-        self.xs: list[np.ndarray] = []
-        self.us: list[np.ndarray] = []
-        self._jac: tuple[np.ndarray, np.ndarray] | None = None
+        first = plant.observe(self.state)[:, :nx]
+        self.states = np.empty((first.shape[0], n_steps + 1, nx))
+        self.states[:, 0] = first
+        self.actions = np.empty((n_steps, first.shape[0], model.nu))
+        self.valid = np.all(np.isfinite(first), axis=1)
+        self.t = 0
 
-    def advance(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        self.xs.append(x)
-        self.us.append(u)
-        self._jac = None
+    def advance(self, u: np.ndarray) -> np.ndarray:
+        """Apply ``u`` (B, nu) at the current state; returns ``s_{t+1}`` (B, nx)."""
+        t = self.t
+        self.actions[t] = u
         self.state = self.plant.step(self.state, u[:, 0], self.model.action)
         nxt = self.plant.observe(self.state)[:, : self.nx]
         ok = np.all(np.isfinite(nxt), axis=1)
         self.valid &= ok
-        nxt = np.where(self.valid[:, None], nxt, self.last)  # a blown-up sample is frozen
-        self.last = nxt
-        return nxt
+        if self.valid.all():
+            self.states[:, t + 1] = nxt
+        else:  # a blown-up sample is frozen at its last finite state
+            self.states[:, t + 1] = np.where(self.valid[:, None], nxt, self.states[:, t])
+        self.t = t + 1
+        return self.states[:, t + 1]
 
-    def jacobians(self, t: int, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(A_t, B_t)`` as tensors (B, nx, nx), (B, nx, nu); all steps computed at once."""
-        if self._jac is None or self._jac[0].shape[0] != len(self.xs) or self._jac[0].dtype != dtype:
-            x = np.stack(self.xs)  # (T, B, nx)
-            u = np.stack(self.us)
-            T, B = x.shape[:2]
-            a, bu = self.model.jacobians(np.nan_to_num(x.reshape(T * B, -1)), u.reshape(T * B, -1))
-            keep = np.tile(self.valid, T)[:, None, None]  # frozen samples get no gradient
+    def jacobians(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(A_t, B_t)`` of the model at all visited ``(s_t, a_t)``, one batched call:
+        (T, B, nx, nx), (T, B, nx, nu); zero for frozen samples (they get no gradient)."""
+        T, B = self.t, self.states.shape[0]
+        x = np.ascontiguousarray(self.states[:, :T].transpose(1, 0, 2)).reshape(T * B, self.nx)
+        a, bu = self.model.jacobians(np.nan_to_num(x), self.actions[:T].reshape(T * B, -1))
+        a, bu = a.reshape(T, B, self.nx, self.nx), bu.reshape(T, B, self.nx, -1)
+        if not self.valid.all():
+            keep = self.valid[None, :, None, None]
             a, bu = np.where(keep, a, 0.0), np.where(keep, bu, 0.0)
-            self._jac = (torch.as_tensor(a.reshape(T, B, self.nx, self.nx), dtype=dtype),
-                         torch.as_tensor(bu.reshape(T, B, self.nx, -1), dtype=dtype))
-        return self._jac[0][t], self._jac[1][t]
+        return a, bu
 
 
-class _PlantStep(torch.autograd.Function):
-    """``s_{t+1} = F(s_t, a_t)`` forward on the plant; backward with f's Jacobians (eq. 6)."""
+class _Rollout(torch.autograd.Function):
+    """``states = rollout(params)``: forward steps the plant (numpy) with the policy under
+    ``no_grad``; backward is BPTT with the model's Jacobians (paper eq. 6), evaluated batched
+    over all steps:
+
+    1. the policy once more on all visited states ``S`` (T*B, nx), its MPC replayed from the
+       forward (:class:`_RecordedMPC`: the recorded ``u0`` and ``d u0 / d (x0, theta)``, no solve),
+       which gives each sample's ``K_t = d a_t / d s_t`` in one backward;
+    2. the adjoint ``lambda_t = g_t + lambda_{t+1} (A_t + B_t K_t)`` backwards in time
+       (``g_t`` the loss's gradient of ``s_t``), and ``v_t = lambda_{t+1} B_t``;
+    3. the parameters' gradient ``sum_t v_t d a_t / d params`` in one backward of step 1.
+    """
 
     @staticmethod
-    def forward(ctx: Any, s: torch.Tensor, a: torch.Tensor, sim: _Simulation) -> torch.Tensor:
-        x = s.detach().cpu().double().numpy()
-        u = a.detach().cpu().double().numpy()
-        ctx.sim, ctx.t = sim, len(sim.xs)
-        nxt = sim.advance(x, u)
-        return torch.as_tensor(nxt, dtype=s.dtype, device=s.device)
+    def forward(ctx: Any, run: "_Recording", *params: torch.Tensor) -> torch.Tensor:
+        run.forward()
+        ctx.run = run
+        return torch.from_numpy(run.sim.states).to(run.dtype)
 
     @staticmethod
     def backward(ctx: Any, g: torch.Tensor) -> tuple[Any, ...]:
-        a, bu = ctx.sim.jacobians(ctx.t, g.dtype)
-        g = g.unsqueeze(1)  # (B, 1, nx): row vectors times the Jacobians
-        return torch.bmm(g, a).squeeze(1), torch.bmm(g, bu).squeeze(1), None
+        return (None, *ctx.run.backward(g))
+
+
+class _RecordedMPC(torch.nn.Module):
+    """Stands in for a policy's ``MPCLayer`` during a differentiable rollout.
+
+    ``record``: solves like the layer (same backend call, ``need_grad=True``, failures counted
+    on the layer) and keeps ``u0`` with its per-sample gradient rows ``d u0 / d x0`` and
+    ``d u0 / d theta`` (the backend's VJP of a unit seed; ``u0`` is scalar per sample, so any
+    VJP is a multiple of it). ``replay``: returns the recorded ``u0`` of all steps at once and
+    backpropagates through the recorded rows.
+    """
+
+    def __init__(self, layer: Any) -> None:
+        super().__init__()
+        object.__setattr__(self, "layer", layer)  # not a submodule: no double registration
+        self.u0: list[np.ndarray] = []
+        self.jx: list[np.ndarray] = []
+        self.jth: list[np.ndarray] = []
+        self.replaying = False
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(object.__getattribute__(self, "layer"), name)
+
+    def forward(self, x0: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+        if theta.dim() == 1:
+            theta = theta.expand(x0.shape[0], -1)
+        if self.replaying:
+            cat = lambda xs: torch.from_numpy(np.concatenate(xs)).to(x0.dtype)  # noqa: E731
+            return _Replay.apply(x0, theta, cat(self.u0), cat(self.jx), cat(self.jth))
+        layer = self.layer
+        if x0.dim() != 2 or x0.shape[1] != layer.nx or theta.shape != (x0.shape[0], layer.n_theta):
+            return layer(x0, theta)  # the layer's own error message
+        x0_np = x0.detach().cpu().double().numpy()
+        th_np = theta.detach().cpu().double().numpy()
+        if not (np.isfinite(x0_np).all() and np.isfinite(th_np).all()):
+            return layer(x0, theta)  # raises with the samples named
+        u0, status, solver_ctx = layer.backend.solve(x0_np, th_np, need_grad=True)
+        layer._record(status)
+        jx, jth = layer.backend.vjp(solver_ctx, np.ones((len(u0), 1)))
+        self.u0.append(u0)
+        self.jx.append(jx)
+        self.jth.append(jth)
+        return torch.as_tensor(u0, dtype=x0.dtype, device=x0.device)
+
+
+class _Replay(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx: Any, x0: torch.Tensor, theta: torch.Tensor, u0: torch.Tensor,
+                jx: torch.Tensor, jth: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(jx, jth)
+        return u0
+
+    @staticmethod
+    def backward(ctx: Any, g: torch.Tensor) -> tuple[Any, ...]:
+        jx, jth = ctx.saved_tensors
+        return g * jx, g * jth, None, None, None
+
+
+class _Recording:
+    """One differentiable rollout: the forward loop and its backward (see :class:`_Rollout`)."""
+
+    def __init__(self, policy: Any, plant: Plant, model: MPCModel, obs0: np.ndarray,
+                 n_steps: int, params: list[torch.Tensor], dtype: torch.dtype,
+                 record: bool = True) -> None:
+        self.policy, self.params, self.dtype = policy, params, dtype
+        self.sim = _Simulation(plant, model, obs0, policy.nx, n_steps)
+        layer = getattr(policy, "mpc", None)
+        self.mpc = (_RecordedMPC(layer) if record and isinstance(layer, torch.nn.Module)
+                    else None)
+
+    def _swapped(self) -> Any:
+        """Context in which ``policy.mpc`` is the recorder."""
+        import contextlib
+
+        @contextlib.contextmanager
+        def swap() -> Any:
+            if self.mpc is None:
+                yield
+                return
+            layer = self.policy.mpc
+            self.policy.mpc = self.mpc
+            try:
+                yield
+            finally:
+                self.policy.mpc = layer
+
+        return swap()
+
+    def forward(self) -> None:
+        sim, policy, dtype = self.sim, self.policy, self.dtype
+        with torch.no_grad(), self._swapped():
+            s = torch.from_numpy(sim.states[:, 0].copy()).to(dtype)
+            for _ in range(sim.n):
+                a = policy(s).detach().cpu().double().numpy()
+                s = torch.from_numpy(sim.advance(a).copy()).to(dtype)
+
+    def backward(self, g: torch.Tensor) -> list[torch.Tensor | None]:
+        sim, policy = self.sim, self.policy
+        T, B, nx = sim.t, sim.states.shape[0], sim.nx
+        a_jac, b_jac = sim.jacobians()
+        # 1. the policy on all visited states, its MPC replayed: K_t = d a_t / d s_t
+        S = torch.from_numpy(np.ascontiguousarray(sim.states[:, :T].transpose(1, 0, 2))
+                             .reshape(T * B, nx)).to(self.dtype).requires_grad_(True)
+        if self.mpc is not None:
+            self.mpc.replaying = True
+        try:
+            with torch.enable_grad(), self._swapped():
+                u = policy(S)
+                (k,) = torch.autograd.grad(u.sum(), S, retain_graph=True)
+        finally:
+            if self.mpc is not None:
+                self.mpc.replaying = False
+        k = k.detach().cpu().double().numpy().reshape(T, B, 1, nx)
+        # 2. the adjoint backwards in time, lambda_t = g_t + lambda_{t+1} M_t
+        g_np = g.detach().cpu().double().numpy()  # (B, T+1, nx)
+        m = a_jac + b_jac @ k  # (T, B, nx, nx)
+        lam_next = np.empty((T, B, 1, nx))  # lambda_{t+1}
+        lam = g_np[:, T][:, None, :]
+        for t in range(T - 1, -1, -1):
+            lam_next[t] = lam
+            lam = g_np[:, t][:, None, :] + lam @ m[t]
+        v = (lam_next @ b_jac).reshape(T * B, -1)  # dL/da_t
+        # 3. the parameters' gradient through the policy on all steps
+        grads = torch.autograd.grad(u, self.params, torch.from_numpy(v).to(u.dtype),
+                                    allow_unused=True)
+        return list(grads)
 
 
 def differentiable_rollout(policy: Any, plant: Plant, obs0: Any, n_steps: int,
@@ -185,7 +322,8 @@ def differentiable_rollout(policy: Any, plant: Plant, obs0: Any, n_steps: int,
     Returns ``(states, valid)``: the policy states ``s_0 .. s_T`` as a tensor (B, T+1, nx) that
     backpropagates into the policy's parameters through time with the model's Jacobians, and a
     boolean mask (B,) of the samples that stayed finite (a sample whose plant state blew up is
-    frozen at its last finite state and gets no gradient).
+    frozen at its last finite state and gets no gradient). The policy's actions must depend on
+    each sample's own state only (true of every policy: one state in, one action out).
     """
     obs0 = _as_obs(obs0)
     if n_steps < 1:
@@ -193,14 +331,15 @@ def differentiable_rollout(policy: Any, plant: Plant, obs0: Any, n_steps: int,
     if model is None:
         model = _model_for(policy, plant)
     dtype = next((p.dtype for p in policy.parameters()), torch.float64)
-    sim = _Simulation(plant, model, obs0, policy.nx)
-    s = torch.as_tensor(sim.last, dtype=dtype)
-    states = [s]
-    for _ in range(int(n_steps)):
-        a = policy(s)
-        s = _PlantStep.apply(s, a, sim)
-        states.append(s)
-    return torch.stack(states, dim=1), torch.as_tensor(sim.valid)
+    params = [p for p in policy.parameters() if p.requires_grad]
+    differentiate = torch.is_grad_enabled() and bool(params)
+    run = _Recording(policy, plant, model, obs0, int(n_steps), params, dtype, differentiate)
+    if differentiate:
+        states = _Rollout.apply(run, *params)
+    else:
+        run.forward()
+        states = torch.from_numpy(run.sim.states).to(dtype)
+    return states, torch.as_tensor(run.sim.valid)
 
 
 def _model_for(policy: Any, plant: Plant) -> MPCModel:
