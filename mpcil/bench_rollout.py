@@ -41,15 +41,16 @@ class SolveClock:
     (instance attributes that shadow the methods; :meth:`remove` restores them)."""
 
     def __init__(self, backend: Any) -> None:
-        self.backend, self.seconds, self.calls = backend, 0.0, 0
+        self.backend, self.seconds, self.cpu_seconds, self.calls = backend, 0.0, 0.0, 0
 
         def timed(method: Any) -> Any:
             def call(*args: Any, **kwargs: Any) -> Any:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 try:
                     return method(*args, **kwargs)
                 finally:
                     self.seconds += time.perf_counter() - t0
+                    self.cpu_seconds += time.process_time() - c0
                     self.calls += 1
 
             return call
@@ -57,10 +58,10 @@ class SolveClock:
         backend.solve = timed(type(backend).solve.__get__(backend))
         backend.vjp = timed(type(backend).vjp.__get__(backend))
 
-    def take(self) -> float:
-        """Seconds accumulated since the last call."""
-        s, self.seconds = self.seconds, 0.0
-        return s
+    def take(self) -> tuple[float, float]:
+        """Wall and process (CPU, all threads) seconds accumulated since the last call."""
+        s, c, self.seconds, self.cpu_seconds = self.seconds, self.cpu_seconds, 0.0, 0.0
+        return s, c
 
     def remove(self) -> None:
         del self.backend.solve, self.backend.vjp
@@ -96,11 +97,11 @@ class RolloutTiming:
         self.batch = {"states": target, "obs0": torch.as_tensor(obs0)}
         self.clock = clock
         self.times: dict[str, list[float]] = {k: [] for k in (
-            "fwd", "fwd_solve", "fb", "fb_solve", "fb_fwd", "fb_bwd")}
+            "fwd", "fwd_solve", "fb", "fb_solve", "fb_fwd", "fb_bwd", "fb_cpu", "fb_solve_cpu")}
         self.failures = 0
 
-    def _solve(self) -> float:
-        return 0.0 if self.clock is None else self.clock.take()
+    def _solve(self) -> tuple[float, float]:
+        return (0.0, 0.0) if self.clock is None else self.clock.take()
 
     def once(self, keep: bool = True) -> None:
         import torch
@@ -113,20 +114,21 @@ class RolloutTiming:
         t0 = time.perf_counter()
         simulate(policy, self.plant, self.obs0, n_steps=self.n)
         t1 = time.perf_counter()
-        fwd_solve = self._solve()
+        fwd_solve, _ = self._solve()
         policy.zero_grad(set_to_none=True)
-        t2 = time.perf_counter()
+        c2, t2 = time.process_time(), time.perf_counter()
         loss = self.sc.loss(policy, self.batch)
         t3 = time.perf_counter()
         loss.backward()
-        t4 = time.perf_counter()
-        fb_solve = self._solve()
+        t4, c4 = time.perf_counter(), time.process_time()
+        fb_solve, fb_solve_cpu = self._solve()
         self.failures += policy.mpc_failures()
         if not torch.isfinite(loss):
             raise RuntimeError("non-finite SC loss in the rollout benchmark")
         if keep:
             for k, v in (("fwd", t1 - t0), ("fwd_solve", fwd_solve), ("fb", t4 - t2),
-                         ("fb_solve", fb_solve), ("fb_fwd", t3 - t2), ("fb_bwd", t4 - t3)):
+                         ("fb_solve", fb_solve), ("fb_fwd", t3 - t2), ("fb_bwd", t4 - t3),
+                         ("fb_cpu", c4 - c2), ("fb_solve_cpu", fb_solve_cpu)):
                 self.times[k].append(v / self.n)
 
     def summary(self) -> dict[str, Any]:
@@ -135,11 +137,14 @@ class RolloutTiming:
         # "other" per repeat, then the median (not the difference of two medians)
         fwd_other = [a - b for a, b in zip(self.times["fwd"], self.times["fwd_solve"])]
         fb_other = [a - b for a, b in zip(self.times["fb"], self.times["fb_solve"])]
+        cpu_other = [a - b for a, b in zip(self.times["fb_cpu"], self.times["fb_solve_cpu"])]
         return {"fwd_us": us["fwd"], "fwd_solve_us": us["fwd_solve"],
                 "fwd_other_us": 1e6 * med(fwd_other),
                 "fwd_bwd_us": us["fb"], "fwd_bwd_solve_us": us["fb_solve"],
                 "fwd_bwd_other_us": 1e6 * med(fb_other),
                 "fwd_bwd_fwd_part_us": us["fb_fwd"], "fwd_bwd_bwd_part_us": us["fb_bwd"],
+                "fwd_bwd_cpu_us": us["fb_cpu"], "fwd_bwd_solve_cpu_us": us["fb_solve_cpu"],
+                "fwd_bwd_other_cpu_us": 1e6 * med(cpu_other),
                 "failures": int(self.failures)}
 
 
@@ -194,10 +199,12 @@ def markdown(report: dict[str, Any]) -> str:
              f"{report['threads']}; plant {report['plant']}; us per closed-loop step (all samples "
              f"of the batch), medians of {report['repeats']} repeats of a "
              f"{report['results'][0]['steps']}-step window spread over {PASSES} passes; solve = "
-             f"MPC backend solve + vjp, other = everything else.", "",
+             f"MPC backend solve + vjp, other = everything else; CPU = process time (all "
+             f"threads: the qp backend solves a batch on 2).", "",
              "| policy | action | d_la (N) | rows | batch | fwd us | fwd solve | fwd other "
-             "| fwd+bwd us | fwd+bwd solve | fwd+bwd other | other / solve | failures |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| fwd+bwd us | fwd+bwd solve | fwd+bwd other | other / solve "
+             "| CPU solve | CPU other | failures |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in report["results"]:
         horizon = f"{r['d_la']:g} ({r['horizon']})" if r["horizon"] else "-"
         ratio = (f"{r['fwd_bwd_other_us'] / r['fwd_bwd_solve_us']:.2f}"
@@ -205,5 +212,6 @@ def markdown(report: dict[str, Any]) -> str:
         lines.append(f"| {r['policy']} | {r['action']} | {horizon} | {r['rows']} | {r['batch']} "
                      f"| {r['fwd_us']:.0f} | {r['fwd_solve_us']:.0f} | {r['fwd_other_us']:.0f} "
                      f"| {r['fwd_bwd_us']:.0f} | {r['fwd_bwd_solve_us']:.0f} "
-                     f"| {r['fwd_bwd_other_us']:.0f} | {ratio} | {r['failures']} |")
+                     f"| {r['fwd_bwd_other_us']:.0f} | {ratio} | {r['fwd_bwd_solve_cpu_us']:.0f} "
+                     f"| {r['fwd_bwd_other_cpu_us']:.0f} | {r['failures']} |")
     return "\n".join(lines)

@@ -16,6 +16,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from mpcil.casadi_c import BatchFunction
 from mpcil.track import Track
 from mpcil.vehicle import DT, V_X, VehicleParams
 
@@ -86,6 +87,7 @@ class MPCModel:
         self._maps: dict[tuple[str, int], ca.Function] = {}
         self._step_fn = self._build_step()
         self._jac_fn = self._build_jacobian()
+        self._compiled: dict[str, BatchFunction] = {}
 
     # ------------------------------------------------------------------ symbolic
     def ode(self, x: Any, u: Any) -> Any:
@@ -144,9 +146,31 @@ class MPCModel:
             raise ValueError(f"x must have {self.nx} columns {self.state_names}, got {x.shape}")
         return x, u
 
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_compiled"] = {}
+        return state
+
+    def _batch_function(self, which: str) -> BatchFunction:
+        """The step or the Jacobians compiled to C (:mod:`mpcil.casadi_c`; the same numbers as
+        the mapped CasADi functions, bit for bit), outputs densified."""
+        if which not in self._compiled:
+            x = ca.SX.sym("x", self.nx)
+            u = ca.SX.sym("u", self.nu)
+            if which == "step":
+                outs = [self._step_fn(x, u)]
+            else:
+                outs = [ca.densify(o) for o in self._jac_fn(x, u)[1:]]
+            name = f"mpcil_model_{self.action}_{which}"
+            self._compiled[which] = BatchFunction(ca.Function(name, [x, u], outs))
+        return self._compiled[which]
+
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Batched RK4 step: ``x`` (B, nx), ``u`` (B, nu) -> (B, nx)."""
         x, u = self._check(x, u)
+        fn = self._batch_function("step")
+        if fn.compiled():
+            return fn(x, u)[0]
         out = self._mapped("step", x.shape[0])(x.T, u.T)
         return np.asarray(out).T.reshape(x.shape)
 
@@ -154,6 +178,11 @@ class MPCModel:
         """Batched ``(A, B) = (d f / d x, d f / d u)`` of the RK4 step: (B,nx,nx), (B,nx,nu)."""
         x, u = self._check(x, u)
         b = x.shape[0]
+        fn = self._batch_function("jac")
+        if fn.compiled():  # column-major per sample: (B, col, row) -> (B, row, col)
+            a, bu = fn(x, u)
+            return (a.reshape(b, self.nx, self.nx).transpose(0, 2, 1),
+                    bu.reshape(b, self.nu, self.nx).transpose(0, 2, 1))
         _, a, bu = self._mapped("jac", b)(x.T, u.T)
         a = np.asarray(a).reshape(self.nx, b, self.nx).transpose(1, 0, 2)
         bu = np.asarray(bu).reshape(self.nx, b, self.nu).transpose(1, 0, 2)

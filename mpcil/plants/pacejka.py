@@ -25,6 +25,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from mpcil.casadi_c import BatchFunction
 from mpcil.plants.base import Plant
 from mpcil.track import Track
 from mpcil.vehicle import DT, V_X
@@ -195,6 +196,7 @@ class PacejkaPlant(Plant):
         self.params = params or PacejkaParams()
         self._steps: dict[tuple[str, int], ca.Function] = {}
         self._maps: dict[tuple[str, int, int], ca.Function] = {}
+        self._compiled: dict[tuple[str, int], BatchFunction] = {}
 
     @property
     def steering_ratio(self) -> float:
@@ -203,7 +205,7 @@ class PacejkaPlant(Plant):
     def __getstate__(self) -> dict[str, Any]:
         """Pickle without the compiled CasADi functions (rebuilt on first use)."""
         state = self.__dict__.copy()
-        state["_steps"], state["_maps"] = {}, {}
+        state["_steps"], state["_maps"], state["_compiled"] = {}, {}, {}
         return state
 
     # ------------------------------------------------------------------ integration
@@ -244,6 +246,27 @@ class PacejkaPlant(Plant):
             self._maps[key] = self._steps[(action, n)].map(batch)
         return self._maps[key]
 
+    def _substep_function(self, action: str, n: int) -> BatchFunction:
+        """One RK4 substep ``(x, u, h) -> x_next`` compiled to C and applied ``n`` times per
+        sample (:mod:`mpcil.casadi_c`): the same operations as :meth:`_step_function`'s ``n``
+        chained substeps, so the same numbers bit for bit."""
+        key = (action, n)
+        if key not in self._compiled:
+            x = ca.SX.sym("x", len(INTERNAL_STATES))
+            u = ca.SX.sym("u")
+            h = ca.SX.sym("h")
+            if action == "delta":
+                x0 = ca.vertcat(x[:5], u, x[6:])
+                rate = 0.0
+            else:
+                x0, rate = x, u
+            xn = self._rk4(x0, rate, h, 1, ca, self.track.kappa_casadi,
+                           lambda rows: ca.vertcat(*rows))
+            fn = ca.Function(f"pacejka_{action}_substep", [x, u, h], [ca.densify(xn)],
+                             ["x", "u", "h"], ["x_next"])
+            self._compiled[key] = BatchFunction(fn, iterate=n)
+        return self._compiled[key]
+
     def _check_step_inputs(self, state: np.ndarray, u: np.ndarray, action: str,
                            dt: float) -> tuple[np.ndarray, np.ndarray, float]:
         self._check_action(action)
@@ -282,6 +305,9 @@ class PacejkaPlant(Plant):
         state, u, dt = self._check_step_inputs(state, u, action, dt)
         b = state.shape[0]
         n = self._substeps(dt)
+        fn = self._substep_function(action, n)
+        if fn.compiled():
+            return fn(state, u, dt / n)[0]
         h = np.full((1, b), dt / n)
         x = state.T
         chunks = [self.CHUNK] * (n // self.CHUNK) + ([n % self.CHUNK] if n % self.CHUNK else [])

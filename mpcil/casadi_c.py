@@ -1,0 +1,172 @@
+"""CasADi functions compiled to C and evaluated over a batch in one call.
+
+The plants and the model's batched numbers (:mod:`mpcil.plants.pacejka`, :mod:`mpcil.model`)
+are CasADi ``SX`` functions. Called through ``Function.map`` they run in CasADi's virtual machine;
+:class:`BatchFunction` instead compiles the code CasADi generates for the same function, with
+the batch driver ``mpcil/csrc/casadi_batch.c``, and calls it with ctypes on row-major numpy
+arrays. The operations are CasADi's, in its order, built without floating-point contraction
+(``-ffp-contract=off``), so the results equal the virtual machine's bit for bit (tested in
+tests/test_plants.py and tests/test_model.py). Libraries are cached like the MPC kernels
+(:func:`mpcil.mpc.cbuild.build_shared_library`, keyed by the source, compiler and flags).
+Without a C compiler the virtual machine is used, with the same results.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from importlib import resources
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-math-errno")
+"""No ``-ffast-math``, no FMA contraction: the C code rounds exactly as CasADi's VM does
+(``-fno-math-errno`` only drops the ``errno`` side effect of the math functions)."""
+
+_DRIVER: str | None = None
+_LIBS: dict[str, Any] = {}
+_DPTR = ctypes.POINTER(ctypes.c_double)
+
+
+def _driver_source() -> str:
+    global _DRIVER
+    if _DRIVER is None:
+        _DRIVER = resources.files("mpcil").joinpath("csrc/casadi_batch.c").read_text()
+    return _DRIVER
+
+
+def compiled_enabled() -> bool:
+    """``MPCIL_CASADI_C=0`` turns compilation off (the VM is used; results are the same)."""
+    return os.environ.get("MPCIL_CASADI_C", "1") != "0"
+
+
+class BatchFunction:
+    """``fn`` (a CasADi ``Function`` with dense vector inputs and outputs) over a batch.
+
+    Call with one array per input, each (B, n_in) row by row or a scalar broadcast to every
+    sample; returns one (B, n_out) array per output. ``iterate=k`` applies ``fn`` ``k`` times
+    per sample, output 0 feeding input 0 (the substeps of a plant step).
+    """
+
+    def __init__(self, fn: ca.Function, iterate: int = 1) -> None:
+        self.fn = fn
+        self.iterate = int(iterate)
+        self.n_in = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
+        self.n_out = [fn.size1_out(j) * fn.size2_out(j) for j in range(fn.n_out())]
+        for j in range(fn.n_out()):
+            if not fn.sparsity_out(j).is_dense():
+                raise ValueError(f"{fn.name()}: output {j} must be dense (use ca.densify)")
+        if self.iterate > 1 and self.n_in[0] != self.n_out[0]:
+            raise ValueError("iterate > 1 needs input 0 and output 0 of the same size")
+        self._lib: Any = None
+        self._tried = False
+        self._maps: dict[int, ca.Function] = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_lib"], state["_tried"], state["_maps"] = None, False, {}
+        return state
+
+    # ------------------------------------------------------------------ build
+    def _load(self) -> Any:
+        if self._tried:
+            return self._lib
+        self._tried = True
+        if not compiled_enabled():
+            return None
+        from mpcil.mpc.cbuild import build_shared_library
+
+        name = self.fn.name()
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False, "casadi_real": "double",
+                                             "casadi_int": "long long int"})
+        gen.add(self.fn)
+        source = gen.dump() + "\n#define MPCIL_FN " + name + "\n" + _driver_source()
+        key = source
+        if key in _LIBS:
+            self._lib = _LIBS[key]
+            return self._lib
+        path = build_shared_library(source, "casadi_batch", CFLAGS, what=f"CasADi function {name}",
+                                    fallback="CasADi's virtual machine is used (same results)",
+                                    stacklevel=4)
+        if path is None:
+            return None
+        lib = ctypes.CDLL(str(path))
+        fn = lib.mpcil_batch_eval
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
+                       ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int,
+                       ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        _LIBS[key] = lib
+        self._lib = lib
+        return lib
+
+    def _setup(self) -> None:
+        f = self.fn
+        self._iw = np.zeros(max(f.sz_iw(), 1), dtype=np.int64)
+        self._w = np.zeros(max(f.sz_w(), 1))
+        self._tmp = np.zeros(max(self.n_in[0], 1))
+        self._in_stride = np.zeros(len(self.n_in), dtype=np.int32)
+        self._out_stride = np.array(self.n_out, dtype=np.int32)
+        self._in_ptr = np.zeros(len(self.n_in), dtype=np.uintp)
+        self._out_ptr = np.zeros(len(self.n_out), dtype=np.uintp)
+        self._ready = True
+
+    # ------------------------------------------------------------------ evaluate
+    def compiled(self) -> bool:
+        """Is the C library available (else :meth:`__call__` runs CasADi's VM)?"""
+        return self._load() is not None
+
+    def __call__(self, *inputs: Any) -> list[np.ndarray]:
+        if len(inputs) != len(self.n_in):
+            raise ValueError(f"{self.fn.name()} takes {len(self.n_in)} inputs, got {len(inputs)}")
+        arrays, batch = [], None
+        for j, x in enumerate(inputs):
+            a = np.asarray(x, dtype=np.float64)
+            if a.size == 1 and self.n_in[j] == 1 and a.ndim < 2:
+                arrays.append(np.ascontiguousarray(a.reshape(1)))
+                continue
+            a = np.ascontiguousarray(a.reshape(-1, self.n_in[j]))
+            if batch is not None and a.shape[0] != batch:
+                raise ValueError(f"{self.fn.name()}: inputs have different batch sizes")
+            batch = a.shape[0]
+            arrays.append(a)
+        batch = 1 if batch is None else batch
+        lib = self._load()
+        if lib is None:
+            return self._vm(arrays, batch)
+        if not getattr(self, "_ready", False):
+            self._setup()
+        outs = [np.empty((batch, n)) for n in self.n_out]
+        for j, a in enumerate(arrays):
+            self._in_ptr[j] = a.ctypes.data
+            self._in_stride[j] = 0 if a.ndim == 1 else self.n_in[j]
+        for j, o in enumerate(outs):
+            self._out_ptr[j] = o.ctypes.data
+        rc = lib.mpcil_batch_eval(batch, self.iterate, self.n_in[0], self._in_ptr.ctypes.data,
+                                  self._in_stride.ctypes.data, self._out_ptr.ctypes.data,
+                                  self._out_stride.ctypes.data, len(arrays), len(outs),
+                                  self._iw.ctypes.data, self._w.ctypes.data,
+                                  self._tmp.ctypes.data)
+        if rc != 0:
+            raise RuntimeError(f"{self.fn.name()}: evaluation failed (code {rc})")
+        return outs
+
+    def _vm(self, arrays: list[np.ndarray], batch: int) -> list[np.ndarray]:
+        """The same function in CasADi's virtual machine (``Function.map``)."""
+        if batch not in self._maps:
+            self._maps[batch] = self.fn.map(batch)
+        args = [a.reshape(1, 1) if a.ndim == 1 else a.T for a in arrays]
+        x = args[0]
+        for _ in range(self.iterate):
+            res = self._maps[batch](x, *args[1:])
+            res = res if isinstance(res, (list, tuple)) else [res]
+            x = res[0]
+        out = []
+        for j, r in enumerate(res):  # (rows, cols * batch) -> per sample, column-major
+            rows, cols = self.fn.size1_out(j), self.fn.size2_out(j)
+            m = np.asarray(r).reshape(rows, batch, cols).transpose(1, 2, 0)
+            out.append(np.ascontiguousarray(m.reshape(batch, rows * cols)))
+        return out
+
