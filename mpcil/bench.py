@@ -251,6 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=None,
                     help="--rollout: steps of the timed window (default 100, an SC window)")
     ap.add_argument("--plant", default="pacejka", help="--rollout: the plant (default pacejka)")
+    ap.add_argument("--cases", default=None,
+                    help="--rollout: comma list of policy/action/d_la (default: all Table 1 "
+                         "policies, e.g. nnmpc/delta_rate/9.72)")
     ap.add_argument("--quick", action="store_true", help="fewer repeats, cvxpylayers at batch 1 only")
     ap.add_argument("--json", metavar="PATH", help="write the results as JSON")
     ap.add_argument("--threads", type=int, default=None,
@@ -313,6 +316,11 @@ def _main_rollout(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             raise ValueError("batch sizes must be positive integers")
         if args.threads < 1:
             raise ValueError("--threads must be >= 1")
+        known = [bench_rollout.case_name(*c[:3]) for c in bench_rollout.ROLLOUT_CASES]
+        args.cases = [c for c in (args.cases or "").split(",") if c]
+        bad = sorted(set(args.cases) - set(known))
+        if bad:
+            raise ValueError(f"unknown case(s) {bad}; accepted: {', '.join(known)}")
         args.steps = bench_rollout.ROLLOUT_STEPS if args.steps is None else args.steps
         if args.steps < 1:
             raise ValueError("--steps must be >= 1")

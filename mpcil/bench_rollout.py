@@ -67,6 +67,11 @@ class SolveClock:
         del self.backend.solve, self.backend.vjp
 
 
+def case_name(kind: str, action: str, d_la: float) -> str:
+    """``policy/action/d_la`` as ``--cases`` takes it, e.g. ``nnmpc/delta_rate/9.72``."""
+    return f"{kind}/{action}/{d_la:g}"
+
+
 def start_states(track: Any, batch: int, action: str, seed: int = 0) -> np.ndarray:
     """Start observations (B, 6) near the centreline, spread along the first part of the road
     (so that a 100-step window stays on it)."""
@@ -161,6 +166,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     plant = make_plant(args.plant, track)
     cases, clocks = [], []
     for kind, action, d_la, rows in ROLLOUT_CASES:
+        if args.cases and case_name(kind, action, d_la) not in args.cases:
+            continue
         kw = {} if kind == "nn" else {"d_la": d_la, "backend": "qp"}
         policy = make_policy(kind, track, action=action, seed=0, **kw)
         if kind == "nnmpc":

@@ -42,9 +42,16 @@ class _Constants:
     once per time step, so building them each time would dominate the cost."""
 
     def __init__(self, track: Track, dtype: torch.dtype, device: torch.device) -> None:
+        with torch.inference_mode(False):  # usable by autograd even if first built in a rollout
+            self._build(track, dtype, device)
+
+    def _build(self, track: Track, dtype: torch.dtype, device: torch.device) -> None:
         self.track = track
         self.offsets = torch.as_tensor(LOOKAHEAD_M, dtype=dtype, device=device)
         self.inv_scales = 1.0 / feature_scales(dtype).to(device)
+        # Track.kappa_torch's tensors, built once: kappa = sum_j jump_j relu(sigma - knot_j)
+        self.knots = torch.as_tensor(track.knots_sigma, dtype=dtype, device=device)
+        self.jumps = torch.as_tensor(track._jumps, dtype=dtype, device=device)
 
 
 _CACHE: dict[tuple[int, torch.dtype, torch.device], _Constants] = {}
@@ -69,6 +76,8 @@ def features(s: torch.Tensor, track: Track, normalise: bool = True) -> torch.Ten
         raise ValueError(f"features need states of shape (B, nx>=5) with columns "
                          f"(beta, yaw_rate, sigma, d, phi[, delta]), got {tuple(s.shape)}")
     c = _constants(track, s)
-    kappa = track.kappa_torch(s[:, SIGMA : SIGMA + 1] + c.offsets)  # (B, 7)
+    # Track.kappa_torch with the cached knots (the same operations)
+    sigma = s[:, SIGMA : SIGMA + 1] + c.offsets  # (B, 7)
+    kappa = (torch.relu(sigma.unsqueeze(-1) - c.knots) * c.jumps).sum(-1)
     chi = torch.cat([s[:, D : PHI + 1], kappa], dim=1)
     return chi * c.inv_scales if normalise else chi

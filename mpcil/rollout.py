@@ -277,7 +277,8 @@ class _Recording:
 
     def forward(self) -> None:
         sim, policy, dtype = self.sim, self.policy, self.dtype
-        with torch.no_grad(), self._swapped():
+        # inference mode: nothing of this loop is differentiated (the backward replays it)
+        with torch.inference_mode(), self._swapped():
             s = torch.from_numpy(sim.states[:, 0].copy()).to(dtype)
             for _ in range(sim.n):
                 a = policy(s).detach().cpu().double().numpy()

@@ -6,7 +6,7 @@ import torch
 
 from mpcil.features import (D_SCALE, FEATURE_NAMES, KAPPA_SCALE, LOOKAHEAD_M, N_FEATURES,
                             PHI_SCALE, features)
-from mpcil.track import Track
+from mpcil.track import Curve, Track
 
 
 @pytest.fixture
@@ -55,3 +55,15 @@ def test_delta_rate_state_and_gradient(ramp_track):
 def test_bad_shape(ramp_track):
     with pytest.raises(ValueError, match="shape"):
         features(torch.zeros(3, 4, dtype=torch.float64), ramp_track)
+
+
+def test_constants_first_built_in_inference_mode_serve_autograd():
+    """A rollout's forward runs in inference mode; the cached constants it builds must still be
+    usable by a differentiable call afterwards (bug: "Inference tensors cannot be saved")."""
+    track = Track.from_curves([Curve(kappa=1 / 200, arc=20.0, entry=10.0, exit=10.0)],
+                              [30.0, 30.0], name="inference-mode")
+    with torch.inference_mode():
+        features(torch.zeros(1, 5, dtype=torch.float64), track)
+    s = torch.tensor([[0.0, 0.0, 35.0, 0.2, 0.01]], dtype=torch.float64, requires_grad=True)
+    features(s, track).sum().backward()
+    assert s.grad is not None and bool(torch.isfinite(s.grad).all())
