@@ -24,3 +24,31 @@ def test_bench_reports_each_backend_batch_and_a_small_gradient_error(tmp_path, c
         assert min(r["fwd_nograd_us"], r["fwd_us"], r["fwd_bwd_us"]) > 0
     table = capsys.readouterr().out
     assert "| delta_rate | setpoint | 9.72 (7) | qp | 3 |" in table
+
+
+def test_rollout_bench_reports_each_policy_and_batch_split_into_solve_and_the_rest(tmp_path, capsys):
+    out = tmp_path / "rollout.json"
+    rc = bench.main(["--rollout", "--batches", "1,2", "--steps", "3", "--repeats", "1",
+                     "--cases", "nn/delta/30,nnmpc/delta_rate/9.72", "--json", str(out)])
+    assert rc == 0
+    rows = json.loads(out.read_text())["results"]
+    assert {(r["policy"], r["action"], r["batch"]) for r in rows} == {
+        (p, a, b) for p, a in (("nn", "delta"), ("nnmpc", "delta_rate")) for b in (1, 2)}
+    for r in rows:
+        assert r["steps"] == 3 and r["failures"] == 0
+        assert r["fwd_us"] > 0 and r["fwd_bwd_us"] > 0
+        # the split adds up: solve + other = the step (per repeat, medians over 1 repeat)
+        assert abs(r["fwd_bwd_solve_us"] + r["fwd_bwd_other_us"] - r["fwd_bwd_us"]) < 1e-6
+        if r["policy"] == "nn":  # no MPC: nothing is solve time
+            assert r["fwd_solve_us"] == 0 and r["fwd_bwd_solve_us"] == 0
+        else:
+            assert 0 < r["fwd_bwd_solve_us"] < r["fwd_bwd_us"] and r["horizon"] == 7
+    table = capsys.readouterr().out
+    assert "| nnmpc | delta_rate | 9.72 (7) | 5, 6, 8 | 2 |" in table
+
+
+def test_rollout_bench_rejects_an_unknown_case():
+    import pytest
+
+    with pytest.raises(SystemExit):
+        bench.main(["--rollout", "--cases", "nn/delta_rate/30"])

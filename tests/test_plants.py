@@ -228,6 +228,59 @@ def test_bicycle_bad_inputs_raise_clear_errors(track):
         plant.step(np.zeros((2, 5)), [0.0, 0.0], "delta")
 
 
+@pytest.mark.parametrize("action", ["delta", "delta_rate"])
+def test_compiled_pacejka_step_equals_casadi_vm_bit_for_bit(track, action):
+    """The step compiled from CasADi's C (mpcil.casadi_c) against the mapped SX functions of
+    up to CHUNK chained substeps (the VM path), for several dt (1, 5, 10, 14 substeps)."""
+    plant = PacejkaPlant(track)
+    rng = np.random.default_rng(7)
+    obs = random_obs(64, rng, track)
+    obs[:, 0] *= 4.0  # up to the nonlinear range of the tyres
+    state = plant.initial_state(obs)
+    state[:, 6] += rng.normal(0, 0.02, 64)  # the actuator away from the command
+    u = rng.normal(0, 0.1, 64)
+    assert plant._substep_function(action, 10).compiled()
+    for dt in (0.01, 0.05, 0.1, 0.137):
+        n = plant._substeps(dt)
+        x = state.T
+        for m in [plant.CHUNK] * (n // plant.CHUNK) + ([n % plant.CHUNK] if n % plant.CHUNK else []):
+            x = plant._step_function(action, m, 64)(x, u[None, :], np.full((1, 64), dt / n))
+        vm = np.asarray(x).reshape(8, 64).T
+        np.testing.assert_array_equal(plant.step(state, u, action, dt), vm)
+
+
+@pytest.mark.parametrize("action", ["delta", "delta_rate"])
+def test_compiled_model_step_and_jacobians_equal_casadi_vm_bit_for_bit(track, action, monkeypatch):
+    """MPCModel.step / jacobians (compiled) against the same model with compilation off."""
+    rng = np.random.default_rng(3)
+    model = MPCModel(track, action)
+    x = random_obs(50, rng, track)[:, :model.nx]
+    x[:, 2] = rng.uniform(-20.0, track.length + 20.0, 50)  # both road ends too
+    u = rng.normal(0, 0.1, (50, 1))
+    assert model._batch_function("jac").compiled()
+    step, (a, b) = model.step(x, u), model.jacobians(x, u)
+    monkeypatch.setenv("MPCIL_CASADI_C", "0")
+    vm_model = MPCModel(track, action)
+    assert not vm_model._batch_function("jac").compiled()
+    np.testing.assert_array_equal(step, vm_model.step(x, u))
+    a_vm, b_vm = vm_model.jacobians(x, u)
+    assert a.shape == (50, model.nx, model.nx) and b.shape == (50, model.nx, 1)
+    np.testing.assert_array_equal(a, a_vm)
+    np.testing.assert_array_equal(b, b_vm)
+    assert np.abs(a - np.eye(model.nx)).max() > 1e-3  # a real Jacobian, not the identity
+
+
+def test_pacejka_without_compiler_steps_identically(track, monkeypatch):
+    rng = np.random.default_rng(5)
+    state = PacejkaPlant(track).initial_state(random_obs(5, rng, track))
+    u = rng.normal(0, 0.05, 5)
+    compiled = PacejkaPlant(track).step(state, u, "delta_rate")
+    monkeypatch.setenv("MPCIL_CASADI_C", "0")
+    plant = PacejkaPlant(track)
+    assert not plant._substep_function("delta_rate", 10).compiled()
+    np.testing.assert_array_equal(plant.step(state, u, "delta_rate"), compiled)
+
+
 def test_pacejka_keeps_the_lane_for_a_lap_with_a_simple_controller(track):
     """A proportional preview controller drives a whole lap: the plant and the track fit."""
     plant = PacejkaPlant(track)
