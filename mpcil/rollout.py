@@ -277,8 +277,9 @@ class _Recording:
 
     def forward(self) -> None:
         sim, policy, dtype = self.sim, self.policy, self.dtype
-        # inference mode: nothing of this loop is differentiated (the backward replays it)
-        with torch.inference_mode(), self._swapped():
+        # no_grad, not inference mode: a backend may differentiate inside its solve (the qp
+        # backend's torch engine builds its condensing graph under enable_grad)
+        with torch.no_grad(), self._swapped():
             s = torch.from_numpy(sim.states[:, 0].copy()).to(dtype)
             for _ in range(sim.n):
                 a = policy(s).detach().cpu().double().numpy()

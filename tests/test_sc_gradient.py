@@ -97,6 +97,24 @@ def test_pacejka_backward_uses_model_jacobians(track):
     assert torch.isfinite(g).all() and g.abs().max() > 0
 
 
+def test_gradient_through_a_backend_that_differentiates_inside_its_solve(track):
+    """The qp backend's torch engine builds its condensing graph inside ``solve``: the rollout's
+    forward must leave autograd usable there (bug: under inference mode its gradient was 0)."""
+    plant = make_plant("bicycle", track)
+    grads = {}
+    for engine in ("c", "torch"):
+        try:
+            policy = make_policy("nnmpc", track, action="delta_rate", d_la=9.72, backend="qp",
+                                 seed=1, engine=engine)
+        except (ValueError, RuntimeError) as exc:  # an engine this build does not have
+            pytest.skip(f"qp engine {engine!r} unavailable: {exc}")
+        states, _ = differentiable_rollout(policy, plant, start_states()[:1], 5)
+        states[:, 1:, 3].sum().backward()
+        grads[engine] = torch.cat([p.grad.flatten() for p in policy.net.parameters()])
+    assert grads["torch"].abs().max() > 1e-3
+    torch.testing.assert_close(grads["torch"], grads["c"], rtol=1e-8, atol=1e-12)
+
+
 # ---------------------------------------------------------------- before/after equality
 # The rollouts and SC gradients below were computed with the code before the closed-loop speed-up
 # (commit c28f50a, `python tests/test_sc_gradient.py --write-reference`) and stored in
