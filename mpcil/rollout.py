@@ -8,8 +8,9 @@
   ``A = df/dx``, ``B = df/du`` at the visited ``(s_t, a_t)`` (paper eq. 6). The policy state
   is the MPC model state (``mpcil.model.state_names(action)``): the first 5 observation columns
   for ``action="delta"`` and all 6 (delta included, integrated exactly by both) for
-  ``"delta_rate"``. The Jacobians of all the steps are computed in one batched call at the
-  first backward.
+  ``"delta_rate"``. The forward loop builds no graph; the backward is batched over all the
+  steps (the model's Jacobians in one call, the policy replayed once on all visited states, the
+  adjoint recursion in numpy), see :class:`_Rollout`.
 
 A car that leaves the road keeps going (the paper's off-road rows report d of -153 m), so the
 metrics always see a whole lap.
@@ -17,6 +18,8 @@ metrics always see a whole lap.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -257,23 +260,18 @@ class _Recording:
         self.mpc = (_RecordedMPC(layer) if record and isinstance(layer, torch.nn.Module)
                     else None)
 
-    def _swapped(self) -> Any:
-        """Context in which ``policy.mpc`` is the recorder."""
-        import contextlib
-
-        @contextlib.contextmanager
-        def swap() -> Any:
-            if self.mpc is None:
-                yield
-                return
-            layer = self.policy.mpc
-            self.policy.mpc = self.mpc
-            try:
-                yield
-            finally:
-                self.policy.mpc = layer
-
-        return swap()
+    @contextlib.contextmanager
+    def _swapped(self) -> Iterator[None]:
+        """Context in which ``policy.mpc`` is the recorder (restored on exit)."""
+        if self.mpc is None:
+            yield
+            return
+        layer = self.policy.mpc
+        self.policy.mpc = self.mpc
+        try:
+            yield
+        finally:
+            self.policy.mpc = layer
 
     def forward(self) -> None:
         sim, policy, dtype = self.sim, self.policy, self.dtype
