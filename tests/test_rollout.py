@@ -121,3 +121,40 @@ def test_nn_lap_on_paper_road():
     plant = make_plant("bicycle", track)
     lap = closed_loop(make_policy("nn", track), plant)
     assert len(lap) == 864 and np.all(np.isfinite(lap.d))
+
+
+class BlowsUp:
+    """The bicycle plant, except that sample 1's state turns non-finite at step 3."""
+
+    def __init__(self, plant):
+        self.inner, self.track, self.v_x, self.calls = plant, plant.track, plant.v_x, 0
+
+    def initial_state(self, s0):
+        return self.inner.initial_state(s0)
+
+    def observe(self, state):
+        return self.inner.observe(state)
+
+    def step(self, state, u, action, dt=DT):
+        self.calls += 1
+        out = self.inner.step(state, u, action, dt)
+        if self.calls == 3:
+            out[1] = np.nan
+        return out
+
+
+def test_a_sample_that_blows_up_is_frozen_and_gets_no_gradient(track, plant):
+    s0 = np.array([[0, 0, 20.0, 0.2, 0.0, 0.0], [0, 0, 40.0, -0.3, 0.01, 0.0]])
+    pol = make_policy("nn", track, seed=1)
+    states, valid = differentiable_rollout(pol, BlowsUp(plant), s0, 8)
+    assert valid.tolist() == [True, False]
+    frozen = states[1, 2:].detach()
+    assert torch.isfinite(frozen).all() and (frozen == frozen[0]).all()  # kept at step 2
+    (states[:, 1:, 3] ** 2).sum().backward()
+    both = [p.grad.clone() for p in pol.parameters()]
+    pol.zero_grad()
+    alone, _ = differentiable_rollout(pol, plant, s0[:1], 8)
+    (alone[:, 1:, 3] ** 2).sum().backward()
+    assert max(float(g.abs().max()) for g in both) > 0
+    for g, p in zip(both, pol.parameters()):  # sample 1 adds nothing to the gradient
+        torch.testing.assert_close(g, p.grad, rtol=1e-12, atol=1e-15)
