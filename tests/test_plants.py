@@ -270,6 +270,21 @@ def test_compiled_model_step_and_jacobians_equal_casadi_vm_bit_for_bit(track, ac
     assert np.abs(a - np.eye(model.nx)).max() > 1e-3  # a real Jacobian, not the identity
 
 
+def test_compiled_function_survives_pickling(track):
+    """A BatchFunction copied after use rebuilds its buffers (their addresses are cached)."""
+    import gc
+
+    fn = PacejkaPlant(track)._substep_function("delta_rate", 10)
+    state = PacejkaPlant(track).initial_state(random_obs(3, np.random.default_rng(2), track))
+    fn(state, np.zeros(3), 0.01)  # buffers built, addresses cached
+    clone = pickle.loads(pickle.dumps(fn))
+    del fn
+    gc.collect()
+    u = np.array([0.01, -0.02, 0.03])
+    expected = PacejkaPlant(track)._substep_function("delta_rate", 10)(state, u, 0.01)[0]
+    np.testing.assert_array_equal(clone(state, u, 0.01)[0], expected)
+
+
 def test_pacejka_without_compiler_steps_identically(track, monkeypatch):
     rng = np.random.default_rng(5)
     state = PacejkaPlant(track).initial_state(random_obs(5, rng, track))
