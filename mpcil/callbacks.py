@@ -1,31 +1,72 @@
-"""Hydra callbacks of the ``mpcil.run`` app (app side only; the library never imports Hydra).
+"""Hydra side of tracking: the sweep's parent run, and how one job claims, runs and ends its run.
+
+The library never imports Hydra; this module is the app's (``mpcil.run``).
 
 :class:`MLflowSweepCallback` makes a ``-m`` sweep one MLflow parent run: it opens the parent
 (or reuses the one a previous run of the same sweep left, found by its sweep key) before the
-first job, hands its id to the jobs through ``<sweep dir>/mlflow_parent_run.json`` (and the
-``MPCIL_PARENT_RUN_ID`` environment variable for local workers), and closes it after the last.
+first job, hands its id, the tracking URI and the launcher's pid to the jobs through
+``<sweep dir>/mlflow_parent_run.json`` (and ``MPCIL_PARENT_RUN_ID`` for local workers), and
+after the last job sets the parent's status from what each job of this launch did (every job
+writes ``<job dir>/mpcil_job.json``), logs Table 1 and Figure 3 to the parent and prints one
+line. A failure to reach the store there is fatal with one ``error:`` line.
+
+:class:`JobContext` and :func:`run_job` are one job's part: claim the config hash (a lease with
+a heartbeat, so a concurrent identical job waits instead of duplicating it), print a labelled
+start and finish line, watch the launcher (a worker whose launcher died marks its run KILLED
+and exits), turn SIGINT/SIGTERM into KILLED, and record any failure as the job's FAILED run.
 """
 
 from __future__ import annotations
 
 import os
+import signal
+import socket
+import sys
+import threading
+import traceback
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from mpcil.tracking import (
+    JOB_FILE,
     PARENT_ENV,
     Tracker,
+    claim_row,
+    read_job_files,
     read_parent_file,
     resolve_uri,
     sweep_key,
     sweep_overrides,
     with_retry,
+    write_job_file,
     write_parent_file,
 )
 
-__all__ = ["MLflowSweepCallback", "sweep_key_of"]
+__all__ = ["MLflowSweepCallback", "JobContext", "run_job", "job_failed", "sweep_key_of",
+           "sweep_failed", "fatal"]
+
+SWEEP_STATE: dict[str, Any] = {"failed": [], "closed": False}
+"""Set by :meth:`MLflowSweepCallback.on_multirun_end` in the launcher: jobs that failed."""
+
+
+def fatal(message: str) -> None:
+    """One ``error:`` line, then exit 1 (SystemExit: Hydra turns a callback's Exception into a
+    warning and goes on, so that every job would then fail on its own)."""
+    sys.stdout.flush()
+    print(f"error: {message}", file=sys.stderr, flush=True)
+    raise SystemExit(1)
+
+
+def sweep_failed() -> list[str]:
+    """The failed jobs of the sweep this process launched (empty if none, or no sweep)."""
+    return list(SWEEP_STATE["failed"])
 
 
 def sweep_key_of(config: DictConfig) -> tuple[str, list[str]]:
@@ -36,35 +77,227 @@ def sweep_key_of(config: DictConfig) -> tuple[str, list[str]]:
     return sweep_key(overrides, params), overrides
 
 
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) < 400 else text[:400] + "..."
+
+
 class MLflowSweepCallback(Callback):
     """Parent MLflow run of a sweep; children are the jobs (tag ``mlflow.parentRunId``)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         if config.get("info"):
             return
-        uri = resolve_uri(config.tracking.uri, config.hydra.runtime.cwd)
-        tracker = Tracker(uri, config.tracking.experiment)
-        key, overrides = sweep_key_of(config)
-        kept = sweep_overrides(overrides)
-        name = "sweep " + (" ".join(kept) if kept else "(defaults)")
-        run, reused = tracker.open_sweep(key, name[:250],
-                                         {"mpcil.sweep_overrides": " ".join(overrides)})
+        uri = str(config.tracking.uri)
+        try:
+            uri = resolve_uri(config.tracking.uri, config.hydra.runtime.cwd)
+            artifacts = config.tracking.get("artifact_location")
+            tracker = Tracker(uri, config.tracking.experiment, artifact_location=artifacts)
+            key, overrides = sweep_key_of(config)
+            kept = sweep_overrides(overrides)
+            name = "sweep " + (" ".join(kept) if kept else "(defaults)")
+            run, reused = tracker.open_sweep(key, name[:250],
+                                             {"mpcil.sweep_overrides": " ".join(overrides)})
+        except Exception as exc:  # noqa: BLE001 - store unreachable, driver missing, bad URI
+            fatal(f"tracking: cannot open the sweep's parent run at {uri}: {_one_line(exc)}")
         sweep_dir = str(config.hydra.sweep.dir)
-        write_parent_file(sweep_dir, run.run_id, uri, config.tracking.experiment)
+        for stale in Path(sweep_dir).rglob(JOB_FILE):  # records of an earlier launch here
+            stale.unlink(missing_ok=True)
+        write_parent_file(sweep_dir, run.run_id, uri, config.tracking.experiment,
+                          launcher_pid=os.getpid(), host=socket.gethostname(),
+                          artifact_location=artifacts)
         os.environ[PARENT_ENV] = run.run_id
+        SWEEP_STATE.update(failed=[], closed=False)
         verb = "resuming" if reused else "created"
         print(f"mpcil: sweep parent run {run.run_id} ({verb}); tracking {uri}", flush=True)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         if config.get("info"):
             return
-        info = read_parent_file(str(config.hydra.sweep.dir))
+        sweep_dir = str(config.hydra.sweep.dir)
+        info = read_parent_file(sweep_dir)
         if info is None:
             return
-        tracker = Tracker(info["uri"], info["experiment"])
-        children = tracker.children(info["run_id"])
-        failed = [c for c in children if c.info.status == "FAILED"]
-        with_retry(tracker.set_status, info["run_id"], "FAILED" if failed else "FINISHED")
-        finished = sum(c.info.status == "FINISHED" for c in children)
-        print(f"mpcil: sweep parent run {info['run_id']} closed: {finished} finished child "
-              f"run(s), {len(failed)} failed", flush=True)
+        close_sweep(info, sweep_dir)
+
+
+def close_sweep(info: Mapping[str, Any], sweep_dir: str, interrupted: bool = False) -> str:
+    """Set the parent's status from this launch's jobs, log Table 1 and Figure 3 to it.
+
+    Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed
+    (the line lists them), KILLED if interrupted or a job left no record, else FINISHED.
+    """
+    jobs = read_job_files(sweep_dir)
+    failed = [j for j in jobs if j.get("status") == "FAILED"]
+    killed = [j for j in jobs if j.get("status") == "KILLED"]
+    done = [j for j in jobs if j.get("status") == "FINISHED"]
+    status = "FAILED" if failed else ("KILLED" if interrupted or killed else "FINISHED")
+    try:
+        tracker = Tracker(info["uri"], info["experiment"],
+                          artifact_location=info.get("artifact_location"))
+        with_retry(tracker.set_status, info["run_id"], status)
+        if failed:
+            tracker.open_run(info["run_id"]).set_tags(
+                {"mpcil.failed_jobs": "; ".join(_job_name(j) for j in failed)[:5000]})
+    except Exception as exc:  # noqa: BLE001
+        fatal(f"tracking: cannot close the sweep's parent run {info['run_id']} at "
+              f"{info['uri']}: {_one_line(exc)}")
+    SWEEP_STATE.update(failed=[_job_name(j) for j in failed], closed=True)
+    if done and not interrupted:
+        try:
+            from mpcil.table import log_to_parent
+
+            where = log_to_parent(tracker, info["run_id"], [j["run_id"] for j in done])
+            print(f"mpcil: sweep parent run {info['run_id']}: {where}", flush=True)
+        except Exception as exc:  # noqa: BLE001 - the rows are recorded; the summary is extra
+            print(f"mpcil: warning: Table 1 not logged to the parent run: {_one_line(exc)}",
+                  file=sys.stderr, flush=True)
+    reused = sum(bool(j.get("reused")) for j in done)
+    line = (f"mpcil: sweep parent run {info['run_id']} {status}: {len(done)} finished "
+            f"({reused} reused), {len(failed)} failed, {len(killed)} killed")
+    if failed:
+        line += "; failed: " + "; ".join(_job_name(j) for j in failed)
+    print(line, flush=True)
+    return status
+
+
+def _job_name(job: Mapping[str, Any]) -> str:
+    name = f"job {job.get('job')} {job.get('label') or job.get('row') or ''}".strip()
+    if job.get("overrides"):
+        name += f" ({' '.join(job['overrides'])})"
+    return name
+
+
+# --------------------------------------------------------------------------- one job
+@dataclass
+class JobContext:
+    """Where a job runs: its number and label, its sweep's parent, whether it owns the terminal.
+
+    Attributes:
+        multirun: a job of a ``-m`` sweep.
+        num: Hydra's job number (None for a single run).
+        output_dir: the job's output directory (its ``mpcil_job.json`` goes there).
+        overrides: the job's own overrides (named in failure lines).
+        parent_run_id: the sweep's parent run.
+        watch_launcher: this process is a worker started by the launcher on this machine
+            (joblib/loky, submitit_local): it exits when the launcher dies.
+    """
+
+    multirun: bool
+    num: int | None
+    output_dir: str
+    overrides: list[str]
+    parent_run_id: str | None
+    watch_launcher: bool
+
+    @classmethod
+    def from_hydra(cls) -> "JobContext":
+        hc = HydraConfig.get()
+        multirun = hc.mode == RunMode.MULTIRUN
+        info = read_parent_file(hc.sweep.dir) if multirun else None
+        parent = (info or {}).get("run_id") or (os.environ.get(PARENT_ENV) if multirun else None)
+        launcher = (info or {}).get("launcher_pid")
+        watch = bool(multirun and launcher and launcher != os.getpid()
+                     and (info or {}).get("host") == socket.gethostname())
+        return cls(multirun, int(hc.job.num) if multirun else None, str(hc.runtime.output_dir),
+                   list(hc.overrides.task), parent, watch)
+
+    @property
+    def owns_terminal(self) -> bool:
+        """True unless this is one of several jobs sharing the console (a worker process)."""
+        return not (self.multirun and self.watch_launcher)
+
+    def label(self, name: str) -> str:
+        return f"[job {self.num}] {name}" if self.num is not None else name
+
+    def record(self, **fields: Any) -> None:
+        if self.multirun:
+            write_job_file(self.output_dir, job=self.num, overrides=self.overrides, **fields)
+
+
+class _Interrupts:
+    """SIGINT and SIGTERM raise KeyboardInterrupt during a job and are remembered.
+
+    Lightning catches a KeyboardInterrupt inside ``fit`` and calls ``exit(1)``; the remembered
+    signal lets :func:`run_job` record KILLED (not FAILED) and exit 130 all the same.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> "_Interrupts":
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.signum = signum
+        raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def run_job(ctx: JobContext, tracker: Tracker, key: str, name: str, row: str,
+            tags: Mapping[str, Any], work: Callable[[Any], Any], *, resume: bool = True,
+            summary: Callable[[Any], str] = lambda result: "") -> dict[str, Any]:
+    """Claim the config hash ``key``, run ``work(run)`` under a heartbeat, end the run.
+
+    Returns ``{"row", "run_id", "reused", "result"}``. A KeyboardInterrupt or SIGTERM ends the
+    run KILLED and raises KeyboardInterrupt; any other exception ends it FAILED and is raised.
+    """
+    from mpcil.tracking import Heartbeat
+
+    label = ctx.label(name)
+
+    def waiting(owner: Any) -> None:
+        print(f"mpcil: {label}: the same config is running in run {owner.info.run_id} (another "
+              "launch); waiting for it", flush=True)
+
+    run, done = claim_row(tracker, key, name, tags, ctx.parent_run_id, resume=resume,
+                          on_wait=waiting)
+    if done is not None:
+        print(f"mpcil: {label}: reused run {done.info.run_id} (FINISHED, same config hash "
+              f"{key[:12]})", flush=True)
+        ctx.record(row=row, label=name, run_id=done.info.run_id, status="FINISHED", reused=True)
+        return {"row": row, "run_id": done.info.run_id, "reused": True, "result": None}
+    print(f"mpcil: {label}: started run {run.run_id}", flush=True)
+    interrupts = _Interrupts()
+    with Heartbeat(run, watch_parent=ctx.watch_launcher, label=label) as beat, interrupts:
+        try:
+            result = work(run)
+        except BaseException as exc:
+            killed = isinstance(exc, KeyboardInterrupt) or interrupts.signum is not None
+            status = "KILLED" if killed else "FAILED"
+            beat.finish(status)
+            ctx.record(row=row, label=name, run_id=run.run_id, status=status,
+                       error=_one_line(exc))
+            if killed and not isinstance(exc, KeyboardInterrupt):
+                raise KeyboardInterrupt(str(exc)) from None
+            raise
+        beat.finish("FINISHED")
+    ctx.record(row=row, label=name, run_id=run.run_id, status="FINISHED", reused=False)
+    print(f"mpcil: {label}: finished run {run.run_id}: {summary(result)}", flush=True)
+    return {"row": row, "run_id": run.run_id, "reused": False, "result": result}
+
+
+def job_failed(ctx: JobContext, exc: BaseException, row: str | None = None) -> dict[str, Any]:
+    """A sweep job's failure: one ``error:`` line (traceback to ``error.txt``), the job recorded.
+
+    The other jobs of the sweep go on; the parent ends FAILED listing this job.
+    """
+    where = Path(ctx.output_dir) / "error.txt"
+    try:
+        where.parent.mkdir(parents=True, exist_ok=True)
+        where.write_text("".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
+        note = f" (traceback: {where})"
+    except OSError:
+        note = ""
+    print(f"error: {ctx.label(row or 'job')}: {_one_line(exc)}{note}", file=sys.stderr,
+          flush=True)
+    if not (Path(ctx.output_dir) / JOB_FILE).is_file():  # failed before a run existed
+        ctx.record(row=row, label=row, run_id=None, status="FAILED", error=_one_line(exc))
+    return {"row": row, "status": "FAILED", "error": _one_line(exc)}

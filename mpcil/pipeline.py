@@ -355,9 +355,10 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
 
     spec, demos = result.spec, prepared.demos
     tracker.log_metrics(result.metrics)
-    extra = {f"time_{k}_s": v for k, v in result.seconds.items()}
+    # Table 1's metrics keep plain names; timers and diagnostics sit under prefixes in the UI
+    extra = {f"time/{k}_s": v for k, v in result.seconds.items()}
     if not spec.is_human and "mpc_failures" in result.rollouts[0].meta:
-        extra["rollout_mpc_failures"] = float(result.rollouts[0].meta["mpc_failures"])
+        extra["rollout/mpc_failures"] = float(result.rollouts[0].meta["mpc_failures"])
     tracker.log_metrics(extra)
     if result.policy is not None:  # what the policy learned (e.g. the MPC's theta, paper sec. 4.5)
         tracker.log_dict(result.policy.describe(), "policy.json")

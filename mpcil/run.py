@@ -13,10 +13,9 @@ already has a FINISHED run is skipped (docs/tracking.md).
 
 from __future__ import annotations
 
+import dataclasses
 import os
-import signal
 import sys
-import threading
 from pathlib import Path
 from typing import Any
 
@@ -26,11 +25,19 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from mpcil.pipeline import ConfigError, RowSpec, file_digest, prepare, run_row, validate
+from mpcil.callbacks import JobContext, close_sweep, job_failed, run_job, sweep_failed
+from mpcil.pipeline import (
+    ConfigError,
+    RowSpec,
+    file_digest,
+    prepare,
+    row_params,
+    run_row,
+    validate,
+)
+from mpcil.table import run_label
 from mpcil.tracking import (
     KIND_ROW,
-    PARENT_ENV,
-    TAG_HASH,
     TAG_KIND,
     TAG_ROW,
     Tracker,
@@ -49,19 +56,6 @@ SUMMARY_METRICS = ("ol_error_mean", "cl_likelihood", "off_road", "lateral_jerk_m
 def _fail(message: str) -> None:
     print(f"error: {message}", file=sys.stderr, flush=True)
     raise SystemExit(1)
-
-
-def _mark_sweep(status: str) -> None:
-    """A job of a sweep failed or was killed: so is its parent (the next launch reopens it)."""
-    try:
-        hc = HydraConfig.get()
-        if hc.mode != RunMode.MULTIRUN:
-            return
-        info = read_parent_file(hc.sweep.dir)
-        if info:
-            Tracker(info["uri"], info["experiment"]).set_status(info["run_id"], status)
-    except Exception:  # noqa: BLE001 - reporting the job's own error matters more
-        pass
 
 
 # --------------------------------------------------------------------------- config -> spec
@@ -116,32 +110,8 @@ def spec_from_config(cfg: DictConfig, base_dir: str | os.PathLike | None = None)
 
 
 # --------------------------------------------------------------------------- the job
-def _parent_run_id(hc: Any) -> str | None:
-    if hc.mode != RunMode.MULTIRUN:
-        return None
-    info = read_parent_file(hc.sweep.dir)
-    return info["run_id"] if info else os.environ.get(PARENT_ENV)
-
-
-def _summary(row: str, metrics: dict[str, float], run_id: str) -> str:
-    parts = [f"{k}={metrics[k]:.3g}" for k in SUMMARY_METRICS if k in metrics]
-    return f"mpcil: {row}: " + " ".join(parts) + f" (run {run_id})"
-
-
-class _TermAsInterrupt:
-    """Turn SIGTERM into KeyboardInterrupt for the duration of a job, so its run ends KILLED."""
-
-    def __enter__(self) -> None:
-        self.previous = None
-        if threading.current_thread() is threading.main_thread():
-            def handler(signum: int, frame: Any) -> None:
-                raise KeyboardInterrupt(f"signal {signum}")
-
-            self.previous = signal.signal(signal.SIGTERM, handler)
-
-    def __exit__(self, *exc: Any) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGTERM, self.previous)
+def _summary(metrics: dict[str, float]) -> str:
+    return " ".join(f"{k}={metrics[k]:.3g}" for k in SUMMARY_METRICS if k in metrics)
 
 
 def execute(cfg: DictConfig) -> dict[str, Any]:
@@ -155,39 +125,29 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
                           "e.g. python -m mpcil.run -m experiment=table1")
     cwd = hc.runtime.cwd
     spec = spec_from_config(cfg, cwd)
+    job = JobContext.from_hydra()
+    if not job.owns_terminal:  # several jobs share the console: labelled lines, no bars
+        spec = dataclasses.replace(spec, progress=False)
+    name = run_label(row_params(spec))
     torch_threads(int(cfg.threads))
     uri = resolve_uri(cfg.tracking.uri, cwd)
-    tracker = Tracker(uri, str(cfg.tracking.experiment))
+    tracker = Tracker(uri, str(cfg.tracking.experiment),
+                      artifact_location=cfg.tracking.get("artifact_location"))
     extra = None
     if spec.demos_source == "file":  # an edited file is a new config
         extra = {"demos_file_sha256": file_digest(spec.demos_path)}
     key = config_hash(OmegaConf.to_container(cfg, resolve=True), extra)
-    if cfg.tracking.get("resume", True):
-        done = tracker.find_finished(key)
-        if done is not None:
-            print(f"mpcil: {spec.row}: reused run {done.info.run_id} (FINISHED, same config "
-                  f"hash {key[:12]})", flush=True)
-            return {"row": spec.row, "run_id": done.info.run_id, "reused": True}
-    stale = tracker.kill_stale(f"tags.`{TAG_HASH}` = '{key}'")
-    if stale:
-        print(f"mpcil: {spec.row}: marked {len(stale)} unfinished run(s) KILLED: "
-              f"{', '.join(stale)}", flush=True)
-    prepared = prepare(spec)  # bad demos files fail here, before a run exists
-    parent = _parent_run_id(hc)
-    run = tracker.start_run(spec.row, {TAG_KIND: KIND_ROW, TAG_ROW: spec.row, TAG_HASH: key},
-                            parent_run_id=parent)
-    status = "FAILED"
-    try:
-        with _TermAsInterrupt():
-            result = run_row(spec, run, prepared)
-        status = "FINISHED"
-    except KeyboardInterrupt:
-        status = "KILLED"
-        raise
-    finally:
-        run.finish(status)
-    print(_summary(spec.row, result.metrics, run.run_id), flush=True)
-    return {"row": spec.row, "run_id": run.run_id, "reused": False, "metrics": result.metrics}
+    resume = bool(cfg.tracking.get("resume", True))
+    prepared = None
+    if not (resume and tracker.find_finished(key) is not None):
+        prepared = prepare(spec)  # bad demos files fail here, before a run exists
+    out = run_job(job, tracker, key, name, spec.row, {TAG_KIND: KIND_ROW, TAG_ROW: spec.row},
+                  lambda run: run_row(spec, run, prepared), resume=resume,
+                  summary=lambda result: _summary(result.metrics))
+    result = out.pop("result")
+    if result is not None:
+        out["metrics"] = result.metrics
+    return out
 
 
 def torch_threads(n: int) -> None:
@@ -216,19 +176,43 @@ def _errors() -> tuple[type[BaseException], ...]:
 
 @hydra.main(config_path=CONFIG_PATH, config_name="config", version_base="1.3")
 def app(cfg: DictConfig) -> dict[str, Any]:
-    """The Hydra task: errors of the library end as one ``error:`` line, exit code 1."""
+    """The Hydra task: errors of the library end as one ``error:`` line, exit code 1.
+
+    In a sweep a failed job does not stop the others: it ends FAILED with one line and the
+    parent run lists it when the sweep ends (:mod:`mpcil.callbacks`).
+    """
+    multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
         return execute(cfg)
-    except _errors() as exc:
-        _mark_sweep("FAILED")
-        _fail(str(exc))
     except KeyboardInterrupt:
-        _mark_sweep("KILLED")
+        if multirun:
+            _close_interrupted_sweep()
         raise
-    except Exception:
-        _mark_sweep("FAILED")
+    except Exception as exc:
+        if multirun:
+            return job_failed(JobContext.from_hydra(), exc, _row_name(cfg))
+        if isinstance(exc, _errors()):
+            _fail(str(exc))
         raise
     raise AssertionError("unreachable")
+
+
+def _row_name(cfg: DictConfig) -> str | None:
+    try:
+        return str(cfg.row) if cfg.get("row") else _derived_row(cfg)
+    except Exception:  # noqa: BLE001 - a config too broken to name
+        return None
+
+
+def _close_interrupted_sweep() -> None:
+    """Ctrl-C in a sweep run by the launcher itself: the parent ends KILLED (or FAILED)."""
+    try:
+        hc = HydraConfig.get()
+        info = read_parent_file(hc.sweep.dir)
+        if info and JobContext.from_hydra().owns_terminal:
+            close_sweep(info, str(hc.sweep.dir), interrupted=True)
+    except Exception:  # noqa: BLE001 - reporting the interrupt matters more
+        pass
 
 
 def _info_flag(argv: list[str]) -> str | None:
@@ -249,8 +233,10 @@ def main() -> None:
         app()
     except KeyboardInterrupt:
         print("error: interrupted; the unfinished run is marked KILLED and reruns on the next "
-              "launch", file=sys.stderr)
+              "launch", file=sys.stderr, flush=True)
         raise SystemExit(130) from None
+    if sweep_failed():
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":

@@ -7,8 +7,11 @@
 Reads the FINISHED row runs of an MLflow experiment. Per row and seed the newest run counts;
 with several seeds every number is the mean over seeds, and the spread over seeds is shown as
 ``± std`` (single-valued columns) or in brackets (columns that are themselves mean ± std, whose
-second number is the spread within the lap). The table, and the figure when asked for, are also
-logged to one report run (``mpcil.kind = report``) of the experiment. See docs/reproduce.md.
+second number is the spread within the lap). Runs of different budgets, plants or MPC backends
+are never mixed: the table shows one such group and says on stderr which, and how to pick
+another (``--where budget=paper --where plant=pacejka --where backend=qp``). A sweep logs its
+own Table 1 and Figure 3 to its parent run when it ends (:func:`log_to_parent`); ``--log``
+also writes them to a report run (``mpcil.kind = report``). See docs/reproduce.md.
 """
 
 from __future__ import annotations
@@ -34,12 +37,14 @@ from mpcil.tracking import (
     TAG_ROW,
     Tracker,
     TrackingError,
+    quiet_run_urls,
     resolve_uri,
     with_retry,
 )
 
 __all__ = ["PRESET_ROWS", "METRICS", "RowStats", "collect", "aggregate", "to_frame",
-           "format_table", "figure3", "main"]
+           "format_table", "figure3", "main", "run_label", "groups", "pick_group",
+           "log_to_parent"]
 
 PRESET_ROWS: dict[str, str] = {
     "row1_nn_bc": "1",
@@ -81,6 +86,42 @@ GROUPS: tuple[tuple[str, str, str | None], ...] = (
 )
 _PAPER_COL = dict(METRICS)
 _POLICY = {"nn": "NN", "mpc": "MPC", "nnmpc": "NN-MPC", "human": "Human"}
+_ACTION = {"delta": "δ", "delta_rate": "δ̇"}
+GROUP_KEYS = ("budget", "plant", "backend")
+"""Params that split the runs into tables that must not be mixed."""
+
+
+def run_label(params: dict[str, Any]) -> str:
+    """A short, distinct run name that reads as Table 1: ``r6 NN-MPC SL+BC δ̇ 9.72``.
+
+    Built from a row's params (``row``, ``policy``, ``algo``, ``action``, ``d_la``, ``seed``):
+    the paper's row number for a preset, the policy, the algorithm's stages, the action and
+    the look-ahead in metres (none for the NN, which has no horizon); ``s<seed>`` if not 0.
+    """
+    policy = str(params.get("policy", ""))
+    parts = []
+    if policy == "human":
+        parts.append("Human")
+    else:
+        key = PRESET_ROWS.get(str(params.get("row", "")))
+        if key is not None:
+            parts.append(f"r{key}")
+        parts.append(_POLICY.get(policy, policy))
+        algo = str(params.get("algo", ""))
+        if algo and algo != "none":
+            parts.append("+".join(a.upper() for a in algo.split("_")))
+        action = str(params.get("action", ""))
+        parts.append(_ACTION.get(action, action))
+        d_la = params.get("d_la")
+        if policy != "nn" and d_la not in (None, ""):
+            try:
+                parts.append(f"{float(d_la):g}")
+            except (TypeError, ValueError):
+                parts.append(str(d_la))
+    seed = params.get("seed")
+    if seed not in (None, "", 0, "0"):
+        parts.append(f"s{seed}")
+    return " ".join(p for p in parts if p)
 
 
 @dataclass
@@ -114,18 +155,79 @@ class RowStats:
 
 
 # --------------------------------------------------------------------------- reading
+def _record_of(r: Any) -> RunRecord:
+    row = r.data.tags.get(TAG_ROW) or r.info.run_name
+    return RunRecord(r.info.run_id, row, dict(r.data.params), dict(r.data.metrics),
+                     r.info.start_time or 0, r.info.end_time or 0)
+
+
+def _matches(params: dict[str, str], key: str, value: str) -> bool:
+    got = params.get(key, "")
+    if key == "backend":  # rows without an MPC (NN, Human) belong to every backend's table
+        return got in (str(value), "none", "")
+    return got == str(value)
+
+
 def collect(tracker: Tracker, where: dict[str, str] | None = None) -> list[RunRecord]:
-    """FINISHED row runs of the experiment whose params match ``where``."""
+    """FINISHED row runs of the experiment whose params match ``where``.
+
+    ``backend=X`` keeps the runs of backend X and the rows without an MPC (backend ``none``).
+    """
     runs = tracker.search(f"tags.`{TAG_KIND}` = '{KIND_ROW}' and attributes.status = 'FINISHED'")
     out = []
     for r in runs:
         params = dict(r.data.params)
-        if where and any(params.get(k) != str(v) for k, v in where.items()):
+        if where and not all(_matches(params, k, v) for k, v in where.items()):
             continue
-        row = r.data.tags.get(TAG_ROW) or r.info.run_name
-        out.append(RunRecord(r.info.run_id, row, params, dict(r.data.metrics),
-                             r.info.start_time or 0, r.info.end_time or 0))
+        out.append(_record_of(r))
     return out
+
+
+def _backend(rec: RunRecord) -> str:
+    return rec.params.get("backend", "none") or "none"
+
+
+def groups(records: Sequence[RunRecord]) -> dict[tuple[str, str, str], list[RunRecord]]:
+    """Runs by (budget, plant, backend), the runs of different tables never mixed.
+
+    Rows without an MPC (backend ``none``: NN, Human) join every backend's group of their
+    budget and plant, as in the paper's table.
+    """
+    by_bp: dict[tuple[str, str], list[RunRecord]] = {}
+    for rec in records:
+        by_bp.setdefault((rec.params.get("budget", ""), rec.params.get("plant", "")),
+                         []).append(rec)
+    out: dict[tuple[str, str, str], list[RunRecord]] = {}
+    for (budget, plant), recs in by_bp.items():
+        backends = sorted({_backend(r) for r in recs} - {"none"})
+        for be in backends or ["none"]:
+            out[(budget, plant, be)] = [r for r in recs if _backend(r) in (be, "none")]
+    return out
+
+
+def group_text(key: tuple[str, str, str]) -> str:
+    return " ".join(f"{k}={v or '?'}" for k, v in zip(GROUP_KEYS, key))
+
+
+def pick_group(records: Sequence[RunRecord]
+               ) -> tuple[tuple[str, str, str] | None, list[RunRecord], str]:
+    """The group to show (the one with the newest run) and a line saying which, and the others.
+
+    Returns ``(key, records, message)``; the message names the other groups and the
+    ``--where`` options that pick them.
+    """
+    found = groups(records)
+    if not found:
+        return None, [], ""
+    key = max(found, key=lambda k: (max(r.start_time for r in found[k]), len(found[k])))
+    rows = {r.row for r in found[key]}
+    msg = f"mpcil.table: {group_text(key)}: {len(rows)} row(s) from {len(found[key])} run(s)"
+    others = [k for k in found if k != key]
+    if others:
+        listed = "; ".join(f"{group_text(k)} ({len(found[k])} runs)" for k in others)
+        pick = " ".join(f"--where {k}={v}" for k, v in zip(GROUP_KEYS, others[0]))
+        msg += f". Other groups, not mixed in: {listed}. Pick one with e.g. {pick}"
+    return key, found[key], msg
 
 
 def _order(rows: Iterable[str]) -> list[str]:
@@ -324,6 +426,36 @@ def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | N
 
 
 # --------------------------------------------------------------------------- app
+def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) -> str:
+    """Log a sweep's Table 1 and Figure 3 to its parent run; returns what was logged.
+
+    ``table1.md``, ``table1.csv`` and ``table1.json`` (``mlflow.log_table``: the UI's
+    artifact view shows it as a table) from the FINISHED runs ``run_ids``, and
+    ``figure3.png`` if at least one of them is not the Human row. A sweep over several
+    budgets, plants or backends gets one table per group, suffixed with the group.
+    """
+    records = [_record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)]
+    found = groups(records)
+    run = tracker.open_run(parent_run_id)
+    logged = []
+    for key, recs in found.items():
+        suffix = "" if len(found) == 1 else "_" + "_".join(v or "none" for v in key)
+        stats = aggregate(recs)
+        run.log_text(format_table(stats, "markdown"), f"table1{suffix}.md")
+        run.log_text(format_table(stats, "csv"), f"table1{suffix}.csv")
+        with_retry(tracker.client.log_table, parent_run_id, to_frame(stats),
+                   f"table1{suffix}.json")
+        logged.append(f"table1{suffix}.md/.csv/.json ({len(stats)} rows)")
+        if any(st.row != "human" for st in stats):
+            import matplotlib.pyplot as plt
+
+            fig = figure3(tracker, stats)
+            run.log_figure(fig, f"figure3{suffix}.png")
+            plt.close(fig)
+            logged.append(f"figure3{suffix}.png")
+    return "logged " + ", ".join(logged)
+
+
 def _log_report(tracker: Tracker, texts: dict[str, str], figure_path: Path | None) -> str:
     found = tracker.search(f"tags.`{TAG_KIND}` = '{KIND_REPORT}'", max_results=1)
     if found:
@@ -363,7 +495,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figure-rows", nargs="+", default=None,
                    help=f"rows of the figure (default: {', '.join(FIGURE_ROWS)})")
     p.add_argument("--output", default=None, metavar="PATH", help="also write the table here")
-    p.add_argument("--no-log", action="store_true", help="do not log the report to MLflow")
+    p.add_argument("--log", action="store_true",
+                   help="also log the table (and figure) to a report run of the experiment")
+    p.add_argument("--no-log", action="store_true",
+                   help="do not log anything (the default; kept for old scripts)")
     return p
 
 
@@ -372,6 +507,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+    quiet_run_urls()
     try:
         uri = resolve_uri(args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI"))
         if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///"):]).is_file():
@@ -379,7 +515,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 "python -m mpcil.run -m experiment=table1 first, or pass "
                                 "--tracking-uri")
         tracker = Tracker(uri, args.experiment, create=False)
-        stats = aggregate(collect(tracker, _parse_where(args.where)), args.rows)
+        records = collect(tracker, _parse_where(args.where))
+        _, records, message = pick_group(records)
+        if message:
+            print(message, file=sys.stderr, flush=True)
+        stats = aggregate(records, args.rows)
         text = format_table(stats, args.format)
         figure_path = None
         if args.figure:
@@ -389,9 +529,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             fig.savefig(figure_path)
         if args.output:
             Path(args.output).write_text(text)
-        if not args.no_log:
+        if args.log and not args.no_log:
             ext = {"markdown": "md", "latex": "tex", "csv": "csv"}[args.format]
-            _log_report(tracker, {f"table1.{ext}": text}, figure_path)
+            try:
+                _log_report(tracker, {f"table1.{ext}": text}, figure_path)
+            except Exception as exc:  # noqa: BLE001 - a read-only store still gets its table
+                print(f"mpcil.table: warning: the report run was not logged ({_short(exc)})",
+                      file=sys.stderr, flush=True)
     except (ValueError, TrackingError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -399,6 +543,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if figure_path is not None:
         print(f"figure written to {figure_path}", file=sys.stderr)
     return 0
+
+
+def _short(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) < 300 else text[:300] + "..."
 
 
 def cli() -> None:

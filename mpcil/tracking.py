@@ -36,7 +36,16 @@ __all__ = [
     "TAG_PARENT",
     "TAG_ROW",
     "TAG_SWEEP_KEY",
+    "TAG_HEARTBEAT",
+    "HEARTBEAT_INTERVAL",
+    "HEARTBEAT_TIMEOUT",
     "TrackingError",
+    "Heartbeat",
+    "claim_row",
+    "is_stale",
+    "latest_attempts",
+    "write_job_file",
+    "read_job_files",
     "Tracker",
     "TrackedRun",
     "CurveLogger",
@@ -47,6 +56,8 @@ __all__ = [
     "git_info",
     "library_versions",
     "with_retry",
+    "quiet_run_urls",
+    "is_database_uri",
     "write_parent_file",
     "read_parent_file",
 ]
@@ -57,6 +68,14 @@ TAG_KIND = "mpcil.kind"
 TAG_ROW = "mpcil.row"
 TAG_SWEEP_KEY = "mpcil.sweep_key"
 TAG_PARENT = "mlflow.parentRunId"
+TAG_HEARTBEAT = "mpcil.heartbeat"
+"""Unix time (s) of a RUNNING run's last sign of life, refreshed by :class:`Heartbeat`."""
+HEARTBEAT_INTERVAL = 5.0
+"""Seconds between two heartbeats of a live run."""
+HEARTBEAT_TIMEOUT = 60.0
+"""A RUNNING run whose heartbeat is older than this (s) is stale: its process is gone."""
+JOB_FILE = "mpcil_job.json"
+"""File in a job's output directory saying what the job did (run id, status, error)."""
 KIND_ROW, KIND_SWEEP, KIND_REPORT = "row", "sweep", "report"
 PARENT_FILE = "mlflow_parent_run.json"
 """File in a sweep's directory through which the sweep callback hands its parent run to jobs."""
@@ -116,6 +135,19 @@ def resolve_uri(uri: str | None, base_dir: str | os.PathLike | None = None) -> s
     )
 
 
+def is_database_uri(uri: str) -> bool:
+    """True for a database store (``postgresql://``, ``mysql://``, ``mssql://``), not a server."""
+    scheme = uri.split(":", 1)[0].split("+", 1)[0].lower() if ":" in uri else ""
+    return scheme in ("postgresql", "mysql", "mssql")
+
+
+def _redact(uri: str) -> str:
+    """A URI without its password (``postgresql://user:***@host/db``)."""
+    import re
+
+    return re.sub(r"(//[^:/@]+):[^@/]*@", r"\1:***@", uri)
+
+
 def _sqlite_path(uri: str) -> Path | None:
     return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
 
@@ -128,10 +160,15 @@ def _store_setup_lock(uri: str) -> Iterator[None]:
     if db is None:
         yield
         return
-    db.parent.mkdir(parents=True, exist_ok=True)
     import fcntl
 
-    with open(db.with_name(db.name + ".lock"), "a") as handle:
+    try:
+        db.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(db.with_name(db.name + ".lock"), "a")
+    except OSError:  # a read-only directory: readers of an existing store need no lock
+        yield
+        return
+    with handle:
         fcntl.flock(handle, fcntl.LOCK_EX)
         try:
             yield
@@ -229,6 +266,17 @@ def library_versions(names: Iterable[str] = LIBRARIES) -> dict[str, str | None]:
 
 
 # --------------------------------------------------------------------------- runs
+def quiet_run_urls() -> None:
+    """Stop MLflow printing "View run ... at: URL" lines to stdout for server URIs.
+
+    stdout carries mpcil's own output (``python -m mpcil.table --format csv > t.csv``); the
+    MLflow UI lists the runs anyway. ``MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT=false`` in the
+    environment brings the lines back.
+    """
+    os.environ.setdefault("MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT", "true")
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+
+
 def _quiet_mlflow_logs() -> None:
     for name in ("alembic", "alembic.runtime.migration", "mlflow.store.db.utils"):
         logging.getLogger(name).setLevel(logging.WARNING)
@@ -305,15 +353,27 @@ class Tracker:
         experiment: experiment name, created on first use. With a SQLite store its artifacts go
             to ``mlartifacts/`` beside the database file.
         create: if False, a missing experiment is a :class:`TrackingError` (readers).
+        artifact_location: where a new experiment keeps its artifacts (a shared path or an
+            object-store URI such as ``s3://bucket/mlflow``). Required with a database URI
+            (``postgresql://``...), where MLflow would otherwise write to ``./mlruns`` of each
+            machine; default beside the database for SQLite, the server's choice for http(s).
     """
 
-    def __init__(self, uri: str, experiment: str = "mpcil", create: bool = True) -> None:
+    def __init__(self, uri: str, experiment: str = "mpcil", create: bool = True,
+                 artifact_location: str | None = None) -> None:
         from mlflow.tracking import MlflowClient
 
         _quiet_mlflow_logs()
+        quiet_run_urls()
         if not experiment:
             raise TrackingError("tracking.experiment must be a non-empty name")
+        if create and artifact_location is None and is_database_uri(uri):
+            raise TrackingError(
+                f"tracking.uri {_redact(uri)} is a database: set tracking.artifact_location to "
+                "a location every machine reaches (a shared directory or s3://bucket/path); "
+                "without it MLflow writes artifacts to ./mlruns of each machine")
         self.uri = uri
+        self.artifact_location = artifact_location
         self.experiment_name = experiment
         # The first client on a new SQLite file creates and migrates its schema; two processes
         # doing so at once collide ("duplicate column"), so the set-up is serialised by a lock.
@@ -332,9 +392,9 @@ class Tracker:
                 raise TrackingError(f"MLflow experiment {self.experiment_name!r} is deleted; "
                                     "restore it or choose another tracking.experiment")
             return found.experiment_id
-        location = None
+        location = self.artifact_location
         db = _sqlite_path(self.uri)
-        if db is not None:
+        if location is None and db is not None:
             location = (db.parent / "mlartifacts" / self.experiment_name).as_uri()
         try:
             return self.client.create_experiment(self.experiment_name, artifact_location=location)
@@ -388,39 +448,238 @@ class Tracker:
         else:
             with_retry(self.client.set_terminated, run_id, status)
 
-    def kill_stale(self, filter_string: str, keep: Iterable[str] = ()) -> list[str]:
-        """Mark RUNNING runs matching ``filter_string`` KILLED (leftovers of an interrupted job)."""
+    def kill_stale(self, filter_string: str, keep: Iterable[str] = (),
+                   timeout: float = HEARTBEAT_TIMEOUT) -> list[str]:
+        """Mark RUNNING runs matching ``filter_string`` KILLED if their heartbeat is stale.
+
+        A run whose heartbeat (tag ``mpcil.heartbeat``, else its start time) is younger than
+        ``timeout`` seconds belongs to a live job, maybe of a concurrent launch, and is kept.
+        """
         keep = set(keep)
         stale = self.search(f"{filter_string} and attributes.status = 'RUNNING'"
                             if filter_string else "attributes.status = 'RUNNING'")
-        ids = [r.info.run_id for r in stale if r.info.run_id not in keep]
+        ids = [r.info.run_id for r in stale
+               if r.info.run_id not in keep and is_stale(r, timeout)]
         for run_id in ids:
             self.set_status(run_id, "KILLED")
         return ids
+
+    def delete(self, run_id: str) -> None:
+        """Delete a run (it leaves the experiment's listings; MLflow keeps it restorable)."""
+        with_retry(self.client.delete_run, run_id)
 
     def open_sweep(self, key: str, name: str, tags: Mapping[str, Any] | None = None
                    ) -> tuple[TrackedRun, bool]:
         """The parent run of the sweep ``key``: reused (set RUNNING again) or created.
 
-        Returns ``(run, reused)``. On reuse, children still RUNNING (a sweep killed part-way)
-        are marked KILLED; they do not count and their rows run again.
+        Returns ``(run, reused)``. On reuse, children still RUNNING with a stale heartbeat (a
+        sweep killed part-way) are marked KILLED; they do not count and their rows run again.
+        Two launches of the same sweep at once end with one parent: each creates one, then the
+        oldest parent with this key wins and the other launch deletes its own.
         """
-        found = self.find_sweep(key)
-        if found is not None:
-            run_id = found.info.run_id
-            self.kill_stale(f"tags.`{TAG_PARENT}` = '{run_id}'")
-            self.set_status(run_id, "RUNNING")
-            return TrackedRun(self.client, run_id), True
-        all_tags = {TAG_KIND: KIND_SWEEP, TAG_SWEEP_KEY: key, **(tags or {})}
-        return self.start_run(name, all_tags), False
+        found = self._sweeps(key)
+        reused = bool(found)
+        if not found:
+            all_tags = {TAG_KIND: KIND_SWEEP, TAG_SWEEP_KEY: key, **(tags or {})}
+            mine = self.start_run(name, all_tags)
+            found = self._sweeps(key)
+            if found and found[0].info.run_id != mine.run_id:
+                self.delete(mine.run_id)
+                reused = True
+            else:
+                return mine, False
+        run_id = found[0].info.run_id
+        self.kill_stale(f"tags.`{TAG_PARENT}` = '{run_id}'")
+        self.set_status(run_id, "RUNNING")
+        return TrackedRun(self.client, run_id), reused
+
+    def _sweeps(self, key: str) -> list[Any]:
+        runs = self.search(f"tags.`{TAG_SWEEP_KEY}` = '{key}' and tags.`{TAG_KIND}` = "
+                           f"'{KIND_SWEEP}'", order_by=["attributes.start_time ASC"])
+        return sorted(runs, key=_age_key)
+
+
+# --------------------------------------------------------------------------- leases
+def _age_key(run: Any) -> tuple[int, str]:
+    return (int(run.info.start_time or 0), str(run.info.run_id))
+
+
+def heartbeat_of(run: Any) -> float:
+    """Unix time (s) of a run's last heartbeat: its ``mpcil.heartbeat`` tag, else its start."""
+    value = run.data.tags.get(TAG_HEARTBEAT)
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return (run.info.start_time or 0) / 1000.0
+
+
+def is_stale(run: Any, timeout: float = HEARTBEAT_TIMEOUT, now: float | None = None) -> bool:
+    """True if a RUNNING run has shown no heartbeat for ``timeout`` seconds."""
+    return (time.time() if now is None else now) - heartbeat_of(run) > timeout
+
+
+def claim_row(tracker: Tracker, key: str, name: str, tags: Mapping[str, Any] | None = None,
+              parent_run_id: str | None = None, *, resume: bool = True,
+              timeout: float = HEARTBEAT_TIMEOUT, poll: float = HEARTBEAT_INTERVAL,
+              on_wait: Callable[[Any], None] | None = None) -> tuple[TrackedRun | None, Any]:
+    """Claim the job with config hash ``key``: at most one live run per hash, anywhere.
+
+    Returns ``(run, None)`` with a new RUNNING run (tag ``mpcil.heartbeat`` set; keep it alive
+    with :class:`Heartbeat`), or ``(None, finished)`` when a FINISHED run with this hash exists
+    (``resume``) or appears while waiting. The lease: create a run, then look at every live
+    RUNNING run with this hash; the oldest (start time, then id) owns the job, a younger one is
+    deleted and its job waits for the owner (``on_wait(owner)`` is called once), polling every
+    ``poll`` seconds until the owner ends (FINISHED: reused; FAILED, KILLED or a heartbeat older
+    than ``timeout``: claim again). Runs with a stale heartbeat are marked KILLED first. This
+    needs only a store that sees its own writes (SQLite, a server, a database), no lock service.
+    """
+    hash_filter = f"tags.`{TAG_HASH}` = '{key}'"
+    waited_for: set[str] = set()
+    while True:
+        if resume:
+            done = tracker.find_finished(key)
+            if done is not None:
+                return None, done
+        tracker.kill_stale(hash_filter, timeout=timeout)
+        all_tags = {**(tags or {}), TAG_HASH: key, TAG_HEARTBEAT: f"{time.time():.3f}"}
+        run = tracker.start_run(name, all_tags, parent_run_id=parent_run_id)
+        live = [r for r in tracker.search(f"{hash_filter} and attributes.status = 'RUNNING'")
+                if r.info.run_id == run.run_id or not is_stale(r, timeout)]
+        owner = min(live, key=_age_key) if live else None
+        if owner is None or owner.info.run_id == run.run_id:
+            return run, None
+        tracker.delete(run.run_id)
+        if on_wait is not None and owner.info.run_id not in waited_for:
+            on_wait(owner)
+        waited_for.add(owner.info.run_id)
+        while True:
+            time.sleep(poll)
+            now = with_retry(tracker.client.get_run, owner.info.run_id)
+            if now.info.status == "FINISHED" and resume:
+                return None, now
+            if now.info.status != "RUNNING" or is_stale(now, timeout):
+                break
+
+
+class Heartbeat:
+    """A job's lease on its run: a daemon thread refreshes ``mpcil.heartbeat`` every few seconds.
+
+    With ``watch_parent=True`` it is also the orphan watchdog of a worker process (joblib/loky,
+    submitit_local): when the process that started it dies (the worker is re-parented), the run
+    is marked KILLED and the worker exits with code 130, instead of running on unsupervised.
+
+    :meth:`finish` ends the run once: the first of the job and the watchdog wins.
+
+    Args:
+        run: the RUNNING run (from :func:`claim_row`).
+        interval: seconds between heartbeats.
+        watch_parent: exit when the parent process dies.
+        check: seconds between two parent checks.
+    """
+
+    def __init__(self, run: TrackedRun, interval: float = HEARTBEAT_INTERVAL,
+                 watch_parent: bool = False, check: float = 1.0,
+                 label: str = "") -> None:
+        import threading
+
+        self.run, self.interval, self.check, self.label = run, interval, check, label
+        self._ppid = os.getppid() if watch_parent else None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.status: str | None = None
+        self._thread = threading.Thread(target=self._loop, name="mpcil-heartbeat", daemon=True)
+
+    def __enter__(self) -> "Heartbeat":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._stop.set()
+        self._thread.join(timeout=30)
+
+    def finish(self, status: str) -> bool:
+        """End the run as ``status`` unless it already ended; True if this call ended it."""
+        with self._lock:
+            if self.status is not None:
+                return False
+            self.run.finish(status)
+            self.status = status
+            return True
+
+    def orphaned(self) -> bool:
+        return self._ppid is not None and os.getppid() != self._ppid
+
+    def _beat(self) -> None:
+        with self._lock:
+            if self.status is None:
+                self.run.set_tags({TAG_HEARTBEAT: f"{time.time():.3f}"})
+
+    def _loop(self) -> None:
+        last = time.monotonic()
+        while not self._stop.wait(self.check if self._ppid is not None else self.interval):
+            if self.orphaned():
+                self._orphan_exit()
+            if time.monotonic() - last >= self.interval - 1e-3:
+                last = time.monotonic()
+                try:
+                    self._beat()
+                except Exception as exc:  # noqa: BLE001 - a missed beat is retried next time
+                    log.warning("mpcil: heartbeat of run %s failed: %s", self.run.run_id, exc)
+
+    def _orphan_exit(self) -> None:
+        import sys
+
+        try:
+            ended = self.finish("KILLED")
+        except Exception:  # noqa: BLE001 - exiting matters more; the next launch cleans up
+            ended = False
+        if ended:
+            print(f"mpcil: {self.label or self.run.run_id}: the launcher (pid {self._ppid}) is "
+                  f"gone; run {self.run.run_id} marked KILLED, worker exits", file=sys.stderr,
+                  flush=True)
+        os._exit(130)
+
+
+def latest_attempts(runs: Iterable[Any]) -> dict[str, Any]:
+    """The newest run per config hash (``mpcil.config_hash``) among ``runs``."""
+    out: dict[str, Any] = {}
+    for r in sorted(runs, key=_age_key):
+        out[r.data.tags.get(TAG_HASH, r.info.run_id)] = r
+    return out
+
+
+def write_job_file(output_dir: str | os.PathLike, **record: Any) -> Path:
+    """Record what one sweep job did (row, run_id, status, error) in its output directory."""
+    path = Path(output_dir) / JOB_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, default=str))
+    return path
+
+
+def read_job_files(sweep_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """Every job record of a sweep directory, in job order (``<sweep>/<num>/mpcil_job.json``)."""
+    out = []
+    for path in Path(sweep_dir).rglob(JOB_FILE):
+        try:
+            rec = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        rec.setdefault("job", str(path.parent.relative_to(sweep_dir)))
+        out.append(rec)
+    return sorted(out, key=lambda r: (len(str(r["job"])), str(r["job"])))
 
 
 # --------------------------------------------------------------------------- sweep hand-off
-def write_parent_file(sweep_dir: str | os.PathLike, run_id: str, uri: str, experiment: str) -> Path:
-    """Write the parent run's id where the sweep's jobs (local or on a cluster) find it."""
+def write_parent_file(sweep_dir: str | os.PathLike, run_id: str, uri: str, experiment: str,
+                      **extra: Any) -> Path:
+    """Write the parent run's id where the sweep's jobs (local or on a cluster) find it.
+
+    ``extra`` adds plain values, e.g. the launcher's pid and host and the artifact location.
+    """
     path = Path(sweep_dir) / PARENT_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"run_id": run_id, "uri": uri, "experiment": experiment}))
+    path.write_text(json.dumps({"run_id": run_id, "uri": uri, "experiment": experiment,
+                                **extra}))
     return path
 
 
@@ -439,12 +698,14 @@ class CurveLogger(pl_loggers.Logger):
     unless told otherwise) and does not retry on a locked SQLite database. Epoch-level values
     (Lightning adds the ``epoch`` key to them) are logged with the epoch as the MLflow step, so
     curves have per-epoch steps; ``mpcil.algos`` prefixes the keys with the stage name
-    (``sl/train_loss``), so stages do not overwrite each other.
+    (``sl/train_loss``), so stages do not overwrite each other, and this logger prefixes them
+    with ``prefix`` (``train/sl/train_loss``), so that curves sit apart from Table 1's metrics.
     """
 
-    def __init__(self, run: TrackedRun) -> None:
+    def __init__(self, run: TrackedRun, prefix: str = "train/") -> None:
         super().__init__()
         self.run = run
+        self.prefix = prefix
 
     @property
     def name(self) -> str:
@@ -460,6 +721,6 @@ class CurveLogger(pl_loggers.Logger):
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
         epoch = metrics.get("epoch")
         step = int(epoch) if epoch is not None else int(step or 0)
-        clean = {str(k): float(v) for k, v in metrics.items() if k != "epoch"}
+        clean = {f"{self.prefix}{k}": float(v) for k, v in metrics.items() if k != "epoch"}
         if clean:
             self.run.log_metrics(clean, step=step)

@@ -59,7 +59,7 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     assert m["ol_error_std"] >= 0 and m["off_road"] >= 0 and m["srr"] >= 0
     assert 0 <= m["cl_likelihood"] < 10
     # training curve with per-epoch steps (smoke budget: 2 OL epochs)
-    curve = tracker.client.get_metric_history(run_id, "sl/train_loss")
+    curve = tracker.client.get_metric_history(run_id, "train/sl/train_loss")
     assert sorted(x.step for x in curve) == [0, 1]
     assert all(math.isfinite(x.value) and x.value >= 0 for x in curve)
 

@@ -5,3 +5,7 @@ uri: ${oc.env:MLFLOW_TRACKING_URI,sqlite:///mlflow.db}
 experiment: mpcil
 # Skip a job whose resolved config already has a FINISHED run (tag mpcil.config_hash).
 resume: true
+# Where a new experiment keeps its artifacts. Required for a database URI (postgresql://...):
+# a directory every machine reaches, or an object store (s3://bucket/path). null: beside the
+# SQLite file (mlartifacts/), or the server's choice for http(s)://.
+artifact_location: null

@@ -1,0 +1,33 @@
+"""Test-only fault injection into ``python -m mpcil.run`` subprocesses (never library code).
+
+The sweep tests put this directory on ``PYTHONPATH`` (see ``tests/conftest.py``,
+``fault_env``), so Python imports it at start-up in the launcher and in every worker process.
+``MPCIL_TEST_FIT`` patches ``mpcil.algos.fit`` (the training stages) of the jobs:
+
+- ``fail:<policy kind>[:<exception class>]``: training of that policy raises (default
+  RuntimeError; e.g. ``fail:mpc:ValueError``), a runtime failure after the run exists;
+- ``sleep:<seconds>``: training first sleeps, so a test can act while jobs are RUNNING.
+"""
+
+import os
+
+_SPEC = os.environ.get("MPCIL_TEST_FIT", "")
+
+if _SPEC:
+    import builtins
+    import time
+
+    import mpcil.algos as _algos
+
+    _real_fit = _algos.fit
+    _parts = _SPEC.split(":")
+
+    def _fit(policy, *args, **kwargs):
+        if _parts[0] == "fail" and getattr(policy, "kind", None) == _parts[1]:
+            exc = getattr(builtins, _parts[2]) if len(_parts) > 2 else RuntimeError
+            raise exc(f"injected training failure of the {_parts[1]} policy (MPCIL_TEST_FIT)")
+        if _parts[0] == "sleep":
+            time.sleep(float(_parts[1]))
+        return _real_fit(policy, *args, **kwargs)
+
+    _algos.fit = _fit
