@@ -37,6 +37,7 @@ __all__ = [
     "TAG_ROW",
     "TAG_SWEEP_KEY",
     "TAG_HEARTBEAT",
+    "TAG_OWNER",
     "HEARTBEAT_INTERVAL",
     "HEARTBEAT_TIMEOUT",
     "TrackingError",
@@ -70,6 +71,8 @@ TAG_SWEEP_KEY = "mpcil.sweep_key"
 TAG_PARENT = "mlflow.parentRunId"
 TAG_HEARTBEAT = "mpcil.heartbeat"
 """Unix time (s) of a RUNNING run's last sign of life, refreshed by :class:`Heartbeat`."""
+TAG_OWNER = "mpcil.owner"
+"""``host:pid`` of the process holding a RUNNING run."""
 HEARTBEAT_INTERVAL = 5.0
 """Seconds between two heartbeats of a live run."""
 HEARTBEAT_TIMEOUT = 60.0
@@ -513,9 +516,45 @@ def heartbeat_of(run: Any) -> float:
         return (run.info.start_time or 0) / 1000.0
 
 
+def owner_tag() -> str:
+    """``host:pid`` of this process: the tag ``mpcil.owner`` of the runs it holds."""
+    import socket
+
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _pid_dead(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    try:  # a zombie (exited, not yet reaped) is dead too
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def owner_gone(run: Any) -> bool:
+    """True if the run's owner (tag ``mpcil.owner``) is a process of this host that has ended."""
+    import socket
+
+    host, _, pid = str(run.data.tags.get(TAG_OWNER, "")).rpartition(":")
+    if host != socket.gethostname() or not pid.isdigit():
+        return False
+    return int(pid) != os.getpid() and _pid_dead(int(pid))
+
+
 def is_stale(run: Any, timeout: float = HEARTBEAT_TIMEOUT, now: float | None = None) -> bool:
-    """True if a RUNNING run has shown no heartbeat for ``timeout`` seconds."""
-    return (time.time() if now is None else now) - heartbeat_of(run) > timeout
+    """True if a RUNNING run is no longer held by a live job.
+
+    Either its heartbeat is older than ``timeout`` seconds (any machine), or its owner is a
+    process of this machine that has ended (a SIGKILLed job is taken over at once).
+    """
+    if (time.time() if now is None else now) - heartbeat_of(run) > timeout:
+        return True
+    return owner_gone(run)
 
 
 def claim_row(tracker: Tracker, key: str, name: str, tags: Mapping[str, Any] | None = None,
@@ -541,7 +580,8 @@ def claim_row(tracker: Tracker, key: str, name: str, tags: Mapping[str, Any] | N
             if done is not None:
                 return None, done
         tracker.kill_stale(hash_filter, timeout=timeout)
-        all_tags = {**(tags or {}), TAG_HASH: key, TAG_HEARTBEAT: f"{time.time():.3f}"}
+        all_tags = {**(tags or {}), TAG_HASH: key, TAG_HEARTBEAT: f"{time.time():.3f}",
+                    TAG_OWNER: owner_tag()}
         run = tracker.start_run(name, all_tags, parent_run_id=parent_run_id)
         live = [r for r in tracker.search(f"{hash_filter} and attributes.status = 'RUNNING'")
                 if r.info.run_id == run.run_id or not is_stale(r, timeout)]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,7 @@ from mpcil.tracking import (
     KIND_ROW,
     TAG_HASH,
     TAG_KIND,
+    TAG_HEARTBEAT,
     TAG_PARENT,
     CurveLogger,
     Tracker,
@@ -160,10 +162,12 @@ def test_resume_finds_only_finished_runs_with_the_same_hash(mlflow_uri: str) -> 
     other = tracker.start_run("r", {TAG_KIND: KIND_ROW, TAG_HASH: "other"})
     other.finish()
     assert tracker.find_finished("h").info.run_id == done.run_id
-    # leftovers of an interrupted job are marked KILLED, never counted
-    assert tracker.kill_stale(f"tags.`{TAG_HASH}` = 'h'") == [running.run_id]
-    assert tracker.client.get_run(running.run_id).info.status == "KILLED"
+    # a RUNNING run that just started is live: kept; once its heartbeat is stale it is a
+    # leftover of an interrupted job: marked KILLED, never counted
     assert tracker.kill_stale(f"tags.`{TAG_HASH}` = 'h'") == []
+    assert tracker.kill_stale(f"tags.`{TAG_HASH}` = 'h'", timeout=0.0) == [running.run_id]
+    assert tracker.client.get_run(running.run_id).info.status == "KILLED"
+    assert tracker.kill_stale(f"tags.`{TAG_HASH}` = 'h'", timeout=0.0) == []
 
 
 def test_sweep_parent_is_reused_and_its_unfinished_children_killed(mlflow_uri: str) -> None:
@@ -172,17 +176,23 @@ def test_sweep_parent_is_reused_and_its_unfinished_children_killed(mlflow_uri: s
     assert not reused
     child_done = tracker.start_run("human", {TAG_KIND: KIND_ROW}, parent_run_id=parent.run_id)
     child_done.finish()
-    child_cut = tracker.start_run("row1_nn_bc", {TAG_KIND: KIND_ROW}, parent_run_id=parent.run_id)
-    # the process dies: parent and one child stay RUNNING; the same sweep is started again
+    child_cut = tracker.start_run("row1_nn_bc", {TAG_KIND: KIND_ROW, TAG_HEARTBEAT: "1000.0"},
+                                  parent_run_id=parent.run_id)
+    child_live = tracker.start_run("row2_mpc_bc", {TAG_KIND: KIND_ROW,
+                                                   TAG_HEARTBEAT: f"{time.time():.3f}"},
+                                   parent_run_id=parent.run_id)
+    # the process dies: parent and one child stay RUNNING (its heartbeat long stale); another
+    # launch's child is live; the same sweep is started again
     again, reused = tracker.open_sweep("key1", "sweep experiment=table1")
     assert reused and again.run_id == parent.run_id
     status = {r.info.run_id: r.info.status for r in tracker.children(parent.run_id)}
-    assert status == {child_done.run_id: "FINISHED", child_cut.run_id: "KILLED"}
+    assert status == {child_done.run_id: "FINISHED", child_cut.run_id: "KILLED",
+                      child_live.run_id: "RUNNING"}
     assert tracker.client.get_run(parent.run_id).info.status == "RUNNING"
     assert tracker.client.get_run(child_done.run_id).data.tags[TAG_PARENT] == parent.run_id
     other, reused = tracker.open_sweep("key2", "another sweep")
     assert not reused and other.run_id != parent.run_id
-    assert tracker.run_count() == 4
+    assert tracker.run_count() == 5
 
 
 def test_missing_experiment_is_an_error_for_readers(mlflow_uri: str) -> None:
@@ -197,6 +207,8 @@ def test_parent_file_round_trip(tmp_path: Path) -> None:
     assert json.loads(path.read_text())["run_id"] == "abc"
     assert read_parent_file(tmp_path / "sweep") == {"run_id": "abc", "uri": "sqlite:///x.db",
                                                     "experiment": "mpcil"}
+    write_parent_file(tmp_path / "sweep", "abc", "sqlite:///x.db", "mpcil", launcher_pid=7)
+    assert read_parent_file(tmp_path / "sweep")["launcher_pid"] == 7
 
 
 def test_curve_logger_uses_epochs_as_steps(mlflow_uri: str) -> None:
@@ -206,10 +218,13 @@ def test_curve_logger_uses_epochs_as_steps(mlflow_uri: str) -> None:
     logger.log_metrics({"sl/train_loss": 2.0, "epoch": 0}, step=7)
     logger.log_metrics({"sl/train_loss": 1.0, "epoch": 1}, step=15)
     logger.log_metrics({"sl/val_loss": 1.5}, step=3)
-    hist = tracker.client.get_metric_history(run.run_id, "sl/train_loss")
+    # curves sit under train/ in the UI, apart from Table 1's plain metric names
+    hist = tracker.client.get_metric_history(run.run_id, "train/sl/train_loss")
     assert sorted((m.step, m.value) for m in hist) == [(0, 2.0), (1, 1.0)]
-    assert [m.step for m in tracker.client.get_metric_history(run.run_id, "sl/val_loss")] == [3]
-    assert "epoch" not in tracker.client.get_run(run.run_id).data.metrics
+    assert [m.step for m in tracker.client.get_metric_history(run.run_id,
+                                                              "train/sl/val_loss")] == [3]
+    assert set(tracker.client.get_run(run.run_id).data.metrics) == {"train/sl/train_loss",
+                                                                     "train/sl/val_loss"}
 
 
 def _open_tracker(uri: str) -> None:

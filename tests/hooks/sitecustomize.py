@@ -6,7 +6,9 @@ The sweep tests put this directory on ``PYTHONPATH`` (see ``tests/conftest.py``,
 
 - ``fail:<policy kind>[:<exception class>]``: training of that policy raises (default
   RuntimeError; e.g. ``fail:mpc:ValueError``), a runtime failure after the run exists;
-- ``sleep:<seconds>``: training first sleeps, so a test can act while jobs are RUNNING.
+- ``sleep:<seconds>``: training first sleeps, so a test can act while jobs are RUNNING;
+- ``trainer-sleep:<seconds>``: the sleep happens inside Lightning's ``Trainer.fit`` (which
+  catches KeyboardInterrupt itself and calls ``sys.exit(1)``).
 """
 
 import os
@@ -31,3 +33,14 @@ if _SPEC:
         return _real_fit(policy, *args, **kwargs)
 
     _algos.fit = _fit
+
+    if _parts[0] == "trainer-sleep":
+        import lightning.pytorch as _pl
+
+        _real_fit_impl = _pl.Trainer._fit_impl
+
+        def _fit_impl(self, *args, **kwargs):
+            time.sleep(float(_parts[1]))
+            return _real_fit_impl(self, *args, **kwargs)
+
+        _pl.Trainer._fit_impl = _fit_impl
