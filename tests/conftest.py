@@ -81,3 +81,12 @@ def python_env(mpcil_cache: Path) -> dict[str, str]:
 @pytest.fixture
 def python() -> str:
     return sys.executable
+
+
+@pytest.fixture
+def fault_env(python_env: dict[str, str]) -> dict[str, str]:
+    """``python_env`` with ``tests/hooks`` on PYTHONPATH: its ``sitecustomize`` injects faults
+    into the jobs when ``MPCIL_TEST_FIT`` is set (test-only; see tests/hooks/sitecustomize.py)."""
+    env = dict(python_env)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "tests" / "hooks"), env["PYTHONPATH"]])
+    return env

@@ -1,0 +1,164 @@
+"""Faults of real ``python -m mpcil.run`` launches: a job failing at run time, an interrupt
+during training, a launcher killed under its joblib workers, the same sweep started twice at
+once. Faults are injected by ``tests/hooks/sitecustomize.py`` (``MPCIL_TEST_FIT``), never by
+library code; every sweep is two cheap rows at ``budget=smoke``."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from mpcil.tracking import TAG_KIND, TAG_OWNER, TAG_PARENT, TAG_ROW, Tracker
+
+SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
+
+
+def _args(uri: str, sweep_dir: Path, *extra: str) -> list[str]:
+    return ["-m", "mpcil.run", "-m", *SMOKE, f"tracking.uri={uri}", "tracking.experiment=f",
+            f"hydra.sweep.dir={sweep_dir}", *extra]
+
+
+def _rows(tracker: Tracker) -> list[tuple[str, str]]:
+    return sorted((r.data.tags.get(TAG_ROW, "?"), r.info.status) for r in tracker.search()
+                  if r.data.tags.get(TAG_KIND) == "row")
+
+
+def _parents(tracker: Tracker) -> list:
+    return [r for r in tracker.search() if r.data.tags.get(TAG_KIND) == "sweep"]
+
+
+def _wait(predicate, timeout: float, what: str, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert proc is None or proc.poll() is None, f"the process ended before {what}"
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.2)
+
+
+def _tracker_when_ready(uri: str) -> Tracker | None:
+    try:
+        return Tracker(uri, "f", create=False)
+    except Exception:  # noqa: BLE001 - the experiment does not exist yet
+        return None
+
+
+def test_a_failed_job_does_not_stop_the_sweep_and_a_good_resume_finishes_the_parent(
+        python, fault_env, workdir, mlflow_uri):
+    # NN training raises a ValueError after its run exists (before: SystemExit stopped the
+    # sweep at that job and left the parent RUNNING or FAILED)
+    env = {**fault_env, "MPCIL_TEST_FIT": "fail:nn:ValueError"}
+    first = subprocess.run([python, *_args(mlflow_uri, workdir / "s1",
+                                           "experiment=row1_nn_bc,human")],
+                           cwd=workdir, env=env, capture_output=True, text=True, timeout=400)
+    assert first.returncode == 1, first.stdout[-3000:] + first.stderr[-3000:]
+    assert "Traceback" not in first.stderr + first.stdout
+    errors = [line for line in first.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith(
+        "error: [job 0] row1_nn_bc: injected training failure of the nn policy"), errors
+    assert "FAILED: 1 finished (0 reused), 1 failed, 0 killed; failed: job 0 r1 NN BC δ" \
+        in first.stdout
+    tracker = Tracker(mlflow_uri, "f", create=False)
+    assert _rows(tracker) == [("human", "FINISHED"), ("row1_nn_bc", "FAILED")]
+    (parent,) = _parents(tracker)
+    assert parent.info.status == "FAILED" and "job 0" in parent.data.tags["mpcil.failed_jobs"]
+
+    # the same sweep without the fault: the parent's status is that of each job's latest try
+    second = subprocess.run([python, *_args(mlflow_uri, workdir / "s2",
+                                            "experiment=row1_nn_bc,human")],
+                            cwd=workdir, env=fault_env, capture_output=True, text=True,
+                            timeout=400)
+    assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
+    assert "mpcil: [job 1] Human: reused run" in second.stdout
+    assert _rows(tracker) == [("human", "FINISHED"), ("row1_nn_bc", "FAILED"),
+                              ("row1_nn_bc", "FINISHED")]
+    (parent,) = _parents(tracker)
+    assert parent.info.status == "FINISHED"
+    arts = {a.path for a in tracker.client.list_artifacts(parent.info.run_id)}
+    assert {"table1.md", "table1.csv", "table1.json", "figure3.png"} <= arts
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM])
+def test_an_interrupt_during_training_records_killed_and_exits_130(
+        python, fault_env, workdir, mlflow_uri, signum):
+    # the interrupt lands inside Lightning's Trainer.fit, which catches KeyboardInterrupt and
+    # calls sys.exit(1): before, the run ended FAILED and the process exited 1 with no message
+    env = {**fault_env, "MPCIL_TEST_FIT": "trainer-sleep:120"}
+    log = workdir / "out.txt"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([python, "-m", "mpcil.run", "experiment=row1_nn_bc", *SMOKE,
+                                 f"tracking.uri={mlflow_uri}", "tracking.experiment=f"],
+                                cwd=workdir, env=env, stdout=out, stderr=subprocess.PIPE,
+                                text=True)
+    try:
+        _wait(lambda: "started run" in log.read_text(), 300, "the run to start", proc)
+        time.sleep(6)  # past the policy and data set-up, into Trainer.fit
+        proc.send_signal(signum)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-3000:]
+    assert "error: interrupted; the unfinished run is marked KILLED" in err
+    assert _rows(Tracker(mlflow_uri, "f", create=False)) == [("row1_nn_bc", "KILLED")]
+
+
+def _pid_gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return True
+    return state in ("Z", "X")
+
+
+def test_killing_only_the_launcher_ends_its_workers_and_their_runs_killed(
+        python, fault_env, workdir, mlflow_uri):
+    env = {**fault_env, "MPCIL_TEST_FIT": "sleep:300"}
+    proc = subprocess.Popen([python, *_args(mlflow_uri, workdir / "s", "experiment=row1_nn_bc",
+                                            "seed=0,1", "hydra/launcher=joblib",
+                                            "hydra.launcher.n_jobs=2")],
+                            cwd=workdir, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        box: dict = {}
+
+        def two_running() -> bool:
+            box["t"] = box.get("t") or _tracker_when_ready(mlflow_uri)
+            return box["t"] is not None and _rows(box["t"]) == [("row1_nn_bc", "RUNNING")] * 2
+
+        _wait(two_running, 300, "two RUNNING jobs", proc)
+        tracker = box["t"]
+        owners = [int(r.data.tags[TAG_OWNER].rsplit(":", 1)[1]) for r in tracker.search()
+                  if r.data.tags.get(TAG_KIND) == "row"]
+        assert proc.pid not in owners  # the jobs run in worker processes
+        os.kill(proc.pid, signal.SIGKILL)  # only the launcher, not its process group
+        proc.wait(30)
+        _wait(lambda: all(_pid_gone(p) for p in owners), 60, "the workers to exit")
+        assert _rows(tracker) == [("row1_nn_bc", "KILLED")] * 2
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_the_same_sweep_started_twice_at_once_runs_each_row_once(
+        python, python_env, workdir, mlflow_uri):
+    procs = [subprocess.Popen([python, *_args(mlflow_uri, workdir / f"s{i}",
+                                              "experiment=human,row1_nn_bc")],
+                              cwd=workdir, env=python_env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for i in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, out[-3000:] + err[-3000:]
+    tracker = Tracker(mlflow_uri, "f", create=False)
+    # before: each launch took the other's live run for stale (16 child runs for 9 rows)
+    assert _rows(tracker) == [("human", "FINISHED"), ("row1_nn_bc", "FINISHED")]
+    (parent,) = _parents(tracker)
+    assert parent.info.status == "FINISHED"
+    assert all(r.data.tags[TAG_PARENT] == parent.info.run_id for r in tracker.search()
+               if r.data.tags.get(TAG_KIND) == "row")
+    both = outs[0][0] + outs[1][0]
+    assert both.count("started run") == 2 and both.count("reused run") == 2
