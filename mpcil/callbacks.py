@@ -41,6 +41,7 @@ from mpcil.tracking import (
     claim_row,
     read_job_files,
     read_parent_file,
+    redact_uri,
     resolve_uri,
     sweep_key,
     sweep_overrides,
@@ -79,6 +80,8 @@ def sweep_key_of(config: DictConfig) -> tuple[str, list[str]]:
 
 def _one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, ModuleNotFoundError) and exc.name in ("psycopg", "psycopg2"):
+        text += " (the PostgreSQL driver: pip install 'mpcil[postgres]')"
     return text if len(text) < 400 else text[:400] + "..."
 
 
@@ -99,7 +102,8 @@ class MLflowSweepCallback(Callback):
             run, reused = tracker.open_sweep(key, name[:250],
                                              {"mpcil.sweep_overrides": " ".join(overrides)})
         except Exception as exc:  # noqa: BLE001 - store unreachable, driver missing, bad URI
-            fatal(f"tracking: cannot open the sweep's parent run at {uri}: {_one_line(exc)}")
+            fatal(f"tracking: cannot open the sweep's parent run at {redact_uri(uri)}: "
+                  f"{_one_line(exc)}")
         sweep_dir = str(config.hydra.sweep.dir)
         for stale in Path(sweep_dir).rglob(JOB_FILE):  # records of an earlier launch here
             stale.unlink(missing_ok=True)
@@ -109,7 +113,8 @@ class MLflowSweepCallback(Callback):
         os.environ[PARENT_ENV] = run.run_id
         SWEEP_STATE.update(failed=[], closed=False)
         verb = "resuming" if reused else "created"
-        print(f"mpcil: sweep parent run {run.run_id} ({verb}); tracking {uri}", flush=True)
+        print(f"mpcil: sweep parent run {run.run_id} ({verb}); tracking {redact_uri(uri)}",
+              flush=True)
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         if config.get("info"):
@@ -118,10 +123,12 @@ class MLflowSweepCallback(Callback):
         info = read_parent_file(sweep_dir)
         if info is None:
             return
-        close_sweep(info, sweep_dir)
+        launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
+        close_sweep(info, sweep_dir, recap="BasicLauncher" not in launcher)
 
 
-def close_sweep(info: Mapping[str, Any], sweep_dir: str, interrupted: bool = False) -> str:
+def close_sweep(info: Mapping[str, Any], sweep_dir: str, interrupted: bool = False,
+                recap: bool = False) -> str:
     """Set the parent's status from this launch's jobs, log Table 1 and Figure 3 to it.
 
     Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed
@@ -141,7 +148,7 @@ def close_sweep(info: Mapping[str, Any], sweep_dir: str, interrupted: bool = Fal
                 {"mpcil.failed_jobs": "; ".join(_job_name(j) for j in failed)[:5000]})
     except Exception as exc:  # noqa: BLE001
         fatal(f"tracking: cannot close the sweep's parent run {info['run_id']} at "
-              f"{info['uri']}: {_one_line(exc)}")
+              f"{redact_uri(info['uri'])}: {_one_line(exc)}")
     SWEEP_STATE.update(failed=[_job_name(j) for j in failed], closed=True)
     if done and not interrupted:
         try:
@@ -152,6 +159,12 @@ def close_sweep(info: Mapping[str, Any], sweep_dir: str, interrupted: bool = Fal
         except Exception as exc:  # noqa: BLE001 - the rows are recorded; the summary is extra
             print(f"mpcil: warning: Table 1 not logged to the parent run: {_one_line(exc)}",
                   file=sys.stderr, flush=True)
+    if recap:  # jobs ran in other processes (joblib, submitit, ray): one line per job here
+        for j in jobs:
+            what = j.get("summary") or j.get("error") or ""
+            print(f"mpcil: [job {j.get('job')}] {j.get('label') or j.get('row')}: "
+                  f"{j.get('status')}{' (reused)' if j.get('reused') else ''} run "
+                  f"{j.get('run_id')}{': ' + what if what else ''}", flush=True)
     reused = sum(bool(j.get("reused")) for j in done)
     line = (f"mpcil: sweep parent run {info['run_id']} {status}: {len(done)} finished "
             f"({reused} reused), {len(failed)} failed, {len(killed)} killed")
@@ -279,8 +292,10 @@ def run_job(ctx: JobContext, tracker: Tracker, key: str, name: str, row: str,
                 raise KeyboardInterrupt(str(exc)) from None
             raise
         beat.finish("FINISHED")
-    ctx.record(row=row, label=name, run_id=run.run_id, status="FINISHED", reused=False)
-    print(f"mpcil: {label}: finished run {run.run_id}: {summary(result)}", flush=True)
+    text = summary(result)
+    ctx.record(row=row, label=name, run_id=run.run_id, status="FINISHED", reused=False,
+               summary=text)
+    print(f"mpcil: {label}: finished run {run.run_id}: {text}", flush=True)
     return {"row": row, "run_id": run.run_id, "reused": False, "result": result}
 
 

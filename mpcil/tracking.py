@@ -59,6 +59,7 @@ __all__ = [
     "with_retry",
     "quiet_run_urls",
     "is_database_uri",
+    "redact_uri",
     "write_parent_file",
     "read_parent_file",
 ]
@@ -144,7 +145,7 @@ def is_database_uri(uri: str) -> bool:
     return scheme in ("postgresql", "mysql", "mssql")
 
 
-def _redact(uri: str) -> str:
+def redact_uri(uri: str) -> str:
     """A URI without its password (``postgresql://user:***@host/db``)."""
     import re
 
@@ -372,7 +373,7 @@ class Tracker:
             raise TrackingError("tracking.experiment must be a non-empty name")
         if create and artifact_location is None and is_database_uri(uri):
             raise TrackingError(
-                f"tracking.uri {_redact(uri)} is a database: set tracking.artifact_location to "
+                f"tracking.uri {redact_uri(uri)} is a database: set tracking.artifact_location to "
                 "a location every machine reaches (a shared directory or s3://bucket/path); "
                 "without it MLflow writes artifacts to ./mlruns of each machine")
         self.uri = uri
