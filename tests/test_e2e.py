@@ -42,8 +42,8 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     assert len(runs) == 1
     run = runs[0]
     run_id = run.info.run_id
-    assert run.info.status == "FINISHED" and run.info.run_name == "row4_nnmpc_sl_rate"
-    assert "mpcil: row4_nnmpc_sl_rate: ol_error_mean=" in proc.stdout and run_id in proc.stdout
+    assert run.info.status == "FINISHED" and run.info.run_name == "r4 NN-MPC SL δ̇ 30"
+    assert f"mpcil: r4 NN-MPC SL δ̇ 30: finished run {run_id}: ol_error_mean=" in proc.stdout
     p = run.data.params
     assert (p["policy"], p["algo"], p["action"], p["plant"], p["backend"], p["seed"],
             p["budget"]) == ("nnmpc", "sl", "delta_rate", "pacejka", "qp", "0", "smoke")

@@ -15,7 +15,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from mpcil.tracking import TAG_KIND, TAG_PARENT, Tracker
+from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
 
 SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
 ROWS = "experiment=human,row1_nn_bc"
@@ -54,7 +54,8 @@ def _kill_during_second_job(python: str, env: dict, cwd: Path, uri: str, sweep_d
                 except Exception:  # noqa: BLE001 - the experiment does not exist yet
                     tracker = None
             if tracker is not None:
-                status = {r.info.run_name: r.info.status for r in _runs(tracker).get("row", [])}
+                status = {r.data.tags[TAG_ROW]: r.info.status
+                          for r in _runs(tracker).get("row", [])}
                 if status == {"human": "FINISHED", "row1_nn_bc": "RUNNING"}:
                     return tracker
             time.sleep(0.1)
@@ -78,19 +79,19 @@ def test_killed_sweep_resumes_then_a_rerun_adds_no_runs(python, python_env, work
                      "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     assert f"sweep parent run {parent_id} (resuming)" in resumed.stdout
-    assert "mpcil: human: reused run" in resumed.stdout
+    assert "mpcil: [job 0] Human: reused run" in resumed.stdout
     runs = _runs(tracker)
     assert set(runs) == {"sweep", "row"}
     assert [r.info.run_id for r in runs["sweep"]] == [parent_id]
     assert runs["sweep"][0].info.status == "FINISHED"
-    status = sorted((r.info.run_name, r.info.status) for r in runs["row"])
+    status = sorted((r.data.tags[TAG_ROW], r.info.status) for r in runs["row"])
     assert status == [("human", "FINISHED"), ("row1_nn_bc", "FINISHED"),
                       ("row1_nn_bc", "KILLED")]
     assert all(r.data.tags[TAG_PARENT] == parent_id for r in runs["row"])
-    human = next(r for r in runs["row"] if r.info.run_name == "human")
+    human = next(r for r in runs["row"] if r.data.tags[TAG_ROW] == "human")
     assert human.data.params["policy"] == "human" and "srr" in human.data.metrics
     nn = next(r for r in runs["row"]
-              if r.info.run_name == "row1_nn_bc" and r.info.status == "FINISHED")
+              if r.data.tags[TAG_ROW] == "row1_nn_bc" and r.info.status == "FINISHED")
     assert nn.data.params["policy"] == "nn" and "ol_error_mean" in nn.data.metrics
 
     # 3. a rerun of the finished sweep creates no run at all

@@ -133,7 +133,7 @@ def test_main_writes_table_and_figure_and_logs_a_report(tracker: Tracker, mlflow
     fig = tmp_path / "fig3.png"
     out = tmp_path / "table.md"
     argv = ["--experiment", "table", "--tracking-uri", mlflow_uri, "--figure", str(fig),
-            "--output", str(out)]
+            "--output", str(out), "--log"]
     assert table.main(argv) == 0
     text = capsys.readouterr().out
     assert "| row5_nnmpc_sl_rate_d9_72 | NN-MPC | SL | δ̇ | 9.72 |" in text
@@ -143,9 +143,11 @@ def test_main_writes_table_and_figure_and_logs_a_report(tracker: Tracker, mlflow
     assert len(reports) == 1 and reports[0].info.status == "FINISHED"
     logged = {a.path for a in tracker.client.list_artifacts(reports[0].info.run_id)}
     assert logged == {"table1.md", "fig3.png"}
-    # a second call reuses the report run
-    assert table.main(argv[:4] + ["--format", "csv"]) == 0
+    # a second call reuses the report run; without --log nothing is written
+    assert table.main(argv[:4] + ["--format", "csv", "--log"]) == 0
     assert len(tracker.search(f"tags.`{TAG_KIND}` = '{KIND_REPORT}'")) == 1
+    n = tracker.run_count()
+    assert table.main(argv[:4]) == 0 and tracker.run_count() == n
 
 
 def test_main_errors_are_one_line(mlflow_uri: str, tmp_path: Path, capsys) -> None:
@@ -159,3 +161,113 @@ def test_main_errors_are_one_line(mlflow_uri: str, tmp_path: Path, capsys) -> No
     assert table.main(["--experiment", "empty", "--tracking-uri", mlflow_uri,
                        "--rows", "row1_nn_bc"]) == 2
     assert "no FINISHED runs for row(s) row1_nn_bc" in capsys.readouterr().err
+
+
+def test_run_labels_read_as_table1() -> None:
+    assert table.run_label({"row": "row6_nnmpc_sl_bc_rate_d9_72", "policy": "nnmpc",
+                            "algo": "sl_bc", "action": "delta_rate", "d_la": "9.72",
+                            "seed": "0"}) == "r6 NN-MPC SL+BC δ̇ 9.72"
+    assert table.run_label({"row": "row1_nn_bc", "policy": "nn", "algo": "bc",
+                            "action": "delta", "d_la": 30.0, "seed": 2}) == "r1 NN BC δ s2"
+    assert table.run_label({"row": "human", "policy": "human", "algo": "none"}) == "Human"
+    assert table.run_label({"row": "nnmpc_sl_delta_rate_d15", "policy": "nnmpc", "algo": "sl",
+                            "action": "delta_rate", "d_la": 15.0}) == "NN-MPC SL δ̇ 15"
+    labels = {table.run_label({"row": r, **dict(zip(("policy", "algo", "action", "d_la"),
+                                                   spec))})
+              for r, spec in [("row4_nnmpc_sl_rate", ("nnmpc", "sl", "delta_rate", 30)),
+                              ("row5_nnmpc_sl_rate_d9_72", ("nnmpc", "sl", "delta_rate", 9.72)),
+                              ("row8_nnmpc_sl_sc_rate_d9_72",
+                               ("nnmpc", "sl_sc", "delta_rate", 9.72))]}
+    assert len(labels) == 3 and all(len(x) <= 24 for x in labels)
+
+
+def test_budgets_plants_and_backends_are_never_mixed(tracker: Tracker, capsys) -> None:
+    # before: smoke and paper runs of a row were averaged together without a word
+    _log_row(tracker, "row2_mpc_bc", {**MPC, "seed": "0", "budget": "paper", "plant": "pacejka",
+                                      "backend": "qp"}, _metrics(cl_likelihood=0.9))
+    _log_row(tracker, "row2_mpc_bc", {**MPC, "seed": "0", "budget": "paper", "plant": "pacejka",
+                                      "backend": "casadi"}, _metrics(cl_likelihood=0.8))
+    _log_row(tracker, "human", {**HUMAN, "seed": "0", "budget": "paper", "plant": "pacejka",
+                                "backend": "none"}, _metrics())
+    time.sleep(0.01)
+    _log_row(tracker, "row2_mpc_bc", {**MPC, "seed": "0", "budget": "smoke", "plant": "pacejka",
+                                      "backend": "qp"}, _metrics(cl_likelihood=0.1))
+    found = table.groups(table.collect(tracker))
+    assert sorted(found) == [("paper", "pacejka", "casadi"), ("paper", "pacejka", "qp"),
+                             ("smoke", "pacejka", "qp")]
+    assert {r.row for r in found[("paper", "pacejka", "qp")]} == {"row2_mpc_bc", "human"}
+    uri = tracker.uri
+    assert table.main(["--experiment", "table", "--tracking-uri", uri, "--format", "csv"]) == 0
+    out, err = capsys.readouterr()
+    frame = pd.read_csv(pd.io.common.StringIO(out))
+    assert list(frame["row"]) == ["row2_mpc_bc"] and frame["cl_likelihood"][0] == 0.1
+    assert err.startswith("mpcil.table: budget=smoke plant=pacejka backend=qp: 1 row(s)")
+    assert "budget=paper plant=pacejka backend=casadi (2 runs)" in err and "--where" in err
+    assert table.main(["--experiment", "table", "--tracking-uri", uri, "--format", "csv",
+                       "--where", "budget=paper", "--where", "backend=casadi"]) == 0
+    out, err = capsys.readouterr()
+    frame = pd.read_csv(pd.io.common.StringIO(out))
+    assert list(frame["row"]) == ["row2_mpc_bc", "human"] and frame["cl_likelihood"][0] == 0.8
+    assert "Other groups" not in err
+
+
+def test_log_to_parent_holds_table1_and_figure3(tracker: Tracker, tmp_path: Path) -> None:
+    art = tmp_path / "art"
+    art.mkdir()
+    ids = [_log_row(tracker, row, {**RATE, "seed": "0"}, _metrics(), tmp=art)
+           for row in ("row4_nnmpc_sl_rate", "row5_nnmpc_sl_rate_d9_72")]
+    parent = tracker.start_run("sweep")
+    text = table.log_to_parent(tracker, parent.run_id, ids)
+    assert text == "logged table1.md/.csv/.json (2 rows), figure3.png"
+    arts = {a.path for a in tracker.client.list_artifacts(parent.run_id)}
+    assert arts == {"table1.md", "table1.csv", "table1.json", "figure3.png"}
+    md = Path(tracker.client.download_artifacts(parent.run_id, "table1.md", str(tmp_path)))
+    assert "| row5_nnmpc_sl_rate_d9_72 | NN-MPC | SL | δ̇ | 9.72 |" in md.read_text()
+
+
+def test_a_store_refusing_writes_still_prints_the_table(tracker: Tracker, mlflow_uri: str,
+                                                        monkeypatch, capsys) -> None:
+    """Before: ``mpcil.table`` crashed writing its report run and printed no table."""
+    import sqlite3
+
+    _log_row(tracker, "human", {**HUMAN, "seed": "0"}, _metrics())
+
+    def refuse(*args, **kwargs):
+        raise sqlite3.OperationalError("attempt to write a readonly database")
+
+    monkeypatch.setattr(Tracker, "start_run", refuse)
+    monkeypatch.setattr(Tracker, "set_status", refuse)
+    assert table.main(["--tracking-uri", mlflow_uri, "--experiment", "table", "--log"]) == 0
+    out, err = capsys.readouterr()
+    assert "| human | Human |" in out
+    assert "warning: the report run was not logged (attempt to write a readonly database)" in err
+
+
+def test_a_read_only_store_file_still_prints_the_table(tracker: Tracker, mlflow_uri: str,
+                                                       tmp_path: Path) -> None:
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    if os.geteuid() == 0:
+        pytest.skip("root ignores file modes, so a read-only store cannot be made here; "
+                    "test_a_store_refusing_writes_still_prints_the_table covers the logic")
+    _log_row(tracker, "human", {**HUMAN, "seed": "0"}, _metrics())
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    db = ro / "mlflow.db"
+    shutil.copyfile(mlflow_uri[len("sqlite:///"):], db)
+    db.chmod(0o444)
+    ro.chmod(0o555)
+    env = {**os.environ, "PYTHONPATH": str(Path(table.__file__).resolve().parents[1])}
+    try:
+        proc = subprocess.run([sys.executable, "-m", "mpcil.table", "--tracking-uri",
+                               f"sqlite:///{db}", "--experiment", "table", "--log"],
+                              capture_output=True, text=True, timeout=300, env=env, cwd=ro)
+    finally:
+        ro.chmod(0o755)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "| human | Human |" in proc.stdout
+    assert "warning: the report run was not logged" in proc.stderr
+    assert "Traceback" not in proc.stderr

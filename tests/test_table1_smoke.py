@@ -9,7 +9,7 @@ import io
 import subprocess
 
 from mpcil.resources import paper_table1
-from mpcil.tracking import TAG_KIND, TAG_PARENT, Tracker
+from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
 
 ROWS = {"row1_nn_bc", "row2_mpc_bc", "row3_nnmpc_sl", "row4_nnmpc_sl_rate",
         "row5_nnmpc_sl_rate_d9_72", "row6_nnmpc_sl_bc_rate_d9_72", "row7_nn_bc_sc",
@@ -30,13 +30,22 @@ def test_table1_smoke_sweep_leaves_a_parent_nine_children_and_the_table(
     parents = [r for r in runs if r.data.tags.get(TAG_KIND) == "sweep"]
     children = [r for r in runs if r.data.tags.get(TAG_KIND) == "row"]
     assert len(parents) == 1 and parents[0].info.status == "FINISHED"
-    assert {r.info.run_name for r in children} == ROWS and len(children) == 9
+    assert {r.data.tags[TAG_ROW] for r in children} == ROWS and len(children) == 9
+    # short, distinct names that read as Table 1 (not cut to "row6_nnmpc_sl...")
+    names = {r.data.tags[TAG_ROW]: r.info.run_name for r in children}
+    assert names["row6_nnmpc_sl_bc_rate_d9_72"] == "r6 NN-MPC SL+BC δ̇ 9.72"
+    assert names["row1_nn_bc"] == "r1 NN BC δ" and names["human"] == "Human"
+    assert len(set(names.values())) == 9
+    # the parent holds Table 1 (Markdown, CSV, mlflow.log_table) and Figure 3
+    parent_arts = {a.path for a in tracker.client.list_artifacts(parents[0].info.run_id)}
+    assert {"table1.md", "table1.csv", "table1.json", "figure3.png"} <= parent_arts
     assert all(r.info.status == "FINISHED" for r in children)
     assert all(r.data.tags[TAG_PARENT] == parents[0].info.run_id for r in children)
     for r in children:
         assert {"cl_likelihood", "off_road", "lateral_jerk_mean", "lateral_deviation_mean",
                 "srr"} <= set(r.data.metrics), r.info.run_name
-    learned = {r.info.run_name: {k for k in r.data.metrics if k.startswith("learned/")}
+        assert not any(k.startswith("time_") for k in r.data.metrics)  # timers under time/
+    learned = {r.data.tags[TAG_ROW]: {k for k in r.data.metrics if k.startswith("learned/")}
                for r in children}
     assert learned["row2_mpc_bc"] == {"learned/log_W_d", "learned/log_W_phi", "learned/log_W_u",
                                       "learned/d_bar"}
