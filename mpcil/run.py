@@ -8,7 +8,10 @@
 The config root is ``conf/`` at the repository root, shipped inside the package as
 ``mpcil/conf`` (a symlink in the source tree, a copy in a wheel), so the app finds it installed
 or not. Bad input ends with one ``error: ...`` line and exit code 1; a job whose resolved config
-already has a FINISHED run is skipped (docs/tracking.md).
+already has a FINISHED run is skipped (docs/tracking.md). In a sweep a failing job ends FAILED
+with one line and the others go on (the command exits 1); Ctrl-C or SIGTERM ends the running
+job's run KILLED and exits 130. The job's tracking (lease, heartbeat, labels, records) lives in
+:mod:`mpcil.callbacks`.
 """
 
 from __future__ import annotations
