@@ -145,6 +145,27 @@ def is_database_uri(uri: str) -> bool:
     return scheme in ("postgresql", "mysql", "mssql")
 
 
+def probe_database(uri: str, timeout: float = 10.0) -> None:
+    """Connect once to a database store; a TrackingError at once if it cannot be reached.
+
+    MLflow itself retries a failing database for about 100 s, logging a traceback each time.
+    A missing driver raises ModuleNotFoundError (the ``postgres`` extra installs psycopg).
+    """
+    import sqlalchemy
+
+    args = {"connect_timeout": int(timeout)} if uri.startswith("postgresql") else {}
+    engine = sqlalchemy.create_engine(uri, connect_args=args)
+    try:
+        with engine.connect():
+            pass
+    except sqlalchemy.exc.SQLAlchemyError as exc:
+        reason = " ".join(str(getattr(exc, "orig", None) or exc).split())
+        raise TrackingError(f"cannot reach the database {redact_uri(uri)}: {reason[:300]}") \
+            from None
+    finally:
+        engine.dispose()
+
+
 def redact_uri(uri: str) -> str:
     """A URI without its password (``postgresql://user:***@host/db``)."""
     import re
@@ -376,6 +397,8 @@ class Tracker:
                 f"tracking.uri {redact_uri(uri)} is a database: set tracking.artifact_location to "
                 "a location every machine reaches (a shared directory or s3://bucket/path); "
                 "without it MLflow writes artifacts to ./mlruns of each machine")
+        if is_database_uri(uri):
+            probe_database(uri)
         self.uri = uri
         self.artifact_location = artifact_location
         self.experiment_name = experiment

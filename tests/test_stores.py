@@ -136,6 +136,7 @@ def test_an_unreachable_store_stops_the_sweep_with_one_line(python, python_env, 
     assert len(errors) == 1 and errors[0].startswith(
         "error: tracking: cannot open the sweep's parent run at postgresql://"), sweep.stderr
     assert "Launching" not in sweep.stdout + sweep.stderr  # no job started
+    assert [ln for ln in sweep.stderr.splitlines() if ln.strip()] == errors  # nothing else
 
 
 def test_a_database_store_needs_an_artifact_location(python, python_env, workdir):
