@@ -590,14 +590,15 @@ def claim_row(tracker: Tracker, key: str, name: str, tags: Mapping[str, Any] | N
     Returns ``(run, None)`` with a new RUNNING run (tag ``mpcil.heartbeat`` set; keep it alive
     with :class:`Heartbeat`), or ``(None, finished)`` when a FINISHED run with this hash exists
     (``resume``) or appears while waiting. The lease: create a run, then look at every live
-    RUNNING run with this hash; the oldest (start time, then id) owns the job, a younger one is
-    deleted and its job waits for the owner (``on_wait(owner)`` is called once), polling every
-    ``poll`` seconds until the owner ends (FINISHED: reused; FAILED, KILLED or a heartbeat older
-    than ``timeout``: claim again). Runs with a stale heartbeat are marked KILLED first. This
+    RUNNING run with this hash; if there is none, this run owns the job; otherwise it is deleted
+    and its job waits for the oldest other (``on_wait(owner)`` is called once), polling every
+    ``poll`` seconds until that run ends (FINISHED: reused; FAILED, KILLED, deleted because it
+    yielded too, or a heartbeat older than ``timeout``: claim again after a jittered back-off). Runs with a stale heartbeat are marked KILLED first. This
     needs only a store that sees its own writes (SQLite, a server, a database), no lock service.
     """
     hash_filter = f"tags.`{TAG_HASH}` = '{key}'"
     waited_for: set[str] = set()
+    attempt = 0
     while True:
         if resume:
             done = tracker.find_finished(key)
@@ -607,22 +608,28 @@ def claim_row(tracker: Tracker, key: str, name: str, tags: Mapping[str, Any] | N
         all_tags = {**(tags or {}), TAG_HASH: key, TAG_HEARTBEAT: f"{time.time():.3f}",
                     TAG_OWNER: owner_tag()}
         run = tracker.start_run(name, all_tags, parent_run_id=parent_run_id)
-        live = [r for r in tracker.search(f"{hash_filter} and attributes.status = 'RUNNING'")
-                if r.info.run_id == run.run_id or not is_stale(r, timeout)]
-        owner = min(live, key=_age_key) if live else None
-        if owner is None or owner.info.run_id == run.run_id:
+        # Write, then read: of two jobs racing, at least the later reader sees the other's run
+        # (the store serialises writes), so "no other live run seen" makes one owner at most.
+        others = [r for r in tracker.search(f"{hash_filter} and attributes.status = 'RUNNING'")
+                  if r.info.run_id != run.run_id and not is_stale(r, timeout)]
+        if not others:
             return run, None
         tracker.delete(run.run_id)
+        owner = min(others, key=_age_key)
         if on_wait is not None and owner.info.run_id not in waited_for:
             on_wait(owner)
         waited_for.add(owner.info.run_id)
         while True:
             time.sleep(poll)
             now = with_retry(tracker.client.get_run, owner.info.run_id)
+            if now.info.lifecycle_stage == "deleted":  # it yielded too: try again, jittered
+                break
             if now.info.status == "FINISHED" and resume:
                 return None, now
             if now.info.status != "RUNNING" or is_stale(now, timeout):
                 break
+        attempt += 1
+        time.sleep(random.uniform(0.0, min(5.0, 0.2 * 2 ** attempt)))
 
 
 class Heartbeat:
