@@ -501,24 +501,26 @@ class Tracker:
 
         Returns ``(run, reused)``. On reuse, children still RUNNING with a stale heartbeat (a
         sweep killed part-way) are marked KILLED; they do not count and their rows run again.
-        Two launches of the same sweep at once end with one parent: each creates one, then the
-        oldest parent with this key wins and the other launch deletes its own.
+        Two launches of the same sweep at once end with one parent: a launch that sees another
+        parent with this key after creating its own deletes its own and uses the other.
         """
-        found = self._sweeps(key)
-        reused = bool(found)
-        if not found:
+        for attempt in range(20):
+            found = self._sweeps(key)
+            if found:
+                break
             all_tags = {TAG_KIND: KIND_SWEEP, TAG_SWEEP_KEY: key, **(tags or {})}
             mine = self.start_run(name, all_tags)
-            found = self._sweeps(key)
-            if found and found[0].info.run_id != mine.run_id:
-                self.delete(mine.run_id)
-                reused = True
-            else:
+            # write, then read (as claim_row): seeing no other parent makes this one the parent
+            if not [r for r in self._sweeps(key) if r.info.run_id != mine.run_id]:
                 return mine, False
+            self.delete(mine.run_id)
+            time.sleep(random.uniform(0.0, 0.2 * 2 ** min(attempt, 4)))
+        else:
+            raise TrackingError(f"could not open the parent run of sweep {key[:12]}")
         run_id = found[0].info.run_id
         self.kill_stale(f"tags.`{TAG_PARENT}` = '{run_id}'")
         self.set_status(run_id, "RUNNING")
-        return TrackedRun(self.client, run_id), reused
+        return TrackedRun(self.client, run_id), True
 
     def _sweeps(self, key: str) -> list[Any]:
         runs = self.search(f"tags.`{TAG_SWEEP_KEY}` = '{key}' and tags.`{TAG_KIND}` = "
