@@ -8,16 +8,17 @@
 The config root is ``conf/`` at the repository root, shipped inside the package as
 ``mpcil/conf`` (a symlink in the source tree, a copy in a wheel), so the app finds it installed
 or not. Bad input ends with one ``error: ...`` line and exit code 1; a job whose resolved config
-already has a FINISHED run is skipped (docs/tracking.md).
+already has a FINISHED run is skipped (docs/tracking.md). In a sweep a failing job ends FAILED
+with one line and the others go on (the command exits 1); Ctrl-C or SIGTERM ends the running
+job's run KILLED and exits 130. The job's tracking (lease, heartbeat, labels, records) lives in
+:mod:`mpcil.callbacks`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
-import signal
 import sys
-import threading
-from pathlib import Path
 from typing import Any
 
 import hydra
@@ -26,13 +27,13 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from mpcil.build import build_row, validate
+from mpcil.build import build_row, row_label
+from mpcil.callbacks import JobContext, close_sweep, job_failed, run_job, sweep_failed
 from mpcil.configcheck import ConfigError
 from mpcil.pipeline import prepare, run_row
+from mpcil.table import run_label
 from mpcil.tracking import (
     KIND_ROW,
-    PARENT_ENV,
-    TAG_HASH,
     TAG_KIND,
     TAG_ROW,
     Tracker,
@@ -53,46 +54,8 @@ def _fail(message: str) -> None:
     raise SystemExit(1)
 
 
-def _mark_sweep(status: str) -> None:
-    """A job of a sweep failed or was killed: so is its parent (the next launch reopens it)."""
-    try:
-        hc = HydraConfig.get()
-        if hc.mode != RunMode.MULTIRUN:
-            return
-        info = read_parent_file(hc.sweep.dir)
-        if info:
-            Tracker(info["uri"], info["experiment"]).set_status(info["run_id"], status)
-    except Exception:  # noqa: BLE001 - reporting the job's own error matters more
-        pass
-
-
-# --------------------------------------------------------------------------- the job
-def _parent_run_id(hc: Any) -> str | None:
-    if hc.mode != RunMode.MULTIRUN:
-        return None
-    info = read_parent_file(hc.sweep.dir)
-    return info["run_id"] if info else os.environ.get(PARENT_ENV)
-
-
-def _summary(row: str, metrics: dict[str, float], run_id: str) -> str:
-    parts = [f"{k}={metrics[k]:.3g}" for k in SUMMARY_METRICS if k in metrics]
-    return f"mpcil: {row}: " + " ".join(parts) + f" (run {run_id})"
-
-
-class _TermAsInterrupt:
-    """Turn SIGTERM into KeyboardInterrupt for the duration of a job, so its run ends KILLED."""
-
-    def __enter__(self) -> None:
-        self.previous = None
-        if threading.current_thread() is threading.main_thread():
-            def handler(signum: int, frame: Any) -> None:
-                raise KeyboardInterrupt(f"signal {signum}")
-
-            self.previous = signal.signal(signal.SIGTERM, handler)
-
-    def __exit__(self, *exc: Any) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGTERM, self.previous)
+def _summary(metrics: dict[str, float]) -> str:
+    return " ".join(f"{k}={metrics[k]:.3g}" for k in SUMMARY_METRICS if k in metrics)
 
 
 def execute(cfg: DictConfig) -> dict[str, Any]:
@@ -100,42 +63,37 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
     hc = HydraConfig.get()
     if cfg.get("info"):
         return {"info": _info(str(cfg.info))}
-    if hc.runtime.choices.get("experiment") == "table1" and hc.mode != RunMode.MULTIRUN:
+    choices = hc.runtime.choices
+    if choices.get("experiment") == "table1" and hc.mode != RunMode.MULTIRUN:
         raise ConfigError("experiment=table1 is a sweep over the Table 1 rows: run it with -m, "
                           "e.g. python -m mpcil.run -m experiment=table1")
     cwd = hc.runtime.cwd
     row = build_row(cfg, cwd, choices=hc.runtime.choices)
+    job = JobContext.from_hydra()
+    if not job.owns_terminal:  # several jobs share the console: labelled lines, no bars
+        row = dataclasses.replace(row, progress=False)
+    name = run_label(row.params)
     torch_threads(int(cfg.threads))
     uri = resolve_uri(cfg.tracking.uri, cwd)
-    tracker = Tracker(uri, str(cfg.tracking.experiment))
+    tracker = Tracker(uri, str(cfg.tracking.experiment),
+                      artifact_location=cfg.tracking.get("artifact_location"))
     key = config_hash(OmegaConf.to_container(cfg, resolve=True), row.demos.fingerprint() or None)
-    if cfg.tracking.get("resume", True):
-        done = tracker.find_finished(key)
-        if done is not None:
-            print(f"mpcil: {row.name}: reused run {done.info.run_id} (FINISHED, same config "
-                  f"hash {key[:12]})", flush=True)
-            return {"row": row.name, "run_id": done.info.run_id, "reused": True,
-                    "metrics": dict(done.data.metrics)}
-    stale = tracker.kill_stale(f"tags.`{TAG_HASH}` = '{key}'")
-    if stale:
-        print(f"mpcil: {row.name}: marked {len(stale)} unfinished run(s) KILLED: "
-              f"{', '.join(stale)}", flush=True)
-    prepared = prepare(row)  # bad demos files fail here, before a run exists
-    parent = _parent_run_id(hc)
-    run = tracker.start_run(row.name, {TAG_KIND: KIND_ROW, TAG_ROW: row.name, TAG_HASH: key},
-                            parent_run_id=parent)
-    status = "FAILED"
-    try:
-        with _TermAsInterrupt():
-            result = run_row(row, run, prepared)
-        status = "FINISHED"
-    except KeyboardInterrupt:
-        status = "KILLED"
-        raise
-    finally:
-        run.finish(status)
-    print(_summary(row.name, result.metrics, run.run_id), flush=True)
-    return {"row": row.name, "run_id": run.run_id, "reused": False, "metrics": result.metrics}
+    resume = bool(cfg.tracking.get("resume", True))
+    prepared = None
+    if not (resume and tracker.find_finished(key) is not None):
+        prepared = prepare(row)  # bad demos files fail here, before a run exists
+    out = run_job(job, tracker, key, name, row.name, {TAG_KIND: KIND_ROW, TAG_ROW: row.name},
+                  lambda run: run_row(row, run, prepared), resume=resume,
+                  summary=lambda result: _summary(result.metrics))
+    result = out.pop("result")
+    if result is not None:
+        out["metrics"] = result.metrics
+    elif out.get("run_id"):  # a reused run: its logged metrics, for the sweeper's objective
+        try:
+            out["metrics"] = dict(tracker.client.get_run(out["run_id"]).data.metrics)
+        except Exception:  # noqa: BLE001 - the objective then reports what is missing
+            pass
+    return out
 
 
 def torch_threads(n: int) -> None:
@@ -165,7 +123,10 @@ def _errors() -> tuple[type[BaseException], ...]:
 def objective_value(cfg: DictConfig, summary: dict[str, Any]) -> float | None:
     """The job's objective for a sweeper: ``metrics[objective.metric]``, oriented for the
     sweeper's own ``direction`` when it has one (optuna minimises by default: a maximised
-    objective is returned negated, so ``hydra/sweeper=optuna`` needs no further keys)."""
+    objective is returned negated, so ``hydra/sweeper=optuna`` needs no further keys).
+    A failed job returns NaN (optuna records the trial as failed)."""
+    if summary.get("failed"):
+        return float("nan")
     if "metrics" not in summary:
         return None
     name = str(cfg.objective.metric)
@@ -176,8 +137,7 @@ def objective_value(cfg: DictConfig, summary: dict[str, Any]) -> float | None:
     value = float(metrics[name])
     wanted = str(cfg.objective.direction)
     try:
-        sweeper = HydraConfig.get().sweeper
-        direction = OmegaConf.select(sweeper, "direction")
+        direction = OmegaConf.select(HydraConfig.get().sweeper, "direction")
     except ValueError:
         direction = None
     if direction is not None:
@@ -192,19 +152,44 @@ def objective_value(cfg: DictConfig, summary: dict[str, Any]) -> float | None:
 @hydra.main(config_path=CONFIG_PATH, config_name="config", version_base="1.3")
 def app(cfg: DictConfig) -> float | None:
     """The Hydra task: runs one job and returns its objective (``objective.metric``) for a
-    sweeper; errors of the library end as one ``error:`` line, exit code 1."""
+    sweeper; errors of the library end as one ``error:`` line, exit code 1.
+
+    In a sweep a failed job does not stop the others: it ends FAILED with one line and the
+    parent run lists it when the sweep ends (:mod:`mpcil.callbacks`).
+    """
+    multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
         return objective_value(cfg, execute(cfg))
-    except _errors() as exc:
-        _mark_sweep("FAILED")
-        _fail(str(exc))
     except KeyboardInterrupt:
-        _mark_sweep("KILLED")
+        if multirun:
+            _close_interrupted_sweep()
         raise
-    except Exception:
-        _mark_sweep("FAILED")
+    except Exception as exc:
+        if multirun:
+            job_failed(JobContext.from_hydra(), exc, _row_name(cfg))
+            return float("nan")
+        if isinstance(exc, _errors()):
+            _fail(str(exc))
         raise
     raise AssertionError("unreachable")
+
+
+def _row_name(cfg: DictConfig) -> str | None:
+    try:
+        return row_label(cfg)
+    except Exception:  # noqa: BLE001 - a config too broken to name
+        return None
+
+
+def _close_interrupted_sweep() -> None:
+    """Ctrl-C in a sweep run by the launcher itself: the parent ends KILLED (or FAILED)."""
+    try:
+        hc = HydraConfig.get()
+        info = read_parent_file(hc.sweep.dir)
+        if info and JobContext.from_hydra().owns_terminal:
+            close_sweep(info, str(hc.sweep.dir), interrupted=True)
+    except Exception:  # noqa: BLE001 - reporting the interrupt matters more
+        pass
 
 
 def _info_flag(argv: list[str]) -> str | None:
@@ -232,8 +217,10 @@ def main() -> None:
         app()
     except KeyboardInterrupt:
         print("error: interrupted; the unfinished run is marked KILLED and reruns on the next "
-              "launch", file=sys.stderr)
+              "launch", file=sys.stderr, flush=True)
         raise SystemExit(130) from None
+    if sweep_failed():
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":

@@ -43,8 +43,8 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     assert len(runs) == 1
     run = runs[0]
     run_id = run.info.run_id
-    assert run.info.status == "FINISHED" and run.info.run_name == "row4_nnmpc_sl_rate"
-    assert "mpcil: row4_nnmpc_sl_rate: ol_error_mean=" in proc.stdout and run_id in proc.stdout
+    assert run.info.status == "FINISHED" and run.info.run_name == "r4 NN-MPC SL δ̇ 30"
+    assert f"mpcil: r4 NN-MPC SL δ̇ 30: finished run {run_id}: ol_error_mean=" in proc.stdout
     p = run.data.params
     assert (p["policy"], p["algo"], p["action"], p["plant"], p["backend"], p["seed"],
             p["budget"]) == ("nnmpc", "sl", "delta_rate", "pacejka", "qp", "0", "smoke")
@@ -63,7 +63,7 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     assert m["ol_error_std"] >= 0 and m["off_road"] >= 0 and m["srr"] >= 0
     assert 0 <= m["cl_likelihood"] < 10
     # training curve with per-epoch steps (smoke budget: 2 OL epochs)
-    curve = tracker.client.get_metric_history(run_id, "sl/train_loss")
+    curve = tracker.client.get_metric_history(run_id, "train/sl/train_loss")
     assert sorted(x.step for x in curve) == [0, 1, 2]  # budget.ol_epochs=3
     assert all(math.isfinite(x.value) and x.value >= 0 for x in curve)
 
