@@ -22,7 +22,6 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, TypeVar
 
-import lightning.pytorch.loggers as pl_loggers
 
 __all__ = [
     "DEFAULT_URI",
@@ -764,36 +763,13 @@ def read_parent_file(sweep_dir: str | os.PathLike) -> dict[str, str] | None:
 
 
 # --------------------------------------------------------------------------- Lightning
-class CurveLogger(pl_loggers.Logger):
-    """A Lightning logger that writes training curves to a :class:`TrackedRun`.
 
-    Used instead of Lightning's ``MLFlowLogger``, which builds its own client (on a file store
-    unless told otherwise) and does not retry on a locked SQLite database. Epoch-level values
-    (Lightning adds the ``epoch`` key to them) are logged with the epoch as the MLflow step, so
-    curves have per-epoch steps; ``mpcil.algos`` prefixes the keys with the stage name
-    (``sl/train_loss``), so stages do not overwrite each other, and this logger prefixes them
-    with ``prefix`` (``train/sl/train_loss``), so that curves sit apart from Table 1's metrics.
-    """
 
-    def __init__(self, run: TrackedRun, prefix: str = "train/") -> None:
-        super().__init__()
-        self.run = run
-        self.prefix = prefix
+def __getattr__(name: str) -> Any:
+    """``CurveLogger`` is imported on first use: Lightning's loggers take seconds to import,
+    which ``--help``, ``--cfg`` and the table would otherwise pay."""
+    if name == "CurveLogger":
+        from mpcil.curves import CurveLogger
 
-    @property
-    def name(self) -> str:
-        return "mpcil"
-
-    @property
-    def version(self) -> str:
-        return self.run.run_id
-
-    def log_hyperparams(self, params: Any, *args: Any, **kwargs: Any) -> None:
-        """Hyper-parameters are logged by the pipeline as run params; nothing to do here."""
-
-    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
-        epoch = metrics.get("epoch")
-        step = int(epoch) if epoch is not None else int(step or 0)
-        clean = {f"{self.prefix}{k}": float(v) for k, v in metrics.items() if k != "epoch"}
-        if clean:
-            self.run.log_metrics(clean, step=step)
+        return CurveLogger
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
