@@ -43,8 +43,13 @@ def machine() -> dict[str, Any]:
         pass
     import torch
 
-    return {"nproc": os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
-            "torch": torch.__version__, "platform": platform.platform()}
+    return {
+        "nproc": os.cpu_count(),
+        "cpu": cpu,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "platform": platform.platform(),
+    }
 
 
 def parse_config(text: str) -> tuple[str, str, float]:
@@ -119,13 +124,17 @@ class Timing:
 
     def summary(self) -> dict[str, Any]:
         n, med = self.n, statistics.median
-        return {"fwd_us": 1e6 * med(self.fwd) / n, "fwd_bwd_us": 1e6 * med(self.fb) / n,
-                "fwd_nograd_us": 1e6 * med(self.nograd) / n,
-                "fwd_us_min": 1e6 * min(self.fwd) / n, "fwd_bwd_us_min": 1e6 * min(self.fb) / n,
-                "fwd_bwd_cpu_us": 1e6 * med(self.cpu) / n,
-                "iterations_mean": float(np.mean(self.layer.status.iterations)),
-                "failures": int(self.failures),
-                "u0_finite": bool(np.isfinite(self.u.detach().numpy()).all())}
+        return {
+            "fwd_us": 1e6 * med(self.fwd) / n,
+            "fwd_bwd_us": 1e6 * med(self.fb) / n,
+            "fwd_nograd_us": 1e6 * med(self.nograd) / n,
+            "fwd_us_min": 1e6 * min(self.fwd) / n,
+            "fwd_bwd_us_min": 1e6 * min(self.fb) / n,
+            "fwd_bwd_cpu_us": 1e6 * med(self.cpu) / n,
+            "iterations_mean": float(np.mean(self.layer.status.iterations)),
+            "failures": int(self.failures),
+            "u0_finite": bool(np.isfinite(self.u.detach().numpy()).all()),
+        }
 
 
 def gradient_error(backend: Any, x0: np.ndarray, theta: np.ndarray, h: float = 1e-4) -> float:
@@ -143,8 +152,9 @@ def gradient_error(backend: Any, x0: np.ndarray, theta: np.ndarray, h: float = 1
             minus = [x0.copy(), theta.copy()]
             plus[which][:, j] += h
             minus[which][:, j] -= h
-            fd[:, col] = (backend.solve(*plus, need_grad=False)[0]
-                          - backend.solve(*minus, need_grad=False)[0])[:, 0] / (2 * h)
+            fd[:, col] = (
+                backend.solve(*plus, need_grad=False)[0] - backend.solve(*minus, need_grad=False)[0]
+            )[:, 0] / (2 * h)
             col += 1
     scale = np.abs(fd).max(1)
     ok = status.converged & (scale > 0)
@@ -153,8 +163,9 @@ def gradient_error(backend: Any, x0: np.ndarray, theta: np.ndarray, h: float = 1
     return float((np.abs(grad - fd).max(1)[ok] / scale[ok]).max())
 
 
-def make_layer(track: Any, action: str, cost: str, d_la: float, name: str, threads: int,
-               casadi_warm: bool) -> Any:
+def make_layer(
+    track: Any, action: str, cost: str, d_la: float, name: str, threads: int, casadi_warm: bool
+) -> Any:
     from mpcil.mpc import MPCLayer
 
     opts: dict[str, Any] = {}
@@ -193,9 +204,22 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 reps = args.repeats if name != "cvxpylayers" else max(1, min(args.repeats, 3))
                 timing = Timing(layer, x0, theta)
                 timing.once(keep=False)  # warm-up: compilation, caches, thread pools
-                cases.append(({"action": action, "cost": cost, "d_la": d_la, "horizon": p.horizon,
-                               "backend": name, "batch": batch, "repeats": reps,
-                               "grad_rel_err": grad_err}, timing, reps))
+                cases.append(
+                    (
+                        {
+                            "action": action,
+                            "cost": cost,
+                            "d_la": d_la,
+                            "horizon": p.horizon,
+                            "backend": name,
+                            "batch": batch,
+                            "repeats": reps,
+                            "grad_rel_err": grad_err,
+                        },
+                        timing,
+                        reps,
+                    )
+                )
     # PASSES passes over all cases, each case timed back to back within a pass (warm caches,
     # after one untimed call) and its repeats spread over the whole run, so that a disturbance
     # of the shared machine does not fall on one case alone; medians over all passes
@@ -211,66 +235,119 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     for row, timing, _ in cases:
         row.update(timing.summary())
         results.append(row)
-        print(f"# {row['backend']:11s} {row['action']}/{row['cost']}/{row['d_la']:g} "
-              f"N={row['horizon']} B={row['batch']}: fwd {row['fwd_us']:.0f} us, "
-              f"fwd+bwd {row['fwd_bwd_us']:.0f} us per sample", file=sys.stderr)
+        print(
+            f"# {row['backend']:11s} {row['action']}/{row['cost']}/{row['d_la']:g} "
+            f"N={row['horizon']} B={row['batch']}: fwd {row['fwd_us']:.0f} us, "
+            f"fwd+bwd {row['fwd_bwd_us']:.0f} us per sample",
+            file=sys.stderr,
+        )
     for row in results:
-        ref = [r for r in results if r["backend"] == "cvxpylayers" and r["batch"] == row["batch"]
-               and (r["action"], r["cost"], r["d_la"]) == (row["action"], row["cost"], row["d_la"])]
+        ref = [
+            r
+            for r in results
+            if r["backend"] == "cvxpylayers"
+            and r["batch"] == row["batch"]
+            and (r["action"], r["cost"], r["d_la"]) == (row["action"], row["cost"], row["d_la"])
+        ]
         row["speedup_vs_cvxpylayers"] = ref[0]["fwd_bwd_us"] / row["fwd_bwd_us"] if ref else None
     command = "python -m mpcil.bench " + " ".join(sys.argv[1:])
-    return {"machine": machine(), "threads": args.threads, "repeats": args.repeats,
-            "command": command.strip(), "results": results}
+    return {
+        "machine": machine(),
+        "threads": args.threads,
+        "repeats": args.repeats,
+        "command": command.strip(),
+        "results": results,
+    }
 
 
 def markdown(report: dict[str, Any]) -> str:
     m = report["machine"]
-    lines = [f"`{report['command']}`", "",
-             f"Machine: {m['cpu']}, nproc {m['nproc']}, torch {m['torch']}; "
-             f"threads {report['threads']}; wall-clock medians of {report['repeats']} repeats "
-             f"(cvxpylayers at most 3) spread over {PASSES} passes of the run; gradient error: worst of 4 samples vs central differences "
-             f"(h = 1e-4); CPU = process time summed over threads.", "",
-             "| action | cost | d_la (N) | backend | batch | fwd no-grad us/sample | fwd us/sample "
-             "| fwd+bwd us/sample | fwd+bwd CPU us/sample | x faster than cvxpylayers "
-             "| grad rel. err vs FD | failures |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"`{report['command']}`",
+        "",
+        f"Machine: {m['cpu']}, nproc {m['nproc']}, torch {m['torch']}; "
+        f"threads {report['threads']}; wall-clock medians of {report['repeats']} repeats "
+        f"(cvxpylayers at most 3) spread over {PASSES} passes of the run; gradient error: worst of 4 samples vs central differences "
+        f"(h = 1e-4); CPU = process time summed over threads.",
+        "",
+        "| action | cost | d_la (N) | backend | batch | fwd no-grad us/sample | fwd us/sample "
+        "| fwd+bwd us/sample | fwd+bwd CPU us/sample | x faster than cvxpylayers "
+        "| grad rel. err vs FD | failures |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in report["results"]:
         ratio = "" if r["speedup_vs_cvxpylayers"] is None else f"{r['speedup_vs_cvxpylayers']:.1f}"
-        lines.append(f"| {r['action']} | {r['cost']} | {r['d_la']:g} ({r['horizon']}) | {r['backend']} "
-                     f"| {r['batch']} | {r['fwd_nograd_us']:.0f} | {r['fwd_us']:.0f} | {r['fwd_bwd_us']:.0f} "
-                     f"| {r['fwd_bwd_cpu_us']:.0f} | {ratio} "
-                     f"| {r['grad_rel_err']:.1e} | {r['failures']} |")
+        lines.append(
+            f"| {r['action']} | {r['cost']} | {r['d_la']:g} ({r['horizon']}) | {r['backend']} "
+            f"| {r['batch']} | {r['fwd_nograd_us']:.0f} | {r['fwd_us']:.0f} | {r['fwd_bwd_us']:.0f} "
+            f"| {r['fwd_bwd_cpu_us']:.0f} | {ratio} "
+            f"| {r['grad_rel_err']:.1e} | {r['failures']} |"
+        )
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mpcil.bench", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rollout", action="store_true",
-                    help="time one closed-loop step per policy (fwd, and fwd+bwd as state cloning "
-                         "runs it), split into the MPC solve and everything else")
-    ap.add_argument("--steps", type=int, default=None,
-                    help="--rollout: steps of the timed window (default 100, an SC window)")
+    ap.add_argument(
+        "--rollout",
+        action="store_true",
+        help="time one closed-loop step per policy (fwd, and fwd+bwd as state cloning "
+        "runs it), split into the MPC solve and everything else",
+    )
+    ap.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="--rollout: steps of the timed window (default 100, an SC window)",
+    )
     ap.add_argument("--plant", default="pacejka", help="--rollout: the plant (default pacejka)")
-    ap.add_argument("--cases", default=None,
-                    help="--rollout: comma list of policy/action/d_la (default: all Table 1 "
-                         "policies, e.g. nnmpc/delta_rate/9.72)")
-    ap.add_argument("--quick", action="store_true", help="fewer repeats, cvxpylayers at batch 1 only")
+    ap.add_argument(
+        "--cases",
+        default=None,
+        help="--rollout: comma list of policy/action/d_la (default: all Table 1 "
+        "policies, e.g. nnmpc/delta_rate/9.72)",
+    )
+    ap.add_argument(
+        "--quick", action="store_true", help="fewer repeats, cvxpylayers at batch 1 only"
+    )
     ap.add_argument("--json", metavar="PATH", help="write the results as JSON")
-    ap.add_argument("--threads", type=int, default=None,
-                    help="torch and casadi threads (default 2; --rollout: torch threads, default 1 "
-                         "as in a training run)")
-    ap.add_argument("--backends", default=None,
-                    help="comma list of qp, qp-torch, casadi, cvxpylayers "
-                         "(default: all; --quick: all but qp-torch)")
-    ap.add_argument("--batches", default=None,
-                    help="comma list of batch sizes (default 1,10,64; --rollout: 1,10)")
-    ap.add_argument("--configs", default=",".join(DEFAULT_CONFIGS),
-                    help="comma list of action/cost/d_la (default: %(default)s)")
-    ap.add_argument("--repeats", type=int, default=None, help="timing repeats (default 15, quick 3)")
-    ap.add_argument("--cvxpy-max-batch", type=int, default=None,
-                    help="largest batch timed with cvxpylayers (default 64, quick 1)")
-    ap.add_argument("--casadi-warm", action="store_true",
-                    help="let the casadi backend warm-start from its previous solution (default: cold)")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch and casadi threads (default 2; --rollout: torch threads, default 1 "
+        "as in a training run)",
+    )
+    ap.add_argument(
+        "--backends",
+        default=None,
+        help="comma list of qp, qp-torch, casadi, cvxpylayers "
+        "(default: all; --quick: all but qp-torch)",
+    )
+    ap.add_argument(
+        "--batches",
+        default=None,
+        help="comma list of batch sizes (default 1,10,64; --rollout: 1,10)",
+    )
+    ap.add_argument(
+        "--configs",
+        default=",".join(DEFAULT_CONFIGS),
+        help="comma list of action/cost/d_la (default: %(default)s)",
+    )
+    ap.add_argument(
+        "--repeats", type=int, default=None, help="timing repeats (default 15, quick 3)"
+    )
+    ap.add_argument(
+        "--cvxpy-max-batch",
+        type=int,
+        default=None,
+        help="largest batch timed with cvxpylayers (default 64, quick 1)",
+    )
+    ap.add_argument(
+        "--casadi-warm",
+        action="store_true",
+        help="let the casadi backend warm-start from its previous solution (default: cold)",
+    )
     args = ap.parse_args(argv)
     if args.threads is None:
         args.threads = 1 if args.rollout else 2

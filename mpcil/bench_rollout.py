@@ -89,8 +89,9 @@ def start_states(track: Any, batch: int, action: str, seed: int = 0) -> np.ndarr
 class RolloutTiming:
     """One (policy, batch) case, timed one repeat at a time."""
 
-    def __init__(self, policy: Any, plant: Any, obs0: np.ndarray, n_steps: int,
-                 clock: SolveClock | None) -> None:
+    def __init__(
+        self, policy: Any, plant: Any, obs0: np.ndarray, n_steps: int, clock: SolveClock | None
+    ) -> None:
         import torch
 
         from mpcil.algos.sc import StateCloning
@@ -101,8 +102,19 @@ class RolloutTiming:
         target[:, :, 3] = -0.3
         self.batch = {"states": target, "obs0": torch.as_tensor(obs0)}
         self.clock = clock
-        self.times: dict[str, list[float]] = {k: [] for k in (
-            "fwd", "fwd_solve", "fb", "fb_solve", "fb_fwd", "fb_bwd", "fb_cpu", "fb_solve_cpu")}
+        self.times: dict[str, list[float]] = {
+            k: []
+            for k in (
+                "fwd",
+                "fwd_solve",
+                "fb",
+                "fb_solve",
+                "fb_fwd",
+                "fb_bwd",
+                "fb_cpu",
+                "fb_solve_cpu",
+            )
+        }
         self.failures = 0
 
     def _solve(self) -> tuple[float, float]:
@@ -131,9 +143,16 @@ class RolloutTiming:
         if not torch.isfinite(loss):
             raise RuntimeError("non-finite SC loss in the rollout benchmark")
         if keep:
-            for k, v in (("fwd", t1 - t0), ("fwd_solve", fwd_solve), ("fb", t4 - t2),
-                         ("fb_solve", fb_solve), ("fb_fwd", t3 - t2), ("fb_bwd", t4 - t3),
-                         ("fb_cpu", c4 - c2), ("fb_solve_cpu", fb_solve_cpu)):
+            for k, v in (
+                ("fwd", t1 - t0),
+                ("fwd_solve", fwd_solve),
+                ("fb", t4 - t2),
+                ("fb_solve", fb_solve),
+                ("fb_fwd", t3 - t2),
+                ("fb_bwd", t4 - t3),
+                ("fb_cpu", c4 - c2),
+                ("fb_solve_cpu", fb_solve_cpu),
+            ):
                 self.times[k].append(v / self.n)
 
     def summary(self) -> dict[str, Any]:
@@ -143,14 +162,20 @@ class RolloutTiming:
         fwd_other = [a - b for a, b in zip(self.times["fwd"], self.times["fwd_solve"])]
         fb_other = [a - b for a, b in zip(self.times["fb"], self.times["fb_solve"])]
         cpu_other = [a - b for a, b in zip(self.times["fb_cpu"], self.times["fb_solve_cpu"])]
-        return {"fwd_us": us["fwd"], "fwd_solve_us": us["fwd_solve"],
-                "fwd_other_us": 1e6 * med(fwd_other),
-                "fwd_bwd_us": us["fb"], "fwd_bwd_solve_us": us["fb_solve"],
-                "fwd_bwd_other_us": 1e6 * med(fb_other),
-                "fwd_bwd_fwd_part_us": us["fb_fwd"], "fwd_bwd_bwd_part_us": us["fb_bwd"],
-                "fwd_bwd_cpu_us": us["fb_cpu"], "fwd_bwd_solve_cpu_us": us["fb_solve_cpu"],
-                "fwd_bwd_other_cpu_us": 1e6 * med(cpu_other),
-                "failures": int(self.failures)}
+        return {
+            "fwd_us": us["fwd"],
+            "fwd_solve_us": us["fwd_solve"],
+            "fwd_other_us": 1e6 * med(fwd_other),
+            "fwd_bwd_us": us["fb"],
+            "fwd_bwd_solve_us": us["fb_solve"],
+            "fwd_bwd_other_us": 1e6 * med(fb_other),
+            "fwd_bwd_fwd_part_us": us["fb_fwd"],
+            "fwd_bwd_bwd_part_us": us["fb_bwd"],
+            "fwd_bwd_cpu_us": us["fb_cpu"],
+            "fwd_bwd_solve_cpu_us": us["fb_solve_cpu"],
+            "fwd_bwd_other_cpu_us": 1e6 * med(cpu_other),
+            "failures": int(self.failures),
+        }
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -175,12 +200,25 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         clock = SolveClock(policy.mpc.backend) if policy.mpc is not None else None
         clocks.append(clock)
         for batch in args.batches:
-            timing = RolloutTiming(policy, plant, start_states(track, batch, action), args.steps,
-                                   clock)
+            timing = RolloutTiming(
+                policy, plant, start_states(track, batch, action), args.steps, clock
+            )
             timing.once(keep=False)  # warm-up: compilation, caches
-            cases.append(({"policy": kind, "action": action, "d_la": d_la, "rows": rows,
-                           "horizon": policy.horizon, "batch": batch, "steps": args.steps,
-                           "repeats": args.repeats}, timing))
+            cases.append(
+                (
+                    {
+                        "policy": kind,
+                        "action": action,
+                        "d_la": d_la,
+                        "rows": rows,
+                        "horizon": policy.horizon,
+                        "batch": batch,
+                        "steps": args.steps,
+                        "repeats": args.repeats,
+                    },
+                    timing,
+                )
+            )
     for k in range(PASSES):  # repeats spread over passes of the whole run, as in mpcil.bench
         for _, timing in cases:
             share = args.repeats // PASSES + (k < args.repeats % PASSES)
@@ -195,30 +233,45 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         if clock is not None:
             clock.remove()
     command = "python -m mpcil.bench " + " ".join(sys.argv[1:])
-    return {"machine": machine(), "threads": args.threads, "repeats": args.repeats,
-            "plant": args.plant, "command": command.strip(), "results": results}
+    return {
+        "machine": machine(),
+        "threads": args.threads,
+        "repeats": args.repeats,
+        "plant": args.plant,
+        "command": command.strip(),
+        "results": results,
+    }
 
 
 def markdown(report: dict[str, Any]) -> str:
     m = report["machine"]
-    lines = [f"`{report['command']}`", "",
-             f"Machine: {m['cpu']}, nproc {m['nproc']}, torch {m['torch']}; torch threads "
-             f"{report['threads']}; plant {report['plant']}; us per closed-loop step (all samples "
-             f"of the batch), medians of {report['repeats']} repeats of a "
-             f"{report['results'][0]['steps']}-step window spread over {PASSES} passes; solve = "
-             f"MPC backend solve + vjp, other = everything else; CPU = process time (all "
-             f"threads: the qp backend solves a batch on 2).", "",
-             "| policy | action | d_la (N) | rows | batch | fwd us | fwd solve | fwd other "
-             "| fwd+bwd us | fwd+bwd solve | fwd+bwd other | other / solve "
-             "| CPU solve | CPU other | failures |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"`{report['command']}`",
+        "",
+        f"Machine: {m['cpu']}, nproc {m['nproc']}, torch {m['torch']}; torch threads "
+        f"{report['threads']}; plant {report['plant']}; us per closed-loop step (all samples "
+        f"of the batch), medians of {report['repeats']} repeats of a "
+        f"{report['results'][0]['steps']}-step window spread over {PASSES} passes; solve = "
+        f"MPC backend solve + vjp, other = everything else; CPU = process time (all "
+        f"threads: the qp backend solves a batch on 2).",
+        "",
+        "| policy | action | d_la (N) | rows | batch | fwd us | fwd solve | fwd other "
+        "| fwd+bwd us | fwd+bwd solve | fwd+bwd other | other / solve "
+        "| CPU solve | CPU other | failures |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in report["results"]:
         horizon = f"{r['d_la']:g} ({r['horizon']})" if r["horizon"] else "-"
-        ratio = (f"{r['fwd_bwd_other_us'] / r['fwd_bwd_solve_us']:.2f}"
-                 if r["fwd_bwd_solve_us"] > 0 else "-")
-        lines.append(f"| {r['policy']} | {r['action']} | {horizon} | {r['rows']} | {r['batch']} "
-                     f"| {r['fwd_us']:.0f} | {r['fwd_solve_us']:.0f} | {r['fwd_other_us']:.0f} "
-                     f"| {r['fwd_bwd_us']:.0f} | {r['fwd_bwd_solve_us']:.0f} "
-                     f"| {r['fwd_bwd_other_us']:.0f} | {ratio} | {r['fwd_bwd_solve_cpu_us']:.0f} "
-                     f"| {r['fwd_bwd_other_cpu_us']:.0f} | {r['failures']} |")
+        ratio = (
+            f"{r['fwd_bwd_other_us'] / r['fwd_bwd_solve_us']:.2f}"
+            if r["fwd_bwd_solve_us"] > 0
+            else "-"
+        )
+        lines.append(
+            f"| {r['policy']} | {r['action']} | {horizon} | {r['rows']} | {r['batch']} "
+            f"| {r['fwd_us']:.0f} | {r['fwd_solve_us']:.0f} | {r['fwd_other_us']:.0f} "
+            f"| {r['fwd_bwd_us']:.0f} | {r['fwd_bwd_solve_us']:.0f} "
+            f"| {r['fwd_bwd_other_us']:.0f} | {ratio} | {r['fwd_bwd_solve_cpu_us']:.0f} "
+            f"| {r['fwd_bwd_other_cpu_us']:.0f} | {r['failures']} |"
+        )
     return "\n".join(lines)

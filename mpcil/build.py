@@ -27,8 +27,16 @@ from omegaconf import DictConfig, OmegaConf
 from mpcil.configcheck import ConfigError, check_targets, locate, raise_first
 from mpcil.pipeline import Row
 
-__all__ = ["ConfigError", "build_row", "choices_of", "row_label", "row_params", "validate",
-           "INJECTED", "PARAM_EXCLUDE"]
+__all__ = [
+    "ConfigError",
+    "build_row",
+    "choices_of",
+    "row_label",
+    "row_params",
+    "validate",
+    "INJECTED",
+    "PARAM_EXCLUDE",
+]
 
 INJECTED = {"policy": ("track", "demos"), "plant": ("track",), "algo": ("plant",)}
 """Constructor arguments the app passes itself, per config group (not config keys)."""
@@ -92,8 +100,9 @@ def row_label(cfg: Any, choices: Mapping[str, str] | None = None) -> str:
     if cfg.get("row"):
         return str(cfg.row)
     ch = dict(choices or choices_of(cfg))
-    if _policy_class(cfg) is not None and getattr(_policy_class(cfg), "replays_demonstrations",
-                                                  False):
+    if _policy_class(cfg) is not None and getattr(
+        _policy_class(cfg), "replays_demonstrations", False
+    ):
         return "human"
     d_la = cfg.lookahead.d_la
     d_la = f"{d_la:g}" if isinstance(d_la, (int, float)) else str(d_la)
@@ -130,12 +139,19 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
     source = ch.get("demos", "demos")
     is_file = "path" in demos
     params: dict[str, Any] = {
-        "row": row_label(cfg, ch), "policy": ch["policy"], "algo": ch["algo"],
-        "action": ch["action"], "d_la": float(c["lookahead"]["d_la"]), "plant": ch["plant"],
-        "backend": str(c["policy"].get("backend") or "none"), "seed": c.get("seed"),
-        "budget": ch["budget"], "demos": source,
+        "row": row_label(cfg, ch),
+        "policy": ch["policy"],
+        "algo": ch["algo"],
+        "action": ch["action"],
+        "d_la": float(c["lookahead"]["d_la"]),
+        "plant": ch["plant"],
+        "backend": str(c["policy"].get("backend") or "none"),
+        "seed": c.get("seed"),
+        "budget": ch["budget"],
+        "demos": source,
         "demos_path": str(demos.get("path")) if is_file else "none",
-        "demos_laps": demos.get("n_laps", "file"), "demos_seed": demos.get("seed", "file"),
+        "demos_laps": demos.get("n_laps", "file"),
+        "demos_seed": demos.get("seed", "file"),
     }
     raw = {k: v for k, v in _container(cfg, resolve=False).items() if k not in PARAM_EXCLUDE}
     res = {k: v for k, v in c.items() if k not in PARAM_EXCLUDE}
@@ -176,9 +192,11 @@ def _instantiate(node: Any, where: str, _partial_: bool = False, **objects: Any)
 def _stage_objectives(cfg: Any) -> dict[str, Any]:
     stages = cfg.algo.get("stages") or {}
     if not isinstance(stages, Mapping):
-        raise ConfigError(f"algo.stages must map stage labels to objectives, e.g. "
-                          f"{{bc: {{_target_: mpcil.algos.BehaviouralCloning}}}}; got "
-                          f"{OmegaConf.to_container(stages) if OmegaConf.is_config(stages) else stages!r}")
+        raise ConfigError(
+            f"algo.stages must map stage labels to objectives, e.g. "
+            f"{{bc: {{_target_: mpcil.algos.BehaviouralCloning}}}}; got "
+            f"{OmegaConf.to_container(stages) if OmegaConf.is_config(stages) else stages!r}"
+        )
     return {str(k): _instantiate(v, f"algo.stages.{k}") for k, v in stages.items()}
 
 
@@ -207,10 +225,16 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
     except Exception as exc:  # noqa: BLE001 - interpolation errors
         raise ConfigError(f"the config does not resolve: {exc}") from None
     d_la = cfg.lookahead.d_la
-    if isinstance(d_la, bool) or not isinstance(d_la, (int, float)) or not math.isfinite(d_la) \
-            or d_la <= 0:
-        raise ConfigError(f"lookahead.d_la={d_la!r} must be a finite distance > 0 (m); "
-                          "e.g. lookahead=d30, lookahead=d9_72 or lookahead.d_la=15")
+    if (
+        isinstance(d_la, bool)
+        or not isinstance(d_la, (int, float))
+        or not math.isfinite(d_la)
+        or d_la <= 0
+    ):
+        raise ConfigError(
+            f"lookahead.d_la={d_la!r} must be a finite distance > 0 (m); "
+            "e.g. lookahead=d30, lookahead=d9_72 or lookahead.d_la=15"
+        )
     raise_first(check_targets(resolved, injected=INJECTED))
     _int_in("seed", cfg.get("seed"), 0, SEED_LIMIT)
     _int_in("threads", cfg.get("threads", 1), 1)
@@ -224,15 +248,19 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
         raise ConfigError(f"action.name={action!r} is unknown; accepted: delta, delta_rate")
     supported = tuple(getattr(policy_cls, "actions", ("delta", "delta_rate")))
     if action not in supported:
-        raise ConfigError(f"{policy_name} supports action "
-                          f"{', '.join(supported)}, not action={action} (delta_rate needs an "
-                          "MPC policy: policy=mpc or policy=nnmpc)")
+        raise ConfigError(
+            f"{policy_name} supports action "
+            f"{', '.join(supported)}, not action={action} (delta_rate needs an "
+            "MPC policy: policy=mpc or policy=nnmpc)"
+        )
     if "backend" in cfg.policy:
         from mpcil.mpc import BACKENDS
 
         if cfg.policy.backend not in BACKENDS:
-            raise ConfigError(f"policy.backend={cfg.policy.backend!r} is unknown for "
-                              f"{policy_name}; accepted: {', '.join(BACKENDS)}")
+            raise ConfigError(
+                f"policy.backend={cfg.policy.backend!r} is unknown for "
+                f"{policy_name}; accepted: {', '.join(BACKENDS)}"
+            )
     if "d_la" in cfg.policy:
         from mpcil.mpc.problem import horizon_for
 
@@ -243,30 +271,40 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
             raise ConfigError(f"lookahead.d_la={cfg.policy.d_la!r}: {exc}") from None
     objectives = _stage_objectives(cfg)
     if objectives and getattr(policy_cls, "replays_demonstrations", False):
-        raise ConfigError(f"{policy_name} replays the demonstrations and trains "
-                          f"nothing, so it takes no training stages (got algo stages "
-                          f"{', '.join(objectives)}); accepted: algo=none, or experiment=human")
+        raise ConfigError(
+            f"{policy_name} replays the demonstrations and trains "
+            f"nothing, so it takes no training stages (got algo stages "
+            f"{', '.join(objectives)}); accepted: algo=none, or experiment=human"
+        )
     for name, objective in objectives.items():
-        if getattr(objective, "needs_setpoints", False) and not getattr(policy_cls,
-                                                                       "has_setpoints", False):
-            raise ConfigError(f"algo stage {name} trains the NN setpoints of policy=nnmpc; "
-                              f"{policy_name} has none. Accepted for this policy: "
-                              "bc, sc, bc_sc")
+        if getattr(objective, "needs_setpoints", False) and not getattr(
+            policy_cls, "has_setpoints", False
+        ):
+            raise ConfigError(
+                f"algo stage {name} trains the NN setpoints of policy=nnmpc; "
+                f"{policy_name} has none. Accepted for this policy: "
+                "bc, sc, bc_sc"
+            )
     _instantiate(cfg.budget, "budget")
     if getattr(locate(str(cfg.plant._target_)), "cheap_to_build", False):
         from mpcil.track import Track
 
         _instantiate(cfg.plant, "plant", track=Track.paper())  # its own range checks
     windows = _container(cfg.data) if "data" in cfg else {}
-    demos = _instantiate(cfg.demos, "demos") if "path" not in cfg.demos else \
-        _instantiate(cfg.demos, "demos", path=_resolve_path(cfg.demos.path, base_dir))
+    demos = (
+        _instantiate(cfg.demos, "demos")
+        if "path" not in cfg.demos
+        else _instantiate(cfg.demos, "demos", path=_resolve_path(cfg.demos.path, base_dir))
+    )
     trains = bool(objectives) or not getattr(policy_cls, "replays_demonstrations", False)
     if trains and getattr(demos, "source", "") == "file":
         _check_file_windows(demos, windows)
     objective = cfg.get("objective") or {}
     if objective.get("direction", "maximize") not in ("maximize", "minimize"):
-        raise ConfigError(f"objective.direction={objective.get('direction')!r} is unknown; "
-                          "accepted: maximize, minimize")
+        raise ConfigError(
+            f"objective.direction={objective.get('direction')!r} is unknown; "
+            "accepted: maximize, minimize"
+        )
 
 
 def _check_file_windows(demos: Any, windows: Mapping[str, float]) -> None:
@@ -277,14 +315,19 @@ def _check_file_windows(demos: Any, windows: Mapping[str, float]) -> None:
     except (ValueError, OSError) as exc:
         raise ConfigError(str(exc)) from None
     lengths = [len(lap) for lap in laps]
-    for kind, seconds in (("OL", windows.get("ol_seconds", 2.0)),
-                          ("CL", windows.get("cl_seconds", 10.0))):
-        n = _window_counts(lengths, float(seconds), float(windows.get("overlap", 0.5)),
-                           closed_loop=kind == "CL")
+    for kind, seconds in (
+        ("OL", windows.get("ol_seconds", 2.0)),
+        ("CL", windows.get("cl_seconds", 10.0)),
+    ):
+        n = _window_counts(
+            lengths, float(seconds), float(windows.get("overlap", 0.5)), closed_loop=kind == "CL"
+        )
         if n < 2:
-            raise ConfigError(f"demos.path={demos.path}: laps of {lengths} samples give {n} "
-                              f"{kind} window(s) of {seconds:g} s; training needs at least 2 "
-                              f"(record longer laps, or shorten data.{kind.lower()}_seconds)")
+            raise ConfigError(
+                f"demos.path={demos.path}: laps of {lengths} samples give {n} "
+                f"{kind} window(s) of {seconds:g} s; training needs at least 2 "
+                f"(record longer laps, or shorten data.{kind.lower()}_seconds)"
+            )
 
 
 def _logged_config(cfg: Any, demos_kwargs: Mapping[str, Any]) -> dict[str, Any]:
@@ -301,8 +344,9 @@ def _resolve_path(path: Any, base_dir: str | os.PathLike | None) -> str:
 
 
 # --------------------------------------------------------------------------- building
-def build_row(cfg: Any, base_dir: str | os.PathLike | None = None,
-              choices: Mapping[str, str] | None = None) -> Row:
+def build_row(
+    cfg: Any, base_dir: str | os.PathLike | None = None, choices: Mapping[str, str] | None = None
+) -> Row:
     """Validate ``cfg`` and instantiate its row (the policy stays a factory: it is built
     after the demonstrations, which the Human row's policy needs)."""
     validate(cfg, base_dir)

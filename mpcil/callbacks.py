@@ -50,8 +50,15 @@ from mpcil.tracking import (
     write_parent_file,
 )
 
-__all__ = ["MLflowSweepCallback", "JobContext", "run_job", "job_failed", "sweep_key_of",
-           "sweep_failed", "fatal"]
+__all__ = [
+    "MLflowSweepCallback",
+    "JobContext",
+    "run_job",
+    "job_failed",
+    "sweep_key_of",
+    "sweep_failed",
+    "fatal",
+]
 
 SWEEP_STATE: dict[str, Any] = {"failed": [], "closed": False}
 """Set by :meth:`MLflowSweepCallback.on_multirun_end` in the launcher: jobs that failed."""
@@ -99,22 +106,32 @@ class MLflowSweepCallback(Callback):
             key, overrides = sweep_key_of(config)
             kept = sweep_overrides(overrides)
             name = "sweep " + (" ".join(kept) if kept else "(defaults)")
-            run, reused = tracker.open_sweep(key, name[:250],
-                                             {"mpcil.sweep_overrides": " ".join(overrides)})
+            run, reused = tracker.open_sweep(
+                key, name[:250], {"mpcil.sweep_overrides": " ".join(overrides)}
+            )
         except Exception as exc:  # noqa: BLE001 - store unreachable, driver missing, bad URI
-            fatal(f"tracking: cannot open the sweep's parent run at {redact_uri(uri)}: "
-                  f"{_one_line(exc)}")
+            fatal(
+                f"tracking: cannot open the sweep's parent run at {redact_uri(uri)}: "
+                f"{_one_line(exc)}"
+            )
         sweep_dir = str(config.hydra.sweep.dir)
         for stale in Path(sweep_dir).rglob(JOB_FILE):  # records of an earlier launch here
             stale.unlink(missing_ok=True)
-        write_parent_file(sweep_dir, run.run_id, uri, config.tracking.experiment,
-                          launcher_pid=os.getpid(), host=socket.gethostname(),
-                          artifact_location=artifacts)
+        write_parent_file(
+            sweep_dir,
+            run.run_id,
+            uri,
+            config.tracking.experiment,
+            launcher_pid=os.getpid(),
+            host=socket.gethostname(),
+            artifact_location=artifacts,
+        )
         os.environ[PARENT_ENV] = run.run_id
         SWEEP_STATE.update(failed=[], closed=False)
         verb = "resuming" if reused else "created"
-        print(f"mpcil: sweep parent run {run.run_id} ({verb}); tracking {redact_uri(uri)}",
-              flush=True)
+        print(
+            f"mpcil: sweep parent run {run.run_id} ({verb}); tracking {redact_uri(uri)}", flush=True
+        )
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         if config.get("info"):
@@ -127,8 +144,9 @@ class MLflowSweepCallback(Callback):
         close_sweep(info, sweep_dir, recap="BasicLauncher" not in launcher)
 
 
-def close_sweep(info: Mapping[str, Any], sweep_dir: str, interrupted: bool = False,
-                recap: bool = False) -> str:
+def close_sweep(
+    info: Mapping[str, Any], sweep_dir: str, interrupted: bool = False, recap: bool = False
+) -> str:
     """Set the parent's status from this launch's jobs, log Table 1 and Figure 3 to it.
 
     Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed
@@ -140,15 +158,19 @@ def close_sweep(info: Mapping[str, Any], sweep_dir: str, interrupted: bool = Fal
     done = [j for j in jobs if j.get("status") == "FINISHED"]
     status = "FAILED" if failed else ("KILLED" if interrupted or killed else "FINISHED")
     try:
-        tracker = Tracker(info["uri"], info["experiment"],
-                          artifact_location=info.get("artifact_location"))
+        tracker = Tracker(
+            info["uri"], info["experiment"], artifact_location=info.get("artifact_location")
+        )
         with_retry(tracker.set_status, info["run_id"], status)
         if failed:
             tracker.open_run(info["run_id"]).set_tags(
-                {"mpcil.failed_jobs": "; ".join(_job_name(j) for j in failed)[:5000]})
+                {"mpcil.failed_jobs": "; ".join(_job_name(j) for j in failed)[:5000]}
+            )
     except Exception as exc:  # noqa: BLE001
-        fatal(f"tracking: cannot close the sweep's parent run {info['run_id']} at "
-              f"{redact_uri(info['uri'])}: {_one_line(exc)}")
+        fatal(
+            f"tracking: cannot close the sweep's parent run {info['run_id']} at "
+            f"{redact_uri(info['uri'])}: {_one_line(exc)}"
+        )
     SWEEP_STATE.update(failed=[_job_name(j) for j in failed], closed=True)
     if done and not interrupted:
         try:
@@ -157,17 +179,25 @@ def close_sweep(info: Mapping[str, Any], sweep_dir: str, interrupted: bool = Fal
             where = log_to_parent(tracker, info["run_id"], [j["run_id"] for j in done])
             print(f"mpcil: sweep parent run {info['run_id']}: {where}", flush=True)
         except Exception as exc:  # noqa: BLE001 - the rows are recorded; the summary is extra
-            print(f"mpcil: warning: Table 1 not logged to the parent run: {_one_line(exc)}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"mpcil: warning: Table 1 not logged to the parent run: {_one_line(exc)}",
+                file=sys.stderr,
+                flush=True,
+            )
     if recap:  # jobs ran in other processes (joblib, submitit, ray): one line per job here
         for j in jobs:
             what = j.get("summary") or j.get("error") or ""
-            print(f"mpcil: [job {j.get('job')}] {j.get('label') or j.get('row')}: "
-                  f"{j.get('status')}{' (reused)' if j.get('reused') else ''} run "
-                  f"{j.get('run_id')}{': ' + what if what else ''}", flush=True)
+            print(
+                f"mpcil: [job {j.get('job')}] {j.get('label') or j.get('row')}: "
+                f"{j.get('status')}{' (reused)' if j.get('reused') else ''} run "
+                f"{j.get('run_id')}{': ' + what if what else ''}",
+                flush=True,
+            )
     reused = sum(bool(j.get("reused")) for j in done)
-    line = (f"mpcil: sweep parent run {info['run_id']} {status}: {len(done)} finished "
-            f"({reused} reused), {len(failed)} failed, {len(killed)} killed")
+    line = (
+        f"mpcil: sweep parent run {info['run_id']} {status}: {len(done)} finished "
+        f"({reused} reused), {len(failed)} failed, {len(killed)} killed"
+    )
     if failed:
         line += "; failed: " + "; ".join(_job_name(j) for j in failed)
     print(line, flush=True)
@@ -210,10 +240,20 @@ class JobContext:
         info = read_parent_file(hc.sweep.dir) if multirun else None
         parent = (info or {}).get("run_id") or (os.environ.get(PARENT_ENV) if multirun else None)
         launcher = (info or {}).get("launcher_pid")
-        watch = bool(multirun and launcher and launcher != os.getpid()
-                     and (info or {}).get("host") == socket.gethostname())
-        return cls(multirun, int(hc.job.num) if multirun else None, str(hc.runtime.output_dir),
-                   list(hc.overrides.task), parent, watch)
+        watch = bool(
+            multirun
+            and launcher
+            and launcher != os.getpid()
+            and (info or {}).get("host") == socket.gethostname()
+        )
+        return cls(
+            multirun,
+            int(hc.job.num) if multirun else None,
+            str(hc.runtime.output_dir),
+            list(hc.overrides.task),
+            parent,
+            watch,
+        )
 
     @property
     def owns_terminal(self) -> bool:
@@ -254,9 +294,18 @@ class _Interrupts:
             signal.signal(sig, handler)
 
 
-def run_job(ctx: JobContext, tracker: Tracker, key: str, name: str, row: str,
-            tags: Mapping[str, Any], work: Callable[[Any], Any], *, resume: bool = True,
-            summary: Callable[[Any], str] = lambda result: "") -> dict[str, Any]:
+def run_job(
+    ctx: JobContext,
+    tracker: Tracker,
+    key: str,
+    name: str,
+    row: str,
+    tags: Mapping[str, Any],
+    work: Callable[[Any], Any],
+    *,
+    resume: bool = True,
+    summary: Callable[[Any], str] = lambda result: "",
+) -> dict[str, Any]:
     """Claim the config hash ``key``, run ``work(run)`` under a heartbeat, end the run.
 
     Returns ``{"row", "run_id", "reused", "result"}``. A KeyboardInterrupt or SIGTERM ends the
@@ -267,14 +316,21 @@ def run_job(ctx: JobContext, tracker: Tracker, key: str, name: str, row: str,
     label = ctx.label(name)
 
     def waiting(owner: Any) -> None:
-        print(f"mpcil: {label}: the same config is running in run {owner.info.run_id} (another "
-              "launch); waiting for it", flush=True)
+        print(
+            f"mpcil: {label}: the same config is running in run {owner.info.run_id} (another "
+            "launch); waiting for it",
+            flush=True,
+        )
 
-    run, done = claim_row(tracker, key, name, tags, ctx.parent_run_id, resume=resume,
-                          on_wait=waiting)
+    run, done = claim_row(
+        tracker, key, name, tags, ctx.parent_run_id, resume=resume, on_wait=waiting
+    )
     if done is not None:
-        print(f"mpcil: {label}: reused run {done.info.run_id} (FINISHED, same config hash "
-              f"{key[:12]})", flush=True)
+        print(
+            f"mpcil: {label}: reused run {done.info.run_id} (FINISHED, same config hash "
+            f"{key[:12]})",
+            flush=True,
+        )
         ctx.record(row=row, label=name, run_id=done.info.run_id, status="FINISHED", reused=True)
         return {"row": row, "run_id": done.info.run_id, "reused": True, "result": None}
     print(f"mpcil: {label}: started run {run.run_id}", flush=True)
@@ -286,15 +342,15 @@ def run_job(ctx: JobContext, tracker: Tracker, key: str, name: str, row: str,
             killed = isinstance(exc, KeyboardInterrupt) or interrupts.signum is not None
             status = "KILLED" if killed else "FAILED"
             beat.finish(status)
-            ctx.record(row=row, label=name, run_id=run.run_id, status=status,
-                       error=_one_line(exc))
+            ctx.record(row=row, label=name, run_id=run.run_id, status=status, error=_one_line(exc))
             if killed and not isinstance(exc, KeyboardInterrupt):
                 raise KeyboardInterrupt(str(exc)) from None
             raise
         beat.finish("FINISHED")
     text = summary(result)
-    ctx.record(row=row, label=name, run_id=run.run_id, status="FINISHED", reused=False,
-               summary=text)
+    ctx.record(
+        row=row, label=name, run_id=run.run_id, status="FINISHED", reused=False, summary=text
+    )
     print(f"mpcil: {label}: finished run {run.run_id}: {text}", flush=True)
     return {"row": row, "run_id": run.run_id, "reused": False, "result": result}
 
@@ -311,8 +367,7 @@ def job_failed(ctx: JobContext, exc: BaseException, row: str | None = None) -> d
         note = f" (traceback: {where})"
     except OSError:
         note = ""
-    print(f"error: {ctx.label(row or 'job')}: {_one_line(exc)}{note}", file=sys.stderr,
-          flush=True)
+    print(f"error: {ctx.label(row or 'job')}: {_one_line(exc)}{note}", file=sys.stderr, flush=True)
     if not (Path(ctx.output_dir) / JOB_FILE).is_file():  # failed before a run existed
         ctx.record(row=row, label=row, run_id=None, status="FAILED", error=_one_line(exc))
     return {"row": row, "status": "FAILED", "error": _one_line(exc)}

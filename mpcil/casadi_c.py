@@ -79,25 +79,43 @@ class BatchFunction:
         from mpcil.mpc.cbuild import build_shared_library
 
         name = self.fn.name()
-        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False, "casadi_real": "double",
-                                             "casadi_int": "long long int"})
+        gen = ca.CodeGenerator(
+            f"{name}.c",
+            {"with_header": False, "casadi_real": "double", "casadi_int": "long long int"},
+        )
         gen.add(self.fn)
         source = gen.dump() + "\n#define MPCIL_FN " + name + "\n" + _driver_source()
         key = source
         if key in _LIBS:
             self._lib = _LIBS[key]
             return self._lib
-        path = build_shared_library(source, "casadi_batch", CFLAGS, what=f"CasADi function {name}",
-                                    fallback="CasADi's virtual machine is used (same results)",
-                                    stacklevel=4)
+        path = build_shared_library(
+            source,
+            "casadi_batch",
+            CFLAGS,
+            what=f"CasADi function {name}",
+            fallback="CasADi's virtual machine is used (same results)",
+            stacklevel=4,
+        )
         if path is None:
             return None
         lib = ctypes.CDLL(str(path))
         fn = lib.mpcil_batch_eval
         fn.restype = ctypes.c_int
-        fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p,
-                       ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_int,
-                       ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        fn.argtypes = [
+            ctypes.c_int,
+            ctypes.c_int,
+            ctypes.c_int,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_int,
+            ctypes.c_int,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+        ]
         _LIBS[key] = lib
         self._lib = lib
         return lib
@@ -144,11 +162,20 @@ class BatchFunction:
             self._in_stride[j] = 0 if a.ndim == 1 else self.n_in[j]
         for j, o in enumerate(outs):
             self._out_ptr[j] = o.ctypes.data
-        rc = lib.mpcil_batch_eval(batch, self.iterate, self.n_in[0], self._in_ptr.ctypes.data,
-                                  self._in_stride.ctypes.data, self._out_ptr.ctypes.data,
-                                  self._out_stride.ctypes.data, len(arrays), len(outs),
-                                  self._iw.ctypes.data, self._w.ctypes.data,
-                                  self._tmp.ctypes.data)
+        rc = lib.mpcil_batch_eval(
+            batch,
+            self.iterate,
+            self.n_in[0],
+            self._in_ptr.ctypes.data,
+            self._in_stride.ctypes.data,
+            self._out_ptr.ctypes.data,
+            self._out_stride.ctypes.data,
+            len(arrays),
+            len(outs),
+            self._iw.ctypes.data,
+            self._w.ctypes.data,
+            self._tmp.ctypes.data,
+        )
         if rc != 0:
             raise RuntimeError(f"{self.fn.name()}: evaluation failed (code {rc})")
         return outs
@@ -169,4 +196,3 @@ class BatchFunction:
             m = np.asarray(r).reshape(rows, batch, cols).transpose(1, 2, 0)
             out.append(np.ascontiguousarray(m.reshape(batch, rows * cols)))
         return out
-

@@ -47,8 +47,9 @@ class Problem:
 def locate(dotted: str) -> Any:
     """The object a ``_target_`` names (``pkg.module.Name`` or ``pkg.module.Class.attr``)."""
     if not isinstance(dotted, str) or not dotted.strip():
-        raise ConfigError(f"_target_={dotted!r} must be a dotted path such as "
-                          "mpcil.plants.PacejkaPlant")
+        raise ConfigError(
+            f"_target_={dotted!r} must be a dotted path such as mpcil.plants.PacejkaPlant"
+        )
     parts = dotted.split(".")
     for cut in range(len(parts), 0, -1):
         try:
@@ -63,8 +64,9 @@ def locate(dotted: str) -> Any:
         except AttributeError:
             break
         return obj
-    raise ConfigError(f"_target_={dotted}: cannot import it (is the package that provides it "
-                      "installed?)")
+    raise ConfigError(
+        f"_target_={dotted}: cannot import it (is the package that provides it installed?)"
+    )
 
 
 def _callable_of(target: Any) -> Callable[..., Any]:
@@ -112,8 +114,12 @@ def _type_name(tp: Any) -> str:
     if tp is type(None):
         return "null"
     if isinstance(tp, type):
-        return {"float": "a number", "int": "an integer", "bool": "true or false",
-                "str": "a string"}.get(tp.__name__, tp.__name__)
+        return {
+            "float": "a number",
+            "int": "an integer",
+            "bool": "true or false",
+            "str": "a string",
+        }.get(tp.__name__, tp.__name__)
     return str(tp).replace("typing.", "")
 
 
@@ -177,20 +183,26 @@ def check_node(node: Mapping[str, Any], path: str, injected: Iterable[str] = ())
         where = f"{path}.{key}" if path else key
         if key not in fields:
             if not open_ended:
-                problems.append(Problem(where, f"unknown key for {name}; accepted: "
-                                               f"{_describe(fields)}"))
+                problems.append(
+                    Problem(where, f"unknown key for {name}; accepted: {_describe(fields)}")
+                )
             continue
         ok = _matches(value, fields[key])
         if ok is False:
-            problems.append(Problem(where, f"{value!r} is not {_type_name(fields[key])} "
-                                           f"(expected {_type_name(fields[key])})"))
-    problems.extend(check_targets({k: v for k, v in node.items() if k not in HYDRA_KEYS},
-                                  path))
+            problems.append(
+                Problem(
+                    where,
+                    f"{value!r} is not {_type_name(fields[key])} "
+                    f"(expected {_type_name(fields[key])})",
+                )
+            )
+    problems.extend(check_targets({k: v for k, v in node.items() if k not in HYDRA_KEYS}, path))
     return problems
 
 
-def check_targets(config: Any, path: str = "",
-                  injected: Mapping[str, Iterable[str]] | None = None) -> list[Problem]:
+def check_targets(
+    config: Any, path: str = "", injected: Mapping[str, Iterable[str]] | None = None
+) -> list[Problem]:
     """Problems of every ``_target_`` node inside ``config`` (nested dicts and lists).
 
     Args:

@@ -41,7 +41,7 @@ def _comment(rest: str) -> tuple[str, str]:
         if ch in "'\"" and in_quote in (None, ch):
             in_quote = None if in_quote else ch
         elif ch == "#" and in_quote is None and (i == 0 or rest[i - 1] in " \t"):
-            return rest[:i].strip(), rest[i + 1:].strip()
+            return rest[:i].strip(), rest[i + 1 :].strip()
     return rest.strip(), ""
 
 
@@ -133,22 +133,39 @@ def _table(rows: list[tuple[str, str, str, str]], prefix: str) -> list[str]:
 
 def reference(conf: Path = CONF) -> str:
     """The generated Markdown reference."""
-    lines = [BEGIN, "", "## Key reference", "",
-             "Generated from `conf/` by `python -m mpcil.configdoc --write`; a test checks it "
-             "is current. Units are SI (m, s, rad) unless a row says otherwise.", "",
-             "### Top level (`conf/config.yaml`)", ""]
+    lines = [
+        BEGIN,
+        "",
+        "## Key reference",
+        "",
+        "Generated from `conf/` by `python -m mpcil.configdoc --write`; a test checks it "
+        "is current. Units are SI (m, s, rad) unless a row says otherwise.",
+        "",
+        "### Top level (`conf/config.yaml`)",
+        "",
+    ]
     lines += _table(option_rows(conf / "config.yaml"), "")
-    groups = sorted((p for p in conf.iterdir() if p.is_dir() and p.name not in SKIP_GROUPS
-                     and not p.name.startswith("_")),
-                    key=lambda p: (GROUP_ORDER.index(p.name) if p.name in GROUP_ORDER else 99,
-                                   p.name))
+    groups = sorted(
+        (
+            p
+            for p in conf.iterdir()
+            if p.is_dir() and p.name not in SKIP_GROUPS and not p.name.startswith("_")
+        ),
+        key=lambda p: (GROUP_ORDER.index(p.name) if p.name in GROUP_ORDER else 99, p.name),
+    )
     for group in groups:
         for option in sorted(group.glob("*.yaml")):
             package = "policy.mpc" if group.name == "mpc" else group.name
-            lines += ["", f"### `{group.name}={option.stem}` (`conf/{group.name}/{option.name}`)",
-                      ""]
-            head = [ln[1:].strip() for ln in option.read_text().splitlines()[:3]
-                    if ln.startswith("#") and not ln.startswith("# @package")]
+            lines += [
+                "",
+                f"### `{group.name}={option.stem}` (`conf/{group.name}/{option.name}`)",
+                "",
+            ]
+            head = [
+                ln[1:].strip()
+                for ln in option.read_text().splitlines()[:3]
+                if ln.startswith("#") and not ln.startswith("# @package")
+            ]
             if head:
                 lines += [" ".join(head), ""]
             rows = option_rows(option)
@@ -159,15 +176,18 @@ def reference(conf: Path = CONF) -> str:
 
 def _spliced(doc: str, generated: str) -> str:
     if BEGIN in doc and END in doc:
-        head = doc[:doc.index(BEGIN)]
-        tail = doc[doc.index(END) + len(END):].lstrip("\n")
+        head = doc[: doc.index(BEGIN)]
+        tail = doc[doc.index(END) + len(END) :].lstrip("\n")
         return head + generated + (("\n" + tail) if tail else "")
     return doc.rstrip("\n") + "\n\n" + generated
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m mpcil.configdoc", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m mpcil.configdoc",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--write", action="store_true", help="update docs/config.md")
     parser.add_argument("--check", action="store_true", help="fail if docs/config.md is stale")
     parser.add_argument("--doc", type=Path, default=DOC)
@@ -180,8 +200,10 @@ def main(argv: list[str] | None = None) -> int:
     new = _spliced(doc, generated)
     if args.check:
         if new != doc:
-            print(f"error: {args.doc} is out of date; run python -m mpcil.configdoc --write",
-                  file=sys.stderr)
+            print(
+                f"error: {args.doc} is out of date; run python -m mpcil.configdoc --write",
+                file=sys.stderr,
+            )
             return 1
         return 0
     args.doc.write_text(new)

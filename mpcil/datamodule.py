@@ -82,12 +82,15 @@ class _DictDataset(Dataset):
         return {k: v[i] for k, v in self.tensors.items()}
 
 
-def split_windows(index: WindowIndex, n_val: int, rng: np.random.Generator
-                  ) -> tuple[WindowIndex, WindowIndex]:
+def split_windows(
+    index: WindowIndex, n_val: int, rng: np.random.Generator
+) -> tuple[WindowIndex, WindowIndex]:
     """Hold out ``n_val`` random windows; drop training windows overlapping them."""
     if n_val < 1 or n_val >= len(index):
-        raise ValueError(f"cannot hold out {n_val} of {len(index)} windows; need 1 <= n_val < "
-                         f"{len(index)} (more demonstration data or a smaller validation batch)")
+        raise ValueError(
+            f"cannot hold out {n_val} of {len(index)} windows; need 1 <= n_val < "
+            f"{len(index)} (more demonstration data or a smaller validation batch)"
+        )
     val_idx = np.sort(rng.choice(len(index), size=n_val, replace=False))
     val = index.subset(val_idx)
     train = index.subset(~index.overlaps(val))
@@ -133,9 +136,13 @@ class DemoDataModule(L.LightningDataModule):
         self.state_names = state_names(action)
         self.nx = len(self.state_names)
         if int(horizon) != horizon or horizon < 0:
-            raise ValueError(f"horizon must be a non-negative integer number of steps, got {horizon!r}")
+            raise ValueError(
+                f"horizon must be a non-negative integer number of steps, got {horizon!r}"
+            )
         if ol_batch < 1 or cl_batch < 1:
-            raise ValueError(f"batch sizes must be >= 1, got ol_batch={ol_batch}, cl_batch={cl_batch}")
+            raise ValueError(
+                f"batch sizes must be >= 1, got ol_batch={ol_batch}, cl_batch={cl_batch}"
+            )
         self.horizon = int(horizon)
         self.ol_batch, self.cl_batch = int(ol_batch), int(cl_batch)
         self.seed = int(seed)
@@ -150,26 +157,34 @@ class DemoDataModule(L.LightningDataModule):
         self.track = getattr(demos, "track", None)
         self.digest = getattr(demos, "digest", None)
         if not 0.0 <= overlap < 1.0:
-            raise ValueError(f"window overlap={overlap!r} must be a fraction in [0, 1) "
-                             "(paper sec. 4.1: 0.5, i.e. T/2)")
+            raise ValueError(
+                f"window overlap={overlap!r} must be a fraction in [0, 1) "
+                "(paper sec. 4.1: 0.5, i.e. T/2)"
+            )
         self.ol_steps = int(round(ol_seconds / DT))
         self.cl_steps = int(round(cl_seconds / DT))  # policy steps; cl windows have +1 samples
         if self.ol_steps < 1 or self.cl_steps < 1:
-            raise ValueError(f"window lengths must be at least one step of {DT} s, got "
-                             f"ol_seconds={ol_seconds!r}, cl_seconds={cl_seconds!r}")
+            raise ValueError(
+                f"window lengths must be at least one step of {DT} s, got "
+                f"ol_seconds={ol_seconds!r}, cl_seconds={cl_seconds!r}"
+            )
         self.overlap = float(overlap)
         lengths = [len(lap) for lap in laps]
         rng = np.random.default_rng(self.seed)
         ol_all = window_index(lengths, self.ol_steps, self._stride(self.ol_steps))
         cl_all = window_index(lengths, self.cl_steps + 1, self._stride(self.cl_steps))
         if len(ol_all) < 2 or len(cl_all) < 2:
-            raise ValueError(f"demonstrations too short: {len(ol_all)} OL and {len(cl_all)} CL "
-                             f"windows from laps of {lengths} samples; need at least 2 of each")
+            raise ValueError(
+                f"demonstrations too short: {len(ol_all)} OL and {len(cl_all)} CL "
+                f"windows from laps of {lengths} samples; need at least 2 of each"
+            )
         self.index = {}
         self.index["ol_train"], self.index["ol_val"] = split_windows(
-            ol_all, val_windows or min(self.ol_batch, len(ol_all) // 2), rng)
+            ol_all, val_windows or min(self.ol_batch, len(ol_all) // 2), rng
+        )
         self.index["cl_train"], self.index["cl_val"] = split_windows(
-            cl_all, cl_val_windows or min(self.cl_batch, len(cl_all) // 2), rng)
+            cl_all, cl_val_windows or min(self.cl_batch, len(cl_all) // 2), rng
+        )
         self.ol_all, self.cl_all = ol_all, cl_all
         self.data = {k: self._tensors(k, idx) for k, idx in self.index.items()}
 
@@ -240,10 +255,15 @@ class DemoDataModule(L.LightningDataModule):
     def describe(self) -> dict[str, Any]:
         """Window counts (logged with a run)."""
         return {
-            "action": self.action, "horizon": self.horizon, "laps": len(self.laps),
-            "ol_steps": self.ol_steps, "cl_steps": self.cl_steps,
-            "ol_windows": len(self.ol_all), "ol_train": len(self.index["ol_train"]),
+            "action": self.action,
+            "horizon": self.horizon,
+            "laps": len(self.laps),
+            "ol_steps": self.ol_steps,
+            "cl_steps": self.cl_steps,
+            "ol_windows": len(self.ol_all),
+            "ol_train": len(self.index["ol_train"]),
             "ol_val": len(self.index["ol_val"]),
-            "cl_windows": len(self.cl_all), "cl_train": len(self.index["cl_train"]),
+            "cl_windows": len(self.cl_all),
+            "cl_train": len(self.index["cl_train"]),
             "cl_val": len(self.index["cl_val"]),
         }

@@ -73,8 +73,10 @@ def features(s: torch.Tensor, track: Track, normalise: bool = True) -> torch.Ten
     With ``normalise=False`` the features are in physical units (m, rad, 1/m).
     """
     if s.dim() != 2 or s.shape[1] < 5:
-        raise ValueError(f"features need states of shape (B, nx>=5) with columns "
-                         f"(beta, yaw_rate, sigma, d, phi[, delta]), got {tuple(s.shape)}")
+        raise ValueError(
+            f"features need states of shape (B, nx>=5) with columns "
+            f"(beta, yaw_rate, sigma, d, phi[, delta]), got {tuple(s.shape)}"
+        )
     c = _constants(track, s)
     # Track.kappa_torch with the cached knots (the same operations)
     sigma = s[:, SIGMA : SIGMA + 1] + c.offsets  # (B, 7)

@@ -42,17 +42,26 @@ def human_band(model, step: float = 1.0) -> HumanBand:
     return HumanBand(sigma, model.mean(sigma), np.sqrt(model.var(sigma)))
 
 
-def plot_lateral_deviation(band: HumanBand, curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
-                           lane_width: float | None = None, title: str = "",
-                           d_limit: float | None = None):
+def plot_lateral_deviation(
+    band: HumanBand,
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    lane_width: float | None = None,
+    title: str = "",
+    d_limit: float | None = None,
+):
     """Figure of d over sigma for each ``label -> (sigma, d)`` against the human mean +- 2 std.
 
     ``d_limit`` clips the y axis (default: the lane edges plus a margin, so a policy that
     leaves the road does not flatten the band). Returns a matplotlib Figure.
     """
     fig, ax = plt.subplots(figsize=(9.0, 3.6), dpi=120)
-    ax.fill_between(band.sigma, band.mean - 2 * band.std, band.mean + 2 * band.std,
-                    color="0.80", label="human mean $\\pm$ 2 std")
+    ax.fill_between(
+        band.sigma,
+        band.mean - 2 * band.std,
+        band.mean + 2 * band.std,
+        color="0.80",
+        label="human mean $\\pm$ 2 std",
+    )
     ax.plot(band.sigma, band.mean, color="0.35", lw=1.0, label="human mean")
     for label, (sigma, d) in curves.items():
         ax.plot(np.asarray(sigma, dtype=float), np.asarray(d, dtype=float), lw=1.1, label=label)

@@ -118,8 +118,11 @@ class MPCModel:
         u = ca.SX.sym("u", self.nu)
         xn = self.rk4(x, u)
         return ca.Function(
-            "f_jac", [x, u], [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)],
-            ["x", "u"], ["x_next", "A", "B"],
+            "f_jac",
+            [x, u],
+            [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)],
+            ["x", "u"],
+            ["x_next", "A", "B"],
         )
 
     def step_function(self) -> ca.Function:
@@ -181,8 +184,10 @@ class MPCModel:
         fn = self._batch_function("jac")
         if fn.compiled():  # column-major per sample: (B, col, row) -> (B, row, col)
             a, bu = fn(x, u)
-            return (a.reshape(b, self.nx, self.nx).transpose(0, 2, 1),
-                    bu.reshape(b, self.nu, self.nx).transpose(0, 2, 1))
+            return (
+                a.reshape(b, self.nx, self.nx).transpose(0, 2, 1),
+                bu.reshape(b, self.nu, self.nx).transpose(0, 2, 1),
+            )
         _, a, bu = self._mapped("jac", b)(x.T, u.T)
         a = np.asarray(a).reshape(self.nx, b, self.nx).transpose(1, 0, 2)
         bu = np.asarray(bu).reshape(self.nx, b, self.nu).transpose(1, 0, 2)
@@ -195,5 +200,3 @@ class MPCModel:
         kappa = self.track.kappa(x[:, 2])
         beta_dot, *_ = bicycle_ode(x.T, delta, kappa, self.params, self.v_x, np)
         return self.v_x * (beta_dot + x[:, 1])
-
-

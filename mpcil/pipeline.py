@@ -140,8 +140,9 @@ def prepare(row: Row) -> Prepared:
     return Prepared(track, row.plant, demos, time.perf_counter() - t0)
 
 
-def run_row(row: Row, tracker: Recorder | None = None,
-            prepared: Prepared | None = None) -> RowResult:
+def run_row(
+    row: Row, tracker: Recorder | None = None, prepared: Prepared | None = None
+) -> RowResult:
     """Run one row end to end and record it in ``tracker`` (a run; None records nothing).
 
     The steps of paper sec. 4: the policy is built, trained through ``row.stages`` on windows
@@ -171,8 +172,7 @@ def run_row(row: Row, tracker: Recorder | None = None,
     if row.stages or trainable:
         from mpcil.algos import make_datamodule
 
-        datamodule = make_datamodule(demos, policy, row.budget, seed=row.seed,
-                                     windows=row.windows)
+        datamodule = make_datamodule(demos, policy, row.budget, seed=row.seed, windows=row.windows)
     if row.stages:
         from mpcil.algos import fit, make_stages
 
@@ -184,8 +184,9 @@ def run_row(row: Row, tracker: Recorder | None = None,
             logger = CurveLogger(tracker)
             tracker.log_params({f"data.{k}": v for k, v in datamodule.describe().items()})
         t0 = time.perf_counter()
-        training = fit(policy, stages, datamodule, prepared.plant, logger=logger,
-                       progress=row.progress)
+        training = fit(
+            policy, stages, datamodule, prepared.plant, logger=logger, progress=row.progress
+        )
         seconds["train"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     rollouts = policy.rollouts(prepared.plant, progress=row.progress)
@@ -203,8 +204,9 @@ def run_row(row: Row, tracker: Recorder | None = None,
     ctx = MetricContext(rollouts, demos, ol)
     values = metrics_mod.compute(ctx)
     seconds["metrics"] = time.perf_counter() - t0
-    result = RowResult(row, values, rollouts, policy if trainable else None, training,
-                       seconds=seconds)
+    result = RowResult(
+        row, values, rollouts, policy if trainable else None, training, seconds=seconds
+    )
     if tracker is not None:
         _record(tracker, result, ctx, prepared)
         result.run_id = tracker.run_id
@@ -229,8 +231,12 @@ def _rollout_frame(rollouts: list[Any]) -> Any:
 def _provenance() -> dict[str, Any]:
     from mpcil.tracking import git_info, library_versions
 
-    return {"git": git_info(), "python": sys.version.split()[0], "platform": platform.platform(),
-            "libraries": library_versions()}
+    return {
+        "git": git_info(),
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "libraries": library_versions(),
+    }
 
 
 def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) -> None:
@@ -252,26 +258,42 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
         tracker.log_dict(result.policy.describe(), "policy.json")
         tracker.log_metrics({f"learned/{k}": v for k, v in result.policy.learned_scalars().items()})
     prov = _provenance()
-    tracker.set_tags({"mpcil.git_commit": prov["git"]["commit"] or "none",
-                      "mpcil.git_dirty": prov["git"]["dirty"]})
-    tracker.log_dict(dict(row.config) if row.config is not None else dict(row.params),
-                     "config.yaml")
+    tracker.set_tags(
+        {
+            "mpcil.git_commit": prov["git"]["commit"] or "none",
+            "mpcil.git_dirty": prov["git"]["dirty"],
+        }
+    )
+    tracker.log_dict(
+        dict(row.config) if row.config is not None else dict(row.params), "config.yaml"
+    )
     tracker.log_dict(prov, "provenance.json")
-    dataset = {"digest": getattr(demos, "digest", None),
-               "source": getattr(demos, "source", getattr(row.demos, "source", None)),
-               "laps": len(demos.laps), "samples": int(sum(len(lap) for lap in demos.laps)),
-               "path": str(getattr(row.demos, "path", "")) or None}
+    dataset = {
+        "digest": getattr(demos, "digest", None),
+        "source": getattr(demos, "source", getattr(row.demos, "source", None)),
+        "laps": len(demos.laps),
+        "samples": int(sum(len(lap) for lap in demos.laps)),
+        "path": str(getattr(row.demos, "path", "")) or None,
+    }
     if hasattr(demos, "describe"):
         dataset.update(demos.describe())
     tracker.log_dict(dataset, "dataset.json")
     if result.training is not None:
-        tracker.log_dict({"stages": result.training["stages"],
-                          "time_s": result.training["time_s"]}, "training.json")
+        tracker.log_dict(
+            {"stages": result.training["stages"], "time_s": result.training["time_s"]},
+            "training.json",
+        )
     band = human_band(ctx.human_model)
-    curves = {row.name if not replay else f"lap {i}": (t.sigma, t.d)
-              for i, t in enumerate(result.rollouts if replay else result.rollouts[:1])}
-    fig = plot_lateral_deviation(band, curves, lane_width=prepared.track.lane_width,
-                                 title=f"{row.name}: d over sigma vs human mean ± 2 std")
+    curves = {
+        row.name if not replay else f"lap {i}": (t.sigma, t.d)
+        for i, t in enumerate(result.rollouts if replay else result.rollouts[:1])
+    }
+    fig = plot_lateral_deviation(
+        band,
+        curves,
+        lane_width=prepared.track.lane_width,
+        title=f"{row.name}: d over sigma vs human mean ± 2 std",
+    )
     tracker.log_figure(fig, "lateral_deviation.png")
     import matplotlib.pyplot as plt
 
@@ -283,7 +305,8 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
         if ctx.ol is not None:  # what mpcil.recompute needs for the OL metrics
             olf = Path(tmp) / "ol_predictions.csv"
             pd.DataFrame({"pred": np.ravel(ctx.ol[0]), "target": np.ravel(ctx.ol[1])}).to_csv(
-                olf, index=False, float_format="%.17g")
+                olf, index=False, float_format="%.17g"
+            )
             tracker.log_file(olf)
         bandf = Path(tmp) / "human_band.csv"
         pd.DataFrame(band.to_columns()).to_csv(bandf, index=False)

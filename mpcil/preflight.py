@@ -27,11 +27,31 @@ CONFIG_DIR = Path(__file__).resolve().parent / "conf"
 """The primary config directory (``mpcil/conf``, the repository's ``conf/``)."""
 
 # Hydra flags after which the next argument is the flag's value, not an override
-_VALUE_FLAGS = {"-cp", "--config-path", "-cn", "--config-name", "-cd", "--config-dir",
-                "--experimental-rerun", "-p", "--package"}
+_VALUE_FLAGS = {
+    "-cp",
+    "--config-path",
+    "-cn",
+    "--config-name",
+    "-cd",
+    "--config-dir",
+    "--experimental-rerun",
+    "-p",
+    "--package",
+}
 # Hydra flags that only print something: nothing to check
-_INFO_FLAGS = {"-h", "--help", "--hydra-help", "-c", "--cfg", "-i", "--info", "--version",
-               "-sc", "--shell-completion", "--resolve"}
+_INFO_FLAGS = {
+    "-h",
+    "--help",
+    "--hydra-help",
+    "-c",
+    "--cfg",
+    "-i",
+    "--info",
+    "--version",
+    "-sc",
+    "--shell-completion",
+    "--resolve",
+}
 MAX_JOBS = 2000
 
 
@@ -77,13 +97,17 @@ def one_line(exc: BaseException) -> str:
     missing = re.search(r"Could not find '([^']+)'", text)
     options = re.search(r"Available options in '([^']+)':\n((?:\t.*\n?)+)", text)
     if missing and options:
-        group, choice = missing.group(1).rsplit("/", 1) if "/" in missing.group(1) \
-            else ("", missing.group(1))
+        group, choice = (
+            missing.group(1).rsplit("/", 1) if "/" in missing.group(1) else ("", missing.group(1))
+        )
         names = ", ".join(o.strip() for o in options.group(2).splitlines() if o.strip())
         return f"{group}={choice}: no such option; accepted: {names}"
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    lines = [ln for ln in lines if not ln.startswith(("object_type", "Config search path",
-                                                      "Set the environment"))]
+    lines = [
+        ln
+        for ln in lines
+        if not ln.startswith(("object_type", "Config search path", "Set the environment"))
+    ]
     return "; ".join(lines)
 
 
@@ -129,8 +153,12 @@ def _expand(override: Any) -> list[str] | None:
     if not override.is_sweep_override():
         return None
     key = override.get_key_element()
-    if override.value_type in (ValueType.CHOICE_SWEEP, ValueType.SIMPLE_CHOICE_SWEEP,
-                               ValueType.RANGE_SWEEP, ValueType.GLOB_CHOICE_SWEEP):
+    if override.value_type in (
+        ValueType.CHOICE_SWEEP,
+        ValueType.SIMPLE_CHOICE_SWEEP,
+        ValueType.RANGE_SWEEP,
+        ValueType.GLOB_CHOICE_SWEEP,
+    ):
         return [f"{key}={v}" for v in override.sweep_string_iterator()]
     if override.value_type is ValueType.INTERVAL_SWEEP:
         iv = override.value()
@@ -149,8 +177,11 @@ def job_overrides(overrides: Sequence[str], multirun: bool) -> list[list[str]]:
     base = [o.input_line for o in parsed if not o.is_sweep_override()]
     cfg = compose_or_explain(base)
     params = OmegaConf.select(cfg, "hydra.sweeper.params")
-    config_sweeps = [f"{k}={v}" for k, v in (OmegaConf.to_container(params) or {}).items()] \
-        if params is not None else []
+    config_sweeps = (
+        [f"{k}={v}" for k, v in (OmegaConf.to_container(params) or {}).items()]
+        if params is not None
+        else []
+    )
     swept: dict[str, list[str]] = {}
     for o in [*parser.parse_overrides(config_sweeps), *parsed]:
         values = _expand(o)
@@ -159,8 +190,10 @@ def job_overrides(overrides: Sequence[str], multirun: bool) -> list[list[str]]:
     keys = list(swept)
     jobs = [base + list(combo) for combo in itertools.product(*(swept[k] for k in keys))]
     if len(jobs) > MAX_JOBS:
-        raise ConfigError(f"the sweep has {len(jobs)} jobs; accepted: at most {MAX_JOBS} "
-                          "(split it, or use a sweeper that samples)")
+        raise ConfigError(
+            f"the sweep has {len(jobs)} jobs; accepted: at most {MAX_JOBS} "
+            "(split it, or use a sweeper that samples)"
+        )
     return jobs
 
 
@@ -179,16 +212,21 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
     for i, job in enumerate(jobs):
         try:
             cfg = compose_or_explain(job)
-            if not multirun and OmegaConf.select(cfg, "hydra.runtime.choices.experiment") \
-                    == "table1":
-                raise ConfigError("experiment=table1 is a sweep over the Table 1 rows: run it "
-                                  "with -m, e.g. python -m mpcil.run -m experiment=table1")
+            if (
+                not multirun
+                and OmegaConf.select(cfg, "hydra.runtime.choices.experiment") == "table1"
+            ):
+                raise ConfigError(
+                    "experiment=table1 is a sweep over the Table 1 rows: run it "
+                    "with -m, e.g. python -m mpcil.run -m experiment=table1"
+                )
             if cfg.get("info"):
                 continue
             validate(cfg, base_dir)
         except ConfigError as exc:
             if multirun:
-                raise ConfigError(f"job {i} of {len(jobs)} ({' '.join(job) or 'defaults'}): "
-                                  f"{exc}") from None
+                raise ConfigError(
+                    f"job {i} of {len(jobs)} ({' '.join(job) or 'defaults'}): {exc}"
+                ) from None
             raise
     return len(jobs)

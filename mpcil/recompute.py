@@ -44,8 +44,15 @@ def read_rollouts(path: str | Path, steering_ratio: float) -> list[Any]:
         cols = {name: lap[name].to_numpy(float) for name in SIGNALS}
         action = lap["action"].to_numpy(float) if "action" in lap else None
         ratio = float(lap["steering_ratio"].iloc[0]) if "steering_ratio" in lap else steering_ratio
-        laps.append(Trajectory(**cols, action=action, dt=dt,
-                               lane_width=float(lap["lane_width"].iloc[0]), steering_ratio=ratio))
+        laps.append(
+            Trajectory(
+                **cols,
+                action=action,
+                dt=dt,
+                lane_width=float(lap["lane_width"].iloc[0]),
+                steering_ratio=ratio,
+            )
+        )
     return laps
 
 
@@ -58,13 +65,15 @@ def _context(tracker: Any, run_id: str, tmp: Path) -> Any:
     from mpcil.track import Track
 
     client = tracker.client
-    config = yaml.safe_load(Path(client.download_artifacts(run_id, "config.yaml",
-                                                           str(tmp))).read_text())
+    config = yaml.safe_load(
+        Path(client.download_artifacts(run_id, "config.yaml", str(tmp))).read_text()
+    )
     track = Track.paper()
     plant = instantiate(config["plant"], _convert_="all", _partial_=True)(track=track)
     demos = instantiate(config["demos"], _convert_="all").load(track, plant, progress=False)
-    rollouts = read_rollouts(client.download_artifacts(run_id, ROLLOUT_FILE, str(tmp)),
-                             plant.steering_ratio)
+    rollouts = read_rollouts(
+        client.download_artifacts(run_id, ROLLOUT_FILE, str(tmp)), plant.steering_ratio
+    )
     ol = None
     names = {a.path for a in client.list_artifacts(run_id)}
     if OL_FILE in names:
@@ -73,9 +82,14 @@ def _context(tracker: Any, run_id: str, tmp: Path) -> Any:
     return MetricContext(rollouts, demos, ol)
 
 
-def recompute(uri: str, experiment: str = "mpcil", run_ids: Iterable[str] | None = None,
-              metrics: Sequence[str] | None = None, dry_run: bool = False,
-              out: Any = None) -> dict[str, dict[str, float]]:
+def recompute(
+    uri: str,
+    experiment: str = "mpcil",
+    run_ids: Iterable[str] | None = None,
+    metrics: Sequence[str] | None = None,
+    dry_run: bool = False,
+    out: Any = None,
+) -> dict[str, dict[str, float]]:
     """Recompute metrics of row runs and log them; returns ``{run_id: {metric: value}}``.
 
     Args:
@@ -92,8 +106,11 @@ def recompute(uri: str, experiment: str = "mpcil", run_ids: Iterable[str] | None
     out = out or sys.stdout
     tracker = Tracker(uri, experiment, create=False)
     if run_ids is None:
-        runs = [r for r in tracker.search(f"tags.`{TAG_KIND}` = '{KIND_ROW}'")
-                if r.info.status == "FINISHED"]
+        runs = [
+            r
+            for r in tracker.search(f"tags.`{TAG_KIND}` = '{KIND_ROW}'")
+            if r.info.status == "FINISHED"
+        ]
     else:
         runs = [tracker.client.get_run(r) for r in run_ids]
     unknown = sorted(set(metrics or ()) - set(registry.names()))
@@ -105,8 +122,11 @@ def recompute(uri: str, experiment: str = "mpcil", run_ids: Iterable[str] | None
         if metrics:
             wanted = list(metrics)
         else:
-            wanted = [n for n in registry.names()
-                      if n not in have and not any(k.startswith(f"{n}_") for k in have)]
+            wanted = [
+                n
+                for n in registry.names()
+                if n not in have and not any(k.startswith(f"{n}_") for k in have)
+            ]
         if not wanted:
             print(f"mpcil: {run.info.run_name}: nothing to recompute (run {run_id})", file=out)
             continue
@@ -127,21 +147,29 @@ def recompute(uri: str, experiment: str = "mpcil", run_ids: Iterable[str] | None
 def main(argv: Sequence[str] | None = None) -> int:
     from mpcil.tracking import resolve_uri
 
-    parser = argparse.ArgumentParser(prog="python -m mpcil.recompute", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--tracking-uri", default=None,
-                        help="MLflow tracking URI (default: $MLFLOW_TRACKING_URI or "
-                             "sqlite:///mlflow.db)")
+    parser = argparse.ArgumentParser(
+        prog="python -m mpcil.recompute",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--tracking-uri",
+        default=None,
+        help="MLflow tracking URI (default: $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)",
+    )
     parser.add_argument("--experiment", default="mpcil")
     parser.add_argument("--run", action="append", dest="runs", help="a run id (repeatable)")
-    parser.add_argument("--metrics", default=None,
-                        help="comma-separated metric names to recompute and overwrite")
+    parser.add_argument(
+        "--metrics", default=None, help="comma-separated metric names to recompute and overwrite"
+    )
     parser.add_argument("--dry-run", action="store_true")
     args = parser.parse_args(argv)
     import os
 
-    uri = resolve_uri(args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI")
-                      or "sqlite:///mlflow.db", os.getcwd())
+    uri = resolve_uri(
+        args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or "sqlite:///mlflow.db",
+        os.getcwd(),
+    )
     names = [m for m in (args.metrics or "").split(",") if m] or None
     try:
         recompute(uri, args.experiment, args.runs, names, args.dry_run)

@@ -55,8 +55,9 @@ def _as_obs(s0: Any, n_batch: int | None = None) -> np.ndarray:
 
 
 @torch.no_grad()
-def simulate(policy: Any, plant: Plant, s0: Any = None, n_steps: int | None = None,
-             progress: bool = False) -> dict[str, np.ndarray]:
+def simulate(
+    policy: Any, plant: Plant, s0: Any = None, n_steps: int | None = None, progress: bool = False
+) -> dict[str, np.ndarray]:
     """Run ``policy`` on ``plant`` from ``s0`` (B, 5 or 6) for ``n_steps`` steps.
 
     Returns arrays ``obs`` (B, T, 6) at the sampling instants ``t = 0 .. T-1``, ``action``
@@ -65,7 +66,11 @@ def simulate(policy: Any, plant: Plant, s0: Any = None, n_steps: int | None = No
     angle at ``t``, from which the command ramps).
     """
     obs0 = _as_obs(s0)
-    n = lap_steps(plant.track, plant.v_x, float(obs0[:, 2].min())) if n_steps is None else int(n_steps)
+    n = (
+        lap_steps(plant.track, plant.v_x, float(obs0[:, 2].min()))
+        if n_steps is None
+        else int(n_steps)
+    )
     if n < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     action, nx = policy.action, policy.nx
@@ -92,8 +97,14 @@ def simulate(policy: Any, plant: Plant, s0: Any = None, n_steps: int | None = No
     return {"obs": obs, "action": act, "a_y": a_y, "delta": delta}
 
 
-def closed_loop(policy: Any, plant: Plant, track: Track | None = None, s0: Any = None,
-                n_steps: int | None = None, progress: bool = False) -> Trajectory:
+def closed_loop(
+    policy: Any,
+    plant: Plant,
+    track: Track | None = None,
+    s0: Any = None,
+    n_steps: int | None = None,
+    progress: bool = False,
+) -> Trajectory:
     """One closed-loop lap of ``policy`` on ``plant`` (paper sec. 4.4: ``s_0 = 0``).
 
     Args:
@@ -107,7 +118,9 @@ def closed_loop(policy: Any, plant: Plant, track: Track | None = None, s0: Any =
     if track is not None and track is not plant.track:
         raise ValueError("closed_loop: track differs from the plant's track; pass the plant's road")
     if s0 is not None and _as_obs(s0).shape[0] != 1:
-        raise ValueError("closed_loop runs one lap; s0 must be a single state (use simulate for batches)")
+        raise ValueError(
+            "closed_loop runs one lap; s0 must be a single state (use simulate for batches)"
+        )
     if hasattr(policy, "mpc_failures"):
         policy.mpc_failures()  # count this lap only
     out = simulate(policy, plant, s0, n_steps, progress)
@@ -116,11 +129,21 @@ def closed_loop(policy: Any, plant: Plant, track: Track | None = None, s0: Any =
     n = obs.shape[0]
     sig = {name: obs[:, i] for i, name in enumerate(OBS_NAMES[:5])}
     return Trajectory(
-        t=np.arange(n) * DT, **sig, delta=out["delta"][0], a_y=out["a_y"][0],
-        action=out["action"][0], dt=DT, lane_width=plant.track.lane_width,
+        t=np.arange(n) * DT,
+        **sig,
+        delta=out["delta"][0],
+        a_y=out["a_y"][0],
+        action=out["action"][0],
+        dt=DT,
+        lane_width=plant.track.lane_width,
         steering_ratio=plant.steering_ratio,
-        meta={"source": "closed_loop", "policy": getattr(policy, "kind", type(policy).__name__),
-              "action_kind": policy.action, "plant": plant.name, "mpc_failures": int(failures)},
+        meta={
+            "source": "closed_loop",
+            "policy": getattr(policy, "kind", type(policy).__name__),
+            "action_kind": policy.action,
+            "plant": plant.name,
+            "mpc_failures": int(failures),
+        },
     )
 
 
@@ -129,8 +152,9 @@ class _Simulation:
     """The plant's internal state of a batch rollout and the visited ``(s_t, a_t)``, written
     into arrays allocated once: ``states`` (B, T+1, nx) and ``actions`` (T, B, nu)."""
 
-    def __init__(self, plant: Plant, model: MPCModel, obs0: np.ndarray, nx: int,
-                 n_steps: int) -> None:
+    def __init__(
+        self, plant: Plant, model: MPCModel, obs0: np.ndarray, nx: int, n_steps: int
+    ) -> None:
         self.plant, self.model, self.nx, self.n = plant, model, nx, n_steps
         self.state = plant.initial_state(obs0)
         first = plant.observe(self.state)[:, :nx]
@@ -237,8 +261,14 @@ class _RecordedMPC(torch.nn.Module):
 
 class _Replay(torch.autograd.Function):
     @staticmethod
-    def forward(ctx: Any, x0: torch.Tensor, theta: torch.Tensor, u0: torch.Tensor,
-                jx: torch.Tensor, jth: torch.Tensor) -> torch.Tensor:
+    def forward(
+        ctx: Any,
+        x0: torch.Tensor,
+        theta: torch.Tensor,
+        u0: torch.Tensor,
+        jx: torch.Tensor,
+        jth: torch.Tensor,
+    ) -> torch.Tensor:
         ctx.save_for_backward(jx, jth)
         return u0
 
@@ -251,14 +281,21 @@ class _Replay(torch.autograd.Function):
 class _Recording:
     """One differentiable rollout: the forward loop and its backward (see :class:`_Rollout`)."""
 
-    def __init__(self, policy: Any, plant: Plant, model: MPCModel, obs0: np.ndarray,
-                 n_steps: int, params: list[torch.Tensor], dtype: torch.dtype,
-                 record: bool = True) -> None:
+    def __init__(
+        self,
+        policy: Any,
+        plant: Plant,
+        model: MPCModel,
+        obs0: np.ndarray,
+        n_steps: int,
+        params: list[torch.Tensor],
+        dtype: torch.dtype,
+        record: bool = True,
+    ) -> None:
         self.policy, self.params, self.dtype = policy, params, dtype
         self.sim = _Simulation(plant, model, obs0, policy.nx, n_steps)
         layer = getattr(policy, "mpc", None)
-        self.mpc = (_RecordedMPC(layer) if record and isinstance(layer, torch.nn.Module)
-                    else None)
+        self.mpc = _RecordedMPC(layer) if record and isinstance(layer, torch.nn.Module) else None
 
     @contextlib.contextmanager
     def _swapped(self) -> Iterator[None]:
@@ -288,8 +325,13 @@ class _Recording:
         T, B, nx = sim.t, sim.states.shape[0], sim.nx
         a_jac, b_jac = sim.jacobians()
         # 1. the policy on all visited states, its MPC replayed: K_t = d a_t / d s_t
-        S = torch.from_numpy(np.ascontiguousarray(sim.states[:, :T].transpose(1, 0, 2))
-                             .reshape(T * B, nx)).to(self.dtype).requires_grad_(True)
+        S = (
+            torch.from_numpy(
+                np.ascontiguousarray(sim.states[:, :T].transpose(1, 0, 2)).reshape(T * B, nx)
+            )
+            .to(self.dtype)
+            .requires_grad_(True)
+        )
         if self.mpc is not None:
             self.mpc.replaying = True
         try:
@@ -310,13 +352,15 @@ class _Recording:
             lam = g_np[:, t][:, None, :] + lam @ m[t]
         v = (lam_next @ b_jac).reshape(T * B, -1)  # dL/da_t
         # 3. the parameters' gradient through the policy on all steps
-        grads = torch.autograd.grad(u, self.params, torch.from_numpy(v).to(u.dtype),
-                                    allow_unused=True)
+        grads = torch.autograd.grad(
+            u, self.params, torch.from_numpy(v).to(u.dtype), allow_unused=True
+        )
         return list(grads)
 
 
-def differentiable_rollout(policy: Any, plant: Plant, obs0: Any, n_steps: int,
-                           model: MPCModel | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def differentiable_rollout(
+    policy: Any, plant: Plant, obs0: Any, n_steps: int, model: MPCModel | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Roll ``policy`` out on ``plant`` from observations ``obs0`` (B, 6) for ``n_steps``.
 
     Returns ``(states, valid)``: the policy states ``s_0 .. s_T`` as a tensor (B, T+1, nx) that

@@ -45,8 +45,15 @@ from mpcil.tracking import (
 CONFIG_PATH = "conf"
 """Relative to this file: ``mpcil/conf`` (-> the repository's ``conf/``)."""
 
-SUMMARY_METRICS = ("ol_error_mean", "cl_likelihood", "off_road", "lateral_jerk_mean",
-                   "lateral_deviation_mean", "lateral_deviation_std", "srr")
+SUMMARY_METRICS = (
+    "ol_error_mean",
+    "cl_likelihood",
+    "off_road",
+    "lateral_jerk_mean",
+    "lateral_deviation_mean",
+    "lateral_deviation_std",
+    "srr",
+)
 
 
 def _fail(message: str) -> None:
@@ -65,8 +72,10 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
         return {"info": _info(str(cfg.info))}
     choices = hc.runtime.choices
     if choices.get("experiment") == "table1" and hc.mode != RunMode.MULTIRUN:
-        raise ConfigError("experiment=table1 is a sweep over the Table 1 rows: run it with -m, "
-                          "e.g. python -m mpcil.run -m experiment=table1")
+        raise ConfigError(
+            "experiment=table1 is a sweep over the Table 1 rows: run it with -m, "
+            "e.g. python -m mpcil.run -m experiment=table1"
+        )
     cwd = hc.runtime.cwd
     row = build_row(cfg, cwd, choices=hc.runtime.choices)
     job = JobContext.from_hydra()
@@ -75,16 +84,25 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
     name = run_label(row.params)
     torch_threads(int(cfg.threads))
     uri = resolve_uri(cfg.tracking.uri, cwd)
-    tracker = Tracker(uri, str(cfg.tracking.experiment),
-                      artifact_location=cfg.tracking.get("artifact_location"))
+    tracker = Tracker(
+        uri, str(cfg.tracking.experiment), artifact_location=cfg.tracking.get("artifact_location")
+    )
     key = config_hash(OmegaConf.to_container(cfg, resolve=True), row.demos.fingerprint() or None)
     resume = bool(cfg.tracking.get("resume", True))
     prepared = None
     if not (resume and tracker.find_finished(key) is not None):
         prepared = prepare(row)  # bad demos files fail here, before a run exists
-    out = run_job(job, tracker, key, name, row.name, {TAG_KIND: KIND_ROW, TAG_ROW: row.name},
-                  lambda run: run_row(row, run, prepared), resume=resume,
-                  summary=lambda result: _summary(result.metrics))
+    out = run_job(
+        job,
+        tracker,
+        key,
+        name,
+        row.name,
+        {TAG_KIND: KIND_ROW, TAG_ROW: row.name},
+        lambda run: run_row(row, run, prepared),
+        resume=resume,
+        summary=lambda result: _summary(result.metrics),
+    )
     result = out.pop("result")
     if result is not None:
         out["metrics"] = result.metrics
@@ -132,8 +150,10 @@ def objective_value(cfg: DictConfig, summary: dict[str, Any]) -> float | None:
     name = str(cfg.objective.metric)
     metrics = summary["metrics"]
     if name not in metrics:
-        raise ConfigError(f"objective.metric={name} is not a metric of this run; accepted: "
-                          f"{', '.join(sorted(metrics))}")
+        raise ConfigError(
+            f"objective.metric={name} is not a metric of this run; accepted: "
+            f"{', '.join(sorted(metrics))}"
+        )
     value = float(metrics[name])
     wanted = str(cfg.objective.direction)
     try:
@@ -143,8 +163,11 @@ def objective_value(cfg: DictConfig, summary: dict[str, Any]) -> float | None:
     if direction is not None:
         direction = str(getattr(direction, "name", direction)).lower()
         if direction != wanted:
-            print(f"mpcil: {summary.get('row')}: objective {name} ({wanted}) = {value:.6g}; "
-                  f"returned as {-value:.6g} to a sweeper that will {direction} it", flush=True)
+            print(
+                f"mpcil: {summary.get('row')}: objective {name} ({wanted}) = {value:.6g}; "
+                f"returned as {-value:.6g} to a sweeper that will {direction} it",
+                flush=True,
+            )
             return -value
     return value
 
@@ -216,8 +239,11 @@ def main() -> None:
     try:
         app()
     except KeyboardInterrupt:
-        print("error: interrupted; the unfinished run is marked KILLED and reruns on the next "
-              "launch", file=sys.stderr, flush=True)
+        print(
+            "error: interrupted; the unfinished run is marked KILLED and reruns on the next launch",
+            file=sys.stderr,
+            flush=True,
+        )
         raise SystemExit(130) from None
     if sweep_failed():
         raise SystemExit(1)

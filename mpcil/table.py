@@ -42,9 +42,21 @@ from mpcil.tracking import (
     with_retry,
 )
 
-__all__ = ["PRESET_ROWS", "METRICS", "RowStats", "collect", "aggregate", "to_frame",
-           "format_table", "figure3", "main", "run_label", "groups", "pick_group",
-           "log_to_parent"]
+__all__ = [
+    "PRESET_ROWS",
+    "METRICS",
+    "RowStats",
+    "collect",
+    "aggregate",
+    "to_frame",
+    "format_table",
+    "figure3",
+    "main",
+    "run_label",
+    "groups",
+    "pick_group",
+    "log_to_parent",
+]
 
 PRESET_ROWS: dict[str, str] = {
     "row1_nn_bc": "1",
@@ -157,8 +169,14 @@ class RowStats:
 # --------------------------------------------------------------------------- reading
 def _record_of(r: Any) -> RunRecord:
     row = r.data.tags.get(TAG_ROW) or r.info.run_name
-    return RunRecord(r.info.run_id, row, dict(r.data.params), dict(r.data.metrics),
-                     r.info.start_time or 0, r.info.end_time or 0)
+    return RunRecord(
+        r.info.run_id,
+        row,
+        dict(r.data.params),
+        dict(r.data.metrics),
+        r.info.start_time or 0,
+        r.info.end_time or 0,
+    )
 
 
 def _matches(params: dict[str, str], key: str, value: str) -> bool:
@@ -195,8 +213,9 @@ def groups(records: Sequence[RunRecord]) -> dict[tuple[str, str, str], list[RunR
     """
     by_bp: dict[tuple[str, str], list[RunRecord]] = {}
     for rec in records:
-        by_bp.setdefault((rec.params.get("budget", ""), rec.params.get("plant", "")),
-                         []).append(rec)
+        by_bp.setdefault((rec.params.get("budget", ""), rec.params.get("plant", "")), []).append(
+            rec
+        )
     out: dict[tuple[str, str, str], list[RunRecord]] = {}
     for (budget, plant), recs in by_bp.items():
         backends = sorted({_backend(r) for r in recs} - {"none"})
@@ -209,8 +228,9 @@ def group_text(key: tuple[str, str, str]) -> str:
     return " ".join(f"{k}={v or '?'}" for k, v in zip(GROUP_KEYS, key))
 
 
-def pick_group(records: Sequence[RunRecord]
-               ) -> tuple[tuple[str, str, str] | None, list[RunRecord], str]:
+def pick_group(
+    records: Sequence[RunRecord],
+) -> tuple[tuple[str, str, str] | None, list[RunRecord], str]:
     """The group to show (the one with the newest run) and a line saying which, and the others.
 
     Returns ``(key, records, message)``; the message names the other groups and the
@@ -246,8 +266,10 @@ def aggregate(records: Sequence[RunRecord], rows: Sequence[str] | None = None) -
     wanted = list(rows) if rows else _order(by_row)
     missing = [r for r in wanted if r not in by_row]
     if missing:
-        raise ValueError(f"no FINISHED runs for row(s) {', '.join(missing)}; rows with runs: "
-                         f"{', '.join(_order(by_row)) or 'none'}")
+        raise ValueError(
+            f"no FINISHED runs for row(s) {', '.join(missing)}; rows with runs: "
+            f"{', '.join(_order(by_row)) or 'none'}"
+        )
     out = []
     for row in wanted:
         seeds = sorted(by_row[row], key=lambda s: (len(s), s))
@@ -284,8 +306,13 @@ def _config_cells(st: RowStats, latex: bool) -> list[str]:
         a = {"delta": "δ", "delta_rate": "δ̇"}.get(action, action)
     d_la = st.params.get("d_la", "")
     d_la_txt = "/" if kind == "nn" or not d_la else f"{float(d_la):g}"
-    return [st.row.replace("_", r"\_") if latex else st.row, _POLICY.get(kind, kind), algo_txt,
-            a, d_la_txt]
+    return [
+        st.row.replace("_", r"\_") if latex else st.row,
+        _POLICY.get(kind, kind),
+        algo_txt,
+        a,
+        d_la_txt,
+    ]
 
 
 def _ours(st: RowStats, key: str, std_key: str | None, pm: str) -> str:
@@ -350,8 +377,9 @@ def to_frame(stats: Sequence[RowStats]) -> pd.DataFrame:
         for ours, paper in METRICS:
             rec[paper] = st.mean.get(ours, math.nan)
             rec[f"{paper}_seed_std"] = st.std.get(ours, math.nan)
-            rec[f"{paper}_paper"] = (float(table.loc[st.paper_key, paper])
-                                     if st.paper_key is not None else math.nan)
+            rec[f"{paper}_paper"] = (
+                float(table.loc[st.paper_key, paper]) if st.paper_key is not None else math.nan
+            )
         rec["run_ids"] = " ".join(st.run_ids)
         records.append(rec)
     return pd.DataFrame.from_records(records)
@@ -371,8 +399,7 @@ def format_table(stats: Sequence[RowStats], fmt: str = "markdown") -> str:
     if fmt == "latex":
         head = _headers(True)
         spec = "lllll|" + "|".join(["cc"] * len(GROUPS)) + "|c"
-        lines = [r"\begin{tabular}{" + spec + "}", r"\hline",
-                 " & ".join(head) + r" \\", r"\hline"]
+        lines = [r"\begin{tabular}{" + spec + "}", r"\hline", " & ".join(head) + r" \\", r"\hline"]
         lines += [" & ".join(_cells(st, True)) + r" \\" for st in stats]
         lines += [r"\hline", r"\end{tabular}"]
         return "\n".join(lines) + "\n"
@@ -401,8 +428,9 @@ def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | N
         wanted = [r for r in by_row if r != "human"][:3]
     missing = [r for r in wanted if r not in by_row]
     if missing:
-        raise ValueError(f"figure rows without runs: {', '.join(missing)}; "
-                         f"accepted: {', '.join(by_row)}")
+        raise ValueError(
+            f"figure rows without runs: {', '.join(missing)}; accepted: {', '.join(by_row)}"
+        )
     band, lane_width, curves = None, None, {}
     with tempfile.TemporaryDirectory() as tmp:
         for row in wanted:
@@ -421,8 +449,12 @@ def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | N
             curves[row] = (roll["sigma"].to_numpy(), roll["d"].to_numpy())
         if band is None:
             raise ValueError("none of the figure's runs has a human_band.csv artifact")
-    return plot_lateral_deviation(band, curves, lane_width=lane_width,
-                                  title="Lateral deviation d over sigma (cf. paper Fig. 3)")
+    return plot_lateral_deviation(
+        band,
+        curves,
+        lane_width=lane_width,
+        title="Lateral deviation d over sigma (cf. paper Fig. 3)",
+    )
 
 
 # --------------------------------------------------------------------------- app
@@ -434,7 +466,9 @@ def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) 
     ``figure3.png`` if at least one of them is not the Human row. A sweep over several
     budgets, plants or backends gets one table per group, suffixed with the group.
     """
-    records = [_record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)]
+    records = [
+        _record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)
+    ]
     found = groups(records)
     run = tracker.open_run(parent_run_id)
     logged = []
@@ -443,8 +477,7 @@ def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) 
         stats = aggregate(recs)
         run.log_text(format_table(stats, "markdown"), f"table1{suffix}.md")
         run.log_text(format_table(stats, "csv"), f"table1{suffix}.csv")
-        with_retry(tracker.client.log_table, parent_run_id, to_frame(stats),
-                   f"table1{suffix}.json")
+        with_retry(tracker.client.log_table, parent_run_id, to_frame(stats), f"table1{suffix}.json")
         logged.append(f"table1{suffix}.md/.csv/.json ({len(stats)} rows)")
         if any(st.row != "human" for st in stats):
             import matplotlib.pyplot as plt
@@ -485,20 +518,42 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m mpcil.table", description=__doc__.split("\n")[0])
     p.add_argument("--format", choices=("markdown", "latex", "csv"), default="markdown")
     p.add_argument("--experiment", default="mpcil", help="MLflow experiment (default: mpcil)")
-    p.add_argument("--tracking-uri", default=None,
-                   help="MLflow URI (default: $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)")
-    p.add_argument("--rows", nargs="+", default=None,
-                   help="rows (run names) to include, in order (default: all found)")
-    p.add_argument("--where", action="append", default=[], metavar="PARAM=VALUE",
-                   help="keep runs whose param matches, e.g. --where budget=paper (repeatable)")
+    p.add_argument(
+        "--tracking-uri",
+        default=None,
+        help="MLflow URI (default: $MLFLOW_TRACKING_URI or sqlite:///mlflow.db)",
+    )
+    p.add_argument(
+        "--rows",
+        nargs="+",
+        default=None,
+        help="rows (run names) to include, in order (default: all found)",
+    )
+    p.add_argument(
+        "--where",
+        action="append",
+        default=[],
+        metavar="PARAM=VALUE",
+        help="keep runs whose param matches, e.g. --where budget=paper (repeatable)",
+    )
     p.add_argument("--figure", default=None, metavar="PATH", help="write Figure 3 (png/pdf/svg)")
-    p.add_argument("--figure-rows", nargs="+", default=None,
-                   help=f"rows of the figure (default: {', '.join(FIGURE_ROWS)})")
+    p.add_argument(
+        "--figure-rows",
+        nargs="+",
+        default=None,
+        help=f"rows of the figure (default: {', '.join(FIGURE_ROWS)})",
+    )
     p.add_argument("--output", default=None, metavar="PATH", help="also write the table here")
-    p.add_argument("--log", action="store_true",
-                   help="also log the table (and figure) to a report run of the experiment")
-    p.add_argument("--no-log", action="store_true",
-                   help="do not log anything (the default; kept for old scripts)")
+    p.add_argument(
+        "--log",
+        action="store_true",
+        help="also log the table (and figure) to a report run of the experiment",
+    )
+    p.add_argument(
+        "--no-log",
+        action="store_true",
+        help="do not log anything (the default; kept for old scripts)",
+    )
     return p
 
 
@@ -510,10 +565,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     quiet_run_urls()
     try:
         uri = resolve_uri(args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI"))
-        if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///"):]).is_file():
-            raise TrackingError(f"no MLflow store at {uri[len('sqlite:///'):]}; run "
-                                "python -m mpcil.run -m experiment=table1 first, or pass "
-                                "--tracking-uri")
+        if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///") :]).is_file():
+            raise TrackingError(
+                f"no MLflow store at {uri[len('sqlite:///') :]}; run "
+                "python -m mpcil.run -m experiment=table1 first, or pass "
+                "--tracking-uri"
+            )
         tracker = Tracker(uri, args.experiment, create=False)
         records = collect(tracker, _parse_where(args.where))
         _, records, message = pick_group(records)
@@ -534,8 +591,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             try:
                 _log_report(tracker, {f"table1.{ext}": text}, figure_path)
             except Exception as exc:  # noqa: BLE001 - a read-only store still gets its table
-                print(f"mpcil.table: warning: the report run was not logged ({_short(exc)})",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"mpcil.table: warning: the report run was not logged ({_short(exc)})",
+                    file=sys.stderr,
+                    flush=True,
+                )
     except (ValueError, TrackingError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

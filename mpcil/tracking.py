@@ -92,8 +92,22 @@ resources, display), hence left out of the resume hash."""
 _LOCKED = ("database is locked", "database table is locked", "locked")
 _SERVER_SCHEMES = ("http", "https", "databricks", "postgresql", "mysql", "mssql")
 
-LIBRARIES = ("mpcil", "numpy", "scipy", "torch", "lightning", "casadi", "cvxpy", "cvxpylayers",
-             "mlflow", "hydra-core", "omegaconf", "pandas", "scikit-learn", "matplotlib")
+LIBRARIES = (
+    "mpcil",
+    "numpy",
+    "scipy",
+    "torch",
+    "lightning",
+    "casadi",
+    "cvxpy",
+    "cvxpylayers",
+    "mlflow",
+    "hydra-core",
+    "omegaconf",
+    "pandas",
+    "scikit-learn",
+    "matplotlib",
+)
 
 T = TypeVar("T")
 log = logging.getLogger(__name__)
@@ -117,12 +131,16 @@ def resolve_uri(uri: str | None, base_dir: str | os.PathLike | None = None) -> s
     if uri.startswith("sqlite:"):
         prefix = "sqlite:///"
         if not uri.startswith(prefix):
-            raise TrackingError(f"tracking.uri {uri!r}: expected sqlite:///relative.db or "
-                                "sqlite:////absolute/path.db")
-        path = uri[len(prefix):]
+            raise TrackingError(
+                f"tracking.uri {uri!r}: expected sqlite:///relative.db or "
+                "sqlite:////absolute/path.db"
+            )
+        path = uri[len(prefix) :]
         if path in ("", ":memory:"):
-            raise TrackingError(f"tracking.uri {uri!r}: an in-memory SQLite store keeps nothing; "
-                                "give a file, e.g. sqlite:///mlflow.db")
+            raise TrackingError(
+                f"tracking.uri {uri!r}: an in-memory SQLite store keeps nothing; "
+                "give a file, e.g. sqlite:///mlflow.db"
+            )
         p = Path(path)
         if not p.is_absolute():
             p = (base / p).resolve()
@@ -159,8 +177,9 @@ def probe_database(uri: str, timeout: float = 10.0) -> None:
             pass
     except sqlalchemy.exc.SQLAlchemyError as exc:
         reason = " ".join(str(getattr(exc, "orig", None) or exc).split())
-        raise TrackingError(f"cannot reach the database {redact_uri(uri)}: {reason[:300]}") \
-            from None
+        raise TrackingError(
+            f"cannot reach the database {redact_uri(uri)}: {reason[:300]}"
+        ) from None
     finally:
         engine.dispose()
 
@@ -173,7 +192,7 @@ def redact_uri(uri: str) -> str:
 
 
 def _sqlite_path(uri: str) -> Path | None:
-    return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+    return Path(uri[len("sqlite:///") :]) if uri.startswith("sqlite:///") else None
 
 
 # --------------------------------------------------------------------------- keys
@@ -208,8 +227,11 @@ def _canonical(obj: Any) -> Any:
     return obj
 
 
-def config_hash(config: Mapping[str, Any], extra: Mapping[str, Any] | None = None,
-                exclude: Iterable[str] = HASH_EXCLUDE) -> str:
+def config_hash(
+    config: Mapping[str, Any],
+    extra: Mapping[str, Any] | None = None,
+    exclude: Iterable[str] = HASH_EXCLUDE,
+) -> str:
     """sha256 of a resolved config without ``exclude`` keys, plus ``extra`` (e.g. a file digest).
 
     Two jobs with the same hash compute the same result, so a FINISHED run with it is reused.
@@ -234,8 +256,10 @@ def sweep_key(overrides: Iterable[str], params: Mapping[str, Any] | None = None)
     The same command run again (after an interruption, or when finished) finds its parent run.
     """
     kept = sorted(sweep_overrides(overrides))
-    body = {"overrides": kept,
-            "params": {str(k): str(v) for k, v in sorted((params or {}).items())}}
+    body = {
+        "overrides": kept,
+        "params": {str(k): str(v) for k, v in sorted((params or {}).items())},
+    }
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
 
@@ -245,8 +269,9 @@ def _is_locked(exc: BaseException) -> bool:
     return any(s in text for s in _LOCKED)
 
 
-def with_retry(fn: Callable[..., T], *args: Any, attempts: int = 12, delay: float = 0.1,
-               **kwargs: Any) -> T:
+def with_retry(
+    fn: Callable[..., T], *args: Any, attempts: int = 12, delay: float = 0.1, **kwargs: Any
+) -> T:
     """Call ``fn``, retrying with jittered exponential back-off while SQLite says it is locked."""
     for i in range(attempts):
         try:
@@ -254,7 +279,7 @@ def with_retry(fn: Callable[..., T], *args: Any, attempts: int = 12, delay: floa
         except Exception as exc:  # noqa: BLE001 - MlflowException, sqlalchemy OperationalError
             if not _is_locked(exc) or i == attempts - 1:
                 raise
-            time.sleep(min(5.0, delay * 2 ** i) * (0.5 + random.random()))
+            time.sleep(min(5.0, delay * 2**i) * (0.5 + random.random()))
     raise AssertionError("unreachable")
 
 
@@ -266,13 +291,20 @@ def git_info(path: str | os.PathLike | None = None) -> dict[str, Any]:
     """
     where = Path(path) if path is not None else Path(__file__).resolve().parent
     try:
-        commit = subprocess.run(["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True,
-                                text=True, timeout=10)
+        commit = subprocess.run(
+            ["git", "-C", str(where), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         if commit.returncode != 0:
             return {"commit": None, "dirty": None}
-        status = subprocess.run(["git", "-C", str(where), "status", "--porcelain",
-                                 "--untracked-files=no"], capture_output=True, text=True,
-                                timeout=10)
+        status = subprocess.run(
+            ["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip())}
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "dirty": None}
@@ -319,7 +351,7 @@ class TrackedRun:
 
         items = [Param(str(k), "none" if v is None else str(v)) for k, v in params.items()]
         for i in range(0, len(items), 100):
-            with_retry(self.client.log_batch, self.run_id, params=items[i:i + 100])
+            with_retry(self.client.log_batch, self.run_id, params=items[i : i + 100])
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         from mlflow.entities import RunTag
@@ -334,7 +366,7 @@ class TrackedRun:
         now = int(time.time() * 1000)
         items = [Metric(str(k), float(v), now, int(step or 0)) for k, v in metrics.items()]
         for i in range(0, len(items), 500):
-            with_retry(self.client.log_batch, self.run_id, metrics=items[i:i + 500])
+            with_retry(self.client.log_batch, self.run_id, metrics=items[i : i + 500])
 
     def log_curve(self, name: str, values: Iterable[float], start_step: int = 0) -> None:
         """A training curve: ``values[i]`` at step ``start_step + i``."""
@@ -343,7 +375,7 @@ class TrackedRun:
         now = int(time.time() * 1000)
         items = [Metric(name, float(v), now, start_step + i) for i, v in enumerate(values)]
         for i in range(0, len(items), 500):
-            with_retry(self.client.log_batch, self.run_id, metrics=items[i:i + 500])
+            with_retry(self.client.log_batch, self.run_id, metrics=items[i : i + 500])
 
     # artifacts
     def log_file(self, local_path: str | os.PathLike, artifact_path: str | None = None) -> None:
@@ -383,8 +415,13 @@ class Tracker:
             machine; default beside the database for SQLite, the server's choice for http(s).
     """
 
-    def __init__(self, uri: str, experiment: str = "mpcil", create: bool = True,
-                 artifact_location: str | None = None) -> None:
+    def __init__(
+        self,
+        uri: str,
+        experiment: str = "mpcil",
+        create: bool = True,
+        artifact_location: str | None = None,
+    ) -> None:
         from mlflow.tracking import MlflowClient
 
         _quiet_mlflow_logs()
@@ -395,7 +432,8 @@ class Tracker:
             raise TrackingError(
                 f"tracking.uri {redact_uri(uri)} is a database: set tracking.artifact_location to "
                 "a location every machine reaches (a shared directory or s3://bucket/path); "
-                "without it MLflow writes artifacts to ./mlruns of each machine")
+                "without it MLflow writes artifacts to ./mlruns of each machine"
+            )
         if is_database_uri(uri):
             probe_database(uri)
         self.uri = uri
@@ -411,12 +449,16 @@ class Tracker:
         found = self.client.get_experiment_by_name(self.experiment_name)
         if found is None and not create:
             names = [e.name for e in self.client.search_experiments()]
-            raise TrackingError(f"no MLflow experiment {self.experiment_name!r} at {self.uri}; "
-                                f"experiments there: {', '.join(names) or 'none'}")
+            raise TrackingError(
+                f"no MLflow experiment {self.experiment_name!r} at {self.uri}; "
+                f"experiments there: {', '.join(names) or 'none'}"
+            )
         if found is not None:
             if found.lifecycle_stage == "deleted":
-                raise TrackingError(f"MLflow experiment {self.experiment_name!r} is deleted; "
-                                    "restore it or choose another tracking.experiment")
+                raise TrackingError(
+                    f"MLflow experiment {self.experiment_name!r} is deleted; "
+                    "restore it or choose another tracking.experiment"
+                )
             return found.experiment_id
         location = self.artifact_location
         db = _sqlite_path(self.uri)
@@ -431,22 +473,31 @@ class Tracker:
             return found.experiment_id
 
     # ------------------------------------------------------------------ queries
-    def search(self, filter_string: str = "", max_results: int = 5000,
-               order_by: list[str] | None = None) -> list[Any]:
+    def search(
+        self, filter_string: str = "", max_results: int = 5000, order_by: list[str] | None = None
+    ) -> list[Any]:
         """Runs of the experiment matching an MLflow filter string (newest first)."""
-        return with_retry(self.client.search_runs, [self.experiment_id], filter_string,
-                          max_results=max_results,
-                          order_by=order_by or ["attributes.start_time DESC"])
+        return with_retry(
+            self.client.search_runs,
+            [self.experiment_id],
+            filter_string,
+            max_results=max_results,
+            order_by=order_by or ["attributes.start_time DESC"],
+        )
 
     def find_finished(self, config_hash_value: str) -> Any | None:
         """The newest FINISHED row run with this config hash, or None."""
-        runs = self.search(f"tags.`{TAG_HASH}` = '{config_hash_value}' and "
-                           "attributes.status = 'FINISHED'", max_results=1)
+        runs = self.search(
+            f"tags.`{TAG_HASH}` = '{config_hash_value}' and attributes.status = 'FINISHED'",
+            max_results=1,
+        )
         return runs[0] if runs else None
 
     def find_sweep(self, key: str) -> Any | None:
-        runs = self.search(f"tags.`{TAG_SWEEP_KEY}` = '{key}' and tags.`{TAG_KIND}` = "
-                           f"'{KIND_SWEEP}'", max_results=1)
+        runs = self.search(
+            f"tags.`{TAG_SWEEP_KEY}` = '{key}' and tags.`{TAG_KIND}` = '{KIND_SWEEP}'",
+            max_results=1,
+        )
         return runs[0] if runs else None
 
     def children(self, parent_run_id: str) -> list[Any]:
@@ -456,8 +507,9 @@ class Tracker:
         return len(self.search())
 
     # ------------------------------------------------------------------ lifecycle
-    def start_run(self, name: str, tags: Mapping[str, Any] | None = None,
-                  parent_run_id: str | None = None) -> TrackedRun:
+    def start_run(
+        self, name: str, tags: Mapping[str, Any] | None = None, parent_run_id: str | None = None
+    ) -> TrackedRun:
         """Create a RUNNING run (a child of ``parent_run_id`` if given)."""
         all_tags = {str(k): str(v) for k, v in (tags or {}).items()}
         if parent_run_id:
@@ -474,18 +526,21 @@ class Tracker:
         else:
             with_retry(self.client.set_terminated, run_id, status)
 
-    def kill_stale(self, filter_string: str, keep: Iterable[str] = (),
-                   timeout: float = HEARTBEAT_TIMEOUT) -> list[str]:
+    def kill_stale(
+        self, filter_string: str, keep: Iterable[str] = (), timeout: float = HEARTBEAT_TIMEOUT
+    ) -> list[str]:
         """Mark RUNNING runs matching ``filter_string`` KILLED if their heartbeat is stale.
 
         A run whose heartbeat (tag ``mpcil.heartbeat``, else its start time) is younger than
         ``timeout`` seconds belongs to a live job, maybe of a concurrent launch, and is kept.
         """
         keep = set(keep)
-        stale = self.search(f"{filter_string} and attributes.status = 'RUNNING'"
-                            if filter_string else "attributes.status = 'RUNNING'")
-        ids = [r.info.run_id for r in stale
-               if r.info.run_id not in keep and is_stale(r, timeout)]
+        stale = self.search(
+            f"{filter_string} and attributes.status = 'RUNNING'"
+            if filter_string
+            else "attributes.status = 'RUNNING'"
+        )
+        ids = [r.info.run_id for r in stale if r.info.run_id not in keep and is_stale(r, timeout)]
         for run_id in ids:
             self.set_status(run_id, "KILLED")
         return ids
@@ -494,8 +549,9 @@ class Tracker:
         """Delete a run (it leaves the experiment's listings; MLflow keeps it restorable)."""
         with_retry(self.client.delete_run, run_id)
 
-    def open_sweep(self, key: str, name: str, tags: Mapping[str, Any] | None = None
-                   ) -> tuple[TrackedRun, bool]:
+    def open_sweep(
+        self, key: str, name: str, tags: Mapping[str, Any] | None = None
+    ) -> tuple[TrackedRun, bool]:
         """The parent run of the sweep ``key``: reused (set RUNNING again) or created.
 
         Returns ``(run, reused)``. On reuse, children still RUNNING with a stale heartbeat (a
@@ -522,8 +578,10 @@ class Tracker:
         return TrackedRun(self.client, run_id), True
 
     def _sweeps(self, key: str) -> list[Any]:
-        runs = self.search(f"tags.`{TAG_SWEEP_KEY}` = '{key}' and tags.`{TAG_KIND}` = "
-                           f"'{KIND_SWEEP}'", order_by=["attributes.start_time ASC"])
+        runs = self.search(
+            f"tags.`{TAG_SWEEP_KEY}` = '{key}' and tags.`{TAG_KIND}` = '{KIND_SWEEP}'",
+            order_by=["attributes.start_time ASC"],
+        )
         return sorted(runs, key=_age_key)
 
 
@@ -582,10 +640,18 @@ def is_stale(run: Any, timeout: float = HEARTBEAT_TIMEOUT, now: float | None = N
     return owner_gone(run)
 
 
-def claim_row(tracker: Tracker, key: str, name: str, tags: Mapping[str, Any] | None = None,
-              parent_run_id: str | None = None, *, resume: bool = True,
-              timeout: float = HEARTBEAT_TIMEOUT, poll: float = HEARTBEAT_INTERVAL,
-              on_wait: Callable[[Any], None] | None = None) -> tuple[TrackedRun | None, Any]:
+def claim_row(
+    tracker: Tracker,
+    key: str,
+    name: str,
+    tags: Mapping[str, Any] | None = None,
+    parent_run_id: str | None = None,
+    *,
+    resume: bool = True,
+    timeout: float = HEARTBEAT_TIMEOUT,
+    poll: float = HEARTBEAT_INTERVAL,
+    on_wait: Callable[[Any], None] | None = None,
+) -> tuple[TrackedRun | None, Any]:
     """Claim the job with config hash ``key``: at most one live run per hash, anywhere.
 
     Returns ``(run, None)`` with a new RUNNING run (tag ``mpcil.heartbeat`` set; keep it alive
@@ -606,13 +672,20 @@ def claim_row(tracker: Tracker, key: str, name: str, tags: Mapping[str, Any] | N
             if done is not None:
                 return None, done
         tracker.kill_stale(hash_filter, timeout=timeout)
-        all_tags = {**(tags or {}), TAG_HASH: key, TAG_HEARTBEAT: f"{time.time():.3f}",
-                    TAG_OWNER: owner_tag()}
+        all_tags = {
+            **(tags or {}),
+            TAG_HASH: key,
+            TAG_HEARTBEAT: f"{time.time():.3f}",
+            TAG_OWNER: owner_tag(),
+        }
         run = tracker.start_run(name, all_tags, parent_run_id=parent_run_id)
         # Write, then read: of two jobs racing, at least the later reader sees the other's run
         # (the store serialises writes), so "no other live run seen" makes one owner at most.
-        others = [r for r in tracker.search(f"{hash_filter} and attributes.status = 'RUNNING'")
-                  if r.info.run_id != run.run_id and not is_stale(r, timeout)]
+        others = [
+            r
+            for r in tracker.search(f"{hash_filter} and attributes.status = 'RUNNING'")
+            if r.info.run_id != run.run_id and not is_stale(r, timeout)
+        ]
         if not others:
             return run, None
         tracker.delete(run.run_id)
@@ -630,7 +703,7 @@ def claim_row(tracker: Tracker, key: str, name: str, tags: Mapping[str, Any] | N
             if now.info.status != "RUNNING" or is_stale(now, timeout):
                 break
         attempt += 1
-        time.sleep(random.uniform(0.0, min(5.0, 0.2 * 2 ** attempt)))
+        time.sleep(random.uniform(0.0, min(5.0, 0.2 * 2**attempt)))
 
 
 class Heartbeat:
@@ -649,9 +722,14 @@ class Heartbeat:
         check: seconds between two parent checks.
     """
 
-    def __init__(self, run: TrackedRun, interval: float = HEARTBEAT_INTERVAL,
-                 watch_parent: bool = False, check: float = 1.0,
-                 label: str = "") -> None:
+    def __init__(
+        self,
+        run: TrackedRun,
+        interval: float = HEARTBEAT_INTERVAL,
+        watch_parent: bool = False,
+        check: float = 1.0,
+        label: str = "",
+    ) -> None:
         import threading
 
         self.run, self.interval, self.check, self.label = run, interval, check, label
@@ -706,9 +784,12 @@ class Heartbeat:
         except Exception:  # noqa: BLE001 - exiting matters more; the next launch cleans up
             ended = False
         if ended:
-            print(f"mpcil: {self.label or self.run.run_id}: the launcher (pid {self._ppid}) is "
-                  f"gone; run {self.run.run_id} marked KILLED, worker exits", file=sys.stderr,
-                  flush=True)
+            print(
+                f"mpcil: {self.label or self.run.run_id}: the launcher (pid {self._ppid}) is "
+                f"gone; run {self.run.run_id} marked KILLED, worker exits",
+                file=sys.stderr,
+                flush=True,
+            )
         os._exit(130)
 
 
@@ -742,16 +823,16 @@ def read_job_files(sweep_dir: str | os.PathLike) -> list[dict[str, Any]]:
 
 
 # --------------------------------------------------------------------------- sweep hand-off
-def write_parent_file(sweep_dir: str | os.PathLike, run_id: str, uri: str, experiment: str,
-                      **extra: Any) -> Path:
+def write_parent_file(
+    sweep_dir: str | os.PathLike, run_id: str, uri: str, experiment: str, **extra: Any
+) -> Path:
     """Write the parent run's id where the sweep's jobs (local or on a cluster) find it.
 
     ``extra`` adds plain values, e.g. the launcher's pid and host and the artifact location.
     """
     path = Path(sweep_dir) / PARENT_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"run_id": run_id, "uri": uri, "experiment": experiment,
-                                **extra}))
+    path.write_text(json.dumps({"run_id": run_id, "uri": uri, "experiment": experiment, **extra}))
     return path
 
 

@@ -77,8 +77,14 @@ class Trajectory:
     def slice(self, start: int, stop: int) -> "Trajectory":
         kw = {n: getattr(self, n)[start:stop] for n in SIGNALS}
         act = None if self.action is None else self.action[start:stop]
-        return Trajectory(**kw, action=act, dt=self.dt, lane_width=self.lane_width,
-                          steering_ratio=self.steering_ratio, meta=dict(self.meta))
+        return Trajectory(
+            **kw,
+            action=act,
+            dt=self.dt,
+            lane_width=self.lane_width,
+            steering_ratio=self.steering_ratio,
+            meta=dict(self.meta),
+        )
 
     def to_dict(self) -> dict[str, np.ndarray]:
         out = {n: getattr(self, n) for n in SIGNALS}

@@ -61,7 +61,9 @@ class Limits:
     physical limits"). Road-wheel angles in rad."""
 
     delta: float = 0.5  # |delta| (rad), about 30 deg at the wheel
-    delta_rate: float = 0.6  # |delta_dot| (rad/s) at the road wheel, ~520 deg/s at the steering wheel
+    delta_rate: float = (
+        0.6  # |delta_dot| (rad/s) at the road wheel, ~520 deg/s at the steering wheel
+    )
     beta: float = 0.25  # |beta| (rad)
     yaw_rate: float = 1.0  # |r| (rad/s)
     phi: float = 0.8  # |phi| (rad)

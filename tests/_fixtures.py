@@ -22,8 +22,10 @@ from mpcil.vehicle import V_X, VehicleParams
 
 def small_track() -> Track:
     """A 320 m road with a left and a right curve (radii 250 m and 400 m)."""
-    curves = [Curve(kappa=1 / 250, arc=30.0, entry=30.0, exit=30.0),
-              Curve(kappa=-1 / 400, arc=30.0, entry=30.0, exit=30.0)]
+    curves = [
+        Curve(kappa=1 / 250, arc=30.0, entry=30.0, exit=30.0),
+        Curve(kappa=-1 / 400, arc=30.0, entry=30.0, exit=30.0),
+    ]
     return Track.from_curves(curves, [40.0, 50.0, 50.0], name="test-small")
 
 
@@ -34,8 +36,15 @@ class FeedbackDriver(torch.nn.Module):
     action = "delta"
     nx = 5
 
-    def __init__(self, track: Track, offset: float = -0.5, weave: float = 0.2,
-                 phase: float = 0.0, k_d: float = 0.01, k_phi: float = 0.15) -> None:
+    def __init__(
+        self,
+        track: Track,
+        offset: float = -0.5,
+        weave: float = 0.2,
+        phase: float = 0.0,
+        k_d: float = 0.01,
+        k_phi: float = 0.15,
+    ) -> None:
         super().__init__()
         p = VehicleParams()
         wheelbase = p.lf + p.lr
@@ -47,7 +56,11 @@ class FeedbackDriver(torch.nn.Module):
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         sigma, d, phi = s[:, 2], s[:, 3], s[:, 4]
         d_ref = self.offset + self.weave * torch.sin(2 * np.pi * sigma / 120.0 + self.phase)
-        u = self.gain * self.track.kappa_torch(sigma + 10.0) - self.k_d * (d - d_ref) - self.k_phi * phi
+        u = (
+            self.gain * self.track.kappa_torch(sigma + 10.0)
+            - self.k_d * (d - d_ref)
+            - self.k_phi * phi
+        )
         return u.unsqueeze(1)
 
 
@@ -68,8 +81,12 @@ def make_demos(n_laps: int = 3, seed: int = 0, track: Track | None = None) -> De
     rng = np.random.default_rng(seed)
     laps = []
     for _ in range(n_laps):
-        drv = FeedbackDriver(track, offset=float(rng.normal(-0.5, 0.15)),
-                             weave=float(rng.uniform(0.1, 0.3)), phase=float(rng.uniform(0, 6.28)))
+        drv = FeedbackDriver(
+            track,
+            offset=float(rng.normal(-0.5, 0.15)),
+            weave=float(rng.uniform(0.1, 0.3)),
+            phase=float(rng.uniform(0, 6.28)),
+        )
         laps.append(closed_loop(drv, plant))
     h = hashlib.sha256(b"".join(lap.d.tobytes() for lap in laps)).hexdigest()
     return Demos(laps, track, h)

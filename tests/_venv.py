@@ -38,15 +38,26 @@ class Venv:
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
         proc = subprocess.run(
-            [sys.executable, "-m", "venv", "--without-pip", "--system-site-packages",
-             str(self.root)],
-            capture_output=True, text=True, timeout=120,
+            [
+                sys.executable,
+                "-m",
+                "venv",
+                "--without-pip",
+                "--system-site-packages",
+                str(self.root),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
         assert proc.returncode == 0, proc.stdout + proc.stderr
         self.bin = self.root / ("Scripts" if os.name == "nt" else "bin")
         self.python = self.bin / ("python.exe" if os.name == "nt" else "python")
-        self.site_packages = Path(self.run_python(
-            "import sysconfig; print(sysconfig.get_paths()['purelib'])").stdout.strip())
+        self.site_packages = Path(
+            self.run_python(
+                "import sysconfig; print(sysconfig.get_paths()['purelib'])"
+            ).stdout.strip()
+        )
         # Inside a venv, its site-packages are not the "system" ones: add them. Outside one,
         # --system-site-packages already covers the running interpreter's.
         in_venv = sys.prefix != sys.base_prefix
@@ -60,14 +71,30 @@ class Venv:
         venv: ``--ignore-installed`` because the outer environment is visible, so pip would
         otherwise take a same-version install there (e.g. mpcil itself) as already satisfied
         and install nothing; the outer environment is never modified."""
-        if subprocess.run([sys.executable, "-m", "pip", "--version"],
-                          capture_output=True).returncode:
+        if subprocess.run(
+            [sys.executable, "-m", "pip", "--version"], capture_output=True
+        ).returncode:
             pytest.skip(f"pip is not available for {sys.executable}")
         proc = subprocess.run(
-            [sys.executable, "-m", "pip", "--python", str(self.python), "install", "--no-deps",
-             "--no-build-isolation", "--no-index", "--ignore-installed", "--no-input",
-             "--disable-pip-version-check", "--quiet", *map(str, targets)],
-            capture_output=True, text=True, timeout=600,
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "--python",
+                str(self.python),
+                "install",
+                "--no-deps",
+                "--no-build-isolation",
+                "--no-index",
+                "--ignore-installed",
+                "--no-input",
+                "--disable-pip-version-check",
+                "--quiet",
+                *map(str, targets),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=600,
         )
         assert proc.returncode == 0, proc.stdout + proc.stderr
 
@@ -78,14 +105,17 @@ class Venv:
         env["VIRTUAL_ENV"] = str(self.root)
         return env
 
-    def run(self, args: list[str], cwd: Path | None = None,
-            timeout: float = 300) -> subprocess.CompletedProcess:
+    def run(
+        self, args: list[str], cwd: Path | None = None, timeout: float = 300
+    ) -> subprocess.CompletedProcess:
         """Run ``args`` (a program of this venv or on ``PATH``) in ``cwd``."""
-        return subprocess.run(args, capture_output=True, text=True, timeout=timeout,
-                              cwd=cwd, env=self.env())
+        return subprocess.run(
+            args, capture_output=True, text=True, timeout=timeout, cwd=cwd, env=self.env()
+        )
 
-    def run_python(self, code: str, cwd: Path | None = None,
-                   timeout: float = 300) -> subprocess.CompletedProcess:
+    def run_python(
+        self, code: str, cwd: Path | None = None, timeout: float = 300
+    ) -> subprocess.CompletedProcess:
         """Run ``python -c code`` in this venv (``cwd``: an empty directory is best, so that
         nothing is imported from the repository by accident)."""
         proc = self.run([str(self.python), "-c", code], cwd=cwd, timeout=timeout)

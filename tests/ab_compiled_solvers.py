@@ -24,14 +24,18 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-CONFIGS = (("delta", "weights", 30.0), ("delta_rate", "setpoint", 30.0),
-           ("delta_rate", "setpoint", 9.72))
+CONFIGS = (
+    ("delta", "weights", 30.0),
+    ("delta_rate", "setpoint", 30.0),
+    ("delta_rate", "setpoint", 9.72),
+)
 
 
 def extract_old(commit: str, into: Path) -> None:
     """``mpcil`` at ``commit`` as the package ``mpcil_old`` under ``into``."""
-    blob = subprocess.run(["git", "-C", str(REPO), "archive", commit, "mpcil"], check=True,
-                          capture_output=True).stdout
+    blob = subprocess.run(
+        ["git", "-C", str(REPO), "archive", commit, "mpcil"], check=True, capture_output=True
+    ).stdout
     with tarfile.open(fileobj=BytesIO(blob)) as tar:
         tar.extractall(into, filter="data")
     (into / "mpcil").rename(into / "mpcil_old")
@@ -66,14 +70,18 @@ def main(commit: str, rounds: int = 101, batch: int = 64) -> None:
             g = np.ones((batch, 1))
             for name in ("qp", "casadi"):
                 if name == "qp":
-                    impls = {"old": old_qp.QPBackend(po, engine="c", threads=1),
-                             "new": new_qp.QPBackend(pn, engine="c", threads=1)}
+                    impls = {
+                        "old": old_qp.QPBackend(po, engine="c", threads=1),
+                        "new": new_qp.QPBackend(pn, engine="c", threads=1),
+                    }
                 else:
-                    impls = {"old": old_ca.CasadiBackend(po, threads=1, warm_start=False),
-                             "new": new_ca.CasadiBackend(pn, threads=1, warm_start=False)}
+                    impls = {
+                        "old": old_ca.CasadiBackend(po, threads=1, warm_start=False),
+                        "new": new_ca.CasadiBackend(pn, threads=1, warm_start=False),
+                    }
                 t = {(k, m): [] for k in impls for m in ("fwd", "fwd+bwd")}
                 for r in range(rounds):
-                    for k in (("old", "new") if r % 2 else ("new", "old")):
+                    for k in ("old", "new") if r % 2 else ("new", "old"):
                         be = impls[k]
                         t0 = time.thread_time()
                         be.solve(x0, th, need_grad=False)
@@ -86,9 +94,11 @@ def main(commit: str, rounds: int = 101, batch: int = 64) -> None:
                             t[(k, "fwd+bwd")].append((t2 - t1) / batch * 1e6)
                 for m in ("fwd", "fwd+bwd"):
                     old, new = np.array(t[("old", m)]), np.array(t[("new", m)])
-                    print(f"{name:7s} {action}/{cost}/{d_la:<5} {m:8s} old {np.median(old):6.1f} us"
-                          f"  new {np.median(new):6.1f} us  new/old {np.median(new / old):.3f}",
-                          flush=True)
+                    print(
+                        f"{name:7s} {action}/{cost}/{d_la:<5} {m:8s} old {np.median(old):6.1f} us"
+                        f"  new {np.median(new):6.1f} us  new/old {np.median(new / old):.3f}",
+                        flush=True,
+                    )
 
 
 if __name__ == "__main__":

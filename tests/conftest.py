@@ -72,8 +72,14 @@ def python_env(mpcil_cache: Path) -> dict[str, str]:
     the repository importable."""
     env = dict(os.environ)
     path = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", MPCIL_CACHE=str(mpcil_cache),
-               PYTHONPATH=path, HYDRA_FULL_ERROR="0", PYTHONUNBUFFERED="1")
+    env.update(
+        OMP_NUM_THREADS="1",
+        MKL_NUM_THREADS="1",
+        MPCIL_CACHE=str(mpcil_cache),
+        PYTHONPATH=path,
+        HYDRA_FULL_ERROR="0",
+        PYTHONUNBUFFERED="1",
+    )
     env.pop("MPCIL_PARENT_RUN_ID", None)
     return env
 

@@ -17,8 +17,11 @@ from mpcil.mpc.problem import MPCProblem
 from mpcil.mpc.qp_backend import QPBackend
 from mpcil.track import Track
 
-CONFIGS = (("delta", "weights", 30.0), ("delta_rate", "setpoint", 30.0),
-           ("delta_rate", "setpoint", 9.72))
+CONFIGS = (
+    ("delta", "weights", 30.0),
+    ("delta_rate", "setpoint", 30.0),
+    ("delta_rate", "setpoint", 9.72),
+)
 OUT = Path(__file__).parent / "data" / "c_reference.npz"
 
 
@@ -43,8 +46,13 @@ def inputs(problem: MPCProblem, seed: int, batch: int = 19) -> tuple[np.ndarray,
 def outputs(backend, x0, theta, grad) -> dict[str, np.ndarray]:
     u0, status, ctx = backend.solve(x0, theta)
     gx, gth = backend.vjp(ctx, grad)
-    return {"u0": u0, "converged": status.converged, "iterations": status.iterations,
-            "gx": gx, "gth": gth}
+    return {
+        "u0": u0,
+        "converged": status.converged,
+        "iterations": status.iterations,
+        "gx": gx,
+        "gth": gth,
+    }
 
 
 def record() -> dict[str, np.ndarray]:
@@ -55,8 +63,10 @@ def record() -> dict[str, np.ndarray]:
     for i, (action, cost, d_la) in enumerate(CONFIGS):
         problem = MPCProblem(track, action, d_la, cost)
         x0, theta, grad = inputs(problem, seed=10 + i)
-        for name, backend in (("qp", QPBackend(problem, engine="c", threads=2)),
-                              ("casadi", CasadiBackend(problem, threads=2))):
+        for name, backend in (
+            ("qp", QPBackend(problem, engine="c", threads=2)),
+            ("casadi", CasadiBackend(problem, threads=2)),
+        ):
             for key, val in outputs(backend, x0, theta, grad).items():
                 out[f"{name}/{action}/{cost}/{d_la}/{key}"] = np.asarray(val)
         for key, val in (("x0", x0), ("theta", theta), ("grad", grad)):

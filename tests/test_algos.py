@@ -8,8 +8,17 @@ import torch
 from lightning.pytorch.loggers import Logger
 
 from _fixtures import make_demos
-from mpcil.algos import (ALGOS, BehaviouralCloning, Budget, StateCloning, SupervisedLearning, fit,
-                         make_datamodule, make_stages, ol_predictions)
+from mpcil.algos import (
+    ALGOS,
+    BehaviouralCloning,
+    Budget,
+    StateCloning,
+    SupervisedLearning,
+    fit,
+    make_datamodule,
+    make_stages,
+    ol_predictions,
+)
 from mpcil.datamodule import DemoDataModule
 from mpcil.plants import make_plant
 from mpcil.policies import make_policy
@@ -54,8 +63,9 @@ def plant(demos):
 
 
 def small_dm(demos, action="delta", horizon=0, cl_seconds=10.0):
-    return DemoDataModule(demos, action, horizon=horizon, ol_batch=8, cl_batch=2, seed=0,
-                          cl_seconds=cl_seconds)
+    return DemoDataModule(
+        demos, action, horizon=horizon, ol_batch=8, cl_batch=2, seed=0, cl_seconds=cl_seconds
+    )
 
 
 def test_make_stages_and_budget():
@@ -63,7 +73,9 @@ def test_make_stages_and_budget():
     assert (paper.ol_epochs, paper.sc_epochs, paper.ol_batch, paper.cl_batch) == (25, 100, 64, 10)
     st = make_stages("sl_sc", paper)
     assert [(s.name, s.epochs, s.data, s.learn_mpc_weights) for s in st] == [
-        ("sl", 25, "ol", False), ("sc", 100, "cl", True)]
+        ("sl", 25, "ol", False),
+        ("sc", 100, "cl", True),
+    ]
     assert [s.name for s in make_stages("bc_sc")] == ["bc", "sc"]
     assert [s.name for s in make_stages("sl+bc")] == ["sl", "bc"]
     assert make_stages("none") == [] and make_stages(None) == []
@@ -182,8 +194,14 @@ def test_mpc_bc_lowers_loss_and_logs_failures(demos, plant):
     with torch.no_grad():
         before = BehaviouralCloning().loss(pol, val).item()
     rec = Recorder()
-    out = fit(pol, make_stages("bc", Budget(ol_epochs=3, max_ol_batches=3)), dm, plant,
-              logger=rec, progress=False)
+    out = fit(
+        pol,
+        make_stages("bc", Budget(ol_epochs=3, max_ol_batches=3)),
+        dm,
+        plant,
+        logger=rec,
+        progress=False,
+    )
     assert out["history"]["bc/val_loss"][-1] < 0.8 * before
     assert not torch.equal(pol.theta.detach(), torch.zeros(4, dtype=torch.float64))
     assert {"bc/train_mpc_failures", "bc/val_mpc_failures"} <= rec.names()
@@ -192,8 +210,9 @@ def test_mpc_bc_lowers_loss_and_logs_failures(demos, plant):
 
 @needs_qp
 def test_sl_lowers_loss_and_keeps_w_u(demos, plant):
-    pol = make_policy("nnmpc", demos.track, action="delta_rate", d_la=9.72, backend="qp",
-                      lr=1e-3, seed=0)
+    pol = make_policy(
+        "nnmpc", demos.track, action="delta_rate", d_la=9.72, backend="qp", lr=1e-3, seed=0
+    )
     dm = small_dm(demos, "delta_rate", horizon=pol.horizon)
     val = dm.validation_batch("ol")
     with torch.no_grad():
@@ -205,8 +224,9 @@ def test_sl_lowers_loss_and_keeps_w_u(demos, plant):
 
 @needs_qp
 def test_sl_sc_learns_w_u_and_lowers_sc_loss(demos, plant):
-    pol = make_policy("nnmpc", demos.track, action="delta_rate", d_la=9.72, backend="qp",
-                      lr=1e-3, seed=0)
+    pol = make_policy(
+        "nnmpc", demos.track, action="delta_rate", d_la=9.72, backend="qp", lr=1e-3, seed=0
+    )
     # 3 s closed-loop windows keep this test short (the solver runs once per step)
     dm = small_dm(demos, "delta_rate", horizon=pol.horizon, cl_seconds=3.0)
     fit(pol, make_stages("sl", Budget(ol_epochs=3)), dm, plant, progress=False)
@@ -215,8 +235,13 @@ def test_sl_sc_learns_w_u_and_lowers_sc_loss(demos, plant):
     with torch.no_grad():
         before = sc.loss(pol, train).item()
     # the training loss itself is under test here, so no best-validation restore
-    fit(pol, make_stages("sc", Budget(sc_epochs=3, max_cl_batches=4, sc_restore_best=False)), dm,
-        plant, progress=False)
+    fit(
+        pol,
+        make_stages("sc", Budget(sc_epochs=3, max_cl_batches=4, sc_restore_best=False)),
+        dm,
+        plant,
+        progress=False,
+    )
     with torch.no_grad():
         after = sc.loss(pol, train).item()
     assert pol.log_w_u.item() != 0.0

@@ -10,14 +10,28 @@ from mpcil import bench
 
 def test_bench_reports_each_backend_batch_and_a_small_gradient_error(tmp_path, capsys) -> None:
     out = tmp_path / "bench.json"
-    rc = bench.main(["--backends", "qp,qp-torch", "--batches", "1,3", "--configs",
-                     "delta_rate/setpoint/9.72", "--repeats", "1", "--threads", "1",
-                     "--json", str(out)])
+    rc = bench.main(
+        [
+            "--backends",
+            "qp,qp-torch",
+            "--batches",
+            "1,3",
+            "--configs",
+            "delta_rate/setpoint/9.72",
+            "--repeats",
+            "1",
+            "--threads",
+            "1",
+            "--json",
+            str(out),
+        ]
+    )
     assert rc == 0
     report = json.loads(out.read_text())
     rows = report["results"]
-    assert {(r["backend"], r["batch"]) for r in rows} == {(b, n) for b in ("qp", "qp-torch")
-                                                           for n in (1, 3)}
+    assert {(r["backend"], r["batch"]) for r in rows} == {
+        (b, n) for b in ("qp", "qp-torch") for n in (1, 3)
+    }
     for r in rows:
         assert r["horizon"] == 7 and r["failures"] == 0 and r["u0_finite"]
         assert r["grad_rel_err"] < 1e-6  # against central differences
@@ -26,14 +40,30 @@ def test_bench_reports_each_backend_batch_and_a_small_gradient_error(tmp_path, c
     assert "| delta_rate | setpoint | 9.72 (7) | qp | 3 |" in table
 
 
-def test_rollout_bench_reports_each_policy_and_batch_split_into_solve_and_the_rest(tmp_path, capsys):
+def test_rollout_bench_reports_each_policy_and_batch_split_into_solve_and_the_rest(
+    tmp_path, capsys
+):
     out = tmp_path / "rollout.json"
-    rc = bench.main(["--rollout", "--batches", "1,2", "--steps", "3", "--repeats", "1",
-                     "--cases", "nn/delta/30,nnmpc/delta_rate/9.72", "--json", str(out)])
+    rc = bench.main(
+        [
+            "--rollout",
+            "--batches",
+            "1,2",
+            "--steps",
+            "3",
+            "--repeats",
+            "1",
+            "--cases",
+            "nn/delta/30,nnmpc/delta_rate/9.72",
+            "--json",
+            str(out),
+        ]
+    )
     assert rc == 0
     rows = json.loads(out.read_text())["results"]
     assert {(r["policy"], r["action"], r["batch"]) for r in rows} == {
-        (p, a, b) for p, a in (("nn", "delta"), ("nnmpc", "delta_rate")) for b in (1, 2)}
+        (p, a, b) for p, a in (("nn", "delta"), ("nnmpc", "delta_rate")) for b in (1, 2)
+    }
     for r in rows:
         assert r["steps"] == 3 and r["failures"] == 0
         assert r["fwd_us"] > 0 and r["fwd_bwd_us"] > 0

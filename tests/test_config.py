@@ -88,8 +88,11 @@ def test_table1_sweeps_every_row_with_joblib() -> None:
     assert _compose("experiment=table1", "hydra.launcher.n_jobs=4").hydra.launcher.n_jobs == 4
     # each job composes exactly one row preset on top of table1
     job = _compose("+experiment@_global_=row5_nnmpc_sl_rate_d9_72", "experiment=table1")
-    assert (job.row, job.lookahead.d_la, job.action.name) == ("row5_nnmpc_sl_rate_d9_72", 9.72,
-                                                              "delta_rate")
+    assert (job.row, job.lookahead.d_la, job.action.name) == (
+        "row5_nnmpc_sl_rate_d9_72",
+        9.72,
+        "delta_rate",
+    )
 
 
 def test_default_launcher_is_basic_and_tracking_is_sqlite(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -108,29 +111,56 @@ def test_overrides_reach_the_objects_and_the_params() -> None:
     from mpcil.tracking import config_hash
 
     base = _compose("budget=smoke")
-    cfg = _compose("policy=mpc", "algo=bc_sc", "action=delta_rate", "lookahead.d_la=15",
-                   "plant=bicycle", "policy.backend=casadi", "seed=3", "budget=smoke",
-                   "budget.ol_epochs=3", "policy.lr=3e-4", "policy.mpc.lane_penalty_l1=50",
-                   "model.mass=1500")
+    cfg = _compose(
+        "policy=mpc",
+        "algo=bc_sc",
+        "action=delta_rate",
+        "lookahead.d_la=15",
+        "plant=bicycle",
+        "policy.backend=casadi",
+        "seed=3",
+        "budget=smoke",
+        "budget.ol_epochs=3",
+        "policy.lr=3e-4",
+        "policy.mpc.lane_penalty_l1=50",
+        "model.mass=1500",
+    )
     row = build_row(cfg)
     assert (row.budget.ol_epochs, row.budget.sc_epochs, row.seed) == (3, 1, 3)
     assert list(row.stages) == ["bc", "sc"]
     assert row.plant.params.mass == 1500.0  # plant=bicycle is f: the top-level model's car
     assert row.stages["sc"].model_params.mass == 1500.0
     kw = row.policy.keywords
-    assert (kw["backend"], kw["lr"], kw["d_la"], kw["action"]) == ("casadi", 3e-4, 15.0,
-                                                                    "delta_rate")
+    assert (kw["backend"], kw["lr"], kw["d_la"], kw["action"]) == (
+        "casadi",
+        3e-4,
+        15.0,
+        "delta_rate",
+    )
     assert kw["mpc"]["lane_penalty_l1"] == 50 and kw["mpc"]["vehicle"]["mass"] == 1500.0
     p = row.params
-    assert (p["policy"], p["algo"], p["action"], p["d_la"], p["plant"], p["backend"], p["seed"],
-            p["budget"]) == ("mpc", "bc_sc", "delta_rate", 15.0, "bicycle", "casadi", 3, "smoke")
-    assert (p["budget.ol_epochs"], p["policy.lr"], p["policy.mpc.lane_penalty_l1"],
-            p["model.mass"]) == (3, 3e-4, 50, 1500.0)
+    assert (
+        p["policy"],
+        p["algo"],
+        p["action"],
+        p["d_la"],
+        p["plant"],
+        p["backend"],
+        p["seed"],
+        p["budget"],
+    ) == ("mpc", "bc_sc", "delta_rate", 15.0, "bicycle", "casadi", 3, "smoke")
+    assert (
+        p["budget.ol_epochs"],
+        p["policy.lr"],
+        p["policy.mpc.lane_penalty_l1"],
+        p["model.mass"],
+    ) == (3, 3e-4, 50, 1500.0)
     assert "plant.params" not in p and "policy.action" not in p  # interpolations: logged once
     key = config_hash(_container(cfg))
     assert key != config_hash(_container(base))
-    assert config_hash(_container(_compose("budget=smoke", "budget.ol_epochs=3"))) != \
-        config_hash(_container(base))
+    assert config_hash(_container(_compose("budget=smoke", "budget.ol_epochs=3"))) != config_hash(
+        _container(base)
+    )
 
 
 def test_learning_rate_override_reaches_the_optimizer() -> None:
@@ -152,8 +182,9 @@ def test_relative_demos_path_resolves_against_launch_dir(tmp_path: Path) -> None
     from mpcil.demos.file import write_demos_file
 
     write_demos_file(demos, laps)
-    row = build_row(_compose("experiment=human", "demos=file", "demos.path=laps.csv"),
-                    base_dir=tmp_path)
+    row = build_row(
+        _compose("experiment=human", "demos=file", "demos.path=laps.csv"), base_dir=tmp_path
+    )
     assert row.demos.path == laps.resolve() and row.params["demos"] == "file"
 
 
@@ -181,17 +212,19 @@ def test_relative_demos_path_resolves_against_launch_dir(tmp_path: Path) -> None
         (["demos.n_laps=0"], ["demos.n_laps=0", ">= 1"]),
         (["+demos.driver.reaction=0.2"], ["unknown driver parameters", "reaction"]),
         (["demos=file"], ["demos=file", "demos.path"]),
-        (["demos=file", "demos.path=/nonexistent/laps.csv"],
-         ["/nonexistent/laps.csv", "no such file"]),
+        (
+            ["demos=file", "demos.path=/nonexistent/laps.csv"],
+            ["/nonexistent/laps.csv", "no such file"],
+        ),
         (["+algo.stages.rl._target_=mpcil.algos.Reinforce"], ["algo.stages.rl", "cannot import"]),
         (["threads=0"], ["threads=0", ">= 1"]),
         (["objective.direction=up"], ["objective.direction='up'", "maximize, minimize"]),
-        (["policy.mpc.horizon_rounding=up"],
-                                                            ["horizon rounding", "ceil"]),
+        (["policy.mpc.horizon_rounding=up"], ["horizon rounding", "ceil"]),
     ],
 )
-def test_impossible_values_are_rejected_with_clear_messages(overrides: list[str],
-                                                            needles: list[str]) -> None:
+def test_impossible_values_are_rejected_with_clear_messages(
+    overrides: list[str], needles: list[str]
+) -> None:
     cfg = _compose(*overrides)
     with pytest.raises(ConfigError) as err:
         validate(cfg)
@@ -205,20 +238,22 @@ def test_impossible_values_are_rejected_with_clear_messages(overrides: list[str]
     ("argv", "needles"),
     [
         (["policy=foo"], ["policy=foo: no such option", "accepted: human, mpc, nn, nnmpc"]),
-        (["policy.foo=1"], ["policy.foo: no such config key", "accepted keys of policy",
-                            "lr"]),
+        (["policy.foo=1"], ["policy.foo: no such config key", "accepted keys of policy", "lr"]),
         (["+budget.ol_epochs=5"], ["budget.ol_epochs is already a config key", "without '+'"]),
         (["budget.ol_epochs=abc"], ["budget.ol_epochs", "'abc'", "integer"]),
         (["experiment=table1"], ["experiment=table1 is a sweep", "-m"]),
         (["algo.stages=[sc]"], ["algo.stages=[sc]", "Cannot merge"]),
         (["-m", "lookahead.d_la=-3,15"], ["job 0 of 2 (lookahead.d_la=-3)", "> 0"]),
         (["-m", "policy=nnmcp,nn"], ["policy=nnmcp: no such option"]),
-        (["-m", "seed=0,1", "lookahead.d_la=interval(9,300)"],
-         ["lookahead.d_la=300", "at most 200 steps"]),
+        (
+            ["-m", "seed=0,1", "lookahead.d_la=interval(9,300)"],
+            ["lookahead.d_la=300", "at most 200 steps"],
+        ),
     ],
 )
-def test_command_line_preflight_names_the_job_and_the_key(argv: list[str],
-                                                          needles: list[str]) -> None:
+def test_command_line_preflight_names_the_job_and_the_key(
+    argv: list[str], needles: list[str]
+) -> None:
     with pytest.raises(ConfigError) as err:
         check_command_line(argv)
     message = str(err.value)

@@ -58,8 +58,10 @@ def test_seeded_split(demos):
     b = DemoDataModule(demos, "delta", ol_batch=8, cl_batch=2, seed=3)
     c = DemoDataModule(demos, "delta", ol_batch=8, cl_batch=2, seed=4)
     assert np.array_equal(a.index["ol_val"].start, b.index["ol_val"].start)
-    assert not (np.array_equal(a.index["ol_val"].start, c.index["ol_val"].start)
-                and np.array_equal(a.index["ol_val"].lap, c.index["ol_val"].lap))
+    assert not (
+        np.array_equal(a.index["ol_val"].start, c.index["ol_val"].start)
+        and np.array_equal(a.index["ol_val"].lap, c.index["ol_val"].lap)
+    )
 
 
 def test_values_match_laps(demos):
@@ -68,8 +70,8 @@ def test_values_match_laps(demos):
     idx, data = dm.index["ol_train"], dm.data["ol_train"]
     for i in range(len(idx)):
         lap, a = demos.laps[idx.lap[i]], idx.start[i]
-        np.testing.assert_array_equal(data["states"][i].numpy(), lap.states("delta")[a:a + 20])
-        np.testing.assert_array_equal(data["actions"][i, :, 0].numpy(), lap.delta[a:a + 20])
+        np.testing.assert_array_equal(data["states"][i].numpy(), lap.states("delta")[a : a + 20])
+        np.testing.assert_array_equal(data["actions"][i, :, 0].numpy(), lap.delta[a : a + 20])
         t = np.arange(a, a + 20) + n
         ok = t < len(lap)
         assert data["pose_valid"][i].numpy().tolist() == ok.tolist()
@@ -81,10 +83,11 @@ def test_values_match_laps(demos):
         assert data["pose_valid"][last[0]].sum().item() == 230 - 7 - 210
     cl_idx, cl = dm.index["cl_train"], dm.data["cl_train"]
     lap, a = demos.laps[cl_idx.lap[0]], cl_idx.start[0]
-    np.testing.assert_array_equal(cl["states"][0, :, 3].numpy(), lap.d[a:a + 101])
-    np.testing.assert_array_equal(cl["obs0"][0].numpy(),
-                                  [lap.beta[a], lap.yaw_rate[a], lap.sigma[a], lap.d[a], lap.phi[a],
-                                   lap.delta[a]])
+    np.testing.assert_array_equal(cl["states"][0, :, 3].numpy(), lap.d[a : a + 101])
+    np.testing.assert_array_equal(
+        cl["obs0"][0].numpy(),
+        [lap.beta[a], lap.yaw_rate[a], lap.sigma[a], lap.d[a], lap.phi[a], lap.delta[a]],
+    )
 
 
 def test_delta_rate_targets(demos):
@@ -92,7 +95,7 @@ def test_delta_rate_targets(demos):
     idx, data = dm.index["ol_train"], dm.data["ol_train"]
     lap, a = demos.laps[idx.lap[0]], idx.start[0]
     assert data["states"].shape[-1] == 6
-    rate = (lap.delta[a + 1:a + 21] - lap.delta[a:a + 20]) / 0.1
+    rate = (lap.delta[a + 1 : a + 21] - lap.delta[a : a + 20]) / 0.1
     np.testing.assert_allclose(data["actions"][0, :, 0].numpy(), rate, rtol=1e-12, atol=1e-15)
 
 

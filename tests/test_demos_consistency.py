@@ -19,15 +19,24 @@ from mpcil.track import Curve, Track
 
 PLANTS = ("bicycle", "pacejka", "commonroad")
 # per-sample sensor noise (1 sigma) of a careful recording: lane camera, IMU, steering encoder
-NOISE = {"sigma": 0.05, "d": 0.02, "phi": 0.003, "delta": 0.0005, "beta": 0.002,
-         "yaw_rate": 0.003, "a_y": 0.1}
+NOISE = {
+    "sigma": 0.05,
+    "d": 0.02,
+    "phi": 0.003,
+    "delta": 0.0005,
+    "beta": 0.002,
+    "yaw_rate": 0.003,
+    "a_y": 0.1,
+}
 
 
 @pytest.fixture(scope="module")
 def track() -> Track:
     """A 190 m road with a left and a right curve (radii 300 m and 500 m)."""
-    curves = [Curve(kappa=1 / 300, arc=30.0, entry=25.0, exit=25.0),
-              Curve(kappa=-1 / 500, arc=20.0, entry=20.0, exit=20.0)]
+    curves = [
+        Curve(kappa=1 / 300, arc=30.0, entry=25.0, exit=25.0),
+        Curve(kappa=-1 / 500, arc=20.0, entry=20.0, exit=20.0),
+    ]
     return Track.from_curves(curves, [15.0, 20.0, 15.0], name="consistency")
 
 
@@ -48,8 +57,7 @@ def laps(track: Track) -> dict[str, Demonstrations]:
 @pytest.fixture(scope="module")
 def frames(laps, tmp_path_factory) -> dict[str, pd.DataFrame]:
     tmp = tmp_path_factory.mktemp("frames")
-    return {name: pd.read_csv(write_demos_file(d, tmp / f"{name}.csv"))
-            for name, d in laps.items()}
+    return {name: pd.read_csv(write_demos_file(d, tmp / f"{name}.csv")) for name, d in laps.items()}
 
 
 def _write(frame: pd.DataFrame, path) -> str:
@@ -84,8 +92,13 @@ def test_honest_laps_pass_clean_noisy_and_minimal(plant, frames, track, tmp_path
 def test_honest_factors_are_close_to_one(plant, laps, track) -> None:
     """The measured factors of clean laps, against the accepted ranges (docs/demos.md)."""
     for lap in laps[plant].laps:
-        f = factors({k: getattr(lap, k) for k in ("t", "sigma", "d", "phi", "delta", "beta",
-                                                  "yaw_rate", "a_y")}, track)
+        f = factors(
+            {
+                k: getattr(lap, k)
+                for k in ("t", "sigma", "d", "phi", "delta", "beta", "yaw_rate", "a_y")
+            },
+            track,
+        )
         assert set(f) == {c.column for c in CHECKS}
         for name in ("sigma", "phi", "yaw_rate", "a_y"):
             assert abs(f[name] - 1.0) < 0.01, (name, f[name])
@@ -102,26 +115,54 @@ MISTAKES = {
     "phi_degrees": (_deg("phi"), "phi", "degrees instead of radians (x57.3)", 57.3),
     "delta_degrees": (_deg("delta"), "delta", "degrees instead of radians (x57.3)", 57.3),
     "yaw_rate_degrees": (_deg("yaw_rate"), "yaw_rate", "deg/s instead of rad/s (x57.3)", 57.3),
-    "a_y_in_g": (lambda f: f.assign(a_y=f.a_y / 9.81), "a_y",
-                 "an acceleration in g instead of m/s^2 (x1/9.81)", 1 / 9.81),
-    "steering_wheel": (lambda f: f.assign(delta=f.delta * f.steering_ratio), "delta",
-                       "a steering-wheel angle where the road-wheel angle belongs "
-                       "(x steering ratio 15.5)", 15.5),
-    "sigma_km": (lambda f: f.assign(sigma=f.sigma / 1000), "sigma",
-                 "arc length in km instead of m (x1/1000)", 1e-3),
-    "swap_phi_delta": (lambda f: f.assign(phi=f.delta, delta=f.phi), "phi",
-                       "columns 'phi' and 'delta' swapped", None),
-    "swap_d_phi": (lambda f: f.assign(phi=f.d, d=f.phi), "d",
-                   "columns 'd' and 'phi' swapped", None),
-    "swap_yaw_rate_a_y": (lambda f: f.assign(yaw_rate=f.a_y, a_y=f.yaw_rate), "yaw_rate",
-                          "columns 'yaw_rate' and 'a_y' swapped", None),
-    "d_right_positive": (lambda f: f.assign(d=-f.d), "d", "the opposite sign convention (x-1",
-                         None),
+    "a_y_in_g": (
+        lambda f: f.assign(a_y=f.a_y / 9.81),
+        "a_y",
+        "an acceleration in g instead of m/s^2 (x1/9.81)",
+        1 / 9.81,
+    ),
+    "steering_wheel": (
+        lambda f: f.assign(delta=f.delta * f.steering_ratio),
+        "delta",
+        "a steering-wheel angle where the road-wheel angle belongs (x steering ratio 15.5)",
+        15.5,
+    ),
+    "sigma_km": (
+        lambda f: f.assign(sigma=f.sigma / 1000),
+        "sigma",
+        "arc length in km instead of m (x1/1000)",
+        1e-3,
+    ),
+    "swap_phi_delta": (
+        lambda f: f.assign(phi=f.delta, delta=f.phi),
+        "phi",
+        "columns 'phi' and 'delta' swapped",
+        None,
+    ),
+    "swap_d_phi": (
+        lambda f: f.assign(phi=f.d, d=f.phi),
+        "d",
+        "columns 'd' and 'phi' swapped",
+        None,
+    ),
+    "swap_yaw_rate_a_y": (
+        lambda f: f.assign(yaw_rate=f.a_y, a_y=f.yaw_rate),
+        "yaw_rate",
+        "columns 'yaw_rate' and 'a_y' swapped",
+        None,
+    ),
+    "d_right_positive": (
+        lambda f: f.assign(d=-f.d),
+        "d",
+        "the opposite sign convention (x-1",
+        None,
+    ),
 }
 
 
-def _expect_mistake(path: str, track: Track, column: str, mistake: str,
-                    factor: float | None, rows: str = "rows 1-") -> str:
+def _expect_mistake(
+    path: str, track: Track, column: str, mistake: str, factor: float | None, rows: str = "rows 1-"
+) -> str:
     with pytest.raises(DemosFileError) as info:
         read_demos_file(path, track)
     msg = str(info.value)
@@ -167,8 +208,14 @@ def test_only_the_bad_lap_is_reported(frames, track, tmp_path) -> None:
     second = frame.lap == 1
     frame.loc[second, "a_y"] = frame.loc[second, "a_y"] / 9.81
     first_row = int(np.flatnonzero(second)[0]) + 1
-    msg = _expect_mistake(_write(frame, tmp_path / "lap1.csv"), track, "a_y",
-                          "an acceleration in g", 1 / 9.81, f"rows {first_row}-{len(frame)}")
+    msg = _expect_mistake(
+        _write(frame, tmp_path / "lap1.csv"),
+        track,
+        "a_y",
+        "an acceleration in g",
+        1 / 9.81,
+        f"rows {first_row}-{len(frame)}",
+    )
     assert "lap 1:" in msg
     assert "(in 1 of 2 laps)" in msg
 

@@ -15,8 +15,9 @@ from mpcil.track import Curve, Track
 
 @pytest.fixture(scope="module")
 def track() -> Track:
-    return Track.from_curves([Curve(kappa=0.004, arc=40.0, entry=30.0, exit=30.0)],
-                             [20.0, 30.0], name="short")
+    return Track.from_curves(
+        [Curve(kappa=0.004, arc=40.0, entry=30.0, exit=30.0)], [20.0, 30.0], name="short"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +47,13 @@ def test_round_trip_is_exact(demos: Demonstrations, track: Track, tmp_path, suff
     assert again.digest == demos.digest
 
 
-def test_missing_optional_columns_are_computed_from_kinematics(demos, track, good_frame,
-                                                               tmp_path) -> None:
+def test_missing_optional_columns_are_computed_from_kinematics(
+    demos, track, good_frame, tmp_path
+) -> None:
     path = tmp_path / "minimal.csv"
-    good_frame.drop(columns=["beta", "yaw_rate", "a_y"]).to_csv(path, index=False,
-                                                                float_format="%.17g")
+    good_frame.drop(columns=["beta", "yaw_rate", "a_y"]).to_csv(
+        path, index=False, float_format="%.17g"
+    )
     back = read_demos_file(path, track)
     assert back.meta["computed"] == ["beta", "yaw_rate", "a_y"]
     for true, est in zip(demos.laps, back.laps):
@@ -59,7 +62,7 @@ def test_missing_optional_columns_are_computed_from_kinematics(demos, track, goo
         assert np.max(np.abs(est.yaw_rate - true.yaw_rate)[inner]) < 2e-3
         assert np.max(np.abs(est.beta - true.beta)[inner]) < 2e-3
         rms = np.sqrt(np.mean((est.a_y - true.a_y)[inner] ** 2))
-        assert rms < 0.05 * np.sqrt(np.mean(true.a_y ** 2)) + 0.01
+        assert rms < 0.05 * np.sqrt(np.mean(true.a_y**2)) + 0.01
 
 
 def test_resample_to_10_hz(demos, track, good_frame, tmp_path) -> None:
@@ -165,13 +168,16 @@ def test_wrong_sample_time(track, good_frame, tmp_path) -> None:
     _expect(path, track, "column 't'", "row 2", "time step 0.2 s", "resample=True")
 
 
-@pytest.mark.parametrize("column,value,accepted", [
-    ("d", 35.0, "|d| <= 20 m"),
-    ("phi", 2.0, "|phi| <= 1.571 rad"),
-    ("delta", 12.0, "|delta| <= 0.6 rad"),
-    ("a_y", 80.0, "|a_y| <= 15"),
-    ("sigma", 5000.0, "sigma <= "),
-])
+@pytest.mark.parametrize(
+    "column,value,accepted",
+    [
+        ("d", 35.0, "|d| <= 20 m"),
+        ("phi", 2.0, "|phi| <= 1.571 rad"),
+        ("delta", 12.0, "|delta| <= 0.6 rad"),
+        ("a_y", 80.0, "|a_y| <= 15"),
+        ("sigma", 5000.0, "sigma <= "),
+    ],
+)
 def test_out_of_range(track, good_frame, tmp_path, column, value, accepted) -> None:
     frame = good_frame.copy()
     frame.loc[20, column] = value
@@ -252,16 +258,20 @@ def test_human_row_metrics_survive_export_and_import(tmp_path, suffix) -> None:
     assert main(["export", str(path), "--plant", "pacejka", "--n-laps", "3"]) == 0
     track = Track.paper()
     plant = PacejkaPlant(track)
-    synthetic = run_row(Row("human", HumanPolicy, plant, SyntheticDemos(n_laps=3),
-                            progress=False, track=track))
-    imported = run_row(Row("human", HumanPolicy, plant, FileDemos(path), progress=False,
-                           track=track))
+    synthetic = run_row(
+        Row("human", HumanPolicy, plant, SyntheticDemos(n_laps=3), progress=False, track=track)
+    )
+    imported = run_row(
+        Row("human", HumanPolicy, plant, FileDemos(path), progress=False, track=track)
+    )
     assert set(synthetic.metrics) == set(imported.metrics)
     assert set(metrics.names()) <= {k.rsplit("_", 1)[0] for k in synthetic.metrics} | set(
-        synthetic.metrics)
+        synthetic.metrics
+    )
     for name, value in synthetic.metrics.items():
-        np.testing.assert_allclose(imported.metrics[name], value, rtol=0, atol=1e-9,
-                                   equal_nan=True, err_msg=name)
+        np.testing.assert_allclose(
+            imported.metrics[name], value, rtol=0, atol=1e-9, equal_nan=True, err_msg=name
+        )
     assert imported.rollouts[0].steering_ratio == 15.5
 
 
@@ -269,8 +279,9 @@ def test_files_without_steering_ratio_still_read(demos, track, good_frame, tmp_p
     path = tmp_path / "old.csv"
     good_frame.drop(columns=["steering_ratio"]).to_csv(path, index=False, float_format="%.17g")
     assert {lap.steering_ratio for lap in read_demos_file(path, track).laps} == {15.0}
-    assert {lap.steering_ratio
-            for lap in read_demos_file(path, track, steering_ratio=16.0).laps} == {16.0}
+    assert {
+        lap.steering_ratio for lap in read_demos_file(path, track, steering_ratio=16.0).laps
+    } == {16.0}
 
 
 def test_steering_ratio_column_is_validated(track, good_frame, tmp_path) -> None:
@@ -321,14 +332,23 @@ def test_directory_fifo_and_unreadable_file(track, tmp_path, monkeypatch) -> Non
     _one_line(locked, track, "cannot be read (Permission denied)", "the current user can read")
 
 
-@pytest.mark.parametrize("name,content,fragment", [
-    ("latin1.csv", "lap,t,sigma,d,phi,delta\n0,0,0,0,0,\xe9\n".encode("latin-1"),
-     "cannot be parsed as CSV ('utf-8' codec can't decode"),
-    ("random.csv", np.random.default_rng(0).bytes(4000), "cannot be parsed as CSV"),
-    ("gzip.csv", __import__("gzip").compress(b"lap,t,sigma,d,phi,delta\n" * 50),
-     "cannot be parsed as CSV"),
-    ("controls.csv", b"la\x01p\x0b,\x1bt\r\n1,2\n", "missing column(s)"),
-])
+@pytest.mark.parametrize(
+    "name,content,fragment",
+    [
+        (
+            "latin1.csv",
+            "lap,t,sigma,d,phi,delta\n0,0,0,0,0,\xe9\n".encode("latin-1"),
+            "cannot be parsed as CSV ('utf-8' codec can't decode",
+        ),
+        ("random.csv", np.random.default_rng(0).bytes(4000), "cannot be parsed as CSV"),
+        (
+            "gzip.csv",
+            __import__("gzip").compress(b"lap,t,sigma,d,phi,delta\n" * 50),
+            "cannot be parsed as CSV",
+        ),
+        ("controls.csv", b"la\x01p\x0b,\x1bt\r\n1,2\n", "missing column(s)"),
+    ],
+)
 def test_binary_or_undecodable_csv(track, tmp_path, name, content, fragment) -> None:
     path = tmp_path / name
     path.write_bytes(content)

@@ -19,10 +19,12 @@ ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 PREFIX = "python -m mpcil.run"
 # launcher / sweeper plugins a command may need, by the option that selects them
-PLUGINS = {"hydra/launcher=submitit": "hydra_plugins.hydra_submitit_launcher",
-           "hydra/launcher=ray": "hydra_plugins.hydra_ray_launcher",
-           "hydra/sweeper=optuna": "hydra_plugins.hydra_optuna_sweeper",
-           "plant=kinematic": "mpcil_kinematic_plant"}
+PLUGINS = {
+    "hydra/launcher=submitit": "hydra_plugins.hydra_submitit_launcher",
+    "hydra/launcher=ray": "hydra_plugins.hydra_ray_launcher",
+    "hydra/sweeper=optuna": "hydra_plugins.hydra_optuna_sweeper",
+    "plant=kinematic": "mpcil_kinematic_plant",
+}
 
 
 def _commands() -> list[tuple[str, str, str | None]]:
@@ -47,9 +49,12 @@ def _commands() -> list[tuple[str, str, str | None]]:
                     cmd = cmd[:-1] + " " + lines[i].strip()
                 cmd = cmd.split(" && ")[0].split(" # ")[0].split("  #")[0].strip()
                 error = None
-                if text.startswith("$ ") and i + 1 < len(lines) and \
-                        lines[i + 1].startswith("error: "):
-                    error = lines[i + 1][len("error: "):]
+                if (
+                    text.startswith("$ ")
+                    and i + 1 < len(lines)
+                    and lines[i + 1].startswith("error: ")
+                ):
+                    error = lines[i + 1][len("error: ") :]
                 out.append((where, cmd, error))
             i += 1
     return out
@@ -73,16 +78,19 @@ def launch_dir(tmp_path_factory) -> Path:
     return d
 
 
-@pytest.mark.parametrize(("where", "command", "error"), COMMANDS,
-                         ids=[w for w, *_ in COMMANDS])
-def test_documented_command(where: str, command: str, error: str | None, launch_dir: Path,
-                            monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("where", "command", "error"), COMMANDS, ids=[w for w, *_ in COMMANDS])
+def test_documented_command(
+    where: str, command: str, error: str | None, launch_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     for needle, module in PLUGINS.items():
-        if needle in command and importlib.util.find_spec(module.split(".")[0]) is None or (
-                needle in command and importlib.util.find_spec(module) is None):
+        if (
+            needle in command
+            and importlib.util.find_spec(module.split(".")[0]) is None
+            or (needle in command and importlib.util.find_spec(module) is None)
+        ):
             pytest.skip(f"{where}: needs {module} (an optional extra)")
     monkeypatch.chdir(launch_dir)
-    argv = shlex.split(command)[len(PREFIX.split()):]
+    argv = shlex.split(command)[len(PREFIX.split()) :]
     argv = [re.sub(r"^demos\.path=.*laps\.csv$", "demos.path=my_laps.csv", a) for a in argv]
     if error is None:
         check_command_line(argv, launch_dir)

@@ -21,20 +21,42 @@ from mpcil.tracking import TAG_HASH, TAG_KIND, TAG_ROW, Tracker
 
 # Small but real: the default plant and track, 4 synthetic laps, the smoke training budget.
 SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
-METRICS = ("ol_error_mean", "ol_error_std", "cl_likelihood", "off_road", "lateral_jerk_mean",
-           "lateral_jerk_std", "lateral_deviation_mean", "lateral_deviation_std", "srr")
+METRICS = (
+    "ol_error_mean",
+    "ol_error_std",
+    "cl_likelihood",
+    "off_road",
+    "lateral_jerk_mean",
+    "lateral_jerk_std",
+    "lateral_deviation_mean",
+    "lateral_deviation_std",
+    "srr",
+)
 
 
-def run_app(python: str, env: dict, cwd: Path, *args: str, timeout: float = 400
-            ) -> subprocess.CompletedProcess:
-    return subprocess.run([python, "-m", "mpcil.run", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+def run_app(
+    python: str, env: dict, cwd: Path, *args: str, timeout: float = 400
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [python, "-m", "mpcil.run", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
-    args = ["experiment=row4_nnmpc_sl_rate", *SMOKE, "budget.ol_epochs=3", "policy.lr=3e-4",
-            f"tracking.uri={mlflow_uri}",
-            "tracking.experiment=e2e", f"hydra.run.dir={workdir / 'out'}"]
+    args = [
+        "experiment=row4_nnmpc_sl_rate",
+        *SMOKE,
+        "budget.ol_epochs=3",
+        "policy.lr=3e-4",
+        f"tracking.uri={mlflow_uri}",
+        "tracking.experiment=e2e",
+        f"hydra.run.dir={workdir / 'out'}",
+    ]
     proc = run_app(python, python_env, workdir, *args)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
 
@@ -46,8 +68,15 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     assert run.info.status == "FINISHED" and run.info.run_name == "r4 NN-MPC SL δ̇ 30"
     assert f"mpcil: r4 NN-MPC SL δ̇ 30: finished run {run_id}: ol_error_mean=" in proc.stdout
     p = run.data.params
-    assert (p["policy"], p["algo"], p["action"], p["plant"], p["backend"], p["seed"],
-            p["budget"]) == ("nnmpc", "sl", "delta_rate", "pacejka", "qp", "0", "smoke")
+    assert (
+        p["policy"],
+        p["algo"],
+        p["action"],
+        p["plant"],
+        p["backend"],
+        p["seed"],
+        p["budget"],
+    ) == ("nnmpc", "sl", "delta_rate", "pacejka", "qp", "0", "smoke")
     assert float(p["d_la"]) == 30.0
     # every config value is a param, overrides included (issue 8)
     assert p["budget.ol_epochs"] == "3" and float(p["policy.lr"]) == 3e-4
@@ -68,8 +97,16 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     assert all(math.isfinite(x.value) and x.value >= 0 for x in curve)
 
     arts = {a.path for a in tracker.client.list_artifacts(run_id)}
-    assert {"config.yaml", "provenance.json", "dataset.json", "rollout.csv", "human_band.csv",
-            "lateral_deviation.png", "policy_state_dict.pt", "training.json"} <= arts
+    assert {
+        "config.yaml",
+        "provenance.json",
+        "dataset.json",
+        "rollout.csv",
+        "human_band.csv",
+        "lateral_deviation.png",
+        "policy_state_dict.pt",
+        "training.json",
+    } <= arts
     dst = workdir / "artifacts"
     dst.mkdir()
     get = lambda name: Path(tracker.client.download_artifacts(run_id, name, str(dst)))  # noqa: E731
@@ -96,8 +133,14 @@ def test_info_metrics_lists_the_installed_metrics(monkeypatch, capsys):
     monkeypatch.setattr("sys.argv", ["mpcil.run", "--info", "metrics"])
     mpcil.run.main()  # answered before Hydra starts
     out = capsys.readouterr().out
-    for name in ("ol_error", "cl_likelihood", "off_road", "lateral_jerk", "lateral_deviation",
-                 "srr"):
+    for name in (
+        "ol_error",
+        "cl_likelihood",
+        "off_road",
+        "lateral_jerk",
+        "lateral_deviation",
+        "srr",
+    ):
         assert f"\n{name} " in out
     assert "metrics; plugins register through the entry-point group 'mpcil.metrics'" in out
 
@@ -105,9 +148,17 @@ def test_info_metrics_lists_the_installed_metrics(monkeypatch, capsys):
 def test_a_bad_demos_file_is_one_clear_error(python, python_env, workdir, mlflow_uri):
     bad = workdir / "laps.csv"
     bad.write_text("lap,t,sigma,d\n0,0.0,0.0,0.1\n0,0.1,1.4,oops\n")
-    proc = run_app(python, python_env, workdir, "demos=file", f"demos.path={bad}",
-                   f"tracking.uri={mlflow_uri}", "tracking.experiment=bad",
-                   f"hydra.run.dir={workdir / 'out'}", timeout=120)
+    proc = run_app(
+        python,
+        python_env,
+        workdir,
+        "demos=file",
+        f"demos.path={bad}",
+        f"tracking.uri={mlflow_uri}",
+        "tracking.experiment=bad",
+        f"hydra.run.dir={workdir / 'out'}",
+        timeout=120,
+    )
     assert proc.returncode == 1
     err = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(err) == 1 and err[0].startswith("error: ") and "laps.csv" in err[0], proc.stderr
@@ -115,14 +166,20 @@ def test_a_bad_demos_file_is_one_clear_error(python, python_env, workdir, mlflow
     assert Tracker(mlflow_uri, "bad").run_count() == 0  # no half-written run
 
 
-def test_recompute_adds_a_new_metric_and_reproduces_the_logged_ones(python, python_env, workdir,
-                                                                    mlflow_uri):
+def test_recompute_adds_a_new_metric_and_reproduces_the_logged_ones(
+    python, python_env, workdir, mlflow_uri
+):
     """A finished run's metrics are recomputed from its artifacts alone (issue 8, item 7)."""
     from mpcil.metrics import registry
     from mpcil.recompute import recompute
 
-    args = ["experiment=row2_mpc_bc", *SMOKE, f"tracking.uri={mlflow_uri}",
-            "tracking.experiment=recompute", f"hydra.run.dir={workdir / 'out2'}"]
+    args = [
+        "experiment=row2_mpc_bc",
+        *SMOKE,
+        f"tracking.uri={mlflow_uri}",
+        "tracking.experiment=recompute",
+        f"hydra.run.dir={workdir / 'out2'}",
+    ]
     proc = run_app(python, python_env, workdir, *args)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     (run,) = Tracker(mlflow_uri, "recompute").search()
@@ -136,14 +193,18 @@ def test_recompute_adds_a_new_metric_and_reproduces_the_logged_ones(python, pyth
     try:
         new = recompute(mlflow_uri, "recompute")
         assert set(new[run.info.run_id]) == {"max_abs_d"}  # only what the run lacks
-        again = recompute(mlflow_uri, "recompute", metrics=["cl_likelihood", "srr", "ol_error",
-                                                            "lateral_jerk", "off_road"])
+        again = recompute(
+            mlflow_uri,
+            "recompute",
+            metrics=["cl_likelihood", "srr", "ol_error", "lateral_jerk", "off_road"],
+        )
     finally:
         registry._REGISTRY.pop("max_abs_d", None)
     for key, value in again[run.info.run_id].items():
         assert value == pytest.approx(logged[key], rel=1e-9, abs=1e-12), key
     after = Tracker(mlflow_uri, "recompute").client.get_run(run.info.run_id)
     assert after.data.metrics["max_abs_d"] == pytest.approx(new[run.info.run_id]["max_abs_d"])
-    assert "max_abs_d" in after.data.tags["mpcil.recomputed"] or \
-        after.data.tags["mpcil.recomputed"].startswith("cl_likelihood")
+    assert "max_abs_d" in after.data.tags["mpcil.recomputed"] or after.data.tags[
+        "mpcil.recomputed"
+    ].startswith("cl_likelihood")
     assert after.info.status == "FINISHED"

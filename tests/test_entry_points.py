@@ -36,8 +36,9 @@ def script(bin_dir: Path, name: str) -> Path:
 def run(cmd: list[str | Path], cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
     env = dict(os.environ if env is None else env)
     env.pop("MLFLOW_TRACKING_URI", None)  # the default store: ./mlflow.db
-    return subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
+    )
 
 
 def options(group: str) -> list[str]:
@@ -51,13 +52,23 @@ def check_scripts(bin_dir: Path, cwd: Path, env: dict | None = None) -> None:
     assert helped.returncode == 0, helped.stderr
     page = helped.stdout
     assert page.startswith("mpcil: MPC-based imitation learning of human-like driving")
-    lines = {ln.split(":", 1)[0]: ln.split(":", 1)[1] for ln in page.splitlines()
-             if ln.split(":", 1)[0] in GROUPS}
+    lines = {
+        ln.split(":", 1)[0]: ln.split(":", 1)[1]
+        for ln in page.splitlines()
+        if ln.split(":", 1)[0] in GROUPS
+    }
     for group in GROUPS:  # every group with every option of conf/ (installed plugins may add)
         listed = [o.strip() for o in lines[group].split(",")]
         assert set(options(group)) <= set(listed) and listed == sorted(listed), group
-    for needle in ("--info metrics", "python -m mpcil.table", "docs/index.md", "docs/config.md",
-                   "docs/plugins.md", "--cfg job", "-m experiment=table1"):
+    for needle in (
+        "--info metrics",
+        "python -m mpcil.table",
+        "docs/index.md",
+        "docs/config.md",
+        "docs/plugins.md",
+        "--cfg job",
+        "-m experiment=table1",
+    ):
         assert needle in page, needle
 
     job = run([mpcil_run, "--cfg", "job"], cwd, env)
@@ -78,16 +89,34 @@ def test_editable_install_scripts_from_an_empty_directory(tmp_path):
 
 def test_help_is_mpcils_page_by_default(tmp_path):
     if "override hydra/help: mpcil" not in (CONF / "config.yaml").read_text():
-        pytest.skip("conf/config.yaml does not select hydra/help: mpcil yet (add "
-                    "'- override hydra/help: mpcil' to its defaults)")
+        pytest.skip(
+            "conf/config.yaml does not select hydra/help: mpcil yet (add "
+            "'- override hydra/help: mpcil' to its defaults)"
+        )
     proc = run([sys.executable, "-m", "mpcil.run", "--help"], tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("mpcil: MPC-based imitation learning of human-like driving")
 
 
-IGNORE = shutil.ignore_patterns(".git", ".venv", "venv", ".cache", "__pycache__", "*.egg-info",
-                                "build", "dist", "outputs", "multirun", "mlruns", "mlflow.db",
-                                ".pytest_cache", "plugins", "tests", "docs", "*.so")
+IGNORE = shutil.ignore_patterns(
+    ".git",
+    ".venv",
+    "venv",
+    ".cache",
+    "__pycache__",
+    "*.egg-info",
+    "build",
+    "dist",
+    "outputs",
+    "multirun",
+    "mlruns",
+    "mlflow.db",
+    ".pytest_cache",
+    "plugins",
+    "tests",
+    "docs",
+    "*.so",
+)
 
 
 @pytest.fixture(scope="module")
@@ -97,9 +126,23 @@ def wheel(tmp_path_factory) -> Path:
     src = root / "mpcil"
     shutil.copytree(REPO, src, symlinks=True, ignore=IGNORE)
     proc = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index",
-         "--disable-pip-version-check", "--quiet", "-w", str(root / "dist"), str(src)],
-        capture_output=True, text=True, timeout=600,
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            "--disable-pip-version-check",
+            "--quiet",
+            "-w",
+            str(root / "dist"),
+            str(src),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     (path,) = (root / "dist").glob("mpcil-*.whl")
@@ -119,7 +162,8 @@ def test_wheel_install_scripts_from_an_empty_directory(wheel, tmp_path):
     venv.pip_install(wheel)
     empty = tmp_path / "empty"
     empty.mkdir()
-    where = venv.run_python("import mpcil, mpcil.conf; print(mpcil.__file__); "
-                            "print(mpcil.conf.__file__)", cwd=empty).stdout.split()
+    where = venv.run_python(
+        "import mpcil, mpcil.conf; print(mpcil.__file__); print(mpcil.conf.__file__)", cwd=empty
+    ).stdout.split()
     assert all(p.startswith(str(venv.site_packages)) for p in where), where  # the wheel's copy
     check_scripts(venv.bin, empty, venv.env())

@@ -4,8 +4,15 @@ import numpy as np
 import pytest
 import torch
 
-from mpcil.features import (D_SCALE, FEATURE_NAMES, KAPPA_SCALE, LOOKAHEAD_M, N_FEATURES,
-                            PHI_SCALE, features)
+from mpcil.features import (
+    D_SCALE,
+    FEATURE_NAMES,
+    KAPPA_SCALE,
+    LOOKAHEAD_M,
+    N_FEATURES,
+    PHI_SCALE,
+    features,
+)
 from mpcil.track import Curve, Track
 
 
@@ -13,8 +20,9 @@ from mpcil.track import Curve, Track
 def ramp_track():
     # straight to 10 m, clothoid to kappa 0.01 at 30 m, arc to 50 m, clothoid back to 0 at 60 m,
     # straight to 100 m
-    return Track(np.array([0.0, 10.0, 30.0, 50.0, 60.0, 100.0]),
-                 np.array([0.0, 0.0, 0.01, 0.01, 0.0, 0.0]))
+    return Track(
+        np.array([0.0, 10.0, 30.0, 50.0, 60.0, 100.0]), np.array([0.0, 0.0, 0.01, 0.01, 0.0, 0.0])
+    )
 
 
 def test_names_and_count():
@@ -60,8 +68,9 @@ def test_bad_shape(ramp_track):
 def test_constants_first_built_in_inference_mode_serve_autograd():
     """A rollout's forward runs in inference mode; the cached constants it builds must still be
     usable by a differentiable call afterwards (bug: "Inference tensors cannot be saved")."""
-    track = Track.from_curves([Curve(kappa=1 / 200, arc=20.0, entry=10.0, exit=10.0)],
-                              [30.0, 30.0], name="inference-mode")
+    track = Track.from_curves(
+        [Curve(kappa=1 / 200, arc=20.0, entry=10.0, exit=10.0)], [30.0, 30.0], name="inference-mode"
+    )
     with torch.inference_mode():
         features(torch.zeros(1, 5, dtype=torch.float64), track)
     s = torch.tensor([[0.0, 0.0, 35.0, 0.2, 0.01]], dtype=torch.float64, requires_grad=True)

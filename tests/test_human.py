@@ -28,8 +28,9 @@ QUIET = dict(acc_noise=0.0, motor_noise=0.0, offset_std=0.0, wander_std=0.0)
 
 @pytest.fixture(scope="module")
 def short() -> Track:
-    return Track.from_curves([Curve(kappa=0.004, arc=40.0, entry=30.0, exit=30.0)],
-                             [20.0, 30.0], name="short")
+    return Track.from_curves(
+        [Curve(kappa=0.004, arc=40.0, entry=30.0, exit=30.0)], [20.0, 30.0], name="short"
+    )
 
 
 # ---------------------------------------------------------------------- building blocks
@@ -49,8 +50,7 @@ def test_pulses_have_the_documented_shapes() -> None:
 
 def test_road_preview_mean_kappa_on_an_arc() -> None:
     kappa = 1 / 300.0
-    track = Track.from_curves([Curve(kappa=kappa, arc=200.0, entry=50.0, exit=50.0)],
-                              [50.0, 50.0])
+    track = Track.from_curves([Curve(kappa=kappa, arc=200.0, entry=50.0, exit=50.0)], [50.0, 50.0])
     prev = RoadPreview.of(track)
     s = np.array([120.0, 160.0])  # on the arc, 10 and 50 m past its start at 100 m
     np.testing.assert_allclose(prev.mean_kappa(s, 20.0), kappa, rtol=1e-9)
@@ -96,8 +96,7 @@ def test_params_validation() -> None:
 # ---------------------------------------------------------------------- driving
 def test_noise_free_driver_on_a_straight_holds_its_offset_exactly() -> None:
     straight = Track(np.array([0.0, 200.0]), np.array([0.0, 0.0]), name="straight")
-    driver = HumanDriver(make_plant("bicycle", straight),
-                         DriverParams(offset_mean=-0.5, **QUIET))
+    driver = HumanDriver(make_plant("bicycle", straight), DriverParams(offset_mean=-0.5, **QUIET))
     lap = driver.drive(n_laps=1, seed=0)[0]
     np.testing.assert_allclose(lap.d, -0.5, atol=1e-12)
     np.testing.assert_allclose(lap.delta, 0.0, atol=1e-15)
@@ -105,14 +104,16 @@ def test_noise_free_driver_on_a_straight_holds_its_offset_exactly() -> None:
 
 
 def test_noise_free_driver_takes_a_curve_smoothly(short: Track) -> None:
-    driver = HumanDriver(make_plant("bicycle", short), DriverParams(offset_mean=0.0, cut_gain=0,
-                                                                    **QUIET))
+    driver = HumanDriver(
+        make_plant("bicycle", short), DriverParams(offset_mean=0.0, cut_gain=0, **QUIET)
+    )
     lap = driver.drive(n_laps=1, seed=0)[0]
     g = driver.gain
     assert np.max(np.abs(lap.d)) < 0.4  # stays near its line (0 m) through a tight (R 250 m) curve
     # the arc is 50-90 m: anticipatory steering ~G kappa, reached before the arc ends
     assert np.mean(lap.delta[(lap.sigma > 60) & (lap.sigma < 85)]) == pytest.approx(
-        g * 0.004, rel=0.25)
+        g * 0.004, rel=0.25
+    )
     assert np.all(np.abs(lap.delta) < 2.0 * g * 0.004)
     assert lap.meta["n_corrections"] == len(lap.meta["correction_sigma"]) <= 6
 
@@ -194,8 +195,7 @@ def test_loss_and_parameter_mapping() -> None:
 
 def test_calibrate_smoke_writes_a_record(short: Track, tmp_path) -> None:
     lines: list[str] = []
-    record = cal.calibrate("bicycle", seed=0, budget=8, n_laps=2, track=short,
-                           log=lines.append)
+    record = cal.calibrate("bicycle", seed=0, budget=8, n_laps=2, track=short, log=lines.append)
     evals = [line for line in lines if line.startswith("eval")]
     assert 7 <= record["evaluations"] <= 8 + 6 and len(evals) == record["evaluations"]
     assert lines[0].startswith("-- stage 'explore'") and evals[0].startswith("eval    1/8")
@@ -223,8 +223,9 @@ def test_default_demonstrations_reproduce_the_calibration(tmp_path) -> None:
     """The shipped demos (pacejka, seed 0, 10 laps): on the road, and exactly the statistics
     the calibration recorded; the recorded pass/fail agrees with the tolerances."""
     rec = load_calibration()["calibrations"]["pacejka"]
-    demos = generate(Track.paper(), "pacejka", n_laps=10, seed=0, progress=False,
-                     cache_dir=tmp_path)
+    demos = generate(
+        Track.paper(), "pacejka", n_laps=10, seed=0, progress=False, cache_dir=tmp_path
+    )
     stats = metrics.compute(MetricContext(demos.laps, demos), cal.METRIC_NAMES)
     assert stats["off_road"] == 0.0
     for key in (t.key for t in cal.targets()):
@@ -239,8 +240,15 @@ def test_default_demonstrations_reproduce_the_calibration(tmp_path) -> None:
 
 # ---------------------------------------------------------------------- demonstrations cache
 def test_cache_hit_returns_identical_data_without_simulating(short, tmp_path, monkeypatch):
-    first = generate(short, "bicycle", n_laps=2, seed=4, params=DriverParams(),
-                     progress=False, cache_dir=tmp_path)
+    first = generate(
+        short,
+        "bicycle",
+        n_laps=2,
+        seed=4,
+        params=DriverParams(),
+        progress=False,
+        cache_dir=tmp_path,
+    )
     assert isinstance(first, Demonstrations) and first.meta["cache"]["hit"] is False
     assert first.verify() and len(list(tmp_path.glob("*.npz"))) == 1
 
@@ -248,8 +256,15 @@ def test_cache_hit_returns_identical_data_without_simulating(short, tmp_path, mo
         raise AssertionError("the cache should have been used")
 
     monkeypatch.setattr(HumanDriver, "drive", no_simulation)
-    again = generate(short, "bicycle", n_laps=2, seed=4, params=DriverParams(),
-                     progress=False, cache_dir=tmp_path)
+    again = generate(
+        short,
+        "bicycle",
+        n_laps=2,
+        seed=4,
+        params=DriverParams(),
+        progress=False,
+        cache_dir=tmp_path,
+    )
     assert again.meta["cache"]["hit"] is True
     assert again.digest == first.digest and again.source == first.source
     for a, b in zip(first.laps, again.laps):
@@ -264,13 +279,27 @@ def test_cache_hit_returns_identical_data_without_simulating(short, tmp_path, mo
 
 
 def test_corrupt_cache_file_is_regenerated(short, tmp_path) -> None:
-    first = generate(short, "bicycle", n_laps=1, seed=0, params=DriverParams(),
-                     progress=False, cache_dir=tmp_path)
+    first = generate(
+        short,
+        "bicycle",
+        n_laps=1,
+        seed=0,
+        params=DriverParams(),
+        progress=False,
+        cache_dir=tmp_path,
+    )
     (path,) = tmp_path.glob("*.npz")
     path.write_bytes(b"not an npz")
     with pytest.warns(UserWarning, match="unreadable demonstrations cache"):
-        again = generate(short, "bicycle", n_laps=1, seed=0, params=DriverParams(),
-                         progress=False, cache_dir=tmp_path)
+        again = generate(
+            short,
+            "bicycle",
+            n_laps=1,
+            seed=0,
+            params=DriverParams(),
+            progress=False,
+            cache_dir=tmp_path,
+        )
     assert again.digest == first.digest and again.meta["cache"]["hit"] is False
 
 
@@ -284,8 +313,15 @@ def test_cache_location_follows_mpcil_cache(monkeypatch, tmp_path) -> None:
 @pytest.mark.filterwarnings("ignore:no human calibration")
 def test_load_demos_synthetic_uses_the_cache(short, tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("MPCIL_CACHE", str(tmp_path))
-    demos = load_demos("synthetic", short, plant="bicycle", n_laps=1, seed=0,
-                       params={"offset_std": 0.1}, progress=False)
+    demos = load_demos(
+        "synthetic",
+        short,
+        plant="bicycle",
+        n_laps=1,
+        seed=0,
+        params={"offset_std": 0.1},
+        progress=False,
+    )
     assert demos.source == "synthetic:bicycle:seed0" and len(demos) == 1
     assert demos.meta["config"]["driver"]["offset_std"] == 0.1
     assert len(os.listdir(tmp_path / "demos")) == 1

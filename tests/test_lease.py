@@ -65,8 +65,11 @@ def test_a_live_run_outlasting_the_timeout_is_not_taken_for_stale(mlflow_uri: st
 def test_concurrent_identical_jobs_leave_one_finished_run_per_hash(mlflow_uri: str) -> None:
     # three launches of the same two-job sweep at once: every hash runs once, the others wait
     out: list = []
-    threads = [threading.Thread(target=_fake_job, args=(mlflow_uri, key, 1.0, out))
-               for key in ("row_a", "row_b") for _ in range(3)]
+    threads = [
+        threading.Thread(target=_fake_job, args=(mlflow_uri, key, 1.0, out))
+        for key in ("row_a", "row_b")
+        for _ in range(3)
+    ]
     for t in threads:
         t.start()
     for t in threads:
@@ -91,18 +94,32 @@ def test_a_stale_run_is_killed_and_its_job_taken_over(mlflow_uri: str) -> None:
 
 def test_a_run_whose_local_owner_died_is_stale_at_once(mlflow_uri: str) -> None:
     tracker = Tracker(mlflow_uri, "lease")
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True).stdout.strip()
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    ).stdout.strip()
     import socket
 
-    run = tracker.start_run("job", {TAG_HASH: "o", TAG_HEARTBEAT: f"{time.time():.3f}",
-                                    TAG_OWNER: f"{socket.gethostname()}:{dead}"})
+    run = tracker.start_run(
+        "job",
+        {
+            TAG_HASH: "o",
+            TAG_HEARTBEAT: f"{time.time():.3f}",
+            TAG_OWNER: f"{socket.gethostname()}:{dead}",
+        },
+    )
     assert is_stale(tracker.client.get_run(run.run_id))
-    mine = tracker.start_run("job", {TAG_HASH: "o", TAG_HEARTBEAT: f"{time.time():.3f}",
-                                     TAG_OWNER: f"{socket.gethostname()}:{os.getpid()}"})
+    mine = tracker.start_run(
+        "job",
+        {
+            TAG_HASH: "o",
+            TAG_HEARTBEAT: f"{time.time():.3f}",
+            TAG_OWNER: f"{socket.gethostname()}:{os.getpid()}",
+        },
+    )
     assert not is_stale(tracker.client.get_run(mine.run_id))
-    remote = tracker.start_run("job", {TAG_HASH: "o", TAG_HEARTBEAT: f"{time.time():.3f}",
-                                       TAG_OWNER: "another-host:1"})
+    remote = tracker.start_run(
+        "job", {TAG_HASH: "o", TAG_HEARTBEAT: f"{time.time():.3f}", TAG_OWNER: "another-host:1"}
+    )
     assert not is_stale(tracker.client.get_run(remote.run_id))
 
 
@@ -142,8 +159,9 @@ def _gone(pid: int) -> bool:
     return state in ("Z", "X")
 
 
-def test_a_worker_whose_launcher_dies_ends_its_run_killed_and_exits(mlflow_uri: str,
-                                                                     tmp_path: Path) -> None:
+def test_a_worker_whose_launcher_dies_ends_its_run_killed_and_exits(
+    mlflow_uri: str, tmp_path: Path
+) -> None:
     out = tmp_path / "worker.txt"
     launcher = subprocess.Popen([sys.executable, "-c", LAUNCHER, WORKER, mlflow_uri, str(out)])
     try:

@@ -17,8 +17,9 @@ BUILTINS = ["ol_error", "cl_likelihood", "off_road", "lateral_jerk", "lateral_de
 def _traj(n=30):
     z = np.zeros(n)
     t = np.arange(n) * 0.1
-    return Trajectory(t=t, beta=z, yaw_rate=z, sigma=13.9 * t, d=0.1 * np.sin(t), phi=z,
-                      delta=z, a_y=z)
+    return Trajectory(
+        t=t, beta=z, yaw_rate=z, sigma=13.9 * t, d=0.1 * np.sin(t), phi=z, delta=z, a_y=z
+    )
 
 
 @pytest.fixture
@@ -108,12 +109,14 @@ def test_entry_points_load_lazily(clean_registry, ctx):
 
 
 def test_broken_or_clashing_entry_points_are_skipped_with_a_warning(clean_registry):
-    clean_registry.extend([
-        _ep("missing", "no_such_module_xyz:metric"),
-        _ep("srr", f"{__name__}:constant_metric"),
-        _ep("notcallable", f"{__name__}:BUILTINS"),
-        _ep("ok", f"{__name__}:constant_metric"),
-    ])
+    clean_registry.extend(
+        [
+            _ep("missing", "no_such_module_xyz:metric"),
+            _ep("srr", f"{__name__}:constant_metric"),
+            _ep("notcallable", f"{__name__}:BUILTINS"),
+            _ep("ok", f"{__name__}:constant_metric"),
+        ]
+    )
     with pytest.warns(RuntimeWarning) as record:
         available = registry.names()
     messages = " | ".join(str(w.message) for w in record)
@@ -128,10 +131,12 @@ def test_format_listing_and_module_entry_point():
     listing = registry.format_listing()
     for name in BUILTINS:
         assert f"\n{name} " in listing
-    proc = subprocess.run([sys.executable, "-m", "mpcil.metrics"], capture_output=True,
-                          text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "mpcil.metrics"], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.splitlines()[0].split() == ["metric", "source", "description"]
     for name in BUILTINS:
-        assert any(line.split()[:2] == [name, "mpcil"] for line in proc.stdout.splitlines()
-                   if line.strip())
+        assert any(
+            line.split()[:2] == [name, "mpcil"] for line in proc.stdout.splitlines() if line.strip()
+        )

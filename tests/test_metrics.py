@@ -22,9 +22,17 @@ def make_traj(d, delta=None, a_y=None, sigma=None, dt=DT, lane_width=3.5, steeri
     t = np.arange(n) * dt
     z = np.zeros(n)
     return Trajectory(
-        t=t, beta=z, yaw_rate=z, sigma=V * t if sigma is None else sigma, d=d, phi=z,
-        delta=z if delta is None else delta, a_y=z if a_y is None else a_y,
-        dt=dt, lane_width=lane_width, steering_ratio=steering_ratio,
+        t=t,
+        beta=z,
+        yaw_rate=z,
+        sigma=V * t if sigma is None else sigma,
+        d=d,
+        phi=z,
+        delta=z if delta is None else delta,
+        a_y=z if a_y is None else a_y,
+        dt=dt,
+        lane_width=lane_width,
+        steering_ratio=steering_ratio,
     )
 
 
@@ -99,8 +107,9 @@ def test_human_model_far_trajectory_scores_zero_and_profile_scores_peak():
     assert model.cl_likelihood(far) < 1e-10
     # driving exactly on the mean profile scores the peak density 1/(s sqrt(2 pi))
     on_profile = make_traj(profile(laps[0].sigma), sigma=laps[0].sigma)
-    assert model.cl_likelihood(on_profile) == pytest.approx(1 / (0.23 * np.sqrt(2 * np.pi)),
-                                                            rel=0.05)
+    assert model.cl_likelihood(on_profile) == pytest.approx(
+        1 / (0.23 * np.sqrt(2 * np.pi)), rel=0.05
+    )
     # a diverged rollout (NaN d) has zero density there
     nan = copy.deepcopy(on_profile)
     nan.d[: nan.d.size // 2] = np.nan
@@ -151,8 +160,14 @@ def demos():
 
 
 def test_builtin_metric_names_are_registered():
-    assert metrics.names()[:6] == ["ol_error", "cl_likelihood", "off_road", "lateral_jerk",
-                                   "lateral_deviation", "srr"]
+    assert metrics.names()[:6] == [
+        "ol_error",
+        "cl_likelihood",
+        "off_road",
+        "lateral_jerk",
+        "lateral_deviation",
+        "srr",
+    ]
 
 
 def test_compute_builtins_known_answers(demos):
@@ -163,8 +178,13 @@ def test_compute_builtins_known_answers(demos):
     target = np.array([[0.0], [0.0], [0.0]])
     ctx = MetricContext([r1, r2], demos, ol=(pred, target), human_model=None)
     out = metrics.compute(ctx, names=["ol_error", "off_road", "lateral_deviation"])
-    assert set(out) == {"ol_error_mean", "ol_error_std", "off_road", "lateral_deviation_mean",
-                        "lateral_deviation_std"}
+    assert set(out) == {
+        "ol_error_mean",
+        "ol_error_std",
+        "off_road",
+        "lateral_deviation_mean",
+        "lateral_deviation_std",
+    }
     err = np.array([0.1, 0.4, 0.2])
     assert out["ol_error_mean"] == pytest.approx(err.mean())
     assert out["ol_error_std"] == pytest.approx(err.std())
@@ -241,9 +261,17 @@ def test_cl_likelihood_metric_uses_cached_human_model(demos):
 def test_compute_all_gives_the_logged_names(demos):
     ctx = MetricContext(demos.laps[:2], demos, ol=(np.zeros(4), np.ones(4)))
     out = metrics.compute(ctx, names=metrics.names()[:6])
-    assert list(out) == ["ol_error_mean", "ol_error_std", "cl_likelihood", "off_road",
-                         "lateral_jerk_mean", "lateral_jerk_std", "lateral_deviation_mean",
-                         "lateral_deviation_std", "srr"]
+    assert list(out) == [
+        "ol_error_mean",
+        "ol_error_std",
+        "cl_likelihood",
+        "off_road",
+        "lateral_jerk_mean",
+        "lateral_jerk_std",
+        "lateral_deviation_mean",
+        "lateral_deviation_std",
+        "srr",
+    ]
     assert all(np.isfinite(v) for v in out.values())
 
 

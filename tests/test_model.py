@@ -52,17 +52,21 @@ def rollout(track: Track, action: str, dt: float, x0: np.ndarray, u: float, hori
     return x[0]
 
 
-@pytest.mark.parametrize("action,x0,u", [
-    ("delta", [0.01, 0.05, 23.0, 0.3, -0.02], 0.03),
-    ("delta_rate", [0.01, 0.05, 23.0, 0.3, -0.02, 0.01], 0.05),
-])
+@pytest.mark.parametrize(
+    "action,x0,u",
+    [
+        ("delta", [0.01, 0.05, 23.0, 0.3, -0.02], 0.03),
+        ("delta_rate", [0.01, 0.05, 23.0, 0.3, -0.02, 0.01], 0.05),
+    ],
+)
 def test_rk4_matches_fine_integration_with_fourth_order(track, action, x0, u):
     """The window starts on the first clothoid (kappa varies) and crosses no knot in 1 s."""
     x0 = np.array(x0)
     assert track.knots_sigma[1] < x0[2] and x0[2] + 1.1 * V_X < track.knots_sigma[2]
     ref = reference(track, x0, action, u, 1.0)
-    errors = [np.abs(rollout(track, action, dt, x0, u, 1.0) - ref).max()
-              for dt in (0.1, 0.05, 0.025)]
+    errors = [
+        np.abs(rollout(track, action, dt, x0, u, 1.0) - ref).max() for dt in (0.1, 0.05, 0.025)
+    ]
     assert errors[0] < 2e-6  # dt = 0.1 s, the MPC's step (measured 7e-7 for "delta")
     order = np.log2(errors[1] / errors[2])
     assert 3.6 < order < 4.6, errors
@@ -71,8 +75,16 @@ def test_rk4_matches_fine_integration_with_fourth_order(track, action, x0, u):
 def test_step_function_and_batched_step_agree(track):
     model = MPCModel(track, "delta_rate")
     rng = np.random.default_rng(0)
-    x = np.column_stack([rng.normal(0, 0.01, 5), rng.normal(0, 0.05, 5), rng.uniform(0, 1200, 5),
-                         rng.normal(0, 0.5, 5), rng.normal(0, 0.02, 5), rng.normal(0, 0.02, 5)])
+    x = np.column_stack(
+        [
+            rng.normal(0, 0.01, 5),
+            rng.normal(0, 0.05, 5),
+            rng.uniform(0, 1200, 5),
+            rng.normal(0, 0.5, 5),
+            rng.normal(0, 0.02, 5),
+            rng.normal(0, 0.02, 5),
+        ]
+    )
     u = rng.normal(0, 0.1, (5, 1))
     batched = model.step(x, u)
     fn = model.step_function()
@@ -86,8 +98,13 @@ def test_jacobians_match_central_differences(track, action):
     model = MPCModel(track, action)
     rng = np.random.default_rng(1)
     b = 3
-    columns = [rng.normal(0, 0.01, b), rng.normal(0, 0.05, b), track.knots_sigma[[2, 5, 9]] + 4.0,
-               rng.normal(0, 0.5, b), rng.normal(0, 0.02, b)]
+    columns = [
+        rng.normal(0, 0.01, b),
+        rng.normal(0, 0.05, b),
+        track.knots_sigma[[2, 5, 9]] + 4.0,
+        rng.normal(0, 0.5, b),
+        rng.normal(0, 0.02, b),
+    ]
     if model.nx == 6:
         columns.append(rng.normal(0, 0.02, b))
     x = np.column_stack(columns)
@@ -111,8 +128,9 @@ def test_lateral_acceleration_known_answers():
     delta = 0.02
     # a_y = (F_front + F_rear) / m with the linear tyres
     v_y = V_X * np.tan(0.01)
-    forces = (P.cf * (delta - np.arctan((v_y + P.lf * 0.04) / V_X))
-              + P.cr * (-np.arctan((v_y - P.lr * 0.04) / V_X)))
+    forces = P.cf * (delta - np.arctan((v_y + P.lf * 0.04) / V_X)) + P.cr * (
+        -np.arctan((v_y - P.lr * 0.04) / V_X)
+    )
     assert model.lateral_acceleration(x, [[delta]])[0] == pytest.approx(forces / P.mass, rel=1e-12)
     # steady state: beta_dot = 0, so a_y = v_x r; the linear yaw gain v / (L + K_us v^2)
     xs = np.zeros((1, 5))

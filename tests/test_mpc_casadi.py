@@ -20,21 +20,42 @@ HW = 0.5 * TRACK.lane_width
 # Free samples (no inequality active over the horizon) and samples with active constraints over
 # the horizon (u0 itself free), found by a random search and pinned here.
 IN_LANE = {
-    "delta": [[0.0, 0.01, 120.0, 0.15, 0.005], [0.002, -0.02, 505.0, -0.2, -0.01],
-              [0.0, 0.0, 980.0, 0.1, 0.0]],
-    "delta_rate": [[0.0, 0.01, 120.0, 0.15, 0.005, 0.01], [0.002, -0.02, 505.0, -0.2, -0.01, -0.02],
-                   [0.0, 0.0, 980.0, 0.1, 0.0, 0.0]],
+    "delta": [
+        [0.0, 0.01, 120.0, 0.15, 0.005],
+        [0.002, -0.02, 505.0, -0.2, -0.01],
+        [0.0, 0.0, 980.0, 0.1, 0.0],
+    ],
+    "delta_rate": [
+        [0.0, 0.01, 120.0, 0.15, 0.005, 0.01],
+        [0.002, -0.02, 505.0, -0.2, -0.01, -0.02],
+        [0.0, 0.0, 980.0, 0.1, 0.0, 0.0],
+    ],
 }
-THETA_IN_LANE = {"weights": [[0.3, -0.2, 1.5, -0.2], [-0.5, 0.4, 1.0, 0.3], [0.0, 0.0, 1.0, 0.0]],
-                 "setpoint": [[-0.2, 0.01, 1.2], [0.3, -0.02, 0.8], [0.0, 0.0, 1.0]]}
+THETA_IN_LANE = {
+    "weights": [[0.3, -0.2, 1.5, -0.2], [-0.5, 0.4, 1.0, 0.3], [0.0, 0.0, 1.0, 0.0]],
+    "setpoint": [[-0.2, 0.01, 1.2], [0.3, -0.02, 0.8], [0.0, 0.0, 1.0]],
+}
 ACTIVE = {  # (x0, theta, what is active in the horizon)
-    ("delta", "weights"): ([0.0, -0.0671, 452.5373, 0.7032, 0.0069],
-                           [-0.776, -0.8555, 0.0586, 1.7255], "lane"),
-    ("delta", "setpoint"): ([0.0, 0.062, 779.6538, 0.9697, 0.0101], [1.4539, 0.7246, -0.2733], "lane"),
-    ("delta_rate", "weights"): ([0.0, 0.0201, 203.5123, -1.3904, 0.0662, 0.0903],
-                                [1.3229, 2.2947, 0.7409, 0.4373], "u"),
-    ("delta_rate", "setpoint"): ([0.0, -0.0423, 329.7436, 0.557, -0.0061, 0.0007],
-                                 [1.6975, 2.0003, 1.5813], "lane"),
+    ("delta", "weights"): (
+        [0.0, -0.0671, 452.5373, 0.7032, 0.0069],
+        [-0.776, -0.8555, 0.0586, 1.7255],
+        "lane",
+    ),
+    ("delta", "setpoint"): (
+        [0.0, 0.062, 779.6538, 0.9697, 0.0101],
+        [1.4539, 0.7246, -0.2733],
+        "lane",
+    ),
+    ("delta_rate", "weights"): (
+        [0.0, 0.0201, 203.5123, -1.3904, 0.0662, 0.0903],
+        [1.3229, 2.2947, 0.7409, 0.4373],
+        "u",
+    ),
+    ("delta_rate", "setpoint"): (
+        [0.0, -0.0423, 329.7436, 0.557, -0.0061, 0.0007],
+        [1.6975, 2.0003, 1.5813],
+        "lane",
+    ),
 }
 CONFIGS = [(a, c) for a in ("delta", "delta_rate") for c in ("weights", "setpoint")]
 
@@ -75,8 +96,11 @@ def test_curvature_window_is_exact():
     k = win.n_knots
     for frac in (0.0, 0.37, 1.0):
         s = sigma0 - win.back + frac * (win.back + win.ahead)
-        kappa = kp[:, 0] + kp[:, 1] * s + sum(kp[:, 2 + j] * np.maximum(0.0, s - kp[:, 2 + k + j])
-                                              for j in range(k))
+        kappa = (
+            kp[:, 0]
+            + kp[:, 1] * s
+            + sum(kp[:, 2 + j] * np.maximum(0.0, s - kp[:, 2 + k + j]) for j in range(k))
+        )
         np.testing.assert_allclose(kappa, TRACK.kappa(s), atol=1e-15)
 
 
@@ -88,7 +112,11 @@ def test_generated_model_equals_mpc_model(action):
     rng = np.random.default_rng(1)
     x = np.zeros((20, problem.nx))
     x[:, 0], x[:, 1] = rng.uniform(-0.05, 0.05, 20), rng.uniform(-0.3, 0.3, 20)
-    x[:, 2], x[:, 3], x[:, 4] = rng.uniform(0, TRACK.length, 20), rng.uniform(-2, 2, 20), rng.uniform(-0.3, 0.3, 20)
+    x[:, 2], x[:, 3], x[:, 4] = (
+        rng.uniform(0, TRACK.length, 20),
+        rng.uniform(-2, 2, 20),
+        rng.uniform(-0.3, 0.3, 20),
+    )
     if action == "delta_rate":
         x[:, 5] = rng.uniform(-0.3, 0.3, 20)
     u = rng.uniform(-0.4, 0.4, (20, 1))
@@ -137,7 +165,9 @@ def test_gradients_match_finite_differences_with_active_constraints(layers, acti
 def test_gradients_short_horizon():
     layer = MPCLayer(TRACK, "delta_rate", 9.72, "setpoint", backend="casadi", **TIGHT)
     assert layer.horizon == 7
-    rel, _, _ = fd_relative_error(layer, np.array(IN_LANE["delta_rate"]), np.array(THETA_IN_LANE["setpoint"]))
+    rel, _, _ = fd_relative_error(
+        layer, np.array(IN_LANE["delta_rate"]), np.array(THETA_IN_LANE["setpoint"])
+    )
     assert rel <= 1e-4, rel
 
 
@@ -187,7 +217,11 @@ def test_threads_give_identical_results():
     problem = MPCProblem(TRACK, "delta", 30.0, "weights")
     rng = np.random.default_rng(3)
     x0 = np.zeros((9, 5))
-    x0[:, 2], x0[:, 3], x0[:, 4] = rng.uniform(0, 1100, 9), rng.uniform(-1, 1, 9), rng.uniform(-0.02, 0.02, 9)
+    x0[:, 2], x0[:, 3], x0[:, 4] = (
+        rng.uniform(0, 1100, 9),
+        rng.uniform(-1, 1, 9),
+        rng.uniform(-0.02, 0.02, 9),
+    )
     th = rng.normal(0, 0.3, (9, 4))
     one = CasadiBackend(problem, threads=1, warm_start=False)
     two = CasadiBackend(problem, threads=2, warm_start=False)
@@ -303,8 +337,9 @@ def test_layer_survives_deepcopy(layers):
     layer = copy.deepcopy(layers[("delta", "weights")])
     x0 = torch.tensor(IN_LANE["delta"], dtype=torch.float64)
     th = torch.tensor(THETA_IN_LANE["weights"], dtype=torch.float64)
-    np.testing.assert_allclose(layer(x0, th).numpy(), layers[("delta", "weights")](x0, th).numpy(),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        layer(x0, th).numpy(), layers[("delta", "weights")](x0, th).numpy(), atol=1e-9
+    )
 
 
 def test_wide_random_starts_rarely_fail_and_match_ipopt():
@@ -313,9 +348,16 @@ def test_wide_random_starts_rarely_fail_and_match_ipopt():
     problem = MPCProblem(TRACK, "delta_rate", 30.0, "weights")
     rng = np.random.default_rng(11)
     b = 300
-    x0 = np.column_stack([rng.uniform(-0.1, 0.1, b), rng.uniform(-0.5, 0.5, b),
-                          rng.uniform(-50, 1250, b), rng.uniform(-4, 4, b),
-                          rng.uniform(-0.3, 0.3, b), rng.uniform(-0.3, 0.3, b)])
+    x0 = np.column_stack(
+        [
+            rng.uniform(-0.1, 0.1, b),
+            rng.uniform(-0.5, 0.5, b),
+            rng.uniform(-50, 1250, b),
+            rng.uniform(-4, 4, b),
+            rng.uniform(-0.3, 0.3, b),
+            rng.uniform(-0.3, 0.3, b),
+        ]
+    )
     th = rng.normal(0.0, 1.0, (b, 4))
     backend = CasadiBackend(problem, warm_start=False)
     u, status, _ = backend.solve(x0, th)

@@ -39,10 +39,18 @@ def test_library_is_built_once_and_keyed_by_its_inputs(tmp_path):
     mtime = lib.stat().st_mtime_ns
     assert cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=tmp_path) == lib
     assert lib.stat().st_mtime_ns == mtime
-    other = cbuild.build_shared_library(SOURCE, "t", FLAGS, extra_key=("cpu B",), directory=tmp_path)
+    other = cbuild.build_shared_library(
+        SOURCE, "t", FLAGS, extra_key=("cpu B",), directory=tmp_path
+    )
     assert other is not None and other != lib
-    assert sorted(p.suffix for p in tmp_path.iterdir()) == [".c", ".c", ".sha256", ".sha256",
-                                                            ".so", ".so"]  # no temp left
+    assert sorted(p.suffix for p in tmp_path.iterdir()) == [
+        ".c",
+        ".c",
+        ".sha256",
+        ".sha256",
+        ".so",
+        ".so",
+    ]  # no temp left
 
 
 @needs_cc
@@ -59,24 +67,53 @@ def test_unwritable_cache_builds_in_a_private_directory(tmp_path):
     (tmp_path / "file").write_text("not a directory")
     lib = cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=tmp_path / "file" / "cache")
     assert lib is not None and not lib.is_relative_to(tmp_path) and _twice(lib, 4.0) == 8.0
-    assert cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=tmp_path / "file" / "cache") == lib
+    assert (
+        cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=tmp_path / "file" / "cache")
+        == lib
+    )
 
 
 def test_missing_or_failing_compiler_warns_and_returns_none(tmp_path):
     with pytest.warns(RuntimeWarning, match=r"no C compiler .* found: use plan B"):
-        assert cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=tmp_path, compiler=None,
-                                           fallback="use plan B") is None
-    with pytest.warns(RuntimeWarning, match="compiling the thing with /nonexistent/cc failed: use plan B"):
-        assert cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=tmp_path,
-                                           compiler="/nonexistent/cc", what="the thing",
-                                           fallback="use plan B") is None
+        assert (
+            cbuild.build_shared_library(
+                SOURCE, "t", FLAGS, directory=tmp_path, compiler=None, fallback="use plan B"
+            )
+            is None
+        )
+    with pytest.warns(
+        RuntimeWarning, match="compiling the thing with /nonexistent/cc failed: use plan B"
+    ):
+        assert (
+            cbuild.build_shared_library(
+                SOURCE,
+                "t",
+                FLAGS,
+                directory=tmp_path,
+                compiler="/nonexistent/cc",
+                what="the thing",
+                fallback="use plan B",
+            )
+            is None
+        )
 
 
 @needs_cc
 def test_compile_error_warns_with_the_compiler_output(tmp_path):
-    with pytest.warns(RuntimeWarning, match=r"(?s)compiling the thing with .* failed: use plan B\n.*error"):
-        assert cbuild.build_shared_library("this is not C", "t", FLAGS, directory=tmp_path,
-                                           what="the thing", fallback="use plan B") is None
+    with pytest.warns(
+        RuntimeWarning, match=r"(?s)compiling the thing with .* failed: use plan B\n.*error"
+    ):
+        assert (
+            cbuild.build_shared_library(
+                "this is not C",
+                "t",
+                FLAGS,
+                directory=tmp_path,
+                what="the thing",
+                fallback="use plan B",
+            )
+            is None
+        )
     assert list(tmp_path.iterdir()) == []
 
 
@@ -143,8 +180,12 @@ def test_untrusted_cached_library_is_reported_and_rebuilt(tmp_path, capfd, case)
     damage(lib)
     again = cbuild.build_shared_library(SOURCE, "t", FLAGS, directory=tmp_path)
     err = capfd.readouterr().err.splitlines()
-    assert len(err) == 1 and err[0].startswith("mpcil: cached the C library") \
-        and reason in err[0] and err[0].endswith("rebuilding"), err
+    assert (
+        len(err) == 1
+        and err[0].startswith("mpcil: cached the C library")
+        and reason in err[0]
+        and err[0].endswith("rebuilding")
+    ), err
     assert again == lib and cbuild.verify_library(lib) is None
     st = lib.stat()
     assert st.st_uid == os.getuid() and not st.st_mode & 0o022
@@ -181,15 +222,21 @@ def _build_elsewhere(directory: Path, tmpdir: Path) -> subprocess.CompletedProce
     """Build in a fresh process whose temporary files go to ``tmpdir``."""
     tmpdir.mkdir(exist_ok=True)
     code = _BUILD_IN_SUBPROCESS.format(source=SOURCE, flags=FLAGS)
-    return subprocess.run([sys.executable, "-c", code, str(directory)], capture_output=True,
-                          text=True, env={**os.environ, "TMPDIR": str(tmpdir)}, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-c", code, str(directory)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "TMPDIR": str(tmpdir)},
+        timeout=120,
+    )
 
 
 def _check_private_build(proc: subprocess.CompletedProcess, directory: Path, tmpdir: Path):
     assert proc.returncode == 0, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith(f"mpcil: kernel cache {directory} is not "
-                                                   "writable"), proc.stderr
+    assert len(lines) == 1 and lines[0].startswith(
+        f"mpcil: kernel cache {directory} is not writable"
+    ), proc.stderr
     assert "private temporary cache" in lines[0]
     path, value = proc.stdout.split()
     assert float(value) == 4.0 and Path(path).is_relative_to(tmpdir)
@@ -200,8 +247,7 @@ def _check_private_build(proc: subprocess.CompletedProcess, directory: Path, tmp
 def test_cache_under_a_file_builds_privately_and_leaves_nothing_behind(tmp_path):
     (tmp_path / "file").write_text("not a directory")
     directory = tmp_path / "file" / "cache"
-    _check_private_build(_build_elsewhere(directory, tmp_path / "tmp"), directory,
-                         tmp_path / "tmp")
+    _check_private_build(_build_elsewhere(directory, tmp_path / "tmp"), directory, tmp_path / "tmp")
 
 
 @needs_cc

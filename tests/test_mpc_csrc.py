@@ -35,8 +35,12 @@ def test_no_c_source_lives_in_a_python_string() -> None:
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Constant) and isinstance(node.value, str):
                 assert "#include <" not in node.value and "static void" not in node.value, path
-    assert {p.name for p in (MPC_DIR / "csrc").iterdir() if p.suffix in (".c", ".h")} == \
-        {"mpcil_qp.c", "mpcil_qp.h", "mpcil_sqp.c", "mpcil_sqp.h"}
+    assert {p.name for p in (MPC_DIR / "csrc").iterdir() if p.suffix in (".c", ".h")} == {
+        "mpcil_qp.c",
+        "mpcil_qp.h",
+        "mpcil_sqp.c",
+        "mpcil_sqp.h",
+    }
 
 
 @needs_cc
@@ -53,8 +57,9 @@ def test_qp_kernel_builds_warning_free_under_werror(tmp_path: Path, lanes: int) 
 
 @needs_cc
 @pytest.mark.parametrize("config", CONFIGS[:2])
-def test_casadi_solver_builds_warning_free_under_werror(tmp_path: Path, track: Track,
-                                                        config: tuple) -> None:
+def test_casadi_solver_builds_warning_free_under_werror(
+    tmp_path: Path, track: Track, config: tuple
+) -> None:
     action, cost, d_la = config
     problem = MPCProblem(track, action, d_la, cost)
     source = codegen.library_source(problem, codegen.CurvatureWindow.for_problem(problem))
@@ -70,7 +75,7 @@ def test_struct_layouts_are_what_the_headers_declare() -> None:
     """Python's view of the structs (the C side is checked on every load and above)."""
     names = [n for n, _ in qp_kernel.QPConfig._fields_]
     header = (MPC_DIR / "csrc" / "mpcil_qp.h").read_text()
-    body = header[header.index("typedef struct {"):header.index("} mpcil_qp_config;")]
+    body = header[header.index("typedef struct {") : header.index("} mpcil_qp_config;")]
     assert [n for n in names if n in body] == names
     assert len(qp_kernel.python_layout()) == 2 + len(names) + len(qp_kernel.QPIO._fields_)
 
@@ -88,18 +93,27 @@ def test_codegen_never_changes_the_working_directory(monkeypatch, track: Track) 
 @needs_cc
 @pytest.mark.parametrize("config", CONFIGS)
 @pytest.mark.parametrize("backend", ["qp", "casadi"])
-def test_results_are_those_recorded_before_the_sources_moved(track: Track, config: tuple,
-                                                             backend: str) -> None:
+def test_results_are_those_recorded_before_the_sources_moved(
+    track: Track, config: tuple, backend: str
+) -> None:
     """tests/data/c_reference.npz was written by tests/make_c_reference.py with the C code
     still in Python strings (commit "tests: outputs of the compiled qp and casadi solvers")."""
     ref = np.load(OUT)
     action, cost, d_la = config
     key = f"{action}/{cost}/{d_la}"
     problem = MPCProblem(track, action, d_la, cost)
-    be = QPBackend(problem, engine="c", threads=2) if backend == "qp" \
+    be = (
+        QPBackend(problem, engine="c", threads=2)
+        if backend == "qp"
         else CasadiBackend(problem, threads=2)
+    )
     assert be.engine == "c"
     out = outputs(be, ref[f"in/{key}/x0"], ref[f"in/{key}/theta"], ref[f"in/{key}/grad"])
     for name, value in out.items():
-        np.testing.assert_allclose(np.asarray(value, float), ref[f"{backend}/{key}/{name}"],
-                                   rtol=0, atol=1e-12, err_msg=f"{backend} {key} {name}")
+        np.testing.assert_allclose(
+            np.asarray(value, float),
+            ref[f"{backend}/{key}/{name}"],
+            rtol=0,
+            atol=1e-12,
+            err_msg=f"{backend} {key} {name}",
+        )

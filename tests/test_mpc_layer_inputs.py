@@ -39,8 +39,9 @@ def test_integer_inputs_are_cast_to_float64(layers, backend: str) -> None:
     torch.testing.assert_close(got, expected, **close)
     # integer theta (log-weights 0, offset 0), numpy and list inputs too
     th_int = torch.tensor([[0, 0, 0, 0]] * 2)
-    torch.testing.assert_close(layer(x_int, th_int), layer(x_int.double(), th_int.double()),
-                               **close)
+    torch.testing.assert_close(
+        layer(x_int, th_int), layer(x_int.double(), th_int.double()), **close
+    )
     torch.testing.assert_close(layer(x_int.numpy(), _theta(layer, 2)), expected, **close)
     torch.testing.assert_close(layer(x_int.tolist(), _theta(layer, 2)), expected, **close)
 
@@ -75,10 +76,15 @@ def test_empty_batch(layers, backend: str) -> None:
 def test_cvxpylayers_reports_infeasible_starts(layers) -> None:
     """phi = 1.5 rad cannot be brought inside |phi| <= 0.8 in one step: the hard boxes are
     infeasible. d = 30 m (far outside the lane) is feasible through the soft lane."""
-    x0 = torch.tensor([[0.0, 0.0, 100.0, 0.5, 0.0],
-                       [0.0, 0.0, 100.0, 0.0, 1.5],
-                       [0.0, 0.0, 100.0, 30.0, 0.0],
-                       [0.0, 0.0, 300.0, 0.0, -1.2]], dtype=torch.float64)
+    x0 = torch.tensor(
+        [
+            [0.0, 0.0, 100.0, 0.5, 0.0],
+            [0.0, 0.0, 100.0, 0.0, 1.5],
+            [0.0, 0.0, 100.0, 30.0, 0.0],
+            [0.0, 0.0, 300.0, 0.0, -1.2],
+        ],
+        dtype=torch.float64,
+    )
     expected_ok = np.array([True, False, True, False])
     statuses = {}
     for name in ("qp", "cvxpylayers"):

@@ -31,9 +31,18 @@ CASES = {
         "box": ([0.0054, -0.0547, 715.3182, 0.1446, -0.1282], [-0.291, 0.03, -3.185]),
     },
     ("delta_rate", "weights"): {
-        "none": ([-0.0125, 0.0261, 233.4896, -0.4882, 0.0643, 0.1012], [1.565, 2.807, 0.173, 0.307]),
-        "lane": ([-0.002, 0.0128, 41.4253, 1.9589, -0.0353, -0.1706], [-1.425, -1.301, 0.364, -0.667]),
-        "box": ([-0.0113, -0.0238, 576.0262, -1.4939, 0.0471, 0.2563], [0.839, 0.477, 0.466, 0.762]),
+        "none": (
+            [-0.0125, 0.0261, 233.4896, -0.4882, 0.0643, 0.1012],
+            [1.565, 2.807, 0.173, 0.307],
+        ),
+        "lane": (
+            [-0.002, 0.0128, 41.4253, 1.9589, -0.0353, -0.1706],
+            [-1.425, -1.301, 0.364, -0.667],
+        ),
+        "box": (
+            [-0.0113, -0.0238, 576.0262, -1.4939, 0.0471, 0.2563],
+            [0.839, 0.477, 0.466, 0.762],
+        ),
     },
     ("delta_rate", "setpoint"): {
         "none": ([-0.0116, 0.0727, 452.5398, -0.163, 0.1366, -0.0352], [0.318, -0.056, -0.169]),
@@ -54,8 +63,11 @@ ENGINES = ["c", "torch"] if qp_kernel.find_compiler() is not None else ["torch"]
 @pytest.fixture(scope="module")
 def all_backends(track: Track) -> dict:
     torch.set_num_threads(1)
-    return {(a, c, e): QPBackend(MPCProblem(track, a, 30.0, c), engine=e, threads=1)
-            for a, c in CONFIGS for e in ENGINES}
+    return {
+        (a, c, e): QPBackend(MPCProblem(track, a, 30.0, c), engine=e, threads=1)
+        for a, c in CONFIGS
+        for e in ENGINES
+    }
 
 
 @pytest.fixture(scope="module", params=ENGINES)
@@ -74,14 +86,18 @@ def regime(be: QPBackend, ctx, i: int) -> dict[str, bool]:
     """Which constraints are active at sample ``i``'s solution (and whether any is borderline)."""
     _, s, t = final_iterate(ctx)
     nv, nl = be.condenser.nv, be.problem.horizon
-    tmin = torch.minimum(t[i, :nv], t[i, nv:2 * nv])
+    tmin = torch.minimum(t[i, :nv], t[i, nv : 2 * nv])
     act = tmin < 1e-7
     act[:nl] |= s[i] > 1e-7
     sl = be.condenser.row_slices()
     hard = act.clone()
     hard[sl["d"]] = False
-    return {"lane": bool(act[sl["d"]].any()), "hard": bool(hard.any()),
-            "u0": bool(act[sl["u"]][0]), "borderline": bool(((tmin < 1e-3) & ~act).any())}
+    return {
+        "lane": bool(act[sl["d"]].any()),
+        "hard": bool(hard.any()),
+        "u0": bool(act[sl["u"]][0]),
+        "borderline": bool(((tmin < 1e-3) & ~act).any()),
+    }
 
 
 def central_fd(be: QPBackend, x0: np.ndarray, th: np.ndarray, h: float = 1e-6):
@@ -105,8 +121,11 @@ def test_table_matches_exact_rk4_jacobians(track: Track, action: str) -> None:
     s = np.random.default_rng(0).uniform(-20.0, track.length + 20.0, 500)
     x_ref, u_ref = reference_numpy(p, s)
     a, b = p.model.jacobians(x_ref, u_ref[:, None])
-    e = p.model.step(x_ref, u_ref[:, None]) - reference_numpy(p, s + p.v_x * p.dt)[0] \
+    e = (
+        p.model.step(x_ref, u_ref[:, None])
+        - reference_numpy(p, s + p.v_x * p.dt)[0]
         - b[:, :, 0] * u_ref[:, None]
+    )
     ai, bi, ei = (t.numpy() for t in cd.table.interp(torch.as_tensor(s)))
     # kinks of kappa(sigma) make A(s) jump by ~dt v kappa'; linear interpolation smooths them
     # over one 0.25 m cell only: errors stay at the 1e-5 level, far below the linearisation's
@@ -116,7 +135,9 @@ def test_table_matches_exact_rk4_jacobians(track: Track, action: str) -> None:
 
 
 @pytest.mark.parametrize("action", ["delta", "delta_rate"])
-def test_condensed_outputs_equal_linear_rollout_and_track_nonlinear_model(track: Track, action: str) -> None:
+def test_condensed_outputs_equal_linear_rollout_and_track_nonlinear_model(
+    track: Track, action: str
+) -> None:
     p = MPCProblem(track, action, 30.0, "weights")
     cd = Condenser(p)
     rng = np.random.default_rng(1)
@@ -137,7 +158,7 @@ def test_condensed_outputs_equal_linear_rollout_and_track_nonlinear_model(track:
     np.testing.assert_allclose(v[:, sl["u"]].numpy(), u, atol=1e-15)
     x = x0.copy()
     for k in range(p.horizon):  # linearisation error of the nonlinear RK4 model
-        x = p.model.step(x, u[:, k:k + 1])
+        x = p.model.step(x, u[:, k : k + 1])
         assert np.abs(x[:, [3, 4]] - lin[:, k, [3, 4]]).max() < 2e-3
 
 
@@ -159,11 +180,21 @@ def test_ipm_solution_matches_clarabel(backends: dict, config: tuple) -> None:
         u = cp.Variable(y.shape[1])
         s = cp.Variable(nl)
         v = y @ u + y0
-        obj = 0.5 * cp.sum(cp.multiply(c, cp.square(v - tau))) + q.rho1 * cp.sum(s) \
+        obj = (
+            0.5 * cp.sum(cp.multiply(c, cp.square(v - tau)))
+            + q.rho1 * cp.sum(s)
             + q.rho2 * cp.sum_squares(s)
-        cons = [v[:nl] <= b[:nl] + s, -v[:nl] <= b[:nl] + s, s >= 0, v[nl:] <= b[nl:], -v[nl:] <= b[nl:]]
-        cp.Problem(cp.Minimize(obj), cons).solve(solver=cp.CLARABEL, tol_gap_abs=1e-12,
-                                                 tol_gap_rel=1e-12, tol_feas=1e-12)
+        )
+        cons = [
+            v[:nl] <= b[:nl] + s,
+            -v[:nl] <= b[:nl] + s,
+            s >= 0,
+            v[nl:] <= b[nl:],
+            -v[nl:] <= b[nl:],
+        ]
+        cp.Problem(cp.Minimize(obj), cons).solve(
+            solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12
+        )
         np.testing.assert_allclose(u_ipm[i].numpy(), u.value, atol=2e-6)
 
 
@@ -244,10 +275,17 @@ def test_start_outside_lane_steers_back(backends: dict, config: tuple) -> None:
 def test_layer_end_to_end_gradcheck(track: Track) -> None:
     layer = MPCLayer(track, "delta_rate", 9.72, "setpoint", backend="qp")
     assert layer.horizon == 7
-    x0 = torch.tensor([[0.001, 0.01, 100.0, -0.4, 0.01, 0.01],
-                       [0.0, -0.02, 640.0, 0.6, -0.02, -0.02]], dtype=torch.float64, requires_grad=True)
-    th = torch.tensor([[-0.5, 0.0, 0.0], [0.3, 0.01, -1.0]], dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(lambda a, b: layer(a, b), (x0, th), eps=1e-6, atol=1e-7, rtol=1e-4)
+    x0 = torch.tensor(
+        [[0.001, 0.01, 100.0, -0.4, 0.01, 0.01], [0.0, -0.02, 640.0, 0.6, -0.02, -0.02]],
+        dtype=torch.float64,
+        requires_grad=True,
+    )
+    th = torch.tensor(
+        [[-0.5, 0.0, 0.0], [0.3, 0.01, -1.0]], dtype=torch.float64, requires_grad=True
+    )
+    assert torch.autograd.gradcheck(
+        lambda a, b: layer(a, b), (x0, th), eps=1e-6, atol=1e-7, rtol=1e-4
+    )
     assert layer.status.converged.all() and layer.failures == 0
 
 
@@ -266,7 +304,9 @@ def test_layer_survives_deepcopy_and_pickle(track: Track) -> None:
 
 # ---------------------------------------------------------------------- failures
 @pytest.mark.parametrize("engine", ENGINES)
-def test_injected_failure_gives_fallback_zero_gradient_and_is_counted(track: Track, engine: str) -> None:
+def test_injected_failure_gives_fallback_zero_gradient_and_is_counted(
+    track: Track, engine: str
+) -> None:
     layer = MPCLayer(track, "delta", 30.0, "weights", backend="qp", engine=engine)
     x0 = torch.zeros(3, 5, dtype=torch.float64)
     x0[:, 2] = torch.tensor([10.0, 400.0, 800.0])
@@ -334,10 +374,14 @@ def test_no_grad_forward_skips_the_adjoint_and_matches(track: Track, engine: str
 @pytest.mark.skipif("c" not in ENGINES, reason="no C compiler")
 def test_one_lane_build_for_remainders_agrees_with_simd_blocks(track: Track) -> None:
     be = QPBackend(MPCProblem(track, "delta", 30.0, "weights"), engine="c", threads=2)
-    assert [(p[0] is be._lib1, p[1], p[2]) for p in be._pieces(10)] == \
-        [(False, 0, 8), (True, 8, 10)]
-    assert [(p[0] is be._lib1, p[1], p[2]) for p in be._pieces(21)] == \
-        [(False, 0, 8), (False, 8, 21)]  # a remainder of 5 rides in a padded SIMD block
+    assert [(p[0] is be._lib1, p[1], p[2]) for p in be._pieces(10)] == [
+        (False, 0, 8),
+        (True, 8, 10),
+    ]
+    assert [(p[0] is be._lib1, p[1], p[2]) for p in be._pieces(21)] == [
+        (False, 0, 8),
+        (False, 8, 21),
+    ]  # a remainder of 5 rides in a padded SIMD block
     rng = np.random.default_rng(9)
     x0 = np.zeros((10, be.problem.nx))
     x0[:, 2] = rng.uniform(0, track.length, 10)
@@ -370,7 +414,9 @@ def test_without_a_c_compiler_the_backend_says_what_is_missing(monkeypatch, trac
     monkeypatch.setattr(qp_kernel, "_LIBS", {})
     monkeypatch.setattr(qp_kernel, "find_compiler", lambda: None)
     problem = MPCProblem(track, "delta", 30.0, "weights")
-    with pytest.warns(RuntimeWarning, match="no C compiler"), \
-            pytest.raises(RuntimeError, match=r"needs a working C compiler .*engine='torch'"):
+    with (
+        pytest.warns(RuntimeWarning, match="no C compiler"),
+        pytest.raises(RuntimeError, match=r"needs a working C compiler .*engine='torch'"),
+    ):
         QPBackend(problem)
     assert QPBackend(problem, engine="torch").engine == "torch"  # the reference needs none

@@ -42,14 +42,14 @@ class LinearFeedback(Policy):
         return [{"params": [self.gains], "lr": self.lr}]
 '''
 
-YAML = '''
+YAML = """
 # A linear state-feedback steering law (a test's third-party policy).
 _target_: my_linear_policy.LinearFeedback
 action: ${action.name}
 k_d: 0.05      # rad/m, gain on the lateral deviation
 k_phi: 0.5     # rad/rad, gain on the heading error
 lr: 1.0e-2     # Adam learning rate of the gains
-'''
+"""
 
 
 @pytest.fixture()
@@ -63,16 +63,23 @@ def extension(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     sys.modules.pop("my_linear_policy", None)
 
 
-def test_a_policy_in_one_module_and_one_yaml_validates_builds_and_trains(extension: Path
-                                                                         ) -> None:
+def test_a_policy_in_one_module_and_one_yaml_validates_builds_and_trains(extension: Path) -> None:
     from mpcil.build import build_row
     from mpcil.configcheck import ConfigError
     from mpcil.pipeline import run_row
     from mpcil.preflight import check_command_line, compose
 
     search = f"hydra.searchpath=[file://{extension / 'conf'}]"
-    base = [search, "policy=linear", "algo=bc", "action=delta", "plant=bicycle",
-            "budget=smoke", "demos.n_laps=2", "progress=false"]
+    base = [
+        search,
+        "policy=linear",
+        "algo=bc",
+        "action=delta",
+        "plant=bicycle",
+        "budget=smoke",
+        "demos.n_laps=2",
+        "progress=false",
+    ]
     assert check_command_line(base) == 1
     with pytest.raises(ConfigError, match="policy.k_i: unknown key .*accepted: action, k_d"):
         check_command_line([*base, "+policy.k_i=1"])

@@ -29,10 +29,16 @@ def pacejka_straight() -> PacejkaPlant:
 
 
 def random_obs(b: int, rng: np.random.Generator, track: Track) -> np.ndarray:
-    return np.column_stack([
-        rng.normal(0, 0.005, b), rng.normal(0, 0.02, b), rng.uniform(0, track.length, b),
-        rng.normal(0, 0.5, b), rng.normal(0, 0.01, b), rng.normal(0, 0.01, b),
-    ])
+    return np.column_stack(
+        [
+            rng.normal(0, 0.005, b),
+            rng.normal(0, 0.02, b),
+            rng.uniform(0, track.length, b),
+            rng.normal(0, 0.5, b),
+            rng.normal(0, 0.01, b),
+            rng.normal(0, 0.01, b),
+        ]
+    )
 
 
 def steady_state(plant, deltas: np.ndarray, seconds: float = 10.0) -> np.ndarray:
@@ -73,8 +79,10 @@ def test_magic_formula_slope_peak_and_load_sensitivity():
     # slope at zero slip = cornering stiffness K(Fz) = p_Ky1 Fz0 sin(2 atan(Fz / (p_Ky2 Fz0)))
     for fz in (2000.0, 4000.0, 6000.0):
         k = p.stiffness_front * fz0 * math.sin(2 * math.atan(fz / (p.stiffness_load * fz0)))
-        slope = (magic_formula(1e-6, fz, p.stiffness_front, p)
-                 - magic_formula(-1e-6, fz, p.stiffness_front, p)) / 2e-6
+        slope = (
+            magic_formula(1e-6, fz, p.stiffness_front, p)
+            - magic_formula(-1e-6, fz, p.stiffness_front, p)
+        ) / 2e-6
         assert slope == pytest.approx(k, rel=1e-6)
         alpha = np.linspace(0.0, 0.5, 20001)
         peak = magic_formula(alpha, fz, p.stiffness_front, p).max()
@@ -84,8 +92,9 @@ def test_magic_formula_slope_peak_and_load_sensitivity():
     # an axle with lateral load transfer saturates earlier than one without
     alpha = np.linspace(0.0, 0.3, 3001)
     even = 2 * magic_formula(alpha, 4000.0, p.stiffness_front, p)
-    shifted = (magic_formula(alpha, 2000.0, p.stiffness_front, p)
-               + magic_formula(alpha, 6000.0, p.stiffness_front, p))
+    shifted = magic_formula(alpha, 2000.0, p.stiffness_front, p) + magic_formula(
+        alpha, 6000.0, p.stiffness_front, p
+    )
     assert shifted.max() < 0.95 * even.max()
     assert np.all(shifted[1:] < even[1:])
 
@@ -154,8 +163,9 @@ def test_delta_held_versus_delta_rate_ramped(track):
     held = plant.step(x, [0.05, -0.05], "delta")
     ramped = plant.step(x, [0.05, -0.05], "delta_rate")
     np.testing.assert_array_equal(plant.observe(held)[:, 5], [0.05, -0.05])
-    np.testing.assert_allclose(plant.observe(ramped)[:, 5], s[:, 5] + 0.1 * np.array([0.05, -0.05]),
-                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(
+        plant.observe(ramped)[:, 5], s[:, 5] + 0.1 * np.array([0.05, -0.05]), rtol=0, atol=1e-15
+    )
     # the ramp lags the command by about rate * tau
     lag = plant.observe(ramped)[:, 5] - plant.wheel_angle(ramped)
     assert np.all(np.abs(lag) > 0) and np.all(np.abs(lag) < 0.05 * plant.params.steer_lag)
@@ -243,7 +253,9 @@ def test_compiled_pacejka_step_equals_casadi_vm_bit_for_bit(track, action):
     for dt in (0.01, 0.05, 0.1, 0.137):
         n = plant._substeps(dt)
         x = state.T
-        for m in [plant.CHUNK] * (n // plant.CHUNK) + ([n % plant.CHUNK] if n % plant.CHUNK else []):
+        for m in [plant.CHUNK] * (n // plant.CHUNK) + (
+            [n % plant.CHUNK] if n % plant.CHUNK else []
+        ):
             x = plant._step_function(action, m, 64)(x, u[None, :], np.full((1, 64), dt / n))
         vm = np.asarray(x).reshape(8, 64).T
         np.testing.assert_array_equal(plant.step(state, u, action, dt), vm)
@@ -254,7 +266,7 @@ def test_compiled_model_step_and_jacobians_equal_casadi_vm_bit_for_bit(track, ac
     """MPCModel.step / jacobians (compiled) against the same model with compilation off."""
     rng = np.random.default_rng(3)
     model = MPCModel(track, action)
-    x = random_obs(50, rng, track)[:, :model.nx]
+    x = random_obs(50, rng, track)[:, : model.nx]
     x[:, 2] = rng.uniform(-20.0, track.length + 20.0, 50)  # both road ends too
     u = rng.normal(0, 0.1, (50, 1))
     assert model._batch_function("jac").compiled()
@@ -316,8 +328,10 @@ def test_pacejka_keeps_the_lane_for_a_lap_with_a_simple_controller(track):
 # ---------------------------------------------------------------------- commonroad
 @pytest.fixture(scope="module")
 def commonroad():
-    pytest.importorskip("vehiclemodels", reason="commonroad-vehicle-models not installed "
-                        "(pip install mpcil[plants])")
+    pytest.importorskip(
+        "vehiclemodels",
+        reason="commonroad-vehicle-models not installed (pip install mpcil[plants])",
+    )
     from mpcil.plants.commonroad import CommonRoadPlant
 
     return CommonRoadPlant
@@ -384,8 +398,12 @@ def test_commonroad_bad_inputs(commonroad):
 def test_commonroad_missing_package_names_the_extra(monkeypatch):
     from mpcil.plants import commonroad as module
 
-    for name in ("vehiclemodels", "vehiclemodels.init_mb", "vehiclemodels.vehicle_dynamics_mb",
-                 "vehiclemodels.vehicle_parameters"):
+    for name in (
+        "vehiclemodels",
+        "vehiclemodels.init_mb",
+        "vehiclemodels.vehicle_dynamics_mb",
+        "vehiclemodels.vehicle_parameters",
+    ):
         monkeypatch.setitem(sys.modules, name, None)
     with pytest.raises(ImportError, match=r"pip install mpcil\[plants\]"):
         module.CommonRoadPlant(STRAIGHT)

@@ -32,8 +32,14 @@ sys.path.remove(str(PLUGIN))
 STRAIGHT = Track(np.array([0.0, 5000.0]), np.array([0.0, 0.0]), name="straight")
 
 
-def hold(plant: KinematicPlant, x: np.ndarray, u: float, steps: int, action: str = "delta",
-         dt: float = 0.1) -> list[np.ndarray]:
+def hold(
+    plant: KinematicPlant,
+    x: np.ndarray,
+    u: float,
+    steps: int,
+    action: str = "delta",
+    dt: float = 0.1,
+) -> list[np.ndarray]:
     """States after each of ``steps`` steps with the control ``u`` held."""
     out = []
     for _ in range(steps):
@@ -62,7 +68,7 @@ def test_steady_circle_on_a_straight_road(lr, delta):
     states = hold(plant, x0, delta, 150)
     # on a straight road (kappa = 0), (sigma, d) are Cartesian coordinates
     pts = [states[k][0, :2] for k in (49, 99, 149)]
-    radius = math.sqrt(lr ** 2 + (L / math.tan(delta)) ** 2)
+    radius = math.sqrt(lr**2 + (L / math.tan(delta)) ** 2)
     assert circumradius(*pts) == pytest.approx(radius, rel=1e-9)
     if lr == 0.0:
         assert 1.0 / circumradius(*pts) == pytest.approx(abs(math.tan(delta)) / L, rel=1e-9)
@@ -70,7 +76,8 @@ def test_steady_circle_on_a_straight_road(lr, delta):
     assert r == pytest.approx(V_X * math.tan(delta) / L, rel=1e-12)
     assert beta == pytest.approx(math.atan(lr * math.tan(delta) / L), rel=1e-12, abs=1e-15)
     assert plant.lateral_acceleration(states[-1])[0] == pytest.approx(
-        V_X ** 2 * math.tan(delta) / L, rel=1e-12)
+        V_X**2 * math.tan(delta) / L, rel=1e-12
+    )
 
 
 def test_holds_the_centreline_of_a_circular_road():
@@ -101,13 +108,14 @@ def test_actuator_is_a_first_order_lag():
     # RK4 (10 substeps of 0.01 s per step) of y' = -y / tau multiplies y by R(-h / tau) per
     # substep, R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24: exact; and 1e-6 close to the ODE
     z = -0.01 / tau
-    rk4 = 1.0 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24
+    rk4 = 1.0 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
     np.testing.assert_allclose(step, 0.1 * (1.0 - rk4 ** (10 * np.arange(1, 11))), rtol=1e-13)
     np.testing.assert_allclose(step, 0.1 * (1.0 - np.exp(-t / tau)), rtol=0, atol=1e-7)
     ramp = hold(plant, x0, 0.2, 10, action="delta_rate")
     np.testing.assert_allclose([x[0, 3] for x in ramp], 0.2 * t, rtol=1e-12)  # the command
-    np.testing.assert_allclose([x[0, 4] for x in ramp],
-                               0.2 * (t - tau * (1.0 - np.exp(-t / tau))), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(
+        [x[0, 4] for x in ramp], 0.2 * (t - tau * (1.0 - np.exp(-t / tau))), rtol=0, atol=1e-7
+    )
 
 
 def test_steering_rate_limit_and_command_clip():
@@ -143,28 +151,42 @@ def test_batch_rows_are_independent_and_observation_layout():
     rng = np.random.default_rng(0)
     track = Track.paper()
     plant = KinematicPlant(track)
-    s0 = np.column_stack([np.zeros((5, 2)), rng.uniform(0, track.length - 100, 5),
-                          rng.normal(0, 0.5, 5), rng.normal(0, 0.01, 5), rng.normal(0, 0.01, 5)])
+    s0 = np.column_stack(
+        [
+            np.zeros((5, 2)),
+            rng.uniform(0, track.length - 100, 5),
+            rng.normal(0, 0.5, 5),
+            rng.normal(0, 0.01, 5),
+            rng.normal(0, 0.01, 5),
+        ]
+    )
     x = plant.initial_state(s0)
     np.testing.assert_array_equal(plant.observe(x)[:, 2:], s0[:, 2:])
     np.testing.assert_array_equal(plant.wheel_angle(x), s0[:, 5])
     u = rng.normal(0, 0.02, 5)
     batch = plant.step(x, u, "delta_rate")
     for i in range(5):
-        np.testing.assert_allclose(plant.step(x[i:i + 1], u[i:i + 1], "delta_rate"),
-                                   batch[i:i + 1], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(
+            plant.step(x[i : i + 1], u[i : i + 1], "delta_rate"),
+            batch[i : i + 1],
+            rtol=0,
+            atol=1e-14,
+        )
     assert plant.observe(batch).shape == (5, 6) and np.all(np.isfinite(batch))
     assert plant.describe()["name"] == "kinematic" and plant.steering_ratio == 15.5
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"wheelbase": 0.0}, "wheelbase=0.0"),
-    ({"steer_lag": -0.1}, "steer_lag=-0.1"),
-    ({"steer_rate_limit": 0.0}, "steer_rate_limit=0.0"),
-    ({"lr": 3.0}, "lr=3.0 m; accepted: 0 <= lr <= wheelbase"),
-    ({"max_wheel_angle": 2.0}, "accepted: 0 < max_wheel_angle < pi/2"),
-    ({"v_x": float("nan")}, "v_x=nan"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"wheelbase": 0.0}, "wheelbase=0.0"),
+        ({"steer_lag": -0.1}, "steer_lag=-0.1"),
+        ({"steer_rate_limit": 0.0}, "steer_rate_limit=0.0"),
+        ({"lr": 3.0}, "lr=3.0 m; accepted: 0 <= lr <= wheelbase"),
+        ({"max_wheel_angle": 2.0}, "accepted: 0 < max_wheel_angle < pi/2"),
+        ({"v_x": float("nan")}, "v_x=nan"),
+    ],
+)
 def test_bad_parameters_name_the_key(kwargs, match):
     with pytest.raises(ValueError, match=match):
         KinematicPlant(STRAIGHT, **kwargs)
@@ -180,8 +202,12 @@ def test_bad_state_and_action():
 
 def test_peak_lateral_acceleration_known_answer():
     lap = SimpleNamespace(a_y=np.array([0.1, -2.5, 1.0]))
-    assert peak_lateral_acceleration(SimpleNamespace(rollouts=[lap, SimpleNamespace(
-        a_y=np.array([2.0]))])) == 2.5
+    assert (
+        peak_lateral_acceleration(
+            SimpleNamespace(rollouts=[lap, SimpleNamespace(a_y=np.array([2.0]))])
+        )
+        == 2.5
+    )
     with pytest.raises(ValueError, match="finite a_y"):
         peak_lateral_acceleration(SimpleNamespace(rollouts=[SimpleNamespace(a_y=[np.nan])]))
 
@@ -226,8 +252,10 @@ COMPOSE = textwrap.dedent("""
 
 
 def test_hydra_composes_and_instantiates_plant_kinematic(plugin_venv, tmp_path):
-    proc = plugin_venv.run([str(plugin_venv.python), "-c", COMPOSE, "plant=kinematic",
-                            "plant.steer_lag=0.12"], cwd=tmp_path)
+    proc = plugin_venv.run(
+        [str(plugin_venv.python), "-c", COMPOSE, "plant=kinematic", "plant.steer_lag=0.12"],
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["file"].startswith(str(plugin_venv.site_packages))  # the installed copy
@@ -247,20 +275,31 @@ def test_hydra_composes_and_instantiates_plant_kinematic(plugin_venv, tmp_path):
 
 def test_without_the_package_plant_kinematic_does_not_compose(tmp_path):
     """The control: the test environment itself has no mpcil-kinematic-plant."""
-    probe = subprocess.run([sys.executable, "-c", "import mpcil_kinematic_plant"], cwd=tmp_path,
-                           capture_output=True, timeout=120)
+    probe = subprocess.run(
+        [sys.executable, "-c", "import mpcil_kinematic_plant"],
+        cwd=tmp_path,
+        capture_output=True,
+        timeout=120,
+    )
     if probe.returncode == 0:
         pytest.skip("mpcil-kinematic-plant is installed in the test environment itself")
-    proc = subprocess.run([sys.executable, "-c", COMPOSE, "plant=kinematic"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", COMPOSE, "plant=kinematic"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode != 0
     assert "Could not find 'plant/kinematic'" in proc.stderr
     assert "Available options" in proc.stderr and "pacejka" in proc.stderr
 
 
 def test_app_composes_and_lists_the_option_and_the_metric(plugin_venv, tmp_path):
-    run = lambda *a: plugin_venv.run([str(plugin_venv.python), "-m", "mpcil.run", *a],  # noqa: E731
-                                     cwd=tmp_path)
+    run = lambda *a: plugin_venv.run(
+        [str(plugin_venv.python), "-m", "mpcil.run", *a],  # noqa: E731
+        cwd=tmp_path,
+    )
     job = run("plant=kinematic", "plant.steer_lag=0.12", "--cfg", "job")
     assert job.returncode == 0, job.stderr
     assert "plant:\n  _target_: mpcil_kinematic_plant.KinematicPlant\n" in job.stdout
@@ -271,8 +310,9 @@ def test_app_composes_and_lists_the_option_and_the_metric(plugin_venv, tmp_path)
     assert "kinematic" in [o.strip() for o in plant_line.split(":", 1)[1].split(",")]
     metrics = run("--info", "metrics")
     assert metrics.returncode == 0, metrics.stderr
-    line = next(ln for ln in metrics.stdout.splitlines()
-                if ln.startswith("peak_lateral_acceleration"))
+    line = next(
+        ln for ln in metrics.stdout.splitlines() if ln.startswith("peak_lateral_acceleration")
+    )
     assert "mpcil-kinematic-plant" in line and "Peak |a_y|" in line
 
 
@@ -282,8 +322,10 @@ def _app_is_declarative() -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not _app_is_declarative(),
-                    reason="mpcil's app does not instantiate plant options by _target_ yet")
+@pytest.mark.skipif(
+    not _app_is_declarative(),
+    reason="mpcil's app does not instantiate plant options by _target_ yet",
+)
 def test_human_row_on_plant_kinematic(plugin_venv, tmp_path, mlflow_uri):
     """The Human row at budget=smoke on the installed plant (the synthetic human drives it, the
     metrics judge its laps): FINISHED, on the road, the plugin's metric in MLflow and inside
@@ -291,10 +333,22 @@ def test_human_row_on_plant_kinematic(plugin_venv, tmp_path, mlflow_uri):
     from mpcil.tracking import Tracker
 
     proc = plugin_venv.run(
-        [str(plugin_venv.python), "-m", "mpcil.run", "experiment=human", "plant=kinematic",
-         "budget=smoke", "demos.n_laps=4", "progress=false", f"tracking.uri={mlflow_uri}",
-         "tracking.experiment=kinematic", f"hydra.run.dir={tmp_path / 'out'}"],
-        cwd=tmp_path, timeout=600)
+        [
+            str(plugin_venv.python),
+            "-m",
+            "mpcil.run",
+            "experiment=human",
+            "plant=kinematic",
+            "budget=smoke",
+            "demos.n_laps=4",
+            "progress=false",
+            f"tracking.uri={mlflow_uri}",
+            "tracking.experiment=kinematic",
+            f"hydra.run.dir={tmp_path / 'out'}",
+        ],
+        cwd=tmp_path,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     (run,) = Tracker(mlflow_uri, "kinematic").search()
     assert run.info.status == "FINISHED" and run.data.params["plant"] == "kinematic"

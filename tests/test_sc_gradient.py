@@ -54,8 +54,9 @@ def track():
 
 def start_states():
     # on the entry clothoid of the left curve and on its arc, off-centre, yawing
-    return np.array([[0.002, 0.01, 45.0, 0.3, 0.01, 0.004],
-                     [-0.001, 0.015, 75.0, -0.5, -0.02, 0.01]])
+    return np.array(
+        [[0.002, 0.01, 45.0, 0.3, 0.01, 0.004], [-0.001, 0.015, 75.0, -0.5, -0.02, 0.01]]
+    )
 
 
 def test_nn_policy_gradient(track):
@@ -104,8 +105,9 @@ def test_gradient_through_a_backend_that_differentiates_inside_its_solve(track):
     grads = {}
     for engine in ("c", "torch"):
         try:
-            policy = make_policy("nnmpc", track, action="delta_rate", d_la=9.72, backend="qp",
-                                 seed=1, engine=engine)
+            policy = make_policy(
+                "nnmpc", track, action="delta_rate", d_la=9.72, backend="qp", seed=1, engine=engine
+            )
         except (ValueError, RuntimeError) as exc:  # an engine this build does not have
             pytest.skip(f"qp engine {engine!r} unavailable: {exc}")
         states, _ = differentiable_rollout(policy, plant, start_states()[:1], 5)
@@ -148,9 +150,13 @@ def reference_case(name: str) -> dict[str, np.ndarray]:
         if kind == "nnmpc":
             policy.learn_mpc_weights(True)
             policy.log_w_u.fill_(-0.3)
-    obs0 = np.array([[0.001, 0.004, 150.0, -0.4, 0.01, 0.003],
-                     [-0.002, -0.006, 410.0, 0.5, -0.015, -0.004],
-                     [0.0, 0.0, 700.0, -0.1, 0.0, 0.0]])
+    obs0 = np.array(
+        [
+            [0.001, 0.004, 150.0, -0.4, 0.01, 0.003],
+            [-0.002, -0.006, 410.0, 0.5, -0.015, -0.004],
+            [0.0, 0.0, 700.0, -0.1, 0.0, 0.0],
+        ]
+    )
     if action == "delta":
         obs0[:, 5] = 0.0
     nx = policy.nx
@@ -161,8 +167,7 @@ def reference_case(name: str) -> dict[str, np.ndarray]:
     states, valid = differentiable_rollout(policy, plant, obs0, REF_STEPS)
     loss = sc.loss(policy, {"states": target, "obs0": torch.as_tensor(obs0)})
     loss.backward()
-    out = {"states": states.detach().numpy(), "valid": valid.numpy(),
-           "loss": np.array(loss.item())}
+    out = {"states": states.detach().numpy(), "valid": valid.numpy(), "loss": np.array(loss.item())}
     for pname, p in policy.named_parameters():
         if p.grad is not None:
             out[f"grad/{pname}"] = p.grad.numpy().copy()
@@ -174,7 +179,7 @@ def reference_case(name: str) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("name", sorted(REF_CASES))
 def test_rollout_and_sc_gradient_equal_the_reference(name):
     ref = np.load(REFERENCE)
-    keys = sorted(k[len(name) + 1:] for k in ref.files if k.startswith(name + "/"))
+    keys = sorted(k[len(name) + 1 :] for k in ref.files if k.startswith(name + "/"))
     new = reference_case(name)
     assert sorted(new) == keys
     for k in keys:

@@ -100,8 +100,9 @@ def test_filter_matches_matlab_filtfilt_padding():
     x = np.cumsum(rng.normal(size=500))
     b, a = sps.butter(2, 0.6, fs=30.0)
     ref = sps.filtfilt(b, a, x, padtype="odd", padlen=6)
-    np.testing.assert_allclose(butter_lowpass_filtfilt(x, 1 / 30, 0.6, order=2), ref,
-                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        butter_lowpass_filtfilt(x, 1 / 30, 0.6, order=2), ref, rtol=0, atol=1e-9
+    )
 
 
 def test_filtfilt_is_zero_phase_with_squared_gain():

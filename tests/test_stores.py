@@ -31,11 +31,27 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _sweep(python: str, env: dict, cwd: Path, *args: str, timeout: float = 500
-           ) -> subprocess.CompletedProcess:
-    return subprocess.run([python, "-m", "mpcil.run", "-m", ROWS, *SMOKE,
-                           "tracking.experiment=srv", f"hydra.sweep.dir={cwd / 'ms'}", *args],
-                          cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+def _sweep(
+    python: str, env: dict, cwd: Path, *args: str, timeout: float = 500
+) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [
+            python,
+            "-m",
+            "mpcil.run",
+            "-m",
+            ROWS,
+            *SMOKE,
+            "tracking.experiment=srv",
+            f"hydra.sweep.dir={cwd / 'ms'}",
+            *args,
+        ],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def _check_sweep(tracker: Tracker) -> None:
@@ -46,13 +62,20 @@ def _check_sweep(tracker: Tracker) -> None:
     rows = [r for r in runs if r.data.tags.get(TAG_KIND) == "row"]
     assert len(parents) == 1 and parents[0].info.status == "FINISHED"
     assert sorted((r.info.run_name, r.data.tags[TAG_ROW], r.info.status) for r in rows) == [
-        ("Human", "human", "FINISHED"), ("r1 NN BC δ", "row1_nn_bc", "FINISHED")]
+        ("Human", "human", "FINISHED"),
+        ("r1 NN BC δ", "row1_nn_bc", "FINISHED"),
+    ]
     assert all(r.data.tags[TAG_PARENT] == parents[0].info.run_id for r in rows)
     # the UI reads as Table 1: plain metric names are the registered metrics; the rest prefixed
     plain = set(names())
     for r in rows:
-        odd = [k for k in r.data.metrics if not (k.startswith(PREFIXES) or k in plain or any(
-            k.startswith(f"{n}_") for n in plain))]
+        odd = [
+            k
+            for k in r.data.metrics
+            if not (
+                k.startswith(PREFIXES) or k in plain or any(k.startswith(f"{n}_") for n in plain)
+            )
+        ]
         assert not odd, odd
     nn = next(r for r in rows if r.data.tags[TAG_ROW] == "row1_nn_bc")
     assert "train/bc/train_loss" in nn.data.metrics and "time/train_s" in nn.data.metrics
@@ -65,9 +88,22 @@ def mlflow_server(tmp_path: Path):
     """``mlflow server`` (SQLite backend, served artifacts) on 127.0.0.1:<free port>."""
     port = _free_port()
     db = tmp_path / "server.db"
-    cmd = [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{db}",
-           "--artifacts-destination", str(tmp_path / "server-artifacts"), "--host", "127.0.0.1",
-           "--port", str(port), "--workers", "1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "mlflow",
+        "server",
+        "--backend-store-uri",
+        f"sqlite:///{db}",
+        "--artifacts-destination",
+        str(tmp_path / "server-artifacts"),
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--workers",
+        "1",
+    ]
     log = open(tmp_path / "server.log", "w")
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
@@ -95,7 +131,8 @@ def mlflow_server(tmp_path: Path):
 
 
 def test_a_sweep_against_a_real_mlflow_server_and_a_csv_table_pandas_reads(
-        python, python_env, workdir, mlflow_server):
+    python, python_env, workdir, mlflow_server
+):
     env = {k: v for k, v in python_env.items() if not k.startswith("MLFLOW_")}
     sweep = _sweep(python, env, workdir, f"tracking.uri={mlflow_server}")
     assert sweep.returncode == 0, sweep.stdout[-3000:] + sweep.stderr[-3000:]
@@ -103,9 +140,25 @@ def test_a_sweep_against_a_real_mlflow_server_and_a_csv_table_pandas_reads(
     _check_sweep(Tracker(mlflow_server, "srv", create=False))
     # before: MLflow printed "View run ..." lines into the CSV on stdout
     for extra in ([], ["--log"]):
-        table = subprocess.run([python, "-m", "mpcil.table", "--format", "csv",
-                                "--tracking-uri", mlflow_server, "--experiment", "srv", *extra],
-                               cwd=workdir, env=env, capture_output=True, text=True, timeout=300)
+        table = subprocess.run(
+            [
+                python,
+                "-m",
+                "mpcil.table",
+                "--format",
+                "csv",
+                "--tracking-uri",
+                mlflow_server,
+                "--experiment",
+                "srv",
+                *extra,
+            ],
+            cwd=workdir,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert table.returncode == 0, table.stderr[-3000:]
         frame = pd.read_csv(io.StringIO(table.stdout))
         assert sorted(frame["row"]) == ["human", "row1_nn_bc"]
@@ -113,35 +166,53 @@ def test_a_sweep_against_a_real_mlflow_server_and_a_csv_table_pandas_reads(
 
 
 def test_submitit_local_sweep_links_children_and_prints_each_rows_summary(
-        python, python_env, workdir, mlflow_uri):
+    python, python_env, workdir, mlflow_uri
+):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
-    sweep = _sweep(python, python_env, workdir, f"tracking.uri={mlflow_uri}",
-                   "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=20")
+    sweep = _sweep(
+        python,
+        python_env,
+        workdir,
+        f"tracking.uri={mlflow_uri}",
+        "hydra/launcher=submitit_local",
+        "hydra.launcher.timeout_min=20",
+    )
     assert sweep.returncode == 0, sweep.stdout[-3000:] + sweep.stderr[-3000:]
     _check_sweep(Tracker(mlflow_uri, "srv", create=False))
     lines = [ln for ln in sweep.stdout.splitlines() if ln.startswith("mpcil: [job ")]
-    assert any(ln.startswith("mpcil: [job 0] Human: FINISHED run ") and "srr=" in ln
-               for ln in lines), sweep.stdout[-3000:]
-    assert any(ln.startswith("mpcil: [job 1] r1 NN BC δ: FINISHED run ") and "cl_likelihood="
-               in ln for ln in lines), sweep.stdout[-3000:]
+    assert any(
+        ln.startswith("mpcil: [job 0] Human: FINISHED run ") and "srr=" in ln for ln in lines
+    ), sweep.stdout[-3000:]
+    assert any(
+        ln.startswith("mpcil: [job 1] r1 NN BC δ: FINISHED run ") and "cl_likelihood=" in ln
+        for ln in lines
+    ), sweep.stdout[-3000:]
 
 
 def test_an_unreachable_store_stops_the_sweep_with_one_line(python, python_env, workdir):
     # before: the callback's failure was a warning, then every job died with a traceback
-    sweep = _sweep(python, python_env, workdir, "tracking.uri=postgresql://mpcil@127.0.0.1:1/x",
-                   f"tracking.artifact_location={workdir / 'art'}", timeout=300)
+    sweep = _sweep(
+        python,
+        python_env,
+        workdir,
+        "tracking.uri=postgresql://mpcil@127.0.0.1:1/x",
+        f"tracking.artifact_location={workdir / 'art'}",
+        timeout=300,
+    )
     assert sweep.returncode == 1
     assert "Traceback" not in sweep.stderr + sweep.stdout
     errors = [ln for ln in sweep.stderr.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1 and errors[0].startswith(
-        "error: tracking: cannot open the sweep's parent run at postgresql://"), sweep.stderr
+        "error: tracking: cannot open the sweep's parent run at postgresql://"
+    ), sweep.stderr
     assert "Launching" not in sweep.stdout + sweep.stderr  # no job started
     assert [ln for ln in sweep.stderr.splitlines() if ln.strip()] == errors  # nothing else
 
 
 def test_a_database_store_needs_an_artifact_location(python, python_env, workdir):
-    sweep = _sweep(python, python_env, workdir, "tracking.uri=postgresql://u:secret@db/x",
-                   timeout=300)
+    sweep = _sweep(
+        python, python_env, workdir, "tracking.uri=postgresql://u:secret@db/x", timeout=300
+    )
     assert sweep.returncode == 1 and "Traceback" not in sweep.stderr
     assert "set tracking.artifact_location" in sweep.stderr and "secret" not in sweep.stderr
 
@@ -163,8 +234,10 @@ def postgres(tmp_path: Path):
     pytest.importorskip("psycopg", reason="the postgres extra (psycopg[binary]) is not installed")
     bindir = _pg_bin()
     if bindir is None:
-        pytest.skip("PostgreSQL binaries (initdb, pg_ctl) not installed; on Debian: "
-                    "apt-get install -y postgresql")
+        pytest.skip(
+            "PostgreSQL binaries (initdb, pg_ctl) not installed; on Debian: "
+            "apt-get install -y postgresql"
+        )
     import tempfile
 
     base = Path(tempfile.mkdtemp(prefix="mpcil-pg-"))  # pytest's tmp is private to its user
@@ -178,12 +251,29 @@ def postgres(tmp_path: Path):
         shutil.chown(data, "postgres")
         os.chmod(base, 0o755)
     port = _free_port()
-    subprocess.run([*prefix, str(bindir / "initdb"), "-D", str(data), "-U", "mpcil",
-                    "--auth=trust"], check=True, capture_output=True, timeout=120)
-    subprocess.run([*prefix, str(bindir / "pg_ctl"), "-D", str(data), "-w", "-l",
-                    str(data / "server.log"), "-o",
-                    f"-p {port} -c listen_addresses=127.0.0.1 -k {data}", "start"],
-                   check=True, capture_output=True, timeout=120)
+    subprocess.run(
+        [*prefix, str(bindir / "initdb"), "-D", str(data), "-U", "mpcil", "--auth=trust"],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
+    subprocess.run(
+        [
+            *prefix,
+            str(bindir / "pg_ctl"),
+            "-D",
+            str(data),
+            "-w",
+            "-l",
+            str(data / "server.log"),
+            "-o",
+            f"-p {port} -c listen_addresses=127.0.0.1 -k {data}",
+            "start",
+        ],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
     pid = int((data / "postmaster.pid").read_text().split()[0])
     try:
         yield f"postgresql://mpcil@127.0.0.1:{port}/postgres"
@@ -198,8 +288,9 @@ def postgres(tmp_path: Path):
 def test_a_sweep_against_a_postgresql_store(python, python_env, workdir, postgres):
     env = {k: v for k, v in python_env.items() if not k.startswith("MLFLOW_")}
     art = workdir / "shared-artifacts"
-    sweep = _sweep(python, env, workdir, f"tracking.uri={postgres}",
-                   f"tracking.artifact_location={art}")
+    sweep = _sweep(
+        python, env, workdir, f"tracking.uri={postgres}", f"tracking.artifact_location={art}"
+    )
     assert sweep.returncode == 0, sweep.stdout[-3000:] + sweep.stderr[-3000:]
     _check_sweep(Tracker(postgres, "srv", create=False))
     assert list(art.rglob("rollout.csv")) and not (workdir / "mlruns").exists()

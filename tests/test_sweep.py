@@ -21,12 +21,26 @@ SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
 ROWS = "experiment=human,row1_nn_bc"
 
 
-def _sweep(python: str, env: dict, cwd: Path, uri: str, sweep_dir: Path, *extra: str,
-           timeout: float = 400) -> subprocess.CompletedProcess:
-    args = ["-m", ROWS, *SMOKE, f"tracking.uri={uri}", "tracking.experiment=sweep",
-            f"hydra.sweep.dir={sweep_dir}", *extra]
-    return subprocess.run([python, "-m", "mpcil.run", *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+def _sweep(
+    python: str, env: dict, cwd: Path, uri: str, sweep_dir: Path, *extra: str, timeout: float = 400
+) -> subprocess.CompletedProcess:
+    args = [
+        "-m",
+        ROWS,
+        *SMOKE,
+        f"tracking.uri={uri}",
+        "tracking.experiment=sweep",
+        f"hydra.sweep.dir={sweep_dir}",
+        *extra,
+    ]
+    return subprocess.run(
+        [python, "-m", "mpcil.run", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def _runs(tracker: Tracker) -> dict[str, list]:
@@ -36,13 +50,25 @@ def _runs(tracker: Tracker) -> dict[str, list]:
     return out
 
 
-def _kill_during_second_job(python: str, env: dict, cwd: Path, uri: str, sweep_dir: Path
-                            ) -> Tracker:
-    args = ["-m", ROWS, *SMOKE, f"tracking.uri={uri}", "tracking.experiment=sweep",
-            f"hydra.sweep.dir={sweep_dir}"]
-    proc = subprocess.Popen([python, "-m", "mpcil.run", *args], cwd=cwd, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+def _kill_during_second_job(
+    python: str, env: dict, cwd: Path, uri: str, sweep_dir: Path
+) -> Tracker:
+    args = [
+        "-m",
+        ROWS,
+        *SMOKE,
+        f"tracking.uri={uri}",
+        "tracking.experiment=sweep",
+        f"hydra.sweep.dir={sweep_dir}",
+    ]
+    proc = subprocess.Popen(
+        [python, "-m", "mpcil.run", *args],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     tracker = None
     deadline = time.monotonic() + 400
     try:
@@ -54,8 +80,9 @@ def _kill_during_second_job(python: str, env: dict, cwd: Path, uri: str, sweep_d
                 except Exception:  # noqa: BLE001 - the experiment does not exist yet
                     tracker = None
             if tracker is not None:
-                status = {r.data.tags[TAG_ROW]: r.info.status
-                          for r in _runs(tracker).get("row", [])}
+                status = {
+                    r.data.tags[TAG_ROW]: r.info.status for r in _runs(tracker).get("row", [])
+                }
                 if status == {"human": "FINISHED", "row1_nn_bc": "RUNNING"}:
                     return tracker
             time.sleep(0.1)
@@ -75,8 +102,15 @@ def test_killed_sweep_resumes_then_a_rerun_adds_no_runs(python, python_env, work
 
     # 2. the same sweep again, two parallel jobs: the parent is found by its sweep key, the
     #    finished Human row is reused, the killed row is marked KILLED and runs again
-    resumed = _sweep(python, python_env, workdir, mlflow_uri, workdir / "ms2",
-                     "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
+    resumed = _sweep(
+        python,
+        python_env,
+        workdir,
+        mlflow_uri,
+        workdir / "ms2",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+    )
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     assert f"sweep parent run {parent_id} (resuming)" in resumed.stdout
     assert "mpcil: [job 0] Human: reused run" in resumed.stdout
@@ -85,13 +119,15 @@ def test_killed_sweep_resumes_then_a_rerun_adds_no_runs(python, python_env, work
     assert [r.info.run_id for r in runs["sweep"]] == [parent_id]
     assert runs["sweep"][0].info.status == "FINISHED"
     status = sorted((r.data.tags[TAG_ROW], r.info.status) for r in runs["row"])
-    assert status == [("human", "FINISHED"), ("row1_nn_bc", "FINISHED"),
-                      ("row1_nn_bc", "KILLED")]
+    assert status == [("human", "FINISHED"), ("row1_nn_bc", "FINISHED"), ("row1_nn_bc", "KILLED")]
     assert all(r.data.tags[TAG_PARENT] == parent_id for r in runs["row"])
     human = next(r for r in runs["row"] if r.data.tags[TAG_ROW] == "human")
     assert human.data.params["policy"] == "human" and "srr" in human.data.metrics
-    nn = next(r for r in runs["row"]
-              if r.data.tags[TAG_ROW] == "row1_nn_bc" and r.info.status == "FINISHED")
+    nn = next(
+        r
+        for r in runs["row"]
+        if r.data.tags[TAG_ROW] == "row1_nn_bc" and r.info.status == "FINISHED"
+    )
     assert nn.data.params["policy"] == "nn" and "ol_error_mean" in nn.data.metrics
 
     # 3. a rerun of the finished sweep creates no run at all

@@ -19,13 +19,24 @@ SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
 
 
 def _args(uri: str, sweep_dir: Path, *extra: str) -> list[str]:
-    return ["-m", "mpcil.run", "-m", *SMOKE, f"tracking.uri={uri}", "tracking.experiment=f",
-            f"hydra.sweep.dir={sweep_dir}", *extra]
+    return [
+        "-m",
+        "mpcil.run",
+        "-m",
+        *SMOKE,
+        f"tracking.uri={uri}",
+        "tracking.experiment=f",
+        f"hydra.sweep.dir={sweep_dir}",
+        *extra,
+    ]
 
 
 def _rows(tracker: Tracker) -> list[tuple[str, str]]:
-    return sorted((r.data.tags.get(TAG_ROW, "?"), r.info.status) for r in tracker.search()
-                  if r.data.tags.get(TAG_KIND) == "row")
+    return sorted(
+        (r.data.tags.get(TAG_ROW, "?"), r.info.status)
+        for r in tracker.search()
+        if r.data.tags.get(TAG_KIND) == "row"
+    )
 
 
 def _parents(tracker: Tracker) -> list:
@@ -48,34 +59,50 @@ def _tracker_when_ready(uri: str) -> Tracker | None:
 
 
 def test_a_failed_job_does_not_stop_the_sweep_and_a_good_resume_finishes_the_parent(
-        python, fault_env, workdir, mlflow_uri):
+    python, fault_env, workdir, mlflow_uri
+):
     # NN training raises a ValueError after its run exists (before: SystemExit stopped the
     # sweep at that job and left the parent RUNNING or FAILED)
     env = {**fault_env, "MPCIL_TEST_FIT": "fail:nn:ValueError"}
-    first = subprocess.run([python, *_args(mlflow_uri, workdir / "s1",
-                                           "experiment=row1_nn_bc,human")],
-                           cwd=workdir, env=env, capture_output=True, text=True, timeout=400)
+    first = subprocess.run(
+        [python, *_args(mlflow_uri, workdir / "s1", "experiment=row1_nn_bc,human")],
+        cwd=workdir,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     assert first.returncode == 1, first.stdout[-3000:] + first.stderr[-3000:]
     assert "Traceback" not in first.stderr + first.stdout
     errors = [line for line in first.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and errors[0].startswith(
-        "error: [job 0] row1_nn_bc: injected training failure of the nn policy"), errors
-    assert "FAILED: 1 finished (0 reused), 1 failed, 0 killed; failed: job 0 r1 NN BC δ" \
+        "error: [job 0] row1_nn_bc: injected training failure of the nn policy"
+    ), errors
+    assert (
+        "FAILED: 1 finished (0 reused), 1 failed, 0 killed; failed: job 0 r1 NN BC δ"
         in first.stdout
+    )
     tracker = Tracker(mlflow_uri, "f", create=False)
     assert _rows(tracker) == [("human", "FINISHED"), ("row1_nn_bc", "FAILED")]
     (parent,) = _parents(tracker)
     assert parent.info.status == "FAILED" and "job 0" in parent.data.tags["mpcil.failed_jobs"]
 
     # the same sweep without the fault: the parent's status is that of each job's latest try
-    second = subprocess.run([python, *_args(mlflow_uri, workdir / "s2",
-                                            "experiment=row1_nn_bc,human")],
-                            cwd=workdir, env=fault_env, capture_output=True, text=True,
-                            timeout=400)
+    second = subprocess.run(
+        [python, *_args(mlflow_uri, workdir / "s2", "experiment=row1_nn_bc,human")],
+        cwd=workdir,
+        env=fault_env,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
     assert "mpcil: [job 1] Human: reused run" in second.stdout
-    assert _rows(tracker) == [("human", "FINISHED"), ("row1_nn_bc", "FAILED"),
-                              ("row1_nn_bc", "FINISHED")]
+    assert _rows(tracker) == [
+        ("human", "FINISHED"),
+        ("row1_nn_bc", "FAILED"),
+        ("row1_nn_bc", "FINISHED"),
+    ]
     (parent,) = _parents(tracker)
     assert parent.info.status == "FINISHED"
     arts = {a.path for a in tracker.client.list_artifacts(parent.info.run_id)}
@@ -84,16 +111,29 @@ def test_a_failed_job_does_not_stop_the_sweep_and_a_good_resume_finishes_the_par
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM])
 def test_an_interrupt_during_training_records_killed_and_exits_130(
-        python, fault_env, workdir, mlflow_uri, signum):
+    python, fault_env, workdir, mlflow_uri, signum
+):
     # the interrupt lands inside Lightning's Trainer.fit, which catches KeyboardInterrupt and
     # calls sys.exit(1): before, the run ended FAILED and the process exited 1 with no message
     env = {**fault_env, "MPCIL_TEST_FIT": "trainer-sleep:120"}
     log = workdir / "out.txt"
     with open(log, "w") as out:
-        proc = subprocess.Popen([python, "-m", "mpcil.run", "experiment=row1_nn_bc", *SMOKE,
-                                 f"tracking.uri={mlflow_uri}", "tracking.experiment=f"],
-                                cwd=workdir, env=env, stdout=out, stderr=subprocess.PIPE,
-                                text=True)
+        proc = subprocess.Popen(
+            [
+                python,
+                "-m",
+                "mpcil.run",
+                "experiment=row1_nn_bc",
+                *SMOKE,
+                f"tracking.uri={mlflow_uri}",
+                "tracking.experiment=f",
+            ],
+            cwd=workdir,
+            env=env,
+            stdout=out,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
     try:
         _wait(lambda: "started run" in log.read_text(), 300, "the run to start", proc)
         time.sleep(6)  # past the policy and data set-up, into Trainer.fit
@@ -116,13 +156,26 @@ def _pid_gone(pid: int) -> bool:
 
 
 def test_killing_only_the_launcher_ends_its_workers_and_their_runs_killed(
-        python, fault_env, workdir, mlflow_uri):
+    python, fault_env, workdir, mlflow_uri
+):
     env = {**fault_env, "MPCIL_TEST_FIT": "sleep:300"}
-    proc = subprocess.Popen([python, *_args(mlflow_uri, workdir / "s", "experiment=row1_nn_bc",
-                                            "seed=0,1", "hydra/launcher=joblib",
-                                            "hydra.launcher.n_jobs=2")],
-                            cwd=workdir, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            python,
+            *_args(
+                mlflow_uri,
+                workdir / "s",
+                "experiment=row1_nn_bc",
+                "seed=0,1",
+                "hydra/launcher=joblib",
+                "hydra.launcher.n_jobs=2",
+            ),
+        ],
+        cwd=workdir,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         box: dict = {}
 
@@ -132,8 +185,11 @@ def test_killing_only_the_launcher_ends_its_workers_and_their_runs_killed(
 
         _wait(two_running, 300, "two RUNNING jobs", proc)
         tracker = box["t"]
-        owners = [int(r.data.tags[TAG_OWNER].rsplit(":", 1)[1]) for r in tracker.search()
-                  if r.data.tags.get(TAG_KIND) == "row"]
+        owners = [
+            int(r.data.tags[TAG_OWNER].rsplit(":", 1)[1])
+            for r in tracker.search()
+            if r.data.tags.get(TAG_KIND) == "row"
+        ]
         assert proc.pid not in owners  # the jobs run in worker processes
         os.kill(proc.pid, signal.SIGKILL)  # only the launcher, not its process group
         proc.wait(30)
@@ -145,11 +201,19 @@ def test_killing_only_the_launcher_ends_its_workers_and_their_runs_killed(
 
 
 def test_the_same_sweep_started_twice_at_once_runs_each_row_once(
-        python, python_env, workdir, mlflow_uri):
-    procs = [subprocess.Popen([python, *_args(mlflow_uri, workdir / f"s{i}",
-                                              "experiment=human,row1_nn_bc")],
-                              cwd=workdir, env=python_env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for i in range(2)]
+    python, python_env, workdir, mlflow_uri
+):
+    procs = [
+        subprocess.Popen(
+            [python, *_args(mlflow_uri, workdir / f"s{i}", "experiment=human,row1_nn_bc")],
+            cwd=workdir,
+            env=python_env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
     outs = [p.communicate(timeout=600) for p in procs]
     for p, (out, err) in zip(procs, outs):
         assert p.returncode == 0, out[-3000:] + err[-3000:]
@@ -158,7 +222,10 @@ def test_the_same_sweep_started_twice_at_once_runs_each_row_once(
     assert _rows(tracker) == [("human", "FINISHED"), ("row1_nn_bc", "FINISHED")]
     (parent,) = _parents(tracker)
     assert parent.info.status == "FINISHED"
-    assert all(r.data.tags[TAG_PARENT] == parent.info.run_id for r in tracker.search()
-               if r.data.tags.get(TAG_KIND) == "row")
+    assert all(
+        r.data.tags[TAG_PARENT] == parent.info.run_id
+        for r in tracker.search()
+        if r.data.tags.get(TAG_KIND) == "row"
+    )
     both = outs[0][0] + outs[1][0]
     assert both.count("started run") == 2 and both.count("reused run") == 2

@@ -11,14 +11,33 @@ from mpcil.tracking import Tracker
 pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
 
 
-def test_two_trial_optuna_study_is_one_parent_with_two_children(python, python_env, workdir,
-                                                                mlflow_uri):
-    args = ["-m", "hydra/sweeper=optuna", "hydra.sweeper.n_trials=2", "hydra.sweeper.n_jobs=1",
-            "lookahead.d_la=interval(9,30)", "policy=nnmpc", "algo=sl", "action=delta_rate",
-            "budget=smoke", "demos.n_laps=4", "progress=false", f"tracking.uri={mlflow_uri}",
-            "tracking.experiment=optuna", f"hydra.sweep.dir={workdir / 'sweep'}"]
-    proc = subprocess.run([python, "-m", "mpcil.run", *args], cwd=workdir, env=python_env,
-                          capture_output=True, text=True, timeout=600)
+def test_two_trial_optuna_study_is_one_parent_with_two_children(
+    python, python_env, workdir, mlflow_uri
+):
+    args = [
+        "-m",
+        "hydra/sweeper=optuna",
+        "hydra.sweeper.n_trials=2",
+        "hydra.sweeper.n_jobs=1",
+        "lookahead.d_la=interval(9,30)",
+        "policy=nnmpc",
+        "algo=sl",
+        "action=delta_rate",
+        "budget=smoke",
+        "demos.n_laps=4",
+        "progress=false",
+        f"tracking.uri={mlflow_uri}",
+        "tracking.experiment=optuna",
+        f"hydra.sweep.dir={workdir / 'sweep'}",
+    ]
+    proc = subprocess.run(
+        [python, "-m", "mpcil.run", *args],
+        cwd=workdir,
+        env=python_env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     tracker = Tracker(mlflow_uri, "optuna")
     runs = tracker.search()

@@ -18,24 +18,46 @@ METRIC_KEYS = [ours for ours, _ in table.METRICS]
 
 
 def _metrics(**over: float) -> dict[str, float]:
-    base = dict(ol_error_mean=0.5, ol_error_std=0.1, cl_likelihood=0.9, off_road=0.0,
-                lateral_jerk_mean=0.1, lateral_jerk_std=0.2, lateral_deviation_mean=-0.5,
-                lateral_deviation_std=0.3, srr=20.0)
+    base = dict(
+        ol_error_mean=0.5,
+        ol_error_std=0.1,
+        cl_likelihood=0.9,
+        off_road=0.0,
+        lateral_jerk_mean=0.1,
+        lateral_jerk_std=0.2,
+        lateral_deviation_mean=-0.5,
+        lateral_deviation_std=0.3,
+        srr=20.0,
+    )
     base.update(over)
     return base
 
 
-def _log_row(tracker: Tracker, row: str, params: dict, metrics: dict, status: str = "FINISHED",
-             tmp: Path | None = None, d: np.ndarray | None = None) -> str:
+def _log_row(
+    tracker: Tracker,
+    row: str,
+    params: dict,
+    metrics: dict,
+    status: str = "FINISHED",
+    tmp: Path | None = None,
+    d: np.ndarray | None = None,
+) -> str:
     run = tracker.start_run(row, {TAG_KIND: KIND_ROW, TAG_ROW: row})
     run.log_params(params)
     run.log_metrics(metrics)
     if tmp is not None:
         sigma = np.linspace(0, 100, 11)
-        pd.DataFrame({"lap": 0, "sigma": sigma, "d": d if d is not None else -0.5 + 0 * sigma,
-                      "lane_width": 3.5}).to_csv(tmp / "rollout.csv", index=False)
+        pd.DataFrame(
+            {
+                "lap": 0,
+                "sigma": sigma,
+                "d": d if d is not None else -0.5 + 0 * sigma,
+                "lane_width": 3.5,
+            }
+        ).to_csv(tmp / "rollout.csv", index=False)
         pd.DataFrame({"sigma": sigma, "mean": -0.5 + 0 * sigma, "std": 0.2 + 0 * sigma}).to_csv(
-            tmp / "human_band.csv", index=False)
+            tmp / "human_band.csv", index=False
+        )
         run.log_file(tmp / "rollout.csv")
         run.log_file(tmp / "human_band.csv")
     run.finish(status)
@@ -68,8 +90,12 @@ def test_seeds_are_aggregated_and_the_newest_run_per_seed_counts(tracker: Tracke
     _log_row(tracker, "row2_mpc_bc", {**MPC, "seed": "1"}, _metrics(cl_likelihood=0.90, srr=30))
     _log_row(tracker, "row2_mpc_bc", {**MPC, "seed": "2"}, _metrics(cl_likelihood=1.00, srr=40))
     _log_row(tracker, "row2_mpc_bc", {**MPC, "seed": "3"}, _metrics(cl_likelihood=5.0), "FAILED")
-    _log_row(tracker, "human", {**HUMAN, "seed": "0"},
-             _metrics(ol_error_mean=math.nan, ol_error_std=math.nan, cl_likelihood=1.2))
+    _log_row(
+        tracker,
+        "human",
+        {**HUMAN, "seed": "0"},
+        _metrics(ol_error_mean=math.nan, ol_error_std=math.nan, cl_likelihood=1.2),
+    )
     stats = table.aggregate(table.collect(tracker))
     assert [s.row for s in stats] == ["row2_mpc_bc", "human"]  # the paper's order
     mpc = stats[0]
@@ -123,17 +149,33 @@ def test_where_filters_and_missing_rows_are_named(tracker: Tracker) -> None:
         table.aggregate(recs, rows=["row2_mpc_bc"])
 
 
-def test_main_writes_table_and_figure_and_logs_a_report(tracker: Tracker, mlflow_uri: str,
-                                                         tmp_path: Path, capsys) -> None:
+def test_main_writes_table_and_figure_and_logs_a_report(
+    tracker: Tracker, mlflow_uri: str, tmp_path: Path, capsys
+) -> None:
     art = tmp_path / "art"
     art.mkdir()
     for row, d in [("row4_nnmpc_sl_rate", -0.4), ("row5_nnmpc_sl_rate_d9_72", -0.7)]:
-        _log_row(tracker, row, {**RATE, "seed": "0"}, _metrics(), tmp=art,
-                 d=d + 0.1 * np.sin(np.linspace(0, 6, 11)))
+        _log_row(
+            tracker,
+            row,
+            {**RATE, "seed": "0"},
+            _metrics(),
+            tmp=art,
+            d=d + 0.1 * np.sin(np.linspace(0, 6, 11)),
+        )
     fig = tmp_path / "fig3.png"
     out = tmp_path / "table.md"
-    argv = ["--experiment", "table", "--tracking-uri", mlflow_uri, "--figure", str(fig),
-            "--output", str(out), "--log"]
+    argv = [
+        "--experiment",
+        "table",
+        "--tracking-uri",
+        mlflow_uri,
+        "--figure",
+        str(fig),
+        "--output",
+        str(out),
+        "--log",
+    ]
     assert table.main(argv) == 0
     text = capsys.readouterr().out
     assert "| row5_nnmpc_sl_rate_d9_72 | NN-MPC | SL | δ̇ | 9.72 |" in text
@@ -158,43 +200,97 @@ def test_main_errors_are_one_line(mlflow_uri: str, tmp_path: Path, capsys) -> No
     assert table.main(["--experiment", "nope", "--tracking-uri", mlflow_uri]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: no MLflow experiment 'nope'") and err.count("\n") == 1
-    assert table.main(["--experiment", "empty", "--tracking-uri", mlflow_uri,
-                       "--rows", "row1_nn_bc"]) == 2
+    assert (
+        table.main(["--experiment", "empty", "--tracking-uri", mlflow_uri, "--rows", "row1_nn_bc"])
+        == 2
+    )
     assert "no FINISHED runs for row(s) row1_nn_bc" in capsys.readouterr().err
 
 
 def test_run_labels_read_as_table1() -> None:
-    assert table.run_label({"row": "row6_nnmpc_sl_bc_rate_d9_72", "policy": "nnmpc",
-                            "algo": "sl_bc", "action": "delta_rate", "d_la": "9.72",
-                            "seed": "0"}) == "r6 NN-MPC SL+BC δ̇ 9.72"
-    assert table.run_label({"row": "row1_nn_bc", "policy": "nn", "algo": "bc",
-                            "action": "delta", "d_la": 30.0, "seed": 2}) == "r1 NN BC δ s2"
+    assert (
+        table.run_label(
+            {
+                "row": "row6_nnmpc_sl_bc_rate_d9_72",
+                "policy": "nnmpc",
+                "algo": "sl_bc",
+                "action": "delta_rate",
+                "d_la": "9.72",
+                "seed": "0",
+            }
+        )
+        == "r6 NN-MPC SL+BC δ̇ 9.72"
+    )
+    assert (
+        table.run_label(
+            {
+                "row": "row1_nn_bc",
+                "policy": "nn",
+                "algo": "bc",
+                "action": "delta",
+                "d_la": 30.0,
+                "seed": 2,
+            }
+        )
+        == "r1 NN BC δ s2"
+    )
     assert table.run_label({"row": "human", "policy": "human", "algo": "none"}) == "Human"
-    assert table.run_label({"row": "nnmpc_sl_delta_rate_d15", "policy": "nnmpc", "algo": "sl",
-                            "action": "delta_rate", "d_la": 15.0}) == "NN-MPC SL δ̇ 15"
-    labels = {table.run_label({"row": r, **dict(zip(("policy", "algo", "action", "d_la"),
-                                                   spec))})
-              for r, spec in [("row4_nnmpc_sl_rate", ("nnmpc", "sl", "delta_rate", 30)),
-                              ("row5_nnmpc_sl_rate_d9_72", ("nnmpc", "sl", "delta_rate", 9.72)),
-                              ("row8_nnmpc_sl_sc_rate_d9_72",
-                               ("nnmpc", "sl_sc", "delta_rate", 9.72))]}
+    assert (
+        table.run_label(
+            {
+                "row": "nnmpc_sl_delta_rate_d15",
+                "policy": "nnmpc",
+                "algo": "sl",
+                "action": "delta_rate",
+                "d_la": 15.0,
+            }
+        )
+        == "NN-MPC SL δ̇ 15"
+    )
+    labels = {
+        table.run_label({"row": r, **dict(zip(("policy", "algo", "action", "d_la"), spec))})
+        for r, spec in [
+            ("row4_nnmpc_sl_rate", ("nnmpc", "sl", "delta_rate", 30)),
+            ("row5_nnmpc_sl_rate_d9_72", ("nnmpc", "sl", "delta_rate", 9.72)),
+            ("row8_nnmpc_sl_sc_rate_d9_72", ("nnmpc", "sl_sc", "delta_rate", 9.72)),
+        ]
+    }
     assert len(labels) == 3 and all(len(x) <= 24 for x in labels)
 
 
 def test_budgets_plants_and_backends_are_never_mixed(tracker: Tracker, capsys) -> None:
     # before: smoke and paper runs of a row were averaged together without a word
-    _log_row(tracker, "row2_mpc_bc", {**MPC, "seed": "0", "budget": "paper", "plant": "pacejka",
-                                      "backend": "qp"}, _metrics(cl_likelihood=0.9))
-    _log_row(tracker, "row2_mpc_bc", {**MPC, "seed": "0", "budget": "paper", "plant": "pacejka",
-                                      "backend": "casadi"}, _metrics(cl_likelihood=0.8))
-    _log_row(tracker, "human", {**HUMAN, "seed": "0", "budget": "paper", "plant": "pacejka",
-                                "backend": "none"}, _metrics())
+    _log_row(
+        tracker,
+        "row2_mpc_bc",
+        {**MPC, "seed": "0", "budget": "paper", "plant": "pacejka", "backend": "qp"},
+        _metrics(cl_likelihood=0.9),
+    )
+    _log_row(
+        tracker,
+        "row2_mpc_bc",
+        {**MPC, "seed": "0", "budget": "paper", "plant": "pacejka", "backend": "casadi"},
+        _metrics(cl_likelihood=0.8),
+    )
+    _log_row(
+        tracker,
+        "human",
+        {**HUMAN, "seed": "0", "budget": "paper", "plant": "pacejka", "backend": "none"},
+        _metrics(),
+    )
     time.sleep(0.01)
-    _log_row(tracker, "row2_mpc_bc", {**MPC, "seed": "0", "budget": "smoke", "plant": "pacejka",
-                                      "backend": "qp"}, _metrics(cl_likelihood=0.1))
+    _log_row(
+        tracker,
+        "row2_mpc_bc",
+        {**MPC, "seed": "0", "budget": "smoke", "plant": "pacejka", "backend": "qp"},
+        _metrics(cl_likelihood=0.1),
+    )
     found = table.groups(table.collect(tracker))
-    assert sorted(found) == [("paper", "pacejka", "casadi"), ("paper", "pacejka", "qp"),
-                             ("smoke", "pacejka", "qp")]
+    assert sorted(found) == [
+        ("paper", "pacejka", "casadi"),
+        ("paper", "pacejka", "qp"),
+        ("smoke", "pacejka", "qp"),
+    ]
     assert {r.row for r in found[("paper", "pacejka", "qp")]} == {"row2_mpc_bc", "human"}
     uri = tracker.uri
     assert table.main(["--experiment", "table", "--tracking-uri", uri, "--format", "csv"]) == 0
@@ -203,8 +299,23 @@ def test_budgets_plants_and_backends_are_never_mixed(tracker: Tracker, capsys) -
     assert list(frame["row"]) == ["row2_mpc_bc"] and frame["cl_likelihood"][0] == 0.1
     assert err.startswith("mpcil.table: budget=smoke plant=pacejka backend=qp: 1 row(s)")
     assert "budget=paper plant=pacejka backend=casadi (2 runs)" in err and "--where" in err
-    assert table.main(["--experiment", "table", "--tracking-uri", uri, "--format", "csv",
-                       "--where", "budget=paper", "--where", "backend=casadi"]) == 0
+    assert (
+        table.main(
+            [
+                "--experiment",
+                "table",
+                "--tracking-uri",
+                uri,
+                "--format",
+                "csv",
+                "--where",
+                "budget=paper",
+                "--where",
+                "backend=casadi",
+            ]
+        )
+        == 0
+    )
     out, err = capsys.readouterr()
     frame = pd.read_csv(pd.io.common.StringIO(out))
     assert list(frame["row"]) == ["row2_mpc_bc", "human"] and frame["cl_likelihood"][0] == 0.8
@@ -214,8 +325,10 @@ def test_budgets_plants_and_backends_are_never_mixed(tracker: Tracker, capsys) -
 def test_log_to_parent_holds_table1_and_figure3(tracker: Tracker, tmp_path: Path) -> None:
     art = tmp_path / "art"
     art.mkdir()
-    ids = [_log_row(tracker, row, {**RATE, "seed": "0"}, _metrics(), tmp=art)
-           for row in ("row4_nnmpc_sl_rate", "row5_nnmpc_sl_rate_d9_72")]
+    ids = [
+        _log_row(tracker, row, {**RATE, "seed": "0"}, _metrics(), tmp=art)
+        for row in ("row4_nnmpc_sl_rate", "row5_nnmpc_sl_rate_d9_72")
+    ]
     parent = tracker.start_run("sweep")
     text = table.log_to_parent(tracker, parent.run_id, ids)
     assert text == "logged table1.md/.csv/.json (2 rows), figure3.png"
@@ -225,8 +338,9 @@ def test_log_to_parent_holds_table1_and_figure3(tracker: Tracker, tmp_path: Path
     assert "| row5_nnmpc_sl_rate_d9_72 | NN-MPC | SL | δ̇ | 9.72 |" in md.read_text()
 
 
-def test_a_store_refusing_writes_still_prints_the_table(tracker: Tracker, mlflow_uri: str,
-                                                        monkeypatch, capsys) -> None:
+def test_a_store_refusing_writes_still_prints_the_table(
+    tracker: Tracker, mlflow_uri: str, monkeypatch, capsys
+) -> None:
     """Before: ``mpcil.table`` crashed writing its report run and printed no table."""
     import sqlite3
 
@@ -243,28 +357,45 @@ def test_a_store_refusing_writes_still_prints_the_table(tracker: Tracker, mlflow
     assert "warning: the report run was not logged (attempt to write a readonly database)" in err
 
 
-def test_a_read_only_store_file_still_prints_the_table(tracker: Tracker, mlflow_uri: str,
-                                                       tmp_path: Path) -> None:
+def test_a_read_only_store_file_still_prints_the_table(
+    tracker: Tracker, mlflow_uri: str, tmp_path: Path
+) -> None:
     import os
     import shutil
     import subprocess
     import sys
 
     if os.geteuid() == 0:
-        pytest.skip("root ignores file modes, so a read-only store cannot be made here; "
-                    "test_a_store_refusing_writes_still_prints_the_table covers the logic")
+        pytest.skip(
+            "root ignores file modes, so a read-only store cannot be made here; "
+            "test_a_store_refusing_writes_still_prints_the_table covers the logic"
+        )
     _log_row(tracker, "human", {**HUMAN, "seed": "0"}, _metrics())
     ro = tmp_path / "ro"
     ro.mkdir()
     db = ro / "mlflow.db"
-    shutil.copyfile(mlflow_uri[len("sqlite:///"):], db)
+    shutil.copyfile(mlflow_uri[len("sqlite:///") :], db)
     db.chmod(0o444)
     ro.chmod(0o555)
     env = {**os.environ, "PYTHONPATH": str(Path(table.__file__).resolve().parents[1])}
     try:
-        proc = subprocess.run([sys.executable, "-m", "mpcil.table", "--tracking-uri",
-                               f"sqlite:///{db}", "--experiment", "table", "--log"],
-                              capture_output=True, text=True, timeout=300, env=env, cwd=ro)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "mpcil.table",
+                "--tracking-uri",
+                f"sqlite:///{db}",
+                "--experiment",
+                "table",
+                "--log",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=env,
+            cwd=ro,
+        )
     finally:
         ro.chmod(0o755)
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -11,18 +11,42 @@ import subprocess
 from mpcil.resources import paper_table1
 from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
 
-ROWS = {"row1_nn_bc", "row2_mpc_bc", "row3_nnmpc_sl", "row4_nnmpc_sl_rate",
-        "row5_nnmpc_sl_rate_d9_72", "row6_nnmpc_sl_bc_rate_d9_72", "row7_nn_bc_sc",
-        "row8_nnmpc_sl_sc_rate_d9_72", "human"}
+ROWS = {
+    "row1_nn_bc",
+    "row2_mpc_bc",
+    "row3_nnmpc_sl",
+    "row4_nnmpc_sl_rate",
+    "row5_nnmpc_sl_rate_d9_72",
+    "row6_nnmpc_sl_bc_rate_d9_72",
+    "row7_nn_bc_sc",
+    "row8_nnmpc_sl_sc_rate_d9_72",
+    "human",
+}
 
 
 def test_table1_smoke_sweep_leaves_a_parent_nine_children_and_the_table(
-        python, python_env, workdir, mlflow_uri):
+    python, python_env, workdir, mlflow_uri
+):
     sweep = subprocess.run(
-        [python, "-m", "mpcil.run", "-m", "experiment=table1", "budget=smoke", "demos.n_laps=4",
-         "progress=false", f"tracking.uri={mlflow_uri}", "tracking.experiment=t1",
-         f"hydra.sweep.dir={workdir / 'ms'}"],
-        cwd=workdir, env=python_env, capture_output=True, text=True, timeout=600)
+        [
+            python,
+            "-m",
+            "mpcil.run",
+            "-m",
+            "experiment=table1",
+            "budget=smoke",
+            "demos.n_laps=4",
+            "progress=false",
+            f"tracking.uri={mlflow_uri}",
+            "tracking.experiment=t1",
+            f"hydra.sweep.dir={workdir / 'ms'}",
+        ],
+        cwd=workdir,
+        env=python_env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert sweep.returncode == 0, sweep.stdout[-3000:] + sweep.stderr[-3000:]
 
     tracker = Tracker(mlflow_uri, "t1", create=False)
@@ -42,19 +66,45 @@ def test_table1_smoke_sweep_leaves_a_parent_nine_children_and_the_table(
     assert all(r.info.status == "FINISHED" for r in children)
     assert all(r.data.tags[TAG_PARENT] == parents[0].info.run_id for r in children)
     for r in children:
-        assert {"cl_likelihood", "off_road", "lateral_jerk_mean", "lateral_deviation_mean",
-                "srr"} <= set(r.data.metrics), r.info.run_name
+        assert {
+            "cl_likelihood",
+            "off_road",
+            "lateral_jerk_mean",
+            "lateral_deviation_mean",
+            "srr",
+        } <= set(r.data.metrics), r.info.run_name
         assert not any(k.startswith("time_") for k in r.data.metrics)  # timers under time/
-    learned = {r.data.tags[TAG_ROW]: {k for k in r.data.metrics if k.startswith("learned/")}
-               for r in children}
-    assert learned["row2_mpc_bc"] == {"learned/log_W_d", "learned/log_W_phi", "learned/log_W_u",
-                                      "learned/d_bar"}
+    learned = {
+        r.data.tags[TAG_ROW]: {k for k in r.data.metrics if k.startswith("learned/")}
+        for r in children
+    }
+    assert learned["row2_mpc_bc"] == {
+        "learned/log_W_d",
+        "learned/log_W_phi",
+        "learned/log_W_u",
+        "learned/d_bar",
+    }
     assert learned["row4_nnmpc_sl_rate"] == {"learned/log_W_u"} and not learned["row1_nn_bc"]
 
     table = subprocess.run(
-        [python, "-m", "mpcil.table", "--format", "csv", "--tracking-uri", mlflow_uri,
-         "--experiment", "t1", "--no-log"],
-        cwd=workdir, env=python_env, capture_output=True, text=True, timeout=300)
+        [
+            python,
+            "-m",
+            "mpcil.table",
+            "--format",
+            "csv",
+            "--tracking-uri",
+            mlflow_uri,
+            "--experiment",
+            "t1",
+            "--no-log",
+        ],
+        cwd=workdir,
+        env=python_env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert table.returncode == 0, table.stderr[-3000:]
     rows = list(csv.DictReader(io.StringIO(table.stdout)))
     assert {r["row"] for r in rows} == ROWS

@@ -101,8 +101,15 @@ def test_positions_match_independent_integration(track):
         return [np.cos(z[2]), np.sin(z[2]), float(track.kappa(s))]
 
     sigma = np.linspace(0.0, track.length, 121)
-    sol = solve_ivp(rhs, (0.0, track.length), [0.0, 0.0, 0.0], t_eval=sigma, rtol=1e-10,
-                    atol=1e-10, max_step=2.0)
+    sol = solve_ivp(
+        rhs,
+        (0.0, track.length),
+        [0.0, 0.0, 0.0],
+        t_eval=sigma,
+        rtol=1e-10,
+        atol=1e-10,
+        max_step=2.0,
+    )
     x, y = track.to_cartesian(sigma, 0.0)
     err = np.hypot(x - sol.y[0], y - sol.y[1])
     assert err.max() < 5e-4  # metres, over 1200 m (measured 1.4e-4)

@@ -48,15 +48,28 @@ def test_server_uris_pass_and_file_stores_are_refused(tmp_path: Path) -> None:
 
 
 # --------------------------------------------------------------------------- keys
-BASE = {"policy": {"kind": "nn"}, "algo": {"name": "bc"}, "seed": 0, "row": "r",
-        "tracking": {"uri": "sqlite:///a.db"}, "threads": 1, "progress": True, "info": None}
+BASE = {
+    "policy": {"kind": "nn"},
+    "algo": {"name": "bc"},
+    "seed": 0,
+    "row": "r",
+    "tracking": {"uri": "sqlite:///a.db"},
+    "threads": 1,
+    "progress": True,
+    "info": None,
+}
 
 
 def test_config_hash_ignores_tracking_resources_and_display_only() -> None:
     h = config_hash(BASE)
     assert len(h) == 64
-    same = {**BASE, "tracking": {"uri": "http://x"}, "threads": 4, "progress": False,
-            "hydra": {"launcher": "joblib"}}
+    same = {
+        **BASE,
+        "tracking": {"uri": "http://x"},
+        "threads": 4,
+        "progress": False,
+        "hydra": {"launcher": "joblib"},
+    }
     assert config_hash(same) == h
     assert config_hash(dict(reversed(list(BASE.items())))) == h  # key order does not matter
     assert config_hash({**BASE, "seed": 1}) != h
@@ -66,9 +79,20 @@ def test_config_hash_ignores_tracking_resources_and_display_only() -> None:
 
 def test_sweep_key_ignores_launcher_and_tracking_overrides() -> None:
     k = sweep_key(["experiment=table1", "budget=smoke"], {"+experiment@_global_": "a,b"})
-    assert sweep_key(["budget=smoke", "experiment=table1", "hydra/launcher=joblib",
-                      "hydra.launcher.n_jobs=4", "tracking.uri=http://x", "threads=2"],
-                     {"+experiment@_global_": "a,b"}) == k
+    assert (
+        sweep_key(
+            [
+                "budget=smoke",
+                "experiment=table1",
+                "hydra/launcher=joblib",
+                "hydra.launcher.n_jobs=4",
+                "tracking.uri=http://x",
+                "threads=2",
+            ],
+            {"+experiment@_global_": "a,b"},
+        )
+        == k
+    )
     assert sweep_key(["experiment=table1", "budget=paper"], {"+experiment@_global_": "a,b"}) != k
     assert sweep_key(["experiment=table1", "budget=smoke"], {"+experiment@_global_": "a"}) != k
 
@@ -93,6 +117,7 @@ def test_with_retry_retries_only_locked_database_errors() -> None:
     with pytest.raises(RuntimeError, match="no such table"):
         with_retry(broken, delay=0.001)
     assert len(calls) == 1
+
     def always_locked() -> None:
         calls.append(1)
         raise RuntimeError("database is locked")
@@ -140,13 +165,16 @@ def test_params_metrics_curves_and_artifacts_land(mlflow_uri: str, tmp_path: Pat
     assert got.data.metrics["ol_error_mean"] != got.data.metrics["ol_error_mean"]  # NaN kept
     hist = client.get_metric_history(run.run_id, "bc/train_loss")
     assert [(m.step, m.value) for m in sorted(hist, key=lambda m: m.step)] == [
-        (0, 3.0), (1, 2.0), (2, 1.5)]
+        (0, 3.0),
+        (1, 2.0),
+        (2, 1.5),
+    ]
     names = {a.path for a in client.list_artifacts(run.run_id)}
     assert names == {"config.yaml", "rollout.csv"}
     cfg = Path(client.download_artifacts(run.run_id, "config.yaml", str(tmp_path)))
     assert cfg.read_text().startswith("a: 1")
     # artifacts sit beside the database, not in the current directory
-    db_dir = Path(mlflow_uri[len("sqlite:///"):]).parent
+    db_dir = Path(mlflow_uri[len("sqlite:///") :]).parent
     assert (db_dir / "mlartifacts" / "unit").is_dir()
 
 
@@ -176,18 +204,24 @@ def test_sweep_parent_is_reused_and_its_unfinished_children_killed(mlflow_uri: s
     assert not reused
     child_done = tracker.start_run("human", {TAG_KIND: KIND_ROW}, parent_run_id=parent.run_id)
     child_done.finish()
-    child_cut = tracker.start_run("row1_nn_bc", {TAG_KIND: KIND_ROW, TAG_HEARTBEAT: "1000.0"},
-                                  parent_run_id=parent.run_id)
-    child_live = tracker.start_run("row2_mpc_bc", {TAG_KIND: KIND_ROW,
-                                                   TAG_HEARTBEAT: f"{time.time():.3f}"},
-                                   parent_run_id=parent.run_id)
+    child_cut = tracker.start_run(
+        "row1_nn_bc", {TAG_KIND: KIND_ROW, TAG_HEARTBEAT: "1000.0"}, parent_run_id=parent.run_id
+    )
+    child_live = tracker.start_run(
+        "row2_mpc_bc",
+        {TAG_KIND: KIND_ROW, TAG_HEARTBEAT: f"{time.time():.3f}"},
+        parent_run_id=parent.run_id,
+    )
     # the process dies: parent and one child stay RUNNING (its heartbeat long stale); another
     # launch's child is live; the same sweep is started again
     again, reused = tracker.open_sweep("key1", "sweep experiment=table1")
     assert reused and again.run_id == parent.run_id
     status = {r.info.run_id: r.info.status for r in tracker.children(parent.run_id)}
-    assert status == {child_done.run_id: "FINISHED", child_cut.run_id: "KILLED",
-                      child_live.run_id: "RUNNING"}
+    assert status == {
+        child_done.run_id: "FINISHED",
+        child_cut.run_id: "KILLED",
+        child_live.run_id: "RUNNING",
+    }
     assert tracker.client.get_run(parent.run_id).info.status == "RUNNING"
     assert tracker.client.get_run(child_done.run_id).data.tags[TAG_PARENT] == parent.run_id
     other, reused = tracker.open_sweep("key2", "another sweep")
@@ -205,8 +239,11 @@ def test_parent_file_round_trip(tmp_path: Path) -> None:
     assert read_parent_file(tmp_path) is None
     path = write_parent_file(tmp_path / "sweep", "abc", "sqlite:///x.db", "mpcil")
     assert json.loads(path.read_text())["run_id"] == "abc"
-    assert read_parent_file(tmp_path / "sweep") == {"run_id": "abc", "uri": "sqlite:///x.db",
-                                                    "experiment": "mpcil"}
+    assert read_parent_file(tmp_path / "sweep") == {
+        "run_id": "abc",
+        "uri": "sqlite:///x.db",
+        "experiment": "mpcil",
+    }
     write_parent_file(tmp_path / "sweep", "abc", "sqlite:///x.db", "mpcil", launcher_pid=7)
     assert read_parent_file(tmp_path / "sweep")["launcher_pid"] == 7
 
@@ -221,10 +258,13 @@ def test_curve_logger_uses_epochs_as_steps(mlflow_uri: str) -> None:
     # curves sit under train/ in the UI, apart from Table 1's plain metric names
     hist = tracker.client.get_metric_history(run.run_id, "train/sl/train_loss")
     assert sorted((m.step, m.value) for m in hist) == [(0, 2.0), (1, 1.0)]
-    assert [m.step for m in tracker.client.get_metric_history(run.run_id,
-                                                              "train/sl/val_loss")] == [3]
-    assert set(tracker.client.get_run(run.run_id).data.metrics) == {"train/sl/train_loss",
-                                                                     "train/sl/val_loss"}
+    assert [m.step for m in tracker.client.get_metric_history(run.run_id, "train/sl/val_loss")] == [
+        3
+    ]
+    assert set(tracker.client.get_run(run.run_id).data.metrics) == {
+        "train/sl/train_loss",
+        "train/sl/val_loss",
+    }
 
 
 def _open_tracker(uri: str) -> None:
@@ -244,4 +284,3 @@ def test_concurrent_first_use_of_a_new_sqlite_store(tmp_path):
     for p in procs:
         p.join(120)
     assert [p.exitcode for p in procs] == [0, 0]
-

@@ -6,5 +6,15 @@ from mpcil.algos.sc import StateCloning
 from mpcil.algos.sl import SupervisedLearning
 from mpcil.algos.stages import ALGOS, Budget, Stage, fit, make_datamodule, make_stages
 
-__all__ = ["ALGOS", "BehaviouralCloning", "Budget", "Stage", "StateCloning",
-           "SupervisedLearning", "fit", "make_datamodule", "make_stages", "ol_predictions"]
+__all__ = [
+    "ALGOS",
+    "BehaviouralCloning",
+    "Budget",
+    "Stage",
+    "StateCloning",
+    "SupervisedLearning",
+    "fit",
+    "make_datamodule",
+    "make_stages",
+    "ol_predictions",
+]

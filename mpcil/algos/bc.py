@@ -31,8 +31,9 @@ def ol_predictions(policy: Any, datamodule: Any) -> tuple[np.ndarray, np.ndarray
     """Policy actions ``pi(s*_t)`` and human actions ``a*_t`` on every step of the held-out OL
     windows, flattened to 1-D numpy arrays (input of the ``ol_error`` metric)."""
     if datamodule.action != policy.action:
-        raise ValueError(f"datamodule action {datamodule.action!r} differs from the policy's "
-                         f"{policy.action!r}")
+        raise ValueError(
+            f"datamodule action {datamodule.action!r} differs from the policy's {policy.action!r}"
+        )
     batch = datamodule.validation_batch("ol")
     s = batch["states"]
     dtype = next((p.dtype for p in policy.parameters()), torch.float64)

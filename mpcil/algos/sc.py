@@ -32,13 +32,14 @@ class StateCloning:
     needs_plant = True
     learns_mpc_weights = True  # NN-MPC's W_u too (paper sec. 4.5)
 
-    def __init__(self, plant: Plant | None = None,
-                 model: Mapping[str, float] | None = None) -> None:
+    def __init__(
+        self, plant: Plant | None = None, model: Mapping[str, float] | None = None
+    ) -> None:
         """Args:
-            plant: the black box to roll out on (or :meth:`bind` it later).
-            model: the car of the model f whose Jacobians replace the plant's in the backward
-                pass (:class:`mpcil.vehicle.VehicleParams` fields; None: the nominal car). A
-                policy with an MPC uses its own MPC model instead.
+        plant: the black box to roll out on (or :meth:`bind` it later).
+        model: the car of the model f whose Jacobians replace the plant's in the backward
+            pass (:class:`mpcil.vehicle.VehicleParams` fields; None: the nominal car). A
+            policy with an MPC uses its own MPC model instead.
         """
         self.plant: Plant | None = None
         self.model_params = VehicleParams.coerce(model)
@@ -54,15 +55,18 @@ class StateCloning:
         plant = self.plant
         key = (id(plant.track), policy.action)
         if key not in self._models:
-            self._models[key] = MPCModel(plant.track, policy.action, self.model_params,
-                                         v_x=plant.v_x)
+            self._models[key] = MPCModel(
+                plant.track, policy.action, self.model_params, v_x=plant.v_x
+            )
         return self._models[key]
 
     def bind(self, plant: Plant) -> "StateCloning":
         """Roll out on ``plant`` (the training loop binds the row's plant before the stage)."""
         if not isinstance(plant, Plant):
-            raise ValueError(f"state cloning needs a mpcil.plants.Plant to roll out on, got "
-                             f"{type(plant).__name__}")
+            raise ValueError(
+                f"state cloning needs a mpcil.plants.Plant to roll out on, got "
+                f"{type(plant).__name__}"
+            )
         self.plant = plant
         return self
 
@@ -71,8 +75,9 @@ class StateCloning:
             raise RuntimeError("StateCloning has no plant: bind(plant) before training")
         target = batch["states"]
         n_steps = target.shape[1] - 1
-        states, valid = differentiable_rollout(policy, self.plant, batch["obs0"], n_steps,
-                                               model=self._model(policy))
+        states, valid = differentiable_rollout(
+            policy, self.plant, batch["obs0"], n_steps, model=self._model(policy)
+        )
         err = ((states[:, 1:, D] - target[:, 1:, D].to(states.dtype)) ** 2).sum(1)
         self.last_valid_fraction = float(valid.double().mean())
         if bool(valid.all()):
@@ -83,5 +88,7 @@ class StateCloning:
 
 def same_road(a: Any, b: Any) -> bool:
     """Do two tracks have the same curvature knots?"""
-    return a is b or (np.array_equal(a.knots_sigma, b.knots_sigma)
-                      and np.array_equal(a.knots_kappa, b.knots_kappa))
+    return a is b or (
+        np.array_equal(a.knots_sigma, b.knots_sigma)
+        and np.array_equal(a.knots_kappa, b.knots_kappa)
+    )

@@ -23,8 +23,8 @@ class SupervisedLearning:
 
     def __init__(self, weight_d: float = 1.0, weight_phi: float = 1.0) -> None:
         """Args:
-            weight_d: weight of the squared setpoint error in d (1/m^2; the paper's loss: 1).
-            weight_phi: weight of the squared error in phi (1/rad^2; the paper's loss: 1).
+        weight_d: weight of the squared setpoint error in d (1/m^2; the paper's loss: 1).
+        weight_phi: weight of the squared error in phi (1/rad^2; the paper's loss: 1).
         """
         for name, w in (("weight_d", weight_d), ("weight_phi", weight_phi)):
             if isinstance(w, bool) or not isinstance(w, (int, float)) or not w >= 0:

@@ -56,13 +56,17 @@ class Budget:
 
     def __post_init__(self) -> None:
         if self.sc_grad_clip is not None and not self.sc_grad_clip > 0:
-            raise ValueError(f"budget sc_grad_clip must be positive (or None), got {self.sc_grad_clip!r}")
+            raise ValueError(
+                f"budget sc_grad_clip must be positive (or None), got {self.sc_grad_clip!r}"
+            )
         for name, value in asdict(self).items():
             if name.startswith("sc_") and name != "sc_epochs":
                 continue
             if value is not None and (int(value) != value or value < 1):
-                raise ValueError(f"budget {name} must be a positive integer (or None for the caps), "
-                                 f"got {value!r}")
+                raise ValueError(
+                    f"budget {name} must be a positive integer (or None for the caps), "
+                    f"got {value!r}"
+                )
 
     @classmethod
     def paper(cls) -> "Budget":
@@ -73,8 +77,16 @@ class Budget:
     def smoke(cls) -> "Budget":
         """A tiny budget for tests and CI: 2 OL epochs of 2 batches of 16 windows (16 held out),
         1 SC epoch of 1 batch of 4 windows (4 held out)."""
-        return cls(ol_epochs=2, sc_epochs=1, ol_batch=16, cl_batch=4, max_ol_batches=2,
-                   max_cl_batches=1, val_windows=16, cl_val_windows=4)
+        return cls(
+            ol_epochs=2,
+            sc_epochs=1,
+            ol_batch=16,
+            cl_batch=4,
+            max_ol_batches=2,
+            max_cl_batches=1,
+            val_windows=16,
+            cl_val_windows=4,
+        )
 
     def with_(self, **changes: Any) -> "Budget":
         return replace(self, **changes)
@@ -97,8 +109,9 @@ class Stage:
     def __post_init__(self) -> None:
         if self.objective is None:
             if self.name not in OBJECTIVES:
-                raise ValueError(f"stage {self.name!r} has no objective; built-in ones: "
-                                 f"{', '.join(OBJECTIVES)}")
+                raise ValueError(
+                    f"stage {self.name!r} has no objective; built-in ones: {', '.join(OBJECTIVES)}"
+                )
             object.__setattr__(self, "objective", OBJECTIVES[self.name]())
 
     @property
@@ -112,8 +125,11 @@ class Stage:
         return bool(getattr(self.objective, "learns_mpc_weights", False))
 
 
-OBJECTIVES: dict[str, type] = {"bc": BehaviouralCloning, "sl": SupervisedLearning,
-                               "sc": StateCloning}
+OBJECTIVES: dict[str, type] = {
+    "bc": BehaviouralCloning,
+    "sl": SupervisedLearning,
+    "sc": StateCloning,
+}
 """The built-in losses by stage name (what ``make_stages("sl_sc")`` uses)."""
 
 
@@ -136,16 +152,28 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
     out = []
     for name, objective in algo.items():
         if getattr(objective, "data", "ol") == "cl":
-            out.append(Stage(name, budget.sc_epochs, budget.max_cl_batches,
-                             grad_clip=budget.sc_grad_clip, restore_best=budget.sc_restore_best,
-                             objective=objective))
+            out.append(
+                Stage(
+                    name,
+                    budget.sc_epochs,
+                    budget.max_cl_batches,
+                    grad_clip=budget.sc_grad_clip,
+                    restore_best=budget.sc_restore_best,
+                    objective=objective,
+                )
+            )
         else:
             out.append(Stage(name, budget.ol_epochs, budget.max_ol_batches, objective=objective))
     return out
 
 
-def make_datamodule(demos: Any, policy: Any, budget: Budget | None = None, seed: int = 0,
-                    windows: Mapping[str, float] | None = None) -> Any:
+def make_datamodule(
+    demos: Any,
+    policy: Any,
+    budget: Budget | None = None,
+    seed: int = 0,
+    windows: Mapping[str, float] | None = None,
+) -> Any:
     """The :class:`mpcil.datamodule.DemoDataModule` for ``policy`` at ``budget``.
 
     ``windows``: ``ol_seconds``, ``cl_seconds`` and ``overlap`` of the training windows (the
@@ -154,9 +182,17 @@ def make_datamodule(demos: Any, policy: Any, budget: Budget | None = None, seed:
     from mpcil.datamodule import DemoDataModule
 
     budget = budget or Budget.paper()
-    return DemoDataModule(demos, policy.action, horizon=policy.horizon, ol_batch=budget.ol_batch,
-                          cl_batch=budget.cl_batch, val_windows=budget.val_windows,
-                          cl_val_windows=budget.cl_val_windows, seed=seed, **dict(windows or {}))
+    return DemoDataModule(
+        demos,
+        policy.action,
+        horizon=policy.horizon,
+        ol_batch=budget.ol_batch,
+        cl_batch=budget.cl_batch,
+        val_windows=budget.val_windows,
+        cl_val_windows=budget.cl_val_windows,
+        seed=seed,
+        **dict(windows or {}),
+    )
 
 
 def _objective(stage: Stage, plant: Any) -> Any:
@@ -172,18 +208,23 @@ def _check(policy: Any, stages: list[Stage], datamodule: Any, plant: Any) -> Non
     if not any(True for _ in policy.parameters()):
         raise ValueError(f"the {policy.kind} policy has no parameters to train; use algo=none")
     if datamodule.action != policy.action:
-        raise ValueError(f"datamodule action {datamodule.action!r} differs from the policy's "
-                         f"{policy.action!r}")
+        raise ValueError(
+            f"datamodule action {datamodule.action!r} differs from the policy's {policy.action!r}"
+        )
     for stage in stages:
         objective = stage.objective
         if getattr(objective, "needs_setpoints", False):
             if not getattr(policy, "has_setpoints", False):
-                raise ValueError(f"algo stage {stage.name} trains NN setpoints; policy "
-                                 f"{policy.kind!r} has none (use policy=nnmpc, or bc / sc)")
+                raise ValueError(
+                    f"algo stage {stage.name} trains NN setpoints; policy "
+                    f"{policy.kind!r} has none (use policy=nnmpc, or bc / sc)"
+                )
             if datamodule.horizon != policy.horizon:
-                raise ValueError(f"SL targets are at t + N: the datamodule was built with "
-                                 f"horizon {datamodule.horizon}, the policy's MPC horizon is "
-                                 f"{policy.horizon}")
+                raise ValueError(
+                    f"SL targets are at t + N: the datamodule was built with "
+                    f"horizon {datamodule.horizon}, the policy's MPC horizon is "
+                    f"{policy.horizon}"
+                )
         if getattr(objective, "needs_plant", False):
             if plant is None:
                 raise ValueError(f"stage {stage.name} (closed loop) needs a plant to roll out on")
@@ -301,19 +342,37 @@ def fit(
             trainer = L.Trainer(
                 max_epochs=stage.epochs,
                 max_time=None if max_time is None else timedelta(seconds=max_time - elapsed),
-                accelerator="cpu", devices=1, precision="64-true",
+                accelerator="cpu",
+                devices=1,
+                precision="64-true",
                 logger=logger if logger is not None else False,
-                enable_checkpointing=False, enable_progress_bar=progress,
-                enable_model_summary=False, num_sanity_val_steps=0, log_every_n_steps=1,
-                limit_train_batches=stage.max_batches, callbacks=callbacks,
-                gradient_clip_val=stage.grad_clip, gradient_clip_algorithm="norm",
+                enable_checkpointing=False,
+                enable_progress_bar=progress,
+                enable_model_summary=False,
+                num_sanity_val_steps=0,
+                log_every_n_steps=1,
+                limit_train_batches=stage.max_batches,
+                callbacks=callbacks,
+                gradient_clip_val=stage.grad_clip,
+                gradient_clip_algorithm="norm",
             )
-            trainer.fit(policy, train_dataloaders=datamodule.loader(stage.data, "train"),
-                        val_dataloaders=datamodule.loader(stage.data, "val"))
+            trainer.fit(
+                policy,
+                train_dataloaders=datamodule.loader(stage.data, "train"),
+                val_dataloaders=datamodule.loader(stage.data, "val"),
+            )
         policy.objective = None
         history.update(rec.values)
         last = {k.split("/", 1)[1]: v[-1] for k, v in rec.values.items() if v}
         extra = best.restore(policy) if best is not None else {}
-        summaries.append({"name": stage.name, "epochs": int(trainer.current_epoch),
-                          "time_s": time.perf_counter() - ts, "skipped": False, **last, **extra})
+        summaries.append(
+            {
+                "name": stage.name,
+                "epochs": int(trainer.current_epoch),
+                "time_s": time.perf_counter() - ts,
+                "skipped": False,
+                **last,
+                **extra,
+            }
+        )
     return {"stages": summaries, "history": history, "time_s": time.perf_counter() - t0}

@@ -30,21 +30,29 @@ def _factors(demos) -> str:
     """The kinematic factors of the file's own columns (computed columns left out)."""
     from mpcil.demos.consistency import CHECKS, factors
 
-    given = [c for c in ("t", "sigma", "d", "phi", "delta", "beta", "yaw_rate", "a_y")
-             if c not in demos.meta.get("computed", [])]
+    given = [
+        c
+        for c in ("t", "sigma", "d", "phi", "delta", "beta", "yaw_rate", "a_y")
+        if c not in demos.meta.get("computed", [])
+    ]
     per_lap = [factors({c: getattr(lap, c) for c in given}, demos.track) for lap in demos.laps]
     lines = ["  kinematic factors (min-max over laps; accepted range):"]
     for check in CHECKS:
         values = [f[check.column] for f in per_lap if check.column in f]
         if values:
-            lines.append(f"    {check.column:10s} {min(values):8.4f} - {max(values):8.4f}   "
-                         f"({check.low:g} - {check.high:g})")
+            lines.append(
+                f"    {check.column:10s} {min(values):8.4f} - {max(values):8.4f}   "
+                f"({check.low:g} - {check.high:g})"
+            )
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m mpcil.demos", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m mpcil.demos",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = ap.add_subparsers(dest="cmd", required=True)
     ex = sub.add_parser("export", help="write the synthetic laps as CSV/Parquet")
     ex.add_argument("path")
@@ -54,10 +62,16 @@ def main(argv: list[str] | None = None) -> int:
     ck = sub.add_parser("check", help="validate a demonstrations file and print its statistics")
     ck.add_argument("path")
     ck.add_argument("--resample", action="store_true", help="resample linearly to 10 Hz")
-    ck.add_argument("--no-kinematics", action="store_true",
-                    help="skip the kinematic consistency checks (data you trust)")
-    ck.add_argument("--factors", action="store_true",
-                    help="print the measured kinematic factors (min-max over the laps)")
+    ck.add_argument(
+        "--no-kinematics",
+        action="store_true",
+        help="skip the kinematic consistency checks (data you trust)",
+    )
+    ck.add_argument(
+        "--factors",
+        action="store_true",
+        help="print the measured kinematic factors (min-max over the laps)",
+    )
     args = ap.parse_args(argv)
     track = Track.paper()
     if args.cmd == "export":
@@ -68,13 +82,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {len(demos)} laps ({demos.n_samples} rows) to {path}")
         return 0
     try:
-        demos = read_demos_file(args.path, track, resample=args.resample,
-                                kinematics=not args.no_kinematics)
+        demos = read_demos_file(
+            args.path, track, resample=args.resample, kinematics=not args.no_kinematics
+        )
     except DemosFileError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"{args.path}: {len(demos)} laps, {demos.n_samples} samples, digest "
-          f"{demos.digest[:16]}; computed columns: {', '.join(demos.meta['computed']) or 'none'}")
+    print(
+        f"{args.path}: {len(demos)} laps, {demos.n_samples} samples, digest "
+        f"{demos.digest[:16]}; computed columns: {', '.join(demos.meta['computed']) or 'none'}"
+    )
     if args.factors:
         print(_factors(demos))
     print(_stats(demos))

@@ -71,10 +71,17 @@ class Demonstrations:
 
     def describe(self) -> dict[str, Any]:
         """A JSON-able summary (logged with every run)."""
-        return {"source": self.source, "digest": self.digest, "n_laps": len(self.laps),
-                "n_samples": self.n_samples, "dt": self.laps[0].dt,
-                "duration_s": [round(lap.duration, 3) for lap in self.laps]}
+        return {
+            "source": self.source,
+            "digest": self.digest,
+            "n_laps": len(self.laps),
+            "n_samples": self.n_samples,
+            "dt": self.laps[0].dt,
+            "duration_s": [round(lap.duration, 3) for lap in self.laps],
+        }
 
     def __repr__(self) -> str:
-        return (f"Demonstrations({len(self.laps)} laps, {self.n_samples} samples, "
-                f"source={self.source!r}, digest={self.digest[:12]})")
+        return (
+            f"Demonstrations({len(self.laps)} laps, {self.n_samples} samples, "
+            f"source={self.source!r}, digest={self.digest[:12]})"
+        )

@@ -51,11 +51,10 @@ def _json_default(obj: Any) -> Any:
 def save(demos: Demonstrations, path: Path, config: dict[str, Any]) -> None:
     """Write ``demos`` to ``path`` (npz) atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {name: np.concatenate([getattr(lap, name) for lap in demos.laps])
-              for name in SIGNALS}
-    arrays["action"] = np.concatenate([
-        lap.action if lap.action is not None else np.full(len(lap), np.nan) for lap in demos.laps
-    ])
+    arrays = {name: np.concatenate([getattr(lap, name) for lap in demos.laps]) for name in SIGNALS}
+    arrays["action"] = np.concatenate(
+        [lap.action if lap.action is not None else np.full(len(lap), np.nan) for lap in demos.laps]
+    )
     arrays["lengths"] = np.array([len(lap) for lap in demos.laps], dtype=np.int64)
     header = {
         "format": FORMAT_VERSION,
@@ -63,9 +62,16 @@ def save(demos: Demonstrations, path: Path, config: dict[str, Any]) -> None:
         "source": demos.source,
         "meta": demos.meta,
         "config": config,
-        "laps": [{"dt": lap.dt, "lane_width": lap.lane_width,
-                  "steering_ratio": lap.steering_ratio, "meta": lap.meta,
-                  "has_action": lap.action is not None} for lap in demos.laps],
+        "laps": [
+            {
+                "dt": lap.dt,
+                "lane_width": lap.lane_width,
+                "steering_ratio": lap.steering_ratio,
+                "meta": lap.meta,
+                "has_action": lap.action is not None,
+            }
+            for lap in demos.laps
+        ],
     }
     arrays["header"] = np.array(json.dumps(header, default=_json_default))
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
@@ -95,14 +101,20 @@ def load(path: Path, track: Track) -> Demonstrations | None:
     laps = []
     for i, info in enumerate(header["laps"]):
         sl = slice(int(bounds[i]), int(bounds[i + 1]))
-        laps.append(Trajectory(
-            **{name: cols[name][sl] for name in SIGNALS},
-            action=cols["action"][sl] if info["has_action"] else None,
-            dt=info["dt"], lane_width=info["lane_width"], steering_ratio=info["steering_ratio"],
-            meta=info["meta"]))
+        laps.append(
+            Trajectory(
+                **{name: cols[name][sl] for name in SIGNALS},
+                action=cols["action"][sl] if info["has_action"] else None,
+                dt=info["dt"],
+                lane_width=info["lane_width"],
+                steering_ratio=info["steering_ratio"],
+                meta=info["meta"],
+            )
+        )
     demos = Demonstrations(laps, track, digest="", source=header["source"], meta=header["meta"])
     if demos.digest != header["digest"]:
-        warnings.warn(f"demonstrations cache {path} failed its digest check; regenerating",
-                      stacklevel=2)
+        warnings.warn(
+            f"demonstrations cache {path} failed its digest check; regenerating", stacklevel=2
+        )
         return None
     return demos

@@ -57,16 +57,42 @@ class Check:
 
 
 CHECKS = (
-    Check("sigma", "the arc-length rate is {f} the speed v (cos(phi) - tan(beta) sin(phi)) / "
-          "(1 - kappa d) at v = 50 km/h", 0.95, 1.05),
-    Check("phi", "phi is {f} the heading error the lateral-deviation rate implies "
-          "(d_dot = v (sin(phi) + tan(beta) cos(phi)))", 0.8, 1.25),
-    Check("yaw_rate", "the yaw rate is {f} the heading rate plus curvature times arc-length rate "
-          "(r = phi_dot + kappa(sigma) sigma_dot)", 0.8, 1.25, ("yaw_rate",)),
-    Check("a_y", "a_y is {f} speed times yaw rate plus side-slip rate "
-          "(a_y = v (beta_dot + r))", 0.8, 1.25, ("a_y",)),
-    Check("delta", "delta is {f} the road-wheel angle the yaw rate needs on the nominal car "
-          f"(delta ~ {STEER_GAIN:.3f} s x r)", 0.5, 2.0),
+    Check(
+        "sigma",
+        "the arc-length rate is {f} the speed v (cos(phi) - tan(beta) sin(phi)) / "
+        "(1 - kappa d) at v = 50 km/h",
+        0.95,
+        1.05,
+    ),
+    Check(
+        "phi",
+        "phi is {f} the heading error the lateral-deviation rate implies "
+        "(d_dot = v (sin(phi) + tan(beta) cos(phi)))",
+        0.8,
+        1.25,
+    ),
+    Check(
+        "yaw_rate",
+        "the yaw rate is {f} the heading rate plus curvature times arc-length rate "
+        "(r = phi_dot + kappa(sigma) sigma_dot)",
+        0.8,
+        1.25,
+        ("yaw_rate",),
+    ),
+    Check(
+        "a_y",
+        "a_y is {f} speed times yaw rate plus side-slip rate (a_y = v (beta_dot + r))",
+        0.8,
+        1.25,
+        ("a_y",),
+    ),
+    Check(
+        "delta",
+        "delta is {f} the road-wheel angle the yaw rate needs on the nominal car "
+        f"(delta ~ {STEER_GAIN:.3f} s x r)",
+        0.5,
+        2.0,
+    ),
 )
 CHECKS_BY_COLUMN = {c.column: c for c in CHECKS}
 SIGNED = ("d", "phi", "delta", "beta", "yaw_rate", "a_y")
@@ -150,14 +176,19 @@ def factors(lap: dict[str, np.ndarray], track: Track) -> dict[str, float]:
         # column's own integral or mean is the regressor, so noise in the implied side (from
         # differences of other columns) does not bias it
         # small-angle form of the d rate: d_dot ~ v (phi + beta)
-        out["phi"] = _scale(_window_increment(d) - _window_integral(v * beta, t),
-                            _window_integral(v * phi, t))
+        out["phi"] = _scale(
+            _window_increment(d) - _window_integral(v * beta, t), _window_integral(v * phi, t)
+        )
         if "yaw_rate" in lap:
-            out["yaw_rate"] = _scale(_window_increment(phi) + _window_integral(kappa * s_dot, t),
-                                     _window_integral(lap["yaw_rate"], t))
+            out["yaw_rate"] = _scale(
+                _window_increment(phi) + _window_integral(kappa * s_dot, t),
+                _window_integral(lap["yaw_rate"], t),
+            )
         if "a_y" in lap:
-            out["a_y"] = _scale(v * (_window_increment(beta) + _window_integral(r, t)),
-                                _window_integral(lap["a_y"], t))
+            out["a_y"] = _scale(
+                v * (_window_increment(beta) + _window_integral(r, t)),
+                _window_integral(lap["a_y"], t),
+            )
         out["delta"] = _scale(_window_mean(STEER_GAIN * r), _window_mean(delta))
     return {k: float(f) for k, f in out.items() if np.isfinite(f)}
 
@@ -179,12 +210,14 @@ class Correction:
 def _scaled(columns: tuple[str, ...], by: float) -> Callable:
     def apply(lap: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {**lap, **{c: lap[c] * by for c in columns}}
+
     return apply
 
 
 def _swapped(a: str, b: str) -> Callable:
     def apply(lap: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {**lap, a: lap[b], b: lap[a]}
+
     return apply
 
 
@@ -192,34 +225,63 @@ def corrections(present: tuple[str, ...], steering_ratio: float) -> list[Correct
     """Every single mistake mpcil can name, for the columns ``present``, likeliest first."""
     out: list[Correction] = []
     if "sigma" in present:
-        out.append(Correction(("sigma",), "arc length in km instead of m (x1/1000)",
-                              _scaled(("sigma",), 1000.0)))
+        out.append(
+            Correction(
+                ("sigma",), "arc length in km instead of m (x1/1000)", _scaled(("sigma",), 1000.0)
+            )
+        )
     if "a_y" in present:
-        out.append(Correction(("a_y",), f"an acceleration in g instead of m/s^2 (x1/{G})",
-                              _scaled(("a_y",), G)))
+        out.append(
+            Correction(
+                ("a_y",), f"an acceleration in g instead of m/s^2 (x1/{G})", _scaled(("a_y",), G)
+            )
+        )
     if "delta" in present:
-        out.append(Correction(("delta",), "a steering-wheel angle where the road-wheel angle "
-                              f"belongs (x steering ratio {steering_ratio:g})",
-                              _scaled(("delta",), 1.0 / steering_ratio)))
+        out.append(
+            Correction(
+                ("delta",),
+                "a steering-wheel angle where the road-wheel angle "
+                f"belongs (x steering ratio {steering_ratio:g})",
+                _scaled(("delta",), 1.0 / steering_ratio),
+            )
+        )
     for c in ANGLES:
         if c in present:
-            unit = ("a yaw rate in deg/s instead of rad/s" if c == "yaw_rate"
-                    else "an angle in degrees instead of radians")
-            out.append(Correction((c,), f"{unit} (x{DEG:.1f})",
-                                  _scaled((c,), 1.0 / DEG)))
+            unit = (
+                "a yaw rate in deg/s instead of rad/s"
+                if c == "yaw_rate"
+                else "an angle in degrees instead of radians"
+            )
+            out.append(Correction((c,), f"{unit} (x{DEG:.1f})", _scaled((c,), 1.0 / DEG)))
     angles = tuple(c for c in ANGLES if c in present)
     if len(angles) > 1:
-        out.append(Correction(angles, f"every angle in degrees instead of radians (x{DEG:.1f})",
-                              _scaled(angles, 1.0 / DEG)))
+        out.append(
+            Correction(
+                angles,
+                f"every angle in degrees instead of radians (x{DEG:.1f})",
+                _scaled(angles, 1.0 / DEG),
+            )
+        )
     if "delta" in present:
-        out.append(Correction(("delta",), "a steering-wheel angle in degrees where the "
-                              f"road-wheel angle in rad belongs (x{steering_ratio:g} x "
-                              f"{DEG:.1f})", _scaled(("delta",), 1.0 / (DEG * steering_ratio))))
+        out.append(
+            Correction(
+                ("delta",),
+                "a steering-wheel angle in degrees where the "
+                f"road-wheel angle in rad belongs (x{steering_ratio:g} x "
+                f"{DEG:.1f})",
+                _scaled(("delta",), 1.0 / (DEG * steering_ratio)),
+            )
+        )
     for c in SIGNED:
         if c in present:
-            out.append(Correction((c,), "the opposite sign convention (x-1; accepted: d and "
-                                  "angles positive to the left, counter-clockwise)",
-                                  _scaled((c,), -1.0)))
+            out.append(
+                Correction(
+                    (c,),
+                    "the opposite sign convention (x-1; accepted: d and "
+                    "angles positive to the left, counter-clockwise)",
+                    _scaled((c,), -1.0),
+                )
+            )
     swappable = [c for c in SIGNED if c in present]
     for a, b in combinations(swappable, 2):
         out.append(Correction((a, b), f"columns '{a}' and '{b}' swapped", _swapped(a, b)))
@@ -245,20 +307,25 @@ class Finding:
         if self.correction is not None:
             problem += f"; likely {self.correction.mistake}"
         else:
-            problem += ("; no single unit mistake (degrees x57.3, g x1/9.81, steering-wheel angle "
-                        "x~15, km x1/1000, sign x-1) or column swap explains it: were the laps "
-                        "driven on this track, at 50 km/h?")
+            problem += (
+                "; no single unit mistake (degrees x57.3, g x1/9.81, steering-wheel angle "
+                "x~15, km x1/1000, sign x-1) or column swap explains it: were the laps "
+                "driven on this track, at 50 km/h?"
+            )
         others = {k: v for k, v in self.failed.items() if k != self.check}
         if others:
             problem += " (also off: " + ", ".join(f"{k} x{v:.4g}" for k, v in others.items()) + ")"
-        accepted = (f"SI units (m, rad, rad/s, m/s^2) at about 50 km/h, the factor of "
-                    f"'{self.check}' within {check.low:g}-{check.high:g} (or read with "
-                    "kinematics=False)")
+        accepted = (
+            f"SI units (m, rad, rad/s, m/s^2) at about 50 km/h, the factor of "
+            f"'{self.check}' within {check.low:g}-{check.high:g} (or read with "
+            "kinematics=False)"
+        )
         return problem, accepted
 
 
-def diagnose(laps: list[dict[str, np.ndarray]], track: Track,
-             steering_ratios: list[float]) -> Finding | None:
+def diagnose(
+    laps: list[dict[str, np.ndarray]], track: Track, steering_ratios: list[float]
+) -> Finding | None:
     """``None`` if every lap passes every check; else the first failure, explained if possible."""
     failed = [(i, failures(lap, track)) for i, lap in enumerate(laps)]
     failed = [(i, f) for i, f in failed if f]

@@ -68,20 +68,29 @@ class _Reader:
         self.path = path
         self.is_csv = SUFFIXES.get(path.suffix.lower()) == "csv"
 
-    def fail(self, problem: str, accepted: str, column: str | None = None,
-             row: int | None = None, last_row: int | None = None) -> DemosFileError:
+    def fail(
+        self,
+        problem: str,
+        accepted: str,
+        column: str | None = None,
+        row: int | None = None,
+        last_row: int | None = None,
+    ) -> DemosFileError:
         """One line: file, column, row (or rows ``row``-``last_row``), problem, what is accepted."""
         where = []
         if column is not None:
             where.append(f"column '{column}'")
         if row is not None and last_row is not None:
-            where.append(f"rows {row + 1}-{last_row + 1}"
-                         + (f" (lines {row + 2}-{last_row + 2})" if self.is_csv else ""))
+            where.append(
+                f"rows {row + 1}-{last_row + 1}"
+                + (f" (lines {row + 2}-{last_row + 2})" if self.is_csv else "")
+            )
         elif row is not None:
             where.append(f"row {row + 1}" + (f" (line {row + 2})" if self.is_csv else ""))
         loc = (", " + ", ".join(where)) if where else ""
-        return DemosFileError(_one_line(f"demonstrations file '{self.path}'{loc}: {problem}; "
-                                        f"accepted: {accepted}"))
+        return DemosFileError(
+            _one_line(f"demonstrations file '{self.path}'{loc}: {problem}; accepted: {accepted}")
+        )
 
 
 def _one_line(text: str, limit: int | None = None) -> str:
@@ -91,8 +100,13 @@ def _one_line(text: str, limit: int | None = None) -> str:
     return text if limit is None or len(text) <= limit else text[:limit] + "..."
 
 
-def read_demos_file(path: str | Path, track: Track, steering_ratio: float | None = None,
-                    resample: bool = False, kinematics: bool = True) -> Demonstrations:
+def read_demos_file(
+    path: str | Path,
+    track: Track,
+    steering_ratio: float | None = None,
+    resample: bool = False,
+    kinematics: bool = True,
+) -> Demonstrations:
     """Read a user's laps (CSV or Parquet, by suffix) into :class:`Demonstrations`.
 
     Args:
@@ -113,8 +127,9 @@ def read_demos_file(path: str | Path, track: Track, steering_ratio: float | None
     r = _Reader(path)
     kind = SUFFIXES.get(path.suffix.lower())
     if kind is None:
-        raise r.fail(f"unsupported file type '{path.suffix or '(none)'}'",
-                     "a .csv, .parquet or .pq file")
+        raise r.fail(
+            f"unsupported file type '{path.suffix or '(none)'}'", "a .csv, .parquet or .pq file"
+        )
     _probe(path, r)
     try:
         if kind == "csv":
@@ -123,15 +138,20 @@ def read_demos_file(path: str | Path, track: Track, steering_ratio: float | None
             frame = pd.read_parquet(path)
     except Exception as exc:  # pandas / pyarrow raise many types
         msg = _one_line(str(exc), 200) or type(exc).__name__
-        raise r.fail(f"cannot be parsed as {kind.upper()} ({msg})",
-                     f"a {kind.upper()} table with columns {', '.join(REQUIRED)}") from exc
+        raise r.fail(
+            f"cannot be parsed as {kind.upper()} ({msg})",
+            f"a {kind.upper()} table with columns {', '.join(REQUIRED)}",
+        ) from exc
     frame.columns = [str(c).strip() for c in frame.columns]
     missing = [c for c in REQUIRED if c not in frame.columns]
     if missing:
         found = _one_line(", ".join(frame.columns), 120) or "none"
-        raise r.fail(f"missing column(s) {', '.join(missing)} (found: {found})",
-                     f"required columns {', '.join(REQUIRED)}; optional {', '.join(OPTIONAL)}, "
-                     f"{RATIO_COLUMN}", column=missing[0])
+        raise r.fail(
+            f"missing column(s) {', '.join(missing)} (found: {found})",
+            f"required columns {', '.join(REQUIRED)}; optional {', '.join(OPTIONAL)}, "
+            f"{RATIO_COLUMN}",
+            column=missing[0],
+        )
     if len(frame) == 0:
         raise r.fail("the file has a header but no rows", "at least one lap of rows")
     present = [c for c in OPTIONAL if c in frame.columns]
@@ -143,17 +163,26 @@ def read_demos_file(path: str | Path, track: Track, steering_ratio: float | None
         if kinematics:  # a unit mistake the checks can name (with its factor) is the better line
             _explain(cols, r, track, resample, steering_ratio)
         raise out_of_range from None
-    laps = [_lap_data(cols, rows, lap_id, r, resample)
-            for lap_id, rows in _split_laps(cols["lap"], r)]
+    laps = [
+        _lap_data(cols, rows, lap_id, r, resample) for lap_id, rows in _split_laps(cols["lap"], r)
+    ]
     ratios = [_steering_ratio(lap, r, steering_ratio) for lap in laps]
     if kinematics:
         _check_kinematics(laps, ratios, r, track)
     trajectories = [_trajectory(lap, ratio, track) for lap, ratio in zip(laps, ratios)]
-    return Demonstrations(trajectories, track, source=f"file:{path.name}",
-                          meta={"path": str(path.resolve()), "columns": list(frame.columns),
-                                "computed": [c for c in OPTIONAL if c not in present],
-                                "steering_ratio_source": "file" if extra else "default",
-                                "resampled": bool(resample), "kinematics_checked": kinematics})
+    return Demonstrations(
+        trajectories,
+        track,
+        source=f"file:{path.name}",
+        meta={
+            "path": str(path.resolve()),
+            "columns": list(frame.columns),
+            "computed": [c for c in OPTIONAL if c not in present],
+            "steering_ratio_source": "file" if extra else "default",
+            "resampled": bool(resample),
+            "kinematics_checked": kinematics,
+        },
+    )
 
 
 def _probe(path: Path, r: _Reader) -> None:
@@ -163,28 +192,42 @@ def _probe(path: Path, r: _Reader) -> None:
     try:
         mode = path.stat().st_mode
     except FileNotFoundError:
-        raise r.fail("the file does not exist",
-                     "a path to an existing .csv or .parquet file") from None
+        raise r.fail(
+            "the file does not exist", "a path to an existing .csv or .parquet file"
+        ) from None
     except OSError as exc:
-        raise r.fail(f"cannot be accessed ({exc.strerror or exc})",
-                     "a readable .csv or .parquet file") from None
+        raise r.fail(
+            f"cannot be accessed ({exc.strerror or exc})", "a readable .csv or .parquet file"
+        ) from None
     if stat.S_ISDIR(mode):
         raise r.fail("is a directory", "a path to a .csv or .parquet file")
     if not stat.S_ISREG(mode):
-        what = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else "a socket"
-                if stat.S_ISSOCK(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
-                else "not a regular file")
-        raise r.fail(f"is {what}, not a regular file",
-                     "a regular .csv or .parquet file (copy a stream to a file first)")
+        what = (
+            "a FIFO (named pipe)"
+            if stat.S_ISFIFO(mode)
+            else "a socket"
+            if stat.S_ISSOCK(mode)
+            else "a device"
+            if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else "not a regular file"
+        )
+        raise r.fail(
+            f"is {what}, not a regular file",
+            "a regular .csv or .parquet file (copy a stream to a file first)",
+        )
     try:
         with path.open("rb") as fh:
             head = fh.read(1)
     except OSError as exc:
-        raise r.fail(f"cannot be read ({exc.strerror or exc})",
-                     "a .csv or .parquet file the current user can read") from None
+        raise r.fail(
+            f"cannot be read ({exc.strerror or exc})",
+            "a .csv or .parquet file the current user can read",
+        ) from None
     if not head:
-        raise r.fail("the file is empty", f"a header with columns {', '.join(REQUIRED)} "
-                                         "and at least one lap of rows")
+        raise r.fail(
+            "the file is empty",
+            f"a header with columns {', '.join(REQUIRED)} and at least one lap of rows",
+        )
 
 
 def _numeric(series: Any, column: str, r: _Reader) -> np.ndarray:
@@ -193,8 +236,12 @@ def _numeric(series: Any, column: str, r: _Reader) -> np.ndarray:
     values = pd.to_numeric(series, errors="coerce").to_numpy(dtype=float)
     bad = np.flatnonzero(np.isnan(values) & series.notna().to_numpy())
     if bad.size:
-        raise r.fail(f"value {series.iloc[bad[0]]!r} is not a number", "numbers (SI units)",
-                     column, int(bad[0]))
+        raise r.fail(
+            f"value {series.iloc[bad[0]]!r} is not a number",
+            "numbers (SI units)",
+            column,
+            int(bad[0]),
+        )
     missing = np.flatnonzero(~np.isfinite(values))
     if missing.size:
         i = int(missing[0])
@@ -207,32 +254,42 @@ def _check_values(cols: dict[str, np.ndarray], r: _Reader, track: Track) -> None
     lap = cols["lap"]
     frac = np.flatnonzero(lap != np.round(lap))
     if frac.size:
-        raise r.fail(f"lap id {lap[frac[0]]:g} is not an integer", "integer lap ids", "lap",
-                     int(frac[0]))
+        raise r.fail(
+            f"lap id {lap[frac[0]]:g} is not an integer", "integer lap ids", "lap", int(frac[0])
+        )
     for name, (limit, unit) in LIMITS.items():
         if name not in cols:
             continue
         over = np.flatnonzero(np.abs(cols[name]) > limit)
         if over.size:
             i = int(over[0])
-            raise r.fail(f"value {cols[name][i]:g} is out of the physical range"
-                         + _unit_hint(name, np.max(np.abs(cols[name])), limit),
-                         f"|{name}| <= {limit:.4g} {unit}", name, i)
+            raise r.fail(
+                f"value {cols[name][i]:g} is out of the physical range"
+                + _unit_hint(name, np.max(np.abs(cols[name])), limit),
+                f"|{name}| <= {limit:.4g} {unit}",
+                name,
+                i,
+            )
     lo, hi = -SIGMA_MARGIN, track.length + SIGMA_MARGIN
     off = np.flatnonzero((cols["sigma"] < lo) | (cols["sigma"] > hi))
     if off.size:
         i = int(off[0])
-        raise r.fail(f"sigma {cols['sigma'][i]:g} m is not on the track "
-                     f"(length {track.length:g} m)", f"{lo:g} <= sigma <= {hi:g} m", "sigma", i)
+        raise r.fail(
+            f"sigma {cols['sigma'][i]:g} m is not on the track (length {track.length:g} m)",
+            f"{lo:g} <= sigma <= {hi:g} m",
+            "sigma",
+            i,
+        )
 
 
 # (factor, mistake) a column out of its range may have; the first that brings it in is named
 _RANGE_MISTAKES = {
     "d": [(100.0, "a length in cm instead of m (x100)")],
     "phi": [(consistency.DEG, "an angle in degrees instead of radians (x57.3)")],
-    "delta": [(consistency.DEG, "an angle in degrees instead of radians (x57.3)"),
-              (DEFAULT_STEERING_RATIO * consistency.DEG,
-               "a steering-wheel angle in degrees (x15 x57.3)")],
+    "delta": [
+        (consistency.DEG, "an angle in degrees instead of radians (x57.3)"),
+        (DEFAULT_STEERING_RATIO * consistency.DEG, "a steering-wheel angle in degrees (x15 x57.3)"),
+    ],
     "beta": [(consistency.DEG, "an angle in degrees instead of radians (x57.3)")],
     "yaw_rate": [(consistency.DEG, "a rate in deg/s instead of rad/s (x57.3)")],
     "a_y": [(100.0, "an acceleration in cm/s^2 (x100)")],
@@ -252,8 +309,12 @@ def _split_laps(lap: np.ndarray, r: _Reader) -> list[tuple[int, np.ndarray]]:
     seen: set[int] = set()
     for s, lap_id in zip(starts, ids):
         if lap_id in seen:
-            raise r.fail(f"lap {lap_id} appears again after other laps",
-                         "the rows of each lap contiguous, in time order", "lap", int(s))
+            raise r.fail(
+                f"lap {lap_id} appears again after other laps",
+                "the rows of each lap contiguous, in time order",
+                "lap",
+                int(s),
+            )
         seen.add(lap_id)
     ends = np.concatenate([starts[1:], [lap.size]])
     return [(int(i), np.arange(s, e)) for i, s, e in zip(ids, starts, ends)]
@@ -267,37 +328,59 @@ class _Lap(dict):
     last_row: int
 
 
-def _lap_data(cols: dict[str, np.ndarray], rows: np.ndarray, lap_id: int, r: _Reader,
-              resample: bool) -> _Lap:
+def _lap_data(
+    cols: dict[str, np.ndarray], rows: np.ndarray, lap_id: int, r: _Reader, resample: bool
+) -> _Lap:
     t = cols["t"][rows]
     if rows.size < MIN_SAMPLES:
-        raise r.fail(f"lap {lap_id} has {rows.size} samples", f"at least {MIN_SAMPLES} samples "
-                     f"({MIN_SAMPLES * DT:g} s) per lap", "lap", int(rows[0]))
+        raise r.fail(
+            f"lap {lap_id} has {rows.size} samples",
+            f"at least {MIN_SAMPLES} samples ({MIN_SAMPLES * DT:g} s) per lap",
+            "lap",
+            int(rows[0]),
+        )
     step = np.diff(t)
     back = np.flatnonzero(step <= 0)
     if back.size:
         i = int(rows[back[0] + 1])
-        raise r.fail(f"time {cols['t'][i]:g} s does not increase (previous {t[back[0]]:g} s) in "
-                     f"lap {lap_id}", "strictly increasing t within each lap", "t", i)
+        raise r.fail(
+            f"time {cols['t'][i]:g} s does not increase (previous {t[back[0]]:g} s) in "
+            f"lap {lap_id}",
+            "strictly increasing t within each lap",
+            "t",
+            i,
+        )
     if resample:
         gap = np.flatnonzero(step > 0.5)
         if gap.size:
             i = int(rows[gap[0] + 1])
-            raise r.fail(f"time step {step[gap[0]]:g} s is too long to resample",
-                         "steps <= 0.5 s when resample=True", "t", i)
+            raise r.fail(
+                f"time step {step[gap[0]]:g} s is too long to resample",
+                "steps <= 0.5 s when resample=True",
+                "t",
+                i,
+            )
     else:
         off = np.flatnonzero(np.abs(step - DT) > DT_TOLERANCE)
         if off.size:
             i = int(rows[off[0] + 1])
-            raise r.fail(f"time step {step[off[0]]:g} s in lap {lap_id}",
-                         f"samples every {DT:g} s (+-{DT_TOLERANCE:g} s), or read with "
-                         "resample=True", "t", i)
+            raise r.fail(
+                f"time step {step[off[0]]:g} s in lap {lap_id}",
+                f"samples every {DT:g} s (+-{DT_TOLERANCE:g} s), or read with resample=True",
+                "t",
+                i,
+            )
     sigma = cols["sigma"][rows]
     back = np.flatnonzero(np.diff(sigma) < -1e-6)
     if back.size:
         i = int(rows[back[0] + 1])
-        raise r.fail(f"sigma goes backwards ({sigma[back[0]]:g} -> {sigma[back[0] + 1]:g} m) "
-                     f"in lap {lap_id}", "non-decreasing sigma within each lap", "sigma", i)
+        raise r.fail(
+            f"sigma goes backwards ({sigma[back[0]]:g} -> {sigma[back[0] + 1]:g} m) "
+            f"in lap {lap_id}",
+            "non-decreasing sigma within each lap",
+            "sigma",
+            i,
+        )
     data = {c: v[rows] for c, v in cols.items() if c != "lap"}
     if resample:
         grid = t[0] + DT * np.arange(int(np.floor((t[-1] - t[0]) / DT + 1e-9)) + 1)
@@ -316,27 +399,45 @@ def _steering_ratio(lap: _Lap, r: _Reader, given: float | None) -> float:
     lo, hi = RATIO_RANGE
     changed = np.flatnonzero(values != values[0])
     if changed.size:
-        raise r.fail(f"the steering ratio changes within lap {lap.lap_id} ({values[0]:g} -> "
-                     f"{values[changed[0]]:g})", "one steering ratio per lap", RATIO_COLUMN,
-                     lap.first_row + int(changed[0]))
+        raise r.fail(
+            f"the steering ratio changes within lap {lap.lap_id} ({values[0]:g} -> "
+            f"{values[changed[0]]:g})",
+            "one steering ratio per lap",
+            RATIO_COLUMN,
+            lap.first_row + int(changed[0]),
+        )
     ratio = float(values[0])
     if not lo <= ratio <= hi:
-        raise r.fail(f"steering ratio {ratio:g} is not a road car's",
-                     f"{lo:g} <= {RATIO_COLUMN} <= {hi:g} (steering-wheel / road-wheel angle)",
-                     RATIO_COLUMN, lap.first_row)
+        raise r.fail(
+            f"steering ratio {ratio:g} is not a road car's",
+            f"{lo:g} <= {RATIO_COLUMN} <= {hi:g} (steering-wheel / road-wheel angle)",
+            RATIO_COLUMN,
+            lap.first_row,
+        )
     if given is not None and float(given) != ratio:
-        raise r.fail(f"the file's steering ratio {ratio:g} differs from the one asked for "
-                     f"({float(given):g})", "either the file's column or steering_ratio=, "
-                     "not two different values", RATIO_COLUMN, lap.first_row)
+        raise r.fail(
+            f"the file's steering ratio {ratio:g} differs from the one asked for "
+            f"({float(given):g})",
+            "either the file's column or steering_ratio=, not two different values",
+            RATIO_COLUMN,
+            lap.first_row,
+        )
     return ratio
 
 
-def _explain(cols: dict[str, np.ndarray], r: _Reader, track: Track, resample: bool,
-             steering_ratio: float | None) -> None:
+def _explain(
+    cols: dict[str, np.ndarray],
+    r: _Reader,
+    track: Track,
+    resample: bool,
+    steering_ratio: float | None,
+) -> None:
     """After a range failure: raise the kinematic finding if a unit mistake explains it."""
     try:
-        laps = [_lap_data(cols, rows, lap_id, r, resample)
-                for lap_id, rows in _split_laps(cols["lap"], r)]
+        laps = [
+            _lap_data(cols, rows, lap_id, r, resample)
+            for lap_id, rows in _split_laps(cols["lap"], r)
+        ]
         ratios = [_steering_ratio(lap, r, steering_ratio) for lap in laps]
     except DemosFileError:
         return  # the range error stays the message
@@ -352,19 +453,33 @@ def _check_kinematics(laps: list[_Lap], ratios: list[float], r: _Reader, track: 
         return
     lap = laps[finding.lap_index]
     problem, accepted = finding.describe()
-    laps_note = (f" (in {finding.n_failed_laps} of {len(laps)} laps)" if len(laps) > 1 else "")
-    raise r.fail(f"lap {lap.lap_id}: {problem}{laps_note}", accepted, finding.column,
-                 lap.first_row, lap.last_row)
+    laps_note = f" (in {finding.n_failed_laps} of {len(laps)} laps)" if len(laps) > 1 else ""
+    raise r.fail(
+        f"lap {lap.lap_id}: {problem}{laps_note}",
+        accepted,
+        finding.column,
+        lap.first_row,
+        lap.last_row,
+    )
 
 
 def _trajectory(lap: _Lap, steering_ratio: float, track: Track) -> Trajectory:
     data = _complete(dict(lap), track)
-    return Trajectory(t=data["t"] - data["t"][0], beta=data["beta"],
-                      yaw_rate=data["yaw_rate"], sigma=data["sigma"], d=data["d"],
-                      phi=data["phi"], delta=data["delta"], a_y=data["a_y"],
-                      action=data["delta"].copy(), dt=DT, lane_width=track.lane_width,
-                      steering_ratio=steering_ratio,
-                      meta={"source": "file", "lap": lap.lap_id, "t0": float(data["t"][0])})
+    return Trajectory(
+        t=data["t"] - data["t"][0],
+        beta=data["beta"],
+        yaw_rate=data["yaw_rate"],
+        sigma=data["sigma"],
+        d=data["d"],
+        phi=data["phi"],
+        delta=data["delta"],
+        a_y=data["a_y"],
+        action=data["delta"].copy(),
+        dt=DT,
+        lane_width=track.lane_width,
+        steering_ratio=steering_ratio,
+        meta={"source": "file", "lap": lap.lap_id, "t0": float(data["t"][0])},
+    )
 
 
 def _complete(data: dict[str, np.ndarray], track: Track) -> dict[str, np.ndarray]:
@@ -398,15 +513,28 @@ def write_demos_file(demos: Demonstrations, path: str | Path) -> Path:
     path = Path(path)
     kind = SUFFIXES.get(path.suffix.lower())
     if kind is None:
-        raise ValueError(f"cannot write demonstrations to '{path}': unsupported file type "
-                         f"'{path.suffix or '(none)'}'; accepted: .csv, .parquet, .pq")
+        raise ValueError(
+            f"cannot write demonstrations to '{path}': unsupported file type "
+            f"'{path.suffix or '(none)'}'; accepted: .csv, .parquet, .pq"
+        )
     parts = []
     for i, lap in enumerate(demos.laps):
-        parts.append(pd.DataFrame({
-            "lap": np.full(len(lap), i, dtype=np.int64), "t": lap.t, "sigma": lap.sigma,
-            "d": lap.d, "phi": lap.phi, "delta": lap.delta, "beta": lap.beta,
-            "yaw_rate": lap.yaw_rate, "a_y": lap.a_y,
-            RATIO_COLUMN: np.full(len(lap), float(lap.steering_ratio))}))
+        parts.append(
+            pd.DataFrame(
+                {
+                    "lap": np.full(len(lap), i, dtype=np.int64),
+                    "t": lap.t,
+                    "sigma": lap.sigma,
+                    "d": lap.d,
+                    "phi": lap.phi,
+                    "delta": lap.delta,
+                    "beta": lap.beta,
+                    "yaw_rate": lap.yaw_rate,
+                    "a_y": lap.a_y,
+                    RATIO_COLUMN: np.full(len(lap), float(lap.steering_ratio)),
+                }
+            )
+        )
     frame = pd.concat(parts, ignore_index=True)
     path.parent.mkdir(parents=True, exist_ok=True)
     if kind == "csv":

@@ -31,8 +31,9 @@ class SyntheticDemos:
 
     source = "synthetic"
 
-    def __init__(self, n_laps: int = 10, seed: int = 0,
-                 driver: Mapping[str, float] | None = None) -> None:
+    def __init__(
+        self, n_laps: int = 10, seed: int = 0, driver: Mapping[str, float] | None = None
+    ) -> None:
         if isinstance(n_laps, bool) or not isinstance(n_laps, int) or n_laps < 1:
             raise ValueError(f"demos.n_laps={n_laps!r} must be an integer >= 1 (the paper: 10)")
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
@@ -47,8 +48,14 @@ class SyntheticDemos:
         """Drive ``plant`` on ``track`` (or read the laps from the on-disk cache)."""
         from mpcil.demos.synthetic import generate
 
-        return generate(track, plant, n_laps=self.n_laps, seed=self.seed,
-                        params=self.driver or None, progress=progress)
+        return generate(
+            track,
+            plant,
+            n_laps=self.n_laps,
+            seed=self.seed,
+            params=self.driver or None,
+            progress=progress,
+        )
 
     def fingerprint(self) -> dict[str, Any]:
         """What the resume key needs beyond the config (nothing: the config says it all)."""
@@ -67,8 +74,10 @@ class FileDemos:
     def __init__(self, path: str | Path) -> None:
         p = Path(str(path)).expanduser()
         if not p.is_file():
-            raise ValueError(f"demos.path={path}: no such file; accepted: a .csv or .parquet "
-                             "file of laps (docs/demos.md)")
+            raise ValueError(
+                f"demos.path={path}: no such file; accepted: a .csv or .parquet "
+                "file of laps (docs/demos.md)"
+            )
         self.path = p.resolve()
 
     def load(self, track: Track, plant: Any = None, progress: bool = True) -> Demonstrations:

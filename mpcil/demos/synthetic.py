@@ -35,13 +35,17 @@ def _source_hash(*objects: Any) -> str:
     return h.hexdigest()[:16]
 
 
-def generation_config(track: Track, plant: Any, params: DriverParams, n_laps: int,
-                      seed: int) -> dict[str, Any]:
+def generation_config(
+    track: Track, plant: Any, params: DriverParams, n_laps: int, seed: int
+) -> dict[str, Any]:
     """Everything the generated laps depend on (the cache key is its hash)."""
     return {
         "kind": "synthetic",
-        "track": {"knots_sigma": track.knots_sigma.tolist(),
-                  "knots_kappa": track.knots_kappa.tolist(), "lane_width": track.lane_width},
+        "track": {
+            "knots_sigma": track.knots_sigma.tolist(),
+            "knots_kappa": track.knots_kappa.tolist(),
+            "lane_width": track.lane_width,
+        },
         "plant": plant.describe(),
         "plant_class": f"{type(plant).__module__}.{type(plant).__qualname__}",
         "driver": params.as_dict(),
@@ -49,15 +53,21 @@ def generation_config(track: Track, plant: Any, params: DriverParams, n_laps: in
         "n_laps": int(n_laps),
         "internal_dt": INTERNAL_DT,
         "record_dt": DT,
-        "code": {"mpcil": mpcil.__version__,
-                 "source": _source_hash(_driver, _params, type(plant))},
+        "code": {"mpcil": mpcil.__version__, "source": _source_hash(_driver, _params, type(plant))},
     }
 
 
-def generate(track: Track, plant_name: "str | Plant" = "pacejka", n_laps: int = 10, seed: int = 0,
-             params: DriverParams | dict[str, float] | None = None, progress: bool = True,
-             plant_kwargs: dict[str, Any] | None = None, cache: bool = True,
-             cache_dir: str | Path | None = None) -> Demonstrations:
+def generate(
+    track: Track,
+    plant_name: "str | Plant" = "pacejka",
+    n_laps: int = 10,
+    seed: int = 0,
+    params: DriverParams | dict[str, float] | None = None,
+    progress: bool = True,
+    plant_kwargs: dict[str, Any] | None = None,
+    cache: bool = True,
+    cache_dir: str | Path | None = None,
+) -> Demonstrations:
     """``n_laps`` laps of the synthetic human on ``plant_name`` (made once, then read from cache).
 
     Args:
@@ -94,8 +104,7 @@ def generate(track: Track, plant_name: "str | Plant" = "pacejka", n_laps: int = 
             return hit
     laps = HumanDriver(plant, params).drive(n_laps=n_laps, seed=seed, progress=progress)
     source = f"synthetic:{plant_name}:seed{seed}"
-    demos = Demonstrations(laps, track, source=source,
-                           meta={"config": config, "cache_key": key})
+    demos = Demonstrations(laps, track, source=source, meta={"config": config, "cache_key": key})
     if cache:
         _cache.save(demos, path, config)
     demos.meta["cache"] = {"hit": False, "path": str(path) if cache else None}

@@ -9,5 +9,10 @@
 from mpcil.human.driver import HumanDriver, steady_state_gain
 from mpcil.human.params import FREE_PARAMETERS, DriverParams, calibrated_params
 
-__all__ = ["FREE_PARAMETERS", "DriverParams", "HumanDriver", "calibrated_params",
-           "steady_state_gain"]
+__all__ = [
+    "FREE_PARAMETERS",
+    "DriverParams",
+    "HumanDriver",
+    "calibrated_params",
+    "steady_state_gain",
+]

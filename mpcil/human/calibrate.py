@@ -70,8 +70,11 @@ def _paper_human_row() -> dict[str, float]:
     with open(path, newline="", encoding="utf-8") as fh:
         for row in csv.DictReader(fh):
             if row["row"] == "human":
-                return {k: float(v) for k, v in row.items() if v not in ("", None)
-                        and k not in ("row", "policy")}
+                return {
+                    k: float(v)
+                    for k, v in row.items()
+                    if v not in ("", None) and k not in ("row", "policy")
+                }
     raise RuntimeError(f"{path} has no 'human' row")
 
 
@@ -113,8 +116,11 @@ def rest_track() -> Any:
     then a ``REST_STRAIGHT`` straight."""
     from mpcil.track import Curve, Track
 
-    return Track.from_curves([Curve(kappa=1 / 400.0, arc=60.0, entry=40.0, exit=40.0)],
-                             [100.0, REST_STRAIGHT], name="rest-guard")
+    return Track.from_curves(
+        [Curve(kappa=1 / 400.0, arc=60.0, entry=40.0, exit=40.0)],
+        [100.0, REST_STRAIGHT],
+        name="rest-guard",
+    )
 
 
 def late_corrections(params: DriverParams, plant: Any, gain: float) -> int:
@@ -154,8 +160,9 @@ def from_unit(u: float, p: FreeParameter) -> float:
     return p.low + u * (p.high - p.low)
 
 
-def make_params(u: np.ndarray, base: DriverParams,
-                free: tuple[FreeParameter, ...] = FREE_PARAMETERS) -> DriverParams:
+def make_params(
+    u: np.ndarray, base: DriverParams, free: tuple[FreeParameter, ...] = FREE_PARAMETERS
+) -> DriverParams:
     return base.with_values(**{p.name: from_unit(x, p) for x, p in zip(u, free)})
 
 
@@ -168,8 +175,9 @@ class Evaluation:
     seconds: float
 
 
-def evaluate(params: DriverParams, plant: Any, gain: float, n_laps: int, seed: int,
-             rest_plant: Any = None) -> Evaluation:
+def evaluate(
+    params: DriverParams, plant: Any, gain: float, n_laps: int, seed: int, rest_plant: Any = None
+) -> Evaluation:
     """Drive the laps with ``params`` and measure them (common random numbers via ``seed``);
     with ``rest_plant`` (a plant on :func:`rest_track`) also the guard's ``late_corrections``."""
     t0 = time.perf_counter()
@@ -187,10 +195,12 @@ def _progress_line(i: int, budget: int, ev: Evaluation, best: float) -> str:
         body = "lap did not finish"
     else:
         s = ev.stats
-        body = (f"d {s['lateral_deviation_mean']:+.3f}/{s['lateral_deviation_std']:.3f}  "
-                f"srr {s['srr']:5.2f}  jerk {s['lateral_jerk_mean']:.3f}/"
-                f"{s['lateral_jerk_std']:.3f}  cl {s['cl_likelihood']:.3f}  "
-                f"off {s['off_road']:.0f}  late {s['late_corrections']:.0f}")
+        body = (
+            f"d {s['lateral_deviation_mean']:+.3f}/{s['lateral_deviation_std']:.3f}  "
+            f"srr {s['srr']:5.2f}  jerk {s['lateral_jerk_mean']:.3f}/"
+            f"{s['lateral_jerk_std']:.3f}  cl {s['cl_likelihood']:.3f}  "
+            f"off {s['off_road']:.0f}  late {s['late_corrections']:.0f}"
+        )
     return f"eval {i:4d}/{budget}  loss {ev.loss:9.3f}  best {best:9.3f}  | {body}  ({ev.seconds:.1f} s)"
 
 
@@ -207,8 +217,18 @@ class Stage:
     method: str = "nelder-mead"
 
 
-STEERING = ("far_time", "anticipation", "acc_gain", "acc_noise", "acc_leak", "refractory",
-            "correction_gain", "motor_noise", "pulse_duration", "lateral_pulse")
+STEERING = (
+    "far_time",
+    "anticipation",
+    "acc_gain",
+    "acc_noise",
+    "acc_leak",
+    "refractory",
+    "correction_gain",
+    "motor_noise",
+    "pulse_duration",
+    "lateral_pulse",
+)
 POSITION = ("offset_mean", "offset_std", "cut_gain", "wander_std")
 STEERING_KEYS = ("srr", "lateral_jerk_mean", "lateral_jerk_std")
 POSITION_KEYS = ("lateral_deviation_mean", "lateral_deviation_std", "cl_likelihood")
@@ -217,16 +237,28 @@ STAGES: tuple[Stage, ...] = (
     Stage("explore", STEERING, STEERING_KEYS, 0.25, method="sobol"),
     Stage("steering", STEERING, STEERING_KEYS, 0.3),
     Stage("position", POSITION, POSITION_KEYS, 0.25),
-    Stage("joint", tuple(p.name for p in FREE_PARAMETERS),
-          tuple(t.key for t in targets() if t.tolerance > 0), 0.2),
+    Stage(
+        "joint",
+        tuple(p.name for p in FREE_PARAMETERS),
+        tuple(t.key for t in targets() if t.tolerance > 0),
+        0.2,
+    ),
 )
 
 
-def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 100, n_laps: int = 10,
-              start: DriverParams | None = None, log: Callable[[str], None] = print,
-              free: tuple[FreeParameter, ...] = FREE_PARAMETERS, track: Any = None,
-              history_path: str | Path | None = None,
-              stages: tuple[Stage, ...] = STAGES, explore: bool | None = None) -> dict[str, Any]:
+def calibrate(
+    plant_name: str = "pacejka",
+    seed: int = 0,
+    budget: int = 100,
+    n_laps: int = 10,
+    start: DriverParams | None = None,
+    log: Callable[[str], None] = print,
+    free: tuple[FreeParameter, ...] = FREE_PARAMETERS,
+    track: Any = None,
+    history_path: str | Path | None = None,
+    stages: tuple[Stage, ...] = STAGES,
+    explore: bool | None = None,
+) -> dict[str, Any]:
     """Fit the free driver parameters within ``budget`` evaluations.
 
     Stages (module docstring): a Sobol exploration of the steering parameters (``explore``;
@@ -271,8 +303,10 @@ def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 100, n_l
         base = current
         x0 = np.clip([to_unit(getattr(base, p.name), p) for p in params], 0.0, 1.0)
         stage_best: list[tuple[float, DriverParams]] = []
-        log(f"-- stage {stage.name!r}: {', '.join(names)} -> {', '.join(stage.keys)} "
-            f"({stage_budget} evaluations, {stage.method})")
+        log(
+            f"-- stage {stage.name!r}: {', '.join(names)} -> {', '.join(stage.keys)} "
+            f"({stage_budget} evaluations, {stage.method})"
+        )
 
         def objective(u: np.ndarray) -> float:
             ev = evaluate(make_params(u, base, params), plant, gain, n_laps, seed, rest_plant)
@@ -285,11 +319,19 @@ def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 100, n_l
             log(_progress_line(len(history), budget, ev, best[0].loss))
             if history_path is not None:
                 with open(history_path, "a", encoding="utf-8") as fh:
-                    fh.write(json.dumps({"eval": len(history), "stage": stage.name,
-                                         "loss": ev.loss, "stage_loss": part,
-                                         "params": {p.name: getattr(ev.params, p.name)
-                                                    for p in free},
-                                         "stats": ev.stats}) + "\n")
+                    fh.write(
+                        json.dumps(
+                            {
+                                "eval": len(history),
+                                "stage": stage.name,
+                                "loss": ev.loss,
+                                "stage_loss": part,
+                                "params": {p.name: getattr(ev.params, p.name) for p in free},
+                                "stats": ev.stats,
+                            }
+                        )
+                        + "\n"
+                    )
             return part
 
         if stage.method == "sobol":
@@ -306,12 +348,24 @@ def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 100, n_l
                 x = x0.copy()
                 x[i] = x[i] + 0.15 if x[i] <= 0.85 else x[i] - 0.15
                 simplex.append(x)
-            minimize(objective, x0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * len(params),
-                     options={"maxfev": stage_budget, "initial_simplex": np.array(simplex),
-                              "xatol": 2e-3, "fatol": 1e-3, "adaptive": True})
+            minimize(
+                objective,
+                x0,
+                method="Nelder-Mead",
+                bounds=[(0.0, 1.0)] * len(params),
+                options={
+                    "maxfev": stage_budget,
+                    "initial_simplex": np.array(simplex),
+                    "xatol": 2e-3,
+                    "fatol": 1e-3,
+                    "adaptive": True,
+                },
+            )
         else:
-            raise ValueError(f"stage {stage.name!r}: unknown method {stage.method!r}; "
-                             f"accepted: 'sobol', 'nelder-mead'")
+            raise ValueError(
+                f"stage {stage.name!r}: unknown method {stage.method!r}; "
+                f"accepted: 'sobol', 'nelder-mead'"
+            )
         n_done = len(history)
         current = stage_best[0][1]
     if not best or best[0].stats is None:
@@ -336,13 +390,20 @@ def calibrate(plant_name: str = "pacejka", seed: int = 0, budget: int = 100, n_l
         "n_laps": n_laps,
         "evaluations": len(history),
         "budget": budget,
-        "stages": [{"name": st.name, "params": list(st.params), "statistics": list(st.keys),
-                    "share": st.share, "method": st.method} for st in active],
+        "stages": [
+            {
+                "name": st.name,
+                "params": list(st.params),
+                "statistics": list(st.keys),
+                "share": st.share,
+                "method": st.method,
+            }
+            for st in active
+        ],
         "wall_time_s": round(wall, 1),
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "command": f"python -m mpcil.human.calibrate --plant {plant_name} --seed {seed} "
-                   f"--budget {budget} --n-laps {n_laps}"
-                   + (" --from-nominal" if start is None else ""),
+        f"--budget {budget} --n-laps {n_laps}" + (" --from-nominal" if start is None else ""),
     }
 
 
@@ -351,8 +412,10 @@ def write(record: dict[str, Any], path: str | Path | None = None) -> Path:
     path = Path(path) if path is not None else params_path()
     data = load_calibration(path)
     data.setdefault("calibrations", {})[record["plant"]] = record
-    data["description"] = ("Synthetic human driver parameters calibrated to the paper's human "
-                           "row by python -m mpcil.human.calibrate (docs/human.md)")
+    data["description"] = (
+        "Synthetic human driver parameters calibrated to the paper's human "
+        "row by python -m mpcil.human.calibrate (docs/human.md)"
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", encoding="utf-8") as fh:
         json.dump(data, fh, indent=2, sort_keys=False, default=float)
@@ -371,20 +434,34 @@ def table(record: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m mpcil.human.calibrate", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m mpcil.human.calibrate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--plant", default="pacejka", help="plant to calibrate on (default pacejka)")
-    ap.add_argument("--seed", type=int, default=0,
-                    help="seed of the laps (common random numbers) and of the exploration")
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the laps (common random numbers) and of the exploration",
+    )
     ap.add_argument("--budget", type=int, default=100, help="max objective evaluations")
     ap.add_argument("--n-laps", type=int, default=10, help="laps per evaluation (paper: 10)")
-    ap.add_argument("--output", default=None, help="JSON file (default: the shipped "
-                                                  "mpcil/resources/human_params.json)")
-    ap.add_argument("--history", default=None,
-                    help="append one JSON line per evaluation to this file")
-    ap.add_argument("--from-nominal", action="store_true",
-                    help="start at DriverParams() (with the exploration stage) even if a "
-                         "calibration of this plant exists")
+    ap.add_argument(
+        "--output",
+        default=None,
+        help="JSON file (default: the shipped mpcil/resources/human_params.json)",
+    )
+    ap.add_argument(
+        "--history", default=None, help="append one JSON line per evaluation to this file"
+    )
+    ap.add_argument(
+        "--from-nominal",
+        action="store_true",
+        help="start at DriverParams() (with the exploration stage) even if a "
+        "calibration of this plant exists",
+    )
     args = ap.parse_args(argv)
     if args.budget < 2 or args.n_laps < 2:
         ap.error("--budget and --n-laps must be at least 2")
@@ -393,21 +470,30 @@ def main(argv: list[str] | None = None) -> int:
     origin = args.plant if args.plant in known else DEFAULT_PLANT
     if origin in known and not args.from_nominal:
         start = DriverParams.from_dict(known[origin]["params"])
-        print(f"starting from the existing {origin!r} calibration "
-              f"(use --from-nominal to start at the literature nominal values)")
+        print(
+            f"starting from the existing {origin!r} calibration "
+            f"(use --from-nominal to start at the literature nominal values)"
+        )
     t0 = time.perf_counter()
-    record = calibrate(args.plant, args.seed, args.budget, args.n_laps, start=start,
-                       history_path=args.history)
+    record = calibrate(
+        args.plant, args.seed, args.budget, args.n_laps, start=start, history_path=args.history
+    )
     path = write(record, args.output)
     print()
     print(table(record))
     print()
-    print(f"noise-free driver comes to rest: {record['comes_to_rest']} "
-          f"({record['achieved']['late_corrections']:.0f} late corrections)")
-    print("calibrated parameters: " + ", ".join(
-        f"{k}={record['params'][k]:.4g}" for k in record["free"]))
-    print(f"wrote {path}  ({record['evaluations']} evaluations, "
-          f"{time.perf_counter() - t0:.0f} s wall)")
+    print(
+        f"noise-free driver comes to rest: {record['comes_to_rest']} "
+        f"({record['achieved']['late_corrections']:.0f} late corrections)"
+    )
+    print(
+        "calibrated parameters: "
+        + ", ".join(f"{k}={record['params'][k]:.4g}" for k in record["free"])
+    )
+    print(
+        f"wrote {path}  ({record['evaluations']} evaluations, "
+        f"{time.perf_counter() - t0:.0f} s wall)"
+    )
     return 0
 
 

@@ -99,16 +99,18 @@ def lateral_pulse(duration: float, dt: float) -> np.ndarray:
     ``d/dt sin^4(pi t / T)`` (out one way, then the other; peak |.| 1, zero rate at both ends)."""
     n = int(round(duration / dt))
     if n < 4:
-        raise ValueError(f"lateral pulse duration {duration} s must span at least 4 steps "
-                         f"of {dt} s")
+        raise ValueError(
+            f"lateral pulse duration {duration} s must span at least 4 steps of {dt} s"
+        )
     t = (np.arange(n) + 0.5) / n
     x = np.sin(np.pi * t) ** 3 * np.cos(np.pi * t)
     x -= x.mean()
     return x / np.abs(x).max()
 
 
-def steady_state_gain(plant: Plant, delta: float = 0.004, settle: float = 6.0,
-                      dt: float = INTERNAL_DT) -> float:
+def steady_state_gain(
+    plant: Plant, delta: float = 0.004, settle: float = 6.0, dt: float = INTERNAL_DT
+) -> float:
     """The car's steady-state steering gain ``G = v delta / r`` (m): road-wheel angle per unit
     path curvature, measured by holding ``delta`` on the plant (the driver knows its car)."""
     state = plant.initial_state(np.zeros((1, 6)))
@@ -137,8 +139,14 @@ class CarResponse:
     v: float
 
     @classmethod
-    def measure(cls, plant: Plant, tau_nm: float, dt: float = INTERNAL_DT,
-                horizon: float = RESPONSE_HORIZON, size: float = 1e-3) -> "CarResponse":
+    def measure(
+        cls,
+        plant: Plant,
+        tau_nm: float,
+        dt: float = INTERNAL_DT,
+        horizon: float = RESPONSE_HORIZON,
+        size: float = 1e-3,
+    ) -> "CarResponse":
         n = int(round(horizon / dt))
         lag = 1.0 - np.exp(-dt / tau_nm)
         s0 = np.zeros((2, 6))
@@ -165,8 +173,9 @@ class CarResponse:
         tail = self.g_d[-1] + self.v * self.g_chi[-1] * (x - self.t[-1])
         return np.where(x <= self.t[-1], np.interp(x, self.t, self.g_d, left=0.0), tail)
 
-    def prediction_weights(self, horizon: float, n_past: int, n_future: int, dt: float
-                           ) -> tuple[np.ndarray, np.ndarray]:
+    def prediction_weights(
+        self, horizon: float, n_past: int, n_future: int, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Weights ``(w_chi, w_d)`` over the motor commands from ``n_past`` steps before the seen
         instant to ``n_future`` after it: the change of course and of ``d`` (beyond ``v chi T``)
         that they cause between the seen instant and ``horizon`` s later."""
@@ -178,8 +187,10 @@ class CarResponse:
     def effect(self, pulse: np.ndarray, start: float, horizon: float, dt: float) -> np.ndarray:
         """``(course, d)`` change at ``horizon`` of a unit ``pulse`` of commands from ``start``."""
         tt = start + (np.arange(pulse.size) + 0.5) * dt
-        return np.array([np.sum(pulse * self.chi(horizon - tt)),
-                         np.sum(pulse * self.d(horizon - tt))]) * dt
+        return (
+            np.array([np.sum(pulse * self.chi(horizon - tt)), np.sum(pulse * self.d(horizon - tt))])
+            * dt
+        )
 
 
 class HumanDriver:
@@ -192,22 +203,31 @@ class HumanDriver:
         gain: the car's steady-state steering gain (m); ``None`` measures it on the plant.
     """
 
-    def __init__(self, plant: Plant, params: DriverParams | None = None,
-                 internal_dt: float = INTERNAL_DT, record_dt: float = DT,
-                 gain: float | None = None) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        params: DriverParams | None = None,
+        internal_dt: float = INTERNAL_DT,
+        record_dt: float = DT,
+        gain: float | None = None,
+    ) -> None:
         self.plant = plant
         self.track = plant.track
         self.params = (params if params is not None else calibrated_params(plant.name)).validate()
         ratio = record_dt / internal_dt
         if internal_dt <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(f"record_dt ({record_dt}) must be a positive integer multiple of "
-                             f"internal_dt ({internal_dt})")
+            raise ValueError(
+                f"record_dt ({record_dt}) must be a positive integer multiple of "
+                f"internal_dt ({internal_dt})"
+            )
         self.h = float(internal_dt)
         self.record_dt = float(record_dt)
         self.every = int(round(ratio))
         if self.track.lane_width / 2.0 <= self.params.edge_margin:
-            raise ValueError(f"edge_margin ({self.params.edge_margin} m) must be smaller than half "
-                             f"the lane width ({self.track.lane_width / 2.0} m)")
+            raise ValueError(
+                f"edge_margin ({self.params.edge_margin} m) must be smaller than half "
+                f"the lane width ({self.track.lane_width / 2.0} m)"
+            )
         self.preview = RoadPreview.of(self.track)
         self.gain = float(gain) if gain is not None else steady_state_gain(plant, dt=self.h)
         self.response = CarResponse.measure(plant, self.params.tau_nm, dt=self.h)
@@ -229,8 +249,9 @@ class HumanDriver:
         self._cut = scale * pv.mean_kappa(s, length_c)
         self._cut1 = cut1_at(s)
         # mean of kappa + cut'' over the anticipation window
-        self._ff_kappa = (pv.mean_kappa(s, length_f)
-                          + (cut1_at(s + length_f) - self._cut1) / length_f)
+        self._ff_kappa = (
+            pv.mean_kappa(s, length_f) + (cut1_at(s + length_f) - self._cut1) / length_f
+        )
 
     def _edge_limit(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Soft limit of a preferred position to ``|d| < lane_width / 2 - edge_margin``: the
@@ -251,19 +272,25 @@ class HumanDriver:
         """``delta_ff = G * mean path curvature over the next v * far_time`` m (Donges 1978)."""
         return self.gain * np.interp(sigma, self.preview.sigma, self._ff_kappa)
 
-    def errors(self, obs: np.ndarray, offset: np.ndarray, offset_rate: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
+    def errors(
+        self, obs: np.ndarray, offset: np.ndarray, offset_rate: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Course error ``phi + beta - d_ref'`` (rad) and lateral error ``d - d_ref`` (m)."""
         sigma = obs[:, 2]
         d_ref, slope = self._edge_limit(offset + np.interp(sigma, self.preview.sigma, self._cut))
         e_d = obs[:, 3] - d_ref
-        e_chi = obs[:, 4] + obs[:, 0] - slope * (np.interp(sigma, self.preview.sigma, self._cut1)
-                                                 + offset_rate / self.plant.v_x)
+        e_chi = (
+            obs[:, 4]
+            + obs[:, 0]
+            - slope
+            * (np.interp(sigma, self.preview.sigma, self._cut1) + offset_rate / self.plant.v_x)
+        )
         return e_chi, e_d
 
     # ------------------------------------------------------------------ driving
-    def drive(self, n_laps: int = 10, seed: int = 0, progress: bool = False,
-              max_time: float | None = None) -> list[Trajectory]:
+    def drive(
+        self, n_laps: int = 10, seed: int = 0, progress: bool = False, max_time: float | None = None
+    ) -> list[Trajectory]:
         """Drive ``n_laps`` independent laps (batched) from ``sigma = 0`` to the road's end.
 
         The per-lap offsets are drawn by stratified sampling (each lap's offset is marginally
@@ -298,8 +325,12 @@ class HumanDriver:
         n_cue, n_end = int(round(t_cue / h)), int(round(t_end / h))
         cue_chi, cue_d = self.response.prediction_weights(t_cue, n_past, n_cue, h)
         end_chi, end_d = self.response.prediction_weights(t_end, n_past, n_end, h)
-        effect = np.column_stack([self.response.effect(heading, p.delay, t_end, h),
-                                  self.response.effect(lateral, p.delay, t_end, h)])
+        effect = np.column_stack(
+            [
+                self.response.effect(heading, p.delay, t_end, h),
+                self.response.effect(lateral, p.delay, t_end, h),
+            ]
+        )
         sizing = -p.correction_gain * np.linalg.inv(effect)  # amplitudes from (course, d) errors
 
         lag = 1.0 - np.exp(-h / p.tau_nm)
@@ -331,20 +362,25 @@ class HumanDriver:
             offset = lap_offset + wander
             e_chi, e_d = self.errors(seen, offset, wander_rate)
             k0 = base + k - n_delay - n_past
-            cue = e_d + v * t_cue * e_chi + cue_d @ commands[k0:k0 + cue_d.size]
-            accumulator += ((p.acc_gain * cue - p.acc_leak * accumulator) * h
-                            + p.acc_noise * np.sqrt(h) * acc_noise[k])
+            cue = e_d + v * t_cue * e_chi + cue_d @ commands[k0 : k0 + cue_d.size]
+            accumulator += (
+                p.acc_gain * cue - p.acc_leak * accumulator
+            ) * h + p.acc_noise * np.sqrt(h) * acc_noise[k]
             accumulator[hold > 0] = 0.0
             hold -= 1
             decide = np.abs(accumulator) >= 1.0
             if decide.any():
                 idx = np.flatnonzero(decide)
-                window = commands[k0:k0 + end_d.size, idx]
-                pred = np.vstack([e_chi[idx] + end_chi @ window,
-                                  e_d[idx] + v * t_end * e_chi[idx] + end_d @ window])
+                window = commands[k0 : k0 + end_d.size, idx]
+                pred = np.vstack(
+                    [
+                        e_chi[idx] + end_chi @ window,
+                        e_d[idx] + v * t_end * e_chi[idx] + end_d @ window,
+                    ]
+                )
                 amp = (sizing @ pred) * (1.0 + p.motor_noise * motor_noise[k, :, idx].T)
-                commands[base + k:base + k + heading.size, idx] += heading[:, None] * amp[0]
-                commands[base + k:base + k + lateral.size, idx] += lateral[:, None] * amp[1]
+                commands[base + k : base + k + heading.size, idx] += heading[:, None] * amp[0]
+                commands[base + k : base + k + lateral.size, idx] += lateral[:, None] * amp[1]
                 accumulator[idx] = 0.0
                 hold[idx] = n_refractory
                 for i in idx:
@@ -379,19 +415,39 @@ class HumanDriver:
             raise RuntimeError(
                 f"lap {worst} did not reach the road's end ({length:.0f} m) within {horizon:.0f} s:"
                 f" it stopped at sigma = {finite[worst].max():.1f} m with max |d| = "
-                f"{np.nanmax(np.abs(data[worst, :, 3])):.2f} m (driver parameters {p.as_dict()})")
-        return [self._trajectory(data[i], i, seed, lap_offset[i], decision_sigma[i])
-                for i in range(b)]
+                f"{np.nanmax(np.abs(data[worst, :, 3])):.2f} m (driver parameters {p.as_dict()})"
+            )
+        return [
+            self._trajectory(data[i], i, seed, lap_offset[i], decision_sigma[i]) for i in range(b)
+        ]
 
-    def _trajectory(self, rec: np.ndarray, lap: int, seed: int, offset: float,
-                    decisions: list[float]) -> Trajectory:
+    def _trajectory(
+        self, rec: np.ndarray, lap: int, seed: int, offset: float, decisions: list[float]
+    ) -> Trajectory:
         n = int(np.searchsorted(rec[:, 2], self.track.length, side="right"))
-        rec = rec[:max(n, 2)]
+        rec = rec[: max(n, 2)]
         t = np.arange(rec.shape[0]) * self.record_dt
-        meta = {"source": "synthetic", "lap": lap, "seed": seed, "plant": self.plant.name,
-                "lap_offset": float(offset), "n_corrections": len(decisions),
-                "correction_sigma": [round(x, 2) for x in decisions]}
-        return Trajectory(t=t, beta=rec[:, 0], yaw_rate=rec[:, 1], sigma=rec[:, 2], d=rec[:, 3],
-                          phi=rec[:, 4], delta=rec[:, 5], a_y=rec[:, 6], action=rec[:, 5].copy(),
-                          dt=self.record_dt, lane_width=self.track.lane_width,
-                          steering_ratio=self.plant.steering_ratio, meta=meta)
+        meta = {
+            "source": "synthetic",
+            "lap": lap,
+            "seed": seed,
+            "plant": self.plant.name,
+            "lap_offset": float(offset),
+            "n_corrections": len(decisions),
+            "correction_sigma": [round(x, 2) for x in decisions],
+        }
+        return Trajectory(
+            t=t,
+            beta=rec[:, 0],
+            yaw_rate=rec[:, 1],
+            sigma=rec[:, 2],
+            d=rec[:, 3],
+            phi=rec[:, 4],
+            delta=rec[:, 5],
+            a_y=rec[:, 6],
+            action=rec[:, 5].copy(),
+            dt=self.record_dt,
+            lane_width=self.track.lane_width,
+            steering_ratio=self.plant.steering_ratio,
+            meta=meta,
+        )

@@ -62,18 +62,38 @@ class DriverParams:
 
     def validate(self) -> "DriverParams":
         """Raise ``ValueError`` if a parameter is outside its physically meaningful range."""
-        positive = ("far_time", "tau_nm", "acc_gain", "pulse_duration", "lateral_pulse",
-                    "wander_tau", "cut_preview", "correction_gain")
+        positive = (
+            "far_time",
+            "tau_nm",
+            "acc_gain",
+            "pulse_duration",
+            "lateral_pulse",
+            "wander_tau",
+            "cut_preview",
+            "correction_gain",
+        )
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ValueError(f"driver parameter {name} must be > 0, got {getattr(self, name)}")
-        for name in ("acc_noise", "acc_leak", "refractory", "anticipation", "motor_noise",
-                     "offset_std", "wander_std", "delay", "cut_gain", "edge_margin"):
+        for name in (
+            "acc_noise",
+            "acc_leak",
+            "refractory",
+            "anticipation",
+            "motor_noise",
+            "offset_std",
+            "wander_std",
+            "delay",
+            "cut_gain",
+            "edge_margin",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"driver parameter {name} must be >= 0, got {getattr(self, name)}")
         if self.correction_gain > 1.0:
-            raise ValueError(f"correction_gain must be in (0, 1] (a correction removes at most "
-                             f"the predicted error), got {self.correction_gain}")
+            raise ValueError(
+                f"correction_gain must be in (0, 1] (a correction removes at most "
+                f"the predicted error), got {self.correction_gain}"
+            )
         return self
 
 
@@ -89,41 +109,99 @@ class FreeParameter:
 
 
 FREE_PARAMETERS: tuple[FreeParameter, ...] = (
-    FreeParameter("offset_mean", -1.0, 0.0, False,
-                  "paper Table 1 human d mean -0.54 m (drivers keep right)"),
-    FreeParameter("offset_std", 0.0, 0.35, False,
-                  "lap-to-lap spread of preferred lane position; SDLP 0.15-0.30 m (Verster & Roth 2011)"),
-    FreeParameter("cut_gain", 0.0, 2.5, False,
-                  "curve cutting towards the inside (Spacek 2005), up to ~1 m on tight curves"),
-    FreeParameter("wander_std", 0.0, 0.3, False,
-                  "slow lane-position drift, SDLP 0.15-0.30 m (Verster & Roth 2011)"),
-    FreeParameter("far_time", 0.5, 2.5, False,
-                  "anticipatory preview of the path curvature: far point / tangent point "
-                  "1-4 s ahead (Land & Lee 1994; Salvucci & Gray 2004; Donges 1978)"),
-    FreeParameter("anticipation", 0.3, 2.0, False,
-                  "prediction horizon beyond the delay: drivers anticipate ~0.5-2 s with an "
-                  "internal model of the car (Markkula et al. 2018, prediction primitives)"),
-    FreeParameter("acc_gain", 1.0, 50.0, True,
-                  "evidence accumulation rate (Markkula et al. 2018, fitted per driver)"),
-    FreeParameter("acc_noise", 0.0, 1.0, False,
-                  "accumulator noise (Markkula et al. 2018, fitted per driver)"),
-    FreeParameter("acc_leak", 0.0, 3.0, False,
-                  "leaky evidence accumulation (Usher & McClelland 2001): small errors are "
-                  "tolerated (satisficing, Boer 1999)"),
-    FreeParameter("refractory", 0.2, 1.0, False,
-                  "psychological refractory period between corrections, 0.2-1 s "
-                  "(Welford 1952; intermittent control, Gawthrop et al. 2011)"),
-    FreeParameter("correction_gain", 0.5, 1.0, False,
-                  "share of the predicted error a correction removes (Markkula et al. 2018: "
-                  "adjustment amplitudes proportional to the predicted error)"),
-    FreeParameter("motor_noise", 0.0, 0.5, False,
-                  "signal-dependent motor noise (Harris & Wolpert 1998)"),
-    FreeParameter("pulse_duration", 0.5, 2.0, False,
-                  "heading pulse: two bell-shaped steering-rate lobes of 0.25-1.0 s each "
-                  "(Benderius & Markkula 2014; Markkula et al. 2018 ~0.4 s)"),
-    FreeParameter("lateral_pulse", 1.0, 3.0, False,
-                  "lateral pulse (wheel-angle doublet, the pulse control model's sine "
-                  "component; Zhang et al. 2018), lobes 0.5-1.5 s"),
+    FreeParameter(
+        "offset_mean", -1.0, 0.0, False, "paper Table 1 human d mean -0.54 m (drivers keep right)"
+    ),
+    FreeParameter(
+        "offset_std",
+        0.0,
+        0.35,
+        False,
+        "lap-to-lap spread of preferred lane position; SDLP 0.15-0.30 m (Verster & Roth 2011)",
+    ),
+    FreeParameter(
+        "cut_gain",
+        0.0,
+        2.5,
+        False,
+        "curve cutting towards the inside (Spacek 2005), up to ~1 m on tight curves",
+    ),
+    FreeParameter(
+        "wander_std",
+        0.0,
+        0.3,
+        False,
+        "slow lane-position drift, SDLP 0.15-0.30 m (Verster & Roth 2011)",
+    ),
+    FreeParameter(
+        "far_time",
+        0.5,
+        2.5,
+        False,
+        "anticipatory preview of the path curvature: far point / tangent point "
+        "1-4 s ahead (Land & Lee 1994; Salvucci & Gray 2004; Donges 1978)",
+    ),
+    FreeParameter(
+        "anticipation",
+        0.3,
+        2.0,
+        False,
+        "prediction horizon beyond the delay: drivers anticipate ~0.5-2 s with an "
+        "internal model of the car (Markkula et al. 2018, prediction primitives)",
+    ),
+    FreeParameter(
+        "acc_gain",
+        1.0,
+        50.0,
+        True,
+        "evidence accumulation rate (Markkula et al. 2018, fitted per driver)",
+    ),
+    FreeParameter(
+        "acc_noise", 0.0, 1.0, False, "accumulator noise (Markkula et al. 2018, fitted per driver)"
+    ),
+    FreeParameter(
+        "acc_leak",
+        0.0,
+        3.0,
+        False,
+        "leaky evidence accumulation (Usher & McClelland 2001): small errors are "
+        "tolerated (satisficing, Boer 1999)",
+    ),
+    FreeParameter(
+        "refractory",
+        0.2,
+        1.0,
+        False,
+        "psychological refractory period between corrections, 0.2-1 s "
+        "(Welford 1952; intermittent control, Gawthrop et al. 2011)",
+    ),
+    FreeParameter(
+        "correction_gain",
+        0.5,
+        1.0,
+        False,
+        "share of the predicted error a correction removes (Markkula et al. 2018: "
+        "adjustment amplitudes proportional to the predicted error)",
+    ),
+    FreeParameter(
+        "motor_noise", 0.0, 0.5, False, "signal-dependent motor noise (Harris & Wolpert 1998)"
+    ),
+    FreeParameter(
+        "pulse_duration",
+        0.5,
+        2.0,
+        False,
+        "heading pulse: two bell-shaped steering-rate lobes of 0.25-1.0 s each "
+        "(Benderius & Markkula 2014; Markkula et al. 2018 ~0.4 s)",
+    ),
+    FreeParameter(
+        "lateral_pulse",
+        1.0,
+        3.0,
+        False,
+        "lateral pulse (wheel-angle doublet, the pulse control model's sine "
+        "component; Zhang et al. 2018), lobes 0.5-1.5 s",
+    ),
 )
 
 
@@ -131,8 +209,9 @@ def free_parameter(name: str) -> FreeParameter:
     for p in FREE_PARAMETERS:
         if p.name == name:
             return p
-    raise ValueError(f"{name!r} is not a free parameter; accepted: "
-                     f"{[p.name for p in FREE_PARAMETERS]}")
+    raise ValueError(
+        f"{name!r} is not a free parameter; accepted: {[p.name for p in FREE_PARAMETERS]}"
+    )
 
 
 def params_path() -> Path:
@@ -159,10 +238,13 @@ def calibrated_params(plant: str = DEFAULT_PLANT, path: str | Path | None = None
     if plant in cal:
         return DriverParams.from_dict(cal[plant]["params"]).validate()
     if DEFAULT_PLANT in cal:
-        warnings.warn(f"no human calibration for plant {plant!r}; using the {DEFAULT_PLANT!r} "
-                      f"calibration (run python -m mpcil.human.calibrate --plant {plant})",
-                      stacklevel=2)
+        warnings.warn(
+            f"no human calibration for plant {plant!r}; using the {DEFAULT_PLANT!r} "
+            f"calibration (run python -m mpcil.human.calibrate --plant {plant})",
+            stacklevel=2,
+        )
         return DriverParams.from_dict(cal[DEFAULT_PLANT]["params"]).validate()
-    warnings.warn("no human calibration found; using literature nominal driver parameters",
-                  stacklevel=2)
+    warnings.warn(
+        "no human calibration found; using literature nominal driver parameters", stacklevel=2
+    )
     return DriverParams()

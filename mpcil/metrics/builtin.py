@@ -55,8 +55,9 @@ def off_road(ctx: MetricContext) -> float:
 @register("lateral_jerk")
 def lateral_jerk(ctx: MetricContext) -> dict[str, float]:
     """Lateral jerk: mean and std of |d a_y/dt|, a_y low-passed 4th-order 0.5 Hz fwd-bwd (m/s^3)."""
-    jerks = [np.abs(lateral_jerk_signal(t.a_y, t.dt, JERK_CUTOFF_HZ, JERK_ORDER))
-             for t in ctx.rollouts]
+    jerks = [
+        np.abs(lateral_jerk_signal(t.a_y, t.dt, JERK_CUTOFF_HZ, JERK_ORDER)) for t in ctx.rollouts
+    ]
     return _mean_std(np.concatenate(jerks))
 
 

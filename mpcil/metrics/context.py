@@ -79,8 +79,10 @@ class MetricContext:
 
     def __repr__(self) -> str:
         n_ol = None if self.ol is None else self.ol[0].shape
-        return (f"MetricContext(rollouts={len(self.rollouts)}, demo_laps={len(self.demos.laps)}, "
-                f"ol={n_ol})")
+        return (
+            f"MetricContext(rollouts={len(self.rollouts)}, demo_laps={len(self.demos.laps)}, "
+            f"ol={n_ol})"
+        )
 
 
 def _to_numpy(a: Any) -> np.ndarray:

@@ -42,8 +42,10 @@ def gaussian_density(x: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.nda
 def _as_trajectories(trajs: Any, what: str) -> list:
     if hasattr(trajs, "sigma") and hasattr(trajs, "d"):
         return [trajs]
-    if isinstance(trajs, Sequence) and len(trajs) > 0 and all(
-        hasattr(t, "sigma") and hasattr(t, "d") for t in trajs
+    if (
+        isinstance(trajs, Sequence)
+        and len(trajs) > 0
+        and all(hasattr(t, "sigma") and hasattr(t, "d") for t in trajs)
     ):
         return list(trajs)
     raise ValueError(
@@ -70,8 +72,9 @@ def _fit_gp(x: np.ndarray, y: np.ndarray, length_scale: float, bounds: tuple[flo
     kernel = ConstantKernel(1.0, (1e-4, 1e3)) * RBF(length_scale, bounds) + WhiteKernel(
         0.1, (1e-6, 1e1)
     )
-    gp = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=0,
-                                  random_state=0)
+    gp = GaussianProcessRegressor(
+        kernel=kernel, normalize_y=True, n_restarts_optimizer=0, random_state=0
+    )
     with warnings.catch_warnings():
         # a hyper-parameter at its bound (e.g. a constant variance) is an expected outcome
         warnings.simplefilter("ignore", ConvergenceWarning)
@@ -117,7 +120,9 @@ class HumanLateralModel:
                 "needs finite data"
             )
         if bin_width <= 0 or max_bins < 3:
-            raise ValueError(f"bin_width must be > 0 and max_bins >= 3, got {bin_width}, {max_bins}")
+            raise ValueError(
+                f"bin_width must be > 0 and max_bins >= 3, got {bin_width}, {max_bins}"
+            )
         lo, hi = float(sigma.min()), float(sigma.max())
         if not hi > lo:
             raise ValueError("laps must cover a range of sigma (all samples are at one sigma)")
@@ -135,13 +140,20 @@ class HumanLateralModel:
         self.bin_width = (hi - lo) / n_bins
         self.n_laps = len(laps)
         self.n_samples = int(d.size)
-        self._mean_gp = _fit_gp(centres, d_bin, mean_length_scale,
-                                (self.bin_width, 10.0 * (hi - lo)))
+        self._mean_gp = _fit_gp(
+            centres, d_bin, mean_length_scale, (self.bin_width, 10.0 * (hi - lo))
+        )
         resid2 = (d - self._predict(self._mean_gp, sigma)) ** 2
         r2_bin = np.bincount(idx, weights=resid2, minlength=n_bins)[used] / counts[used]
-        self._var_gp = _fit_gp(centres, r2_bin, var_length_scale,
-                               (max(2.0 * self.bin_width, min_var_length_scale),
-                                max(10.0 * (hi - lo), 2.0 * min_var_length_scale)))
+        self._var_gp = _fit_gp(
+            centres,
+            r2_bin,
+            var_length_scale,
+            (
+                max(2.0 * self.bin_width, min_var_length_scale),
+                max(10.0 * (hi - lo), 2.0 * min_var_length_scale),
+            ),
+        )
         self.var_floor = max(1e-8, var_floor_ratio * float(resid2.mean()))
         self.residual_std = float(np.sqrt(resid2.mean()))
 
@@ -194,5 +206,7 @@ class HumanLateralModel:
 
     def __repr__(self) -> str:
         lo, hi = self.sigma_range
-        return (f"HumanLateralModel(n_laps={self.n_laps}, sigma=[{lo:.1f}, {hi:.1f}] m, "
-                f"bin_width={self.bin_width:.2f} m, residual_std={self.residual_std:.3f} m)")
+        return (
+            f"HumanLateralModel(n_laps={self.n_laps}, sigma=[{lo:.1f}, {hi:.1f}] m, "
+            f"bin_width={self.bin_width:.2f} m, residual_std={self.residual_std:.3f} m)"
+        )

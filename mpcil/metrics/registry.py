@@ -77,9 +77,7 @@ def register(name: str, source: str = "mpcil") -> Callable[[Metric], Metric]:
         if not callable(func):
             raise TypeError(f"metric {name!r} must be callable, got {type(func).__name__}")
         if name in _REGISTRY and _REGISTRY[name].func is not func:
-            raise ValueError(
-                f"metric {name!r} is already registered by {_REGISTRY[name].source}"
-            )
+            raise ValueError(f"metric {name!r} is already registered by {_REGISTRY[name].source}")
         _REGISTRY[name] = _Entry(name, func, source)
         return func
 
@@ -128,9 +126,7 @@ def get(name: str) -> Metric:
     try:
         return _REGISTRY[name].func
     except KeyError:
-        raise ValueError(
-            f"unknown metric {name!r}; available: {', '.join(_REGISTRY)}"
-        ) from None
+        raise ValueError(f"unknown metric {name!r}; available: {', '.join(_REGISTRY)}") from None
 
 
 def _as_float(name: str, key: str, value: Any) -> float:
@@ -193,9 +189,13 @@ def format_listing() -> str:
     rows = describe()
     header = ("metric", "source", "description")
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(2)]
-    lines = [f"{header[0]:<{widths[0]}}  {header[1]:<{widths[1]}}  {header[2]}",
-             f"{'-' * widths[0]}  {'-' * widths[1]}  {'-' * len(header[2])}"]
+    lines = [
+        f"{header[0]:<{widths[0]}}  {header[1]:<{widths[1]}}  {header[2]}",
+        f"{'-' * widths[0]}  {'-' * widths[1]}  {'-' * len(header[2])}",
+    ]
     lines += [f"{n:<{widths[0]}}  {s:<{widths[1]}}  {d}" for n, s, d in rows]
-    lines.append(f"\n{len(rows)} metrics; plugins register through the entry-point group "
-                 f"{ENTRY_POINT_GROUP!r} (docs/plugins.md)")
+    lines.append(
+        f"\n{len(rows)} metrics; plugins register through the entry-point group "
+        f"{ENTRY_POINT_GROUP!r} (docs/plugins.md)"
+    )
     return "\n".join(lines)

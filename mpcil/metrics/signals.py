@@ -41,7 +41,9 @@ def _check_dt(dt: float) -> float:
     return dt
 
 
-def butter_lowpass_filtfilt(x: np.ndarray, dt: float, cutoff_hz: float, order: int = 2) -> np.ndarray:
+def butter_lowpass_filtfilt(
+    x: np.ndarray, dt: float, cutoff_hz: float, order: int = 2
+) -> np.ndarray:
     """Zero-phase Butterworth low-pass: ``order``-th order filter run forward then backward.
 
     The filter is designed with ``scipy.signal.butter(order, cutoff_hz, fs=1/dt)`` as
@@ -127,7 +129,9 @@ def steering_reversals(
     if cutoff_hz is not None:
         theta = butter_lowpass_filtfilt(theta, dt, cutoff_hz, order=2)
     ext = stationary_points(theta)
-    return count_upward_reversals(theta, ext, gap_deg) + count_upward_reversals(-theta, ext, gap_deg)
+    return count_upward_reversals(theta, ext, gap_deg) + count_upward_reversals(
+        -theta, ext, gap_deg
+    )
 
 
 def srr(

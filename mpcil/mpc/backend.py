@@ -42,8 +42,9 @@ class Backend(ABC):
         self.options = options
 
     @abstractmethod
-    def solve(self, x0: np.ndarray, theta: np.ndarray,
-              need_grad: bool = True) -> tuple[np.ndarray, SolveStatus, Any]:
+    def solve(
+        self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True
+    ) -> tuple[np.ndarray, SolveStatus, Any]:
         """Solve for ``x0`` (B, nx), ``theta`` (B, n_theta). Returns ``u0`` (B, nu), the status
         and an opaque context kept for :meth:`vjp` (e.g. the KKT factorisation). With
         ``need_grad=False`` (no backward will follow) a backend may skip that preparation."""

@@ -34,19 +34,25 @@ from mpcil.mpc.backend import Backend, SolveStatus
 from mpcil.mpc.problem import MPCProblem
 
 DEFAULTS: dict[str, Any] = {
-    "tol": 1e-8,          # SQP: defects and reduced gradient (or step) at convergence
-    "max_iter": 20,       # SQP iterations; 0 makes every solve fail (test hook)
-    "qp_tol": None,       # interior point residuals and mu; default tol / 100
-    "qp_max_iter": 60,    # interior-point iterations per QP
-    "threads": 2,         # threads over the batch (C engine)
-    "codegen": True,      # compiled C engine; False: interpreted IPOPT + numpy KKT
-    "warm_start": True,   # start from the previous solution (shifted by one step)
-    "sigma_cap": 1e9,     # cap on lambda / t in the backward KKT (active constraints)
-    "cache_dir": None,    # where compiled libraries live; default $MPCIL_CACHE or ~/.cache/mpcil
+    "tol": 1e-8,  # SQP: defects and reduced gradient (or step) at convergence
+    "max_iter": 20,  # SQP iterations; 0 makes every solve fail (test hook)
+    "qp_tol": None,  # interior point residuals and mu; default tol / 100
+    "qp_max_iter": 60,  # interior-point iterations per QP
+    "threads": 2,  # threads over the batch (C engine)
+    "codegen": True,  # compiled C engine; False: interpreted IPOPT + numpy KKT
+    "warm_start": True,  # start from the previous solution (shifted by one step)
+    "sigma_cap": 1e9,  # cap on lambda / t in the backward KKT (active constraints)
+    "cache_dir": None,  # where compiled libraries live; default $MPCIL_CACHE or ~/.cache/mpcil
 }
 
-STATUS_TEXT = {0: "converged", 1: "max_iter", 2: "qp_failed", 3: "nan", 4: "riccati",
-               5: "outside_curvature_window"}
+STATUS_TEXT = {
+    0: "converged",
+    1: "max_iter",
+    2: "qp_failed",
+    3: "nan",
+    4: "riccati",
+    5: "outside_curvature_window",
+}
 
 # scales for choosing the warm start: |x0 - guess_0| / scale must be <= 1 per component
 _WARM_SCALE = {"beta": 0.05, "yaw_rate": 0.2, "sigma": 3.0, "d": 0.75, "phi": 0.15, "delta": 0.1}
@@ -64,7 +70,7 @@ class _Block:
         self.addr: dict[str, tuple[int, int]] = {}
         off = 0
         for k, shape in shapes.items():
-            self.views[k] = buf[off:off + sizes[k]].reshape(shape)
+            self.views[k] = buf[off : off + sizes[k]].reshape(shape)
             self.addr[k] = (base + off * item, sizes[k] // max(shape[0], 1) * item)
             off += sizes[k]
 
@@ -89,8 +95,10 @@ class CasadiBackend(Backend):
     def __init__(self, problem: MPCProblem, **options: Any) -> None:
         unknown = sorted(set(options) - set(DEFAULTS))
         if unknown:
-            raise ValueError(f"unknown CasADi backend option(s) {unknown}; accepted: "
-                             f"{', '.join(DEFAULTS)} (and MPCProblem fields)")
+            raise ValueError(
+                f"unknown CasADi backend option(s) {unknown}; accepted: "
+                f"{', '.join(DEFAULTS)} (and MPCProblem fields)"
+            )
         opts = {**DEFAULTS, **options}
         if not (opts["tol"] > 0):
             raise ValueError(f"tol must be > 0, got {opts['tol']!r}")
@@ -98,7 +106,9 @@ class CasadiBackend(Backend):
             opts["qp_tol"] = opts["tol"] * 1e-2
         for key in ("max_iter", "qp_max_iter", "threads"):
             if int(opts[key]) != opts[key] or opts[key] < (1 if key == "threads" else 0):
-                raise ValueError(f"{key} must be a non-negative integer (threads >= 1), got {opts[key]!r}")
+                raise ValueError(
+                    f"{key} must be a non-negative integer (threads >= 1), got {opts[key]!r}"
+                )
         super().__init__(problem, **opts)
         self.window = codegen.CurvatureWindow.for_problem(problem)
         self._lib = None
@@ -109,8 +119,10 @@ class CasadiBackend(Backend):
         self._pool = ThreadPoolExecutor(int(opts["threads"])) if int(opts["threads"]) > 1 else None
         self._nis = 5 + 2 * int(np.isfinite(problem.x_max).sum())  # slots per stage (NIS in C)
         if self._lib is not None and self._lib.mpcil_nis() != self._nis:
-            raise RuntimeError(f"compiled CasADi solver has {self._lib.mpcil_nis()} inequality "
-                               f"slots per stage, expected {self._nis}: stale library cache?")
+            raise RuntimeError(
+                f"compiled CasADi solver has {self._lib.mpcil_nis()} inequality "
+                f"slots per stage, expected {self._nis}: stale library cache?"
+            )
         self._opts = self._opts_vector()
         self._warm_scale = np.array([_WARM_SCALE[s] for s in problem.state_names])
         self._prev: dict[str, np.ndarray] | None = None
@@ -122,25 +134,39 @@ class CasadiBackend(Backend):
         """The C solver's options (:class:`mpcil.mpc.codegen.SQPOptions`, ``csrc/mpcil_sqp.h``)."""
         p, o = self.problem, self.options
         if p.nx > codegen.MAX_NX:
-            raise ValueError(f"the compiled CasADi solver takes at most {codegen.MAX_NX} states, "
-                             f"got {p.nx}")
+            raise ValueError(
+                f"the compiled CasADi solver takes at most {codegen.MAX_NX} states, got {p.nx}"
+            )
         x_max = np.full(codegen.MAX_NX, np.inf)
-        x_max[:p.nx] = p.x_max
+        x_max[: p.nx] = p.x_max
         return codegen.SQPOptions(
-            tol=o["tol"], qp_tol=o["qp_tol"], max_iter=int(o["max_iter"]),
-            qp_max_iter=int(o["qp_max_iter"]), u_max=p.u_max, half_width=p.half_width,
-            rho1=p.lane_penalty_l1, rho2=p.lane_penalty_l2, cost=0 if p.cost == "weights" else 1,
-            n_theta=p.n_theta, sigma_cap=o["sigma_cap"], x_max=(ctypes.c_double * codegen.MAX_NX)(*x_max))
+            tol=o["tol"],
+            qp_tol=o["qp_tol"],
+            max_iter=int(o["max_iter"]),
+            qp_max_iter=int(o["qp_max_iter"]),
+            u_max=p.u_max,
+            half_width=p.half_width,
+            rho1=p.lane_penalty_l1,
+            rho2=p.lane_penalty_l2,
+            cost=0 if p.cost == "weights" else 1,
+            n_theta=p.n_theta,
+            sigma_cap=o["sigma_cap"],
+            x_max=(ctypes.c_double * codegen.MAX_NX)(*x_max),
+        )
 
     def _check_inputs(self, x0: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = self.problem
         x0 = np.ascontiguousarray(np.asarray(x0, dtype=np.float64))
         theta = np.ascontiguousarray(np.asarray(theta, dtype=np.float64))
         if x0.ndim != 2 or x0.shape[1] != p.nx:
-            raise ValueError(f"x0 must have shape (B, {p.nx}) with columns {p.state_names}, got {x0.shape}")
+            raise ValueError(
+                f"x0 must have shape (B, {p.nx}) with columns {p.state_names}, got {x0.shape}"
+            )
         if theta.shape != (x0.shape[0], p.n_theta):
-            raise ValueError(f"theta must have shape (B, {p.n_theta}) with columns {p.theta_names}, "
-                             f"got {theta.shape}")
+            raise ValueError(
+                f"theta must have shape (B, {p.n_theta}) with columns {p.theta_names}, "
+                f"got {theta.shape}"
+            )
         return x0, theta
 
     def _initial_guess(self, x0: np.ndarray, guess: dict[str, np.ndarray]) -> None:
@@ -151,8 +177,12 @@ class CasadiBackend(Backend):
         guess["init"][:] = 0
         guess["X"][:, 0] = x0
         prev = self._prev
-        if not (self.options["warm_start"] and prev is not None and prev["X"].shape[0] == x0.shape[0]
-                and prev["ok"].any()):
+        if not (
+            self.options["warm_start"]
+            and prev is not None
+            and prev["X"].shape[0] == x0.shape[0]
+            and prev["ok"].any()
+        ):
             return
         d_same = np.max(np.abs(prev["X"][:, 0] - x0) / self._warm_scale, axis=1)
         d_shift = np.max(np.abs(prev["X"][:, 1] - x0) / self._warm_scale, axis=1)
@@ -192,16 +222,21 @@ class CasadiBackend(Backend):
             list(self._pool.map(chunk, range(t)))
 
     # ------------------------------------------------------------------ solve
-    def solve(self, x0: np.ndarray, theta: np.ndarray,
-              need_grad: bool = True) -> tuple[np.ndarray, SolveStatus, Any]:
+    def solve(
+        self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True
+    ) -> tuple[np.ndarray, SolveStatus, Any]:
         x0, theta = self._check_inputs(x0, theta)
         if self._lib is None:
             b, n, nx = x0.shape[0], self.problem.horizon, self.problem.nx
-            guess = {"X": np.zeros((b, n + 1, nx)), "U": np.zeros((b, n)),
-                     "init": np.zeros(b, dtype=np.int32)}
+            guess = {
+                "X": np.zeros((b, n + 1, nx)),
+                "U": np.zeros((b, n)),
+                "init": np.zeros(b, dtype=np.int32),
+            }
             self._initial_guess(x0, guess)
-            u0, status, ctx, codes, sol = self._ref.solve(x0, theta, guess["X"], guess["U"],
-                                                          guess["init"] == 0)
+            u0, status, ctx, codes, sol = self._ref.solve(
+                x0, theta, guess["X"], guess["U"], guess["init"] == 0
+            )
         else:
             u0, status, ctx, codes, sol = self._solve_c(x0, theta)
         self.last_status_codes = codes
@@ -211,9 +246,17 @@ class CasadiBackend(Backend):
     def _solve_c(self, x0: np.ndarray, theta: np.ndarray) -> tuple[Any, ...]:
         p = self.problem
         b, n, nis = x0.shape[0], p.horizon, self._nis
-        fb = _Block(np.float64, x0=(b, p.nx), th=(b, p.n_theta), kp=(b, self.window.n_params),
-                    X=(b, n + 1, p.nx), U=(b, n), S=(b, n + 1), T=(b, n + 1, nis),
-                    L=(b, n + 1, nis))
+        fb = _Block(
+            np.float64,
+            x0=(b, p.nx),
+            th=(b, p.n_theta),
+            kp=(b, self.window.n_params),
+            X=(b, n + 1, p.nx),
+            U=(b, n),
+            S=(b, n + 1),
+            T=(b, n + 1, nis),
+            L=(b, n + 1, nis),
+        )
         ib = _Block(np.int32, init=(b,), code=(b,), iters=(b,), qpit=(b,))
         v = {**fb.views, **ib.views}
         v["x0"][...], v["th"][...] = x0, theta
@@ -224,12 +267,32 @@ class CasadiBackend(Backend):
         opts = ctypes.byref(self._opts)
 
         def work(m: int, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep, itp, qpp) -> None:
-            self._lib.mpcil_solve(m, opts, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep,
-                                  itp, qpp)
+            self._lib.mpcil_solve(
+                m, opts, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep, itp, qpp
+            )
 
         addr = {**fb.addr, **ib.addr}
-        self._run(work, [addr[k] for k in ("x0", "th", "kp", "init", "X", "U", "S", "T", "L",
-                                            "code", "iters", "qpit")], b)
+        self._run(
+            work,
+            [
+                addr[k]
+                for k in (
+                    "x0",
+                    "th",
+                    "kp",
+                    "init",
+                    "X",
+                    "U",
+                    "S",
+                    "T",
+                    "L",
+                    "code",
+                    "iters",
+                    "qpit",
+                )
+            ],
+            b,
+        )
         X, U, code = v["X"], v["U"], v["code"]
         bad = ~(np.isfinite(X).all(axis=(1, 2)) & np.isfinite(U).all(axis=1))
         code[(code == 0) & bad] = 3
@@ -257,10 +320,19 @@ class CasadiBackend(Backend):
         box = np.zeros(prev["X"].shape, dtype=bool)
         for i, j in enumerate(boxed):
             box[:, 1:, j] = act[:, 1:, 2 + 2 * i] | act[:, 1:, 3 + 2 * i]
-        return {"x": prev["X"], "u": prev["U"], "u_bound": act[:, :-1, 0] | act[:, :-1, 1],
-                "state_box": box,
-                "lane": np.concatenate([np.zeros((act.shape[0], 1), bool),
-                                        act[:, 1:, lane_slot] | act[:, 1:, lane_slot + 1]], axis=1)}
+        return {
+            "x": prev["X"],
+            "u": prev["U"],
+            "u_bound": act[:, :-1, 0] | act[:, :-1, 1],
+            "state_box": box,
+            "lane": np.concatenate(
+                [
+                    np.zeros((act.shape[0], 1), bool),
+                    act[:, 1:, lane_slot] | act[:, 1:, lane_slot + 1],
+                ],
+                axis=1,
+            ),
+        }
 
     # ------------------------------------------------------------------ vjp
     def vjp(self, ctx: Any, grad_u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -292,14 +364,19 @@ class CasadiBackend(Backend):
         def work(m: int, x0p, thp, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep) -> None:
             self._lib.mpcil_vjp(m, opts, x0p, thp, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep)
 
-        self._run(work, src + [ob.addr["gu"], ob.addr["gx"], ob.addr["gth"], cb.addr["code"]],
-                  idx.size)
+        self._run(
+            work, src + [ob.addr["gu"], ob.addr["gx"], ob.addr["gth"], cb.addr["code"]], idx.size
+        )
         code, ogx, ogth = cb.views["code"], ob.views["gx"], ob.views["gth"]
         bad = code != 0
         if bad.any():
-            warnings.warn(f"CasADi backend: implicit gradient failed for {int(bad.sum())} sample(s) "
-                          "(KKT matrix not positive definite on the active set); their gradient "
-                          "is zero", RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                f"CasADi backend: implicit gradient failed for {int(bad.sum())} sample(s) "
+                "(KKT matrix not positive definite on the active set); their gradient "
+                "is zero",
+                RuntimeWarning,
+                stacklevel=2,
+            )
             ogx[bad], ogth[bad] = 0.0, 0.0
         gx[idx], gth[idx] = ogx, ogth
         return gx, gth
@@ -313,7 +390,9 @@ class CasadiBackend(Backend):
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         if self.engine == "c":
-            self._lib, self.window = codegen.compiled_solver(self.problem, self.options["cache_dir"])
+            self._lib, self.window = codegen.compiled_solver(
+                self.problem, self.options["cache_dir"]
+            )
         if self._lib is None:
             self.engine = "ipopt"
             self._ref = _IpoptReference(self.problem, self.options)
@@ -363,17 +442,25 @@ class _IpoptReference:
         g = ca.vertcat(*dyn, *lane)
         self.n_w, self.n_dyn = w.numel(), n * nx
         self.nlp = {"x": w, "p": p, "f": obj, "g": g}
-        ipopt = {"tol": float(opts["tol"]) * 1e-2, "acceptable_tol": float(opts["tol"]),
-                 "max_iter": int(opts["max_iter"]) * 10, "print_level": 0,
-                 "bound_relax_factor": 0.0, "honor_original_bounds": "yes",
-                 "mu_strategy": "adaptive"}
+        ipopt = {
+            "tol": float(opts["tol"]) * 1e-2,
+            "acceptable_tol": float(opts["tol"]),
+            "max_iter": int(opts["max_iter"]) * 10,
+            "print_level": 0,
+            "bound_relax_factor": 0.0,
+            "honor_original_bounds": "yes",
+            "mu_strategy": "adaptive",
+        }
         self.solver = ca.nlpsol("mpc", "ipopt", self.nlp, {"ipopt": ipopt, "print_time": False})
         lam = ca.SX.sym("lam", g.numel())
         lag = obj + ca.dot(lam, g)
         grad_w = ca.gradient(lag, w)
         self.g_fn = ca.Function("g", [w, p], [g])
-        self.kkt_fn = ca.Function("kkt", [w, p, lam], [ca.hessian(lag, w)[0], ca.jacobian(grad_w, p),
-                                                     ca.jacobian(g, w), ca.jacobian(g, p)])
+        self.kkt_fn = ca.Function(
+            "kkt",
+            [w, p, lam],
+            [ca.hessian(lag, w)[0], ca.jacobian(grad_w, p), ca.jacobian(g, w), ca.jacobian(g, p)],
+        )
         inf = np.inf
         xmax = np.tile(pb.x_max, n)
         self.lbw = np.concatenate([-pb.u_max * np.ones(n), -xmax, np.zeros(n)])
@@ -387,8 +474,9 @@ class _IpoptReference:
         s = np.maximum(np.abs(X[1:, 3]) - pb.half_width, 0.0)
         return np.concatenate([U, X[1:].reshape(-1), s])
 
-    def solve(self, x0: np.ndarray, theta: np.ndarray, xg: np.ndarray, ug: np.ndarray,
-              cold: np.ndarray) -> tuple[Any, ...]:
+    def solve(
+        self, x0: np.ndarray, theta: np.ndarray, xg: np.ndarray, ug: np.ndarray, cold: np.ndarray
+    ) -> tuple[Any, ...]:
         pb = self.problem
         n, nx = pb.horizon, pb.nx
         b = x0.shape[0]
@@ -406,17 +494,27 @@ class _IpoptReference:
             if cold[i]:  # cold: roll out with u = 0
                 for k in range(n):
                     xg[i, k + 1] = np.asarray(pb.model.step_function()(xg[i, k], 0.0)).ravel()
-            sol = self.solver(x0=self._pack(xg[i], ug[i]), p=np.concatenate([x0[i], theta[i]]),
-                              lbx=self.lbw, ubx=self.ubw, lbg=self.lbg, ubg=self.ubg)
+            sol = self.solver(
+                x0=self._pack(xg[i], ug[i]),
+                p=np.concatenate([x0[i], theta[i]]),
+                lbx=self.lbw,
+                ubx=self.ubw,
+                lbg=self.lbg,
+                ubg=self.ubg,
+            )
             st = self.solver.stats()
             iters[i] = st.get("iter_count", 0)
             w = np.asarray(sol["x"]).ravel()
             if not st["success"] or not np.all(np.isfinite(w)):
                 code[i] = 1
                 continue
-            W[i], LG[i], LX[i] = w, np.asarray(sol["lam_g"]).ravel(), np.asarray(sol["lam_x"]).ravel()
+            W[i], LG[i], LX[i] = (
+                w,
+                np.asarray(sol["lam_g"]).ravel(),
+                np.asarray(sol["lam_x"]).ravel(),
+            )
             U[i] = w[:n]
-            X[i, 1:] = w[n:n + n * nx].reshape(n, nx)
+            X[i, 1:] = w[n : n + n * nx].reshape(n, nx)
         ok = code == 0
         u0 = np.where(ok[:, None], U[:, :1], pb.fallback_control(x0))
         status = SolveStatus(converged=ok.copy(), iterations=iters, fallback=~ok)

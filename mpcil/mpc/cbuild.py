@@ -72,8 +72,9 @@ def find_compiler() -> str | None:
 def compiler_version(cc: str) -> str:
     """First line of ``cc --version`` (``"unknown"`` if it cannot be run)."""
     try:
-        return subprocess.run([cc, "--version"], capture_output=True, text=True,
-                              timeout=30).stdout.splitlines()[0]
+        return subprocess.run(
+            [cc, "--version"], capture_output=True, text=True, timeout=30
+        ).stdout.splitlines()[0]
     except (OSError, subprocess.SubprocessError, IndexError):
         return "unknown"
 
@@ -103,9 +104,11 @@ def _writable_dir(directory: Path) -> Path:
     except OSError as exc:
         private = Path(tempfile.mkdtemp(prefix="mpcil-cbuild-"))
         _PRIVATE_DIRS[directory] = private
-        _say(f"kernel cache {directory} is not writable ({exc.strerror or exc}); building in "
-             f"the private temporary cache {private}, removed when this process exits (set "
-             "$MPCIL_CACHE to a writable directory to keep the build)")
+        _say(
+            f"kernel cache {directory} is not writable ({exc.strerror or exc}); building in "
+            f"the private temporary cache {private}, removed when this process exits (set "
+            "$MPCIL_CACHE to a writable directory to keep the build)"
+        )
         return private
 
 
@@ -116,8 +119,11 @@ def checksum_path(lib: Path) -> Path:
 
 def _sha256(path: Path) -> str:
     with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest() if hasattr(hashlib, "file_digest") \
+        return (
+            hashlib.file_digest(f, "sha256").hexdigest()
+            if hasattr(hashlib, "file_digest")
             else hashlib.sha256(f.read()).hexdigest()
+        )
 
 
 def verify_library(lib: Path) -> str | None:
@@ -138,8 +144,7 @@ def verify_library(lib: Path) -> str | None:
         if st.st_uid != uid:
             return f"{path.name} is owned by uid {st.st_uid}, not by the current user (uid {uid})"
         if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
-            return (f"{path.name} is group- or world-writable (mode "
-                    f"{stat.S_IMODE(st.st_mode):o})")
+            return f"{path.name} is group- or world-writable (mode {stat.S_IMODE(st.st_mode):o})"
     try:
         recorded = sums.read_text().split()[0] if sums.stat().st_size else ""
         actual = _sha256(lib)
@@ -167,12 +172,19 @@ def _cached(lib: Path, what: str) -> Path | None:
     return None
 
 
-def build_shared_library(source: str, name: str, cflags: Sequence[str],
-                         extra_key: Sequence[str] = (), directory: Path | None = None, *,
-                         compiler: str | None = AUTO, what: str = "the C library",
-                         fallback: str = "no compiled code is available",
-                         stacklevel: int = 2,
-                         includes: Mapping[str, str] | None = None) -> Path | None:
+def build_shared_library(
+    source: str,
+    name: str,
+    cflags: Sequence[str],
+    extra_key: Sequence[str] = (),
+    directory: Path | None = None,
+    *,
+    compiler: str | None = AUTO,
+    what: str = "the C library",
+    fallback: str = "no compiled code is available",
+    stacklevel: int = 2,
+    includes: Mapping[str, str] | None = None,
+) -> Path | None:
     """Compile ``source`` with ``compiler [cflags] source -o lib.so -lm`` into
     ``directory`` (default ``cache_dir(name)``) and return the library's path, reusing a cached
     build with the same key that verifies (:func:`verify_library`).
@@ -192,13 +204,17 @@ def build_shared_library(source: str, name: str, cflags: Sequence[str],
             raise ValueError(f"include file names must be plain file names, got {inc!r}")
     cc = find_compiler() if compiler == AUTO else compiler
     if cc is None:
-        warnings.warn(f"no C compiler ($CC, {', '.join(COMPILERS)}) found: {fallback}",
-                      RuntimeWarning, stacklevel=stacklevel + 1)
+        warnings.warn(
+            f"no C compiler ($CC, {', '.join(COMPILERS)}) found: {fallback}",
+            RuntimeWarning,
+            stacklevel=stacklevel + 1,
+        )
         return None
     cflags = [str(f) for f in cflags]
     parts = [source, *(f"{k}\n{v}" for k, v in sorted(includes.items()))] if includes else [source]
-    key = hashlib.sha256("\n".join([*parts, cc, compiler_version(cc), *cflags,
-                                    *map(str, extra_key)]).encode()).hexdigest()[:20]
+    key = hashlib.sha256(
+        "\n".join([*parts, cc, compiler_version(cc), *cflags, *map(str, extra_key)]).encode()
+    ).hexdigest()[:20]
     stem = f"{name}_{key}"
     directory = Path(directory) if directory is not None else cache_dir(name)
     lib = _cached(directory / f"{stem}.so", what)
@@ -215,14 +231,21 @@ def build_shared_library(source: str, name: str, cflags: Sequence[str],
         for inc, text in includes.items():
             Path(tmp, inc).write_text(text)
         try:  # relative names in the build directory: the library's bytes do not depend on it
-            proc = subprocess.run([shutil.which(cc) or cc, *cflags, c_file.name, "-o", out.name, "-lm"],
-                                  capture_output=True, text=True, cwd=tmp)
+            proc = subprocess.run(
+                [shutil.which(cc) or cc, *cflags, c_file.name, "-o", out.name, "-lm"],
+                capture_output=True,
+                text=True,
+                cwd=tmp,
+            )
             errors = proc.stderr if proc.returncode != 0 or not out.exists() else None
         except OSError as exc:
             errors = str(exc)
         if errors is not None:
-            warnings.warn(f"compiling {what} with {cc} failed: {fallback}\n{errors[-2000:]}",
-                          RuntimeWarning, stacklevel=stacklevel + 1)
+            warnings.warn(
+                f"compiling {what} with {cc} failed: {fallback}\n{errors[-2000:]}",
+                RuntimeWarning,
+                stacklevel=stacklevel + 1,
+            )
             return None
         os.chmod(out, 0o755)  # whatever the umask: never group- or world-writable
         sums = Path(tmp, f"{stem}.sha256")
@@ -234,5 +257,13 @@ def build_shared_library(source: str, name: str, cflags: Sequence[str],
     return lib
 
 
-__all__ = ["AUTO", "COMPILERS", "build_shared_library", "cache_dir", "checksum_path",
-           "compiler_version", "find_compiler", "verify_library"]
+__all__ = [
+    "AUTO",
+    "COMPILERS",
+    "build_shared_library",
+    "cache_dir",
+    "checksum_path",
+    "compiler_version",
+    "find_compiler",
+    "verify_library",
+]

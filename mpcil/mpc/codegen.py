@@ -35,8 +35,19 @@ from mpcil.mpc.cbuild import cache_dir as _cache_dir
 from mpcil.mpc.cbuild import cpu_signature
 from mpcil.mpc.problem import MPCProblem
 
-CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared", "-std=c99", "-fno-math-errno",
-          "-fno-trapping-math", "-fassociative-math", "-fno-signed-zeros", "-Wall", "-Wextra")
+CFLAGS = (
+    "-O3",
+    "-march=native",
+    "-fPIC",
+    "-shared",
+    "-std=c99",
+    "-fno-math-errno",
+    "-fno-trapping-math",
+    "-fassociative-math",
+    "-fno-signed-zeros",
+    "-Wall",
+    "-Wextra",
+)
 """``-march=native`` (the library is cached per CPU, :func:`cpu_signature`) and reassociation
 (vectorised 6 x 6 loops); no ``-ffinite-math-only``: the solver's NaN checks stay valid. A test
 builds with ``-Werror`` as well."""
@@ -50,24 +61,33 @@ MAX_NX = 8
 class SQPOptions(ctypes.Structure):
     """``mpcil_sqp_options`` of ``csrc/mpcil_sqp.h``: the scalar options of one problem."""
 
-    _fields_ = [("tol", ctypes.c_double), ("qp_tol", ctypes.c_double),
-                ("max_iter", ctypes.c_int32), ("qp_max_iter", ctypes.c_int32),
-                ("u_max", ctypes.c_double), ("half_width", ctypes.c_double),
-                ("rho1", ctypes.c_double), ("rho2", ctypes.c_double),
-                ("cost", ctypes.c_int32), ("n_theta", ctypes.c_int32),
-                ("sigma_cap", ctypes.c_double), ("x_max", ctypes.c_double * MAX_NX)]
+    _fields_ = [
+        ("tol", ctypes.c_double),
+        ("qp_tol", ctypes.c_double),
+        ("max_iter", ctypes.c_int32),
+        ("qp_max_iter", ctypes.c_int32),
+        ("u_max", ctypes.c_double),
+        ("half_width", ctypes.c_double),
+        ("rho1", ctypes.c_double),
+        ("rho2", ctypes.c_double),
+        ("cost", ctypes.c_int32),
+        ("n_theta", ctypes.c_int32),
+        ("sigma_cap", ctypes.c_double),
+        ("x_max", ctypes.c_double * MAX_NX),
+    ]
 
 
 def python_layout() -> list[int]:
     """``sizeof`` and field offsets of :class:`SQPOptions`, in the order of ``mpcil_sqp_layout``."""
-    return [ctypes.sizeof(SQPOptions)] + [getattr(SQPOptions, n).offset
-                                          for n, _ in SQPOptions._fields_]
+    return [ctypes.sizeof(SQPOptions)] + [
+        getattr(SQPOptions, n).offset for n, _ in SQPOptions._fields_
+    ]
 
 
 def c_layout(lib: ctypes.CDLL) -> list[int]:
     """The same numbers as the compiler laid them out (``mpcil_sqp_layout``)."""
     buf = (ctypes.c_size_t * 32)()
-    return list(buf[:lib.mpcil_sqp_layout(buf, 32)])
+    return list(buf[: lib.mpcil_sqp_layout(buf, 32)])
 
 
 def solver_files() -> dict[str, str]:
@@ -106,11 +126,27 @@ class CurvatureWindow:
         keep = jumps != 0.0
         knots, jumps = track.knots_sigma[keep], jumps[keep]
         width = back + ahead
-        most = max(int(np.max(np.searchsorted(knots, knots + width, side="right")
-                              - np.arange(knots.size))), 1) if knots.size else 1
-        return cls(knots, jumps, back, ahead, most,
-                   np.concatenate([[0.0], np.cumsum(jumps)]),
-                   np.concatenate([[0.0], np.cumsum(jumps * knots)]))
+        most = (
+            max(
+                int(
+                    np.max(
+                        np.searchsorted(knots, knots + width, side="right") - np.arange(knots.size)
+                    )
+                ),
+                1,
+            )
+            if knots.size
+            else 1
+        )
+        return cls(
+            knots,
+            jumps,
+            back,
+            ahead,
+            most,
+            np.concatenate([[0.0], np.cumsum(jumps)]),
+            np.concatenate([[0.0], np.cumsum(jumps * knots)]),
+        )
 
     @property
     def n_params(self) -> int:
@@ -127,14 +163,14 @@ class CurvatureWindow:
         out[:, 1] = self.cum_jumps[first]
         out[:, 0] = -self.cum_moments[first]
         idx = first[:, None] + np.arange(k)[None, :]
-        inside = (idx < self.knots.size)
+        inside = idx < self.knots.size
         idx_c = np.minimum(idx, max(self.knots.size - 1, 0))
         if self.knots.size:
             inside &= self.knots[idx_c] <= hi[:, None]
-            out[:, 2:2 + k] = np.where(inside, self.jumps[idx_c], 0.0)
-            out[:, 2 + k:] = np.where(inside, self.knots[idx_c], hi[:, None])
+            out[:, 2 : 2 + k] = np.where(inside, self.jumps[idx_c], 0.0)
+            out[:, 2 + k :] = np.where(inside, self.knots[idx_c], hi[:, None])
         else:
-            out[:, 2 + k:] = hi[:, None]
+            out[:, 2 + k :] = hi[:, None]
         return out
 
     def contains(self, sigma0: np.ndarray, sigma: np.ndarray) -> np.ndarray:
@@ -195,31 +231,48 @@ def library_source(problem: MPCProblem, window: CurvatureWindow) -> str:
             cg.add(f)
         cg.generate(str(Path(tmp)) + "/")
         model_c = Path(tmp, "mpc_model.c").read_text()
-    defs = [f"#define NX {problem.nx}", f"#define NH {problem.horizon}",
-            f"#define NBX {int(np.isfinite(problem.x_max).sum())}",
-            f"#define NKP {window.n_params}"]
+    defs = [
+        f"#define NX {problem.nx}",
+        f"#define NH {problem.horizon}",
+        f"#define NBX {int(np.isfinite(problem.x_max).sum())}",
+        f"#define NKP {window.n_params}",
+    ]
     for f in functions:
         name = f.name().upper()
-        defs += [f"#define {name}_SZ_ARG {f.sz_arg()}", f"#define {name}_SZ_RES {f.sz_res()}",
-                 f"#define {name}_SZ_IW {f.sz_iw()}", f"#define {name}_SZ_W {f.sz_w()}"]
+        defs += [
+            f"#define {name}_SZ_ARG {f.sz_arg()}",
+            f"#define {name}_SZ_RES {f.sz_res()}",
+            f"#define {name}_SZ_IW {f.sz_iw()}",
+            f"#define {name}_SZ_W {f.sz_w()}",
+        ]
     # CasADi's generated functions leave some of their standard parameters unused (mem, iw, w)
-    generated = ('#pragma GCC diagnostic push\n#pragma GCC diagnostic ignored "-Wunused-parameter"\n'
-                 + model_c + "\n#pragma GCC diagnostic pop\n")
+    generated = (
+        '#pragma GCC diagnostic push\n#pragma GCC diagnostic ignored "-Wunused-parameter"\n'
+        + model_c
+        + "\n#pragma GCC diagnostic pop\n"
+    )
     return generated + "\n".join(defs) + f'\n#include "{SOLVER_FILE}"\n'
 
 
 # ---------------------------------------------------------------------- compile and load
-def build_library(source: str, cflags: tuple[str, ...] | None = None,
-                  directory: Path | None = None) -> Path | None:
+def build_library(
+    source: str, cflags: tuple[str, ...] | None = None, directory: Path | None = None
+) -> Path | None:
     """Compile ``source`` (:func:`library_source`) with the solver's files into a shared library
     (cached, :mod:`mpcil.mpc.cbuild`) with ``cflags`` (default :data:`CFLAGS`). ``None`` with a
     warning when no C compiler works."""
     return build_shared_library(
-        source, "mpcil_sqp", CFLAGS if cflags is None else cflags, extra_key=(cpu_signature(),),
+        source,
+        "mpcil_sqp",
+        CFLAGS if cflags is None else cflags,
+        extra_key=(cpu_signature(),),
         directory=Path(directory) if directory is not None else cache_dir(),
-        compiler=find_compiler(), what="the CasADi backend",
+        compiler=find_compiler(),
+        what="the CasADi backend",
         fallback="the CasADi backend falls back to the interpreted solver (IPOPT, slow)",
-        stacklevel=3, includes=solver_files())
+        stacklevel=3,
+        includes=solver_files(),
+    )
 
 
 def load_library(path: Path) -> ctypes.CDLL:
@@ -228,8 +281,22 @@ def load_library(path: Path) -> ctypes.CDLL:
     ``csrc/mpcil_sqp.h``) and check the options' layout."""
     lib = ctypes.CDLL(str(path))
     c_int, ptr, opts = ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(SQPOptions)
-    lib.mpcil_solve.argtypes = [c_int, opts, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr,
-                                ptr, ptr]
+    lib.mpcil_solve.argtypes = [
+        c_int,
+        opts,
+        ptr,
+        ptr,
+        ptr,
+        ptr,
+        ptr,
+        ptr,
+        ptr,
+        ptr,
+        ptr,
+        ptr,
+        ptr,
+        ptr,
+    ]
     lib.mpcil_solve.restype = None
     lib.mpcil_vjp.argtypes = [c_int, opts, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr]
     lib.mpcil_vjp.restype = None
@@ -238,18 +305,34 @@ def load_library(path: Path) -> ctypes.CDLL:
     for name in ("mpcil_nx", "mpcil_nh", "mpcil_nis", "mpcil_nkp"):
         getattr(lib, name).restype = c_int
     if c_layout(lib) != python_layout():
-        raise RuntimeError(f"CasADi solver {path}: options layout {c_layout(lib)} differs from "
-                           f"codegen.SQPOptions {python_layout()}")
+        raise RuntimeError(
+            f"CasADi solver {path}: options layout {c_layout(lib)} differs from "
+            f"codegen.SQPOptions {python_layout()}"
+        )
     return lib
 
 
-def compiled_solver(problem: MPCProblem, directory: Path | None = None) -> tuple[ctypes.CDLL | None, CurvatureWindow]:
+def compiled_solver(
+    problem: MPCProblem, directory: Path | None = None
+) -> tuple[ctypes.CDLL | None, CurvatureWindow]:
     """The loaded library for ``problem`` (``None`` if it cannot be compiled) and its window."""
     window = CurvatureWindow.for_problem(problem)
     path = build_library(library_source(problem, window), directory=directory)
     return (load_library(path) if path is not None else None), window
 
 
-__all__ = ["CFLAGS", "CurvatureWindow", "SQPOptions", "build_library", "c_layout", "cache_dir",
-           "compiled_solver", "find_compiler", "library_source", "load_library",
-           "model_functions", "python_layout", "solver_files"]
+__all__ = [
+    "CFLAGS",
+    "CurvatureWindow",
+    "SQPOptions",
+    "build_library",
+    "c_layout",
+    "cache_dir",
+    "compiled_solver",
+    "find_compiler",
+    "library_source",
+    "load_library",
+    "model_functions",
+    "python_layout",
+    "solver_files",
+]

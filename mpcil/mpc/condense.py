@@ -39,8 +39,10 @@ import torch
 
 from mpcil.mpc.problem import MPCProblem
 
-CHANNELS = {"delta": ("d", "phi", "beta", "yaw_rate"),
-            "delta_rate": ("d", "phi", "beta", "yaw_rate", "delta")}
+CHANNELS = {
+    "delta": ("d", "phi", "beta", "yaw_rate"),
+    "delta_rate": ("d", "phi", "beta", "yaw_rate", "delta"),
+}
 
 
 def steady_state_steer_gain(problem: MPCProblem) -> float:
@@ -114,7 +116,7 @@ class LinearisationTable:
         slopes = self.slopes.index_select(0, flat).reshape(*idx.shape, self.width)
         row = vals + frac * slopes
         a = row[..., : nx * nx].reshape(*idx.shape, nx, nx)
-        return a, row[..., nx * nx: nx * nx + nx], row[..., nx * nx + nx:]
+        return a, row[..., nx * nx : nx * nx + nx], row[..., nx * nx + nx :]
 
 
 @dataclass
@@ -143,8 +145,16 @@ class CondensedQP:
         return self.Y.shape[2]
 
     def detached(self) -> "CondensedQP":
-        return CondensedQP(self.Y.detach(), self.y0.detach(), self.cost.detach(),
-                           self.target.detach(), self.bound, self.n_lane, self.rho1, self.rho2)
+        return CondensedQP(
+            self.Y.detach(),
+            self.y0.detach(),
+            self.cost.detach(),
+            self.target.detach(),
+            self.bound,
+            self.n_lane,
+            self.rho1,
+            self.rho2,
+        )
 
 
 class Condenser:
@@ -159,8 +169,13 @@ class Condenser:
         self.channels = CHANNELS[problem.action]
         self.channel_index = torch.tensor([names.index(c) for c in self.channels])
         lim = problem.limits
-        bounds = {"d": problem.half_width, "phi": lim.phi, "beta": lim.beta,
-                  "yaw_rate": lim.yaw_rate, "delta": lim.delta}
+        bounds = {
+            "d": problem.half_width,
+            "phi": lim.phi,
+            "beta": lim.beta,
+            "yaw_rate": lim.yaw_rate,
+            "delta": lim.delta,
+        }
         per_row = [bounds[c] for c in self.channels] + [problem.u_max]
         self.bound = torch.tensor(np.repeat(per_row, n), dtype=torch.float64)
         self.n_channels = len(self.channels)
@@ -184,7 +199,11 @@ class Condenser:
         ones = theta.new_ones(b, 1)
         zeros = theta.new_zeros(b, 1)
         if p.cost == "weights":
-            w_d, w_phi, w_u = torch.exp(theta[:, 0:1]), torch.exp(theta[:, 1:2]), torch.exp(theta[:, 2:3])
+            w_d, w_phi, w_u = (
+                torch.exp(theta[:, 0:1]),
+                torch.exp(theta[:, 1:2]),
+                torch.exp(theta[:, 2:3]),
+            )
             d_bar, phi_bar = theta[:, 3:4], zeros
         else:
             w_d, w_phi, w_u = ones, ones, torch.exp(theta[:, 2:3])
@@ -201,7 +220,7 @@ class Condenser:
         p = self.problem
         sigma = x0[:, 2:3] + self.k_steps  # (B, N+1)
         x_ref, _ = reference(p, sigma)
-        a, bu, e = self.table.interp(sigma[:, :p.horizon])
+        a, bu, e = self.table.interp(sigma[:, : p.horizon])
         c, tau = self.weights(theta)
         return {"A": a, "Bu": bu, "e": e, "ref": x_ref, "dx0": x0 - x_ref[:, 0], "c": c, "tau": tau}
 
@@ -228,8 +247,9 @@ class Condenser:
         off = (ms[:, :, ch, n] + x_ref[:, 1:, ch]).transpose(1, 2).reshape(b, self.n_channels * n)
         y = torch.cat([gam, self.eye.expand(b, n, n)], 1)
         y0 = torch.cat([off, dx0.new_zeros(b, n)], 1)
-        return CondensedQP(y, y0, prim["c"], prim["tau"], self.bound, n, p.lane_penalty_l1,
-                           p.lane_penalty_l2)
+        return CondensedQP(
+            y, y0, prim["c"], prim["tau"], self.bound, n, p.lane_penalty_l1, p.lane_penalty_l2
+        )
 
     def predict(self, x0: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """States ``x_1..x_N`` (B, N, nx) of the linearised model under controls ``u`` (B, N)."""
@@ -241,6 +261,6 @@ class Condenser:
         dx = x0 - x_ref[:, 0]
         out = []
         for k in range(n):
-            dx = (a[:, k] @ dx.unsqueeze(-1)).squeeze(-1) + bu[:, k] * u[:, k:k + 1] + e[:, k]
+            dx = (a[:, k] @ dx.unsqueeze(-1)).squeeze(-1) + bu[:, k] * u[:, k : k + 1] + e[:, k]
             out.append(dx + x_ref[:, k + 1])
         return torch.stack(out, 1)

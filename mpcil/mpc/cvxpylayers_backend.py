@@ -53,16 +53,24 @@ class CvxpyLayersBackend(Backend):
 
     name = "cvxpylayers"
 
-    def __init__(self, problem: MPCProblem, table_step: float = 0.25,
-                 solver_args: dict[str, Any] | None = None, feasibility_tol: float = 1e-6,
-                 **options: Any) -> None:
+    def __init__(
+        self,
+        problem: MPCProblem,
+        table_step: float = 0.25,
+        solver_args: dict[str, Any] | None = None,
+        feasibility_tol: float = 1e-6,
+        **options: Any,
+    ) -> None:
         if options:
-            raise ValueError(f"unknown cvxpylayers backend options {sorted(options)}; accepted: "
-                             "table_step, solver_args, feasibility_tol")
+            raise ValueError(
+                f"unknown cvxpylayers backend options {sorted(options)}; accepted: "
+                "table_step, solver_args, feasibility_tol"
+            )
         if not feasibility_tol > 0:
             raise ValueError(f"feasibility_tol must be > 0, got {feasibility_tol}")
-        super().__init__(problem, table_step=table_step, solver_args=solver_args,
-                         feasibility_tol=feasibility_tol)
+        super().__init__(
+            problem, table_step=table_step, solver_args=solver_args, feasibility_tol=feasibility_tol
+        )
         self.feasibility_tol = float(feasibility_tol)
         import cvxpy as cp
         from cvxpylayers.torch import CvxpyLayer
@@ -71,8 +79,9 @@ class CvxpyLayersBackend(Backend):
         n = problem.horizon
         nv = self.condenser.nv
         sl = self.condenser.row_slices()
-        self.cost_rows = np.r_[np.arange(nv)[sl["d"]], np.arange(nv)[sl["phi"]],
-                               np.arange(nv)[sl["u"]]]
+        self.cost_rows = np.r_[
+            np.arange(nv)[sl["d"]], np.arange(nv)[sl["phi"]], np.arange(nv)[sl["u"]]
+        ]
         nc = self.cost_rows.size
         bound = self.condenser.bound.numpy()
         nl = n
@@ -83,18 +92,32 @@ class CvxpyLayersBackend(Backend):
         yb = cp.Parameter((nv, n))
         ob = cp.Parameter(nv)
         v = yb @ u + ob
-        objective = (cp.sum_squares(yc @ u + oc) + problem.lane_penalty_l1 * cp.sum(s)
-                     + problem.lane_penalty_l2 * cp.sum_squares(s))
-        constraints = [v[:nl] <= bound[:nl] + s, -v[:nl] <= bound[:nl] + s, s >= 0,
-                       v[nl:] <= bound[nl:], -v[nl:] <= bound[nl:]]
+        objective = (
+            cp.sum_squares(yc @ u + oc)
+            + problem.lane_penalty_l1 * cp.sum(s)
+            + problem.lane_penalty_l2 * cp.sum_squares(s)
+        )
+        constraints = [
+            v[:nl] <= bound[:nl] + s,
+            -v[:nl] <= bound[:nl] + s,
+            s >= 0,
+            v[nl:] <= bound[nl:],
+            -v[nl:] <= bound[nl:],
+        ]
         prob = cp.Problem(cp.Minimize(objective), constraints)
         if not prob.is_dpp():
             raise RuntimeError("internal error: the cvxpylayers QP is not DPP")
         self.layer = CvxpyLayer(prob, parameters=[yc, oc, yb, ob], variables=[u])
         self.solver_args = solver_args or {
-            "solve_method": "Clarabel", "mode": "dense", "n_jobs_forward": 1,
-            "n_jobs_backward": 1, "tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11,
-            "tol_feas": 1e-11, "tol_ktratio": 1e-9, "max_iter": 200,
+            "solve_method": "Clarabel",
+            "mode": "dense",
+            "n_jobs_forward": 1,
+            "n_jobs_backward": 1,
+            "tol_gap_abs": 1e-11,
+            "tol_gap_rel": 1e-11,
+            "tol_feas": 1e-11,
+            "tol_ktratio": 1e-9,
+            "max_iter": 200,
         }
 
     def _solve_torch(self, x0: torch.Tensor, theta: torch.Tensor) -> tuple[torch.Tensor, Any]:
@@ -142,8 +165,9 @@ class CvxpyLayersBackend(Backend):
             return gx, gth
         g = torch.as_tensor(np.asarray(grad_u0, dtype=np.float64)).reshape(-1, 1).clone()
         g[torch.as_tensor(~ctx.ok)] = 0.0
-        gx_t, gth_t = torch.autograd.grad(ctx.u0, [ctx.x0, ctx.theta], g, allow_unused=True,
-                                          retain_graph=True)
+        gx_t, gth_t = torch.autograd.grad(
+            ctx.u0, [ctx.x0, ctx.theta], g, allow_unused=True, retain_graph=True
+        )
         if gx_t is not None:
             gx = gx_t.numpy().copy()
         if gth_t is not None:

@@ -47,25 +47,31 @@ def _as_float(value: Any, name: str) -> torch.Tensor:
         try:
             value = torch.as_tensor(np.asarray(value, dtype=np.float64))
         except (TypeError, ValueError) as exc:
-            raise TypeError(f"{name} must be a tensor of real numbers, got "
-                            f"{type(value).__name__} ({exc})") from None
+            raise TypeError(
+                f"{name} must be a tensor of real numbers, got {type(value).__name__} ({exc})"
+            ) from None
     if value.is_floating_point():
         return value
     if value.is_complex():
-        raise TypeError(f"{name} has dtype {value.dtype}; accepted: real tensors (float, or "
-                        "integer/bool, which are cast to float64)")
+        raise TypeError(
+            f"{name} has dtype {value.dtype}; accepted: real tensors (float, or "
+            "integer/bool, which are cast to float64)"
+        )
     return value.to(torch.float64)
 
 
 class _MPCFunction(torch.autograd.Function):
     @staticmethod
-    def forward(ctx: Any, x0: torch.Tensor, theta: torch.Tensor, layer: "MPCLayer",
-                need_grad: bool) -> torch.Tensor:
+    def forward(
+        ctx: Any, x0: torch.Tensor, theta: torch.Tensor, layer: "MPCLayer", need_grad: bool
+    ) -> torch.Tensor:
         x0_np = x0.detach().cpu().double().numpy()
         th_np = theta.detach().cpu().double().numpy()
         if not (np.isfinite(x0_np).all() and np.isfinite(th_np).all()):
             bad = ~(np.isfinite(x0_np).all(1) & np.isfinite(th_np).all(1))
-            raise ValueError(f"x0/theta contain non-finite values in samples {np.flatnonzero(bad).tolist()}")
+            raise ValueError(
+                f"x0/theta contain non-finite values in samples {np.flatnonzero(bad).tolist()}"
+            )
         u0, status, solver_ctx = layer.backend.solve(x0_np, th_np, need_grad=need_grad)
         layer._record(status)
         ctx.layer, ctx.solver_ctx = layer, solver_ctx
@@ -108,8 +114,9 @@ class MPCLayer(torch.nn.Module):
         **options: Any,
     ) -> None:
         super().__init__()
-        problem_fields = {k: options.pop(k) for k in list(options)
-                          if k in MPCProblem.__dataclass_fields__}
+        problem_fields = {
+            k: options.pop(k) for k in list(options) if k in MPCProblem.__dataclass_fields__
+        }
         self.problem = MPCProblem(track, action, d_la, cost, **problem_fields)
         self.backend_name = backend
         self.backend = make_backend(backend, self.problem, **options)
@@ -157,13 +164,17 @@ class MPCLayer(torch.nn.Module):
         x0 = _as_float(x0, "x0")
         theta = _as_float(theta, "theta")
         if x0.dim() != 2 or x0.shape[1] != self.nx:
-            raise ValueError(f"x0 must have shape (B, {self.nx}) with columns {self.state_names}, "
-                             f"got {tuple(x0.shape)}")
+            raise ValueError(
+                f"x0 must have shape (B, {self.nx}) with columns {self.state_names}, "
+                f"got {tuple(x0.shape)}"
+            )
         if theta.dim() == 1:
             theta = theta.expand(x0.shape[0], -1)
         if theta.shape != (x0.shape[0], self.n_theta):
-            raise ValueError(f"theta must have shape (B, {self.n_theta}) with columns "
-                             f"{self.theta_names}, got {tuple(theta.shape)}")
+            raise ValueError(
+                f"theta must have shape (B, {self.n_theta}) with columns "
+                f"{self.theta_names}, got {tuple(theta.shape)}"
+            )
         if x0.shape[0] == 0:
             self._record(SolveStatus.ok(0))
             # (0, nu) on the graph of both inputs: backward yields their (empty) gradients
@@ -174,7 +185,7 @@ class MPCLayer(torch.nn.Module):
 
     def extra_repr(self) -> str:
         p = self.problem
-        return (f"action={p.action}, d_la={p.d_la}, horizon={p.horizon}, cost={p.cost}, "
-                f"backend={self.backend_name}")
-
-
+        return (
+            f"action={p.action}, d_la={p.d_la}, horizon={p.horizon}, cost={p.cost}, "
+            f"backend={self.backend_name}"
+        )

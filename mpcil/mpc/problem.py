@@ -49,16 +49,21 @@ def horizon_for(d_la: float, v_x: float = V_X, dt: float = DT, rounding: str = "
     steps maps to N; the paper's 9.72 m is exactly 7 steps, so its rows do not depend on it.
     """
     if rounding not in HORIZON_ROUNDING:
-        raise ValueError(f"horizon rounding {rounding!r} is unknown; accepted: "
-                         f"{', '.join(HORIZON_ROUNDING)}")
+        raise ValueError(
+            f"horizon rounding {rounding!r} is unknown; accepted: {', '.join(HORIZON_ROUNDING)}"
+        )
     if not np.isfinite(d_la) or d_la <= 0:
         raise ValueError(f"lookahead d_la must be a positive number of metres, got {d_la!r}")
     n = int(HORIZON_ROUNDING[rounding](d_la / (v_x * dt)))
     if n < 1:
-        raise ValueError(f"d_la={d_la} m gives a horizon of {n} steps; accepted: d_la >= {v_x*dt/2:.2f} m")
+        raise ValueError(
+            f"d_la={d_la} m gives a horizon of {n} steps; accepted: d_la >= {v_x * dt / 2:.2f} m"
+        )
     if n > MAX_HORIZON:
-        raise ValueError(f"d_la={d_la} m gives a horizon of {n} steps; accepted: at most "
-                         f"{MAX_HORIZON} steps (d_la <= {MAX_HORIZON * v_x * dt:.0f} m)")
+        raise ValueError(
+            f"d_la={d_la} m gives a horizon of {n} steps; accepted: at most "
+            f"{MAX_HORIZON} steps (d_la <= {MAX_HORIZON * v_x * dt:.0f} m)"
+        )
     return n
 
 
@@ -104,8 +109,14 @@ class MPCProblem:
     def x_max(self) -> np.ndarray:
         """Hard box ``|x_k| <= x_max`` for k >= 1 (inf where unbounded: sigma; d is soft)."""
         lim = self.limits
-        bounds = {"beta": lim.beta, "yaw_rate": lim.yaw_rate, "sigma": np.inf, "d": np.inf,
-                  "phi": lim.phi, "delta": lim.delta}
+        bounds = {
+            "beta": lim.beta,
+            "yaw_rate": lim.yaw_rate,
+            "sigma": np.inf,
+            "d": np.inf,
+            "phi": lim.phi,
+            "delta": lim.delta,
+        }
         return np.array([bounds[n] for n in self.state_names])
 
     @property
@@ -137,8 +148,14 @@ class MPCProblem:
 
     def describe(self) -> dict[str, Any]:
         return {
-            "action": self.action, "d_la": self.d_la, "horizon": self.horizon, "cost": self.cost,
-            "state_names": list(self.state_names), "theta_names": list(self.theta_names),
-            "lane_penalty_l1": self.lane_penalty_l1, "lane_penalty_l2": self.lane_penalty_l2,
-            "u_max": self.u_max, "x_max": self.x_max.tolist(),
+            "action": self.action,
+            "d_la": self.d_la,
+            "horizon": self.horizon,
+            "cost": self.cost,
+            "state_names": list(self.state_names),
+            "theta_names": list(self.theta_names),
+            "lane_penalty_l1": self.lane_penalty_l1,
+            "lane_penalty_l2": self.lane_penalty_l2,
+            "u_max": self.u_max,
+            "x_max": self.x_max.tolist(),
         }

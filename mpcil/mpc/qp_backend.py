@@ -40,9 +40,11 @@ from mpcil.mpc.condense import Condenser, CondensedQP, steady_state_steer_gain
 from mpcil.mpc.problem import MPCProblem
 
 
-NO_KERNEL = ("the qp backend needs a working C compiler to build its kernel (none of $CC, cc, "
-             "gcc, clang found, or the build failed: see the warning above); install one, e.g. "
-             "'apt-get install gcc', or pass engine='torch' for the slow pure-torch reference")
+NO_KERNEL = (
+    "the qp backend needs a working C compiler to build its kernel (none of $CC, cc, "
+    "gcc, clang found, or the build failed: see the warning above); install one, e.g. "
+    "'apt-get install gcc', or pass engine='torch' for the slow pure-torch reference"
+)
 
 
 @dataclass
@@ -68,8 +70,13 @@ class BatchedIPM:
     with ``S`` the lane slacks padded with zeros on the hard rows.
     """
 
-    def __init__(self, max_iter: int = 40, tol: float = 1e-9, tol_gap: float = 1e-11,
-                 step_fraction: float = 0.99) -> None:
+    def __init__(
+        self,
+        max_iter: int = 40,
+        tol: float = 1e-9,
+        tol_gap: float = 1e-11,
+        step_fraction: float = 0.99,
+    ) -> None:
         if max_iter < 1:
             raise ValueError(f"max_iter must be >= 1, got {max_iter}")
         if not tol > 0 or not tol_gap > 0:
@@ -79,7 +86,9 @@ class BatchedIPM:
         self.tol_gap = float(tol_gap)
         self.eta = float(step_fraction)
         self.lam_slack0 = 1.0  # initial multiplier of s >= 0, in units of rho_1
-        self.trace: list | None = None  # set to [] to record (mu, |r_p|, |r_u|, |r_s|) per iteration
+        self.trace: list | None = (
+            None  # set to [] to record (mu, |r_p|, |r_u|, |r_s|) per iteration
+        )
 
     # ------------------------------------------------------------------ pieces
     @staticmethod
@@ -88,7 +97,9 @@ class BatchedIPM:
         return torch.cat([v - sp, -v - sp, -s], 1)
 
     @staticmethod
-    def _step(t: torch.Tensor, dt: torch.Tensor, lam: torch.Tensor, dl: torch.Tensor) -> torch.Tensor:
+    def _step(
+        t: torch.Tensor, dt: torch.Tensor, lam: torch.Tensor, dl: torch.Tensor
+    ) -> torch.Tensor:
         """Largest ``alpha <= 1`` keeping ``t + alpha dt`` and ``lam + alpha dl`` >= 0: (B, 1)."""
         r = torch.minimum((dt / t).amin(1, keepdim=True), (dl / lam).amin(1, keepdim=True))
         return 1.0 / (-r).clamp(min=1.0)
@@ -102,14 +113,14 @@ class BatchedIPM:
         """
         nv, nl = qp.Y.shape[1], qp.n_lane
         w = lam / t
-        wp, wm, ws = w[:, :nl], w[:, nv:nv + nl], w[:, 2 * nv:]
+        wp, wm, ws = w[:, :nl], w[:, nv : nv + nl], w[:, 2 * nv :]
         q = 2 * qp.rho2 + ws
         k_s = q + wp + wm
         inv_k = 1.0 / k_s
         beta = (wm - wp) * inv_k
         gp = (q + 2 * wm) * inv_k  # = 1 + beta
         gm = (q + 2 * wp) * inv_k  # = 1 - beta
-        omega = qp.cost + w[:, :nv] + w[:, nv:2 * nv]
+        omega = qp.cost + w[:, :nv] + w[:, nv : 2 * nv]
         omega[:, :nl] = qp.cost[:, :nl] + (q * (wp + wm) + 4 * wp * wm) * inv_k
         return w, omega, (inv_k, beta, gp, gm)
 
@@ -131,8 +142,12 @@ class BatchedIPM:
         y_max = y.abs().amax((1, 2))
         mu_floor = 0.1 * self.tol_gap
         h = torch.cat([b, b, b.new_zeros(nl)])
-        finite = torch.isfinite(y).flatten(1).all(1) & torch.isfinite(y0).all(1) \
-            & torch.isfinite(c).all(1) & torch.isfinite(tau).all(1)
+        finite = (
+            torch.isfinite(y).flatten(1).all(1)
+            & torch.isfinite(y0).all(1)
+            & torch.isfinite(c).all(1)
+            & torch.isfinite(tau).all(1)
+        )
         if active is not None:
             finite &= active
         # starting point: u = 0, lane slacks covering the free response, t >= 1, lambda = 1
@@ -141,7 +156,7 @@ class BatchedIPM:
         s = (v[:, :nl].abs() - b[:nl]).clamp(min=0.0) + 1.0
         t = (h - self._gz(v, s, nv)).clamp(min=1.0)
         lam = torch.ones((bsz, m), dtype=dtype)
-        lam[:, 2 * nv:] = self.lam_slack0 * rho1
+        lam[:, 2 * nv :] = self.lam_slack0 * rho1
         done = ~finite  # failed-before-start samples are frozen (reported as not converged)
         converged = torch.zeros(bsz, dtype=torch.bool)
         iters = torch.zeros(bsz, dtype=torch.long)
@@ -149,7 +164,7 @@ class BatchedIPM:
         for it in range(self.max_iter + 1):
             v = torch.baddbmm(y0.unsqueeze(2), y, u.unsqueeze(2)).squeeze(2)
             r_p = self._gz(v, s, nv) + t - h
-            lp, lm, ls = lam[:, :nv], lam[:, nv:2 * nv], lam[:, 2 * nv:]
+            lp, lm, ls = lam[:, :nv], lam[:, nv : 2 * nv], lam[:, 2 * nv :]
             nu = c * (v - tau) + lp - lm
             r_u = torch.bmm(yt, nu.unsqueeze(2)).squeeze(2)
             r_s = 2 * rho2 * s + rho1 - lp[:, :nl] - lm[:, :nl] - ls
@@ -162,7 +177,9 @@ class BatchedIPM:
             res = res_p + r_u.abs().amax(1)
             converged |= now
             if self.trace is not None:
-                self.trace.append((mu.clone(), r_p.abs().amax(1), r_u.abs().amax(1), r_s.abs().amax(1)))
+                self.trace.append(
+                    (mu.clone(), r_p.abs().amax(1), r_u.abs().amax(1), r_s.abs().amax(1))
+                )
             bad = ~torch.isfinite(mu) | ~torch.isfinite(res)
             done = done | now | bad
             if bool(done.all()) or it == self.max_iter:
@@ -173,10 +190,9 @@ class BatchedIPM:
 
             def direction(rc_over_t: torch.Tensor):
                 xi = w * r_p - rc_over_t
-                xp, xm, xs = xi[:, :nv], xi[:, nv:2 * nv], xi[:, 2 * nv:]
+                xp, xm, xs = xi[:, :nv], xi[:, nv : 2 * nv], xi[:, 2 * nv :]
                 rho_v = xm - xp - nu
-                rho_v[:, :nl] = (beta * (r_s - xs) - gp * xp[:, :nl] + gm * xm[:, :nl]
-                                 - nu[:, :nl])
+                rho_v[:, :nl] = beta * (r_s - xs) - gp * xp[:, :nl] + gm * xm[:, :nl] - nu[:, :nl]
                 du = torch.cholesky_solve(torch.bmm(yt, rho_v.unsqueeze(2)), chol)
                 dv = torch.bmm(y, du).squeeze(2)
                 ds = (xp[:, :nl] + xm[:, :nl] + xs - r_s) * inv_k - beta * dv[:, :nl]
@@ -213,7 +229,7 @@ class BatchedIPM:
         a = torch.cholesky_solve(grad_u.unsqueeze(2), chol)  # (B, N, 1)
         alpha = torch.bmm(y, a).squeeze(2)  # (B, nv)
         v = torch.baddbmm(qp.y0.unsqueeze(2), y, res.u.unsqueeze(2)).squeeze(2)
-        nu = qp.cost * (v - qp.target) + res.lam[:, :nv] - res.lam[:, nv:2 * nv]
+        nu = qp.cost * (v - qp.target) + res.lam[:, :nv] - res.lam[:, nv : 2 * nv]
         oa = omega * alpha
         g_y = -(nu.unsqueeze(2) * a.transpose(1, 2) + oa.unsqueeze(2) * res.u.unsqueeze(1))
         g = (g_y, -oa, -alpha * (v - qp.target), alpha * qp.cost)
@@ -250,18 +266,35 @@ class QPBackend(Backend):
     name = "qp"
     ENGINES = ("auto", "c", "torch")
 
-    def __init__(self, problem: MPCProblem, engine: str = "auto", threads: int = 2,
-                 max_iter: int = 40, tol: float = 1e-9, tol_gap: float = 1e-11,
-                 table_step: float = 0.25, **options: Any) -> None:
+    def __init__(
+        self,
+        problem: MPCProblem,
+        engine: str = "auto",
+        threads: int = 2,
+        max_iter: int = 40,
+        tol: float = 1e-9,
+        tol_gap: float = 1e-11,
+        table_step: float = 0.25,
+        **options: Any,
+    ) -> None:
         if options:
-            raise ValueError(f"unknown qp backend options {sorted(options)}; accepted: "
-                             "engine, threads, max_iter, tol, tol_gap, table_step")
+            raise ValueError(
+                f"unknown qp backend options {sorted(options)}; accepted: "
+                "engine, threads, max_iter, tol, tol_gap, table_step"
+            )
         if engine not in self.ENGINES:
             raise ValueError(f"unknown qp engine {engine!r}; accepted: {', '.join(self.ENGINES)}")
         if int(threads) != threads or threads < 1:
             raise ValueError(f"threads must be a positive integer, got {threads!r}")
-        super().__init__(problem, engine=engine, threads=threads, max_iter=max_iter, tol=tol,
-                         tol_gap=tol_gap, table_step=table_step)
+        super().__init__(
+            problem,
+            engine=engine,
+            threads=threads,
+            max_iter=max_iter,
+            tol=tol,
+            tol_gap=tol_gap,
+            table_step=table_step,
+        )
         self.condenser = Condenser(problem, table_step)
         self.ipm = BatchedIPM(max_iter, tol, tol_gap)
         self._lib = self._load_kernel() if engine in ("auto", "c") else None
@@ -276,9 +309,16 @@ class QPBackend(Backend):
         self._bound = np.ascontiguousarray(cd.bound.numpy())
         track = problem.track
         # the kernel's copy of the linearisation: table rows, curvature knots (kept alive here)
-        self._tables = [np.ascontiguousarray(a, dtype=np.float64) for a in
-                        (cd.table.values_np, cd.table.slopes_np, track.knots_sigma,
-                         track.knots_kappa, cd.kappa_slopes)]
+        self._tables = [
+            np.ascontiguousarray(a, dtype=np.float64)
+            for a in (
+                cd.table.values_np,
+                cd.table.slopes_np,
+                track.knots_sigma,
+                track.knots_kappa,
+                cd.kappa_slopes,
+            )
+        ]
         self._inject: np.ndarray | None = None
         self._set_constants()
 
@@ -306,17 +346,40 @@ class QPBackend(Backend):
         p, cd, ipm, tab = self.problem, self.condenser, self.ipm, self.condenser.table
         delta_col = p.state_names.index("delta") if p.action == "delta_rate" else -1
         a = qp_kernel.addr
-        tables = dict(zip(("tab_vals", "tab_slopes", "knots", "kappa", "kslope"),
-                          map(a, self._tables)))
-        self._configs = {grad: qp_kernel.QPConfig(
-            horizon=p.horizon, nx=p.nx, n_channels=cd.n_channels, max_iter=ipm.max_iter,
-            n_theta=p.n_theta, need_grad=int(grad), n_grid=tab.n,
-            n_knots=len(p.track.knots_sigma), delta_col=delta_col, n_groups=cd.n_channels + 1,
-            cost={"weights": 0, "setpoint": 1}[p.cost], reserved=0,
-            rho1=p.lane_penalty_l1, rho2=p.lane_penalty_l2, tol=ipm.tol, tol_gap=ipm.tol_gap,
-            eta=ipm.eta, lam_slack0=ipm.lam_slack0, s_min=tab.s_min, ds=tab.ds, v_x=p.v_x,
-            step=p.v_x * p.dt, gain=steady_state_steer_gain(p), chan=a(self._chan),
-            bound=a(self._bound), **tables) for grad in (False, True)}
+        tables = dict(
+            zip(("tab_vals", "tab_slopes", "knots", "kappa", "kslope"), map(a, self._tables))
+        )
+        self._configs = {
+            grad: qp_kernel.QPConfig(
+                horizon=p.horizon,
+                nx=p.nx,
+                n_channels=cd.n_channels,
+                max_iter=ipm.max_iter,
+                n_theta=p.n_theta,
+                need_grad=int(grad),
+                n_grid=tab.n,
+                n_knots=len(p.track.knots_sigma),
+                delta_col=delta_col,
+                n_groups=cd.n_channels + 1,
+                cost={"weights": 0, "setpoint": 1}[p.cost],
+                reserved=0,
+                rho1=p.lane_penalty_l1,
+                rho2=p.lane_penalty_l2,
+                tol=ipm.tol,
+                tol_gap=ipm.tol_gap,
+                eta=ipm.eta,
+                lam_slack0=ipm.lam_slack0,
+                s_min=tab.s_min,
+                ds=tab.ds,
+                v_x=p.v_x,
+                step=p.v_x * p.dt,
+                gain=steady_state_steer_gain(p),
+                chan=a(self._chan),
+                bound=a(self._bound),
+                **tables,
+            )
+            for grad in (False, True)
+        }
         self._config_refs = {grad: ctypes.byref(c) for grad, c in self._configs.items()}
 
     def _pieces(self, bsz: int) -> list[tuple[Any, int, int]]:
@@ -339,9 +402,11 @@ class QPBackend(Backend):
     def _run(self, pieces: list[tuple[Any, int, int]], args: list[Any]) -> None:
         """Solve the pieces, the first on the calling thread and the others in the pool (ctypes
         releases the GIL)."""
-        call = (lambda lib, b0, b1: lib.mpcil_qp_solve_blocks(b0, b1, *args))
-        futures = [self._pool.submit(call, *p) for p in pieces[1:]] if self._pool is not None else []
-        for p in (pieces[:1] if self._pool is not None else pieces):
+        call = lambda lib, b0, b1: lib.mpcil_qp_solve_blocks(b0, b1, *args)
+        futures = (
+            [self._pool.submit(call, *p) for p in pieces[1:]] if self._pool is not None else []
+        )
+        for p in pieces[:1] if self._pool is not None else pieces:
             call(*p)
         for f in futures:
             f.result()
@@ -365,15 +430,23 @@ class QPBackend(Backend):
         base_f, base_i = flo.__array_interface__["data"][0], ints.__array_interface__["data"][0]
         out, addr, off = {}, {}, 0
         for k, w in widths.items():
-            out[k] = flo[off:off + bsz * w].reshape(bsz, w)
+            out[k] = flo[off : off + bsz * w].reshape(bsz, w)
             addr[k] = base_f + 8 * off
             off += bsz * w
         out.update(iters=ints[0], status=ints[1], gok=ints[2])
-        io = qp_kernel.QPIO(x0=x0.__array_interface__["data"][0],
-                            theta=theta.__array_interface__["data"][0], u=addr["u"],
-                            s=addr["s"], t=addr["t"], lam=addr["lam"], iters=base_i,
-                            status=base_i + 4 * bsz, jac_x0=addr["Jx"], jac_theta=addr["Jth"],
-                            grad_ok=base_i + 8 * bsz)
+        io = qp_kernel.QPIO(
+            x0=x0.__array_interface__["data"][0],
+            theta=theta.__array_interface__["data"][0],
+            u=addr["u"],
+            s=addr["s"],
+            t=addr["t"],
+            lam=addr["lam"],
+            iters=base_i,
+            status=base_i + 4 * bsz,
+            jac_x0=addr["Jx"],
+            jac_theta=addr["Jth"],
+            grad_ok=base_i + 8 * bsz,
+        )
         args = [self._config_refs[bool(need_grad)], ctypes.byref(io)]
         self._run(self._pieces(bsz), args)
         out["need_grad"] = need_grad
@@ -437,8 +510,9 @@ class QPBackend(Backend):
             if out.requires_grad:
                 outs.append(out)
                 gr.append(gk)
-        gx, gth = torch.autograd.grad(outs, [ctx.x0, ctx.theta], gr, allow_unused=True,
-                                      retain_graph=True)
+        gx, gth = torch.autograd.grad(
+            outs, [ctx.x0, ctx.theta], gr, allow_unused=True, retain_graph=True
+        )
         gx = np.zeros(tuple(ctx.x0.shape)) if gx is None else gx.numpy().copy()
         gth = np.zeros(tuple(ctx.theta.shape)) if gth is None else gth.numpy().copy()
         gx[~ctx.ok] = 0.0
@@ -474,4 +548,8 @@ class QPBackend(Backend):
         return qp_kernel.load()
 
     def _make_pool(self) -> ThreadPoolExecutor | None:
-        return ThreadPoolExecutor(self.threads - 1) if self.threads > 1 and self.engine == "c" else None
+        return (
+            ThreadPoolExecutor(self.threads - 1)
+            if self.threads > 1 and self.engine == "c"
+            else None
+        )

@@ -30,9 +30,21 @@ from mpcil.mpc.cbuild import cache_dir as _cache_dir
 SOURCE_FILE = "mpcil_qp.c"
 HEADER_FILE = "mpcil_qp.h"
 
-CFLAGS = ("-O3", "-march=native", "-ffp-contract=fast", "-fopenmp-simd", "-fPIC", "-shared",
-          "-std=c99", "-fno-math-errno", "-fno-trapping-math", "-fassociative-math",
-          "-fno-signed-zeros", "-Wall", "-Wextra")
+CFLAGS = (
+    "-O3",
+    "-march=native",
+    "-ffp-contract=fast",
+    "-fopenmp-simd",
+    "-fPIC",
+    "-shared",
+    "-std=c99",
+    "-fno-math-errno",
+    "-fno-trapping-math",
+    "-fassociative-math",
+    "-fno-signed-zeros",
+    "-Wall",
+    "-Wextra",
+)
 """Build flags (the cache key includes them; a test builds with ``-Werror`` as well)."""
 
 LANES = 8  # the SIMD build; a one-lane build serves remainders of 1-2 samples
@@ -44,21 +56,67 @@ class QPConfig(ctypes.Structure):
     """``mpcil_qp_config`` of ``csrc/mpcil_qp.h``: one problem's sizes, options and tables
     (pointer fields hold addresses of arrays the caller keeps alive)."""
 
-    _fields_ = [(n, _i32) for n in ("horizon", "nx", "n_channels", "max_iter", "n_theta",
-                                    "need_grad", "n_grid", "n_knots", "delta_col", "n_groups",
-                                    "cost", "reserved")] + \
-               [(n, _f64) for n in ("rho1", "rho2", "tol", "tol_gap", "eta", "lam_slack0",
-                                    "s_min", "ds", "v_x", "step", "gain")] + \
-               [(n, _ptr) for n in ("chan", "tab_vals", "tab_slopes", "knots", "kappa",
-                                    "kslope", "bound")]
+    _fields_ = (
+        [
+            (n, _i32)
+            for n in (
+                "horizon",
+                "nx",
+                "n_channels",
+                "max_iter",
+                "n_theta",
+                "need_grad",
+                "n_grid",
+                "n_knots",
+                "delta_col",
+                "n_groups",
+                "cost",
+                "reserved",
+            )
+        ]
+        + [
+            (n, _f64)
+            for n in (
+                "rho1",
+                "rho2",
+                "tol",
+                "tol_gap",
+                "eta",
+                "lam_slack0",
+                "s_min",
+                "ds",
+                "v_x",
+                "step",
+                "gain",
+            )
+        ]
+        + [
+            (n, _ptr)
+            for n in ("chan", "tab_vals", "tab_slopes", "knots", "kappa", "kslope", "bound")
+        ]
+    )
 
 
 class QPIO(ctypes.Structure):
     """``mpcil_qp_io`` of ``csrc/mpcil_qp.h``: addresses of the per-call arrays (batch-first,
     C-contiguous)."""
 
-    _fields_ = [(n, _ptr) for n in ("x0", "theta", "u", "s", "t", "lam", "iters", "status",
-                                    "jac_x0", "jac_theta", "grad_ok")]
+    _fields_ = [
+        (n, _ptr)
+        for n in (
+            "x0",
+            "theta",
+            "u",
+            "s",
+            "t",
+            "lam",
+            "iters",
+            "status",
+            "jac_x0",
+            "jac_theta",
+            "grad_ok",
+        )
+    ]
 
 
 def python_layout() -> list[int]:
@@ -88,34 +146,46 @@ def cache_dir() -> Path:
     return _cache_dir("qp")
 
 
-def build(lanes: int = LANES, cflags: tuple[str, ...] = CFLAGS,
-          directory: Path | None = None) -> Path | None:
+def build(
+    lanes: int = LANES, cflags: tuple[str, ...] = CFLAGS, directory: Path | None = None
+) -> Path | None:
     """Compile the kernel with ``lanes`` samples per block (cached; ``None`` with a warning
     when no C compiler works)."""
     files = sources()
     flags = tuple(cflags) if lanes == LANES else tuple(cflags) + (f"-DLB={int(lanes)}",)
-    return build_shared_library(files[SOURCE_FILE], "mpcil_qp", flags,
-                                extra_key=(cpu_signature(),),
-                                directory=directory if directory is not None else cache_dir(),
-                                compiler=find_compiler(), what="the qp kernel",
-                                fallback="the qp backend needs it (engine='torch' is the slow "
-                                         "reference implementation)",
-                                stacklevel=4, includes={HEADER_FILE: files[HEADER_FILE]})
+    return build_shared_library(
+        files[SOURCE_FILE],
+        "mpcil_qp",
+        flags,
+        extra_key=(cpu_signature(),),
+        directory=directory if directory is not None else cache_dir(),
+        compiler=find_compiler(),
+        what="the qp kernel",
+        fallback="the qp backend needs it (engine='torch' is the slow reference implementation)",
+        stacklevel=4,
+        includes={HEADER_FILE: files[HEADER_FILE]},
+    )
 
 
 def open_library(path: Path, lanes: int) -> ctypes.CDLL:
     """Load a built kernel, declare its entry points and check its lanes and struct layout."""
     dll = ctypes.CDLL(str(path))
-    dll.mpcil_qp_solve_blocks.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(QPConfig),
-                                          ctypes.POINTER(QPIO)]
+    dll.mpcil_qp_solve_blocks.argtypes = [
+        ctypes.c_int,
+        ctypes.c_int,
+        ctypes.POINTER(QPConfig),
+        ctypes.POINTER(QPIO),
+    ]
     dll.mpcil_qp_solve_blocks.restype = None
     dll.mpcil_qp_layout.argtypes = [ctypes.POINTER(ctypes.c_size_t), ctypes.c_int]
     dll.mpcil_qp_layout.restype = ctypes.c_int
     if dll.mpcil_qp_lanes() != lanes:
         raise RuntimeError(f"qp kernel {path} has {dll.mpcil_qp_lanes()} lanes, expected {lanes}")
     if c_layout(dll) != python_layout():
-        raise RuntimeError(f"qp kernel {path}: struct layout {c_layout(dll)} differs from "
-                           f"qp_kernel.QPConfig/QPIO {python_layout()}")
+        raise RuntimeError(
+            f"qp kernel {path}: struct layout {c_layout(dll)} differs from "
+            f"qp_kernel.QPConfig/QPIO {python_layout()}"
+        )
     return dll
 
 
@@ -134,10 +204,23 @@ def load(lanes: int = LANES) -> ctypes.CDLL | None:
 def addr(a: np.ndarray) -> int:
     """Address of a C-contiguous float64 / int32 buffer (cheaper than ``a.ctypes.data``)."""
     if not a.flags.c_contiguous or a.dtype not in (np.float64, np.int32):
-        raise TypeError(f"internal error: kernel buffers must be C-contiguous float64/int32, "
-                        f"got {a.dtype} {a.shape}")
+        raise TypeError(
+            f"internal error: kernel buffers must be C-contiguous float64/int32, "
+            f"got {a.dtype} {a.shape}"
+        )
     return a.__array_interface__["data"][0]
 
 
-__all__ = ["CFLAGS", "LANES", "QPConfig", "QPIO", "addr", "build", "c_layout", "load",
-           "open_library", "python_layout", "sources"]
+__all__ = [
+    "CFLAGS",
+    "LANES",
+    "QPConfig",
+    "QPIO",
+    "addr",
+    "build",
+    "c_layout",
+    "load",
+    "open_library",
+    "python_layout",
+    "sources",
+]

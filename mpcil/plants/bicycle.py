@@ -21,9 +21,13 @@ class BicyclePlant(Plant):
     config_schema = VehicleParams
     """The keyword arguments ``**overrides`` fill in (the MPC model's car, ``mpc.vehicle``)."""
 
-    def __init__(self, track: Track, v_x: float = V_X,
-                 params: VehicleParams | Mapping[str, float] | None = None,
-                 **overrides: float) -> None:
+    def __init__(
+        self,
+        track: Track,
+        v_x: float = V_X,
+        params: VehicleParams | Mapping[str, float] | None = None,
+        **overrides: float,
+    ) -> None:
         super().__init__(track, v_x)
         self.params = VehicleParams.coerce(params, **overrides)
         self._models: dict[tuple[str, float], MPCModel] = {}

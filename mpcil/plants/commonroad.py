@@ -89,8 +89,12 @@ class CommonRoadPlant(Plant):
         super().__init__(track, v_x)
         if vehicle not in VEHICLES:
             raise ValueError(f"unknown vehicle {vehicle!r}; accepted: {', '.join(VEHICLES)}")
-        for what, value in (("v_x", self.v_x), ("steer_lag", steer_lag), ("substep", substep),
-                            ("steering_ratio", steering_ratio)):
+        for what, value in (
+            ("v_x", self.v_x),
+            ("steer_lag", steer_lag),
+            ("substep", substep),
+            ("steering_ratio", steering_ratio),
+        ):
             if not value > 0:
                 raise ValueError(f"{what} must be > 0, got {value}")
         if substep > MAX_SUBSTEP:

@@ -31,7 +31,14 @@ from mpcil.track import Track
 from mpcil.vehicle import DT, V_X
 
 INTERNAL_STATES = (
-    "beta", "yaw_rate", "sigma", "d", "phi", "delta_cmd", "delta_actual", "a_y_lt",
+    "beta",
+    "yaw_rate",
+    "sigma",
+    "d",
+    "phi",
+    "delta_cmd",
+    "delta_actual",
+    "a_y_lt",
 )
 
 
@@ -78,10 +85,25 @@ class PacejkaParams:
 
     def __post_init__(self) -> None:
         positive = (
-            "mass", "yaw_inertia", "lf", "lr", "track_front", "track_rear", "roll_lag", "gravity",
-            "nominal_load", "mu", "shape_c", "stiffness_front", "stiffness_rear",
-            "stiffness_load", "steering_ratio", "steer_lag", "steer_rate_limit",
-            "max_wheel_angle", "substep",
+            "mass",
+            "yaw_inertia",
+            "lf",
+            "lr",
+            "track_front",
+            "track_rear",
+            "roll_lag",
+            "gravity",
+            "nominal_load",
+            "mu",
+            "shape_c",
+            "stiffness_front",
+            "stiffness_rear",
+            "stiffness_load",
+            "steering_ratio",
+            "steer_lag",
+            "steer_rate_limit",
+            "max_wheel_angle",
+            "substep",
         )
         bad = [n for n in positive if not getattr(self, n) > 0]
         if bad:
@@ -129,15 +151,18 @@ def axle_forces(x: Any, p: PacejkaParams, v_x: float, lib: Any = np) -> tuple[An
     fzf, fzr = p.static_wheel_loads()
     dfz_f = p.mass * p.cog_height * p.front_roll_share / p.track_front * ay_lt
     dfz_r = p.mass * p.cog_height * (1.0 - p.front_roll_share) / p.track_rear * ay_lt
-    fy_f = (magic_formula(alpha_f, fzf - dfz_f, p.stiffness_front, p, lib)
-            + magic_formula(alpha_f, fzf + dfz_f, p.stiffness_front, p, lib))
-    fy_r = (magic_formula(alpha_r, fzr - dfz_r, p.stiffness_rear, p, lib)
-            + magic_formula(alpha_r, fzr + dfz_r, p.stiffness_rear, p, lib))
+    fy_f = magic_formula(alpha_f, fzf - dfz_f, p.stiffness_front, p, lib) + magic_formula(
+        alpha_f, fzf + dfz_f, p.stiffness_front, p, lib
+    )
+    fy_r = magic_formula(alpha_r, fzr - dfz_r, p.stiffness_rear, p, lib) + magic_formula(
+        alpha_r, fzr + dfz_r, p.stiffness_rear, p, lib
+    )
     return fy_f * lib.cos(delta_act), fy_r, v_y
 
 
-def pacejka_ode(x: Any, cmd_rate: Any, kappa: Any, p: PacejkaParams, v_x: float,
-                lib: Any = np) -> list[Any]:
+def pacejka_ode(
+    x: Any, cmd_rate: Any, kappa: Any, p: PacejkaParams, v_x: float, lib: Any = np
+) -> list[Any]:
     """Continuous dynamics of ``INTERNAL_STATES`` (``lib`` = ``numpy`` or ``casadi``).
 
     Dynamic single track at constant ``v_x`` (``v_y = v_x tan(beta)``), Frenet kinematics of
@@ -185,9 +210,13 @@ class PacejkaPlant(Plant):
     config_schema = PacejkaParams
     """The keyword arguments ``**overrides`` fill in (what ``conf/plant/pacejka.yaml`` sets)."""
 
-    def __init__(self, track: Track, v_x: float = V_X,
-                 params: PacejkaParams | Mapping[str, float] | None = None,
-                 **overrides: float) -> None:
+    def __init__(
+        self,
+        track: Track,
+        v_x: float = V_X,
+        params: PacejkaParams | Mapping[str, float] | None = None,
+        **overrides: float,
+    ) -> None:
         super().__init__(track, v_x)
         if not self.v_x > 0:
             raise ValueError(f"v_x must be > 0 m/s, got {v_x}")
@@ -270,15 +299,22 @@ class PacejkaPlant(Plant):
                 rate = 0.0
             else:
                 x0, rate = x, u
-            xn = self._rk4(x0, rate, h, 1, ca, self.track.kappa_casadi,
-                           lambda rows: ca.vertcat(*rows))
-            fn = ca.Function(f"pacejka_{action}_substep", [x, u, h], [ca.densify(xn)],
-                             ["x", "u", "h"], ["x_next"])
+            xn = self._rk4(
+                x0, rate, h, 1, ca, self.track.kappa_casadi, lambda rows: ca.vertcat(*rows)
+            )
+            fn = ca.Function(
+                f"pacejka_{action}_substep",
+                [x, u, h],
+                [ca.densify(xn)],
+                ["x", "u", "h"],
+                ["x_next"],
+            )
             self._compiled[key] = BatchFunction(fn, iterate=n)
         return self._compiled[key]
 
-    def _check_step_inputs(self, state: np.ndarray, u: np.ndarray, action: str,
-                           dt: float) -> tuple[np.ndarray, np.ndarray, float]:
+    def _check_step_inputs(
+        self, state: np.ndarray, u: np.ndarray, action: str, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, float]:
         self._check_action(action)
         state = self._as_state(state)
         u = self._as_controls(u, state.shape[0])
@@ -325,8 +361,9 @@ class PacejkaPlant(Plant):
             x = self._step_function(action, m, b)(x, u[None, :], h)
         return np.ascontiguousarray(np.asarray(x).reshape(len(INTERNAL_STATES), b).T)
 
-    def step_numpy(self, state: np.ndarray, u: np.ndarray, action: str,
-                   dt: float = DT) -> np.ndarray:
+    def step_numpy(
+        self, state: np.ndarray, u: np.ndarray, action: str, dt: float = DT
+    ) -> np.ndarray:
         """The same RK4 step in plain numpy (reference for :meth:`step`; slower)."""
         state, u, dt = self._check_step_inputs(state, u, action, dt)
         x = state.T.copy()

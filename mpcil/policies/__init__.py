@@ -56,8 +56,17 @@ def make_policy(
     mpc = _mpc_node(backend, mpc_options)
     if kind == "mpc":
         return MPCPolicy(track, action, d_la, backend=backend, lr=lr, mpc=mpc)
-    return NNMPCPolicy(track, action, d_la, backend=backend, lr=lr, mpc_lr=mpc_lr, seed=seed,
-                       hidden=tuple(hidden), mpc=mpc)
+    return NNMPCPolicy(
+        track,
+        action,
+        d_la,
+        backend=backend,
+        lr=lr,
+        mpc_lr=mpc_lr,
+        seed=seed,
+        hidden=tuple(hidden),
+        mpc=mpc,
+    )
 
 
 def _mpc_node(backend: str, options: dict[str, Any]) -> dict[str, Any]:
@@ -77,5 +86,12 @@ def _mpc_node(backend: str, options: dict[str, Any]) -> dict[str, Any]:
     return node
 
 
-__all__ = ["POLICIES", "HumanPolicy", "MPCPolicy", "NNMPCPolicy", "NNPolicy", "Policy",
-           "make_policy"]
+__all__ = [
+    "POLICIES",
+    "HumanPolicy",
+    "MPCPolicy",
+    "NNMPCPolicy",
+    "NNPolicy",
+    "Policy",
+    "make_policy",
+]

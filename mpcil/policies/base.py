@@ -27,8 +27,9 @@ PROBLEM_KEYS = ("lane_penalty_l1", "lane_penalty_l2", "horizon_rounding", "limit
 one mapping of backend options per backend name (``qp``, ``casadi``, ``cvxpylayers``)."""
 
 
-def layer_options(mpc: Mapping[str, Any] | None, backend: str,
-                  extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def layer_options(
+    mpc: Mapping[str, Any] | None, backend: str, extra: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
     """Keyword options of :class:`mpcil.mpc.MPCLayer` from the ``mpc`` config node.
 
     Args:
@@ -42,8 +43,9 @@ def layer_options(mpc: Mapping[str, Any] | None, backend: str,
     mpc = dict(mpc or {})
     unknown = sorted(set(mpc) - set(PROBLEM_KEYS) - set(BACKENDS))
     if unknown:
-        raise ValueError(f"unknown mpc key(s) {unknown}; accepted: "
-                         f"{', '.join([*PROBLEM_KEYS, *BACKENDS])}")
+        raise ValueError(
+            f"unknown mpc key(s) {unknown}; accepted: {', '.join([*PROBLEM_KEYS, *BACKENDS])}"
+        )
     out = {k: mpc[k] for k in PROBLEM_KEYS if k in mpc and k != "vehicle"}
     if "vehicle" in mpc:
         out["params"] = mpc["vehicle"]
@@ -85,8 +87,10 @@ class Policy(L.LightningModule):
 
     def check_states(self, s: torch.Tensor) -> torch.Tensor:
         if s.dim() != 2 or s.shape[1] != self.nx:
-            raise ValueError(f"{self.kind} policy expects states of shape (B, {self.nx}) with columns "
-                             f"{self.state_names}, got {tuple(s.shape)}")
+            raise ValueError(
+                f"{self.kind} policy expects states of shape (B, {self.nx}) with columns "
+                f"{self.state_names}, got {tuple(s.shape)}"
+            )
         return s
 
     def param_groups(self) -> list[dict[str, Any]]:
@@ -97,8 +101,10 @@ class Policy(L.LightningModule):
         """Whether MPC weights that SL keeps fixed are learnable (NN-MPC's log W_u in SC)."""
 
     def setpoints(self, s: torch.Tensor) -> torch.Tensor:
-        raise ValueError(f"the {self.kind} policy has no NN setpoints; supervised learning (sl) "
-                         f"needs policy=nnmpc")
+        raise ValueError(
+            f"the {self.kind} policy has no NN setpoints; supervised learning (sl) "
+            f"needs policy=nnmpc"
+        )
 
     @property
     def param_dtype(self) -> torch.dtype:
@@ -128,8 +134,13 @@ class Policy(L.LightningModule):
         return {}
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": self.kind, "action": self.action, "horizon": self.horizon,
-                "n_params": sum(p.numel() for p in self.parameters()), **self.learned_scalars()}
+        return {
+            "kind": self.kind,
+            "action": self.action,
+            "horizon": self.horizon,
+            "n_params": sum(p.numel() for p in self.parameters()),
+            **self.learned_scalars(),
+        }
 
     # ------------------------------------------------------------------ Lightning
     def _objective(self) -> Objective:
@@ -142,11 +153,23 @@ class Policy(L.LightningModule):
         self.mpc_failures()  # failures of this batch only
         loss = obj.loss(self, batch)
         n = batch["states"].shape[0]
-        self.log(f"{obj.name}/{split}_loss", loss.detach(), on_step=False, on_epoch=True,
-                 batch_size=n, prog_bar=split == "train")
+        self.log(
+            f"{obj.name}/{split}_loss",
+            loss.detach(),
+            on_step=False,
+            on_epoch=True,
+            batch_size=n,
+            prog_bar=split == "train",
+        )
         if self.mpc is not None:
-            self.log(f"{obj.name}/{split}_mpc_failures", float(self.mpc_failures()),
-                     on_step=False, on_epoch=True, reduce_fx="sum", batch_size=n)
+            self.log(
+                f"{obj.name}/{split}_mpc_failures",
+                float(self.mpc_failures()),
+                on_step=False,
+                on_epoch=True,
+                reduce_fx="sum",
+                batch_size=n,
+            )
         return loss
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:

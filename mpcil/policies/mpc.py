@@ -24,18 +24,26 @@ class MPCPolicy(Policy):
 
     kind = "mpc"
 
-    def __init__(self, track: Track, action: str = "delta", d_la: float = 30.0,
-                 backend: str = "qp", lr: float = 1e-2, mpc: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        track: Track,
+        action: str = "delta",
+        d_la: float = 30.0,
+        backend: str = "qp",
+        lr: float = 1e-2,
+        mpc: Mapping[str, Any] | None = None,
+    ) -> None:
         """Args:
-            track: the road. action: ``delta`` or ``delta_rate``. d_la: look-ahead (m).
-            backend: MPC backend (``qp``, ``casadi``). lr: Adam learning rate of theta.
-            mpc: the ``mpc`` config node (problem and backend options, see
-                :func:`mpcil.policies.base.layer_options`).
+        track: the road. action: ``delta`` or ``delta_rate``. d_la: look-ahead (m).
+        backend: MPC backend (``qp``, ``casadi``). lr: Adam learning rate of theta.
+        mpc: the ``mpc`` config node (problem and backend options, see
+            :func:`mpcil.policies.base.layer_options`).
         """
         super().__init__(track, action)
         self.lr = float(lr)
-        self.mpc = MPCLayer(track, action, d_la, cost="weights", backend=backend,
-                            **layer_options(mpc, backend))
+        self.mpc = MPCLayer(
+            track, action, d_la, cost="weights", backend=backend, **layer_options(mpc, backend)
+        )
         self.theta = nn.Parameter(torch.zeros(self.mpc.n_theta, dtype=torch.float64))
         self.double()
 

@@ -45,8 +45,10 @@ def check_hidden(hidden: Any) -> tuple[int, ...]:
     """Hidden layer sizes: a non-empty sequence of integers >= 1 (paper: 64, 32, 16)."""
     sizes = tuple(hidden) if isinstance(hidden, (list, tuple)) else ()
     if not sizes or any(isinstance(h, bool) or int(h) != h or h < 1 for h in sizes):
-        raise ValueError(f"hidden={list(hidden) if isinstance(hidden, (list, tuple)) else hidden!r}"
-                         " must be a non-empty list of layer sizes >= 1, e.g. [64, 32, 16]")
+        raise ValueError(
+            f"hidden={list(hidden) if isinstance(hidden, (list, tuple)) else hidden!r}"
+            " must be a non-empty list of layer sizes >= 1, e.g. [64, 32, 16]"
+        )
     return tuple(int(h) for h in sizes)
 
 
@@ -67,12 +69,20 @@ class NNPolicy(Policy):
     kind = "nn"
     actions = ("delta",)  # the actions the policy supports (checked before a run starts)
 
-    def __init__(self, track: Track, action: str = "delta", lr: float = 1e-4, seed: int = 0,
-                 hidden: tuple[int, ...] = HIDDEN) -> None:
+    def __init__(
+        self,
+        track: Track,
+        action: str = "delta",
+        lr: float = 1e-4,
+        seed: int = 0,
+        hidden: tuple[int, ...] = HIDDEN,
+    ) -> None:
         super().__init__(track, action)
         if action != "delta":
-            raise ValueError("policy=nn supports only action=delta (paper sec. 4.5: the NN outputs "
-                             "the steering angle); use policy=mpc or policy=nnmpc for delta_rate")
+            raise ValueError(
+                "policy=nn supports only action=delta (paper sec. 4.5: the NN outputs "
+                "the steering angle); use policy=mpc or policy=nnmpc for delta_rate"
+            )
         if not float(lr) > 0:
             raise ValueError(f"lr={lr!r} must be a learning rate > 0")
         self.lr = float(lr)

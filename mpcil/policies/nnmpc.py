@@ -32,25 +32,37 @@ class NNMPCPolicy(Policy):
     kind = "nnmpc"
     has_setpoints = True
 
-    def __init__(self, track: Track, action: str = "delta", d_la: float = 30.0,
-                 backend: str = "qp", lr: float = 1e-4, mpc_lr: float = 1e-2, seed: int = 0,
-                 hidden: tuple[int, ...] = HIDDEN, mpc: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        track: Track,
+        action: str = "delta",
+        d_la: float = 30.0,
+        backend: str = "qp",
+        lr: float = 1e-4,
+        mpc_lr: float = 1e-2,
+        seed: int = 0,
+        hidden: tuple[int, ...] = HIDDEN,
+        mpc: Mapping[str, Any] | None = None,
+    ) -> None:
         """Args:
-            track: the road. action: ``delta`` or ``delta_rate``. d_la: look-ahead (m).
-            backend: MPC backend (``qp``, ``casadi``). lr: Adam learning rate of the setpoint
-            network (paper sec. 4.5: 1e-4). mpc_lr: learning rate of log W_u (SC only).
-            seed: network initialisation seed. hidden: hidden layer sizes (paper: 64, 32, 16).
-            mpc: the ``mpc`` config node (see :func:`mpcil.policies.base.layer_options`).
-           
+        track: the road. action: ``delta`` or ``delta_rate``. d_la: look-ahead (m).
+        backend: MPC backend (``qp``, ``casadi``). lr: Adam learning rate of the setpoint
+        network (paper sec. 4.5: 1e-4). mpc_lr: learning rate of log W_u (SC only).
+        seed: network initialisation seed. hidden: hidden layer sizes (paper: 64, 32, 16).
+        mpc: the ``mpc`` config node (see :func:`mpcil.policies.base.layer_options`).
+
         """
         super().__init__(track, action)
         check_hidden(hidden)
         self.lr, self.mpc_lr = float(lr), float(mpc_lr)
         self.net = mlp(N_FEATURES, 2, tuple(hidden), seed)
-        self.mpc = MPCLayer(track, action, d_la, cost="setpoint", backend=backend,
-                            **layer_options(mpc, backend))
+        self.mpc = MPCLayer(
+            track, action, d_la, cost="setpoint", backend=backend, **layer_options(mpc, backend)
+        )
         self.log_w_u = nn.Parameter(torch.zeros(1, dtype=torch.float64), requires_grad=False)
-        self.register_buffer("setpoint_scale", torch.tensor([D_SCALE, PHI_SCALE], dtype=torch.float64))
+        self.register_buffer(
+            "setpoint_scale", torch.tensor([D_SCALE, PHI_SCALE], dtype=torch.float64)
+        )
         self.double()
 
     def setpoints(self, s: torch.Tensor) -> torch.Tensor:
@@ -67,8 +79,10 @@ class NNMPCPolicy(Policy):
         self.log_w_u.requires_grad_(bool(flag))
 
     def param_groups(self) -> list[dict[str, Any]]:
-        return [{"params": list(self.net.parameters()), "lr": self.lr},
-                {"params": [self.log_w_u], "lr": self.mpc_lr}]
+        return [
+            {"params": list(self.net.parameters()), "lr": self.lr},
+            {"params": [self.log_w_u], "lr": self.mpc_lr},
+        ]
 
     def learned_scalars(self) -> dict[str, float]:
         return {"log_W_u": float(self.log_w_u.detach())}

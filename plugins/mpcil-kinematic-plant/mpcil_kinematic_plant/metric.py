@@ -17,6 +17,7 @@ def peak_lateral_acceleration(ctx) -> float:
     """Peak |a_y|: largest absolute lateral acceleration over the rollouts (m/s^2)."""
     a_y = np.concatenate([np.asarray(traj.a_y, dtype=float) for traj in ctx.rollouts])
     if a_y.size == 0 or not np.all(np.isfinite(a_y)):
-        raise ValueError("peak_lateral_acceleration needs finite a_y samples (the rollout "
-                         "diverged or is empty)")
+        raise ValueError(
+            "peak_lateral_acceleration needs finite a_y samples (the rollout diverged or is empty)"
+        )
     return float(np.abs(a_y).max())

@@ -94,21 +94,30 @@ class KinematicPlant(Plant):
 
     def _check_parameters(self) -> None:
         positive = {
-            "v_x": self.v_x, "wheelbase": self.wheelbase, "steer_lag": self.steer_lag,
-            "steering_ratio": self._steering_ratio, "substep": self.substep,
+            "v_x": self.v_x,
+            "wheelbase": self.wheelbase,
+            "steer_lag": self.steer_lag,
+            "steering_ratio": self._steering_ratio,
+            "substep": self.substep,
         }
         if self.steer_rate_limit is not None:
             positive["steer_rate_limit"] = self.steer_rate_limit
         bad = [f"{k}={v}" for k, v in positive.items() if not (math.isfinite(v) and v > 0)]
         if bad:
-            raise ValueError(f"KinematicPlant: {', '.join(bad)}; these must be finite and > 0 "
-                             "(steer_rate_limit may also be null: no limit)")
+            raise ValueError(
+                f"KinematicPlant: {', '.join(bad)}; these must be finite and > 0 "
+                "(steer_rate_limit may also be null: no limit)"
+            )
         if not 0.0 <= self.lr <= self.wheelbase:
-            raise ValueError(f"KinematicPlant: lr={self.lr} m; accepted: 0 <= lr <= wheelbase "
-                             f"({self.wheelbase} m)")
+            raise ValueError(
+                f"KinematicPlant: lr={self.lr} m; accepted: 0 <= lr <= wheelbase "
+                f"({self.wheelbase} m)"
+            )
         if not 0.0 < self.max_wheel_angle < math.pi / 2:
-            raise ValueError(f"KinematicPlant: max_wheel_angle={self.max_wheel_angle} rad; "
-                             "accepted: 0 < max_wheel_angle < pi/2")
+            raise ValueError(
+                f"KinematicPlant: max_wheel_angle={self.max_wheel_angle} rad; "
+                "accepted: 0 < max_wheel_angle < pi/2"
+            )
 
     @property
     def steering_ratio(self) -> float:
@@ -118,7 +127,9 @@ class KinematicPlant(Plant):
     def slip_and_yaw_rate(self, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Side-slip angle ``beta`` (rad) and yaw rate ``r`` (rad/s) at wheel angle ``delta``."""
         tan_delta = np.tan(delta)
-        return np.arctan(self.lr * tan_delta / self.wheelbase), self.v_x * tan_delta / self.wheelbase
+        return np.arctan(
+            self.lr * tan_delta / self.wheelbase
+        ), self.v_x * tan_delta / self.wheelbase
 
     def _actuator_rate(self, delta_cmd: np.ndarray, delta: np.ndarray) -> np.ndarray:
         target = np.clip(delta_cmd, -self.max_wheel_angle, self.max_wheel_angle)
@@ -138,8 +149,9 @@ class KinematicPlant(Plant):
         sigma_dot = (self.v_x * np.cos(phi) - v_y * np.sin(phi)) / (1.0 - kappa * d)
         d_dot = self.v_x * np.sin(phi) + v_y * np.cos(phi)
         phi_dot = r - kappa * sigma_dot
-        return np.stack([sigma_dot, d_dot, phi_dot, cmd_rate,
-                         self._actuator_rate(delta_cmd, delta)])
+        return np.stack(
+            [sigma_dot, d_dot, phi_dot, cmd_rate, self._actuator_rate(delta_cmd, delta)]
+        )
 
     # ------------------------------------------------------------------ Plant API
     def _as_state(self, state: np.ndarray) -> np.ndarray:
@@ -204,13 +216,20 @@ class KinematicPlant(Plant):
         state = self._as_state(state)
         delta = state[:, 4]
         delta_dot = self._actuator_rate(state[:, 3], delta)
-        return (self.v_x * self.lr * delta_dot / (self.wheelbase * np.cos(delta) ** 2)
-                + self.v_x ** 2 * np.tan(delta) / self.wheelbase)
+        return (
+            self.v_x * self.lr * delta_dot / (self.wheelbase * np.cos(delta) ** 2)
+            + self.v_x**2 * np.tan(delta) / self.wheelbase
+        )
 
     def describe(self) -> dict:
         return {
-            "name": self.name, "v_x": self.v_x, "wheelbase": self.wheelbase, "lr": self.lr,
-            "steer_lag": self.steer_lag, "steer_rate_limit": self.steer_rate_limit,
-            "max_wheel_angle": self.max_wheel_angle, "steering_ratio": self._steering_ratio,
+            "name": self.name,
+            "v_x": self.v_x,
+            "wheelbase": self.wheelbase,
+            "lr": self.lr,
+            "steer_lag": self.steer_lag,
+            "steer_rate_limit": self.steer_rate_limit,
+            "max_wheel_angle": self.max_wheel_angle,
+            "steering_ratio": self._steering_ratio,
             "substep": self.substep,
         }

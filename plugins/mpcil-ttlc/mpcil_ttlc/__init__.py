@@ -53,7 +53,7 @@ def time_to_lane_crossing(
 
 def ttlc(ctx) -> dict[str, float]:
     """Time to lane crossing: minimum and 5th percentile of first-order TLC over the rollouts (s)."""
-    values = np.concatenate([
-        time_to_lane_crossing(traj.d, traj.dt, traj.lane_width) for traj in ctx.rollouts
-    ])
+    values = np.concatenate(
+        [time_to_lane_crossing(traj.d, traj.dt, traj.lane_width) for traj in ctx.rollouts]
+    )
     return {"min": float(values.min()), "p5": float(np.percentile(values, 5))}
