@@ -198,11 +198,11 @@ class DemoDataModule(L.LightningDataModule):
         rows = np.arange(idx.length)
         if name.startswith("ol"):
             actions = [lap.actions(self.action) for lap in self.laps]
-            s = np.stack([states[l][a + rows] for l, a in zip(idx.lap, idx.start)])
-            u = np.stack([actions[l][a + rows] for l, a in zip(idx.lap, idx.start)])
+            s = np.stack([states[li][a + rows] for li, a in zip(idx.lap, idx.start)])
+            u = np.stack([actions[li][a + rows] for li, a in zip(idx.lap, idx.start)])
             pose, valid = [], []
-            for l, a in zip(idx.lap, idx.start):
-                lap = self.laps[l]
+            for li, a in zip(idx.lap, idx.start):
+                lap = self.laps[li]
                 tgt = a + rows + self.horizon
                 ok = tgt < len(lap)
                 tgt = np.minimum(tgt, len(lap) - 1)
@@ -215,8 +215,8 @@ class DemoDataModule(L.LightningDataModule):
                 "pose_valid": torch.as_tensor(np.stack(valid)),
             }
         obs = [np.stack([getattr(lap, n) for n in OBS_NAMES], axis=1) for lap in self.laps]
-        s = np.stack([states[l][a + rows] for l, a in zip(idx.lap, idx.start)])
-        o0 = np.stack([obs[l][a] for l, a in zip(idx.lap, idx.start)])
+        s = np.stack([states[li][a + rows] for li, a in zip(idx.lap, idx.start)])
+        o0 = np.stack([obs[li][a] for li, a in zip(idx.lap, idx.start)])
         return {
             "states": torch.as_tensor(s, dtype=torch.float64),
             "obs0": torch.as_tensor(o0, dtype=torch.float64),

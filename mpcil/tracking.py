@@ -22,7 +22,6 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, TypeVar
 
-
 __all__ = [
     "DEFAULT_URI",
     "HASH_EXCLUDE",
@@ -48,7 +47,7 @@ __all__ = [
     "read_job_files",
     "Tracker",
     "TrackedRun",
-    "CurveLogger",
+    "CurveLogger",  # noqa: F822 - provided by __getattr__ (imported on first use)
     "resolve_uri",
     "config_hash",
     "sweep_key",

@@ -7,7 +7,6 @@ approximation of the black box, as in the paper.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any, TypeVar
 

@@ -5,9 +5,9 @@ import importlib.util
 import numpy as np
 import pytest
 import torch
+from _fixtures import make_demos
 from lightning.pytorch.loggers import Logger
 
-from _fixtures import make_demos
 from mpcil.algos import (
     ALGOS,
     BehaviouralCloning,

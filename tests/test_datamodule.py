@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-
 from _fixtures import make_demos
+
 from mpcil.datamodule import DemoDataModule, WindowIndex, window_index
 
 
@@ -14,7 +14,7 @@ def demos():
 
 
 def samples(idx: WindowIndex) -> set[tuple[int, int]]:
-    return {(int(l), int(a) + k) for l, a in zip(idx.lap, idx.start) for k in range(idx.length)}
+    return {(int(li), int(a) + k) for li, a in zip(idx.lap, idx.start) for k in range(idx.length)}
 
 
 def test_window_index_counts():
@@ -26,7 +26,7 @@ def test_window_index_counts():
 
 
 def test_counts_and_shapes(demos):
-    assert [len(l) for l in demos.laps] == [230, 230, 230]
+    assert [len(lap) for lap in demos.laps] == [230, 230, 230]
     dm = DemoDataModule(demos, "delta", horizon=7, ol_batch=8, cl_batch=2, seed=0)
     info = dm.describe()
     assert (info["ol_windows"], info["ol_val"], info["cl_windows"], info["cl_val"]) == (66, 8, 9, 2)

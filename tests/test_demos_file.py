@@ -247,8 +247,8 @@ def test_human_row_metrics_survive_export_and_import(tmp_path, suffix) -> None:
     Human row equals the synthetic one (the pacejka plant's steering ratio is 15.5, not the
     reader's default 15, so the ratio must travel in the file)."""
     from mpcil import metrics
-    from mpcil.demos.__main__ import main
     from mpcil.demos import FileDemos, SyntheticDemos
+    from mpcil.demos.__main__ import main
     from mpcil.pipeline import Row, run_row
     from mpcil.plants import PacejkaPlant
     from mpcil.policies import HumanPolicy

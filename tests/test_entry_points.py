@@ -18,7 +18,6 @@ import zipfile
 from pathlib import Path
 
 import pytest
-
 from _venv import Venv, help_args
 
 REPO = Path(__file__).resolve().parents[1]

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from mpcil.mpc import MPCLayer, MPCProblem
-from mpcil.mpc import codegen
+from mpcil.mpc import MPCLayer, MPCProblem, codegen
 from mpcil.mpc.casadi_backend import CasadiBackend
 from mpcil.track import Track
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from make_c_reference import CONFIGS, OUT, outputs
 
 import mpcil.mpc
 from mpcil.mpc import codegen, qp_kernel
@@ -18,8 +19,6 @@ from mpcil.mpc.cbuild import find_compiler
 from mpcil.mpc.problem import MPCProblem
 from mpcil.mpc.qp_backend import QPBackend
 from mpcil.track import Track
-
-from make_c_reference import CONFIGS, OUT, outputs
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 MPC_DIR = Path(mpcil.mpc.__file__).parent

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from mpcil.mpc import MPCLayer, MPCProblem
+from mpcil.mpc import MPCLayer, MPCProblem, qp_kernel
 from mpcil.mpc.condense import Condenser, reference_numpy
-from mpcil.mpc import qp_kernel
 from mpcil.mpc.qp_backend import BatchedIPM, QPBackend
 from mpcil.track import Track
 

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from _venv import Venv
 
 PLUGIN = Path(__file__).resolve().parents[1] / "plugins" / "mpcil-ttlc"

@@ -17,8 +17,8 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
 from _venv import Venv, help_args
+
 from mpcil.track import Track
 from mpcil.vehicle import V_X
 
@@ -296,10 +296,9 @@ def test_without_the_package_plant_kinematic_does_not_compose(tmp_path):
 
 
 def test_app_composes_and_lists_the_option_and_the_metric(plugin_venv, tmp_path):
-    run = lambda *a: plugin_venv.run(
-        [str(plugin_venv.python), "-m", "mpcil.run", *a],  # noqa: E731
-        cwd=tmp_path,
-    )
+    def run(*a):
+        return plugin_venv.run([str(plugin_venv.python), "-m", "mpcil.run", *a], cwd=tmp_path)
+
     job = run("plant=kinematic", "plant.steer_lag=0.12", "--cfg", "job")
     assert job.returncode == 0, job.stderr
     assert "plant:\n  _target_: mpcil_kinematic_plant.KinematicPlant\n" in job.stdout

@@ -5,8 +5,8 @@ import importlib.util
 import numpy as np
 import pytest
 import torch
-
 from _fixtures import make_demos, small_track
+
 from mpcil.features import D_SCALE, PHI_SCALE, features
 from mpcil.policies import HumanPolicy, make_policy
 from mpcil.policies.nn import ACTION_SCALE
@@ -33,7 +33,7 @@ def states(n=5, nx=5, seed=0):
 
 def test_nn_architecture_and_output(track):
     pol = make_policy("nn", track, seed=0)
-    sizes = [(l.in_features, l.out_features) for l in pol.net.layers]
+    sizes = [(layer.in_features, layer.out_features) for layer in pol.net.layers]
     assert sizes == [(9, 64), (64, 32), (32, 16), (16, 1)]
     s = states()
     u = pol(s)
@@ -50,7 +50,7 @@ def test_nn_architecture_and_output(track):
 
 def test_hidden_sizes_option(track):
     pol = make_policy("nn", track, hidden=(8,))
-    assert [(l.in_features, l.out_features) for l in pol.net.layers] == [(9, 8), (8, 1)]
+    assert [(layer.in_features, layer.out_features) for layer in pol.net.layers] == [(9, 8), (8, 1)]
 
 
 def test_nn_seeding(track):

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-
 from _fixtures import FeedbackDriver, small_track
+
 from mpcil.plants import make_plant
 from mpcil.policies import make_policy
 from mpcil.rollout import closed_loop, differentiable_rollout, lap_steps, simulate

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from _fixtures import small_track
+
 from mpcil.plants import make_plant
 from mpcil.policies import make_policy
 from mpcil.rollout import differentiable_rollout

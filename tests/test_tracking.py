@@ -11,8 +11,8 @@ import pytest
 from mpcil.tracking import (
     KIND_ROW,
     TAG_HASH,
-    TAG_KIND,
     TAG_HEARTBEAT,
+    TAG_KIND,
     TAG_PARENT,
     CurveLogger,
     Tracker,

@@ -11,9 +11,9 @@ import copy
 import logging
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from datetime import timedelta
-from collections.abc import Mapping
 from typing import Any
 
 import lightning as L

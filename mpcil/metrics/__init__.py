@@ -8,6 +8,7 @@
 See docs/metrics.md (definitions) and docs/plugins.md (adding a metric from another package).
 """
 
+from mpcil.metrics import builtin  # noqa: E402,F401  (registers the built-in metrics)
 from mpcil.metrics.context import MetricContext
 from mpcil.metrics.likelihood import HumanLateralModel, gaussian_density
 from mpcil.metrics.registry import (
@@ -21,8 +22,6 @@ from mpcil.metrics.registry import (
     register,
 )
 from mpcil.metrics.signals import lateral_jerk, srr, steering_reversals
-
-from mpcil.metrics import builtin  # noqa: E402,F401  (registers the built-in metrics)
 
 __all__ = [
     "ENTRY_POINT_GROUP",

@@ -24,8 +24,8 @@ Outside the sigma range of the laps the model is evaluated at the nearest end (c
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 import warnings
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np

@@ -30,9 +30,8 @@ import casadi as ca
 import numpy as np
 
 from mpcil.model import bicycle_ode
-from mpcil.mpc.cbuild import build_shared_library, find_compiler
+from mpcil.mpc.cbuild import build_shared_library, cpu_signature, find_compiler
 from mpcil.mpc.cbuild import cache_dir as _cache_dir
-from mpcil.mpc.cbuild import cpu_signature
 from mpcil.mpc.problem import MPCProblem
 
 CFLAGS = (

@@ -36,9 +36,8 @@ import torch
 
 from mpcil.mpc import qp_kernel
 from mpcil.mpc.backend import Backend, SolveStatus
-from mpcil.mpc.condense import Condenser, CondensedQP, steady_state_steer_gain
+from mpcil.mpc.condense import CondensedQP, Condenser, steady_state_steer_gain
 from mpcil.mpc.problem import MPCProblem
-
 
 NO_KERNEL = (
     "the qp backend needs a working C compiler to build its kernel (none of $CC, cc, "
@@ -402,7 +401,10 @@ class QPBackend(Backend):
     def _run(self, pieces: list[tuple[Any, int, int]], args: list[Any]) -> None:
         """Solve the pieces, the first on the calling thread and the others in the pool (ctypes
         releases the GIL)."""
-        call = lambda lib, b0, b1: lib.mpcil_qp_solve_blocks(b0, b1, *args)
+
+        def call(lib: Any, b0: int, b1: int) -> Any:
+            return lib.mpcil_qp_solve_blocks(b0, b1, *args)
+
         futures = (
             [self._pool.submit(call, *p) for p in pieces[1:]] if self._pool is not None else []
         )

@@ -21,7 +21,6 @@ import torch
 from mpcil.model import check_action, state_names
 from mpcil.track import Track
 
-
 PROBLEM_KEYS = ("lane_penalty_l1", "lane_penalty_l2", "horizon_rounding", "limits", "vehicle")
 """Keys of the ``mpc`` config node that describe the problem (paper sec. 4.3); the others are
 one mapping of backend options per backend name (``qp``, ``casadi``, ``cvxpylayers``)."""
