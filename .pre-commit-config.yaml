@@ -1,0 +1,7 @@
+# pre-commit install   # then ruff lints and formats every commit (the same checks as .ci/run)
+repos:
+  - repo: https://github.com/astral-sh/ruff-pre-commit
+    rev: v0.17.7
+    hooks:
+      - id: ruff
+      - id: ruff-format
