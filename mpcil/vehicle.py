@@ -19,7 +19,7 @@ V_X: float = 50.0 / 3.6
 """Constant longitudinal speed, 50 km/h (m/s)."""
 
 
-def _coerce(cls: type[_P], value: Any = None, **overrides: float) -> _P:
+def coerce_params(cls: type[_P], value: Any = None, **overrides: float) -> _P:
     """``value`` (an instance, a mapping of some fields, or None) with ``overrides`` applied;
     unknown field names are an error that lists the accepted ones."""
     if isinstance(value, cls) and not overrides:
@@ -51,7 +51,7 @@ class VehicleParams:
     @classmethod
     def coerce(cls, value: Any = None, **overrides: float) -> Any:
         """An instance from an instance, a mapping of some fields or None, plus ``overrides``."""
-        return _coerce(cls, value, **overrides)
+        return coerce_params(cls, value, **overrides)
 
 
 @dataclass(frozen=True)
@@ -73,4 +73,4 @@ class Limits:
     @classmethod
     def coerce(cls, value: Any = None, **overrides: float) -> Any:
         """An instance from an instance, a mapping of some fields or None, plus ``overrides``."""
-        return _coerce(cls, value, **overrides)
+        return coerce_params(cls, value, **overrides)

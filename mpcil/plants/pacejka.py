@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import casadi as ca
@@ -28,7 +28,7 @@ import numpy as np
 from mpcil.casadi_c import BatchFunction
 from mpcil.plants.base import Plant
 from mpcil.track import Track
-from mpcil.vehicle import DT, V_X
+from mpcil.vehicle import DT, V_X, coerce_params
 
 INTERNAL_STATES = (
     "beta",
@@ -220,19 +220,7 @@ class PacejkaPlant(Plant):
         super().__init__(track, v_x)
         if not self.v_x > 0:
             raise ValueError(f"v_x must be > 0 m/s, got {v_x}")
-        if overrides:
-            base = asdict(params) if isinstance(params, PacejkaParams) else dict(params or {})
-            params = {**base, **overrides}
-        if isinstance(params, Mapping):
-            known = {f.name for f in fields(PacejkaParams)}
-            unknown = sorted(set(params) - known)
-            if unknown:
-                raise ValueError(
-                    f"unknown PacejkaParams field(s) {unknown}; "
-                    f"accepted: {', '.join(sorted(known))}"
-                )
-            params = PacejkaParams(**{k: float(v) for k, v in params.items()})
-        self.params = params or PacejkaParams()
+        self.params = coerce_params(PacejkaParams, params, **overrides)
         self._steps: dict[tuple[str, int], ca.Function] = {}
         self._maps: dict[tuple[str, int, int], ca.Function] = {}
         self._compiled: dict[tuple[str, int], BatchFunction] = {}
@@ -263,22 +251,26 @@ class PacejkaPlant(Plant):
             x = x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
         return x
 
+    def _symbolic_step(self, action: str, n: int) -> tuple[Any, Any, Any, Any]:
+        """CasADi symbols ``(x, u, h)`` and ``x_next`` after ``n`` RK4 substeps of length ``h``
+        (``action="delta"``: ``u`` replaces the commanded angle; ``"delta_rate"``: it is its rate)."""
+        x = ca.SX.sym("x", len(INTERNAL_STATES))
+        u = ca.SX.sym("u")
+        h = ca.SX.sym("h")
+        if action == "delta":
+            x0 = ca.vertcat(x[:5], u, x[6:])
+            rate = 0.0
+        else:
+            x0, rate = x, u
+        xn = self._rk4(x0, rate, h, n, ca, self.track.kappa_casadi, lambda rows: ca.vertcat(*rows))
+        return x, u, h, xn
+
     def _step_function(self, action: str, n: int, batch: int) -> ca.Function:
         """CasADi ``(x, u, h) -> x_next``: ``n`` RK4 substeps of length ``h``, mapped."""
         key = (action, n, batch)
         if key not in self._maps:
             if (action, n) not in self._steps:
-                x = ca.SX.sym("x", len(INTERNAL_STATES))
-                u = ca.SX.sym("u")
-                h = ca.SX.sym("h")
-                if action == "delta":
-                    x0 = ca.vertcat(x[:5], u, x[6:])
-                    rate = 0.0
-                else:
-                    x0, rate = x, u
-                xn = self._rk4(
-                    x0, rate, h, n, ca, self.track.kappa_casadi, lambda rows: ca.vertcat(*rows)
-                )
+                x, u, h, xn = self._symbolic_step(action, n)
                 self._steps[(action, n)] = ca.Function(
                     f"pacejka_{action}_{n}", [x, u, h], [xn], ["x", "u", "h"], ["x_next"]
                 )
@@ -291,17 +283,7 @@ class PacejkaPlant(Plant):
         chained substeps, so the same numbers bit for bit."""
         key = (action, n)
         if key not in self._compiled:
-            x = ca.SX.sym("x", len(INTERNAL_STATES))
-            u = ca.SX.sym("u")
-            h = ca.SX.sym("h")
-            if action == "delta":
-                x0 = ca.vertcat(x[:5], u, x[6:])
-                rate = 0.0
-            else:
-                x0, rate = x, u
-            xn = self._rk4(
-                x0, rate, h, 1, ca, self.track.kappa_casadi, lambda rows: ca.vertcat(*rows)
-            )
+            x, u, h, xn = self._symbolic_step(action, 1)
             fn = ca.Function(
                 f"pacejka_{action}_substep",
                 [x, u, h],
