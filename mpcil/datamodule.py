@@ -109,6 +109,10 @@ class DemoDataModule(L.LightningDataModule):
         horizon: MPC horizon N (steps) of the SL target ``(d*, phi*)`` at ``t + N``; 0 when no
             SL stage is run.
         ol_batch, cl_batch: windows per batch (paper: 64 and 10).
+        ol_batches: when set, the OL windows are cut into this many batches instead (one of
+            them held out when ``val_windows`` is None), and ``ol_batch`` becomes
+            ``round(windows / ol_batches)``: the ``samples`` reading of
+            :attr:`mpcil.algos.Budget.ol_batching`.
         val_windows, cl_val_windows: windows held out (default: one batch of each kind, at most
             half the windows when the demonstrations are tiny).
         seed: seeds the validation draw and the shuffling.
@@ -123,6 +127,7 @@ class DemoDataModule(L.LightningDataModule):
         horizon: int = 0,
         ol_batch: int = 64,
         cl_batch: int = 10,
+        ol_batches: int | None = None,
         val_windows: int | None = None,
         cl_val_windows: int | None = None,
         seed: int = 0,
@@ -139,6 +144,8 @@ class DemoDataModule(L.LightningDataModule):
             raise ValueError(
                 f"horizon must be a non-negative integer number of steps, got {horizon!r}"
             )
+        if ol_batches is not None and (int(ol_batches) != ol_batches or ol_batches < 2):
+            raise ValueError(f"ol_batches must be an integer >= 2 (or None), got {ol_batches!r}")
         if ol_batch < 1 or cl_batch < 1:
             raise ValueError(
                 f"batch sizes must be >= 1, got ol_batch={ol_batch}, cl_batch={cl_batch}"
@@ -178,6 +185,8 @@ class DemoDataModule(L.LightningDataModule):
                 f"demonstrations too short: {len(ol_all)} OL and {len(cl_all)} CL "
                 f"windows from laps of {lengths} samples; need at least 2 of each"
             )
+        if ol_batches is not None:
+            self.ol_batch = max(1, int(round(len(ol_all) / int(ol_batches))))
         self.index = {}
         self.index["ol_train"], self.index["ol_val"] = split_windows(
             ol_all, val_windows or min(self.ol_batch, len(ol_all) // 2), rng
@@ -261,6 +270,7 @@ class DemoDataModule(L.LightningDataModule):
             "ol_steps": self.ol_steps,
             "cl_steps": self.cl_steps,
             "ol_windows": len(self.ol_all),
+            "ol_batch": self.ol_batch,
             "ol_train": len(self.index["ol_train"]),
             "ol_val": len(self.index["ol_val"]),
             "cl_windows": len(self.cl_all),

@@ -1,8 +1,14 @@
 # The paper's training budget (sec. 4.1 and 4.5); batch sizes in windows (see docs/config.md).
 _target_: mpcil.algos.Budget
 ol_epochs: 25              # epochs of every open-loop stage (BC, SL)
+sl_epochs: null            # epochs of the SL stage (null: ol_epochs; the paper gives none)
 sc_epochs: 100             # epochs of state cloning
-ol_batch: 64               # OL windows (2 s) per batch
+ol_batch: 64               # OL batch size of the paper (windows under ol_batching=windows)
+# How the paper's "2257 samples, divided into batches of size 64" reads (docs/config.md):
+# windows: batches of ol_batch windows (11 per epoch); samples: as many batches as the paper's,
+# ceil(ol_samples / ol_batch) = 36 with one held out (35 steps per epoch, ~20 windows each).
+ol_batching: windows
+ol_samples: 2257           # the paper's OL sample count (used by ol_batching=samples)
 cl_batch: 10               # CL windows (10 s) per batch
 max_ol_batches: null       # cap on OL batches per epoch (null: all)
 max_cl_batches: null       # cap on CL batches per epoch (null: all)

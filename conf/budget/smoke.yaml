@@ -1,8 +1,11 @@
 # A tiny budget for tests and CI: 2 OL epochs of 2 batches, 1 SC epoch of 1 batch.
 _target_: mpcil.algos.Budget
 ol_epochs: 2
+sl_epochs: null
 sc_epochs: 1
 ol_batch: 16
+ol_batching: windows
+ol_samples: 2257
 cl_batch: 4
 max_ol_batches: 2
 max_cl_batches: 1

@@ -20,6 +20,7 @@ class SupervisedLearning:
     name = "sl"
     data = "ol"
     needs_setpoints = True
+    epochs_key = "sl_epochs"  # Budget field of its epochs (None there: ol_epochs)
 
     def __init__(self, weight_d: float = 1.0, weight_phi: float = 1.0) -> None:
         """Args:

@@ -33,14 +33,29 @@ ALGOS: dict[str, tuple[str, ...]] = {
 }
 
 
+OL_BATCHINGS = ("windows", "samples")
+"""Readings of the paper's OL batch size (:attr:`Budget.ol_batching`)."""
+
+
 @dataclass(frozen=True)
 class Budget:
-    """How much training a row gets.
+    """How much training a row gets (paper sec. 4.1 and 4.5).
 
-    ``ol_epochs`` for every open-loop stage (BC, SL; paper: 25), ``sc_epochs`` for state cloning
-    (paper: 100); batch sizes in windows; ``max_*_batches`` caps the batches of one epoch
-    (``None``: all); ``val_windows`` / ``cl_val_windows`` the held-out windows (``None``: one
-    batch).
+    ``ol_epochs`` for every open-loop stage (BC, SL; paper: 25) unless ``sl_epochs`` sets the SL
+    stage's own (``None``: ``ol_epochs``; the paper states no SL epoch count), ``sc_epochs`` for
+    state cloning (paper: 100); ``max_*_batches`` caps the batches of one epoch (``None``: all);
+    ``val_windows`` / ``cl_val_windows`` the held-out windows (``None``: one batch).
+
+    ``ol_batching`` reads the paper's "2257 samples, divided into batches of size 64, and where
+    one batch is used for validation" (sec. 4.1), which mpcil's laps cannot match literally
+    (they give about 700 two-second windows, not 2257):
+
+    - ``"windows"``: a batch is ``ol_batch`` windows (64 windows, about 11 batches per epoch);
+    - ``"samples"``: the demonstrations are cut into as many batches as the paper's,
+      ``ceil(ol_samples / ol_batch)`` (36), one of them held out: the paper's number of steps
+      per epoch (35), each batch about 20 of mpcil's windows.
+
+    docs/config.md argues the default; docs/findings.md measures what the choice changes.
     """
 
     ol_epochs: int = 25
@@ -53,14 +68,22 @@ class Budget:
     cl_val_windows: int | None = None
     sc_grad_clip: float | None = 1.0
     sc_restore_best: bool = True
+    sl_epochs: int | None = None
+    ol_batching: str = "windows"
+    ol_samples: int = 2257
 
     def __post_init__(self) -> None:
+        if self.ol_batching not in OL_BATCHINGS:
+            raise ValueError(
+                f"budget ol_batching={self.ol_batching!r} is not a reading of the paper's OL "
+                f"batches; accepted: {', '.join(OL_BATCHINGS)}"
+            )
         if self.sc_grad_clip is not None and not self.sc_grad_clip > 0:
             raise ValueError(
                 f"budget sc_grad_clip must be positive (or None), got {self.sc_grad_clip!r}"
             )
         for name, value in asdict(self).items():
-            if name.startswith("sc_") and name != "sc_epochs":
+            if (name.startswith("sc_") and name != "sc_epochs") or name == "ol_batching":
                 continue
             if value is not None and (int(value) != value or value < 1):
                 raise ValueError(
@@ -87,6 +110,20 @@ class Budget:
             val_windows=16,
             cl_val_windows=4,
         )
+
+    def epochs_of(self, objective: Any) -> int:
+        """Epochs of an OL stage with ``objective``: ``sl_epochs`` for SL (objectives that set
+        ``epochs_key = "sl_epochs"``), ``ol_epochs`` for the others."""
+        key = getattr(objective, "epochs_key", "ol_epochs")
+        value = getattr(self, key, None) if key in asdict(self) else None
+        return int(self.ol_epochs if value is None else value)
+
+    def ol_batches(self) -> int | None:
+        """Batches the OL windows are cut into (validation included) under the ``samples``
+        reading, ``ceil(ol_samples / ol_batch)``; ``None`` under ``windows``."""
+        if self.ol_batching == "windows":
+            return None
+        return -(-self.ol_samples // self.ol_batch)
 
     def with_(self, **changes: Any) -> "Budget":
         return replace(self, **changes)
@@ -140,7 +177,8 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
         algo: a mapping stage label -> objective object, run in its order (what the ``algo``
             config group builds), or a built-in name (``bc``, ``sl``, ``sc``, ``sl_bc``,
             ``bc_sc``, ``sl_sc``; ``none`` for no training).
-        budget: epochs and caps; OL stages get ``ol_epochs``, CL stages ``sc_epochs`` with
+        budget: epochs and caps; OL stages get ``ol_epochs`` (SL: ``sl_epochs`` when set),
+            CL stages ``sc_epochs`` with
             the SC gradient clip and best-epoch restore.
     """
     budget = budget or Budget.paper()
@@ -163,7 +201,8 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
                 )
             )
         else:
-            out.append(Stage(name, budget.ol_epochs, budget.max_ol_batches, objective=objective))
+            epochs = budget.epochs_of(objective)
+            out.append(Stage(name, epochs, budget.max_ol_batches, objective=objective))
     return out
 
 
@@ -187,6 +226,7 @@ def make_datamodule(
         policy.action,
         horizon=policy.horizon,
         ol_batch=budget.ol_batch,
+        ol_batches=budget.ol_batches(),
         cl_batch=budget.cl_batch,
         val_windows=budget.val_windows,
         cl_val_windows=budget.cl_val_windows,
