@@ -21,7 +21,8 @@ V_X: float = 50.0 / 3.6
 
 def coerce_params(cls: type[_P], value: Any = None, **overrides: float) -> _P:
     """``value`` (an instance, a mapping of some fields, or None) with ``overrides`` applied;
-    unknown field names are an error that lists the accepted ones."""
+    unknown field names are an error that lists the accepted ones. Values become floats,
+    except ``None`` (an optional field switched off, e.g. a plant's rate limit)."""
     if isinstance(value, cls) and not overrides:
         return value
     base = asdict(value) if isinstance(value, cls) else dict(value or {})  # type: ignore[call-overload]
@@ -30,7 +31,7 @@ def coerce_params(cls: type[_P], value: Any = None, **overrides: float) -> _P:
     unknown = sorted(set(merged) - set(known))
     if unknown:
         raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; accepted: {', '.join(known)}")
-    return cls(**{k: float(v) for k, v in merged.items()})
+    return cls(**{k: None if v is None else float(v) for k, v in merged.items()})
 
 
 @dataclass(frozen=True)

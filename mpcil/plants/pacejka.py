@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import casadi as ca
@@ -78,8 +78,10 @@ class PacejkaParams:
     # steering actuator between the commanded and the actual road-wheel angle
     steering_ratio: float = 15.5  # steering-wheel angle / road-wheel angle
     steer_lag: float = 0.08  # s, first-order time constant
-    steer_rate_limit: float = 0.8  # rad/s at the road wheel (about 710 deg/s at the steering wheel)
+    steer_rate_limit: float | None = 0.8  # rad/s at the road wheel (~710 deg/s); None: no limit
     max_wheel_angle: float = 0.6  # rad
+    # model mismatch in the lane-keeping range (see understeer_scale)
+    yaw_gain_mismatch: float = 0.0  # relative loss of linear yaw-rate gain r/delta at v_x
     # integration
     substep: float = 0.01  # s, largest RK4 substep inside one plant step
 
@@ -101,17 +103,23 @@ class PacejkaParams:
             "stiffness_load",
             "steering_ratio",
             "steer_lag",
-            "steer_rate_limit",
             "max_wheel_angle",
             "substep",
         )
         bad = [n for n in positive if not getattr(self, n) > 0]
+        if self.steer_rate_limit is not None and not self.steer_rate_limit > 0:
+            bad.append("steer_rate_limit (or None: no limit)")
         if bad:
             raise ValueError(f"PacejkaParams: these must be > 0: {', '.join(bad)}")
         if not 0.0 <= self.front_roll_share <= 1.0:
             raise ValueError(f"front_roll_share must be in [0, 1], got {self.front_roll_share}")
         if self.curvature_e >= 1.0:
             raise ValueError(f"curvature_e must be < 1 (magic formula), got {self.curvature_e}")
+        if not -0.5 < self.yaw_gain_mismatch < 0.5:
+            raise ValueError(
+                f"yaw_gain_mismatch must be in (-0.5, 0.5) (a relative change of the yaw-rate "
+                f"gain), got {self.yaw_gain_mismatch}"
+            )
 
     @property
     def wheelbase(self) -> float:
@@ -121,6 +129,53 @@ class PacejkaParams:
         """Static vertical load (N) of one front and one rear wheel."""
         w = self.mass * self.gravity / self.wheelbase
         return 0.5 * w * self.lr, 0.5 * w * self.lf
+
+    def axle_stiffness(self) -> tuple[float, float]:
+        """Linear cornering stiffness (N/rad) of the front and rear axle at the static loads:
+        ``2 K(Fz)`` of the magic formula (its slope at zero slip)."""
+        fzf, fzr = self.static_wheel_loads()
+        fz0 = self.nominal_load
+
+        def tyre(fz: float, p_ky1: float) -> float:
+            return p_ky1 * fz0 * math.sin(2.0 * math.atan(fz / (self.stiffness_load * fz0)))
+
+        return 2.0 * tyre(fzf, self.stiffness_front), 2.0 * tyre(fzr, self.stiffness_rear)
+
+    def yaw_rate_gain(self, v_x: float, front_scale: float = 1.0) -> float:
+        """Steady-state linear yaw-rate gain ``r / delta = v / (L + K_us v^2)`` (1/s), with the
+        understeer gradient ``K_us = m (lr / C_f - lf / C_r) / L`` (Milliken and Milliken 1995,
+        ch. 5) and the front axle stiffness scaled by ``front_scale``."""
+        cf, cr = self.axle_stiffness()
+        k_us = self.mass * (self.lr / (front_scale * cf) - self.lf / cr) / self.wheelbase
+        return v_x / (self.wheelbase + k_us * v_x**2)
+
+    def understeer_scale(self, v_x: float) -> float:
+        """Factor on ``stiffness_front`` that makes the linear yaw-rate gain at ``v_x``
+        ``(1 - yaw_gain_mismatch)`` times the nominal car's: the plant understeers more than the
+        MPC model f expects (f and the nominal car agree within 0.2 %, docs/plants.md), so f
+        over-predicts the yaw response in the lane-keeping range, as a simple model of a real car
+        does. 1 when ``yaw_gain_mismatch`` is 0."""
+        if self.yaw_gain_mismatch == 0.0:
+            return 1.0
+        cf, cr = self.axle_stiffness()
+        target = self.yaw_rate_gain(v_x) * (1.0 - self.yaw_gain_mismatch)
+        k_us = (v_x / target - self.wheelbase) / v_x**2
+        denominator = k_us * self.wheelbase / self.mass + self.lf / cr
+        if not denominator > 0:
+            raise ValueError(
+                f"yaw_gain_mismatch={self.yaw_gain_mismatch} asks for a yaw-rate gain no front "
+                f"axle can give at v_x={v_x} m/s; accepted: a smaller |yaw_gain_mismatch|"
+            )
+        return (self.lr / cf) / denominator
+
+    def dynamics(self, v_x: float) -> "PacejkaParams":
+        """The parameters the equations of motion use at ``v_x``: these, with
+        ``stiffness_front`` scaled by :meth:`understeer_scale` (the same object when no
+        mismatch is asked for, so the nominal plant's arithmetic is unchanged)."""
+        scale = self.understeer_scale(v_x)
+        if scale == 1.0:
+            return self
+        return replace(self, stiffness_front=self.stiffness_front * scale, yaw_gain_mismatch=0.0)
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -178,9 +233,9 @@ def pacejka_ode(
     d_dot = v_x * lib.sin(phi) + v_y * lib.cos(phi)
     phi_dot = r - kappa * sigma_dot
     target = lib.fmin(lib.fmax(delta_cmd, -p.max_wheel_angle), p.max_wheel_angle)
-    act_dot = lib.fmin(
-        lib.fmax((target - delta_act) / p.steer_lag, -p.steer_rate_limit), p.steer_rate_limit
-    )
+    act_dot = (target - delta_act) / p.steer_lag
+    if p.steer_rate_limit is not None:
+        act_dot = lib.fmin(lib.fmax(act_dot, -p.steer_rate_limit), p.steer_rate_limit)
     lt_dot = (a_y - ay_lt) / p.roll_lag
     return [beta_dot, r_dot, sigma_dot, d_dot, phi_dot, cmd_rate, act_dot, lt_dot]
 
@@ -221,6 +276,7 @@ class PacejkaPlant(Plant):
         if not self.v_x > 0:
             raise ValueError(f"v_x must be > 0 m/s, got {v_x}")
         self.params = coerce_params(PacejkaParams, params, **overrides)
+        self.dynamics_params = self.params.dynamics(self.v_x)
         self._steps: dict[tuple[str, int], ca.Function] = {}
         self._maps: dict[tuple[str, int, int], ca.Function] = {}
         self._compiled: dict[tuple[str, int], BatchFunction] = {}
@@ -241,7 +297,7 @@ class PacejkaPlant(Plant):
 
     def _rk4(self, x: Any, rate: Any, h: Any, n: int, lib: Any, kappa: Any, stack: Any) -> Any:
         def f(z: Any) -> Any:
-            return stack(pacejka_ode(z, rate, kappa(z[2]), self.params, self.v_x, lib))
+            return stack(pacejka_ode(z, rate, kappa(z[2]), self.dynamics_params, self.v_x, lib))
 
         for _ in range(n):
             k1 = f(x)
@@ -364,7 +420,7 @@ class PacejkaPlant(Plant):
         return self._as_state(state)[:, 6].copy()
 
     def _lateral_acceleration_rows(self, x: np.ndarray) -> np.ndarray:
-        fyf, fyr, _ = axle_forces(x, self.params, self.v_x, np)
+        fyf, fyr, _ = axle_forces(x, self.dynamics_params, self.v_x, np)
         return (fyf + fyr) / self.params.mass
 
     def lateral_acceleration(self, state: np.ndarray) -> np.ndarray:
