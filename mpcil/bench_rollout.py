@@ -189,11 +189,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     torch.set_num_threads(args.threads)
     track = Track.paper()
     plant = make_plant(args.plant, track)
-    cases, clocks = [], []
+    cases: list[tuple[dict[str, Any], RolloutTiming]] = []
+    clocks: list[SolveClock | None] = []
     for kind, action, d_la, rows in ROLLOUT_CASES:
         if args.cases and case_name(kind, action, d_la) not in args.cases:
             continue
-        kw = {} if kind == "nn" else {"d_la": d_la, "backend": "qp"}
+        kw: dict[str, Any] = {} if kind == "nn" else {"d_la": d_la, "backend": "qp"}
         policy = make_policy(kind, track, action=action, seed=0, **kw)
         if kind == "nnmpc":
             policy.learn_mpc_weights(True)  # as in SC (paper sec. 4.5)

@@ -19,7 +19,7 @@ import math
 import os
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
@@ -54,11 +54,11 @@ def _container(cfg: Any, resolve: bool = True) -> dict[str, Any]:
     if isinstance(cfg, DictConfig):
         if "hydra" in cfg and cfg._get_parent() is None:
             cfg = OmegaConf.masked_copy(cfg, [str(k) for k in cfg.keys() if k != "hydra"])
-        out = OmegaConf.to_container(cfg, resolve=resolve)
+        out = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=resolve))  # a DictConfig
     else:
         out = dict(cfg)
-    out.pop("hydra", None)  # type: ignore[union-attr]
-    return out  # type: ignore[return-value]
+    out.pop("hydra", None)
+    return out
 
 
 def choices_of(cfg: Any) -> dict[str, str]:
@@ -355,7 +355,9 @@ def build_row(
     ch = dict(choices or choices_of(cfg))
     track = Track.paper()
     plant = _instantiate(cfg.plant, "plant", track=track)
-    demos_kwargs = {"path": _resolve_path(cfg.demos.path, base_dir)} if "path" in cfg.demos else {}
+    demos_kwargs: dict[str, Any] = (
+        {"path": _resolve_path(cfg.demos.path, base_dir)} if "path" in cfg.demos else {}
+    )
     policy = _instantiate(cfg.policy, "policy", _partial_=True)
     if not isinstance(policy, functools.partial):
         raise ConfigError("policy: its _target_ must be a class or function that builds a policy")

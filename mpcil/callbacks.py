@@ -27,7 +27,7 @@ import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
@@ -82,7 +82,7 @@ def sweep_key_of(config: DictConfig) -> tuple[str, list[str]]:
     overrides = list(config.hydra.overrides.task)
     node = OmegaConf.select(config, "hydra.sweeper.params")
     params = OmegaConf.to_container(node, resolve=True) if node is not None else {}
-    return sweep_key(overrides, params), overrides
+    return sweep_key(overrides, cast(dict[str, Any], params)), overrides  # a DictConfig node
 
 
 def _one_line(exc: BaseException) -> str:
@@ -333,6 +333,7 @@ def run_job(
         )
         ctx.record(row=row, label=name, run_id=done.info.run_id, status="FINISHED", reused=True)
         return {"row": row, "run_id": done.info.run_id, "reused": True, "result": None}
+    assert run is not None  # claim_row returns a new run or a finished one
     print(f"mpcil: {label}: started run {run.run_id}", flush=True)
     interrupts = _Interrupts()
     with Heartbeat(run, watch_parent=ctx.watch_launcher, label=label) as beat, interrupts:

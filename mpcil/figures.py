@@ -9,12 +9,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["HumanBand", "human_band", "plot_lateral_deviation"]
 
@@ -31,7 +35,7 @@ class HumanBand:
         return {"sigma": self.sigma, "mean": self.mean, "std": self.std}
 
     @classmethod
-    def from_columns(cls, cols: Mapping[str, np.ndarray]) -> "HumanBand":
+    def from_columns(cls, cols: Mapping[str, np.ndarray] | pd.DataFrame) -> "HumanBand":
         return cls(*(np.asarray(cols[k], dtype=float) for k in ("sigma", "mean", "std")))
 
 

@@ -176,6 +176,7 @@ def run_row(
     if row.stages:
         from mpcil.algos import fit, make_stages
 
+        assert datamodule is not None  # made above whenever the row has stages
         stages = make_stages(row.stages, row.budget)
         logger = None
         if tracker is not None:

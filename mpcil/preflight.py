@@ -15,7 +15,7 @@ import os
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from omegaconf import OmegaConf
 
@@ -174,11 +174,12 @@ def job_overrides(overrides: Sequence[str], multirun: bool) -> list[list[str]]:
         return [list(overrides)]
     parser = OverridesParser.create()
     parsed = parser.parse_overrides(list(overrides))
-    base = [o.input_line for o in parsed if not o.is_sweep_override()]
+    # input_line is set on every override parsed from a string
+    base = [o.input_line for o in parsed if not o.is_sweep_override() and o.input_line is not None]
     cfg = compose_or_explain(base)
     params = OmegaConf.select(cfg, "hydra.sweeper.params")
     config_sweeps = (
-        [f"{k}={v}" for k, v in (OmegaConf.to_container(params) or {}).items()]
+        [f"{k}={v}" for k, v in cast(dict[str, Any], OmegaConf.to_container(params) or {}).items()]
         if params is not None
         else []
     )

@@ -41,7 +41,7 @@ def read_rollouts(path: str | Path, steering_ratio: float) -> list[Any]:
     for _, lap in frame.groupby("lap", sort=True):
         t = lap["t"].to_numpy(float)
         dt = float(np.round(np.median(np.diff(t)), 12)) if len(t) > 1 else 0.1
-        cols = {name: lap[name].to_numpy(float) for name in SIGNALS}
+        cols: dict[str, Any] = {name: lap[name].to_numpy(float) for name in SIGNALS}
         action = lap["action"].to_numpy(float) if "action" in lap else None
         ratio = float(lap["steering_ratio"].iloc[0]) if "steering_ratio" in lap else steering_ratio
         laps.append(

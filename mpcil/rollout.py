@@ -19,7 +19,7 @@ metrics always see a whole lap.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import numpy as np
@@ -81,7 +81,7 @@ def simulate(
     a_y = np.empty((b, n))
     state = plant.initial_state(obs0)
     o = plant.observe(state)
-    steps = range(n)
+    steps: Iterable[int] = range(n)
     if progress:
         from tqdm.auto import tqdm
 
@@ -337,11 +337,11 @@ class _Recording:
         try:
             with torch.enable_grad(), self._swapped():
                 u = policy(S)
-                (k,) = torch.autograd.grad(u.sum(), S, retain_graph=True)
+                (k_t,) = torch.autograd.grad(u.sum(), S, retain_graph=True)
         finally:
             if self.mpc is not None:
                 self.mpc.replaying = False
-        k = k.detach().cpu().double().numpy().reshape(T, B, 1, nx)
+        k = k_t.detach().cpu().double().numpy().reshape(T, B, 1, nx)
         # 2. the adjoint backwards in time, lambda_t = g_t + lambda_{t+1} M_t
         g_np = g.detach().cpu().double().numpy()  # (B, T+1, nx)
         m = a_jac + b_jac @ k  # (T, B, nx, nx)

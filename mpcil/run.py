@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
-from typing import Any
+from typing import Any, cast
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -87,7 +87,8 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
     tracker = Tracker(
         uri, str(cfg.tracking.experiment), artifact_location=cfg.tracking.get("artifact_location")
     )
-    key = config_hash(OmegaConf.to_container(cfg, resolve=True), row.demos.fingerprint() or None)
+    resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))  # a DictConfig
+    key = config_hash(resolved, row.demos.fingerprint() or None)
     resume = bool(cfg.tracking.get("resume", True))
     prepared = None
     if not (resume and tracker.find_finished(key) is not None):

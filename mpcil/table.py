@@ -21,7 +21,7 @@ import io
 import math
 import sys
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -103,7 +103,7 @@ GROUP_KEYS = ("budget", "plant", "backend")
 """Params that split the runs into tables that must not be mixed."""
 
 
-def run_label(params: dict[str, Any]) -> str:
+def run_label(params: Mapping[str, Any]) -> str:
     """A short, distinct run name that reads as Table 1: ``r6 NN-MPC SL+BC δ̇ 9.72``.
 
     Built from a row's params (``row``, ``policy``, ``algo``, ``action``, ``d_la``, ``seed``):
@@ -378,7 +378,7 @@ def to_frame(stats: Sequence[RowStats]) -> pd.DataFrame:
             rec[paper] = st.mean.get(ours, math.nan)
             rec[f"{paper}_seed_std"] = st.std.get(ours, math.nan)
             rec[f"{paper}_paper"] = (
-                float(table.loc[st.paper_key, paper]) if st.paper_key is not None else math.nan
+                float(table.loc[st.paper_key][paper]) if st.paper_key is not None else math.nan
             )
         rec["run_ids"] = " ".join(st.run_ids)
         records.append(rec)

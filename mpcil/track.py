@@ -13,9 +13,12 @@ look-ahead features and MPC horizons past the finish line see ``kappa = 0``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass(frozen=True)
@@ -71,7 +74,7 @@ class Track:
         sigma = np.asarray(sigma, dtype=float)
         return np.interp(sigma, self.knots_sigma, self.knots_kappa, left=0.0, right=0.0)
 
-    def kappa_torch(self, sigma: "torch.Tensor") -> "torch.Tensor":  # noqa: F821
+    def kappa_torch(self, sigma: torch.Tensor) -> torch.Tensor:
         """Differentiable curvature for torch tensors of any shape."""
         import torch
 

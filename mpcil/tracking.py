@@ -835,7 +835,7 @@ def write_parent_file(
     return path
 
 
-def read_parent_file(sweep_dir: str | os.PathLike) -> dict[str, str] | None:
+def read_parent_file(sweep_dir: str | os.PathLike) -> dict[str, Any] | None:
     path = Path(sweep_dir) / PARENT_FILE
     if not path.is_file():
         return None

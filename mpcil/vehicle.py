@@ -8,9 +8,12 @@ approximation of the black box, as in the paper.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-_P = TypeVar("_P")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+_P = TypeVar("_P", bound="DataclassInstance")
 
 DT: float = 0.1
 """Sample time of the controllers, of the recorded demonstrations and of RK4 (s)."""
@@ -24,9 +27,9 @@ def coerce_params(cls: type[_P], value: Any = None, **overrides: float) -> _P:
     unknown field names are an error that lists the accepted ones."""
     if isinstance(value, cls) and not overrides:
         return value
-    base = asdict(value) if isinstance(value, cls) else dict(value or {})  # type: ignore[call-overload]
+    base = asdict(value) if isinstance(value, cls) else dict(value or {})
     merged = {**base, **overrides}
-    known = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+    known = [f.name for f in fields(cls)]
     unknown = sorted(set(merged) - set(known))
     if unknown:
         raise ValueError(f"unknown {cls.__name__} field(s) {unknown}; accepted: {', '.join(known)}")

@@ -53,6 +53,7 @@ class StateCloning:
         if getattr(policy, "mpc", None) is not None:
             return None
         plant = self.plant
+        assert plant is not None  # loss() checks it before calling
         key = (id(plant.track), policy.action)
         if key not in self._models:
             self._models[key] = MPCModel(

@@ -182,6 +182,7 @@ def make_datamodule(
     from mpcil.datamodule import DemoDataModule
 
     budget = budget or Budget.paper()
+    extra: dict[str, Any] = dict(windows or {})  # keywords of DemoDataModule (a typo raises)
     return DemoDataModule(
         demos,
         policy.action,
@@ -191,7 +192,7 @@ def make_datamodule(
         val_windows=budget.val_windows,
         cl_val_windows=budget.cl_val_windows,
         seed=seed,
-        **dict(windows or {}),
+        **extra,
     )
 
 
@@ -261,10 +262,10 @@ class _RestoreBest(L.Callback):
         self.state: dict[str, Any] | None = None
 
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: Any) -> None:
-        value = trainer.callback_metrics.get(self.monitor)
-        if value is None:
+        metric = trainer.callback_metrics.get(self.monitor)
+        if metric is None:
             return
-        value = float(value)
+        value = float(metric)
         if value == value and value < self.best:  # not NaN and better
             self.best, self.best_epoch = value, int(trainer.current_epoch)
             self.state = copy.deepcopy(pl_module.state_dict())

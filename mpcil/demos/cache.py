@@ -51,7 +51,10 @@ def _json_default(obj: Any) -> Any:
 def save(demos: Demonstrations, path: Path, config: dict[str, Any]) -> None:
     """Write ``demos`` to ``path`` (npz) atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {name: np.concatenate([getattr(lap, name) for lap in demos.laps]) for name in SIGNALS}
+    # Any: np.savez's stub types **kwds like its keyword allow_pickle (bool)
+    arrays: dict[str, Any] = {
+        name: np.concatenate([getattr(lap, name) for lap in demos.laps]) for name in SIGNALS
+    }
     arrays["action"] = np.concatenate(
         [lap.action if lap.action is not None else np.full(len(lap), np.nan) for lap in demos.laps]
     )

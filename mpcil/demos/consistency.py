@@ -20,6 +20,7 @@ two columns exchanged) under which every check passes. docs/demos.md states the 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations
 from typing import Callable
@@ -324,7 +325,7 @@ class Finding:
 
 
 def diagnose(
-    laps: list[dict[str, np.ndarray]], track: Track, steering_ratios: list[float]
+    laps: Sequence[dict[str, np.ndarray]], track: Track, steering_ratios: Sequence[float]
 ) -> Finding | None:
     """``None`` if every lap passes every check; else the first failure, explained if possible."""
     failed = [(i, failures(lap, track)) for i, lap in enumerate(laps)]

@@ -320,7 +320,7 @@ def _split_laps(lap: np.ndarray, r: _Reader) -> list[tuple[int, np.ndarray]]:
     return [(int(i), np.arange(s, e)) for i, s, e in zip(ids, starts, ends)]
 
 
-class _Lap(dict):
+class _Lap(dict[str, np.ndarray]):
     """One lap's columns (after resampling), with its id and its first and last file rows."""
 
     lap_id: int

@@ -368,9 +368,9 @@ def calibrate(
             )
         n_done = len(history)
         current = stage_best[0][1]
-    if not best or best[0].stats is None:
+    ev = best[0] if best else None
+    if ev is None or ev.stats is None:
         raise RuntimeError("calibration failed: no candidate drove the laps to the end")
-    ev = best[0]
     wall = time.perf_counter() - t_start
     return {
         "params": ev.params.as_dict(),

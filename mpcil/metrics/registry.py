@@ -96,7 +96,8 @@ def _load_entry_points() -> None:
     import mpcil.metrics.builtin  # noqa: F401  (the built-ins win name clashes)
 
     for ep in sorted(_entry_points(), key=lambda e: e.name):
-        dist = ep.dist.name if getattr(ep, "dist", None) is not None else "unknown distribution"
+        owner = getattr(ep, "dist", None)
+        dist = owner.name if owner is not None else "unknown distribution"
         try:
             _check_name(ep.name)
             if ep.name in _REGISTRY:

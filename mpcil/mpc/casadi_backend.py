@@ -80,7 +80,7 @@ class _Context:
     x0: np.ndarray
     theta: np.ndarray
     ok: np.ndarray
-    data: dict[str, np.ndarray]
+    data: dict[str, Any]  # compiled engine: the arrays and "_addr" (their addresses)
 
 
 class CasadiBackend(Backend):
@@ -226,9 +226,9 @@ class CasadiBackend(Backend):
         self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True
     ) -> tuple[np.ndarray, SolveStatus, Any]:
         x0, theta = self._check_inputs(x0, theta)
-        if self._lib is None:
+        if self._ref is not None:  # no compiled solver: the IPOPT reference
             b, n, nx = x0.shape[0], self.problem.horizon, self.problem.nx
-            guess = {
+            guess: dict[str, np.ndarray] = {
                 "X": np.zeros((b, n + 1, nx)),
                 "U": np.zeros((b, n)),
                 "init": np.zeros(b, dtype=np.int32),
@@ -265,11 +265,11 @@ class CasadiBackend(Backend):
         v["code"][...] = 0
         self._initial_guess(x0, v)
         opts = ctypes.byref(self._opts)
+        lib = self._lib
+        assert lib is not None  # only called with a compiled solver
 
         def work(m: int, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep, itp, qpp) -> None:
-            self._lib.mpcil_solve(
-                m, opts, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep, itp, qpp
-            )
+            lib.mpcil_solve(m, opts, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep, itp, qpp)
 
         addr = {**fb.addr, **ib.addr}
         self._run(
@@ -344,7 +344,7 @@ class CasadiBackend(Backend):
         idx = np.flatnonzero(ctx.ok & np.isfinite(g[:, 0]) & (g[:, 0] != 0.0))
         if idx.size == 0:
             return gx, gth
-        if self._lib is None:
+        if self._ref is not None:
             gx[idx], gth[idx] = self._ref.vjp(ctx, idx, g[idx, 0])
             return gx, gth
         d = ctx.data
@@ -360,9 +360,11 @@ class CasadiBackend(Backend):
                 sb.views[k][...] = d[k][idx]
             src = [sb.addr[k] for k in keys]
         opts = ctypes.byref(self._opts)
+        lib = self._lib
+        assert lib is not None  # only reached with a compiled solver
 
         def work(m: int, x0p, thp, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep) -> None:
-            self._lib.mpcil_vjp(m, opts, x0p, thp, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep)
+            lib.mpcil_vjp(m, opts, x0p, thp, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep)
 
         self._run(
             work, src + [ob.addr["gu"], ob.addr["gx"], ob.addr["gth"], cb.addr["code"]], idx.size
@@ -441,8 +443,8 @@ class _IpoptReference:
         p = ca.vertcat(x0, th)
         g = ca.vertcat(*dyn, *lane)
         self.n_w, self.n_dyn = w.numel(), n * nx
-        self.nlp = {"x": w, "p": p, "f": obj, "g": g}
-        ipopt = {
+        self.nlp: dict[str, Any] = {"x": w, "p": p, "f": obj, "g": g}
+        ipopt: dict[str, float | int | str] = {
             "tol": float(opts["tol"]) * 1e-2,
             "acceptable_tol": float(opts["tol"]),
             "max_iter": int(opts["max_iter"]) * 10,

@@ -79,7 +79,7 @@ class SQPOptions(ctypes.Structure):
 def python_layout() -> list[int]:
     """``sizeof`` and field offsets of :class:`SQPOptions`, in the order of ``mpcil_sqp_layout``."""
     return [ctypes.sizeof(SQPOptions)] + [
-        getattr(SQPOptions, n).offset for n, _ in SQPOptions._fields_
+        getattr(SQPOptions, n).offset for n, *_ in SQPOptions._fields_
     ]
 
 

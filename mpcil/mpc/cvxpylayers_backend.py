@@ -36,7 +36,7 @@ from mpcil.mpc.problem import MPCProblem
 class _CvxpyContext:
     x0: torch.Tensor
     theta: torch.Tensor
-    u0: torch.Tensor  # with graph
+    u0: torch.Tensor | None  # with graph; None when the solver raised
     ok: np.ndarray
 
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -37,7 +37,11 @@ THETA_NAMES = {
 }
 
 
-HORIZON_ROUNDING = {"round": round, "ceil": math.ceil, "floor": math.floor}
+HORIZON_ROUNDING: dict[str, Callable[[float], int]] = {
+    "round": round,
+    "ceil": math.ceil,
+    "floor": math.floor,
+}
 MAX_HORIZON = 200
 """Longest horizon accepted (steps; 20 s at 10 Hz, 278 m at 50 km/h): longer is a config error."""
 

@@ -243,7 +243,7 @@ class _QPContext:
     qp: CondensedQP | None  # torch engine: the QP with its autograd graph to x0, theta
     result: IPMResult | None
     ok: np.ndarray
-    arrays: dict[str, np.ndarray] | None = None  # C engine: data, final iterate, tangents
+    arrays: dict[str, Any] | None = None  # C engine: data, final iterate, tangents, need_grad
 
 
 class QPBackend(Backend):
@@ -430,7 +430,8 @@ class QPBackend(Backend):
         flo = np.zeros(bsz * sum(widths.values()))  # the float outputs, one after the other
         ints = np.zeros((3, bsz), np.int32)  # iterations, status, gradient ok
         base_f, base_i = flo.__array_interface__["data"][0], ints.__array_interface__["data"][0]
-        out, addr, off = {}, {}, 0
+        out: dict[str, Any] = {}  # the output arrays, and need_grad
+        addr, off = {}, 0
         for k, w in widths.items():
             out[k] = flo[off : off + bsz * w].reshape(bsz, w)
             addr[k] = base_f + 8 * off
@@ -498,6 +499,7 @@ class QPBackend(Backend):
             gx[bad] = 0.0
             gth[bad] = 0.0
             return gx, gth
+        assert ctx.qp is not None and ctx.result is not None  # the torch engine keeps both
         n = ctx.qp.horizon
         gt = torch.as_tensor(g).reshape(-1, 1)
         grad_u = torch.cat([gt, gt.new_zeros(gt.shape[0], n - 1)], 1)

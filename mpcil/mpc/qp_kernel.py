@@ -124,7 +124,7 @@ def python_layout() -> list[int]:
     the C function ``mpcil_qp_layout``."""
     out: list[int] = []
     for struct in (QPConfig, QPIO):
-        out += [ctypes.sizeof(struct)] + [getattr(struct, n).offset for n, _ in struct._fields_]
+        out += [ctypes.sizeof(struct)] + [getattr(struct, n).offset for n, *_ in struct._fields_]
     return out
 
 

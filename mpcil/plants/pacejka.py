@@ -259,7 +259,7 @@ class PacejkaPlant(Plant):
         h = ca.SX.sym("h")
         if action == "delta":
             x0 = ca.vertcat(x[:5], u, x[6:])
-            rate = 0.0
+            rate: float | ca.SX = 0.0
         else:
             x0, rate = x, u
         xn = self._rk4(x0, rate, h, n, ca, self.track.kappa_casadi, lambda rows: ca.vertcat(*rows))

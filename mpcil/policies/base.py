@@ -12,7 +12,7 @@ policy's ``training_step`` / ``validation_step`` evaluate it and log
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import lightning as L
 import numpy as np
@@ -20,6 +20,9 @@ import torch
 
 from mpcil.model import check_action, state_names
 from mpcil.track import Track
+
+if TYPE_CHECKING:
+    from mpcil.mpc import MPCLayer
 
 PROBLEM_KEYS = ("lane_penalty_l1", "lane_penalty_l2", "horizon_rounding", "limits", "vehicle")
 """Keys of the ``mpc`` config node that describe the problem (paper sec. 4.3); the others are
@@ -75,7 +78,7 @@ class Policy(L.LightningModule):
         self.action = check_action(action)
         self.state_names = state_names(action)
         self.nx = len(self.state_names)
-        self.mpc = None  # an MPCLayer for MPC-based policies
+        self.mpc: MPCLayer | None = None  # an MPCLayer for MPC-based policies
         self.objective: Objective | None = None
 
     # ------------------------------------------------------------------ interface

@@ -23,6 +23,7 @@ class MPCPolicy(Policy):
     """``u = MPC(s; theta)`` with ``MPCLayer(cost="weights")``."""
 
     kind = "mpc"
+    mpc: MPCLayer  # always set (the base class allows None)
 
     def __init__(
         self,

@@ -7,7 +7,7 @@ it works with numbers of order one (lane keeping on the paper road needs ~0.01 r
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -35,7 +35,8 @@ class MLP(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
-            x = F.linear(x, layer.weight, layer.bias)
+            lin = cast(nn.Linear, layer)  # ModuleList is not generic: its items are Modules
+            x = F.linear(x, lin.weight, lin.bias)
             if i < last:
                 x = F.relu(x)
         return x

@@ -30,6 +30,7 @@ class NNMPCPolicy(Policy):
     """``u = MPC(s; g(chi(s)), log W_u)`` with ``g`` the setpoint network."""
 
     kind = "nnmpc"
+    mpc: MPCLayer  # always set (the base class allows None)
     has_setpoints = True
 
     def __init__(
