@@ -1,7 +1,5 @@
 """Training algorithms: each lowers its loss on a small case; stages, budgets, logging, errors."""
 
-import importlib.util
-
 import numpy as np
 import pytest
 import torch
@@ -22,9 +20,6 @@ from mpcil.algos import (
 from mpcil.datamodule import DemoDataModule
 from mpcil.plants import make_plant
 from mpcil.policies import make_policy
-
-HAS_QP = importlib.util.find_spec("mpcil.mpc.qp_backend") is not None
-needs_qp = pytest.mark.skipif(not HAS_QP, reason="mpcil.mpc.qp_backend not written yet")
 
 
 class Recorder(Logger):
@@ -186,7 +181,6 @@ def test_make_datamodule_follows_policy_and_budget(demos):
 
 
 # ---------------------------------------------------------------------- MPC policies (qp backend)
-@needs_qp
 def test_mpc_bc_lowers_loss_and_logs_failures(demos, plant):
     pol = make_policy("mpc", demos.track, d_la=30.0, backend="qp", lr=5e-2)
     dm = small_dm(demos)
@@ -208,7 +202,6 @@ def test_mpc_bc_lowers_loss_and_logs_failures(demos, plant):
     assert out["stages"][0]["train_mpc_failures"] == 0.0
 
 
-@needs_qp
 def test_sl_lowers_loss_and_keeps_w_u(demos, plant):
     pol = make_policy(
         "nnmpc", demos.track, action="delta_rate", d_la=9.72, backend="qp", lr=1e-3, seed=0
@@ -222,7 +215,6 @@ def test_sl_lowers_loss_and_keeps_w_u(demos, plant):
     assert pol.log_w_u.item() == 0.0
 
 
-@needs_qp
 def test_sl_sc_learns_w_u_and_lowers_sc_loss(demos, plant):
     pol = make_policy(
         "nnmpc", demos.track, action="delta_rate", d_la=9.72, backend="qp", lr=1e-3, seed=0
@@ -248,7 +240,6 @@ def test_sl_sc_learns_w_u_and_lowers_sc_loss(demos, plant):
     assert after < 0.95 * before
 
 
-@needs_qp
 def test_sl_horizon_must_match(demos, plant):
     pol = make_policy("nnmpc", demos.track, d_la=30.0, backend="qp")
     with pytest.raises(ValueError, match="horizon 0, the policy's MPC horizon is 22"):

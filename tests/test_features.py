@@ -68,11 +68,20 @@ def test_bad_shape(ramp_track):
 def test_constants_first_built_in_inference_mode_serve_autograd():
     """A rollout's forward runs in inference mode; the cached constants it builds must still be
     usable by a differentiable call afterwards (bug: "Inference tensors cannot be saved")."""
-    track = Track.from_curves(
-        [Curve(kappa=1 / 200, arc=20.0, entry=10.0, exit=10.0)], [30.0, 30.0], name="inference-mode"
-    )
+
+    def road() -> Track:
+        curve = Curve(kappa=1 / 200, arc=20.0, entry=10.0, exit=10.0)
+        return Track.from_curves([curve], [30.0, 30.0], name="inference-mode")
+
+    def gradient(track: Track) -> torch.Tensor:
+        s = torch.tensor([[0.0, 0.0, 35.0, 0.2, 0.01]], dtype=torch.float64, requires_grad=True)
+        features(s, track).sum().backward()
+        assert s.grad is not None
+        return s.grad
+
+    track = road()
     with torch.inference_mode():
         features(torch.zeros(1, 5, dtype=torch.float64), track)
-    s = torch.tensor([[0.0, 0.0, 35.0, 0.2, 0.01]], dtype=torch.float64, requires_grad=True)
-    features(s, track).sum().backward()
-    assert s.grad is not None and bool(torch.isfinite(s.grad).all())
+    expected = gradient(road())  # constants first built with autograd on
+    assert expected[0, 2] != 0 and expected[0, 3] != 0  # d and the road ahead both matter
+    torch.testing.assert_close(gradient(track), expected, rtol=0, atol=0)

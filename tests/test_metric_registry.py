@@ -55,6 +55,31 @@ def test_names_lists_builtins_first():
     assert registry.names()[: len(BUILTINS)] == BUILTINS
 
 
+def test_a_metric_name_means_one_thing():
+    """A name exported by mpcil.metrics that is also a registered metric's name is that metric
+    (bug: ``metrics.srr`` and ``metrics.lateral_jerk`` were signal functions while
+    ``metrics.get("srr")`` and ``metrics.get("lateral_jerk")`` were the registered metrics)."""
+    from mpcil import metrics
+
+    for name in BUILTINS:
+        if name in metrics.__all__:
+            assert getattr(metrics, name) is metrics.get(name), name
+    assert not hasattr(metrics, "lateral_jerk")
+    assert metrics.get("lateral_jerk") is metrics.builtin.lateral_jerk
+    assert metrics.get("srr") is metrics.builtin.srr
+
+
+def test_the_old_srr_name_is_a_deprecated_alias_of_the_signal_function():
+    """DESIGN.md's public API lists ``mpcil.metrics.srr(wheel_angle_rad, dt, ...)``."""
+    from mpcil import metrics
+
+    with pytest.deprecated_call(match="srr_per_minute"):
+        old = metrics.srr
+    assert old is metrics.srr_per_minute
+    wheel = np.radians([0, 6, 2, 8, 7, 1, 3, 0])
+    assert old(wheel, 1.0, cutoff_hz=None) == pytest.approx(25.714, abs=1e-3)
+
+
 def test_get_unknown_lists_known_names():
     with pytest.raises(ValueError, match=r"unknown metric 'nope'; available: ol_error, "):
         registry.get("nope")

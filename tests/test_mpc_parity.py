@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 import torch
@@ -14,7 +12,6 @@ from mpcil.track import Track
 
 CONFIGS = [(a, c) for a in ("delta", "delta_rate") for c in ("weights", "setpoint")]
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")
-HAS_CASADI_BACKEND = importlib.util.find_spec("mpcil.mpc.casadi_backend") is not None
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +48,6 @@ def rel(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.mark.parametrize("config", CONFIGS)
 def test_qp_equals_cvxpylayers_near_centreline(track: Track, config: tuple) -> None:
-    pytest.importorskip("cvxpylayers")
     p = MPCProblem(track, config[0], 30.0, config[1])
     x0, th = near_centreline(p)
     uq, sq, gxq, gtq = solve_and_grad(make_backend("qp", p), x0, th)
@@ -62,7 +58,6 @@ def test_qp_equals_cvxpylayers_near_centreline(track: Track, config: tuple) -> N
 
 
 def test_qp_equals_cvxpylayers_with_lane_active(track: Track) -> None:
-    pytest.importorskip("cvxpylayers")
     p = MPCProblem(track, "delta_rate", 30.0, "setpoint")
     x0 = np.array([[-0.0131, -0.0487, 474.3787, 1.8583, -0.0234, -0.1367]])
     th = np.array([[0.513, 0.018, 1.412]])
@@ -72,7 +67,6 @@ def test_qp_equals_cvxpylayers_with_lane_active(track: Track) -> None:
     assert rel(gxq, gxc) < 1e-4 and rel(gtq, gtc) < 1e-4
 
 
-@pytest.mark.skipif(not HAS_CASADI_BACKEND, reason="mpcil.mpc.casadi_backend not written yet")
 @pytest.mark.parametrize("config", CONFIGS)
 def test_qp_close_to_casadi_near_centreline(track: Track, config: tuple) -> None:
     """The QP linearises f about the centreline reference; near it the states stay within
@@ -92,10 +86,6 @@ def test_qp_close_to_casadi_near_centreline(track: Track, config: tuple) -> None
 
 @pytest.mark.parametrize("name", ["qp", "cvxpylayers", "casadi"])
 def test_start_outside_lane_steers_back_on_every_backend(track: Track, name: str) -> None:
-    if name == "casadi" and not HAS_CASADI_BACKEND:
-        pytest.skip("mpcil.mpc.casadi_backend not written yet")
-    if name == "cvxpylayers":
-        pytest.importorskip("cvxpylayers")
     p = MPCProblem(track, "delta_rate", 9.72, "setpoint")
     x0 = np.zeros((2, p.nx))
     x0[:, 2] = [300.0, 700.0]
@@ -107,7 +97,6 @@ def test_start_outside_lane_steers_back_on_every_backend(track: Track, name: str
 
 
 def test_layer_backward_through_cvxpylayers_equals_qp(track: Track) -> None:
-    pytest.importorskip("cvxpylayers")
     from mpcil.mpc import MPCLayer
 
     grads = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cvxpy as cp
 import numpy as np
 import pytest
 import torch
@@ -164,7 +165,6 @@ def test_condensed_outputs_equal_linear_rollout_and_track_nonlinear_model(
 # ---------------------------------------------------------------------- solution
 @pytest.mark.parametrize("config", CONFIGS)
 def test_ipm_solution_matches_clarabel(backends: dict, config: tuple) -> None:
-    cp = pytest.importorskip("cvxpy")
     be = backends[config]
     cases = CASES[config]
     x0 = np.array([v[0] for v in cases.values()])

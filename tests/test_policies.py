@@ -1,7 +1,5 @@
 """Policies: shapes, architecture, parameters, learning rates, the human replay."""
 
-import importlib.util
-
 import numpy as np
 import pytest
 import torch
@@ -10,9 +8,6 @@ from _fixtures import make_demos, small_track
 from mpcil.features import D_SCALE, PHI_SCALE, features
 from mpcil.policies import HumanPolicy, make_policy
 from mpcil.policies.nn import ACTION_SCALE
-
-HAS_QP = importlib.util.find_spec("mpcil.mpc.qp_backend") is not None
-needs_qp = pytest.mark.skipif(not HAS_QP, reason="mpcil.mpc.qp_backend not written yet")
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +82,6 @@ def test_human_replay():
     assert pol.rollouts() == demos.laps
 
 
-@needs_qp
 @pytest.mark.parametrize("action", ["delta", "delta_rate"])
 def test_mpc_policy(track, action):
     pol = make_policy("mpc", track, action=action, d_la=30.0, backend="qp")
@@ -103,7 +97,6 @@ def test_mpc_policy(track, action):
     assert pol.mpc_failures() == 0
 
 
-@needs_qp
 @pytest.mark.parametrize("action", ["delta", "delta_rate"])
 def test_nnmpc_policy(track, action):
     pol = make_policy("nnmpc", track, action=action, d_la=9.72, backend="qp", seed=0)

@@ -1,7 +1,6 @@
 """State-cloning gradient (paper eq. 6) against central finite differences through a short
 rollout on plant=bicycle, where the MPC model's Jacobians are the plant's exact ones."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +12,6 @@ from mpcil.plants import make_plant
 from mpcil.policies import make_policy
 from mpcil.rollout import differentiable_rollout
 
-HAS_QP = importlib.util.find_spec("mpcil.mpc.qp_backend") is not None
 N_STEPS = 8
 
 
@@ -67,7 +65,6 @@ def test_nn_policy_gradient(track):
     assert max(errors) <= 1e-4, errors
 
 
-@pytest.mark.skipif(not HAS_QP, reason="mpcil.mpc.qp_backend not written yet")
 @pytest.mark.parametrize("action", ["delta", "delta_rate"])
 def test_nnmpc_policy_gradient(track, action):
     plant = make_plant("bicycle", track)
@@ -84,18 +81,64 @@ def test_nnmpc_policy_gradient(track, action):
     assert max(errors) <= 1e-4, errors
 
 
+def model_jacobian_gradient(policy, model, states, target_d):
+    """The SC gradient of ``sum_t (d_t - target_t)^2`` (paper eq. 6) computed independently of
+    :mod:`mpcil.rollout`: forward-mode tangents ``ds_{t+1}/dp = (A_t + B_t K_t) ds_t/dp +
+    B_t da_t/dp`` along the recorded states, with the model's ``(A_t, B_t)`` at the visited
+    ``(s_t, a_t)`` and the policy's ``K_t = da_t/ds_t``, one sample at a time."""
+    params = [p for p in policy.parameters() if p.requires_grad]
+    n_p = sum(p.numel() for p in params)
+    n_b, n_t, nx = states.shape[0], states.shape[1] - 1, states.shape[2]
+    grad = np.zeros(n_p)
+    for b in range(n_b):
+        tangent = np.zeros((nx, n_p))  # ds_t / dp, s_0 fixed
+        for t in range(n_t):
+            s = states[b, t].clone().requires_grad_(True)
+            a = policy(s[None])[0, 0]
+            k = torch.autograd.grad(a, s, retain_graph=True)[0].numpy()
+            da = torch.cat([g.flatten() for g in torch.autograd.grad(a, params)]).numpy()
+            a_t, b_t = model.jacobians(states[b, t].numpy()[None], np.array([[a.item()]]))
+            a_t, b_t = a_t[0], b_t[0]
+            tangent = (a_t + b_t @ k[None]) @ tangent + b_t @ da[None]
+            grad += 2.0 * (states[b, t + 1, 3].item() - target_d[b, t].item()) * tangent[3]
+    return grad
+
+
 def test_pacejka_backward_uses_model_jacobians(track):
     """On a mismatched plant the forward follows the plant and the backward the model (eq. 6):
-    the rollout runs and the gradient is finite and non-zero."""
-    pytest.importorskip("mpcil.plants.pacejka")
+    the rollout's states are the plant's closed loop, the model does not predict them, and the
+    gradient equals the product of the model's Jacobians at the visited states."""
+    from mpcil.model import MPCModel
+    from mpcil.rollout import simulate
+
     plant = make_plant("pacejka", track)
     policy = make_policy("nn", track, seed=3)
     obs0 = start_states()
     obs0[:, 5] = 0.0
-    loss = sc_loss(policy, plant, obs0, torch.zeros(2, N_STEPS, dtype=torch.float64))
-    loss.backward()
-    g = torch.cat([p.grad.flatten() for p in policy.parameters()])
-    assert torch.isfinite(g).all() and g.abs().max() > 0
+    target = torch.linspace(-0.2, 0.4, N_STEPS, dtype=torch.float64).expand(2, -1)
+    policy.zero_grad()
+    states, valid = differentiable_rollout(policy, plant, obs0, N_STEPS)
+    assert bool(valid.all())
+    ((states[:, 1:, 3] - target) ** 2).sum().backward()
+    got = torch.cat([p.grad.flatten() for p in policy.parameters()]).numpy()
+    states = states.detach()
+
+    # forward = plant: the same closed loop as a plain simulation on the plant
+    sim = simulate(policy, plant, obs0, n_steps=N_STEPS)
+    np.testing.assert_array_equal(states[:, :N_STEPS].numpy(), sim["obs"][:, :, :5])
+    # the model is a real approximation here: its one-step prediction of the slip angle and
+    # the yaw rate misses the plant's by more than 1 % of their size (bicycle: by rounding)
+    model = MPCModel(track, "delta", v_x=plant.v_x)
+    x = states[:, :N_STEPS].reshape(-1, 5).numpy()
+    u = sim["action"].reshape(-1, 1)
+    predicted = model.step(x, u).reshape(2, N_STEPS, 5)[:, :, :2]
+    actual = states[:, 1:, :2].numpy()
+    assert np.abs(predicted - actual).max() > 0.01 * np.abs(actual).max()
+
+    # backward = model: the gradient from the model's A, B and the policy's K
+    expected = model_jacobian_gradient(policy, model, states, target)
+    assert np.abs(expected).max() > 1e-3  # not vacuous
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-10 * np.abs(expected).max())
 
 
 def test_gradient_through_a_backend_that_differentiates_inside_its_solve(track):

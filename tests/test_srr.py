@@ -11,7 +11,7 @@ from mpcil import metrics
 from mpcil.metrics.signals import (
     butter_lowpass_filtfilt,
     count_upward_reversals,
-    srr,
+    srr_per_minute,
     stationary_points,
     steering_reversals,
 )
@@ -21,15 +21,17 @@ rad = np.radians
 
 
 def test_reexported_from_package():
-    assert metrics.srr is srr
+    assert metrics.srr_per_minute is srr_per_minute
 
 
 def test_design_known_answer_unfiltered():
     # DESIGN.md: 3 reversals in 7 s (duration = (n - 1) dt) = 25.714 per minute
     x = rad([0, 6, 2, 8, 7, 1, 3, 0])
     assert steering_reversals(x, 1.0, gap_deg=5.0, cutoff_hz=None) == 3
-    assert srr(x, 1.0, gap_deg=5.0, cutoff_hz=None) == pytest.approx(3 / 7 * 60, abs=1e-9)
-    assert srr(x, 1.0, gap_deg=5.0, cutoff_hz=None) == pytest.approx(25.714, abs=1e-3)
+    assert srr_per_minute(x, 1.0, gap_deg=5.0, cutoff_hz=None) == pytest.approx(
+        3 / 7 * 60, abs=1e-9
+    )
+    assert srr_per_minute(x, 1.0, gap_deg=5.0, cutoff_hz=None) == pytest.approx(25.714, abs=1e-3)
 
 
 def test_hand_counted_sequences():
@@ -37,7 +39,7 @@ def test_hand_counted_sequences():
     assert list(stationary_points([0, 6, 2, 8, 7, 1, 3, 0])) == [0, 1, 2, 3, 5, 6]
     # square wave: up 0->10 twice, down 10->0 once in 4 s
     assert steering_reversals(rad([0, 10, 0, 10, 0]), 1.0, 5.0, None) == 3
-    assert srr(rad([0, 10, 0, 10, 0]), 1.0, 5.0, None) == pytest.approx(45.0)
+    assert srr_per_minute(rad([0, 10, 0, 10, 0]), 1.0, 5.0, None) == pytest.approx(45.0)
     # a monotonic ramp and a constant never reverse
     assert steering_reversals(rad(np.linspace(0, 90, 50)), 0.1, 5.0, None) == 0
     assert steering_reversals(np.zeros(30), 0.1, 5.0, None) == 0
@@ -57,7 +59,9 @@ def test_moving_pointer_follows_the_signal_down():
 def test_design_known_answer_cosine(dt, n):
     # 10 cos(2 pi 0.25 t) deg over 60 s, 0.6 Hz filter, gap 5: extrema at t = 0, 2, ..., 58 s
     t = np.arange(n) * dt
-    assert srr(rad(10 * np.cos(2 * np.pi * 0.25 * t)), dt, 5.0, 0.6) == pytest.approx(29.0)
+    assert srr_per_minute(rad(10 * np.cos(2 * np.pi * 0.25 * t)), dt, 5.0, 0.6) == pytest.approx(
+        29.0
+    )
 
 
 def test_filter_removes_small_fast_wiggles():
@@ -89,9 +93,9 @@ def test_real_recordings_match_reference(gap, cutoff):
     for seq, ref in zip(SEQUENCES, REFERENCE[(gap, cutoff)]):
         wheel_deg = np.squeeze(mat[f"TestSequence_{seq}_deg"]).astype(float)
         assert wheel_deg.size == 751
-        assert srr(rad(wheel_deg), 1 / fs, gap_deg=gap, cutoff_hz=cutoff) == pytest.approx(
-            ref, abs=1e-9
-        ), seq
+        assert srr_per_minute(
+            rad(wheel_deg), 1 / fs, gap_deg=gap, cutoff_hz=cutoff
+        ) == pytest.approx(ref, abs=1e-9), seq
 
 
 def test_filter_matches_matlab_filtfilt_padding():
@@ -128,4 +132,4 @@ def test_filtfilt_is_zero_phase_with_squared_gain():
 )
 def test_bad_input_is_rejected(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        srr(**kwargs)
+        srr_per_minute(**kwargs)

@@ -205,7 +205,7 @@ def _progress_line(i: int, budget: int, ev: Evaluation, best: float) -> str:
 
 
 @dataclass(frozen=True)
-class Stage:
+class SearchStage:
     """One search stage: these parameters, fitted to these statistics (+ off-road/guard costs),
     by ``method`` ``"sobol"`` (seeded exploration of the whole range, the start included) or
     ``"nelder-mead"`` (bounded, from the previous stage's best)."""
@@ -233,11 +233,11 @@ POSITION = ("offset_mean", "offset_std", "cut_gain", "wander_std")
 STEERING_KEYS = ("srr", "lateral_jerk_mean", "lateral_jerk_std")
 POSITION_KEYS = ("lateral_deviation_mean", "lateral_deviation_std", "cl_likelihood")
 
-STAGES: tuple[Stage, ...] = (
-    Stage("explore", STEERING, STEERING_KEYS, 0.25, method="sobol"),
-    Stage("steering", STEERING, STEERING_KEYS, 0.3),
-    Stage("position", POSITION, POSITION_KEYS, 0.25),
-    Stage(
+STAGES: tuple[SearchStage, ...] = (
+    SearchStage("explore", STEERING, STEERING_KEYS, 0.25, method="sobol"),
+    SearchStage("steering", STEERING, STEERING_KEYS, 0.3),
+    SearchStage("position", POSITION, POSITION_KEYS, 0.25),
+    SearchStage(
         "joint",
         tuple(p.name for p in FREE_PARAMETERS),
         tuple(t.key for t in targets() if t.tolerance > 0),
@@ -256,7 +256,7 @@ def calibrate(
     free: tuple[FreeParameter, ...] = FREE_PARAMETERS,
     track: Any = None,
     history_path: str | Path | None = None,
-    stages: tuple[Stage, ...] = STAGES,
+    stages: tuple[SearchStage, ...] = STAGES,
     explore: bool | None = None,
 ) -> dict[str, Any]:
     """Fit the free driver parameters within ``budget`` evaluations.

@@ -2,11 +2,22 @@
 
     from mpcil import metrics
     metrics.names()                      # built-ins + installed plugins
+    metrics.get("srr")                   # a registered metric: MetricContext -> value
     metrics.compute(MetricContext(rollouts, demos, ol))   # {"ol_error_mean": ..., ...}
-    metrics.srr(wheel_angle_rad, dt)     # reversals per minute
+    metrics.srr_per_minute(wheel_angle_rad, dt)   # the signal function: reversals per minute
 
-See docs/metrics.md (definitions) and docs/plugins.md (adding a metric from another package).
+A name means one thing: ``get(name)`` is the registered metric (it takes a
+:class:`MetricContext`); the signal functions it is built from carry their own names
+(:func:`srr_per_minute`, :func:`lateral_jerk_signal`, :func:`steering_reversals`).
+``metrics.srr`` is a deprecated alias of :func:`srr_per_minute`, kept because DESIGN.md's
+public API names it. See docs/metrics.md (definitions) and docs/plugins.md (adding a metric from
+another package).
 """
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
 
 from mpcil.metrics import builtin  # noqa: E402,F401  (registers the built-in metrics)
 from mpcil.metrics.context import MetricContext
@@ -21,7 +32,7 @@ from mpcil.metrics.registry import (
     names,
     register,
 )
-from mpcil.metrics.signals import lateral_jerk, srr, steering_reversals
+from mpcil.metrics.signals import lateral_jerk_signal, srr_per_minute, steering_reversals
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -33,9 +44,26 @@ __all__ = [
     "format_listing",
     "gaussian_density",
     "get",
-    "lateral_jerk",
+    "lateral_jerk_signal",
     "names",
     "register",
-    "srr",
+    "srr_per_minute",
     "steering_reversals",
 ]
+
+_DEPRECATED = {"srr": srr_per_minute}
+"""Old names of the signal functions that DESIGN.md's public API still lists."""
+
+
+def __getattr__(name: str) -> Any:
+    """``metrics.srr``: the signal function under its old name, with a DeprecationWarning."""
+    if name in _DEPRECATED:
+        new = _DEPRECATED[name]
+        warnings.warn(
+            f"mpcil.metrics.{name} is deprecated: it is the signal function "
+            f"mpcil.metrics.{new.__name__} (the registered metric is metrics.get({name!r}))",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return new
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

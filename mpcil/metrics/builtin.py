@@ -10,8 +10,7 @@ import numpy as np
 
 from mpcil.metrics.context import MetricContext
 from mpcil.metrics.registry import register
-from mpcil.metrics.signals import lateral_jerk as lateral_jerk_signal
-from mpcil.metrics.signals import steering_reversals
+from mpcil.metrics.signals import lateral_jerk_signal, steering_reversals
 
 # Settings of the paper's metrics (sec. 4.4) and of mpcil's jerk definition (docs/metrics.md).
 SRR_GAP_DEG = 5.0

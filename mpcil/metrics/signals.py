@@ -15,8 +15,8 @@ __all__ = [
     "stationary_points",
     "count_upward_reversals",
     "steering_reversals",
-    "srr",
-    "lateral_jerk",
+    "srr_per_minute",
+    "lateral_jerk_signal",
 ]
 
 
@@ -134,7 +134,7 @@ def steering_reversals(
     )
 
 
-def srr(
+def srr_per_minute(
     wheel_angle_rad: np.ndarray, dt: float, gap_deg: float = 5.0, cutoff_hz: float | None = 0.6
 ) -> float:
     """Steering reversal rate in reversals per minute (paper sec. 4.4; Markkula & Engstrom 2006).
@@ -149,7 +149,7 @@ def srr(
     return 60.0 * n_rev / duration
 
 
-def lateral_jerk(
+def lateral_jerk_signal(
     a_y: np.ndarray, dt: float, cutoff_hz: float | None = 0.5, order: int = 4
 ) -> np.ndarray:
     """Lateral jerk signal ``j_y = d a_y / dt`` (m/s^3), same length as ``a_y``.

@@ -1,0 +1,120 @@
+"""The codebase's habits (issue 11): Google-style docstrings on the public API, one meaning per
+public name."""
+
+from __future__ import annotations
+
+import ast
+import collections
+from pathlib import Path
+
+import pytest
+from docstring_coverage import check, definitions
+
+ROOT = Path(__file__).resolve().parents[1]
+
+PUBLIC_API = [
+    # the MPC layer (DESIGN.md) and its backends' entry points
+    "mpcil.mpc.layer.MPCLayer",
+    "mpcil.mpc.layer.MPCLayer.__init__",
+    "mpcil.mpc.layer.MPCLayer.forward",
+    "mpcil.mpc.layer.MPCLayer.state_names",
+    "mpcil.mpc.layer.MPCLayer.theta_names",
+    "mpcil.mpc.layer.MPCLayer.horizon",
+    "mpcil.mpc.layer.MPCLayer.reset_failures",
+    "mpcil.mpc.layer.make_backend",
+    "mpcil.mpc.backend.Backend.solve",
+    "mpcil.mpc.backend.Backend.vjp",
+    "mpcil.mpc.qp_backend.QPBackend.solve",
+    "mpcil.mpc.qp_backend.QPBackend.vjp",
+    "mpcil.mpc.casadi_backend.CasadiBackend.solve",
+    "mpcil.mpc.casadi_backend.CasadiBackend.vjp",
+    "mpcil.mpc.cvxpylayers_backend.CvxpyLayersBackend.solve",
+    "mpcil.mpc.cvxpylayers_backend.CvxpyLayersBackend.vjp",
+    # the policies
+    "mpcil.policies.make_policy",
+    "mpcil.policies.base.Policy",
+    "mpcil.policies.base.Policy.act",
+    "mpcil.policies.base.Policy.rollouts",
+    "mpcil.policies.base.Policy.param_groups",
+    "mpcil.policies.nn.NNPolicy",
+    "mpcil.policies.nn.NNPolicy.forward",
+    "mpcil.policies.mpc.MPCPolicy",
+    "mpcil.policies.mpc.MPCPolicy.forward",
+    "mpcil.policies.nnmpc.NNMPCPolicy",
+    "mpcil.policies.nnmpc.NNMPCPolicy.forward",
+    "mpcil.policies.nnmpc.NNMPCPolicy.setpoints",
+    "mpcil.policies.human.HumanPolicy",
+    "mpcil.policies.human.HumanPolicy.rollouts",
+    # the algorithms
+    "mpcil.algos.bc.BehaviouralCloning.loss",
+    "mpcil.algos.sl.SupervisedLearning.loss",
+    "mpcil.algos.sc.StateCloning.loss",
+    "mpcil.algos.sc.StateCloning.bind",
+    "mpcil.algos.bc.ol_predictions",
+    "mpcil.algos.stages.make_stages",
+    "mpcil.algos.stages.make_datamodule",
+    "mpcil.algos.stages.fit",
+    # the plants
+    "mpcil.plants.make_plant",
+    "mpcil.plants.base.Plant",
+    "mpcil.plants.base.Plant.initial_state",
+    "mpcil.plants.base.Plant.step",
+    "mpcil.plants.base.Plant.observe",
+    "mpcil.plants.base.Plant.lateral_acceleration",
+    "mpcil.plants.base.Plant.wheel_angle",
+    "mpcil.plants.bicycle.BicyclePlant",
+    "mpcil.plants.pacejka.PacejkaPlant",
+    # the metrics and their registry
+    "mpcil.metrics.registry.register",
+    "mpcil.metrics.registry.names",
+    "mpcil.metrics.registry.get",
+    "mpcil.metrics.registry.compute",
+    "mpcil.metrics.builtin.ol_error",
+    "mpcil.metrics.builtin.cl_likelihood",
+    "mpcil.metrics.builtin.off_road",
+    "mpcil.metrics.builtin.lateral_jerk",
+    "mpcil.metrics.builtin.lateral_deviation",
+    "mpcil.metrics.builtin.srr",
+    "mpcil.metrics.signals.srr_per_minute",
+    "mpcil.metrics.signals.steering_reversals",
+    "mpcil.metrics.signals.lateral_jerk_signal",
+    "mpcil.metrics.signals.butter_lowpass_filtfilt",
+    "mpcil.metrics.likelihood.HumanLateralModel.cl_likelihood",
+    # the pipeline and the road
+    "mpcil.pipeline.run_row",
+    "mpcil.track.Track",
+    "mpcil.track.Track.paper",
+    "mpcil.track.Track.from_curves",
+    "mpcil.track.Track.kappa",
+]
+
+
+@pytest.fixture(scope="module")
+def api() -> dict[str, tuple[str, ...]]:
+    return check(PUBLIC_API)
+
+
+@pytest.mark.parametrize("name", PUBLIC_API)
+def test_public_api_has_a_google_style_docstring(api: dict, name: str) -> None:
+    missing = api[name]
+    assert not missing, f"{name}: the docstring lacks {', '.join(missing)}"
+
+
+def test_the_checker_sees_a_missing_section() -> None:
+    """The check is not vacuous: a docstring without Args/Returns fails it."""
+    tree = ast.parse('def f(x: int) -> int:\n    """Twice x."""\n    return 2 * x\n')
+    from docstring_coverage import _lacks
+
+    assert _lacks(tree.body[0]) == ("Args", "Returns")
+    assert len(definitions(ROOT / "mpcil")) > 400
+
+
+def test_no_two_public_classes_share_a_name() -> None:
+    """Bug: ``mpcil.algos.Stage`` (a training stage) and ``mpcil.human.calibrate.Stage`` (a
+    calibration search stage) were different dataclasses under one name."""
+    where = collections.defaultdict(list)
+    for path in sorted((ROOT / "mpcil").rglob("*.py")):
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+                where[node.name].append(str(path.relative_to(ROOT)))
+    assert {k: v for k, v in where.items() if len(v) > 1} == {}
