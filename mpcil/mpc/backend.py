@@ -21,11 +21,13 @@ class SolveStatus:
 
     @classmethod
     def ok(cls, batch: int, iterations: np.ndarray | int = 0) -> "SolveStatus":
+        """All ``batch`` samples converged in ``iterations`` (a number or one per sample)."""
         it = np.broadcast_to(np.asarray(iterations, dtype=int), (batch,)).copy()
         return cls(np.ones(batch, bool), it, np.zeros(batch, bool))
 
     @property
     def n_failed(self) -> int:
+        """Number of samples that fell back."""
         return int(np.count_nonzero(self.fallback))
 
 
@@ -38,6 +40,7 @@ class Backend(ABC):
     name: str = "backend"
 
     def __init__(self, problem: MPCProblem, **options: Any) -> None:
+        """Keep ``problem`` and the backend ``options`` (subclasses validate them)."""
         self.problem = problem
         self.options = options
 
@@ -45,11 +48,29 @@ class Backend(ABC):
     def solve(
         self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True
     ) -> tuple[np.ndarray, SolveStatus, Any]:
-        """Solve for ``x0`` (B, nx), ``theta`` (B, n_theta). Returns ``u0`` (B, nu), the status
-        and an opaque context kept for :meth:`vjp` (e.g. the KKT factorisation). With
-        ``need_grad=False`` (no backward will follow) a backend may skip that preparation."""
+        """Solve the MPC problems of a batch (paper sec. 4.3, the lower level of sec. 3.1).
+
+        Args:
+            x0: initial states (B, nx), float64.
+            theta: cost parameters (B, n_theta), float64.
+            need_grad: False when no backward will follow: a backend may then skip what
+                only :meth:`vjp` needs.
+
+        Returns:
+            ``(u0, status, ctx)``: the first controls (B, nu) (the fallback control for a
+            failed sample), the per-sample :class:`SolveStatus`, and an opaque context for
+            :meth:`vjp` (e.g. the KKT factorisation).
+        """
 
     @abstractmethod
     def vjp(self, ctx: Any, grad_u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(grad_x0, grad_theta)`` = ``grad_u0^T d u0 / d (x0, theta)``; zero for samples that
-        used the fallback."""
+        """Vector-Jacobian product of ``u0`` (paper sec. 3.2: adjoint sensitivity).
+
+        Args:
+            ctx: the context returned by :meth:`solve`.
+            grad_u0: the incoming gradient (B, nu).
+
+        Returns:
+            ``(grad_x0, grad_theta)`` = ``grad_u0^T d u0 / d (x0, theta)``, (B, nx) and
+            (B, n_theta); zero for the samples that used the fallback.
+        """

@@ -225,6 +225,18 @@ class CasadiBackend(Backend):
     def solve(
         self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True
     ) -> tuple[np.ndarray, SolveStatus, Any]:
+        """Solve the batch; the nonlinear problem by the compiled SQP (or IPOPT without a
+        compiler), warm-started from the last solution when ``warm_start``.
+
+        Args:
+            x0: initial states (B, nx), float64.
+            theta: cost parameters (B, n_theta), float64.
+            need_grad: False when no backward will follow (see :meth:`Backend.solve`).
+
+        Returns:
+            ``(u0, status, ctx)``: first controls (B, nu), per-sample status, the context of
+            :meth:`vjp`.
+        """
         x0, theta = self._check_inputs(x0, theta)
         if self._ref is not None:  # no compiled solver: the IPOPT reference
             b, n, nx = x0.shape[0], self.problem.horizon, self.problem.nx
@@ -336,6 +348,16 @@ class CasadiBackend(Backend):
 
     # ------------------------------------------------------------------ vjp
     def vjp(self, ctx: Any, grad_u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``grad_u0^T d u0 / d (x0, theta)``; exact implicit-function VJP at the NLP's KKT point (paper
+        sec. 3.2).
+
+        Args:
+            ctx: the context of :meth:`solve`.
+            grad_u0: incoming gradient (B, nu).
+
+        Returns:
+            ``(grad_x0, grad_theta)``, (B, nx) and (B, n_theta); zero for fallback samples.
+        """
         p = self.problem
         g = np.asarray(grad_u0, dtype=np.float64).reshape(ctx.x0.shape[0], p.nu)
         b = ctx.x0.shape[0]

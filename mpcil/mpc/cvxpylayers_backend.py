@@ -139,7 +139,21 @@ class CvxpyLayersBackend(Backend):
             finite = torch.isfinite(u).all(1)
             return (finite & (excess <= self.feasibility_tol)).numpy().copy()
 
-    def solve(self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True):
+    def solve(
+        self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True
+    ) -> tuple[np.ndarray, SolveStatus, _CvxpyContext]:
+        """Solve the batch; the reference QP through cvxpylayers (a solver error on the batch
+        falls back for every sample).
+
+        Args:
+            x0: initial states (B, nx), float64.
+            theta: cost parameters (B, n_theta), float64.
+            need_grad: False when no backward will follow (see :meth:`Backend.solve`).
+
+        Returns:
+            ``(u0, status, ctx)``: first controls (B, nu), per-sample status, the context of
+            :meth:`vjp`.
+        """
         p = self.problem
         x0_t = torch.as_tensor(np.asarray(x0, dtype=np.float64)).clone().requires_grad_(True)
         th_t = torch.as_tensor(np.asarray(theta, dtype=np.float64)).clone().requires_grad_(True)
@@ -158,7 +172,16 @@ class CvxpyLayersBackend(Backend):
         status = SolveStatus(ok.copy(), np.zeros(bsz, int), ~ok)
         return out, status, _CvxpyContext(x0_t, th_t, u0, ok)
 
-    def vjp(self, ctx: _CvxpyContext, grad_u0: np.ndarray):
+    def vjp(self, ctx: _CvxpyContext, grad_u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``grad_u0^T d u0 / d (x0, theta)``; cvxpylayers' differentiation of the conic program.
+
+        Args:
+            ctx: the context of :meth:`solve`.
+            grad_u0: incoming gradient (B, nu).
+
+        Returns:
+            ``(grad_x0, grad_theta)``, (B, nx) and (B, n_theta); zero for fallback samples.
+        """
         gx = np.zeros(tuple(ctx.x0.shape))
         gth = np.zeros(tuple(ctx.theta.shape))
         if ctx.u0 is None or not ctx.ok.any():

@@ -35,6 +35,19 @@ BACKENDS = {
 
 
 def make_backend(name: str, problem: MPCProblem, **options: Any) -> Backend:
+    """Build the backend ``name`` that solves ``problem`` (paper sec. 4.3).
+
+    Args:
+        name: ``"qp"``, ``"casadi"`` or ``"cvxpylayers"`` (:data:`BACKENDS`).
+        problem: the MPC problem (model, horizon, cost, constraints).
+        **options: the backend's own options (docs/mpc.md, docs/mpc_casadi.md).
+
+    Returns:
+        The backend, ready to :meth:`~mpcil.mpc.backend.Backend.solve`.
+
+    Raises:
+        ValueError: an unknown backend name (the message lists the accepted ones).
+    """
     if name not in BACKENDS:
         raise ValueError(f"unknown MPC backend {name!r}; accepted: {', '.join(BACKENDS)}")
     module, cls = BACKENDS[name]
@@ -126,22 +139,27 @@ class MPCLayer(torch.nn.Module):
 
     @property
     def state_names(self) -> tuple[str, ...]:
+        """Columns of ``x0``: ``(beta, yaw_rate, sigma, d, phi[, delta])`` (paper sec. 4.3)."""
         return self.problem.state_names
 
     @property
     def theta_names(self) -> tuple[str, ...]:
+        """Columns of ``theta``: the learnable cost parameters of the chosen ``cost``."""
         return self.problem.theta_names
 
     @property
     def horizon(self) -> int:
+        """N = round(d_la / (v_x dt)) steps (paper sec. 4.3)."""
         return self.problem.horizon
 
     @property
     def nx(self) -> int:
+        """Number of state columns (5, or 6 with ``action="delta_rate"``)."""
         return self.problem.nx
 
     @property
     def n_theta(self) -> int:
+        """Number of ``theta`` columns."""
         return self.problem.n_theta
 
     def _record(self, status: SolveStatus) -> None:
@@ -152,14 +170,32 @@ class MPCLayer(torch.nn.Module):
         object.__setattr__(self, "solves", self.solves + status.converged.size)
 
     def reset_failures(self) -> int:
-        """Return and clear the failure counter (training logs it per epoch)."""
+        """Clear the failure counter (training logs it per epoch).
+
+        Returns:
+            The number of samples that fell back since the last reset.
+        """
         n, self.failures, self.solves = self.failures, 0, 0
         return n
 
     def forward(self, x0: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
-        """``x0`` (B, nx), ``theta`` (B, n_theta) -> ``u0`` (B, nu); differentiable in both.
+        """Solve the batch of MPC problems and return the first controls (paper sec. 3.2).
 
-        Non-float inputs are cast to float64 and B = 0 is allowed (module docstring).
+        Args:
+            x0: initial states (B, nx), columns :attr:`state_names`; integer or bool inputs
+                are cast to float64, B = 0 is allowed.
+            theta: cost parameters (B, n_theta) or (n_theta,) shared by the batch, columns
+                :attr:`theta_names`.
+
+        Returns:
+            ``u0`` (B, nu) in the dtype of ``x0``. Gradients flow to ``x0`` and ``theta``
+            (implicit function theorem at the solution); a sample whose solve failed gets
+            the fallback control and a zero gradient, and is counted in :attr:`failures`.
+
+        Raises:
+            ValueError: a shape that is not (B, nx) / (B, n_theta), or non-finite values
+                (the message names the samples).
+            TypeError: complex or non-numeric inputs.
         """
         x0 = _as_float(x0, "x0")
         theta = _as_float(theta, "theta")
@@ -184,6 +220,7 @@ class MPCLayer(torch.nn.Module):
         return _MPCFunction.apply(x0, theta, self, need_grad)
 
     def extra_repr(self) -> str:
+        """The problem's action, look-ahead, horizon, cost and backend, for ``repr``."""
         p = self.problem
         return (
             f"action={p.action}, d_la={p.d_la}, horizon={p.horizon}, cost={p.cost}, "

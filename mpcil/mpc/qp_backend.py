@@ -456,7 +456,21 @@ class QPBackend(Backend):
         return out
 
     # ------------------------------------------------------------------ interface
-    def solve(self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True):
+    def solve(
+        self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True
+    ) -> tuple[np.ndarray, SolveStatus, _QPContext]:
+        """Solve the batch; the linearised, condensed QP by the batched interior point (C
+        kernel or torch engine), with the KKT adjoint prepared when ``need_grad``.
+
+        Args:
+            x0: initial states (B, nx), float64.
+            theta: cost parameters (B, n_theta), float64.
+            need_grad: False when no backward will follow (see :meth:`Backend.solve`).
+
+        Returns:
+            ``(u0, status, ctx)``: first controls (B, nu), per-sample status, the context of
+            :meth:`vjp`.
+        """
         p = self.problem
         x0 = np.asarray(x0, dtype=np.float64)
         theta = np.asarray(theta, dtype=np.float64)
@@ -488,7 +502,16 @@ class QPBackend(Backend):
         status = SolveStatus(ok.copy(), iters, ~ok)
         return u0, status, ctx
 
-    def vjp(self, ctx: _QPContext, grad_u0: np.ndarray):
+    def vjp(self, ctx: _QPContext, grad_u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``grad_u0^T d u0 / d (x0, theta)``; the KKT adjoint at the IPM solution (paper sec. 3.2).
+
+        Args:
+            ctx: the context of :meth:`solve`.
+            grad_u0: incoming gradient (B, nu).
+
+        Returns:
+            ``(grad_x0, grad_theta)``, (B, nx) and (B, n_theta); zero for fallback samples.
+        """
         g = np.asarray(grad_u0, dtype=np.float64).reshape(-1).copy()
         g[~ctx.ok] = 0.0
         if ctx.arrays is not None:

@@ -28,7 +28,7 @@ def make_policy(
     hidden: tuple[int, ...] = HIDDEN,
     **mpc_options: Any,
 ) -> Policy:
-    """Build a policy (float64).
+    """Build a policy (float64) of paper sec. 4.5: NN, MPC or hierarchical NN-MPC (sec. 3.3).
 
     Args:
         kind: ``nn``, ``mpc``, ``nnmpc`` or ``human``.
@@ -43,6 +43,13 @@ def make_policy(
         mpc_lr: learning rate of NN-MPC's log W_u (learned in SC).
         hidden: hidden layer sizes of the NN (``nn``, ``nnmpc``; paper: 64, 32, 16).
         **mpc_options: passed to :class:`mpcil.mpc.MPCLayer`.
+
+    Returns:
+        The policy, a :class:`mpcil.policies.Policy` (a LightningModule).
+
+    Raises:
+        ValueError: an unknown kind, an action the policy does not support, or MPC options
+            given to ``nn``.
     """
     if kind not in POLICIES:
         raise ValueError(f"unknown policy {kind!r}; accepted: {', '.join(POLICIES)}")

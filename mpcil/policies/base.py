@@ -39,6 +39,12 @@ def layer_options(
             option mappings; None for the defaults.
         backend: the backend in use: only its option mapping is passed on.
         extra: loose layer options (the keyword arguments of older call sites), applied last.
+
+    Returns:
+        The keyword arguments of ``MPCLayer(track, action, d_la, cost, backend, **options)``.
+
+    Raises:
+        ValueError: an unknown key (the message lists the accepted ones).
     """
     from mpcil.mpc import BACKENDS
 
@@ -61,11 +67,30 @@ class Objective(Protocol):
 
     name: str
 
-    def loss(self, policy: "Policy", batch: dict[str, torch.Tensor]) -> torch.Tensor: ...
+    def loss(self, policy: "Policy", batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The stage's loss on one batch.
+
+        Args:
+            policy: the policy being trained.
+            batch: the window tensors of :class:`mpcil.datamodule.DemoDataModule`.
+
+        Returns:
+            A scalar tensor on the policy's graph.
+        """
+        ...
 
 
 class Policy(L.LightningModule):
-    """Base class of the policies. Subclasses implement :meth:`forward` and ``param_groups``."""
+    """Base class of the policies (paper sec. 3.1: ``a_t = pi_theta(s_t)``).
+
+    Subclasses implement :meth:`forward` (states (B, nx) -> actions (B, 1)) and
+    :meth:`param_groups`; an MPC-based policy sets ``self.mpc`` to its
+    :class:`mpcil.mpc.MPCLayer`.
+
+    Args:
+        track: the road the policy drives on.
+        action: ``"delta"`` (steering angle) or ``"delta_rate"`` (steering rate).
+    """
 
     kind: str = "policy"
     actions: tuple[str, ...] = ("delta", "delta_rate")  # the actions the policy supports
@@ -88,6 +113,17 @@ class Policy(L.LightningModule):
         return 0 if self.mpc is None else int(self.mpc.horizon)
 
     def check_states(self, s: torch.Tensor) -> torch.Tensor:
+        """Check that ``s`` is (B, nx) with the policy's state columns.
+
+        Args:
+            s: canonical states.
+
+        Returns:
+            ``s`` unchanged.
+
+        Raises:
+            ValueError: another shape (the message names the expected columns).
+        """
         if s.dim() != 2 or s.shape[1] != self.nx:
             raise ValueError(
                 f"{self.kind} policy expects states of shape (B, {self.nx}) with columns "
@@ -96,13 +132,32 @@ class Policy(L.LightningModule):
         return s
 
     def param_groups(self) -> list[dict[str, Any]]:
-        """Adam parameter groups with their learning rates (empty if nothing is learnable)."""
+        """Adam parameter groups with their learning rates.
+
+        Returns:
+            ``[{"params": [...], "lr": ...}, ...]``; empty if nothing is learnable.
+        """
         return []
 
     def learn_mpc_weights(self, flag: bool) -> None:
-        """Whether MPC weights that SL keeps fixed are learnable (NN-MPC's log W_u in SC)."""
+        """Whether MPC weights that SL keeps fixed are learnable (NN-MPC's log W_u in SC).
+
+        Args:
+            flag: True to learn them (paper sec. 4.5: SC learns W_u).
+        """
 
     def setpoints(self, s: torch.Tensor) -> torch.Tensor:
+        """The NN's MPC setpoints (NN-MPC only; supervised learning fits them, paper sec. 3.3).
+
+        Args:
+            s: canonical states (B, nx).
+
+        Returns:
+            ``(d_bar, phi_bar)`` (B, 2) for a policy that has setpoints.
+
+        Raises:
+            ValueError: always, for a policy without NN setpoints.
+        """
         raise ValueError(
             f"the {self.kind} policy has no NN setpoints; supervised learning (sl) "
             f"needs policy=nnmpc"
@@ -115,27 +170,55 @@ class Policy(L.LightningModule):
 
     @torch.no_grad()
     def act(self, s: np.ndarray) -> np.ndarray:
-        """Numpy convenience: actions (B,) for states (B, nx), no autograd graph."""
+        """Numpy convenience: actions for states, without an autograd graph.
+
+        Args:
+            s: states (B, nx) or (nx,).
+
+        Returns:
+            Actions (B,).
+        """
         t = torch.as_tensor(np.atleast_2d(s), dtype=self.param_dtype)
         return self(t)[:, 0].numpy()
 
     def mpc_failures(self) -> int:
-        """Return and reset the MPC fallback counter (0 without an MPC)."""
+        """Read and reset the MPC fallback counter.
+
+        Returns:
+            Samples whose MPC solve fell back since the last call (0 without an MPC).
+        """
         return 0 if self.mpc is None else int(self.mpc.reset_failures())
 
     def rollouts(self, plant: Any, progress: bool = False) -> list[Any]:
-        """The row's closed-loop data: one lap on ``plant`` from the centreline, s0 = 0
-        (paper sec. 4.4). The Human row's policy returns the demonstrations' laps instead."""
+        """The row's closed-loop data: one lap on ``plant`` from the centreline, ``s0 = 0``
+        (paper sec. 4.4).
+
+        Args:
+            plant: the black-box simulator to drive.
+            progress: show a progress bar.
+
+        Returns:
+            One :class:`mpcil.trajectory.Trajectory` per lap (the Human row returns the
+            demonstrations' laps instead).
+        """
         from mpcil.rollout import closed_loop
 
         return [closed_loop(self, plant, progress=progress)]
 
     def learned_scalars(self) -> dict[str, float]:
-        """The policy's learned scalars worth reading directly (the MPC's theta, NN-MPC's
-        log W_u); none for a network alone."""
+        """The policy's learned scalars worth reading directly.
+
+        Returns:
+            Name to value: the MPC's theta, NN-MPC's log W_u; empty for a network alone.
+        """
         return {}
 
     def describe(self) -> dict[str, Any]:
+        """Kind, action, horizon, parameter count and learned scalars, for the run's record.
+
+        Returns:
+            A flat mapping of plain values.
+        """
         return {
             "kind": self.kind,
             "action": self.action,
@@ -175,12 +258,39 @@ class Policy(L.LightningModule):
         return loss
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        """Lightning: the attached objective's loss on a training batch, logged as
+        ``<stage>/train_loss`` (and ``<stage>/train_mpc_failures``).
+
+        Args:
+            batch: the window tensors.
+            batch_idx: the batch's index in the epoch.
+
+        Returns:
+            The loss.
+        """
         return self._step(batch, "train")
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        """Lightning: the loss on a validation batch, logged as ``<stage>/val_loss``.
+
+        Args:
+            batch: the window tensors.
+            batch_idx: the batch's index.
+
+        Returns:
+            The loss.
+        """
         return self._step(batch, "val")
 
     def configure_optimizers(self) -> torch.optim.Optimizer | None:
+        """Lightning: Adam over the learnable :meth:`param_groups` (paper sec. 4.5).
+
+        Returns:
+            The optimizer.
+
+        Raises:
+            ValueError: the policy has nothing to learn.
+        """
         groups = [g for g in self.param_groups() if any(p.requires_grad for p in g["params"])]
         if not groups:
             raise ValueError(f"the {self.kind} policy has no learnable parameters to train")

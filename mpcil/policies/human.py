@@ -18,7 +18,13 @@ from mpcil.trajectory import Trajectory
 
 
 class HumanPolicy(Policy):
-    """Replays the demonstrations ``demos`` (a ``mpcil.demos.Demonstrations``)."""
+    """The Human row: replays the demonstrations' actions by position along the road.
+
+    Args:
+        demos: a :class:`mpcil.demos.Demonstrations` with at least one lap.
+        action: which recorded action to replay (``delta`` or ``delta_rate``).
+        lap: the lap whose actions :meth:`forward` interpolates in sigma.
+    """
 
     kind = "human"
     replays_demonstrations = True  # trains nothing: its laps are the demonstrations'
@@ -41,11 +47,27 @@ class HumanPolicy(Policy):
         self.double()
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """The recorded action of lap ``lap`` at each state's arc length.
+
+        Args:
+            s: canonical states (B, nx).
+
+        Returns:
+            Actions (B, 1), linearly interpolated in sigma (no gradient).
+        """
         self.check_states(s)
         sigma = s[:, 2].detach().cpu().double().numpy()
         u = np.interp(sigma, self._sigma, self._actions)
         return torch.as_tensor(u, dtype=s.dtype, device=s.device).unsqueeze(1)
 
     def rollouts(self, plant: Any = None, progress: bool = False) -> list[Trajectory]:
-        """The recorded laps: the Human row's closed-loop data (``plant`` is not driven)."""
+        """The recorded laps: the Human row's closed-loop data (paper sec. 4.4).
+
+        Args:
+            plant: not driven (accepted for the common interface).
+            progress: unused.
+
+        Returns:
+            The demonstrations' laps.
+        """
         return list(self.laps)

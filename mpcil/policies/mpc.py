@@ -20,7 +20,18 @@ from mpcil.track import Track
 
 
 class MPCPolicy(Policy):
-    """``u = MPC(s; theta)`` with ``MPCLayer(cost="weights")``."""
+    """The MPC policy (paper sec. 4.5, rows 2-3): ``u = MPC(s; theta)`` with
+    ``MPCLayer(cost="weights")``, theta = (log W_d, log W_phi, log W_u, d_bar) learned.
+
+    Args:
+        track: the road.
+        action: ``delta`` or ``delta_rate``.
+        d_la: look-ahead (m); N = round(d_la / (v_x dt)).
+        backend: MPC backend (``qp``, ``casadi``).
+        lr: Adam learning rate of theta (paper: 1e-2).
+        mpc: the ``mpc`` config node (problem and backend options, see
+            :func:`mpcil.policies.base.layer_options`).
+    """
 
     kind = "mpc"
     mpc: MPCLayer  # always set (the base class allows None)
@@ -34,12 +45,7 @@ class MPCPolicy(Policy):
         lr: float = 1e-2,
         mpc: Mapping[str, Any] | None = None,
     ) -> None:
-        """Args:
-        track: the road. action: ``delta`` or ``delta_rate``. d_la: look-ahead (m).
-        backend: MPC backend (``qp``, ``casadi``). lr: Adam learning rate of theta.
-        mpc: the ``mpc`` config node (problem and backend options, see
-            :func:`mpcil.policies.base.layer_options`).
-        """
+        """See the class docstring."""
         super().__init__(track, action)
         self.lr = float(lr)
         self.mpc = MPCLayer(
@@ -49,11 +55,29 @@ class MPCPolicy(Policy):
         self.double()
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """The MPC's first control with the learned theta shared by the batch.
+
+        Args:
+            s: canonical states (B, nx).
+
+        Returns:
+            ``u0`` (B, 1); differentiable in theta (paper sec. 3.2).
+        """
         self.check_states(s)
         return self.mpc(s, self.theta.to(s.dtype).expand(s.shape[0], -1))
 
     def param_groups(self) -> list[dict[str, Any]]:
+        """One Adam group: theta at ``lr``.
+
+        Returns:
+            The parameter groups.
+        """
         return [{"params": [self.theta], "lr": self.lr}]
 
     def learned_scalars(self) -> dict[str, float]:
+        """The learned cost parameters.
+
+        Returns:
+            theta by name (``log_W_d``, ``log_W_phi``, ``log_W_u``, ``d_bar``).
+        """
         return {n: float(v) for n, v in zip(self.mpc.theta_names, self.theta.detach())}

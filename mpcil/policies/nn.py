@@ -33,6 +33,14 @@ class MLP(nn.Module):
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Apply the layers.
+
+        Args:
+            x: inputs (B, sizes[0]).
+
+        Returns:
+            Outputs (B, sizes[-1]).
+        """
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
             lin = cast(nn.Linear, layer)  # ModuleList is not generic: its items are Modules
@@ -43,7 +51,17 @@ class MLP(nn.Module):
 
 
 def check_hidden(hidden: Any) -> tuple[int, ...]:
-    """Hidden layer sizes: a non-empty sequence of integers >= 1 (paper: 64, 32, 16)."""
+    """Validate hidden layer sizes (paper: 64, 32, 16).
+
+    Args:
+        hidden: a non-empty list or tuple of integers >= 1.
+
+    Returns:
+        The sizes as a tuple of ints.
+
+    Raises:
+        ValueError: anything else.
+    """
     sizes = tuple(hidden) if isinstance(hidden, (list, tuple)) else ()
     if not sizes or any(isinstance(h, bool) or int(h) != h or h < 1 for h in sizes):
         raise ValueError(
@@ -54,17 +72,34 @@ def check_hidden(hidden: Any) -> tuple[int, ...]:
 
 
 def mlp(n_in: int, n_out: int, hidden: tuple[int, ...] = HIDDEN, seed: int = 0) -> MLP:
-    """Dense ReLU network ``n_in -> hidden... -> n_out`` (PyTorch default init, seeded, float64)."""
+    """Dense ReLU network ``n_in -> hidden... -> n_out`` (PyTorch default init, seeded, float64).
+
+    Args:
+        n_in: input size.
+        n_out: output size.
+        hidden: hidden layer sizes.
+        seed: initialisation seed (the global RNG state is left untouched).
+
+    Returns:
+        The :class:`MLP`.
+    """
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         return MLP((n_in, *hidden, n_out)).double()
 
 
 class NNPolicy(Policy):
-    """``u = ACTION_SCALE * MLP(chi(s))``; steering angle only (``action="delta"``).
+    """The NN baseline (paper sec. 4.5): ``u = ACTION_SCALE * MLP(chi(s))``, steering angle only.
 
     The paper's NN outputs the steering angle; its features do not contain the current angle, so
     a steering-rate NN could not know what it integrates. ``action="delta_rate"`` is rejected.
+
+    Args:
+        track: the road (the features look ahead along it).
+        action: must be ``"delta"``.
+        lr: Adam learning rate (paper: 1e-4).
+        seed: initialisation seed.
+        hidden: hidden layer sizes (paper: 64, 32, 16).
     """
 
     kind = "nn"
@@ -91,8 +126,21 @@ class NNPolicy(Policy):
         self.double()
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """Steering angle from the road features (:func:`mpcil.features.features`).
+
+        Args:
+            s: canonical states (B, 5).
+
+        Returns:
+            ``delta`` (B, 1) in rad.
+        """
         self.check_states(s)
         return ACTION_SCALE * self.net(features(s, self.track))
 
     def param_groups(self) -> list[dict[str, Any]]:
+        """One Adam group: the network's weights at ``lr``.
+
+        Returns:
+            The parameter groups.
+        """
         return [{"params": list(self.net.parameters()), "lr": self.lr}]

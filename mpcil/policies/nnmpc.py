@@ -27,7 +27,20 @@ from mpcil.track import Track
 
 
 class NNMPCPolicy(Policy):
-    """``u = MPC(s; g(chi(s)), log W_u)`` with ``g`` the setpoint network."""
+    """The hierarchical NN-MPC policy (paper sec. 3.3, 4.5): ``u = MPC(s; g(chi(s)), log W_u)``,
+    the network ``g`` giving the MPC's setpoints ``(d_bar_t, phi_bar_t)``.
+
+    Args:
+        track: the road.
+        action: ``delta`` or ``delta_rate``.
+        d_la: look-ahead (m).
+        backend: MPC backend (``qp``, ``casadi``).
+        lr: Adam learning rate of the setpoint network (paper sec. 4.5: 1e-4).
+        mpc_lr: learning rate of log W_u (SC only).
+        seed: network initialisation seed.
+        hidden: hidden layer sizes (paper: 64, 32, 16).
+        mpc: the ``mpc`` config node (see :func:`mpcil.policies.base.layer_options`).
+    """
 
     kind = "nnmpc"
     mpc: MPCLayer  # always set (the base class allows None)
@@ -45,14 +58,7 @@ class NNMPCPolicy(Policy):
         hidden: tuple[int, ...] = HIDDEN,
         mpc: Mapping[str, Any] | None = None,
     ) -> None:
-        """Args:
-        track: the road. action: ``delta`` or ``delta_rate``. d_la: look-ahead (m).
-        backend: MPC backend (``qp``, ``casadi``). lr: Adam learning rate of the setpoint
-        network (paper sec. 4.5: 1e-4). mpc_lr: learning rate of log W_u (SC only).
-        seed: network initialisation seed. hidden: hidden layer sizes (paper: 64, 32, 16).
-        mpc: the ``mpc`` config node (see :func:`mpcil.policies.base.layer_options`).
-
-        """
+        """See the class docstring."""
         super().__init__(track, action)
         check_hidden(hidden)
         self.lr, self.mpc_lr = float(lr), float(mpc_lr)
@@ -67,23 +73,53 @@ class NNMPCPolicy(Policy):
         self.double()
 
     def setpoints(self, s: torch.Tensor) -> torch.Tensor:
-        """``(d_bar_t, phi_bar_t)`` (B, 2) in m and rad."""
+        """The network's MPC setpoints, scaled to physical units.
+
+        Args:
+            s: canonical states (B, nx).
+
+        Returns:
+            ``(d_bar_t, phi_bar_t)`` (B, 2) in m and rad.
+        """
         self.check_states(s)
         return self.net(features(s, self.track)) * self.setpoint_scale.to(s.dtype)
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """The MPC's first control for the network's setpoints and the current W_u.
+
+        Args:
+            s: canonical states (B, nx).
+
+        Returns:
+            ``u0`` (B, 1); differentiable in the network's weights and log W_u.
+        """
         sp = self.setpoints(s)
         theta = torch.cat([sp, self.log_w_u.to(s.dtype).expand(s.shape[0], 1)], dim=1)
         return self.mpc(s, theta)
 
     def learn_mpc_weights(self, flag: bool) -> None:
+        """Learn log W_u (state cloning, paper sec. 4.5) or keep it at 0 (W_u = 1; SL).
+
+        Args:
+            flag: True to learn it.
+        """
         self.log_w_u.requires_grad_(bool(flag))
 
     def param_groups(self) -> list[dict[str, Any]]:
+        """The network at ``lr`` and log W_u at ``mpc_lr``.
+
+        Returns:
+            The parameter groups.
+        """
         return [
             {"params": list(self.net.parameters()), "lr": self.lr},
             {"params": [self.log_w_u], "lr": self.mpc_lr},
         ]
 
     def learned_scalars(self) -> dict[str, float]:
+        """The learned MPC weight.
+
+        Returns:
+            ``{"log_W_u": ...}``.
+        """
         return {"log_W_u": float(self.log_w_u.detach())}
