@@ -21,6 +21,16 @@ class BehaviouralCloning:
     data = "ol"
 
     def loss(self, policy: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Mean squared action error ``(pi(s*_t) - a*_t)^2`` over the steps of OL windows (BC, paper
+        sec. 4.5).
+
+        Args:
+            policy: the policy being trained.
+            batch: OL windows: ``states`` (B, T, nx) and ``actions`` (B, T).
+
+        Returns:
+            The scalar loss.
+        """
         s = batch["states"]
         u = policy(s.reshape(-1, s.shape[-1]))
         return ((u - batch["actions"].reshape(-1, 1).to(u.dtype)) ** 2).mean()
@@ -29,7 +39,18 @@ class BehaviouralCloning:
 @torch.no_grad()
 def ol_predictions(policy: Any, datamodule: Any) -> tuple[np.ndarray, np.ndarray]:
     """Policy actions ``pi(s*_t)`` and human actions ``a*_t`` on every step of the held-out OL
-    windows, flattened to 1-D numpy arrays (input of the ``ol_error`` metric)."""
+    windows (input of the ``ol_error`` metric, paper sec. 4.4).
+
+    Args:
+        policy: the trained policy.
+        datamodule: the :class:`mpcil.datamodule.DemoDataModule` of the run.
+
+    Returns:
+        ``(pred, target)``, flattened 1-D numpy arrays (rad or rad/s).
+
+    Raises:
+        ValueError: the datamodule's action differs from the policy's.
+    """
     if datamodule.action != policy.action:
         raise ValueError(
             f"datamodule action {datamodule.action!r} differs from the policy's {policy.action!r}"

@@ -62,7 +62,17 @@ class StateCloning:
         return self._models[key]
 
     def bind(self, plant: Plant) -> "StateCloning":
-        """Roll out on ``plant`` (the training loop binds the row's plant before the stage)."""
+        """Roll out on ``plant`` (the training loop binds the row's plant before the stage).
+
+        Args:
+            plant: a :class:`mpcil.plants.Plant`.
+
+        Returns:
+            This objective, bound.
+
+        Raises:
+            ValueError: ``plant`` is not a Plant.
+        """
         if not isinstance(plant, Plant):
             raise ValueError(
                 f"state cloning needs a mpcil.plants.Plant to roll out on, got "
@@ -72,6 +82,19 @@ class StateCloning:
         return self
 
     def loss(self, policy: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The SC loss of paper sec. 3.4 on CL windows, differentiable by BPTT with the model's
+        Jacobians (eq:bptt, :func:`mpcil.rollout.differentiable_rollout`).
+
+        Args:
+            policy: the policy being trained.
+            batch: CL windows: ``obs0`` (B, 6), the human start, and ``states`` (B, T+1, nx).
+
+        Returns:
+            ``sum_t (d_t - d*_t)^2`` averaged over the windows that stayed finite.
+
+        Raises:
+            RuntimeError: no plant is bound.
+        """
         if self.plant is None:
             raise RuntimeError("StateCloning has no plant: bind(plant) before training")
         target = batch["states"]
@@ -88,7 +111,15 @@ class StateCloning:
 
 
 def same_road(a: Any, b: Any) -> bool:
-    """Do two tracks have the same curvature knots?"""
+    """Whether two tracks have the same curvature knots.
+
+    Args:
+        a: a track.
+        b: another track.
+
+    Returns:
+        True for the same road.
+    """
     return a is b or (
         np.array_equal(a.knots_sigma, b.knots_sigma)
         and np.array_equal(a.knots_kappa, b.knots_kappa)

@@ -34,6 +34,18 @@ class SupervisedLearning:
         self.weights = (float(weight_d), float(weight_phi))
 
     def loss(self, policy: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The weighted squared setpoint error to the human pose N steps ahead (module docstring).
+
+        Args:
+            policy: an NN-MPC policy (it has :meth:`setpoints`).
+            batch: OL windows: ``states``, ``pose`` (B, T, 2) and ``pose_valid`` (B, T).
+
+        Returns:
+            The scalar loss over the valid steps.
+
+        Raises:
+            ValueError: no step of the batch has a target (every ``t + N`` past the lap's end).
+        """
         s = batch["states"]
         sp = policy.setpoints(s.reshape(-1, s.shape[-1]))
         target = batch["pose"].reshape(-1, 2).to(sp.dtype)

@@ -70,13 +70,21 @@ class Budget:
 
     @classmethod
     def paper(cls) -> "Budget":
-        """The paper's budget: 25 OL epochs, 100 SC epochs, batches of 64 and 10 windows."""
+        """The paper's budget: 25 OL epochs, 100 SC epochs, batches of 64 and 10 windows.
+
+        Returns:
+            The budget.
+        """
         return cls()
 
     @classmethod
     def smoke(cls) -> "Budget":
         """A tiny budget for tests and CI: 2 OL epochs of 2 batches of 16 windows (16 held out),
-        1 SC epoch of 1 batch of 4 windows (4 held out)."""
+        1 SC epoch of 1 batch of 4 windows (4 held out).
+
+        Returns:
+            The budget.
+        """
         return cls(
             ol_epochs=2,
             sc_epochs=1,
@@ -89,9 +97,22 @@ class Budget:
         )
 
     def with_(self, **changes: Any) -> "Budget":
+        """A copy with some fields changed.
+
+        Args:
+            **changes: field values.
+
+        Returns:
+            The new budget (validated).
+        """
         return replace(self, **changes)
 
     def as_dict(self) -> dict[str, Any]:
+        """The fields as a plain dict.
+
+        Returns:
+            Field name to value.
+        """
         return asdict(self)
 
 
@@ -134,7 +155,8 @@ OBJECTIVES: dict[str, type] = {
 
 
 def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = None) -> list[Stage]:
-    """The stages of ``algo`` at ``budget`` (default: the paper's).
+    """The stages of ``algo`` at ``budget`` (default: the paper's; combinations run in order,
+    paper sec. 4.5).
 
     Args:
         algo: a mapping stage label -> objective object, run in its order (what the ``algo``
@@ -142,6 +164,12 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
             ``bc_sc``, ``sl_sc``; ``none`` for no training).
         budget: epochs and caps; OL stages get ``ol_epochs``, CL stages ``sc_epochs`` with
             the SC gradient clip and best-epoch restore.
+
+    Returns:
+        The :class:`Stage` list (empty for ``none``).
+
+    Raises:
+        ValueError: an unknown algorithm name or stage.
     """
     budget = budget or Budget.paper()
     if algo is None or isinstance(algo, str):
@@ -176,8 +204,16 @@ def make_datamodule(
 ) -> Any:
     """The :class:`mpcil.datamodule.DemoDataModule` for ``policy`` at ``budget``.
 
-    ``windows``: ``ol_seconds``, ``cl_seconds`` and ``overlap`` of the training windows (the
-    ``data`` config node; paper sec. 4.1: 2 s, 10 s and T/2).
+    Args:
+        demos: the demonstrations.
+        policy: the policy (its action and MPC horizon shape the windows).
+        budget: batch sizes and held-out windows (default: the paper's).
+        seed: the train/validation split's seed.
+        windows: ``ol_seconds``, ``cl_seconds`` and ``overlap`` of the training windows (the
+            ``data`` config node; paper sec. 4.1: 2 s, 10 s and T/2).
+
+    Returns:
+        The datamodule.
     """
     from mpcil.datamodule import DemoDataModule
 

@@ -35,7 +35,19 @@ PLANTS: dict[str, Callable[..., Plant]] = {
 
 
 def make_plant(name: str, track: Track, **kwargs: Any) -> Plant:
-    """Build the plant ``name`` on ``track``; a clear error lists the accepted names."""
+    """Build the plant ``name`` on ``track``.
+
+    Args:
+        name: ``bicycle``, ``pacejka`` or ``commonroad`` (:data:`PLANTS`).
+        track: the road.
+        **kwargs: the plant's parameters (its config node).
+
+    Returns:
+        The plant.
+
+    Raises:
+        ValueError: an unknown name (the message lists the accepted ones).
+    """
     if name not in PLANTS:
         raise ValueError(f"unknown plant {name!r}; accepted: {', '.join(sorted(PLANTS))}")
     return PLANTS[name](track, **kwargs)

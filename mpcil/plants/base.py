@@ -18,11 +18,16 @@ OBS_NAMES = ("beta", "yaw_rate", "sigma", "d", "phi", "delta")
 
 
 class Plant(ABC):
-    """A simulator of the car on ``track`` at constant speed ``v_x``.
+    """A simulator F of the car on ``track`` at constant speed ``v_x`` (paper sec. 3.4: the black
+    box, stepped forward only).
 
     The internal state is plant-specific; :meth:`observe` maps it to the canonical observation
     ``(beta, yaw_rate, sigma, d, phi, delta_cmd)`` where ``delta_cmd`` is the commanded road-wheel
     angle (what the driver or policy controls).
+
+    Args:
+        track: the road.
+        v_x: longitudinal speed (m/s; paper sec. 4.2: 50 km/h).
     """
 
     name: str = "plant"
@@ -34,30 +39,74 @@ class Plant(ABC):
 
     @property
     def steering_ratio(self) -> float:
+        """Steering-wheel angle per road-wheel angle (the SRR metric's wheel angle, paper sec. 4.4)."""
         return 15.0
 
     @abstractmethod
     def initial_state(self, s0: np.ndarray) -> np.ndarray:
-        """Internal state (B, n) from observations ``s0`` (B, 6) (see ``OBS_NAMES``)."""
+        """The internal state that starts from the given observations.
+
+        Args:
+            s0: observations (B, 6) (see ``OBS_NAMES``).
+
+        Returns:
+            The internal state (B, n).
+        """
 
     @abstractmethod
     def step(self, state: np.ndarray, u: np.ndarray, action: str, dt: float = DT) -> np.ndarray:
-        """Advance ``dt`` seconds. ``action="delta"``: ``u`` (B,) is the commanded road-wheel
-        angle held over the step; ``"delta_rate"``: the command ramps at rate ``u``."""
+        """Advance ``dt`` seconds: ``s_{t+1} = F(s_t, a_t)``.
+
+        Args:
+            state: internal states (B, n).
+            u: controls (B,): ``action="delta"``: the commanded road-wheel angle held over the
+                step; ``"delta_rate"``: the command ramps at rate ``u``.
+            action: ``"delta"`` or ``"delta_rate"``.
+            dt: step length (s).
+
+        Returns:
+            The next internal states (B, n).
+        """
 
     @abstractmethod
     def observe(self, state: np.ndarray) -> np.ndarray:
-        """Observation (B, 6) ``(beta, yaw_rate, sigma, d, phi, delta_cmd)``."""
+        """The canonical observation of internal states.
+
+        Args:
+            state: internal states (B, n).
+
+        Returns:
+            ``(beta, yaw_rate, sigma, d, phi, delta_cmd)`` (B, 6).
+        """
 
     @abstractmethod
     def lateral_acceleration(self, state: np.ndarray) -> np.ndarray:
-        """Lateral acceleration (B,) in m/s^2 at the current state."""
+        """Lateral acceleration from the plant's own dynamics (the jerk metric's input, sec. 4.4).
+
+        Args:
+            state: internal states (B, n).
+
+        Returns:
+            ``a_y`` (B,) in m/s^2.
+        """
 
     def wheel_angle(self, state: np.ndarray) -> np.ndarray:
-        """Actual road-wheel angle (B,) (equal to the command unless the plant has a servo)."""
+        """Actual road-wheel angle (equal to the command unless the plant has a servo).
+
+        Args:
+            state: internal states (B, n).
+
+        Returns:
+            The angle (B,) in rad.
+        """
         return self.observe(state)[:, 5]
 
     def describe(self) -> dict:
+        """The plant's name and parameters, for the run's record.
+
+        Returns:
+            A flat mapping of plain values.
+        """
         return {"name": self.name, "v_x": self.v_x}
 
     @staticmethod

@@ -227,6 +227,7 @@ class PacejkaPlant(Plant):
 
     @property
     def steering_ratio(self) -> float:
+        """The car's steering ratio (``params.steering_ratio``)."""
         return self.params.steering_ratio
 
     def __getstate__(self) -> dict[str, Any]:
@@ -314,8 +315,18 @@ class PacejkaPlant(Plant):
         return state
 
     def initial_state(self, s0: np.ndarray) -> np.ndarray:
-        """Internal state from observations ``(beta, yaw_rate, sigma, d, phi, delta)`` (B, 6):
-        the actuator at rest on ``delta`` and the load transfer settled on the current ``a_y``."""
+        """Internal state from observations: the actuator at rest on ``delta`` and the load transfer
+        settled on the current ``a_y``.
+
+        Args:
+            s0: observations ``(beta, yaw_rate, sigma, d, phi, delta)`` (B, 6).
+
+        Returns:
+            The internal state (B, 8), columns ``INTERNAL_STATES``.
+
+        Raises:
+            ValueError: a wrong shape or non-finite values.
+        """
         s0 = self._as_batch(s0, 6, "s0 (beta, yaw_rate, sigma, d, phi, delta)")
         if not np.all(np.isfinite(s0)):
             raise ValueError("s0 contains non-finite values")
@@ -357,10 +368,25 @@ class PacejkaPlant(Plant):
         return np.ascontiguousarray(out.T)
 
     def observe(self, state: np.ndarray) -> np.ndarray:
+        """See :meth:`Plant.observe`.
+
+        Args:
+            state: internal states (B, 8).
+
+        Returns:
+            The first six columns (B, 6), the command as ``delta``.
+        """
         return self._as_state(state)[:, :6].copy()
 
     def wheel_angle(self, state: np.ndarray) -> np.ndarray:
-        """Actual road-wheel angle (B,) after the actuator."""
+        """Actual road-wheel angle after the actuator.
+
+        Args:
+            state: internal states (B, 8).
+
+        Returns:
+            The angle (B,) in rad.
+        """
         return self._as_state(state)[:, 6].copy()
 
     def _lateral_acceleration_rows(self, x: np.ndarray) -> np.ndarray:
@@ -368,8 +394,20 @@ class PacejkaPlant(Plant):
         return (fyf + fyr) / self.params.mass
 
     def lateral_acceleration(self, state: np.ndarray) -> np.ndarray:
-        """``a_y = (Fy_front cos(delta) + Fy_rear) / m`` (m/s^2) at the current state."""
+        """``a_y = (Fy_front cos(delta) + Fy_rear) / m`` at the current state.
+
+        Args:
+            state: internal states (B, 8).
+
+        Returns:
+            ``a_y`` (B,) in m/s^2.
+        """
         return self._lateral_acceleration_rows(self._as_state(state).T)
 
     def describe(self) -> dict:
+        """Name, speed and every plant parameter.
+
+        Returns:
+            A flat mapping of plain values.
+        """
         return {"name": self.name, "v_x": self.v_x, **self.params.as_dict()}
