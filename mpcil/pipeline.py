@@ -154,6 +154,10 @@ def run_row(
         row: the row's objects.
         tracker: the MLflow run to write params, metrics, training curves and artifacts into.
         prepared: the output of :func:`prepare` if the caller already built it.
+
+    Returns:
+        The :class:`RowResult`: the flat metrics, the closed-loop rollouts, the trained policy,
+        the training summary, the run id and the wall time of each step.
     """
     from mpcil import metrics as metrics_mod
     from mpcil.metrics import MetricContext

@@ -67,15 +67,30 @@ class Track:
     # ------------------------------------------------------------------ curvature
     @property
     def length(self) -> float:
+        """Length of the road (m), from the first knot to the last."""
         return float(self.knots_sigma[-1] - self.knots_sigma[0])
 
     def kappa(self, sigma: Any) -> np.ndarray:
-        """Curvature at arc length(s) ``sigma`` (vectorised numpy)."""
+        """Curvature at arc length(s) ``sigma`` (vectorised numpy).
+
+        Args:
+            sigma: arc length(s) (m), any shape.
+
+        Returns:
+            kappa (1/m), same shape; 0 beyond both ends.
+        """
         sigma = np.asarray(sigma, dtype=float)
         return np.interp(sigma, self.knots_sigma, self.knots_kappa, left=0.0, right=0.0)
 
     def kappa_torch(self, sigma: torch.Tensor) -> torch.Tensor:
-        """Differentiable curvature for torch tensors of any shape."""
+        """Differentiable curvature for torch tensors of any shape.
+
+        Args:
+            sigma: arc lengths (m), a tensor.
+
+        Returns:
+            kappa (1/m), same shape, dtype and device (piecewise linear, differentiable).
+        """
         import torch
 
         knots = torch.as_tensor(self.knots_sigma, dtype=sigma.dtype, device=sigma.device)
@@ -83,7 +98,14 @@ class Track:
         return (torch.relu(sigma.unsqueeze(-1) - knots) * jumps).sum(-1)
 
     def kappa_casadi(self, sigma: Any) -> Any:
-        """Exact CasADi expression of the curvature (SX or MX ``sigma``)."""
+        """Exact CasADi expression of the curvature (SX or MX ``sigma``).
+
+        Args:
+            sigma: a CasADi symbol or expression.
+
+        Returns:
+            kappa(sigma) as a CasADi expression (the MPC's model, paper sec. 4.2).
+        """
         import casadi as ca
 
         out = 0
@@ -106,12 +128,27 @@ class Track:
         return {"sigma": s, "psi": psi, "x": x, "y": y}
 
     def heading(self, sigma: Any) -> np.ndarray:
-        """Heading of the centreline (rad) at ``sigma``; straight beyond both ends."""
+        """Heading of the centreline (rad) at ``sigma``; straight beyond both ends.
+
+        Args:
+            sigma: arc length(s) (m).
+
+        Returns:
+            The heading (rad), same shape.
+        """
         g = self._geometry
         return np.interp(np.asarray(sigma, dtype=float), g["sigma"], g["psi"])
 
     def to_cartesian(self, sigma: Any, d: Any) -> tuple[np.ndarray, np.ndarray]:
-        """Frenet ``(sigma, d)`` to Cartesian ``(x, y)``; ``d`` positive to the left."""
+        """Frenet ``(sigma, d)`` to Cartesian ``(x, y)``; ``d`` positive to the left.
+
+        Args:
+            sigma: arc length(s) (m).
+            d: lateral offset(s) (m), broadcast with ``sigma``.
+
+        Returns:
+            ``(x, y)`` in m.
+        """
         g = self._geometry
         sigma = np.asarray(sigma, dtype=float)
         d = np.asarray(d, dtype=float)
@@ -132,6 +169,15 @@ class Track:
         ``sigma_guess`` (e.g. the previous sigma of a simulated car; a local projection, so a
         road passing near itself is not confused) or, without a guess, at the nearest point of the
         sampled centreline.
+
+        Args:
+            x: Cartesian x (m).
+            y: Cartesian y (m), broadcast with ``x``.
+            sigma_guess: start of Newton's method (m), or None.
+            iterations: Newton steps.
+
+        Returns:
+            ``(sigma, d)`` in m.
         """
         px = np.asarray(x, dtype=float)
         py = np.asarray(y, dtype=float)
@@ -171,7 +217,20 @@ class Track:
         lane_width: float = 3.5,
         name: str = "custom",
     ) -> "Track":
-        """Build a road as ``straight_0, curve_0, straight_1, ..., curve_{n-1}, straight_n``."""
+        """Build a road as ``straight_0, curve_0, straight_1, ..., curve_{n-1}, straight_n``.
+
+        Args:
+            curves: the curves, each a clothoid entry, an arc and a clothoid exit.
+            straights: one more straight length (m) than curves.
+            lane_width: ``w`` (m).
+            name: a label for records.
+
+        Returns:
+            The road.
+
+        Raises:
+            ValueError: not exactly one more straight than curves.
+        """
         if len(straights) != len(curves) + 1:
             raise ValueError("need exactly one more straight than curves")
         s, k = [0.0], [0.0]
@@ -199,6 +258,14 @@ class Track:
 
         Curves are gentle (radii 330-1000 m) and the clothoids long, because a driver's lateral
         jerk over a lap is bounded below by ``v^2 * TV(kappa) / lap_time``; see docs/track.md.
+
+        Args:
+            seed: the curves' random draw.
+            length: total length (m; the paper: 1200).
+            lane_width: ``w`` (m; 3.5).
+
+        Returns:
+            The road (deterministic per seed).
         """
         rng = np.random.default_rng(seed)
         n = 7
@@ -224,7 +291,11 @@ class Track:
         return track
 
     def describe(self) -> dict[str, Any]:
-        """A JSON-able summary (logged with every run)."""
+        """A JSON-able summary (logged with every run).
+
+        Returns:
+            The name, length, lane width and curvature knots.
+        """
         return {
             "name": self.name,
             "length_m": self.length,

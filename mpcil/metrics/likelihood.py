@@ -34,7 +34,16 @@ __all__ = ["HumanLateralModel", "gaussian_density"]
 
 
 def gaussian_density(x: np.ndarray, mean: np.ndarray, var: np.ndarray) -> np.ndarray:
-    """Normal density ``exp(-(x-mean)^2 / (2 var)) / sqrt(2 pi var)`` elementwise."""
+    """Normal density ``exp(-(x-mean)^2 / (2 var)) / sqrt(2 pi var)`` elementwise.
+
+    Args:
+        x: values.
+        mean: means (broadcast with ``x``).
+        var: variances > 0.
+
+    Returns:
+        The densities.
+    """
     x, mean, var = (np.asarray(a, dtype=float) for a in (x, mean, var))
     return np.exp(-0.5 * (x - mean) ** 2 / var) / np.sqrt(2.0 * np.pi * var)
 
@@ -168,12 +177,26 @@ class HumanLateralModel:
         return np.clip(s, *self.sigma_range)
 
     def mean(self, sigma: np.ndarray) -> np.ndarray:
-        """Posterior mean mu(sigma) of the human d (m), same shape as ``sigma``."""
+        """Posterior mean mu(sigma) of the human d (m), same shape as ``sigma``.
+
+        Args:
+            sigma: arc lengths (m), clamped to the laps' range.
+
+        Returns:
+            The mean d (m).
+        """
         s = self._clamp(sigma)
         return self._predict(self._mean_gp, s.reshape(-1)).reshape(s.shape)
 
     def var(self, sigma: np.ndarray) -> np.ndarray:
-        """Lap-to-lap variance Var(sigma) of the human d (m^2), same shape as ``sigma``."""
+        """Lap-to-lap variance Var(sigma) of the human d (m^2), same shape as ``sigma``.
+
+        Args:
+            sigma: arc lengths (m), clamped to the laps' range.
+
+        Returns:
+            The variance (m^2), at least ``var_floor``.
+        """
         s = self._clamp(sigma)
         v = self._predict(self._var_gp, s.reshape(-1)).reshape(s.shape)
         return np.maximum(v, self.var_floor)
@@ -182,6 +205,16 @@ class HumanLateralModel:
         """Gaussian density (1/m) of ``d`` under N(mu(sigma), Var(sigma)), elementwise.
 
         Non-finite ``d`` (a diverged rollout) has density 0.
+
+        Args:
+            sigma: arc lengths (m).
+            d: lateral deviations (m), same shape.
+
+        Returns:
+            The densities (1/m).
+
+        Raises:
+            ValueError: shapes that differ.
         """
         s = np.asarray(sigma, dtype=float)
         dd = np.asarray(d, dtype=float)
@@ -197,6 +230,15 @@ class HumanLateralModel:
         """Mean density of the trajectory's d_t at its sigma_t (paper sec. 4.4), in 1/m.
 
         ``traj`` is one Trajectory or a list of them (their samples are pooled).
+
+        Args:
+            traj: a :class:`mpcil.trajectory.Trajectory` or a list of them.
+
+        Returns:
+            The CL likelihood (1/m).
+
+        Raises:
+            ValueError: no samples.
         """
         trajs = _as_trajectories(traj, "traj")
         sigma, d = _sigma_d(trajs, "traj")

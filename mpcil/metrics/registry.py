@@ -70,7 +70,18 @@ def _check_name(name: str) -> str:
 
 
 def register(name: str, source: str = "mpcil") -> Callable[[Metric], Metric]:
-    """Decorator registering ``func(ctx) -> float | dict[str, float]`` as metric ``name``."""
+    """Decorator registering ``func(ctx) -> float | dict[str, float]`` as metric ``name``.
+
+    Args:
+        name: the metric's name: lower case, digits and underscores, not yet registered.
+        source: the distribution that provides it (``mpcil`` for the built-ins).
+
+    Returns:
+        The decorator; it registers ``func`` and returns it unchanged.
+
+    Raises:
+        ValueError: an invalid or already registered name.
+    """
     _check_name(name)
 
     def deco(func: Metric) -> Metric:
@@ -116,13 +127,27 @@ def _load_entry_points() -> None:
 
 
 def names() -> list[str]:
-    """Names of all available metrics: mpcil's built-ins in definition order, then plugins."""
+    """Names of all available metrics: mpcil's built-ins in definition order, then plugins.
+
+    Returns:
+        The metric names.
+    """
     _load_entry_points()
     return list(_REGISTRY)
 
 
 def get(name: str) -> Metric:
-    """The metric callable registered as ``name``; ``ValueError`` listing the known names."""
+    """The metric callable registered as ``name``.
+
+    Args:
+        name: a name from :func:`names`.
+
+    Returns:
+        ``func(ctx) -> float | dict[str, float]``.
+
+    Raises:
+        ValueError: an unknown name (the message lists the known ones).
+    """
     _load_entry_points()
     try:
         return _REGISTRY[name].func
@@ -141,13 +166,23 @@ def _as_float(name: str, key: str, value: Any) -> float:
 
 
 def compute(ctx: Any, names: Iterable[str] | None = None) -> dict[str, float]:
-    """Evaluate metrics on ``ctx`` (a ``MetricContext``) into a flat ``{key: float}`` dict.
+    """Evaluate metrics on ``ctx`` into a flat ``{key: float}`` dict.
 
-    ``names=None`` evaluates every registered metric. A float result is logged under the
-    metric's name, a dict result as ``<name>_<key>`` per entry. NaN is allowed ("not
-    applicable", e.g. ``ol_error`` without an open-loop batch); infinities are not.
-    Raises ``ValueError`` for an unknown name and :class:`MetricError` (with the original
-    exception chained) when a metric fails.
+    A float result is logged under the metric's name, a dict result as ``<name>_<key>`` per
+    entry. NaN is allowed ("not applicable", e.g. ``ol_error`` without an open-loop batch);
+    infinities are not.
+
+    Args:
+        ctx: a :class:`MetricContext`.
+        names: the metrics to evaluate; None for every registered metric.
+
+    Returns:
+        Metric key to value.
+
+    Raises:
+        ValueError: an unknown name.
+        MetricError: a metric failed or returned something else than floats (the original
+            exception chained).
     """
     selected = list(_names_all() if names is None else names)
     out: dict[str, float] = {}
@@ -176,7 +211,11 @@ def _names_all() -> list[str]:
 
 
 def describe() -> list[tuple[str, str, str]]:
-    """``(name, source distribution, first line of the docstring)`` for every metric."""
+    """``(name, source distribution, first line of the docstring)`` for every metric.
+
+    Returns:
+        One tuple per metric, in :func:`names` order.
+    """
     _load_entry_points()
     rows = []
     for entry in _REGISTRY.values():
@@ -186,7 +225,11 @@ def describe() -> list[tuple[str, str, str]]:
 
 
 def format_listing() -> str:
-    """The installed metrics as a plain-text table (``python -m mpcil.metrics``)."""
+    """The installed metrics as a plain-text table (``python -m mpcil.metrics``).
+
+    Returns:
+        The table's text.
+    """
     rows = describe()
     header = ("metric", "source", "description")
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(2)]

@@ -52,6 +52,18 @@ def butter_lowpass_filtfilt(
     the steady state of the first sample, which is what MATLAB's ``filtfilt`` does for a
     2nd-order filter (3 x (filter length - 1) = 6 samples), the setting of Markkula & Engstrom's
     reference implementation. The overall magnitude response is ``|H|^2`` (-6 dB at the cutoff).
+
+    Args:
+        x: the 1-D signal, finite.
+        dt: sample time (s).
+        cutoff_hz: cutoff frequency, in (0, Nyquist).
+        order: filter order.
+
+    Returns:
+        The filtered signal, same length.
+
+    Raises:
+        ValueError: a bad signal, dt, cutoff or order, or a signal too short for the padding.
     """
     dt = _check_dt(dt)
     arr = _as_signal(x, "signal")
@@ -81,6 +93,12 @@ def stationary_points(x: np.ndarray) -> np.ndarray:
     forward difference out of it have strictly opposite signs (a local extremum), or when the
     backward difference into it is zero (a flat stretch; the first sample, whose backward
     difference is defined as 0, is therefore always included). The last sample never is.
+
+    Args:
+        x: the sampled signal.
+
+    Returns:
+        The indices, increasing.
     """
     arr = np.asarray(x, dtype=float).reshape(-1)
     if arr.size < 2:
@@ -96,6 +114,14 @@ def count_upward_reversals(x: np.ndarray, extrema: np.ndarray, gap: float) -> in
     Moving-pointer rule: the pointer starts at the first stationary point; a later stationary
     point more than ``gap`` above the pointer is a reversal and the pointer moves to it; a point
     at or below the pointer moves the pointer down to it; anything else is skipped.
+
+    Args:
+        x: the signal (degrees).
+        extrema: indices from :func:`stationary_points`.
+        gap: the reversal threshold (degrees).
+
+    Returns:
+        The number of reversals.
     """
     values = np.asarray(x, dtype=float)[np.asarray(extrema, dtype=int)]
     if values.size == 0:
@@ -120,6 +146,18 @@ def steering_reversals(
     ``cutoff_hz`` applied forward-backward (``cutoff_hz=None``: unfiltered), its stationary
     points found, and the reversals counted upward on the signal and upward on the negated
     signal (i.e. downward), with the moving-pointer rule of :func:`count_upward_reversals`.
+
+    Args:
+        wheel_angle_rad: steering-wheel angle (rad), 1-D, finite.
+        dt: sample time (s).
+        gap_deg: reversal threshold (degrees; the paper: 5).
+        cutoff_hz: low-pass cutoff (Hz; the paper: 0.6), or None.
+
+    Returns:
+        The number of reversals.
+
+    Raises:
+        ValueError: a bad signal, dt, gap or cutoff.
     """
     dt = _check_dt(dt)
     gap_deg = float(gap_deg)
@@ -143,6 +181,18 @@ def srr_per_minute(
     spanned by the ``n`` samples (as in the reference MATLAB implementation). Example:
     ``[0, 6, 2, 8, 7, 1, 3, 0]`` degrees at 1 Hz, unfiltered, gap 5 -> 3 reversals in 7 s
     = 25.714 per minute.
+
+    Args:
+        wheel_angle_rad: steering-wheel angle (rad), 1-D, finite.
+        dt: sample time (s).
+        gap_deg: reversal threshold (degrees).
+        cutoff_hz: low-pass cutoff (Hz), or None for unfiltered.
+
+    Returns:
+        Reversals per minute.
+
+    Raises:
+        ValueError: a bad signal, dt, gap or cutoff.
     """
     n_rev = steering_reversals(wheel_angle_rad, dt, gap_deg=gap_deg, cutoff_hz=cutoff_hz)
     duration = (np.asarray(wheel_angle_rad).size - 1) * float(dt)
@@ -159,6 +209,18 @@ def lateral_jerk_signal(
     (:func:`butter_lowpass_filtfilt`; ``cutoff_hz=None``: unfiltered), then differentiated with
     second-order central differences (one-sided at the two ends, ``numpy.gradient``). The metric
     ``lateral_jerk`` reports the mean and std of ``|j_y|``.
+
+    Args:
+        a_y: lateral acceleration (m/s^2), 1-D, finite.
+        dt: sample time (s).
+        cutoff_hz: low-pass cutoff (Hz), or None for unfiltered.
+        order: Butterworth order.
+
+    Returns:
+        ``j_y`` (m/s^3), same length as ``a_y``.
+
+    Raises:
+        ValueError: a bad signal, dt or cutoff.
     """
     dt = _check_dt(dt)
     a = _as_signal(a_y, "a_y")
