@@ -45,6 +45,12 @@ class MetricError(RuntimeError):
     """A metric failed or returned something that is not a float or a dict of floats."""
 
     def __init__(self, name: str, message: str) -> None:
+        """A failure of metric ``name``.
+
+        Args:
+            name: the metric.
+            message: what went wrong.
+        """
         super().__init__(f"metric {name!r}: {message}")
         self.metric = name
 

@@ -21,7 +21,15 @@ class SolveStatus:
 
     @classmethod
     def ok(cls, batch: int, iterations: np.ndarray | int = 0) -> "SolveStatus":
-        """All ``batch`` samples converged in ``iterations`` (a number or one per sample)."""
+        """A status in which every sample converged.
+
+        Args:
+            batch: number of samples.
+            iterations: iterations, one number or one per sample.
+
+        Returns:
+            The status.
+        """
         it = np.broadcast_to(np.asarray(iterations, dtype=int), (batch,)).copy()
         return cls(np.ones(batch, bool), it, np.zeros(batch, bool))
 
@@ -40,7 +48,12 @@ class Backend(ABC):
     name: str = "backend"
 
     def __init__(self, problem: MPCProblem, **options: Any) -> None:
-        """Keep ``problem`` and the backend ``options`` (subclasses validate them)."""
+        """Keep ``problem`` and the backend ``options`` (subclasses validate them).
+
+        Args:
+            problem: the MPC problem.
+            **options: the backend's options.
+        """
         self.problem = problem
         self.options = options
 

@@ -93,6 +93,15 @@ class CasadiBackend(Backend):
     name = "casadi"
 
     def __init__(self, problem: MPCProblem, **options: Any) -> None:
+        """Validate the options and build the solver for ``problem`` (the compiled SQP, or IPOPT without a compiler).
+
+        Args:
+            problem: the MPC problem (paper sec. 4.3).
+            **options: see the class docstring.
+
+        Raises:
+            ValueError: an unknown option or a bad value (the message lists what is accepted).
+        """
         unknown = sorted(set(options) - set(DEFAULTS))
         if unknown:
             raise ValueError(
@@ -321,7 +330,11 @@ class CasadiBackend(Backend):
     def last_solution(self) -> dict[str, np.ndarray] | None:
         """Predicted trajectories of the last call and its active set (compiled engine):
         ``x`` (B, N+1, nx), ``u`` (B, N), ``u_bound`` (B, N), ``state_box`` (B, N+1, nx) and
-        ``lane`` (B, N+1) (``|d_k| >= w/2``: held at the edge or penalised beyond it)."""
+        ``lane`` (B, N+1) (``|d_k| >= w/2``: held at the edge or penalised beyond it).
+
+        Returns:
+            Those arrays, or None before the first solve.
+        """
         prev = self._prev
         if prev is None or "T" not in prev:
             return None
@@ -424,6 +437,7 @@ class CasadiBackend(Backend):
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
 
     def close(self) -> None:
+        """Shut down the thread pool; later solves run on the calling thread."""
         if self._pool is not None:
             self._pool.shutdown(wait=False)
             self._pool = None

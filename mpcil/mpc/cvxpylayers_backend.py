@@ -61,6 +61,15 @@ class CvxpyLayersBackend(Backend):
         feasibility_tol: float = 1e-6,
         **options: Any,
     ) -> None:
+        """Build the cvxpylayers problem for ``problem``.
+
+        Args:
+            problem: the MPC problem (paper sec. 4.3).
+            table_step: see the class docstring.
+            solver_args: see the class docstring.
+            feasibility_tol: see the class docstring.
+            **options: other backend options (none are accepted).
+        """
         if options:
             raise ValueError(
                 f"unknown cvxpylayers backend options {sorted(options)}; accepted: "

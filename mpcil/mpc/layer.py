@@ -220,7 +220,11 @@ class MPCLayer(torch.nn.Module):
         return _MPCFunction.apply(x0, theta, self, need_grad)
 
     def extra_repr(self) -> str:
-        """The problem's action, look-ahead, horizon, cost and backend, for ``repr``."""
+        """The problem's settings for ``repr``.
+
+        Returns:
+            ``action=..., d_la=..., horizon=..., cost=..., backend=...``.
+        """
         p = self.problem
         return (
             f"action={p.action}, d_la={p.d_la}, horizon={p.horizon}, cost={p.cost}, "

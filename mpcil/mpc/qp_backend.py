@@ -276,6 +276,23 @@ class QPBackend(Backend):
         table_step: float = 0.25,
         **options: Any,
     ) -> None:
+        """Validate the options, build the linearisation table and the engine for ``problem``.
+
+        Args:
+            problem: the MPC problem (paper sec. 4.3).
+            engine: see the class docstring; likewise ``threads``, ``max_iter``, ``tol``,
+                ``tol_gap``, ``table_step``.
+            threads: threads over the batch (C engine).
+            max_iter: IPM iteration budget.
+            tol: KKT residual tolerance.
+            tol_gap: complementarity tolerance.
+            table_step: linearisation grid step (m).
+            **options: nothing else is accepted.
+
+        Raises:
+            ValueError: an unknown option or a bad value.
+            RuntimeError: ``engine="c"`` without a working C compiler.
+        """
         if options:
             raise ValueError(
                 f"unknown qp backend options {sorted(options)}; accepted: "
@@ -324,7 +341,11 @@ class QPBackend(Backend):
     def inject_failure(self, samples: Any) -> None:
         """Make the next :meth:`solve` fail on ``samples`` (indices or a boolean mask): their QP
         data are poisoned with NaN after the layer's input checks, so the real failure path
-        (detection, fallback control, zero gradient, status flags) runs. For tests."""
+        (detection, fallback control, zero gradient, status flags) runs. For tests.
+
+        Args:
+            samples: sample indices or a boolean mask over the next batch.
+        """
         self._inject = np.atleast_1d(np.asarray(samples))
 
     def _take_injection(self, bsz: int) -> np.ndarray:
@@ -335,6 +356,15 @@ class QPBackend(Backend):
         return mask
 
     def build(self, x0: torch.Tensor, theta: torch.Tensor) -> CondensedQP:
+        """The condensed QP of a batch with its autograd graph to the inputs (torch engine).
+
+        Args:
+            x0: initial states (B, nx).
+            theta: cost parameters (B, n_theta).
+
+        Returns:
+            The :class:`mpcil.mpc.condense.CondensedQP`.
+        """
         return self.condenser(x0, theta)
 
     # ------------------------------------------------------------------ C engine
@@ -547,6 +577,7 @@ class QPBackend(Backend):
         return gx, gth
 
     def close(self) -> None:
+        """Shut down the thread pool; later solves run on the calling thread."""
         if self._pool is not None:
             self._pool.shutdown(wait=False)
             self._pool = None

@@ -29,6 +29,11 @@ class MLP(nn.Module):
     cost as much as the arithmetic."""
 
     def __init__(self, sizes: tuple[int, ...]) -> None:
+        """Linear layers ``sizes[0] -> sizes[1] -> ... -> sizes[-1]``.
+
+        Args:
+            sizes: layer widths, input first.
+        """
         super().__init__()
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
 
