@@ -87,11 +87,6 @@ def test_editable_install_scripts_from_an_empty_directory(tmp_path):
 
 
 def test_help_is_mpcils_page_by_default(tmp_path):
-    if "override hydra/help: mpcil" not in (CONF / "config.yaml").read_text():
-        pytest.skip(
-            "conf/config.yaml does not select hydra/help: mpcil yet (add "
-            "'- override hydra/help: mpcil' to its defaults)"
-        )
     proc = run([sys.executable, "-m", "mpcil.run", "--help"], tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("mpcil: MPC-based imitation learning of human-like driving")

@@ -315,16 +315,7 @@ def test_app_composes_and_lists_the_option_and_the_metric(plugin_venv, tmp_path)
     assert "mpcil-kinematic-plant" in line and "Peak |a_y|" in line
 
 
-def _app_is_declarative() -> bool:
-    """True once mpcil's plant options carry ``_target_`` (issue 8's config layout)."""
-    return "_target_:" in (REPO / "conf" / "plant" / "pacejka.yaml").read_text()
-
-
 @pytest.mark.slow
-@pytest.mark.skipif(
-    not _app_is_declarative(),
-    reason="mpcil's app does not instantiate plant options by _target_ yet",
-)
 def test_human_row_on_plant_kinematic(plugin_venv, tmp_path, mlflow_uri):
     """The Human row at budget=smoke on the installed plant (the synthetic human drives it, the
     metrics judge its laps): FINISHED, on the road, the plugin's metric in MLflow and inside
