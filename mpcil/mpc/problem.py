@@ -51,6 +51,18 @@ def horizon_for(d_la: float, v_x: float = V_X, dt: float = DT, rounding: str = "
 
     ``rounding`` (``round``, ``ceil`` or ``floor``) is how a d_la that is not a whole number of
     steps maps to N; the paper's 9.72 m is exactly 7 steps, so its rows do not depend on it.
+
+    Args:
+        d_la: look-ahead distance (m), > 0.
+        v_x: speed (m/s).
+        dt: step (s).
+        rounding: ``round``, ``ceil`` or ``floor``.
+
+    Returns:
+        N, between 1 and ``MAX_HORIZON``.
+
+    Raises:
+        ValueError: a bad ``d_la`` or ``rounding``, or a horizon out of range.
     """
     if rounding not in HORIZON_ROUNDING:
         raise ValueError(
@@ -107,6 +119,7 @@ class MPCProblem:
     # ------------------------------------------------------------------ bounds
     @property
     def u_max(self) -> float:
+        """Box on the control: the steering angle (rad) or its rate (rad/s), by action."""
         return self.limits.delta if self.action == "delta" else self.limits.delta_rate
 
     @property
@@ -125,11 +138,24 @@ class MPCProblem:
 
     @property
     def half_width(self) -> float:
+        """``w/2`` (m): the lane constraint is ``|d| <= w/2`` (paper sec. 4.3, mpc:safetyconstr)."""
         return 0.5 * self.track.lane_width
 
     # ------------------------------------------------------------------ cost
     def stage_cost(self, x_next: Any, u: Any, theta: Any, lib: Any = None) -> Any:
-        """``l(x_{k+1}, u_k, theta)`` for CasADi symbols (or numpy with ``lib=np``)."""
+        """``l(x_{k+1}, u_k, theta)`` for CasADi symbols (or numpy with ``lib=np``).
+
+        Args:
+            x_next: the state ``x_{k+1}``.
+            u: the control ``u_k``.
+            theta: the cost parameters (columns ``theta_names``).
+            lib: ``casadi`` (default) or ``numpy``.
+
+        Returns:
+            The stage cost (paper sec. 4.3, mpc:cost): ``weights``: W_d (d - d_bar)^2 +
+            W_phi phi^2 + W_u u^2 with W = exp(log W); ``setpoint``: (d - d_bar)^2 +
+            (phi - phi_bar)^2 + W_u u^2.
+        """
         if lib is None:
             import casadi as lib  # noqa: N813
         d, phi = x_next[3], x_next[4]
@@ -139,18 +165,42 @@ class MPCProblem:
         return (d - theta[0]) ** 2 + (phi - theta[1]) ** 2 + lib.exp(theta[2]) * u[0] ** 2
 
     def lane_penalty(self, slack: Any) -> Any:
+        """Exact penalty of the lane slack (the soft form of ``|d| <= w/2``).
+
+        Args:
+            slack: the slack ``s_k >= 0`` (m).
+
+        Returns:
+            ``l1 s + l2 s^2``.
+        """
         return self.lane_penalty_l1 * slack + self.lane_penalty_l2 * slack**2
 
     def default_theta(self) -> np.ndarray:
-        """Zeros: the paper's initial theta for MPC + BC; for the setpoint cost, W_u = 1."""
+        """Zeros: the paper's initial theta for MPC + BC; for the setpoint cost, W_u = 1.
+
+        Returns:
+            ``zeros(n_theta)``.
+        """
         return np.zeros(self.n_theta)
 
     def fallback_control(self, x0: np.ndarray) -> np.ndarray:
         """Control used for a sample whose solve failed: hold the wheel straight
-        (``delta = 0``) or hold the current angle (``delta_rate = 0``). Its gradient is zero."""
+        (``delta = 0``) or hold the current angle (``delta_rate = 0``). Its gradient is zero.
+
+        Args:
+            x0: the initial states (B, nx).
+
+        Returns:
+            Zeros (B, nu).
+        """
         return np.zeros((np.atleast_2d(x0).shape[0], self.nu))
 
     def describe(self) -> dict[str, Any]:
+        """The problem's settings, for the run's record.
+
+        Returns:
+            A flat mapping of plain values.
+        """
         return {
             "action": self.action,
             "d_la": self.d_la,
