@@ -93,13 +93,21 @@ class Budget:
 
     @classmethod
     def paper(cls) -> "Budget":
-        """The paper's budget: 25 OL epochs, 100 SC epochs, batches of 64 and 10 windows."""
+        """The paper's budget: 25 OL epochs, 100 SC epochs, batches of 64 and 10 windows.
+
+        Returns:
+            The budget.
+        """
         return cls()
 
     @classmethod
     def smoke(cls) -> "Budget":
         """A tiny budget for tests and CI: 2 OL epochs of 2 batches of 16 windows (16 held out),
-        1 SC epoch of 1 batch of 4 windows (4 held out)."""
+        1 SC epoch of 1 batch of 4 windows (4 held out).
+
+        Returns:
+            The budget.
+        """
         return cls(
             ol_epochs=2,
             sc_epochs=1,
@@ -126,9 +134,22 @@ class Budget:
         return -(-self.ol_samples // self.ol_batch)
 
     def with_(self, **changes: Any) -> "Budget":
+        """A copy with some fields changed.
+
+        Args:
+            **changes: field values.
+
+        Returns:
+            The new budget (validated).
+        """
         return replace(self, **changes)
 
     def as_dict(self) -> dict[str, Any]:
+        """The fields as a plain dict.
+
+        Returns:
+            Field name to value.
+        """
         return asdict(self)
 
 
@@ -171,7 +192,8 @@ OBJECTIVES: dict[str, type] = {
 
 
 def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = None) -> list[Stage]:
-    """The stages of ``algo`` at ``budget`` (default: the paper's).
+    """The stages of ``algo`` at ``budget`` (default: the paper's; combinations run in order,
+    paper sec. 4.5).
 
     Args:
         algo: a mapping stage label -> objective object, run in its order (what the ``algo``
@@ -180,6 +202,12 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
         budget: epochs and caps; OL stages get ``ol_epochs`` (SL: ``sl_epochs`` when set),
             CL stages ``sc_epochs`` with
             the SC gradient clip and best-epoch restore.
+
+    Returns:
+        The :class:`Stage` list (empty for ``none``).
+
+    Raises:
+        ValueError: an unknown algorithm name or stage.
     """
     budget = budget or Budget.paper()
     if algo is None or isinstance(algo, str):
@@ -215,12 +243,21 @@ def make_datamodule(
 ) -> Any:
     """The :class:`mpcil.datamodule.DemoDataModule` for ``policy`` at ``budget``.
 
-    ``windows``: ``ol_seconds``, ``cl_seconds`` and ``overlap`` of the training windows (the
-    ``data`` config node; paper sec. 4.1: 2 s, 10 s and T/2).
+    Args:
+        demos: the demonstrations.
+        policy: the policy (its action and MPC horizon shape the windows).
+        budget: batch sizes and held-out windows (default: the paper's).
+        seed: the train/validation split's seed.
+        windows: ``ol_seconds``, ``cl_seconds`` and ``overlap`` of the training windows (the
+            ``data`` config node; paper sec. 4.1: 2 s, 10 s and T/2).
+
+    Returns:
+        The datamodule.
     """
     from mpcil.datamodule import DemoDataModule
 
     budget = budget or Budget.paper()
+    extra: dict[str, Any] = dict(windows or {})  # keywords of DemoDataModule (a typo raises)
     return DemoDataModule(
         demos,
         policy.action,
@@ -231,7 +268,7 @@ def make_datamodule(
         val_windows=budget.val_windows,
         cl_val_windows=budget.cl_val_windows,
         seed=seed,
-        **dict(windows or {}),
+        **extra,
     )
 
 
@@ -301,10 +338,10 @@ class _RestoreBest(L.Callback):
         self.state: dict[str, Any] | None = None
 
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: Any) -> None:
-        value = trainer.callback_metrics.get(self.monitor)
-        if value is None:
+        metric = trainer.callback_metrics.get(self.monitor)
+        if metric is None:
             return
-        value = float(value)
+        value = float(metric)
         if value == value and value < self.best:  # not NaN and better
             self.best, self.best_epoch = value, int(trainer.current_epoch)
             self.state = copy.deepcopy(pl_module.state_dict())

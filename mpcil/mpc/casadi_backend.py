@@ -80,7 +80,7 @@ class _Context:
     x0: np.ndarray
     theta: np.ndarray
     ok: np.ndarray
-    data: dict[str, np.ndarray]
+    data: dict[str, Any]  # compiled engine: the arrays and "_addr" (their addresses)
 
 
 class CasadiBackend(Backend):
@@ -93,6 +93,15 @@ class CasadiBackend(Backend):
     name = "casadi"
 
     def __init__(self, problem: MPCProblem, **options: Any) -> None:
+        """Validate the options and build the solver for ``problem`` (the compiled SQP, or IPOPT without a compiler).
+
+        Args:
+            problem: the MPC problem (paper sec. 4.3).
+            **options: see the class docstring.
+
+        Raises:
+            ValueError: an unknown option or a bad value (the message lists what is accepted).
+        """
         unknown = sorted(set(options) - set(DEFAULTS))
         if unknown:
             raise ValueError(
@@ -225,10 +234,22 @@ class CasadiBackend(Backend):
     def solve(
         self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True
     ) -> tuple[np.ndarray, SolveStatus, Any]:
+        """Solve the batch; the nonlinear problem by the compiled SQP (or IPOPT without a
+        compiler), warm-started from the last solution when ``warm_start``.
+
+        Args:
+            x0: initial states (B, nx), float64.
+            theta: cost parameters (B, n_theta), float64.
+            need_grad: False when no backward will follow (see :meth:`Backend.solve`).
+
+        Returns:
+            ``(u0, status, ctx)``: first controls (B, nu), per-sample status, the context of
+            :meth:`vjp`.
+        """
         x0, theta = self._check_inputs(x0, theta)
-        if self._lib is None:
+        if self._ref is not None:  # no compiled solver: the IPOPT reference
             b, n, nx = x0.shape[0], self.problem.horizon, self.problem.nx
-            guess = {
+            guess: dict[str, np.ndarray] = {
                 "X": np.zeros((b, n + 1, nx)),
                 "U": np.zeros((b, n)),
                 "init": np.zeros(b, dtype=np.int32),
@@ -265,11 +286,11 @@ class CasadiBackend(Backend):
         v["code"][...] = 0
         self._initial_guess(x0, v)
         opts = ctypes.byref(self._opts)
+        lib = self._lib
+        assert lib is not None  # only called with a compiled solver
 
         def work(m: int, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep, itp, qpp) -> None:
-            self._lib.mpcil_solve(
-                m, opts, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep, itp, qpp
-            )
+            lib.mpcil_solve(m, opts, x0p, thp, kpp, initp, Xp, Up, Sp, Tp, Lp, codep, itp, qpp)
 
         addr = {**fb.addr, **ib.addr}
         self._run(
@@ -309,7 +330,11 @@ class CasadiBackend(Backend):
     def last_solution(self) -> dict[str, np.ndarray] | None:
         """Predicted trajectories of the last call and its active set (compiled engine):
         ``x`` (B, N+1, nx), ``u`` (B, N), ``u_bound`` (B, N), ``state_box`` (B, N+1, nx) and
-        ``lane`` (B, N+1) (``|d_k| >= w/2``: held at the edge or penalised beyond it)."""
+        ``lane`` (B, N+1) (``|d_k| >= w/2``: held at the edge or penalised beyond it).
+
+        Returns:
+            Those arrays, or None before the first solve.
+        """
         prev = self._prev
         if prev is None or "T" not in prev:
             return None
@@ -336,6 +361,16 @@ class CasadiBackend(Backend):
 
     # ------------------------------------------------------------------ vjp
     def vjp(self, ctx: Any, grad_u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``grad_u0^T d u0 / d (x0, theta)``; exact implicit-function VJP at the NLP's KKT point (paper
+        sec. 3.2).
+
+        Args:
+            ctx: the context of :meth:`solve`.
+            grad_u0: incoming gradient (B, nu).
+
+        Returns:
+            ``(grad_x0, grad_theta)``, (B, nx) and (B, n_theta); zero for fallback samples.
+        """
         p = self.problem
         g = np.asarray(grad_u0, dtype=np.float64).reshape(ctx.x0.shape[0], p.nu)
         b = ctx.x0.shape[0]
@@ -344,7 +379,7 @@ class CasadiBackend(Backend):
         idx = np.flatnonzero(ctx.ok & np.isfinite(g[:, 0]) & (g[:, 0] != 0.0))
         if idx.size == 0:
             return gx, gth
-        if self._lib is None:
+        if self._ref is not None:
             gx[idx], gth[idx] = self._ref.vjp(ctx, idx, g[idx, 0])
             return gx, gth
         d = ctx.data
@@ -360,9 +395,11 @@ class CasadiBackend(Backend):
                 sb.views[k][...] = d[k][idx]
             src = [sb.addr[k] for k in keys]
         opts = ctypes.byref(self._opts)
+        lib = self._lib
+        assert lib is not None  # only reached with a compiled solver
 
         def work(m: int, x0p, thp, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep) -> None:
-            self._lib.mpcil_vjp(m, opts, x0p, thp, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep)
+            lib.mpcil_vjp(m, opts, x0p, thp, kpp, Xp, Up, Tp, Lp, gup, gxp, gthp, codep)
 
         self._run(
             work, src + [ob.addr["gu"], ob.addr["gx"], ob.addr["gth"], cb.addr["code"]], idx.size
@@ -400,6 +437,7 @@ class CasadiBackend(Backend):
         self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
 
     def close(self) -> None:
+        """Shut down the thread pool; later solves run on the calling thread."""
         if self._pool is not None:
             self._pool.shutdown(wait=False)
             self._pool = None
@@ -441,8 +479,8 @@ class _IpoptReference:
         p = ca.vertcat(x0, th)
         g = ca.vertcat(*dyn, *lane)
         self.n_w, self.n_dyn = w.numel(), n * nx
-        self.nlp = {"x": w, "p": p, "f": obj, "g": g}
-        ipopt = {
+        self.nlp: dict[str, Any] = {"x": w, "p": p, "f": obj, "g": g}
+        ipopt: dict[str, float | int | str] = {
             "tol": float(opts["tol"]) * 1e-2,
             "acceptable_tol": float(opts["tol"]),
             "max_iter": int(opts["max_iter"]) * 10,

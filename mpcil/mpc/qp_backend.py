@@ -243,7 +243,7 @@ class _QPContext:
     qp: CondensedQP | None  # torch engine: the QP with its autograd graph to x0, theta
     result: IPMResult | None
     ok: np.ndarray
-    arrays: dict[str, np.ndarray] | None = None  # C engine: data, final iterate, tangents
+    arrays: dict[str, Any] | None = None  # C engine: data, final iterate, tangents, need_grad
 
 
 class QPBackend(Backend):
@@ -276,6 +276,23 @@ class QPBackend(Backend):
         table_step: float = 0.25,
         **options: Any,
     ) -> None:
+        """Validate the options, build the linearisation table and the engine for ``problem``.
+
+        Args:
+            problem: the MPC problem (paper sec. 4.3).
+            engine: see the class docstring; likewise ``threads``, ``max_iter``, ``tol``,
+                ``tol_gap``, ``table_step``.
+            threads: threads over the batch (C engine).
+            max_iter: IPM iteration budget.
+            tol: KKT residual tolerance.
+            tol_gap: complementarity tolerance.
+            table_step: linearisation grid step (m).
+            **options: nothing else is accepted.
+
+        Raises:
+            ValueError: an unknown option or a bad value.
+            RuntimeError: ``engine="c"`` without a working C compiler.
+        """
         if options:
             raise ValueError(
                 f"unknown qp backend options {sorted(options)}; accepted: "
@@ -324,7 +341,11 @@ class QPBackend(Backend):
     def inject_failure(self, samples: Any) -> None:
         """Make the next :meth:`solve` fail on ``samples`` (indices or a boolean mask): their QP
         data are poisoned with NaN after the layer's input checks, so the real failure path
-        (detection, fallback control, zero gradient, status flags) runs. For tests."""
+        (detection, fallback control, zero gradient, status flags) runs. For tests.
+
+        Args:
+            samples: sample indices or a boolean mask over the next batch.
+        """
         self._inject = np.atleast_1d(np.asarray(samples))
 
     def _take_injection(self, bsz: int) -> np.ndarray:
@@ -335,6 +356,15 @@ class QPBackend(Backend):
         return mask
 
     def build(self, x0: torch.Tensor, theta: torch.Tensor) -> CondensedQP:
+        """The condensed QP of a batch with its autograd graph to the inputs (torch engine).
+
+        Args:
+            x0: initial states (B, nx).
+            theta: cost parameters (B, n_theta).
+
+        Returns:
+            The :class:`mpcil.mpc.condense.CondensedQP`.
+        """
         return self.condenser(x0, theta)
 
     # ------------------------------------------------------------------ C engine
@@ -430,7 +460,8 @@ class QPBackend(Backend):
         flo = np.zeros(bsz * sum(widths.values()))  # the float outputs, one after the other
         ints = np.zeros((3, bsz), np.int32)  # iterations, status, gradient ok
         base_f, base_i = flo.__array_interface__["data"][0], ints.__array_interface__["data"][0]
-        out, addr, off = {}, {}, 0
+        out: dict[str, Any] = {}  # the output arrays, and need_grad
+        addr, off = {}, 0
         for k, w in widths.items():
             out[k] = flo[off : off + bsz * w].reshape(bsz, w)
             addr[k] = base_f + 8 * off
@@ -455,7 +486,21 @@ class QPBackend(Backend):
         return out
 
     # ------------------------------------------------------------------ interface
-    def solve(self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True):
+    def solve(
+        self, x0: np.ndarray, theta: np.ndarray, need_grad: bool = True
+    ) -> tuple[np.ndarray, SolveStatus, _QPContext]:
+        """Solve the batch; the linearised, condensed QP by the batched interior point (C
+        kernel or torch engine), with the KKT adjoint prepared when ``need_grad``.
+
+        Args:
+            x0: initial states (B, nx), float64.
+            theta: cost parameters (B, n_theta), float64.
+            need_grad: False when no backward will follow (see :meth:`Backend.solve`).
+
+        Returns:
+            ``(u0, status, ctx)``: first controls (B, nu), per-sample status, the context of
+            :meth:`vjp`.
+        """
         p = self.problem
         x0 = np.asarray(x0, dtype=np.float64)
         theta = np.asarray(theta, dtype=np.float64)
@@ -487,7 +532,16 @@ class QPBackend(Backend):
         status = SolveStatus(ok.copy(), iters, ~ok)
         return u0, status, ctx
 
-    def vjp(self, ctx: _QPContext, grad_u0: np.ndarray):
+    def vjp(self, ctx: _QPContext, grad_u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``grad_u0^T d u0 / d (x0, theta)``; the KKT adjoint at the IPM solution (paper sec. 3.2).
+
+        Args:
+            ctx: the context of :meth:`solve`.
+            grad_u0: incoming gradient (B, nu).
+
+        Returns:
+            ``(grad_x0, grad_theta)``, (B, nx) and (B, n_theta); zero for fallback samples.
+        """
         g = np.asarray(grad_u0, dtype=np.float64).reshape(-1).copy()
         g[~ctx.ok] = 0.0
         if ctx.arrays is not None:
@@ -498,6 +552,7 @@ class QPBackend(Backend):
             gx[bad] = 0.0
             gth[bad] = 0.0
             return gx, gth
+        assert ctx.qp is not None and ctx.result is not None  # the torch engine keeps both
         n = ctx.qp.horizon
         gt = torch.as_tensor(g).reshape(-1, 1)
         grad_u = torch.cat([gt, gt.new_zeros(gt.shape[0], n - 1)], 1)
@@ -522,6 +577,7 @@ class QPBackend(Backend):
         return gx, gth
 
     def close(self) -> None:
+        """Shut down the thread pool; later solves run on the calling thread."""
         if self._pool is not None:
             self._pool.shutdown(wait=False)
             self._pool = None
