@@ -19,6 +19,7 @@ metrics always see a whole lap.
 from __future__ import annotations
 
 import contextlib
+import weakref
 from collections.abc import Iterator
 from typing import Any
 
@@ -250,13 +251,19 @@ class _RecordedMPC(torch.nn.Module):
         th_np = theta.detach().cpu().double().numpy()
         if not (np.isfinite(x0_np).all() and np.isfinite(th_np).all()):
             return layer(x0, theta)  # raises with the samples named
-        u0, status, solver_ctx = layer.backend.solve(x0_np, th_np, need_grad=True)
+        return torch.as_tensor(self.record(x0_np, th_np), dtype=x0.dtype, device=x0.device)
+
+    def record(self, x0: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """Solve for finite float64 ``x0`` (B, nx), ``theta`` (B, n_theta) and keep ``u0``
+        (B, nu) with its gradient rows; returns ``u0``."""
+        layer = self.layer
+        u0, status, solver_ctx = layer.backend.solve(x0, theta, need_grad=True)
         layer._record(status)
         jx, jth = layer.backend.vjp(solver_ctx, np.ones((len(u0), 1)))
         self.u0.append(u0)
         self.jx.append(jx)
         self.jth.append(jth)
-        return torch.as_tensor(u0, dtype=x0.dtype, device=x0.device)
+        return u0
 
 
 class _Replay(torch.autograd.Function):
@@ -312,9 +319,15 @@ class _Recording:
 
     def forward(self) -> None:
         sim, policy, dtype = self.sim, self.policy, self.dtype
+        act = numpy_step(policy, sim.states.shape[0], self.mpc) if self.mpc is not None else None
         # no_grad, not inference mode: a backend may differentiate inside its solve (the qp
         # backend's torch engine builds its condensing graph under enable_grad)
         with torch.no_grad(), self._swapped():
+            if act is not None:  # the same numbers without a torch op per layer
+                s_np = np.ascontiguousarray(sim.states[:, 0])
+                for _ in range(sim.n):
+                    s_np = np.ascontiguousarray(sim.advance(act(s_np)))
+                return
             s = torch.from_numpy(sim.states[:, 0].copy()).to(dtype)
             for _ in range(sim.n):
                 a = policy(s).detach().cpu().double().numpy()
@@ -356,6 +369,81 @@ class _Recording:
             u, self.params, torch.from_numpy(v).to(u.dtype), allow_unused=True
         )
         return list(grads)
+
+
+class _SetpointStep:
+    """One forward step of an NN-MPC policy (:class:`mpcil.policies.nnmpc.NNMPCPolicy`) in
+    numpy: features in torch (the same operations), the setpoint network and its scale in one
+    C call (:class:`mpcil.mlp_c.CompiledMLP`, used only for batch sizes where it equals torch
+    bit for bit, else torch), ``theta = (d_bar, phi_bar, log W_u)``, and the recorder's solve.
+    The same numbers as ``policy(s)``."""
+
+    def __init__(self, policy: Any, net: Any, mpc: "_RecordedMPC", batch: int) -> None:
+        self.policy, self.mpc = policy, mpc
+        self.forward_net = net if net.matches_torch(batch) else net.torch_forward
+        self.theta = np.empty((batch, 3))
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        from mpcil.features import features
+
+        policy = self.policy
+        policy.check_states(torch.from_numpy(s))
+        chi = features(torch.from_numpy(s), policy.track).numpy()
+        self.theta[:, :2] = self.forward_net(chi)
+        self.theta[:, 2] = float(policy.log_w_u)
+        if not np.isfinite(self.theta).all():
+            self.mpc.layer(torch.from_numpy(s), torch.from_numpy(self.theta))  # raises
+        return self.mpc.record(s, self.theta)
+
+
+class _WeightsStep:
+    """One forward step of an MPC policy (:class:`mpcil.policies.mpc.MPCPolicy`) in numpy: its
+    shared theta for every sample and the recorder's solve (the numbers of ``policy(s)``)."""
+
+    def __init__(self, policy: Any, mpc: "_RecordedMPC", batch: int) -> None:
+        self.policy, self.mpc, self.batch = policy, mpc, batch
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        theta = np.ascontiguousarray(
+            np.broadcast_to(self.policy.theta.detach().numpy(), (self.batch, self.mpc.n_theta))
+        )
+        if not np.isfinite(theta).all():
+            self.mpc.layer(torch.from_numpy(s), torch.from_numpy(theta))  # raises
+        return self.mpc.record(s, theta)
+
+
+_COMPILED_NETS: "weakref.WeakKeyDictionary[Any, Any]" = weakref.WeakKeyDictionary()
+
+
+def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC") -> Any:
+    """``s (B, nx) -> u (B, 1)`` in numpy for the recorded forward loop of the built-in MPC
+    policies (float64 on the CPU, their own ``forward``), or None (the loop calls ``policy``)."""
+    from mpcil.policies.mpc import MPCPolicy
+    from mpcil.policies.nn import MLP
+    from mpcil.policies.nnmpc import NNMPCPolicy
+
+    if policy.param_dtype != torch.float64 or policy.device.type != "cpu":
+        return None
+    kind = type(policy)
+    if isinstance(policy, MPCPolicy) and kind.forward is MPCPolicy.forward:
+        return _WeightsStep(policy, mpc, batch)
+    if not (
+        isinstance(policy, NNMPCPolicy)
+        and kind.forward is NNMPCPolicy.forward
+        and kind.setpoints is NNMPCPolicy.setpoints
+        and type(policy.net) is MLP
+    ):
+        return None
+    from mpcil.mlp_c import CompiledMLP
+
+    net = _COMPILED_NETS.get(policy)
+    if net is None or not net.bound_to(policy.net):
+        try:
+            net = CompiledMLP(policy.net, policy.setpoint_scale.detach().numpy())
+        except ValueError:
+            return None
+        _COMPILED_NETS[policy] = net
+    return _SetpointStep(policy, net, mpc, batch)
 
 
 def differentiable_rollout(

@@ -1,0 +1,200 @@
+"""The policies' dense ReLU network evaluated in C, with torch's rounding (closed-loop speed).
+
+A closed-loop rollout evaluates the network of ``policy=nn`` and ``policy=nnmpc`` (paper sec.
+4.5) once per time step on a small batch, where each torch operation costs more in dispatch
+than in arithmetic. :class:`CompiledMLP` runs the whole network, and the fixed output scale, in
+one call of ``mpcil/csrc/mlp_forward.c``, reading the parameters in place (an optimiser step
+is seen at the next call). Its results are torch's bit for bit: every output is the fused
+multiply-add chain over the inputs in order, then plus the bias, which is how torch's CPU
+``F.linear`` (MKL's dgemm) rounds for a batch of more than one sample on the CPUs tested.
+Because that is a property of the BLAS and not a promise, :meth:`CompiledMLP.matches_torch`
+compares the two on random inputs for each batch size before the compiled path is used for it;
+where they differ (batch 1, another BLAS or CPU) torch is used. Without a C compiler, or with
+``MPCIL_CASADI_C=0``, torch is used as well.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from importlib import resources
+from typing import Any
+
+import numpy as np
+import torch
+
+from mpcil.casadi_c import compiled_enabled
+
+CFLAGS = (
+    "-O3",
+    "-march=native",
+    "-fPIC",
+    "-shared",
+    "-std=c99",
+    "-ffp-contract=off",
+    "-fno-math-errno",
+    "-Wall",
+    "-Wextra",
+)
+"""No contraction but the explicit ``fma`` (that is the rounding of the BLAS it mirrors);
+``-march=native`` makes ``fma`` one instruction (the cache key includes the CPU)."""
+
+MAX_LAYERS = 8
+"""``MPCIL_MLP_MAX_LAYERS`` of ``mpcil/csrc/mlp_forward.h``."""
+
+_LIB: list[Any] = []  # [library or None] once tried
+
+
+class MLPSpec(ctypes.Structure):
+    """``mpcil_mlp`` of ``mpcil/csrc/mlp_forward.h``: sizes and parameter addresses."""
+
+    _fields_ = [
+        ("n_layers", ctypes.c_int),
+        ("sizes", ctypes.c_int * (MAX_LAYERS + 1)),
+        ("weight", ctypes.c_void_p * MAX_LAYERS),
+        ("bias", ctypes.c_void_p * MAX_LAYERS),
+        ("out_scale", ctypes.c_void_p),
+    ]
+
+
+def python_layout() -> list[int]:
+    """``sizeof`` and the field offsets of :class:`MLPSpec` as ctypes lays it out."""
+    return [ctypes.sizeof(MLPSpec)] + [getattr(MLPSpec, n).offset for n, _ in MLPSpec._fields_]
+
+
+def sources() -> dict[str, str]:
+    """The C files: ``mlp_forward.c`` and its header."""
+    root = resources.files("mpcil").joinpath("csrc")
+    return {name: root.joinpath(name).read_text() for name in ("mlp_forward.c", "mlp_forward.h")}
+
+
+def build(cflags: tuple[str, ...] = CFLAGS, directory: Any = None) -> Any:
+    """Compile (or reuse from the cache) the library; its path, or None without a compiler."""
+    from mpcil.mpc.cbuild import build_shared_library, cpu_signature
+
+    files = sources()
+    return build_shared_library(
+        files["mlp_forward.c"],
+        "mlp_forward",
+        cflags,
+        extra_key=(cpu_signature(),),
+        directory=directory,
+        what="the network forward (mpcil/csrc/mlp_forward.c)",
+        fallback="torch evaluates the network (same results)",
+        stacklevel=4,
+        includes={"mlp_forward.h": files["mlp_forward.h"]},
+    )
+
+
+def open_library(path: Any) -> Any:
+    """Load the library and check that its struct layout is :func:`python_layout`."""
+    lib = ctypes.CDLL(str(path))
+    lib.mpcil_mlp_forward.restype = ctypes.c_int
+    lib.mpcil_mlp_forward.argtypes = [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 3
+    lib.mpcil_mlp_layout.restype = None
+    lib.mpcil_mlp_layout.argtypes = [ctypes.c_void_p]
+    out = np.zeros(len(MLPSpec._fields_) + 1, dtype=np.uintp)
+    lib.mpcil_mlp_layout(out.ctypes.data)
+    if out.tolist() != python_layout():
+        raise RuntimeError(
+            f"mlp_forward: C struct layout {out.tolist()} differs from ctypes' {python_layout()}"
+        )
+    return lib
+
+
+def library() -> Any:
+    """The loaded library, built on first use; None without a compiler or with
+    ``MPCIL_CASADI_C=0``."""
+    if not _LIB:
+        path = build() if compiled_enabled() else None
+        _LIB.append(None if path is None else open_library(path))
+    return _LIB[0]
+
+
+class CompiledMLP:
+    """``out_scale * net(x)`` for an :class:`mpcil.policies.nn.MLP` (float64, CPU, contiguous
+    parameters), on numpy arrays (B, n_in) -> (B, n_out).
+
+    Args:
+        net: the network; its parameters are read in place at every call.
+        out_scale: the fixed factors of the outputs (a float or one per output).
+    """
+
+    def __init__(self, net: Any, out_scale: Any) -> None:
+        layers = list(net.layers)
+        if not 1 <= len(layers) <= MAX_LAYERS:
+            raise ValueError(f"CompiledMLP takes 1 to {MAX_LAYERS} layers, got {len(layers)}")
+        self.net = net
+        self.params = [t for layer in layers for t in (layer.weight, layer.bias)]
+        for t in self.params:
+            if t.dtype != torch.float64 or t.device.type != "cpu" or not t.is_contiguous():
+                raise ValueError("CompiledMLP needs float64, contiguous CPU parameters")
+        self.n_in, self.n_out = layers[0].in_features, layers[-1].out_features
+        self.scale = np.array(
+            np.broadcast_to(np.asarray(out_scale, dtype=np.float64), (self.n_out,))
+        )
+        widest = max([self.n_in] + [layer.out_features for layer in layers])
+        n_weights = sum(layer.in_features * layer.out_features for layer in layers)
+        self._work = np.empty(n_weights + 2 * widest)  # transposed weights, two activations
+        self.spec = MLPSpec()
+        self.spec.n_layers = len(layers)
+        self.spec.sizes[0] = self.n_in
+        for i, layer in enumerate(layers):
+            self.spec.sizes[i + 1] = layer.out_features
+        self.spec.out_scale = self.scale.ctypes.data
+        self._checked: dict[int, bool] = {}
+
+    def bound_to(self, net: Any) -> bool:
+        """Is this the evaluator of ``net`` as it is now (same layers and parameter tensors,
+        still float64, contiguous, on the CPU)?"""
+        current = [t for layer in net.layers for t in (layer.weight, layer.bias)]
+        return (
+            net is self.net
+            and len(current) == len(self.params)
+            and all(a is b for a, b in zip(current, self.params))
+            and all(
+                t.dtype == torch.float64 and t.device.type == "cpu" and t.is_contiguous()
+                for t in current
+            )
+        )
+
+    def _bind(self) -> None:
+        """Parameter addresses (an optimiser updates in place; a reassignment changes them)."""
+        for i in range(self.spec.n_layers):
+            self.spec.weight[i] = self.params[2 * i].data_ptr()
+            self.spec.bias[i] = self.params[2 * i + 1].data_ptr()
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """``out_scale * net(x)``; requires :func:`library` (see :meth:`available`)."""
+        lib = library()
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.n_in:
+            raise ValueError(f"CompiledMLP input must have shape (B, {self.n_in}), got {x.shape}")
+        b = x.shape[0]
+        y = np.empty((b, self.n_out))
+        self._bind()
+        rc = lib.mpcil_mlp_forward(
+            ctypes.addressof(self.spec), b, x.ctypes.data, y.ctypes.data, self._work.ctypes.data
+        )
+        if rc != 0:
+            raise RuntimeError(f"mpcil_mlp_forward failed (code {rc})")
+        return y
+
+    def torch_forward(self, x: np.ndarray) -> np.ndarray:
+        """The same in torch (``net(x) * out_scale``): the reference of :meth:`matches_torch`."""
+        with torch.no_grad():
+            out = self.net(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64)))
+            return (out * torch.from_numpy(self.scale)).numpy()
+
+    def matches_torch(self, batch: int, trials: int = 4) -> bool:
+        """Is the C result bit-identical to torch's for batches of ``batch`` samples (random
+        inputs of several scales, checked once per batch size)? False without the library."""
+        if batch not in self._checked:
+            ok = library() is not None and batch >= 1
+            rng = np.random.default_rng(batch)
+            for i in range(trials if ok else 0):
+                x = rng.normal(size=(batch, self.n_in)) * 10.0 ** (i - 1)
+                if not np.array_equal(self(x), self.torch_forward(x)):
+                    ok = False
+                    break
+            self._checked[batch] = ok
+        return self._checked[batch]

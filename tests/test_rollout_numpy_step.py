@@ -1,0 +1,100 @@
+"""The recorded forward loop's numpy step (mpcil.rollout.numpy_step) and the compiled network
+(mpcil.mlp_c) give the numbers of the torch path bit for bit."""
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import mpcil.rollout as rollout
+from mpcil import mlp_c
+from mpcil.algos.sc import StateCloning
+from mpcil.mpc.cbuild import find_compiler
+from mpcil.plants import make_plant
+from mpcil.policies import make_policy
+from mpcil.policies.nn import mlp
+from mpcil.track import Track
+
+needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+
+
+@pytest.fixture(scope="module")
+def track() -> Track:
+    return Track.paper()
+
+
+@needs_cc
+def test_mlp_forward_builds_warning_free_under_werror(tmp_path: Path) -> None:
+    assert {"-Wall", "-Wextra"} <= set(mlp_c.CFLAGS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a compile failure is a RuntimeWarning
+        lib = mlp_c.build(mlp_c.CFLAGS + ("-Werror",), directory=tmp_path)
+    assert lib is not None
+    mlp_c.open_library(lib)  # checks the struct layout against ctypes'
+
+
+@needs_cc
+@pytest.mark.parametrize("batch", [5, 10, 64])
+def test_compiled_mlp_equals_torch_bit_for_bit(batch: int) -> None:
+    net = mlp(9, 2, (64, 32, 16), seed=1)
+    compiled = mlp_c.CompiledMLP(net, [1.75, 0.05])
+    if not compiled.matches_torch(batch):
+        pytest.skip(f"this BLAS rounds batch {batch} differently: torch is used")
+    x = np.random.default_rng(0).normal(size=(batch, 9)) * 3.0
+    np.testing.assert_array_equal(compiled(x), compiled.torch_forward(x))
+    with torch.no_grad():  # an optimiser step in place is seen at the next call
+        net.layers[0].weight.add_(0.01)
+    np.testing.assert_array_equal(compiled(x), compiled.torch_forward(x))
+
+
+def test_compiled_mlp_is_not_used_where_it_differs() -> None:
+    compiled = mlp_c.CompiledMLP(mlp(9, 1, (64, 32, 16), seed=1), 0.01)
+    x = np.random.default_rng(0).normal(size=(1, 9))
+    if compiled.matches_torch(1):
+        np.testing.assert_array_equal(compiled(x), compiled.torch_forward(x))
+    with torch.no_grad():
+        compiled.net.layers[-1].weight.mul_(1.0 + 1e-9)
+    assert compiled.bound_to(compiled.net)
+    compiled.net.layers[0].weight = torch.nn.Parameter(compiled.net.layers[0].weight.detach() * 1)
+    assert not compiled.bound_to(compiled.net)  # a new tensor: rebuilt by numpy_step
+
+
+def _sc(policy, plant, obs0, steps, monkeypatch, numpy_path: bool):
+    if not numpy_path:
+        monkeypatch.setattr(rollout, "numpy_step", lambda *a: None)
+    target = torch.zeros(len(obs0), steps + 1, policy.nx, dtype=torch.float64)
+    target[:, :, 3] = -0.2
+    policy.zero_grad(set_to_none=True)
+    states, valid = rollout.differentiable_rollout(policy, plant, obs0, steps)
+    loss = StateCloning(plant).loss(policy, {"states": target, "obs0": torch.as_tensor(obs0)})
+    loss.backward()
+    grads = {n: p.grad.clone() for n, p in policy.named_parameters() if p.grad is not None}
+    monkeypatch.undo()
+    return states.detach().numpy(), loss.item(), grads
+
+
+@pytest.mark.parametrize(
+    "kind, action, batch",
+    [("nnmpc", "delta_rate", 10), ("nnmpc", "delta", 6), ("mpc", "delta", 5), ("nnmpc", "delta_rate", 1)],
+)
+def test_numpy_step_gives_the_torch_loop_numbers(track, monkeypatch, kind, action, batch):
+    plant = make_plant("pacejka", track)
+    policy = make_policy(kind, track, action=action, d_la=9.72, backend="qp", seed=3)
+    if kind == "nnmpc":
+        policy.learn_mpc_weights(True)
+        with torch.no_grad():
+            policy.log_w_u.fill_(-0.2)
+    rng = np.random.default_rng(4)
+    obs0 = np.zeros((batch, 6))
+    obs0[:, 2] = rng.uniform(0.0, 700.0, batch)
+    obs0[:, 3] = rng.normal(-0.3, 0.3, batch)
+    assert rollout.numpy_step(policy, batch, rollout._RecordedMPC(policy.mpc)) is not None
+    fast = _sc(policy, plant, obs0, 30, monkeypatch, numpy_path=True)
+    ref = _sc(policy, plant, obs0, 30, monkeypatch, numpy_path=False)
+    np.testing.assert_array_equal(fast[0], ref[0])  # states
+    assert fast[1] == ref[1]  # loss
+    assert sorted(fast[2]) == sorted(ref[2])
+    for name in ref[2]:
+        torch.testing.assert_close(fast[2][name], ref[2][name], rtol=0, atol=0)
