@@ -67,6 +67,8 @@ class BatchFunction:
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_lib"], state["_tried"], state["_maps"] = None, False, {}
+        for key in ("_ready", "_bufs", "_iw", "_w", "_tmp"):
+            state.pop(key, None)  # addresses of this process's arrays
         return state
 
     # ------------------------------------------------------------------ build
@@ -125,11 +127,38 @@ class BatchFunction:
         self._iw = np.zeros(max(f.sz_iw(), 1), dtype=np.int64)
         self._w = np.zeros(max(f.sz_w(), 1))
         self._tmp = np.zeros(max(self.n_in[0], 1))
-        self._in_stride = np.zeros(len(self.n_in), dtype=np.int32)
-        self._out_stride = np.array(self.n_out, dtype=np.int32)
-        self._in_ptr = np.zeros(len(self.n_in), dtype=np.uintp)
-        self._out_ptr = np.zeros(len(self.n_out), dtype=np.uintp)
+        self._bufs: dict[int, tuple[Any, ...]] = {}
         self._ready = True
+
+    def _buffers(self, batch: int) -> tuple[Any, ...]:
+        """Input and output arrays for ``batch`` samples with the driver's pointer tables and
+        argument list, built once per batch size (an array's address costs microseconds to
+        read from Python, more than copying a small batch into a buffer whose address is known)."""
+        bufs = self._bufs.get(batch)
+        if bufs is None:
+            ins = [np.zeros((batch, n)) for n in self.n_in]
+            outs = [np.zeros((batch, n)) for n in self.n_out]
+            in_ptr = np.array([a.ctypes.data for a in ins], dtype=np.uintp)
+            in_stride = np.array(self.n_in, dtype=np.int32)
+            out_ptr = np.array([o.ctypes.data for o in outs], dtype=np.uintp)
+            out_stride = np.array(self.n_out, dtype=np.int32)
+            args = (
+                batch,
+                self.iterate,
+                self.n_in[0],
+                in_ptr.ctypes.data,
+                in_stride.ctypes.data,
+                out_ptr.ctypes.data,
+                out_stride.ctypes.data,
+                len(ins),
+                len(outs),
+                self._iw.ctypes.data,
+                self._w.ctypes.data,
+                self._tmp.ctypes.data,
+            )
+            keep = (in_ptr, out_ptr, out_stride)  # alive as long as args holds their addresses
+            bufs = self._bufs[batch] = (ins, outs, in_stride, keep, args)
+        return bufs
 
     # ------------------------------------------------------------------ evaluate
     def compiled(self) -> bool:
@@ -143,9 +172,9 @@ class BatchFunction:
         for j, x in enumerate(inputs):
             a = np.asarray(x, dtype=np.float64)
             if a.size == 1 and self.n_in[j] == 1 and a.ndim < 2:
-                arrays.append(np.ascontiguousarray(a.reshape(1)))
+                arrays.append(a.reshape(1))
                 continue
-            a = np.ascontiguousarray(a.reshape(-1, self.n_in[j]))
+            a = a.reshape(-1, self.n_in[j])
             if batch is not None and a.shape[0] != batch:
                 raise ValueError(f"{self.fn.name()}: inputs have different batch sizes")
             batch = a.shape[0]
@@ -153,32 +182,21 @@ class BatchFunction:
         batch = 1 if batch is None else batch
         lib = self._load()
         if lib is None:
-            return self._vm(arrays, batch)
+            return self._vm([np.ascontiguousarray(a) for a in arrays], batch)
         if not getattr(self, "_ready", False):
             self._setup()
-        outs = [np.empty((batch, n)) for n in self.n_out]
+        ins, outs, in_stride, _, args = self._buffers(batch)
         for j, a in enumerate(arrays):
-            self._in_ptr[j] = a.ctypes.data
-            self._in_stride[j] = 0 if a.ndim == 1 else self.n_in[j]
-        for j, o in enumerate(outs):
-            self._out_ptr[j] = o.ctypes.data
-        rc = lib.mpcil_batch_eval(
-            batch,
-            self.iterate,
-            self.n_in[0],
-            self._in_ptr.ctypes.data,
-            self._in_stride.ctypes.data,
-            self._out_ptr.ctypes.data,
-            self._out_stride.ctypes.data,
-            len(arrays),
-            len(outs),
-            self._iw.ctypes.data,
-            self._w.ctypes.data,
-            self._tmp.ctypes.data,
-        )
+            if a.ndim == 1:  # one value for every sample
+                ins[j][0, 0] = a[0]
+                in_stride[j] = 0
+            else:
+                np.copyto(ins[j], a)
+                in_stride[j] = self.n_in[j]
+        rc = lib.mpcil_batch_eval(*args)
         if rc != 0:
             raise RuntimeError(f"{self.fn.name()}: evaluation failed (code {rc})")
-        return outs
+        return [o.copy() for o in outs]
 
     def _vm(self, arrays: list[np.ndarray], batch: int) -> list[np.ndarray]:
         """The same function in CasADi's virtual machine (``Function.map``)."""

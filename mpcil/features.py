@@ -10,6 +10,7 @@ fixed scale (below) so that the network sees numbers of order one on the paper's
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from mpcil.track import Track
@@ -52,6 +53,15 @@ class _Constants:
         # Track.kappa_torch's tensors, built once: kappa = sum_j jump_j relu(sigma - knot_j)
         self.knots = torch.as_tensor(track.knots_sigma, dtype=dtype, device=device)
         self.jumps = torch.as_tensor(track._jumps, dtype=dtype, device=device)
+        self._arrays: tuple[np.ndarray, ...] | None = None
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """``offsets, knots, jumps, inv_scales`` as numpy arrays (CPU tensors only)."""
+        if self._arrays is None:
+            self._arrays = tuple(
+                t.numpy() for t in (self.offsets, self.knots, self.jumps, self.inv_scales)
+            )
+        return self._arrays
 
 
 _CACHE: dict[tuple[int, torch.dtype, torch.device], _Constants] = {}
@@ -83,3 +93,25 @@ def features(s: torch.Tensor, track: Track, normalise: bool = True) -> torch.Ten
     kappa = (torch.relu(sigma.unsqueeze(-1) - c.knots) * c.jumps).sum(-1)
     chi = torch.cat([s[:, D : PHI + 1], kappa], dim=1)
     return chi * c.inv_scales if normalise else chi
+
+
+def features_numpy(s: np.ndarray, track: Track) -> np.ndarray:
+    """:func:`features` (normalised) of float64 states ``s`` (B, nx>=5) as a numpy array, the
+    same numbers bit for bit and a few times faster on a small batch (a rollout's step).
+
+    The element-wise operations are the same IEEE operations in numpy, in the same order; the
+    sum over the knots, whose order of additions is torch's own, is done by torch on the same
+    contiguous (B, 7, n_knots) array.
+    """
+    if s.ndim != 2 or s.shape[1] < 5:
+        raise ValueError(
+            f"features need states of shape (B, nx>=5) with columns "
+            f"(beta, yaw_rate, sigma, d, phi[, delta]), got {tuple(s.shape)}"
+        )
+    offsets, knots, jumps, inv_scales = _constants(track, torch.from_numpy(s[:1])).arrays()
+    sigma = s[:, SIGMA : SIGMA + 1] + offsets  # (B, 7)
+    terms = np.maximum(sigma[:, :, None] - knots, 0.0) * jumps  # relu: no -0.0 reaches it
+    chi = np.empty((s.shape[0], N_FEATURES))
+    chi[:, :2] = s[:, D : PHI + 1]
+    chi[:, 2:] = torch.from_numpy(terms).sum(-1).numpy()
+    return chi * inv_scales

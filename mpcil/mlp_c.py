@@ -142,6 +142,7 @@ class CompiledMLP:
             self.spec.sizes[i + 1] = layer.out_features
         self.spec.out_scale = self.scale.ctypes.data
         self._checked: dict[int, bool] = {}
+        self._bufs: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]] = {}
 
     def bound_to(self, net: Any) -> bool:
         """Is this the evaluator of ``net`` as it is now (same layers and parameter tensors,
@@ -163,21 +164,35 @@ class CompiledMLP:
             self.spec.weight[i] = self.params[2 * i].data_ptr()
             self.spec.bias[i] = self.params[2 * i + 1].data_ptr()
 
+    def _buffers(self, batch: int) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+        """Input and output arrays for ``batch`` samples and the call's arguments, built once
+        per batch size (reading an array's address from Python costs microseconds)."""
+        bufs = self._bufs.get(batch)
+        if bufs is None:
+            x, y = np.zeros((batch, self.n_in)), np.zeros((batch, self.n_out))
+            args = (
+                ctypes.addressof(self.spec),
+                batch,
+                x.ctypes.data,
+                y.ctypes.data,
+                self._work.ctypes.data,
+            )
+            bufs = self._bufs[batch] = (x, y, args)
+        return bufs
+
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        """``out_scale * net(x)``; requires :func:`library` (see :meth:`available`)."""
+        """``out_scale * net(x)``; requires :func:`library` (see :meth:`matches_torch`)."""
         lib = library()
-        x = np.ascontiguousarray(x, dtype=np.float64)
+        x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.n_in:
             raise ValueError(f"CompiledMLP input must have shape (B, {self.n_in}), got {x.shape}")
-        b = x.shape[0]
-        y = np.empty((b, self.n_out))
+        x_buf, y, args = self._buffers(x.shape[0])
+        np.copyto(x_buf, x)
         self._bind()
-        rc = lib.mpcil_mlp_forward(
-            ctypes.addressof(self.spec), b, x.ctypes.data, y.ctypes.data, self._work.ctypes.data
-        )
+        rc = lib.mpcil_mlp_forward(*args)
         if rc != 0:
             raise RuntimeError(f"mpcil_mlp_forward failed (code {rc})")
-        return y
+        return y.copy()
 
     def torch_forward(self, x: np.ndarray) -> np.ndarray:
         """The same in torch (``net(x) * out_scale``): the reference of :meth:`matches_torch`."""

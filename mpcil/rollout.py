@@ -373,7 +373,7 @@ class _Recording:
 
 class _SetpointStep:
     """One forward step of an NN-MPC policy (:class:`mpcil.policies.nnmpc.NNMPCPolicy`) in
-    numpy: features in torch (the same operations), the setpoint network and its scale in one
+    numpy: features (:func:`mpcil.features.features_numpy`), the setpoint network and its scale in one
     C call (:class:`mpcil.mlp_c.CompiledMLP`, used only for batch sizes where it equals torch
     bit for bit, else torch), ``theta = (d_bar, phi_bar, log W_u)``, and the recorder's solve.
     The same numbers as ``policy(s)``."""
@@ -384,11 +384,11 @@ class _SetpointStep:
         self.theta = np.empty((batch, 3))
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
-        from mpcil.features import features
+        from mpcil.features import features_numpy
 
         policy = self.policy
         policy.check_states(torch.from_numpy(s))
-        chi = features(torch.from_numpy(s), policy.track).numpy()
+        chi = features_numpy(s, policy.track)
         self.theta[:, :2] = self.forward_net(chi)
         self.theta[:, 2] = float(policy.log_w_u)
         if not np.isfinite(self.theta).all():

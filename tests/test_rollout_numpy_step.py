@@ -77,7 +77,12 @@ def _sc(policy, plant, obs0, steps, monkeypatch, numpy_path: bool):
 
 @pytest.mark.parametrize(
     "kind, action, batch",
-    [("nnmpc", "delta_rate", 10), ("nnmpc", "delta", 6), ("mpc", "delta", 5), ("nnmpc", "delta_rate", 1)],
+    [
+        ("nnmpc", "delta_rate", 10),
+        ("nnmpc", "delta", 6),
+        ("mpc", "delta", 5),
+        ("nnmpc", "delta_rate", 1),
+    ],
 )
 def test_numpy_step_gives_the_torch_loop_numbers(track, monkeypatch, kind, action, batch):
     plant = make_plant("pacejka", track)
@@ -98,3 +103,19 @@ def test_numpy_step_gives_the_torch_loop_numbers(track, monkeypatch, kind, actio
     assert sorted(fast[2]) == sorted(ref[2])
     for name in ref[2]:
         torch.testing.assert_close(fast[2][name], ref[2][name], rtol=0, atol=0)
+
+
+def test_features_numpy_equals_features_bit_for_bit(track) -> None:
+    from mpcil.features import features, features_numpy
+
+    rng = np.random.default_rng(5)
+    for batch in (1, 7, 10, 1000):
+        s = np.zeros((batch, 6))
+        s[:, 2] = rng.uniform(-50.0, track.length + 50.0, batch)  # past both ends too
+        s[:, 2][:2] = track.knots_sigma[3]  # exactly on a knot
+        s[:, 3] = rng.normal(0.0, 1.0, batch)
+        s[:, 4] = rng.normal(0.0, 0.05, batch)
+        ref = features(torch.from_numpy(s), track).numpy()
+        np.testing.assert_array_equal(features_numpy(s, track), ref)
+    with pytest.raises(ValueError, match="shape"):
+        features_numpy(np.zeros((3, 4)), track)
