@@ -10,7 +10,9 @@
   for ``action="delta"`` and all 6 (delta included, integrated exactly by both) for
   ``"delta_rate"``. The forward loop builds no graph; the backward is batched over all the
   steps (the model's Jacobians in one call, the policy replayed once on all visited states, the
-  adjoint recursion in numpy), see :class:`_Rollout`.
+  adjoint recursion in numpy), see :class:`_Rollout`. For the MPC and NN-MPC policies the
+  forward loop runs one torch operation per step, not one per layer (:func:`numpy_step`: the
+  same numbers in numpy and C).
 
 A car that leaves the road keeps going (the paper's off-road rows report d of -153 m), so the
 metrics always see a whole lap.
@@ -373,10 +375,10 @@ class _Recording:
 
 class _SetpointStep:
     """One forward step of an NN-MPC policy (:class:`mpcil.policies.nnmpc.NNMPCPolicy`) in
-    numpy: features (:func:`mpcil.features.features_numpy`), the setpoint network and its scale in one
-    C call (:class:`mpcil.mlp_c.CompiledMLP`, used only for batch sizes where it equals torch
-    bit for bit, else torch), ``theta = (d_bar, phi_bar, log W_u)``, and the recorder's solve.
-    The same numbers as ``policy(s)``."""
+    numpy: the features (:func:`mpcil.features.features_numpy`), the setpoint network and its
+    scale in one C call (:class:`mpcil.mlp_c.CompiledMLP`, used only for batch sizes where it
+    equals torch bit for bit, else torch), ``theta = (d_bar, phi_bar, log W_u)`` and the
+    recorder's solve (paper sec. 3.3). The same numbers as ``policy(s)``."""
 
     def __init__(self, policy: Any, net: Any, mpc: "_RecordedMPC", batch: int) -> None:
         self.policy, self.mpc = policy, mpc
@@ -422,6 +424,8 @@ def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC") -> Any:
     from mpcil.policies.nn import MLP
     from mpcil.policies.nnmpc import NNMPCPolicy
 
+    if not isinstance(policy, (MPCPolicy, NNMPCPolicy)):
+        return None
     if policy.param_dtype != torch.float64 or policy.device.type != "cpu":
         return None
     kind = type(policy)

@@ -119,3 +119,14 @@ def test_features_numpy_equals_features_bit_for_bit(track) -> None:
         np.testing.assert_array_equal(features_numpy(s, track), ref)
     with pytest.raises(ValueError, match="shape"):
         features_numpy(np.zeros((3, 4)), track)
+
+
+def test_numpy_step_leaves_other_policies_to_the_torch_loop(track) -> None:
+    class Custom(torch.nn.Module):  # not a mpcil Policy: no param_dtype, no device
+        action, nx = "delta", 5
+
+    assert rollout.numpy_step(Custom(), 3, None) is None
+    nn_policy = make_policy("nn", track, action="delta")
+    assert rollout.numpy_step(nn_policy, 3, None) is None
+    mpc_policy = make_policy("mpc", track, action="delta", d_la=9.72, backend="qp").float()
+    assert rollout.numpy_step(mpc_policy, 3, rollout._RecordedMPC(mpc_policy.mpc)) is None
