@@ -7,8 +7,12 @@ mpcil puts it behind a steering servo (its steering-rate input tracks the comman
 angle: ``ddelta/dt = (delta_cmd - delta) / steer_lag``, limited by the package's own steering
 constraints) and a PI speed loop (its acceleration input holds ``v_x``), integrates it with RK4
 substeps, and converts its global pose to Frenet coordinates with the track (a local projection
-near the previous ``sigma``). The package is pure Python and scalar, so samples are stepped one
-after the other: this plant is much slower than ``pacejka`` (see docs/plants.md).
+near the previous ``sigma``). The package's right-hand side is scalar Python; mpcil steps its
+array port (:mod:`mpcil.plants.mb_dynamics`) over the whole batch at once: one RK4 substep as a
+CasADi function compiled to C and applied to every sample in one call (:mod:`mpcil.casadi_c`),
+or CasADi's virtual machine without a compiler; :meth:`CommonRoadPlant.step_numpy` is the same
+step in numpy and :meth:`CommonRoadPlant.step_scalar` the package's own function sample by sample
+(the references of the tests).
 
 One change to the package's tyre set: its lateral magic formula multiplies the offsets ``p_hy1``
 and ``p_vy1`` by ``sign(camber)``, so the lateral force jumps when the camber crosses zero, which
@@ -24,16 +28,20 @@ from __future__ import annotations
 import math
 from typing import Any, Callable
 
+import casadi as ca
 import numpy as np
 
+from mpcil.casadi_c import BatchFunction
 from mpcil.plants.base import Plant
+from mpcil.plants.mb_dynamics import CASADI as MB_CASADI
+from mpcil.plants.mb_dynamics import N_MB, WHEEL_SPEEDS, init_mb_rows, mb_rhs
+from mpcil.plants.mb_dynamics import NUMPY as MB_NUMPY
 from mpcil.track import Track
 from mpcil.vehicle import DT, V_X
 
 VEHICLES = {"ford_escort": 1, "bmw_320i": 2, "vw_vanagon": 3}
 """The package's parameter sets for passenger cars (``parameters_vehicle<id>``)."""
 
-N_MB = 29
 MAX_SUBSTEP = 0.005
 _HEAD = 3  # sigma, delta_cmd, speed error integral
 # MB states kept from a settled straight run when a car is placed (suspension, wheels, compliance)
@@ -102,7 +110,7 @@ class CommonRoadPlant(Plant):
                 f"substep must be <= {MAX_SUBSTEP} s (RK4 on the MB model is unstable near "
                 f"0.01 s), got {substep}"
             )
-        self._init_mb, self._mb, setup = _import_commonroad()
+        _, _, setup = _import_commonroad()
         self.vehicle = vehicle
         self.p = setup(vehicle_id=VEHICLES[vehicle])  # a fresh object, ours to modify
         self.tyre_offsets = bool(tyre_offsets)
@@ -113,44 +121,82 @@ class CommonRoadPlant(Plant):
         self.speed_gains = (float(speed_gains[0]), float(speed_gains[1]))
         self.substep = float(substep)
         self._steering_ratio = float(steering_ratio)
+        self._symbolic: dict[str, ca.Function] = {}
+        self._compiled: dict[Any, BatchFunction] = {}
         self._settled = self._settle()
 
     @property
     def steering_ratio(self) -> float:
         return self._steering_ratio
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle without the compiled substeps (rebuilt on first use)."""
+        state = self.__dict__.copy()
+        state["_compiled"] = {}
+        return state
+
     # ------------------------------------------------------------------ dynamics
-    def _inputs(self, z: np.ndarray) -> tuple[list[float], list[float]]:
-        """MB state as a list and the MB inputs: servo steering rate and PI acceleration."""
-        mb = z[_HEAD:].tolist()
+    def _rhs_rows(self, z: Any, rate: Any, lib: Any) -> list[Any]:
+        """Time derivatives of the internal state rows ``z`` (``_HEAD + N_MB`` rows): the servo
+        sets the MB steering rate, the PI loop its acceleration (``lib``: numpy or CasADi)."""
+        mb = z[_HEAD:]
         steer_rate = (z[1] - mb[2]) / self.steer_lag
         accel = self.speed_gains[0] * (self.v_x - mb[3]) + self.speed_gains[1] * z[2]
-        return mb, [float(steer_rate), float(accel)]
+        f = mb_rhs(mb, [steer_rate, accel], self.p, lib)
+        return [0.0, rate, self.v_x - mb[3], *f]
 
-    def _rhs(self, z: np.ndarray, rate: float) -> np.ndarray:
-        mb, inputs = self._inputs(z)
-        f = self._mb(mb, inputs, self.p)
-        return np.array([0.0, rate, self.v_x - mb[3], *f])
+    def _symbolic_substep(self, action: str) -> ca.Function:
+        """One RK4 substep ``(z, u, h) -> z_next`` in CasADi (``action="delta"``: ``u`` is the
+        held command; ``"delta_rate"``: the command's rate), wheel speeds kept >= 0."""
+        z = ca.SX.sym("z", _HEAD + N_MB)
+        u = ca.SX.sym("u")
+        h = ca.SX.sym("h")
+        if action == "delta":
+            z0, rate = ca.vertcat(z[0], u, z[2:]), 0.0
+        else:
+            z0, rate = z, u
 
-    def _integrate(self, z: np.ndarray, rate: float, dt: float) -> np.ndarray:
-        n = max(1, math.ceil(dt / self.substep - 1e-9))
-        h = dt / n
-        for _ in range(n):
-            k1 = self._rhs(z, rate)
-            k2 = self._rhs(z + 0.5 * h * k1, rate)
-            k3 = self._rhs(z + 0.5 * h * k2, rate)
-            k4 = self._rhs(z + h * k3, rate)
-            z = z + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-            z[_HEAD + 23 : _HEAD + 27] = np.maximum(z[_HEAD + 23 : _HEAD + 27], 0.0)
-        if not np.all(np.isfinite(z)):
+        def f(x: Any) -> Any:
+            return ca.vertcat(*self._rhs_rows(ca.vertsplit(x), rate, MB_CASADI))
+
+        k1 = f(z0)
+        k2 = f(z0 + 0.5 * h * k1)
+        k3 = f(z0 + 0.5 * h * k2)
+        k4 = f(z0 + h * k3)
+        zn = z0 + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        rows = ca.vertsplit(zn)
+        for i in range(_HEAD + WHEEL_SPEEDS.start, _HEAD + WHEEL_SPEEDS.stop):
+            rows[i] = ca.fmax(rows[i], 0.0)
+        z_next = ca.cse(ca.densify(ca.vertcat(*rows)))  # shared subexpressions computed once
+        name = f"commonroad_{self.vehicle}_{action}_substep"
+        return ca.Function(name, [z, u, h], [z_next], ["z", "u", "h"], ["z_next"])
+
+    def _substep_function(self, action: str, n: int) -> BatchFunction:
+        """The RK4 substep compiled to C and applied ``n`` times per sample (or run in CasADi's
+        virtual machine without a compiler: the same numbers)."""
+        key = (action, n)
+        if key not in self._compiled:
+            if action not in self._symbolic:
+                self._symbolic[action] = self._symbolic_substep(action)
+            self._compiled[key] = BatchFunction(self._symbolic[action], iterate=n)
+        return self._compiled[key]
+
+    def _substeps(self, dt: float) -> int:
+        return max(1, math.ceil(dt / self.substep - 1e-9))
+
+    def _advance(self, state: np.ndarray, u: np.ndarray, action: str, dt: float) -> np.ndarray:
+        """``state`` (B, n) after ``dt`` s of RK4 substeps, the whole batch in one call."""
+        n = self._substeps(dt)
+        out = self._substep_function(action, n)(state, u, dt / n)[0]
+        if not np.all(np.isfinite(out)):
             raise FloatingPointError("the commonroad MB model diverged (non-finite state)")
-        return z
+        return out
 
     def _settle(self, seconds: float = 3.0) -> np.ndarray:
         """MB state after driving straight at ``v_x`` until suspension and wheels settle."""
-        mb0 = self._init_mb([0.0, 0.0, 0.0, self.v_x, 0.0, 0.0, 0.0], self.p)
-        z = np.concatenate([[0.0, 0.0, 0.0], mb0])
-        return self._integrate(z, 0.0, seconds)[_HEAD:]
+        mb0 = init_mb_rows(0.0, 0.0, 0.0, self.v_x, 0.0, 0.0, 0.0, self.p)
+        z = np.concatenate([[0.0, 0.0, 0.0], mb0.ravel()])[None, :]
+        return self._advance(z, np.zeros(1), "delta", seconds)[0, _HEAD:]
 
     # ------------------------------------------------------------------ Plant API
     def _as_state(self, state: np.ndarray) -> np.ndarray:
@@ -171,42 +217,101 @@ class CommonRoadPlant(Plant):
         beta, r, sigma, d, phi, delta = s0.T
         x, y = self.track.to_cartesian(sigma, d)
         yaw = self.track.heading(sigma) + phi
-        out = np.empty((s0.shape[0], _HEAD + N_MB))
-        for i in range(s0.shape[0]):
-            vel = self.v_x / math.cos(beta[i])
-            mb = np.asarray(
-                self._init_mb([x[i], y[i], delta[i], vel, yaw[i], r[i], beta[i]], self.p), float
-            )
-            mb[_SETTLED] = self._settled[_SETTLED]
-            out[i] = np.concatenate([[sigma[i], delta[i], 0.0], mb])
+        mb = init_mb_rows(x, y, delta, self.v_x / np.cos(beta), yaw, r, beta, self.p).T
+        mb[:, _SETTLED] = self._settled[_SETTLED]
+        head = np.stack([sigma, delta, np.zeros_like(sigma)], axis=1)
+        return np.ascontiguousarray(np.concatenate([head, mb], axis=1))
+
+    def _check_step_inputs(
+        self, state: np.ndarray, u: np.ndarray, action: str, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        self._check_action(action)
+        state = self._as_state(state)
+        u = self._as_controls(u, state.shape[0])
+        return state, u, self._check_dt(dt)
+
+    def _with_frenet(self, out: np.ndarray, previous: np.ndarray) -> np.ndarray:
+        mb = out[:, _HEAD:]
+        out[:, 0], _ = self.track.to_frenet(mb[:, 0], mb[:, 1], sigma_guess=previous[:, 0])
         return out
 
     def step(self, state: np.ndarray, u: np.ndarray, action: str, dt: float = DT) -> np.ndarray:
         """Advance ``dt`` s; ``action="delta"`` holds the command ``u``, ``"delta_rate"`` ramps
-        it at ``u`` rad/s; the servo drives the road wheels towards the command."""
-        self._check_action(action)
-        state = self._as_state(state)
-        b = state.shape[0]
-        u = self._as_controls(u, b)
-        dt = self._check_dt(dt)
+        it at ``u`` rad/s; the servo drives the road wheels towards the command. The whole batch
+        is stepped at once (compiled RK4 substeps of at most ``substep`` s)."""
+        state, u, dt = self._check_step_inputs(state, u, action, dt)
+        return self._with_frenet(self._advance(state, u, action, dt), state)
+
+    def step_numpy(
+        self, state: np.ndarray, u: np.ndarray, action: str, dt: float = DT
+    ) -> np.ndarray:
+        """The same step with the right-hand side in numpy over the batch (a reference)."""
+        state, u, dt = self._check_step_inputs(state, u, action, dt)
+        z = state.T.copy()
+        rate = np.zeros_like(u) if action == "delta" else u
+        if action == "delta":
+            z[1] = u
+        n = self._substeps(dt)
+        h = dt / n
+
+        def f(x: np.ndarray) -> np.ndarray:
+            return np.stack(np.broadcast_arrays(*self._rhs_rows(x, rate, MB_NUMPY)))
+
+        with np.errstate(divide="ignore", invalid="ignore"):  # unselected branches only
+            for _ in range(n):
+                k1 = f(z)
+                k2 = f(z + 0.5 * h * k1)
+                k3 = f(z + 0.5 * h * k2)
+                k4 = f(z + h * k3)
+                z = z + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+                wheels = slice(_HEAD + WHEEL_SPEEDS.start, _HEAD + WHEEL_SPEEDS.stop)
+                z[wheels] = np.maximum(z[wheels], 0.0)
+        return self._with_frenet(np.ascontiguousarray(z.T), state)
+
+    def step_scalar(
+        self, state: np.ndarray, u: np.ndarray, action: str, dt: float = DT
+    ) -> np.ndarray:
+        """The same step with the package's own scalar ``vehicle_dynamics_mb``, one sample after
+        the other (the reference of the tests; about 4 s per sample and lap)."""
+        state, u, dt = self._check_step_inputs(state, u, action, dt)
+        _, vehicle_dynamics_mb, _ = _import_commonroad()
+        n = self._substeps(dt)
+        h = dt / n
+
+        def f(z: np.ndarray, rate: float) -> np.ndarray:
+            mb = z[_HEAD:].tolist()
+            steer_rate = (z[1] - mb[2]) / self.steer_lag
+            accel = self.speed_gains[0] * (self.v_x - mb[3]) + self.speed_gains[1] * z[2]
+            rhs = vehicle_dynamics_mb(mb, [float(steer_rate), float(accel)], self.p)
+            return np.array([0.0, rate, self.v_x - mb[3], *rhs])
+
         out = state.copy()
-        for i in range(b):
+        for i in range(state.shape[0]):
             z = state[i].copy()
             if action == "delta":
                 z[1], rate = u[i], 0.0
             else:
                 rate = float(u[i])
-            out[i] = self._integrate(z, rate, dt)
-        mb = out[:, _HEAD:]
-        out[:, 0], _ = self.track.to_frenet(mb[:, 0], mb[:, 1], sigma_guess=state[:, 0])
-        return out
+            for _ in range(n):
+                k1 = f(z, rate)
+                k2 = f(z + 0.5 * h * k1, rate)
+                k3 = f(z + 0.5 * h * k2, rate)
+                k4 = f(z + h * k3, rate)
+                z = z + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+                z[_HEAD + 23 : _HEAD + 27] = np.maximum(z[_HEAD + 23 : _HEAD + 27], 0.0)
+            out[i] = z
+        return self._with_frenet(out, state)
 
     def observe(self, state: np.ndarray) -> np.ndarray:
         state = self._as_state(state)
         mb = state[:, _HEAD:]
-        sigma, d = self.track.to_frenet(mb[:, 0], mb[:, 1], sigma_guess=state[:, 0])
+        # sigma is the foot point found by initial_state / step: project once for d
+        sigma = state[:, 0].copy()
+        cx, cy = self.track.to_cartesian(sigma, 0.0)
+        psi = self.track.heading(sigma)
+        d = -(mb[:, 0] - cx) * np.sin(psi) + (mb[:, 1] - cy) * np.cos(psi)
         beta = np.arctan2(mb[:, 10], mb[:, 3])
-        phi = _wrap(mb[:, 4] - self.track.heading(sigma))
+        phi = _wrap(mb[:, 4] - psi)
         return np.stack([beta, mb[:, 5], sigma, d, phi, state[:, 1]], axis=1)
 
     def wheel_angle(self, state: np.ndarray) -> np.ndarray:
@@ -221,12 +326,22 @@ class CommonRoadPlant(Plant):
         """Lateral acceleration of the sprung mass in the body frame, ``dv_y/dt + r v_x``
         (m/s^2), from the MB model's own right-hand side."""
         state = self._as_state(state)
-        out = np.empty(state.shape[0])
-        for i, z in enumerate(state):
-            mb, inputs = self._inputs(z)
-            f = self._mb(mb, inputs, self.p)
-            out[i] = f[10] + mb[5] * mb[3]
-        return out
+        if "a_y" not in self._compiled:
+            z = ca.SX.sym("z", _HEAD + N_MB)
+            a_y = self._lateral_acceleration_rows(ca.vertsplit(z), MB_CASADI)
+            fn = ca.Function(f"commonroad_{self.vehicle}_a_y", [z], [ca.cse(a_y)], ["z"], ["a_y"])
+            self._compiled["a_y"] = BatchFunction(fn)
+        return self._compiled["a_y"](state)[0][:, 0]
+
+    def lateral_acceleration_numpy(self, state: np.ndarray) -> np.ndarray:
+        """:meth:`lateral_acceleration` in numpy (a reference)."""
+        z = self._as_state(state).T
+        with np.errstate(divide="ignore", invalid="ignore"):  # unselected branches only
+            return np.asarray(self._lateral_acceleration_rows(z, MB_NUMPY), dtype=float)
+
+    def _lateral_acceleration_rows(self, z: Any, lib: Any) -> Any:
+        f = self._rhs_rows(z, 0.0, lib)
+        return f[_HEAD + 10] + z[_HEAD + 5] * z[_HEAD + 3]
 
     def describe(self) -> dict[str, Any]:
         return {
