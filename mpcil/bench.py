@@ -12,6 +12,8 @@ Prints a Markdown table; ``--json PATH`` writes all results.
     python -m mpcil.bench --backends qp --batches 64 --configs delta_rate/setpoint/30
     python -m mpcil.bench --rollout       # one closed-loop step per policy, solve vs the rest
                                           # (mpcil.bench_rollout; batches 1,10, 1 thread)
+    python -m mpcil.bench --plants        # the plants' step time at batches 1,10
+                                          # (mpcil.bench_plants)
 """
 
 from __future__ import annotations
@@ -295,6 +297,11 @@ def main(argv: list[str] | None = None) -> int:
         "runs it), split into the MPC solve and everything else",
     )
     ap.add_argument(
+        "--plants",
+        action="store_true",
+        help="time the plants' step per batch size (mpcil.bench_plants)",
+    )
+    ap.add_argument(
         "--steps",
         type=int,
         default=None,
@@ -352,9 +359,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads is None:
         args.threads = 1 if args.rollout else 2
     if args.batches is None:
-        args.batches = "1,10" if args.rollout else "1,10,64"
+        args.batches = "1,10" if args.rollout or args.plants else "1,10,64"
     if args.rollout:
         return _main_rollout(ap, args)
+    if args.plants:
+        return _main_plants(ap, args)
     if args.backends is None:
         args.backends = ",".join(b for b in BACKENDS if not (args.quick and b == "qp-torch"))
     try:
@@ -411,6 +420,27 @@ def _main_rollout(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         args.repeats = 3 if args.quick else 9
     report = bench_rollout.run(args)
     print(bench_rollout.markdown(report))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=2)
+    return 0
+
+
+def _main_plants(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    from mpcil import bench_plants
+
+    try:
+        batches = tuple(int(b) for b in args.batches.split(",") if b)
+        if not batches or min(batches) < 1:
+            raise ValueError("batch sizes must be positive integers")
+        steps = bench_plants.STEPS if args.steps is None else args.steps
+        if steps < 1:
+            raise ValueError("--steps must be >= 1")
+    except ValueError as exc:
+        ap.error(str(exc))
+    repeats = args.repeats if args.repeats is not None else (3 if args.quick else 9)
+    report = bench_plants.run(batches=batches, repeats=repeats, steps=steps)
+    print(bench_plants.markdown(report))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2)

@@ -61,6 +61,17 @@ def _import_commonroad() -> tuple[Callable, Callable, Callable]:
     return init_mb, vehicle_dynamics_mb, setup_vehicle_parameters
 
 
+def _package_version() -> str:
+    """The installed ``commonroad-vehicle-models`` (its parameter files are read at run time;
+    the port follows 3.0.2's equations, checked against the installed package by the tests)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("commonroad-vehicle-models")
+    except PackageNotFoundError:  # pragma: no cover - importable but not installed as a dist
+        return "unknown"
+
+
 def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
@@ -348,7 +359,8 @@ class CommonRoadPlant(Plant):
             "name": self.name,
             "v_x": self.v_x,
             "vehicle": self.vehicle,
-            "model": "commonroad-vehicle-models multi-body (vehicle_dynamics_mb)",
+            "model": "commonroad-vehicle-models multi-body (vehicle_dynamics_mb), array port",
+            "package_version": _package_version(),
             "steer_lag": self.steer_lag,
             "speed_gains": list(self.speed_gains),
             "substep": self.substep,

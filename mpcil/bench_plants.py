@@ -1,0 +1,108 @@
+"""``python -m mpcil.bench --plants``: the plants' step time per batch size, in one run.
+
+For every plant and batch size it times a window of closed-loop-like plant calls (``step`` at
+0.1 s with ``action="delta"``, then ``observe`` and ``lateral_acceleration``, as a rollout
+makes them) on ``Track.paper()``, round robin over plants and batches in each repeat so that a
+change of machine load hits all alike, and reports the median over repeats of the time per step,
+and each plant's ratio of batch B to batch 1 (the cost of the batch). ``commonroad/package`` is
+the same plant stepped by the package's own scalar ``vehicle_dynamics_mb``, sample after sample
+(:meth:`mpcil.plants.commonroad.CommonRoadPlant.step_scalar`, what ``plant=commonroad`` did
+before it was batched).
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+PLANT_CASES = ("bicycle", "pacejka", "commonroad", "commonroad/package")
+STEPS = 20
+
+
+def _stepper(name: str, track: Any) -> tuple[Any, Callable[..., np.ndarray]]:
+    from mpcil.plants import make_plant
+
+    base = name.split("/")[0]
+    plant = make_plant(base, track)
+    step = plant.step_scalar if name.endswith("/package") else plant.step
+    return plant, step
+
+
+def _window(plant: Any, step: Callable[..., np.ndarray], state: np.ndarray, n: int) -> float:
+    """Seconds per step over ``n`` steps of a gentle lane keeper."""
+    wheelbase = 2.6
+    t0 = time.perf_counter()
+    for _ in range(n):
+        obs = plant.observe(state)
+        plant.lateral_acceleration(state)
+        u = wheelbase * plant.track.kappa(obs[:, 2] + 10.0) - 0.04 * obs[:, 3] - 0.5 * obs[:, 4]
+        state = step(state, u, "delta", 0.1)
+    return (time.perf_counter() - t0) / n
+
+
+def run(
+    plants: tuple[str, ...] = PLANT_CASES,
+    batches: tuple[int, ...] = (1, 10),
+    repeats: int = 9,
+    steps: int = STEPS,
+) -> dict[str, Any]:
+    """Median time per step (us) for each (plant, batch), and the batch ratios."""
+    from mpcil.bench import machine
+    from mpcil.track import Track
+
+    track = Track.paper()
+    rigs = {}
+    for name in plants:
+        plant, step = _stepper(name, track)
+        for b in batches:
+            s0 = np.zeros((b, 6))
+            s0[:, 3] = np.linspace(-0.3, 0.3, b)
+            state = plant.initial_state(s0)
+            _window(plant, step, state, 2)  # builds and loads the compiled functions
+            rigs[(name, b)] = (plant, step, state)
+    times: dict[tuple[str, int], list[float]] = {k: [] for k in rigs}
+    for _ in range(repeats):
+        for key, (plant, step, state) in rigs.items():
+            times[key].append(_window(plant, step, state, steps))
+    rows = []
+    for name in plants:
+        med = {b: statistics.median(times[(name, b)]) * 1e6 for b in batches}
+        rows.append(
+            {
+                "plant": name,
+                "us_per_step": med,
+                "ratio_to_batch_1": {b: med[b] / med[batches[0]] for b in batches},
+                "lap_seconds": {b: med[b] * 864 * 1e-6 for b in batches},
+            }
+        )
+    return {
+        "machine": machine(),
+        "load": [round(x, 2) for x in os.getloadavg()],
+        "repeats": repeats,
+        "steps": steps,
+        "batches": list(batches),
+        "rows": rows,
+    }
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """The report as a Markdown table."""
+    bs = report["batches"]
+    head = " | ".join(f"B={b} (us)" for b in bs)
+    ratio = " | ".join(f"B={b} / B={bs[0]}" for b in bs[1:])
+    lines = [
+        f"plant step + observe + a_y per 0.1 s step, median of {report['repeats']} windows of "
+        f"{report['steps']} steps (load average {report['load'][0]})",
+        "",
+        f"| plant | {head} | {ratio} | 864-step lap at B={bs[0]} (s) |",
+        "|---" * (2 + len(bs) + max(0, len(bs) - 1)) + "|",
+    ]
+    for r in report["rows"]:
+        cells = " | ".join(f"{r['us_per_step'][b]:.0f}" for b in bs)
+        ratios = " | ".join(f"{r['ratio_to_batch_1'][b]:.2f}" for b in bs[1:])
+        lines.append(f"| {r['plant']} | {cells} | {ratios} | {r['lap_seconds'][bs[0]]:.2f} |")
+    return "\n".join(lines)
