@@ -336,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         kwargs = dict(_parse_option(o) for o in args.options)
         m = measure_mismatch(args.plant, n_laps=args.laps, seed=args.seed, plant_kwargs=kwargs)
-    except (ValueError, TypeError) as err:
+    except (ValueError, TypeError, RuntimeError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(markdown(m))
