@@ -439,7 +439,7 @@ def _main_plants(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     except ValueError as exc:
         ap.error(str(exc))
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 9)
-    report = bench_plants.run(batches=batches, repeats=repeats, steps=steps)
+    report = bench_plants.run(bench_plants.PLANT_CASES, batches, repeats, steps)
     print(bench_plants.markdown(report))
     if args.json:
         with open(args.json, "w") as f:
