@@ -3,8 +3,9 @@
 For every plant and batch size it times a window of closed-loop-like plant calls (``step`` at
 0.1 s with ``action="delta"``, then ``observe`` and ``lateral_acceleration``, as a rollout
 makes them) on ``Track.paper()``, round robin over plants and batches in each repeat so that a
-change of machine load hits all alike, and reports the median over repeats of the time per step,
-and each plant's ratio of batch B to batch 1 (the cost of the batch). ``commonroad/package`` is
+change of machine load hits all alike, and reports the median over repeats of the CPU time per step (this process's: the code is
+single-threaded, and on a shared machine wall time mostly measures the other jobs; the wall
+medians are in the JSON), and each plant's ratio of batch B to batch 1 (the cost of the batch). ``commonroad/package`` is
 the same plant stepped by the package's own scalar ``vehicle_dynamics_mb``, sample after sample
 (:meth:`mpcil.plants.commonroad.CommonRoadPlant.step_scalar`, what ``plant=commonroad`` did
 before it was batched).
@@ -32,16 +33,18 @@ def _stepper(name: str, track: Any) -> tuple[Any, Callable[..., np.ndarray]]:
     return plant, step
 
 
-def _window(plant: Any, step: Callable[..., np.ndarray], state: np.ndarray, n: int) -> float:
-    """Seconds per step over ``n`` steps of a gentle lane keeper."""
+def _window(
+    plant: Any, step: Callable[..., np.ndarray], state: np.ndarray, n: int
+) -> tuple[float, float]:
+    """CPU and wall seconds per step over ``n`` steps of a gentle lane keeper."""
     wheelbase = 2.6
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     for _ in range(n):
         obs = plant.observe(state)
         plant.lateral_acceleration(state)
         u = wheelbase * plant.track.kappa(obs[:, 2] + 10.0) - 0.04 * obs[:, 3] - 0.5 * obs[:, 4]
         state = step(state, u, "delta", 0.1)
-    return (time.perf_counter() - t0) / n
+    return (time.process_time() - c0) / n, (time.perf_counter() - t0) / n
 
 
 def run(
@@ -64,17 +67,21 @@ def run(
             state = plant.initial_state(s0)
             _window(plant, step, state, 2)  # builds and loads the compiled functions
             rigs[(name, b)] = (plant, step, state)
-    times: dict[tuple[str, int], list[float]] = {k: [] for k in rigs}
+    cpu: dict[tuple[str, int], list[float]] = {k: [] for k in rigs}
+    wall: dict[tuple[str, int], list[float]] = {k: [] for k in rigs}
     for _ in range(repeats):
         for key, (plant, step, state) in rigs.items():
-            times[key].append(_window(plant, step, state, steps))
+            c, w = _window(plant, step, state, steps)
+            cpu[key].append(c)
+            wall[key].append(w)
     rows = []
     for name in plants:
-        med = {b: statistics.median(times[(name, b)]) * 1e6 for b in batches}
+        med = {b: statistics.median(cpu[(name, b)]) * 1e6 for b in batches}
         rows.append(
             {
                 "plant": name,
                 "us_per_step": med,
+                "wall_us_per_step": {b: statistics.median(wall[(name, b)]) * 1e6 for b in batches},
                 "ratio_to_batch_1": {b: med[b] / med[batches[0]] for b in batches},
                 "lap_seconds": {b: med[b] * 864 * 1e-6 for b in batches},
             }
@@ -95,7 +102,8 @@ def markdown(report: dict[str, Any]) -> str:
     head = " | ".join(f"B={b} (us)" for b in bs)
     ratio = " | ".join(f"B={b} / B={bs[0]}" for b in bs[1:])
     lines = [
-        f"plant step + observe + a_y per 0.1 s step, median of {report['repeats']} windows of "
+        f"plant step + observe + a_y per 0.1 s step: CPU time of this process (a shared "
+        f"machine's load does not count), median of {report['repeats']} windows of "
         f"{report['steps']} steps (load average {report['load'][0]})",
         "",
         f"| plant | {head} | {ratio} | 864-step lap at B={bs[0]} (s) |",
