@@ -12,8 +12,9 @@ Prints a Markdown table; ``--json PATH`` writes all results.
     python -m mpcil.bench --backends qp --batches 64 --configs delta_rate/setpoint/30
     python -m mpcil.bench --rollout       # one closed-loop step per policy, solve vs the rest
                                           # (mpcil.bench_rollout; batches 1,10, 1 thread)
-    python -m mpcil.bench --plants        # the plants' step time at batches 1,10
-                                          # (mpcil.bench_plants)
+    python -m mpcil.bench --plants        # the plants' step time at batches 1,10 and the
+                                          # human's laps on them (mpcil.bench_plants;
+                                          # --quick: no human laps)
 """
 
 from __future__ import annotations
@@ -439,7 +440,9 @@ def _main_plants(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     except ValueError as exc:
         ap.error(str(exc))
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 9)
-    report = bench_plants.run(bench_plants.PLANT_CASES, batches, repeats, steps)
+    report = bench_plants.run(
+        bench_plants.PLANT_CASES, batches, repeats, steps, human=not args.quick
+    )
     print(bench_plants.markdown(report))
     if args.json:
         with open(args.json, "w") as f:

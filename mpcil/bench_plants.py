@@ -33,6 +33,61 @@ def _stepper(name: str, track: Any) -> tuple[Any, Callable[..., np.ndarray]]:
     return plant, step
 
 
+def _package_stepped(track: Any) -> Any:
+    """``commonroad`` whose step and a_y are the package's scalar functions, per sample (what
+    the plant was before it was batched), for the human-lap timing."""
+    from mpcil.plants.commonroad import CommonRoadPlant
+
+    class PackageStepped(CommonRoadPlant):
+        def step(self, state: Any, u: Any, action: str, dt: float = 0.1) -> np.ndarray:
+            return self.step_scalar(state, u, action, dt)
+
+        def lateral_acceleration(self, state: Any) -> np.ndarray:
+            from vehiclemodels.vehicle_dynamics_mb import vehicle_dynamics_mb
+
+            out = []
+            for z in self._as_state(state):
+                mb = z[3:].tolist()
+                steer = (z[1] - mb[2]) / self.steer_lag
+                acc = self.speed_gains[0] * (self.v_x - mb[3]) + self.speed_gains[1] * z[2]
+                out.append(vehicle_dynamics_mb(mb, [steer, acc], self.p)[10] + mb[5] * mb[3])
+            return np.array(out)
+
+    return PackageStepped(track)
+
+
+def human_laps(
+    plants: tuple[str, ...] = PLANT_CASES, laps: tuple[int, ...] = (1, 10), repeats: int = 3
+) -> dict[str, dict[int, float]]:
+    """Median CPU seconds of the calibrated human driving ``laps`` laps (batched) on each plant
+    (``*/package``: one lap, once: it costs seconds per lap)."""
+    import warnings
+
+    from mpcil.human.driver import HumanDriver
+    from mpcil.plants import make_plant
+    from mpcil.track import Track
+
+    track = Track.paper()
+    with warnings.catch_warnings():  # plants without a calibration borrow pacejka's
+        warnings.simplefilter("ignore", UserWarning)
+        drivers = {
+            name: HumanDriver(
+                _package_stepped(track) if name.endswith("/package") else make_plant(name, track)
+            )
+            for name in plants
+        }
+    times: dict[str, dict[int, list[float]]] = {n: {b: [] for b in laps} for n in plants}
+    for r in range(repeats):
+        for name, driver in drivers.items():
+            for b in laps:
+                if name.endswith("/package") and (b != laps[0] or r > 0):
+                    continue
+                c0 = time.process_time()
+                driver.drive(n_laps=b, seed=0)
+                times[name][b].append(time.process_time() - c0)
+    return {n: {b: statistics.median(v) for b, v in t.items() if v} for n, t in times.items()}
+
+
 def _window(
     plant: Any, step: Callable[..., np.ndarray], state: np.ndarray, n: int
 ) -> tuple[float, float]:
@@ -52,8 +107,10 @@ def run(
     batches: tuple[int, ...] = (1, 10),
     repeats: int = 9,
     steps: int = STEPS,
+    human: bool = True,
 ) -> dict[str, Any]:
-    """Median time per step (us) for each (plant, batch), and the batch ratios."""
+    """Median CPU time per step (us) for each (plant, batch), the batch ratios and (``human``)
+    the CPU time of the human's laps on each plant."""
     from mpcil.bench import machine
     from mpcil.track import Track
 
@@ -86,7 +143,9 @@ def run(
                 "lap_seconds": {b: med[b] * 864 * 1e-6 for b in batches},
             }
         )
+    laps = human_laps(plants) if human else {}
     return {
+        "human_lap_cpu_seconds": laps,
         "machine": machine(),
         "load": [round(x, 2) for x in os.getloadavg()],
         "repeats": repeats,
@@ -113,4 +172,14 @@ def markdown(report: dict[str, Any]) -> str:
         cells = " | ".join(f"{r['us_per_step'][b]:.0f}" for b in bs)
         ratios = " | ".join(f"{r['ratio_to_batch_1'][b]:.2f}" for b in bs[1:])
         lines.append(f"| {r['plant']} | {cells} | {ratios} | {r['lap_seconds'][bs[0]]:.2f} |")
+    laps = report.get("human_lap_cpu_seconds") or {}
+    if laps:
+        lines += [
+            "",
+            "| plant | the synthetic human: 1 lap (CPU s) | 10 laps, batched (CPU s) |",
+            "|---|---|---|",
+        ]
+        for name, t in laps.items():
+            ten = f"{t[10]:.2f}" if 10 in t else "(not run)"
+            lines.append(f"| {name} | {t.get(1, float('nan')):.2f} | {ten} |")
     return "\n".join(lines)
