@@ -145,7 +145,7 @@ class CommonRoadPlant(Plant):
     def __getstate__(self) -> dict[str, Any]:
         """Pickle without the compiled substeps (rebuilt on first use)."""
         state = self.__dict__.copy()
-        state["_compiled"] = {}
+        state["_symbolic"], state["_compiled"] = {}, {}
         return state
 
     # ------------------------------------------------------------------ dynamics
@@ -186,7 +186,7 @@ class CommonRoadPlant(Plant):
 
     def _substep_function(self, action: str, n: int) -> BatchFunction:
         """The RK4 substep compiled to C and applied ``n`` times per sample (or run in CasADi's
-        virtual machine without a compiler: the same numbers)."""
+        virtual machine without a compiler: the same numbers to rounding)."""
         key = (action, n)
         if key not in self._compiled:
             if action not in self._symbolic:
