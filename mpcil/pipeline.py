@@ -148,7 +148,8 @@ def run_row(
     The steps of paper sec. 4: the policy is built, trained through ``row.stages`` on windows
     of the demonstrations, driven for one closed-loop lap from s0 = 0 on the plant (a policy
     that replays the demonstrations, the Human row, returns their laps instead), and scored by
-    every registered metric.
+    every registered metric (the ``diag/`` diagnostics also see the trained policy, the
+    held-out OL windows and the training record: docs/metrics.md).
 
     Args:
         row: the row's objects.
@@ -201,7 +202,14 @@ def run_row(
             ol = ol_predictions(policy, datamodule)
         seconds["ol"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    ctx = MetricContext(rollouts, demos, ol)
+    ctx = MetricContext(
+        rollouts,
+        demos,
+        ol,
+        policy=policy,
+        ol_batch=None if datamodule is None else datamodule.validation_batch("ol"),
+        training=training,
+    )
     values = metrics_mod.compute(ctx)
     seconds["metrics"] = time.perf_counter() - t0
     result = RowResult(
@@ -280,7 +288,11 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
     tracker.log_dict(dataset, "dataset.json")
     if result.training is not None:
         tracker.log_dict(
-            {"stages": result.training["stages"], "time_s": result.training["time_s"]},
+            {
+                "stages": result.training["stages"],
+                "theta": result.training.get("theta", []),
+                "time_s": result.training["time_s"],
+            },
             "training.json",
         )
     band = human_band(ctx.human_model)

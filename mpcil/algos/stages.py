@@ -251,6 +251,32 @@ class _History(L.Callback):
         self._grab(trainer, "train")
 
 
+class _ThetaHistory(L.Callback):
+    """theta (the policy's ``mpc_parameters()``) at the stage's start and after every training
+    epoch, for the ``diag/theta_change`` metric; it only reads the parameters."""
+
+    def __init__(self, stage: str) -> None:
+        self.stage = stage
+        self.learned = False
+        self.values: list[list[float]] = []
+
+    def _snapshot(self, pl_module: Any) -> None:
+        params = pl_module.mpc_parameters()
+        self.values.append([float(v) for p in params for v in p.detach().reshape(-1)])
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: Any) -> None:
+        self.learned = any(p.requires_grad for p in pl_module.mpc_parameters())
+        self._snapshot(pl_module)
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: Any) -> None:
+        self._snapshot(pl_module)
+
+    def record(self, names: list[str]) -> dict[str, Any]:
+        """``{"stage", "learned", "names", "values"}``: ``values[e]`` is theta after epoch ``e``
+        (``values[0]``: before the first)."""
+        return {"stage": self.stage, "learned": self.learned, "names": names, "values": self.values}
+
+
 class _RestoreBest(L.Callback):
     """Remember the weights of the epoch with the lowest ``monitor`` and put them back at the end."""
 
@@ -319,11 +345,15 @@ def fit(
         max_time: wall-clock limit (s) over all stages; training stops at the next check after it.
 
     Returns:
-        ``{"stages": [per-stage summary], "history": {metric: per-epoch list}, "time_s": float}``.
+        ``{"stages": [per-stage summary], "history": {metric: per-epoch list}, "theta": [per
+        stage: theta before and after each epoch, see _ThetaHistory.record], "time_s": float}``
+        (``theta`` is empty for a policy without MPC parameters).
     """
     _check(policy, stages, datamodule, plant)
     t0 = time.perf_counter()
-    summaries, history = [], {}
+    summaries, history, thetas = [], {}, []
+    mpc_params = getattr(policy, "mpc_parameters", None)
+    has_theta = mpc_params is not None and bool(mpc_params())
     for stage in stages:
         elapsed = time.perf_counter() - t0
         if max_time is not None and elapsed >= max_time:
@@ -337,6 +367,9 @@ def fit(
         best = _RestoreBest(f"{stage.name}/val_loss") if stage.restore_best else None
         if best is not None:
             callbacks.append(best)
+        theta = _ThetaHistory(stage.name) if has_theta else None
+        if theta is not None:
+            callbacks.append(theta)
         ts = time.perf_counter()
         with _quiet_lightning():
             trainer = L.Trainer(
@@ -365,6 +398,8 @@ def fit(
         history.update(rec.values)
         last = {k.split("/", 1)[1]: v[-1] for k, v in rec.values.items() if v}
         extra = best.restore(policy) if best is not None else {}
+        if theta is not None:
+            thetas.append(theta.record(_theta_names(policy)))
         summaries.append(
             {
                 "name": stage.name,
@@ -375,4 +410,17 @@ def fit(
                 **extra,
             }
         )
-    return {"stages": summaries, "history": history, "time_s": time.perf_counter() - t0}
+    return {
+        "stages": summaries,
+        "history": history,
+        "theta": thetas,
+        "time_s": time.perf_counter() - t0,
+    }
+
+
+def _theta_names(policy: Any) -> list[str]:
+    """Names of the flattened ``mpc_parameters()``: the learned scalars' when they match one to
+    one (the MPC's theta names, NN-MPC's log_W_u), else ``theta_0, theta_1, ...``."""
+    n = sum(p.numel() for p in policy.mpc_parameters())
+    names = list(policy.learned_scalars())
+    return names if len(names) == n else [f"theta_{i}" for i in range(n)]

@@ -8,7 +8,8 @@
 See docs/metrics.md (definitions) and docs/plugins.md (adding a metric from another package).
 """
 
-from mpcil.metrics import builtin  # noqa: E402,F401  (registers the built-in metrics)
+# registers the built-in metrics, then the diag/ ones (in this order: the listing's)
+from mpcil.metrics import builtin, diag  # noqa: E402,F401
 from mpcil.metrics.context import MetricContext
 from mpcil.metrics.likelihood import HumanLateralModel, gaussian_density
 from mpcil.metrics.registry import (

@@ -1,7 +1,9 @@
-"""What a metric sees: the closed-loop rollouts, the demonstrations and the open-loop batch."""
+"""What a metric sees: the closed-loop rollouts, the demonstrations, the open-loop batch and,
+for the diagnostics (``diag/`` metrics), the trained policy and its training record."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from functools import cached_property
 from typing import Any
 
@@ -25,6 +27,13 @@ class MetricContext:
             batch (arrays or tensors of equal shape), or ``None`` (no policy, e.g. the Human row).
         human_model: the :class:`HumanLateralModel` of ``demos.laps``; fitted lazily on first
             access and cached, or passed in to share one fit between contexts.
+        policy: the trained policy (:class:`mpcil.policies.Policy`) whose rollouts are judged,
+            or ``None`` (a context rebuilt from artifacts). Read by the ``diag/`` metrics only.
+        ol_batch: the held-out open-loop windows (``DemoDataModule.validation_batch("ol")``:
+            ``states`` (W, T, nx), ``pose`` (W, T, 2) = the human's ``(d*, phi*)`` at
+            ``t + N``, ``pose_valid`` (W, T)), or ``None``.
+        training: what :func:`mpcil.algos.fit` returned (``stages``, ``history``, ``theta``),
+            or ``None`` when nothing was trained.
     """
 
     def __init__(
@@ -33,6 +42,10 @@ class MetricContext:
         demos: Any,
         ol: tuple[Any, Any] | None = None,
         human_model: HumanLateralModel | None = None,
+        *,
+        policy: Any = None,
+        ol_batch: Mapping[str, Any] | None = None,
+        training: Mapping[str, Any] | None = None,
     ) -> None:
         if isinstance(rollouts, Trajectory):
             rollouts = [rollouts]
@@ -61,9 +74,24 @@ class MetricContext:
                     f"MetricContext.ol: pred has shape {pred.shape} but target {target.shape}"
                 )
             ol = (pred, target)
+        if ol_batch is not None:
+            if not isinstance(ol_batch, Mapping) or "states" not in ol_batch:
+                raise ValueError(
+                    "MetricContext.ol_batch must be a mapping with 'states' (W, T, nx) and, for "
+                    "the SL diagnostics, 'pose' and 'pose_valid' (DemoDataModule."
+                    f"validation_batch('ol')); got {type(ol_batch).__name__}"
+                )
+        if training is not None and not isinstance(training, Mapping):
+            raise ValueError(
+                "MetricContext.training must be the mapping mpcil.algos.fit returns or None; "
+                f"got {type(training).__name__}"
+            )
         self.rollouts = rollouts
         self.demos = demos
         self.ol = ol
+        self.policy = policy
+        self.ol_batch = ol_batch
+        self.training = training
         if human_model is not None:
             self.__dict__["human_model"] = human_model
 

@@ -36,7 +36,8 @@ __all__ = [
 ]
 
 ENTRY_POINT_GROUP = "mpcil.metrics"
-_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
+_NAME = re.compile(r"^([a-z][a-z0-9_]*/)?[a-z][a-z0-9_]*$")
+"""A metric name: lower-case identifier, optionally under one namespace (``diag/cl_gap``)."""
 
 Metric = Callable[[Any], "float | dict[str, float]"]
 
@@ -64,7 +65,7 @@ def _check_name(name: str) -> str:
     if not isinstance(name, str) or not _NAME.match(name):
         raise ValueError(
             f"metric name {name!r} is invalid: use lower-case letters, digits and '_', starting "
-            "with a letter (it becomes an MLflow metric key)"
+            "with a letter, optionally after one 'namespace/' (it becomes an MLflow metric key)"
         )
     return name
 
@@ -94,6 +95,7 @@ def _load_entry_points() -> None:
         return
     _entry_points_loaded = True
     import mpcil.metrics.builtin  # noqa: F401  (the built-ins win name clashes)
+    import mpcil.metrics.diag  # noqa: F401  (then mpcil's diagnostics)
 
     for ep in sorted(_entry_points(), key=lambda e: e.name):
         dist = ep.dist.name if getattr(ep, "dist", None) is not None else "unknown distribution"

@@ -127,6 +127,11 @@ class Policy(L.LightningModule):
 
         return [closed_loop(self, plant, progress=progress)]
 
+    def mpc_parameters(self) -> list[torch.nn.Parameter]:
+        """The MPC's learnable parameters theta (paper sec. 4.5), flattened in this order by
+        the ``diag/theta_change`` record; none for a policy without an MPC."""
+        return []
+
     def learned_scalars(self) -> dict[str, float]:
         """The policy's learned scalars worth reading directly (the MPC's theta, NN-MPC's
         log W_u); none for a network alone."""

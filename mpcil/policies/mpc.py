@@ -54,5 +54,8 @@ class MPCPolicy(Policy):
     def param_groups(self) -> list[dict[str, Any]]:
         return [{"params": [self.theta], "lr": self.lr}]
 
+    def mpc_parameters(self) -> list[nn.Parameter]:
+        return [self.theta]
+
     def learned_scalars(self) -> dict[str, float]:
         return {n: float(v) for n, v in zip(self.mpc.theta_names, self.theta.detach())}

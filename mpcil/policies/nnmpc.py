@@ -84,5 +84,8 @@ class NNMPCPolicy(Policy):
             {"params": [self.log_w_u], "lr": self.mpc_lr},
         ]
 
+    def mpc_parameters(self) -> list[nn.Parameter]:
+        return [self.log_w_u]
+
     def learned_scalars(self) -> dict[str, float]:
         return {"log_W_u": float(self.log_w_u.detach())}
