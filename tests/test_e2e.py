@@ -91,6 +91,24 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
         assert key in m and math.isfinite(m[key]), key
     assert m["ol_error_std"] >= 0 and m["off_road"] >= 0 and m["srr"] >= 0
     assert 0 <= m["cl_likelihood"] < 10
+    # the diagnostics of an NN-MPC SL row (issue 9 item 3; docs/metrics.md)
+    for key in (
+        "diag/sl_r2_d",
+        "diag/sl_r2_d_copy",
+        "diag/sl_r2_phi",
+        "diag/sl_r2_phi_copy",
+        "diag/sl_gain_d",
+        "diag/saturated_fraction",
+        "diag/cl_gap",
+        "diag/d_spread_ratio",
+        "diag/d_wasserstein",
+    ):
+        assert key in m and math.isfinite(m[key]), key
+    assert m["diag/sl_r2_d"] <= 1 and m["diag/sl_r2_d_copy"] <= 1
+    assert 0 <= m["diag/saturated_fraction"] <= 1 and m["diag/d_spread_ratio"] >= 0
+    assert m["diag/d_wasserstein"] >= 0
+    # SL keeps NN-MPC's log W_u fixed: no learned MPC parameter, so theta_change does not apply
+    assert math.isnan(m["diag/theta_change"]) and math.isnan(m["diag/theta_change_stage_sl"])
     # training curve with per-epoch steps (smoke budget: 2 OL epochs)
     curve = tracker.client.get_metric_history(run_id, "train/sl/train_loss")
     assert sorted(x.step for x in curve) == [0, 1, 2]  # budget.ol_epochs=3
@@ -122,6 +140,10 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     assert {"t", "sigma", "d", "phi", "delta", "a_y", "action"} <= set(roll.columns)
     assert len(roll) > 800 and roll["sigma"].iloc[0] == pytest.approx(0.0)  # a lap from s0 = 0
     assert roll["d"].mean() == pytest.approx(m["lateral_deviation_mean"], rel=1e-6, abs=1e-9)
+    training = json.loads(get("training.json").read_text())
+    assert [(r["stage"], r["learned"], len(r["values"])) for r in training["theta"]] == [
+        ("sl", False, 4)  # theta before the first of 3 epochs and after each
+    ]
     state = torch.load(get("policy_state_dict.pt"), weights_only=True)
     assert state and all(torch.is_tensor(v) for v in state.values())
     assert get("lateral_deviation.png").read_bytes()[:4] == b"\x89PNG"
