@@ -74,6 +74,9 @@ class MPCPolicy(Policy):
         """
         return [{"params": [self.theta], "lr": self.lr}]
 
+    def mpc_parameters(self) -> list[nn.Parameter]:
+        return [self.theta]
+
     def learned_scalars(self) -> dict[str, float]:
         """The learned cost parameters.
 

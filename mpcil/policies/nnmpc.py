@@ -116,6 +116,9 @@ class NNMPCPolicy(Policy):
             {"params": [self.log_w_u], "lr": self.mpc_lr},
         ]
 
+    def mpc_parameters(self) -> list[nn.Parameter]:
+        return [self.log_w_u]
+
     def learned_scalars(self) -> dict[str, float]:
         """The learned MPC weight.
 
