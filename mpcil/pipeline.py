@@ -279,6 +279,7 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
         dataset.update(demos.describe())
     tracker.log_dict(dataset, "dataset.json")
     if result.training is not None:
+        tracker.log_metrics(result.training.get("metrics") or {})  # e.g. dagger/labels
         tracker.log_dict(
             {"stages": result.training["stages"], "time_s": result.training["time_s"]},
             "training.json",

@@ -10,3 +10,7 @@ val_windows: null          # held-out OL windows (null: one batch)
 cl_val_windows: null       # held-out CL windows (null: one batch)
 sc_grad_clip: 1.0          # SC gradient-norm clip (mpcil's stabilisation; null: none)
 sc_restore_best: true      # SC keeps the weights of its best validation epoch (mpcil's)
+dagger_iterations: 4       # algo=dagger: rounds of roll out, label, aggregate, retrain
+dagger_epochs: 5           # algo=dagger: BC epochs on the aggregate per round
+dagger_steps: 100          # algo=dagger: policy steps (0.1 s) per rollout (a CL window)
+dagger_windows: null       # algo=dagger: start windows per round (null: all CL training windows)

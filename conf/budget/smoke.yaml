@@ -10,3 +10,7 @@ val_windows: 16
 cl_val_windows: 4
 sc_grad_clip: 1.0
 sc_restore_best: true
+dagger_iterations: 1
+dagger_epochs: 1
+dagger_steps: 20
+dagger_windows: 4

@@ -1,7 +1,8 @@
 """Training algorithms (group ``algo``): ``bc``, ``sl``, ``sc`` and the staged combinations
-``sl_bc``, ``bc_sc``, ``sl_sc`` (paper sec. 3.4 and 4.5)."""
+``sl_bc``, ``bc_sc``, ``sl_sc`` (paper sec. 3.4 and 4.5), and ``dagger`` (beyond the paper)."""
 
 from mpcil.algos.bc import BehaviouralCloning, ol_predictions
+from mpcil.algos.dagger import DAgger
 from mpcil.algos.sc import StateCloning
 from mpcil.algos.sl import SupervisedLearning
 from mpcil.algos.stages import ALGOS, Budget, Stage, fit, make_datamodule, make_stages
@@ -10,6 +11,7 @@ __all__ = [
     "ALGOS",
     "BehaviouralCloning",
     "Budget",
+    "DAgger",
     "Stage",
     "StateCloning",
     "SupervisedLearning",

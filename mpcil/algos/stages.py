@@ -19,6 +19,7 @@ from typing import Any
 import lightning as L
 
 from mpcil.algos.bc import BehaviouralCloning
+from mpcil.algos.dagger import DAgger
 from mpcil.algos.sc import StateCloning, same_road
 from mpcil.algos.sl import SupervisedLearning
 
@@ -30,6 +31,7 @@ ALGOS: dict[str, tuple[str, ...]] = {
     "sl_bc": ("sl", "bc"),
     "bc_sc": ("bc", "sc"),
     "sl_sc": ("sl", "sc"),
+    "dagger": ("bc", "dagger"),
 }
 
 
@@ -40,7 +42,9 @@ class Budget:
     ``ol_epochs`` for every open-loop stage (BC, SL; paper: 25), ``sc_epochs`` for state cloning
     (paper: 100); batch sizes in windows; ``max_*_batches`` caps the batches of one epoch
     (``None``: all); ``val_windows`` / ``cl_val_windows`` the held-out windows (``None``: one
-    batch).
+    batch). ``dagger_*`` size ``algo=dagger`` (:mod:`mpcil.algos.dagger`): iterations, BC epochs
+    on the aggregate per iteration, policy steps per rollout, start windows per iteration
+    (``None``: every CL training window).
     """
 
     ol_epochs: int = 25
@@ -53,6 +57,10 @@ class Budget:
     cl_val_windows: int | None = None
     sc_grad_clip: float | None = 1.0
     sc_restore_best: bool = True
+    dagger_iterations: int = 4
+    dagger_epochs: int = 5
+    dagger_steps: int = 100
+    dagger_windows: int | None = None
 
     def __post_init__(self) -> None:
         if self.sc_grad_clip is not None and not self.sc_grad_clip > 0:
@@ -86,6 +94,10 @@ class Budget:
             max_cl_batches=1,
             val_windows=16,
             cl_val_windows=4,
+            dagger_iterations=1,
+            dagger_epochs=1,
+            dagger_steps=20,
+            dagger_windows=4,
         )
 
     def with_(self, **changes: Any) -> "Budget":
@@ -129,6 +141,7 @@ OBJECTIVES: dict[str, type] = {
     "bc": BehaviouralCloning,
     "sl": SupervisedLearning,
     "sc": StateCloning,
+    "dagger": DAgger,
 }
 """The built-in losses by stage name (what ``make_stages("sl_sc")`` uses)."""
 
@@ -151,6 +164,8 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
         algo = {name: OBJECTIVES[name]() for name in ALGOS[key]}
     out = []
     for name, objective in algo.items():
+        if hasattr(objective, "use_budget"):  # sizes itself from the budget (dagger)
+            objective.use_budget(budget)
         if getattr(objective, "data", "ol") == "cl":
             out.append(
                 Stage(
@@ -319,7 +334,10 @@ def fit(
         max_time: wall-clock limit (s) over all stages; training stops at the next check after it.
 
     Returns:
-        ``{"stages": [per-stage summary], "history": {metric: per-epoch list}, "time_s": float}``.
+        ``{"stages": [per-stage summary], "history": {metric: per-epoch list}, "metrics":
+        {name: value} (what stages report for the run, e.g. ``dagger/labels``), "time_s": float}``.
+        A stage whose objective is ``interactive`` (:class:`mpcil.algos.dagger.DAgger`) runs its
+        own loop (``objective.run``) instead of one Trainer.
     """
     _check(policy, stages, datamodule, plant)
     t0 = time.perf_counter()
@@ -330,6 +348,12 @@ def fit(
             summaries.append({"name": stage.name, "epochs": 0, "skipped": True})
             continue
         objective = _objective(stage, plant)
+        if getattr(objective, "interactive", False):  # runs its own loop (dagger)
+            remaining = None if max_time is None else max_time - elapsed
+            summary, values = objective.run(policy, datamodule, logger, progress, remaining)
+            summaries.append(summary)
+            history.update(values)
+            continue
         policy.objective = objective
         policy.learn_mpc_weights(stage.learn_mpc_weights)
         rec = _History(stage.name)
@@ -375,4 +399,10 @@ def fit(
                 **extra,
             }
         )
-    return {"stages": summaries, "history": history, "time_s": time.perf_counter() - t0}
+    metrics = {k: v for s in summaries for k, v in (s.get("metrics") or {}).items()}
+    return {
+        "stages": summaries,
+        "history": history,
+        "metrics": metrics,
+        "time_s": time.perf_counter() - t0,
+    }
