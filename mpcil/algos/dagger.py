@@ -264,8 +264,15 @@ class DAgger:
             if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
                 raise ValueError(f"dagger {key}={value!r} must be a positive integer (or null)")
         self.beta0, self.beta_decay = float(beta0), float(beta_decay)
-        self.driver_overrides = {k: float(v) for k, v in dict(driver or {}).items() if v is not None}
-        self.sizes = {"iterations": iterations, "epochs": epochs, "steps": steps, "windows": windows}
+        self.driver_overrides = {
+            k: float(v) for k, v in dict(driver or {}).items() if v is not None
+        }
+        self.sizes = {
+            "iterations": iterations,
+            "epochs": epochs,
+            "steps": steps,
+            "windows": windows,
+        }
         self.max_batches: int | None = None
         self.plant: Plant | None = None
         self._bc = AggregateBC()

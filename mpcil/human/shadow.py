@@ -118,9 +118,7 @@ class ShadowDriver:
             seen = obs
         e_chi, e_d = d.errors(seen, self.offset, self.offset_rate)
         k0 = self.base + k - n_delay - self.n_past
-        cue = (
-            e_d + v * self.t_cue * e_chi + self.cue_d @ self.commands[k0 : k0 + self.cue_d.size]
-        )
+        cue = e_d + v * self.t_cue * e_chi + self.cue_d @ self.commands[k0 : k0 + self.cue_d.size]
         self.accumulator += (p.acc_gain * cue - p.acc_leak * self.accumulator) * h
         self.accumulator[self.hold > 0] = 0.0
         self.hold -= 1
