@@ -82,8 +82,9 @@ def test_make_stages_and_budget():
     smoke = Budget.smoke()
     assert [(s.epochs, s.max_batches) for s in make_stages("bc_sc", smoke)] == [(2, 2), (1, 1)]
     assert set(ALGOS) == {"none", "bc", "sl", "sc", "sl_bc", "bc_sc", "sl_sc", "dagger"}
-    with pytest.raises(ValueError, match="unknown algo 'dagger'"):
-        make_stages("dagger")
+    assert [s.name for s in make_stages("dagger")] == ["bc", "dagger"]
+    with pytest.raises(ValueError, match="unknown algo 'gail'"):
+        make_stages("gail")
     with pytest.raises(ValueError, match="ol_epochs must be a positive integer"):
         Budget(ol_epochs=0)
 
