@@ -36,6 +36,9 @@ from mpcil.algos.bc import BehaviouralCloning
 from mpcil.plants.base import Plant
 from mpcil.vehicle import DT
 
+RNG_STREAM = 0xDA66
+"""Second seed word of DAgger's generator (window draws, mixture), beside the training seed."""
+
 
 class AggregateBC(BehaviouralCloning):
     """The BC loss on the aggregated dataset, logged as ``dagger/train_loss`` and
@@ -353,7 +356,7 @@ class DAgger:
         )
         starts = datamodule.data["cl_train"]["obs0"].numpy()
         batch = datamodule.ol_batch * datamodule.ol_steps  # samples per Adam step, as BC
-        rng = np.random.default_rng([datamodule.seed, 9])
+        rng = np.random.default_rng([datamodule.seed, RNG_STREAM])
         epochs, iterations = int(self.sizes["epochs"]), int(self.sizes["iterations"])
         history: dict[str, list[float]] = {}
         per_iteration: list[dict[str, float]] = []
