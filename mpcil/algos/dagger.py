@@ -36,7 +36,7 @@ from mpcil.algos.bc import BehaviouralCloning
 from mpcil.plants.base import Plant
 from mpcil.vehicle import DT
 
-RNG_STREAM = 0xDA66
+RNG_STREAM = 9
 """Second seed word of DAgger's generator (window draws, mixture), beside the training seed."""
 
 
