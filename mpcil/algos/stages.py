@@ -19,6 +19,7 @@ from typing import Any
 import lightning as L
 
 from mpcil.algos.bc import BehaviouralCloning
+from mpcil.algos.dagger import DAgger
 from mpcil.algos.sc import StateCloning, same_road
 from mpcil.algos.sl import SupervisedLearning
 
@@ -30,6 +31,7 @@ ALGOS: dict[str, tuple[str, ...]] = {
     "sl_bc": ("sl", "bc"),
     "bc_sc": ("bc", "sc"),
     "sl_sc": ("sl", "sc"),
+    "dagger": ("bc", "dagger"),
 }
 
 
@@ -45,6 +47,9 @@ class Budget:
     stage's own (``None``: ``ol_epochs``; the paper states no SL epoch count), ``sc_epochs`` for
     state cloning (paper: 100); ``max_*_batches`` caps the batches of one epoch (``None``: all);
     ``val_windows`` / ``cl_val_windows`` the held-out windows (``None``: one batch).
+    ``dagger_*`` size ``algo=dagger`` (:mod:`mpcil.algos.dagger`): iterations, BC epochs on the
+    aggregate per iteration, policy steps per rollout, start windows per iteration (``None``:
+    every CL training window).
 
     ``ol_batching`` reads the paper's "2257 samples, divided into batches of size 64, and where
     one batch is used for validation" (sec. 4.1), which mpcil's laps cannot match literally
@@ -55,7 +60,7 @@ class Budget:
       ``ceil(ol_samples / ol_batch)`` (36), one of them held out: the paper's number of steps
       per epoch (35), each batch about 20 of mpcil's windows.
 
-    docs/config.md argues the default; docs/findings.md measures what the choice changes.
+    docs/choices.md argues the default; docs/findings.md measures what the choice changes.
     """
 
     ol_epochs: int = 25
@@ -68,6 +73,10 @@ class Budget:
     cl_val_windows: int | None = None
     sc_grad_clip: float | None = 1.0
     sc_restore_best: bool = True
+    dagger_iterations: int = 4
+    dagger_epochs: int = 5
+    dagger_steps: int = 100
+    dagger_windows: int | None = None
     sl_epochs: int | None = None
     ol_batching: str = "windows"
     ol_samples: int = 2257
@@ -117,6 +126,10 @@ class Budget:
             max_cl_batches=1,
             val_windows=16,
             cl_val_windows=4,
+            dagger_iterations=1,
+            dagger_epochs=1,
+            dagger_steps=20,
+            dagger_windows=4,
         )
 
     def epochs_of(self, objective: Any) -> int:
@@ -187,6 +200,7 @@ OBJECTIVES: dict[str, type] = {
     "bc": BehaviouralCloning,
     "sl": SupervisedLearning,
     "sc": StateCloning,
+    "dagger": DAgger,
 }
 """The built-in losses by stage name (what ``make_stages("sl_sc")`` uses)."""
 
@@ -217,6 +231,8 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
         algo = {name: OBJECTIVES[name]() for name in ALGOS[key]}
     out = []
     for name, objective in algo.items():
+        if hasattr(objective, "use_budget"):  # sizes itself from the budget (dagger)
+            objective.use_budget(budget)
         if getattr(objective, "data", "ol") == "cl":
             out.append(
                 Stage(
@@ -423,8 +439,11 @@ def fit(
 
     Returns:
         ``{"stages": [per-stage summary], "history": {metric: per-epoch list}, "theta": [per
-        stage: theta before and after each epoch, see _ThetaHistory.record], "time_s": float}``
-        (``theta`` is empty for a policy without MPC parameters).
+        stage: theta before and after each epoch, see _ThetaHistory.record], "metrics":
+        {name: value} (what stages report for the run, e.g. ``dagger/labels``), "time_s": float}``
+        (``theta`` is empty for a policy without MPC parameters). A stage whose objective is
+        ``interactive`` (:class:`mpcil.algos.dagger.DAgger`) runs its own loop
+        (``objective.run``) instead of one Trainer.
     """
     _check(policy, stages, datamodule, plant)
     t0 = time.perf_counter()
@@ -437,6 +456,12 @@ def fit(
             summaries.append({"name": stage.name, "epochs": 0, "skipped": True})
             continue
         objective = _objective(stage, plant)
+        if getattr(objective, "interactive", False):  # runs its own loop (dagger)
+            remaining = None if max_time is None else max_time - elapsed
+            summary, values = objective.run(policy, datamodule, logger, progress, remaining)
+            summaries.append(summary)
+            history.update(values)
+            continue
         policy.objective = objective
         policy.learn_mpc_weights(stage.learn_mpc_weights)
         rec = _History(stage.name)
@@ -487,10 +512,12 @@ def fit(
                 **extra,
             }
         )
+    metrics = {k: v for s in summaries for k, v in (s.get("metrics") or {}).items()}
     return {
         "stages": summaries,
         "history": history,
         "theta": thetas,
+        "metrics": metrics,
         "time_s": time.perf_counter() - t0,
     }
 
