@@ -1,0 +1,261 @@
+"""The findings' predicates on synthetic run records with known verdicts (issue 9 item 4).
+
+Every finding is shown to hold, to fail and to be undetermined (a missing row, too few seeds,
+seeds straddling its threshold), from per-seed values written here by hand.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mpcil.findings import build_report, format_report, observations
+from mpcil.findings_rules import (
+    FAILS,
+    FINDINGS,
+    HOLDS,
+    ROW,
+    UNDETERMINED,
+    Observations,
+    by_key,
+    combine,
+    evaluate,
+    evaluate_clause,
+    gt,
+    lt,
+    m,
+)
+from mpcil.table import RunRecord
+
+SEEDS = ("0", "1", "2")
+
+# A table in which every finding holds, in every seed (seed i adds 0.01 i to CL).
+GOOD: dict[str, dict[str, float]] = {
+    "1": {
+        "off_road": 600,
+        "cl_likelihood": 0.05,
+        "ol_error_mean": 0.003,
+        "srr": 2.0,
+        "lateral_jerk_mean": 0.05,
+    },
+    "2": {
+        "off_road": 0,
+        "cl_likelihood": 0.9,
+        "ol_error_mean": 0.05,
+        "learned/d_bar": -0.5,
+        "lateral_deviation_mean": -0.53,
+        "srr": 7.0,
+        "lateral_jerk_mean": 0.07,
+    },
+    "3": {"off_road": 800, "cl_likelihood": 0.02, "lateral_jerk_mean": 1.3, "srr": 14.6},
+    "4": {"off_road": 0, "cl_likelihood": 1.2, "lateral_jerk_mean": 0.14, "srr": 18.0},
+    "5": {"off_road": 2, "cl_likelihood": 0.5, "lateral_jerk_mean": 0.1, "srr": 17.5},
+    "6": {"off_road": 678, "cl_likelihood": 0.02, "lateral_jerk_mean": 0.08, "srr": 5.8},
+    "7": {"off_road": 0, "cl_likelihood": 0.8, "lateral_jerk_mean": 0.11, "srr": 67.5},
+    "8": {"off_road": 0, "cl_likelihood": 0.93, "lateral_jerk_mean": 0.07, "srr": 23.3},
+    "9": {"off_road": 0, "cl_likelihood": 0.9, "lateral_jerk_mean": 0.1, "srr": 30.0},
+    "10": {"off_road": 300, "cl_likelihood": 0.1, "lateral_jerk_mean": 0.3, "srr": 40.0},
+    "human": {"off_road": 0, "cl_likelihood": 1.22, "srr": 19.5, "lateral_jerk_mean": 0.09},
+}
+
+
+def table(overrides: dict[tuple[str, str], list[float]] | None = None, seeds=SEEDS):
+    """Observations of GOOD over ``seeds``; ``overrides[(row, metric)]`` = per-seed values."""
+    values: dict = {}
+    for key, metrics in GOOD.items():
+        row = ROW[key]
+        for i, s in enumerate(seeds):
+            run = {k: (v + 0.01 * i if k == "cl_likelihood" else v) for k, v in metrics.items()}
+            for (r, metric), per_seed in (overrides or {}).items():
+                if r == key:
+                    if per_seed[i] is None:
+                        run.pop(metric, None)
+                    else:
+                        run[metric] = per_seed[i]
+            values.setdefault(row, {})[(s, "0")] = run
+    return Observations(values)
+
+
+def verdict(key: str, obs: Observations, min_seeds: int = 3) -> str:
+    return evaluate(by_key()[key], obs, min_seeds).verdict
+
+
+ALL = [f.key for f in FINDINGS]
+
+# One per-seed change per finding that makes it fail in every seed, and one that makes the
+# seeds straddle a threshold (true in some seeds, false in others).
+FAIL = {
+    "F1": {("1", "off_road"): [0, 0, 0]},
+    "F2": {("2", "learned/d_bar"): [0.3, 0.2, 0.1]},
+    "F3": {("4", "lateral_jerk_mean"): [2.0, 2.0, 2.0]},
+    "F4": {("5", "cl_likelihood"): [1.4, 1.3, 1.5]},
+    "F5": {("7", "off_road"): [5, 1, 9]},
+    "F6": {("10", "cl_likelihood"): [1.0, 1.1, 1.2]},
+    "F7": {("8", "srr"): [80.0, 90.0, 77.0]},
+    "Q1": {("9", "off_road"): [10, 20, 30]},
+}
+STRADDLE = {
+    "F1": {("1", "off_road"): [604, 0, 684]},
+    "F2": {("2", "off_road"): [0, 0, 3]},
+    "F3": {("4", "cl_likelihood"): [1.2, 0.01, 1.2]},
+    "F4": {("6", "off_road"): [0, 678, 0]},
+    "F5": {("8", "cl_likelihood"): [1.5, 0.3, 1.5]},
+    "F6": {("10", "off_road"): [300, 0, 0]},
+    "F7": {("8", "lateral_jerk_mean"): [0.07, 0.5, 0.07]},
+    "Q1": {("9", "cl_likelihood"): [0.9, 0.01, 0.9]},
+}
+NEEDS = {"F1": "1", "F2": "2", "F3": "3", "F4": "6", "F5": "7", "F6": "10", "F7": "8", "Q1": "9"}
+
+
+@pytest.mark.parametrize("key", ALL)
+def test_each_finding_holds_on_a_table_where_it_does(key):
+    assert verdict(key, table()) == HOLDS
+
+
+@pytest.mark.parametrize("key", ALL)
+def test_each_finding_fails_when_a_clause_is_false_in_every_seed(key):
+    assert set(FAIL) == set(ALL) and verdict(key, table(FAIL[key])) == FAILS
+    others = [k for k in ALL if k != key and verdict(k, table(FAIL[key])) == FAILS]
+    assert not others or key in ("F4", "F5", "F6"), others  # shared rows may fail together
+
+
+@pytest.mark.parametrize("key", ALL)
+def test_each_finding_is_undetermined_when_the_seeds_straddle(key):
+    res = evaluate(by_key()[key], table(STRADDLE[key]))
+    assert res.verdict == UNDETERMINED
+    assert "straddle" in res.why
+
+
+@pytest.mark.parametrize("key", ALL)
+def test_each_finding_is_undetermined_without_its_row_or_with_one_seed(key):
+    obs = table()
+    del obs.values[ROW[NEEDS[key]]]
+    res = evaluate(by_key()[key], obs)
+    assert res.verdict == UNDETERMINED and f"no FINISHED runs of {ROW[NEEDS[key]]}" in res.why
+    one = table(seeds=("0",))
+    assert verdict(key, one) == UNDETERMINED and verdict(key, one, min_seeds=1) == HOLDS
+
+
+def test_a_false_clause_beats_an_undetermined_one_and_mean_alone_never_decides():
+    assert combine([HOLDS, UNDETERMINED, FAILS]) == FAILS
+    assert combine([HOLDS, UNDETERMINED]) == UNDETERMINED and combine([HOLDS, HOLDS]) == HOLDS
+    # mean CL of row 5 (0.50) is below row 4's (0.61) but seed 1 has it above: undetermined
+    obs = table({("4", "cl_likelihood"): [1.0, 0.3, 0.55], ("5", "cl_likelihood"): [0.5, 0.5, 0.5]})
+    res = evaluate_clause(lt(m("5", "cl_likelihood"), m("4", "cl_likelihood")), obs)
+    assert res.verdict == UNDETERMINED and res.true == [True, False, True]
+    assert res.left == [0.5, 0.5, 0.5] and res.right == [1.0, 0.3, 0.55]
+
+
+def test_seeds_pair_runs_and_the_human_row_matches_on_the_demos_seed_only():
+    obs = Observations(
+        {
+            "a": {("0", "0"): {"x": 1.0}, ("1", "0"): {"x": 1.0}, ("0", "1"): {"x": 5.0}},
+            "human": {("0", "0"): {"x": 2.0}, ("0", "1"): {"x": 4.0}},
+        }
+    )
+    res = evaluate_clause(lt(m("a", "x"), m("human", "x")), obs, min_seeds=1)
+    assert res.seeds == [("0", "0"), ("0", "1"), ("1", "0")]
+    assert res.right == [2.0, 4.0, 2.0] and res.true == [True, False, True]
+    # unpaired seeds are left out: b has seed 2 only, a has 0 and 1 -> nothing to compare
+    obs.values["b"] = {("2", "0"): {"x": 0.0}}
+    res = evaluate_clause(gt(m("a", "x"), m("b", "x")), obs, min_seeds=1)
+    assert res.verdict == UNDETERMINED and res.seeds == [] and "no seed" in res.why
+
+
+def test_a_missing_or_nan_metric_is_skipped_not_counted():
+    obs = table({("2", "learned/d_bar"): [None, float("nan"), -0.5]})
+    res = evaluate(by_key()["F2"], obs)
+    clause = res.clauses[1]
+    assert clause.seeds == [("2", "0")] and "2 seed(s) lack a value" in clause.why
+    assert res.verdict == UNDETERMINED and evaluate(by_key()["F2"], obs, 1).verdict == HOLDS
+
+
+def _rec(row, seed, metrics, condition=None, start=0, status_plant="pacejka", demos="0"):
+    params = {
+        "seed": seed,
+        "demos_seed": demos,
+        "budget": "paper",
+        "plant": status_plant,
+        "backend": "qp" if row not in ("row1_nn_bc", "row7_nn_bc_sc", "human") else "none",
+        "policy": "human" if row == "human" else "x",
+    }
+    if condition is not None:
+        params["condition"] = condition
+    return RunRecord(f"{row}-{seed}-{condition}-{start}", row, params, metrics, start)
+
+
+def records_of(obs: Observations, condition=None, rows=None, start=0):
+    out = []
+    for row, runs in obs.values.items():
+        if rows is not None and row not in rows:
+            continue
+        for (s, d), metrics in runs.items():
+            out.append(_rec(row, s, metrics, condition, start, demos=d))
+    return out
+
+
+def test_a_condition_reads_the_rows_it_does_not_run_from_the_baseline():
+    base = records_of(table(), "baseline")
+    sc_rows = {ROW["7"], ROW["8"], ROW["10"]}
+    raw = records_of(table({("8", "cl_likelihood"): [0.1, 0.1, 0.1]}), "sc_raw", sc_rows, 10)
+    attempted = {"baseline": {r.row for r in base}, "sc_raw": set(sc_rows)}
+    report = build_report(base + raw, attempted, by_condition=True)
+    assert [c.condition for c in report.conditions] == ["baseline", "sc_raw"]
+    baseline, sc_raw = report.conditions
+    assert all(r.verdict == HOLDS for r in baseline.results)
+    assert ROW["1"] in sc_raw.inherited and ROW["8"] not in sc_raw.inherited
+    got = {r.finding.key: r.verdict for r in sc_raw.results}
+    assert got["F5"] == FAILS and got["F1"] == HOLDS  # row 8's CL < row 5's in every seed
+    # a row the condition tried but did not finish is missing, not inherited
+    attempted["sc_raw"].add(ROW["5"])
+    report = build_report(base + raw, attempted, by_condition=True)
+    sc_raw = report.conditions[1]
+    assert ROW["5"] not in sc_raw.inherited
+    f5 = next(r for r in sc_raw.results if r.finding.key == "F5")
+    assert f5.verdict == UNDETERMINED  # row 8 vs row 5 can no longer be read
+    assert "no FINISHED run of row5_nnmpc_sl_rate_d9_72 under condition=sc_raw" in f5.why
+    f4 = next(r for r in sc_raw.results if r.finding.key == "F4")
+    assert f4.verdict == UNDETERMINED and "under condition=sc_raw" in f4.why
+    # without --by: the baseline only, the other condition named on stderr
+    single = build_report(base + raw, attempted)
+    assert [c.condition for c in single.conditions] == ["baseline"]
+    assert "sc_raw" in single.messages[0]
+
+
+def test_newest_run_per_row_and_seed_counts_and_runs_without_a_condition_are_baseline():
+    old = records_of(table({("1", "off_road"): [0, 0, 0]}), None, start=0)
+    new = records_of(table(), None, start=5)
+    obs = observations(old + new)
+    assert obs.get(ROW["1"], "off_road", ("1", "0")) == 600
+    report = build_report(old + new)
+    assert report.conditions[0].condition == "baseline"
+    assert all(r.verdict == HOLDS for r in report.conditions[0].results)
+
+
+def test_reports_name_claim_numbers_and_verdict_in_every_format():
+    report = build_report(records_of(table()))
+    text = format_report(report, "text")
+    for f in FINDINGS:
+        assert f"{f.key} [holds] {f.title}" in text and f.claim in text
+    assert "off_road[row1_nn_bc] > 0: holds (true in all 3 seeds)" in text
+    assert "600 (0/0)" in text  # the numbers used, per seed
+    md = format_report(report, "markdown")
+    assert "### F4: " in md and "| `cl_likelihood[row5_nnmpc_sl_rate_d9_72] < " in md
+    data = json.loads(format_report(report, "json"))
+    f1 = data["conditions"][0]["findings"][0]
+    assert f1["verdict"] == HOLDS and f1["clauses"][0]["left"] == [600, 600, 600]
+    with pytest.raises(ValueError, match="accepted: text, markdown, json"):
+        format_report(report, "html")
+    with pytest.raises(ValueError, match="min_seeds=0"):
+        build_report(records_of(table()), min_seeds=0)
+
+
+def test_the_matrix_has_one_cell_per_finding_and_condition():
+    base = records_of(table(), "baseline")
+    other = records_of(table(FAIL["F4"]), "long_preview", start=10)
+    report = build_report(base + other, by_condition=True)
+    md = format_report(report, "markdown")
+    assert "| finding | baseline | long_preview |" in md
+    line = next(ln for ln in md.splitlines() if ln.startswith("| F4 "))
+    assert "holds (3/3 3/3 3/3)" in line and "fails (0/3 3/3 3/3)" in line
