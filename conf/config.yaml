@@ -21,6 +21,8 @@ defaults:
 row: null
 # Training seed (torch, numpy, Lightning). The demonstrations have their own demos.seed.
 seed: 0
+# Label of the study condition of this run, logged as the param `condition` (docs/findings.md): baseline = the default choices; the sensitivity study's factor presets set another.
+condition: baseline
 # torch intra-op threads per job (the joblib launcher runs 2 jobs, one thread each).
 threads: 1
 # Show a progress bar for demonstrations, training and rollouts.
