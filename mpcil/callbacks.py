@@ -7,8 +7,8 @@ The library never imports Hydra; this module is the app's (``mpcil.run``).
 first job, hands its id, the tracking URI and the launcher's pid to the jobs through
 ``<sweep dir>/mlflow_parent_run.json`` (and ``MPCIL_PARENT_RUN_ID`` for local workers), and
 after the last job sets the parent's status from what each job of this launch did (every job
-writes ``<job dir>/mpcil_job.json``), logs Table 1 and Figure 3 to the parent and prints one
-line. A failure to reach the store there is fatal with one ``error:`` line.
+writes ``<job dir>/mpcil_job.json``), logs Table 1, Figure 3 and the findings report
+(:mod:`mpcil.findings`) to the parent and prints one line. A failure to reach the store there is fatal with one ``error:`` line.
 
 :class:`JobContext` and :func:`run_job` are one job's part: claim the config hash (a lease with
 a heartbeat, so a concurrent identical job waits instead of duplicating it), print a labelled
@@ -147,7 +147,7 @@ class MLflowSweepCallback(Callback):
 def close_sweep(
     info: Mapping[str, Any], sweep_dir: str, interrupted: bool = False, recap: bool = False
 ) -> str:
-    """Set the parent's status from this launch's jobs, log Table 1 and Figure 3 to it.
+    """Set the parent's status from this launch's jobs, log Table 1, Figure 3 and the findings.
 
     Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed
     (the line lists them), KILLED if interrupted or a job left no record, else FINISHED.
@@ -181,6 +181,18 @@ def close_sweep(
         except Exception as exc:  # noqa: BLE001 - the rows are recorded; the summary is extra
             print(
                 f"mpcil: warning: Table 1 not logged to the parent run: {_one_line(exc)}",
+                file=sys.stderr,
+                flush=True,
+            )
+        try:
+            from mpcil.findings import log_to_parent as log_findings
+
+            ids = [j["run_id"] for j in jobs if j.get("run_id")]
+            where = log_findings(tracker, info["run_id"], ids)
+            print(f"mpcil: sweep parent run {info['run_id']}: findings {where}", flush=True)
+        except Exception as exc:  # noqa: BLE001 - the rows are recorded; the report is extra
+            print(
+                f"mpcil: warning: the findings not logged to the parent run: {_one_line(exc)}",
                 file=sys.stderr,
                 flush=True,
             )

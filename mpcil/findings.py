@@ -41,7 +41,16 @@ from mpcil.findings_rules import (
     SeedKey,
     evaluate_all,
 )
-from mpcil.table import RunRecord, _matches, _parse_where, _record_of, group_text, pick_group
+from mpcil.table import (
+    BASELINE,
+    RunRecord,
+    _matches,
+    _parse_where,
+    _record_of,
+    condition_of,
+    group_text,
+    pick_group,
+)
 from mpcil.tracking import (
     KIND_ROW,
     KIND_SWEEP,
@@ -67,16 +76,8 @@ __all__ = [
     "seed_key",
 ]
 
-BASELINE = "baseline"
-"""The condition of runs with the default choices (config key ``condition``)."""
 FORMATS = ("text", "markdown", "json")
 REPORT_MD, REPORT_JSON = "findings.md", "findings.json"
-
-
-def condition_of(rec: RunRecord) -> str:
-    """A run's ``condition`` param; runs logged before the key existed are the baseline."""
-    value = rec.params.get("condition", "")
-    return value if value not in ("", "none", "None") else BASELINE
 
 
 def seed_key(rec: RunRecord) -> SeedKey:

@@ -4,12 +4,15 @@
     python -m mpcil.table --format latex --figure fig3.png
     python -m mpcil.table --where budget=paper --where plant=pacejka --rows row4_nnmpc_sl_rate
 
-Reads the FINISHED row runs of an MLflow experiment. Per row and seed the newest run counts;
+Reads the FINISHED row runs of an MLflow experiment. Per row and seed (training seed and
+demonstration seed) the newest run counts;
 with several seeds every number is the mean over seeds, and the spread over seeds is shown as
 ``± std`` (single-valued columns) or in brackets (columns that are themselves mean ± std, whose
 second number is the spread within the lap). Runs of different budgets, plants or MPC backends
-are never mixed: the table shows one such group and says on stderr which, and how to pick
-another (``--where budget=paper --where plant=pacejka --where backend=qp``). A sweep logs its
+are never mixed, nor runs of different study conditions (param ``condition``; the baseline
+is shown unless ``--where condition=NAME``): the table shows one such group and says on stderr
+which, and how to pick another (``--where budget=paper --where plant=pacejka --where
+backend=qp``). A sweep logs its
 own Table 1 and Figure 3 to its parent run when it ends (:func:`log_to_parent`); ``--log``
 also writes them to a report run (``mpcil.kind = report``). See docs/reproduce.md.
 """
@@ -100,7 +103,9 @@ _PAPER_COL = dict(METRICS)
 _POLICY = {"nn": "NN", "mpc": "MPC", "nnmpc": "NN-MPC", "human": "Human"}
 _ACTION = {"delta": "δ", "delta_rate": "δ̇"}
 GROUP_KEYS = ("budget", "plant", "backend")
-"""Params that split the runs into tables that must not be mixed."""
+"""Params that split the runs into tables that must not be mixed (and ``condition``)."""
+BASELINE = "baseline"
+"""The ``condition`` of runs with the default choices (docs/findings.md)."""
 
 
 def run_label(params: dict[str, Any]) -> str:
@@ -250,6 +255,38 @@ def pick_group(
     return key, found[key], msg
 
 
+def condition_of(rec: RunRecord) -> str:
+    """A run's ``condition`` param (the sensitivity study's factor); older runs are baseline."""
+    value = rec.params.get("condition", "")
+    return value if value not in ("", "none", "None") else BASELINE
+
+
+def by_condition(records: Sequence[RunRecord]) -> dict[str, list[RunRecord]]:
+    """Runs per condition, the baseline first (conditions are never mixed in one table)."""
+    out: dict[str, list[RunRecord]] = {}
+    for rec in records:
+        out.setdefault(condition_of(rec), []).append(rec)
+    return dict(sorted(out.items(), key=lambda kv: (kv[0] != BASELINE, kv[0])))
+
+
+def pick_condition(records: Sequence[RunRecord]) -> tuple[list[RunRecord], str]:
+    """The runs of one condition: the baseline's if any, else the only or the newest one; and a
+    line naming the others and how to pick them (empty if there is one condition)."""
+    found = by_condition(records)
+    if len(found) <= 1:
+        return list(records), ""
+    name = (
+        BASELINE
+        if BASELINE in found
+        else max(found, key=lambda c: max(r.start_time for r in found[c]))
+    )
+    others = ", ".join(f"{c} ({len(v)} runs)" for c, v in found.items() if c != name)
+    return found[name], (
+        f"mpcil.table: condition={name}; other conditions, not mixed in: {others}. "
+        "Pick one with --where condition=NAME"
+    )
+
+
 def _order(rows: Iterable[str]) -> list[str]:
     presets = list(PRESET_ROWS)
     return sorted(set(rows), key=lambda r: (presets.index(r) if r in presets else len(presets), r))
@@ -258,11 +295,15 @@ def _order(rows: Iterable[str]) -> list[str]:
 def aggregate(records: Sequence[RunRecord], rows: Sequence[str] | None = None) -> list[RowStats]:
     """Group by row; the newest run per seed; mean and std (ddof=1, 0 for one seed) over seeds.
 
+    A seed is the pair (training seed, demonstration seed): runs of several ``demos.seed`` all
+    count, and their seeds read ``<seed>/d<demos seed>``.
+
     A row asked for in ``rows`` but without runs raises a ValueError naming what exists.
     """
-    by_row: dict[str, dict[str, RunRecord]] = {}
+    by_row: dict[str, dict[tuple[str, str], RunRecord]] = {}
     for rec in sorted(records, key=lambda r: (r.start_time, r.end_time)):
-        by_row.setdefault(rec.row, {})[rec.params.get("seed", "0")] = rec  # newest wins
+        key = (rec.params.get("seed", "0"), rec.params.get("demos_seed", ""))
+        by_row.setdefault(rec.row, {})[key] = rec  # newest wins
     wanted = list(rows) if rows else _order(by_row)
     missing = [r for r in wanted if r not in by_row]
     if missing:
@@ -272,8 +313,10 @@ def aggregate(records: Sequence[RunRecord], rows: Sequence[str] | None = None) -
         )
     out = []
     for row in wanted:
-        seeds = sorted(by_row[row], key=lambda s: (len(s), s))
-        recs = [by_row[row][s] for s in seeds]
+        keys = sorted(by_row[row], key=lambda k: (len(k[0]), k[0], len(k[1]), k[1]))
+        recs = [by_row[row][k] for k in keys]
+        one_demos = len({d for _, d in keys}) == 1
+        seeds = [s if one_demos else f"{s}/d{d}" for s, d in keys]
         keys = sorted({k for r in recs for k in r.metrics})
         mean, std = {}, {}
         for k in keys:
@@ -469,7 +512,11 @@ def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) 
     records = [
         _record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)
     ]
-    found = groups(records)
+    found = {}
+    conditions = by_condition(records)
+    for cond, recs_of in conditions.items():
+        for key, recs in groups(recs_of).items():
+            found[(*key, cond) if len(conditions) > 1 else key] = recs
     run = tracker.open_run(parent_run_id)
     logged = []
     for key, recs in found.items():
@@ -573,6 +620,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
         tracker = Tracker(uri, args.experiment, create=False)
         records = collect(tracker, _parse_where(args.where))
+        records, message = pick_condition(records)
+        if message:
+            print(message, file=sys.stderr, flush=True)
         _, records, message = pick_group(records)
         if message:
             print(message, file=sys.stderr, flush=True)
