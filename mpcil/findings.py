@@ -271,6 +271,10 @@ def _text_condition(rep: ConditionReport) -> list[str]:
             lines.append(f"  - {c.clause}: {c.verdict} ({c.why})")
             if c.seeds:
                 lines.append(f"      {_numbers(c)}")
+        for c in r.diagnostics:
+            lines.append(f"  diagnostic (not in the verdict): {c.clause}: {c.verdict} ({c.why})")
+            if c.seeds:
+                lines.append(f"      {_numbers(c)}")
         if r.verdict != HOLDS:
             lines.append(f"  why: {r.why}")
     return lines
@@ -294,6 +298,11 @@ def _md_condition(rep: ConditionReport) -> list[str]:
         ]
         for c in r.clauses:
             lines.append(f"| `{c.clause}` | {c.verdict} | {c.tally} | {_numbers(c) or c.why} |")
+        for c in r.diagnostics:
+            lines.append(
+                f"| diagnostic `{c.clause}` | {c.verdict} (not in the verdict) | {c.tally} | "
+                f"{_numbers(c) or c.why} |"
+            )
         lines += ["", f"Verdict: **{r.verdict}** ({r.why}).", ""]
     return lines
 

@@ -322,6 +322,8 @@ class Finding:
     claim: str
     source: str
     clauses: tuple[Clause, ...]
+    diagnostics: tuple[Clause, ...] = ()
+    """Clauses on ``diag/`` metrics that explain the verdict; printed, never part of it."""
 
     def rows(self) -> list[str]:
         found = set().union(*(c.rows() for c in self.clauses))
@@ -340,6 +342,7 @@ class FindingResult:
     verdict: str
     why: str
     clauses: list[ClauseResult]
+    diagnostics: list[ClauseResult] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         f = self.finding
@@ -353,6 +356,7 @@ class FindingResult:
             "verdict": self.verdict,
             "why": self.why,
             "clauses": [c.as_dict() for c in self.clauses],
+            "diagnostics": [c.as_dict() for c in self.diagnostics],
         }
 
 
@@ -364,7 +368,8 @@ def evaluate(finding: Finding, obs: Observations, min_seeds: int = 3) -> Finding
         why = "every clause holds in every seed"
     else:
         why = "; ".join(f"{r.clause}: {r.why}" for r in results if r.verdict == verdict)
-    return FindingResult(finding, verdict, why, results)
+    diagnostics = [evaluate_clause(c, obs, min_seeds) for c in finding.diagnostics]
+    return FindingResult(finding, verdict, why, results, diagnostics)
 
 
 def evaluate_all(
@@ -428,6 +433,12 @@ FINDINGS: tuple[Finding, ...] = (
             lt(m("5", CL), m("4", CL)),
             lt(m("6", CL), m("5", CL)),
             gt(m("6", OFF), 0),
+        ),
+        diagnostics=(
+            # causal confusion: the 9.72 m setpoints follow the current pose more closely ...
+            gt(m("5", "diag/sl_gain_d"), m("4", "diag/sl_gain_d")),
+            # ... but an under-fitted network does worse than copying the pose (issue 9)
+            lt(m("5", "diag/sl_r2_d"), m("5", "diag/sl_r2_d_copy")),
         ),
     ),
     Finding(

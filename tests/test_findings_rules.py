@@ -259,3 +259,21 @@ def test_the_matrix_has_one_cell_per_finding_and_condition():
     assert "| finding | baseline | long_preview |" in md
     line = next(ln for ln in md.splitlines() if ln.startswith("| F4 "))
     assert "holds (3/3 3/3 3/3)" in line and "fails (0/3 3/3 3/3)" in line
+
+
+def test_diagnostics_are_reported_but_never_change_the_verdict():
+    obs = table(
+        {
+            ("4", "diag/sl_gain_d"): [0.1, 0.1, 0.1],
+            ("5", "diag/sl_gain_d"): [0.05, 0.9, 0.97],
+            ("5", "diag/sl_r2_d"): [0.58, 0.6, 0.5],
+            ("5", "diag/sl_r2_d_copy"): [0.975, 0.97, 0.98],
+        }
+    )
+    res = evaluate(by_key()["F4"], obs)
+    assert res.verdict == HOLDS
+    assert [d.verdict for d in res.diagnostics] == [UNDETERMINED, HOLDS]
+    assert res.diagnostics[0].true == [False, True, True]
+    assert evaluate(by_key()["F4"], table()).diagnostics[0].why.startswith("no seed")
+    text = format_report(build_report(records_of(obs)), "text")
+    assert "diagnostic (not in the verdict): diag/sl_r2_d[row5_nnmpc_sl_rate_d9_72] <" in text
