@@ -145,6 +145,19 @@ def test_paired_seeds_variant_gives_one_demos_seed_per_training_seed():
         assert c.demos.seed == c.seed
 
 
+def test_one_seed_variant_is_one_job_per_row_and_condition():
+    """``seed=0 demos.seed=0`` on the command line replaces both seed sweeps: 55 jobs."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    cfg = compose_or_explain(["experiment=sensitivity"])
+    params = OmegaConf.to_container(cfg.hydra.sweeper.params)
+    args = [f"{k}={v}" for k, v in params.items()] + ["seed=0", "demos.seed=0"]
+    batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
+    jobs = [j for batch in batches for j in batch]
+    assert len(jobs) == 55 and all(j[-2:] == ["seed=0", "demos.seed=0"] for j in jobs)
+
+
 def test_row10_is_sc_alone_on_nnmpc_at_9_72_m():
     cfg = compose_or_explain(["experiment=row10_nnmpc_sc_rate_d9_72"])
     validate(cfg, None)

@@ -21,6 +21,7 @@ footer: |
     mpcil-run --cfg job            print the composed config instead of running
     mpcil-run -m ...               multirun: one job per combination, one MLflow parent run
     python -m mpcil.table          Table 1 and Figure 3 from the tracked runs (also: mpcil-table)
+    python -m mpcil.findings       the paper's findings checked on those runs (also: mpcil-findings)
   python -m mpcil.recompute      recompute finished runs' metrics (e.g. after installing a metric)
     mlflow ui --backend-store-uri sqlite:///mlflow.db     browse and compare the runs
     mpcil-run --hydra-help         Hydra's flags and groups (hydra/launcher, hydra/sweeper, ...)
