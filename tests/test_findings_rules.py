@@ -277,3 +277,27 @@ def test_diagnostics_are_reported_but_never_change_the_verdict():
     assert evaluate(by_key()["F4"], table()).diagnostics[0].why.startswith("no seed")
     text = format_report(build_report(records_of(obs)), "text")
     assert "diagnostic (not in the verdict): diag/sl_r2_d[row5_nnmpc_sl_rate_d9_72] <" in text
+
+
+def test_bad_input_is_one_line_naming_what_is_accepted(tmp_path, mlflow_uri, capsys):
+    from mpcil import findings
+    from mpcil.tracking import KIND_ROW, TAG_KIND, TAG_ROW, Tracker
+
+    assert findings.main(["--tracking-uri", f"sqlite:///{tmp_path / 'none.db'}"]) == 2
+    assert "error: no MLflow store at" in capsys.readouterr().err
+    tracker = Tracker(mlflow_uri, "bad")
+    run = tracker.start_run("row1_nn_bc", {TAG_KIND: KIND_ROW, TAG_ROW: "row1_nn_bc"})
+    run.log_params({"seed": 0, "demos_seed": 0, "budget": "smoke", "plant": "pacejka"})
+    run.finish("FINISHED")
+    base = ["--tracking-uri", mlflow_uri, "--experiment", "bad"]
+    assert findings.main([*base, "--min-seeds", "0"]) == 2
+    assert capsys.readouterr().err.strip() == "error: --min-seeds 0: accepted: an integer >= 1"
+    assert findings.main([*base, "--sweep", "nosuch"]) == 2
+    assert "error: no sweep parent runs in this experiment" in capsys.readouterr().err
+    assert findings.main([*base, "--where", "budget"]) == 2
+    assert "expected PARAM=VALUE" in capsys.readouterr().err
+    assert findings.main([*base, "--where", "budget=paper"]) == 2
+    assert "error: no FINISHED row runs match" in capsys.readouterr().err
+    assert findings.main([*base, "--min-seeds", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "F1 [undetermined]" in out and "no FINISHED runs of row2_mpc_bc" in out
