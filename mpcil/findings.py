@@ -191,6 +191,7 @@ def build_report(
     by_condition: bool = False,
     min_seeds: int = 3,
     findings: Sequence[Finding] = FINDINGS,
+    condition: str | None = None,
 ) -> Report:
     """Evaluate ``findings`` on FINISHED ``records``.
 
@@ -200,6 +201,7 @@ def build_report(
             here has no run under that condition and is read from the baseline.
         by_condition: one report per condition (else the baseline's, or the only one).
         min_seeds: seeds needed before a clause can hold or fail.
+        condition: report this condition only (its missing rows still read from the baseline).
     """
     if min_seeds < 1:
         raise ValueError(f"min_seeds={min_seeds}: accepted: an integer >= 1")
@@ -210,7 +212,14 @@ def build_report(
     if not by:
         raise ValueError("no FINISHED row runs match; run python -m mpcil.run -m experiment=table1")
     messages = []
-    if by_condition:
+    if condition is not None:
+        if condition not in by:
+            raise ValueError(
+                f"condition={condition}: no FINISHED runs; conditions with runs: "
+                f"{', '.join(sorted(by))}"
+            )
+        names = [condition]
+    elif by_condition:
         names = ([BASELINE] if BASELINE in by else []) + sorted(set(by) - {BASELINE})
     else:
         newest = max(by, key=lambda c: max(r.start_time for r in by[c]))
@@ -504,9 +513,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         tracker = Tracker(uri, args.experiment, create=False)
         parent = find_sweep(tracker, args.sweep) if args.sweep else None
         ids = _sweep_run_ids(tracker, parent) if parent is not None else None
-        records, attempted = read_runs(tracker, _parse_where(args.where), ids)
+        where = _parse_where(args.where)
+        condition = where.pop("condition", None)  # the baseline is read too, for its rows
+        records, attempted = read_runs(tracker, where, ids)
         report = build_report(
-            records, attempted, by_condition=args.by == "condition", min_seeds=args.min_seeds
+            records,
+            attempted,
+            by_condition=args.by == "condition",
+            min_seeds=args.min_seeds,
+            condition=condition,
         )
         for msg in report.messages:
             print(msg, file=sys.stderr, flush=True)

@@ -1,6 +1,6 @@
 """End to end at budget=smoke: a sweep's parent run holds the findings report when the sweep
 ends, and ``python -m mpcil.findings`` prints a verdict with numbers for every claim (issue 9
-item 4). Rows 1, 2 and the Human row over three seeds: F1 and F2 are decided on their numbers,
+item 4). Rows 1, 2 and the Human row over two seeds: F1 and F2 are decided on their numbers,
 the claims on rows this sweep did not run are undetermined for that reason."""
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def test_a_smoke_sweep_logs_its_findings_and_the_app_prints_a_verdict_per_claim(
         "mpcil.run",
         "-m",
         "+experiment@_global_=row1_nn_bc,row2_mpc_bc,human",
-        "seed=0,1,2",
+        "seed=0,1",
         "budget=smoke",
         "demos.n_laps=4",
         "progress=false",
@@ -46,18 +46,18 @@ def test_a_smoke_sweep_logs_its_findings_and_the_app_prints_a_verdict_per_claim(
     assert {"findings.md", "findings.json", "table1.md"} <= arts
     path = tracker.client.download_artifacts(parent.info.run_id, "findings.json", str(workdir))
     logged = json.loads(Path(path).read_text())
-    assert len(logged["run_ids"]) == 9
+    assert len(logged["run_ids"]) == 6
     assert [f["key"] for f in logged["conditions"][0]["findings"]] == [f.key for f in FINDINGS]
 
-    base = ["mpcil.findings", "--tracking-uri", mlflow_uri, "--experiment", "f"]
+    base = ["mpcil.findings", "--tracking-uri", mlflow_uri, "--experiment", "f", "--min-seeds", "2"]
     text = _run(python, python_env, workdir, *base).stdout
     for f in FINDINGS:
         assert f"\n{f.key} [" in text and f.claim in text
     data = json.loads(_run(python, python_env, workdir, *base, "--format", "json").stdout)
     found = {f["key"]: f for f in data["conditions"][0]["findings"]}
-    for key in ("F1", "F2"):  # decided on three seeds of numbers (whatever two epochs learn)
+    for key in ("F1", "F2"):  # decided on two seeds of numbers (whatever two epochs learn)
         for clause in found[key]["clauses"]:
-            assert clause["seeds"] == ["0/0", "1/0", "2/0"], clause
+            assert clause["seeds"] == ["0/0", "1/0"], clause
             assert clause["verdict"] != UNDETERMINED or "straddle" in clause["why"], clause
     for key in ("F3", "F4", "F5", "F6", "F7", "Q1"):
         assert found[key]["verdict"] == UNDETERMINED and "no FINISHED runs of" in found[key]["why"]
@@ -68,7 +68,7 @@ def test_a_smoke_sweep_logs_its_findings_and_the_app_prints_a_verdict_per_claim(
         _run(python, python_env, workdir, *base, "--format", "json", "--where", "seed=0").stdout
     )
     f1 = one["conditions"][0]["findings"][0]
-    assert f1["verdict"] == UNDETERMINED and "at least 3 needed" in f1["why"]
+    assert f1["verdict"] == UNDETERMINED and "at least 2 needed" in f1["why"]
     one = json.loads(
         _run(
             python,

@@ -217,6 +217,12 @@ def test_a_condition_reads_the_rows_it_does_not_run_from_the_baseline():
     assert "no FINISHED run of row5_nnmpc_sl_rate_d9_72 under condition=sc_raw" in f5.why
     f4 = next(r for r in sc_raw.results if r.finding.key == "F4")
     assert f4.verdict == UNDETERMINED and "under condition=sc_raw" in f4.why
+    # one condition by name (--where condition=sc_raw) still reads the baseline's rows
+    only = build_report(base + raw, attempted, condition="sc_raw")
+    assert [c.condition for c in only.conditions] == ["sc_raw"]
+    assert ROW["1"] in only.conditions[0].inherited
+    with pytest.raises(ValueError, match="condition=nope: no FINISHED runs; conditions with"):
+        build_report(base + raw, attempted, condition="nope")
     # without --by: the baseline only, the other condition named on stderr
     single = build_report(base + raw, attempted)
     assert [c.condition for c in single.conditions] == ["baseline"]
