@@ -29,6 +29,7 @@ def load_demos(
     plant_kwargs: dict[str, Any] | None = None,
     progress: bool = True,
     cache: bool = True,
+    calibration: str | None = None,
 ) -> Demonstrations:
     """The demonstrations of group ``demos``: ``"synthetic"`` (generated once, then cached) or
     ``"file"`` (``path`` to a CSV/Parquet file, docs/demos.md). ``track`` defaults to
@@ -48,6 +49,7 @@ def load_demos(
             progress=progress,
             plant_kwargs=plant_kwargs,
             cache=cache,
+            calibration=calibration,
         )
     if kind == "file":
         if path is None:

@@ -27,12 +27,21 @@ class SyntheticDemos:
         driver: overrides of the driver parameters calibrated on the plant
             (:class:`mpcil.human.DriverParams` field names; None values and missing keys keep
             the calibrated value).
+        calibration: key of the human calibration entry to start from
+            (``mpcil/resources/human_params.json``, e.g. ``"pacejka@rate-limited"``: the seed-0
+            calibration on the rate-limited plant of the first Table 1); ``None``: the entry
+            made on this plant with these parameters, else the plant's own entry with a
+            one-line warning naming the differing plant parameters (docs/human.md).
     """
 
     source = "synthetic"
 
     def __init__(
-        self, n_laps: int = 10, seed: int = 0, driver: Mapping[str, float] | None = None
+        self,
+        n_laps: int = 10,
+        seed: int = 0,
+        driver: Mapping[str, float] | None = None,
+        calibration: str | None = None,
     ) -> None:
         if isinstance(n_laps, bool) or not isinstance(n_laps, int) or n_laps < 1:
             raise ValueError(f"demos.n_laps={n_laps!r} must be an integer >= 1 (the paper: 10)")
@@ -42,7 +51,12 @@ class SyntheticDemos:
 
         self.driver = {k: v for k, v in dict(driver or {}).items() if v is not None}
         DriverParams.from_dict({**DriverParams().as_dict(), **self.driver}).validate()
+        if calibration is not None:
+            from mpcil.human.params import calibration_key
+
+            calibration_key(entry=str(calibration))  # unknown key: one line listing the known
         self.n_laps, self.seed = n_laps, seed
+        self.calibration = None if calibration is None else str(calibration)
 
     def load(self, track: Track, plant: Any, progress: bool = True) -> Demonstrations:
         """Drive ``plant`` on ``track`` (or read the laps from the on-disk cache)."""
@@ -55,6 +69,7 @@ class SyntheticDemos:
             seed=self.seed,
             params=self.driver or None,
             progress=progress,
+            calibration=self.calibration,
         )
 
     def fingerprint(self) -> dict[str, Any]:

@@ -67,6 +67,7 @@ def generate(
     plant_kwargs: dict[str, Any] | None = None,
     cache: bool = True,
     cache_dir: str | Path | None = None,
+    calibration: str | None = None,
 ) -> Demonstrations:
     """``n_laps`` laps of the synthetic human on ``plant_name`` (made once, then read from cache).
 
@@ -81,6 +82,10 @@ def generate(
         plant_kwargs: keyword arguments of the plant (its parameters).
         cache: read/write the on-disk cache (``$MPCIL_CACHE/demos`` or ``~/.cache/mpcil/demos``).
         cache_dir: override the cache directory.
+        calibration: key of the calibration entry in ``mpcil/resources/human_params.json``
+            (e.g. ``"pacejka@rate-limited"``); ``None``: the one made on this plant with these
+            parameters, else the plant's own entry with a warning naming the differing
+            parameters (:func:`mpcil.human.params.calibration_key`; docs/human.md).
     """
     if int(n_laps) < 1:
         raise ValueError(f"n_laps must be >= 1, got {n_laps}")
@@ -89,10 +94,9 @@ def generate(
         plant_name = plant.name
     else:
         plant = make_plant(plant_name, track, **(plant_kwargs or {}))
-    if params is None:
-        params = calibrated_params(plant_name)
-    elif isinstance(params, dict):
-        params = calibrated_params(plant_name).with_values(**params)
+    if params is None or isinstance(params, dict):
+        calibrated = calibrated_params(plant_name, plant_config=plant.describe(), entry=calibration)
+        params = calibrated if params is None else calibrated.with_values(**params)
     params = params.validate()
     config = generation_config(track, plant, params, n_laps, seed)
     key = _cache.cache_key(config)

@@ -37,9 +37,9 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -99,6 +99,7 @@ FAILED_COST = 1e4
 REST_STRAIGHT = 600.0  # m, straight after the guard's curve
 REST_WINDOW = 300.0  # m, final part of it on which the noise-free driver must be (nearly) still
 REST_ALLOWED = 1  # corrections allowed there (a tolerated residual drift may trigger one)
+DEFAULT_SEEDS = (0, 1, 2, 3, 4)  # driver seeds each candidate drives (10 laps each)
 
 
 def measure(laps: list, track: Any) -> dict[str, float]:
@@ -169,25 +170,67 @@ def make_params(
 # ---------------------------------------------------------------------- calibration
 @dataclass
 class Evaluation:
+    """One candidate: its parameters, the mean statistics over the seeds (``None`` if a lap did
+    not finish), the loss of those means, the wall time, and each seed's own statistics."""
+
     params: DriverParams
     stats: dict[str, float] | None
     loss: float
     seconds: float
+    per_seed: dict[int, dict[str, float]] = field(default_factory=dict)
+
+
+def as_seeds(seeds: int | Sequence[int]) -> tuple[int, ...]:
+    """``seeds`` as a non-empty tuple of distinct integers (one int: that one seed)."""
+    out = (int(seeds),) if isinstance(seeds, (int, np.integer)) else tuple(int(s) for s in seeds)
+    if not out or len(set(out)) != len(out) or min(out) < 0:
+        raise ValueError(f"seeds={seeds!r}: accepted: distinct integers >= 0, at least one")
+    return out
+
+
+def mean_statistics(per_seed: dict[int, dict[str, float]]) -> dict[str, float]:
+    """The statistics the loss judges over several driver seeds: the mean over seeds of each
+    statistic, except ``off_road``, summed (off-road steps counted over all seeds' laps)."""
+    keys = next(iter(per_seed.values())).keys()
+    out = {k: float(np.mean([s[k] for s in per_seed.values()])) for k in keys}
+    if "off_road" in out:
+        out["off_road"] = float(sum(s["off_road"] for s in per_seed.values()))
+    return out
+
+
+def spread(per_seed: dict[int, dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Per statistic: ``std`` (population, ddof 0), ``min`` and ``max`` over the seeds."""
+    keys = next(iter(per_seed.values())).keys()
+    out = {}
+    for k in keys:
+        v = np.array([s[k] for s in per_seed.values()], dtype=float)
+        out[k] = {"std": float(v.std()), "min": float(v.min()), "max": float(v.max())}
+    return out
 
 
 def evaluate(
-    params: DriverParams, plant: Any, gain: float, n_laps: int, seed: int, rest_plant: Any = None
+    params: DriverParams,
+    plant: Any,
+    gain: float,
+    n_laps: int,
+    seeds: int | Sequence[int],
+    rest_plant: Any = None,
 ) -> Evaluation:
-    """Drive the laps with ``params`` and measure them (common random numbers via ``seed``);
-    with ``rest_plant`` (a plant on :func:`rest_track`) also the guard's ``late_corrections``."""
+    """Drive ``n_laps`` laps per seed with ``params`` (common random numbers: the same seeds for
+    every candidate), measure each seed's laps, and judge the mean over the seeds
+    (:func:`mean_statistics`); with ``rest_plant`` (a plant on :func:`rest_track`) also the
+    guard's ``late_corrections``. Seeds run one after the other (deterministic, one core)."""
     t0 = time.perf_counter()
+    per_seed: dict[int, dict[str, float]] = {}
     try:
-        laps = HumanDriver(plant, params, gain=gain).drive(n_laps, seed=seed)
+        for seed in as_seeds(seeds):
+            laps = HumanDriver(plant, params, gain=gain).drive(n_laps, seed=seed)
+            per_seed[seed] = measure(laps, plant.track)
         late = late_corrections(params, rest_plant, gain) if rest_plant is not None else 0
     except RuntimeError:
         return Evaluation(params, None, FAILED_COST, time.perf_counter() - t0)
-    stats = {**measure(laps, plant.track), "late_corrections": float(late)}
-    return Evaluation(params, stats, loss(stats), time.perf_counter() - t0)
+    stats = {**mean_statistics(per_seed), "late_corrections": float(late)}
+    return Evaluation(params, stats, loss(stats), time.perf_counter() - t0, per_seed)
 
 
 def _progress_line(i: int, budget: int, ev: Evaluation, best: float) -> str:
@@ -248,7 +291,7 @@ STAGES: tuple[Stage, ...] = (
 
 def calibrate(
     plant_name: str = "pacejka",
-    seed: int = 0,
+    seeds: int | Sequence[int] = DEFAULT_SEEDS,
     budget: int = 100,
     n_laps: int = 10,
     start: DriverParams | None = None,
@@ -258,6 +301,8 @@ def calibrate(
     history_path: str | Path | None = None,
     stages: tuple[Stage, ...] = STAGES,
     explore: bool | None = None,
+    plant_kwargs: dict[str, Any] | None = None,
+    command: str | None = None,
 ) -> dict[str, Any]:
     """Fit the free driver parameters within ``budget`` evaluations.
 
@@ -265,9 +310,12 @@ def calibrate(
     default: only without a ``start``), Nelder-Mead on the steering parameters for SRR and
     jerk, on the lateral-position parameters for d and the CL likelihood, then on all of them
     for every statistic; each stage starts from the previous stage's best. The result is the
-    evaluation with the lowest full loss. ``track`` defaults to ``Track.paper()``;
-    ``history_path`` (optional) receives one JSON line per evaluation. Returns the calibration
-    record (what :func:`write` stores)."""
+    evaluation with the lowest full loss. Each evaluation drives ``n_laps`` laps per driver
+    seed in ``seeds`` and the loss judges the mean over the seeds (:func:`evaluate`).
+    ``track`` defaults to ``Track.paper()``; ``plant_kwargs`` are the plant's parameters
+    (e.g. ``{"yaw_gain_mismatch": 0.1}``); ``history_path`` (optional) receives one JSON line
+    per evaluation; ``command`` is recorded as the command that made the record. Returns the
+    calibration record (what :func:`write` stores)."""
     from scipy.optimize import minimize
     from scipy.stats import qmc
 
@@ -277,8 +325,9 @@ def calibrate(
     t_start = time.perf_counter()
     custom_track = track is not None
     track = track if custom_track else Track.paper()
-    plant = make_plant(plant_name, track)
-    rest_plant = make_plant(plant_name, rest_track())
+    seeds = as_seeds(seeds)
+    plant = make_plant(plant_name, track, **(plant_kwargs or {}))
+    rest_plant = make_plant(plant_name, rest_track(), **(plant_kwargs or {}))
     gain = steady_state_gain(plant)
     explore = start is None if explore is None else explore
     current = (start or DriverParams()).validate()
@@ -309,7 +358,7 @@ def calibrate(
         )
 
         def objective(u: np.ndarray) -> float:
-            ev = evaluate(make_params(u, base, params), plant, gain, n_laps, seed, rest_plant)
+            ev = evaluate(make_params(u, base, params), plant, gain, n_laps, seeds, rest_plant)
             history.append(ev)
             if not best or ev.loss < best[0].loss:
                 best[:] = [ev]
@@ -328,6 +377,7 @@ def calibrate(
                                 "stage_loss": part,
                                 "params": {p.name: getattr(ev.params, p.name) for p in free},
                                 "stats": ev.stats,
+                                "per_seed": {str(k): v for k, v in ev.per_seed.items()},
                             }
                         )
                         + "\n"
@@ -338,7 +388,9 @@ def calibrate(
             # the first n points of a base-2 block: the same points as .random(n), balanced
             n_points = stage_budget - 1
             block = math.ceil(math.log2(max(n_points, 1)))
-            points = qmc.Sobol(len(params), scramble=True, seed=seed).random_base2(block)[:n_points]
+            points = qmc.Sobol(len(params), scramble=True, seed=seeds[0]).random_base2(block)[
+                :n_points
+            ]
             for u in np.vstack([x0[None], points]):
                 objective(u)
         elif stage.method == "nelder-mead":
@@ -372,11 +424,23 @@ def calibrate(
         raise RuntimeError("calibration failed: no candidate drove the laps to the end")
     ev = best[0]
     wall = time.perf_counter() - t_start
+    if command is None:
+        command = (
+            f"python -m mpcil.human.calibrate --plant {plant_name} "
+            f"--seeds {','.join(map(str, seeds))} --budget {budget} --n-laps {n_laps}"
+            + "".join(
+                f" --plant-param {k}={'null' if v is None else v}"
+                for k, v in (plant_kwargs or {}).items()
+            )
+            + (" --from-nominal" if start is None else "")
+        )
     return {
         "params": ev.params.as_dict(),
         "free": [p.name for p in free],
         "bounds": {p.name: [p.low, p.high] for p in free},
         "achieved": ev.stats,
+        "per_seed": {str(k): v for k, v in ev.per_seed.items()},
+        "spread": spread(ev.per_seed),
         "targets": {t.key: t.paper for t in tgts},
         "tolerances": {t.key: t.tolerance for t in tgts},
         "pass": {t.key: passes(ev.stats, t) for t in tgts},
@@ -386,7 +450,7 @@ def calibrate(
         "plant_config": plant.describe(),
         "steady_state_gain_m": gain,
         "track": track.name if custom_track else "Track.paper(seed=0)",
-        "seed": seed,
+        "seeds": list(seeds),
         "n_laps": n_laps,
         "evaluations": len(history),
         "budget": budget,
@@ -402,16 +466,15 @@ def calibrate(
         ],
         "wall_time_s": round(wall, 1),
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "command": f"python -m mpcil.human.calibrate --plant {plant_name} --seed {seed} "
-        f"--budget {budget} --n-laps {n_laps}" + (" --from-nominal" if start is None else ""),
+        "command": command,
     }
 
 
-def write(record: dict[str, Any], path: str | Path | None = None) -> Path:
-    """Store ``record`` as the calibration of its plant, keeping the other plants' entries."""
+def write(record: dict[str, Any], path: str | Path | None = None, key: str | None = None) -> Path:
+    """Store ``record`` under ``key`` (default: its plant's name), keeping the other entries."""
     path = Path(path) if path is not None else params_path()
     data = load_calibration(path)
-    data.setdefault("calibrations", {})[record["plant"]] = record
+    data.setdefault("calibrations", {})[key or record["plant"]] = record
     data["description"] = (
         "Synthetic human driver parameters calibrated to the paper's human "
         "row by python -m mpcil.human.calibrate (docs/human.md)"
@@ -424,13 +487,81 @@ def write(record: dict[str, Any], path: str | Path | None = None) -> Path:
 
 
 def table(record: dict[str, Any]) -> str:
-    """The calibration table (Markdown): paper vs achieved, tolerance, pass/fail."""
-    lines = ["| statistic | paper | ours | tolerance | pass |", "|---|---|---|---|---|"]
+    """The calibration table (Markdown): paper, the mean over the seeds, its spread (std, min,
+    max over the seeds; off-road: the total and the per-seed range), tolerance, pass/fail."""
+    n = len(record.get("seeds", [record.get("seed", 0)]))
+    lines = [
+        f"| statistic | paper | mean of {n} seeds | std | min | max | tolerance | pass |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for t in targets():
         ours = record["achieved"][t.key]
+        sp = record.get("spread", {}).get(t.key)
+        cells = (
+            ("-", "-", "-")
+            if sp is None
+            else (f"{sp['std']:.3f}", f"{sp['min']:.3f}", f"{sp['max']:.3f}")
+        )
         ok = "yes" if record["pass"][t.key] else "**no**"
-        lines.append(f"| {t.label} | {t.paper:g} | {ours:.3f} | {t.tolerance:g} | {ok} |")
+        lines.append(
+            f"| {t.label} | {t.paper:g} | {ours:.3f} | {' | '.join(cells)} | {t.tolerance:g} | {ok} |"
+        )
     return "\n".join(lines)
+
+
+def per_seed_table(record: dict[str, Any]) -> str:
+    """One row per seed (Markdown): that seed's statistics."""
+    tgts = targets()
+    lines = [
+        "| seed | " + " | ".join(t.label for t in tgts) + " |",
+        "|---" * (len(tgts) + 1) + "|",
+    ]
+    for seed, stats in record.get("per_seed", {}).items():
+        lines.append(f"| {seed} | " + " | ".join(f"{stats[t.key]:.3f}" for t in tgts) + " |")
+    return "\n".join(lines)
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``"0,1,2"`` -> ``(0, 1, 2)``; a clear error for anything else."""
+    try:
+        return as_seeds([int(x) for x in text.split(",") if x.strip()])
+    except ValueError:
+        raise ValueError(
+            f"--seeds {text!r}: accepted: distinct integers >= 0 separated by commas, e.g. 0,1,2,3,4"
+        ) from None
+
+
+def parse_plant_params(plant_name: str, items: Sequence[str]) -> dict[str, float | None]:
+    """``["key=value", ...]`` -> plant keyword arguments: ``null``/``none`` is None (a field
+    switched off, e.g. ``steer_rate_limit=null``), anything else a float. Unknown keys and
+    values the plant rejects raise ``ValueError`` with one line naming the accepted fields."""
+    from mpcil.plants import make_plant
+    from mpcil.track import Track
+
+    out: dict[str, float | None] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key:
+            raise ValueError(
+                f"--plant-param {item!r}: accepted: key=value, e.g. yaw_gain_mismatch=0.1"
+            )
+        if text.lower() in ("null", "none"):
+            out[key] = None
+            continue
+        try:
+            out[key] = float(text)
+        except ValueError:
+            raise ValueError(
+                f"--plant-param {item!r}: the value must be a number or null"
+            ) from None
+    if out:
+        track = Track.from_curves([], [10.0], name="plant-param-check")
+        try:
+            make_plant(plant_name, track, **out)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"--plant-param for plant {plant_name!r}: {err}") from None
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -440,14 +571,33 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("--plant", default="pacejka", help="plant to calibrate on (default pacejka)")
+    which = ap.add_mutually_exclusive_group()
+    which.add_argument(
+        "--seeds",
+        default=",".join(map(str, DEFAULT_SEEDS)),
+        help="driver seeds, comma-separated: each candidate drives --n-laps laps per seed "
+        "(common random numbers) and the loss judges the mean over them; the first seeds the "
+        f"exploration (default {','.join(map(str, DEFAULT_SEEDS))})",
+    )
+    which.add_argument("--seed", type=int, default=None, help="one seed: --seeds N")
     ap.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="seed of the laps (common random numbers) and of the exploration",
+        "--plant-param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a plant parameter (repeatable; null switches an optional one off), e.g. "
+        "--plant-param steer_rate_limit=null --plant-param yaw_gain_mismatch=0.1",
+    )
+    ap.add_argument(
+        "--entry",
+        default=None,
+        help="key of the entry in the JSON file to start from and to write (default: the "
+        "plant's name, e.g. pacejka; see docs/human.md for the shipped keys)",
     )
     ap.add_argument("--budget", type=int, default=100, help="max objective evaluations")
-    ap.add_argument("--n-laps", type=int, default=10, help="laps per evaluation (paper: 10)")
+    ap.add_argument(
+        "--n-laps", type=int, default=10, help="laps per seed and evaluation (paper: 10)"
+    )
     ap.add_argument(
         "--output",
         default=None,
@@ -465,22 +615,39 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.budget < 2 or args.n_laps < 2:
         ap.error("--budget and --n-laps must be at least 2")
+    try:
+        seeds = (args.seed,) if args.seed is not None else parse_seeds(args.seeds)
+        seeds = as_seeds(seeds)
+        plant_kwargs = parse_plant_params(args.plant, args.plant_param)
+    except ValueError as err:
+        ap.error(str(err))
+    entry = args.entry or args.plant
     start = None
     known = load_calibration(args.output)["calibrations"]
-    origin = args.plant if args.plant in known else DEFAULT_PLANT
+    origin = entry if entry in known else DEFAULT_PLANT
     if origin in known and not args.from_nominal:
         start = DriverParams.from_dict(known[origin]["params"])
         print(
             f"starting from the existing {origin!r} calibration "
             f"(use --from-nominal to start at the literature nominal values)"
         )
+    command = "python -m mpcil.human.calibrate " + " ".join(sys.argv[1:] if argv is None else argv)
     t0 = time.perf_counter()
     record = calibrate(
-        args.plant, args.seed, args.budget, args.n_laps, start=start, history_path=args.history
+        args.plant,
+        seeds,
+        args.budget,
+        args.n_laps,
+        start=start,
+        history_path=args.history,
+        plant_kwargs=plant_kwargs,
+        command=command,
     )
-    path = write(record, args.output)
+    path = write(record, args.output, key=entry)
     print()
     print(table(record))
+    print()
+    print(per_seed_table(record))
     print()
     print(
         f"noise-free driver comes to rest: {record['comes_to_rest']} "
@@ -491,7 +658,7 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{k}={record['params'][k]:.4g}" for k in record["free"])
     )
     print(
-        f"wrote {path}  ({record['evaluations']} evaluations, "
+        f"wrote {path} entry {entry!r}  ({record['evaluations']} evaluations, "
         f"{time.perf_counter() - t0:.0f} s wall)"
     )
     return 0

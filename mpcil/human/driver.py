@@ -213,7 +213,11 @@ class HumanDriver:
     ) -> None:
         self.plant = plant
         self.track = plant.track
-        self.params = (params if params is not None else calibrated_params(plant.name)).validate()
+        self.params = (
+            params
+            if params is not None
+            else calibrated_params(plant.name, plant_config=plant.describe())
+        ).validate()
         ratio = record_dt / internal_dt
         if internal_dt <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(

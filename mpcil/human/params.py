@@ -8,7 +8,9 @@ what the driver uses by default. See docs/human.md for the model and the sources
 from __future__ import annotations
 
 import json
+import math
 import warnings
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -231,20 +233,105 @@ def load_calibration(path: str | Path | None = None) -> dict[str, Any]:
     return data
 
 
-def calibrated_params(plant: str = DEFAULT_PLANT, path: str | Path | None = None) -> DriverParams:
-    """The driver parameters calibrated on ``plant``; the default plant's set (with a warning)
-    if ``plant`` was never calibrated; the literature nominal values if nothing was."""
+def differing_plant_fields(
+    calibrated_on: Mapping[str, Any], plant_config: Mapping[str, Any]
+) -> list[str]:
+    """``"field: A (calibration) vs B (plant)"`` for each field of the two plant descriptions
+    (``Plant.describe()``) that differs; a field one of them lacks counts as differing."""
+    out = []
+    for name in sorted(set(calibrated_on) | set(plant_config), key=str):
+        a, b = calibrated_on.get(name, "absent"), plant_config.get(name, "absent")
+        same = a == b or (
+            isinstance(a, (int, float))
+            and isinstance(b, (int, float))
+            and math.isclose(a, b, rel_tol=1e-12, abs_tol=0.0)
+        )
+        if not same:
+            out.append(f"{name}: {a} (calibration) vs {b} (plant)")
+    return out
+
+
+def calibration_key(
+    plant: str = DEFAULT_PLANT,
+    plant_config: Mapping[str, Any] | None = None,
+    entry: str | None = None,
+    path: str | Path | None = None,
+) -> str | None:
+    """The key of the calibration entry a driver on ``plant`` uses (None: there is none).
+
+    ``entry`` names one explicitly (an unknown key is an error listing the shipped ones).
+    Otherwise, with ``plant_config`` (the plant's ``describe()``), the first entry made on this
+    plant with exactly these parameters (the plant's own key first, then the others, e.g.
+    ``pacejka@rate-limited``); else the plant's own key; else the default plant's."""
     cal = load_calibration(path)["calibrations"]
+    if entry is not None:
+        if entry not in cal:
+            raise ValueError(
+                f"demos.calibration={entry!r}: no such human calibration; accepted: "
+                f"null (the one made on this plant) or one of {sorted(cal)}"
+            )
+        return entry
+    if plant_config is not None:
+        same_plant = [k for k, v in cal.items() if v.get("plant", k) == plant]
+        same_plant.sort(key=lambda k: (k != plant, k))
+        for k in same_plant:
+            stored = cal[k].get("plant_config")
+            if stored is not None and not differing_plant_fields(stored, plant_config):
+                return k
     if plant in cal:
-        return DriverParams.from_dict(cal[plant]["params"]).validate()
-    if DEFAULT_PLANT in cal:
+        return plant
+    if DEFAULT_PLANT not in cal:
+        return None
+    # another plant borrows the calibration of the default plant as it is configured by default
+    return calibration_key(DEFAULT_PLANT, default_plant_config(), path=path)
+
+
+def default_plant_config() -> dict[str, Any]:
+    """``describe()`` of the default plant with its default parameters."""
+    from mpcil.plants import make_plant
+    from mpcil.track import Track
+
+    return make_plant(DEFAULT_PLANT, Track.from_curves([], [10.0], name="probe")).describe()
+
+
+def calibrated_params(
+    plant: str = DEFAULT_PLANT,
+    path: str | Path | None = None,
+    plant_config: Mapping[str, Any] | None = None,
+    entry: str | None = None,
+) -> DriverParams:
+    """The driver parameters calibrated on ``plant`` (entry chosen by :func:`calibration_key`).
+
+    Warns (one line, without failing) when the entry was made on another plant, or, given
+    ``plant_config`` (the plant's ``describe()``), on plant parameters that differ (naming
+    the differing fields); the literature nominal values (with a warning) if nothing was
+    calibrated."""
+    key = calibration_key(plant, plant_config, entry, path)
+    if key is None:
         warnings.warn(
-            f"no human calibration for plant {plant!r}; using the {DEFAULT_PLANT!r} "
+            "no human calibration found; using literature nominal driver parameters", stacklevel=2
+        )
+        return DriverParams()
+    record = load_calibration(path)["calibrations"][key]
+    made_on = record.get("plant", key)
+    if made_on != plant:
+        warnings.warn(
+            f"no human calibration for plant {plant!r}; using the {key!r} "
             f"calibration (run python -m mpcil.human.calibrate --plant {plant})",
             stacklevel=2,
         )
-        return DriverParams.from_dict(cal[DEFAULT_PLANT]["params"]).validate()
-    warnings.warn(
-        "no human calibration found; using literature nominal driver parameters", stacklevel=2
-    )
-    return DriverParams()
+    elif plant_config is not None and "plant_config" in record:
+        diff = differing_plant_fields(record["plant_config"], plant_config)
+        if diff:
+            warnings.warn(
+                f"human calibration {key!r} was made on other {plant} parameters "
+                f"({'; '.join(diff)}); using it anyway (calibrate this plant: python -m "
+                f"mpcil.human.calibrate --plant {plant} --plant-param KEY=VALUE, docs/human.md)",
+                PlantMismatchWarning,
+                stacklevel=2,
+            )
+    return DriverParams.from_dict(record["params"]).validate()
+
+
+class PlantMismatchWarning(UserWarning):
+    """A human calibration is used on a plant whose parameters differ from the calibration's."""
