@@ -2,6 +2,12 @@
 _target_: mpcil.demos.SyntheticDemos
 n_laps: 10                # the paper's 10 laps
 seed: 0                   # the driver's seed: the same laps for every row and training seed
+# Which calibration of mpcil/resources/human_params.json the driver starts from (docs/human.md).
+# null: the one made on this plant with exactly these plant parameters, else the plant's own
+# entry, with a one-line warning naming the plant parameters that differ. An entry's key, e.g.
+# pacejka@rate-limited (seed 0, plant with steer_rate_limit 0.8, yaw_gain_mismatch 0: the first
+# Table 1), picks it explicitly.
+calibration: null
 # The driver's parameters (mpcil.human.DriverParams, SI units, road-wheel rad). null: the value
 # calibrated on this plant (mpcil/resources/human_params.json; docs/human.md lists them), e.g.
 # demos.driver.delay=0.25 changes one and keeps the calibrated rest.

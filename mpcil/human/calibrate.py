@@ -559,8 +559,14 @@ def parse_plant_params(plant_name: str, items: Sequence[str]) -> dict[str, float
         track = Track.from_curves([], [10.0], name="plant-param-check")
         try:
             make_plant(plant_name, track, **out)
-        except (TypeError, ValueError) as err:
+        except ValueError as err:
             raise ValueError(f"--plant-param for plant {plant_name!r}: {err}") from None
+        except TypeError:
+            nulls = sorted(k for k, v in out.items() if v is None)
+            raise ValueError(
+                f"--plant-param for plant {plant_name!r}: {', '.join(nulls)} cannot be null; "
+                "accepted: null only for optional fields (e.g. steer_rate_limit), else a number"
+            ) from None
     return out
 
 

@@ -271,16 +271,19 @@ def calibration_key(
                 f"null (the one made on this plant) or one of {sorted(cal)}"
             )
         return entry
+    same_plant = sorted(
+        (k for k, v in cal.items() if v.get("plant", k) == plant), key=lambda k: (k != plant, k)
+    )
     if plant_config is not None:
-        same_plant = [k for k, v in cal.items() if v.get("plant", k) == plant]
-        same_plant.sort(key=lambda k: (k != plant, k))
         for k in same_plant:
             stored = cal[k].get("plant_config")
             if stored is not None and not differing_plant_fields(stored, plant_config):
                 return k
-    if plant in cal:
-        return plant
-    if DEFAULT_PLANT not in cal:
+    if same_plant:
+        return same_plant[0]
+    if plant == DEFAULT_PLANT or not any(
+        v.get("plant", k) == DEFAULT_PLANT for k, v in cal.items()
+    ):
         return None
     # another plant borrows the calibration of the default plant as it is configured by default
     return calibration_key(DEFAULT_PLANT, default_plant_config(), path=path)
