@@ -17,13 +17,23 @@ from mpcil.demos.synthetic import generate
 from mpcil.human import DriverParams, HumanDriver, calibrated_params, steady_state_gain
 from mpcil.human import calibrate as cal
 from mpcil.human.driver import CarResponse, RoadPreview, heading_pulse, lateral_pulse
-from mpcil.human.params import FREE_PARAMETERS, load_calibration, params_path
+from mpcil.human.params import (
+    FREE_PARAMETERS,
+    calibration_key,
+    default_plant_config,
+    differing_plant_fields,
+    load_calibration,
+    params_path,
+)
 from mpcil.metrics.context import MetricContext
 from mpcil.plants import make_plant
 from mpcil.track import Curve, Track
 from mpcil.vehicle import V_X, VehicleParams
 
 QUIET = dict(acc_noise=0.0, motor_noise=0.0, offset_std=0.0, wander_std=0.0)
+# statistics whose calibrated mean is outside the tolerance (docs/human.md), by the plant's
+# yaw_gain_mismatch (the pacejka entries: 0.0 rate-limited seed 0, 0.1 the default)
+KNOWN_DEVIATIONS: dict[float, tuple[str, ...]] = {}
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +147,7 @@ def test_noise_free_driver_comes_to_rest(monkeypatch) -> None:
     over-corrects (effective gain ~1.7) and oscillates, which the guard counts."""
     plant = make_plant("pacejka", cal.rest_track())
     g = steady_state_gain(plant)
-    params = calibrated_params("pacejka")
+    params = calibrated_params("pacejka", plant_config=plant.describe())
     assert cal.late_corrections(params, plant, g) <= cal.REST_ALLOWED
     measure = CarResponse.measure
 
@@ -195,7 +205,7 @@ def test_loss_and_parameter_mapping() -> None:
 
 def test_calibrate_smoke_writes_a_record(short: Track, tmp_path) -> None:
     lines: list[str] = []
-    record = cal.calibrate("bicycle", seed=0, budget=8, n_laps=2, track=short, log=lines.append)
+    record = cal.calibrate("bicycle", seeds=0, budget=8, n_laps=2, track=short, log=lines.append)
     evals = [line for line in lines if line.startswith("eval")]
     assert 7 <= record["evaluations"] <= 8 + 6 and len(evals) == record["evaluations"]
     assert lines[0].startswith("-- stage 'explore'") and evals[0].startswith("eval    1/8")
@@ -212,30 +222,51 @@ def test_calibrate_smoke_writes_a_record(short: Track, tmp_path) -> None:
 
 
 def test_shipped_calibration_is_the_default() -> None:
-    data = json.loads(params_path().read_text())
-    rec = data["calibrations"]["pacejka"]
-    assert calibrated_params("pacejka") == DriverParams.from_dict(rec["params"])
-    assert rec["seed"] == 0 and rec["n_laps"] == 10 and rec["targets"]["srr"] == 19.5
-    assert rec["comes_to_rest"] is True
+    """The default plant uses the entry made on its parameters; both pacejka entries ship:
+    ``pacejka`` (no rate limit, yaw_gain_mismatch 0.1; seeds 0-4) and ``pacejka@rate-limited``
+    (the first Table 1's plant: rate limit 0.8 rad/s, no mismatch; seed 0)."""
+    data = json.loads(params_path().read_text())["calibrations"]
+    config = default_plant_config()
+    rec = data[calibration_key("pacejka", config)]
+    assert not differing_plant_fields(rec["plant_config"], config)
+    assert calibrated_params("pacejka", plant_config=config) == DriverParams.from_dict(
+        rec["params"]
+    )
+    for key, rate_limit, mismatch, seeds in (
+        ("pacejka", None, 0.1, [0, 1, 2, 3, 4]),
+        ("pacejka@rate-limited", 0.8, 0.0, [0]),
+    ):
+        entry = data[key]
+        assert entry["plant"] == "pacejka" and entry["seeds"] == seeds, key
+        assert entry["plant_config"]["steer_rate_limit"] == rate_limit
+        assert entry["plant_config"]["yaw_gain_mismatch"] == mismatch
+        assert entry["n_laps"] == 10 and entry["targets"]["srr"] == 19.5
+        assert entry["comes_to_rest"] is True and set(entry["per_seed"]) == set(map(str, seeds))
 
 
 def test_default_demonstrations_reproduce_the_calibration(tmp_path) -> None:
-    """The shipped demos (pacejka, seed 0, 10 laps): on the road, and exactly the statistics
-    the calibration recorded; the recorded pass/fail agrees with the tolerances."""
-    rec = load_calibration()["calibrations"]["pacejka"]
+    """The shipped demos (default plant, seed 0, 10 laps): on the road, and exactly the
+    statistics the calibration recorded for seed 0; its mean and spread are those of its
+    per-seed statistics; the recorded pass/fail agrees with the tolerances."""
+    rec = load_calibration()["calibrations"][calibration_key("pacejka", default_plant_config())]
     demos = generate(
         Track.paper(), "pacejka", n_laps=10, seed=0, progress=False, cache_dir=tmp_path
     )
     stats = metrics.compute(MetricContext(demos.laps, demos), cal.METRIC_NAMES)
     assert stats["off_road"] == 0.0
     for key in (t.key for t in cal.targets()):
-        assert stats[key] == pytest.approx(rec["achieved"][key], rel=1e-9, abs=1e-12), key
+        assert stats[key] == pytest.approx(rec["per_seed"]["0"][key], rel=1e-9, abs=1e-12), key
+    per_seed = {int(s): v for s, v in rec["per_seed"].items()}
+    mean = cal.mean_statistics(per_seed)
+    for t in cal.targets():
+        assert rec["achieved"][t.key] == pytest.approx(mean[t.key], rel=1e-12, abs=1e-15)
+        assert rec["spread"][t.key] == pytest.approx(cal.spread(per_seed)[t.key], rel=1e-12)
+        assert rec["pass"][t.key] == (abs(mean[t.key] - t.paper) <= t.tolerance + 1e-12)
     assert rec["achieved"]["late_corrections"] <= cal.REST_ALLOWED
+    # the mean over the seeds within DESIGN.md's tolerance of the paper's human row
     for t in cal.targets():
-        assert rec["pass"][t.key] == (abs(stats[t.key] - t.paper) <= t.tolerance + 1e-12)
-    # every statistic within DESIGN.md's tolerance of the paper's human row
-    for t in cal.targets():
-        assert abs(stats[t.key] - t.paper) <= t.tolerance + 1e-12, t.key
+        if t.key not in KNOWN_DEVIATIONS.get(rec["plant_config"]["yaw_gain_mismatch"], ()):
+            assert abs(mean[t.key] - t.paper) <= t.tolerance + 1e-12, t.key
 
 
 # ---------------------------------------------------------------------- demonstrations cache
