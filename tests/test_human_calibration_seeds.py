@@ -138,7 +138,7 @@ def test_calibration_records_seeds_spread_and_plant(short: Track, tmp_path) -> N
         mean = sum(values) if key == "off_road" else np.mean(values)
         assert record["achieved"][key] == pytest.approx(mean, rel=1e-12)
     text = cal.table(record)
-    assert "mean of 2 seeds | std | min | max" in text and "| SRR (1/min) | 19.5 |" in text
+    assert "mean (n=2 seeds) | std | min | max" in text and "| SRR (1/min) | 19.5 |" in text
     assert cal.per_seed_table(record).count("\n") == 3  # header, rule, two seeds
     path = cal.write(record, tmp_path / "p.json", key="pacejka@test")
     data = json.loads(path.read_text())["calibrations"]

@@ -470,6 +470,36 @@ def calibrate(
     }
 
 
+def check(
+    params: DriverParams,
+    plant_name: str = "pacejka",
+    seeds: int | Sequence[int] = DEFAULT_SEEDS,
+    n_laps: int = 10,
+    plant_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Evaluate ``params`` (no search) on ``Track.paper()`` over ``seeds``, e.g. held-out ones:
+    the mean statistics, their spread, each seed's and pass/fail, as in a calibration record."""
+    from mpcil.plants import make_plant
+    from mpcil.track import Track
+
+    seeds = as_seeds(seeds)
+    plant = make_plant(plant_name, Track.paper(), **(plant_kwargs or {}))
+    rest_plant = make_plant(plant_name, rest_track(), **(plant_kwargs or {}))
+    ev = evaluate(params, plant, steady_state_gain(plant), n_laps, seeds, rest_plant)
+    if ev.stats is None:
+        raise RuntimeError("a lap did not finish")
+    return {
+        "achieved": ev.stats,
+        "per_seed": {str(k): v for k, v in ev.per_seed.items()},
+        "spread": spread(ev.per_seed),
+        "pass": {t.key: passes(ev.stats, t) for t in targets()},
+        "comes_to_rest": ev.stats["late_corrections"] <= REST_ALLOWED,
+        "loss": ev.loss,
+        "seeds": list(seeds),
+        "plant_config": plant.describe(),
+    }
+
+
 def write(record: dict[str, Any], path: str | Path | None = None, key: str | None = None) -> Path:
     """Store ``record`` under ``key`` (default: its plant's name), keeping the other entries."""
     path = Path(path) if path is not None else params_path()
@@ -491,7 +521,7 @@ def table(record: dict[str, Any]) -> str:
     max over the seeds; off-road: the total and the per-seed range), tolerance, pass/fail."""
     n = len(record.get("seeds", [record.get("seed", 0)]))
     lines = [
-        f"| statistic | paper | mean of {n} seeds | std | min | max | tolerance | pass |",
+        f"| statistic | paper | mean (n={n} seeds) | std | min | max | tolerance | pass |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for t in targets():
@@ -613,6 +643,12 @@ def main(argv: list[str] | None = None) -> int:
         "--history", default=None, help="append one JSON line per evaluation to this file"
     )
     ap.add_argument(
+        "--check",
+        action="store_true",
+        help="no search: evaluate the entry's parameters on --seeds (e.g. held-out seeds "
+        "5,6,7,8,9) with --plant-param, print the tables, write nothing",
+    )
+    ap.add_argument(
         "--from-nominal",
         action="store_true",
         help="start at DriverParams() (with the exploration stage) even if a "
@@ -628,8 +664,27 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         ap.error(str(err))
     entry = args.entry or args.plant
-    start = None
     known = load_calibration(args.output)["calibrations"]
+    if args.check:
+        if entry not in known:
+            ap.error(
+                f"--check: no entry {entry!r} in the calibration file; accepted: {sorted(known)}"
+            )
+        record = check(
+            DriverParams.from_dict(known[entry]["params"]),
+            args.plant,
+            seeds,
+            args.n_laps,
+            plant_kwargs,
+        )
+        print(f"entry {entry!r} on seeds {','.join(map(str, seeds))} (loss {record['loss']:.3f})")
+        print()
+        print(table(record))
+        print()
+        print(per_seed_table(record))
+        print(f"\nnoise-free driver comes to rest: {record['comes_to_rest']}")
+        return 0
+    start = None
     origin = entry if entry in known else DEFAULT_PLANT
     if origin in known and not args.from_nominal:
         start = DriverParams.from_dict(known[origin]["params"])
