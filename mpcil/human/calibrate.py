@@ -1,31 +1,39 @@
 """Calibrate the synthetic human driver to the paper's human row (Table 1; DESIGN.md).
 
-    python -m mpcil.human.calibrate [--plant pacejka] [--seed 0] [--budget 100]
+    python -m mpcil.human.calibrate [--plant pacejka] [--seeds 0,1,2,3,4] [--budget 100]
+        [--plant-param KEY=VALUE ...] [--entry KEY] [--check]
 
 Procedure (docs/human.md, "Calibration"):
 
-1. The driver drives ``--n-laps`` (10) laps of ``Track.paper()`` on the plant with ``--seed``:
-   the *same* random numbers for every candidate (common random numbers), so the objective is a
-   deterministic function of the parameters and equals what ``load_demos()`` later produces.
-2. The laps are measured with mpcil's own registered metrics (``mpcil.metrics.compute`` on a
-   ``MetricContext`` whose rollouts and demonstrations are the laps themselves): lateral
-   deviation mean/std, SRR, lateral jerk mean/std, CL likelihood, off-road steps.
+1. The driver drives ``--n-laps`` (10) laps of ``Track.paper()`` on the plant (its parameters
+   with ``--plant-param``, e.g. ``steer_rate_limit=null``) for each driver seed of ``--seeds``
+   (default 0-4; ``--seed N`` is ``--seeds N``): the *same* random numbers for every
+   candidate (common random numbers), so the objective is a deterministic function of the
+   parameters, and each seed's laps are what ``load_demos(seed=...)`` later produces.
+2. Each seed's laps are measured with mpcil's own registered metrics (``mpcil.metrics.compute``
+   on a ``MetricContext`` whose rollouts and demonstrations are the laps themselves): lateral
+   deviation mean/std, SRR, lateral jerk mean/std, CL likelihood, off-road steps. The loss
+   judges the mean over the seeds of each statistic (off-road steps: summed over all seeds).
 3. Human-likeness guard: the same driver without noise drives a test road (one curve, then a
    600 m straight) and must come to rest: at most one correction on the last 300 m
    (:func:`late_corrections`). A driver whose corrections sustain themselves (a limit cycle,
    e.g. a 0.6-1.4 Hz weave that the two metric filters treat differently) is rejected.
-4. Loss = sum over statistics of ``weight * ((value - paper) / tolerance)^2`` + 25 per off-road
+4. Loss = sum over statistics of ``weight * ((mean - paper) / tolerance)^2`` + 25 per off-road
    step + 10 per late correction beyond one (a lap that does not finish costs 1e4).
 5. Search over the free parameters mapped to [0, 1] (log scale where the range spans decades),
    in stages that share ``--budget`` evaluations: a scrambled-Sobol exploration of the steering
-   parameters (seeded by ``--seed``; only when starting from the nominal values), bounded
+   parameters (seeded by the first seed; only when starting from the nominal values), bounded
    Nelder-Mead on the steering parameters (SRR and jerk), on the lateral-position parameters
    (d and the CL likelihood), then on all parameters and statistics. Each stage starts at the
    previous stage's best; the result is the evaluation with the lowest full loss. The first
-   stage starts at the existing calibration of the plant, else of the default plant
-   (``DriverParams()`` with ``--from-nominal`` or when there is none).
-6. The best parameters, the achieved statistics, targets, seed and date go to
-   ``mpcil/resources/human_params.json`` (entry per plant), which is the driver's default.
+   stage starts at the existing entry ``--entry`` (default: the plant's name), else at the
+   default plant's (``DriverParams()`` with ``--from-nominal`` or when there is none).
+6. The best parameters, the mean statistics, each seed's statistics, their spread (std, min,
+   max over the seeds), the plant's parameters (``describe()``), targets, seeds and date go to
+   ``mpcil/resources/human_params.json`` under ``--entry``; the driver uses the entry made on
+   its plant's parameters (:func:`mpcil.human.params.calibration_key`).
+
+``--check`` evaluates an entry on ``--seeds`` (e.g. held-out seeds 5-9) without a search.
 """
 
 from __future__ import annotations
