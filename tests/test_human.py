@@ -31,9 +31,6 @@ from mpcil.track import Curve, Track
 from mpcil.vehicle import V_X, VehicleParams
 
 QUIET = dict(acc_noise=0.0, motor_noise=0.0, offset_std=0.0, wander_std=0.0)
-# statistics whose calibrated mean is outside the tolerance (docs/human.md), by the plant's
-# yaw_gain_mismatch (the pacejka entries: 0.0 rate-limited seed 0, 0.1 the default)
-KNOWN_DEVIATIONS: dict[float, tuple[str, ...]] = {}
 
 
 @pytest.fixture(scope="module")
@@ -265,8 +262,7 @@ def test_default_demonstrations_reproduce_the_calibration(tmp_path) -> None:
     assert rec["achieved"]["late_corrections"] <= cal.REST_ALLOWED
     # the mean over the seeds within DESIGN.md's tolerance of the paper's human row
     for t in cal.targets():
-        if t.key not in KNOWN_DEVIATIONS.get(rec["plant_config"]["yaw_gain_mismatch"], ()):
-            assert abs(mean[t.key] - t.paper) <= t.tolerance + 1e-12, t.key
+        assert abs(mean[t.key] - t.paper) <= t.tolerance + 1e-12, t.key
 
 
 # ---------------------------------------------------------------------- demonstrations cache
