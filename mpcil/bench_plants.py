@@ -28,7 +28,7 @@ def _stepper(name: str, track: Any) -> tuple[Any, Callable[..., np.ndarray]]:
     from mpcil.plants import make_plant
 
     base = name.split("/")[0]
-    plant = make_plant(base, track)
+    plant: Any = make_plant(base, track)
     step = plant.step_scalar if name.endswith("/package") else plant.step
     return plant, step
 

@@ -168,7 +168,8 @@ class BatchFunction:
     def __call__(self, *inputs: Any) -> list[np.ndarray]:
         if len(inputs) != len(self.n_in):
             raise ValueError(f"{self.fn.name()} takes {len(self.n_in)} inputs, got {len(inputs)}")
-        arrays, batch = [], None
+        arrays: list[np.ndarray] = []
+        batch: int | None = None
         for j, x in enumerate(inputs):
             a = np.asarray(x, dtype=np.float64)
             if a.size == 1 and self.n_in[j] == 1 and a.ndim < 2:

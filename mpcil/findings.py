@@ -416,7 +416,8 @@ def read_runs(
 ) -> tuple[list[RunRecord], dict[str, set[str]]]:
     """FINISHED row runs matching ``where`` (and among ``run_ids``), and per condition the rows
     with any run at all."""
-    finished, attempted = [], {}
+    finished: list[RunRecord] = []
+    attempted: dict[str, set[str]] = {}
     for r in _row_runs(tracker, finished=False):
         if run_ids is not None and r.info.run_id not in run_ids:
             continue
@@ -529,11 +530,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.output:
             Path(args.output).write_text(text)
         if parent is not None and not args.no_log:
-            where = log_to_parent(
+            logged_as = log_to_parent(
                 tracker, parent.info.run_id, sorted(ids or ()), min_seeds=args.min_seeds
             )
             print(
-                f"mpcil.findings: sweep parent run {parent.info.run_id}: {where}", file=sys.stderr
+                f"mpcil.findings: sweep parent run {parent.info.run_id}: {logged_as}",
+                file=sys.stderr,
             )
     except (ValueError, TrackingError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -58,7 +58,9 @@ class MLPSpec(ctypes.Structure):
 
 def python_layout() -> list[int]:
     """``sizeof`` and the field offsets of :class:`MLPSpec` as ctypes lays it out."""
-    return [ctypes.sizeof(MLPSpec)] + [getattr(MLPSpec, n).offset for n, _ in MLPSpec._fields_]
+    return [ctypes.sizeof(MLPSpec)] + [
+        getattr(MLPSpec, field[0]).offset for field in MLPSpec._fields_
+    ]
 
 
 def sources() -> dict[str, str]:
@@ -89,7 +91,13 @@ def open_library(path: Any) -> Any:
     """Load the library and check that its struct layout is :func:`python_layout`."""
     lib = ctypes.CDLL(str(path))
     lib.mpcil_mlp_forward.restype = ctypes.c_int
-    lib.mpcil_mlp_forward.argtypes = [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 3
+    lib.mpcil_mlp_forward.argtypes = [
+        ctypes.c_void_p,
+        ctypes.c_int,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+    ]
     lib.mpcil_mlp_layout.restype = None
     lib.mpcil_mlp_layout.argtypes = [ctypes.c_void_p]
     out = np.zeros(len(MLPSpec._fields_) + 1, dtype=np.uintp)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import contextlib
 import weakref
 from collections.abc import Iterable, Iterator
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -443,7 +443,8 @@ def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC") -> Any:
     net = _COMPILED_NETS.get(policy)
     if net is None or not net.bound_to(policy.net):
         try:
-            net = CompiledMLP(policy.net, policy.setpoint_scale.detach().numpy())
+            scale = cast(torch.Tensor, policy.setpoint_scale)  # a buffer of NNMPCPolicy
+            net = CompiledMLP(policy.net, scale.detach().numpy())
         except ValueError:
             return None
         _COMPILED_NETS[policy] = net

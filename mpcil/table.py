@@ -317,9 +317,10 @@ def aggregate(records: Sequence[RunRecord], rows: Sequence[str] | None = None) -
         recs = [by_row[row][k] for k in keys]
         one_demos = len({d for _, d in keys}) == 1
         seeds = [s if one_demos else f"{s}/d{d}" for s, d in keys]
-        keys = sorted({k for r in recs for k in r.metrics})
-        mean, std = {}, {}
-        for k in keys:
+        names = sorted({k for r in recs for k in r.metrics})
+        mean: dict[str, float] = {}
+        std: dict[str, float] = {}
+        for k in names:
             vals = np.array([r.metrics.get(k, math.nan) for r in recs], dtype=float)
             mean[k] = float(np.mean(vals))
             std[k] = float(np.std(vals, ddof=1)) if vals.size > 1 else 0.0
@@ -512,15 +513,15 @@ def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) 
     records = [
         _record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)
     ]
-    found = {}
+    found: dict[tuple[str, ...], Any] = {}
     conditions = by_condition(records)
     for cond, recs_of in conditions.items():
         for key, recs in groups(recs_of).items():
             found[(*key, cond) if len(conditions) > 1 else key] = recs
     run = tracker.open_run(parent_run_id)
     logged = []
-    for key, recs in found.items():
-        suffix = "" if len(found) == 1 else "_" + "_".join(v or "none" for v in key)
+    for group, recs in found.items():
+        suffix = "" if len(found) == 1 else "_" + "_".join(v or "none" for v in group)
         stats = aggregate(recs)
         run.log_text(format_table(stats, "markdown"), f"table1{suffix}.md")
         run.log_text(format_table(stats, "csv"), f"table1{suffix}.csv")

@@ -270,7 +270,7 @@ class DAgger:
         self.driver_overrides = {
             k: float(v) for k, v in dict(driver or {}).items() if v is not None
         }
-        self.sizes = {
+        self.sizes: dict[str, Any] = {
             "iterations": iterations,
             "epochs": epochs,
             "steps": steps,

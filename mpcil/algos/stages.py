@@ -447,7 +447,9 @@ def fit(
     """
     _check(policy, stages, datamodule, plant)
     t0 = time.perf_counter()
-    summaries, history, thetas = [], {}, []
+    summaries: list[dict[str, Any]] = []
+    history: dict[str, Any] = {}
+    thetas: list[Any] = []
     mpc_params = getattr(policy, "mpc_parameters", None)
     has_theta = mpc_params is not None and bool(mpc_params())
     for stage in stages:

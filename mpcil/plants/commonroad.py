@@ -165,7 +165,7 @@ class CommonRoadPlant(Plant):
         u = ca.SX.sym("u")
         h = ca.SX.sym("h")
         if action == "delta":
-            z0, rate = ca.vertcat(z[0], u, z[2:]), 0.0
+            z0, rate = ca.vertcat(z[0], u, z[2:]), ca.SX(0.0)
         else:
             z0, rate = z, u
 

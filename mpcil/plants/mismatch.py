@@ -108,7 +108,7 @@ def _hold(plant: Plant, deltas: np.ndarray, seconds: float) -> tuple[np.ndarray,
     yaw rate one second before the end (batched, one sample per angle)."""
     n = int(round(seconds / DT))
     state = plant.initial_state(np.zeros((deltas.size, 6)))
-    r_before = None
+    r_before = np.full(deltas.size, np.nan)
     for k in range(n):
         state = plant.step(state, deltas, "delta", dt=DT)
         if k == n - 1 - int(round(1.0 / DT)):
@@ -255,14 +255,14 @@ def measure_mismatch(
     track = track if track is not None else Track.paper()
     params = VehicleParams.coerce(model_params)
     small, gains = steady_gains(plant, params, a_y_targets, plant_kwargs=plant_kwargs)
-    plant = make_plant(plant, track, **(plant_kwargs or {}))
-    laps, states = human_laps(plant, n_laps, seed)
+    black_box = make_plant(plant, track, **(plant_kwargs or {}))
+    laps, states = human_laps(black_box, n_laps, seed)
     a_y = np.concatenate([lap.a_y for lap in laps])
-    model = MPCModel(track, "delta", params, dt=DT, v_x=plant.v_x)
-    errors = prediction_errors(plant, states[0], laps[0].action, model)
+    model = MPCModel(track, "delta", params, dt=DT, v_x=black_box.v_x)
+    errors = prediction_errors(black_box, states[0], laps[0].action, model)
     return Mismatch(
-        plant=plant.describe(),
-        v_x=plant.v_x,
+        plant=black_box.describe(),
+        v_x=black_box.v_x,
         small_angle_ratio=small,
         gains=gains,
         human_laps=int(n_laps),
