@@ -161,8 +161,9 @@ def _entry(plant_config: dict, offset: float, plant: str = "pacejka") -> dict:
 
 
 def test_the_entry_made_on_the_plant_parameters_is_chosen_else_a_warning(tmp_path) -> None:
-    base = default_plant_config()
-    new = {**base, "steer_rate_limit": None, "yaw_gain_mismatch": 0.1}
+    default = default_plant_config()
+    base = {**default, "steer_rate_limit": 0.8, "yaw_gain_mismatch": 0.0}
+    new = {**default, "steer_rate_limit": None, "yaw_gain_mismatch": 0.1}
     path = _calibrations(
         tmp_path, pacejka=_entry(new, -0.1), **{"pacejka@rate-limited": _entry(base, -0.2)}
     )
@@ -190,8 +191,10 @@ def test_the_entry_made_on_the_plant_parameters_is_chosen_else_a_warning(tmp_pat
     ):
         calibrated_params("pacejka", path, entry="pacejka@nope")
     # another plant borrows the entry made on the default plant as configured by default
+    borrowed = -0.1 if not differing_plant_fields(new, default) else -0.2
+    assert not differing_plant_fields(new if borrowed == -0.1 else base, default)
     with pytest.warns(UserWarning, match="no human calibration for plant 'commonroad'"):
-        assert calibrated_params("commonroad", path).offset_mean == -0.2
+        assert calibrated_params("commonroad", path).offset_mean == borrowed
 
 
 def test_differing_plant_fields_names_each_field() -> None:
