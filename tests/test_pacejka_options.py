@@ -35,7 +35,7 @@ def test_rate_limit_off_leaves_the_first_order_lag_alone() -> None:
 
 
 def test_yaw_gain_mismatch_sets_the_linear_yaw_rate_gain() -> None:
-    nominal = steady_yaw_rate(PacejkaPlant(STRAIGHT), 0.005)
+    nominal = steady_yaw_rate(PacejkaPlant(STRAIGHT, yaw_gain_mismatch=0.0), 0.005)
     for mismatch in (0.05, 0.1, 0.2):
         plant = PacejkaPlant(STRAIGHT, yaw_gain_mismatch=mismatch)
         ratio = steady_yaw_rate(plant, 0.005) / nominal
@@ -43,18 +43,18 @@ def test_yaw_gain_mismatch_sets_the_linear_yaw_rate_gain() -> None:
 
 
 def test_yaw_gain_of_the_nominal_car_is_the_understeer_formula_and_close_to_f() -> None:
-    p = PacejkaParams()
+    p = PacejkaParams(yaw_gain_mismatch=0.0)
     cf, cr = p.axle_stiffness()
     k_us = p.mass * (p.lr / cf - p.lf / cr) / (p.lf + p.lr)
     assert p.yaw_rate_gain(V_X) == pytest.approx(V_X / (p.lf + p.lr + k_us * V_X**2), rel=1e-15)
-    simulated = steady_yaw_rate(PacejkaPlant(STRAIGHT), 0.002) / 0.002
+    simulated = steady_yaw_rate(PacejkaPlant(STRAIGHT, yaw_gain_mismatch=0.0), 0.002) / 0.002
     assert simulated == pytest.approx(p.yaw_rate_gain(V_X), rel=2e-3)
     f_gain = steady_yaw_rate(BicyclePlant(STRAIGHT), 0.002) / 0.002
     assert abs(simulated / f_gain - 1.0) < 0.01  # why a mismatch knob is needed at all
 
 
 def test_no_mismatch_keeps_the_nominal_arithmetic() -> None:
-    plant = PacejkaPlant(STRAIGHT)
+    plant = PacejkaPlant(STRAIGHT, yaw_gain_mismatch=0.0)
     assert plant.dynamics_params is plant.params
     mismatched = PacejkaPlant(STRAIGHT, yaw_gain_mismatch=0.1)
     assert mismatched.dynamics_params.stiffness_front < mismatched.params.stiffness_front

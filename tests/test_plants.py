@@ -25,7 +25,8 @@ def track() -> Track:
 
 @pytest.fixture(scope="module")
 def pacejka_straight() -> PacejkaPlant:
-    return PacejkaPlant(STRAIGHT)
+    # the nominal car with the first Table 1's actuator: a rate limit, no yaw-gain mismatch
+    return PacejkaPlant(STRAIGHT, steer_rate_limit=0.8, yaw_gain_mismatch=0.0)
 
 
 def random_obs(b: int, rng: np.random.Generator, track: Track) -> np.ndarray:

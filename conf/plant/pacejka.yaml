@@ -22,7 +22,7 @@ stiffness_rear: 22.0  # p_Ky1, rear axle (effective)
 stiffness_load: 2.0  # p_Ky2
 steering_ratio: 15.5  # steering-wheel angle / road-wheel angle
 steer_lag: 0.08  # s, first-order time constant
-steer_rate_limit: 0.8  # rad/s at the road wheel (about 710 deg/s at the steering wheel); null: none
+steer_rate_limit: null  # rad/s at the road wheel (0.8: about 710 deg/s at the steering wheel, the first Table 1); null: none (the paper states no limit)
 max_wheel_angle: 0.6  # rad
-yaw_gain_mismatch: 0.0  # relative loss of linear yaw-rate gain vs the nominal car (front axle softer)
+yaw_gain_mismatch: 0.1  # relative loss of linear yaw-rate gain vs the nominal car (front axle softer); 0.0: none (the first Table 1)
 substep: 0.01  # s, largest RK4 substep inside one plant step
