@@ -102,8 +102,9 @@ def test_honest_factors_are_close_to_one(plant, laps, track) -> None:
         assert set(f) == {c.column for c in CHECKS}
         for name in ("sigma", "phi", "yaw_rate", "a_y"):
             assert abs(f[name] - 1.0) < 0.01, (name, f[name])
-        # delta: the plant's own car against the nominal car's steady-state steering gain
-        assert 0.65 < f["delta"] < 1.1, f["delta"]
+        # delta: the plant's own car against the nominal car's steady-state steering gain (the
+        # default pacejka car has 10 % less yaw-rate gain, plant.yaw_gain_mismatch: about 1.11)
+        assert 0.65 < f["delta"] < 1.25, f["delta"]
 
 
 # ---------------------------------------------------------------------- mistakes are named

@@ -17,8 +17,9 @@ from mpcil.preflight import CONFIG_DIR, compose_or_explain, job_overrides
 
 SWEEP = "+experiment@_global_"
 FACTORS = {
-    "batching_samples": {"budget.ol_batching": "samples"},
-    "no_rate_limit": {"plant.steer_rate_limit": None},
+    "batching_windows": {"budget.ol_batching": "windows"},
+    "rate_limit": {"plant.steer_rate_limit": 0.8, "demos.calibration": "pacejka"},
+    "no_mismatch": {"plant.yaw_gain_mismatch": 0.0, "demos.calibration": "pacejka"},
     "commonroad": {"plant._target_": "mpcil.plants.commonroad.CommonRoadPlant"},
     "long_preview": {"demos.driver.cut_preview": 4.0},
     "sc_raw": {"budget.sc_grad_clip": None, "budget.sc_restore_best": False},
@@ -57,7 +58,7 @@ def _runnable(elements: list[str]) -> list[str]:
 def test_the_sweep_is_the_union_of_one_factor_sweeps_times_three_by_three_seeds():
     jobs = job_overrides(["experiment=sensitivity"], multirun=True)
     elements = _elements()
-    assert len(elements) == 55 and len(jobs) == 55 * 9
+    assert len(elements) == 66 and len(jobs) == 66 * 9
     seeds = {(j[-2], j[-1]) for j in jobs}
     assert seeds == {
         (f"seed={s}", f"demos.seed={d}") for s, d in itertools.product(range(3), (0, 1, 2))
@@ -76,7 +77,7 @@ def test_the_sweep_is_the_union_of_one_factor_sweeps_times_three_by_three_seeds(
         "row8_nnmpc_sl_sc_rate_d9_72",
         "row10_nnmpc_sc_rate_d9_72",
     }
-    assert by_factor["batching_samples"] == {
+    assert by_factor["batching_windows"] == {
         r for r in by_factor["baseline"] if r.startswith(tuple(f"row{i}_" for i in range(1, 9)))
     }
 
@@ -127,7 +128,7 @@ def test_each_factor_changes_every_row_it_lists_and_only_its_keys(factor):
 
 def test_paired_seeds_variant_gives_one_demos_seed_per_training_seed():
     """``'demos.seed=${seed}'``: Hydra's basic sweeper lets the command line replace the config's
-    demos.seed sweep (165 jobs), and each job's demonstration seed is its training seed."""
+    demos.seed sweep (198 jobs), and each job's demonstration seed is its training seed."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
@@ -136,8 +137,8 @@ def test_paired_seeds_variant_gives_one_demos_seed_per_training_seed():
     args = [f"{k}={v}" for k, v in params.items()] + ["demos.seed=${seed}"]
     batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
     jobs = [j for batch in batches for j in batch]
-    assert len(jobs) == 55 * 3
-    for job in jobs[:: 55 * 3 // 7]:
+    assert len(jobs) == 66 * 3
+    for job in jobs[:: 66 * 3 // 7]:
         row = next(o for o in job if o.startswith(SWEEP))
         if not all(_present(p) for p in _presets(row.split("=", 1)[1])):
             continue
@@ -146,7 +147,7 @@ def test_paired_seeds_variant_gives_one_demos_seed_per_training_seed():
 
 
 def test_one_seed_variant_is_one_job_per_row_and_condition():
-    """``seed=0 demos.seed=0`` on the command line replaces both seed sweeps: 55 jobs."""
+    """``seed=0 demos.seed=0`` on the command line replaces both seed sweeps: 66 jobs."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
@@ -155,7 +156,7 @@ def test_one_seed_variant_is_one_job_per_row_and_condition():
     args = [f"{k}={v}" for k, v in params.items()] + ["seed=0", "demos.seed=0"]
     batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
     jobs = [j for batch in batches for j in batch]
-    assert len(jobs) == 55 and all(j[-2:] == ["seed=0", "demos.seed=0"] for j in jobs)
+    assert len(jobs) == 66 and all(j[-2:] == ["seed=0", "demos.seed=0"] for j in jobs)
 
 
 def test_row10_is_sc_alone_on_nnmpc_at_9_72_m():

@@ -7,7 +7,7 @@ ol_batch: 64               # OL batch size of the paper (windows under ol_batchi
 # How the paper's "2257 samples, divided into batches of size 64" reads (docs/config.md):
 # windows: batches of ol_batch windows (11 per epoch); samples: as many batches as the paper's,
 # ceil(ol_samples / ol_batch) = 36 with one held out (35 steps per epoch, ~20 windows each).
-ol_batching: windows
+ol_batching: samples
 ol_samples: 2257           # the paper's OL sample count (used by ol_batching=samples)
 cl_batch: 10               # CL windows (10 s) per batch
 max_ol_batches: null       # cap on OL batches per epoch (null: all)

@@ -78,7 +78,7 @@ class Budget:
     dagger_steps: int = 100
     dagger_windows: int | None = None
     sl_epochs: int | None = None
-    ol_batching: str = "windows"
+    ol_batching: str = "samples"
     ol_samples: int = 2257
 
     def __post_init__(self) -> None:
