@@ -48,11 +48,10 @@ def _presets(element: str) -> list[str]:
 
 
 def _runnable(elements: list[str]) -> list[str]:
-    """Elements whose presets exist (row9_nn_dagger comes from the dagger branch)."""
-    out = [e for e in elements if all(_present(p) for p in _presets(e))]
+    """The elements, after checking that every preset they name exists."""
     absent = {p for e in elements for p in _presets(e) if not _present(p)}
-    assert absent <= {"row9_nn_dagger"}, absent
-    return out
+    assert not absent, absent
+    return elements
 
 
 def test_the_sweep_is_the_union_of_one_factor_sweeps_times_three_by_three_seeds():
@@ -99,9 +98,7 @@ def test_every_job_passes_the_preflight_with_its_condition():
 
 def test_the_dagger_jobs_pass_the_preflight():
     elements = [e for e in _elements() if "row9_nn_dagger" in e]
-    assert len(elements) == 4
-    if not _present("row9_nn_dagger"):
-        pytest.skip("conf/experiment/row9_nn_dagger.yaml comes from the dagger branch")
+    assert len(elements) == 5
     for element in elements:
         _check(element)
 
@@ -123,6 +120,11 @@ def test_each_factor_changes_every_row_it_lists_and_only_its_keys(factor):
             assert OmegaConf.select(OmegaConf.create(base), key) != value, (row, key)
         changed = {k for k in set(base) | set(cfg) if base.get(k) != cfg.get(k)}
         tops = {k.split(".")[0] for k in FACTORS[factor]} | {"condition"}
+        if "algo" in changed:  # DAgger's labeller is the demonstrations' driver (algo/dagger.yaml)
+            assert cfg["algo"]["stages"]["dagger"]["driver"] == cfg["demos"]["driver"], row
+            base["algo"]["stages"]["dagger"]["driver"] = cfg["demos"]["driver"]
+            assert base["algo"] == cfg["algo"], row
+            changed.discard("algo")
         assert changed == tops, (row, changed)
 
 

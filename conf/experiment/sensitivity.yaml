@@ -21,7 +21,8 @@
 # The plant factors keep the default plant's driver (demos.calibration=pacejka): one factor.
 # A row a factor does not change is read from the baseline by mpcil.findings. The batching
 # factor is the reading that is NOT budget.ol_batching's default (a test checks that every
-# listed factor changes the config of every row it lists). Rows 9 and 10 and the human row have no OL stage.
+# listed factor changes the config of every row it lists). Rows 9 and 10 and the human row
+# have no OL stage.
 defaults:
   - override /hydra/launcher: joblib2
 
@@ -29,7 +30,7 @@ hydra:
   sweeper:
     params:
       +experiment@_global_: >-
-row8_nnmpc_sl_sc_rate_d9_72,row7_nn_bc_sc,row10_nnmpc_sc_rate_d9_72,row9_nn_dagger,row1_nn_bc,row2_mpc_bc,row3_nnmpc_sl,row4_nnmpc_sl_rate,row5_nnmpc_sl_rate_d9_72,row6_nnmpc_sl_bc_rate_d9_72,human,
+        row8_nnmpc_sl_sc_rate_d9_72,row7_nn_bc_sc,row10_nnmpc_sc_rate_d9_72,row9_nn_dagger,row1_nn_bc,row2_mpc_bc,row3_nnmpc_sl,row4_nnmpc_sl_rate,row5_nnmpc_sl_rate_d9_72,row6_nnmpc_sl_bc_rate_d9_72,human,
         [row8_nnmpc_sl_sc_rate_d9_72,sens/batching_windows],[row7_nn_bc_sc,sens/batching_windows],[row1_nn_bc,sens/batching_windows],[row2_mpc_bc,sens/batching_windows],[row3_nnmpc_sl,sens/batching_windows],[row4_nnmpc_sl_rate,sens/batching_windows],[row5_nnmpc_sl_rate_d9_72,sens/batching_windows],[row6_nnmpc_sl_bc_rate_d9_72,sens/batching_windows],
         [row8_nnmpc_sl_sc_rate_d9_72,sens/rate_limit],[row7_nn_bc_sc,sens/rate_limit],[row10_nnmpc_sc_rate_d9_72,sens/rate_limit],[row9_nn_dagger,sens/rate_limit],[row1_nn_bc,sens/rate_limit],[row2_mpc_bc,sens/rate_limit],[row3_nnmpc_sl,sens/rate_limit],[row4_nnmpc_sl_rate,sens/rate_limit],[row5_nnmpc_sl_rate_d9_72,sens/rate_limit],[row6_nnmpc_sl_bc_rate_d9_72,sens/rate_limit],[human,sens/rate_limit],
         [row8_nnmpc_sl_sc_rate_d9_72,sens/no_mismatch],[row7_nn_bc_sc,sens/no_mismatch],[row10_nnmpc_sc_rate_d9_72,sens/no_mismatch],[row9_nn_dagger,sens/no_mismatch],[row1_nn_bc,sens/no_mismatch],[row2_mpc_bc,sens/no_mismatch],[row3_nnmpc_sl,sens/no_mismatch],[row4_nnmpc_sl_rate,sens/no_mismatch],[row5_nnmpc_sl_rate_d9_72,sens/no_mismatch],[row6_nnmpc_sl_bc_rate_d9_72,sens/no_mismatch],[human,sens/no_mismatch],
