@@ -176,7 +176,7 @@ def test_bad_combinations(demos, plant):
 
 def test_make_datamodule_follows_policy_and_budget(demos):
     pol = make_policy("nn", demos.track)
-    dm = make_datamodule(demos, pol, Budget(ol_batch=8, cl_batch=2), seed=0)
+    dm = make_datamodule(demos, pol, Budget(ol_batch=8, cl_batch=2, ol_batching="windows"), seed=0)
     assert (dm.action, dm.horizon, dm.ol_batch, dm.cl_batch) == ("delta", 0, 8, 2)
     assert dm.describe()["ol_val"] == 8 and dm.describe()["cl_val"] == 2
 

@@ -18,13 +18,13 @@ def demos():
 def test_samples_reading_cuts_the_paper_number_of_batches() -> None:
     budget = Budget(ol_batching="samples")
     assert budget.ol_batches() == math.ceil(2257 / 64) == 36
-    assert Budget().ol_batches() is None
+    assert Budget(ol_batching="windows").ol_batches() is None
     assert Budget(ol_batching="samples", ol_samples=640, ol_batch=64).ol_batches() == 10
 
 
 def test_samples_reading_holds_out_one_batch_and_serves_the_rest(demos) -> None:
     pol = make_policy("nn", demos.track)
-    windows = make_datamodule(demos, pol, Budget(ol_batch=8))
+    windows = make_datamodule(demos, pol, Budget(ol_batch=8, ol_batching="windows"))
     samples = make_datamodule(demos, pol, Budget(ol_batch=8, ol_batching="samples", ol_samples=80))
     n = windows.describe()["ol_windows"]
     assert samples.describe()["ol_windows"] == n

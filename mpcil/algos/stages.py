@@ -119,6 +119,7 @@ class Budget:
         """
         return cls(
             ol_epochs=2,
+            ol_batching="windows",
             sc_epochs=1,
             ol_batch=16,
             cl_batch=4,
