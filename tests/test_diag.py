@@ -239,7 +239,13 @@ def test_fit_records_theta_before_and_after_every_epoch():
     plant = make_plant("bicycle", demos.track)
     pol = make_policy("mpc", demos.track, d_la=9.72, lr=5e-2)
     dm = make_datamodule(demos, pol, Budget(ol_epochs=3, ol_batch=8, ol_batching="windows"), seed=0)
-    out = fit(pol, make_stages("bc", Budget(ol_epochs=3, ol_batch=8, ol_batching="windows")), dm, plant, progress=False)
+    out = fit(
+        pol,
+        make_stages("bc", Budget(ol_epochs=3, ol_batch=8, ol_batching="windows")),
+        dm,
+        plant,
+        progress=False,
+    )
     (rec,) = out["theta"]
     assert rec["stage"] == "bc" and rec["learned"] is True
     assert rec["names"] == ["log_W_d", "log_W_phi", "log_W_u", "d_bar"]
@@ -248,9 +254,15 @@ def test_fit_records_theta_before_and_after_every_epoch():
     assert rec["values"][-1] != rec["values"][-2]  # theta moved in the last epoch
     # an NN-MPC SL stage: log W_u is fixed, recorded as not learned
     nnmpc = make_policy("nnmpc", demos.track, action="delta_rate", d_la=9.72)
-    dm2 = make_datamodule(demos, nnmpc, Budget(ol_epochs=2, ol_batch=8, ol_batching="windows"), seed=0)
+    dm2 = make_datamodule(
+        demos, nnmpc, Budget(ol_epochs=2, ol_batch=8, ol_batching="windows"), seed=0
+    )
     out2 = fit(
-        nnmpc, make_stages("sl", Budget(ol_epochs=2, ol_batch=8, ol_batching="windows")), dm2, plant, progress=False
+        nnmpc,
+        make_stages("sl", Budget(ol_epochs=2, ol_batch=8, ol_batching="windows")),
+        dm2,
+        plant,
+        progress=False,
     )
     assert [(r["stage"], r["learned"], r["values"]) for r in out2["theta"]] == [
         ("sl", False, [[0.0]] * 3)
