@@ -80,7 +80,7 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     assert float(p["d_la"]) == 30.0
     # every config value is a param, overrides included (issue 8)
     assert p["budget.ol_epochs"] == "3" and float(p["policy.lr"]) == 3e-4
-    assert p["plant.steer_rate_limit"] == "None" and p["policy.mpc.lane_penalty_l1"] == "100.0"
+    assert p["plant.steer_rate_limit"] == "none" and p["policy.mpc.lane_penalty_l1"] == "100.0"
     tags = run.data.tags
     assert tags[TAG_KIND] == "row" and tags[TAG_ROW] == "row4_nnmpc_sl_rate"
     assert len(tags[TAG_HASH]) == 64 and tags["mpcil.git_dirty"] in ("True", "False", "None")
