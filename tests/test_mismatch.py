@@ -33,7 +33,7 @@ def test_bicycle_has_no_mismatch():
 
 
 def test_pacejka_small_angle_gain_ratio_is_the_understeer_formula():
-    p, f = PacejkaParams(), VehicleParams()
+    p, f = PacejkaParams(yaw_gain_mismatch=0.0), VehicleParams()
 
     def axle(fz: float, stiffness: float) -> float:  # 2 K(Fz) at the static wheel load
         return (
@@ -48,7 +48,8 @@ def test_pacejka_small_angle_gain_ratio_is_the_understeer_formula():
     hand = _linear_yaw_gain(p.mass, p.lf, p.lr, cf, cr, V_X) / _linear_yaw_gain(
         f.mass, f.lf, f.lr, f.cf, f.cr, V_X
     )
-    small, gains = mismatch.steady_gains("pacejka", f, a_y_targets=(0.5, 6.0))
+    nominal = {"yaw_gain_mismatch": 0.0}  # the nominal car (the default softens its front axle)
+    small, gains = mismatch.steady_gains("pacejka", f, a_y_targets=(0.5, 6.0), plant_kwargs=nominal)
     assert small == pytest.approx(hand, abs=2e-4)
     assert hand != pytest.approx(1.0, abs=1e-3)  # the check can tell the two cars apart
     assert gains[1].ratio < 0.95  # the magic-formula tyres saturate: less yaw gain at 6 m/s^2

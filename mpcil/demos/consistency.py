@@ -290,7 +290,7 @@ def corrections(present: tuple[str, ...], steering_ratio: float) -> list[Correct
 
 
 @dataclass
-class Finding:
+class Inconsistency:
     """The first failed check of a file, and the correction that explains it (if one does)."""
 
     lap_index: int
@@ -326,7 +326,7 @@ class Finding:
 
 def diagnose(
     laps: Sequence[dict[str, np.ndarray]], track: Track, steering_ratios: Sequence[float]
-) -> Finding | None:
+) -> Inconsistency | None:
     """``None`` if every lap passes every check; else the first failure, explained if possible."""
     failed = [(i, failures(lap, track)) for i, lap in enumerate(laps)]
     failed = [(i, f) for i, f in failed if f]
@@ -346,4 +346,4 @@ def diagnose(
         column = found.columns[0]
         # quote the corrected column's own check when it failed, else the first failed one
         check = next((c for c in found.columns if c in off), next(iter(off)))
-    return Finding(first, column, check, measured[check], off, len(failed), found)
+    return Inconsistency(first, column, check, measured[check], off, len(failed), found)
