@@ -188,6 +188,8 @@ def job_overrides(overrides: Sequence[str], multirun: bool) -> list[list[str]]:
         values = _expand(o)
         if values is not None:
             swept[o.get_key_element()] = values  # the command line wins over the config
+        else:  # a plain value on the command line replaces the config's sweep of that key
+            swept.pop(o.get_key_element(), None)
     keys = list(swept)
     jobs = [base + list(combo) for combo in itertools.product(*(swept[k] for k in keys))]
     if len(jobs) > MAX_JOBS:

@@ -91,6 +91,10 @@ def test_documented_command(
             pytest.skip(f"{where}: needs {module} (an optional extra)")
     monkeypatch.chdir(launch_dir)
     argv = shlex.split(command)[len(PREFIX.split()) :]
+    if "experiment=sensitivity" in argv and not any(a.startswith("seed=") for a in argv):
+        # the 594-job study differs from its one-seed variant only in its seeds (3 x 3); every
+        # element of it is composed and validated by tests/test_sensitivity_config.py
+        argv += ["seed=0", "demos.seed=0"]
     argv = [re.sub(r"^demos\.path=.*laps\.csv$", "demos.path=my_laps.csv", a) for a in argv]
     if error is None:
         check_command_line(argv, launch_dir)

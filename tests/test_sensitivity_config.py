@@ -167,3 +167,12 @@ def test_row10_is_sc_alone_on_nnmpc_at_9_72_m():
     assert list(cfg.algo.stages) == ["sc"] and cfg.lookahead.d_la == 9.72
     assert cfg.policy._target_.endswith("NNMPCPolicy") and cfg.action.name == "delta_rate"
     assert "row10" not in Path(CONFIG_DIR / "experiment" / "table1.yaml").read_text()
+
+
+def test_preflight_counts_the_jobs_hydra_launches() -> None:
+    """A plain value on the command line replaces the config's sweep of that key, as in Hydra's
+    basic sweeper: the preflight checks the paired and one-seed variants, not the 594 jobs."""
+    assert len(job_overrides(["experiment=sensitivity", "seed=0", "demos.seed=0"], True)) == 66
+    paired = job_overrides(["experiment=sensitivity", "demos.seed=${seed}"], True)
+    assert len(paired) == 66 * 3
+    assert all("demos.seed=${seed}" in job for job in paired)
