@@ -9,12 +9,18 @@ arrays. The operations are CasADi's, in its order, built without floating-point 
 tests/test_plants.py and tests/test_model.py). Libraries are cached like the MPC kernels
 (:func:`mpcil.mpc.cbuild.build_shared_library`, keyed by the source, compiler and flags).
 Without a C compiler the virtual machine is used, with the same results.
+
+``threads=k`` splits a batch into ``k`` contiguous row ranges evaluated concurrently, each by its
+own thread with its own work arrays (ctypes releases the GIL while a ``CDLL`` function runs);
+a sample's arithmetic does not depend on its range, so the results equal ``threads=1`` bit for
+bit (tests/test_casadi_threads.py).
 """
 
 from __future__ import annotations
 
 import ctypes
 import os
+from concurrent.futures import ThreadPoolExecutor
 from importlib import resources
 from typing import Any
 
@@ -28,6 +34,9 @@ CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-math
 _DRIVER: str | None = None
 _LIBS: dict[str, Any] = {}
 _DPTR = ctypes.POINTER(ctypes.c_double)
+MIN_ROWS_PER_THREAD = 1
+"""Rows a thread gets at least: ``B`` rows run on ``min(threads, B // MIN_ROWS_PER_THREAD)``
+threads (at least one)."""
 
 
 def _driver_source() -> str:
@@ -47,12 +56,17 @@ class BatchFunction:
 
     Call with one array per input, each (B, n_in) row by row or a scalar broadcast to every
     sample; returns one (B, n_out) array per output. ``iterate=k`` applies ``fn`` ``k`` times
-    per sample, output 0 feeding input 0 (the substeps of a plant step).
+    per sample, output 0 feeding input 0 (the substeps of a plant step). ``threads=t`` splits
+    the batch's rows into ``min(t, B)`` contiguous ranges evaluated concurrently (a persistent
+    pool of ``t - 1`` threads and the caller; the same results as ``threads=1``).
     """
 
-    def __init__(self, fn: ca.Function, iterate: int = 1) -> None:
+    def __init__(self, fn: ca.Function, iterate: int = 1, threads: int = 1) -> None:
+        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
         self.fn = fn
         self.iterate = int(iterate)
+        self.threads = int(threads)
         self.n_in = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
         self.n_out = [fn.size1_out(j) * fn.size2_out(j) for j in range(fn.n_out())]
         for j in range(fn.n_out()):
@@ -67,8 +81,8 @@ class BatchFunction:
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_lib"], state["_tried"], state["_maps"] = None, False, {}
-        for key in ("_ready", "_bufs", "_iw", "_w", "_tmp"):
-            state.pop(key, None)  # addresses of this process's arrays
+        for key in ("_ready", "_bufs", "_work", "_pool", "_pool_pid", "_eval"):
+            state.pop(key, None)  # addresses of this process's arrays, its threads
         return state
 
     # ------------------------------------------------------------------ build
@@ -102,9 +116,10 @@ class BatchFunction:
         if path is None:
             return None
         lib = ctypes.CDLL(str(path))
-        fn = lib.mpcil_batch_eval
+        fn = lib.mpcil_batch_eval_rows
         fn.restype = ctypes.c_int
         fn.argtypes = [
+            ctypes.c_int,
             ctypes.c_int,
             ctypes.c_int,
             ctypes.c_int,
@@ -122,18 +137,35 @@ class BatchFunction:
         self._lib = lib
         return lib
 
-    def _setup(self) -> None:
+    def _setup(self, lib: Any) -> None:
         f = self.fn
-        self._iw = np.zeros(max(f.sz_iw(), 1), dtype=np.int64)
-        self._w = np.zeros(max(f.sz_w(), 1))
-        self._tmp = np.zeros(max(self.n_in[0], 1))
+        self._work = [  # iw, w, tmp: one set per thread
+            (
+                np.zeros(max(f.sz_iw(), 1), dtype=np.int64),
+                np.zeros(max(f.sz_w(), 1)),
+                np.zeros(max(self.n_in[0], 1)),
+            )
+            for _ in range(self.threads)
+        ]
         self._bufs: dict[int, tuple[Any, ...]] = {}
+        self._eval = lib.mpcil_batch_eval_rows
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_pid = -1
         self._ready = True
 
+    def _thread_pool(self) -> ThreadPoolExecutor:
+        """The ``threads - 1`` helper threads, made again in a forked child (whose copy of the
+        pool has no threads)."""
+        if self._pool is None or self._pool_pid != os.getpid():
+            self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="mpcil-casadi")
+            self._pool_pid = os.getpid()
+        return self._pool
+
     def _buffers(self, batch: int) -> tuple[Any, ...]:
-        """Input and output arrays for ``batch`` samples with the driver's pointer tables and
-        argument list, built once per batch size (an array's address costs microseconds to
-        read from Python, more than copying a small batch into a buffer whose address is known)."""
+        """Input and output arrays for ``batch`` samples with the driver's pointer tables and one
+        argument list per row range (its own work arrays), built once per batch size (an array's
+        address costs microseconds to read from Python, more than copying a small batch into a
+        buffer whose address is known)."""
         bufs = self._bufs.get(batch)
         if bufs is None:
             ins = [np.zeros((batch, n)) for n in self.n_in]
@@ -142,20 +174,24 @@ class BatchFunction:
             in_stride = np.array(self.n_in, dtype=np.int32)
             out_ptr = np.array([o.ctypes.data for o in outs], dtype=np.uintp)
             out_stride = np.array(self.n_out, dtype=np.int32)
-            args = (
-                batch,
-                self.iterate,
-                self.n_in[0],
-                in_ptr.ctypes.data,
-                in_stride.ctypes.data,
-                out_ptr.ctypes.data,
-                out_stride.ctypes.data,
-                len(ins),
-                len(outs),
-                self._iw.ctypes.data,
-                self._w.ctypes.data,
-                self._tmp.ctypes.data,
-            )
+            parts = max(1, min(self.threads, batch // MIN_ROWS_PER_THREAD))
+            edges = [batch * k // parts for k in range(parts + 1)]
+            args = [
+                (
+                    edges[k],
+                    edges[k + 1],
+                    self.iterate,
+                    self.n_in[0],
+                    in_ptr.ctypes.data,
+                    in_stride.ctypes.data,
+                    out_ptr.ctypes.data,
+                    out_stride.ctypes.data,
+                    len(ins),
+                    len(outs),
+                    *(a.ctypes.data for a in self._work[k]),
+                )
+                for k in range(parts)
+            ]
             keep = (in_ptr, out_ptr, out_stride)  # alive as long as args holds their addresses
             bufs = self._bufs[batch] = (ins, outs, in_stride, keep, args)
         return bufs
@@ -185,7 +221,7 @@ class BatchFunction:
         if lib is None:
             return self._vm([np.ascontiguousarray(a) for a in arrays], batch)
         if not getattr(self, "_ready", False):
-            self._setup()
+            self._setup(lib)
         ins, outs, in_stride, _, args = self._buffers(batch)
         for j, a in enumerate(arrays):
             if a.ndim == 1:  # one value for every sample
@@ -194,7 +230,13 @@ class BatchFunction:
             else:
                 np.copyto(ins[j], a)
                 in_stride[j] = self.n_in[j]
-        rc = lib.mpcil_batch_eval(*args)
+        if len(args) == 1:
+            rc = self._eval(*args[0])
+        else:  # the first range on this thread, the others in the pool, concurrently
+            pool = self._thread_pool()
+            futures = [pool.submit(self._eval, *a) for a in args[1:]]
+            rcs = [self._eval(*args[0])] + [f.result() for f in futures]
+            rc = next((r for r in rcs if r != 0), 0)
         if rc != 0:
             raise RuntimeError(f"{self.fn.name()}: evaluation failed (code {rc})")
         return [o.copy() for o in outs]

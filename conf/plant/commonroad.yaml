@@ -7,3 +7,4 @@ speed_gains: [2.0, 1.0]   # (k_p 1/s, k_i 1/s^2) of the PI speed loop
 substep: 0.005            # s, largest RK4 substep (at most 0.005: the MB model is stiff)
 steering_ratio: 15.0      # steering-wheel / road-wheel angle (SRR only)
 tyre_offsets: false       # keep the package's p_hy1, p_vy1 tyre offsets
+threads: 2                # threads a batch is split over (same results; 1 in two-job sweeps)

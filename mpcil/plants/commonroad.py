@@ -92,6 +92,9 @@ class CommonRoadPlant(Plant):
             with 0.001 s to 3e-6 m/s^2 in a_y.
         steering_ratio: steering-wheel / road-wheel angle (only used by SRR).
         tyre_offsets: keep the package's ``p_hy1``, ``p_vy1`` (see the module docstring).
+        threads: threads a batch's RK4 substeps are split over (contiguous row ranges, the same
+            results as 1 bit for bit); default 2 like the qp backend. Not in :meth:`describe`,
+            which lists what changes the numbers.
     """
 
     name = "commonroad"
@@ -106,8 +109,14 @@ class CommonRoadPlant(Plant):
         substep: float = 0.005,
         steering_ratio: float = 15.0,
         tyre_offsets: bool = False,
+        threads: int = 2,
     ) -> None:
         super().__init__(track, v_x)
+        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise ValueError(
+                f"commonroad threads must be an integer >= 1 (1: the caller's thread only), "
+                f"got {threads!r}"
+            )
         if vehicle not in VEHICLES:
             raise ValueError(f"unknown vehicle {vehicle!r}; accepted: {', '.join(VEHICLES)}")
         for what, value in (
@@ -133,6 +142,7 @@ class CommonRoadPlant(Plant):
         self.steer_lag = float(steer_lag)
         self.speed_gains = (float(speed_gains[0]), float(speed_gains[1]))
         self.substep = float(substep)
+        self.threads = int(threads)
         self._steering_ratio = float(steering_ratio)
         self._symbolic: dict[str, ca.Function] = {}
         self._compiled: dict[Any, BatchFunction] = {}
@@ -185,13 +195,15 @@ class CommonRoadPlant(Plant):
         return ca.Function(name, [z, u, h], [z_next], ["z", "u", "h"], ["z_next"])
 
     def _substep_function(self, action: str, n: int) -> BatchFunction:
-        """The RK4 substep compiled to C and applied ``n`` times per sample (or run in CasADi's
-        virtual machine without a compiler: the same numbers to rounding)."""
+        """The RK4 substep compiled to C and applied ``n`` times per sample, the batch split over
+        ``threads`` (or run in CasADi's virtual machine without a compiler: the same numbers to rounding)."""
         key = (action, n)
         if key not in self._compiled:
             if action not in self._symbolic:
                 self._symbolic[action] = self._symbolic_substep(action)
-            self._compiled[key] = BatchFunction(self._symbolic[action], iterate=n)
+            self._compiled[key] = BatchFunction(
+                self._symbolic[action], iterate=n, threads=self.threads
+            )
         return self._compiled[key]
 
     def _substeps(self, dt: float) -> int:

@@ -78,7 +78,7 @@ class PacejkaParams:
     # steering actuator between the commanded and the actual road-wheel angle
     steering_ratio: float = 15.5  # steering-wheel angle / road-wheel angle
     steer_lag: float = 0.08  # s, first-order time constant
-    steer_rate_limit: float | None = None  # rad/s at the road wheel (0.8: ~710 deg/s); None: no limit
+    steer_rate_limit: float | None = None  # rad/s at the road wheel (0.8: ~710 deg/s); None: none
     max_wheel_angle: float = 0.6  # rad
     # model mismatch in the lane-keeping range (see understeer_scale)
     yaw_gain_mismatch: float = 0.1  # relative loss of linear yaw-rate gain r/delta at v_x
