@@ -320,6 +320,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--json", metavar="PATH", help="write the results as JSON")
     ap.add_argument(
+        "--plant-threads",
+        default="",
+        help="--plants: comma list of thread counts, one extra 'commonroad threads=t' row each "
+        "(commonroad's own row runs its default, plant.threads=2)",
+    )
+    ap.add_argument(
         "--threads",
         type=int,
         default=None,
@@ -437,11 +443,24 @@ def _main_plants(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         steps = bench_plants.STEPS if args.steps is None else args.steps
         if steps < 1:
             raise ValueError("--steps must be >= 1")
+        try:
+            plant_threads = tuple(int(t) for t in args.plant_threads.split(",") if t)
+        except ValueError:
+            plant_threads = (0,)
+        if plant_threads and min(plant_threads) < 1:
+            raise ValueError(
+                f"--plant-threads must be a comma list of integers >= 1, got {args.plant_threads!r}"
+            )
     except ValueError as exc:
         ap.error(str(exc))
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 9)
     report = bench_plants.run(
-        bench_plants.PLANT_CASES, batches, repeats, steps, human=not args.quick
+        bench_plants.PLANT_CASES,
+        batches,
+        repeats,
+        steps,
+        human=not args.quick,
+        plant_threads=plant_threads,
     )
     print(bench_plants.markdown(report))
     if args.json:

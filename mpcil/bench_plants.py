@@ -3,12 +3,15 @@
 For every plant and batch size it times a window of closed-loop-like plant calls (``step`` at
 0.1 s with ``action="delta"``, then ``observe`` and ``lateral_acceleration``, as a rollout
 makes them) on ``Track.paper()``, round robin over plants and batches in each repeat so that a
-change of machine load hits all alike, and reports the median over repeats of the CPU time per step (this process's: the code is
-single-threaded, and on a shared machine wall time mostly measures the other jobs; the wall
-medians are in the JSON), and each plant's ratio of batch B to batch 1 (the cost of the batch). ``commonroad/package`` is
-the same plant stepped by the package's own scalar ``vehicle_dynamics_mb``, sample after sample
+change of machine load hits all alike, and reports the medians over repeats of the wall time and
+of the CPU time (this process's, all its threads) per step, with each plant's ratio of batch B to
+batch 1 (the cost of the batch). ``commonroad`` splits a batch over ``plant.threads`` threads
+(default 2), so its wall time is the measure (CPU time adds the threads up); on a machine whose
+other jobs keep every core busy the wall time mostly measures them, and the CPU time of the
+single-threaded plants is the steadier number. ``commonroad/package`` is the same plant stepped
+by the package's own scalar ``vehicle_dynamics_mb``, sample after sample
 (:meth:`mpcil.plants.commonroad.CommonRoadPlant.step_scalar`, what ``plant=commonroad`` did
-before it was batched).
+before it was batched). ``plant_threads`` adds a ``commonroad threads=t`` row per ``t``.
 """
 
 from __future__ import annotations
@@ -25,12 +28,18 @@ STEPS = 20
 
 
 def _stepper(name: str, track: Any) -> tuple[Any, Callable[..., np.ndarray]]:
+    """The plant of a case name (``commonroad threads=1``: that option) and its step."""
     from mpcil.plants import make_plant
 
-    base = name.split("/")[0]
-    plant: Any = make_plant(base, track)
+    base, _, opt = name.partition(" threads=")
+    base = base.split("/")[0]
+    plant: Any = make_plant(base, track, **({"threads": int(opt)} if opt else {}))
     step = plant.step_scalar if name.endswith("/package") else plant.step
     return plant, step
+
+
+def _threads(plant: Any, name: str) -> int:
+    return 1 if name.endswith("/package") else int(getattr(plant, "threads", 1))
 
 
 def _package_stepped(track: Any) -> Any:
@@ -108,16 +117,24 @@ def run(
     repeats: int = 9,
     steps: int = STEPS,
     human: bool = True,
+    plant_threads: tuple[int, ...] = (),
 ) -> dict[str, Any]:
-    """Median CPU time per step (us) for each (plant, batch), the batch ratios and (``human``)
-    the CPU time of the human's laps on each plant."""
+    """Median wall and CPU time per step (us) for each (plant, batch), the batch ratios and
+    (``human``) the CPU time of the human's laps on each plant; ``plant_threads``: extra
+    ``commonroad threads=t`` cases."""
     from mpcil.bench import machine
     from mpcil.track import Track
 
+    if any(isinstance(t, bool) or not isinstance(t, int) or t < 1 for t in plant_threads):
+        raise ValueError(f"plant threads must be integers >= 1, got {list(plant_threads)}")
+    human_plants = plants
+    plants = tuple(plants) + tuple(f"commonroad threads={t}" for t in plant_threads)
     track = Track.paper()
     rigs = {}
+    threads = {}
     for name in plants:
         plant, step = _stepper(name, track)
+        threads[name] = _threads(plant, name)
         for b in batches:
             s0 = np.zeros((b, 6))
             s0[:, 3] = np.linspace(-0.3, 0.3, b)
@@ -134,16 +151,20 @@ def run(
     rows = []
     for name in plants:
         med = {b: statistics.median(cpu[(name, b)]) * 1e6 for b in batches}
+        wmed = {b: statistics.median(wall[(name, b)]) * 1e6 for b in batches}
         rows.append(
             {
                 "plant": name,
+                "threads": threads[name],
                 "us_per_step": med,
-                "wall_us_per_step": {b: statistics.median(wall[(name, b)]) * 1e6 for b in batches},
+                "wall_us_per_step": wmed,
                 "ratio_to_batch_1": {b: med[b] / med[batches[0]] for b in batches},
+                "wall_ratio_to_batch_1": {b: wmed[b] / wmed[batches[0]] for b in batches},
                 "lap_seconds": {b: med[b] * 864 * 1e-6 for b in batches},
+                "wall_lap_seconds": {b: wmed[b] * 864 * 1e-6 for b in batches},
             }
         )
-    laps = human_laps(plants) if human else {}
+    laps = human_laps(human_plants) if human else {}
     return {
         "human_lap_cpu_seconds": laps,
         "machine": machine(),
@@ -160,23 +181,30 @@ def markdown(report: dict[str, Any]) -> str:
     bs = report["batches"]
     head = " | ".join(f"B={b} (us)" for b in bs)
     ratio = " | ".join(f"B={b} / B={bs[0]}" for b in bs[1:])
+    n_cols = 3 + 2 * (len(bs) + max(0, len(bs) - 1))
     lines = [
-        f"plant step + observe + a_y per 0.1 s step: CPU time of this process (a shared "
-        f"machine's load does not count), median of {report['repeats']} windows of "
-        f"{report['steps']} steps (load average {report['load'][0]})",
+        f"plant step + observe + a_y per 0.1 s step: wall time, and CPU time of this process "
+        f"(all its threads), medians of {report['repeats']} windows of {report['steps']} steps "
+        f"(load average {report['load'][0]})",
         "",
-        f"| plant | {head} | {ratio} | 864-step lap at B={bs[0]} (s) |",
-        "|---" * (2 + len(bs) + max(0, len(bs) - 1)) + "|",
+        f"| plant | threads | wall: {head} | wall: {ratio} | CPU: {head} | CPU: {ratio} "
+        f"| 864-step lap at B={bs[0]} (wall s) |",
+        "|---" * n_cols + "|",
     ]
     for r in report["rows"]:
+        wall = " | ".join(f"{r['wall_us_per_step'][b]:.0f}" for b in bs)
+        wratio = " | ".join(f"{r['wall_ratio_to_batch_1'][b]:.2f}" for b in bs[1:])
         cells = " | ".join(f"{r['us_per_step'][b]:.0f}" for b in bs)
         ratios = " | ".join(f"{r['ratio_to_batch_1'][b]:.2f}" for b in bs[1:])
-        lines.append(f"| {r['plant']} | {cells} | {ratios} | {r['lap_seconds'][bs[0]]:.2f} |")
+        lines.append(
+            f"| {r['plant']} | {r['threads']} | {wall} | {wratio} | {cells} | {ratios} "
+            f"| {r['wall_lap_seconds'][bs[0]]:.2f} |"
+        )
     laps = report.get("human_lap_cpu_seconds") or {}
     if laps:
         lines += [
             "",
-            "| plant | the synthetic human: 1 lap (CPU s) | 10 laps, batched (CPU s) |",
+            "| plant | the synthetic human: 1 lap (CPU s, all threads) | 10 laps, batched (CPU s) |",
             "|---|---|---|",
         ]
         for name, t in laps.items():

@@ -45,3 +45,29 @@ def test_plants_bench_rejects_bad_batches(capsys):
     with pytest.raises(SystemExit):
         bench.main(["--plants", "--batches", "0"])
     assert "batch sizes must be positive integers" in capsys.readouterr().err
+
+
+def test_plants_bench_adds_a_row_per_plant_thread_count(tmp_path, capsys):
+    pytest.importorskip("vehiclemodels")
+    out = tmp_path / "plants.json"
+    argv = ["--plants", "--quick", "--batches", "1,2", "--repeats", "1", "--steps", "1"]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(bench_plants, "PLANT_CASES", ("commonroad",))
+        assert bench.main([*argv, "--plant-threads", "1,3", "--json", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "| commonroad | 2 |" in table and "| commonroad threads=3 | 3 |" in table
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["plant"], r["threads"]) for r in rows] == [
+        ("commonroad", 2),
+        ("commonroad threads=1", 1),
+        ("commonroad threads=3", 3),
+    ]
+    assert all(r["wall_ratio_to_batch_1"]["1"] == 1.0 for r in rows)
+
+
+@pytest.mark.parametrize("bad", ["0", "two", "1,-2"])
+def test_plants_bench_rejects_bad_plant_threads(capsys, bad):
+    with pytest.raises(SystemExit):
+        bench.main(["--plants", "--plant-threads", bad])
+    err = capsys.readouterr().err
+    assert "--plant-threads must be a comma list of integers >= 1" in err
