@@ -11,7 +11,9 @@ tests/test_plants.py and tests/test_model.py). Libraries are cached like the MPC
 Without a C compiler the virtual machine is used, with the same results.
 
 ``threads=k`` splits a batch into ``k`` contiguous row ranges evaluated concurrently, each by its
-own thread with its own work arrays (ctypes releases the GIL while a ``CDLL`` function runs);
+own thread with its own work arrays (ctypes releases the GIL while a ``CDLL`` function runs;
+the helper threads are persistent, woken by a lock pair: about 9 us a call against 16 us and
+more for a ``ThreadPoolExecutor``'s futures);
 a sample's arithmetic does not depend on its range, so the results equal ``threads=1`` bit for
 bit (tests/test_casadi_threads.py).
 """
@@ -20,7 +22,8 @@ from __future__ import annotations
 
 import ctypes
 import os
-from concurrent.futures import ThreadPoolExecutor
+import threading
+import weakref
 from importlib import resources
 from typing import Any
 
@@ -36,7 +39,8 @@ _LIBS: dict[str, Any] = {}
 _DPTR = ctypes.POINTER(ctypes.c_double)
 MIN_ROWS_PER_THREAD = 1
 """Rows a thread gets at least: ``B`` rows run on ``min(threads, B // MIN_ROWS_PER_THREAD)``
-threads (at least one)."""
+threads (at least one). Waking a helper costs about 10 us and a commonroad sample 68 us a step,
+so one row already pays; a function much cheaper per row should keep ``threads=1``."""
 
 
 def _driver_source() -> str:
@@ -49,6 +53,50 @@ def _driver_source() -> str:
 def compiled_enabled() -> bool:
     """``MPCIL_CASADI_C=0`` turns compilation off (the VM is used; results are the same)."""
     return os.environ.get("MPCIL_CASADI_C", "1") != "0"
+
+
+class _Helper:
+    """A persistent daemon thread that runs ``fn(*args)`` once per :meth:`start`, :meth:`wait`
+    returning its result (two locks: cheaper than futures, which build a condition each)."""
+
+    def __init__(self, fn: Any) -> None:
+        self._fn = fn
+        self._go, self._done = threading.Lock(), threading.Lock()
+        self._go.acquire()
+        self._done.acquire()
+        self._args: tuple[Any, ...] | None = ()
+        self._result: Any = 0
+        self._error: BaseException | None = None
+        threading.Thread(target=self._loop, name="mpcil-casadi", daemon=True).start()
+
+    def _loop(self) -> None:
+        while True:
+            self._go.acquire()
+            if self._args is None:
+                return
+            try:
+                self._result = self._fn(*self._args)
+            except BaseException as err:  # handed to the waiting caller
+                self._error = err
+            self._done.release()
+
+    def start(self, args: tuple[Any, ...]) -> None:
+        """Run ``fn(*args)`` on the helper thread."""
+        self._args = args
+        self._go.release()
+
+    def wait(self) -> Any:
+        """The result of the call :meth:`start` began (its exception re-raised here)."""
+        self._done.acquire()
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+        return self._result
+
+    def stop(self) -> None:
+        """End the thread (it holds no reference to the function's owner)."""
+        self._args = None
+        self._go.release()
 
 
 class BatchFunction:
@@ -81,7 +129,7 @@ class BatchFunction:
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_lib"], state["_tried"], state["_maps"] = None, False, {}
-        for key in ("_ready", "_bufs", "_work", "_pool", "_pool_pid", "_eval"):
+        for key in ("_ready", "_bufs", "_work", "_helpers", "_helpers_pid", "_eval"):
             state.pop(key, None)  # addresses of this process's arrays, its threads
         return state
 
@@ -149,17 +197,19 @@ class BatchFunction:
         ]
         self._bufs: dict[int, tuple[Any, ...]] = {}
         self._eval = lib.mpcil_batch_eval_rows
-        self._pool: ThreadPoolExecutor | None = None
-        self._pool_pid = -1
+        self._helpers: list[_Helper] = []
+        self._helpers_pid = -1
         self._ready = True
 
-    def _thread_pool(self) -> ThreadPoolExecutor:
-        """The ``threads - 1`` helper threads, made again in a forked child (whose copy of the
-        pool has no threads)."""
-        if self._pool is None or self._pool_pid != os.getpid():
-            self._pool = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="mpcil-casadi")
-            self._pool_pid = os.getpid()
-        return self._pool
+    def _helper_threads(self) -> list[_Helper]:
+        """The ``threads - 1`` helper threads, started on first use and again in a forked child
+        (whose copies have no threads); they end when this object is collected."""
+        if not self._helpers or self._helpers_pid != os.getpid():
+            self._helpers = [_Helper(self._eval) for _ in range(self.threads - 1)]
+            self._helpers_pid = os.getpid()
+            for h in self._helpers:
+                weakref.finalize(self, h.stop)
+        return self._helpers
 
     def _buffers(self, batch: int) -> tuple[Any, ...]:
         """Input and output arrays for ``batch`` samples with the driver's pointer tables and one
@@ -232,10 +282,11 @@ class BatchFunction:
                 in_stride[j] = self.n_in[j]
         if len(args) == 1:
             rc = self._eval(*args[0])
-        else:  # the first range on this thread, the others in the pool, concurrently
-            pool = self._thread_pool()
-            futures = [pool.submit(self._eval, *a) for a in args[1:]]
-            rcs = [self._eval(*args[0])] + [f.result() for f in futures]
+        else:  # the first range on this thread, the others on helper threads, concurrently
+            helpers = self._helper_threads()
+            for h, a in zip(helpers, args[1:]):
+                h.start(a)
+            rcs = [self._eval(*args[0])] + [h.wait() for h in helpers[: len(args) - 1]]
             rc = next((r for r in rcs if r != 0), 0)
         if rc != 0:
             raise RuntimeError(f"{self.fn.name()}: evaluation failed (code {rc})")

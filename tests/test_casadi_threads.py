@@ -129,3 +129,47 @@ def test_bad_threads_are_rejected_in_one_line(track, plant, bad):
     assert "\n" not in str(err.value)
     with pytest.raises(ValueError, match=r"commonroad threads must be an integer >= 1"):
         CommonRoadPlant(track, threads=bad)
+
+
+def _helper_threads() -> int:
+    return sum(t.name == "mpcil-casadi" for t in threading.enumerate())
+
+
+def test_helper_threads_end_with_their_function(plant):
+    import gc
+
+    before = _helper_threads()
+    fn = _compiled_substep(plant, 3)
+    state = _random_state(plant, 6, np.random.default_rng(4))
+    fn(state, np.zeros(6), 0.005)
+    assert _helper_threads() == before + 2
+    del fn
+    gc.collect()
+    deadline = time.perf_counter() + 10.0
+    while _helper_threads() > before and time.perf_counter() < deadline:
+        time.sleep(0.01)
+    assert _helper_threads() == before
+
+
+_INHERITED: list[BatchFunction] = []
+
+
+def _call_inherited(state: np.ndarray, u: np.ndarray) -> np.ndarray:
+    return _INHERITED[0](state, u, 0.005)[0]  # the parent's object, copied by fork
+
+
+def test_threaded_function_works_in_a_forked_child(plant):
+    """A child forked after the helpers started makes its own (it would hang on the parent's)."""
+    import multiprocessing
+
+    fn = _compiled_substep(plant, 2)
+    state = _random_state(plant, 4, np.random.default_rng(5))
+    u = np.full(4, -0.01)
+    expected = fn(state, u, 0.005)[0]  # the parent's helper thread is running
+    _INHERITED[:] = [fn]
+    try:
+        with multiprocessing.get_context("fork").Pool(1) as pool:
+            got = pool.apply_async(_call_inherited, (state, u)).get(timeout=30)
+    finally:
+        _INHERITED.clear()
+    np.testing.assert_array_equal(got, expected)
