@@ -11,11 +11,10 @@ tests/test_plants.py and tests/test_model.py). Libraries are cached like the MPC
 Without a C compiler the virtual machine is used, with the same results.
 
 ``threads=k`` splits a batch into ``k`` contiguous row ranges evaluated concurrently, each by its
-own thread with its own work arrays (ctypes releases the GIL while a ``CDLL`` function runs;
-the helper threads are persistent, woken by a lock pair: about 9 us a call against 16 us and
-more for a ``ThreadPoolExecutor``'s futures);
-a sample's arithmetic does not depend on its range, so the results equal ``threads=1`` bit for
-bit (tests/test_casadi_threads.py).
+own thread with its own work arrays: ctypes releases the GIL while a ``CDLL`` function runs, and
+the ``k - 1`` helper threads are persistent, woken by a lock pair (about 9 us a call; a
+``ThreadPoolExecutor``'s futures cost 16 us and more). A sample's arithmetic does not depend on
+its range, so the results equal ``threads=1`` bit for bit (tests/test_casadi_threads.py).
 """
 
 from __future__ import annotations
@@ -105,8 +104,9 @@ class BatchFunction:
     Call with one array per input, each (B, n_in) row by row or a scalar broadcast to every
     sample; returns one (B, n_out) array per output. ``iterate=k`` applies ``fn`` ``k`` times
     per sample, output 0 feeding input 0 (the substeps of a plant step). ``threads=t`` splits
-    the batch's rows into ``min(t, B)`` contiguous ranges evaluated concurrently (a persistent
-    pool of ``t - 1`` threads and the caller; the same results as ``threads=1``).
+    the batch's rows into ``min(t, B // MIN_ROWS_PER_THREAD)`` contiguous ranges evaluated
+    concurrently by the caller and ``t - 1`` persistent helper threads (the same results as
+    ``threads=1``).
     """
 
     def __init__(self, fn: ca.Function, iterate: int = 1, threads: int = 1) -> None:
@@ -283,11 +283,14 @@ class BatchFunction:
         if len(args) == 1:
             rc = self._eval(*args[0])
         else:  # the first range on this thread, the others on helper threads, concurrently
-            helpers = self._helper_threads()
+            helpers = self._helper_threads()[: len(args) - 1]
             for h, a in zip(helpers, args[1:]):
                 h.start(a)
-            rcs = [self._eval(*args[0])] + [h.wait() for h in helpers[: len(args) - 1]]
-            rc = next((r for r in rcs if r != 0), 0)
+            try:
+                rc = self._eval(*args[0])
+            finally:  # every helper is waited for, whatever happens here
+                rcs = [h.wait() for h in helpers]
+            rc = next((r for r in (rc, *rcs) if r != 0), 0)
         if rc != 0:
             raise RuntimeError(f"{self.fn.name()}: evaluation failed (code {rc})")
         return [o.copy() for o in outs]
