@@ -158,6 +158,9 @@ def _condition_report(
             if row in tried:  # the factor changes this row but its runs did not finish
                 why[row] = f"no FINISHED run of {row} under condition={condition}"
                 continue
+            if factor_changes(row, condition):  # the factor changes this row: never run
+                why[row] = f"{row} was not run under condition={condition}, whose factor changes it"
+                continue
             inherited.append(row)
             use += [r for r in same if r.row == row]
     for row in attempted.get(condition, set()) - {r.row for r in use}:
@@ -170,6 +173,60 @@ def _condition_report(
     ids = sorted({r.run_id for r in use})
     report = ConditionReport(condition, group, results, inherited, ids, len(use))
     return report, message.replace("mpcil.table", f"mpcil.findings: condition={condition}")
+
+
+_FACTOR_CHANGES: dict[tuple[str, str], bool] = {}
+_BUDGET_OF_STAGE = {  # the budget fields a built-in stage reads (mpcil.algos.Budget)
+    "bc": ("ol_",),
+    "sl": ("ol_", "sl_"),
+    "sc": ("sc_", "cl_", "max_cl_"),
+    "dagger": ("dagger_", "ol_", "cl_"),
+}
+
+
+def _budget_used(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The budget fields the row's stages read (all of them for a stage mpcil does not know):
+    a factor on the SC budget does not change a row without SC."""
+    budget = dict(cfg.get("budget") or {})
+    stages = list(((cfg.get("algo") or {}).get("stages") or {}))
+    if any(st not in _BUDGET_OF_STAGE for st in stages):
+        return budget
+    prefixes = tuple(p for st in stages for p in _BUDGET_OF_STAGE[st])
+    shared = ("val_windows", "max_ol_batches")
+    return {
+        k: v
+        for k, v in budget.items()
+        if k.startswith(prefixes) or (k in shared and any(st in ("bc", "sl") for st in stages))
+    }
+
+
+def factor_changes(row: str, condition: str) -> bool:
+    """Does the factor preset ``sens/<condition>`` change the config of the row preset ``row``?
+
+    Both are composed (``[row,sens/<condition>]`` against ``row``) and compared, ``condition``
+    aside. A row it does not change may be read from the baseline; one it changes may not. False
+    when either preset does not exist (a user's own condition: its rows are read as before).
+    """
+    key = (row, condition)
+    if key not in _FACTOR_CHANGES:
+        from mpcil.build import _container
+        from mpcil.preflight import CONFIG_DIR, compose_or_explain
+
+        exp = CONFIG_DIR / "experiment"
+        if (
+            not (exp / f"{row}.yaml").is_file()
+            or not (exp / "sens" / f"{condition}.yaml").is_file()
+        ):
+            _FACTOR_CHANGES[key] = False
+        else:
+            sweep = "+experiment@_global_"
+            base = _container(compose_or_explain([f"{sweep}={row}"]))
+            cfg = _container(compose_or_explain([f"{sweep}=[{row},sens/{condition}]"]))
+            for c in (base, cfg):
+                c.pop("condition", None)
+                c["budget"] = _budget_used(c)
+            _FACTOR_CHANGES[key] = base != cfg
+    return _FACTOR_CHANGES[key]
 
 
 def _group_key(rec: RunRecord) -> tuple[str, str, str]:

@@ -176,3 +176,15 @@ def test_preflight_counts_the_jobs_hydra_launches() -> None:
     paired = job_overrides(["experiment=sensitivity", "demos.seed=${seed}"], True)
     assert len(paired) == 66 * 3
     assert all("demos.seed=${seed}" in job for job in paired)
+
+
+def test_findings_know_which_rows_a_factor_changes() -> None:
+    """mpcil.findings reads a row from the baseline only when the factor leaves it unchanged."""
+    from mpcil.findings import factor_changes
+
+    assert not factor_changes("row1_nn_bc", "sc_raw")  # no SC stage: the SC budget is unused
+    assert factor_changes("row7_nn_bc_sc", "sc_raw")
+    assert factor_changes("row1_nn_bc", "rate_limit")  # the plant (and the laps) change
+    assert not factor_changes("human", "batching_windows")
+    assert factor_changes("row9_nn_dagger", "batching_windows")  # its BC warm start
+    assert not factor_changes("row1_nn_bc", "no_such_factor")
