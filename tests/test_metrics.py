@@ -147,6 +147,20 @@ def test_human_model_rejects_bad_laps():
         model.density(np.zeros(3), np.zeros(4))
 
 
+def test_human_model_shared_fits_once_per_laps_and_scores_as_a_fresh_fit():
+    laps = human_laps(0.2, n_laps=3, seed=4)
+    shared = HumanLateralModel.shared(laps)
+    assert HumanLateralModel.shared(copy.deepcopy(laps)) is shared  # keyed by the data
+    fresh = HumanLateralModel(laps)
+    sigma = np.linspace(-50.0, 1300.0, 97)
+    assert np.array_equal(shared.mean(sigma), fresh.mean(sigma))
+    assert np.array_equal(shared.var(sigma), fresh.var(sigma))
+    moved = copy.deepcopy(laps)
+    moved[1].d[5] += 1e-9  # one sample differs: another fit
+    assert HumanLateralModel.shared(moved) is not shared
+    assert HumanLateralModel.shared(laps, bin_width=10.0) is not shared  # other options
+
+
 # ---------------------------------------------------------------- built-in metrics
 
 

@@ -26,7 +26,8 @@ class MetricContext:
         ol: ``(pred, target)``: the policy's actions and the human actions on the validation
             batch (arrays or tensors of equal shape), or ``None`` (no policy, e.g. the Human row).
         human_model: the :class:`HumanLateralModel` of ``demos.laps``; fitted lazily on first
-            access and cached, or passed in to share one fit between contexts.
+            access, once per process for the same laps (:meth:`HumanLateralModel.shared`), or
+            passed in.
         policy: the trained policy (:class:`mpcil.policies.Policy`) whose rollouts are judged,
             or ``None`` (a context rebuilt from artifacts). Read by the ``diag/`` metrics only.
         ol_batch: the held-out open-loop windows (``DemoDataModule.validation_batch("ol")``:
@@ -97,8 +98,10 @@ class MetricContext:
 
     @cached_property
     def human_model(self) -> HumanLateralModel:
-        """Gaussian-process model of the human d*(sigma), fitted on ``demos.laps`` (cached)."""
-        return HumanLateralModel(self.demos.laps)
+        """Gaussian-process model of the human d*(sigma), fitted on ``demos.laps`` (cached, and
+        shared in the process with every context of the same laps:
+        :meth:`HumanLateralModel.shared`)."""
+        return HumanLateralModel.shared(self.demos.laps)
 
     @property
     def track(self) -> Any:

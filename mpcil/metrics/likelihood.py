@@ -24,9 +24,11 @@ Outside the sigma range of the laps the model is evaluated at the nearest end (c
 
 from __future__ import annotations
 
+import hashlib
 import warnings
+from collections import OrderedDict
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -110,6 +112,10 @@ class HumanLateralModel:
             residual.
     """
 
+    #: :meth:`shared`'s fits in this process, newest last, at most ``_SHARED_SIZE``.
+    _shared: ClassVar[OrderedDict[str, "HumanLateralModel"]] = OrderedDict()
+    _SHARED_SIZE: ClassVar[int] = 8
+
     def __init__(
         self,
         laps: Sequence[Any],
@@ -165,6 +171,39 @@ class HumanLateralModel:
         )
         self.var_floor = max(1e-8, var_floor_ratio * float(resid2.mean()))
         self.residual_std = float(np.sqrt(resid2.mean()))
+
+    @classmethod
+    def shared(cls, laps: Sequence[Any], **options: float) -> "HumanLateralModel":
+        """The model of ``laps``, fitted once per process and reused (same laps, same options).
+
+        The fit is deterministic and the model is never changed after it, so a run that reuses
+        another run's fit (a sweep's jobs in one launcher worker share the demonstrations of
+        their ``demos.seed``) scores exactly what a fresh fit would. The key is a digest of every
+        sample's sigma and d and of the options; the last ``_SHARED_SIZE`` fits are kept.
+
+        Args:
+            laps: as for the constructor.
+            **options: the constructor's keyword arguments.
+
+        Returns:
+            The fitted model (the same object for equal laps and options).
+        """
+        sigma, d = _sigma_d(_as_trajectories(laps, "laps"), "laps")
+        digest = hashlib.sha256()
+        for part in (sigma, d):
+            digest.update(np.ascontiguousarray(part, dtype=float).tobytes())
+            digest.update(b"|")
+        digest.update(repr(sorted(options.items())).encode())
+        key = digest.hexdigest()
+        model = cls._shared.get(key)
+        if model is None:
+            model = cls(laps, **options)
+            cls._shared[key] = model
+            while len(cls._shared) > cls._SHARED_SIZE:
+                cls._shared.popitem(last=False)
+        else:
+            cls._shared.move_to_end(key)
+        return model
 
     @staticmethod
     def _predict(gp: Any, sigma: np.ndarray) -> np.ndarray:
