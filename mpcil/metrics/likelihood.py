@@ -173,7 +173,7 @@ class HumanLateralModel:
         self.residual_std = float(np.sqrt(resid2.mean()))
 
     @classmethod
-    def shared(cls, laps: Sequence[Any], **options: float) -> "HumanLateralModel":
+    def shared(cls, laps: Sequence[Any], **options: Any) -> "HumanLateralModel":
         """The model of ``laps``, fitted once per process and reused (same laps, same options).
 
         The fit is deterministic and the model is never changed after it, so a run that reuses
