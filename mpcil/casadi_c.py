@@ -122,6 +122,7 @@ class BatchFunction:
                 raise ValueError(f"{fn.name()}: output {j} must be dense (use ca.densify)")
         if self.iterate > 1 and self.n_in[0] != self.n_out[0]:
             raise ValueError("iterate > 1 needs input 0 and output 0 of the same size")
+        self.row_block = 1
         self._lib: Any = None
         self._tried = False
         self._maps: dict[int, ca.Function] = {}
@@ -163,6 +164,14 @@ class BatchFunction:
         )
         if path is None:
             return None
+        lib = self._bind(path)
+        _LIBS[key] = lib
+        self._lib = lib
+        return lib
+
+    @staticmethod
+    def _bind(path: Any) -> Any:
+        """Load the library at ``path`` and declare its ``mpcil_batch_eval_rows``."""
         lib = ctypes.CDLL(str(path))
         fn = lib.mpcil_batch_eval_rows
         fn.restype = ctypes.c_int
@@ -181,8 +190,6 @@ class BatchFunction:
             ctypes.c_void_p,
             ctypes.c_void_p,
         ]
-        _LIBS[key] = lib
-        self._lib = lib
         return lib
 
     def _setup(self, lib: Any) -> None:
@@ -224,8 +231,8 @@ class BatchFunction:
             in_stride = np.array(self.n_in, dtype=np.int32)
             out_ptr = np.array([o.ctypes.data for o in outs], dtype=np.uintp)
             out_stride = np.array(self.n_out, dtype=np.int32)
-            parts = max(1, min(self.threads, batch // MIN_ROWS_PER_THREAD))
-            edges = [batch * k // parts for k in range(parts + 1)]
+            edges = self._row_edges(batch)
+            parts = len(edges) - 1
             args = [
                 (
                     edges[k],
@@ -245,6 +252,14 @@ class BatchFunction:
             keep = (in_ptr, out_ptr, out_stride)  # alive as long as args holds their addresses
             bufs = self._bufs[batch] = (ins, outs, in_stride, keep, args)
         return bufs
+
+    def _row_edges(self, batch: int) -> list[int]:
+        """Boundaries of the threads' contiguous row ranges, in whole blocks of ``row_block``
+        rows (1 here; a block of SIMD lanes in :class:`mpcil.casadi_simd.SimdBatchFunction`)."""
+        block = self.row_block
+        blocks = -(-batch // block)
+        parts = max(1, min(self.threads, blocks // MIN_ROWS_PER_THREAD))
+        return [min(batch, block * (blocks * k // parts)) for k in range(parts + 1)]
 
     # ------------------------------------------------------------------ evaluate
     def compiled(self) -> bool:

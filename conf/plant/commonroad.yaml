@@ -8,3 +8,4 @@ substep: 0.005            # s, largest RK4 substep (at most 0.005: the MB model 
 steering_ratio: 15.0      # steering-wheel / road-wheel angle (SRR only)
 tyre_offsets: false       # keep the package's p_hy1, p_vy1 tyre offsets
 threads: 2                # threads a batch is split over (same results; 1 in two-job sweeps)
+simd: true                # 4 samples per AVX2 instruction, libmvec (last-bit differences; docs/plants.md)

@@ -184,13 +184,15 @@ def build_shared_library(
     fallback: str = "no compiled code is available",
     stacklevel: int = 2,
     includes: Mapping[str, str] | None = None,
+    libs: Sequence[str] = (),
 ) -> Path | None:
     """Compile ``source`` with ``compiler [cflags] source -o lib.so -lm`` into
     ``directory`` (default ``cache_dir(name)``) and return the library's path, reusing a cached
     build with the same key that verifies (:func:`verify_library`).
 
     ``includes``: files (name -> text) written beside the source for ``#include "name"``; they
-    are part of the key. ``compiler``: a command, ``None`` (none available) or :data:`AUTO`
+    are part of the key. ``libs``: linker arguments put before ``-lm`` (``-lmvec``; part of
+    the key when given). ``compiler``: a command, ``None`` (none available) or :data:`AUTO`
     (:func:`find_compiler`). Without a compiler or when compilation fails: a ``RuntimeWarning``
     ("no C compiler ... found: <fallback>" or "compiling <what> with <cc> failed: <fallback>"
     with the compiler's errors), attributed ``stacklevel`` frames up from the caller as in
@@ -213,7 +215,16 @@ def build_shared_library(
     cflags = [str(f) for f in cflags]
     parts = [source, *(f"{k}\n{v}" for k, v in sorted(includes.items()))] if includes else [source]
     key = hashlib.sha256(
-        "\n".join([*parts, cc, compiler_version(cc), *cflags, *map(str, extra_key)]).encode()
+        "\n".join(
+            [
+                *parts,
+                cc,
+                compiler_version(cc),
+                *cflags,
+                *map(str, extra_key),
+                *(["libs", *map(str, libs)] if libs else []),
+            ]
+        ).encode()
     ).hexdigest()[:20]
     stem = f"{name}_{key}"
     directory = Path(directory) if directory is not None else cache_dir(name)
@@ -232,7 +243,7 @@ def build_shared_library(
             Path(tmp, inc).write_text(text)
         try:  # relative names in the build directory: the library's bytes do not depend on it
             proc = subprocess.run(
-                [shutil.which(cc) or cc, *cflags, c_file.name, "-o", out.name, "-lm"],
+                [shutil.which(cc) or cc, *cflags, c_file.name, "-o", out.name, *libs, "-lm"],
                 capture_output=True,
                 text=True,
                 cwd=tmp,

@@ -9,7 +9,8 @@ constraints) and a PI speed loop (its acceleration input holds ``v_x``), integra
 substeps, and converts its global pose to Frenet coordinates with the track (a local projection
 near the previous ``sigma``). The package's right-hand side is scalar Python; mpcil steps its
 array port (:mod:`mpcil.plants.mb_dynamics`) over the whole batch at once: one RK4 substep as a
-CasADi function compiled to C and applied to every sample in one call (:mod:`mpcil.casadi_c`),
+CasADi function compiled to C, 4 samples per AVX2 instruction (:mod:`mpcil.casadi_simd`; else
+CasADi's scalar C, :mod:`mpcil.casadi_c`), and applied to every sample in one call,
 or CasADi's virtual machine without a compiler; :meth:`CommonRoadPlant.step_numpy` is the same
 step in numpy and :meth:`CommonRoadPlant.step_scalar` the package's own function sample by sample
 (the references of the tests).
@@ -32,6 +33,7 @@ import casadi as ca
 import numpy as np
 
 from mpcil.casadi_c import BatchFunction
+from mpcil.casadi_simd import batch_function
 from mpcil.plants.base import Plant
 from mpcil.plants.mb_dynamics import CASADI as MB_CASADI
 from mpcil.plants.mb_dynamics import N_MB, WHEEL_SPEEDS, init_mb_rows, mb_rhs
@@ -95,6 +97,11 @@ class CommonRoadPlant(Plant):
         threads: threads a batch's RK4 substeps are split over (contiguous row ranges, the same
             results as 1 bit for bit); default 2 like the qp backend. Not in :meth:`describe`,
             which lists what changes the numbers.
+        simd: evaluate the substep 4 samples per AVX2 instruction with glibc's vector math
+            (:mod:`mpcil.casadi_simd`; 1.9 x less CPU per sample, docs/plants.md) where the
+            host has AVX2 and libmvec; ``False``: CasADi's scalar C. The two differ in the last
+            bits (libmvec's functions are within 4 ulp, not 1), like the virtual machine does;
+            as the choice of compiled or VM code it is not in :meth:`describe`.
     """
 
     name = "commonroad"
@@ -110,6 +117,7 @@ class CommonRoadPlant(Plant):
         steering_ratio: float = 15.0,
         tyre_offsets: bool = False,
         threads: int = 2,
+        simd: bool = True,
     ) -> None:
         super().__init__(track, v_x)
         if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
@@ -143,6 +151,7 @@ class CommonRoadPlant(Plant):
         self.speed_gains = (float(speed_gains[0]), float(speed_gains[1]))
         self.substep = float(substep)
         self.threads = int(threads)
+        self.simd = bool(simd)
         self._steering_ratio = float(steering_ratio)
         self._symbolic: dict[str, ca.Function] = {}
         self._compiled: dict[Any, BatchFunction] = {}
@@ -201,8 +210,8 @@ class CommonRoadPlant(Plant):
         if key not in self._compiled:
             if action not in self._symbolic:
                 self._symbolic[action] = self._symbolic_substep(action)
-            self._compiled[key] = BatchFunction(
-                self._symbolic[action], iterate=n, threads=self.threads
+            self._compiled[key] = batch_function(
+                self._symbolic[action], iterate=n, threads=self.threads, simd=self.simd
             )
         return self._compiled[key]
 
@@ -359,7 +368,7 @@ class CommonRoadPlant(Plant):
             z = ca.SX.sym("z", _HEAD + N_MB)
             a_y = self._lateral_acceleration_rows(ca.vertsplit(z), MB_CASADI)
             fn = ca.Function(f"commonroad_{self.vehicle}_a_y", [z], [ca.cse(a_y)], ["z"], ["a_y"])
-            self._compiled["a_y"] = BatchFunction(fn)
+            self._compiled["a_y"] = batch_function(fn, simd=self.simd)
         return self._compiled["a_y"](state)[0][:, 0]
 
     def lateral_acceleration_numpy(self, state: np.ndarray) -> np.ndarray:
