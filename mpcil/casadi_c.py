@@ -37,9 +37,11 @@ _DRIVER: str | None = None
 _LIBS: dict[str, Any] = {}
 _DPTR = ctypes.POINTER(ctypes.c_double)
 MIN_ROWS_PER_THREAD = 1
-"""Rows a thread gets at least: ``B`` rows run on ``min(threads, B // MIN_ROWS_PER_THREAD)``
-threads (at least one). Waking a helper costs about 10 us and a commonroad sample 68 us a step,
-so one row already pays; a function much cheaper per row should keep ``threads=1``."""
+"""Row blocks a thread gets at least: ``B`` rows in blocks of ``row_block`` (1; the SIMD width
+in :class:`mpcil.casadi_simd.SimdBatchFunction`) run on ``min(threads, blocks //
+MIN_ROWS_PER_THREAD)`` threads (at least one). Waking a helper costs about 10 us and a
+commonroad sample 65 us a step in scalar C, so one row already pays; a function much cheaper
+per row should keep ``threads=1``."""
 
 
 def _driver_source() -> str:

@@ -211,25 +211,13 @@ def simd_source(fn: ca.Function, lanes: int, vector_math: bool) -> str:
         f"#define MPCIL_OUT_TOTAL {max(sum(n_out), 1)}",
         f"static const int mpcil_in_size[{len(n_in)}] = {{{', '.join(map(str, n_in))}}};",
         f"static const int mpcil_out_size[{len(n_out)}] = {{{', '.join(map(str, n_out))}}};",
-        "#include <math.h>",
-        "typedef double mv __attribute__((vector_size(MPCIL_W * 8)));",
-        "typedef long long mvi __attribute__((vector_size(MPCIL_W * 8)));",
-        *(f"mv _ZGV{isa}N{lanes}v_{name}(mv);" for name in sorted(used)),
-        *(
-            f"static const {t} {name} = {{{', '.join([value] * lanes)}}};"
-            for t, name, value in (
-                ("mv", "ZERO", "0.0"),
-                ("mv", "TWO", "2.0"),
-                ("mv", "MINUS_ONE", "-1.0"),
-                ("mvi", "ONE_BITS", "0x3FF0000000000000LL"),
-                ("mvi", "ABS_MASK", "0x7FFFFFFFFFFFFFFFLL"),
-            )
-        ),
+        f"#define MPCIL_LANES_OF(c) {{{', '.join(['c'] * lanes)}}}",
     ]
     kernel = [
         f"/* {fn.name()}: {fn.n_instructions()} SX instructions, {lanes} lanes, "
         f"{'libmvec' if vector_math else 'scalar libm'} */",
-        "static void mpcil_kernel(const mv *x, mv *y, int nact) {",
+        *(f"mv _ZGV{isa}N{lanes}v_{name}(mv);" for name in sorted(used)),
+        "MPCIL_KERNEL {",
         *decls,
         "  mv t = ZERO;",
         "  int l;",
@@ -243,8 +231,8 @@ def simd_source(fn: ca.Function, lanes: int, vector_math: bool) -> str:
 def batch_function(
     fn: ca.Function, iterate: int = 1, threads: int = 1, simd: bool = True
 ) -> BatchFunction:
-    """:class:`SimdBatchFunction` where the host has AVX2 and libmvec (and ``simd``), else the scalar
-    :class:`BatchFunction`."""
+    """:class:`SimdBatchFunction` where the host has AVX2 and libmvec (and ``simd``), else
+    the scalar :class:`BatchFunction`."""
     if simd and host_lanes() is not None and libmvec_available():
         return SimdBatchFunction(fn, iterate=iterate, threads=threads)
     return BatchFunction(fn, iterate=iterate, threads=threads)
@@ -302,12 +290,13 @@ class SimdBatchFunction(BatchFunction):
                 "casadi_simd",
                 flags,
                 what=f"CasADi function {self.fn.name()} ({self.lanes} lanes)",
-                fallback="CasADi's virtual machine is used (the same numbers to rounding)",
+                fallback="CasADi's scalar C is used (the same numbers to rounding)",
                 stacklevel=4,
                 libs=("-lmvec",) if self.vector_math else (),
             )
-            if path is None:
-                return None
+            if path is None:  # CasADi's own C (or, failing that too, its virtual machine)
+                self._tried = False
+                return BatchFunction._load(self)
             _LIBS[key] = self._bind(path)
         self._lib = _LIBS[key]
         return self._lib

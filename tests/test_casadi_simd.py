@@ -191,6 +191,22 @@ def test_batch_function_falls_back_to_casadis_c_when_asked():
     assert isinstance(batch_function(fn), SimdBatchFunction) == libmvec_available()
 
 
+def test_a_failed_simd_build_falls_back_to_casadis_c(monkeypatch):
+    import mpcil.casadi_simd as simd_mod
+
+    monkeypatch.setitem(simd_mod.ISA_FLAGS, 4, ("-mno-such-option-mpcil",))
+    fn = _every_op()
+    simd = SimdBatchFunction(fn, lanes=4)
+    with pytest.warns(RuntimeWarning, match="scalar C is used"):
+        compiled = simd.compiled()
+    ref = BatchFunction(fn)
+    if not (compiled and ref.compiled()):
+        pytest.skip("no C compiler")
+    x, y = _special_inputs(np.random.default_rng(5), 9)
+    with np.errstate(all="ignore"):
+        np.testing.assert_array_equal(simd(x, y)[0].view(np.int64), ref(x, y)[0].view(np.int64))
+
+
 def test_unsupported_operations_and_bad_options_are_rejected():
     x = ca.SX.sym("x")
     with pytest.raises(ValueError, match="OP_ERF"):

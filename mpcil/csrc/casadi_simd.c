@@ -1,8 +1,9 @@
 /* Batch driver of a function written lane-parallel by mpcil.casadi_simd.
  *
- * mpcil.casadi_simd writes, before this file, the vector types (mv: MPCIL_W doubles, mvi: as
- * many 64-bit integers) with a few constants, the input and output sizes, and after it the kernel mpcil_kernel(x, y,
- * nact): x holds every input's values (MPCIL_IN_TOTAL vectors, lane l = sample l of the block),
+ * mpcil.casadi_simd writes, before this file, the width MPCIL_W, MPCIL_LANES_OF(c) (an
+ * initialiser of MPCIL_W copies of c), the input and output sizes; after it the kernel
+ * (MPCIL_KERNEL { ... }, the vector math prototypes it calls first): x holds every input's
+ * values (MPCIL_IN_TOTAL vectors, lane l = sample l of the block),
  * y receives every output's. The driver has the signature of casadi_batch.c's
  * mpcil_batch_eval_rows (iw, w, tmp unused: the kernel's work variables are its locals): rows
  * b0 <= b < b1 of a row-major batch (input j of sample b at in[j] + b * in_stride[j], stride 0
@@ -10,9 +11,17 @@
  * row and are not written back. With iterate > 1 output 0 feeds input 0 (n0 values) iterate
  * times. Returns 0, or -1 when the argument counts do not match the kernel's.
  */
+#include <math.h>
 #include <string.h>
 
-/* ZERO, TWO, MINUS_ONE (mv), ONE_BITS (the bits of 1.0), ABS_MASK (mvi): written before */
+typedef double mv __attribute__((vector_size(MPCIL_W * 8)));    /* MPCIL_W samples */
+typedef long long mvi __attribute__((vector_size(MPCIL_W * 8))); /* lane masks, bits */
+
+static const mv ZERO = MPCIL_LANES_OF(0.0);
+static const mv TWO = MPCIL_LANES_OF(2.0);
+static const mv MINUS_ONE = MPCIL_LANES_OF(-1.0);
+static const mvi ONE_BITS = MPCIL_LANES_OF(0x3FF0000000000000LL); /* the bits of 1.0 */
+static const mvi ABS_MASK = MPCIL_LANES_OF(0x7FFFFFFFFFFFFFFFLL);
 #define MV_BOOL(m) ((mv)((m) & ONE_BITS)) /* a lane mask (-1 / 0) as 1.0 / +0.0 */
 
 /* CasADi's sign: x < 0 ? -1 : x > 0 ? 1 : x (so +-0 and nan are kept) */
@@ -21,7 +30,8 @@ static inline mv mv_sign(mv x) {
   return (mv)((neg & (mvi)MINUS_ONE) | (pos & ONE_BITS) | (~(neg | pos) & (mvi)x));
 }
 
-static void mpcil_kernel(const mv *x, mv *y, int nact);
+#define MPCIL_KERNEL static void mpcil_kernel(const mv *x, mv *y, int nact)
+MPCIL_KERNEL;
 
 int mpcil_batch_eval_rows(int b0, int b1, int iterate, int n0, const double **in,
                           const int *in_stride, double **out, const int *out_stride, int n_in,

@@ -98,10 +98,11 @@ class CommonRoadPlant(Plant):
             results as 1 bit for bit); default 2 like the qp backend. Not in :meth:`describe`,
             which lists what changes the numbers.
         simd: evaluate the substep 4 samples per AVX2 instruction with glibc's vector math
-            (:mod:`mpcil.casadi_simd`; 1.9 x less CPU per sample, docs/plants.md) where the
-            host has AVX2 and libmvec; ``False``: CasADi's scalar C. The two differ in the last
-            bits (libmvec's functions are within 4 ulp, not 1), like the virtual machine does;
-            as the choice of compiled or VM code it is not in :meth:`describe`.
+            (:mod:`mpcil.casadi_simd`; a sample's share of a batch costs 2.5 x less CPU, a
+            batch of one 1.3 x more, docs/plants.md) where the host has AVX2 and libmvec;
+            ``False``: CasADi's scalar C. The two differ in the last bits (libmvec's functions
+            are within 4 ulp, not 1), like the virtual machine does; as the choice of compiled
+            or VM code it is not in :meth:`describe`.
     """
 
     name = "commonroad"
