@@ -33,6 +33,31 @@ CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-math
 """No ``-ffast-math``, no FMA contraction: the C code rounds exactly as CasADi's VM does
 (``-fno-math-errno`` only drops the ``errno`` side effect of the math functions)."""
 
+_INLINE_MATH = {
+    # glibc's x86-64 fmax/fmin are maxsd/minsd with NaN handling: the second argument for equal
+    # values (so fmax(0.0, -0.0) is -0.0), the other argument when one is NaN
+    "  return fmax(x, y);": "  return (x > y || y != y) ? x : y; /* fmax, inlined */",
+    "  return fmin(x, y);": "  return (x < y || y != y) ? x : y; /* fmin, inlined */",
+}
+
+
+def inline_math(source: str) -> str:
+    """CasADi's generated helpers ``casadi_fmax``/``casadi_fmin``/``casadi_sq`` made ``static``
+    and the first two written out with the C library's semantics (the same result for every
+    input pair, tests/test_casadi_inline.py), so that the compiler inlines them.
+
+    As generated they are exported functions that call ``fmax``/``fmin`` through the PLT: under
+    ``-fPIC`` an exported function may be interposed and is not inlined. The curvature
+    ``kappa(sigma) = sum_j jump_j max(0, sigma - sigma_j)`` of the paper's road makes 30 such
+    calls per evaluation of the plant's ODE (135 per RK4 substep of the ``pacejka`` plant, 22 %
+    of its time, docs/benchmarks.md "Third round"). A generated source without these helpers is
+    returned unchanged.
+    """
+    for call, inline in _INLINE_MATH.items():
+        source = source.replace(call, inline)
+    return source.replace("\ncasadi_real casadi_", "\nstatic casadi_real casadi_")
+
+
 _DRIVER: str | None = None
 _LIBS: dict[str, Any] = {}
 _DPTR = ctypes.POINTER(ctypes.c_double)
@@ -148,7 +173,7 @@ class BatchFunction:
             {"with_header": False, "casadi_real": "double", "casadi_int": "long long int"},
         )
         gen.add(self.fn)
-        source = gen.dump() + "\n#define MPCIL_FN " + name + "\n" + _driver_source()
+        source = inline_math(gen.dump()) + "\n#define MPCIL_FN " + name + "\n" + _driver_source()
         key = source
         if key in _LIBS:
             self._lib = _LIBS[key]
