@@ -375,24 +375,32 @@ class _Recording:
 
 class _SetpointStep:
     """One forward step of an NN-MPC policy (:class:`mpcil.policies.nnmpc.NNMPCPolicy`) in
-    numpy: the features (:func:`mpcil.features.features_numpy`), the setpoint network and its
-    scale in one C call (:class:`mpcil.mlp_c.CompiledMLP`, used only for batch sizes where it
-    equals torch bit for bit, else torch), ``theta = (d_bar, phi_bar, log W_u)`` and the
-    recorder's solve (paper sec. 3.3). The same numbers as ``policy(s)``."""
+    numpy: the features in one C call (:class:`mpcil.features_c.CompiledFeatures`, else
+    :func:`mpcil.features.features_numpy`), the setpoint network and its scale in one C call
+    (:class:`mpcil.mlp_c.CompiledMLP`), each C path used only for batch sizes where it equals
+    torch bit for bit, ``theta = (d_bar, phi_bar, log W_u)`` and the recorder's solve (paper
+    sec. 3.3). The same numbers as ``policy(s)``."""
 
-    def __init__(self, policy: Any, net: Any, mpc: "_RecordedMPC", batch: int) -> None:
-        self.policy, self.mpc = policy, mpc
-        self.forward_net = net if net.matches_torch(batch) else net.torch_forward
-        self.theta = np.empty((batch, 3))
-
-    def __call__(self, s: np.ndarray) -> np.ndarray:
+    def __init__(
+        self, policy: Any, net: Any, feats: Any, mpc: "_RecordedMPC", batch: int
+    ) -> None:
         from mpcil.features import features_numpy
 
+        self.policy, self.mpc = policy, mpc
+        self.forward_net = net if net.matches_torch(batch) else net.torch_forward
+        if feats is not None and feats.matches_torch(batch):
+            self.features = feats
+        else:
+            self.features = lambda s: features_numpy(s, policy.track)
+        self.theta = np.empty((batch, 3))
+        self.log_w_u = policy.log_w_u.detach().numpy()  # a view: the value of this rollout
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
         policy = self.policy
         policy.check_states(torch.from_numpy(s))
-        chi = features_numpy(s, policy.track)
+        chi = self.features(s)
         self.theta[:, :2] = self.forward_net(chi)
-        self.theta[:, 2] = float(policy.log_w_u)
+        self.theta[:, 2] = self.log_w_u[0]
         if not np.isfinite(self.theta).all():
             self.mpc.layer(torch.from_numpy(s), torch.from_numpy(self.theta))  # raises
         return self.mpc.record(s, self.theta)
@@ -448,7 +456,28 @@ def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC") -> Any:
         except ValueError:
             return None
         _COMPILED_NETS[policy] = net
-    return _SetpointStep(policy, net, mpc, batch)
+    return _SetpointStep(policy, net, _compiled_features(policy.track, policy.nx), mpc, batch)
+
+
+_COMPILED_FEATURES: dict[tuple[int, int], tuple[Track, Any]] = {}
+
+
+def _compiled_features(track: Track, nx: int) -> Any:
+    """The C features of ``track`` for ``nx``-column states (built once per road), or None
+    where the C code does not take the road."""
+    from mpcil.features_c import CompiledFeatures
+
+    key = (id(track), nx)
+    hit = _COMPILED_FEATURES.get(key)
+    if hit is None or hit[0] is not track:
+        if len(_COMPILED_FEATURES) > 64:
+            _COMPILED_FEATURES.clear()
+        try:
+            compiled = CompiledFeatures(track, nx)
+        except ValueError:
+            compiled = None
+        hit = _COMPILED_FEATURES[key] = (track, compiled)
+    return hit[1]
 
 
 def differentiable_rollout(

@@ -1,0 +1,199 @@
+"""The NN-MPC policy's features chi evaluated in C, with torch's rounding (closed-loop speed).
+
+A recorded closed-loop rollout (:func:`mpcil.rollout.numpy_step`) computes chi
+(:mod:`mpcil.features`, paper sec. 4.5) once per time step on a small batch: in numpy that is
+about ten array operations and one torch sum, some 15 us at batch 10. :class:`CompiledFeatures`
+computes it in one call of ``mpcil/csrc/features.c``, which performs torch's operations in
+torch's order, the sum over the curvature knots included (the order of torch's CPU sum kernel
+for a row of doubles). That order belongs to torch's kernel and is not a promise, so
+:meth:`CompiledFeatures.matches_torch` compares the two on random states per batch size before
+the compiled path is used; where they differ (or without a C compiler, or with
+``MPCIL_CASADI_C=0``) :func:`mpcil.features.features_numpy` is used, with the same numbers.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from importlib import resources
+from typing import Any
+
+import numpy as np
+import torch
+
+from mpcil.casadi_c import compiled_enabled
+from mpcil.features import LOOKAHEAD_M, N_FEATURES, _constants, features
+from mpcil.track import Track
+
+CFLAGS = (
+    "-O2",
+    "-fPIC",
+    "-shared",
+    "-std=c99",
+    "-ffp-contract=off",
+    "-fno-math-errno",
+    "-Wall",
+    "-Wextra",
+)
+"""No contraction and no reassociation: each operation rounds as torch's does."""
+
+MAX_OFFSETS = 16
+"""``MPCIL_FEATURES_MAX_OFFSETS`` of ``mpcil/csrc/features.h``."""
+MAX_KNOTS = 255
+"""``MPCIL_FEATURES_MAX_KNOTS``: the C sum is torch's for rows of fewer than 256 values."""
+
+_LIB: list[Any] = []  # [library or None] once tried
+
+
+class FeatureSpec(ctypes.Structure):
+    """``mpcil_features`` of ``mpcil/csrc/features.h``: sizes and the road's tables."""
+
+    _fields_ = [
+        ("nx", ctypes.c_int),
+        ("n_offsets", ctypes.c_int),
+        ("n_knots", ctypes.c_int),
+        ("offsets", ctypes.c_void_p),
+        ("knots", ctypes.c_void_p),
+        ("jumps", ctypes.c_void_p),
+        ("inv_scale", ctypes.c_void_p),
+    ]
+
+
+def python_layout() -> list[int]:
+    """``sizeof`` and the field offsets of :class:`FeatureSpec` as ctypes lays it out."""
+    return [ctypes.sizeof(FeatureSpec)] + [
+        getattr(FeatureSpec, field[0]).offset for field in FeatureSpec._fields_
+    ]
+
+
+def sources() -> dict[str, str]:
+    """The C files: ``features.c`` and its header."""
+    root = resources.files("mpcil").joinpath("csrc")
+    return {name: root.joinpath(name).read_text() for name in ("features.c", "features.h")}
+
+
+def build(cflags: tuple[str, ...] = CFLAGS, directory: Any = None) -> Any:
+    """Compile (or reuse from the cache) the library; its path, or None without a compiler."""
+    from mpcil.mpc.cbuild import build_shared_library
+
+    files = sources()
+    return build_shared_library(
+        files["features.c"],
+        "features",
+        cflags,
+        directory=directory,
+        what="the features (mpcil/csrc/features.c)",
+        fallback="numpy computes the features (same results)",
+        stacklevel=4,
+        includes={"features.h": files["features.h"]},
+    )
+
+
+def open_library(path: Any) -> Any:
+    """Load the library and check that its struct layout is :func:`python_layout`."""
+    lib = ctypes.CDLL(str(path))
+    lib.mpcil_features_eval.restype = ctypes.c_int
+    lib.mpcil_features_eval.argtypes = [
+        ctypes.c_void_p,
+        ctypes.c_int,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+    ]
+    lib.mpcil_features_layout.restype = None
+    lib.mpcil_features_layout.argtypes = [ctypes.c_void_p]
+    out = np.zeros(len(FeatureSpec._fields_) + 1, dtype=np.uintp)
+    lib.mpcil_features_layout(out.ctypes.data)
+    if out.tolist() != python_layout():
+        raise RuntimeError(
+            f"features: C struct layout {out.tolist()} differs from ctypes' {python_layout()}"
+        )
+    return lib
+
+
+def library() -> Any:
+    """The loaded library, built on first use; None without a compiler or with
+    ``MPCIL_CASADI_C=0``."""
+    if not _LIB:
+        path = build() if compiled_enabled() else None
+        _LIB.append(None if path is None else open_library(path))
+    return _LIB[0]
+
+
+class CompiledFeatures:
+    """chi (B, 9) of float64 states (B, nx) on ``track``, normalised, as numpy arrays: the
+    numbers of :func:`mpcil.features.features` (use it where :meth:`matches_torch`).
+
+    Args:
+        track: the road (its curvature knots; at most :data:`MAX_KNOTS`).
+        nx: columns of a state (5 or 6).
+
+    Raises:
+        ValueError: too many knots or offsets for the C code, or ``nx < 5``.
+    """
+
+    def __init__(self, track: Track, nx: int) -> None:
+        c = _constants(track, torch.zeros(1, nx, dtype=torch.float64))
+        offsets, knots, jumps, inv_scales = (np.ascontiguousarray(a) for a in c.arrays())
+        if nx < 5 or len(knots) > MAX_KNOTS or len(LOOKAHEAD_M) > MAX_OFFSETS:
+            raise ValueError(
+                f"CompiledFeatures takes nx >= 5, at most {MAX_KNOTS} knots and "
+                f"{MAX_OFFSETS} offsets; got nx={nx}, {len(knots)}, {len(LOOKAHEAD_M)}"
+            )
+        self.track, self.nx = track, int(nx)
+        self._tables = (offsets, knots, jumps, inv_scales)  # alive while spec holds addresses
+        self.spec = FeatureSpec()
+        self.spec.nx, self.spec.n_offsets, self.spec.n_knots = nx, len(offsets), len(knots)
+        self.spec.offsets, self.spec.knots = offsets.ctypes.data, knots.ctypes.data
+        self.spec.jumps, self.spec.inv_scale = jumps.ctypes.data, inv_scales.ctypes.data
+        self._terms = np.empty(max(len(knots), 1))
+        self._checked: dict[int, bool] = {}
+        self._bufs: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]] = {}
+
+    def _buffers(self, batch: int) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+        """Input and output arrays for ``batch`` samples and the call's arguments, built once
+        per batch size (reading an array's address from Python costs microseconds)."""
+        bufs = self._bufs.get(batch)
+        if bufs is None:
+            s, chi = np.zeros((batch, self.nx)), np.zeros((batch, N_FEATURES))
+            args = (
+                ctypes.addressof(self.spec),
+                batch,
+                s.ctypes.data,
+                chi.ctypes.data,
+                self._terms.ctypes.data,
+            )
+            bufs = self._bufs[batch] = (s, chi, args)
+        return bufs
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        """chi of ``s`` (B, nx) float64; requires :func:`library` (see :meth:`matches_torch`).
+        The result is a buffer reused by the next call with the same batch size."""
+        lib = library()
+        if s.ndim != 2 or s.shape[1] != self.nx:
+            raise ValueError(f"CompiledFeatures input must have shape (B, {self.nx}), got {s.shape}")
+        s_buf, chi, args = self._buffers(s.shape[0])
+        np.copyto(s_buf, s)
+        if lib.mpcil_features_eval(*args) != 0:
+            raise RuntimeError("mpcil_features_eval failed")
+        return chi
+
+    def matches_torch(self, batch: int, trials: int = 4) -> bool:
+        """Is the C result bit-identical to :func:`mpcil.features.features` for batches of
+        ``batch`` states (random states along the whole road, before and after each knot,
+        checked once per batch size)? False without the library."""
+        if batch not in self._checked:
+            ok = library() is not None and batch >= 1
+            rng = np.random.default_rng(batch)
+            knots = np.asarray(self.track.knots_sigma, dtype=float)
+            for i in range(trials if ok else 0):
+                s = rng.normal(size=(batch, self.nx)) * 10.0 ** (i - 2)
+                s[:, 2] = rng.uniform(knots[0] - 40.0, knots[-1] + 10.0, batch)
+                if i == 0:  # exactly on knots, and on knots minus an offset
+                    on = rng.choice(knots, batch) - rng.choice(np.asarray(LOOKAHEAD_M), batch)
+                    s[:, 2] = on
+                want = features(torch.from_numpy(s), self.track).numpy()
+                if not np.array_equal(self(s).view(np.int64), want.view(np.int64)):
+                    ok = False
+                    break
+            self._checked[batch] = ok
+        return self._checked[batch]
