@@ -99,6 +99,15 @@ def open_library(path: Any) -> Any:
         ctypes.c_void_p,
         ctypes.c_void_p,
     ]
+    lib.mpcil_features_vjp.restype = ctypes.c_int
+    lib.mpcil_features_vjp.argtypes = [
+        ctypes.c_void_p,
+        ctypes.c_int,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+    ]
     lib.mpcil_features_layout.restype = None
     lib.mpcil_features_layout.argtypes = [ctypes.c_void_p]
     out = np.zeros(len(FeatureSpec._fields_) + 1, dtype=np.uintp)
@@ -145,7 +154,7 @@ class CompiledFeatures:
         self.spec.nx, self.spec.n_offsets, self.spec.n_knots = nx, len(offsets), len(knots)
         self.spec.offsets, self.spec.knots = offsets.ctypes.data, knots.ctypes.data
         self.spec.jumps, self.spec.inv_scale = jumps.ctypes.data, inv_scales.ctypes.data
-        self._terms = np.empty(max(len(knots), 1))
+        self._terms = np.empty(len(knots) + len(offsets) + 1)
         self._checked: dict[int, bool] = {}
         self._bufs: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]] = {}
 
@@ -176,6 +185,62 @@ class CompiledFeatures:
         if lib.mpcil_features_eval(*args) != 0:
             raise RuntimeError("mpcil_features_eval failed")
         return chi
+
+    def vjp(self, s: np.ndarray, g_chi: np.ndarray) -> np.ndarray:
+        """``d/d(sigma, d, phi) sum(g_chi * chi(s))`` (B, 3) for states ``s`` (B, nx) and
+        cotangents ``g_chi`` (B, 9), float64, as torch's autograd computes it through
+        :func:`mpcil.features.features` (use it where :meth:`vjp_matches_torch`); the other
+        columns of ``s`` get no gradient from chi. Autograd returns each column plus ``+0.0``
+        (it sums the zero-filled gradients of the two slices of ``s``, which turns a ``-0.0``
+        into ``0.0``); this is the value before that sum."""
+        lib = library()
+        if s.ndim != 2 or s.shape[1] != self.nx or g_chi.shape != (s.shape[0], N_FEATURES):
+            raise ValueError(
+                f"CompiledFeatures.vjp takes s (B, {self.nx}) and g_chi (B, {N_FEATURES}), "
+                f"got {s.shape} and {g_chi.shape}"
+            )
+        s = np.ascontiguousarray(s, dtype=np.float64)
+        g_chi = np.ascontiguousarray(g_chi, dtype=np.float64)
+        out = np.empty((s.shape[0], 3))
+        rc = lib.mpcil_features_vjp(
+            ctypes.addressof(self.spec),
+            s.shape[0],
+            s.ctypes.data,
+            g_chi.ctypes.data,
+            out.ctypes.data,
+            self._terms.ctypes.data,
+        )
+        if rc != 0:
+            raise RuntimeError("mpcil_features_vjp failed")
+        return out
+
+    def torch_vjp(self, s: np.ndarray, g_chi: np.ndarray) -> np.ndarray:
+        """The same by torch's autograd (the reference of :meth:`vjp_matches_torch`)."""
+        st = torch.from_numpy(np.ascontiguousarray(s, dtype=np.float64)).requires_grad_(True)
+        with torch.enable_grad():
+            chi = features(st, self.track)
+            (g,) = torch.autograd.grad(chi, st, torch.from_numpy(g_chi))
+        return g.numpy()[:, 2:5]
+
+    def vjp_matches_torch(self, batch: int = 1000, trials: int = 3) -> bool:
+        """Is :meth:`vjp` bit-identical to :meth:`torch_vjp` (random states and cotangents,
+        checked once)? False without the library."""
+        if not hasattr(self, "_vjp_checked"):
+            ok = library() is not None
+            rng = np.random.default_rng(11)
+            knots = np.asarray(self.track.knots_sigma, dtype=float)
+            for i in range(trials if ok else 0):
+                s = rng.normal(size=(batch, self.nx))
+                s[:, 2] = rng.uniform(knots[0] - 40.0, knots[-1] + 10.0, batch)
+                s[: batch // 4, 2] = rng.choice(knots, batch // 4)  # on a knot: relu'(0) = 0
+                g = rng.normal(size=(batch, N_FEATURES)) * 10.0 ** (i - 1)
+                g[: batch // 8] *= -0.0  # signed zeros in the cotangent
+                got = self.vjp(s, g) + 0.0  # the slices' zeros, see vjp
+                if not np.array_equal(got.view(np.int64), self.torch_vjp(s, g).view(np.int64)):
+                    ok = False
+                    break
+            self._vjp_checked = ok
+        return self._vjp_checked
 
     def matches_torch(self, batch: int, trials: int = 4) -> bool:
         """Is the C result bit-identical to :func:`mpcil.features.features` for batches of

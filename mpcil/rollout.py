@@ -322,6 +322,7 @@ class _Recording:
     def forward(self) -> None:
         sim, policy, dtype = self.sim, self.policy, self.dtype
         act = numpy_step(policy, sim.states.shape[0], self.mpc) if self.mpc is not None else None
+        self.step = act
         # no_grad, not inference mode: a backend may differentiate inside its solve (the qp
         # backend's torch engine builds its condensing graph under enable_grad)
         with torch.no_grad(), self._swapped():
@@ -351,12 +352,17 @@ class _Recording:
             self.mpc.replaying = True
         try:
             with torch.enable_grad(), self._swapped():
-                u = policy(S)
-                (k_t,) = torch.autograd.grad(u.sum(), S, retain_graph=True)
+                step = getattr(self, "step", None)
+                if isinstance(step, _SetpointStep) and step.replays():
+                    u, k_np = step.replay(S)
+                else:
+                    u = policy(S)
+                    (k_t,) = torch.autograd.grad(u.sum(), S, retain_graph=True)
+                    k_np = k_t.detach().cpu().double().numpy()
         finally:
             if self.mpc is not None:
                 self.mpc.replaying = False
-        k = k_t.detach().cpu().double().numpy().reshape(T, B, 1, nx)
+        k = k_np.reshape(T, B, 1, nx)
         # 2. the adjoint backwards in time, lambda_t = g_t + lambda_{t+1} M_t
         g_np = g.detach().cpu().double().numpy()  # (B, T+1, nx)
         m = a_jac + b_jac @ k  # (T, B, nx, nx)
@@ -392,6 +398,8 @@ class _SetpointStep:
             self.features = feats
         else:
             self.features = lambda s: features_numpy(s, policy.track)
+        self.compiled_features = feats
+        self.chis: list[np.ndarray] = []  # chi of every step, for the backward's replay
         self.theta = np.empty((batch, 3))
         self.log_w_u = policy.log_w_u.detach().numpy()  # a view: the value of this rollout
 
@@ -399,11 +407,39 @@ class _SetpointStep:
         policy = self.policy
         policy.check_states(torch.from_numpy(s))
         chi = self.features(s)
+        self.chis.append(chi.copy())
         self.theta[:, :2] = self.forward_net(chi)
         self.theta[:, 2] = self.log_w_u[0]
         if not np.isfinite(self.theta).all():
             self.mpc.layer(torch.from_numpy(s), torch.from_numpy(self.theta))  # raises
         return self.mpc.record(s, self.theta)
+
+    def replays(self) -> bool:
+        """Can :meth:`replay` stand in for the policy in the backward (the features' VJP in C
+        equals autograd's)?"""
+        feats = self.compiled_features
+        return feats is not None and bool(self.chis) and feats.vjp_matches_torch()
+
+    def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
+        """The backward's step 1 for all visited ``states`` (T*B, nx), in the recorder's replay
+        mode: ``u = policy(states)`` with the graph from the network's inputs on (chi as
+        recorded by the forward: the same numbers :func:`mpcil.features.features` gives), and
+        ``K = d sum(u) / d states`` (T*B, nx) as autograd computes it through the features,
+        whose part is the C VJP (:meth:`mpcil.features_c.CompiledFeatures.vjp`). Autograd sums
+        three gradients into ``states``: the MPC's ``d u0 / d x0`` and the zero-filled ones of
+        the two slices of the features (columns 2 and 3-4); every column of that sum has at
+        most two nonzero terms and one zero, so ``(jx + f) + 0.0`` rounds as it does."""
+        policy = self.policy
+        chi = torch.from_numpy(np.concatenate(self.chis)).to(states.dtype).requires_grad_(True)
+        scale = cast(torch.Tensor, policy.setpoint_scale)
+        sp = policy.net(chi) * scale.to(states.dtype)  # NNMPCPolicy.setpoints
+        log_w_u = policy.log_w_u.to(states.dtype).expand(states.shape[0], 1)
+        u = policy.mpc(states, torch.cat([sp, log_w_u], dim=1))  # NNMPCPolicy.forward
+        g_x0, g_chi = torch.autograd.grad(u.sum(), (states, chi), retain_graph=True)
+        s_np = states.detach().numpy()
+        f = np.zeros(s_np.shape)
+        f[:, 2:5] = self.compiled_features.vjp(s_np, g_chi.numpy())
+        return u, (g_x0.numpy() + f) + 0.0
 
 
 class _WeightsStep:

@@ -96,7 +96,18 @@ def test_numpy_step_gives_the_torch_loop_numbers(track, monkeypatch, kind, actio
     obs0[:, 2] = rng.uniform(0.0, 700.0, batch)
     obs0[:, 3] = rng.normal(-0.3, 0.3, batch)
     assert rollout.numpy_step(policy, batch, rollout._RecordedMPC(policy.mpc)) is not None
+    replays: list[int] = []
+    if kind == "nnmpc":  # the backward's replay from the recorded features (C VJP)
+        replay = rollout._SetpointStep.replay
+        monkeypatch.setattr(
+            rollout._SetpointStep,
+            "replay",
+            lambda self, states: replays.append(1) or replay(self, states),
+        )
     fast = _sc(policy, plant, obs0, 30, monkeypatch, numpy_path=True)
+    compiled = rollout._compiled_features(track, policy.nx)
+    if kind == "nnmpc" and compiled is not None and compiled.vjp_matches_torch():
+        assert replays == [1]
     ref = _sc(policy, plant, obs0, 30, monkeypatch, numpy_path=False)
     np.testing.assert_array_equal(fast[0], ref[0])  # states
     assert fast[1] == ref[1]  # loss

@@ -58,6 +58,40 @@ int mpcil_features_eval(const mpcil_features *spec, int batch, const double *s, 
   return 0;
 }
 
+/* Autograd's backward of mpcil_features_eval's operations, in its order: the cotangent of chi
+ * times inv_scale (the normalisation), d and phi as they are; for the curvature, each term's
+ * cotangent g_o * jump_j where relu(sigma + o - knot_j) > 0 (threshold_backward keeps it
+ * unless the relu's output is <= 0) and zero elsewhere, summed over the knots (the broadcast
+ * of sigma, torch's sum) and then over the offsets (the broadcast of sigma over them, torch's
+ * sum again). */
+int mpcil_features_vjp(const mpcil_features *spec, int batch, const double *s, const double *g_chi,
+                       double *g_s, double *terms) {
+  const int n_chi = 2 + spec->n_offsets;
+  double *g_kappa = terms + spec->n_knots;
+  int b, o, j;
+  if (spec->nx < 5 || spec->n_offsets < 0 || spec->n_offsets > MPCIL_FEATURES_MAX_OFFSETS ||
+      spec->n_knots < 0 || spec->n_knots > MPCIL_FEATURES_MAX_KNOTS || batch < 0)
+    return -1;
+  for (b = 0; b < batch; ++b) {
+    const double *row = s + (size_t)b * spec->nx;
+    const double *g = g_chi + (size_t)b * n_chi;
+    double *out = g_s + (size_t)b * 3;
+    for (o = 0; o < spec->n_offsets; ++o) {
+      const double sigma = row[2] + spec->offsets[o];
+      const double g_o = g[2 + o] * spec->inv_scale[2 + o];
+      for (j = 0; j < spec->n_knots; ++j) {
+        const double r = relu(sigma - spec->knots[j]);
+        terms[j] = r <= 0.0 ? 0.0 : g_o * spec->jumps[j];
+      }
+      g_kappa[o] = torch_row_sum(terms, spec->n_knots);
+    }
+    out[0] = torch_row_sum(g_kappa, spec->n_offsets);
+    out[1] = g[0] * spec->inv_scale[0];
+    out[2] = g[1] * spec->inv_scale[1];
+  }
+  return 0;
+}
+
 void mpcil_features_layout(size_t *out) {
   out[0] = sizeof(mpcil_features);
   out[1] = offsetof(mpcil_features, nx);

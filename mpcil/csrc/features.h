@@ -27,6 +27,12 @@ typedef struct {
 int mpcil_features_eval(const mpcil_features *spec, int batch, const double *s, double *chi,
                         double *terms);
 
+/* The vector-Jacobian product of mpcil_features_eval, as torch's autograd computes it: for the
+ * cotangents g_chi (batch, 2 + n_offsets), g_s (batch, 3) receives d/d(sigma, d, phi) of
+ * sum(g_chi * chi(s)). terms holds n_knots + n_offsets doubles. Returns 0, or -1. */
+int mpcil_features_vjp(const mpcil_features *spec, int batch, const double *s, const double *g_chi,
+                       double *g_s, double *terms);
+
 /* sizeof(mpcil_features) and the offsets of its fields, in declaration order (8 values). */
 void mpcil_features_layout(size_t *out);
 
