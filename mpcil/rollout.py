@@ -165,6 +165,7 @@ class _Simulation:
         self.states[:, 0] = first
         self.actions = np.empty((n_steps, first.shape[0], model.nu))
         self.valid = np.all(np.isfinite(first), axis=1)
+        self.all_valid = bool(self.valid.all())
         self.t = 0
 
     def advance(self, u: np.ndarray) -> np.ndarray:
@@ -173,9 +174,14 @@ class _Simulation:
         self.actions[t] = u
         self.state = self.plant.step(self.state, u[:, 0], self.model.action)
         nxt = self.plant.observe(self.state)[:, : self.nx]
-        ok = np.all(np.isfinite(nxt), axis=1)
-        self.valid &= ok
-        if self.valid.all():
+        finite = np.isfinite(nxt)
+        if self.all_valid and finite.all():  # the usual case, in two array operations
+            self.states[:, t + 1] = nxt
+            self.t = t + 1
+            return self.states[:, t + 1]
+        self.valid &= finite.all(axis=1)
+        self.all_valid = bool(self.valid.all())
+        if self.all_valid:
             self.states[:, t + 1] = nxt
         else:  # a blown-up sample is frozen at its last finite state
             self.states[:, t + 1] = np.where(self.valid[:, None], nxt, self.states[:, t])
