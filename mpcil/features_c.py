@@ -179,7 +179,9 @@ class CompiledFeatures:
         The result is a buffer reused by the next call with the same batch size."""
         lib = library()
         if s.ndim != 2 or s.shape[1] != self.nx:
-            raise ValueError(f"CompiledFeatures input must have shape (B, {self.nx}), got {s.shape}")
+            raise ValueError(
+                f"CompiledFeatures input must have shape (B, {self.nx}), got {s.shape}"
+            )
         s_buf, chi, args = self._buffers(s.shape[0])
         np.copyto(s_buf, s)
         if lib.mpcil_features_eval(*args) != 0:

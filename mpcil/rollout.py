@@ -393,9 +393,7 @@ class _SetpointStep:
     torch bit for bit, ``theta = (d_bar, phi_bar, log W_u)`` and the recorder's solve (paper
     sec. 3.3). The same numbers as ``policy(s)``."""
 
-    def __init__(
-        self, policy: Any, net: Any, feats: Any, mpc: "_RecordedMPC", batch: int
-    ) -> None:
+    def __init__(self, policy: Any, net: Any, feats: Any, mpc: "_RecordedMPC", batch: int) -> None:
         from mpcil.features import features_numpy
 
         self.policy, self.mpc = policy, mpc
