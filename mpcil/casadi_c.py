@@ -33,29 +33,33 @@ CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-math
 """No ``-ffast-math``, no FMA contraction: the C code rounds exactly as CasADi's VM does
 (``-fno-math-errno`` only drops the ``errno`` side effect of the math functions)."""
 
-_INLINE_MATH = {
-    # glibc's x86-64 fmax/fmin are maxsd/minsd with NaN handling: the second argument for equal
-    # values (so fmax(0.0, -0.0) is -0.0), the other argument when one is NaN
-    "  return fmax(x, y);": "  return (x > y || y != y) ? x : y; /* fmax, inlined */",
-    "  return fmin(x, y);": "  return (x < y || y != y) ? x : y; /* fmin, inlined */",
+_INLINE_CALLS = {
+    "return fmax(x, y);": "return mpcil_fmax(x, y);",
+    "return fmin(x, y);": "return mpcil_fmin(x, y);",
 }
 
 
 def inline_math(source: str) -> str:
-    """CasADi's generated helpers ``casadi_fmax``/``casadi_fmin``/``casadi_sq`` made ``static``
-    and the first two written out with the C library's semantics (the same result for every
-    input pair, tests/test_casadi_inline.py), so that the compiler inlines them.
+    """CasADi's generated source with its helpers ``casadi_fmax``/``casadi_fmin``/``casadi_sq``
+    made ``static`` and the first two calling ``mpcil/csrc/casadi_math.h``'s inline versions of
+    ``fmax``/``fmin`` (the C library's result for every pair of inputs,
+    tests/test_casadi_inline.py), so that the compiler inlines them.
 
     As generated they are exported functions that call ``fmax``/``fmin`` through the PLT: under
     ``-fPIC`` an exported function may be interposed and is not inlined. The curvature
     ``kappa(sigma) = sum_j jump_j max(0, sigma - sigma_j)`` of the paper's road makes 30 such
-    calls per evaluation of the plant's ODE (135 per RK4 substep of the ``pacejka`` plant, 22 %
-    of its time, docs/benchmarks.md "Third round"). A generated source without these helpers is
-    returned unchanged.
+    calls per evaluation of the plant's ODE (135 per RK4 substep of the ``pacejka`` plant, a
+    fifth of its time, docs/benchmarks.md "Third round"). A generated source without these
+    helpers is returned unchanged but for the include.
     """
-    for call, inline in _INLINE_MATH.items():
+    for call, inline in _INLINE_CALLS.items():
         source = source.replace(call, inline)
-    return source.replace("\ncasadi_real casadi_", "\nstatic casadi_real casadi_")
+    source = source.replace("\ncasadi_real casadi_", "\nstatic casadi_real casadi_")
+    return '#include "casadi_math.h"\n' + source
+
+
+def _math_header() -> str:
+    return resources.files("mpcil").joinpath("csrc/casadi_math.h").read_text()
 
 
 _DRIVER: str | None = None
@@ -185,6 +189,7 @@ class BatchFunction:
             what=f"CasADi function {name}",
             fallback="CasADi's virtual machine is used (same results)",
             stacklevel=4,
+            includes={"casadi_math.h": _math_header()},
         )
         if path is None:
             return None

@@ -60,7 +60,9 @@ def test_inline_helpers_are_static_and_call_no_libm() -> None:
     source = gen.dump()
     assert "return fmax(x, y);" in source  # what inline_math rewrites (CasADi's codegen)
     out = inline_math(source)
-    assert "fmax(x, y)" not in out and "fmin(x, y)" not in out
+    assert "return fmax(x, y);" not in out and "return fmin(x, y);" not in out
+    assert "mpcil_fmax(x, y)" in out and "mpcil_fmin(x, y)" in out
+    assert out.startswith('#include "casadi_math.h"')
     assert "static casadi_real casadi_fmax(" in out
     assert "static casadi_real casadi_fmin(" in out
 

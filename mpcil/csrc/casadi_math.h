@@ -1,0 +1,17 @@
+/* fmax and fmin as the C library computes them, inline (mpcil.casadi_c.inline_math).
+ *
+ * CasADi's generated helpers casadi_fmax and casadi_fmin call fmax and fmin from libm through
+ * the PLT. These are glibc's x86-64 results for every pair of doubles: maxsd / minsd, which
+ * return the second argument when the two compare equal (so fmax(0.0, -0.0) is -0.0) or when
+ * the first is a NaN, and the first argument when only the second is a NaN. Checked against the
+ * library on signed zeros, infinities, NaNs, subnormals and random pairs in
+ * tests/test_casadi_inline.py.
+ */
+#ifndef MPCIL_CASADI_MATH_H
+#define MPCIL_CASADI_MATH_H
+
+static inline double mpcil_fmax(double x, double y) { return (x > y || y != y) ? x : y; }
+
+static inline double mpcil_fmin(double x, double y) { return (x < y || y != y) ? x : y; }
+
+#endif
