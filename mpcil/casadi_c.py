@@ -48,9 +48,16 @@ def inline_math(source: str) -> str:
     As generated they are exported functions that call ``fmax``/``fmin`` through the PLT: under
     ``-fPIC`` an exported function may be interposed and is not inlined. The curvature
     ``kappa(sigma) = sum_j jump_j max(0, sigma - sigma_j)`` of the paper's road makes 30 such
-    calls per evaluation of the plant's ODE (132 fmax and 4 fmin per RK4 substep of the ``pacejka`` plant, a
-    fifth of its time, docs/benchmarks.md "Third round"). A generated source without these
-    helpers is returned unchanged but for the include.
+    calls per evaluation of the plant's ODE (132 ``fmax`` and 4 ``fmin`` per RK4 substep of the
+    ``pacejka`` plant, a fifth of its time, docs/benchmarks.md "Third round"). With glibc on
+    x86-64 the header's versions are written out, elsewhere they call the library. A generated
+    source without these helpers is returned unchanged but for the include.
+
+    Args:
+        source: the C that ``casadi.CodeGenerator`` dumps.
+
+    Returns:
+        The source to compile beside ``casadi_math.h``.
     """
     for call, inline in _INLINE_CALLS.items():
         source = source.replace(call, inline)
