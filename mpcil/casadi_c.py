@@ -33,6 +33,42 @@ CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off", "-fno-math
 """No ``-ffast-math``, no FMA contraction: the C code rounds exactly as CasADi's VM does
 (``-fno-math-errno`` only drops the ``errno`` side effect of the math functions)."""
 
+_INLINE_CALLS = {
+    "return fmax(x, y);": "return mpcil_fmax(x, y);",
+    "return fmin(x, y);": "return mpcil_fmin(x, y);",
+}
+
+
+def inline_math(source: str) -> str:
+    """CasADi's generated source with its helpers ``casadi_fmax``/``casadi_fmin``/``casadi_sq``
+    made ``static`` and the first two calling ``mpcil/csrc/casadi_math.h``'s inline versions of
+    ``fmax``/``fmin`` (the C library's result for every pair of inputs,
+    tests/test_casadi_inline.py), so that the compiler inlines them.
+
+    As generated they are exported functions that call ``fmax``/``fmin`` through the PLT: under
+    ``-fPIC`` an exported function may be interposed and is not inlined. The curvature
+    ``kappa(sigma) = sum_j jump_j max(0, sigma - sigma_j)`` of the paper's road makes 30 such
+    calls per evaluation of the plant's ODE (132 ``fmax`` and 4 ``fmin`` per RK4 substep of the
+    ``pacejka`` plant, a fifth of its time, docs/benchmarks.md "Third round"). With glibc on
+    x86-64 the header's versions are written out, elsewhere they call the library. A generated
+    source without these helpers is returned unchanged but for the include.
+
+    Args:
+        source: the C that ``casadi.CodeGenerator`` dumps.
+
+    Returns:
+        The source to compile beside ``casadi_math.h``.
+    """
+    for call, inline in _INLINE_CALLS.items():
+        source = source.replace(call, inline)
+    source = source.replace("\ncasadi_real casadi_", "\nstatic casadi_real casadi_")
+    return '#include "casadi_math.h"\n' + source
+
+
+def _math_header() -> str:
+    return resources.files("mpcil").joinpath("csrc/casadi_math.h").read_text()
+
+
 _DRIVER: str | None = None
 _LIBS: dict[str, Any] = {}
 _DPTR = ctypes.POINTER(ctypes.c_double)
@@ -151,7 +187,7 @@ class BatchFunction:
             {"with_header": False, "casadi_real": "double", "casadi_int": "long long int"},
         )
         gen.add(self.fn)
-        source = gen.dump() + "\n#define MPCIL_FN " + name + "\n" + _driver_source()
+        source = inline_math(gen.dump()) + "\n#define MPCIL_FN " + name + "\n" + _driver_source()
         key = source
         if key in _LIBS:
             self._lib = _LIBS[key]
@@ -163,6 +199,7 @@ class BatchFunction:
             what=f"CasADi function {name}",
             fallback="CasADi's virtual machine is used (same results)",
             stacklevel=4,
+            includes={"casadi_math.h": _math_header()},
         )
         if path is None:
             return None

@@ -11,8 +11,9 @@
   ``"delta_rate"``. The forward loop builds no graph; the backward is batched over all the
   steps (the model's Jacobians in one call, the policy replayed once on all visited states, the
   adjoint recursion in numpy), see :class:`_Rollout`. For the MPC and NN-MPC policies the
-  forward loop runs one torch operation per step, not one per layer (:func:`numpy_step`: the
-  same numbers in numpy and C).
+  forward loop runs no torch operation per step (:func:`numpy_step`: the same numbers in numpy
+  and C: :mod:`mpcil.features_c`, :mod:`mpcil.mlp_c`), and the NN-MPC backward replays the
+  network from the recorded features, their VJP in C (:meth:`_SetpointStep.replay`).
 
 A car that leaves the road keeps going (the paper's off-road rows report d of -153 m), so the
 metrics always see a whole lap.
@@ -165,6 +166,7 @@ class _Simulation:
         self.states[:, 0] = first
         self.actions = np.empty((n_steps, first.shape[0], model.nu))
         self.valid = np.all(np.isfinite(first), axis=1)
+        self.all_valid = bool(self.valid.all())
         self.t = 0
 
     def advance(self, u: np.ndarray) -> np.ndarray:
@@ -173,9 +175,14 @@ class _Simulation:
         self.actions[t] = u
         self.state = self.plant.step(self.state, u[:, 0], self.model.action)
         nxt = self.plant.observe(self.state)[:, : self.nx]
-        ok = np.all(np.isfinite(nxt), axis=1)
-        self.valid &= ok
-        if self.valid.all():
+        finite = np.isfinite(nxt)
+        if self.all_valid and finite.all():  # the usual case, in two array operations
+            self.states[:, t + 1] = nxt
+            self.t = t + 1
+            return self.states[:, t + 1]
+        self.valid &= finite.all(axis=1)
+        self.all_valid = bool(self.valid.all())
+        if self.all_valid:
             self.states[:, t + 1] = nxt
         else:  # a blown-up sample is frozen at its last finite state
             self.states[:, t + 1] = np.where(self.valid[:, None], nxt, self.states[:, t])
@@ -322,6 +329,7 @@ class _Recording:
     def forward(self) -> None:
         sim, policy, dtype = self.sim, self.policy, self.dtype
         act = numpy_step(policy, sim.states.shape[0], self.mpc) if self.mpc is not None else None
+        self.step = act
         # no_grad, not inference mode: a backend may differentiate inside its solve (the qp
         # backend's torch engine builds its condensing graph under enable_grad)
         with torch.no_grad(), self._swapped():
@@ -351,12 +359,17 @@ class _Recording:
             self.mpc.replaying = True
         try:
             with torch.enable_grad(), self._swapped():
-                u = policy(S)
-                (k_t,) = torch.autograd.grad(u.sum(), S, retain_graph=True)
+                step = getattr(self, "step", None)
+                if isinstance(step, _SetpointStep) and step.replays():
+                    u, k_np = step.replay(S)
+                else:
+                    u = policy(S)
+                    (k_t,) = torch.autograd.grad(u.sum(), S, retain_graph=True)
+                    k_np = k_t.detach().cpu().double().numpy()
         finally:
             if self.mpc is not None:
                 self.mpc.replaying = False
-        k = k_t.detach().cpu().double().numpy().reshape(T, B, 1, nx)
+        k = k_np.reshape(T, B, 1, nx)
         # 2. the adjoint backwards in time, lambda_t = g_t + lambda_{t+1} M_t
         g_np = g.detach().cpu().double().numpy()  # (B, T+1, nx)
         m = a_jac + b_jac @ k  # (T, B, nx, nx)
@@ -375,27 +388,63 @@ class _Recording:
 
 class _SetpointStep:
     """One forward step of an NN-MPC policy (:class:`mpcil.policies.nnmpc.NNMPCPolicy`) in
-    numpy: the features (:func:`mpcil.features.features_numpy`), the setpoint network and its
-    scale in one C call (:class:`mpcil.mlp_c.CompiledMLP`, used only for batch sizes where it
-    equals torch bit for bit, else torch), ``theta = (d_bar, phi_bar, log W_u)`` and the
-    recorder's solve (paper sec. 3.3). The same numbers as ``policy(s)``."""
+    numpy: the features in one C call (:class:`mpcil.features_c.CompiledFeatures`, else
+    :func:`mpcil.features.features_numpy`), the setpoint network and its scale in one C call
+    (:class:`mpcil.mlp_c.CompiledMLP`), each C path used only for batch sizes where it equals
+    torch bit for bit, ``theta = (d_bar, phi_bar, log W_u)`` and the recorder's solve (paper
+    sec. 3.3). The same numbers as ``policy(s)``."""
 
-    def __init__(self, policy: Any, net: Any, mpc: "_RecordedMPC", batch: int) -> None:
-        self.policy, self.mpc = policy, mpc
-        self.forward_net = net if net.matches_torch(batch) else net.torch_forward
-        self.theta = np.empty((batch, 3))
-
-    def __call__(self, s: np.ndarray) -> np.ndarray:
+    def __init__(self, policy: Any, net: Any, feats: Any, mpc: "_RecordedMPC", batch: int) -> None:
         from mpcil.features import features_numpy
 
+        self.policy, self.mpc = policy, mpc
+        self.forward_net = net if net.matches_torch(batch) else net.torch_forward
+        if feats is not None and feats.matches_torch(batch):
+            self.features = feats
+        else:
+            self.features = lambda s: features_numpy(s, policy.track)
+        self.compiled_features = feats
+        self.chis: list[np.ndarray] = []  # chi of every step, for the backward's replay
+        self.theta = np.empty((batch, 3))
+        self.log_w_u = policy.log_w_u.detach().numpy()  # a view: the value of this rollout
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
         policy = self.policy
         policy.check_states(torch.from_numpy(s))
-        chi = features_numpy(s, policy.track)
+        chi = self.features(s)
+        self.chis.append(chi.copy())
         self.theta[:, :2] = self.forward_net(chi)
-        self.theta[:, 2] = float(policy.log_w_u)
+        self.theta[:, 2] = self.log_w_u[0]
         if not np.isfinite(self.theta).all():
             self.mpc.layer(torch.from_numpy(s), torch.from_numpy(self.theta))  # raises
         return self.mpc.record(s, self.theta)
+
+    def replays(self) -> bool:
+        """Can :meth:`replay` stand in for the policy in the backward (the features' VJP in C
+        equals autograd's)?"""
+        feats = self.compiled_features
+        return feats is not None and bool(self.chis) and feats.vjp_matches_torch()
+
+    def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
+        """The backward's step 1 for all visited ``states`` (T*B, nx), in the recorder's replay
+        mode: ``u = policy(states)`` with the graph from the network's inputs on (chi as
+        recorded by the forward: the same numbers :func:`mpcil.features.features` gives), and
+        ``K = d sum(u) / d states`` (T*B, nx) as autograd computes it through the features,
+        whose part is the C VJP (:meth:`mpcil.features_c.CompiledFeatures.vjp`). Autograd sums
+        three gradients into ``states``: the MPC's ``d u0 / d x0`` and the zero-filled ones of
+        the two slices of the features (columns 2 and 3-4); every column of that sum has at
+        most two nonzero terms and one zero, so ``(jx + f) + 0.0`` rounds as it does."""
+        policy = self.policy
+        chi = torch.from_numpy(np.concatenate(self.chis)).to(states.dtype).requires_grad_(True)
+        scale = cast(torch.Tensor, policy.setpoint_scale)
+        sp = policy.net(chi) * scale.to(states.dtype)  # NNMPCPolicy.setpoints
+        log_w_u = policy.log_w_u.to(states.dtype).expand(states.shape[0], 1)
+        u = policy.mpc(states, torch.cat([sp, log_w_u], dim=1))  # NNMPCPolicy.forward
+        g_x0, g_chi = torch.autograd.grad(u.sum(), (states, chi), retain_graph=True)
+        s_np = states.detach().numpy()
+        f = np.zeros(s_np.shape)
+        f[:, 2:5] = self.compiled_features.vjp(s_np, g_chi.numpy())
+        return u, (g_x0.numpy() + f) + 0.0
 
 
 class _WeightsStep:
@@ -448,7 +497,28 @@ def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC") -> Any:
         except ValueError:
             return None
         _COMPILED_NETS[policy] = net
-    return _SetpointStep(policy, net, mpc, batch)
+    return _SetpointStep(policy, net, _compiled_features(policy.track, policy.nx), mpc, batch)
+
+
+_COMPILED_FEATURES: dict[tuple[int, int], tuple[Track, Any]] = {}
+
+
+def _compiled_features(track: Track, nx: int) -> Any:
+    """The C features of ``track`` for ``nx``-column states (built once per road), or None
+    where the C code does not take the road."""
+    from mpcil.features_c import CompiledFeatures
+
+    key = (id(track), nx)
+    hit = _COMPILED_FEATURES.get(key)
+    if hit is None or hit[0] is not track:
+        if len(_COMPILED_FEATURES) > 64:
+            _COMPILED_FEATURES.clear()
+        try:
+            compiled = CompiledFeatures(track, nx)
+        except ValueError:
+            compiled = None
+        hit = _COMPILED_FEATURES[key] = (track, compiled)
+    return hit[1]
 
 
 def differentiable_rollout(
