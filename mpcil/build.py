@@ -286,10 +286,18 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
                 "bc, sc, bc_sc"
             )
     _instantiate(cfg.budget, "budget")
-    if getattr(locate(str(cfg.plant._target_)), "cheap_to_build", False):
+    plant_cls = locate(str(cfg.plant._target_))
+    if getattr(plant_cls, "cheap_to_build", False):
         from mpcil.track import Track
 
         _instantiate(cfg.plant, "plant", track=Track.paper())  # its own range checks
+    elif callable(getattr(plant_cls, "check_options", None)):
+        # a plant that compiles or settles on construction checks its options alone
+        options = {k: v for k, v in _container(cfg.plant).items() if k != "_target_"}
+        try:
+            plant_cls.check_options(**options)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"plant ({plant_cls.__name__}): {exc}") from None
     windows = _container(cfg.data) if "data" in cfg else {}
     demos = (
         _instantiate(cfg.demos, "demos")

@@ -26,6 +26,7 @@ Internal state, one row per sample: ``(sigma, delta_cmd, speed_error_integral, *
 
 from __future__ import annotations
 
+import inspect
 import math
 from typing import Any, Callable
 
@@ -80,6 +81,37 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def _check_options(
+    v_x: float,
+    vehicle: str,
+    steer_lag: float,
+    substep: float,
+    steering_ratio: float,
+    threads: Any,
+) -> None:
+    """Raise ``ValueError`` naming the first impossible option of :class:`CommonRoadPlant`."""
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise ValueError(
+            f"commonroad threads must be an integer >= 1 (1: the caller's thread only), "
+            f"got {threads!r}"
+        )
+    if vehicle not in VEHICLES:
+        raise ValueError(f"unknown vehicle {vehicle!r}; accepted: {', '.join(VEHICLES)}")
+    for what, value in (
+        ("v_x", v_x),
+        ("steer_lag", steer_lag),
+        ("substep", substep),
+        ("steering_ratio", steering_ratio),
+    ):
+        if not value > 0:
+            raise ValueError(f"{what} must be > 0, got {value}")
+    if substep > MAX_SUBSTEP:
+        raise ValueError(
+            f"substep must be <= {MAX_SUBSTEP} s (RK4 on the MB model is unstable near "
+            f"0.01 s), got {substep}"
+        )
+
+
 class CommonRoadPlant(Plant):
     """CommonRoad's multi-body model as the black box ``F``.
 
@@ -121,26 +153,14 @@ class CommonRoadPlant(Plant):
         simd: bool = True,
     ) -> None:
         super().__init__(track, v_x)
-        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
-            raise ValueError(
-                f"commonroad threads must be an integer >= 1 (1: the caller's thread only), "
-                f"got {threads!r}"
-            )
-        if vehicle not in VEHICLES:
-            raise ValueError(f"unknown vehicle {vehicle!r}; accepted: {', '.join(VEHICLES)}")
-        for what, value in (
-            ("v_x", self.v_x),
-            ("steer_lag", steer_lag),
-            ("substep", substep),
-            ("steering_ratio", steering_ratio),
-        ):
-            if not value > 0:
-                raise ValueError(f"{what} must be > 0, got {value}")
-        if substep > MAX_SUBSTEP:
-            raise ValueError(
-                f"substep must be <= {MAX_SUBSTEP} s (RK4 on the MB model is unstable near "
-                f"0.01 s), got {substep}"
-            )
+        _check_options(
+            v_x=self.v_x,
+            vehicle=vehicle,
+            steer_lag=steer_lag,
+            substep=substep,
+            steering_ratio=steering_ratio,
+            threads=threads,
+        )
         _, _, setup = _import_commonroad()
         self.vehicle = vehicle
         self.p = setup(vehicle_id=VEHICLES[vehicle])  # a fresh object, ours to modify
@@ -157,6 +177,30 @@ class CommonRoadPlant(Plant):
         self._symbolic: dict[str, ca.Function] = {}
         self._compiled: dict[Any, BatchFunction] = {}
         self._settled = self._settle()
+
+    @classmethod
+    def check_options(cls, **options: Any) -> None:
+        """Check the constructor's options without building the plant (no compile, no settle):
+        the config check of a sweep calls it before any job is launched.
+
+        Args:
+            **options: the constructor's keyword arguments but ``track`` (defaults filled in).
+
+        Raises:
+            TypeError: an unknown option.
+            ValueError: an impossible value, named with what is accepted.
+        """
+        bound = inspect.signature(cls.__init__).bind(None, None, **options)
+        bound.apply_defaults()
+        values = dict(bound.arguments)
+        _check_options(
+            v_x=values["v_x"],
+            vehicle=values["vehicle"],
+            steer_lag=values["steer_lag"],
+            substep=values["substep"],
+            steering_ratio=values["steering_ratio"],
+            threads=values["threads"],
+        )
 
     @property
     def steering_ratio(self) -> float:
