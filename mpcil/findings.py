@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mpcil import table
 from mpcil.findings_rules import (
     FAILS,
     FINDINGS,
@@ -40,16 +41,6 @@ from mpcil.findings_rules import (
     Observations,
     SeedKey,
     evaluate_all,
-)
-from mpcil.table import (
-    BASELINE,
-    RunRecord,
-    _matches,
-    _parse_where,
-    _record_of,
-    condition_of,
-    group_text,
-    pick_group,
 )
 from mpcil.tracking import (
     KIND_ROW,
@@ -64,11 +55,9 @@ from mpcil.tracking import (
 )
 
 __all__ = [
-    "BASELINE",
     "ConditionReport",
     "Report",
     "build_report",
-    "condition_of",
     "format_report",
     "log_to_parent",
     "main",
@@ -80,16 +69,16 @@ FORMATS = ("text", "markdown", "json")
 REPORT_MD, REPORT_JSON = "findings.md", "findings.json"
 
 
-def seed_key(rec: RunRecord) -> SeedKey:
+def seed_key(rec: table.RunRecord) -> SeedKey:
     """(training seed, demonstration seed) of a run (``file`` demonstrations: ``file``)."""
     return (str(rec.params.get("seed", "0")), str(rec.params.get("demos_seed", "0")))
 
 
-def _seed_free(records: Sequence[RunRecord]) -> frozenset[str]:
+def _seed_free(records: Sequence[table.RunRecord]) -> frozenset[str]:
     return frozenset(r.row for r in records if r.params.get("policy") == "human")
 
 
-def observations(records: Sequence[RunRecord]) -> Observations:
+def observations(records: Sequence[table.RunRecord]) -> Observations:
     """The newest run per row and seed key, as metric values."""
     values: dict[str, dict[SeedKey, dict[str, float]]] = {}
     ids: dict[str, dict[SeedKey, str]] = {}
@@ -139,18 +128,18 @@ class Report:
 
 def _condition_report(
     condition: str,
-    records: Sequence[RunRecord],
-    baseline: Sequence[RunRecord],
+    records: Sequence[table.RunRecord],
+    baseline: Sequence[table.RunRecord],
     attempted: dict[str, set[str]],
     findings: Sequence[Finding],
     min_seeds: int,
 ) -> tuple[ConditionReport, str]:
-    key, mine, message = pick_group(records)
-    group = group_text(key) if key is not None else ""
+    key, mine, message = table.pick_group(records)
+    group = table.group_text(key) if key is not None else ""
     inherited: list[str] = []
     use = list(mine)
     why: dict[str, str] = {}
-    if condition != BASELINE and key is not None:
+    if condition != table.BASELINE and key is not None:
         have = {r.row for r in mine}
         tried = attempted.get(condition, set())
         same = [r for r in baseline if _group_key(r) == key or _backend_free(r, key)]
@@ -168,7 +157,7 @@ def _condition_report(
     obs = observations(use)
     obs.missing_why.update(why)
     for row in inherited:
-        obs.notes[row] = f"from condition={BASELINE}"
+        obs.notes[row] = f"from condition={table.BASELINE}"
     results = evaluate_all(obs, findings, min_seeds)
     ids = sorted({r.run_id for r in use})
     report = ConditionReport(condition, group, results, inherited, ids, len(use))
@@ -229,7 +218,7 @@ def factor_changes(row: str, condition: str) -> bool:
     return _FACTOR_CHANGES[key]
 
 
-def _group_key(rec: RunRecord) -> tuple[str, str, str]:
+def _group_key(rec: table.RunRecord) -> tuple[str, str, str]:
     return (
         rec.params.get("budget", ""),
         rec.params.get("plant", ""),
@@ -237,13 +226,13 @@ def _group_key(rec: RunRecord) -> tuple[str, str, str]:
     )
 
 
-def _backend_free(rec: RunRecord, key: tuple[str, str, str]) -> bool:
+def _backend_free(rec: table.RunRecord, key: tuple[str, str, str]) -> bool:
     budget, plant, backend = _group_key(rec)
     return backend == "none" and (budget, plant) == key[:2]
 
 
 def build_report(
-    records: Sequence[RunRecord],
+    records: Sequence[table.RunRecord],
     attempted: dict[str, set[str]] | None = None,
     by_condition: bool = False,
     min_seeds: int = 3,
@@ -263,9 +252,9 @@ def build_report(
     if min_seeds < 1:
         raise ValueError(f"min_seeds={min_seeds}: accepted: an integer >= 1")
     attempted = attempted or {}
-    by: dict[str, list[RunRecord]] = {}
+    by: dict[str, list[table.RunRecord]] = {}
     for rec in records:
-        by.setdefault(condition_of(rec), []).append(rec)
+        by.setdefault(table.condition_of(rec), []).append(rec)
     if not by:
         raise ValueError("no FINISHED row runs match; run python -m mpcil.run -m experiment=table1")
     messages = []
@@ -277,17 +266,19 @@ def build_report(
             )
         names = [condition]
     elif by_condition:
-        names = ([BASELINE] if BASELINE in by else []) + sorted(set(by) - {BASELINE})
+        names = ([table.BASELINE] if table.BASELINE in by else []) + sorted(
+            set(by) - {table.BASELINE}
+        )
     else:
         newest = max(by, key=lambda c: max(r.start_time for r in by[c]))
-        names = [BASELINE if BASELINE in by else newest]
+        names = [table.BASELINE if table.BASELINE in by else newest]
         if len(by) > 1:
             others = ", ".join(sorted(set(by) - set(names)))
             messages.append(
                 f"mpcil.findings: condition={names[0]}; other conditions, not mixed in: "
                 f"{others}. All of them: --by condition; one: --where condition=NAME"
             )
-    baseline = by.get(BASELINE, [])
+    baseline = by.get(table.BASELINE, [])
     out = []
     for name in names:
         rep, msg = _condition_report(name, by[name], baseline, attempted, findings, min_seeds)
@@ -323,7 +314,7 @@ def _text_condition(rep: ConditionReport) -> list[str]:
     head = f"condition={rep.condition}" + (f" ({rep.group})" if rep.group else "")
     lines = [head, "=" * len(head)]
     if rep.inherited:
-        lines.append(f"rows from condition={BASELINE}: {', '.join(rep.inherited)}")
+        lines.append(f"rows from condition={table.BASELINE}: {', '.join(rep.inherited)}")
     for r in rep.results:
         f = r.finding
         lines += [
@@ -351,7 +342,7 @@ def _md_condition(rep: ConditionReport) -> list[str]:
     if rep.group:
         lines += [f"Runs: {rep.group}, {rep.n_runs} run(s).", ""]
     if rep.inherited:
-        lines += [f"Rows from condition={BASELINE}: {', '.join(rep.inherited)}.", ""]
+        lines += [f"Rows from condition={table.BASELINE}: {', '.join(rep.inherited)}.", ""]
     for r in rep.results:
         f = r.finding
         lines += [
@@ -470,19 +461,19 @@ def _sweep_run_ids(tracker: Tracker, parent: Any) -> set[str]:
 
 def read_runs(
     tracker: Tracker, where: dict[str, str] | None = None, run_ids: set[str] | None = None
-) -> tuple[list[RunRecord], dict[str, set[str]]]:
+) -> tuple[list[table.RunRecord], dict[str, set[str]]]:
     """FINISHED row runs matching ``where`` (and among ``run_ids``), and per condition the rows
     with any run at all."""
-    finished: list[RunRecord] = []
+    finished: list[table.RunRecord] = []
     attempted: dict[str, set[str]] = {}
     for r in _row_runs(tracker, finished=False):
         if run_ids is not None and r.info.run_id not in run_ids:
             continue
         params = dict(r.data.params)
-        if where and not all(_matches(params, k, v) for k, v in where.items()):
+        if where and not all(table.param_matches(params, k, v) for k, v in where.items()):
             continue
-        rec = _record_of(r)
-        attempted.setdefault(condition_of(rec), set()).add(rec.row)
+        rec = table.record_of(r)
+        attempted.setdefault(table.condition_of(rec), set()).add(rec.row)
         if r.info.status == "FINISHED":
             finished.append(rec)
     return finished, attempted
@@ -497,11 +488,11 @@ def log_to_parent(
     """
     wanted = set(run_ids)
     runs = [with_retry(tracker.client.get_run, rid) for rid in dict.fromkeys(run_ids)]
-    records = [_record_of(r) for r in runs if r.info.status == "FINISHED"]
+    records = [table.record_of(r) for r in runs if r.info.status == "FINISHED"]
     attempted: dict[str, set[str]] = {}
     for r in runs:
-        rec = _record_of(r)
-        attempted.setdefault(condition_of(rec), set()).add(rec.row)
+        rec = table.record_of(r)
+        attempted.setdefault(table.condition_of(rec), set()).add(rec.row)
     report = build_report(records, attempted, by_condition=True, min_seeds=min_seeds)
     data = report.as_dict()
     data["run_ids"] = sorted(wanted)
@@ -571,7 +562,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         tracker = Tracker(uri, args.experiment, create=False)
         parent = find_sweep(tracker, args.sweep) if args.sweep else None
         ids = _sweep_run_ids(tracker, parent) if parent is not None else None
-        where = _parse_where(args.where)
+        where = table.parse_where(args.where)
         condition = where.pop("condition", None)  # the baseline is read too, for its rows
         records, attempted = read_runs(tracker, where, ids)
         report = build_report(

@@ -172,7 +172,8 @@ class RowStats:
 
 
 # --------------------------------------------------------------------------- reading
-def _record_of(r: Any) -> RunRecord:
+def record_of(r: Any) -> RunRecord:
+    """The :class:`RunRecord` of an MLflow run (its row tag, or its name when untagged)."""
     row = r.data.tags.get(TAG_ROW) or r.info.run_name
     return RunRecord(
         r.info.run_id,
@@ -184,7 +185,8 @@ def _record_of(r: Any) -> RunRecord:
     )
 
 
-def _matches(params: dict[str, str], key: str, value: str) -> bool:
+def param_matches(params: dict[str, str], key: str, value: str) -> bool:
+    """Whether a run's ``params[key]`` is ``value`` (``--where key=value``)."""
     got = params.get(key, "")
     if key == "backend":  # rows without an MPC (NN, Human) belong to every backend's table
         return got in (str(value), "none", "")
@@ -200,9 +202,9 @@ def collect(tracker: Tracker, where: dict[str, str] | None = None) -> list[RunRe
     out = []
     for r in runs:
         params = dict(r.data.params)
-        if where and not all(_matches(params, k, v) for k, v in where.items()):
+        if where and not all(param_matches(params, k, v) for k, v in where.items()):
             continue
-        out.append(_record_of(r))
+        out.append(record_of(r))
     return out
 
 
@@ -510,9 +512,7 @@ def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) 
     ``figure3.png`` if at least one of them is not the Human row. A sweep over several
     budgets, plants or backends gets one table per group, suffixed with the group.
     """
-    records = [
-        _record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)
-    ]
+    records = [record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)]
     found: dict[tuple[str, ...], Any] = {}
     conditions = by_condition(records)
     for cond, recs_of in conditions.items():
@@ -552,7 +552,8 @@ def _log_report(tracker: Tracker, texts: dict[str, str], figure_path: Path | Non
     return run.run_id
 
 
-def _parse_where(items: Sequence[str]) -> dict[str, str]:
+def parse_where(items: Sequence[str]) -> dict[str, str]:
+    """``--where PARAM=VALUE`` items as a dict (ValueError on an item without ``=``)."""
     out = {}
     for item in items:
         if "=" not in item:
@@ -620,7 +621,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "--tracking-uri"
             )
         tracker = Tracker(uri, args.experiment, create=False)
-        records = collect(tracker, _parse_where(args.where))
+        records = collect(tracker, parse_where(args.where))
         records, message = pick_condition(records)
         if message:
             print(message, file=sys.stderr, flush=True)
