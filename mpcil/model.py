@@ -1,5 +1,6 @@
-"""The MPC's model f (paper sec. 4.2, eq. 1): Frenet kinematics plus a dynamic bicycle with
-linear tyres at constant speed, discretised by RK4 with ``dt = 0.1`` s.
+"""The MPC's model f (paper sec. 4.2, eq. 5 [eq:vehiclemodel]): Frenet kinematics plus a dynamic
+bicycle with linear tyres at constant speed, discretised by RK4 with ``dt = 0.1`` s
+(eq. 7 [mpc:discrmodel]).
 
 This module is the single owner of f. The MPC backends build their problems from
 :meth:`MPCModel.ode` / :meth:`MPCModel.step_function`; state cloning uses the batched numeric
@@ -100,7 +101,7 @@ class MPCModel:
         return ca.vertcat(*rhs)
 
     def rk4(self, x: Any, u: Any) -> Any:
-        """One RK4 step of length ``dt`` (paper eq. 3), ``u`` held over the step."""
+        """One RK4 step of length ``dt`` (paper eq. 7 [mpc:discrmodel]), ``u`` held over it."""
         h = self.dt
         k1 = self.ode(x, u)
         k2 = self.ode(x + h / 2 * k1, u)

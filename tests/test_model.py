@@ -1,5 +1,6 @@
-"""The MPC model f (paper sec. 4.2, eq. 1 and 3): RK4 against an independent fine integration of
-the same ODE, its convergence order, Jacobians against finite differences, lateral acceleration."""
+"""The MPC model f (paper sec. 4.2, eqs. 5 and 7 [eq:vehiclemodel, mpc:discrmodel]): RK4 against
+an independent fine integration of the same ODE, its convergence order, Jacobians against finite
+differences, lateral acceleration."""
 
 import numpy as np
 import pytest
@@ -18,7 +19,8 @@ def track() -> Track:
 
 
 def paper_ode(x: np.ndarray, delta: float, track: Track) -> list[float]:
-    """Paper eq. 1 plus a dynamic bicycle with linear tyres, written out independently."""
+    """Paper eq. 5 [eq:vehiclemodel] plus a dynamic bicycle with linear tyres, written out
+    independently."""
     beta, r, sigma, d, phi = x[:5]
     v = V_X
     v_y = v * np.tan(beta)

@@ -1,4 +1,4 @@
-"""State-cloning gradient (paper eq. 6) against central finite differences through a short
+"""State-cloning gradient (paper eq. 4 [eq:bptt]) against central finite differences through a short
 rollout on plant=bicycle, where the MPC model's Jacobians are the plant's exact ones."""
 
 from pathlib import Path
@@ -82,9 +82,9 @@ def test_nnmpc_policy_gradient(track, action):
 
 
 def model_jacobian_gradient(policy, model, states, target_d):
-    """The SC gradient of ``sum_t (d_t - target_t)^2`` (paper eq. 6) computed independently of
-    :mod:`mpcil.rollout`: forward-mode tangents ``ds_{t+1}/dp = (A_t + B_t K_t) ds_t/dp +
-    B_t da_t/dp`` along the recorded states, with the model's ``(A_t, B_t)`` at the visited
+    """The SC gradient of ``sum_t (d_t - target_t)^2`` (paper eq. 4 [eq:bptt]) computed
+    independently of :mod:`mpcil.rollout`: forward-mode tangents ``ds_{t+1}/dp = (A_t + B_t K_t)
+    ds_t/dp + B_t da_t/dp`` along the recorded states, with the model's ``(A_t, B_t)`` at the visited
     ``(s_t, a_t)`` and the policy's ``K_t = da_t/ds_t``, one sample at a time."""
     params = [p for p in policy.parameters() if p.requires_grad]
     n_p = sum(p.numel() for p in params)
@@ -105,8 +105,8 @@ def model_jacobian_gradient(policy, model, states, target_d):
 
 
 def test_pacejka_backward_uses_model_jacobians(track):
-    """On a mismatched plant the forward follows the plant and the backward the model (eq. 6):
-    the rollout's states are the plant's closed loop, the model does not predict them, and the
+    """On a mismatched plant the forward follows the plant and the backward the model (eq. 4
+    [eq:bptt]): the rollout's states are the plant's closed loop, the model does not predict them, and the
     gradient equals the product of the model's Jacobians at the visited states."""
     from mpcil.model import MPCModel
     from mpcil.rollout import simulate

@@ -1,4 +1,4 @@
-"""``algo=sc``: closed-loop state cloning (paper sec. 3.4, eq. 6).
+"""``algo=sc``: closed-loop state cloning (paper sec. 3.4, eq. 4 [eq:bptt]).
 
 From the human's ``s*_0`` of each CL window, the policy drives the black-box plant for T = 10 s;
 

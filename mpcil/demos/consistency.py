@@ -1,7 +1,7 @@
 """Kinematic consistency of recorded laps: catches unit mistakes and swapped columns.
 
-The Frenet kinematics of the model f (paper sec. 4.2, eq. 1; :func:`mpcil.model.bicycle_ode`)
-tie the columns of a lap together, with ``v_y = v tan(beta)`` and ``v = 50 km/h``::
+The Frenet kinematics of the model f (paper sec. 4.2, eq. 5 [eq:vehiclemodel];
+:func:`mpcil.model.bicycle_ode`) tie the columns of a lap together, with ``v_y = v tan(beta)`` and ``v = 50 km/h``::
 
     sigma_dot = v (cos(phi) - tan(beta) sin(phi)) / (1 - kappa(sigma) d)
     d_dot     = v (sin(phi) + tan(beta) cos(phi))

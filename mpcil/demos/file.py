@@ -483,7 +483,8 @@ def _trajectory(lap: _Lap, steering_ratio: float, track: Track) -> Trajectory:
 
 
 def _complete(data: dict[str, np.ndarray], track: Track) -> dict[str, np.ndarray]:
-    """Fill ``beta``, ``yaw_rate``, ``a_y`` from the kinematics (paper eq. 1) when absent.
+    """Fill ``beta``, ``yaw_rate``, ``a_y`` from the kinematics (paper eq. 5 [eq:vehiclemodel])
+    when absent.
 
     With ``s_dot``, ``d_dot`` by central differences: the body-frame velocity is the rotation
     by ``-phi`` of ``(s_dot (1 - kappa d), d_dot)``, so ``beta = atan2(v_y, v_x)``;

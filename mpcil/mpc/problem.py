@@ -85,7 +85,8 @@ def horizon_for(d_la: float, v_x: float = V_X, dt: float = DT, rounding: str = "
 
 @dataclass
 class MPCProblem:
-    """Everything a backend needs to build and solve the MPC (paper eqs. 5-7)."""
+    """Everything a backend needs to build and solve the MPC (paper eqs. 6-8 [mpc:cost,
+    mpc:discrmodel, mpc:safetyconstr])."""
 
     track: Track
     action: str = "delta"

@@ -221,8 +221,8 @@ def pacejka_ode(
     """Continuous dynamics of ``INTERNAL_STATES`` (``lib`` = ``numpy`` or ``casadi``).
 
     Dynamic single track at constant ``v_x`` (``v_y = v_x tan(beta)``), Frenet kinematics of
-    paper eq. 1 with the road curvature ``kappa`` at ``sigma``, a rate-limited first-order
-    steering actuator and a first-order roll lag of the load transfer.
+    paper eq. 5 [eq:vehiclemodel] with the road curvature ``kappa`` at ``sigma``, a rate-limited
+    first-order steering actuator and a first-order roll lag of the load transfer.
     """
     beta, r, _sigma, d, phi, delta_cmd, delta_act, ay_lt = (x[i] for i in range(8))
     fyf, fyr, v_y = axle_forces(x, p, v_x, lib)

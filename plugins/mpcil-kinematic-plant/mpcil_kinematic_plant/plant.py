@@ -12,7 +12,7 @@ With the reference point at the centre of gravity (CoG), ``lf + lr = L`` the whe
     r         = v_x tan(delta) / L           yaw rate (the rear axle moves at v_x, no slip)
 
 so ``beta`` and ``r`` are functions of ``delta`` (no tyre dynamics). The CoG moves on the road
-in the Frenet coordinates of mpcil's model f (paper sec. 4.2, eq. 1)::
+in the Frenet coordinates of mpcil's model f (paper sec. 4.2, eq. 5 [eq:vehiclemodel])::
 
     sigma_dot = (v_x cos(phi) - v_y sin(phi)) / (1 - kappa(sigma) d)
     d_dot     = v_x sin(phi) + v_y cos(phi)
