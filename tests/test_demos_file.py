@@ -343,7 +343,7 @@ def test_directory_fifo_and_unreadable_file(track, tmp_path, monkeypatch) -> Non
         ("random.csv", np.random.default_rng(0).bytes(4000), "cannot be parsed as CSV"),
         (
             "gzip.csv",
-            __import__("gzip").compress(b"lap,t,sigma,d,phi,delta\n" * 50),
+            __import__("gzip").compress(b"lap,t,sigma,d,phi,delta\n" * 50, mtime=0),
             "cannot be parsed as CSV",
         ),
         ("controls.csv", b"la\x01p\x0b,\x1bt\r\n1,2\n", "missing column(s)"),
