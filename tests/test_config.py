@@ -264,6 +264,6 @@ def test_command_line_preflight_names_the_job_and_the_key(
 
 def test_preflight_counts_every_job_of_a_sweep() -> None:
     assert check_command_line(["budget=smoke"]) == 1
-    assert check_command_line(["-m", "experiment=table1", "seed=0,1,2"]) == 27
+    assert check_command_line(["-m", "experiment=table1", "seed=0,1"]) == 18  # 9 rows x 2
     assert check_command_line(["-m", "policy=nn,mpc", "algo=bc", "action=delta"]) == 2
     assert check_command_line(["--cfg", "job", "seed=-1"]) == 0  # only printing

@@ -38,8 +38,20 @@ def _present(preset: str) -> bool:
     return (CONFIG_DIR / "experiment" / f"{preset}.yaml").is_file()
 
 
+@functools.cache
+def _jobs() -> tuple[tuple[str, ...], ...]:
+    """The sweep's 594 jobs (their overrides; composed once for all tests)."""
+    return tuple(tuple(j) for j in job_overrides(["experiment=sensitivity"], multirun=True))
+
+
+@functools.cache
+def _study() -> Any:
+    """``experiment=sensitivity`` itself (its sweeper params; composed once for all tests)."""
+    return compose_or_explain(["experiment=sensitivity"])
+
+
 def _elements() -> list[str]:
-    jobs = job_overrides(["experiment=sensitivity"], multirun=True)
+    jobs = _jobs()
     return list(dict.fromkeys(o.split("=", 1)[1] for j in jobs for o in j if o.startswith(SWEEP)))
 
 
@@ -55,7 +67,7 @@ def _runnable(elements: list[str]) -> list[str]:
 
 
 def test_the_sweep_is_the_union_of_one_factor_sweeps_times_three_by_three_seeds():
-    jobs = job_overrides(["experiment=sensitivity"], multirun=True)
+    jobs = _jobs()
     elements = _elements()
     assert len(elements) == 66 and len(jobs) == 66 * 9
     seeds = {(j[-2], j[-1]) for j in jobs}
@@ -134,8 +146,7 @@ def test_paired_seeds_variant_gives_one_demos_seed_per_training_seed():
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    cfg = compose_or_explain(["experiment=sensitivity"])
-    params = OmegaConf.to_container(cfg.hydra.sweeper.params)
+    params = OmegaConf.to_container(_study().hydra.sweeper.params)
     args = [f"{k}={v}" for k, v in params.items()] + ["demos.seed=${seed}"]
     batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
     jobs = [j for batch in batches for j in batch]
@@ -153,8 +164,7 @@ def test_one_seed_variant_is_one_job_per_row_and_condition():
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    cfg = compose_or_explain(["experiment=sensitivity"])
-    params = OmegaConf.to_container(cfg.hydra.sweeper.params)
+    params = OmegaConf.to_container(_study().hydra.sweeper.params)
     args = [f"{k}={v}" for k, v in params.items()] + ["seed=0", "demos.seed=0"]
     batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
     jobs = [j for batch in batches for j in batch]
