@@ -1,7 +1,10 @@
 """Shared fixtures: a temp working directory, a fresh SQLite MLflow store, a private cache.
 
 - ``MPCIL_CACHE`` points at one temp directory for the whole session (autouse), so tests never
-  read or write ``~/.cache/mpcil`` and generated demonstrations are shared between tests.
+  read or write ``~/.cache/mpcil`` and generated demonstrations and compiled kernels are shared
+  between tests, and between the pytest-xdist workers of one session (``pytest -n 2``; every
+  cache entry is written to a temp file and moved into place with
+  ``os.replace``, so two workers building the same entry at once both end with a complete one).
   Set ``MPCIL_TEST_CACHE=/some/dir`` to keep that cache across sessions.
 - ``workdir``: a temp directory that is the current directory for the test.
 - ``mlflow_uri``: ``sqlite:///<tmp>/mlflow.db``, already migrated (MLflow's schema creation
@@ -25,11 +28,26 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Modules with a ``slow`` test (the end-to-end launches of the app) first, in their
+    collection order, then the rest: the xdist workers start on the long modules and fill in
+    with the short ones, instead of ending on two long ones (the order is the same in every
+    worker, as xdist requires)."""
+    slow = {item.module for item in items if item.get_closest_marker("slow") is not None}
+    items.sort(key=lambda item: item.module not in slow)  # stable: collection order kept
+
+
 @pytest.fixture(scope="session", autouse=True)
 def mpcil_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The session's ``MPCIL_CACHE`` (demonstrations cache)."""
     keep = os.environ.get("MPCIL_TEST_CACHE")
-    path = Path(keep) if keep else tmp_path_factory.mktemp("mpcil-cache")
+    if keep:
+        path = Path(keep)
+    elif os.environ.get("PYTEST_XDIST_WORKER"):
+        # a worker's basetemp is <session basetemp>/popen-gwN: the cache is the session's
+        path = tmp_path_factory.getbasetemp().parent / "mpcil-cache"
+    else:
+        path = tmp_path_factory.mktemp("mpcil-cache")
     path.mkdir(parents=True, exist_ok=True)
     old = os.environ.get("MPCIL_CACHE")
     os.environ["MPCIL_CACHE"] = str(path)

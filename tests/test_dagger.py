@@ -175,6 +175,7 @@ def test_nnmpc_delta_rate_trains_with_dagger(road, demos):
     assert math.isfinite(out["stages"][1]["train_loss"])
 
 
+@pytest.mark.slow
 def test_smoke_dagger_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     """End to end: `python -m mpcil.run experiment=row9_nn_dagger budget=smoke` logs the Table 1
     metrics, dagger/labels (smoke: 1 iteration of 4 windows x 20 steps) and the curves."""

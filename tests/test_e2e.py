@@ -47,6 +47,7 @@ def run_app(
     )
 
 
+@pytest.mark.slow
 def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
     args = [
         "experiment=row4_nnmpc_sl_rate",

@@ -9,8 +9,12 @@ import json
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from mpcil.findings_rules import FINDINGS, HOLDS, UNDETERMINED
 from mpcil.tracking import TAG_KIND, Tracker
+
+pytestmark = pytest.mark.slow  # launches of the app (conftest orders these first)
 
 
 def _run(python, env, cwd, *args, timeout=600):

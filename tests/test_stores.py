@@ -20,6 +20,8 @@ import pytest
 
 from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
 
+pytestmark = pytest.mark.slow  # launches of the app (conftest orders these first)
+
 SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
 ROWS = "experiment=human,row1_nn_bc"
 PREFIXES = ("train/", "time/", "learned/", "rollout/")

@@ -15,7 +15,11 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
+
 from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
+
+pytestmark = pytest.mark.slow  # launches of the app (conftest orders these first)
 
 SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
 ROWS = "experiment=human,row1_nn_bc"

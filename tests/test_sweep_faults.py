@@ -15,6 +15,8 @@ import pytest
 
 from mpcil.tracking import TAG_KIND, TAG_OWNER, TAG_PARENT, TAG_ROW, Tracker
 
+pytestmark = pytest.mark.slow  # launches of the app (conftest orders these first)
+
 SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
 
 

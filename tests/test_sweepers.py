@@ -8,6 +8,8 @@ import pytest
 
 from mpcil.tracking import Tracker
 
+pytestmark = pytest.mark.slow  # launches of the app (conftest orders these first)
+
 pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
 
 

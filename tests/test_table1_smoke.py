@@ -8,8 +8,12 @@ import csv
 import io
 import subprocess
 
+import pytest
+
 from mpcil.resources import paper_table1
 from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
+
+pytestmark = pytest.mark.slow  # launches of the app (conftest orders these first)
 
 ROWS = {
     "row1_nn_bc",

@@ -273,6 +273,7 @@ def _open_tracker(uri: str) -> None:
     Tracker(uri, "mpcil")
 
 
+@pytest.mark.slow
 def test_concurrent_first_use_of_a_new_sqlite_store(tmp_path):
     """Jobs that start together on a fresh database must not race on its schema migration."""
     import multiprocessing as mp
