@@ -8,7 +8,7 @@ and interleaved, the median over repeats of the time per step of
 - **fwd**: :func:`mpcil.rollout.simulate` under ``no_grad`` (what an evaluation lap pays);
 - **fwd+bwd**: what state cloning runs (:class:`mpcil.algos.sc.StateCloning`): the loss over a
   :func:`mpcil.rollout.differentiable_rollout` and its ``backward()`` (BPTT with the model's
-  Jacobians, paper eq. 6).
+  Jacobians, paper eq. 4, eq:bptt).
 
 The **solve** share is the wall time spent inside the MPC backend's ``solve`` and ``vjp`` (the
 forward solve and the gradient of ``u0``), measured by wrapping those two methods; **other** is

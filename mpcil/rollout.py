@@ -5,7 +5,7 @@
 - :func:`simulate`: the same loop for a batch of start states, no autograd graph.
 - :func:`differentiable_rollout`: the rollout that state cloning backpropagates through. Forward
   steps the black-box plant (numpy); backward multiplies by the MPC model's Jacobians
-  ``A = df/dx``, ``B = df/du`` at the visited ``(s_t, a_t)`` (paper eq. 6). The policy state
+  ``A = df/dx``, ``B = df/du`` at the visited ``(s_t, a_t)`` (paper eq. 4, eq:bptt). The policy state
   is the MPC model state (``mpcil.model.state_names(action)``): the first 5 observation columns
   for ``action="delta"`` and all 6 (delta included, integrated exactly by both) for
   ``"delta_rate"``. The forward loop builds no graph; the backward is batched over all the
@@ -204,7 +204,7 @@ class _Simulation:
 
 class _Rollout(torch.autograd.Function):
     """``states = rollout(params)``: forward steps the plant (numpy) with the policy under
-    ``no_grad``; backward is BPTT with the model's Jacobians (paper eq. 6), evaluated batched
+    ``no_grad``; backward is BPTT with the model's Jacobians (paper eq. 4, eq:bptt), evaluated batched
     over all steps:
 
     1. the policy once more on all visited states ``S`` (T*B, nx), its MPC replayed from the
