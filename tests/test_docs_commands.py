@@ -92,7 +92,7 @@ def test_documented_command(
     monkeypatch.chdir(launch_dir)
     argv = shlex.split(command)[len(PREFIX.split()) :]
     if "experiment=sensitivity" in argv and not any(a.startswith("seed=") for a in argv):
-        # the 594-job study differs from its one-seed variant only in its seeds (3 x 3); every
+        # the 603-job study differs from its one-seed variant only in its seeds (3 x 3); every
         # element of it is composed and validated by tests/test_sensitivity_config.py
         argv += ["seed=0", "demos.seed=0"]
     argv = [re.sub(r"^demos\.path=.*laps\.csv$", "demos.path=my_laps.csv", a) for a in argv]

@@ -13,6 +13,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from mpcil.build import _container, validate
+from mpcil.findings import factor_changes
 from mpcil.preflight import CONFIG_DIR, compose_or_explain, job_overrides
 
 SWEEP = "+experiment@_global_"
@@ -40,7 +41,7 @@ def _present(preset: str) -> bool:
 
 @functools.cache
 def _jobs() -> tuple[tuple[str, ...], ...]:
-    """The sweep's 594 jobs (their overrides; composed once for all tests)."""
+    """The sweep's 603 jobs (their overrides; composed once for all tests)."""
     return tuple(tuple(j) for j in job_overrides(["experiment=sensitivity"], multirun=True))
 
 
@@ -69,7 +70,7 @@ def _runnable(elements: list[str]) -> list[str]:
 def test_the_sweep_is_the_union_of_one_factor_sweeps_times_three_by_three_seeds():
     jobs = _jobs()
     elements = _elements()
-    assert len(elements) == 66 and len(jobs) == 66 * 9
+    assert len(elements) == 67 and len(jobs) == 67 * 9
     seeds = {(j[-2], j[-1]) for j in jobs}
     assert seeds == {
         (f"seed={s}", f"demos.seed={d}") for s, d in itertools.product(range(3), (0, 1, 2))
@@ -89,7 +90,7 @@ def test_the_sweep_is_the_union_of_one_factor_sweeps_times_three_by_three_seeds(
         "row10_nnmpc_sc_rate_d9_72",
     }
     assert by_factor["batching_windows"] == {
-        r for r in by_factor["baseline"] if r.startswith(tuple(f"row{i}_" for i in range(1, 9)))
+        r for r in by_factor["baseline"] if r.startswith(tuple(f"row{i}_" for i in range(1, 10)))
     }
 
 
@@ -110,9 +111,25 @@ def test_every_job_passes_the_preflight_with_its_condition():
 
 def test_the_dagger_jobs_pass_the_preflight():
     elements = [e for e in _elements() if "row9_nn_dagger" in e]
-    assert len(elements) == 5
+    assert len(elements) == 6
     for element in elements:
         _check(element)
+
+
+@pytest.mark.parametrize("factor", ["batching_windows", "sc_raw"])
+def test_a_factor_that_lists_some_rows_changes_no_row_it_leaves_out(factor):
+    """The rows a factor leaves out are read from the baseline by mpcil.findings, so the factor
+    must not change their config (composed and compared as findings does); a row it would
+    change is missing from the study (DAgger under batching_windows was, before this test)."""
+    listed = {
+        _presets(e)[0]
+        for e in _elements()
+        if e.startswith("[") and _presets(e)[1] == f"sens/{factor}"
+    }
+    baseline = {e for e in _elements() if not e.startswith("[")}
+    left_out = sorted(baseline - listed)
+    assert left_out
+    assert [row for row in left_out if factor_changes(row, factor)] == []
 
 
 @pytest.mark.parametrize("factor", sorted(FACTORS))
@@ -142,7 +159,7 @@ def test_each_factor_changes_every_row_it_lists_and_only_its_keys(factor):
 
 def test_paired_seeds_variant_gives_one_demos_seed_per_training_seed():
     """``'demos.seed=${seed}'``: Hydra's basic sweeper lets the command line replace the config's
-    demos.seed sweep (198 jobs), and each job's demonstration seed is its training seed."""
+    demos.seed sweep (201 jobs), and each job's demonstration seed is its training seed."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
@@ -150,8 +167,8 @@ def test_paired_seeds_variant_gives_one_demos_seed_per_training_seed():
     args = [f"{k}={v}" for k, v in params.items()] + ["demos.seed=${seed}"]
     batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
     jobs = [j for batch in batches for j in batch]
-    assert len(jobs) == 66 * 3
-    for job in jobs[:: 66 * 3 // 7]:
+    assert len(jobs) == 67 * 3
+    for job in jobs[:: 67 * 3 // 7]:
         row = next(o for o in job if o.startswith(SWEEP))
         if not all(_present(p) for p in _presets(row.split("=", 1)[1])):
             continue
@@ -160,7 +177,7 @@ def test_paired_seeds_variant_gives_one_demos_seed_per_training_seed():
 
 
 def test_one_seed_variant_is_one_job_per_row_and_condition():
-    """``seed=0 demos.seed=0`` on the command line replaces both seed sweeps: 66 jobs."""
+    """``seed=0 demos.seed=0`` on the command line replaces both seed sweeps: 67 jobs."""
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
@@ -168,7 +185,7 @@ def test_one_seed_variant_is_one_job_per_row_and_condition():
     args = [f"{k}={v}" for k, v in params.items()] + ["seed=0", "demos.seed=0"]
     batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(args), None)
     jobs = [j for batch in batches for j in batch]
-    assert len(jobs) == 66 and all(j[-2:] == ["seed=0", "demos.seed=0"] for j in jobs)
+    assert len(jobs) == 67 and all(j[-2:] == ["seed=0", "demos.seed=0"] for j in jobs)
 
 
 def test_row10_is_sc_alone_on_nnmpc_at_9_72_m():
@@ -181,10 +198,10 @@ def test_row10_is_sc_alone_on_nnmpc_at_9_72_m():
 
 def test_preflight_counts_the_jobs_hydra_launches() -> None:
     """A plain value on the command line replaces the config's sweep of that key, as in Hydra's
-    basic sweeper: the preflight checks the paired and one-seed variants, not the 594 jobs."""
-    assert len(job_overrides(["experiment=sensitivity", "seed=0", "demos.seed=0"], True)) == 66
+    basic sweeper: the preflight checks the paired and one-seed variants, not the 603 jobs."""
+    assert len(job_overrides(["experiment=sensitivity", "seed=0", "demos.seed=0"], True)) == 67
     paired = job_overrides(["experiment=sensitivity", "demos.seed=${seed}"], True)
-    assert len(paired) == 66 * 3
+    assert len(paired) == 67 * 3
     assert all("demos.seed=${seed}" in job for job in paired)
 
 
