@@ -90,33 +90,24 @@ def build(cflags: tuple[str, ...] = CFLAGS, directory: Any = None) -> Any:
 
 def open_library(path: Any) -> Any:
     """Load the library and check that its struct layout is :func:`python_layout`."""
-    lib = ctypes.CDLL(str(path))
-    lib.mpcil_features_eval.restype = ctypes.c_int
-    lib.mpcil_features_eval.argtypes = [
-        ctypes.c_void_p,
-        ctypes.c_int,
-        ctypes.c_void_p,
-        ctypes.c_void_p,
-        ctypes.c_void_p,
-    ]
-    lib.mpcil_features_vjp.restype = ctypes.c_int
-    lib.mpcil_features_vjp.argtypes = [
-        ctypes.c_void_p,
-        ctypes.c_int,
-        ctypes.c_void_p,
-        ctypes.c_void_p,
-        ctypes.c_void_p,
-        ctypes.c_void_p,
-    ]
-    lib.mpcil_features_layout.restype = None
-    lib.mpcil_features_layout.argtypes = [ctypes.c_void_p]
-    out = np.zeros(len(FeatureSpec._fields_) + 1, dtype=np.uintp)
-    lib.mpcil_features_layout(out.ctypes.data)
-    if out.tolist() != python_layout():
-        raise RuntimeError(
-            f"features: C struct layout {out.tolist()} differs from ctypes' {python_layout()}"
-        )
-    return lib
+    from mpcil.mpc.cbuild import load_library
+
+    return load_library(
+        path,
+        "features",
+        {
+            "mpcil_features_eval": (
+                ctypes.c_int,
+                [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 3,
+            ),
+            "mpcil_features_vjp": (
+                ctypes.c_int,
+                [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 4,
+            ),
+        },
+        "mpcil_features_layout",
+        python_layout(),
+    )
 
 
 def library() -> Any:

@@ -89,24 +89,20 @@ def build(cflags: tuple[str, ...] = CFLAGS, directory: Any = None) -> Any:
 
 def open_library(path: Any) -> Any:
     """Load the library and check that its struct layout is :func:`python_layout`."""
-    lib = ctypes.CDLL(str(path))
-    lib.mpcil_mlp_forward.restype = ctypes.c_int
-    lib.mpcil_mlp_forward.argtypes = [
-        ctypes.c_void_p,
-        ctypes.c_int,
-        ctypes.c_void_p,
-        ctypes.c_void_p,
-        ctypes.c_void_p,
-    ]
-    lib.mpcil_mlp_layout.restype = None
-    lib.mpcil_mlp_layout.argtypes = [ctypes.c_void_p]
-    out = np.zeros(len(MLPSpec._fields_) + 1, dtype=np.uintp)
-    lib.mpcil_mlp_layout(out.ctypes.data)
-    if out.tolist() != python_layout():
-        raise RuntimeError(
-            f"mlp_forward: C struct layout {out.tolist()} differs from ctypes' {python_layout()}"
-        )
-    return lib
+    from mpcil.mpc.cbuild import load_library
+
+    return load_library(
+        path,
+        "mlp_forward",
+        {
+            "mpcil_mlp_forward": (
+                ctypes.c_int,
+                [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 3,
+            )
+        },
+        "mpcil_mlp_layout",
+        python_layout(),
+    )
 
 
 def library() -> Any:

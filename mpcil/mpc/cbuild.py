@@ -278,3 +278,47 @@ __all__ = [
     "find_compiler",
     "verify_library",
 ]
+
+
+def load_library(
+    path: str | os.PathLike,
+    name: str,
+    functions: Mapping[str, tuple[object, Sequence[object]]],
+    layout_symbol: str,
+    expected_layout: Sequence[int],
+) -> object:
+    """Load a built library with ctypes, declare its functions and check its struct layout.
+
+    Args:
+        path: the shared library (:func:`build_shared_library`'s result).
+        name: what to call it in the error message.
+        functions: ``{symbol: (restype, argtypes)}``.
+        layout_symbol: a ``void f(size_t *out)`` that writes ``sizeof`` and the field offsets
+            of the struct Python passes.
+        expected_layout: the same numbers as ctypes lays the struct out.
+
+    Returns:
+        The ``ctypes.CDLL``.
+
+    Raises:
+        RuntimeError: the C and ctypes layouts differ (a header and a Structure out of step).
+    """
+    import ctypes
+
+    import numpy as np
+
+    lib = ctypes.CDLL(str(path))
+    for symbol, (restype, argtypes) in functions.items():
+        fn = getattr(lib, symbol)
+        fn.restype = restype
+        fn.argtypes = list(argtypes)
+    layout = getattr(lib, layout_symbol)
+    layout.restype = None
+    layout.argtypes = [ctypes.c_void_p]
+    out = np.zeros(len(expected_layout), dtype=np.uintp)
+    layout(out.ctypes.data)
+    if out.tolist() != list(expected_layout):
+        raise RuntimeError(
+            f"{name}: C struct layout {out.tolist()} differs from ctypes' {list(expected_layout)}"
+        )
+    return lib
