@@ -11,7 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from mpcil.findings import main as findings_main
 from mpcil.findings_rules import FINDINGS, HOLDS, UNDETERMINED
+from mpcil.table import main as table_main
 from mpcil.tracking import TAG_KIND, Tracker
 
 pytestmark = pytest.mark.slow  # launches of the app (conftest orders these first)
@@ -25,8 +27,15 @@ def _run(python, env, cwd, *args, timeout=600):
     return proc
 
 
+def _main(capsys, main, *args):
+    """The same app in this process (its start-up already paid by the first launch)."""
+    capsys.readouterr()
+    assert main(list(args)) == 0
+    return capsys.readouterr()
+
+
 def test_a_smoke_sweep_logs_its_findings_and_the_app_prints_a_verdict_per_claim(
-    python, python_env, workdir, mlflow_uri
+    python, python_env, workdir, mlflow_uri, capsys
 ):
     sweep = _run(
         python,
@@ -54,10 +63,11 @@ def test_a_smoke_sweep_logs_its_findings_and_the_app_prints_a_verdict_per_claim(
     assert [f["key"] for f in logged["conditions"][0]["findings"]] == [f.key for f in FINDINGS]
 
     base = ["mpcil.findings", "--tracking-uri", mlflow_uri, "--experiment", "f", "--min-seeds", "2"]
-    text = _run(python, python_env, workdir, *base).stdout
+    text = _run(python, python_env, workdir, *base).stdout  # the app, as a user launches it
+    opts = base[1:]
     for f in FINDINGS:
         assert f"\n{f.key} [" in text and f.claim in text
-    data = json.loads(_run(python, python_env, workdir, *base, "--format", "json").stdout)
+    data = json.loads(_main(capsys, findings_main, *opts, "--format", "json").out)
     found = {f["key"]: f for f in data["conditions"][0]["findings"]}
     for key in ("F1", "F2"):  # decided on two seeds of numbers (whatever two epochs learn)
         for clause in found[key]["clauses"]:
@@ -69,33 +79,30 @@ def test_a_smoke_sweep_logs_its_findings_and_the_app_prints_a_verdict_per_claim(
     assert human["verdict"] == UNDETERMINED
     # one seed is too few by default, enough with --min-seeds 1
     one = json.loads(
-        _run(python, python_env, workdir, *base, "--format", "json", "--where", "seed=0").stdout
+        _main(capsys, findings_main, *opts, "--format", "json", "--where", "seed=0").out
     )
     f1 = one["conditions"][0]["findings"][0]
     assert f1["verdict"] == UNDETERMINED and "at least 2 needed" in f1["why"]
     one = json.loads(
-        _run(
-            python,
-            python_env,
-            workdir,
-            *base,
+        _main(
+            capsys,
+            findings_main,
+            *opts,
             "--format",
             "json",
             "--where",
             "seed=0",
             "--min-seeds",
             "1",
-        ).stdout
+        ).out
     )
     assert one["conditions"][0]["findings"][1]["verdict"] in (HOLDS, "fails")
     # --sweep rereads the sweep's runs and logs the report to its parent again
-    again = _run(python, python_env, workdir, *base, "--sweep", "latest", "--format", "markdown")
-    assert "# Findings" in again.stdout and parent.info.run_id in again.stderr
-    table = _run(
-        python,
-        python_env,
-        workdir,
-        "mpcil.table",
+    again = _main(capsys, findings_main, *opts, "--sweep", "latest", "--format", "markdown")
+    assert "# Findings" in again.out and parent.info.run_id in again.err
+    table = _main(
+        capsys,
+        table_main,
         "--tracking-uri",
         mlflow_uri,
         "--experiment",
@@ -105,4 +112,4 @@ def test_a_smoke_sweep_logs_its_findings_and_the_app_prints_a_verdict_per_claim(
         "--where",
         "condition=baseline",
     )
-    assert table.stdout.count("\n") == 4  # header + rows 1, 2, human
+    assert table.out.count("\n") == 4  # header + rows 1, 2, human
