@@ -60,9 +60,9 @@ class FeatureSpec(ctypes.Structure):
 
 def python_layout() -> list[int]:
     """``sizeof`` and the field offsets of :class:`FeatureSpec` as ctypes lays it out."""
-    return [ctypes.sizeof(FeatureSpec)] + [
-        getattr(FeatureSpec, field[0]).offset for field in FeatureSpec._fields_
-    ]
+    from mpcil.mpc.cbuild import struct_layout
+
+    return struct_layout(FeatureSpec)
 
 
 def sources() -> dict[str, str]:

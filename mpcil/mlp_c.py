@@ -58,9 +58,9 @@ class MLPSpec(ctypes.Structure):
 
 def python_layout() -> list[int]:
     """``sizeof`` and the field offsets of :class:`MLPSpec` as ctypes lays it out."""
-    return [ctypes.sizeof(MLPSpec)] + [
-        getattr(MLPSpec, field[0]).offset for field in MLPSpec._fields_
-    ]
+    from mpcil.mpc.cbuild import struct_layout
+
+    return struct_layout(MLPSpec)
 
 
 def sources() -> dict[str, str]:

@@ -32,6 +32,7 @@ import tempfile
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 COMPILERS = ("cc", "gcc", "clang")
 """Compiler commands tried after ``$CC``, in order."""
@@ -322,3 +323,11 @@ def load_library(
             f"{name}: C struct layout {out.tolist()} differs from ctypes' {list(expected_layout)}"
         )
     return lib
+
+
+def struct_layout(spec: Any) -> list[int]:
+    """``sizeof`` and the field offsets of a ``ctypes.Structure`` subclass, in field order: what
+    a C ``*_layout(size_t *out)`` writes for the same struct (:func:`load_library` compares)."""
+    import ctypes
+
+    return [ctypes.sizeof(spec)] + [getattr(spec, field[0]).offset for field in spec._fields_]
