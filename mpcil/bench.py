@@ -323,7 +323,8 @@ def main(argv: list[str] | None = None) -> int:
         "--plant-threads",
         default="",
         help="--plants: comma list of thread counts, one extra 'commonroad threads=t' row each "
-        "(commonroad's own row runs its default, plant.threads=2)",
+        "(commonroad's own row runs its default, plant.threads=2); --rollout: every case once "
+        "per plant thread count, interleaved in the run (default: the plant's default)",
     )
     ap.add_argument(
         "--threads",
@@ -421,6 +422,12 @@ def _main_rollout(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
         if args.plant not in PLANTS:
             raise ValueError(f"unknown plant {args.plant!r}; accepted: {', '.join(sorted(PLANTS))}")
+        try:
+            args.plant_threads = [int(t) for t in args.plant_threads.split(",") if t]
+        except ValueError:
+            args.plant_threads = [0]
+        if args.plant_threads and min(args.plant_threads) < 1:
+            raise ValueError("--plant-threads must be a comma list of integers >= 1")
     except ValueError as exc:
         ap.error(str(exc))
     if args.repeats is None:

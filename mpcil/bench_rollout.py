@@ -188,7 +188,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     torch.set_num_threads(args.threads)
     track = Track.paper()
-    plant = make_plant(args.plant, track)
+    thread_counts = list(getattr(args, "plant_threads", None) or [None])
+    plants = {
+        t: make_plant(args.plant, track, **({} if t is None else {"threads": t}))
+        for t in thread_counts
+    }
     cases: list[tuple[dict[str, Any], RolloutTiming]] = []
     clocks: list[SolveClock | None] = []
     for kind, action, d_la, rows in ROLLOUT_CASES:
@@ -201,25 +205,23 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         clock = SolveClock(policy.mpc.backend) if policy.mpc is not None else None
         clocks.append(clock)
         for batch in args.batches:
-            timing = RolloutTiming(
-                policy, plant, start_states(track, batch, action), args.steps, clock
-            )
-            timing.once(keep=False)  # warm-up: compilation, caches
-            cases.append(
-                (
-                    {
-                        "policy": kind,
-                        "action": action,
-                        "d_la": d_la,
-                        "rows": rows,
-                        "horizon": policy.horizon,
-                        "batch": batch,
-                        "steps": args.steps,
-                        "repeats": args.repeats,
-                    },
-                    timing,
+            for plant in plants.values():
+                timing = RolloutTiming(
+                    policy, plant, start_states(track, batch, action), args.steps, clock
                 )
-            )
+                timing.once(keep=False)  # warm-up: compilation, caches
+                row = {
+                    "policy": kind,
+                    "action": action,
+                    "d_la": d_la,
+                    "rows": rows,
+                    "horizon": policy.horizon,
+                    "batch": batch,
+                    "plant_threads": getattr(plant, "threads", 1),
+                    "steps": args.steps,
+                    "repeats": args.repeats,
+                }
+                cases.append((row, timing))
     for k in range(PASSES):  # repeats spread over passes of the whole run, as in mpcil.bench
         for _, timing in cases:
             share = args.repeats // PASSES + (k < args.repeats % PASSES)
@@ -256,10 +258,10 @@ def markdown(report: dict[str, Any]) -> str:
         f"MPC backend solve + vjp, other = everything else; CPU = process time (all "
         f"threads: the qp backend solves a batch on 2).",
         "",
-        "| policy | action | d_la (N) | rows | batch | fwd us | fwd solve | fwd other "
-        "| fwd+bwd us | fwd+bwd solve | fwd+bwd other | other / solve "
+        "| policy | action | d_la (N) | rows | batch | plant threads | fwd us | fwd solve "
+        "| fwd other | fwd+bwd us | fwd+bwd solve | fwd+bwd other | other / solve "
         "| CPU solve | CPU other | failures |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["results"]:
         horizon = f"{r['d_la']:g} ({r['horizon']})" if r["horizon"] else "-"
@@ -270,7 +272,7 @@ def markdown(report: dict[str, Any]) -> str:
         )
         lines.append(
             f"| {r['policy']} | {r['action']} | {horizon} | {r['rows']} | {r['batch']} "
-            f"| {r['fwd_us']:.0f} | {r['fwd_solve_us']:.0f} | {r['fwd_other_us']:.0f} "
+            f"| {r.get('plant_threads', 1)} | {r['fwd_us']:.0f} | {r['fwd_solve_us']:.0f} | {r['fwd_other_us']:.0f} "
             f"| {r['fwd_bwd_us']:.0f} | {r['fwd_bwd_solve_us']:.0f} "
             f"| {r['fwd_bwd_other_us']:.0f} | {ratio} | {r['fwd_bwd_solve_cpu_us']:.0f} "
             f"| {r['fwd_bwd_other_cpu_us']:.0f} | {r['failures']} |"

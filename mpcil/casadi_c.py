@@ -23,6 +23,7 @@ import ctypes
 import os
 import threading
 import weakref
+from collections.abc import Callable, Mapping
 from importlib import resources
 from typing import Any
 
@@ -334,9 +335,15 @@ class BatchFunction:
             else:
                 np.copyto(ins[j], a)
                 in_stride[j] = self.n_in[j]
+        self._evaluate(args)
+        return [o.copy() for o in outs]
+
+    def _evaluate(self, args: list[tuple[Any, ...]]) -> None:
+        """Run the driver on every row range of ``args`` (:meth:`_buffers`), the first on this
+        thread and the others on the helper threads, concurrently."""
         if len(args) == 1:
             rc = self._eval(*args[0])
-        else:  # the first range on this thread, the others on helper threads, concurrently
+        else:
             helpers = self._helper_threads()[: len(args) - 1]
             for h, a in zip(helpers, args[1:]):
                 h.start(a)
@@ -347,7 +354,47 @@ class BatchFunction:
             rc = next((r for r in (rc, *rcs) if r != 0), 0)
         if rc != 0:
             raise RuntimeError(f"{self.fn.name()}: evaluation failed (code {rc})")
-        return [o.copy() for o in outs]
+
+    def for_batch(self, batch: int, fixed: Mapping[int, float]) -> Callable[..., np.ndarray] | None:
+        """``fn`` over ``batch`` samples as a function of its per-sample inputs only: the inputs
+        ``fixed`` (index -> value) are broadcast to every sample, the others are passed in
+        order as float64 arrays of ``batch`` rows ((batch,) for a one-value input). The same
+        evaluation as calling this object (bit for bit), with the argument handling of
+        :meth:`__call__` done once; for loops that call it every step (a rollout's plant).
+
+        Args:
+            batch: samples per call.
+            fixed: input index -> the value every sample gets.
+
+        Returns:
+            ``call(*per_sample) -> output 0`` (a fresh (batch, n_out) array), or None without
+            the compiled library (call this object instead).
+        """
+        lib = self._load()
+        if lib is None:
+            return None
+        if not getattr(self, "_ready", False):
+            self._setup(lib)
+        ins, outs, in_stride, _, args = self._buffers(batch)
+        strides = [0 if j in fixed else n for j, n in enumerate(self.n_in)]
+        consts = [(ins[j], float(v)) for j, v in fixed.items()]
+        targets = [
+            ins[j].reshape(batch) if n == 1 else ins[j]
+            for j, n in enumerate(self.n_in)
+            if j not in fixed
+        ]
+        out, evaluate, copyto = outs[0], self._evaluate, np.copyto
+
+        def call(*arrays: np.ndarray) -> np.ndarray:
+            in_stride[:] = strides  # the buffers are shared with __call__, which may broadcast
+            for buf, value in consts:
+                buf[0, 0] = value
+            for buf, a in zip(targets, arrays):
+                copyto(buf, a)
+            evaluate(args)
+            return out.copy()
+
+        return call
 
     def _vm(self, arrays: list[np.ndarray], batch: int) -> list[np.ndarray]:
         """The same function in CasADi's virtual machine (``Function.map``)."""

@@ -14,6 +14,7 @@ the compiled path is used; where they differ (or without a C compiler, or with
 from __future__ import annotations
 
 import ctypes
+from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
@@ -178,6 +179,49 @@ class CompiledFeatures:
         if lib.mpcil_features_eval(*args) != 0:
             raise RuntimeError("mpcil_features_eval failed")
         return chi
+
+    def prepared(self, batch: int, out: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """chi for a loop that computes it on ``batch`` states many times, written straight
+        into ``out`` (for example the input buffer of :meth:`mpcil.mlp_c.CompiledMLP.prepared`):
+        the same numbers as calling this object, without its per-call checks.
+
+        Args:
+            batch: states per call.
+            out: C-contiguous float64 (batch, 9) array that receives chi at every call.
+
+        Returns:
+            ``run(s)`` for float64 states ``s`` (batch, nx); it returns ``out``.
+
+        Raises:
+            ValueError: ``out`` of another shape, type or layout.
+            RuntimeError: no library (see :meth:`matches_torch`).
+        """
+        lib = library()
+        if lib is None:
+            raise RuntimeError("CompiledFeatures.prepared needs the compiled library")
+        if (
+            out.shape != (batch, N_FEATURES)
+            or out.dtype != np.float64
+            or not out.flags.c_contiguous
+        ):
+            raise ValueError(f"out must be a C-contiguous float64 ({batch}, {N_FEATURES}) array")
+        s_buf = np.zeros((batch, self.nx))
+        args = (
+            ctypes.addressof(self.spec),
+            batch,
+            s_buf.ctypes.data,
+            out.ctypes.data,
+            self._terms.ctypes.data,
+        )
+        evaluate, copyto = lib.mpcil_features_eval, np.copyto
+
+        def run(s: np.ndarray) -> np.ndarray:
+            copyto(s_buf, s)
+            if evaluate(*args) != 0:
+                raise RuntimeError("mpcil_features_eval failed")
+            return out
+
+        return run
 
     def vjp(self, s: np.ndarray, g_chi: np.ndarray) -> np.ndarray:
         """``d/d(sigma, d, phi) sum(g_chi * chi(s))`` (B, 3) for states ``s`` (B, nx) and

@@ -16,6 +16,7 @@ where they differ (batch 1, another BLAS or CPU) torch is used. Without a C comp
 from __future__ import annotations
 
 import ctypes
+from collections.abc import Callable
 from importlib import resources
 from typing import Any
 
@@ -197,6 +198,37 @@ class CompiledMLP:
         if rc != 0:
             raise RuntimeError(f"mpcil_mlp_forward failed (code {rc})")
         return y.copy()
+
+    def prepared(self, batch: int) -> tuple[np.ndarray, Callable[[], np.ndarray]]:
+        """The network for a loop that evaluates it on ``batch`` samples many times with
+        parameters that stay where they are (a rollout's forward): the parameters are bound
+        now, and the input and output are buffers reused by every call.
+
+        Args:
+            batch: samples per call.
+
+        Returns:
+            ``(x, run)``: write the inputs into ``x`` (batch, n_in), then ``run()`` returns
+            ``out_scale * net(x)`` in the output buffer (batch, n_out), which the next call
+            overwrites.
+
+        Raises:
+            RuntimeError: no library (see :meth:`matches_torch`).
+        """
+        lib = library()
+        if lib is None:
+            raise RuntimeError("CompiledMLP.prepared needs the compiled library")
+        x, y, args = self._buffers(batch)
+        self._bind()
+        forward = lib.mpcil_mlp_forward
+
+        def run() -> np.ndarray:
+            rc = forward(*args)
+            if rc != 0:
+                raise RuntimeError(f"mpcil_mlp_forward failed (code {rc})")
+            return y
+
+        return x, run
 
     def torch_forward(self, x: np.ndarray) -> np.ndarray:
         """The same in torch (``net(x) * out_scale``): the reference of :meth:`matches_torch`."""

@@ -168,12 +168,18 @@ class _Simulation:
         self.valid = np.all(np.isfinite(first), axis=1)
         self.all_valid = bool(self.valid.all())
         self.t = 0
+        stepper = getattr(plant, "stepper", None)  # a duck-typed plant may have none
+        if stepper is None:
+            action = model.action
+            self._step = lambda state, u: plant.step(state, u, action)
+        else:
+            self._step = stepper(model.action, first.shape[0])
 
     def advance(self, u: np.ndarray) -> np.ndarray:
         """Apply ``u`` (B, nu) at the current state; returns ``s_{t+1}`` (B, nx)."""
         t = self.t
         self.actions[t] = u
-        self.state = self.plant.step(self.state, u[:, 0], self.model.action)
+        self.state = self._step(self.state, u[:, 0])
         nxt = self.plant.observe(self.state)[:, : self.nx]
         finite = np.isfinite(nxt)
         if self.all_valid and finite.all():  # the usual case, in two array operations
@@ -243,6 +249,7 @@ class _RecordedMPC(torch.nn.Module):
         self.jx: list[np.ndarray] = []
         self.jth: list[np.ndarray] = []
         self.replaying = False
+        self._seeds: dict[int, np.ndarray] = {}  # the unit seeds of the VJP, per batch size
 
     def __getattr__(self, name: str) -> Any:
         return getattr(object.__getattribute__(self, "layer"), name)
@@ -268,7 +275,10 @@ class _RecordedMPC(torch.nn.Module):
         layer = self.layer
         u0, status, solver_ctx = layer.backend.solve(x0, theta, need_grad=True)
         layer._record(status)
-        jx, jth = layer.backend.vjp(solver_ctx, np.ones((len(u0), 1)))
+        seed = self._seeds.get(len(u0))
+        if seed is None:
+            seed = self._seeds[len(u0)] = np.ones((len(u0), 1))
+        jx, jth = layer.backend.vjp(solver_ctx, seed)
         self.u0.append(u0)
         self.jx.append(jx)
         self.jth.append(jth)
@@ -328,7 +338,7 @@ class _Recording:
 
     def forward(self) -> None:
         sim, policy, dtype = self.sim, self.policy, self.dtype
-        act = numpy_step(policy, sim.states.shape[0], self.mpc) if self.mpc is not None else None
+        act = numpy_step(policy, sim.states.shape[0], self.mpc)
         self.step = act
         # no_grad, not inference mode: a backend may differentiate inside its solve (the qp
         # backend's torch engine builds its condensing graph under enable_grad)
@@ -360,7 +370,7 @@ class _Recording:
         try:
             with torch.enable_grad(), self._swapped():
                 step = getattr(self, "step", None)
-                if isinstance(step, _SetpointStep) and step.replays():
+                if isinstance(step, (_SetpointStep, _FeatureNetStep)) and step.replays():
                     u, k_np = step.replay(S)
                 else:
                     u = policy(S)
@@ -407,13 +417,28 @@ class _SetpointStep:
         self.chis: list[np.ndarray] = []  # chi of every step, for the backward's replay
         self.theta = np.empty((batch, 3))
         self.log_w_u = policy.log_w_u.detach().numpy()  # a view: the value of this rollout
+        from mpcil.policies.base import Policy
+
+        self.shape = (batch, policy.nx)
+        self.plain_check = type(policy).check_states is Policy.check_states  # a shape check
+        # both in C: the features written into the network's input, the parameters bound once
+        self.fused = None
+        if self.features is feats and self.forward_net is net:
+            x, run_net = net.prepared(batch)
+            self.fused = (x, feats.prepared(batch, x), run_net)
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
-        policy = self.policy
-        policy.check_states(torch.from_numpy(s))
-        chi = self.features(s)
-        self.chis.append(chi.copy())
-        self.theta[:, :2] = self.forward_net(chi)
+        if not (self.plain_check and s.shape == self.shape):
+            self.policy.check_states(torch.from_numpy(s))
+        if self.fused is not None:
+            x, run_features, run_net = self.fused
+            run_features(s)
+            self.chis.append(x.copy())
+            self.theta[:, :2] = run_net()
+        else:
+            chi = self.features(s)
+            self.chis.append(chi.copy())
+            self.theta[:, :2] = self.forward_net(chi)
         self.theta[:, 2] = self.log_w_u[0]
         if not np.isfinite(self.theta).all():
             self.mpc.layer(torch.from_numpy(s), torch.from_numpy(self.theta))  # raises
@@ -447,6 +472,60 @@ class _SetpointStep:
         return u, (g_x0.numpy() + f) + 0.0
 
 
+class _FeatureNetStep:
+    """One forward step of the NN policy (:class:`mpcil.policies.nn.NNPolicy`) in numpy: the
+    features in C written into the input of its network's trunk (all layers but the last) in
+    C, then the last layer and the action scale in torch, the ops of ``policy(s)`` (paper sec.
+    4.5). The C paths are used only for batch sizes where they equal torch bit for bit; the
+    last layer stays in torch because its one output makes it a matrix-vector product, which
+    MKL rounds otherwise than the C (docs/benchmarks.md). The same numbers as ``policy(s)``."""
+
+    def __init__(self, policy: Any, trunk: Any, feats: Any, batch: int) -> None:
+        import torch.nn.functional as F
+
+        from mpcil.policies.base import Policy
+        from mpcil.policies.nn import ACTION_SCALE
+
+        self.policy, self.features = policy, feats
+        self.x, self.run_trunk = trunk.prepared(batch)
+        self.run_features = feats.prepared(batch, self.x)
+        last = policy.net.layers[-1]
+        self.weight, self.bias, self.scale = last.weight, last.bias, ACTION_SCALE
+        self.linear, self.relu = F.linear, F.relu
+        self.chis: list[np.ndarray] = []  # chi of every step, for the backward's replay
+        self.shape = (batch, policy.nx)
+        self.plain_check = type(policy).check_states is Policy.check_states
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        if not (self.plain_check and s.shape == self.shape):
+            self.policy.check_states(torch.from_numpy(s))
+        self.run_features(s)
+        self.chis.append(self.x.copy())
+        hidden = torch.from_numpy(self.run_trunk())
+        return (self.scale * self.linear(self.relu(hidden), self.weight, self.bias)).numpy()
+
+    def replays(self) -> bool:
+        """Can :meth:`replay` stand in for the policy in the backward (the features' VJP in C
+        equals autograd's)?"""
+        return bool(self.chis) and self.features.vjp_matches_torch()
+
+    def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
+        """The backward's step 1 for all visited ``states`` (T*B, nx): ``u = policy(states)``
+        with the graph from the network's input on (chi as the forward recorded it), and
+        ``K = d sum(u) / d states`` through the features by the C VJP. Autograd sums the
+        zero-filled gradients of the features' two slices of ``states``, so every column is
+        its one term plus ``0.0`` (see :meth:`_SetpointStep.replay`)."""
+        from mpcil.policies.nn import ACTION_SCALE
+
+        chi = torch.from_numpy(np.concatenate(self.chis)).to(states.dtype).requires_grad_(True)
+        u = ACTION_SCALE * self.policy.net(chi)  # NNPolicy.forward
+        (g_chi,) = torch.autograd.grad(u.sum(), chi, retain_graph=True)
+        s_np = states.detach().numpy()
+        k = np.zeros(s_np.shape)
+        k[:, 2:5] = self.features.vjp(s_np, g_chi.numpy())
+        return u, k + 0.0
+
+
 class _WeightsStep:
     """One forward step of an MPC policy (:class:`mpcil.policies.mpc.MPCPolicy`) in numpy: its
     shared theta for every sample and the recorder's solve (the numbers of ``policy(s)``)."""
@@ -466,18 +545,25 @@ class _WeightsStep:
 _COMPILED_NETS: "weakref.WeakKeyDictionary[Any, Any]" = weakref.WeakKeyDictionary()
 
 
-def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC") -> Any:
-    """``s (B, nx) -> u (B, 1)`` in numpy for the recorded forward loop of the built-in MPC
-    policies (float64 on the CPU, their own ``forward``), or None (the loop calls ``policy``)."""
+def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC | None") -> Any:
+    """``s (B, nx) -> u (B, 1)`` in numpy for the recorded forward loop of the built-in
+    policies (float64 on the CPU, their own ``forward``; the MPC policies with their recorder
+    ``mpc``), or None (the loop calls ``policy``)."""
     from mpcil.policies.mpc import MPCPolicy
-    from mpcil.policies.nn import MLP
+    from mpcil.policies.nn import MLP, NNPolicy
     from mpcil.policies.nnmpc import NNMPCPolicy
 
-    if not isinstance(policy, (MPCPolicy, NNMPCPolicy)):
+    if not isinstance(policy, (MPCPolicy, NNMPCPolicy, NNPolicy)):
         return None
     if policy.param_dtype != torch.float64 or policy.device.type != "cpu":
         return None
     kind = type(policy)
+    if isinstance(policy, NNPolicy):
+        if kind.forward is not NNPolicy.forward or type(policy.net) is not MLP:
+            return None
+        return _nn_step(policy, batch)
+    if mpc is None:
+        return None
     if isinstance(policy, MPCPolicy) and kind.forward is MPCPolicy.forward:
         return _WeightsStep(policy, mpc, batch)
     if not (
@@ -498,6 +584,33 @@ def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC") -> Any:
             return None
         _COMPILED_NETS[policy] = net
     return _SetpointStep(policy, net, _compiled_features(policy.track, policy.nx), mpc, batch)
+
+
+_COMPILED_TRUNKS: "weakref.WeakKeyDictionary[Any, Any]" = weakref.WeakKeyDictionary()
+
+
+def _nn_step(policy: Any, batch: int) -> "_FeatureNetStep | None":
+    """The NN policy's numpy step, or None where a C part differs from torch at ``batch``."""
+    from mpcil.mlp_c import CompiledMLP
+
+    layers = list(policy.net.layers)
+    if len(layers) < 2:
+        return None
+    trunk = _COMPILED_TRUNKS.get(policy)
+    if (
+        trunk is None
+        or list(trunk.net.layers) != layers[:-1]  # the same modules
+        or not trunk.bound_to(trunk.net)
+    ):
+        try:
+            trunk = CompiledMLP(policy.net.trunk(), 1.0)
+        except ValueError:
+            return None
+        _COMPILED_TRUNKS[policy] = trunk
+    feats = _compiled_features(policy.track, policy.nx)
+    if feats is None or not feats.matches_torch(batch) or not trunk.matches_torch(batch):
+        return None
+    return _FeatureNetStep(policy, trunk, feats, batch)
 
 
 _COMPILED_FEATURES: dict[tuple[int, int], tuple[Track, Any]] = {}

@@ -55,15 +55,20 @@ def test_rollout_bench_reports_each_policy_and_batch_split_into_solve_and_the_re
             "1",
             "--cases",
             "nn/delta/30,nnmpc/delta_rate/9.72",
+            "--plant-threads",
+            "1,2",
             "--json",
             str(out),
         ]
     )
     assert rc == 0
     rows = json.loads(out.read_text())["results"]
-    assert {(r["policy"], r["action"], r["batch"]) for r in rows} == {
-        (p, a, b) for p, a in (("nn", "delta"), ("nnmpc", "delta_rate")) for b in (1, 2)
-    }
+    assert sorted((r["policy"], r["action"], r["batch"], r["plant_threads"]) for r in rows) == [
+        (p, a, b, t)
+        for p, a in (("nn", "delta"), ("nnmpc", "delta_rate"))
+        for b in (1, 2)
+        for t in (1, 2)
+    ]
     for r in rows:
         assert r["steps"] == 3 and r["failures"] == 0
         assert r["fwd_us"] > 0 and r["fwd_bwd_us"] > 0
@@ -74,7 +79,14 @@ def test_rollout_bench_reports_each_policy_and_batch_split_into_solve_and_the_re
         else:
             assert 0 < r["fwd_bwd_solve_us"] < r["fwd_bwd_us"] and r["horizon"] == 7
     table = capsys.readouterr().out
-    assert "| nnmpc | delta_rate | 9.72 (7) | 5, 6, 8 | 2 |" in table
+    assert "| nnmpc | delta_rate | 9.72 (7) | 5, 6, 8 | 2 | 2 |" in table
+
+
+def test_rollout_bench_rejects_bad_plant_threads():
+    import pytest
+
+    with pytest.raises(SystemExit):
+        bench.main(["--rollout", "--plant-threads", "0"])
 
 
 def test_rollout_bench_rejects_an_unknown_case():

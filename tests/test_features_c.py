@@ -56,6 +56,22 @@ def test_compiled_features_equal_torch_bit_for_bit(track: Track, nx: int) -> Non
         compiled(np.zeros((3, nx + 1)))
 
 
+@needs_cc
+def test_prepared_features_write_the_same_chi_into_the_given_buffer(track: Track) -> None:
+    compiled = features_c.CompiledFeatures(track, 6)
+    out = np.full((10, features_c.N_FEATURES), np.nan)
+    run = compiled.prepared(10, out)
+    rng = np.random.default_rng(8)
+    for _ in range(3):  # the buffers are reused
+        s = rng.normal(size=(10, 6))
+        s[:, 2] = rng.uniform(0.0, track.length, 10)
+        assert run(s) is out
+        assert np.array_equal(out.view(np.int64), compiled(s).view(np.int64))
+    for bad in (np.zeros((9, 9)), np.zeros((10, 9), np.float32), np.zeros((9, 10)).T):
+        with pytest.raises(ValueError, match="C-contiguous float64"):
+            compiled.prepared(10, bad)
+
+
 def test_compiled_features_refuse_what_the_c_code_does_not_take(track: Track) -> None:
     with pytest.raises(ValueError, match="nx >= 5"):
         features_c.CompiledFeatures(track, 4)

@@ -82,11 +82,14 @@ def _sc(policy, plant, obs0, steps, monkeypatch, numpy_path: bool):
         ("nnmpc", "delta", 6),
         ("mpc", "delta", 5),
         ("nnmpc", "delta_rate", 1),
+        ("nn", "delta", 10),
+        ("nn", "delta", 4),
     ],
 )
 def test_numpy_step_gives_the_torch_loop_numbers(track, monkeypatch, kind, action, batch):
     plant = make_plant("pacejka", track)
-    policy = make_policy(kind, track, action=action, d_la=9.72, backend="qp", seed=3)
+    kw = {} if kind == "nn" else {"d_la": 9.72, "backend": "qp"}
+    policy = make_policy(kind, track, action=action, seed=3, **kw)
     if kind == "nnmpc":
         policy.learn_mpc_weights(True)
         with torch.no_grad():
@@ -95,18 +98,20 @@ def test_numpy_step_gives_the_torch_loop_numbers(track, monkeypatch, kind, actio
     obs0 = np.zeros((batch, 6))
     obs0[:, 2] = rng.uniform(0.0, 700.0, batch)
     obs0[:, 3] = rng.normal(-0.3, 0.3, batch)
-    assert rollout.numpy_step(policy, batch, rollout._RecordedMPC(policy.mpc)) is not None
+    recorder = None if kind == "nn" else rollout._RecordedMPC(policy.mpc)
+    assert rollout.numpy_step(policy, batch, recorder) is not None
     replays: list[int] = []
-    if kind == "nnmpc":  # the backward's replay from the recorded features (C VJP)
-        replay = rollout._SetpointStep.replay
+    if kind != "mpc":  # the backward's replay from the recorded features (C VJP)
+        step_class = rollout._FeatureNetStep if kind == "nn" else rollout._SetpointStep
+        replay = step_class.replay
         monkeypatch.setattr(
-            rollout._SetpointStep,
+            step_class,
             "replay",
             lambda self, states: replays.append(1) or replay(self, states),
         )
     fast = _sc(policy, plant, obs0, 30, monkeypatch, numpy_path=True)
     compiled = rollout._compiled_features(track, policy.nx)
-    if kind == "nnmpc" and compiled is not None and compiled.vjp_matches_torch():
+    if kind != "mpc" and compiled is not None and compiled.vjp_matches_torch():
         assert replays == [1]
     ref = _sc(policy, plant, obs0, 30, monkeypatch, numpy_path=False)
     np.testing.assert_array_equal(fast[0], ref[0])  # states
@@ -138,6 +143,9 @@ def test_numpy_step_leaves_other_policies_to_the_torch_loop(track) -> None:
 
     assert rollout.numpy_step(Custom(), 3, None) is None
     nn_policy = make_policy("nn", track, action="delta")
-    assert rollout.numpy_step(nn_policy, 3, None) is None
+    if not mlp_c.CompiledMLP(nn_policy.net.trunk(), 1.0).matches_torch(3):  # MKL, batches 1-3
+        assert rollout.numpy_step(nn_policy, 3, None) is None
+    nn_policy.net.layers = nn_policy.net.layers[-1:]  # one layer: no trunk to compile
+    assert rollout.numpy_step(nn_policy, 10, None) is None
     mpc_policy = make_policy("mpc", track, action="delta", d_la=9.72, backend="qp").float()
     assert rollout.numpy_step(mpc_policy, 3, rollout._RecordedMPC(mpc_policy.mpc)) is None

@@ -26,3 +26,4 @@ steer_rate_limit: null  # rad/s at the road wheel (0.8: about 710 deg/s at the s
 max_wheel_angle: 0.6  # rad
 yaw_gain_mismatch: 0.1  # relative loss of linear yaw-rate gain vs the nominal car (front axle softer); 0.0: none (the first Table 1)
 substep: 0.01  # s, largest RK4 substep inside one plant step
+threads: 1  # threads a batch's RK4 substeps are split over (same results); 2 pays only with a free core (docs/plants.md)

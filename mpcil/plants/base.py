@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 
 import numpy as np
 
@@ -67,6 +68,26 @@ class Plant(ABC):
         Returns:
             The next internal states (B, n).
         """
+
+    def stepper(
+        self, action: str, batch: int, dt: float = DT
+    ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """:meth:`step` for one action, batch size and ``dt``, as a rollout's loop calls it
+        every step: ``stepper(action, B)(state, u)`` equals ``step(state, u, action)``. A plant
+        may check and prepare what does not change from step to step once (the base class
+        calls :meth:`step`).
+
+        Args:
+            action: ``"delta"`` or ``"delta_rate"``.
+            batch: samples per call.
+            dt: step length (s).
+
+        Returns:
+            ``(state (B, n), u (B,)) -> next state (B, n)``.
+        """
+        action, dt = self._check_action(action), self._check_dt(dt)
+        step = self.step
+        return lambda state, u: step(state, u, action, dt)
 
     @abstractmethod
     def observe(self, state: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ seen by the load transfer (a first-order lag of ``a_y``: the roll mode).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -253,6 +253,9 @@ class PacejkaPlant(Plant):
         v_x: constant longitudinal speed (m/s).
         params: vehicle, tyre and actuator parameters, or a mapping of some of their fields;
             the rest keep their defaults.
+        threads: threads a batch's RK4 substeps are split over (contiguous row ranges,
+            :mod:`mpcil.casadi_c`; the same results as 1 bit for bit). Not in :meth:`describe`,
+            which lists what changes the numbers.
         **overrides: :class:`PacejkaParams` fields given one by one (``plant.steer_lag=0.1`` in a
             config), applied on top of ``params``.
     """
@@ -270,11 +273,18 @@ class PacejkaPlant(Plant):
         track: Track,
         v_x: float = V_X,
         params: PacejkaParams | Mapping[str, float] | None = None,
+        threads: int = 1,
         **overrides: float,
     ) -> None:
         super().__init__(track, v_x)
         if not self.v_x > 0:
             raise ValueError(f"v_x must be > 0 m/s, got {v_x}")
+        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise ValueError(
+                f"pacejka threads must be an integer >= 1 (1: the caller's thread only), "
+                f"got {threads!r}"
+            )
+        self.threads = int(threads)
         self.params = coerce_params(PacejkaParams, params, **overrides)
         self.dynamics_params = self.params.dynamics(self.v_x)
         self._steps: dict[tuple[str, int], ca.Function] = {}
@@ -348,7 +358,7 @@ class PacejkaPlant(Plant):
                 ["x", "u", "h"],
                 ["x_next"],
             )
-            self._compiled[key] = BatchFunction(fn, iterate=n)
+            self._compiled[key] = BatchFunction(fn, iterate=n, threads=self.threads)
         return self._compiled[key]
 
     def _check_step_inputs(
@@ -409,6 +419,28 @@ class PacejkaPlant(Plant):
         for m in chunks:
             x = self._step_function(action, m, b)(x, u[None, :], h)
         return np.ascontiguousarray(np.asarray(x).reshape(len(INTERNAL_STATES), b).T)
+
+    def stepper(
+        self, action: str, batch: int, dt: float = DT
+    ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """See :meth:`Plant.stepper`: the compiled substeps called on buffers prepared once
+        (:meth:`mpcil.casadi_c.BatchFunction.for_batch`); the controls are still checked
+        finite every step, and a state of another shape is refused by the copy."""
+        action, dt = self._check_action(action), self._check_dt(dt)
+        if type(self).step is not PacejkaPlant.step:  # a subclass steps otherwise
+            return super().stepper(action, batch, dt)
+        n = self._substeps(dt)
+        call = self._substep_function(action, n).for_batch(batch, {2: dt / n})
+        if call is None:
+            return super().stepper(action, batch, dt)
+        isfinite = np.isfinite
+
+        def step(state: np.ndarray, u: np.ndarray) -> np.ndarray:
+            if not isfinite(u).all():
+                raise ValueError("u contains non-finite values")
+            return call(state, u)
+
+        return step
 
     def step_numpy(
         self, state: np.ndarray, u: np.ndarray, action: str, dt: float = DT
