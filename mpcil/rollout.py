@@ -11,9 +11,10 @@
   ``"delta_rate"``. The forward loop builds no graph; the backward is batched over all the
   steps (the model's Jacobians in one call, the policy replayed once on all visited states, the
   adjoint recursion in numpy), see :class:`_Rollout`. For the MPC and NN-MPC policies the
-  forward loop runs no torch operation per step (:func:`numpy_step`: the same numbers in numpy
-  and C: :mod:`mpcil.features_c`, :mod:`mpcil.mlp_c`), and the NN-MPC backward replays the
-  network from the recorded features, their VJP in C (:meth:`_SetpointStep.replay`).
+  forward loop runs no torch operation per step, for the NN policy one (its last layer)
+  (:func:`numpy_step`: the same numbers in numpy and C: :mod:`mpcil.features_c`,
+  :mod:`mpcil.mlp_c`), and the NN-MPC and NN backwards replay the network from the recorded
+  features, their VJP in C (:meth:`_SetpointStep.replay`, :meth:`_FeatureNetStep.replay`).
 
 A car that leaves the road keeps going (the paper's off-road rows report d of -153 m), so the
 metrics always see a whole lap.
