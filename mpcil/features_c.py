@@ -156,15 +156,18 @@ class CompiledFeatures:
         bufs = self._bufs.get(batch)
         if bufs is None:
             s, chi = np.zeros((batch, self.nx)), np.zeros((batch, N_FEATURES))
-            args = (
-                ctypes.addressof(self.spec),
-                batch,
-                s.ctypes.data,
-                chi.ctypes.data,
-                self._terms.ctypes.data,
-            )
-            bufs = self._bufs[batch] = (s, chi, args)
+            bufs = self._bufs[batch] = (s, chi, self._eval_args(s, chi))
         return bufs
+
+    def _eval_args(self, s: np.ndarray, chi: np.ndarray) -> tuple[int, ...]:
+        """``mpcil_features_eval``'s arguments for the arrays ``s`` (B, nx) and ``chi`` (B, 9)."""
+        return (
+            ctypes.addressof(self.spec),
+            s.shape[0],
+            s.ctypes.data,
+            chi.ctypes.data,
+            self._terms.ctypes.data,
+        )
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
         """chi of ``s`` (B, nx) float64; requires :func:`library` (see :meth:`matches_torch`).
@@ -206,13 +209,7 @@ class CompiledFeatures:
         ):
             raise ValueError(f"out must be a C-contiguous float64 ({batch}, {N_FEATURES}) array")
         s_buf = np.zeros((batch, self.nx))
-        args = (
-            ctypes.addressof(self.spec),
-            batch,
-            s_buf.ctypes.data,
-            out.ctypes.data,
-            self._terms.ctypes.data,
-        )
+        args = self._eval_args(s_buf, out)
         evaluate, copyto = lib.mpcil_features_eval, np.copyto
 
         def run(s: np.ndarray) -> np.ndarray:
