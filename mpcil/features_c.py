@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from mpcil.casadi_c import compiled_enabled
 from mpcil.features import LOOKAHEAD_M, N_FEATURES, _constants, features
+from mpcil.lazy_library import LazyLibrary
 from mpcil.track import Track
 
 CFLAGS = (
@@ -40,8 +40,6 @@ MAX_OFFSETS = 16
 """``MPCIL_FEATURES_MAX_OFFSETS`` of ``mpcil/csrc/features.h``."""
 MAX_KNOTS = 255
 """``MPCIL_FEATURES_MAX_KNOTS``: the C sum is torch's for rows of fewer than 256 values."""
-
-_LIB: list[Any] = []  # [library or None] once tried
 
 
 class FeatureSpec(ctypes.Structure):
@@ -113,10 +111,10 @@ def open_library(path: Any) -> Any:
 def library() -> Any:
     """The loaded library, built on first use; None without a compiler or with
     ``MPCIL_CASADI_C=0``."""
-    if not _LIB:
-        path = build() if compiled_enabled() else None
-        _LIB.append(None if path is None else open_library(path))
-    return _LIB[0]
+    return _LIB()
+
+
+_LIB = LazyLibrary(build, open_library)
 
 
 class CompiledFeatures:

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from mpcil.casadi_c import compiled_enabled
+from mpcil.lazy_library import LazyLibrary
 
 CFLAGS = (
     "-O3",
@@ -40,8 +40,6 @@ CFLAGS = (
 
 MAX_LAYERS = 8
 """``MPCIL_MLP_MAX_LAYERS`` of ``mpcil/csrc/mlp_forward.h``."""
-
-_LIB: list[Any] = []  # [library or None] once tried
 
 
 class MLPSpec(ctypes.Structure):
@@ -108,10 +106,10 @@ def open_library(path: Any) -> Any:
 def library() -> Any:
     """The loaded library, built on first use; None without a compiler or with
     ``MPCIL_CASADI_C=0``."""
-    if not _LIB:
-        path = build() if compiled_enabled() else None
-        _LIB.append(None if path is None else open_library(path))
-    return _LIB[0]
+    return _LIB()
+
+
+_LIB = LazyLibrary(build, open_library)
 
 
 class CompiledMLP:
