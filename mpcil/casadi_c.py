@@ -23,6 +23,7 @@ import ctypes
 import os
 import threading
 import weakref
+from collections.abc import Iterator
 from importlib import resources
 from typing import Any
 
@@ -174,6 +175,8 @@ class BatchFunction:
 
     # ------------------------------------------------------------------ build
     def _load(self) -> Any:
+        """The library of the first of :meth:`_library_builds` that builds (cached per process
+        under its source and flags), or None: compilation off, no compiler (the VM is used)."""
         if self._tried:
             return self._lib
         self._tried = True
@@ -181,6 +184,21 @@ class BatchFunction:
             return None
         from mpcil.mpc.cbuild import build_shared_library
 
+        for source, name, flags, options in self._library_builds():
+            key = "\n".join([source, *flags])
+            if key not in _LIBS:
+                path = build_shared_library(source, name, flags, stacklevel=4, **options)
+                if path is None:
+                    continue
+                _LIBS[key] = self._bind(path)
+            self._lib = _LIBS[key]
+            return self._lib
+        return None
+
+    def _library_builds(self) -> Iterator[tuple[str, str, tuple[str, ...], dict[str, Any]]]:
+        """The libraries to try in turn, each ``(source, name, flags, options)``: the arguments
+        of :func:`mpcil.mpc.cbuild.build_shared_library`, made when reached (a subclass yields
+        its own first)."""
         name = self.fn.name()
         gen = ca.CodeGenerator(
             f"{name}.c",
@@ -188,25 +206,12 @@ class BatchFunction:
         )
         gen.add(self.fn)
         source = inline_math(gen.dump()) + "\n#define MPCIL_FN " + name + "\n" + _driver_source()
-        key = source
-        if key in _LIBS:
-            self._lib = _LIBS[key]
-            return self._lib
-        path = build_shared_library(
-            source,
-            "casadi_batch",
-            CFLAGS,
-            what=f"CasADi function {name}",
-            fallback="CasADi's virtual machine is used (same results)",
-            stacklevel=4,
-            includes={"casadi_math.h": _math_header()},
-        )
-        if path is None:
-            return None
-        lib = self._bind(path)
-        _LIBS[key] = lib
-        self._lib = lib
-        return lib
+        options: dict[str, Any] = {
+            "what": f"CasADi function {name}",
+            "fallback": "CasADi's virtual machine is used (same results)",
+            "includes": {"casadi_math.h": _math_header()},
+        }
+        yield source, "casadi_batch", CFLAGS, options
 
     @staticmethod
     def _bind(path: Any) -> Any:

@@ -32,13 +32,14 @@ as for :class:`BatchFunction`.
 from __future__ import annotations
 
 import platform
+from collections.abc import Iterator
 from functools import lru_cache
 from importlib import resources
 from typing import Any
 
 import casadi as ca
 
-from mpcil.casadi_c import _LIBS, CFLAGS, BatchFunction, compiled_enabled
+from mpcil.casadi_c import CFLAGS, BatchFunction
 
 ISA_FLAGS = {8: ("-mavx512f",), 4: ("-mavx2",)}
 """Compiler flags per vector width."""
@@ -273,30 +274,14 @@ class SimdBatchFunction(BatchFunction):
         self.vector_math = libmvec_available() if vector_math is None else bool(vector_math)
         self.row_block = self.lanes
 
-    def _load(self) -> Any:
-        if self._tried:
-            return self._lib
-        self._tried = True
-        if not compiled_enabled():
-            return None
-        from mpcil.mpc.cbuild import build_shared_library
-
+    def _library_builds(self) -> Iterator[tuple[str, str, tuple[str, ...], dict[str, Any]]]:
+        """The SIMD library first; where it does not build, CasADi's scalar C (and failing that
+        too, its virtual machine)."""
         source = simd_source(self.fn, self.lanes, self.vector_math)
-        flags = (*CFLAGS, *ISA_FLAGS[self.lanes])
-        key = "\n".join([source, *flags])
-        if key not in _LIBS:
-            path = build_shared_library(
-                source,
-                "casadi_simd",
-                flags,
-                what=f"CasADi function {self.fn.name()} ({self.lanes} lanes)",
-                fallback="CasADi's scalar C is used (the same numbers to rounding)",
-                stacklevel=4,
-                libs=("-lmvec",) if self.vector_math else (),
-            )
-            if path is None:  # CasADi's own C (or, failing that too, its virtual machine)
-                self._tried = False
-                return BatchFunction._load(self)
-            _LIBS[key] = self._bind(path)
-        self._lib = _LIBS[key]
-        return self._lib
+        options: dict[str, Any] = {
+            "what": f"CasADi function {self.fn.name()} ({self.lanes} lanes)",
+            "fallback": "CasADi's scalar C is used (the same numbers to rounding)",
+            "libs": ("-lmvec",) if self.vector_math else (),
+        }
+        yield source, "casadi_simd", (*CFLAGS, *ISA_FLAGS[self.lanes]), options
+        yield from super()._library_builds()
