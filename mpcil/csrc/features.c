@@ -37,21 +37,38 @@ static double torch_row_sum(const double *x, int n) {
   return total;
 }
 
+/* Are the sizes within features.h's limits (and the batch not negative)? */
+static inline int valid(const mpcil_features *spec, int batch) {
+  return spec->nx >= 5 && spec->n_offsets >= 0 && spec->n_offsets <= MPCIL_FEATURES_MAX_OFFSETS &&
+         spec->n_knots >= 0 && spec->n_knots <= MPCIL_FEATURES_MAX_KNOTS && batch >= 0;
+}
+
+/* The curvature's terms at offset o of a state's sigma, one per knot j, into terms, from the
+ * ramp r_j = relu(sigma + o - knot_j): forward (eval) r_j * jump_j; backward (vjp, given the
+ * cotangent g_o of the offset's kappa) as mpcil_features_vjp says. Inlined with a constant
+ * `backward`, each caller keeps its own single loop (as fast as the loops written out). */
+static inline void knot_terms(const mpcil_features *spec, const double *row, int o, int backward,
+                              double g_o, double *terms) {
+  const double sigma = row[2] + spec->offsets[o];
+  int j;
+  for (j = 0; j < spec->n_knots; ++j) {
+    const double r = relu(sigma - spec->knots[j]);
+    terms[j] = backward ? (r <= 0.0 ? 0.0 : g_o * spec->jumps[j]) : r * spec->jumps[j];
+  }
+}
+
 int mpcil_features_eval(const mpcil_features *spec, int batch, const double *s, double *chi,
                         double *terms) {
   const int n_chi = 2 + spec->n_offsets;
-  int b, o, j;
-  if (spec->nx < 5 || spec->n_offsets < 0 || spec->n_offsets > MPCIL_FEATURES_MAX_OFFSETS ||
-      spec->n_knots < 0 || spec->n_knots > MPCIL_FEATURES_MAX_KNOTS || batch < 0)
-    return -1;
+  int b, o;
+  if (!valid(spec, batch)) return -1;
   for (b = 0; b < batch; ++b) {
     const double *row = s + (size_t)b * spec->nx;
     double *out = chi + (size_t)b * n_chi;
     out[0] = row[3] * spec->inv_scale[0];
     out[1] = row[4] * spec->inv_scale[1];
     for (o = 0; o < spec->n_offsets; ++o) {
-      const double sigma = row[2] + spec->offsets[o];
-      for (j = 0; j < spec->n_knots; ++j) terms[j] = relu(sigma - spec->knots[j]) * spec->jumps[j];
+      knot_terms(spec, row, o, 0, 0.0, terms);
       out[2 + o] = torch_row_sum(terms, spec->n_knots) * spec->inv_scale[2 + o];
     }
   }
@@ -68,21 +85,15 @@ int mpcil_features_vjp(const mpcil_features *spec, int batch, const double *s, c
                        double *g_s, double *terms) {
   const int n_chi = 2 + spec->n_offsets;
   double *g_kappa = terms + spec->n_knots;
-  int b, o, j;
-  if (spec->nx < 5 || spec->n_offsets < 0 || spec->n_offsets > MPCIL_FEATURES_MAX_OFFSETS ||
-      spec->n_knots < 0 || spec->n_knots > MPCIL_FEATURES_MAX_KNOTS || batch < 0)
-    return -1;
+  int b, o;
+  if (!valid(spec, batch)) return -1;
   for (b = 0; b < batch; ++b) {
     const double *row = s + (size_t)b * spec->nx;
     const double *g = g_chi + (size_t)b * n_chi;
     double *out = g_s + (size_t)b * 3;
     for (o = 0; o < spec->n_offsets; ++o) {
-      const double sigma = row[2] + spec->offsets[o];
       const double g_o = g[2 + o] * spec->inv_scale[2 + o];
-      for (j = 0; j < spec->n_knots; ++j) {
-        const double r = relu(sigma - spec->knots[j]);
-        terms[j] = r <= 0.0 ? 0.0 : g_o * spec->jumps[j];
-      }
+      knot_terms(spec, row, o, 1, g_o, terms);
       g_kappa[o] = torch_row_sum(terms, spec->n_knots);
     }
     out[0] = torch_row_sum(g_kappa, spec->n_offsets);
