@@ -199,7 +199,7 @@ def factor_changes(row: str, condition: str) -> bool:
     key = (row, condition)
     if key not in _FACTOR_CHANGES:
         from mpcil.build import _container
-        from mpcil.preflight import CONFIG_DIR, compose_or_explain
+        from mpcil.preflight import CONFIG_DIR, compose_job
 
         exp = CONFIG_DIR / "experiment"
         if (
@@ -209,8 +209,8 @@ def factor_changes(row: str, condition: str) -> bool:
             _FACTOR_CHANGES[key] = False
         else:
             sweep = "+experiment@_global_"
-            base = _container(compose_or_explain([f"{sweep}={row}"]))
-            cfg = _container(compose_or_explain([f"{sweep}=[{row},sens/{condition}]"]))
+            base = _container(compose_job([f"{sweep}={row}"]))
+            cfg = _container(compose_job([f"{sweep}=[{row},sens/{condition}]"]))
             for c in (base, cfg):
                 c.pop("condition", None)
                 c["budget"] = _budget_used(c)

@@ -10,6 +10,7 @@ are checked at the ends of each range and at every listed choice.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 import re
@@ -21,7 +22,14 @@ from omegaconf import OmegaConf
 
 from mpcil.configcheck import ConfigError
 
-__all__ = ["CONFIG_DIR", "check_command_line", "compose", "job_overrides", "one_line"]
+__all__ = [
+    "CONFIG_DIR",
+    "check_command_line",
+    "compose",
+    "compose_job",
+    "job_overrides",
+    "one_line",
+]
 
 CONFIG_DIR = Path(__file__).resolve().parent / "conf"
 """The primary config directory (``mpcil/conf``, the repository's ``conf/``)."""
@@ -146,6 +154,35 @@ def compose_or_explain(overrides: Sequence[str]) -> Any:
         raise ConfigError(text) from None
 
 
+JOB_CACHE = 64
+"""Compositions :func:`compose_job` keeps (the most recent)."""
+
+
+def compose_job(overrides: Sequence[str]) -> Any:
+    """The config of one job, :func:`compose_or_explain` of ``overrides``, read-only: the one
+    composition the preflight (every job of a sweep) and the findings
+    (:func:`mpcil.findings.factor_changes`, a row with and without a factor) both use.
+
+    Composed once per process for the same overrides and Hydra context (in a running app or
+    not: the config search path may differ), the last :data:`JOB_CACHE` kept: the findings ask
+    for a row's config once per condition, and each composition costs tens of milliseconds.
+
+    Raises:
+        ConfigError: the composition fails (one line; nothing is kept).
+    """
+    from hydra.core.global_hydra import GlobalHydra
+
+    return _compose_job(tuple(overrides), GlobalHydra.instance().is_initialized())
+
+
+@functools.lru_cache(maxsize=JOB_CACHE)
+def _compose_job(overrides: tuple[str, ...], in_app: bool) -> Any:
+    del in_app  # part of the cache key only
+    cfg = compose_or_explain(overrides)
+    OmegaConf.set_readonly(cfg, True)  # shared by every caller: nobody may change it
+    return cfg
+
+
 def _expand(override: Any) -> list[str] | None:
     """The values a sweep override stands for, as ``key=value`` strings (None: not a sweep)."""
     from hydra.core.override_parser.types import ValueType
@@ -176,7 +213,7 @@ def job_overrides(overrides: Sequence[str], multirun: bool) -> list[list[str]]:
     parsed = parser.parse_overrides(list(overrides))
     # input_line is set on every override parsed from a string
     base = [o.input_line for o in parsed if not o.is_sweep_override() and o.input_line is not None]
-    cfg = compose_or_explain(base)
+    cfg = compose_job(base)
     params = OmegaConf.select(cfg, "hydra.sweeper.params")
     config_sweeps = (
         [f"{k}={v}" for k, v in cast(dict[str, Any], OmegaConf.to_container(params) or {}).items()]
@@ -214,7 +251,7 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
     jobs = job_overrides(overrides, multirun)
     for i, job in enumerate(jobs):
         try:
-            cfg = compose_or_explain(job)
+            cfg = compose_job(job)
             if (
                 not multirun
                 and OmegaConf.select(cfg, "hydra.runtime.choices.experiment") == "table1"

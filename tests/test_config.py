@@ -270,3 +270,21 @@ def test_preflight_counts_every_job_of_a_sweep() -> None:
     assert check_command_line(["-m", "experiment=table1", "seed=0,1"]) == 18  # 9 rows x 2
     assert check_command_line(["-m", "policy=nn,mpc", "algo=bc", "action=delta"]) == 2
     assert check_command_line(["--cfg", "job", "seed=-1"]) == 0  # only printing
+
+
+def test_a_job_is_composed_once_read_only_and_per_hydra_context() -> None:
+    from omegaconf import OmegaConf
+    from omegaconf.errors import ReadonlyConfigError
+
+    from mpcil.preflight import compose_job, compose_or_explain
+
+    job = ["+experiment@_global_=row1_nn_bc", "seed=3"]
+    cfg = compose_job(job)
+    assert compose_job(list(job)) is cfg  # the same composition, not a second one
+    assert OmegaConf.to_container(cfg) == OmegaConf.to_container(compose_or_explain(job))
+    with pytest.raises(ReadonlyConfigError):
+        cfg.seed = 4  # shared by the preflight and the findings: nobody may change it
+    with pytest.raises(ConfigError, match="no_such_key"):
+        compose_job(["no_such_key=1"])
+    with initialize_config_dir(str(CONF), version_base="1.3"):  # as inside a running app
+        assert compose_job(job) is not cfg
