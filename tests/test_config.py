@@ -206,7 +206,7 @@ def test_relative_demos_path_resolves_against_launch_dir(tmp_path: Path) -> None
         (["+plant.carsim=1"], ["plant.carsim", "unknown key", "steer_rate_limit"]),
         (["plant.steer_lag=-1"], ["plant", "steer_lag"]),
         (["plant=commonroad", "plant.threads=0"], ["plant (CommonRoadPlant)", "threads", ">= 1"]),
-        (["plant.threads=0"], ["plant (PacejkaPlant)", "threads", ">= 1"]),
+        (["plant.threads=0"], ["plant:", "pacejka threads", ">= 1", "got 0"]),
         (["plant=commonroad", "plant.vehicle=tesla"], ["unknown vehicle 'tesla'", "accepted"]),
         (["plant=commonroad", "plant.substep=0.02"], ["substep must be <= "]),
         (["budget.ol_epochs=1.5"], ["budget.ol_epochs", "1.5", "integer"]),
