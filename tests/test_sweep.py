@@ -1,10 +1,11 @@
 """``-m`` sweeps: one parent run with a child per job; a killed sweep resumes; a rerun adds nothing.
 
-One test in three launches of the real app (each launch pays the start-up, so they are shared):
+One test in three launches of the app (each subprocess pays the start-up, so they are shared):
 a sweep of two cheap rows (the Human row and NN + BC at ``budget=smoke``) killed with SIGKILL
 while its second job runs, resumed with the joblib launcher (two processes on one SQLite store,
-as ``experiment=table1`` runs), then run once more. ``experiment=table1`` itself is checked by
-composition in test_config.py.
+as ``experiment=table1`` runs), both real ``python -m mpcil.run`` processes, then run once more
+by ``mpcil.run.main()`` in this process (the rerun only reads the store). ``experiment=table1``
+itself is checked by composition in test_config.py.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _app import run_main
 
 from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
 
@@ -25,10 +27,8 @@ SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
 ROWS = "experiment=human,row1_nn_bc"
 
 
-def _sweep(
-    python: str, env: dict, cwd: Path, uri: str, sweep_dir: Path, *extra: str, timeout: float = 400
-) -> subprocess.CompletedProcess:
-    args = [
+def _args(uri: str, sweep_dir: Path, *extra: str) -> list[str]:
+    return [
         "-m",
         ROWS,
         *SMOKE,
@@ -37,8 +37,13 @@ def _sweep(
         f"hydra.sweep.dir={sweep_dir}",
         *extra,
     ]
+
+
+def _sweep(
+    python: str, env: dict, cwd: Path, uri: str, sweep_dir: Path, *extra: str, timeout: float = 400
+) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [python, "-m", "mpcil.run", *args],
+        [python, "-m", "mpcil.run", *_args(uri, sweep_dir, *extra)],
         cwd=cwd,
         env=env,
         capture_output=True,
@@ -57,16 +62,8 @@ def _runs(tracker: Tracker) -> dict[str, list]:
 def _kill_during_second_job(
     python: str, env: dict, cwd: Path, uri: str, sweep_dir: Path
 ) -> Tracker:
-    args = [
-        "-m",
-        ROWS,
-        *SMOKE,
-        f"tracking.uri={uri}",
-        "tracking.experiment=sweep",
-        f"hydra.sweep.dir={sweep_dir}",
-    ]
     proc = subprocess.Popen(
-        [python, "-m", "mpcil.run", *args],
+        [python, "-m", "mpcil.run", *_args(uri, sweep_dir)],
         cwd=cwd,
         env=env,
         stdout=subprocess.DEVNULL,
@@ -96,7 +93,9 @@ def _kill_during_second_job(
         proc.wait(timeout=30)
 
 
-def test_killed_sweep_resumes_then_a_rerun_adds_no_runs(python, python_env, workdir, mlflow_uri):
+def test_killed_sweep_resumes_then_a_rerun_adds_no_runs(
+    python, python_env, workdir, mlflow_uri, capsys
+):
     # 1. kill -9 while the second job (row1_nn_bc) is running: parent and child stay RUNNING
     tracker = _kill_during_second_job(python, python_env, workdir, mlflow_uri, workdir / "ms1")
     runs = _runs(tracker)
@@ -134,9 +133,14 @@ def test_killed_sweep_resumes_then_a_rerun_adds_no_runs(python, python_env, work
     )
     assert nn.data.params["policy"] == "nn" and "ol_error_mean" in nn.data.metrics
 
-    # 3. a rerun of the finished sweep creates no run at all
-    again = _sweep(python, python_env, workdir, mlflow_uri, workdir / "ms3")
-    assert again.returncode == 0, again.stderr[-3000:]
-    assert again.stdout.count("reused run") == 2
+    # 3. a rerun of the finished sweep creates no run at all (in this process: the two launches
+    #    above were the real command lines; this one only has to find both rows finished)
+    import mpcil.run
+
+    capsys.readouterr()
+    code = run_main(mpcil.run.main, "mpcil.run", _args(mlflow_uri, workdir / "ms3"))
+    again = capsys.readouterr()
+    assert code == 0, again.err[-3000:]
+    assert again.out.count("reused run") == 2
     assert tracker.run_count() == 4
     assert tracker.client.get_run(parent_id).info.status == "FINISHED"

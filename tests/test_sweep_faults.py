@@ -1,7 +1,8 @@
 """Faults of real ``python -m mpcil.run`` launches: a job failing at run time, an interrupt
 during training, a launcher killed under its joblib workers, the same sweep started twice at
 once. Faults are injected by ``tests/hooks/sitecustomize.py`` (``MPCIL_TEST_FIT``), never by
-library code; every sweep is two cheap rows at ``budget=smoke``."""
+library code; every sweep is two cheap rows at ``budget=smoke``. A launch that only has to run
+after a faulty one (the good resume) calls ``mpcil.run.main()`` in this process."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _app import run_main
 
 from mpcil.tracking import TAG_KIND, TAG_OWNER, TAG_PARENT, TAG_ROW, Tracker
 
@@ -21,9 +23,13 @@ SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
 
 
 def _args(uri: str, sweep_dir: Path, *extra: str) -> list[str]:
+    """``python``'s arguments for a sweep: ``-m mpcil.run`` and :func:`_cli`."""
+    return ["-m", "mpcil.run", *_cli(uri, sweep_dir, *extra)]
+
+
+def _cli(uri: str, sweep_dir: Path, *extra: str) -> list[str]:
+    """``mpcil.run``'s command line of a sweep at the smoke budget."""
     return [
-        "-m",
-        "mpcil.run",
         "-m",
         *SMOKE,
         f"tracking.uri={uri}",
@@ -61,7 +67,7 @@ def _tracker_when_ready(uri: str) -> Tracker | None:
 
 
 def test_a_failed_job_does_not_stop_the_sweep_and_a_good_resume_finishes_the_parent(
-    python, fault_env, workdir, mlflow_uri
+    python, fault_env, workdir, mlflow_uri, capsys
 ):
     # NN training raises a ValueError after its run exists (before: SystemExit stopped the
     # sweep at that job and left the parent RUNNING or FAILED)
@@ -90,16 +96,16 @@ def test_a_failed_job_does_not_stop_the_sweep_and_a_good_resume_finishes_the_par
     assert parent.info.status == "FAILED" and "job 0" in parent.data.tags["mpcil.failed_jobs"]
 
     # the same sweep without the fault: the parent's status is that of each job's latest try
-    second = subprocess.run(
-        [python, *_args(mlflow_uri, workdir / "s2", "experiment=row1_nn_bc,human")],
-        cwd=workdir,
-        env=fault_env,
-        capture_output=True,
-        text=True,
-        timeout=400,
+    # (in this process: the faulty launch above was the real command line)
+    import mpcil.run
+
+    capsys.readouterr()
+    code = run_main(
+        mpcil.run.main, "mpcil.run", _cli(mlflow_uri, workdir / "s2", "experiment=row1_nn_bc,human")
     )
-    assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
-    assert "mpcil: [job 1] Human: reused run" in second.stdout
+    second = capsys.readouterr()
+    assert code == 0, second.out[-3000:] + second.err[-3000:]
+    assert "mpcil: [job 1] Human: reused run" in second.out
     assert _rows(tracker) == [
         ("human", "FINISHED"),
         ("row1_nn_bc", "FAILED"),
@@ -117,7 +123,8 @@ def test_an_interrupt_during_training_records_killed_and_exits_130(
 ):
     # the interrupt lands inside Lightning's Trainer.fit, which catches KeyboardInterrupt and
     # calls sys.exit(1): before, the run ended FAILED and the process exited 1 with no message
-    env = {**fault_env, "MPCIL_TEST_FIT": "trainer-sleep:120"}
+    mark = workdir / "in-trainer-fit"
+    env = {**fault_env, "MPCIL_TEST_FIT": "trainer-sleep:120", "MPCIL_TEST_FIT_MARK": str(mark)}
     log = workdir / "out.txt"
     with open(log, "w") as out:
         proc = subprocess.Popen(
@@ -137,8 +144,8 @@ def test_an_interrupt_during_training_records_killed_and_exits_130(
             text=True,
         )
     try:
-        _wait(lambda: "started run" in log.read_text(), 300, "the run to start", proc)
-        time.sleep(6)  # past the policy and data set-up, into Trainer.fit
+        _wait(mark.exists, 300, "the job to sleep inside Trainer.fit", proc)
+        assert "started run" in log.read_text()
         proc.send_signal(signum)
         err = proc.communicate(timeout=60)[1]
     finally:

@@ -9,6 +9,9 @@ The sweep tests put this directory on ``PYTHONPATH`` (see ``tests/conftest.py``,
 - ``sleep:<seconds>``: training first sleeps, so a test can act while jobs are RUNNING;
 - ``trainer-sleep:<seconds>``: the sleep happens inside Lightning's ``Trainer.fit`` (which
   catches KeyboardInterrupt itself and calls ``sys.exit(1)``).
+
+``MPCIL_TEST_FIT_MARK=<path>``: a file the hook creates when it starts sleeping, so a test
+acts as soon as the jobs are inside the sleep instead of after a guessed delay.
 """
 
 import os
@@ -23,13 +26,20 @@ if _SPEC:
 
     _real_fit = _algos.fit
     _parts = _SPEC.split(":")
+    _MARK = os.environ.get("MPCIL_TEST_FIT_MARK")
+
+    def _sleep(seconds: float) -> None:
+        if _MARK:
+            with open(_MARK, "a") as mark:
+                mark.write(f"{os.getpid()}\n")
+        time.sleep(seconds)
 
     def _fit(policy, *args, **kwargs):
         if _parts[0] == "fail" and getattr(policy, "kind", None) == _parts[1]:
             exc = getattr(builtins, _parts[2]) if len(_parts) > 2 else RuntimeError
             raise exc(f"injected training failure of the {_parts[1]} policy (MPCIL_TEST_FIT)")
         if _parts[0] == "sleep":
-            time.sleep(float(_parts[1]))
+            _sleep(float(_parts[1]))
         return _real_fit(policy, *args, **kwargs)
 
     _algos.fit = _fit
@@ -40,7 +50,7 @@ if _SPEC:
         _real_fit_impl = _pl.Trainer._fit_impl
 
         def _fit_impl(self, *args, **kwargs):
-            time.sleep(float(_parts[1]))
+            _sleep(float(_parts[1]))
             return _real_fit_impl(self, *args, **kwargs)
 
         _pl.Trainer._fit_impl = _fit_impl
