@@ -18,6 +18,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from mpcil.table import main as table_main
 from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
 
 pytestmark = pytest.mark.slow  # launches of the app (conftest orders these first)
@@ -86,10 +87,16 @@ def _check_sweep(tracker: Tracker) -> None:
 
 
 @pytest.fixture
-def mlflow_server(tmp_path: Path):
-    """``mlflow server`` (SQLite backend, served artifacts) on 127.0.0.1:<free port>."""
+def mlflow_server(tmp_path: Path, _empty_mlflow_db: Path):
+    """``mlflow server`` (SQLite backend, served artifacts) on 127.0.0.1:<free port>.
+
+    Its database is a copy of the session's migrated empty one (the server skips the
+    migration), and it runs without its job runner (``MLFLOW_SERVER_ENABLE_JOB_EXECUTION``:
+    the GenAI scorer and trace-archival scheduler, a second process that imports for half a
+    minute on a loaded host while the sweep starts, and that mpcil's tracking never calls)."""
     port = _free_port()
     db = tmp_path / "server.db"
+    shutil.copyfile(_empty_mlflow_db, db)
     cmd = [
         sys.executable,
         "-m",
@@ -107,7 +114,10 @@ def mlflow_server(tmp_path: Path):
         "1",
     ]
     log = open(tmp_path / "server.log", "w")
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    proc = subprocess.Popen(
+        cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env
+    )
     url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 120
@@ -133,38 +143,33 @@ def mlflow_server(tmp_path: Path):
 
 
 def test_a_sweep_against_a_real_mlflow_server_and_a_csv_table_pandas_reads(
-    python, python_env, workdir, mlflow_server
+    python, python_env, workdir, mlflow_server, capsys
 ):
     env = {k: v for k, v in python_env.items() if not k.startswith("MLFLOW_")}
     sweep = _sweep(python, env, workdir, f"tracking.uri={mlflow_server}")
     assert sweep.returncode == 0, sweep.stdout[-3000:] + sweep.stderr[-3000:]
     assert "View run" not in sweep.stdout  # MLflow's run URLs do not pollute stdout
     _check_sweep(Tracker(mlflow_server, "srv", create=False))
-    # before: MLflow printed "View run ..." lines into the CSV on stdout
-    for extra in ([], ["--log"]):
-        table = subprocess.run(
-            [
-                python,
-                "-m",
-                "mpcil.table",
-                "--format",
-                "csv",
-                "--tracking-uri",
-                mlflow_server,
-                "--experiment",
-                "srv",
-                *extra,
-            ],
-            cwd=workdir,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert table.returncode == 0, table.stderr[-3000:]
-        frame = pd.read_csv(io.StringIO(table.stdout))
+    # before: MLflow printed "View run ..." lines into the CSV on stdout (when the table is
+    # logged to the parent run, which ends a run): that launch is the real command line; the
+    # table without --log is read by mpcil.table.main() in this process
+    args = ["--format", "csv", "--tracking-uri", mlflow_server, "--experiment", "srv"]
+    table = subprocess.run(
+        [python, "-m", "mpcil.table", *args, "--log"],
+        cwd=workdir,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert table.returncode == 0, table.stderr[-3000:]
+    capsys.readouterr()
+    assert table_main(args) == 0
+    plain = capsys.readouterr()
+    for out, err in ((table.stdout, table.stderr), (plain.out, plain.err)):
+        frame = pd.read_csv(io.StringIO(out))
         assert sorted(frame["row"]) == ["human", "row1_nn_bc"]
-        assert "budget=smoke" in table.stderr  # which group the table shows
+        assert "budget=smoke" in err  # which group the table shows
 
 
 def test_submitit_local_sweep_links_children_and_prints_each_rows_summary(
