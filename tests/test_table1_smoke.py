@@ -1,5 +1,7 @@
 """The whole of Table 1 as one sweep at ``budget=smoke``: one parent run, nine finished children,
 and ``python -m mpcil.table`` with the paper's columns beside ours (issue: Table 1 as one sweep).
+The sweep is a real launch; the table app is then called in this process (``mpcil.table.main``:
+its command line as a subprocess is checked in test_stores.py).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import subprocess
 import pytest
 
 from mpcil.resources import paper_table1
+from mpcil.table import main as table_main
 from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
 
 pytestmark = pytest.mark.slow  # launches of the app (conftest orders these first)
@@ -29,7 +32,7 @@ ROWS = {
 
 
 def test_table1_smoke_sweep_leaves_a_parent_nine_children_and_the_table(
-    python, python_env, workdir, mlflow_uri
+    python, python_env, workdir, mlflow_uri, capsys
 ):
     sweep = subprocess.run(
         [
@@ -90,27 +93,13 @@ def test_table1_smoke_sweep_leaves_a_parent_nine_children_and_the_table(
     }
     assert learned["row4_nnmpc_sl_rate"] == {"learned/log_W_u"} and not learned["row1_nn_bc"]
 
-    table = subprocess.run(
-        [
-            python,
-            "-m",
-            "mpcil.table",
-            "--format",
-            "csv",
-            "--tracking-uri",
-            mlflow_uri,
-            "--experiment",
-            "t1",
-            "--no-log",
-        ],
-        cwd=workdir,
-        env=python_env,
-        capture_output=True,
-        text=True,
-        timeout=300,
+    capsys.readouterr()
+    code = table_main(
+        ["--format", "csv", "--tracking-uri", mlflow_uri, "--experiment", "t1", "--no-log"]
     )
-    assert table.returncode == 0, table.stderr[-3000:]
-    rows = list(csv.DictReader(io.StringIO(table.stdout)))
+    table = capsys.readouterr()
+    assert code == 0, table.err[-3000:]
+    rows = list(csv.DictReader(io.StringIO(table.out)))
     assert {r["row"] for r in rows} == ROWS
     paper = paper_table1()
     for r in rows:
