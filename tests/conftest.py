@@ -84,22 +84,28 @@ def mlflow_uri(tmp_path: Path, _empty_mlflow_db: Path, monkeypatch: pytest.Monke
     return uri
 
 
-@pytest.fixture
-def python_env(mpcil_cache: Path) -> dict[str, str]:
-    """Environment for ``python -m mpcil...`` subprocesses: one thread, the session cache,
-    the repository importable."""
+def app_env(cache: Path) -> dict[str, str]:
+    """Environment for ``python -m mpcil...`` subprocesses: one thread, the cache ``cache``,
+    the repository importable (``python_env``; also for module-scoped launches)."""
     env = dict(os.environ)
     path = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     env.update(
         OMP_NUM_THREADS="1",
         MKL_NUM_THREADS="1",
-        MPCIL_CACHE=str(mpcil_cache),
+        MPCIL_CACHE=str(cache),
         PYTHONPATH=path,
         HYDRA_FULL_ERROR="0",
         PYTHONUNBUFFERED="1",
     )
     env.pop("MPCIL_PARENT_RUN_ID", None)
     return env
+
+
+@pytest.fixture
+def python_env(mpcil_cache: Path) -> dict[str, str]:
+    """Environment for ``python -m mpcil...`` subprocesses: one thread, the session cache,
+    the repository importable."""
+    return app_env(mpcil_cache)
 
 
 @pytest.fixture

@@ -1,21 +1,26 @@
 """End to end: ``python -m mpcil.run`` at ``budget=smoke`` and what reached MLflow.
 
-Kept to two subprocess launches (each pays the app's start-up); the demonstrations are
-generated once per session into the shared ``MPCIL_CACHE``. Reuse of finished runs on a rerun
-is checked in test_sweep.py.
+One subprocess launch of a finished row (each pays the app's start-up), shared by the module
+(``smoke_row``): the test of what reached MLflow reads it, the recompute test recomputes its
+metrics on a copy of its store. The demonstrations are generated once per session into the
+shared ``MPCIL_CACHE``. Reuse of finished runs on a rerun is checked in test_sweep.py.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
+import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 import pytest
 import torch
 import yaml
+from conftest import app_env
 
 from mpcil.tracking import TAG_HASH, TAG_KIND, TAG_ROW, Tracker
 
@@ -47,18 +52,43 @@ def run_app(
     )
 
 
-@pytest.mark.slow
-def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
+@dataclass
+class Launch:
+    """A finished ``python -m mpcil.run`` launch: its process, its store and its directory."""
+
+    proc: subprocess.CompletedProcess
+    uri: str
+    db: Path
+    workdir: Path
+
+
+@pytest.fixture(scope="module")
+def smoke_row(
+    mpcil_cache: Path, _empty_mlflow_db: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Launch:
+    """One NN-MPC SL row (row 4) at budget=smoke with overrides, launched once per module."""
+    workdir = tmp_path_factory.mktemp("e2e")
+    db = workdir / "mlflow.db"
+    shutil.copyfile(_empty_mlflow_db, db)
+    uri = f"sqlite:///{db}"
     args = [
         "experiment=row4_nnmpc_sl_rate",
         *SMOKE,
         "budget.ol_epochs=3",
         "policy.lr=3e-4",
-        f"tracking.uri={mlflow_uri}",
+        f"tracking.uri={uri}",
         "tracking.experiment=e2e",
         f"hydra.run.dir={workdir / 'out'}",
     ]
-    proc = run_app(python, python_env, workdir, *args)
+    env = app_env(mpcil_cache)
+    env.pop("MLFLOW_TRACKING_URI", None)
+    proc = run_app(sys.executable, env, workdir, *args)
+    return Launch(proc, uri, db, workdir)
+
+
+@pytest.mark.slow
+def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
+    proc, mlflow_uri = smoke_row.proc, smoke_row.uri
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
 
     tracker = Tracker(mlflow_uri, "e2e")
@@ -126,7 +156,7 @@ def test_smoke_row_reaches_mlflow(python, python_env, workdir, mlflow_uri):
         "policy_state_dict.pt",
         "training.json",
     } <= arts
-    dst = workdir / "artifacts"
+    dst = tmp_path / "artifacts"
     dst.mkdir()
     get = lambda name: Path(tracker.client.download_artifacts(run_id, name, str(dst)))  # noqa: E731
     config = yaml.safe_load(get("config.yaml").read_text())
@@ -189,23 +219,19 @@ def test_a_bad_demos_file_is_one_clear_error(python, python_env, workdir, mlflow
     assert Tracker(mlflow_uri, "bad").run_count() == 0  # no half-written run
 
 
+@pytest.mark.slow
 def test_recompute_adds_a_new_metric_and_reproduces_the_logged_ones(
-    python, python_env, workdir, mlflow_uri
-):
+    smoke_row: Launch, tmp_path: Path
+) -> None:
     """A finished run's metrics are recomputed from its artifacts alone (issue 8, item 7)."""
     from mpcil.metrics import registry
     from mpcil.recompute import recompute
 
-    args = [
-        "experiment=row2_mpc_bc",
-        *SMOKE,
-        f"tracking.uri={mlflow_uri}",
-        "tracking.experiment=recompute",
-        f"hydra.run.dir={workdir / 'out2'}",
-    ]
-    proc = run_app(python, python_env, workdir, *args)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    (run,) = Tracker(mlflow_uri, "recompute").search()
+    assert smoke_row.proc.returncode == 0, smoke_row.proc.stderr[-3000:]
+    db = tmp_path / "mlflow.db"  # a copy: the launch's own store stays as the launch left it
+    shutil.copyfile(smoke_row.db, db)
+    mlflow_uri = f"sqlite:///{db}"
+    (run,) = Tracker(mlflow_uri, "e2e").search()
     logged = dict(run.data.metrics)
 
     @registry.register("max_abs_d", source="a test plugin")
@@ -214,18 +240,18 @@ def test_recompute_adds_a_new_metric_and_reproduces_the_logged_ones(
         return float(max(abs(x) for x in ctx.rollouts[0].d))
 
     try:
-        new = recompute(mlflow_uri, "recompute")
+        new = recompute(mlflow_uri, "e2e")
         assert set(new[run.info.run_id]) == {"max_abs_d"}  # only what the run lacks
         again = recompute(
             mlflow_uri,
-            "recompute",
+            "e2e",
             metrics=["cl_likelihood", "srr", "ol_error", "lateral_jerk", "off_road"],
         )
     finally:
         registry._REGISTRY.pop("max_abs_d", None)
     for key, value in again[run.info.run_id].items():
         assert value == pytest.approx(logged[key], rel=1e-9, abs=1e-12), key
-    after = Tracker(mlflow_uri, "recompute").client.get_run(run.info.run_id)
+    after = Tracker(mlflow_uri, "e2e").client.get_run(run.info.run_id)
     assert after.data.metrics["max_abs_d"] == pytest.approx(new[run.info.run_id]["max_abs_d"])
     assert "max_abs_d" in after.data.tags["mpcil.recomputed"] or after.data.tags[
         "mpcil.recomputed"
