@@ -48,13 +48,15 @@ def _by_status(tracker: Tracker, key: str) -> dict[str, list[str]]:
 
 
 def test_a_live_run_outlasting_the_timeout_is_not_taken_for_stale(mlflow_uri: str) -> None:
-    # job A trains 3 s; B starts 0.5 s later with a 1.5 s staleness timeout: only A's heartbeat
+    # job A trains 6 s; B starts 0.5 s later with a 4 s staleness timeout: only A's heartbeat
     # (every 0.2 s) keeps A live. Before the lease, B marked A KILLED and ran the row again.
+    # The timeout is 20 heartbeats (it was 7.5): a loaded host (a parallel session) may delay a
+    # heartbeat's write by seconds, which is not what this test is about.
     out: list = []
-    a = threading.Thread(target=_fake_job, args=(mlflow_uri, "k", 3.0, out, 1.5))
+    a = threading.Thread(target=_fake_job, args=(mlflow_uri, "k", 6.0, out, 4.0))
     a.start()
     time.sleep(0.5)
-    _fake_job(mlflow_uri, "k", 0.0, out, timeout=1.5)
+    _fake_job(mlflow_uri, "k", 0.0, out, timeout=4.0)
     a.join()
     assert sorted(kind for kind, _ in out) == ["ran", "reused"]
     assert out[0][1] == out[1][1]  # B reused A's run
