@@ -15,14 +15,12 @@ from __future__ import annotations
 
 import ctypes
 from collections.abc import Callable
-from importlib import resources
-from typing import Any
 
 import numpy as np
 import torch
 
 from mpcil.features import LOOKAHEAD_M, N_FEATURES, _constants, features
-from mpcil.lazy_library import LazyLibrary
+from mpcil.lazy_library import ShippedLibrary
 from mpcil.track import Track
 
 CFLAGS = (
@@ -57,65 +55,29 @@ class FeatureSpec(ctypes.Structure):
     ]
 
 
-def python_layout() -> list[int]:
-    """``sizeof`` and the field offsets of :class:`FeatureSpec` as ctypes lays it out."""
-    from mpcil.mpc.cbuild import struct_layout
-
-    return struct_layout(FeatureSpec)
-
-
-def sources() -> dict[str, str]:
-    """The C files: ``features.c`` and its header."""
-    root = resources.files("mpcil").joinpath("csrc")
-    return {name: root.joinpath(name).read_text() for name in ("features.c", "features.h")}
-
-
-def build(cflags: tuple[str, ...] = CFLAGS, directory: Any = None) -> Any:
-    """Compile (or reuse from the cache) the library; its path, or None without a compiler."""
-    from mpcil.mpc.cbuild import build_shared_library
-
-    files = sources()
-    return build_shared_library(
-        files["features.c"],
-        "features",
-        cflags,
-        directory=directory,
-        what="the features (mpcil/csrc/features.c)",
-        fallback="numpy computes the features (same results)",
-        stacklevel=4,
-        includes={"features.h": files["features.h"]},
-    )
-
-
-def open_library(path: Any) -> Any:
-    """Load the library and check that its struct layout is :func:`python_layout`."""
-    from mpcil.mpc.cbuild import load_library
-
-    return load_library(
-        path,
-        "features",
-        {
-            "mpcil_features_eval": (
-                ctypes.c_int,
-                [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 3,
-            ),
-            "mpcil_features_vjp": (
-                ctypes.c_int,
-                [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 4,
-            ),
-        },
-        "mpcil_features_layout",
-        python_layout(),
-    )
-
-
-def library() -> Any:
-    """The loaded library, built on first use; None without a compiler or with
-    ``MPCIL_CASADI_C=0``."""
-    return _LIB()
-
-
-_LIB = LazyLibrary(build, open_library)
+C_LIBRARY = ShippedLibrary(
+    stem="features",
+    spec=FeatureSpec,
+    layout_symbol="mpcil_features_layout",
+    functions={
+        "mpcil_features_eval": (
+            ctypes.c_int,
+            [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 3,
+        ),
+        "mpcil_features_vjp": (
+            ctypes.c_int,
+            [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 4,
+        ),
+    },
+    cflags=CFLAGS,
+    what="the features",
+    fallback="numpy computes the features (same results)",
+    per_cpu=False,
+)
+"""``mpcil/csrc/features.c``: build (``C_LIBRARY.build``), load (``C_LIBRARY.open``)."""
+library = C_LIBRARY.library
+"""The loaded library, built on first use; None without a compiler or with
+``MPCIL_CASADI_C=0``."""
 
 
 class CompiledFeatures:

@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import ctypes
 from collections.abc import Callable
-from importlib import resources
 from typing import Any
 
 import numpy as np
 import torch
 
-from mpcil.lazy_library import LazyLibrary
+from mpcil.lazy_library import ShippedLibrary
 
 CFLAGS = (
     "-O3",
@@ -55,62 +54,25 @@ class MLPSpec(ctypes.Structure):
     ]
 
 
-def python_layout() -> list[int]:
-    """``sizeof`` and the field offsets of :class:`MLPSpec` as ctypes lays it out."""
-    from mpcil.mpc.cbuild import struct_layout
-
-    return struct_layout(MLPSpec)
-
-
-def sources() -> dict[str, str]:
-    """The C files: ``mlp_forward.c`` and its header."""
-    root = resources.files("mpcil").joinpath("csrc")
-    return {name: root.joinpath(name).read_text() for name in ("mlp_forward.c", "mlp_forward.h")}
-
-
-def build(cflags: tuple[str, ...] = CFLAGS, directory: Any = None) -> Any:
-    """Compile (or reuse from the cache) the library; its path, or None without a compiler."""
-    from mpcil.mpc.cbuild import build_shared_library, cpu_signature
-
-    files = sources()
-    return build_shared_library(
-        files["mlp_forward.c"],
-        "mlp_forward",
-        cflags,
-        extra_key=(cpu_signature(),),
-        directory=directory,
-        what="the network forward (mpcil/csrc/mlp_forward.c)",
-        fallback="torch evaluates the network (same results)",
-        stacklevel=4,
-        includes={"mlp_forward.h": files["mlp_forward.h"]},
-    )
-
-
-def open_library(path: Any) -> Any:
-    """Load the library and check that its struct layout is :func:`python_layout`."""
-    from mpcil.mpc.cbuild import load_library
-
-    return load_library(
-        path,
-        "mlp_forward",
-        {
-            "mpcil_mlp_forward": (
-                ctypes.c_int,
-                [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 3,
-            )
-        },
-        "mpcil_mlp_layout",
-        python_layout(),
-    )
-
-
-def library() -> Any:
-    """The loaded library, built on first use; None without a compiler or with
-    ``MPCIL_CASADI_C=0``."""
-    return _LIB()
-
-
-_LIB = LazyLibrary(build, open_library)
+C_LIBRARY = ShippedLibrary(
+    stem="mlp_forward",
+    spec=MLPSpec,
+    layout_symbol="mpcil_mlp_layout",
+    functions={
+        "mpcil_mlp_forward": (
+            ctypes.c_int,
+            [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 3,
+        ),
+    },
+    cflags=CFLAGS,
+    what="the network forward",
+    fallback="torch evaluates the network (same results)",
+    per_cpu=True,
+)
+"""``mpcil/csrc/mlp_forward.c``: build (``C_LIBRARY.build``), load (``C_LIBRARY.open``)."""
+library = C_LIBRARY.library
+"""The loaded library, built on first use; None without a compiler or with
+``MPCIL_CASADI_C=0``."""
 
 
 class CompiledMLP:

@@ -28,9 +28,9 @@ def test_features_c_builds_warning_free_under_werror(tmp_path: Path) -> None:
     assert {"-Wall", "-Wextra", "-ffp-contract=off"} <= set(features_c.CFLAGS)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a compile failure is a RuntimeWarning
-        lib = features_c.build(features_c.CFLAGS + ("-Werror",), directory=tmp_path)
+        lib = features_c.C_LIBRARY.build(features_c.CFLAGS + ("-Werror",), directory=tmp_path)
     assert lib is not None
-    features_c.open_library(lib)  # checks the struct layout against ctypes'
+    features_c.C_LIBRARY.open(lib)  # checks the struct layout against ctypes'
 
 
 @needs_cc

@@ -30,9 +30,9 @@ def test_mlp_forward_builds_warning_free_under_werror(tmp_path: Path) -> None:
     assert {"-Wall", "-Wextra"} <= set(mlp_c.CFLAGS)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a compile failure is a RuntimeWarning
-        lib = mlp_c.build(mlp_c.CFLAGS + ("-Werror",), directory=tmp_path)
+        lib = mlp_c.C_LIBRARY.build(mlp_c.CFLAGS + ("-Werror",), directory=tmp_path)
     assert lib is not None
-    mlp_c.open_library(lib)  # checks the struct layout against ctypes'
+    mlp_c.C_LIBRARY.open(lib)  # checks the struct layout against ctypes'
 
 
 @needs_cc
