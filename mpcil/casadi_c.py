@@ -93,6 +93,24 @@ def compiled_enabled() -> bool:
     return os.environ.get("MPCIL_CASADI_C", "1") != "0"
 
 
+def check_threads(threads: Any, who: str = "") -> int:
+    """``threads`` as the thread count of a batch split (:class:`BatchFunction`), or
+    ``ValueError`` naming ``who`` (e.g. ``"pacejka "``) and what is accepted.
+
+    Args:
+        threads: the option's value.
+        who: prefix of the message.
+
+    Returns:
+        The count, an int >= 1.
+    """
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise ValueError(
+            f"{who}threads must be an integer >= 1 (1: the caller's thread only), got {threads!r}"
+        )
+    return int(threads)
+
+
 class _Helper:
     """A persistent daemon thread that runs ``fn(*args)`` once per :meth:`start`, :meth:`wait`
     returning its result (two locks: cheaper than futures, which build a condition each)."""
@@ -149,11 +167,9 @@ class BatchFunction:
     """
 
     def __init__(self, fn: ca.Function, iterate: int = 1, threads: int = 1) -> None:
-        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
-            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+        self.threads = check_threads(threads)
         self.fn = fn
         self.iterate = int(iterate)
-        self.threads = int(threads)
         self.n_in = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
         self.n_out = [fn.size1_out(j) * fn.size2_out(j) for j in range(fn.n_out())]
         for j in range(fn.n_out()):

@@ -33,7 +33,7 @@ from typing import Any, Callable
 import casadi as ca
 import numpy as np
 
-from mpcil.casadi_c import BatchFunction
+from mpcil.casadi_c import BatchFunction, check_threads
 from mpcil.casadi_simd import batch_function
 from mpcil.plants.base import Plant
 from mpcil.plants.mb_dynamics import CASADI as MB_CASADI
@@ -90,11 +90,7 @@ def _check_options(
     threads: Any,
 ) -> None:
     """Raise ``ValueError`` naming the first impossible option of :class:`CommonRoadPlant`."""
-    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
-        raise ValueError(
-            f"commonroad threads must be an integer >= 1 (1: the caller's thread only), "
-            f"got {threads!r}"
-        )
+    check_threads(threads, "commonroad ")
     if vehicle not in VEHICLES:
         raise ValueError(f"unknown vehicle {vehicle!r}; accepted: {', '.join(VEHICLES)}")
     for what, value in (

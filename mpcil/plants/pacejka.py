@@ -25,7 +25,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from mpcil.casadi_c import BatchFunction
+from mpcil.casadi_c import BatchFunction, check_threads
 from mpcil.plants.base import Plant
 from mpcil.track import Track
 from mpcil.vehicle import DT, V_X, coerce_params
@@ -279,12 +279,7 @@ class PacejkaPlant(Plant):
         super().__init__(track, v_x)
         if not self.v_x > 0:
             raise ValueError(f"v_x must be > 0 m/s, got {v_x}")
-        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
-            raise ValueError(
-                f"pacejka threads must be an integer >= 1 (1: the caller's thread only), "
-                f"got {threads!r}"
-            )
-        self.threads = int(threads)
+        self.threads = check_threads(threads, "pacejka ")
         self.params = coerce_params(PacejkaParams, params, **overrides)
         self.dynamics_params = self.params.dynamics(self.v_x)
         self._steps: dict[tuple[str, int], ca.Function] = {}
