@@ -401,6 +401,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _plant_threads(text: str) -> tuple[int, ...]:
+    """``--plant-threads``: a comma list of thread counts (ValueError if not integers >= 1)."""
+    try:
+        counts = tuple(int(t) for t in text.split(",") if t)
+    except ValueError:
+        counts = (0,)
+    if counts and min(counts) < 1:
+        raise ValueError(f"--plant-threads must be a comma list of integers >= 1, got {text!r}")
+    return counts
+
+
 def _main_rollout(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     from mpcil import bench_rollout
 
@@ -422,12 +433,7 @@ def _main_rollout(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
         if args.plant not in PLANTS:
             raise ValueError(f"unknown plant {args.plant!r}; accepted: {', '.join(sorted(PLANTS))}")
-        try:
-            args.plant_threads = [int(t) for t in args.plant_threads.split(",") if t]
-        except ValueError:
-            args.plant_threads = [0]
-        if args.plant_threads and min(args.plant_threads) < 1:
-            raise ValueError("--plant-threads must be a comma list of integers >= 1")
+        args.plant_threads = list(_plant_threads(args.plant_threads))
     except ValueError as exc:
         ap.error(str(exc))
     if args.repeats is None:
@@ -450,14 +456,7 @@ def _main_plants(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         steps = bench_plants.STEPS if args.steps is None else args.steps
         if steps < 1:
             raise ValueError("--steps must be >= 1")
-        try:
-            plant_threads = tuple(int(t) for t in args.plant_threads.split(",") if t)
-        except ValueError:
-            plant_threads = (0,)
-        if plant_threads and min(plant_threads) < 1:
-            raise ValueError(
-                f"--plant-threads must be a comma list of integers >= 1, got {args.plant_threads!r}"
-            )
+        plant_threads = _plant_threads(args.plant_threads)
     except ValueError as exc:
         ap.error(str(exc))
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 9)
