@@ -371,7 +371,7 @@ class _Recording:
         try:
             with torch.enable_grad(), self._swapped():
                 step = getattr(self, "step", None)
-                if isinstance(step, (_SetpointStep, _FeatureNetStep)) and step.replays():
+                if isinstance(step, _FeatureStep) and step.replays():
                     u, k_np = step.replay(S)
                 else:
                     u = policy(S)
@@ -397,7 +397,50 @@ class _Recording:
         return list(grads)
 
 
-class _SetpointStep:
+class _FeatureStep:
+    """What the numpy steps of the two policies with a network share (paper sec. 4.5): the
+    check of the states, chi of every step kept for the backward's replay, and the features'
+    part of ``K = d u / d s`` there, from the C VJP
+    (:meth:`mpcil.features_c.CompiledFeatures.vjp`, used where :meth:`replays`)."""
+
+    def __init__(self, policy: Any, feats: Any, batch: int) -> None:
+        from mpcil.policies.base import Policy
+
+        self.policy, self.compiled_features = policy, feats
+        self.chis: list[np.ndarray] = []
+        self.shape = (batch, policy.nx)
+        self.plain_check = type(policy).check_states is Policy.check_states  # a shape check
+
+    def check(self, s: np.ndarray) -> None:
+        """The policy's check of the states (skipped where it is the shape the step has)."""
+        if not (self.plain_check and s.shape == self.shape):
+            self.policy.check_states(torch.from_numpy(s))
+
+    def replays(self) -> bool:
+        """Can the step's ``replay`` stand in for the policy in the backward (the features'
+        VJP in C equals autograd's)?"""
+        feats = self.compiled_features
+        return feats is not None and bool(self.chis) and feats.vjp_matches_torch()
+
+    def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
+        """The backward's step 1 on all visited ``states``: ``(u, K)`` (each policy's own)."""
+        raise NotImplementedError
+
+    def recorded_chi(self, dtype: torch.dtype) -> torch.Tensor:
+        """chi of all steps (T*B, 9), as the forward computed it: the leaf of the replay."""
+        return torch.from_numpy(np.concatenate(self.chis)).to(dtype).requires_grad_(True)
+
+    def features_vjp(self, states: torch.Tensor, g_chi: torch.Tensor) -> np.ndarray:
+        """``d sum(g_chi * chi(states)) / d states`` (T*B, nx): the C VJP in the columns chi
+        reads (sigma, d, phi), zero in the others. Autograd adds ``0.0`` to every column on
+        top (it sums the zero-filled gradients of the features' two slices of ``states``)."""
+        s_np = states.detach().numpy()
+        out = np.zeros(s_np.shape)
+        out[:, 2:5] = self.compiled_features.vjp(s_np, g_chi.numpy())
+        return out
+
+
+class _SetpointStep(_FeatureStep):
     """One forward step of an NN-MPC policy (:class:`mpcil.policies.nnmpc.NNMPCPolicy`) in
     numpy: the features in one C call (:class:`mpcil.features_c.CompiledFeatures`, else
     :func:`mpcil.features.features_numpy`), the setpoint network and its scale in one C call
@@ -408,20 +451,15 @@ class _SetpointStep:
     def __init__(self, policy: Any, net: Any, feats: Any, mpc: "_RecordedMPC", batch: int) -> None:
         from mpcil.features import features_numpy
 
-        self.policy, self.mpc = policy, mpc
+        super().__init__(policy, feats, batch)
+        self.mpc = mpc
         self.forward_net = net if net.matches_torch(batch) else net.torch_forward
         if feats is not None and feats.matches_torch(batch):
             self.features = feats
         else:
             self.features = lambda s: features_numpy(s, policy.track)
-        self.compiled_features = feats
-        self.chis: list[np.ndarray] = []  # chi of every step, for the backward's replay
         self.theta = np.empty((batch, 3))
         self.log_w_u = policy.log_w_u.detach().numpy()  # a view: the value of this rollout
-        from mpcil.policies.base import Policy
-
-        self.shape = (batch, policy.nx)
-        self.plain_check = type(policy).check_states is Policy.check_states  # a shape check
         # both in C: the features written into the network's input, the parameters bound once
         self.fused = None
         if self.features is feats and self.forward_net is net:
@@ -429,8 +467,7 @@ class _SetpointStep:
             self.fused = (x, feats.prepared(batch, x), run_net)
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
-        if not (self.plain_check and s.shape == self.shape):
-            self.policy.check_states(torch.from_numpy(s))
+        self.check(s)
         if self.fused is not None:
             x, run_features, run_net = self.fused
             run_features(s)
@@ -445,35 +482,26 @@ class _SetpointStep:
             self.mpc.layer(torch.from_numpy(s), torch.from_numpy(self.theta))  # raises
         return self.mpc.record(s, self.theta)
 
-    def replays(self) -> bool:
-        """Can :meth:`replay` stand in for the policy in the backward (the features' VJP in C
-        equals autograd's)?"""
-        feats = self.compiled_features
-        return feats is not None and bool(self.chis) and feats.vjp_matches_torch()
-
     def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
         """The backward's step 1 for all visited ``states`` (T*B, nx), in the recorder's replay
         mode: ``u = policy(states)`` with the graph from the network's inputs on (chi as
         recorded by the forward: the same numbers :func:`mpcil.features.features` gives), and
         ``K = d sum(u) / d states`` (T*B, nx) as autograd computes it through the features,
-        whose part is the C VJP (:meth:`mpcil.features_c.CompiledFeatures.vjp`). Autograd sums
-        three gradients into ``states``: the MPC's ``d u0 / d x0`` and the zero-filled ones of
-        the two slices of the features (columns 2 and 3-4); every column of that sum has at
-        most two nonzero terms and one zero, so ``(jx + f) + 0.0`` rounds as it does."""
+        whose part is :meth:`features_vjp`. Autograd sums three gradients into ``states``: the
+        MPC's ``d u0 / d x0`` and the zero-filled ones of the two slices of the features
+        (columns 2 and 3-4); every column of that sum has at most two nonzero terms and one
+        zero, so ``(jx + f) + 0.0`` rounds as it does."""
         policy = self.policy
-        chi = torch.from_numpy(np.concatenate(self.chis)).to(states.dtype).requires_grad_(True)
+        chi = self.recorded_chi(states.dtype)
         scale = cast(torch.Tensor, policy.setpoint_scale)
         sp = policy.net(chi) * scale.to(states.dtype)  # NNMPCPolicy.setpoints
         log_w_u = policy.log_w_u.to(states.dtype).expand(states.shape[0], 1)
         u = policy.mpc(states, torch.cat([sp, log_w_u], dim=1))  # NNMPCPolicy.forward
         g_x0, g_chi = torch.autograd.grad(u.sum(), (states, chi), retain_graph=True)
-        s_np = states.detach().numpy()
-        f = np.zeros(s_np.shape)
-        f[:, 2:5] = self.compiled_features.vjp(s_np, g_chi.numpy())
-        return u, (g_x0.numpy() + f) + 0.0
+        return u, (g_x0.numpy() + self.features_vjp(states, g_chi)) + 0.0
 
 
-class _FeatureNetStep:
+class _FeatureNetStep(_FeatureStep):
     """One forward step of the NN policy (:class:`mpcil.policies.nn.NNPolicy`) in numpy: the
     features in C written into the input of its network's trunk (all layers but the last) in
     C, then the last layer and the action scale in torch, the ops of ``policy(s)`` (paper sec.
@@ -484,47 +512,32 @@ class _FeatureNetStep:
     def __init__(self, policy: Any, trunk: Any, feats: Any, batch: int) -> None:
         import torch.nn.functional as F
 
-        from mpcil.policies.base import Policy
         from mpcil.policies.nn import ACTION_SCALE
 
-        self.policy, self.features = policy, feats
+        super().__init__(policy, feats, batch)
         self.x, self.run_trunk = trunk.prepared(batch)
         self.run_features = feats.prepared(batch, self.x)
         last = policy.net.layers[-1]
         self.weight, self.bias, self.scale = last.weight, last.bias, ACTION_SCALE
         self.linear, self.relu = F.linear, F.relu
-        self.chis: list[np.ndarray] = []  # chi of every step, for the backward's replay
-        self.shape = (batch, policy.nx)
-        self.plain_check = type(policy).check_states is Policy.check_states
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
-        if not (self.plain_check and s.shape == self.shape):
-            self.policy.check_states(torch.from_numpy(s))
+        self.check(s)
         self.run_features(s)
         self.chis.append(self.x.copy())
         hidden = torch.from_numpy(self.run_trunk())
         return (self.scale * self.linear(self.relu(hidden), self.weight, self.bias)).numpy()
 
-    def replays(self) -> bool:
-        """Can :meth:`replay` stand in for the policy in the backward (the features' VJP in C
-        equals autograd's)?"""
-        return bool(self.chis) and self.features.vjp_matches_torch()
-
     def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
         """The backward's step 1 for all visited ``states`` (T*B, nx): ``u = policy(states)``
         with the graph from the network's input on (chi as the forward recorded it), and
-        ``K = d sum(u) / d states`` through the features by the C VJP. Autograd sums the
-        zero-filled gradients of the features' two slices of ``states``, so every column is
-        its one term plus ``0.0`` (see :meth:`_SetpointStep.replay`)."""
-        from mpcil.policies.nn import ACTION_SCALE
-
-        chi = torch.from_numpy(np.concatenate(self.chis)).to(states.dtype).requires_grad_(True)
-        u = ACTION_SCALE * self.policy.net(chi)  # NNPolicy.forward
+        ``K = d sum(u) / d states`` through the features (:meth:`features_vjp`). Autograd
+        sums the zero-filled gradients of the features' two slices of ``states``, so every
+        column is its one term plus ``0.0``."""
+        chi = self.recorded_chi(states.dtype)
+        u = self.scale * self.policy.net(chi)  # NNPolicy.forward
         (g_chi,) = torch.autograd.grad(u.sum(), chi, retain_graph=True)
-        s_np = states.detach().numpy()
-        k = np.zeros(s_np.shape)
-        k[:, 2:5] = self.features.vjp(s_np, g_chi.numpy())
-        return u, k + 0.0
+        return u, self.features_vjp(states, g_chi) + 0.0
 
 
 class _WeightsStep:
