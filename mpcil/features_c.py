@@ -1,14 +1,15 @@
-"""The NN-MPC policy's features chi evaluated in C, with torch's rounding (closed-loop speed).
+"""The NN-MPC and NN policies' features chi evaluated in C: the closed loop's path of record.
 
 A recorded closed-loop rollout (:func:`mpcil.rollout.numpy_step`) computes chi
 (:mod:`mpcil.features`, paper sec. 4.5) once per time step on a small batch: in numpy that is
 about ten array operations and one torch sum, some 15 us at batch 10. :class:`CompiledFeatures`
-computes it in one call of ``mpcil/csrc/features.c``, which performs torch's operations in
-torch's order, the sum over the curvature knots included (the order of torch's CPU sum kernel
-for a row of doubles). That order belongs to torch's kernel and is not a promise, so
-:meth:`CompiledFeatures.matches_torch` compares the two on random states per batch size before
-the compiled path is used; where they differ (or without a C compiler, or with
-``MPCIL_CASADI_C=0``) :func:`mpcil.features.features_numpy` is used, with the same numbers.
+computes it in one call of ``mpcil/csrc/features.c``, IEEE operations in a fixed order (torch's
+operations in torch's order, the sum over the curvature knots in the order of torch's CPU sum
+kernel for a row of doubles), so its bits do not depend on the CPU. Wherever the library
+builds the rollout uses it; :func:`mpcil.features.features_numpy` is the fallback without a C
+compiler or with ``MPCIL_CASADI_C=0``. :meth:`CompiledFeatures.agrees_with_torch` checks the
+build against torch to rounding; :meth:`CompiledFeatures.matches_torch` reports whether the
+two are also equal bit for bit (they are on the AMD and Intel hosts measured).
 """
 
 from __future__ import annotations
@@ -33,7 +34,11 @@ CFLAGS = (
     "-Wall",
     "-Wextra",
 )
-"""No contraction and no reassociation: each operation rounds as torch's does."""
+"""No contraction and no reassociation: each operation rounds as torch's does, on any CPU."""
+
+AGREEMENT_TOL = 1e-12
+"""How far chi (and its VJP) may be from torch's, relative to the largest magnitude, in
+:meth:`CompiledFeatures.agrees_with_torch`: a check of the build, not of the bits."""
 
 MAX_OFFSETS = 16
 """``MPCIL_FEATURES_MAX_OFFSETS`` of ``mpcil/csrc/features.h``."""
@@ -71,7 +76,7 @@ C_LIBRARY = ShippedLibrary(
     },
     cflags=CFLAGS,
     what="the features",
-    fallback="numpy computes the features (same results)",
+    fallback="numpy computes the features (equal to rounding)",
     per_cpu=False,
 )
 """``mpcil/csrc/features.c``: build (``C_LIBRARY.build``), load (``C_LIBRARY.open``)."""
@@ -82,7 +87,7 @@ library = C_LIBRARY.library
 
 class CompiledFeatures:
     """chi (B, 9) of float64 states (B, nx) on ``track``, normalised, as numpy arrays: the
-    numbers of :func:`mpcil.features.features` (use it where :meth:`matches_torch`).
+    numbers of :func:`mpcil.features.features` (checked by :meth:`agrees_with_torch`).
 
     Args:
         track: the road (its curvature knots; at most :data:`MAX_KNOTS`).
@@ -108,6 +113,7 @@ class CompiledFeatures:
         self.spec.jumps, self.spec.inv_scale = jumps.ctypes.data, inv_scales.ctypes.data
         self._terms = np.empty(len(knots) + len(offsets) + 1)
         self._checked: dict[int, bool] = {}
+        self._agrees: dict[int, bool] = {}
         self._bufs: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]] = {}
 
     def _buffers(self, batch: int) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
@@ -130,7 +136,7 @@ class CompiledFeatures:
         )
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
-        """chi of ``s`` (B, nx) float64; requires :func:`library` (see :meth:`matches_torch`).
+        """chi of ``s`` (B, nx) float64; requires :func:`library`.
         The result is a buffer reused by the next call with the same batch size."""
         lib = library()
         if s.ndim != 2 or s.shape[1] != self.nx:
@@ -157,7 +163,7 @@ class CompiledFeatures:
 
         Raises:
             ValueError: ``out`` of another shape, type or layout.
-            RuntimeError: no library (see :meth:`matches_torch`).
+            RuntimeError: no library.
         """
         lib = library()
         if lib is None:
@@ -183,7 +189,7 @@ class CompiledFeatures:
     def vjp(self, s: np.ndarray, g_chi: np.ndarray) -> np.ndarray:
         """``d/d(sigma, d, phi) sum(g_chi * chi(s))`` (B, 3) for states ``s`` (B, nx) and
         cotangents ``g_chi`` (B, 9), float64, as torch's autograd computes it through
-        :func:`mpcil.features.features` (use it where :meth:`vjp_matches_torch`); the other
+        :func:`mpcil.features.features` (checked by :meth:`vjp_agrees_with_torch`); the other
         columns of ``s`` get no gradient from chi. Autograd returns each column plus ``+0.0``
         (it sums the zero-filled gradients of the two slices of ``s``, which turns a ``-0.0``
         into ``0.0``); this is the value before that sum."""
@@ -209,26 +215,63 @@ class CompiledFeatures:
         return out
 
     def torch_vjp(self, s: np.ndarray, g_chi: np.ndarray) -> np.ndarray:
-        """The same by torch's autograd (the reference of :meth:`vjp_matches_torch`)."""
+        """The same by torch's autograd (the reference of :meth:`vjp_agrees_with_torch`)."""
         st = torch.from_numpy(np.ascontiguousarray(s, dtype=np.float64)).requires_grad_(True)
         with torch.enable_grad():
             chi = features(st, self.track)
             (g,) = torch.autograd.grad(chi, st, torch.from_numpy(g_chi))
         return g.numpy()[:, 2:5]
 
+    def _vjp_trials(self, batch: int, trials: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Random states and cotangents for the VJP's comparisons with torch (fixed seed)."""
+        rng = np.random.default_rng(11)
+        knots = np.asarray(self.track.knots_sigma, dtype=float)
+        out = []
+        for i in range(trials):
+            s = rng.normal(size=(batch, self.nx))
+            s[:, 2] = rng.uniform(knots[0] - 40.0, knots[-1] + 10.0, batch)
+            s[: batch // 4, 2] = rng.choice(knots, batch // 4)  # on a knot: relu'(0) = 0
+            g = rng.normal(size=(batch, N_FEATURES)) * 10.0 ** (i - 1)
+            g[: batch // 8] *= -0.0  # signed zeros in the cotangent
+            out.append((s, g))
+        return out
+
+    def vjp_agrees_with_torch(self, batch: int = 1000, trials: int = 3) -> bool:
+        """Does :meth:`vjp` equal :meth:`torch_vjp` to rounding (within :data:`AGREEMENT_TOL`
+        of the largest magnitude; random states and cotangents, checked once)?
+
+        Args:
+            batch: states per trial.
+            trials: random sets to compare.
+
+        Returns:
+            True where the C VJP may stand in for autograd's; False without the library.
+        """
+        if not hasattr(self, "_vjp_agrees"):
+            ok = library() is not None
+            for s, g in self._vjp_trials(batch, trials) if ok else []:
+                got, want = self.vjp(s, g), self.torch_vjp(s, g)
+                scale = max(float(np.abs(want).max()), np.finfo(float).tiny)
+                if not np.abs(got - want).max() <= AGREEMENT_TOL * scale:
+                    ok = False
+                    break
+            self._vjp_agrees = ok
+        return self._vjp_agrees
+
     def vjp_matches_torch(self, batch: int = 1000, trials: int = 3) -> bool:
         """Is :meth:`vjp` bit-identical to :meth:`torch_vjp` (random states and cotangents,
-        checked once)? False without the library."""
+        checked once)? Reported by the tests; the rollout does not depend on it.
+
+        Args:
+            batch: states per trial.
+            trials: random sets to compare.
+
+        Returns:
+            True where autograd rounds as the C does; False without the library.
+        """
         if not hasattr(self, "_vjp_checked"):
             ok = library() is not None
-            rng = np.random.default_rng(11)
-            knots = np.asarray(self.track.knots_sigma, dtype=float)
-            for i in range(trials if ok else 0):
-                s = rng.normal(size=(batch, self.nx))
-                s[:, 2] = rng.uniform(knots[0] - 40.0, knots[-1] + 10.0, batch)
-                s[: batch // 4, 2] = rng.choice(knots, batch // 4)  # on a knot: relu'(0) = 0
-                g = rng.normal(size=(batch, N_FEATURES)) * 10.0 ** (i - 1)
-                g[: batch // 8] *= -0.0  # signed zeros in the cotangent
+            for s, g in self._vjp_trials(batch, trials) if ok else []:
                 got = self.vjp(s, g) + 0.0  # the slices' zeros, see vjp
                 if not np.array_equal(got.view(np.int64), self.torch_vjp(s, g).view(np.int64)):
                     ok = False
@@ -236,20 +279,59 @@ class CompiledFeatures:
             self._vjp_checked = ok
         return self._vjp_checked
 
+    def _trial_states(self, batch: int, trials: int) -> list[np.ndarray]:
+        """Random states along the whole road, before and after each knot (fixed seeds)."""
+        rng = np.random.default_rng(batch)
+        knots = np.asarray(self.track.knots_sigma, dtype=float)
+        out = []
+        for i in range(trials):
+            s = rng.normal(size=(batch, self.nx)) * 10.0 ** (i - 2)
+            s[:, 2] = rng.uniform(knots[0] - 40.0, knots[-1] + 10.0, batch)
+            if i == 0:  # exactly on knots, and on knots minus an offset
+                on = rng.choice(knots, batch) - rng.choice(np.asarray(LOOKAHEAD_M), batch)
+                s[:, 2] = on
+            out.append(s)
+        return out
+
+    def agrees_with_torch(self, batch: int, trials: int = 4) -> bool:
+        """Does the C result equal :func:`mpcil.features.features` to rounding for batches of
+        ``batch`` states (within :data:`AGREEMENT_TOL` of the largest magnitude, checked once
+        per batch size)? A check of the build, not of the bits.
+
+        Args:
+            batch: states per call (at least 1).
+            trials: random state sets to compare.
+
+        Returns:
+            True where the compiled features may stand in for torch's; False without the
+            library.
+        """
+        if batch not in self._agrees:
+            ok = library() is not None and batch >= 1
+            for s in self._trial_states(batch, trials) if ok else []:
+                want = features(torch.from_numpy(s), self.track).numpy()
+                scale = max(float(np.abs(want).max()), np.finfo(float).tiny)
+                if not np.abs(self(s) - want).max() <= AGREEMENT_TOL * scale:
+                    ok = False
+                    break
+            self._agrees[batch] = ok
+        return self._agrees[batch]
+
     def matches_torch(self, batch: int, trials: int = 4) -> bool:
         """Is the C result bit-identical to :func:`mpcil.features.features` for batches of
         ``batch`` states (random states along the whole road, before and after each knot,
-        checked once per batch size)? False without the library."""
+        checked once per batch size)? Reported by the tests; the rollout does not depend on it.
+
+        Args:
+            batch: states per call (at least 1).
+            trials: random state sets to compare.
+
+        Returns:
+            True where torch rounds as the C does; False without the library.
+        """
         if batch not in self._checked:
             ok = library() is not None and batch >= 1
-            rng = np.random.default_rng(batch)
-            knots = np.asarray(self.track.knots_sigma, dtype=float)
-            for i in range(trials if ok else 0):
-                s = rng.normal(size=(batch, self.nx)) * 10.0 ** (i - 2)
-                s[:, 2] = rng.uniform(knots[0] - 40.0, knots[-1] + 10.0, batch)
-                if i == 0:  # exactly on knots, and on knots minus an offset
-                    on = rng.choice(knots, batch) - rng.choice(np.asarray(LOOKAHEAD_M), batch)
-                    s[:, 2] = on
+            for s in self._trial_states(batch, trials) if ok else []:
                 want = features(torch.from_numpy(s), self.track).numpy()
                 if not np.array_equal(self(s).view(np.int64), want.view(np.int64)):
                     ok = False

@@ -1,16 +1,17 @@
-"""The policies' dense ReLU network evaluated in C, with torch's rounding (closed-loop speed).
+"""The policies' dense ReLU network evaluated in C: the closed loop's path of record.
 
 A closed-loop rollout evaluates the network of ``policy=nn`` and ``policy=nnmpc`` (paper sec.
 4.5) once per time step on a small batch, where each torch operation costs more in dispatch
 than in arithmetic. :class:`CompiledMLP` runs the whole network, and the fixed output scale, in
 one call of ``mpcil/csrc/mlp_forward.c``, reading the parameters in place (an optimiser step
-is seen at the next call). Its results are torch's bit for bit: every output is the fused
-multiply-add chain over the inputs in order, then plus the bias, which is how torch's CPU
-``F.linear`` (MKL's dgemm) rounds for a batch of more than one sample on the CPUs tested.
-Because that is a property of the BLAS and not a promise, :meth:`CompiledMLP.matches_torch`
-compares the two on random inputs for each batch size before the compiled path is used for it;
-where they differ (batch 1, another BLAS or CPU) torch is used. Without a C compiler, or with
-``MPCIL_CASADI_C=0``, torch is used as well.
+is seen at the next call). Every output is the fused multiply-add chain over the inputs in
+order, then plus the bias: IEEE operations in a fixed order, so the result is the same bits on
+every x86-64 CPU, whatever BLAS torch was built with. Wherever the library builds, the rollout
+uses it (:func:`available`); torch's ``F.linear`` is the fallback without a C compiler or with
+``MPCIL_CASADI_C=0``. The two agree to rounding (:meth:`CompiledMLP.agrees_with_torch`, a
+check of the build, not of the bits); they are equal bit for bit only where the BLAS happens to
+round as the chain does (:meth:`CompiledMLP.matches_torch`: MKL's dgemm on Intel AVX-512 hosts
+for batches above one; not on AMD EPYC, and never for a one-output layer).
 """
 
 from __future__ import annotations
@@ -35,8 +36,13 @@ CFLAGS = (
     "-Wall",
     "-Wextra",
 )
-"""No contraction but the explicit ``fma`` (that is the rounding of the BLAS it mirrors);
+"""No contraction but the explicit ``fma``, no reassociation: the bits do not depend on the CPU;
 ``-march=native`` makes ``fma`` one instruction (the cache key includes the CPU)."""
+
+AGREEMENT_TOL = 1e-12
+"""How far the C network may be from torch's (relative to the outputs' largest magnitude) in
+:meth:`CompiledMLP.agrees_with_torch`: rounding differences of a few ulps are ~1e-15; a wrong
+build or layout is off by far more."""
 
 MAX_LAYERS = 8
 """``MPCIL_MLP_MAX_LAYERS`` of ``mpcil/csrc/mlp_forward.h``."""
@@ -66,13 +72,22 @@ C_LIBRARY = ShippedLibrary(
     },
     cflags=CFLAGS,
     what="the network forward",
-    fallback="torch evaluates the network (same results)",
+    fallback="torch evaluates the network (equal to rounding)",
     per_cpu=True,
 )
 """``mpcil/csrc/mlp_forward.c``: build (``C_LIBRARY.build``), load (``C_LIBRARY.open``)."""
 library = C_LIBRARY.library
 """The loaded library, built on first use; None without a compiler or with
 ``MPCIL_CASADI_C=0``."""
+
+
+def available() -> bool:
+    """Is the C network there (built or cached, loaded)? Then it is the rollout's path.
+
+    Returns:
+        False without a C compiler or with ``MPCIL_CASADI_C=0``.
+    """
+    return library() is not None
 
 
 class CompiledMLP:
@@ -107,6 +122,7 @@ class CompiledMLP:
             self.spec.sizes[i + 1] = layer.out_features
         self.spec.out_scale = self.scale.ctypes.data
         self._checked: dict[int, bool] = {}
+        self._agrees: dict[int, bool] = {}
         self._bufs: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]] = {}
 
     def bound_to(self, net: Any) -> bool:
@@ -146,7 +162,7 @@ class CompiledMLP:
         return bufs
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        """``out_scale * net(x)``; requires :func:`library` (see :meth:`matches_torch`)."""
+        """``out_scale * net(x)``; requires :func:`library` (see :func:`available`)."""
         lib = library()
         x = np.asarray(x, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.n_in:
@@ -173,7 +189,7 @@ class CompiledMLP:
             overwrites.
 
         Raises:
-            RuntimeError: no library (see :meth:`matches_torch`).
+            RuntimeError: no library (see :func:`available`).
         """
         lib = library()
         if lib is None:
@@ -191,19 +207,57 @@ class CompiledMLP:
         return x, run
 
     def torch_forward(self, x: np.ndarray) -> np.ndarray:
-        """The same in torch (``net(x) * out_scale``): the reference of :meth:`matches_torch`."""
+        """The same in torch (``net(x) * out_scale``): the fallback where there is no library,
+        and the reference of :meth:`agrees_with_torch`."""
         with torch.no_grad():
             out = self.net(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64)))
             return (out * torch.from_numpy(self.scale)).numpy()
 
+    def _trial_inputs(self, batch: int, trials: int) -> list[np.ndarray]:
+        """Random inputs of several scales for the comparisons with torch (fixed seeds)."""
+        rng = np.random.default_rng(batch)
+        return [rng.normal(size=(batch, self.n_in)) * 10.0 ** (i - 1) for i in range(trials)]
+
+    def agrees_with_torch(self, batch: int, trials: int = 4) -> bool:
+        """Does the C result equal torch's to rounding for batches of ``batch`` samples (every
+        output within :data:`AGREEMENT_TOL` of the largest, on random inputs of several
+        scales, checked once per batch size)? A check that the library is the network, not
+        that it rounds as the BLAS does. False without the library.
+
+        Args:
+            batch: samples per call (at least 1).
+            trials: random input sets to compare.
+
+        Returns:
+            True where the compiled network may stand in for torch's.
+        """
+        if batch not in self._agrees:
+            ok = library() is not None and batch >= 1
+            for x in self._trial_inputs(batch, trials) if ok else []:
+                got, want = self(x), self.torch_forward(x)
+                scale = max(float(np.abs(want).max()), np.finfo(float).tiny)
+                if not np.abs(got - want).max() <= AGREEMENT_TOL * scale:
+                    ok = False
+                    break
+            self._agrees[batch] = ok
+        return self._agrees[batch]
+
     def matches_torch(self, batch: int, trials: int = 4) -> bool:
         """Is the C result bit-identical to torch's for batches of ``batch`` samples (random
-        inputs of several scales, checked once per batch size)? False without the library."""
+        inputs of several scales, checked once per batch size)? A property of torch's BLAS on
+        this CPU (docs/development.md, "Reproducibility"), reported by the bench and the tests;
+        the rollout does not depend on it. False without the library.
+
+        Args:
+            batch: samples per call (at least 1).
+            trials: random input sets to compare.
+
+        Returns:
+            True where torch's BLAS rounds as the fma chain does.
+        """
         if batch not in self._checked:
             ok = library() is not None and batch >= 1
-            rng = np.random.default_rng(batch)
-            for i in range(trials if ok else 0):
-                x = rng.normal(size=(batch, self.n_in)) * 10.0 ** (i - 1)
+            for x in self._trial_inputs(batch, trials) if ok else []:
                 if not np.array_equal(self(x), self.torch_forward(x)):
                     ok = False
                     break

@@ -420,7 +420,7 @@ class _FeatureStep:
         """Can the step's ``replay`` stand in for the policy in the backward (the features'
         VJP in C equals autograd's)?"""
         feats = self.compiled_features
-        return feats is not None and bool(self.chis) and feats.vjp_matches_torch()
+        return feats is not None and bool(self.chis) and feats.vjp_agrees_with_torch()
 
     def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
         """The backward's step 1 on all visited ``states``: ``(u, K)`` (each policy's own)."""
@@ -444,17 +444,16 @@ class _SetpointStep(_FeatureStep):
     """One forward step of an NN-MPC policy (:class:`mpcil.policies.nnmpc.NNMPCPolicy`) in
     numpy: the features in one C call (:class:`mpcil.features_c.CompiledFeatures`, else
     :func:`mpcil.features.features_numpy`), the setpoint network and its scale in one C call
-    (:class:`mpcil.mlp_c.CompiledMLP`), each C path used only for batch sizes where it equals
-    torch bit for bit, ``theta = (d_bar, phi_bar, log W_u)`` and the recorder's solve (paper
-    sec. 3.3). The same numbers as ``policy(s)``."""
+    (:class:`mpcil.mlp_c.CompiledMLP`, else torch), ``theta = (d_bar, phi_bar, log W_u)`` and
+    the recorder's solve (paper sec. 3.3). The numbers of ``policy(s)`` to rounding."""
 
     def __init__(self, policy: Any, net: Any, feats: Any, mpc: "_RecordedMPC", batch: int) -> None:
         from mpcil.features import features_numpy
 
         super().__init__(policy, feats, batch)
         self.mpc = mpc
-        self.forward_net = net if net.matches_torch(batch) else net.torch_forward
-        if feats is not None and feats.matches_torch(batch):
+        self.forward_net = net if net is not None else _torch_net(policy)
+        if feats is not None:
             self.features = feats
         else:
             self.features = lambda s: features_numpy(s, policy.track)
@@ -462,7 +461,7 @@ class _SetpointStep(_FeatureStep):
         self.log_w_u = policy.log_w_u.detach().numpy()  # a view: the value of this rollout
         # both in C: the features written into the network's input, the parameters bound once
         self.fused = None
-        if self.features is feats and self.forward_net is net:
+        if feats is not None and net is not None:
             x, run_net = net.prepared(batch)
             self.fused = (x, feats.prepared(batch, x), run_net)
 
@@ -503,30 +502,23 @@ class _SetpointStep(_FeatureStep):
 
 class _FeatureNetStep(_FeatureStep):
     """One forward step of the NN policy (:class:`mpcil.policies.nn.NNPolicy`) in numpy: the
-    features in C written into the input of its network's trunk (all layers but the last) in
-    C, then the last layer and the action scale in torch, the ops of ``policy(s)`` (paper sec.
-    4.5). The C paths are used only for batch sizes where they equal torch bit for bit; the
-    last layer stays in torch because its one output makes it a matrix-vector product, which
-    MKL rounds otherwise than the C (docs/benchmarks.md). The same numbers as ``policy(s)``."""
+    features in C written into the input of its network, the whole network and the action
+    scale in C (:class:`mpcil.mlp_c.CompiledMLP`), the ops of ``policy(s)`` (paper sec. 4.5)
+    to rounding."""
 
-    def __init__(self, policy: Any, trunk: Any, feats: Any, batch: int) -> None:
-        import torch.nn.functional as F
-
+    def __init__(self, policy: Any, net: Any, feats: Any, batch: int) -> None:
         from mpcil.policies.nn import ACTION_SCALE
 
         super().__init__(policy, feats, batch)
-        self.x, self.run_trunk = trunk.prepared(batch)
+        self.x, self.run_net = net.prepared(batch)
         self.run_features = feats.prepared(batch, self.x)
-        last = policy.net.layers[-1]
-        self.weight, self.bias, self.scale = last.weight, last.bias, ACTION_SCALE
-        self.linear, self.relu = F.linear, F.relu
+        self.scale = ACTION_SCALE
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
         self.check(s)
         self.run_features(s)
         self.chis.append(self.x.copy())
-        hidden = torch.from_numpy(self.run_trunk())
-        return (self.scale * self.linear(self.relu(hidden), self.weight, self.bias)).numpy()
+        return self.run_net().copy()
 
     def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
         """The backward's step 1 for all visited ``states`` (T*B, nx): ``u = policy(states)``
@@ -556,13 +548,20 @@ class _WeightsStep:
         return self.mpc.record(s, theta)
 
 
-_COMPILED_NETS: "weakref.WeakKeyDictionary[Any, Any]" = weakref.WeakKeyDictionary()
-
-
 def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC | None") -> Any:
     """``s (B, nx) -> u (B, 1)`` in numpy for the recorded forward loop of the built-in
     policies (float64 on the CPU, their own ``forward``; the MPC policies with their recorder
-    ``mpc``), or None (the loop calls ``policy``)."""
+    ``mpc``), or None (the loop calls ``policy``). The compiled features and network are the
+    path of record wherever they build; the step equals ``policy(s)`` to rounding.
+
+    Args:
+        policy: the policy being rolled out.
+        batch: samples per step.
+        mpc: the recorder standing in for the policy's MPC layer (None for the NN policy).
+
+    Returns:
+        The step, or None where the policy has no numpy step.
+    """
     from mpcil.policies.mpc import MPCPolicy
     from mpcil.policies.nn import MLP, NNPolicy
     from mpcil.policies.nnmpc import NNMPCPolicy
@@ -587,44 +586,54 @@ def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC | None") -> Any:
         and type(policy.net) is MLP
     ):
         return None
-    from mpcil.mlp_c import CompiledMLP
+    scale = cast(torch.Tensor, policy.setpoint_scale)  # a buffer of NNMPCPolicy
+    net = _compiled_net(policy, scale.detach().numpy(), batch)
+    feats = _compiled_features(policy.track, policy.nx)
+    if feats is not None and not feats.agrees_with_torch(batch):
+        feats = None
+    return _SetpointStep(policy, net, feats, mpc, batch)
 
+
+_COMPILED_NETS: "weakref.WeakKeyDictionary[Any, Any]" = weakref.WeakKeyDictionary()
+
+
+def _compiled_net(policy: Any, out_scale: Any, batch: int) -> Any:
+    """The C evaluator of ``out_scale * policy.net`` (kept per policy, rebuilt when the network's
+    tensors change), or None without the library or where it does not agree with torch."""
+    from mpcil import mlp_c
+
+    if not mlp_c.available():
+        return None
     net = _COMPILED_NETS.get(policy)
-    if net is None or not net.bound_to(policy.net):
+    if net is None or not net.bound_to(policy.net) or not np.array_equal(net.scale, out_scale):
         try:
-            scale = cast(torch.Tensor, policy.setpoint_scale)  # a buffer of NNMPCPolicy
-            net = CompiledMLP(policy.net, scale.detach().numpy())
+            net = mlp_c.CompiledMLP(policy.net, out_scale)
         except ValueError:
             return None
         _COMPILED_NETS[policy] = net
-    return _SetpointStep(policy, net, _compiled_features(policy.track, policy.nx), mpc, batch)
+    return net if net.agrees_with_torch(batch) else None
 
 
-_COMPILED_TRUNKS: "weakref.WeakKeyDictionary[Any, Any]" = weakref.WeakKeyDictionary()
+def _torch_net(policy: Any) -> Any:
+    """``x -> setpoint_scale * policy.net(x)`` in torch, on numpy arrays (the fallback)."""
+    scale = cast(torch.Tensor, policy.setpoint_scale)
+
+    def run(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return (policy.net(torch.from_numpy(np.ascontiguousarray(x))) * scale).numpy()
+
+    return run
 
 
 def _nn_step(policy: Any, batch: int) -> "_FeatureNetStep | None":
-    """The NN policy's numpy step, or None where a C part differs from torch at ``batch``."""
-    from mpcil.mlp_c import CompiledMLP
+    """The NN policy's numpy step, or None without the C features and network."""
+    from mpcil.policies.nn import ACTION_SCALE
 
-    layers = list(policy.net.layers)
-    if len(layers) < 2:
-        return None
-    trunk = _COMPILED_TRUNKS.get(policy)
-    if (
-        trunk is None
-        or list(trunk.net.layers) != layers[:-1]  # the same modules
-        or not trunk.bound_to(trunk.net)
-    ):
-        try:
-            trunk = CompiledMLP(policy.net.trunk(), 1.0)
-        except ValueError:
-            return None
-        _COMPILED_TRUNKS[policy] = trunk
+    net = _compiled_net(policy, ACTION_SCALE, batch)
     feats = _compiled_features(policy.track, policy.nx)
-    if feats is None or not feats.matches_torch(batch) or not trunk.matches_torch(batch):
+    if net is None or feats is None or not feats.agrees_with_torch(batch):
         return None
-    return _FeatureNetStep(policy, trunk, feats, batch)
+    return _FeatureNetStep(policy, net, feats, batch)
 
 
 _COMPILED_FEATURES: dict[tuple[int, int], tuple[Track, Any]] = {}

@@ -2,6 +2,7 @@
 (mpcil.mlp_c) give the numbers of the torch path bit for bit."""
 
 import warnings
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -35,25 +36,69 @@ def test_mlp_forward_builds_warning_free_under_werror(tmp_path: Path) -> None:
     mlp_c.C_LIBRARY.open(lib)  # checks the struct layout against ctypes'
 
 
+def _fma(a: float, b: float, c: float) -> float:
+    """The correctly rounded ``a * b + c`` (IEEE fma), from exact rational arithmetic."""
+    return float(Fraction(a) * Fraction(b) + Fraction(c))
+
+
+def _network_by_definition(net, scale, x: np.ndarray) -> np.ndarray:
+    """mlp_forward.c's definition in exact arithmetic: each output is the fma chain over the
+    inputs in order from zero, plus the bias, ReLU between layers, times the scale last."""
+    layers = list(net.layers)
+    out = np.empty((x.shape[0], layers[-1].out_features))
+    for b, row in enumerate(x.tolist()):
+        h = row
+        for i, layer in enumerate(layers):
+            w = layer.weight.detach().numpy().tolist()
+            bias = layer.bias.detach().numpy().tolist()
+            nxt = []
+            for j in range(layer.out_features):
+                acc = 0.0
+                for k in range(layer.in_features):
+                    acc = _fma(h[k], w[j][k], acc)
+                v = acc + bias[j]
+                nxt.append(v * scale[j] if i == len(layers) - 1 else max(v, 0.0))
+            h = nxt
+        out[b] = h
+    return out
+
+
 @needs_cc
-@pytest.mark.parametrize("batch", [5, 10, 64])
-def test_compiled_mlp_equals_torch_bit_for_bit(batch: int) -> None:
+@pytest.mark.parametrize("batch", [1, 5, 10])
+def test_compiled_mlp_equals_its_definition_bit_for_bit_on_any_cpu(batch: int) -> None:
+    """The path of record does not depend on the CPU or the BLAS: its bits are those of IEEE
+    operations in a fixed order, computed here without the library or torch."""
+    net = mlp(9, 2, (12, 6), seed=1)
+    scale = [1.75, 0.05]
+    compiled = mlp_c.CompiledMLP(net, scale)
+    x = np.random.default_rng(batch).normal(size=(batch, 9)) * 3.0
+    np.testing.assert_array_equal(compiled(x), _network_by_definition(net, scale, x))
+
+
+@needs_cc
+@pytest.mark.parametrize("batch", [1, 5, 10, 64])
+def test_compiled_mlp_agrees_with_torch_to_rounding(batch: int) -> None:
     net = mlp(9, 2, (64, 32, 16), seed=1)
     compiled = mlp_c.CompiledMLP(net, [1.75, 0.05])
-    if not compiled.matches_torch(batch):
-        pytest.skip(f"this BLAS rounds batch {batch} differently: torch is used")
+    assert compiled.agrees_with_torch(batch)  # used whatever the BLAS, on every CPU
     x = np.random.default_rng(0).normal(size=(batch, 9)) * 3.0
-    np.testing.assert_array_equal(compiled(x), compiled.torch_forward(x))
+    want = compiled.torch_forward(x)
+    np.testing.assert_allclose(compiled(x), want, rtol=0, atol=1e-13 * np.abs(want).max())
     with torch.no_grad():  # an optimiser step in place is seen at the next call
         net.layers[0].weight.add_(0.01)
-    np.testing.assert_array_equal(compiled(x), compiled.torch_forward(x))
+    moved = compiled.torch_forward(x)
+    assert np.abs(moved - want).max() > 1e-6
+    np.testing.assert_allclose(compiled(x), moved, rtol=0, atol=1e-13 * np.abs(moved).max())
 
 
-def test_compiled_mlp_is_not_used_where_it_differs() -> None:
+def test_compiled_mlp_refuses_a_wrong_build_and_follows_new_tensors() -> None:
     compiled = mlp_c.CompiledMLP(mlp(9, 1, (64, 32, 16), seed=1), 0.01)
-    x = np.random.default_rng(0).normal(size=(1, 9))
-    if compiled.matches_torch(1):
-        np.testing.assert_array_equal(compiled(x), compiled.torch_forward(x))
+    if mlp_c.available():
+        assert compiled.agrees_with_torch(3)
+        compiled.spec.sizes[1] = 63  # a layout the library misreads: far from torch
+        compiled._agrees.clear()
+        assert not compiled.agrees_with_torch(3)
+        compiled.spec.sizes[1] = 64
     with torch.no_grad():
         compiled.net.layers[-1].weight.mul_(1.0 + 1e-9)
     assert compiled.bound_to(compiled.net)
@@ -86,6 +131,7 @@ def _sc(policy, plant, obs0, steps, monkeypatch, numpy_path: bool):
         ("nn", "delta", 4),
     ],
 )
+@needs_cc
 def test_numpy_step_gives_the_torch_loop_numbers(track, monkeypatch, kind, action, batch):
     plant = make_plant("pacejka", track)
     kw = {} if kind == "nn" else {"d_la": 9.72, "backend": "qp"}
@@ -110,15 +156,42 @@ def test_numpy_step_gives_the_torch_loop_numbers(track, monkeypatch, kind, actio
             lambda self, states: replays.append(1) or replay(self, states),
         )
     fast = _sc(policy, plant, obs0, 30, monkeypatch, numpy_path=True)
-    compiled = rollout._compiled_features(track, policy.nx)
-    if kind != "mpc" and compiled is not None and compiled.vjp_matches_torch():
+    if kind != "mpc":  # the backward replayed the recorded features once (C VJP)
         assert replays == [1]
     ref = _sc(policy, plant, obs0, 30, monkeypatch, numpy_path=False)
-    np.testing.assert_array_equal(fast[0], ref[0])  # states
-    assert fast[1] == ref[1]  # loss
     assert sorted(fast[2]) == sorted(ref[2])
+    if _blas_rounds_as_the_c(policy, batch):  # e.g. MKL's dgemm on an Intel AVX-512 host
+        np.testing.assert_array_equal(fast[0], ref[0])  # states
+        assert fast[1] == ref[1]  # loss
+        for name in ref[2]:
+            torch.testing.assert_close(fast[2][name], ref[2][name], rtol=0, atol=0)
+        return
+    # elsewhere the torch loop rounds its network otherwise: equal to rounding (on an AMD EPYC,
+    # under MKL's default and its MKL_CBWR=COMPATIBLE path: states within 4e-18 of their
+    # size after 30 closed-loop steps, loss and gradients within 1.3e-15)
+    np.testing.assert_allclose(fast[0], ref[0], rtol=0, atol=STATE_TOL * np.abs(ref[0]).max())
+    assert fast[1] == pytest.approx(ref[1], rel=GRAD_RTOL)
     for name in ref[2]:
-        torch.testing.assert_close(fast[2][name], ref[2][name], rtol=0, atol=0)
+        scale = ref[2][name].abs().max().item()
+        torch.testing.assert_close(fast[2][name], ref[2][name], rtol=0, atol=GRAD_RTOL * scale)
+
+
+STATE_TOL = 1e-14
+"""The numpy step against the torch loop where the BLAS rounds otherwise (states)."""
+GRAD_RTOL = 1e-12
+"""The same for the loss and the gradients, relative to the largest entry."""
+
+
+def _blas_rounds_as_the_c(policy, batch: int) -> bool:
+    """Do torch's ops round as the compiled step does for ``policy`` at ``batch`` here?"""
+    from mpcil.policies.nn import ACTION_SCALE
+
+    if policy.kind == "mpc":
+        return True  # no network: the same solver call either way
+    feats = rollout._compiled_features(policy.track, policy.nx)
+    scale = ACTION_SCALE if policy.kind == "nn" else policy.setpoint_scale.numpy()
+    net = mlp_c.CompiledMLP(policy.net, scale)
+    return feats.matches_torch(batch) and feats.vjp_matches_torch() and net.matches_torch(batch)
 
 
 def test_features_numpy_equals_features_bit_for_bit(track) -> None:
@@ -143,9 +216,9 @@ def test_numpy_step_leaves_other_policies_to_the_torch_loop(track) -> None:
 
     assert rollout.numpy_step(Custom(), 3, None) is None
     nn_policy = make_policy("nn", track, action="delta")
-    if not mlp_c.CompiledMLP(nn_policy.net.trunk(), 1.0).matches_torch(3):  # MKL, batches 1-3
-        assert rollout.numpy_step(nn_policy, 3, None) is None
-    nn_policy.net.layers = nn_policy.net.layers[-1:]  # one layer: no trunk to compile
+    compiled = rollout.numpy_step(nn_policy, 3, None) is not None
+    assert compiled == mlp_c.available()  # whatever the BLAS rounds: the C is the path
+    nn_policy.float()  # float32: the C network takes float64 only
     assert rollout.numpy_step(nn_policy, 10, None) is None
     mpc_policy = make_policy("mpc", track, action="delta", d_la=9.72, backend="qp").float()
     assert rollout.numpy_step(mpc_policy, 3, rollout._RecordedMPC(mpc_policy.mpc)) is None

@@ -162,9 +162,16 @@ def test_gradient_through_a_backend_that_differentiates_inside_its_solve(track):
 
 # ---------------------------------------------------------------- before/after equality
 # The rollouts and SC gradients below were computed with the code before the closed-loop speed-up
-# (commit c28f50a, `python tests/test_sc_gradient.py --write-reference`) and stored in
-# tests/data/sc_reference.npz; the faster loop must reproduce them.
+# (commit c28f50a, on an Intel Xeon; `python tests/test_sc_gradient.py --write-reference`
+# rewrites them, docs/development.md "Stored references") and stored in
+# tests/data/sc_reference.npz; the faster loop must reproduce them on any x86-64 CPU.
 REFERENCE = Path(__file__).parent / "data" / "sc_reference.npz"
+REF_RTOL = 1e-8
+"""Equal to the reference across CPUs: the MPC kernels are built for the CPU they run on
+(``-march=native``, reassociated vector loops) and torch's BLAS rounds per vendor, so another
+CPU differs in the last bits, which a 40-step closed loop amplifies. Measured against the Intel
+reference on an AMD EPYC: at most 2.2e-10 of an array's largest entry (NN-MPC with the steering
+angle as action; the other cases 1.2e-15), under MKL's default and MKL_CBWR=COMPATIBLE paths."""
 REF_STEPS = 40
 REF_CASES = {  # name: (policy, action, d_la, plant)
     "nn_delta_pacejka": ("nn", "delta", 30.0, "pacejka"),
@@ -228,9 +235,11 @@ def test_rollout_and_sc_gradient_equal_the_reference(name):
     new = reference_case(name)
     assert sorted(new) == keys
     for k in keys:
-        # equal to rounding: the MPC kernels are built with -march=native, so another CPU
-        # may differ in the last bits, which a 40-step closed loop amplifies a little
-        np.testing.assert_allclose(new[k], ref[f"{name}/{k}"], rtol=1e-10, atol=1e-13, err_msg=k)
+        want = ref[f"{name}/{k}"]
+        scale = float(np.abs(want).max()) if want.dtype != bool else 0.0
+        np.testing.assert_allclose(
+            new[k], want, rtol=REF_RTOL, atol=REF_RTOL * scale + 1e-13, err_msg=k
+        )
 
 
 if __name__ == "__main__":
