@@ -178,6 +178,26 @@ class RolloutTiming:
         }
 
 
+def step_path(policy: Any, batch: int) -> str:
+    """What runs the forward loop's step of ``policy`` at ``batch`` in SC's rollout: the numpy
+    step's parts (C features and network, the path of record wherever a C compiler is), or
+    ``torch`` (the policy called every step).
+
+    Args:
+        policy: a built-in policy.
+        batch: samples per step.
+
+    Returns:
+        A short description, e.g. ``C features, C network``.
+    """
+    from mpcil import rollout
+
+    layer = getattr(policy, "mpc", None)
+    recorder = rollout._RecordedMPC(layer) if layer is not None else None
+    step = rollout.numpy_step(policy, batch, recorder)
+    return "torch" if step is None else str(step.path)
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
@@ -211,6 +231,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 )
                 timing.once(keep=False)  # warm-up: compilation, caches
                 row = {
+                    "path": step_path(policy, batch),
                     "policy": kind,
                     "action": action,
                     "d_la": d_la,
@@ -260,8 +281,8 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         "| policy | action | d_la (N) | rows | batch | plant threads | fwd us | fwd solve "
         "| fwd other | fwd+bwd us | fwd+bwd solve | fwd+bwd other | other / solve "
-        "| CPU solve | CPU other | failures |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| CPU solve | CPU other | failures | SC step |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["results"]:
         horizon = f"{r['d_la']:g} ({r['horizon']})" if r["horizon"] else "-"
@@ -275,6 +296,6 @@ def markdown(report: dict[str, Any]) -> str:
             f"| {r.get('plant_threads', 1)} | {r['fwd_us']:.0f} | {r['fwd_solve_us']:.0f} | {r['fwd_other_us']:.0f} "
             f"| {r['fwd_bwd_us']:.0f} | {r['fwd_bwd_solve_us']:.0f} "
             f"| {r['fwd_bwd_other_us']:.0f} | {ratio} | {r['fwd_bwd_solve_cpu_us']:.0f} "
-            f"| {r['fwd_bwd_other_cpu_us']:.0f} | {r['failures']} |"
+            f"| {r['fwd_bwd_other_cpu_us']:.0f} | {r['failures']} | {r.get('path', '-')} |"
         )
     return "\n".join(lines)

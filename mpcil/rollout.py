@@ -464,6 +464,10 @@ class _SetpointStep(_FeatureStep):
         if feats is not None and net is not None:
             x, run_net = net.prepared(batch)
             self.fused = (x, feats.prepared(batch, x), run_net)
+        self.path = f"{'C' if feats is not None else 'numpy'} features, " + (
+            "C network" if net is not None else "torch network"
+        )
+        """What computes the step (the bench reports it)."""
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
         self.check(s)
@@ -513,6 +517,8 @@ class _FeatureNetStep(_FeatureStep):
         self.x, self.run_net = net.prepared(batch)
         self.run_features = feats.prepared(batch, self.x)
         self.scale = ACTION_SCALE
+        self.path = "C features, C network"
+        """What computes the step (the bench reports it)."""
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
         self.check(s)
@@ -538,6 +544,8 @@ class _WeightsStep:
 
     def __init__(self, policy: Any, mpc: "_RecordedMPC", batch: int) -> None:
         self.policy, self.mpc, self.batch = policy, mpc, batch
+        self.path = "numpy theta"
+        """What computes the step (the bench reports it)."""
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
         theta = np.ascontiguousarray(

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from mpcil import bench
+from mpcil import bench, mlp_c
 
 
 def test_bench_reports_each_backend_batch_and_a_small_gradient_error(tmp_path, capsys) -> None:
@@ -63,6 +63,7 @@ def test_rollout_bench_reports_each_policy_and_batch_split_into_solve_and_the_re
     )
     assert rc == 0
     rows = json.loads(out.read_text())["results"]
+    compiled = mlp_c.available()
     assert sorted((r["policy"], r["action"], r["batch"], r["plant_threads"]) for r in rows) == [
         (p, a, b, t)
         for p, a in (("nn", "delta"), ("nnmpc", "delta_rate"))
@@ -71,6 +72,13 @@ def test_rollout_bench_reports_each_policy_and_batch_split_into_solve_and_the_re
     ]
     for r in rows:
         assert r["steps"] == 3 and r["failures"] == 0
+        # the compiled step on every CPU with a C compiler, whatever the BLAS rounds
+        if compiled:
+            assert r["path"] == "C features, C network"
+        else:
+            assert r["path"] == (
+                "torch" if r["policy"] == "nn" else "numpy features, torch network"
+            )
         assert r["fwd_us"] > 0 and r["fwd_bwd_us"] > 0
         # the split adds up: solve + other = the step (per repeat, medians over 1 repeat)
         assert abs(r["fwd_bwd_solve_us"] + r["fwd_bwd_other_us"] - r["fwd_bwd_us"]) < 1e-6

@@ -36,9 +36,11 @@ def test_features_c_builds_warning_free_under_werror(tmp_path: Path) -> None:
 @needs_cc
 @pytest.mark.parametrize("nx", [5, 6])
 def test_compiled_features_equal_torch_bit_for_bit(track: Track, nx: int) -> None:
+    """Bit for bit on the AMD and Intel hosts measured (IEEE operations in torch's order); the
+    rollout needs only :meth:`agrees_with_torch`, but a change of the C that moved a bit is
+    caught here."""
     compiled = features_c.CompiledFeatures(track, nx)
-    if not compiled.matches_torch(10):
-        pytest.skip("this torch sums a row in another order: numpy's features are used")
+    assert compiled.agrees_with_torch(10) and compiled.matches_torch(10)
     rng = np.random.default_rng(7)
     knots = np.asarray(track.knots_sigma)
     for batch in (1, 3, 10, 2000):
@@ -83,4 +85,4 @@ def test_the_recorded_step_uses_the_c_features(track: Track) -> None:
     step = rollout.numpy_step(policy, 10, rollout._RecordedMPC(policy.mpc))
     compiled = rollout._compiled_features(track, policy.nx)
     assert isinstance(compiled, features_c.CompiledFeatures)
-    assert (step.features is compiled) == compiled.matches_torch(10)
+    assert step.features is compiled  # whatever torch's sum order: the C is the path

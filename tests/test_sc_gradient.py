@@ -123,9 +123,11 @@ def test_pacejka_backward_uses_model_jacobians(track):
     got = torch.cat([p.grad.flatten() for p in policy.parameters()]).numpy()
     states = states.detach()
 
-    # forward = plant: the same closed loop as a plain simulation on the plant
+    # forward = plant: the same closed loop as a plain simulation on the plant (which runs the
+    # network in torch: the same to rounding, bit for bit where the BLAS rounds as the C does)
     sim = simulate(policy, plant, obs0, n_steps=N_STEPS)
-    np.testing.assert_array_equal(states[:, :N_STEPS].numpy(), sim["obs"][:, :, :5])
+    got_states, want_states = states[:, :N_STEPS].numpy(), sim["obs"][:, :, :5]
+    np.testing.assert_allclose(got_states, want_states, rtol=0, atol=1e-14 * want_states.max())
     # the model is a real approximation here: its one-step prediction of the slip angle and
     # the yaw rate misses the plant's by more than 1 % of their size (bicycle: by rounding)
     model = MPCModel(track, "delta", v_x=plant.v_x)

@@ -54,21 +54,6 @@ class MLP(nn.Module):
                 x = F.relu(x)
         return x
 
-    def trunk(self) -> "MLP":
-        """The layers but the last, as a network of their own that shares their parameters
-        (ReLU between them, none after the last of them): ``net(x)`` equals
-        ``F.linear(relu(net.trunk()(x)), last.weight, last.bias)`` op for op.
-
-        Raises:
-            ValueError: a network of one layer has no trunk.
-        """
-        if len(self.layers) < 2:
-            raise ValueError("a one-layer MLP has no trunk")
-        trunk = MLP.__new__(MLP)
-        nn.Module.__init__(trunk)
-        trunk.layers = nn.ModuleList(list(self.layers)[:-1])
-        return trunk
-
 
 def check_hidden(hidden: Any) -> tuple[int, ...]:
     """Validate hidden layer sizes (paper: 64, 32, 16).
