@@ -9,6 +9,8 @@ first job, hands its id, the tracking URI and the launcher's pid to the jobs thr
 after the last job sets the parent's status from what each job of this launch did (every job
 writes ``<job dir>/mpcil_job.json``), logs Table 1, Figure 3 and the findings report
 (:mod:`mpcil.findings`) to the parent and prints one line. A failure to reach the store there is fatal with one ``error:`` line.
+A sweeper's search (Optuna) gets its best trial tagged on the parent and printed instead, and
+Table 1 only when it sampled the row presets (:mod:`mpcil.search`).
 
 :class:`JobContext` and :func:`run_job` are one job's part: claim the config hash (a lease with
 a heartbeat, so a concurrent identical job waits instead of duplicating it), print a labelled
@@ -34,6 +36,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+from mpcil.search import Search, best_line, best_trial, search_of, tag_best
 from mpcil.tracking import (
     JOB_FILE,
     PARENT_ENV,
@@ -141,16 +144,24 @@ class MLflowSweepCallback(Callback):
         if info is None:
             return
         launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
-        close_sweep(info, sweep_dir, recap="BasicLauncher" not in launcher)
+        close_sweep(
+            info, sweep_dir, recap="BasicLauncher" not in launcher, search=search_of(config)
+        )
 
 
 def close_sweep(
-    info: Mapping[str, Any], sweep_dir: str, interrupted: bool = False, recap: bool = False
+    info: Mapping[str, Any],
+    sweep_dir: str,
+    interrupted: bool = False,
+    recap: bool = False,
+    search: Search | None = None,
 ) -> str:
     """Set the parent's status from this launch's jobs, log Table 1, Figure 3 and the findings.
 
     Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed
     (the line lists them), KILLED if interrupted or a job left no record, else FINISHED.
+    A sweeper's ``search`` gets its best trial tagged and printed (:mod:`mpcil.search`), and
+    Table 1 and the findings only if it sampled the experiment presets.
     """
     jobs = read_job_files(sweep_dir)
     failed = [j for j in jobs if j.get("status") == "FAILED"]
@@ -172,7 +183,17 @@ def close_sweep(
             f"{redact_uri(info['uri'])}: {_one_line(exc)}"
         )
     SWEEP_STATE.update(failed=[_job_name(j) for j in failed], closed=True)
-    if done and not interrupted:
+    rows = True  # the jobs are Table 1 rows: a grid sweep, or a search over the presets
+    if search is not None and not interrupted:
+        _report_best(tracker, info["run_id"], done, search)
+        rows = search.rows_swept
+        if done and not rows:
+            print(
+                f"mpcil: sweep parent run {info['run_id']}: no Table 1 or findings: the trials "
+                f"of a search over {', '.join(search.space) or 'no key'} are not Table 1's rows",
+                flush=True,
+            )
+    if done and not interrupted and rows:
         try:
             from mpcil.table import log_to_parent
 
@@ -214,6 +235,31 @@ def close_sweep(
         line += "; failed: " + "; ".join(_job_name(j) for j in failed)
     print(line, flush=True)
     return status
+
+
+def _report_best(
+    tracker: Tracker, parent_run_id: str, done: list[dict[str, Any]], search: Search
+) -> None:
+    """Find a search's best trial by the metric its run logged; tag it and print it."""
+    try:
+        best = best_trial(tracker, done, search.metric, search.direction)
+        if best is not None:
+            tag_best(tracker, parent_run_id, best, search)
+    except Exception as exc:  # noqa: BLE001 - the trials are recorded; the best is extra
+        print(
+            f"mpcil: warning: the search's best trial not tagged: {_one_line(exc)}",
+            file=sys.stderr,
+            flush=True,
+        )
+        return
+    if best is None:
+        print(
+            f"mpcil: sweep parent run {parent_run_id}: no best trial: no finished trial "
+            f"logged a finite {search.metric}",
+            flush=True,
+        )
+    else:
+        print(best_line(parent_run_id, best, search), flush=True)
 
 
 def _job_name(job: Mapping[str, Any]) -> str:
