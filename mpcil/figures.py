@@ -1,4 +1,5 @@
-"""The lateral-deviation figure (paper Figure 3): d over sigma against the human band.
+"""The lateral-deviation figures: d over sigma against the human band (a run's plot and the
+paper's Figure 3, one panel per row).
 
 The band is the human model the CL likelihood uses (:class:`mpcil.metrics.HumanLateralModel`,
 a Gaussian process of the 10 laps' d over sigma): its mean +- 2 std. Rendered with the Agg
@@ -20,7 +21,10 @@ import numpy as np  # noqa: E402
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["HumanBand", "human_band", "plot_lateral_deviation"]
+__all__ = ["HumanBand", "human_band", "plot_lateral_deviation", "plot_rows"]
+
+BAND_LABEL = "human mean $\\pm$ 2 std"
+"""Legend label of the human band (the ``fill_between`` of every panel)."""
 
 
 @dataclass(frozen=True)
@@ -59,19 +63,9 @@ def plot_lateral_deviation(
     leaves the road does not flatten the band). Returns a matplotlib Figure.
     """
     fig, ax = plt.subplots(figsize=(9.0, 3.6), dpi=120)
-    ax.fill_between(
-        band.sigma,
-        band.mean - 2 * band.std,
-        band.mean + 2 * band.std,
-        color="0.80",
-        label="human mean $\\pm$ 2 std",
-    )
-    ax.plot(band.sigma, band.mean, color="0.35", lw=1.0, label="human mean")
+    _draw_band(ax, band, lane_width)
     for label, (sigma, d) in curves.items():
         ax.plot(np.asarray(sigma, dtype=float), np.asarray(d, dtype=float), lw=1.1, label=label)
-    if lane_width:
-        for edge in (-lane_width / 2, lane_width / 2):
-            ax.axhline(edge, color="k", lw=0.8, ls="--")
     limit = d_limit if d_limit is not None else (lane_width / 2 + 0.75 if lane_width else None)
     if limit:
         ax.set_ylim(-limit, limit)
@@ -81,5 +75,76 @@ def plot_lateral_deviation(
         ax.set_title(title)
     ax.legend(loc="upper right", fontsize=7, ncol=2)
     ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _draw_band(ax, band: HumanBand, lane_width: float | None) -> None:
+    """The human mean +- 2 std (grey), its mean and the lane edges on ``ax``."""
+    ax.fill_between(
+        band.sigma,
+        band.mean - 2 * band.std,
+        band.mean + 2 * band.std,
+        color="0.80",
+        label=BAND_LABEL,
+    )
+    ax.plot(band.sigma, band.mean, color="0.35", lw=1.0, label="human mean")
+    if lane_width:
+        for edge in (-lane_width / 2, lane_width / 2):
+            ax.axhline(edge, color="k", lw=0.8, ls="--")
+
+
+def plot_rows(
+    band: HumanBand,
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    lane_width: float | None = None,
+    title: str = "",
+    d_limit: float | None = None,
+):
+    """Figure 3: one panel per row, stacked, each row's d over sigma against the human band.
+
+    The panels share both axes (sigma on x, d on y), so rows whose curves would hide each other
+    on one plot are compared panel to panel; each holds the human mean +- 2 std, the human mean,
+    the lane edges and one row's curve, labelled with the row (the panel's title and the
+    curve's label); the top panel's legend names the band.
+
+    Args:
+        band: the human model's d(sigma) (mean, std).
+        curves: ``label -> (sigma, d)``, one panel each, top to bottom in this order.
+        lane_width: the lane's width (m): dashed edges and the default y range.
+        title: the figure's title.
+        d_limit: clips the y axis at +- this (default: the lane edges plus a margin, so a row
+            that leaves the road does not flatten the band).
+
+    Returns:
+        A matplotlib Figure with one Axes per curve.
+    """
+    if not curves:
+        raise ValueError("plot_rows needs at least one curve")
+    n = len(curves)
+    fig, axes = plt.subplots(
+        n, 1, figsize=(9.0, 1.3 + 1.9 * n), dpi=120, sharex=True, sharey=True, squeeze=False
+    )
+    limit = d_limit if d_limit is not None else (lane_width / 2 + 0.75 if lane_width else None)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (ax, (label, (sigma, d))) in enumerate(zip(axes[:, 0], curves.items())):
+        _draw_band(ax, band, lane_width)
+        ax.plot(
+            np.asarray(sigma, dtype=float),
+            np.asarray(d, dtype=float),
+            lw=1.1,
+            color=colors[i % len(colors)],
+            label=label,
+        )
+        ax.set_title(label, loc="left", fontsize=9)
+        ax.set_ylabel("$d$ (m)")
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    axes[0, 0].legend(handles[:2], labels[:2], loc="upper right", fontsize=7, ncol=2)
+    if limit:
+        axes[0, 0].set_ylim(-limit, limit)
+    axes[-1, 0].set_xlabel("arc length $\\sigma$ (m)")
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig

@@ -54,6 +54,7 @@ __all__ = [
     "to_frame",
     "format_table",
     "figure3",
+    "figure_label",
     "main",
     "run_label",
     "groups",
@@ -461,12 +462,51 @@ def _artifact_csv(tracker: Tracker, run_id: str, name: str, dst: str) -> pd.Data
     return pd.read_csv(path)
 
 
-def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | None = None):
-    """Figure 3: the closed-loop d over sigma of ``rows`` against the human band.
+_FIGURE_ACTION = {"delta": r"$\delta$", "delta_rate": r"$\dot{\delta}$"}
+"""The actions as matplotlib mathtext (a combining dot over δ renders poorly in a PNG)."""
 
-    Uses each run's ``rollout.csv`` and ``human_band.csv`` artifacts (first seed of a row).
+
+def figure_label(st: RowStats) -> str:
+    """A Figure 3 panel's label: ``row 4: NN-MPC SL $\\dot{\\delta}$, $d_{la}$ = 30 m (CL 1.32)``.
+
+    Args:
+        st: the row (its params and metrics).
+
+    Returns:
+        The paper's row number (or the row key), the policy, stages, action and look-ahead, and
+        the row's CL likelihood when it has one.
     """
-    from mpcil.figures import HumanBand, plot_lateral_deviation
+    if st.params.get("policy") == "human":
+        return "Human"
+    _, policy, algo, _, d_la = _config_cells(st, latex=False)
+    action = _FIGURE_ACTION.get(st.params.get("action", ""), st.params.get("action", ""))
+    head = f"row {st.paper_key}" if st.paper_key is not None else st.row
+    text = f"{head}: " + " ".join(p for p in (policy, algo.replace(" + ", "+"), action) if p)
+    if d_la != "/":
+        text += f", $d_{{la}}$ = {d_la} m"
+    cl = st.mean.get("cl_likelihood")
+    if cl is not None and math.isfinite(cl):
+        text += f" (CL {cl:.2f})"
+    return text
+
+
+def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | None = None):
+    """Figure 3: the closed-loop d over sigma of ``rows``, one panel each, against the human band.
+
+    The panels are stacked and share their axes (:func:`mpcil.figures.plot_rows`), so rows whose
+    curves overlap (4, 5 and 8) are each seen against the band. Uses each run's ``rollout.csv``
+    and ``human_band.csv`` artifacts (first seed of a row).
+
+    Args:
+        tracker: the store of the runs.
+        stats: the table's rows.
+        rows: the rows to plot, top to bottom (default: 4, 5 and 8 when present, else the first
+            three rows that are not the Human row).
+
+    Returns:
+        The matplotlib Figure, one Axes per row.
+    """
+    from mpcil.figures import HumanBand, plot_rows
 
     by_row = {st.row: st for st in stats}
     wanted = list(rows) if rows else [r for r in FIGURE_ROWS if r in by_row]
@@ -492,14 +532,14 @@ def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | N
             if "lap" in roll:
                 roll = roll[roll["lap"] == roll["lap"].min()]
             lane_width = float(roll["lane_width"].iloc[0]) if "lane_width" in roll else lane_width
-            curves[row] = (roll["sigma"].to_numpy(), roll["d"].to_numpy())
+            curves[figure_label(by_row[row])] = (roll["sigma"].to_numpy(), roll["d"].to_numpy())
         if band is None:
             raise ValueError("none of the figure's runs has a human_band.csv artifact")
-    return plot_lateral_deviation(
+    return plot_rows(
         band,
         curves,
         lane_width=lane_width,
-        title="Lateral deviation d over sigma (cf. paper Fig. 3)",
+        title="Lateral deviation $d$ over $\\sigma$ against the human mean ± 2 std (cf. paper Fig. 3)",
     )
 
 

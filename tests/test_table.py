@@ -402,3 +402,84 @@ def test_a_read_only_store_file_still_prints_the_table(
     assert "| human | Human |" in proc.stdout
     assert "warning: the report run was not logged" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+FIGURE_ROWS = {  # row -> its params and the d of its lap
+    "row4_nnmpc_sl_rate": ({**RATE, "d_la": 30.0}, -0.3),
+    "row5_nnmpc_sl_rate_d9_72": (RATE, -0.5),
+    "row8_nnmpc_sl_sc_rate_d9_72": ({**RATE, "algo": "sl_sc"}, -0.7),
+}
+
+
+def _figure_store(tracker: Tracker, tmp_path: Path) -> dict[str, np.ndarray]:
+    """Rows 4, 5 and 8 (a d of their own each) and the Human row; returns each row's d."""
+    art = tmp_path / "art"
+    art.mkdir(exist_ok=True)
+    ds = {}
+    for i, (row, (params, level)) in enumerate(FIGURE_ROWS.items()):
+        ds[row] = level + 0.1 * np.sin(np.linspace(0, 6, 11) + i)
+        _log_row(
+            tracker,
+            row,
+            {**params, "seed": "0"},
+            _metrics(cl_likelihood=1.0 + i / 10),
+            tmp=art,
+            d=ds[row],
+        )
+    _log_row(tracker, "human", {**HUMAN, "seed": "0"}, _metrics(), tmp=art)
+    return ds
+
+
+def _band_limits(ax) -> list[tuple[float, float]]:
+    """(min, max) of d of every human band (``fill_between``) on ``ax``."""
+    from mpcil.figures import BAND_LABEL
+
+    out = []
+    for coll in ax.collections:
+        if coll.get_label() == BAND_LABEL:
+            y = np.concatenate([p.vertices[:, 1] for p in coll.get_paths()])
+            out.append((float(y.min()), float(y.max())))
+    return out
+
+
+def test_figure3_is_one_panel_per_row_with_the_band_and_its_curve(
+    tracker: Tracker, tmp_path: Path
+) -> None:
+    import matplotlib.pyplot as plt
+
+    ds = _figure_store(tracker, tmp_path)
+    stats = {st.row: st for st in table.aggregate(table.collect(tracker))}
+    fig = table.figure3(tracker, list(stats.values()))  # default rows: 4, 5 and 8
+    assert len(fig.axes) == 3
+    labels = [table.figure_label(stats[row]) for row in FIGURE_ROWS]
+    assert labels[0] == r"row 4: NN-MPC SL $\dot{\delta}$, $d_{la}$ = 30 m (CL 1.00)"
+    assert labels[2] == r"row 8: NN-MPC SL+SC $\dot{\delta}$, $d_{la}$ = 9.72 m (CL 1.20)"
+    for ax, row, label in zip(fig.axes, FIGURE_ROWS, labels):
+        assert ax.get_title(loc="left") == label
+        assert _band_limits(ax) == [pytest.approx((-0.9, -0.1))]  # mean -0.5 ± 2 x 0.2
+        curves = [line for line in ax.get_lines() if line.get_label() in labels]
+        assert [line.get_label() for line in curves] == [label]  # its row's curve, only
+        np.testing.assert_allclose(curves[0].get_ydata(), ds[row])
+        np.testing.assert_allclose(curves[0].get_xdata(), np.linspace(0, 100, 11))
+    top, *rest = fig.axes
+    assert all(top.get_shared_x_axes().joined(top, ax) for ax in rest)  # sigma on x
+    assert all(top.get_shared_y_axes().joined(top, ax) for ax in rest)  # d on y
+    assert [ax.get_xlabel() for ax in fig.axes] == ["", "", r"arc length $\sigma$ (m)"]
+    plt.close(fig)
+
+
+def test_figure_rows_choose_the_panels(
+    tracker: Tracker, mlflow_uri: str, tmp_path: Path, monkeypatch
+) -> None:
+    from matplotlib.figure import Figure
+
+    _figure_store(tracker, tmp_path)
+    saved: list[Figure] = []
+    monkeypatch.setattr(Figure, "savefig", lambda self, *a, **k: saved.append(self))
+    rows = ["row8_nnmpc_sl_sc_rate_d9_72", "row4_nnmpc_sl_rate"]
+    argv = ["--experiment", "table", "--tracking-uri", mlflow_uri, "--figure", "f.png"]
+    assert table.main([*argv, "--figure-rows", *rows]) == 0
+    titles = [ax.get_title(loc="left") for ax in saved[0].axes]
+    assert [t.split(":")[0] for t in titles] == ["row 8", "row 4"]
+    assert all(_band_limits(ax) for ax in saved[0].axes)
+    assert table.main([*argv, "--figure-rows", "row9_nn_dagger"]) == 2  # no such runs
