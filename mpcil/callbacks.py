@@ -9,8 +9,8 @@ first job, hands its id, the tracking URI and the launcher's pid to the jobs thr
 after the last job sets the parent's status from what each job of this launch did (every job
 writes ``<job dir>/mpcil_job.json``), logs Table 1, Figure 3 and the findings report
 (:mod:`mpcil.findings`) to the parent and prints one line. A failure to reach the store there is fatal with one ``error:`` line.
-A sweeper's search (Optuna) gets its best trial tagged on the parent and printed instead, and
-Table 1 only when it sampled the row presets (:mod:`mpcil.search`).
+A sweeper's search (Optuna) also gets its best trial tagged on the parent and printed, and
+Table 1 and the findings only when it sampled the row presets (:mod:`mpcil.search`).
 
 :class:`JobContext` and :func:`run_job` are one job's part: claim the config hash (a lease with
 a heartbeat, so a concurrent identical job waits instead of duplicating it), print a labelled

@@ -96,8 +96,16 @@ def swept_keys(overrides: Iterable[str]) -> tuple[str, ...]:
     """
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    parsed = OverridesParser.create().parse_overrides(list(overrides))
-    keys = [o.key_or_group for o in parsed if o.is_sweep_override()]
+    parser = OverridesParser.create()
+    keys = []
+    for item in overrides:
+        try:
+            (override,) = parser.parse_overrides([item])
+        except Exception:  # noqa: BLE001 - a sweeper's own syntax (a dict of bounds): swept
+            keys.append(item.split("=", 1)[0].lstrip("+~").split("@", 1)[0])
+            continue
+        if override.is_sweep_override():
+            keys.append(override.key_or_group)
     return tuple(dict.fromkeys(keys))
 
 
@@ -115,23 +123,24 @@ def search_of(config: DictConfig) -> Search | None:
 
     Returns:
         The :class:`Search`: the sweeper, the objective of ``objective.*``, and the keys swept
-        by the sweeper's params (``hydra.sweeper.params``) and the command line; None when the
-        sweeper is Hydra's basic one.
+        by the sweeper's params (``hydra.sweeper.params``, or optuna's ``search_space``) and the
+        command line; None when the sweeper is Hydra's basic one.
     """
     target = str(OmegaConf.select(config, "hydra.sweeper._target_") or "")
     if not target or target.rsplit(".", 1)[-1] == BASIC_SWEEPER:
         return None
-    node = OmegaConf.select(config, "hydra.sweeper.params")
-    params = OmegaConf.to_container(node, resolve=True) if node is not None else {}
-    assert isinstance(params, dict)  # a DictConfig node
-    overrides = [f"{k!s}={v!s}" for k, v in params.items()]
+    params = OmegaConf.select(config, "hydra.sweeper.params")
+    params = OmegaConf.to_container(params, resolve=True) if params is not None else {}
+    overrides = [f"{k!s}={v!s}" for k, v in params.items()] if isinstance(params, dict) else []
     overrides += list(OmegaConf.select(config, "hydra.overrides.task") or [])
+    space = OmegaConf.select(config, "hydra.sweeper.search_space")  # optuna's older form
+    keys = [str(k) for k in space] if isinstance(space, DictConfig) else []
     return Search(
         sweeper=target.rsplit(".", 1)[-1],
         metric=str(OmegaConf.select(config, "objective.metric") or "cl_likelihood"),
         direction=str(OmegaConf.select(config, "objective.direction") or "maximize").lower(),
         sweeper_direction=_direction(OmegaConf.select(config, "hydra.sweeper.direction")),
-        space=swept_keys(overrides),
+        space=tuple(dict.fromkeys([*swept_keys(overrides), *keys])),
     )
 
 

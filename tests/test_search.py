@@ -87,6 +87,8 @@ def test_swept_keys_are_the_sampled_ones() -> None:
         ["lookahead.d_la=interval(9,30)", "policy=nnmpc", "seed=0,1", "+experiment@_global_=a,b"]
     )
     assert got == ("lookahead.d_la", "seed", "experiment")
+    # a sweeper's own syntax that is no Hydra override (bounds as a dict) is a swept key too
+    assert swept_keys(["policy.lr={'lower': 1e-4, 'upper': 1e-2}", "seed=0"]) == ("policy.lr",)
 
 
 def test_search_of_reads_the_sweeper_the_objective_and_the_space() -> None:
@@ -102,6 +104,10 @@ def test_search_of_reads_the_sweeper_the_objective_and_the_space() -> None:
     # the table1 preset's sweeper params sample the row presets
     rows = search_of(_compose("hydra/sweeper=optuna", "experiment=table1"))
     assert rows is not None and rows.rows_swept and rows.space == ("experiment",)
+    # optuna's older search_space form: each of its keys is sampled
+    cfg.hydra.sweeper.search_space = {"seed": {"type": "int", "low": 0, "high": 2}}
+    later = search_of(cfg)
+    assert later is not None and later.space == ("lookahead.d_la", "seed")
     srr = search_of(
         _compose("hydra/sweeper=optuna", "objective.metric=srr", "objective.direction=minimize")
     )
