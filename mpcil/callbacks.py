@@ -144,9 +144,16 @@ class MLflowSweepCallback(Callback):
         if info is None:
             return
         launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
-        close_sweep(
-            info, sweep_dir, recap="BasicLauncher" not in launcher, search=search_of(config)
-        )
+        try:
+            search = search_of(config)
+        except Exception as exc:  # noqa: BLE001 - the parent must still be closed
+            print(
+                f"mpcil: warning: the sweeper's search not read: {_one_line(exc)}",
+                file=sys.stderr,
+                flush=True,
+            )
+            search = None
+        close_sweep(info, sweep_dir, recap="BasicLauncher" not in launcher, search=search)
 
 
 def close_sweep(
