@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -42,6 +41,7 @@ from mpcil.findings_rules import (
     SeedKey,
     evaluate_all,
 )
+from mpcil.store import open_store
 from mpcil.tracking import (
     KIND_ROW,
     KIND_SWEEP,
@@ -50,9 +50,9 @@ from mpcil.tracking import (
     Tracker,
     TrackingError,
     quiet_run_urls,
-    resolve_uri,
     with_retry,
 )
+from mpcil.where import check_where
 
 __all__ = [
     "ConditionReport",
@@ -463,12 +463,20 @@ def read_runs(
     tracker: Tracker, where: dict[str, str] | None = None, run_ids: set[str] | None = None
 ) -> tuple[list[table.RunRecord], dict[str, set[str]]]:
     """FINISHED row runs matching ``where`` (and among ``run_ids``), and per condition the rows
-    with any run at all."""
+    with any run at all.
+
+    Raises:
+        ValueError: a filter names a param no run has, or the filters keep no FINISHED run
+            (:func:`mpcil.where.check_where`).
+    """
     finished: list[table.RunRecord] = []
     attempted: dict[str, set[str]] = {}
-    for r in _row_runs(tracker, finished=False):
-        if run_ids is not None and r.info.run_id not in run_ids:
-            continue
+    runs = [
+        r for r in _row_runs(tracker, finished=False) if run_ids is None or r.info.run_id in run_ids
+    ]
+    done = [dict(r.data.params) for r in runs if r.info.status == "FINISHED"]
+    check_where(where or {}, done, table.param_matches)
+    for r in runs:
         params = dict(r.data.params)
         if where and not all(table.param_matches(params, k, v) for k, v in where.items()):
             continue
@@ -551,15 +559,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     quiet_run_urls()
     try:
-        uri = resolve_uri(args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI"))
-        if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///") :]).is_file():
-            raise TrackingError(
-                f"no MLflow store at {uri[len('sqlite:///') :]}; run "
-                "python -m mpcil.run -m experiment=table1 first, or pass --tracking-uri"
-            )
+        tracker = open_store(args.tracking_uri, args.experiment)
         if args.min_seeds < 1:
             raise ValueError(f"--min-seeds {args.min_seeds}: accepted: an integer >= 1")
-        tracker = Tracker(uri, args.experiment, create=False)
         parent = find_sweep(tracker, args.sweep) if args.sweep else None
         ids = _sweep_run_ids(tracker, parent) if parent is not None else None
         where = table.parse_where(args.where)

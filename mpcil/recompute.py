@@ -82,6 +82,19 @@ def _context(tracker: Any, run_id: str, tmp: Path) -> Any:
     return MetricContext(rollouts, demos, ol)
 
 
+def _get_run(tracker: Any, run_id: str) -> Any:
+    from mlflow.exceptions import MlflowException
+
+    try:
+        return tracker.client.get_run(run_id)
+    except MlflowException:
+        raise ValueError(
+            f"run {run_id!r}: no such run in the store; accepted: a run id of experiment "
+            f"{tracker.experiment_name!r} (the MLflow UI, or python -m mpcil.table --format csv, "
+            "lists them)"
+        ) from None
+
+
 def recompute(
     uri: str,
     experiment: str = "mpcil",
@@ -112,7 +125,7 @@ def recompute(
             if r.info.status == "FINISHED"
         ]
     else:
-        runs = [tracker.client.get_run(r) for r in run_ids]
+        runs = [_get_run(tracker, r) for r in run_ids]
     unknown = sorted(set(metrics or ()) - set(registry.names()))
     if unknown:
         raise ValueError(f"unknown metric(s) {unknown}; accepted: {', '.join(registry.names())}")
@@ -145,7 +158,9 @@ def recompute(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from mpcil.tracking import resolve_uri
+    """The command line (module docstring); bad input is one ``error:`` line and exit code 2,
+    as in ``python -m mpcil.table`` and ``python -m mpcil.findings``."""
+    from mpcil.store import reader_uri
 
     parser = argparse.ArgumentParser(
         prog="python -m mpcil.recompute",
@@ -164,18 +179,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--dry-run", action="store_true")
     args = parser.parse_args(argv)
-    import os
-
-    uri = resolve_uri(
-        args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI") or "sqlite:///mlflow.db",
-        os.getcwd(),
-    )
     names = [m for m in (args.metrics or "").split(",") if m] or None
     try:
+        uri = reader_uri(args.tracking_uri)  # an existing store: nothing is created
         recompute(uri, args.experiment, args.runs, names, args.dry_run)
-    except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    except (ValueError, OSError) as exc:  # TrackingError is a ValueError
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from mpcil.resources import paper_table1
+from mpcil.store import open_store
 from mpcil.tracking import (
     KIND_REPORT,
     KIND_ROW,
@@ -41,9 +42,9 @@ from mpcil.tracking import (
     Tracker,
     TrackingError,
     quiet_run_urls,
-    resolve_uri,
     with_retry,
 )
+from mpcil.where import check_where
 
 __all__ = [
     "PRESET_ROWS",
@@ -190,6 +191,8 @@ def param_matches(params: dict[str, str], key: str, value: str) -> bool:
     got = params.get(key, "")
     if key == "backend":  # rows without an MPC (NN, Human) belong to every backend's table
         return got in (str(value), "none", "")
+    if key == "condition" and got in ("", "none", "None"):  # older runs: the baseline's
+        return str(value) == BASELINE
     return got == str(value)
 
 
@@ -197,15 +200,16 @@ def collect(tracker: Tracker, where: dict[str, str] | None = None) -> list[RunRe
     """FINISHED row runs of the experiment whose params match ``where``.
 
     ``backend=X`` keeps the runs of backend X and the rows without an MPC (backend ``none``).
+
+    Raises:
+        ValueError: a filter names a param no run has, or the filters keep no run
+            (:func:`mpcil.where.check_where`: one line naming what is accepted).
     """
     runs = tracker.search(f"tags.`{TAG_KIND}` = '{KIND_ROW}' and attributes.status = 'FINISHED'")
-    out = []
-    for r in runs:
-        params = dict(r.data.params)
-        if where and not all(param_matches(params, k, v) for k, v in where.items()):
-            continue
-        out.append(record_of(r))
-    return out
+    records = [record_of(r) for r in runs]
+    where = where or {}
+    check_where(where, [r.params for r in records], param_matches)
+    return [r for r in records if all(param_matches(r.params, k, v) for k, v in where.items())]
 
 
 def _backend(rec: RunRecord) -> str:
@@ -613,14 +617,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     quiet_run_urls()
     try:
-        uri = resolve_uri(args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI"))
-        if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///") :]).is_file():
-            raise TrackingError(
-                f"no MLflow store at {uri[len('sqlite:///') :]}; run "
-                "python -m mpcil.run -m experiment=table1 first, or pass "
-                "--tracking-uri"
-            )
-        tracker = Tracker(uri, args.experiment, create=False)
+        tracker = open_store(args.tracking_uri, args.experiment)
         records = collect(tracker, parse_where(args.where))
         records, message = pick_condition(records)
         if message:

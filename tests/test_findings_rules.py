@@ -303,7 +303,10 @@ def test_bad_input_is_one_line_naming_what_is_accepted(tmp_path, mlflow_uri, cap
     assert findings.main([*base, "--where", "budget"]) == 2
     assert "expected PARAM=VALUE" in capsys.readouterr().err
     assert findings.main([*base, "--where", "budget=paper"]) == 2
-    assert "error: no FINISHED row runs match" in capsys.readouterr().err
+    assert capsys.readouterr().err == (
+        "error: --where budget=paper: no FINISHED row run matches; accepted values of budget: "
+        "smoke\n"
+    )
     assert findings.main([*base, "--min-seeds", "1"]) == 0
     out = capsys.readouterr().out
     assert "F1 [undetermined]" in out and "no FINISHED runs of row2_mpc_bc" in out
