@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import re
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, cast
@@ -24,7 +25,7 @@ from typing import Any, cast
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from mpcil.configcheck import ConfigError, check_targets, locate, raise_first
+from mpcil.configcheck import ConfigError, Problem, check_targets, locate, raise_first
 from mpcil.pipeline import Row
 
 __all__ = [
@@ -169,6 +170,47 @@ def _policy_class(cfg: Any) -> Any:
         return None
 
 
+_INTERPOLATION = re.compile(r"^\$\{([A-Za-z_][\w.]*)\}$")
+
+
+def typed_key(raw: Mapping[str, Any], path: str) -> str:
+    """The key a user sets to change the value at ``path``: ``path`` itself, or the key it
+    interpolates (``policy.seed: ${seed}`` -> ``seed``, followed through chains).
+
+    Args:
+        raw: the unresolved config as plain dicts and lists.
+        path: a dotted key of it (list items by index).
+    """
+    seen = {path}
+    while True:
+        node: Any = raw
+        for part in path.split("."):
+            if isinstance(node, Mapping) and part in node:
+                node = node[part]
+            elif isinstance(node, list) and part.isdigit() and int(part) < len(node):
+                node = node[int(part)]
+            else:
+                return path
+        match = _INTERPOLATION.match(node) if isinstance(node, str) else None
+        if match is None or match.group(1) in seen:
+            return path
+        path = match.group(1)
+        seen.add(path)
+
+
+def _as_typed(problem: Problem, raw: Mapping[str, Any]) -> Problem:
+    """``problem`` named by the key the user typed (:func:`typed_key`), the node it reached kept
+    in the message: ``seed: 'abc' is not an integer (...; used as policy.seed)``."""
+    key = typed_key(raw, problem.path) if problem.path else problem.path
+    if key == problem.path:
+        return problem
+    message = problem.message
+    message = message[:-1] + f"; used as {problem.path})" if message.endswith(")") else message
+    if problem.path not in message:
+        message += f" (used as {problem.path})"
+    return Problem(key, message)
+
+
 def _int_in(name: str, value: Any, low: int, high: int | None = None) -> None:
     ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
     if ok and high is not None:
@@ -235,7 +277,10 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
             f"lookahead.d_la={d_la!r} must be a finite distance > 0 (m); "
             "e.g. lookahead=d30, lookahead=d9_72 or lookahead.d_la=15"
         )
-    raise_first(check_targets(resolved, injected=INJECTED))
+    problems = check_targets(resolved, injected=INJECTED)
+    if problems:  # named by the key the user typed, not the node an interpolation filled
+        raw = _container(cfg, resolve=False)
+        raise_first([_as_typed(p, raw) for p in problems])
     _int_in("seed", cfg.get("seed"), 0, SEED_LIMIT)
     _int_in("threads", cfg.get("threads", 1), 1)
     if cfg.get("row") is not None and not str(cfg.row).strip():

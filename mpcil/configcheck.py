@@ -16,6 +16,7 @@ Plain Python and OmegaConf-free: the input is a resolved config as nested dicts 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import importlib
 import inspect
 import types
@@ -24,7 +25,15 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ConfigError", "Problem", "check_targets", "locate", "raise_first", "target_fields"]
+__all__ = [
+    "ConfigError",
+    "Problem",
+    "check_targets",
+    "did_you_mean",
+    "locate",
+    "raise_first",
+    "target_fields",
+]
 
 HYDRA_KEYS = ("_target_", "_partial_", "_convert_", "_recursive_", "_args_")
 
@@ -158,6 +167,14 @@ def _matches(value: Any, tp: Any) -> bool | None:
     return None  # a class (e.g. a dataclass or a Track): the constructor checks it
 
 
+def did_you_mean(word: str, candidates: Iterable[str], prefix: str = "") -> str:
+    """`` (did you mean a or b?)`` naming the close matches of ``word`` among ``candidates``
+    (:func:`difflib.get_close_matches`, each shown with ``prefix``), or ``""`` if none is close.
+    """
+    close = difflib.get_close_matches(word, sorted(set(candidates)), n=3, cutoff=0.6)
+    return f" (did you mean {' or '.join(prefix + c for c in close)}?)" if close else ""
+
+
 def _describe(fields: Mapping[str, Any]) -> str:
     return ", ".join(fields) if fields else "(no keys)"
 
@@ -183,8 +200,9 @@ def check_node(node: Mapping[str, Any], path: str, injected: Iterable[str] = ())
         where = f"{path}.{key}" if path else key
         if key not in fields:
             if not open_ended:
+                close = did_you_mean(str(key), fields)
                 problems.append(
-                    Problem(where, f"unknown key for {name}; accepted: {_describe(fields)}")
+                    Problem(where, f"unknown key for {name}{close}; accepted: {_describe(fields)}")
                 )
             continue
         ok = _matches(value, fields[key])

@@ -20,15 +20,17 @@ from typing import Any, cast
 
 from omegaconf import OmegaConf
 
-from mpcil.configcheck import ConfigError
+from mpcil.configcheck import ConfigError, did_you_mean
 
 __all__ = [
     "CONFIG_DIR",
     "check_command_line",
     "compose",
+    "compose_command_line",
     "compose_job",
     "job_overrides",
     "one_line",
+    "prints_config",
 ]
 
 CONFIG_DIR = Path(__file__).resolve().parent / "conf"
@@ -46,7 +48,7 @@ _VALUE_FLAGS = {
     "-p",
     "--package",
 }
-# Hydra flags that only print something: nothing to check
+# Hydra flags that only print something: nothing runs
 _INFO_FLAGS = {
     "-h",
     "--help",
@@ -60,29 +62,47 @@ _INFO_FLAGS = {
     "--shell-completion",
     "--resolve",
 }
+_CFG_FLAGS = {"-c", "--cfg"}
+"""Print the composed config: checked like a launch (:func:`check_command_line`)."""
+_UNCOMPOSED_FLAGS = {"--hydra-help", "--version", "-sc", "--shell-completion"}
+"""Print something that does not depend on the app's config: nothing to check."""
+_INFO_TOPICS = {"all", "config", "defaults", "defaults-tree", "plugins", "searchpath", "metrics"}
+"""The optional value of ``--info``: Hydra's topics and mpcil's ``metrics``."""
 MAX_JOBS = 2000
+
+
+def _flags(argv: Sequence[str]) -> set[str]:
+    return {arg.split("=", 1)[0] for arg in argv if arg.startswith("-")}
 
 
 def split_argv(argv: Sequence[str]) -> tuple[list[str], bool, bool]:
     """(overrides, multirun?, only printing?) of a Hydra command line."""
     overrides, multirun, info = [], False, False
     skip = False
-    for arg in argv:
+    for i, arg in enumerate(argv):
         if skip:
             skip = False
             continue
         flag = arg.split("=", 1)[0]
+        following = argv[i + 1] if i + 1 < len(argv) else ""
         if arg in ("-m", "--multirun"):
             multirun = True
         elif flag in _INFO_FLAGS:
             info = True
-            if arg in ("-c", "--cfg", "-i", "--info", "-p", "--package"):
-                skip = arg in ("-c", "--cfg", "-p", "--package")
+            if arg in ("-c", "--cfg"):
+                skip = True
+            elif arg in ("-i", "--info"):
+                skip = following in _INFO_TOPICS
         elif flag in _VALUE_FLAGS:
             skip = "=" not in arg
         elif not arg.startswith("-"):
             overrides.append(arg)
     return overrides, multirun, info
+
+
+def prints_config(argv: Sequence[str]) -> bool:
+    """Whether the command line asks Hydra to print the composed config (``--cfg``, ``-c``)."""
+    return bool(_flags(argv) & _CFG_FLAGS)
 
 
 def compose(overrides: Sequence[str], hydra_config: bool = True) -> Any:
@@ -108,8 +128,9 @@ def one_line(exc: BaseException) -> str:
         group, choice = (
             missing.group(1).rsplit("/", 1) if "/" in missing.group(1) else ("", missing.group(1))
         )
-        names = ", ".join(o.strip() for o in options.group(2).splitlines() if o.strip())
-        return f"{group}={choice}: no such option; accepted: {names}"
+        listed = [o.strip() for o in options.group(2).splitlines() if o.strip()]
+        close = did_you_mean(choice, listed)
+        return f"{group}={choice}: no such option{close}; accepted: {', '.join(listed)}"
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     lines = [
         ln
@@ -120,18 +141,23 @@ def one_line(exc: BaseException) -> str:
 
 
 def _accepted_keys(overrides: Sequence[str], failing: str) -> str:
-    """For ``Could not override 'a.b.c'``: the keys ``a.b`` does have."""
-    key = failing.lstrip("+~").split("=", 1)[0]
-    parent = key.rsplit(".", 1)[0] if "." in key else ""
+    """For ``Could not override 'a.b.c'``: the close matches among the keys ``a.b`` does have,
+    and all of them (Hydra's own hint would be to append the typo with ``+``)."""
+    parts = failing.lstrip("+~").split("=", 1)[0].split(".")
     try:
-        from omegaconf import OmegaConf
-
         cfg = compose([o for o in overrides if o != failing], hydra_config=False)
-        node = OmegaConf.select(cfg, parent) if parent else cfg
-        keys = [str(k) for k in node.keys()] if hasattr(node, "keys") else []
     except Exception:  # noqa: BLE001 - best effort: the error itself is reported anyway
         return ""
-    return f"; accepted keys of {parent or 'the config'}: {', '.join(keys)}" if keys else ""
+    for depth in range(len(parts) - 1, -1, -1):  # the deepest node of the key that exists
+        parent = ".".join(parts[:depth])
+        node = OmegaConf.select(cfg, parent) if parent else cfg
+        if hasattr(node, "keys"):
+            break
+    keys = [str(k) for k in node.keys()]
+    if not keys:
+        return ""
+    close = did_you_mean(parts[depth], keys, prefix=f"{parent}." if parent else "")
+    return f"{close}; accepted keys of {parent or 'the config'}: {', '.join(keys)}"
 
 
 def compose_or_explain(overrides: Sequence[str]) -> Any:
@@ -237,8 +263,36 @@ def job_overrides(overrides: Sequence[str], multirun: bool) -> list[list[str]]:
     return jobs
 
 
+def compose_command_line(argv: Sequence[str]) -> int:
+    """Compose every job of ``argv`` (no validation); return the number of jobs.
+
+    What a command that only prints (``--help``, ``--info``, ``--cfg``) needs: its overrides
+    compose, else the one line of :func:`compose_or_explain` instead of Hydra's own message.
+
+    Raises:
+        ConfigError: one line naming the job (in a sweep) and the override that fails.
+    """
+    overrides, multirun, _ = split_argv(argv)
+    jobs = job_overrides(overrides, multirun)
+    for i, job in enumerate(jobs):
+        try:
+            compose_job(job)
+        except ConfigError as exc:
+            if multirun:
+                raise ConfigError(
+                    f"job {i} of {len(jobs)} ({' '.join(job) or 'defaults'}): {exc}"
+                ) from None
+            raise
+    return len(jobs)
+
+
 def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None = None) -> int:
-    """Validate every job of ``argv``; return the number of jobs checked (0: nothing to check).
+    """Validate every job of ``argv``; return the number of jobs validated.
+
+    A command that prints the composed config (``--cfg job``) is checked as its launch would
+    be; one that prints something else about the config (``--help``, ``--info``) is only
+    composed (0 jobs validated); ``--version``, ``--hydra-help`` and shell completion are not
+    checked.
 
     Raises:
         ConfigError: one line naming the job (its overrides) and the problem.
@@ -246,7 +300,9 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
     from mpcil.build import validate
 
     overrides, multirun, info = split_argv(argv)
-    if info:
+    if info and not prints_config(argv):
+        if not _flags(argv) & _UNCOMPOSED_FLAGS:
+            compose_command_line(argv)
         return 0
     jobs = job_overrides(overrides, multirun)
     for i, job in enumerate(jobs):

@@ -10,8 +10,9 @@ params the runs have, or the values a param takes); ``python -m mpcil.table`` an
 
 from __future__ import annotations
 
-import difflib
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+
+from mpcil.configcheck import did_you_mean
 
 __all__ = ["ALWAYS_KNOWN", "check_where"]
 
@@ -28,11 +29,6 @@ def _listed(items: Sequence[str]) -> str:
     shown = ", ".join(items[:MAX_LISTED])
     more = len(items) - MAX_LISTED
     return f"{shown} (and {more} more)" if more > 0 else shown
-
-
-def _close(word: str, candidates: Iterable[str]) -> str:
-    close = difflib.get_close_matches(word, sorted(set(candidates)), n=3, cutoff=0.6)
-    return f" (did you mean {' or '.join(close)}?)" if close else ""
 
 
 def _filters(where: Mapping[str, str]) -> str:
@@ -65,14 +61,14 @@ def check_where(
             if dotted:
                 accepted += f", or one of {len(dotted)} config keys such as {dotted[0]}"
             raise ValueError(
-                f"--where {key}={value}: no run has a param {key!r}{_close(key, known)}; "
+                f"--where {key}={value}: no run has a param {key!r}{did_you_mean(key, known)}; "
                 f"accepted: {accepted}"
             )
     for key, value in where.items():
         if not any(matches(p, key, value) for p in params):
             values = sorted({str(p.get(key, "")) for p in params} - {""})
             raise ValueError(
-                f"--where {key}={value}: no FINISHED row run matches{_close(value, values)}; "
+                f"--where {key}={value}: no FINISHED row run matches{did_you_mean(value, values)}; "
                 f"accepted values of {key}: {_listed(values) or 'none'}"
             )
     if not any(all(matches(p, k, v) for k, v in where.items()) for p in params):

@@ -270,7 +270,88 @@ def test_preflight_counts_every_job_of_a_sweep() -> None:
     assert check_command_line(["budget=smoke"]) == 1
     assert check_command_line(["-m", "experiment=table1", "seed=0,1"]) == 18  # 9 rows x 2
     assert check_command_line(["-m", "policy=nn,mpc", "algo=bc", "action=delta"]) == 2
-    assert check_command_line(["--cfg", "job", "seed=-1"]) == 0  # only printing
+    # a command that prints the config is checked as its launch would be
+    with pytest.raises(ConfigError, match=r"^seed=-1 must be an integer"):
+        check_command_line(["--cfg", "job", "seed=-1"])
+    assert check_command_line(["--cfg", "job", "budget=smoke"]) == 1
+    assert check_command_line(["-m", "--cfg", "job", "seed=0,1"]) == 2
+    # --help and --info only compose (an override that does not is mpcil's line); --version
+    # and shell completion are not about the config
+    assert check_command_line(["--help", "seed=-1"]) == 0
+    assert check_command_line(["--info", "searchpath", "budget=smoke"]) == 0
+    with pytest.raises(ConfigError, match="did you mean plant.steer_lag"):
+        check_command_line(["--help", "plant.steer_lage=1"])
+    assert check_command_line(["--version", "plant.steer_lage=1"]) == 0
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["seed=abc"], "seed: 'abc' is not an integer (expected an integer; used as policy.seed)"),
+        (
+            ["policy=mpc", "algo=bc", "action=delta", "seed=1.5"],
+            "seed=1.5 must be an integer in [0, 4294967296)",
+        ),
+        (["plant.steer_lag=abc"], "plant.steer_lag: 'abc' is not a number (expected a number)"),
+    ],
+)
+def test_a_bad_value_is_named_by_the_key_the_user_typed(argv: list[str], expected: str) -> None:
+    """``seed=abc`` reaches the policy through ``policy.seed: ${seed}``: the error names ``seed``
+    (it used to say ``policy.seed``, a key the user never typed), and still says where it went."""
+    with pytest.raises(ConfigError) as err:
+        check_command_line(argv)
+    assert str(err.value) == expected
+
+
+def test_typed_key_follows_interpolations() -> None:
+    from mpcil.build import typed_key
+
+    raw = {"seed": 0, "a": {"b": "${seed}", "c": "${a.b}", "d": "x ${seed}"}, "l": ["${seed}"]}
+    assert typed_key(raw, "a.b") == "seed" and typed_key(raw, "a.c") == "seed"
+    assert typed_key(raw, "l.0") == "seed"
+    assert typed_key(raw, "a.d") == "a.d"  # not a plain interpolation: its own key
+    assert typed_key(raw, "seed") == "seed" and typed_key(raw, "nope.x") == "nope.x"
+    assert typed_key({"a": "${b}", "b": "${a}"}, "a") == "b"  # a cycle ends
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (
+            ["plant.steer_lage=0.1"],
+            "plant.steer_lage: no such config key (did you mean plant.steer_lag or "
+            "plant.steer_rate_limit?); accepted keys of plant: _target_, mass,",
+        ),
+        (
+            ["plnt.steer_lag=0.1"],
+            "plnt.steer_lag: no such config key (did you mean plant?); accepted keys of the "
+            "config: row, seed,",
+        ),
+        (
+            ["policy.mpc.lane_penalty_l3=1"],
+            "policy.mpc.lane_penalty_l3: no such config key (did you mean "
+            "policy.mpc.lane_penalty_l2 or policy.mpc.lane_penalty_l1?); accepted keys of "
+            "policy.mpc: lane_penalty_l1,",
+        ),
+        (
+            ["plant=pacejak"],
+            "plant=pacejak: no such option (did you mean pacejka?); accepted: bicycle, ",
+        ),
+        (
+            ["+plant.steer_lage=0.1"],
+            "plant.steer_lage: unknown key for mpcil.plants.PacejkaPlant (did you mean "
+            "steer_lag or steer_rate_limit?); accepted: v_x,",
+        ),
+    ],
+)
+def test_an_unknown_key_names_its_close_matches(argv: list[str], expected: str) -> None:
+    """Not Hydra's hint, which would have the typo appended ("To append to your config use
+    +plant.steer_lage=0.1"): the key, the close matches among its node's keys, what is there."""
+    with pytest.raises(ConfigError) as err:
+        check_command_line(argv)
+    message = str(err.value)
+    assert message.startswith(expected) and "\n" not in message
+    assert "To append" not in message and "+plant" not in message
 
 
 def test_a_job_is_composed_once_read_only_and_per_hydra_context() -> None:
