@@ -34,6 +34,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+from mpcil.store import results_commands
 from mpcil.tracking import (
     JOB_FILE,
     PARENT_ENV,
@@ -142,6 +143,8 @@ class MLflowSweepCallback(Callback):
             return
         launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
         close_sweep(info, sweep_dir, recap="BasicLauncher" not in launcher)
+        for line in results_commands(info["uri"], info["experiment"], config.hydra.runtime.cwd):
+            print(line, flush=True)
 
 
 def close_sweep(

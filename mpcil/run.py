@@ -31,6 +31,7 @@ from mpcil.build import build_row, row_label
 from mpcil.callbacks import JobContext, close_sweep, job_failed, run_job, sweep_failed
 from mpcil.configcheck import ConfigError
 from mpcil.pipeline import prepare, run_row
+from mpcil.store import results_commands
 from mpcil.table import run_label
 from mpcil.tracking import (
     KIND_ROW,
@@ -183,7 +184,11 @@ def app(cfg: DictConfig) -> float | None:
     """
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
-        return objective_value(cfg, execute(cfg))
+        summary = execute(cfg)
+        value = objective_value(cfg, summary)
+        if not multirun and summary.get("run_id"):  # a sweep says it when it ends
+            print_results_commands(cfg)
+        return value
     except KeyboardInterrupt:
         if multirun:
             _close_interrupted_sweep()
@@ -196,6 +201,15 @@ def app(cfg: DictConfig) -> float | None:
             _fail(str(exc))
         raise
     raise AssertionError("unreachable")
+
+
+def print_results_commands(cfg: DictConfig) -> None:
+    """The lines naming the table and the MLflow UI commands of the run's store
+    (:func:`mpcil.store.results_commands`)."""
+    cwd = HydraConfig.get().runtime.cwd
+    uri = resolve_uri(cfg.tracking.uri, cwd)
+    for line in results_commands(uri, str(cfg.tracking.experiment), cwd):
+        print(line, flush=True)
 
 
 def _row_name(cfg: DictConfig) -> str | None:
@@ -227,16 +241,30 @@ def _info_flag(argv: list[str]) -> str | None:
 
 def main() -> None:
     """Entry point: ``--info metrics`` is mpcil's; every job of the command line is validated
-    (:mod:`mpcil.preflight`) before Hydra launches it; every other argument goes to Hydra."""
+    (:mod:`mpcil.preflight`) before Hydra launches it; every other argument goes to Hydra.
+
+    ``--cfg job`` (``-c``) is checked as its launch would be: a job that does not compose is
+    the one ``error:`` line; one that composes but would not run is printed, then the line;
+    the command exits 1 either way."""
     if _info_flag(sys.argv[1:]):
         _info("metrics")
         return
-    from mpcil.preflight import check_command_line
+    from mpcil.preflight import check_command_line, compose_command_line, prints_config
 
+    argv = sys.argv[1:]
+    showing = prints_config(argv)
+    invalid: str | None = None
     try:
-        check_command_line(sys.argv[1:], os.getcwd())
+        if showing:
+            compose_command_line(argv)  # a job that does not compose has nothing to print
     except ConfigError as exc:
         _fail(str(exc))
+    try:
+        check_command_line(argv, os.getcwd())
+    except ConfigError as exc:
+        if not showing:
+            _fail(str(exc))
+        invalid = str(exc)  # printed after the config the user asked to see
     try:
         app()
     except KeyboardInterrupt:
@@ -246,6 +274,8 @@ def main() -> None:
             flush=True,
         )
         raise SystemExit(130) from None
+    if invalid is not None:
+        _fail(f"{invalid} (the config printed above does not run: a launch stops here)")
     if sweep_failed():
         raise SystemExit(1)
 

@@ -55,6 +55,12 @@ def test_table1_smoke_sweep_leaves_a_parent_nine_children_and_the_table(
         timeout=600,
     )
     assert sweep.returncode == 0, sweep.stdout[-3000:] + sweep.stderr[-3000:]
+    # the sweep ends saying how to see its results (the store is the launch directory's own)
+    assert mlflow_uri == f"sqlite:///{workdir / 'mlflow.db'}"
+    assert sweep.stdout.strip().splitlines()[-2:] == [
+        "mpcil: the table: python -m mpcil.table --experiment t1",
+        "mpcil: the runs: mlflow ui --backend-store-uri sqlite:///mlflow.db",
+    ]
 
     tracker = Tracker(mlflow_uri, "t1", create=False)
     runs = tracker.search()
