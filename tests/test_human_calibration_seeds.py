@@ -112,6 +112,18 @@ def test_cli_rejects_an_unknown_plant_param_in_one_line(capsys) -> None:
         cal.main(["--seed", "1", "--seeds", "0,1"])  # one or the other
 
 
+def test_cli_takes_the_plant_options_of_the_app(capsys) -> None:
+    """--plant is resolved as the app's plant=<option> (plugin packages' options included, see
+    tests/test_plugin_plant.py): an unknown one is the app's line, naming the options."""
+    with pytest.raises(SystemExit) as code:
+        cal.main(["--plant", "pacejak", "--check"])
+    assert code.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "python -m mpcil.human.calibrate: error: --plant pacejak: plant=pacejak: no such option "
+        "(did you mean pacejka?); accepted: bicycle, commonroad, pacejka"
+    )
+
+
 def test_calibration_records_seeds_spread_and_plant(short: Track, tmp_path) -> None:
     lines: list[str] = []
     record = cal.calibrate(

@@ -1,4 +1,4 @@
-"""Calibrate the synthetic human driver to the paper's human row (Table 1; DESIGN.md).
+"""Calibrate the synthetic human driver to the paper's human row (Table 1).
 
     python -m mpcil.human.calibrate [--plant pacejka] [--seeds 0,1,2,3,4] [--budget 100]
         [--plant-param KEY=VALUE ...] [--entry KEY] [--check]
@@ -87,7 +87,7 @@ def _paper_human_row() -> dict[str, float]:
 
 
 def targets() -> tuple[Target, ...]:
-    """The calibration targets: the paper's human row with DESIGN.md's tolerances."""
+    """The calibration targets: the paper's human row with mpcil's tolerances."""
     h = _paper_human_row()
     return (
         Target("lateral_deviation_mean", "d mean (m)", h["d_mean"], 0.05),
@@ -327,15 +327,14 @@ def calibrate(
     from scipy.optimize import minimize
     from scipy.stats import qmc
 
-    from mpcil.plants import make_plant
     from mpcil.track import Track
 
     t_start = time.perf_counter()
     custom_track = track is not None
     track = track if custom_track else Track.paper()
     seeds = as_seeds(seeds)
-    plant = make_plant(plant_name, track, **(plant_kwargs or {}))
-    rest_plant = make_plant(plant_name, rest_track(), **(plant_kwargs or {}))
+    plant = build_plant(plant_name, track, plant_kwargs)
+    rest_plant = build_plant(plant_name, rest_track(), plant_kwargs)
     gain = steady_state_gain(plant)
     explore = start is None if explore is None else explore
     current = (start or DriverParams()).validate()
@@ -487,12 +486,11 @@ def check(
 ) -> dict[str, Any]:
     """Evaluate ``params`` (no search) on ``Track.paper()`` over ``seeds``, e.g. held-out ones:
     the mean statistics, their spread, each seed's and pass/fail, as in a calibration record."""
-    from mpcil.plants import make_plant
     from mpcil.track import Track
 
     seeds = as_seeds(seeds)
-    plant = make_plant(plant_name, Track.paper(), **(plant_kwargs or {}))
-    rest_plant = make_plant(plant_name, rest_track(), **(plant_kwargs or {}))
+    plant = build_plant(plant_name, Track.paper(), plant_kwargs)
+    rest_plant = build_plant(plant_name, rest_track(), plant_kwargs)
     ev = evaluate(params, plant, steady_state_gain(plant), n_laps, seeds, rest_plant)
     if ev.stats is None:
         raise RuntimeError("a lap did not finish")
@@ -569,11 +567,31 @@ def parse_seeds(text: str) -> tuple[int, ...]:
         ) from None
 
 
+def build_plant(plant_name: str, track: Any, plant_kwargs: dict[str, Any] | None = None) -> Any:
+    """The plant ``plant=<plant_name>`` of the app on ``track``, its keys overridden by
+    ``plant_kwargs``: any option of the app's ``plant`` group, a plugin package's included
+    (:func:`mpcil.build.plant_factory`).
+
+    Raises:
+        ValueError: no such option (one line naming the options there are), or parameters the
+            plant rejects (its own message).
+    """
+    return _plant_factory(plant_name)[0](track=track, **(plant_kwargs or {}))
+
+
+def _plant_factory(plant_name: str) -> tuple[Any, list[str]]:
+    from mpcil.build import plant_factory
+
+    try:
+        return plant_factory(plant_name)
+    except ValueError as err:  # ConfigError: one line naming the options
+        raise ValueError(f"--plant {plant_name}: {err}") from None
+
+
 def parse_plant_params(plant_name: str, items: Sequence[str]) -> dict[str, float | None]:
     """``["key=value", ...]`` -> plant keyword arguments: ``null``/``none`` is None (a field
     switched off, e.g. ``steer_rate_limit=null``), anything else a float. Unknown keys and
     values the plant rejects raise ``ValueError`` with one line naming the accepted fields."""
-    from mpcil.plants import make_plant
     from mpcil.track import Track
 
     out: dict[str, float | None] = {}
@@ -593,13 +611,20 @@ def parse_plant_params(plant_name: str, items: Sequence[str]) -> dict[str, float
             raise ValueError(
                 f"--plant-param {item!r}: the value must be a number or null"
             ) from None
+    factory, keys = _plant_factory(plant_name)  # an unknown plant fails with or without params
     if out:
         track = Track.from_curves([], [10.0], name="plant-param-check")
+        unknown = sorted(set(out) - set(keys))
         try:
-            make_plant(plant_name, track, **out)
+            factory(track=track, **out)
         except ValueError as err:
             raise ValueError(f"--plant-param for plant {plant_name!r}: {err}") from None
         except TypeError:
+            if unknown:
+                raise ValueError(
+                    f"--plant-param for plant {plant_name!r}: unknown key(s) {unknown}; "
+                    f"accepted: {', '.join(keys)}"
+                ) from None
             nulls = sorted(k for k, v in out.items() if v is None)
             raise ValueError(
                 f"--plant-param for plant {plant_name!r}: {', '.join(nulls)} cannot be null; "
@@ -614,7 +639,12 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    ap.add_argument("--plant", default="pacejka", help="plant to calibrate on (default pacejka)")
+    ap.add_argument(
+        "--plant",
+        default="pacejka",
+        help="plant to calibrate on: an option of the app's plant group, a plugin package's "
+        "included (python -m mpcil.run --help lists them; default pacejka)",
+    )
     which = ap.add_mutually_exclusive_group()
     which.add_argument(
         "--seeds",
