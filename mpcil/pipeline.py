@@ -242,6 +242,7 @@ def _rollout_frame(rollouts: list[Any]) -> Any:
 
 
 def _provenance() -> dict[str, Any]:
+    from mpcil.plugins import installed
     from mpcil.tracking import git_info, library_versions
 
     return {
@@ -249,6 +250,7 @@ def _provenance() -> dict[str, Any]:
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "libraries": library_versions(),
+        "plugins": installed(),  # every installed mpcil plugin package and its version
     }
 
 

@@ -6,7 +6,8 @@ interpreter's site-packages, not the outer venv's (where mpcil, torch and hydra 
 venv also gets a ``.pth`` file that adds the running interpreter's site directories with
 ``site.addsitedir`` (their own ``.pth`` files, e.g. an editable mpcil, are processed too). The
 venv's own site-packages comes first on ``sys.path``: what is installed into it shadows the
-outer environment. pip is the running interpreter's (``pip --python <venv>``), which saves the
+outer environment; then the repository of these tests, so that the mpcil under test is the one
+imported (an editable install elsewhere, e.g. of another checkout, does not shadow it). pip is the running interpreter's (``pip --python <venv>``), which saves the
 ~13 s of ``ensurepip``; installs use ``--no-deps --no-build-isolation --no-index`` (nothing is
 downloaded) and ``--ignore-installed``.
 """
@@ -61,8 +62,10 @@ class Venv:
         # --system-site-packages already covers the running interpreter's.
         in_venv = sys.prefix != sys.base_prefix
         outer = [p for p in site.getsitepackages() if in_venv and Path(p).is_dir()]
+        # The repository comes first: the venv runs the mpcil under test (the checkout these
+        # tests belong to), whichever mpcil the outer environment has installed.
         (self.site_packages / "_outer_environment.pth").write_text(
-            "".join(f"import site; site.addsitedir({p!r})\n" for p in outer)
+            f"{REPO}\n" + "".join(f"import site; site.addsitedir({p!r})\n" for p in outer)
         )
 
     def pip_install(self, *targets: str | Path) -> None:

@@ -59,9 +59,10 @@ CHECK = textwrap.dedent("""
     lap = Trajectory(t=t, beta=z, yaw_rate=z, sigma=13.9 * t, d=d, phi=z, delta=z, a_y=z)
     ctx = metrics.MetricContext([lap], SimpleNamespace(laps=[lap], track=None))
     src = {n: s for n, s, _ in metrics.describe()}
+    from mpcil.plugins import installed  # what a run's provenance.json records
     print(json.dumps({"names": metrics.names(), "source": src.get("ttlc"),
                       "values": metrics.compute(ctx, ["ttlc"]),
-                      "listing": metrics.format_listing()}))
+                      "listing": metrics.format_listing(), "plugins": installed()}))
 """)
 
 
@@ -79,3 +80,7 @@ def test_installed_plugin_is_discovered_and_computed(plugin_venv, tmp_path):
     assert vals["ttlc_min"] == pytest.approx(ref.min())
     assert vals["ttlc_p5"] == pytest.approx(np.percentile(ref, 5))
     assert "ttlc" in out["listing"] and "mpcil-ttlc" in out["listing"]
+    # a metric-only package: its entry point, no config options
+    assert out["plugins"] == {
+        "mpcil-ttlc": {"version": "0.1.0", "entry_points": ["mpcil.metrics:ttlc"]}
+    }

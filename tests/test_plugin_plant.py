@@ -315,6 +315,64 @@ def test_app_composes_and_lists_the_option_and_the_metric(plugin_venv, tmp_path)
     assert "mpcil-kinematic-plant" in line and "Peak |a_y|" in line
 
 
+def test_calibrate_takes_the_apps_plant_options(plugin_venv, tmp_path):
+    """The run's hint ("run python -m mpcil.human.calibrate --plant kinematic") works: the
+    calibration resolves --plant through the app's config, the plugin's option included (it
+    used to fail with "unknown plant 'kinematic'; accepted: bicycle, commonroad, pacejka")."""
+    proc = plugin_venv.run(
+        [
+            str(plugin_venv.python),
+            "-m",
+            "mpcil.human.calibrate",
+            "--plant",
+            "kinematic",
+            "--plant-param",
+            "steer_lag=0.12",
+            "--check",
+            "--entry",
+            "pacejka",
+            "--seeds",
+            "0",
+            "--n-laps",
+            "2",
+        ],
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert proc.stdout.startswith("entry 'pacejka' on seeds 0 (loss ")
+    assert "noise-free driver comes to rest:" in proc.stdout
+    bad = plugin_venv.run(
+        [str(plugin_venv.python), "-m", "mpcil.human.calibrate", "--plant", "kinematik"],
+        cwd=tmp_path,
+    )
+    assert bad.returncode == 2
+    assert (
+        bad.stderr.strip()
+        .splitlines()[-1]
+        .endswith(
+            "error: --plant kinematik: plant=kinematik: no such option (did you mean kinematic?); "
+            "accepted: bicycle, commonroad, kinematic, pacejka"
+        )
+    )
+
+
+def test_provenance_lists_the_plugin_package_and_its_version(plugin_venv, tmp_path):
+    """What a run records in provenance.json: the installed plugin package, found both by its
+    metric's entry point and by its search-path plugin's config options."""
+    proc = plugin_venv.run_python(
+        "import json; from mpcil.plugins import installed; print(json.dumps(installed()))",
+        cwd=tmp_path,
+    )
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {
+        "mpcil-kinematic-plant": {
+            "version": "0.1.0",
+            "entry_points": ["mpcil.metrics:peak_lateral_acceleration"],
+            "config": ["pkg://mpcil_kinematic_plant.conf"],
+            "groups": ["plant"],
+        }
+    }
+
+
 @pytest.mark.slow
 def test_human_row_on_plant_kinematic(plugin_venv, tmp_path, mlflow_uri):
     """The Human row at budget=smoke on the installed plant (the synthetic human drives it, the
@@ -340,9 +398,15 @@ def test_human_row_on_plant_kinematic(plugin_venv, tmp_path, mlflow_uri):
         timeout=600,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    (run,) = Tracker(mlflow_uri, "kinematic").search()
+    tracker = Tracker(mlflow_uri, "kinematic")
+    (run,) = tracker.search()
     assert run.info.status == "FINISHED" and run.data.params["plant"] == "kinematic"
     m = run.data.metrics
     assert m["off_road"] == 0
     # gentle curves at 50 km/h: about 1 m/s^2, far below 0.5 mu g = 4.4 m/s^2
     assert 0.5 < m["peak_lateral_acceleration"] < 0.5 * 0.9 * 9.81
+    # the run records the plugin package it depends on
+    prov = tracker.client.download_artifacts(run.info.run_id, "provenance.json", str(tmp_path))
+    plugins = json.loads(Path(prov).read_text())["plugins"]
+    assert plugins["mpcil-kinematic-plant"]["version"] == "0.1.0"
+    assert plugins["mpcil-kinematic-plant"]["groups"] == ["plant"]
