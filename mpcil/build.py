@@ -182,6 +182,9 @@ def typed_key(raw: Mapping[str, Any], path: str) -> str:
     Args:
         raw: the unresolved config as plain dicts and lists.
         path: a dotted key of it (list items by index).
+
+    Returns:
+        The dotted key to name in a message.
     """
     seen = {path}
     while True:
@@ -406,6 +409,13 @@ def plant_factory(option: str) -> tuple[functools.partial, list[str]]:
     The option is composed as the app composes it (:func:`mpcil.preflight.compose_job`), so
     every option on the config search path is one: mpcil's, a plugin package's (a Hydra
     search-path plugin) and a ``hydra.searchpath`` directory's alike.
+
+    Args:
+        option: an option of the ``plant`` group, e.g. ``pacejka``.
+
+    Returns:
+        ``(factory, keys)``: the partial of the plant's class with the node's values, and the
+        node's keys (``_target_`` aside).
 
     Raises:
         ConfigError: no such option (one line naming the options there are), or a node that

@@ -168,8 +168,16 @@ def _matches(value: Any, tp: Any) -> bool | None:
 
 
 def did_you_mean(word: str, candidates: Iterable[str], prefix: str = "") -> str:
-    """`` (did you mean a or b?)`` naming the close matches of ``word`` among ``candidates``
-    (:func:`difflib.get_close_matches`, each shown with ``prefix``), or ``""`` if none is close.
+    """The close matches of ``word`` among ``candidates`` for a message.
+
+    Args:
+        word: what the user typed (a key, an option, a value).
+        candidates: what is accepted.
+        prefix: put before each match shown (e.g. the node's path ``plant.``).
+
+    Returns:
+        `` (did you mean a or b?)`` (:func:`difflib.get_close_matches`, at most 3), or ``""``
+        if none is close.
     """
     close = difflib.get_close_matches(word, sorted(set(candidates)), n=3, cutoff=0.6)
     return f" (did you mean {' or '.join(prefix + c for c in close)}?)" if close else ""

@@ -465,6 +465,15 @@ def read_runs(
     """FINISHED row runs matching ``where`` (and among ``run_ids``), and per condition the rows
     with any run at all.
 
+    Args:
+        tracker: the experiment's tracker.
+        where: param -> value filters (``--where``, ``condition`` aside).
+        run_ids: only these runs (one sweep's), or None for all.
+
+    Returns:
+        ``(records, attempted)``: the FINISHED runs' records, and per condition the rows with
+        any run.
+
     Raises:
         ValueError: a filter names a param no run has, or the filters keep no FINISHED run
             (:func:`mpcil.where.check_where`).

@@ -46,7 +46,11 @@ def _is_mpcil_group(group: str) -> bool:
 
 
 def entry_point_plugins() -> dict[str, dict[str, Any]]:
-    """Distributions with entry points in mpcil's groups -> version and ``group:name`` list."""
+    """The distributions with entry points in mpcil's groups.
+
+    Returns:
+        Name -> ``{"version", "entry_points"}`` (``group:name`` labels).
+    """
     out: dict[str, dict[str, Any]] = {}
     for dist in metadata.distributions():
         labels = [f"{ep.group}:{ep.name}" for ep in dist.entry_points if _is_mpcil_group(ep.group)]
@@ -145,8 +149,12 @@ def _search_path_plugins() -> Iterator[Any]:
 
 
 def config_plugins() -> dict[str, dict[str, Any]]:
-    """Distributions whose search-path plugin adds options to mpcil's config groups -> version,
-    the search-path entries and the groups they add to."""
+    """The distributions whose search-path plugin adds options to mpcil's config groups.
+
+    Returns:
+        Name -> ``{"version", "config", "groups"}``: the version (None if no distribution owns
+        the plugin), the search-path entries and the groups they add options to.
+    """
     groups = _mpcil_groups()
     out: dict[str, dict[str, Any]] = {}
     for plugin in _search_path_plugins():
@@ -167,9 +175,13 @@ def config_plugins() -> dict[str, dict[str, Any]]:
 
 
 def installed() -> dict[str, dict[str, Any]]:
-    """Every installed mpcil plugin package, by distribution name: ``version`` (None if it
-    cannot be told), its ``entry_points`` (``group:name``) and its ``config`` search-path entries
-    with the ``groups`` they add options to (each key only when the package has any)."""
+    """Every installed mpcil plugin package.
+
+    Returns:
+        Distribution name -> ``version`` (None if it cannot be told), its ``entry_points``
+        (``group:name``) and its ``config`` search-path entries with the ``groups`` they add
+        options to (each key only when the package has any), sorted by name.
+    """
     out = entry_point_plugins()
     for name, entry in config_plugins().items():
         have = out.setdefault(name, {"version": entry["version"]})

@@ -101,7 +101,14 @@ def split_argv(argv: Sequence[str]) -> tuple[list[str], bool, bool]:
 
 
 def prints_config(argv: Sequence[str]) -> bool:
-    """Whether the command line asks Hydra to print the composed config (``--cfg``, ``-c``)."""
+    """Whether the command line asks Hydra to print the composed config (``--cfg``, ``-c``).
+
+    Args:
+        argv: the command line after the program.
+
+    Returns:
+        True if it has ``--cfg`` or ``-c``.
+    """
     return bool(_flags(argv) & _CFG_FLAGS)
 
 
@@ -268,6 +275,12 @@ def compose_command_line(argv: Sequence[str]) -> int:
 
     What a command that only prints (``--help``, ``--info``, ``--cfg``) needs: its overrides
     compose, else the one line of :func:`compose_or_explain` instead of Hydra's own message.
+
+    Args:
+        argv: the command line after the program.
+
+    Returns:
+        The number of jobs composed.
 
     Raises:
         ConfigError: one line naming the job (in a sweep) and the override that fails.

@@ -158,8 +158,15 @@ def recompute(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The command line (module docstring); bad input is one ``error:`` line and exit code 2,
-    as in ``python -m mpcil.table`` and ``python -m mpcil.findings``."""
+    """The command line (module docstring).
+
+    Args:
+        argv: the arguments (default: ``sys.argv[1:]``).
+
+    Returns:
+        0, or 2 after one ``error:`` line for bad input (no store, an unknown run or metric),
+        as in ``python -m mpcil.table`` and ``python -m mpcil.findings``.
+    """
     from mpcil.store import reader_uri
 
     parser = argparse.ArgumentParser(

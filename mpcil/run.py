@@ -204,8 +204,12 @@ def app(cfg: DictConfig) -> float | None:
 
 
 def print_results_commands(cfg: DictConfig) -> None:
-    """The lines naming the table and the MLflow UI commands of the run's store
-    (:func:`mpcil.store.results_commands`)."""
+    """Print the lines naming the table and the MLflow UI commands of the run's store
+    (:func:`mpcil.store.results_commands`).
+
+    Args:
+        cfg: the job's config (its ``tracking`` node), inside the running app.
+    """
     cwd = HydraConfig.get().runtime.cwd
     uri = resolve_uri(cfg.tracking.uri, cwd)
     for line in results_commands(uri, str(cfg.tracking.experiment), cwd):

@@ -32,6 +32,13 @@ def reader_uri(tracking_uri: str | None, base_dir: str | os.PathLike | None = No
     ``sqlite:///mlflow.db``; a relative SQLite path is resolved against ``base_dir`` (default:
     the current directory).
 
+    Args:
+        tracking_uri: the reader's ``--tracking-uri`` (None: the default).
+        base_dir: where a relative SQLite path is (default: the current directory).
+
+    Returns:
+        The resolved URI (:func:`mpcil.tracking.resolve_uri`).
+
     Raises:
         TrackingError: a SQLite store whose file does not exist (nothing is created), or a URI
             :func:`mpcil.tracking.resolve_uri` rejects.
@@ -54,6 +61,14 @@ def open_store(
 ) -> Tracker:
     """A reader's :class:`Tracker` on an existing store and experiment (:func:`reader_uri`).
 
+    Args:
+        tracking_uri: the reader's ``--tracking-uri`` (None: the default).
+        experiment: the MLflow experiment, which must exist.
+        base_dir: where a relative SQLite path is (default: the current directory).
+
+    Returns:
+        The tracker.
+
     Raises:
         TrackingError: no such store, or no such experiment in it (one line each).
     """
@@ -74,6 +89,9 @@ def results_commands(
         uri: the tracking URI the runs went to (:func:`mpcil.tracking.resolve_uri`'d).
         experiment: the MLflow experiment.
         base_dir: the launch directory (default: the current directory).
+
+    Returns:
+        Two lines, ``mpcil: the table: ...`` and ``mpcil: the runs: ...``.
     """
     default = resolve_uri(DEFAULT_URI, base_dir)
     table = ["python", "-m", "mpcil.table"]

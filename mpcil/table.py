@@ -201,6 +201,13 @@ def collect(tracker: Tracker, where: dict[str, str] | None = None) -> list[RunRe
 
     ``backend=X`` keeps the runs of backend X and the rows without an MPC (backend ``none``).
 
+    Args:
+        tracker: the experiment's tracker.
+        where: param -> value filters (``--where``; None: all runs).
+
+    Returns:
+        The matching runs' records.
+
     Raises:
         ValueError: a filter names a param no run has, or the filters keep no run
             (:func:`mpcil.where.check_where`: one line naming what is accepted).

@@ -572,6 +572,14 @@ def build_plant(plant_name: str, track: Any, plant_kwargs: dict[str, Any] | None
     ``plant_kwargs``: any option of the app's ``plant`` group, a plugin package's included
     (:func:`mpcil.build.plant_factory`).
 
+    Args:
+        plant_name: an option of the app's ``plant`` group.
+        track: the road.
+        plant_kwargs: values overriding the option's keys.
+
+    Returns:
+        The plant.
+
     Raises:
         ValueError: no such option (one line naming the options there are), or parameters the
             plant rejects (its own message).
