@@ -25,6 +25,7 @@ from mpcil.configcheck import ConfigError, did_you_mean
 __all__ = [
     "CONFIG_DIR",
     "check_command_line",
+    "check_modes",
     "compose",
     "compose_command_line",
     "compose_job",
@@ -98,6 +99,37 @@ def split_argv(argv: Sequence[str]) -> tuple[list[str], bool, bool]:
         elif not arg.startswith("-"):
             overrides.append(arg)
     return overrides, multirun, info
+
+
+_MODES = {
+    "-m": "-m",
+    "--multirun": "-m",
+    "-c": "--cfg",
+    "--cfg": "--cfg",
+    "-i": "--info",
+    "--info": "--info",
+    "-sc": "--shell-completion",
+    "--shell-completion": "--shell-completion",
+}
+"""Hydra's modes, of which a command line takes one."""
+
+
+def check_modes(argv: Sequence[str]) -> None:
+    """Hydra runs one of ``-m``, ``--cfg``, ``--info``, ``--shell-completion`` (it raises a
+    ValueError with a traceback for two): one line instead.
+
+    Args:
+        argv: the command line after the program.
+
+    Raises:
+        ConfigError: two of them on the command line.
+    """
+    modes = list(dict.fromkeys(_MODES[f] for f in _flags(argv) if f in _MODES))
+    if len(modes) > 1:
+        raise ConfigError(
+            f"{' and '.join(sorted(modes))} do not combine; accepted: one of -m, --cfg, --info, "
+            "--shell-completion (--cfg job shows one job: give it that job's overrides)"
+        )
 
 
 def prints_config(argv: Sequence[str]) -> bool:
@@ -285,6 +317,7 @@ def compose_command_line(argv: Sequence[str]) -> int:
     Raises:
         ConfigError: one line naming the job (in a sweep) and the override that fails.
     """
+    check_modes(argv)
     overrides, multirun, _ = split_argv(argv)
     jobs = job_overrides(overrides, multirun)
     for i, job in enumerate(jobs):
@@ -312,6 +345,7 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
     """
     from mpcil.build import validate
 
+    check_modes(argv)
     overrides, multirun, info = split_argv(argv)
     if info and not prints_config(argv):
         if not _flags(argv) & _UNCOMPOSED_FLAGS:

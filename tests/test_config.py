@@ -274,7 +274,9 @@ def test_preflight_counts_every_job_of_a_sweep() -> None:
     with pytest.raises(ConfigError, match=r"^seed=-1 must be an integer"):
         check_command_line(["--cfg", "job", "seed=-1"])
     assert check_command_line(["--cfg", "job", "budget=smoke"]) == 1
-    assert check_command_line(["-m", "--cfg", "job", "seed=0,1"]) == 2
+    # Hydra runs one mode: two are one line here, not its ValueError's traceback
+    with pytest.raises(ConfigError, match=r"^--cfg and -m do not combine; accepted: one of -m,"):
+        check_command_line(["-m", "--cfg", "job", "seed=0,1"])
     # --help and --info only compose (an override that does not is mpcil's line); --version
     # and shell completion are not about the config
     assert check_command_line(["--help", "seed=-1"]) == 0

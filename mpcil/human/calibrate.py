@@ -320,10 +320,11 @@ def calibrate(
     for every statistic; each stage starts from the previous stage's best. The result is the
     evaluation with the lowest full loss. Each evaluation drives ``n_laps`` laps per driver
     seed in ``seeds`` and the loss judges the mean over the seeds (:func:`evaluate`).
-    ``track`` defaults to ``Track.paper()``; ``plant_kwargs`` are the plant's parameters
-    (e.g. ``{"yaw_gain_mismatch": 0.1}``); ``history_path`` (optional) receives one JSON line
-    per evaluation; ``command`` is recorded as the command that made the record. Returns the
-    calibration record (what :func:`write` stores)."""
+    ``plant_name`` is an option of the app's ``plant`` group (a plugin package's included:
+    :func:`build_plant`); ``track`` defaults to ``Track.paper()``; ``plant_kwargs`` are the
+    plant's parameters (e.g. ``{"yaw_gain_mismatch": 0.1}``); ``history_path`` (optional)
+    receives one JSON line per evaluation; ``command`` is recorded as the command that made the
+    record. Returns the calibration record (what :func:`write` stores)."""
     from scipy.optimize import minimize
     from scipy.stats import qmc
 
