@@ -37,6 +37,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from mpcil.search import Search, best_line, best_trial, search_of, tag_best
+from mpcil.store import results_commands
 from mpcil.tracking import (
     JOB_FILE,
     PARENT_ENV,
@@ -154,6 +155,8 @@ class MLflowSweepCallback(Callback):
             )
             search = None
         close_sweep(info, sweep_dir, recap="BasicLauncher" not in launcher, search=search)
+        for line in results_commands(info["uri"], info["experiment"], config.hydra.runtime.cwd):
+            print(line, flush=True)
 
 
 def close_sweep(
