@@ -242,6 +242,7 @@ def _rollout_frame(rollouts: list[Any]) -> Any:
 
 
 def _provenance() -> dict[str, Any]:
+    from mpcil.numerics import numeric_environment
     from mpcil.plugins import installed
     from mpcil.tracking import git_info, library_versions
 
@@ -251,6 +252,7 @@ def _provenance() -> dict[str, Any]:
         "platform": platform.platform(),
         "libraries": library_versions(),
         "plugins": installed(),  # every installed mpcil plugin package and its version
+        "numerics": numeric_environment(),  # CPU, BLAS path, threads, compiled paths
     }
 
 

@@ -165,6 +165,10 @@ def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
     assert config["row"] == "row4_nnmpc_sl_rate" and "hydra" not in config
     prov = json.loads(get("provenance.json").read_text())
     assert set(prov["git"]) == {"commit", "dirty"} and prov["libraries"]["torch"]
+    numerics = prov["numerics"]  # what the bits depend on (docs/development.md)
+    assert numerics["cpu"] and numerics["torch_threads"] == 1  # the app's one torch thread
+    assert numerics["blas_env"]["MKL_NUM_THREADS"] == "1"  # the test's environment, recorded
+    assert isinstance(numerics["compiled_network"], bool)
     data = json.loads(get("dataset.json").read_text())
     assert data["laps"] == 4 and data["digest"] == tags["mpcil.demos_digest"]
     roll = pd.read_csv(get("rollout.csv"))
