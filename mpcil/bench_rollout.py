@@ -1,5 +1,5 @@
 """``python -m mpcil.bench --rollout``: the time of one closed-loop step, split into the MPC solve
-and everything else (DESIGN.md, "Training is solver-bound").
+and everything else (target: the rest at most half the solve, docs/benchmarks.md#targets).
 
 For every policy of Table 1 (``nn``/delta, ``mpc``/delta, ``nnmpc``/delta, ``nnmpc``/delta_rate
 at 30 m and 9.72 m) on the default ``pacejka`` plant and every batch size it measures, in one run

@@ -437,7 +437,7 @@ FINDINGS: tuple[Finding, ...] = (
         diagnostics=(
             # causal confusion: the 9.72 m setpoints follow the current pose more closely ...
             gt(m("5", "diag/sl_gain_d"), m("4", "diag/sl_gain_d")),
-            # ... but an under-fitted network does worse than copying the pose (issue 9)
+            # ... but an under-fitted network does worse than copying the pose
             lt(m("5", "diag/sl_r2_d"), m("5", "diag/sl_r2_d_copy")),
         ),
     ),

@@ -9,7 +9,7 @@ Google-style when it exists and, for a function, has an ``Args:`` section if the
 parameters (other than ``self`` / ``cls``; an ``__init__`` may document them in the class
 docstring instead) and a ``Returns:`` (or ``Yields:``) section if it returns a value. A
 property or a class needs a docstring only. tests/test_habits.py uses :func:`check` on the
-public API that DESIGN.md and issue 11 name.
+public API (docs/architecture.md, docs/development.md).
 """
 
 from __future__ import annotations

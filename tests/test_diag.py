@@ -1,4 +1,4 @@
-"""The diag/ metrics (issue 9, item 3): known answers, autograd vs finite differences, and what
+"""The diag/ metrics: known answers, autograd vs finite differences, and what
 a trained row logs."""
 
 from __future__ import annotations

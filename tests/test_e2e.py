@@ -109,7 +109,7 @@ def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
         p["budget"],
     ) == ("nnmpc", "sl", "delta_rate", "pacejka", "qp", "0", "smoke")
     assert float(p["d_la"]) == 30.0
-    # every config value is a param, overrides included (issue 8)
+    # every config value is a param, overrides included
     assert p["budget.ol_epochs"] == "3" and float(p["policy.lr"]) == 3e-4
     assert p["plant.steer_rate_limit"] == "none" and p["policy.mpc.lane_penalty_l1"] == "100.0"
     tags = run.data.tags
@@ -122,7 +122,7 @@ def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
         assert key in m and math.isfinite(m[key]), key
     assert m["ol_error_std"] >= 0 and m["off_road"] >= 0 and m["srr"] >= 0
     assert 0 <= m["cl_likelihood"] < 10
-    # the diagnostics of an NN-MPC SL row (issue 9 item 3; docs/metrics.md)
+    # the diagnostics of an NN-MPC SL row (docs/metrics.md)
     for key in (
         "diag/sl_r2_d",
         "diag/sl_r2_d_copy",
@@ -223,7 +223,7 @@ def test_a_bad_demos_file_is_one_clear_error(python, python_env, workdir, mlflow
 def test_recompute_adds_a_new_metric_and_reproduces_the_logged_ones(
     smoke_row: Launch, tmp_path: Path
 ) -> None:
-    """A finished run's metrics are recomputed from its artifacts alone (issue 8, item 7)."""
+    """A finished run's metrics are recomputed from its artifacts alone."""
     from mpcil.metrics import registry
     from mpcil.recompute import recompute
 

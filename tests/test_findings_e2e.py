@@ -1,6 +1,6 @@
 """End to end at budget=smoke: a sweep's parent run holds the findings report when the sweep
-ends, and ``python -m mpcil.findings`` prints a verdict with numbers for every claim (issue 9
-item 4). Rows 1, 2 and the Human row over two seeds: F1 and F2 are decided on their numbers,
+ends, and ``python -m mpcil.findings`` prints a verdict with numbers for every claim
+(docs/findings.md). Rows 1, 2 and the Human row over two seeds: F1 and F2 are decided on their numbers,
 the claims on rows this sweep did not run are undetermined for that reason."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The findings' predicates on synthetic run records with known verdicts (issue 9 item 4).
+"""The findings' predicates on synthetic run records with known verdicts.
 
 Every finding is shown to hold, to fail and to be undetermined (a missing row, too few seeds,
 seeds straddling its threshold), from per-seed values written here by hand.

@@ -1,4 +1,4 @@
-"""The codebase's habits (issue 11): Google-style docstrings on the public API, one meaning per
+"""The codebase's habits: Google-style docstrings on the public API, one meaning per
 public name."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from docstring_coverage import check, definitions
 ROOT = Path(__file__).resolve().parents[1]
 
 PUBLIC_API = [
-    # the MPC layer (DESIGN.md) and its backends' entry points
+    # the MPC layer (docs/architecture.md, Public API) and its backends' entry points
     "mpcil.mpc.layer.MPCLayer",
     "mpcil.mpc.layer.MPCLayer.__init__",
     "mpcil.mpc.layer.MPCLayer.forward",

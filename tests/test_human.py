@@ -260,7 +260,7 @@ def test_default_demonstrations_reproduce_the_calibration(tmp_path) -> None:
         assert rec["spread"][t.key] == pytest.approx(cal.spread(per_seed)[t.key], rel=1e-12)
         assert rec["pass"][t.key] == (abs(mean[t.key] - t.paper) <= t.tolerance + 1e-12)
     assert rec["achieved"]["late_corrections"] <= cal.REST_ALLOWED
-    # the mean over the seeds within DESIGN.md's tolerance of the paper's human row
+    # the mean over the seeds within the calibration tolerance of the paper's human row (docs/human.md)
     for t in cal.targets():
         assert abs(mean[t.key] - t.paper) <= t.tolerance + 1e-12, t.key
 

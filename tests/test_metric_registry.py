@@ -70,7 +70,7 @@ def test_a_metric_name_means_one_thing():
 
 
 def test_the_old_srr_name_is_a_deprecated_alias_of_the_signal_function():
-    """DESIGN.md's public API lists ``mpcil.metrics.srr(wheel_angle_rad, dt, ...)``."""
+    """The stable public API (docs/architecture.md) lists ``mpcil.metrics.srr(wheel_angle_rad, dt, ...)``."""
     from mpcil import metrics
 
     with pytest.deprecated_call(match="srr_per_minute"):

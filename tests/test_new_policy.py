@@ -1,4 +1,4 @@
-"""A new policy is one module and one YAML: nothing in mpcil changes (issue 8, item 3).
+"""A new policy is one module and one YAML: nothing in mpcil changes.
 
 The module is a Policy subclass; the YAML names it in ``_target_`` and lives in a config
 directory added with Hydra's ``hydra.searchpath`` (a package would ship a search-path plugin

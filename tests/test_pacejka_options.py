@@ -1,4 +1,4 @@
-"""The pacejka plant's open choices as parameters (issue 9): the steering rate limit can be
+"""The pacejka plant's open choices as parameters: the steering rate limit can be
 switched off, and a yaw-rate gain mismatch against the MPC model f can be dialled in."""
 
 import math

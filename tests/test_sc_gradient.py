@@ -193,7 +193,7 @@ def reference_case(name: str) -> dict[str, np.ndarray]:
 
     kind, action, d_la, plant_name = REF_CASES[name]
     track = Track.paper()
-    # the plant the reference was made on (before issue 9's defaults: rate limit, no mismatch)
+    # the plant the reference was made on (the defaults until 2026-12-15: rate limit, no mismatch)
     old = {"steer_rate_limit": 0.8, "yaw_gain_mismatch": 0.0} if plant_name == "pacejka" else {}
     plant = make_plant(plant_name, track, **old)
     kw = {} if kind == "nn" else {"d_la": d_la, "backend": "qp"}

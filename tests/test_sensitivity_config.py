@@ -1,5 +1,5 @@
 """experiment=sensitivity composes: every job passes mpcil's preflight, each factor changes what
-it claims to change, and the paired-seed variant pairs the seeds (issue 9 item 5; nothing runs).
+it claims to change, and the paired-seed variant pairs the seeds (nothing runs).
 """
 
 from __future__ import annotations

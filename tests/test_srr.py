@@ -25,7 +25,7 @@ def test_reexported_from_package():
 
 
 def test_design_known_answer_unfiltered():
-    # DESIGN.md: 3 reversals in 7 s (duration = (n - 1) dt) = 25.714 per minute
+    # docs/metrics.md's known answer: 3 reversals in 7 s (duration = (n - 1) dt) = 25.714 per minute
     x = rad([0, 6, 2, 8, 7, 1, 3, 0])
     assert steering_reversals(x, 1.0, gap_deg=5.0, cutoff_hz=None) == 3
     assert srr_per_minute(x, 1.0, gap_deg=5.0, cutoff_hz=None) == pytest.approx(

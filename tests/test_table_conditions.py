@@ -1,5 +1,5 @@
 """Table 1 over a sensitivity study: every demonstration seed counts, conditions never mix,
-``--where condition=X`` picks one (issue 9 item 5). Before this, the newest run per training
+``--where condition=X`` picks one. Before this, the newest run per training
 seed hid the other demonstration seeds, and the conditions' runs were mixed by age."""
 
 from __future__ import annotations

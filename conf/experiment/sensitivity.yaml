@@ -1,5 +1,5 @@
 # @package _global_
-# The sensitivity study of issue 9 (docs/findings.md): Table 1's rows over the choices the paper
+# The sensitivity study (docs/findings.md): Table 1's rows over the choices the paper
 # leaves open, one factor at a time against the baseline, 3 training seeds x 3 demonstration
 # seeds, as ONE sweep (one MLflow parent run; python -m mpcil.findings --by condition reads it):
 #

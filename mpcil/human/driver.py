@@ -1,4 +1,4 @@
-"""The synthetic human driver that produces the demonstrations (paper sec. 4.1; DESIGN.md).
+"""The synthetic human driver that produces the demonstrations (paper sec. 4.1).
 
 A stochastic lane-keeping driver built from the driver-modelling literature (docs/human.md):
 

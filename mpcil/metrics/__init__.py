@@ -9,8 +9,8 @@
 A name means one thing: ``get(name)`` is the registered metric (it takes a
 :class:`MetricContext`); the signal functions it is built from carry their own names
 (:func:`srr_per_minute`, :func:`lateral_jerk_signal`, :func:`steering_reversals`).
-``metrics.srr`` is a deprecated alias of :func:`srr_per_minute`, kept because DESIGN.md's
-public API names it. See docs/metrics.md (definitions) and docs/plugins.md (adding a metric from
+``metrics.srr`` is a deprecated alias of :func:`srr_per_minute`, kept because mpcil's
+stable public API names it (docs/architecture.md). See docs/metrics.md (definitions) and docs/plugins.md (adding a metric from
 another package).
 """
 
@@ -53,7 +53,7 @@ __all__ = [
 ]
 
 _DEPRECATED = {"srr": srr_per_minute}
-"""Old names of the signal functions that DESIGN.md's public API still lists."""
+"""Old names of the signal functions that mpcil's stable public API still lists (docs/architecture.md)."""
 
 
 def __getattr__(name: str) -> Any:

@@ -1,4 +1,4 @@
-"""The ``diag/`` metrics: diagnostics that explain Table 1's numbers (issue 9, docs/metrics.md).
+"""The ``diag/`` metrics: diagnostics that explain Table 1's numbers (docs/metrics.md).
 
 Importing this module registers them, after the built-ins, in this order: the setpoint network
 (:mod:`mpcil.metrics.diag_sl`), the MPC (:mod:`mpcil.metrics.diag_mpc`) and the closed loop

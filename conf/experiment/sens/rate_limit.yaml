@@ -1,6 +1,6 @@
 # @package _global_
 # Sensitivity factor (docs/findings.md, docs/choices.md): the pacejka plant with the steering rate
-# limit mpcil had before issue 9 (0.8 rad/s at the road wheel, which the paper does not state);
+# limit mpcil had until 2026-12-15 (0.8 rad/s at the road wheel, which the paper does not state);
 # the lag is kept. The same calibrated driver drives it, so the demonstrations change too.
 condition: rate_limit
 plant:
