@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import collections
+import re
 from pathlib import Path
 
 import pytest
@@ -118,3 +119,84 @@ def test_no_two_public_classes_share_a_name() -> None:
             if isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
                 where[node.name].append(str(path.relative_to(ROOT)))
     assert {k: v for k, v in where.items() if len(v) > 1} == {}
+
+
+# What a user of the repository cannot follow: the project's internal design file, a folder
+# beside the repository, and the numbers of its internal work items. The patterns are built from
+# pieces so that this file does not match them itself (it is scanned like every other).
+_PLACES = ("README.md", "docs", "mpcil", "conf", "plugins", "tests")
+_SKIP_DIRS = {"__pycache__", ".pytest_cache", ".mypy_cache", ".ruff_cache", "build", "dist"}
+_ISSUE = "iss" + "ue"
+_UNFOLLOWABLE = [
+    ("the design file", re.compile("DES" + r"IGN\.md")),
+    ("a folder outside the repository", re.compile(r"\.\./shar" + r"ed|(?<![\w/.-])shar" + "ed/")),
+    ("an internal work item", re.compile(r"\b[Ii]" + _ISSUE[1:] + r"s?\s?#?\d+")),
+    ("an internal work item", re.compile(r"\b(?:[Tt]his|[Tt]hat) " + _ISSUE + r"\b")),
+    ("an internal work item", re.compile(r"\breview " + r"items?\b")),
+    ("an internal work item", re.compile(r"\b(?:[Tt]ask|[Ss]top) " + r"\d+\b")),
+]
+# another project's tracker, named with its repository: "owner/name issues #1918"
+_EXTERNAL = re.compile(r"[\w.-]+/[\w.-]+\s+$")
+# known and left: the source label of finding Q1 is printed by ``python -m mpcil.findings``
+# (a string, not a comment), and docs/data/ holds a stored copy of that output
+_ALLOWED = {
+    ("mpcil/findings_rules.py", _ISSUE + " 9 item 6 (mpcil's row 9"),
+    ("docs/data/sensitivity_second_run.md", _ISSUE + " 9 item 6 (mpcil's row 9"),
+}
+
+
+def _text_files() -> list[Path]:
+    out = []
+    for place in _PLACES:
+        top = ROOT / place
+        paths = [top] if top.is_file() else sorted(p for p in top.rglob("*") if p.is_file())
+        for p in paths:
+            rel = p.relative_to(ROOT).parts
+            if _SKIP_DIRS.intersection(rel) or any(part.endswith(".egg-info") for part in rel):
+                continue
+            out.append(p)
+    return out
+
+
+def _unfollowable(rel: str, line: str) -> list[str]:
+    found = []
+    for what, pattern in _UNFOLLOWABLE:
+        for m in pattern.finditer(line):
+            if "#" in m.group() and _EXTERNAL.search(line[: m.start()]):
+                continue
+            if any(rel == f and phrase in line for f, phrase in _ALLOWED):
+                continue
+            found.append(f"{what}: {m.group()!r}")
+    return found
+
+
+def test_docs_and_code_cite_nothing_a_user_does_not_have() -> None:
+    """README, docs, code, config and tests name no internal design file, outside folder or
+    internal work-item number: a sentence states the fact (and where docs/ documents it)."""
+    bad = []
+    for path in _text_files():
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            continue
+        rel = path.relative_to(ROOT).as_posix()
+        for no, line in enumerate(text.splitlines(), 1):
+            bad += [f"{rel}:{no}: {hit}: {line.strip()[:120]}" for hit in _unfollowable(rel, line)]
+    assert not bad, "references a user cannot follow (state the fact instead):\n" + "\n".join(bad)
+
+
+def test_the_reference_check_sees_each_kind() -> None:
+    """The patterns catch what they are for and let an external tracker through."""
+    samples = {
+        "see DES" + "IGN.md's target": 1,
+        "data in ../shar" + "ed/data": 1,
+        "see shar" + "ed/DES" + "IGN.md": 2,
+        "the defaults of " + _ISSUE + " 9": 1,
+        "(" + _ISSUE.capitalize() + " #11)": 1,
+        "as this " + _ISSUE + "'s review said": 1,
+        "facebookresearch/hydra " + _ISSUE + "s #1918, #2851": 0,
+        "hydra.sweep.dir=/shared/mpcil/multirun": 0,
+        "the issue at hand is the solver": 0,
+    }
+    for line, hits in samples.items():
+        assert len(_unfollowable("x.md", line)) == hits, line
