@@ -135,7 +135,7 @@ _UNFOLLOWABLE = [
     ("an internal work item", re.compile(r"\breview " + r"items?\b")),
     ("an internal work item", re.compile(r"\b(?:[Tt]ask|[Ss]top) " + r"\d+\b")),
 ]
-# another project's tracker, named with its repository: "owner/name issues #1918"
+# another project's tracker, named with its repository: "owner/name issues #N"
 _EXTERNAL = re.compile(r"[\w.-]+/[\w.-]+\s+$")
 # known and left: the source label of finding Q1 is printed by ``python -m mpcil.findings``
 # (a string, not a comment), and docs/data/ holds a stored copy of that output
@@ -195,7 +195,7 @@ def test_the_reference_check_sees_each_kind() -> None:
         "(" + _ISSUE.capitalize() + " #11)": 1,
         "as this " + _ISSUE + "'s review said": 1,
         "facebookresearch/hydra " + _ISSUE + "s #1918, #2851": 0,
-        "hydra.sweep.dir=/shared/mpcil/multirun": 0,
+        "hydra.sweep.dir=/shar" + "ed/mpcil/multirun": 0,
         "the issue at hand is the solver": 0,
     }
     for line, hits in samples.items():
