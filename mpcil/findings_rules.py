@@ -482,7 +482,7 @@ FINDINGS: tuple[Finding, ...] = (
         "DAgger cures NN + BC's covariate shift (beyond the paper)",
         "The NN trained by DAgger (the synthetic human relabels the states the policy visits) "
         "stays on the road with a higher CL likelihood than BC alone.",
-        "issue 9 item 6 (mpcil's row 9; not a claim of the paper)",
+        "mpcil's row 9; not a claim of the paper",
         (
             eq(m("9", OFF), 0),
             gt(m("9", CL), m("1", CL)),

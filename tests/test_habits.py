@@ -137,12 +137,8 @@ _UNFOLLOWABLE = [
 ]
 # another project's tracker, named with its repository: "owner/name issues #N"
 _EXTERNAL = re.compile(r"[\w.-]+/[\w.-]+\s+$")
-# known and left: the source label of finding Q1 is printed by ``python -m mpcil.findings``
-# (a string, not a comment), and docs/data/ holds a stored copy of that output
-_ALLOWED = {
-    ("mpcil/findings_rules.py", _ISSUE + " 9 item 6 (mpcil's row 9"),
-    ("docs/data/sensitivity_second_run.md", _ISSUE + " 9 item 6 (mpcil's row 9"),
-}
+_ALLOWED: set[tuple[str, str]] = set()
+"""(file, phrase) pairs left on purpose; none today."""
 
 
 def _text_files() -> list[Path]:
