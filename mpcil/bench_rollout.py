@@ -193,7 +193,7 @@ def step_path(policy: Any, batch: int) -> str:
     from mpcil import rollout
 
     layer = getattr(policy, "mpc", None)
-    recorder = rollout._RecordedMPC(layer) if layer is not None else None
+    recorder = rollout.RecordedMPC(layer) if layer is not None else None
     step = rollout.numpy_step(policy, batch, recorder)
     return "torch" if step is None else str(step.path)
 

@@ -10,11 +10,14 @@
   for ``action="delta"`` and all 6 (delta included, integrated exactly by both) for
   ``"delta_rate"``. The forward loop builds no graph; the backward is batched over all the
   steps (the model's Jacobians in one call, the policy replayed once on all visited states, the
-  adjoint recursion in numpy), see :class:`_Rollout`. For the MPC and NN-MPC policies the
-  forward loop runs no torch operation per step, for the NN policy one (its last layer)
-  (:func:`numpy_step`: the same numbers in numpy and C: :mod:`mpcil.features_c`,
-  :mod:`mpcil.mlp_c`), and the NN-MPC and NN backwards replay the network from the recorded
-  features, their VJP in C (:meth:`_SetpointStep.replay`, :meth:`_FeatureNetStep.replay`).
+  adjoint recursion in numpy), see :class:`_Rollout`. A policy may step the forward loop in
+  numpy through its own hook (:meth:`mpcil.policies.Policy.numpy_step`, the contract
+  :class:`mpcil.policies.fast_step.NumpyStep`); the rollout asks for it without knowing the
+  policy's class. The built-in policies' steps run no torch operation per step (the features
+  and networks in C: :mod:`mpcil.features_c`, :mod:`mpcil.mlp_c`), and the NN-MPC and NN
+  backwards replay the network from the recorded features, their VJP in C
+  (:meth:`mpcil.policies.nnmpc.SetpointStep.replay`,
+  :meth:`mpcil.policies.nn.FeatureNetStep.replay`).
 
 A car that leaves the road keeps going (the paper's off-road rows report d of -153 m), so the
 metrics always see a whole lap.
@@ -23,9 +26,8 @@ metrics always see a whole lap.
 from __future__ import annotations
 
 import contextlib
-import weakref
 from collections.abc import Iterable, Iterator
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -35,6 +37,9 @@ from mpcil.plants.base import OBS_NAMES, Plant
 from mpcil.track import Track
 from mpcil.trajectory import Trajectory
 from mpcil.vehicle import DT
+
+if TYPE_CHECKING:
+    from mpcil.policies.fast_step import NumpyStep
 
 
 def lap_steps(track: Track, v_x: float, sigma0: float = 0.0, dt: float = DT) -> int:
@@ -215,7 +220,7 @@ class _Rollout(torch.autograd.Function):
     over all steps:
 
     1. the policy once more on all visited states ``S`` (T*B, nx), its MPC replayed from the
-       forward (:class:`_RecordedMPC`: the recorded ``u0`` and ``d u0 / d (x0, theta)``, no solve),
+       forward (:class:`RecordedMPC`: the recorded ``u0`` and ``d u0 / d (x0, theta)``, no solve),
        which gives each sample's ``K_t = d a_t / d s_t`` in one backward;
     2. the adjoint ``lambda_t = g_t + lambda_{t+1} (A_t + B_t K_t)`` backwards in time
        (``g_t`` the loss's gradient of ``s_t``), and ``v_t = lambda_{t+1} B_t``;
@@ -233,7 +238,7 @@ class _Rollout(torch.autograd.Function):
         return (None, *ctx.run.backward(g))
 
 
-class _RecordedMPC(torch.nn.Module):
+class RecordedMPC(torch.nn.Module):
     """Stands in for a policy's ``MPCLayer`` during a differentiable rollout.
 
     ``record``: solves like the layer (same backend call, ``need_grad=True``, failures counted
@@ -322,7 +327,7 @@ class _Recording:
         self.policy, self.params, self.dtype = policy, params, dtype
         self.sim = _Simulation(plant, model, obs0, policy.nx, n_steps)
         layer = getattr(policy, "mpc", None)
-        self.mpc = _RecordedMPC(layer) if record and isinstance(layer, torch.nn.Module) else None
+        self.mpc = RecordedMPC(layer) if record and isinstance(layer, torch.nn.Module) else None
 
     @contextlib.contextmanager
     def _swapped(self) -> Iterator[None]:
@@ -371,7 +376,7 @@ class _Recording:
         try:
             with torch.enable_grad(), self._swapped():
                 step = getattr(self, "step", None)
-                if isinstance(step, _FeatureStep) and step.replays():
+                if step is not None and step.replays():
                     u, k_np = step.replay(S)
                 else:
                     u = policy(S)
@@ -397,272 +402,22 @@ class _Recording:
         return list(grads)
 
 
-class _FeatureStep:
-    """What the numpy steps of the two policies with a network share (paper sec. 4.5): the
-    check of the states, chi of every step kept for the backward's replay, and the features'
-    part of ``K = d u / d s`` there, from the C VJP
-    (:meth:`mpcil.features_c.CompiledFeatures.vjp`, used where :meth:`replays`)."""
-
-    def __init__(self, policy: Any, feats: Any, batch: int) -> None:
-        from mpcil.policies.base import Policy
-
-        self.policy, self.compiled_features = policy, feats
-        self.chis: list[np.ndarray] = []
-        self.shape = (batch, policy.nx)
-        self.plain_check = type(policy).check_states is Policy.check_states  # a shape check
-
-    def check(self, s: np.ndarray) -> None:
-        """The policy's check of the states (skipped where it is the shape the step has)."""
-        if not (self.plain_check and s.shape == self.shape):
-            self.policy.check_states(torch.from_numpy(s))
-
-    def replays(self) -> bool:
-        """Can the step's ``replay`` stand in for the policy in the backward (the features'
-        VJP in C equals autograd's)?"""
-        feats = self.compiled_features
-        return feats is not None and bool(self.chis) and feats.vjp_agrees_with_torch()
-
-    def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
-        """The backward's step 1 on all visited ``states``: ``(u, K)`` (each policy's own)."""
-        raise NotImplementedError
-
-    def recorded_chi(self, dtype: torch.dtype) -> torch.Tensor:
-        """chi of all steps (T*B, 9), as the forward computed it: the leaf of the replay."""
-        return torch.from_numpy(np.concatenate(self.chis)).to(dtype).requires_grad_(True)
-
-    def features_vjp(self, states: torch.Tensor, g_chi: torch.Tensor) -> np.ndarray:
-        """``d sum(g_chi * chi(states)) / d states`` (T*B, nx): the C VJP in the columns chi
-        reads (sigma, d, phi), zero in the others. Autograd adds ``0.0`` to every column on
-        top (it sums the zero-filled gradients of the features' two slices of ``states``)."""
-        s_np = states.detach().numpy()
-        out = np.zeros(s_np.shape)
-        out[:, 2:5] = self.compiled_features.vjp(s_np, g_chi.numpy())
-        return out
-
-
-class _SetpointStep(_FeatureStep):
-    """One forward step of an NN-MPC policy (:class:`mpcil.policies.nnmpc.NNMPCPolicy`) in
-    numpy: the features in one C call (:class:`mpcil.features_c.CompiledFeatures`, else
-    :func:`mpcil.features.features_numpy`), the setpoint network and its scale in one C call
-    (:class:`mpcil.mlp_c.CompiledMLP`, else torch), ``theta = (d_bar, phi_bar, log W_u)`` and
-    the recorder's solve (paper sec. 3.3). The numbers of ``policy(s)`` to rounding."""
-
-    def __init__(self, policy: Any, net: Any, feats: Any, mpc: "_RecordedMPC", batch: int) -> None:
-        from mpcil.features import features_numpy
-
-        super().__init__(policy, feats, batch)
-        self.mpc = mpc
-        self.forward_net = net if net is not None else _torch_net(policy)
-        if feats is not None:
-            self.features = feats
-        else:
-            self.features = lambda s: features_numpy(s, policy.track)
-        self.theta = np.empty((batch, 3))
-        self.log_w_u = policy.log_w_u.detach().numpy()  # a view: the value of this rollout
-        # both in C: the features written into the network's input, the parameters bound once
-        self.fused = None
-        if feats is not None and net is not None:
-            x, run_net = net.prepared(batch)
-            self.fused = (x, feats.prepared(batch, x), run_net)
-        self.path = f"{'C' if feats is not None else 'numpy'} features, " + (
-            "C network" if net is not None else "torch network"
-        )
-        """What computes the step (the bench reports it)."""
-
-    def __call__(self, s: np.ndarray) -> np.ndarray:
-        self.check(s)
-        if self.fused is not None:
-            x, run_features, run_net = self.fused
-            run_features(s)
-            self.chis.append(x.copy())
-            self.theta[:, :2] = run_net()
-        else:
-            chi = self.features(s)
-            self.chis.append(chi.copy())
-            self.theta[:, :2] = self.forward_net(chi)
-        self.theta[:, 2] = self.log_w_u[0]
-        if not np.isfinite(self.theta).all():
-            self.mpc.layer(torch.from_numpy(s), torch.from_numpy(self.theta))  # raises
-        return self.mpc.record(s, self.theta)
-
-    def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
-        """The backward's step 1 for all visited ``states`` (T*B, nx), in the recorder's replay
-        mode: ``u = policy(states)`` with the graph from the network's inputs on (chi as
-        recorded by the forward: the same numbers :func:`mpcil.features.features` gives), and
-        ``K = d sum(u) / d states`` (T*B, nx) as autograd computes it through the features,
-        whose part is :meth:`features_vjp`. Autograd sums three gradients into ``states``: the
-        MPC's ``d u0 / d x0`` and the zero-filled ones of the two slices of the features
-        (columns 2 and 3-4); every column of that sum has at most two nonzero terms and one
-        zero, so ``(jx + f) + 0.0`` rounds as it does."""
-        policy = self.policy
-        chi = self.recorded_chi(states.dtype)
-        scale = cast(torch.Tensor, policy.setpoint_scale)
-        sp = policy.net(chi) * scale.to(states.dtype)  # NNMPCPolicy.setpoints
-        log_w_u = policy.log_w_u.to(states.dtype).expand(states.shape[0], 1)
-        u = policy.mpc(states, torch.cat([sp, log_w_u], dim=1))  # NNMPCPolicy.forward
-        g_x0, g_chi = torch.autograd.grad(u.sum(), (states, chi), retain_graph=True)
-        return u, (g_x0.numpy() + self.features_vjp(states, g_chi)) + 0.0
-
-
-class _FeatureNetStep(_FeatureStep):
-    """One forward step of the NN policy (:class:`mpcil.policies.nn.NNPolicy`) in numpy: the
-    features in C written into the input of its network, the whole network and the action
-    scale in C (:class:`mpcil.mlp_c.CompiledMLP`), the ops of ``policy(s)`` (paper sec. 4.5)
-    to rounding."""
-
-    def __init__(self, policy: Any, net: Any, feats: Any, batch: int) -> None:
-        from mpcil.policies.nn import ACTION_SCALE
-
-        super().__init__(policy, feats, batch)
-        self.x, self.run_net = net.prepared(batch)
-        self.run_features = feats.prepared(batch, self.x)
-        self.scale = ACTION_SCALE
-        self.path = "C features, C network"
-        """What computes the step (the bench reports it)."""
-
-    def __call__(self, s: np.ndarray) -> np.ndarray:
-        self.check(s)
-        self.run_features(s)
-        self.chis.append(self.x.copy())
-        return self.run_net().copy()
-
-    def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
-        """The backward's step 1 for all visited ``states`` (T*B, nx): ``u = policy(states)``
-        with the graph from the network's input on (chi as the forward recorded it), and
-        ``K = d sum(u) / d states`` through the features (:meth:`features_vjp`). Autograd
-        sums the zero-filled gradients of the features' two slices of ``states``, so every
-        column is its one term plus ``0.0``."""
-        chi = self.recorded_chi(states.dtype)
-        u = self.scale * self.policy.net(chi)  # NNPolicy.forward
-        (g_chi,) = torch.autograd.grad(u.sum(), chi, retain_graph=True)
-        return u, self.features_vjp(states, g_chi) + 0.0
-
-
-class _WeightsStep:
-    """One forward step of an MPC policy (:class:`mpcil.policies.mpc.MPCPolicy`) in numpy: its
-    shared theta for every sample and the recorder's solve (the numbers of ``policy(s)``)."""
-
-    def __init__(self, policy: Any, mpc: "_RecordedMPC", batch: int) -> None:
-        self.policy, self.mpc, self.batch = policy, mpc, batch
-        self.path = "numpy theta"
-        """What computes the step (the bench reports it)."""
-
-    def __call__(self, s: np.ndarray) -> np.ndarray:
-        theta = np.ascontiguousarray(
-            np.broadcast_to(self.policy.theta.detach().numpy(), (self.batch, self.mpc.n_theta))
-        )
-        if not np.isfinite(theta).all():
-            self.mpc.layer(torch.from_numpy(s), torch.from_numpy(theta))  # raises
-        return self.mpc.record(s, theta)
-
-
-def numpy_step(policy: Any, batch: int, mpc: "_RecordedMPC | None") -> Any:
-    """``s (B, nx) -> u (B, 1)`` in numpy for the recorded forward loop of the built-in
-    policies (float64 on the CPU, their own ``forward``; the MPC policies with their recorder
-    ``mpc``), or None (the loop calls ``policy``). The compiled features and network are the
-    path of record wherever they build; the step equals ``policy(s)`` to rounding.
+def numpy_step(policy: Any, batch: int, mpc: RecordedMPC | None) -> NumpyStep | None:
+    """The policy's numpy step for the recorded forward loop: what its ``numpy_step`` hook
+    returns (:meth:`mpcil.policies.Policy.numpy_step`), or None for a policy without the hook
+    (the loop then calls ``policy``). The rollout knows no policy class; the built-in policies
+    give theirs for float64 on the CPU with their own ``forward``.
 
     Args:
         policy: the policy being rolled out.
         batch: samples per step.
-        mpc: the recorder standing in for the policy's MPC layer (None for the NN policy).
+        mpc: the recorder standing in for the policy's MPC layer (None without one).
 
     Returns:
-        The step, or None where the policy has no numpy step.
+        The step (:class:`mpcil.policies.fast_step.NumpyStep`), or None.
     """
-    from mpcil.policies.mpc import MPCPolicy
-    from mpcil.policies.nn import MLP, NNPolicy
-    from mpcil.policies.nnmpc import NNMPCPolicy
-
-    if not isinstance(policy, (MPCPolicy, NNMPCPolicy, NNPolicy)):
-        return None
-    if policy.param_dtype != torch.float64 or policy.device.type != "cpu":
-        return None
-    kind = type(policy)
-    if isinstance(policy, NNPolicy):
-        if kind.forward is not NNPolicy.forward or type(policy.net) is not MLP:
-            return None
-        return _nn_step(policy, batch)
-    if mpc is None:
-        return None
-    if isinstance(policy, MPCPolicy) and kind.forward is MPCPolicy.forward:
-        return _WeightsStep(policy, mpc, batch)
-    if not (
-        isinstance(policy, NNMPCPolicy)
-        and kind.forward is NNMPCPolicy.forward
-        and kind.setpoints is NNMPCPolicy.setpoints
-        and type(policy.net) is MLP
-    ):
-        return None
-    scale = cast(torch.Tensor, policy.setpoint_scale)  # a buffer of NNMPCPolicy
-    net = _compiled_net(policy, scale.detach().numpy(), batch)
-    feats = _compiled_features(policy.track, policy.nx)
-    if feats is not None and not feats.agrees_with_torch(batch):
-        feats = None
-    return _SetpointStep(policy, net, feats, mpc, batch)
-
-
-_COMPILED_NETS: "weakref.WeakKeyDictionary[Any, Any]" = weakref.WeakKeyDictionary()
-
-
-def _compiled_net(policy: Any, out_scale: Any, batch: int) -> Any:
-    """The C evaluator of ``out_scale * policy.net`` (kept per policy, rebuilt when the network's
-    tensors change), or None without the library or where it does not agree with torch."""
-    from mpcil import mlp_c
-
-    if not mlp_c.available():
-        return None
-    net = _COMPILED_NETS.get(policy)
-    if net is None or not net.bound_to(policy.net) or not np.array_equal(net.scale, out_scale):
-        try:
-            net = mlp_c.CompiledMLP(policy.net, out_scale)
-        except ValueError:
-            return None
-        _COMPILED_NETS[policy] = net
-    return net if net.agrees_with_torch(batch) else None
-
-
-def _torch_net(policy: Any) -> Any:
-    """``x -> setpoint_scale * policy.net(x)`` in torch, on numpy arrays (the fallback)."""
-    scale = cast(torch.Tensor, policy.setpoint_scale)
-
-    def run(x: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return (policy.net(torch.from_numpy(np.ascontiguousarray(x))) * scale).numpy()
-
-    return run
-
-
-def _nn_step(policy: Any, batch: int) -> "_FeatureNetStep | None":
-    """The NN policy's numpy step, or None without the C features and network."""
-    from mpcil.policies.nn import ACTION_SCALE
-
-    net = _compiled_net(policy, ACTION_SCALE, batch)
-    feats = _compiled_features(policy.track, policy.nx)
-    if net is None or feats is None or not feats.agrees_with_torch(batch):
-        return None
-    return _FeatureNetStep(policy, net, feats, batch)
-
-
-_COMPILED_FEATURES: dict[tuple[int, int], tuple[Track, Any]] = {}
-
-
-def _compiled_features(track: Track, nx: int) -> Any:
-    """The C features of ``track`` for ``nx``-column states (built once per road), or None
-    where the C code does not take the road."""
-    from mpcil.features_c import CompiledFeatures
-
-    key = (id(track), nx)
-    hit = _COMPILED_FEATURES.get(key)
-    if hit is None or hit[0] is not track:
-        if len(_COMPILED_FEATURES) > 64:
-            _COMPILED_FEATURES.clear()
-        try:
-            compiled = CompiledFeatures(track, nx)
-        except ValueError:
-            compiled = None
-        hit = _COMPILED_FEATURES[key] = (track, compiled)
-    return hit[1]
+    hook = getattr(policy, "numpy_step", None)
+    return None if hook is None else hook(batch, mpc)
 
 
 def differentiable_rollout(

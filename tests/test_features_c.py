@@ -13,6 +13,7 @@ from mpcil import features_c
 from mpcil.features import features
 from mpcil.mpc.cbuild import find_compiler
 from mpcil.policies import make_policy
+from mpcil.policies.fast_step import compiled_features
 from mpcil.track import Track
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
@@ -82,7 +83,7 @@ def test_compiled_features_refuse_what_the_c_code_does_not_take(track: Track) ->
 @needs_cc
 def test_the_recorded_step_uses_the_c_features(track: Track) -> None:
     policy = make_policy("nnmpc", track, action="delta_rate", d_la=9.72, backend="qp")
-    step = rollout.numpy_step(policy, 10, rollout._RecordedMPC(policy.mpc))
-    compiled = rollout._compiled_features(track, policy.nx)
+    step = rollout.numpy_step(policy, 10, rollout.RecordedMPC(policy.mpc))
+    compiled = compiled_features(track, policy.nx)
     assert isinstance(compiled, features_c.CompiledFeatures)
     assert step.features is compiled  # whatever torch's sum order: the C is the path

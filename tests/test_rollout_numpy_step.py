@@ -1,5 +1,5 @@
-"""The recorded forward loop's numpy step (mpcil.rollout.numpy_step) and the compiled network
-(mpcil.mlp_c) give the numbers of the torch path bit for bit."""
+"""The recorded forward loop's numpy step (the policies' ``numpy_step`` hook) and the compiled
+network (mpcil.mlp_c) give the numbers of the torch path bit for bit."""
 
 import warnings
 from fractions import Fraction
@@ -15,7 +15,9 @@ from mpcil.algos.sc import StateCloning
 from mpcil.mpc.cbuild import find_compiler
 from mpcil.plants import make_plant
 from mpcil.policies import make_policy
-from mpcil.policies.nn import mlp
+from mpcil.policies.fast_step import compiled_features
+from mpcil.policies.nn import FeatureNetStep, mlp
+from mpcil.policies.nnmpc import SetpointStep
 from mpcil.track import Track
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
@@ -144,11 +146,11 @@ def test_numpy_step_gives_the_torch_loop_numbers(track, monkeypatch, kind, actio
     obs0 = np.zeros((batch, 6))
     obs0[:, 2] = rng.uniform(0.0, 700.0, batch)
     obs0[:, 3] = rng.normal(-0.3, 0.3, batch)
-    recorder = None if kind == "nn" else rollout._RecordedMPC(policy.mpc)
+    recorder = None if kind == "nn" else rollout.RecordedMPC(policy.mpc)
     assert rollout.numpy_step(policy, batch, recorder) is not None
     replays: list[int] = []
     if kind != "mpc":  # the backward's replay from the recorded features (C VJP)
-        step_class = rollout._FeatureNetStep if kind == "nn" else rollout._SetpointStep
+        step_class = FeatureNetStep if kind == "nn" else SetpointStep
         replay = step_class.replay
         monkeypatch.setattr(
             step_class,
@@ -188,7 +190,7 @@ def _blas_rounds_as_the_c(policy, batch: int) -> bool:
 
     if policy.kind == "mpc":
         return True  # no network: the same solver call either way
-    feats = rollout._compiled_features(policy.track, policy.nx)
+    feats = compiled_features(policy.track, policy.nx)
     scale = ACTION_SCALE if policy.kind == "nn" else policy.setpoint_scale.numpy()
     net = mlp_c.CompiledMLP(policy.net, scale)
     return feats.matches_torch(batch) and feats.vjp_matches_torch() and net.matches_torch(batch)
@@ -221,4 +223,4 @@ def test_numpy_step_leaves_other_policies_to_the_torch_loop(track) -> None:
     nn_policy.float()  # float32: the C network takes float64 only
     assert rollout.numpy_step(nn_policy, 10, None) is None
     mpc_policy = make_policy("mpc", track, action="delta", d_la=9.72, backend="qp").float()
-    assert rollout.numpy_step(mpc_policy, 3, rollout._RecordedMPC(mpc_policy.mpc)) is None
+    assert rollout.numpy_step(mpc_policy, 3, rollout.RecordedMPC(mpc_policy.mpc)) is None

@@ -23,6 +23,8 @@ from mpcil.track import Track
 
 if TYPE_CHECKING:
     from mpcil.mpc import MPCLayer
+    from mpcil.policies.fast_step import NumpyStep
+    from mpcil.rollout import RecordedMPC
 
 PROBLEM_KEYS = ("lane_penalty_l1", "lane_penalty_l2", "horizon_rounding", "limits", "vehicle")
 """Keys of the ``mpc`` config node that describe the problem (paper sec. 4.3); the others are
@@ -162,6 +164,27 @@ class Policy(L.LightningModule):
             f"the {self.kind} policy has no NN setpoints; supervised learning (sl) "
             f"needs policy=nnmpc"
         )
+
+    def numpy_step(self, batch: int, mpc: RecordedMPC | None) -> NumpyStep | None:
+        """The policy's fast path through state cloning's recorded forward loop (paper sec.
+        3.4): ``s_t -> a_t`` in numpy (or C), without a torch operation per step.
+
+        The rollout (:func:`mpcil.rollout.differentiable_rollout`) asks once per rollout and
+        calls the step every time step; None (the default) has it call ``policy(s)`` instead.
+        A step must give the numbers of ``forward`` to rounding, so an override returns None
+        wherever it would not (another dtype or device, a subclass's own ``forward``). The
+        contract is :class:`mpcil.policies.fast_step.NumpyStep`.
+
+        Args:
+            batch: samples per step.
+            mpc: the recorder standing in for ``self.mpc`` during the rollout (its ``record``
+                solves and keeps the gradient rows the backward replays, paper eq. 4); None
+                for a policy without an MPC or a rollout that records nothing.
+
+        Returns:
+            The step, or None (the rollout calls the policy every step).
+        """
+        return None
 
     @property
     def param_dtype(self) -> torch.dtype:

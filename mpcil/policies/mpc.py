@@ -9,14 +9,19 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 from torch import nn
 
 from mpcil.mpc import MPCLayer
 from mpcil.policies.base import Policy, layer_options
+from mpcil.policies.fast_step import NumpyStep, runs_in_numpy
 from mpcil.track import Track
+
+if TYPE_CHECKING:
+    from mpcil.rollout import RecordedMPC
 
 
 class MPCPolicy(Policy):
@@ -66,6 +71,21 @@ class MPCPolicy(Policy):
         self.check_states(s)
         return self.mpc(s, self.theta.to(s.dtype).expand(s.shape[0], -1))
 
+    def numpy_step(self, batch: int, mpc: RecordedMPC | None) -> NumpyStep | None:
+        """The shared theta and the recorder's solve (:class:`WeightsStep`), for a float64 CPU
+        policy with this class's ``forward``.
+
+        Args:
+            batch: samples per step.
+            mpc: the recorder of the layer; None: no step.
+
+        Returns:
+            The step, or None (the rollout calls the policy).
+        """
+        if not runs_in_numpy(self) or mpc is None or type(self).forward is not MPCPolicy.forward:
+            return None
+        return WeightsStep(self, mpc, batch)
+
     def param_groups(self) -> list[dict[str, Any]]:
         """One Adam group: theta at ``lr``.
 
@@ -84,3 +104,38 @@ class MPCPolicy(Policy):
             theta by name (``log_W_d``, ``log_W_phi``, ``log_W_u``, ``d_bar``).
         """
         return {n: float(v) for n, v in zip(self.mpc.theta_names, self.theta.detach())}
+
+
+class WeightsStep(NumpyStep):
+    """One forward step of an MPC policy in numpy: its shared theta for every sample and the
+    recorder's solve (the numbers of ``policy(s)``; the backward calls the policy, its MPC
+    replayed by the recorder).
+
+    Args:
+        policy: the MPC policy.
+        mpc: the recorder of its layer.
+        batch: samples per step.
+    """
+
+    policy: MPCPolicy
+    path = "numpy theta"
+
+    def __init__(self, policy: MPCPolicy, mpc: RecordedMPC, batch: int) -> None:
+        super().__init__(policy, batch)
+        self.mpc = mpc
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        """The MPC's first control at ``s`` with theta broadcast to the batch.
+
+        Args:
+            s: states (B, nx).
+
+        Returns:
+            ``u0`` (B, 1).
+        """
+        theta = np.ascontiguousarray(
+            np.broadcast_to(self.policy.theta.detach().numpy(), (self.batch, self.mpc.n_theta))
+        )
+        if not np.isfinite(theta).all():
+            self.mpc.layer(torch.from_numpy(s), torch.from_numpy(theta))  # raises
+        return self.mpc.record(s, theta)

@@ -7,15 +7,28 @@ it works with numbers of order one (lane keeping on the paper road needs ~0.01 r
 
 from __future__ import annotations
 
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
 
 from mpcil.features import N_FEATURES, features
 from mpcil.policies.base import Policy
+from mpcil.policies.fast_step import (
+    FeatureStep,
+    NumpyStep,
+    compiled_features,
+    compiled_mlp,
+    runs_in_numpy,
+)
 from mpcil.track import Track
+
+if TYPE_CHECKING:
+    from mpcil.features_c import CompiledFeatures
+    from mpcil.mlp_c import CompiledMLP
+    from mpcil.rollout import RecordedMPC
 
 HIDDEN: tuple[int, ...] = (64, 32, 16)
 ACTION_SCALE: float = 0.01
@@ -142,6 +155,30 @@ class NNPolicy(Policy):
         self.check_states(s)
         return ACTION_SCALE * self.net(features(s, self.track))
 
+    def numpy_step(self, batch: int, mpc: RecordedMPC | None) -> NumpyStep | None:
+        """The features and the whole network in C (:class:`FeatureNetStep`), for a float64
+        CPU policy with this class's ``forward`` and an :class:`MLP`, wherever both C parts
+        build and agree with torch.
+
+        Args:
+            batch: samples per step.
+            mpc: unused (no MPC).
+
+        Returns:
+            The step, or None (the rollout calls the policy).
+        """
+        if (
+            not runs_in_numpy(self)
+            or type(self).forward is not NNPolicy.forward
+            or type(self.net) is not MLP
+        ):
+            return None
+        net = compiled_mlp(self, self.net, ACTION_SCALE, batch)
+        feats = compiled_features(self.track, self.nx)
+        if net is None or feats is None or not feats.agrees_with_torch(batch):
+            return None
+        return FeatureNetStep(self, net, feats, batch)
+
     def param_groups(self) -> list[dict[str, Any]]:
         """One Adam group: the network's weights at ``lr``.
 
@@ -149,3 +186,59 @@ class NNPolicy(Policy):
             The parameter groups.
         """
         return [{"params": list(self.net.parameters()), "lr": self.lr}]
+
+
+class FeatureNetStep(FeatureStep):
+    """One forward step of the NN policy in numpy: the features in C written into the input of
+    its network, the whole network and the action scale in C (:class:`mpcil.mlp_c.CompiledMLP`),
+    the ops of ``policy(s)`` (paper sec. 4.5) to rounding.
+
+    Args:
+        policy: the NN policy.
+        net: the compiled ``ACTION_SCALE * policy.net``.
+        feats: the compiled features of the policy's road.
+        batch: samples per step.
+    """
+
+    policy: NNPolicy
+    path = "C features, C network"
+
+    def __init__(
+        self, policy: NNPolicy, net: CompiledMLP, feats: CompiledFeatures, batch: int
+    ) -> None:
+        super().__init__(policy, feats, batch)
+        self.x, self.run_net = net.prepared(batch)
+        self.run_features = feats.prepared(batch, self.x)
+        self.scale = ACTION_SCALE
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        """The steering angle at ``s``; chi is recorded.
+
+        Args:
+            s: states (B, 5).
+
+        Returns:
+            ``delta`` (B, 1).
+        """
+        self.check(s)
+        self.run_features(s)
+        self.chis.append(self.x.copy())
+        return self.run_net().copy()
+
+    def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
+        """The backward's step 1 for all visited ``states`` (T*B, nx): ``u = policy(states)``
+        with the graph from the network's input on (chi as the forward recorded it), and
+        ``K = d sum(u) / d states`` through the features (:meth:`features_vjp`). Autograd
+        sums the zero-filled gradients of the features' two slices of ``states``, so every
+        column is its one term plus ``0.0``.
+
+        Args:
+            states: the visited states (T*B, nx).
+
+        Returns:
+            ``(u, K)``.
+        """
+        chi = self.recorded_chi(states.dtype)
+        u = self.scale * self.policy.net(chi)  # NNPolicy.forward
+        (g_chi,) = torch.autograd.grad(u.sum(), chi, retain_graph=True)
+        return u, self.features_vjp(states, g_chi) + 0.0

@@ -13,17 +13,30 @@ two outputs are multiplied by fixed scales (``D_SCALE`` m, ``PHI_SCALE`` rad) of
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any, cast
 
+import numpy as np
 import torch
 from torch import nn
 
-from mpcil.features import D_SCALE, N_FEATURES, PHI_SCALE, features
+from mpcil.features import D_SCALE, N_FEATURES, PHI_SCALE, features, features_numpy
 from mpcil.mpc import MPCLayer
 from mpcil.policies.base import Policy, layer_options
-from mpcil.policies.nn import HIDDEN, check_hidden, mlp
+from mpcil.policies.fast_step import (
+    FeatureStep,
+    NumpyStep,
+    compiled_features,
+    compiled_mlp,
+    runs_in_numpy,
+)
+from mpcil.policies.nn import HIDDEN, MLP, check_hidden, mlp
 from mpcil.track import Track
+
+if TYPE_CHECKING:
+    from mpcil.features_c import CompiledFeatures
+    from mpcil.mlp_c import CompiledMLP
+    from mpcil.rollout import RecordedMPC
 
 
 class NNMPCPolicy(Policy):
@@ -97,6 +110,35 @@ class NNMPCPolicy(Policy):
         theta = torch.cat([sp, self.log_w_u.to(s.dtype).expand(s.shape[0], 1)], dim=1)
         return self.mpc(s, theta)
 
+    def numpy_step(self, batch: int, mpc: RecordedMPC | None) -> NumpyStep | None:
+        """The features, the setpoint network and theta in numpy and C, and the recorder's solve
+        (:class:`SetpointStep`), for a float64 CPU policy with this class's ``forward`` and
+        ``setpoints`` and an :class:`mpcil.policies.nn.MLP`. Each C part is used wherever it
+        builds and agrees with torch, numpy features and the torch network otherwise.
+
+        Args:
+            batch: samples per step.
+            mpc: the recorder of the layer; None: no step.
+
+        Returns:
+            The step, or None (the rollout calls the policy).
+        """
+        kind = type(self)
+        if (
+            not runs_in_numpy(self)
+            or mpc is None
+            or kind.forward is not NNMPCPolicy.forward
+            or kind.setpoints is not NNMPCPolicy.setpoints
+            or type(self.net) is not MLP
+        ):
+            return None
+        scale = cast(torch.Tensor, self.setpoint_scale)  # a buffer
+        net = compiled_mlp(self, self.net, scale.detach().numpy(), batch)
+        feats = compiled_features(self.track, self.nx)
+        if feats is not None and not feats.agrees_with_torch(batch):
+            feats = None
+        return SetpointStep(self, net, feats, mpc, batch)
+
     def learn_mpc_weights(self, flag: bool) -> None:
         """Learn log W_u (state cloning, paper sec. 4.5) or keep it at 0 (W_u = 1; SL).
 
@@ -126,3 +168,112 @@ class NNMPCPolicy(Policy):
             ``{"log_W_u": ...}``.
         """
         return {"log_W_u": float(self.log_w_u.detach())}
+
+
+class SetpointStep(FeatureStep):
+    """One forward step of an NN-MPC policy in numpy: the features in one C call
+    (:class:`mpcil.features_c.CompiledFeatures`, else :func:`mpcil.features.features_numpy`),
+    the setpoint network and its scale in one C call (:class:`mpcil.mlp_c.CompiledMLP`, else
+    torch), ``theta = (d_bar, phi_bar, log W_u)`` and the recorder's solve (paper sec. 3.3).
+    The numbers of ``policy(s)`` to rounding.
+
+    Args:
+        policy: the NN-MPC policy.
+        net: the compiled ``setpoint_scale * policy.net``, or None (torch evaluates it).
+        feats: the compiled features of the policy's road, or None (numpy features).
+        mpc: the recorder of the policy's layer.
+        batch: samples per step.
+    """
+
+    policy: NNMPCPolicy
+
+    def __init__(
+        self,
+        policy: NNMPCPolicy,
+        net: CompiledMLP | None,
+        feats: CompiledFeatures | None,
+        mpc: RecordedMPC,
+        batch: int,
+    ) -> None:
+        super().__init__(policy, feats, batch)
+        self.mpc = mpc
+        self.forward_net: Callable[[np.ndarray], np.ndarray] = (
+            net if net is not None else _torch_net(policy)
+        )
+        self.features: Callable[[np.ndarray], np.ndarray]
+        if feats is not None:
+            self.features = feats
+        else:
+            self.features = lambda s: features_numpy(s, policy.track)
+        self.theta = np.empty((batch, 3))
+        self.log_w_u = policy.log_w_u.detach().numpy()  # a view: the value of this rollout
+        # both in C: the features written into the network's input, the parameters bound once
+        self.fused: (
+            tuple[np.ndarray, Callable[[np.ndarray], np.ndarray], Callable[[], np.ndarray]] | None
+        ) = None
+        if feats is not None and net is not None:
+            x, run_net = net.prepared(batch)
+            self.fused = (x, feats.prepared(batch, x), run_net)
+        self.path = f"{'C' if feats is not None else 'numpy'} features, " + (
+            "C network" if net is not None else "torch network"
+        )
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        """The MPC's first control at ``s`` for the network's setpoints; chi is recorded.
+
+        Args:
+            s: states (B, nx).
+
+        Returns:
+            ``u0`` (B, 1).
+        """
+        self.check(s)
+        if self.fused is not None:
+            x, run_features, run_net = self.fused
+            run_features(s)
+            self.chis.append(x.copy())
+            self.theta[:, :2] = run_net()
+        else:
+            chi = self.features(s)
+            self.chis.append(chi.copy())
+            self.theta[:, :2] = self.forward_net(chi)
+        self.theta[:, 2] = self.log_w_u[0]
+        if not np.isfinite(self.theta).all():
+            self.mpc.layer(torch.from_numpy(s), torch.from_numpy(self.theta))  # raises
+        return self.mpc.record(s, self.theta)
+
+    def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
+        """The backward's step 1 for all visited ``states`` (T*B, nx), in the recorder's replay
+        mode: ``u = policy(states)`` with the graph from the network's inputs on (chi as
+        recorded by the forward: the same numbers :func:`mpcil.features.features` gives), and
+        ``K = d sum(u) / d states`` (T*B, nx) as autograd computes it through the features,
+        whose part is :meth:`features_vjp`. Autograd sums three gradients into ``states``: the
+        MPC's ``d u0 / d x0`` and the zero-filled ones of the two slices of the features
+        (columns 2 and 3-4); every column of that sum has at most two nonzero terms and one
+        zero, so ``(jx + f) + 0.0`` rounds as it does.
+
+        Args:
+            states: the visited states (T*B, nx).
+
+        Returns:
+            ``(u, K)``.
+        """
+        policy = self.policy
+        chi = self.recorded_chi(states.dtype)
+        scale = cast(torch.Tensor, policy.setpoint_scale)
+        sp = policy.net(chi) * scale.to(states.dtype)  # NNMPCPolicy.setpoints
+        log_w_u = policy.log_w_u.to(states.dtype).expand(states.shape[0], 1)
+        u = policy.mpc(states, torch.cat([sp, log_w_u], dim=1))  # NNMPCPolicy.forward
+        g_x0, g_chi = torch.autograd.grad(u.sum(), (states, chi), retain_graph=True)
+        return u, (g_x0.numpy() + self.features_vjp(states, g_chi)) + 0.0
+
+
+def _torch_net(policy: NNMPCPolicy) -> Callable[[np.ndarray], np.ndarray]:
+    """``x -> setpoint_scale * policy.net(x)`` in torch, on numpy arrays (the fallback)."""
+    scale = cast(torch.Tensor, policy.setpoint_scale)
+
+    def run(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return (policy.net(torch.from_numpy(np.ascontiguousarray(x))) * scale).numpy()
+
+    return run
