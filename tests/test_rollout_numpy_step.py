@@ -10,12 +10,12 @@ import pytest
 import torch
 
 import mpcil.rollout as rollout
-from mpcil import mlp_c
+from mpcil import bench_rollout, mlp_c
 from mpcil.algos.sc import StateCloning
 from mpcil.mpc.cbuild import find_compiler
 from mpcil.plants import make_plant
-from mpcil.policies import make_policy
-from mpcil.policies.fast_step import compiled_features
+from mpcil.policies import MPCPolicy, NNMPCPolicy, NNPolicy, Policy, make_policy
+from mpcil.policies.fast_step import NumpyStep, compiled_features
 from mpcil.policies.nn import FeatureNetStep, mlp
 from mpcil.policies.nnmpc import SetpointStep
 from mpcil.track import Track
@@ -224,3 +224,112 @@ def test_numpy_step_leaves_other_policies_to_the_torch_loop(track) -> None:
     assert rollout.numpy_step(nn_policy, 10, None) is None
     mpc_policy = make_policy("mpc", track, action="delta", d_la=9.72, backend="qp").float()
     assert rollout.numpy_step(mpc_policy, 3, rollout.RecordedMPC(mpc_policy.mpc)) is None
+
+
+class _GainsStep(NumpyStep):
+    """A plugin's numpy step: ``u = -(k_d d + k_phi phi)`` as its policy's ``forward`` computes
+    it, and the backward's replay with the Jacobian written down."""
+
+    path = "numpy gains"
+
+    def __init__(self, policy: "_Gains", batch: int) -> None:
+        super().__init__(policy, batch)
+        self.gains = policy.gains
+        self.calls = 0
+        self.replayed = 0
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        self.check(s)
+        self.calls += 1
+        k_d, k_phi = self.gains.detach().numpy()
+        return -(s[:, 3:4] * k_d + s[:, 4:5] * k_phi)
+
+    def replays(self) -> bool:
+        return True
+
+    def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
+        self.replayed += 1
+        s = states.detach()
+        u = -(s[:, 3:4] * self.gains[0] + s[:, 4:5] * self.gains[1])
+        k = np.zeros(tuple(states.shape))
+        k[:, 3:5] = -self.gains.detach().numpy()
+        return u, k
+
+
+class _Gains(Policy):
+    """A third-party policy: a linear steering law with learnable gains and its own step."""
+
+    kind = "gains"
+    actions = ("delta",)
+
+    def __init__(self, track: Track, fast: bool) -> None:
+        super().__init__(track, "delta")
+        self.gains = torch.nn.Parameter(torch.tensor([0.05, 0.5], dtype=torch.float64))
+        self.fast = fast
+        self.steps: list[_GainsStep] = []
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        self.check_states(s)
+        g = self.gains.to(s.dtype)
+        return -(s[:, 3:4] * g[0] + s[:, 4:5] * g[1])
+
+    def numpy_step(self, batch: int, mpc: rollout.RecordedMPC | None) -> NumpyStep | None:
+        if not self.fast:
+            return None
+        self.steps.append(_GainsStep(self, batch))
+        return self.steps[-1]
+
+
+def test_a_plugin_policy_brings_its_own_numpy_step(track, monkeypatch) -> None:
+    """The rollout takes a Policy subclass's step through the hook alone: called once per time
+    step and replayed once in the backward, with the torch loop's states, loss and gradients."""
+    plant = make_plant("pacejka", track)
+    rng = np.random.default_rng(4)
+    obs0 = np.zeros((6, 6))
+    obs0[:, 2] = rng.uniform(0.0, 700.0, 6)
+    obs0[:, 3] = rng.normal(-0.3, 0.3, 6)
+    fast = _Gains(track, fast=True)
+    got = _sc(fast, plant, obs0, 30, monkeypatch, numpy_path=True)
+    # _sc rolls out twice: its own states (no backward), then the loss's (one backward)
+    assert [(s.calls, s.replayed) for s in fast.steps] == [(30, 0), (30, 1)]
+    assert bench_rollout.step_path(fast, 6) == "numpy gains"
+    plain = _Gains(track, fast=False)
+    assert rollout.numpy_step(plain, 6, None) is None
+    want = _sc(plain, plant, obs0, 30, monkeypatch, numpy_path=True)
+    assert not plain.steps
+    np.testing.assert_array_equal(got[0], want[0])  # states
+    assert got[1] == want[1]  # loss
+    assert sorted(got[2]) == ["gains"]
+    torch.testing.assert_close(got[2]["gains"], want[2]["gains"], rtol=0, atol=0)
+
+
+def test_a_subclass_with_its_own_forward_gets_no_inherited_step(track) -> None:
+    """A built-in step computes its class's ``forward``: a subclass that changes what the
+    policy computes is called every step, unless it brings a step of its own."""
+
+    class NN(NNPolicy):
+        def forward(self, s: torch.Tensor) -> torch.Tensor:
+            return 2.0 * super().forward(s)
+
+    class MPC(MPCPolicy):
+        def forward(self, s: torch.Tensor) -> torch.Tensor:
+            return super().forward(s)
+
+    class NNMPC(NNMPCPolicy):
+        def setpoints(self, s: torch.Tensor) -> torch.Tensor:
+            return super().setpoints(s)
+
+    class Zero(NumpyStep):
+        def __call__(self, s: np.ndarray) -> np.ndarray:
+            return np.zeros((len(s), 1))
+
+    class NNMPCWithStep(NNMPC):
+        def numpy_step(self, batch: int, mpc: rollout.RecordedMPC | None) -> NumpyStep | None:
+            return Zero(self, batch)
+
+    assert rollout.numpy_step(NN(track), 3, None) is None
+    kw = {"d_la": 9.72, "backend": "qp"}
+    for cls in (MPC, NNMPC, NNMPCWithStep):
+        policy = cls(track, "delta", **kw)
+        step = rollout.numpy_step(policy, 3, rollout.RecordedMPC(policy.mpc))
+        assert (step is not None) == (cls is NNMPCWithStep)
