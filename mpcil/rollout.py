@@ -245,7 +245,12 @@ class RecordedMPC(torch.nn.Module):
     on the layer) and keeps ``u0`` with its per-sample gradient rows ``d u0 / d x0`` and
     ``d u0 / d theta`` (the backend's VJP of a unit seed; ``u0`` is scalar per sample, so any
     VJP is a multiple of it). ``replay``: returns the recorded ``u0`` of all steps at once and
-    backpropagates through the recorded rows.
+    backpropagates through the recorded rows. A policy's numpy step
+    (:meth:`mpcil.policies.Policy.numpy_step`) solves through :meth:`record`; the backward's
+    ``policy(S)`` goes through :meth:`forward` in replay mode.
+
+    Args:
+        layer: the policy's :class:`mpcil.mpc.MPCLayer` (its other attributes are read through).
     """
 
     def __init__(self, layer: Any) -> None:
@@ -261,6 +266,16 @@ class RecordedMPC(torch.nn.Module):
         return getattr(object.__getattribute__(self, "layer"), name)
 
     def forward(self, x0: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+        """The layer's call: recorded in the forward loop, replayed in the backward.
+
+        Args:
+            x0: states (B, nx); in replay mode all visited states (T*B, nx).
+            theta: the MPC's parameters (B, n_theta) or (n_theta,).
+
+        Returns:
+            ``u0`` (B, nu); in replay mode the recorded ``u0`` of all steps, with the recorded
+            gradient rows as its backward.
+        """
         if theta.dim() == 1:
             theta = theta.expand(x0.shape[0], -1)
         if self.replaying:
@@ -276,8 +291,15 @@ class RecordedMPC(torch.nn.Module):
         return torch.as_tensor(self.record(x0_np, th_np), dtype=x0.dtype, device=x0.device)
 
     def record(self, x0: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """Solve for finite float64 ``x0`` (B, nx), ``theta`` (B, n_theta) and keep ``u0``
-        (B, nu) with its gradient rows; returns ``u0``."""
+        """Solve like the layer and keep ``u0`` with its gradient rows for the backward.
+
+        Args:
+            x0: finite float64 states (B, nx).
+            theta: finite float64 MPC parameters (B, n_theta).
+
+        Returns:
+            ``u0`` (B, nu).
+        """
         layer = self.layer
         u0, status, solver_ctx = layer.backend.solve(x0, theta, need_grad=True)
         layer._record(status)

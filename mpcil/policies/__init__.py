@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from mpcil.policies.base import PROBLEM_KEYS, Policy
+from mpcil.policies.fast_step import NumpyStep
 from mpcil.policies.human import HumanPolicy
 from mpcil.policies.mpc import MPCPolicy
 from mpcil.policies.nn import HIDDEN, NNPolicy
@@ -99,6 +100,7 @@ __all__ = [
     "MPCPolicy",
     "NNMPCPolicy",
     "NNPolicy",
+    "NumpyStep",
     "Policy",
     "make_policy",
 ]
