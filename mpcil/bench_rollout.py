@@ -179,12 +179,13 @@ class RolloutTiming:
 
 
 def step_path(policy: Any, batch: int) -> str:
-    """What runs the forward loop's step of ``policy`` at ``batch`` in SC's rollout: the numpy
-    step's parts (C features and network, the path of record wherever a C compiler is), or
-    ``torch`` (the policy called every step).
+    """What runs the forward loop's step of ``policy`` at ``batch`` in SC's rollout: the
+    ``path`` of the step its ``numpy_step`` hook gives (for the built-in policies: C features
+    and network, the path of record wherever a C compiler is), or ``torch`` (the policy called
+    every step).
 
     Args:
-        policy: a built-in policy.
+        policy: a policy.
         batch: samples per step.
 
     Returns:
