@@ -36,6 +36,8 @@ __all__ = [
     "TAG_SWEEP_KEY",
     "TAG_HEARTBEAT",
     "TAG_OWNER",
+    "TAG_EXPERIMENT_KIND",
+    "EXPERIMENT_KIND_TRAINING",
     "HEARTBEAT_INTERVAL",
     "HEARTBEAT_TIMEOUT",
     "TrackingError",
@@ -72,6 +74,11 @@ TAG_HEARTBEAT = "mpcil.heartbeat"
 """Unix time (s) of a RUNNING run's last sign of life, refreshed by :class:`Heartbeat`."""
 TAG_OWNER = "mpcil.owner"
 """``host:pid`` of the process holding a RUNNING run."""
+TAG_EXPERIMENT_KIND = "mlflow.experimentKind"
+"""The experiment tag from which the MLflow UI reads what an experiment holds."""
+EXPERIMENT_KIND_TRAINING = "custom_model_development"
+"""Its value for training runs (the UI's "Machine learning" / "Model training" kind); without
+the tag MLflow 3's UI takes the experiment for a GenAI one (traces, evaluation runs)."""
 HEARTBEAT_INTERVAL = 5.0
 """Seconds between two heartbeats of a live run."""
 HEARTBEAT_TIMEOUT = 60.0
@@ -458,18 +465,46 @@ class Tracker:
                     f"MLflow experiment {self.experiment_name!r} is deleted; "
                     "restore it or choose another tracking.experiment"
                 )
+            if TAG_EXPERIMENT_KIND not in (found.tags or {}):  # a store made before the tag
+                self._mark_training(found.experiment_id, required=create)
             return found.experiment_id
         location = self.artifact_location
         db = _sqlite_path(self.uri)
         if location is None and db is not None:
             location = (db.parent / "mlartifacts" / self.experiment_name).as_uri()
         try:
-            return self.client.create_experiment(self.experiment_name, artifact_location=location)
+            return self.client.create_experiment(
+                self.experiment_name,
+                artifact_location=location,
+                tags={TAG_EXPERIMENT_KIND: EXPERIMENT_KIND_TRAINING},
+            )
         except Exception as exc:  # created concurrently by another job
             found = self.client.get_experiment_by_name(self.experiment_name)
             if found is None:
                 raise exc
+            if TAG_EXPERIMENT_KIND not in (found.tags or {}):
+                self._mark_training(found.experiment_id)
             return found.experiment_id
+
+    def _mark_training(self, experiment_id: str, required: bool = True) -> None:
+        """Tag an experiment as model training (``mlflow.experimentKind``), which the MLflow UI
+        reads to show runs rather than GenAI traces; a kind someone chose is never replaced.
+
+        Args:
+            experiment_id: the experiment.
+            required: if False (a reader, maybe of a read-only store), a failed write is ignored.
+        """
+        try:
+            with_retry(
+                self.client.set_experiment_tag,
+                experiment_id,
+                TAG_EXPERIMENT_KIND,
+                EXPERIMENT_KIND_TRAINING,
+            )
+        except Exception:  # noqa: BLE001 - the tag only changes how the UI opens
+            if required:
+                raise
+            log.debug("mpcil: experiment %s not tagged as model training", experiment_id)
 
     # ------------------------------------------------------------------ queries
     def search(

@@ -285,3 +285,36 @@ def test_concurrent_first_use_of_a_new_sqlite_store(tmp_path):
     for p in procs:
         p.join(120)
     assert [p.exitcode for p in procs] == [0, 0]
+
+
+# --------------------------------------------------------------------------- the UI's kind
+def test_experiments_are_tagged_as_model_training_new_or_existing(mlflow_uri: str) -> None:
+    """MLflow's UI reads ``mlflow.experimentKind``; without it an experiment opens as GenAI.
+    A new experiment gets the tag, an existing one (a store made before) gets it on first
+    use, by a writer or a reader, and a kind someone chose is kept."""
+    from mlflow.tracking import MlflowClient
+
+    from mpcil.tracking import EXPERIMENT_KIND_TRAINING, TAG_EXPERIMENT_KIND
+
+    assert (TAG_EXPERIMENT_KIND, EXPERIMENT_KIND_TRAINING) == (
+        "mlflow.experimentKind",
+        "custom_model_development",
+    )
+    client = MlflowClient(tracking_uri=mlflow_uri)
+
+    def kind(name: str) -> str | None:
+        return client.get_experiment_by_name(name).tags.get(TAG_EXPERIMENT_KIND)
+
+    Tracker(mlflow_uri, "new")
+    assert kind("new") == EXPERIMENT_KIND_TRAINING
+    client.create_experiment("old")  # as mpcil made them before the tag
+    client.create_experiment("read")
+    assert kind("old") is None
+    Tracker(mlflow_uri, "old")
+    Tracker(mlflow_uri, "read", create=False)
+    assert kind("old") == kind("read") == EXPERIMENT_KIND_TRAINING
+    client.set_experiment_tag(
+        client.get_experiment_by_name("new").experiment_id, TAG_EXPERIMENT_KIND, "finetuning"
+    )
+    Tracker(mlflow_uri, "new")
+    assert kind("new") == "finetuning"
