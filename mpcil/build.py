@@ -36,6 +36,7 @@ __all__ = [
     "validate",
     "INJECTED",
     "PARAM_EXCLUDE",
+    "PARAM_ALIASES",
 ]
 
 INJECTED = {"policy": ("track", "demos"), "plant": ("track",), "algo": ("plant",)}
@@ -43,6 +44,16 @@ INJECTED = {"policy": ("track", "demos"), "plant": ("track",), "algo": ("plant",
 
 PARAM_EXCLUDE = ("hydra", "tracking", "info", "progress", "threads", "objective")
 """Top-level keys not logged as MLflow params (they do not change a run's result)."""
+
+PARAM_ALIASES = {
+    "action.name": "action",
+    "lookahead.d_la": "d_la",
+    "policy.backend": "backend",
+    "demos.path": "demos_path",
+    "demos.n_laps": "demos_laps",
+    "demos.seed": "demos_seed",
+}
+"""Config keys whose value is already a table-axis param (the axis is logged, not the key)."""
 
 SEED_LIMIT = 2**32
 
@@ -131,7 +142,17 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
 
     The axes: ``row, policy, algo, action, d_la, plant, backend, seed, budget, demos,
     demos_path, demos_laps, demos_seed``. Then each leaf, e.g. ``budget.ol_epochs``,
-    ``policy.lr``, ``plant.steer_lag`` (an interpolation is logged where it is defined).
+    ``policy.lr``, ``plant.steer_lag`` (an interpolation is logged where it is defined), each
+    value once: a key whose value is an axis (:data:`PARAM_ALIASES`, e.g. ``action.name``) and
+    the ``_target_`` class paths (the axes name the choices; ``config.yaml`` has the classes)
+    are left out.
+
+    Args:
+        cfg: the composed config.
+        choices: the group choices (default: :func:`choices_of`).
+
+    Returns:
+        The params, axes first.
     """
     ch = dict(choices or choices_of(cfg))
     c = _container(cfg)
@@ -156,8 +177,9 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
     raw = {k: v for k, v in _container(cfg, resolve=False).items() if k not in PARAM_EXCLUDE}
     res = {k: v for k, v in c.items() if k not in PARAM_EXCLUDE}
     for key, value in _leaves(raw, res, ""):
-        if key not in params:
-            params[key] = value
+        if key in params or key in PARAM_ALIASES or key.rsplit(".", 1)[-1] == "_target_":
+            continue
+        params[key] = value
     return params
 
 

@@ -188,7 +188,8 @@ def run_row(
             from mpcil.tracking import CurveLogger
 
             logger = CurveLogger(tracker)
-            tracker.log_params({f"data.{k}": v for k, v in datamodule.describe().items()})
+            counts = {k: v for k, v in datamodule.describe().items() if k != "action"}  # a param
+            tracker.log_params({f"data.{k}": v for k, v in counts.items()})
         t0 = time.perf_counter()
         training = fit(
             policy, stages, datamodule, prepared.plant, logger=logger, progress=row.progress

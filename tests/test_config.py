@@ -7,9 +7,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from _params import duplicates, targets
 from hydra import compose, initialize_config_dir
 
-from mpcil.build import build_row, row_params, validate
+from mpcil.build import PARAM_ALIASES, build_row, row_params, validate
 from mpcil.configcheck import ConfigError
 from mpcil.preflight import check_command_line
 from mpcil.table import PRESET_ROWS
@@ -289,3 +290,51 @@ def test_a_job_is_composed_once_read_only_and_per_hydra_context() -> None:
         compose_job(["no_such_key=1"])
     with initialize_config_dir(str(CONF), version_base="1.3"):  # as inside a running app
         assert compose_job(job) is not cfg
+
+
+def test_the_old_params_had_the_duplicates_this_check_finds() -> None:
+    """The check itself: the params as logged before (aliases and class paths kept)."""
+    params = row_params(_compose("experiment=row8_nnmpc_sl_sc_rate_d9_72"))
+    old = {
+        **params,
+        "action.name": "delta_rate",
+        "lookahead.d_la": 9.72,
+        "policy.backend": "qp",
+        "demos.n_laps": 10,
+        "demos.seed": 0,
+        "data.action": "delta_rate",
+        "policy._target_": "mpcil.policies.NNMPCPolicy",
+    }
+    assert set(duplicates(old)) == {
+        ("action", "action.name"),
+        ("action", "data.action"),
+        ("d_la", "lookahead.d_la"),
+        ("backend", "policy.backend"),
+        ("demos_laps", "demos.n_laps"),
+        ("demos_seed", "demos.seed"),
+        ("seed", "demos.seed"),  # the value 0 twice as well
+    }
+    assert targets(old) == ["policy._target_"]
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        *[(f"experiment={r}",) for r in sorted(PRESET_ROWS)],
+        ("experiment=row9_nn_dagger",),
+        ("plant=bicycle", "policy.backend=casadi"),
+        ("experiment=human", "demos=file", "demos.path=laps.csv"),
+    ],
+)
+def test_params_hold_each_config_value_once_and_no_class_paths(overrides) -> None:
+    """No ``_target_`` class paths (config.yaml has them) and no value under two keys
+    (``action`` and ``action.name``); the axes still carry the aliased values."""
+    cfg = _compose(*overrides)
+    params = row_params(cfg)
+    assert targets(params) == [] and duplicates(params) == []
+    assert not set(PARAM_ALIASES) & set(params)
+    assert params["action"] == cfg.action.name and params["d_la"] == cfg.lookahead.d_la
+    assert params["backend"] == str(cfg.policy.get("backend") or "none")
+    assert params["demos_seed"] == cfg.demos.get("seed", "file")
+    assert params["demos_laps"] == cfg.demos.get("n_laps", "file")
+    assert params["budget.ol_epochs"] == cfg.budget.ol_epochs  # every other value, as before

@@ -20,6 +20,7 @@ import pandas as pd
 import pytest
 import torch
 import yaml
+from _params import duplicates, targets
 from conftest import app_env
 
 from mpcil.tracking import TAG_HASH, TAG_KIND, TAG_ROW, Tracker
@@ -112,6 +113,13 @@ def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
     # every config value is a param, overrides included (issue 8)
     assert p["budget.ol_epochs"] == "3" and float(p["policy.lr"]) == 3e-4
     assert p["plant.steer_rate_limit"] == "none" and p["policy.mpc.lane_penalty_l1"] == "100.0"
+    # each value once, no class paths (config.yaml has them); the data's counts under data.
+    assert targets(p) == [] and duplicates(p) == [] and "action.name" not in p
+    assert p["data.ol_windows"].isdigit() and "data.action" not in p
+    # the MLflow UI opens the experiment as model training, not as a GenAI one
+    assert tracker.client.get_experiment(tracker.experiment_id).tags["mlflow.experimentKind"] == (
+        "custom_model_development"
+    )
     tags = run.data.tags
     assert tags[TAG_KIND] == "row" and tags[TAG_ROW] == "row4_nnmpc_sl_rate"
     assert len(tags[TAG_HASH]) == 64 and tags["mpcil.git_dirty"] in ("True", "False", "None")
