@@ -65,8 +65,8 @@ __all__ = [
     "seed_key",
 ]
 
-FORMATS = ("text", "markdown", "json")
-REPORT_MD, REPORT_JSON = "findings.md", "findings.json"
+FORMATS = ("text", "markdown", "json", "html")
+REPORT_MD, REPORT_JSON, REPORT_HTML = "findings.md", "findings.json", "findings.html"
 
 
 def seed_key(rec: table.RunRecord) -> SeedKey:
@@ -389,9 +389,14 @@ def matrix(report: Report, fmt: str = "markdown") -> str:
 
 
 def format_report(report: Report, fmt: str = "text") -> str:
-    """The report as ``text``, ``markdown`` or ``json``."""
+    """The report as ``text``, ``markdown``, ``json`` or ``html`` (the Markdown report as a
+    self-contained page, which MLflow's artifact view shows whole)."""
     if fmt == "json":
         return json.dumps(report.as_dict(), indent=1) + "\n"
+    if fmt == "html":
+        from mpcil import htmlpage
+
+        return htmlpage.page("Findings", htmlpage.markdown(format_report(report, "markdown")))
     if fmt not in FORMATS:
         raise ValueError(f"unknown findings format {fmt!r}; accepted: {', '.join(FORMATS)}")
     lines: list[str] = []
@@ -482,7 +487,8 @@ def read_runs(
 def log_to_parent(
     tracker: Tracker, parent_run_id: str, run_ids: Sequence[str], min_seeds: int = 3
 ) -> str:
-    """Log the findings of a sweep's runs to its parent: ``findings.md`` and ``findings.json``.
+    """Log the findings of a sweep's runs to its parent: ``findings.html``, ``findings.md`` and
+    ``findings.json``.
 
     Several conditions give the matrix and every condition's report. Returns what was logged.
     """
@@ -497,11 +503,12 @@ def log_to_parent(
     data = report.as_dict()
     data["run_ids"] = sorted(wanted)
     run = tracker.open_run(parent_run_id)
+    run.log_text(format_report(report, "html"), REPORT_HTML)
     run.log_text(format_report(report, "markdown"), REPORT_MD)
     run.log_text(json.dumps(data, indent=1) + "\n", REPORT_JSON)
     verdicts = [r.verdict for c in report.conditions for r in c.results]
     counts = ", ".join(f"{verdicts.count(v)} {v}" for v in (HOLDS, FAILS, UNDETERMINED))
-    return f"logged {REPORT_MD}/.json ({len(report.conditions)} condition(s): {counts})"
+    return f"logged {REPORT_HTML}/.md/.json ({len(report.conditions)} condition(s): {counts})"
 
 
 # --------------------------------------------------------------------------- app

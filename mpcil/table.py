@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mpcil import htmlpage
+from mpcil.htmlpage import Cell
 from mpcil.resources import paper_table1
 from mpcil.tracking import (
     KIND_REPORT,
@@ -53,6 +55,7 @@ __all__ = [
     "aggregate",
     "to_frame",
     "format_table",
+    "html_table",
     "figure3",
     "main",
     "run_label",
@@ -101,6 +104,8 @@ GROUPS: tuple[tuple[str, str, str | None], ...] = (
 )
 _PAPER_COL = dict(METRICS)
 _POLICY = {"nn": "NN", "mpc": "MPC", "nnmpc": "NN-MPC", "human": "Human"}
+HUMAN_LABEL = "rH Human"
+"""The Human row's run name: after ``r1`` ... ``r8`` when names are sorted."""
 _ACTION = {"delta": "δ", "delta_rate": "δ̇"}
 GROUP_KEYS = ("budget", "plant", "backend")
 """Params that split the runs into tables that must not be mixed (and ``condition``)."""
@@ -114,11 +119,20 @@ def run_label(params: Mapping[str, Any]) -> str:
     Built from a row's params (``row``, ``policy``, ``algo``, ``action``, ``d_la``, ``seed``):
     the paper's row number for a preset, the policy, the algorithm's stages, the action and
     the look-ahead in metres (none for the NN, which has no horizon); ``s<seed>`` if not 0.
+    The Human row is ``rH Human``, so that sorting the names (the MLflow UI's "Run Name"
+    column) gives the paper's order: ``r1`` ... ``r8``, then ``rH`` (digits sort before
+    letters in every collation).
+
+    Args:
+        params: the row's params.
+
+    Returns:
+        The run name.
     """
     policy = str(params.get("policy", ""))
     parts = []
     if policy == "human":
-        parts.append("Human")
+        parts.append(HUMAN_LABEL)
     else:
         key = PRESET_ROWS.get(str(params.get("row", "")))
         if key is not None:
@@ -431,8 +445,50 @@ def to_frame(stats: Sequence[RowStats]) -> pd.DataFrame:
     return pd.DataFrame.from_records(records)
 
 
+def html_table(stats: Sequence[RowStats], caption: str = "") -> str:
+    """Table 1 as a self-contained HTML page: ours beside the paper's, in the paper's order.
+
+    The cells are the Markdown table's (same rounding, same ``/`` for undefined values), but
+    a row is labelled as in the paper (``1`` ... ``8``, ``Human``; its row key is the cell's
+    tooltip) and each metric group's header spans two columns, ours and the paper's (shaded).
+    MLflow's artifact view shows the page whole, in an iframe.
+
+    Args:
+        stats: the rows (from :func:`aggregate`, in the paper's order).
+        caption: a line above the table (e.g. the runs' budget, plant and backend).
+
+    Returns:
+        The HTML document.
+    """
+    first = [Cell(h, rowspan=2) for h in _headers(False)[:5]]
+    first += [Cell(name, colspan=2) for name, _, _ in GROUPS] + [Cell("seeds", rowspan=2)]
+    second = [c for _ in GROUPS for c in (Cell("ours"), Cell("paper", css="paper"))]
+    rows = []
+    for st in stats:
+        cells = _cells(st, False)
+        config, numbers = cells[:5], cells[5:-1]
+        label = {None: st.row, "human": "Human"}.get(st.paper_key, st.paper_key)
+        row = [Cell(str(label), css="text", title=st.row)]  # the paper's row label
+        row += [Cell(c, css="text") for c in config[1:]]
+        row += [Cell(c, css="paper" if i % 2 else "") for i, c in enumerate(numbers)]
+        rows.append(row + [Cell(cells[-1])])
+    legend = (
+        "OL: open-loop error (rad, or rad/s for δ̇); CL: closed-loop likelihood (1/m); "
+        "Off-road: time steps; j_y: lateral jerk (m/s^3); d: lateral deviation (m); SRR: "
+        "steering reversals per minute (docs/metrics.md). With several seeds each number is "
+        "the mean over seeds and ± (or the brackets) the spread over seeds. /: not defined. "
+        "Paper: Acerbo et al., IFAC 2023, Table 1."
+    )
+    grid = htmlpage.table([first, second], rows, caption)
+    title = "<h1>Table 1: ours beside the paper's</h1>"
+    body = f'{title}\n{grid}\n<p class="note">{legend}</p>'
+    return htmlpage.page("Table 1", body)
+
+
 def format_table(stats: Sequence[RowStats], fmt: str = "markdown") -> str:
-    """Table 1 as ``markdown``, ``latex`` or ``csv`` text."""
+    """Table 1 as ``markdown``, ``latex``, ``csv`` or ``html`` text."""
+    if fmt == "html":
+        return html_table(stats)
     if fmt == "csv":
         buf = io.StringIO()
         to_frame(stats).to_csv(buf, index=False, float_format="%.6g")
@@ -449,7 +505,7 @@ def format_table(stats: Sequence[RowStats], fmt: str = "markdown") -> str:
         lines += [" & ".join(_cells(st, True)) + r" \\" for st in stats]
         lines += [r"\hline", r"\end{tabular}"]
         return "\n".join(lines) + "\n"
-    raise ValueError(f"unknown table format {fmt!r}; accepted: markdown, latex, csv")
+    raise ValueError(f"unknown table format {fmt!r}; accepted: markdown, latex, csv, html")
 
 
 # --------------------------------------------------------------------------- figure
@@ -507,6 +563,7 @@ def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | N
 def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) -> str:
     """Log a sweep's Table 1 and Figure 3 to its parent run; returns what was logged.
 
+    ``table1.html`` (the page the UI's artifact view shows whole: :func:`html_table`),
     ``table1.md``, ``table1.csv`` and ``table1.json`` (``mlflow.log_table``: the UI's
     artifact view shows it as a table) from the FINISHED runs ``run_ids``, and
     ``figure3.png`` if at least one of them is not the Human row. A sweep over several
@@ -523,10 +580,13 @@ def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) 
     for group, recs in found.items():
         suffix = "" if len(found) == 1 else "_" + "_".join(v or "none" for v in group)
         stats = aggregate(recs)
+        caption = " ".join(f"{k}={v or '?'}" for k, v in zip((*GROUP_KEYS, "condition"), group))
+        caption += f": {len(stats)} row(s) from {len(recs)} run(s)"
+        run.log_text(html_table(stats, caption), f"table1{suffix}.html")
         run.log_text(format_table(stats, "markdown"), f"table1{suffix}.md")
         run.log_text(format_table(stats, "csv"), f"table1{suffix}.csv")
         with_retry(tracker.client.log_table, parent_run_id, to_frame(stats), f"table1{suffix}.json")
-        logged.append(f"table1{suffix}.md/.csv/.json ({len(stats)} rows)")
+        logged.append(f"table1{suffix}.html/.md/.csv/.json ({len(stats)} rows)")
         if any(st.row != "human" for st in stats):
             import matplotlib.pyplot as plt
 
@@ -565,7 +625,7 @@ def parse_where(items: Sequence[str]) -> dict[str, str]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m mpcil.table", description=__doc__.split("\n")[0])
-    p.add_argument("--format", choices=("markdown", "latex", "csv"), default="markdown")
+    p.add_argument("--format", choices=("markdown", "latex", "csv", "html"), default="markdown")
     p.add_argument("--experiment", default="mpcil", help="MLflow experiment (default: mpcil)")
     p.add_argument(
         "--tracking-uri",
@@ -639,7 +699,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.output:
             Path(args.output).write_text(text)
         if args.log and not args.no_log:
-            ext = {"markdown": "md", "latex": "tex", "csv": "csv"}[args.format]
+            ext = {"markdown": "md", "latex": "tex", "csv": "csv", "html": "html"}[args.format]
             try:
                 _log_report(tracker, {f"table1.{ext}": text}, figure_path)
             except Exception as exc:  # noqa: BLE001 - a read-only store still gets its table

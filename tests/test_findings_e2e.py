@@ -52,11 +52,14 @@ def test_a_smoke_sweep_logs_its_findings_and_the_app_prints_a_verdict_per_claim(
         "tracking.experiment=f",
         f"hydra.sweep.dir={workdir / 'ms'}",
     )
-    assert "findings logged findings.md/.json (1 condition(s):" in sweep.stdout
+    assert "findings logged findings.html/.md/.json (1 condition(s):" in sweep.stdout
     tracker = Tracker(mlflow_uri, "f", create=False)
     parent = next(r for r in tracker.search() if r.data.tags.get(TAG_KIND) == "sweep")
     arts = {a.path for a in tracker.client.list_artifacts(parent.info.run_id)}
-    assert {"findings.md", "findings.json", "table1.md"} <= arts
+    assert {"findings.html", "findings.md", "findings.json", "table1.html", "table1.md"} <= arts
+    page = tracker.client.download_artifacts(parent.info.run_id, "findings.html", str(workdir))
+    html = Path(page).read_text()
+    assert all(f"<h3>{f.key}: " in html for f in FINDINGS) and "<td" in html
     path = tracker.client.download_artifacts(parent.info.run_id, "findings.json", str(workdir))
     logged = json.loads(Path(path).read_text())
     assert len(logged["run_ids"]) == 6

@@ -251,8 +251,14 @@ def test_reports_name_claim_numbers_and_verdict_in_every_format():
     data = json.loads(format_report(report, "json"))
     f1 = data["conditions"][0]["findings"][0]
     assert f1["verdict"] == HOLDS and f1["clauses"][0]["left"] == [600, 600, 600]
-    with pytest.raises(ValueError, match="accepted: text, markdown, json"):
-        format_report(report, "html")
+    page = format_report(report, "html")  # the Markdown report as a page MLflow shows whole
+    assert page.startswith("<!DOCTYPE html>") and "<h1>Findings</h1>" in page
+    for f in FINDINGS:
+        assert f"<h3>{f.key}: " in page
+    assert '<td class="text"><code>off_road[row1_nn_bc] &gt; 0</code></td>' in page
+    assert page.count("<table>") == len(report.conditions[0].results)
+    with pytest.raises(ValueError, match="accepted: text, markdown, json, html"):
+        format_report(report, "rst")
     with pytest.raises(ValueError, match="min_seeds=0"):
         build_report(records_of(table()), min_seeds=0)
 

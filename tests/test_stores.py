@@ -65,8 +65,8 @@ def _check_sweep(tracker: Tracker) -> None:
     rows = [r for r in runs if r.data.tags.get(TAG_KIND) == "row"]
     assert len(parents) == 1 and parents[0].info.status == "FINISHED"
     assert sorted((r.info.run_name, r.data.tags[TAG_ROW], r.info.status) for r in rows) == [
-        ("Human", "human", "FINISHED"),
         ("r1 NN BC δ", "row1_nn_bc", "FINISHED"),
+        ("rH Human", "human", "FINISHED"),
     ]
     assert all(r.data.tags[TAG_PARENT] == parents[0].info.run_id for r in rows)
     # the UI reads as Table 1: plain metric names are the registered metrics; the rest prefixed
@@ -188,7 +188,7 @@ def test_submitit_local_sweep_links_children_and_prints_each_rows_summary(
     _check_sweep(Tracker(mlflow_uri, "srv", create=False))
     lines = [ln for ln in sweep.stdout.splitlines() if ln.startswith("mpcil: [job ")]
     assert any(
-        ln.startswith("mpcil: [job 0] Human: FINISHED run ") and "srr=" in ln for ln in lines
+        ln.startswith("mpcil: [job 0] rH Human: FINISHED run ") and "srr=" in ln for ln in lines
     ), sweep.stdout[-3000:]
     assert any(
         ln.startswith("mpcil: [job 1] r1 NN BC δ: FINISHED run ") and "cl_likelihood=" in ln

@@ -116,7 +116,7 @@ def test_killed_sweep_resumes_then_a_rerun_adds_no_runs(
     )
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     assert f"sweep parent run {parent_id} (resuming)" in resumed.stdout
-    assert "mpcil: [job 0] Human: reused run" in resumed.stdout
+    assert "mpcil: [job 0] rH Human: reused run" in resumed.stdout
     runs = _runs(tracker)
     assert set(runs) == {"sweep", "row"}
     assert [r.info.run_id for r in runs["sweep"]] == [parent_id]

@@ -105,7 +105,7 @@ def test_a_failed_job_does_not_stop_the_sweep_and_a_good_resume_finishes_the_par
     )
     second = capsys.readouterr()
     assert code == 0, second.out[-3000:] + second.err[-3000:]
-    assert "mpcil: [job 1] Human: reused run" in second.out
+    assert "mpcil: [job 1] rH Human: reused run" in second.out
     assert _rows(tracker) == [
         ("human", "FINISHED"),
         ("row1_nn_bc", "FAILED"),

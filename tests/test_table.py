@@ -234,7 +234,7 @@ def test_run_labels_read_as_table1() -> None:
         )
         == "r1 NN BC δ s2"
     )
-    assert table.run_label({"row": "human", "policy": "human", "algo": "none"}) == "Human"
+    assert table.run_label({"row": "human", "policy": "human", "algo": "none"}) == "rH Human"
     assert (
         table.run_label(
             {
@@ -256,6 +256,38 @@ def test_run_labels_read_as_table1() -> None:
         ]
     }
     assert len(labels) == 3 and all(len(x) <= 24 for x in labels)
+
+
+PRESET_PARAMS = {
+    "row1_nn_bc": ("nn", "bc", "delta", 30.0),
+    "row2_mpc_bc": ("mpc", "bc", "delta", 30.0),
+    "row3_nnmpc_sl": ("nnmpc", "sl", "delta", 30.0),
+    "row4_nnmpc_sl_rate": ("nnmpc", "sl", "delta_rate", 30.0),
+    "row5_nnmpc_sl_rate_d9_72": ("nnmpc", "sl", "delta_rate", 9.72),
+    "row6_nnmpc_sl_bc_rate_d9_72": ("nnmpc", "sl_bc", "delta_rate", 9.72),
+    "row7_nn_bc_sc": ("nn", "bc_sc", "delta", 30.0),
+    "row8_nnmpc_sl_sc_rate_d9_72": ("nnmpc", "sl_sc", "delta_rate", 9.72),
+    "human": ("human", "none", "delta", 30.0),
+}
+
+
+def _preset_params(row: str, seed: int = 0) -> dict:
+    return {
+        "row": row,
+        "seed": seed,
+        **dict(zip(("policy", "algo", "action", "d_la"), PRESET_PARAMS[row])),
+    }
+
+
+def test_run_names_sort_in_the_papers_order() -> None:
+    """The MLflow UI's "Run Name" sort (SQL string order, binary or case-insensitive) lists the
+    rows as the paper does, 1 to 8 then Human, each row's seeds together."""
+    assert list(PRESET_PARAMS) == list(table.PRESET_ROWS)  # the paper's order
+    named = {table.run_label(_preset_params(r, s)): r for r in PRESET_PARAMS for s in (0, 1, 2)}
+    assert len(named) == 27
+    for key in (None, str.lower):
+        rows = [named[n] for n in sorted(named, key=key)]
+        assert list(dict.fromkeys(rows)) == list(PRESET_PARAMS)
 
 
 def test_budgets_plants_and_backends_are_never_mixed(tracker: Tracker, capsys) -> None:
@@ -331,11 +363,58 @@ def test_log_to_parent_holds_table1_and_figure3(tracker: Tracker, tmp_path: Path
     ]
     parent = tracker.start_run("sweep")
     text = table.log_to_parent(tracker, parent.run_id, ids)
-    assert text == "logged table1.md/.csv/.json (2 rows), figure3.png"
+    assert text == "logged table1.html/.md/.csv/.json (2 rows), figure3.png"
     arts = {a.path for a in tracker.client.list_artifacts(parent.run_id)}
-    assert arts == {"table1.md", "table1.csv", "table1.json", "figure3.png"}
+    assert arts == {"table1.html", "table1.md", "table1.csv", "table1.json", "figure3.png"}
     md = Path(tracker.client.download_artifacts(parent.run_id, "table1.md", str(tmp_path)))
     assert "| row5_nnmpc_sl_rate_d9_72 | NN-MPC | SL | δ̇ | 9.72 |" in md.read_text()
+    page = Path(tracker.client.download_artifacts(parent.run_id, "table1.html", str(tmp_path)))
+    assert "<caption>budget=paper plant=? backend=none: 2 row(s) from 2 run(s)</caption>" in (
+        page.read_text()
+    )
+
+
+def _html_rows(page: str) -> list[list[str]]:
+    """The body rows of an HTML table as the text of their cells (unescaped)."""
+    import html
+    import re
+
+    body = page.split("<tbody>", 1)[1].split("</tbody>", 1)[0]
+    return [
+        [html.unescape(c) for c in re.findall(r"<td[^>]*>(.*?)</td>", tr)]
+        for tr in re.findall(r"<tr>(.*?)</tr>", body)
+    ]
+
+
+def test_the_html_table_is_the_markdown_table_beside_the_paper_in_the_papers_order(
+    tracker: Tracker,
+) -> None:
+    """table1.html: every row in the paper's order (whatever the order of the runs), the
+    Markdown table's rounded cells, and the paper's value beside each of ours."""
+    ids = [
+        _log_row(tracker, r, {**_preset_params(r), "budget": "paper"}, _metrics(srr=21.23456))
+        for r in reversed(list(PRESET_PARAMS))
+    ]
+    stats = table.aggregate([table.record_of(tracker.client.get_run(i)) for i in ids])
+    page = table.format_table(stats, "html")
+    assert page.startswith("<!DOCTYPE html>") and page.count("<table>") == 1
+    assert page.count(">ours</th>") == page.count('class="paper">paper</th>') == 6
+    md_rows = [
+        [c.strip() for c in line.strip("|").split(" | ")]
+        for line in table.format_table(stats, "markdown").splitlines()[2:]
+    ]
+    got = _html_rows(page)
+    labels = {r: k for r, k in table.PRESET_ROWS.items()}
+    assert [row[0] for row in got] == [
+        "Human" if labels[r] == "human" else labels[r] for r in PRESET_PARAMS
+    ]
+    for row, md, key in zip(got, md_rows, PRESET_PARAMS):
+        assert row[1:] == md[1:], key  # the same rounded cells, ours beside the paper's
+        assert f'title="{key}"' in page
+    srr_ours, srr_paper = got[0][-3], got[0][-2]
+    assert srr_ours == "21.23" and srr_paper == "28.33"  # rounded; paper row 1's SRR
+    paper = paper_table1()
+    assert got[4][8] == f"{paper.loc['5', 'cl_likelihood']:.2f}"  # row 5's CL (paper)
 
 
 def test_a_store_refusing_writes_still_prints_the_table(
