@@ -147,7 +147,8 @@ class MLflowSweepCallback(Callback):
 def close_sweep(
     info: Mapping[str, Any], sweep_dir: str, interrupted: bool = False, recap: bool = False
 ) -> str:
-    """Set the parent's status from this launch's jobs, log Table 1, Figure 3 and the findings.
+    """Set the parent's status from this launch's jobs, log Table 1, Figure 3 and the findings,
+    and describe the experiment and the parent with links to them (:mod:`mpcil.mlflow_ui`).
 
     Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed
     (the line lists them), KILLED if interrupted or a job left no record, else FINISHED.
@@ -193,6 +194,16 @@ def close_sweep(
         except Exception as exc:  # noqa: BLE001 - the rows are recorded; the report is extra
             print(
                 f"mpcil: warning: the findings not logged to the parent run: {_one_line(exc)}",
+                file=sys.stderr,
+                flush=True,
+            )
+        try:  # the MLflow UI's way in: descriptions linking to Table 1 and the rows
+            from mpcil.mlflow_ui import describe_sweep
+
+            describe_sweep(tracker, info["run_id"])
+        except Exception as exc:  # noqa: BLE001 - the record is complete without them
+            print(
+                f"mpcil: warning: the sweep's description not written: {_one_line(exc)}",
                 file=sys.stderr,
                 flush=True,
             )

@@ -1,0 +1,138 @@
+"""The way into a sweep from the MLflow UI: descriptions with links to Table 1 and the rows.
+
+MLflow shows an experiment's description (its tag ``mlflow.note.content``, Markdown) on the
+experiment's page, whichever mode the UI is in, and a run's description on the run's overview.
+When a sweep ends, :func:`describe_sweep` writes both: links to the parent run's Table 1 page
+(``table1.html``), findings, Figure 3, and to the sweep's rows sorted by run name, which is the
+paper's order (:func:`mpcil.table.run_label`). The links open the UI in its model-training mode
+(``workflowType=machine_learning``: MLflow 3's UI otherwise opens an experiment as a GenAI one,
+on traces). A description someone else wrote is never replaced: mpcil keeps what it wrote in
+the tag ``mpcil.note`` and writes only where the description is empty or still its own.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+from urllib.parse import quote, urlencode
+
+from mpcil.tracking import TAG_PARENT, Tracker, with_retry
+
+__all__ = [
+    "TAG_NOTE",
+    "TAG_OWN_NOTE",
+    "RUN_NAME_ORDER",
+    "runs_link",
+    "artifact_link",
+    "sweep_note",
+    "describe_sweep",
+]
+
+TAG_NOTE = "mlflow.note.content"
+"""MLflow's description tag (of an experiment or a run), shown as Markdown by the UI."""
+TAG_OWN_NOTE = "mpcil.note"
+"""The description mpcil last wrote: a description that differs from it is someone's own."""
+RUN_NAME_ORDER = "tags.`mlflow.runName`"
+"""The runs table's sort key for the "Run Name" column."""
+_MODE = {"workflowType": "machine_learning"}
+"""The UI's model-training mode (the sidebar's "Model training" switch)."""
+
+
+def runs_link(experiment_id: str, search: str = "", order_by: str = RUN_NAME_ORDER) -> str:
+    """A link (relative to the UI's page) to the experiment's runs, in model-training mode.
+
+    Args:
+        experiment_id: the experiment.
+        search: an MLflow filter string for the runs table (empty: every run).
+        order_by: the sort key, ascending (default: run name, i.e. the paper's order).
+
+    Returns:
+        The ``#/experiments/<id>/runs?...`` link.
+    """
+    query = dict(_MODE)
+    if search:
+        query["searchFilter"] = search
+    if order_by:
+        query.update(orderByKey=order_by, orderByAsc="true")
+    return f"#/experiments/{experiment_id}/runs?{urlencode(query, quote_via=quote)}"
+
+
+def artifact_link(experiment_id: str, run_id: str, path: str) -> str:
+    """A link to one artifact of a run in the UI's artifact view (model-training mode).
+
+    Args:
+        experiment_id: the run's experiment.
+        run_id: the run.
+        path: the artifact's path in the run.
+
+    Returns:
+        The ``#/experiments/<id>/runs/<run>/artifacts/<path>?...`` link.
+    """
+    return f"#/experiments/{experiment_id}/runs/{run_id}/artifacts/{quote(path)}?" + urlencode(
+        _MODE
+    )
+
+
+def sweep_note(
+    experiment_id: str, parent_run_id: str, parent_name: str, artifacts: Sequence[str]
+) -> str:
+    """The Markdown description of the latest sweep: links to its pages and its rows.
+
+    Args:
+        experiment_id: the experiment.
+        parent_run_id: the sweep's parent run.
+        parent_name: its name (``sweep experiment=table1``).
+        artifacts: the parent's artifact paths (its ``table1*.html``, ``findings.html`` and
+            ``figure3*.png`` get links).
+
+    Returns:
+        The description.
+    """
+    tables = sorted(a for a in artifacts if a.startswith("table1") and a.endswith(".html"))
+    links = []
+    for path in tables:
+        label = "Table 1" if path == "table1.html" else f"Table 1 ({path[len('table1_') : -5]})"
+        links.append(f"[{label}]({artifact_link(experiment_id, parent_run_id, path)})")
+    for path, label in (("findings.html", "findings"), ("figure3.png", "Figure 3")):
+        if path in artifacts:
+            links.append(f"[{label}]({artifact_link(experiment_id, parent_run_id, path)})")
+    rows = runs_link(experiment_id, f"tags.`{TAG_PARENT}` = '{parent_run_id}'")
+    links.append(f"[its runs in the paper's order]({rows})")
+    return (
+        f"Table 1 of the latest sweep, `{parent_name}`: " + " · ".join(links) + ". "
+        f"[All runs]({runs_link(experiment_id)}). Written by mpcil when a sweep ends; once "
+        "edited, this description is yours and mpcil leaves it."
+    )
+
+
+def _writable(tags: dict[str, str]) -> bool:
+    current = tags.get(TAG_NOTE, "")
+    return not current.strip() or current == tags.get(TAG_OWN_NOTE)
+
+
+def describe_sweep(tracker: Tracker, parent_run_id: str) -> list[str]:
+    """Describe the experiment and the sweep's parent run with :func:`sweep_note`.
+
+    A description that someone else wrote (it differs from the tag ``mpcil.note``) is kept.
+
+    Args:
+        tracker: the experiment.
+        parent_run_id: the sweep's parent run, its Table 1 and findings already logged.
+
+    Returns:
+        What was described: ``experiment`` and/or ``parent run``.
+    """
+    client = tracker.client
+    parent = with_retry(client.get_run, parent_run_id)
+    artifacts = [f.path for f in with_retry(client.list_artifacts, parent_run_id)]
+    text = sweep_note(tracker.experiment_id, parent_run_id, str(parent.info.run_name), artifacts)
+    done = []
+    experiment: Any = with_retry(client.get_experiment, tracker.experiment_id)
+    if _writable(dict(experiment.tags or {})):
+        for key in (TAG_NOTE, TAG_OWN_NOTE):
+            with_retry(client.set_experiment_tag, tracker.experiment_id, key, text)
+        done.append("experiment")
+    if _writable(dict(parent.data.tags)):
+        tracker.open_run(parent_run_id).set_tags({TAG_NOTE: text, TAG_OWN_NOTE: text})
+        done.append("parent run")
+    return done
