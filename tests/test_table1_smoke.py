@@ -9,10 +9,14 @@ from __future__ import annotations
 import csv
 import io
 import subprocess
+from html import escape
+from pathlib import Path
 
 import pytest
+from _params import duplicates, targets
 
 from mpcil.resources import paper_table1
+from mpcil.table import PRESET_ROWS
 from mpcil.table import main as table_main
 from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
 
@@ -65,11 +69,35 @@ def test_table1_smoke_sweep_leaves_a_parent_nine_children_and_the_table(
     # short, distinct names that read as Table 1 (not cut to "row6_nnmpc_sl...")
     names = {r.data.tags[TAG_ROW]: r.info.run_name for r in children}
     assert names["row6_nnmpc_sl_bc_rate_d9_72"] == "r6 NN-MPC SL+BC δ̇ 9.72"
-    assert names["row1_nn_bc"] == "r1 NN BC δ" and names["human"] == "Human"
+    assert names["row1_nn_bc"] == "r1 NN BC δ" and names["human"] == "rH Human"
     assert len(set(names.values())) == 9
-    # the parent holds Table 1 (Markdown, CSV, mlflow.log_table) and Figure 3
-    parent_arts = {a.path for a in tracker.client.list_artifacts(parents[0].info.run_id)}
-    assert {"table1.md", "table1.csv", "table1.json", "figure3.png"} <= parent_arts
+    # the UI's "Run Name" sort (the store's order_by, as the UI asks it) is the paper's order
+    by_name = tracker.search(
+        f"tags.`{TAG_PARENT}` = '{parents[0].info.run_id}'",
+        order_by=["tags.`mlflow.runName` ASC"],
+    )
+    assert [r.data.tags[TAG_ROW] for r in by_name] == list(PRESET_ROWS)
+    # the parent holds Table 1 (HTML, Markdown, CSV, mlflow.log_table) and Figure 3
+    parent_id = parents[0].info.run_id
+    parent_arts = {a.path for a in tracker.client.list_artifacts(parent_id)}
+    assert {"table1.html", "table1.md", "table1.csv", "table1.json", "figure3.png"} <= parent_arts
+    html = Path(tracker.client.download_artifacts(parent_id, "table1.html", str(workdir)))
+    md = Path(tracker.client.download_artifacts(parent_id, "table1.md", str(workdir)))
+    page, md_rows = html.read_text(), md.read_text().splitlines()[2:]
+    at = [page.index(f'title="{row}"') for row in PRESET_ROWS]
+    assert at == sorted(at)  # every row, in the paper's order
+    for line, row in zip(md_rows, PRESET_ROWS):
+        assert line.startswith(f"| {row} |")
+        for cell in line.strip("|").split(" | ")[1:]:  # the Markdown table's rounded cells
+            assert f">{escape(cell.strip(), quote=False)}</td>" in page or not cell.strip()
+    assert page.count('class="paper">paper</th>') == 6
+    # the experiment: model training, described with a link to that page
+    exp = tracker.client.get_experiment(tracker.experiment_id)
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
+    assert (
+        f"runs/{parent_id}/artifacts/table1.html?workflowType=machine_learning"
+        in (exp.tags["mlflow.note.content"])
+    )
     assert all(r.info.status == "FINISHED" for r in children)
     assert all(r.data.tags[TAG_PARENT] == parents[0].info.run_id for r in children)
     for r in children:
@@ -81,6 +109,7 @@ def test_table1_smoke_sweep_leaves_a_parent_nine_children_and_the_table(
             "srr",
         } <= set(r.data.metrics), r.info.run_name
         assert not any(k.startswith("time_") for k in r.data.metrics)  # timers under time/
+        assert targets(r.data.params) == [] and duplicates(r.data.params) == [], r.info.run_name
     learned = {
         r.data.tags[TAG_ROW]: {k for k in r.data.metrics if k.startswith("learned/")}
         for r in children
