@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# Screenshots of the MLflow UI for docs/tracking.md: a real `mlflow ui` of a smoke sweep,
+# Screenshots of the MLflow UI for docs/tracking.md: a real `mlflow ui` of a Table 1 sweep,
 # photographed by headless Chromium (apt-get install -y chromium).
 #   docs/screenshots/take.sh /tmp/ui/mlflow.db [experiment]
-# The store is made by:
-#   python -m mpcil.run -m experiment=human,row1_nn_bc,row4_nnmpc_sl_rate,row5_nnmpc_sl_rate_d9_72 \
-#       budget=smoke demos.n_laps=4 tracking.uri=sqlite:////tmp/ui/mlflow.db \
-#       hydra/launcher=joblib hydra.launcher.n_jobs=2
+# The store is made by, in a scratch directory /tmp/ui (the paper's budget, a few minutes):
+#   python -m mpcil.run -m experiment=table1 progress=false
+# Each page is opened at the address its link in the UI holds: the home page, the experiment
+# (a click on its name), and the pages linked from the experiment's description (a second
+# click), which the sweep wrote (mpcil.mlflow_ui).
 set -euo pipefail
 DB="$1"
 EXPERIMENT="${2:-mpcil}"
@@ -20,30 +21,30 @@ for _ in $(seq 120); do
     curl -fs "http://127.0.0.1:$PORT/health" >/dev/null && break
     sleep 1
 done
-read -r EXP PARENT CHILD COMPARE < <(python - "$URI" "$EXPERIMENT" <<'PY'
-import json, urllib.parse
+read -r EXP CHILD TABLE ROWS FINDINGS FIGURE < <(python - "$URI" "$EXPERIMENT" <<'PY'
+import re
 import sys
 from mlflow.tracking import MlflowClient
 c = MlflowClient(tracking_uri=sys.argv[1])
 e = c.get_experiment_by_name(sys.argv[2])
+links = dict(re.findall(r"\[([^\]]+)\]\(([^)]+)\)", e.tags["mlflow.note.content"]))
 runs = c.search_runs([e.experiment_id])
-parent = next(r for r in runs if r.data.tags.get("mpcil.kind") == "sweep")
-child = next(r for r in runs if r.data.tags.get("mpcil.row") == "row5_nnmpc_sl_rate_d9_72")
-rows = [r.info.run_id for r in runs if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]
-compare = "runs=" + urllib.parse.quote(json.dumps(rows)) + "&experiments=" + urllib.parse.quote(
-    json.dumps([e.experiment_id]))
-print(e.experiment_id, parent.info.run_id, child.info.run_id, compare)
+child = next(r for r in runs if r.data.tags.get("mpcil.row") == "row8_nnmpc_sl_sc_rate_d9_72")
+print(e.experiment_id, child.info.run_id, links["Table 1"], links["its runs in the paper's order"],
+      links["findings"], links["Figure 3"])
 PY
 )
-BASE="http://127.0.0.1:$PORT/#/experiments/$EXP"
-shot() {  # name url
+BASE="http://127.0.0.1:$PORT/"
+shot() {  # name url [width]
     chromium --headless=new --no-sandbox --disable-gpu --hide-scrollbars \
-        --window-size=1900,950 --virtual-time-budget=15000 \
+        --window-size="${3:-1900},950" --virtual-time-budget=15000 \
         --screenshot="$OUT/$1.png" "$2" >/dev/null 2>&1
 }
-shot runs "$BASE/runs"
-shot children "http://127.0.0.1:$PORT/#/compare-runs?$COMPARE"
-shot parent_table "$BASE/runs/$PARENT/artifacts/table1.json"
-shot parent_figure "$BASE/runs/$PARENT/artifacts/figure3.png"
-shot child_metrics "$BASE/runs/$CHILD"
+shot home "$BASE"                                        # the home page
+shot experiment "$BASE#/experiments/$EXP"                 # click 1: the experiment's name
+shot table1 "$BASE$TABLE" 2300                            # click 2: "Table 1"
+shot rows "$BASE$ROWS"                                    # or: "its runs in the paper's order"
+shot findings "$BASE$FINDINGS" 2300
+shot parent_figure "$BASE$FIGURE"
+shot child_metrics "$BASE#/experiments/$EXP/runs/$CHILD?workflowType=machine_learning"
 ls -l "$OUT"/*.png
