@@ -243,6 +243,8 @@ def _rollout_frame(rollouts: list[Any]) -> Any:
 
 
 def _provenance() -> dict[str, Any]:
+    from mpcil.numerics import numeric_environment
+    from mpcil.plugins import installed
     from mpcil.tracking import git_info, library_versions
 
     return {
@@ -250,6 +252,8 @@ def _provenance() -> dict[str, Any]:
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "libraries": library_versions(),
+        "plugins": installed(),  # every installed mpcil plugin package and its version
+        "numerics": numeric_environment(),  # CPU, BLAS path, threads, compiled paths
     }
 
 

@@ -35,6 +35,7 @@ import pandas as pd
 from mpcil import htmlpage
 from mpcil.htmlpage import Cell
 from mpcil.resources import paper_table1
+from mpcil.store import open_store
 from mpcil.tracking import (
     KIND_REPORT,
     KIND_ROW,
@@ -43,9 +44,9 @@ from mpcil.tracking import (
     Tracker,
     TrackingError,
     quiet_run_urls,
-    resolve_uri,
     with_retry,
 )
+from mpcil.where import check_where
 
 __all__ = [
     "PRESET_ROWS",
@@ -57,6 +58,7 @@ __all__ = [
     "format_table",
     "html_table",
     "figure3",
+    "figure_label",
     "main",
     "run_label",
     "groups",
@@ -204,6 +206,8 @@ def param_matches(params: dict[str, str], key: str, value: str) -> bool:
     got = params.get(key, "")
     if key == "backend":  # rows without an MPC (NN, Human) belong to every backend's table
         return got in (str(value), "none", "")
+    if key == "condition" and got in ("", "none", "None"):  # older runs: the baseline's
+        return str(value) == BASELINE
     return got == str(value)
 
 
@@ -211,15 +215,23 @@ def collect(tracker: Tracker, where: dict[str, str] | None = None) -> list[RunRe
     """FINISHED row runs of the experiment whose params match ``where``.
 
     ``backend=X`` keeps the runs of backend X and the rows without an MPC (backend ``none``).
+
+    Args:
+        tracker: the experiment's tracker.
+        where: param -> value filters (``--where``; None: all runs).
+
+    Returns:
+        The matching runs' records.
+
+    Raises:
+        ValueError: a filter names a param no run has, or the filters keep no run
+            (:func:`mpcil.where.check_where`: one line naming what is accepted).
     """
     runs = tracker.search(f"tags.`{TAG_KIND}` = '{KIND_ROW}' and attributes.status = 'FINISHED'")
-    out = []
-    for r in runs:
-        params = dict(r.data.params)
-        if where and not all(param_matches(params, k, v) for k, v in where.items()):
-            continue
-        out.append(record_of(r))
-    return out
+    records = [record_of(r) for r in runs]
+    where = where or {}
+    check_where(where, [r.params for r in records], param_matches)
+    return [r for r in records if all(param_matches(r.params, k, v) for k, v in where.items())]
 
 
 def _backend(rec: RunRecord) -> str:
@@ -517,12 +529,51 @@ def _artifact_csv(tracker: Tracker, run_id: str, name: str, dst: str) -> pd.Data
     return pd.read_csv(path)
 
 
-def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | None = None):
-    """Figure 3: the closed-loop d over sigma of ``rows`` against the human band.
+_FIGURE_ACTION = {"delta": r"$\delta$", "delta_rate": r"$\dot{\delta}$"}
+"""The actions as matplotlib mathtext (a combining dot over δ renders poorly in a PNG)."""
 
-    Uses each run's ``rollout.csv`` and ``human_band.csv`` artifacts (first seed of a row).
+
+def figure_label(st: RowStats) -> str:
+    """A Figure 3 panel's label: ``row 4: NN-MPC SL $\\dot{\\delta}$, $d_{la}$ = 30 m (CL 1.32)``.
+
+    Args:
+        st: the row (its params and metrics).
+
+    Returns:
+        The paper's row number (or the row key), the policy, stages, action and look-ahead, and
+        the row's CL likelihood when it has one.
     """
-    from mpcil.figures import HumanBand, plot_lateral_deviation
+    if st.params.get("policy") == "human":
+        return "Human"
+    _, policy, algo, _, d_la = _config_cells(st, latex=False)
+    action = _FIGURE_ACTION.get(st.params.get("action", ""), st.params.get("action", ""))
+    head = f"row {st.paper_key}" if st.paper_key is not None else st.row
+    text = f"{head}: " + " ".join(p for p in (policy, algo.replace(" + ", "+"), action) if p)
+    if d_la != "/":
+        text += f", $d_{{la}}$ = {d_la} m"
+    cl = st.mean.get("cl_likelihood")
+    if cl is not None and math.isfinite(cl):
+        text += f" (CL {cl:.2f})"
+    return text
+
+
+def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | None = None):
+    """Figure 3: the closed-loop d over sigma of ``rows``, one panel each, against the human band.
+
+    The panels are stacked and share their axes (:func:`mpcil.figures.plot_rows`), so rows whose
+    curves overlap (4, 5 and 8) are each seen against the band. Uses each run's ``rollout.csv``
+    and ``human_band.csv`` artifacts (first seed of a row).
+
+    Args:
+        tracker: the store of the runs.
+        stats: the table's rows.
+        rows: the rows to plot, top to bottom (default: 4, 5 and 8 when present, else the first
+            three rows that are not the Human row).
+
+    Returns:
+        The matplotlib Figure, one Axes per row.
+    """
+    from mpcil.figures import HumanBand, plot_rows
 
     by_row = {st.row: st for st in stats}
     wanted = list(rows) if rows else [r for r in FIGURE_ROWS if r in by_row]
@@ -548,14 +599,14 @@ def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | N
             if "lap" in roll:
                 roll = roll[roll["lap"] == roll["lap"].min()]
             lane_width = float(roll["lane_width"].iloc[0]) if "lane_width" in roll else lane_width
-            curves[row] = (roll["sigma"].to_numpy(), roll["d"].to_numpy())
+            curves[figure_label(by_row[row])] = (roll["sigma"].to_numpy(), roll["d"].to_numpy())
         if band is None:
             raise ValueError("none of the figure's runs has a human_band.csv artifact")
-    return plot_lateral_deviation(
+    return plot_rows(
         band,
         curves,
         lane_width=lane_width,
-        title="Lateral deviation d over sigma (cf. paper Fig. 3)",
+        title="Lateral deviation $d$ over $\\sigma$ against the human mean ± 2 std (cf. paper Fig. 3)",
     )
 
 
@@ -673,14 +724,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     quiet_run_urls()
     try:
-        uri = resolve_uri(args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI"))
-        if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///") :]).is_file():
-            raise TrackingError(
-                f"no MLflow store at {uri[len('sqlite:///') :]}; run "
-                "python -m mpcil.run -m experiment=table1 first, or pass "
-                "--tracking-uri"
-            )
-        tracker = Tracker(uri, args.experiment, create=False)
+        tracker = open_store(args.tracking_uri, args.experiment)
         records = collect(tracker, parse_where(args.where))
         records, message = pick_condition(records)
         if message:
