@@ -6,12 +6,14 @@ When a sweep ends, :func:`describe_sweep` writes both: links to the parent run's
 (``table1.html``), findings, Figure 3, and to the sweep's rows sorted by run name, which is the
 paper's order (:func:`mpcil.table.run_label`). The links open the UI in its model-training mode
 (``workflowType=machine_learning``: MLflow 3's UI otherwise opens an experiment as a GenAI one,
-on traces). A description someone else wrote is never replaced: mpcil keeps what it wrote in
-the tag ``mpcil.note`` and writes only where the description is empty or still its own.
+on traces). A description someone else wrote is never replaced: mpcil keeps a digest of what it
+wrote in the tag ``mpcil.note_digest`` and writes only where the description is empty or still
+its own.
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from typing import Any
 from urllib.parse import quote, urlencode
@@ -26,12 +28,13 @@ __all__ = [
     "artifact_link",
     "sweep_note",
     "describe_sweep",
+    "note_digest",
 ]
 
 TAG_NOTE = "mlflow.note.content"
 """MLflow's description tag (of an experiment or a run), shown as Markdown by the UI."""
-TAG_OWN_NOTE = "mpcil.note"
-"""The description mpcil last wrote: a description that differs from it is someone's own."""
+TAG_OWN_NOTE = "mpcil.note_digest"
+"""The digest of the description mpcil last wrote: a description with another is someone's own."""
 RUN_NAME_ORDER = "tags.`mlflow.runName`"
 """The runs table's sort key for the "Run Name" column."""
 _MODE = {"workflowType": "machine_learning"}
@@ -105,15 +108,28 @@ def sweep_note(
     )
 
 
+def note_digest(text: str) -> str:
+    """A short digest of a description (the value of the tag ``mpcil.note_digest``).
+
+    Args:
+        text: the description.
+
+    Returns:
+        16 hex digits of its sha256.
+    """
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def _writable(tags: dict[str, str]) -> bool:
     current = tags.get(TAG_NOTE, "")
-    return not current.strip() or current == tags.get(TAG_OWN_NOTE)
+    return not current.strip() or note_digest(current) == tags.get(TAG_OWN_NOTE)
 
 
 def describe_sweep(tracker: Tracker, parent_run_id: str) -> list[str]:
     """Describe the experiment and the sweep's parent run with :func:`sweep_note`.
 
-    A description that someone else wrote (it differs from the tag ``mpcil.note``) is kept.
+    A description that someone else wrote (its digest is not the tag ``mpcil.note_digest``) is
+    kept.
 
     Args:
         tracker: the experiment.
@@ -128,11 +144,12 @@ def describe_sweep(tracker: Tracker, parent_run_id: str) -> list[str]:
     text = sweep_note(tracker.experiment_id, parent_run_id, str(parent.info.run_name), artifacts)
     done = []
     experiment: Any = with_retry(client.get_experiment, tracker.experiment_id)
+    tags = {TAG_NOTE: text, TAG_OWN_NOTE: note_digest(text)}
     if _writable(dict(experiment.tags or {})):
-        for key in (TAG_NOTE, TAG_OWN_NOTE):
-            with_retry(client.set_experiment_tag, tracker.experiment_id, key, text)
+        for key, value in tags.items():
+            with_retry(client.set_experiment_tag, tracker.experiment_id, key, value)
         done.append("experiment")
     if _writable(dict(parent.data.tags)):
-        tracker.open_run(parent_run_id).set_tags({TAG_NOTE: text, TAG_OWN_NOTE: text})
+        tracker.open_run(parent_run_id).set_tags(tags)
         done.append("parent run")
     return done

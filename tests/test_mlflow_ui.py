@@ -12,6 +12,7 @@ from mpcil.mlflow_ui import (
     TAG_OWN_NOTE,
     artifact_link,
     describe_sweep,
+    note_digest,
     runs_link,
 )
 from mpcil.tracking import KIND_SWEEP, TAG_KIND, TAG_PARENT, Tracker
@@ -50,7 +51,8 @@ def test_a_finished_sweep_is_described_with_links_and_a_users_text_is_kept(
     assert describe_sweep(tracker, parent.run_id) == ["experiment", "parent run"]
     exp = tracker.client.get_experiment(tracker.experiment_id)
     note = exp.tags[TAG_NOTE]
-    assert note == exp.tags[TAG_OWN_NOTE] and note.startswith("Table 1 of the latest sweep")
+    assert exp.tags[TAG_OWN_NOTE] == note_digest(note) and len(note_digest(note)) == 16
+    assert note.startswith("Table 1 of the latest sweep")
     assert tracker.client.get_run(parent.run_id).data.tags[TAG_NOTE] == note
     links = _links(note)
     eid, pid = tracker.experiment_id, parent.run_id
