@@ -77,8 +77,9 @@ TAG_OWNER = "mpcil.owner"
 TAG_EXPERIMENT_KIND = "mlflow.experimentKind"
 """The experiment tag from which the MLflow UI reads what an experiment holds."""
 EXPERIMENT_KIND_TRAINING = "custom_model_development"
-"""Its value for training runs (the UI's "Machine learning" / "Model training" kind); without
-the tag MLflow 3's UI takes the experiment for a GenAI one (traces, evaluation runs)."""
+"""Its value for training runs (the UI's "Machine learning" / "Model training" kind); untagged,
+the UI guesses the kind. MLflow 3.18's per-browser "GenAI | Model training" switch takes
+precedence over the tag: :mod:`mpcil.mlflow_ui`'s links set that mode themselves."""
 HEARTBEAT_INTERVAL = 5.0
 """Seconds between two heartbeats of a live run."""
 HEARTBEAT_TIMEOUT = 60.0
