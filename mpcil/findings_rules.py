@@ -437,7 +437,7 @@ FINDINGS: tuple[Finding, ...] = (
         diagnostics=(
             # causal confusion: the 9.72 m setpoints follow the current pose more closely ...
             gt(m("5", "diag/sl_gain_d"), m("4", "diag/sl_gain_d")),
-            # ... but an under-fitted network does worse than copying the pose (issue 9)
+            # ... but an under-fitted network does worse than copying the pose
             lt(m("5", "diag/sl_r2_d"), m("5", "diag/sl_r2_d_copy")),
         ),
     ),
@@ -482,7 +482,7 @@ FINDINGS: tuple[Finding, ...] = (
         "DAgger cures NN + BC's covariate shift (beyond the paper)",
         "The NN trained by DAgger (the synthetic human relabels the states the policy visits) "
         "stays on the road with a higher CL likelihood than BC alone.",
-        "issue 9 item 6 (mpcil's row 9; not a claim of the paper)",
+        "mpcil's row 9; not a claim of the paper",
         (
             eq(m("9", OFF), 0),
             gt(m("9", CL), m("1", CL)),
