@@ -75,7 +75,7 @@ def test_a_run_and_a_sweep_end_naming_the_table_and_the_ui(
     code, out, err = _run(capsys, "experiment=human", *SMOKE, f"hydra.run.dir={workdir / 'o'}")
     assert code == 0, err[-3000:]
     lines = out.strip().splitlines()
-    assert "mpcil: Human: finished run" in lines[-3]
+    assert "mpcil: rH Human: finished run" in lines[-3]
     assert lines[-2:] == [
         "mpcil: the table: python -m mpcil.table",
         "mpcil: the runs: mlflow ui --backend-store-uri sqlite:///mlflow.db",
