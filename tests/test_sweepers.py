@@ -53,8 +53,13 @@ def test_two_trial_optuna_study_is_one_parent_with_its_best_child_tagged(
     assert all(9.0 <= x <= 30.0 for x in d_la) and d_la[0] != d_la[1]  # two sampled trials
     # optuna minimises by default: the maximised CL likelihood comes back negated, and the
     # study's best value is the best child's CL
-    best = max(children, key=lambda c: c.data.metrics["cl_likelihood"])
-    value = best.data.metrics["cl_likelihood"]
+    value = max(c.data.metrics["cl_likelihood"] for c in children)
+    # two sampled look-aheads of the same horizon N give the same CL: on a tie the first trial
+    # is the best, as Optuna and mpcil pick it
+    best = min(
+        (c for c in children if c.data.metrics["cl_likelihood"] == value),
+        key=lambda c: c.info.start_time,
+    )
     assert f"Best value: {-value}" in proc.stdout + proc.stderr
     assert "returned as" in proc.stdout
     # mpcil finds that trial by the metric its run logged, with the true sign, and says so
