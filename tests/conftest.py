@@ -49,6 +49,8 @@ def mpcil_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
     else:
         path = tmp_path_factory.mktemp("mpcil-cache")
     path.mkdir(parents=True, exist_ok=True)
+    if not keep:
+        path.chmod(0o700)  # a group-writable kernel cache is refused (docs/reliability.md)
     old = os.environ.get("MPCIL_CACHE")
     os.environ["MPCIL_CACHE"] = str(path)
     yield path

@@ -7,6 +7,7 @@ import ctypes
 import os
 import pwd
 import shutil
+import stat
 import subprocess
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -273,3 +274,75 @@ def test_read_only_cache_directory_builds_privately_and_leaves_nothing_behind(tm
     path, value = proc.stdout.split()
     assert float(value) == 4.0 and Path(path).is_relative_to(tmp_path / "tmp")
     assert list((tmp_path / "tmp").iterdir()) == []
+
+
+def _dir_world_writable(directory: Path) -> None:
+    directory.chmod(0o777)
+
+
+def _dir_group_writable(directory: Path) -> None:
+    directory.chmod(0o775)
+
+
+def _dir_foreign_owner(directory: Path) -> None:
+    nobody = pwd.getpwnam("nobody")
+    os.chown(directory, nobody.pw_uid, nobody.pw_gid)
+
+
+DIR_CASES = {
+    "world-writable root": ("root", _dir_world_writable, "group- or world-writable (mode 777)"),
+    "group-writable root": ("root", _dir_group_writable, "group- or world-writable (mode 775)"),
+    "world-writable kind": ("kind", _dir_world_writable, "group- or world-writable (mode 777)"),
+    "foreign owner root": ("root", _dir_foreign_owner, "owned by uid"),
+    "foreign owner kind": ("kind", _dir_foreign_owner, "owned by uid"),
+}
+
+
+@needs_cc
+@pytest.mark.parametrize("case", list(DIR_CASES))
+def test_untrusted_cache_directory_is_refused_and_never_loaded_from(
+    tmp_path, monkeypatch, capfd, case
+):
+    """A cache directory another user can change ($MPCIL_CACHE or its per-kind directory):
+    one line, a private build, and the library already in it is neither loaded nor touched
+    (it verifies: only the directory is wrong)."""
+    which, spoil, reason = DIR_CASES[case]
+    if "foreign" in case and os.getuid() != 0:
+        pytest.skip("chown to another user needs root")
+    root = tmp_path / "cache"
+    monkeypatch.setenv("MPCIL_CACHE", str(root))
+    planted = cbuild.build_shared_library(SOURCE, "t", FLAGS)
+    assert planted is not None and planted.parent == root / "t"
+    capfd.readouterr()
+    spoiled = root if which == "root" else root / "t"
+    spoil(spoiled)
+    before = {p.name: p.read_bytes() for p in planted.parent.iterdir()}
+    lib = cbuild.build_shared_library(SOURCE, "t", FLAGS)
+    err = capfd.readouterr().err.splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith(f"mpcil: kernel cache {root / 't'} is not private ({spoiled} ")
+    assert reason in err[0] and "nothing is loaded from it" in err[0]
+    assert lib is not None and not lib.is_relative_to(root) and _twice(lib, 2.0) == 4.0
+    assert lib.parent.stat().st_mode & 0o077 == 0  # the private cache is private
+    assert {p.name: p.read_bytes() for p in planted.parent.iterdir()} == before  # untouched
+    assert cbuild.build_shared_library(SOURCE, "t", FLAGS) == lib  # once per process
+    assert capfd.readouterr().err == ""
+
+
+@needs_cc
+def test_new_cache_directories_are_private_whatever_the_umask(tmp_path, monkeypatch, capfd):
+    """With umask 002 (user private groups) new cache directories would be group-writable, and
+    refused by the next process: mpcil makes them with mode 700."""
+    monkeypatch.setenv("MPCIL_CACHE", str(tmp_path / "a" / "cache"))
+    old = os.umask(0o002)
+    try:
+        lib = cbuild.build_shared_library(SOURCE, "t", FLAGS)
+    finally:
+        os.umask(old)
+    assert lib is not None and lib.parent == tmp_path / "a" / "cache" / "t"
+    for d in (tmp_path / "a", tmp_path / "a" / "cache", lib.parent):
+        assert stat.S_IMODE(d.stat().st_mode) == 0o700, d
+    assert cbuild.directory_problem(lib.parent) is None
+    capfd.readouterr()
+    assert cbuild.build_shared_library(SOURCE, "t", FLAGS) == lib
+    assert capfd.readouterr().err == ""

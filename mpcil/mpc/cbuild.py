@@ -14,8 +14,11 @@ SHA-256 recorded beside it at build time (``<name>_<key>.sha256``) matches its b
 library and its checksum are owned by the current user and not group- or world-writable.
 Otherwise one line on stderr says why and it is rebuilt. An unwritable cache directory is
 replaced, with one line on stderr, by a private temporary one (built once per process and
-removed when the process exits). Without a compiler, or when compilation fails, the caller gets
-``None`` and a ``RuntimeWarning`` saying what it falls back to.
+removed when the process exits); so is a cache directory another user could change (owned by
+someone else, or group- or world-writable: it or a directory between it and the cache root),
+and nothing is loaded from it. New cache directories are made with mode 700. Without a
+compiler, or when compilation fails, the caller gets ``None`` and a ``RuntimeWarning`` saying
+what it falls back to.
 """
 
 from __future__ import annotations
@@ -93,24 +96,105 @@ def _say(message: str) -> None:
     print(f"mpcil: {message}", file=sys.stderr, flush=True)
 
 
+def _cache_root() -> Path:
+    """``$MPCIL_CACHE`` (default ``~/.cache/mpcil``): the directory :func:`cache_dir` is in."""
+    return cache_dir("kind").parent
+
+
+def _chain(directory: Path) -> list[Path]:
+    """The directories whose owner and mode decide who can change ``directory``'s entries:
+    ``directory`` itself and, when it lies in the cache root, every directory between them,
+    the root included (outermost first)."""
+    directory = Path(os.path.abspath(directory))
+    root = Path(os.path.abspath(_cache_root()))
+    if directory != root and root not in directory.parents:
+        return [directory]
+    chain = [directory]
+    while chain[-1] != root:
+        chain.append(chain[-1].parent)
+    return chain[::-1]
+
+
+def directory_problem(directory: Path) -> str | None:
+    """Why libraries must not be built into or loaded from ``directory``, or ``None``: each
+    existing directory of :func:`_chain` must be owned by the current user and not group- or
+    world-writable, else another user could replace a library between its check and its load
+    (directories not yet made are made private by :func:`_make_private`)."""
+    uid = os.getuid()
+    for path in _chain(directory):
+        try:
+            st = os.stat(path)
+        except OSError:
+            continue  # missing, or a path through a file: the writability check reports it
+        if not stat.S_ISDIR(st.st_mode):
+            continue
+        if st.st_uid != uid:
+            return f"{path} is owned by uid {st.st_uid}, not by the current user (uid {uid})"
+        if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+            return f"{path} is group- or world-writable (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def _private_dir(directory: Path, message: str) -> Path:
+    """A private temporary directory standing in for ``directory`` for the rest of the
+    process (mode 700, removed at exit), announced once with ``message``."""
+    if directory in _PRIVATE_DIRS:
+        return _PRIVATE_DIRS[directory]
+    private = Path(tempfile.mkdtemp(prefix="mpcil-cbuild-"))
+    _PRIVATE_DIRS[directory] = private
+    _say(message.replace("{private}", str(private)))
+    return private
+
+
+def _trusted_dir(directory: Path) -> Path:
+    """``directory`` if :func:`directory_problem` finds nothing, else (one line on stderr) a
+    private temporary directory: nothing is built into or loaded from an untrusted one."""
+    if directory in _PRIVATE_DIRS:
+        return _PRIVATE_DIRS[directory]
+    problem = directory_problem(directory)
+    if problem is None:
+        return directory
+    return _private_dir(
+        directory,
+        f"kernel cache {directory} is not private ({problem}): another user could replace a "
+        "library in it, so nothing is loaded from it; building in the private temporary cache "
+        "{private}, removed when this process exits (make it private with chmod go-w and an "
+        "owner of your own, or set $MPCIL_CACHE to a directory only you can write)",
+    )
+
+
+def _make_private(directory: Path) -> None:
+    """Make ``directory`` and its missing parents with mode 700 (whatever the umask, a new
+    cache directory is never group- or world-writable)."""
+    missing = []
+    path = Path(os.path.abspath(directory))
+    while not path.exists() and path != path.parent:
+        missing.append(path)
+        path = path.parent
+    for path in reversed(missing):
+        try:
+            os.mkdir(path, 0o700)
+        except FileExistsError:
+            pass  # made concurrently: its mode is checked on the next build
+
+
 def _writable_dir(directory: Path) -> Path:
     """``directory`` (created) if a temporary directory can be made in it, else a private
     temporary directory reused for the rest of the process and removed at exit."""
     if directory in _PRIVATE_DIRS:
         return _PRIVATE_DIRS[directory]
     try:
+        _make_private(directory)
         directory.mkdir(parents=True, exist_ok=True)
         tempfile.TemporaryDirectory(dir=directory).cleanup()
         return directory
     except OSError as exc:
-        private = Path(tempfile.mkdtemp(prefix="mpcil-cbuild-"))
-        _PRIVATE_DIRS[directory] = private
-        _say(
+        return _private_dir(
+            directory,
             f"kernel cache {directory} is not writable ({exc.strerror or exc}); building in "
-            f"the private temporary cache {private}, removed when this process exits (set "
-            "$MPCIL_CACHE to a writable directory to keep the build)"
+            "the private temporary cache {private}, removed when this process exits (set "
+            "$MPCIL_CACHE to a writable directory to keep the build)",
         )
-        return private
 
 
 def checksum_path(lib: Path) -> Path:
@@ -228,7 +312,7 @@ def build_shared_library(
         ).encode()
     ).hexdigest()[:20]
     stem = f"{name}_{key}"
-    directory = Path(directory) if directory is not None else cache_dir(name)
+    directory = _trusted_dir(Path(directory) if directory is not None else cache_dir(name))
     lib = _cached(directory / f"{stem}.so", what)
     if lib is not None:
         return lib
@@ -276,6 +360,7 @@ __all__ = [
     "cache_dir",
     "checksum_path",
     "compiler_version",
+    "directory_problem",
     "find_compiler",
     "verify_library",
 ]
