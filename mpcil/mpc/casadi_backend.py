@@ -22,13 +22,13 @@ from __future__ import annotations
 import ctypes
 import math
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from mpcil.forksafe import ForkSafePool
 from mpcil.mpc import codegen
 from mpcil.mpc.backend import Backend, SolveStatus
 from mpcil.mpc.problem import MPCProblem
@@ -125,7 +125,8 @@ class CasadiBackend(Backend):
             self._lib, self.window = codegen.compiled_solver(problem, opts["cache_dir"])
         self.engine = "c" if self._lib is not None else "ipopt"
         self._ref = _IpoptReference(problem, opts) if self._lib is None else None
-        self._pool = ThreadPoolExecutor(int(opts["threads"])) if int(opts["threads"]) > 1 else None
+        # made again in a forked child (mpcil.forksafe): a copied executor would hang it
+        self._pool = ForkSafePool(int(opts["threads"])) if int(opts["threads"]) > 1 else None
         self._nis = 5 + 2 * int(np.isfinite(problem.x_max).sum())  # slots per stage (NIS in C)
         if self._lib is not None and self._lib.mpcil_nis() != self._nis:
             raise RuntimeError(
@@ -434,7 +435,7 @@ class CasadiBackend(Backend):
             self.engine = "ipopt"
             self._ref = _IpoptReference(self.problem, self.options)
         threads = int(self.options["threads"])
-        self._pool = ThreadPoolExecutor(threads) if threads > 1 else None
+        self._pool = ForkSafePool(threads) if threads > 1 else None
 
     def close(self) -> None:
         """Shut down the thread pool; later solves run on the calling thread."""

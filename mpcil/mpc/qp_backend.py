@@ -27,13 +27,13 @@ condensing to ``x0`` and ``theta`` (including the linearisation point's ``sigma_
 from __future__ import annotations
 
 import ctypes
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from mpcil.forksafe import ForkSafePool
 from mpcil.mpc import qp_kernel
 from mpcil.mpc.backend import Backend, SolveStatus
 from mpcil.mpc.condense import CondensedQP, Condenser, steady_state_steer_gain
@@ -605,9 +605,6 @@ class QPBackend(Backend):
     def _load_kernel():
         return qp_kernel.load()
 
-    def _make_pool(self) -> ThreadPoolExecutor | None:
-        return (
-            ThreadPoolExecutor(self.threads - 1)
-            if self.threads > 1 and self.engine == "c"
-            else None
-        )
+    def _make_pool(self) -> ForkSafePool | None:
+        """The helper threads (a pool made again in a forked child: :mod:`mpcil.forksafe`)."""
+        return ForkSafePool(self.threads - 1) if self.threads > 1 and self.engine == "c" else None
