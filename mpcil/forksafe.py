@@ -36,7 +36,11 @@ if hasattr(os, "register_at_fork"):  # POSIX; elsewhere there is no fork to surv
 
 
 def fork_generation() -> int:
-    """How many ``os.fork()`` calls separate this process from the first (0 in the parent)."""
+    """How many ``os.fork()`` calls separate this process from the one that imported mpcil.
+
+    Returns:
+        0 in that process, 1 in its children, 2 in their children, ...
+    """
     return _GENERATION
 
 
@@ -57,7 +61,11 @@ class ForkSafePool:
         self._executor: ThreadPoolExecutor | None = None
 
     def executor(self) -> ThreadPoolExecutor:
-        """This process's executor (made on first use, and again after a fork)."""
+        """This process's executor (made on first use, and again after a fork).
+
+        Returns:
+            The executor.
+        """
         if self._executor is None or self._generation != _GENERATION:
             self._executor = ThreadPoolExecutor(self.workers, thread_name_prefix=self.name)
             self._generation = _GENERATION

@@ -119,7 +119,14 @@ def directory_problem(directory: Path) -> str | None:
     """Why libraries must not be built into or loaded from ``directory``, or ``None``: each
     existing directory of :func:`_chain` must be owned by the current user and not group- or
     world-writable, else another user could replace a library between its check and its load
-    (directories not yet made are made private by :func:`_make_private`)."""
+    (directories not yet made are made private by :func:`_make_private`).
+
+    Args:
+        directory: the cache directory libraries would be built into and loaded from.
+
+    Returns:
+        One clause naming the directory at fault and why, or ``None``.
+    """
     uid = os.getuid()
     for path in _chain(directory):
         try:
