@@ -313,6 +313,30 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
             f"objective.direction={objective.get('direction')!r} is unknown; "
             "accepted: maximize, minimize"
         )
+    check_experiment(cfg)
+
+
+def check_experiment(cfg: Any) -> None:
+    """``tracking.experiment`` must be a name, not a path: a new experiment's artifacts go to
+    ``<artifact root>/<name>`` (:func:`mpcil.tracking.check_experiment_name`).
+
+    Args:
+        cfg: a composed config.
+
+    Raises:
+        ConfigError: one line naming the value and what is accepted.
+    """
+    from mpcil.tracking import TrackingError, check_experiment_name
+
+    if not isinstance(cfg, DictConfig):
+        cfg = OmegaConf.create(cfg)
+    experiment = OmegaConf.select(cfg, "tracking.experiment", default=None)
+    if experiment is None and "tracking" not in cfg:
+        return  # a config without tracking (a library caller): nothing is recorded
+    try:
+        check_experiment_name(experiment if experiment is None else str(experiment))
+    except TrackingError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _check_file_windows(demos: Any, windows: Mapping[str, float]) -> None:
