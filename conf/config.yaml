@@ -47,6 +47,12 @@ data:
   cl_seconds: 10.0          # s, closed-loop window T (SC)
   overlap: 0.5              # fraction of T two consecutive windows share (paper: T/2)
 
+# Size limits, checked before a file is read or a network allocated (docs/reliability.md). They
+# refuse inputs and change no result: not part of the resume hash, not logged as params.
+limits:
+  demos_file_mb: 200.0      # MB (10^6 bytes), largest demos=file file read (the paper's 10 laps: 1.6 MB)
+  policy_params: 10000000   # most trainable parameters of a policy network (the paper's NN: 3,265)
+
 # What a job returns to a sweeper (hydra/sweeper=optuna): a metric of the run and its sense.
 objective:
   metric: cl_likelihood     # any metric name of `--info metrics`

@@ -15,6 +15,7 @@ the only places that know Hydra; the library gets plain objects.
 from __future__ import annotations
 
 import functools
+import inspect
 import math
 import os
 from collections.abc import Iterator, Mapping
@@ -24,7 +25,7 @@ from typing import Any, cast
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from mpcil.configcheck import ConfigError, check_targets, locate, raise_first
+from mpcil.configcheck import ConfigError, check_policy_size, check_targets, locate, raise_first
 from mpcil.pipeline import Row
 
 __all__ = [
@@ -38,13 +39,22 @@ __all__ = [
     "PARAM_EXCLUDE",
 ]
 
-INJECTED = {"policy": ("track", "demos"), "plant": ("track",), "algo": ("plant",)}
+INJECTED = {
+    "policy": ("track", "demos", "max_params"),
+    "plant": ("track",),
+    "algo": ("plant",),
+    "demos": ("max_mb",),
+}
 """Constructor arguments the app passes itself, per config group (not config keys)."""
 
-PARAM_EXCLUDE = ("hydra", "tracking", "info", "progress", "threads", "objective")
+PARAM_EXCLUDE = ("hydra", "tracking", "info", "progress", "threads", "objective", "limits")
 """Top-level keys not logged as MLflow params (they do not change a run's result)."""
 
 SEED_LIMIT = 2**32
+
+LIMITS = {"demos_file_mb": (float, "MB"), "policy_params": (int, "trainable parameters")}
+"""The keys of the top-level ``limits`` node: size limits checked before a file is read or a
+network allocated. They refuse inputs and change no result (not in the resume hash)."""
 
 
 # --------------------------------------------------------------------------- reading the config
@@ -236,6 +246,8 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
             "e.g. lookahead=d30, lookahead=d9_72 or lookahead.d_la=15"
         )
     raise_first(check_targets(resolved, injected=INJECTED))
+    limits = check_limits(cfg)
+    raise_first(check_policy_size(resolved, int(limits["policy_params"])))
     _int_in("seed", cfg.get("seed"), 0, SEED_LIMIT)
     _int_in("threads", cfg.get("threads", 1), 1)
     if cfg.get("row") is not None and not str(cfg.row).strip():
@@ -300,9 +312,14 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
             raise ConfigError(f"plant ({plant_cls.__name__}): {exc}") from None
     windows = _container(cfg.data) if "data" in cfg else {}
     demos = (
-        _instantiate(cfg.demos, "demos")
+        _instantiate(cfg.demos, "demos", **_limit_objects(cfg.demos, "max_mb", limits))
         if "path" not in cfg.demos
-        else _instantiate(cfg.demos, "demos", path=_resolve_path(cfg.demos.path, base_dir))
+        else _instantiate(
+            cfg.demos,
+            "demos",
+            path=_resolve_path(cfg.demos.path, base_dir),
+            **_limit_objects(cfg.demos, "max_mb", limits),
+        )
     )
     trains = bool(objectives) or not getattr(policy_cls, "replays_demonstrations", False)
     if trains and getattr(demos, "source", "") == "file":
@@ -337,6 +354,57 @@ def check_experiment(cfg: Any) -> None:
         check_experiment_name(experiment if experiment is None else str(experiment))
     except TrackingError as exc:
         raise ConfigError(str(exc)) from None
+
+
+def check_limits(cfg: Any) -> dict[str, float]:
+    """The ``limits`` node's values (defaults for absent keys), each checked to be > 0.
+
+    Args:
+        cfg: a composed config.
+
+    Returns:
+        ``{"demos_file_mb": ..., "policy_params": ...}``.
+
+    Raises:
+        ConfigError: an unknown key or a value that is not a positive number (one line).
+    """
+    from mpcil.demos.file import MAX_MB
+    from mpcil.policies.nn import MAX_PARAMS
+
+    node = cfg.get("limits") if hasattr(cfg, "get") else None
+    given = _container(node) if isinstance(node, DictConfig) else dict(node or {})
+    unknown = sorted(set(given) - set(LIMITS))
+    if unknown:
+        raise ConfigError(
+            f"limits.{unknown[0]}: no such limit; accepted keys of limits: {', '.join(LIMITS)}"
+        )
+    values: dict[str, float] = {"demos_file_mb": MAX_MB, "policy_params": MAX_PARAMS}
+    for key, value in given.items():
+        kind, unit = LIMITS[key]
+        ok = (
+            not isinstance(value, bool)
+            and isinstance(value, (int, float))
+            and (kind is float or float(value).is_integer())
+            and math.isfinite(value)
+            and value > 0
+        )
+        if not ok:
+            what = "a number" if kind is float else "an integer"
+            raise ConfigError(f"limits.{key}={value!r} must be {what} > 0 ({unit})")
+        values[key] = kind(value)
+    return values
+
+
+def _limit_objects(node: Any, name: str, limits: Mapping[str, float]) -> dict[str, Any]:
+    """``{name: limit}`` for a node whose target takes ``name`` (the app passes its limits to
+    the constructors that check them: ``max_mb`` of a demonstrations file, ``max_params`` of a
+    policy network), else ``{}``."""
+    key = {"max_mb": "demos_file_mb", "max_params": "policy_params"}[name]
+    try:
+        parameters = inspect.signature(locate(str(node._target_))).parameters
+    except (ConfigError, ImportError, TypeError, ValueError):
+        return {}
+    return {name: limits[key]} if name in parameters else {}
 
 
 def _check_file_windows(demos: Any, windows: Mapping[str, float]) -> None:
@@ -384,6 +452,7 @@ def build_row(
     validate(cfg, base_dir)
     from mpcil.track import Track
 
+    limits = check_limits(cfg)
     ch = dict(choices or choices_of(cfg))
     track = Track.paper()
     plant = _instantiate(cfg.plant, "plant", track=track)
@@ -393,11 +462,14 @@ def build_row(
     policy = _instantiate(cfg.policy, "policy", _partial_=True)
     if not isinstance(policy, functools.partial):
         raise ConfigError("policy: its _target_ must be a class or function that builds a policy")
+    policy = functools.partial(policy, **_limit_objects(cfg.policy, "max_params", limits))
     return Row(
         name=row_label(cfg, ch),
         policy=policy,
         plant=plant,
-        demos=_instantiate(cfg.demos, "demos", **demos_kwargs),
+        demos=_instantiate(
+            cfg.demos, "demos", **demos_kwargs, **_limit_objects(cfg.demos, "max_mb", limits)
+        ),
         stages=_stage_objectives(cfg),
         budget=_instantiate(cfg.budget, "budget"),
         windows=_container(cfg.data) if "data" in cfg else {},

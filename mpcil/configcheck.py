@@ -230,6 +230,53 @@ def check_targets(
     return problems
 
 
+def check_policy_size(
+    config: Mapping[str, Any], max_params: int, key: str = "limits.policy_params"
+) -> list[Problem]:
+    """The policy network's size against ``max_params``, before anything is allocated.
+
+    A policy class that can say how many trainable parameters its config values give defines
+    ``parameter_count(**node)`` (a classmethod; :class:`mpcil.policies.NNPolicy`); others are
+    not checked.
+
+    Args:
+        config: a resolved config (its ``policy`` node).
+        max_params: most trainable parameters accepted.
+        key: the config key of the limit, named in the message.
+
+    Returns:
+        One problem (at ``policy.hidden`` when the node has it) naming the value, the count,
+        the limit and ``key``; or none.
+    """
+    node = config.get("policy")
+    if not isinstance(node, Mapping) or "_target_" not in node:
+        return []
+    try:
+        count = getattr(locate(node["_target_"]), "parameter_count", None)
+    except (ConfigError, ImportError):
+        return []  # reported by check_targets
+    if not callable(count):
+        return []
+    path = "policy.hidden" if "hidden" in node else "policy"
+    shown = node.get("hidden")
+    if isinstance(shown, (list, tuple)) and len(shown) > 8:
+        shown = f"[{shown[0]}, ... ({len(shown)} layers)]"
+    try:
+        n = int(count(**{k: v for k, v in node.items() if k not in HYDRA_KEYS}))
+    except (TypeError, ValueError) as exc:
+        return [Problem(path, str(exc))]
+    if n <= max_params:
+        return []
+    return [
+        Problem(
+            path,
+            f"{shown} gives a policy of {n:,} trainable parameters ({8 * n / 1e9:.3g} GB of "
+            f"float64 weights, several times that to train), over the limit {key}={max_params}; "
+            f"accepted: at most {max_params:,} (raise the limit with {key}=<count>)",
+        )
+    ]
+
+
 def raise_first(problems: Sequence[Problem], context: str = "") -> None:
     """Raise :class:`ConfigError` for the first problem (the rest are counted)."""
     if not problems:

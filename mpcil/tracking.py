@@ -85,7 +85,7 @@ PARENT_FILE = "mlflow_parent_run.json"
 PARENT_ENV = "MPCIL_PARENT_RUN_ID"
 """Environment variable carrying the parent run id to local (joblib) workers."""
 
-HASH_EXCLUDE = ("hydra", "tracking", "threads", "progress", "info", "objective")
+HASH_EXCLUDE = ("hydra", "tracking", "threads", "progress", "info", "objective", "limits")
 """Top-level config keys that do not change a run's result (launcher, output paths, tracking,
 resources, display), hence left out of the resume hash."""
 

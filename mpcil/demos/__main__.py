@@ -2,6 +2,7 @@
 
     python -m mpcil.demos export laps.csv [--plant pacejka] [--seed 0] [--n-laps 10]
     python -m mpcil.demos check my_laps.parquet [--resample] [--no-kinematics] [--factors]
+                                               [--max-mb 200]
 
 ``export`` writes the synthetic human's laps in the file schema (an example for your own data);
 ``check`` validates a file (schema, ranges, kinematic consistency: docs/demos.md) and prints
@@ -13,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mpcil.demos.file import DemosFileError, read_demos_file, write_demos_file
+from mpcil.demos.file import MAX_MB, DemosFileError, read_demos_file, write_demos_file
 from mpcil.track import Track
 
 
@@ -72,6 +73,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="print the measured kinematic factors (min-max over the laps)",
     )
+    ck.add_argument(
+        "--max-mb",
+        type=float,
+        default=MAX_MB,
+        help=f"largest file read, in MB (default {MAX_MB:g})",
+    )
     args = ap.parse_args(argv)
     track = Track.paper()
     if args.cmd == "export":
@@ -82,8 +89,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {len(demos)} laps ({demos.n_samples} rows) to {path}")
         return 0
     try:
+        if not args.max_mb > 0:
+            ap.error(f"--max-mb {args.max_mb:g} must be > 0")
         demos = read_demos_file(
-            args.path, track, resample=args.resample, kinematics=not args.no_kinematics
+            args.path,
+            track,
+            resample=args.resample,
+            kinematics=not args.no_kinematics,
+            max_mb=args.max_mb,
+            limit_option="--max-mb ",
         )
     except DemosFileError as exc:
         print(f"error: {exc}", file=sys.stderr)

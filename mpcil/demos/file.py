@@ -47,6 +47,11 @@ SUFFIXES = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
 DT_TOLERANCE = 1e-3  # s
 MIN_SAMPLES = 20  # 2 s: the shortest lap the metrics' filters and the OL windows accept
 SIGMA_MARGIN = 10.0  # m beyond both ends of the road
+MAX_MB = 200.0
+"""Largest file read by default, in MB (10^6 bytes), checked before it is opened (and, for
+Parquet, its uncompressed size): the paper's 10 laps are 1.6 MB of CSV, so 200 MB holds over a
+hundred such sets, while reading takes about four times the file's size in memory. The app's
+value is ``limits.demos_file_mb``; ``python -m mpcil.demos check --max-mb``."""
 
 # |value| <= limit: physical plausibility (also catches degrees or centimetres given as rad/m)
 LIMITS = {
@@ -95,6 +100,8 @@ class _Reader:
 
 def _one_line(text: str, limit: int | None = None) -> str:
     """``text`` with control characters shown as escapes and whitespace runs collapsed."""
+    if limit is not None and len(text) > 8 * limit:
+        text = text[: 8 * limit]  # a huge header or message: only its start is shown
     text = re.sub(r"[\x00-\x08\x0b-\x1f\x7f]", lambda m: repr(m.group())[1:-1], text)
     text = " ".join(text.split())
     return text if limit is None or len(text) <= limit else text[:limit] + "..."
@@ -106,6 +113,8 @@ def read_demos_file(
     steering_ratio: float | None = None,
     resample: bool = False,
     kinematics: bool = True,
+    max_mb: float = MAX_MB,
+    limit_option: str = "max_mb=",
 ) -> Demonstrations:
     """Read a user's laps (CSV or Parquet, by suffix) into :class:`Demonstrations`.
 
@@ -120,6 +129,16 @@ def read_demos_file(
             must be <= 0.5 s; low-pass the data first if it is sampled much faster).
         kinematics: check every lap for kinematic consistency (docs/demos.md, "Kinematic
             checks"); turn off only for data you trust that was recorded at another speed.
+        max_mb: largest file accepted, in MB (10^6 bytes), checked before the file is read;
+            for Parquet also its uncompressed size (from its footer).
+        limit_option: what raises ``max_mb``, named in the message (the app's
+            ``limits.demos_file_mb=``, the command line's ``--max-mb ``).
+
+    Returns:
+        The laps.
+
+    Raises:
+        DemosFileError: the file cannot be used (one line: where, what, what is accepted).
     """
     import pandas as pd
 
@@ -130,7 +149,9 @@ def read_demos_file(
         raise r.fail(
             f"unsupported file type '{path.suffix or '(none)'}'", "a .csv, .parquet or .pq file"
         )
+    _check_size(path, r, max_mb, limit_option)
     _probe(path, r)
+    _check_content(path, kind, r, max_mb, limit_option)
     try:
         if kind == "csv":
             frame = pd.read_csv(path, skipinitialspace=True)
@@ -227,6 +248,55 @@ def _probe(path: Path, r: _Reader) -> None:
         raise r.fail(
             "the file is empty",
             f"a header with columns {', '.join(REQUIRED)} and at least one lap of rows",
+        )
+
+
+def _check_size(path: Path, r: _Reader, max_mb: float, option: str) -> None:
+    """Fail with one line if ``path`` is a regular file over ``max_mb`` MB (before opening it;
+    anything else is left to :func:`_probe`)."""
+    import stat
+
+    try:
+        st = path.stat()
+    except OSError:
+        return
+    if stat.S_ISREG(st.st_mode) and st.st_size > max_mb * 1e6:
+        raise r.fail(
+            f"the file is {st.st_size / 1e6:.4g} MB ({st.st_size} bytes), over the limit of "
+            f"{max_mb:g} MB",
+            f"files up to {max_mb:g} MB (raise the limit with {option}<MB>)",
+        )
+
+
+def _check_content(path: Path, kind: str, r: _Reader, max_mb: float, option: str) -> None:
+    """Before parsing: a CSV must hold no NUL byte (binary data, or a sparse file's holes,
+    which the CSV parser reads slowly as one huge field); a Parquet file's size in memory, from
+    its footer (its row groups' uncompressed size, at least 8 bytes a value), must be within
+    ``max_mb``."""
+    if kind == "csv":
+        import mmap
+
+        with path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            at = data.find(b"\0")
+        if at >= 0:
+            raise r.fail(
+                f"cannot be parsed as CSV (a NUL byte at offset {at}: binary data, not text)",
+                f"a CSV table with columns {', '.join(REQUIRED)}",
+            )
+        return
+    try:
+        import pyarrow.parquet as pq  # type: ignore[import-untyped]
+
+        meta = pq.read_metadata(path)
+        encoded = sum(meta.row_group(i).total_byte_size for i in range(meta.num_row_groups))
+    except Exception:  # noqa: BLE001 - an unreadable footer is the parser's one line
+        return
+    size = max(encoded, 8 * meta.num_rows * meta.num_columns)  # 8 bytes a number in memory
+    if size > max_mb * 1e6:
+        raise r.fail(
+            f"the file decompresses to {size / 1e6:.4g} MB ({meta.num_rows} rows x "
+            f"{meta.num_columns} columns), over the limit of {max_mb:g} MB",
+            f"tables up to {max_mb:g} MB uncompressed (raise the limit with {option}<MB>)",
         )
 
 

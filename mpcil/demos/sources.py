@@ -82,11 +82,17 @@ class FileDemos:
 
     Args:
         path: the file; a relative path is taken from the directory the command was run in.
+        max_mb: largest file read, in MB (the app passes ``limits.demos_file_mb``).
     """
 
     source = "file"
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, max_mb: float | None = None) -> None:
+        from mpcil.demos.file import MAX_MB
+
+        self.max_mb = MAX_MB if max_mb is None else float(max_mb)
+        if not (self.max_mb > 0 and self.max_mb != float("inf")):
+            raise ValueError(f"limits.demos_file_mb={max_mb!r} must be a number > 0 (MB)")
         p = Path(str(path)).expanduser()
         if not p.is_file():
             raise ValueError(
@@ -98,7 +104,9 @@ class FileDemos:
     def load(self, track: Track, plant: Any = None, progress: bool = True) -> Demonstrations:
         from mpcil.demos.file import read_demos_file
 
-        return read_demos_file(self.path, track)
+        return read_demos_file(
+            self.path, track, max_mb=self.max_mb, limit_option="limits.demos_file_mb="
+        )
 
     def fingerprint(self) -> dict[str, Any]:
         """The file's sha256: an edited file is a new config (a new resume key)."""

@@ -76,6 +76,62 @@ def check_hidden(hidden: Any) -> tuple[int, ...]:
     return tuple(int(h) for h in sizes)
 
 
+MAX_PARAMS = 10_000_000
+"""Most trainable parameters a policy network may have by default (80 MB of float64 weights,
+about four times that while training with Adam); the paper's 9-64-32-16-1 network has 3,265.
+The app's value is ``limits.policy_params``."""
+
+
+def parameter_count(sizes: tuple[int, ...]) -> int:
+    """Weights and biases of the dense network ``sizes[0] -> ... -> sizes[-1]``.
+
+    Args:
+        sizes: layer widths, input first.
+
+    Returns:
+        The number of trainable parameters.
+    """
+    return sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:]))
+
+
+def check_size(
+    n_in: int,
+    hidden: Any,
+    n_out: int,
+    max_params: int = MAX_PARAMS,
+    option: str = "max_params=",
+    extra: int = 0,
+) -> tuple[int, ...]:
+    """Validate hidden layer sizes and the network's size before anything is allocated.
+
+    Args:
+        n_in: input size.
+        hidden: hidden layer sizes (:func:`check_hidden`).
+        n_out: output size.
+        max_params: most trainable parameters accepted.
+        option: what raises the limit, for the message (e.g. ``limits.policy_params=``).
+        extra: trainable parameters of the policy besides the network (e.g. log W_u).
+
+    Returns:
+        The sizes as a tuple of ints.
+
+    Raises:
+        ValueError: bad sizes, or a network over ``max_params`` (one line naming the sizes,
+            the count, the limit and ``option``).
+    """
+    sizes = check_hidden(hidden)
+    n = parameter_count((n_in, *sizes, n_out)) + extra
+    if n > max_params:
+        shown = str(list(sizes)) if len(sizes) <= 8 else f"[{sizes[0]}, ... ({len(sizes)} layers)]"
+        raise ValueError(
+            f"hidden={shown} gives a policy of {n:,} trainable parameters "
+            f"({8 * n / 1e9:.3g} GB of float64 weights, several times that to train), over the "
+            f"limit of {max_params:,}; accepted: at most {max_params:,} (raise the limit with "
+            f"{option}<count>)"
+        )
+    return sizes
+
+
 def mlp(n_in: int, n_out: int, hidden: tuple[int, ...] = HIDDEN, seed: int = 0) -> MLP:
     """Dense ReLU network ``n_in -> hidden... -> n_out`` (PyTorch default init, seeded, float64).
 
@@ -105,6 +161,8 @@ class NNPolicy(Policy):
         lr: Adam learning rate (paper: 1e-4).
         seed: initialisation seed.
         hidden: hidden layer sizes (paper: 64, 32, 16).
+        max_params: most trainable parameters accepted (checked before the network is
+            allocated; the app passes ``limits.policy_params``).
     """
 
     kind = "nn"
@@ -117,6 +175,7 @@ class NNPolicy(Policy):
         lr: float = 1e-4,
         seed: int = 0,
         hidden: tuple[int, ...] = HIDDEN,
+        max_params: int = MAX_PARAMS,
     ) -> None:
         super().__init__(track, action)
         if action != "delta":
@@ -127,8 +186,24 @@ class NNPolicy(Policy):
         if not float(lr) > 0:
             raise ValueError(f"lr={lr!r} must be a learning rate > 0")
         self.lr = float(lr)
-        self.net = mlp(N_FEATURES, 1, check_hidden(hidden), seed)
+        self.net = mlp(N_FEATURES, 1, check_size(N_FEATURES, hidden, 1, max_params), seed)
         self.double()
+
+    @classmethod
+    def parameter_count(cls, hidden: Any = HIDDEN, **_: Any) -> int:
+        """Trainable parameters of the policy these config values build (before building it).
+
+        Args:
+            hidden: hidden layer sizes.
+            **_: the policy's other config values (they add none).
+
+        Returns:
+            The count.
+
+        Raises:
+            ValueError: bad sizes (:func:`check_hidden`).
+        """
+        return parameter_count((N_FEATURES, *check_hidden(hidden), 1))
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         """Steering angle from the road features (:func:`mpcil.features.features`).

@@ -22,7 +22,7 @@ from torch import nn
 from mpcil.features import D_SCALE, N_FEATURES, PHI_SCALE, features
 from mpcil.mpc import MPCLayer
 from mpcil.policies.base import Policy, layer_options
-from mpcil.policies.nn import HIDDEN, check_hidden, mlp
+from mpcil.policies.nn import HIDDEN, MAX_PARAMS, check_hidden, check_size, mlp, parameter_count
 from mpcil.track import Track
 
 
@@ -40,6 +40,8 @@ class NNMPCPolicy(Policy):
         seed: network initialisation seed.
         hidden: hidden layer sizes (paper: 64, 32, 16).
         mpc: the ``mpc`` config node (see :func:`mpcil.policies.base.layer_options`).
+        max_params: most trainable parameters accepted (checked before the network is
+            allocated; the app passes ``limits.policy_params``).
     """
 
     kind = "nnmpc"
@@ -57,10 +59,11 @@ class NNMPCPolicy(Policy):
         seed: int = 0,
         hidden: tuple[int, ...] = HIDDEN,
         mpc: Mapping[str, Any] | None = None,
+        max_params: int = MAX_PARAMS,
     ) -> None:
         """See the class docstring."""
         super().__init__(track, action)
-        check_hidden(hidden)
+        check_size(N_FEATURES, hidden, 2, max_params, extra=1)
         self.lr, self.mpc_lr = float(lr), float(mpc_lr)
         self.net = mlp(N_FEATURES, 2, tuple(hidden), seed)
         self.mpc = MPCLayer(
@@ -71,6 +74,23 @@ class NNMPCPolicy(Policy):
             "setpoint_scale", torch.tensor([D_SCALE, PHI_SCALE], dtype=torch.float64)
         )
         self.double()
+
+    @classmethod
+    def parameter_count(cls, hidden: Any = HIDDEN, **_: Any) -> int:
+        """Trainable parameters of the policy these config values build (before building it):
+        the setpoint network's and log W_u.
+
+        Args:
+            hidden: hidden layer sizes.
+            **_: the policy's other config values (they add none).
+
+        Returns:
+            The count.
+
+        Raises:
+            ValueError: bad sizes (:func:`mpcil.policies.nn.check_hidden`).
+        """
+        return parameter_count((N_FEATURES, *check_hidden(hidden), 2)) + 1
 
     def setpoints(self, s: torch.Tensor) -> torch.Tensor:
         """The network's MPC setpoints, scaled to physical units.
