@@ -462,7 +462,9 @@ def build_row(
     policy = _instantiate(cfg.policy, "policy", _partial_=True)
     if not isinstance(policy, functools.partial):
         raise ConfigError("policy: its _target_ must be a class or function that builds a policy")
-    policy = functools.partial(policy, **_limit_objects(cfg.policy, "max_params", limits))
+    limit = _limit_objects(cfg.policy, "max_params", limits)
+    if limit:
+        policy = functools.partial(policy.func, *policy.args, **{**policy.keywords, **limit})
     return Row(
         name=row_label(cfg, ch),
         policy=policy,
