@@ -1,5 +1,5 @@
 """``python -m mpcil.bench --rollout``: the time of one closed-loop step, split into the MPC solve
-and everything else (DESIGN.md, "Training is solver-bound").
+and everything else (target: the rest at most half the solve, docs/benchmarks.md#targets).
 
 For every policy of Table 1 (``nn``/delta, ``mpc``/delta, ``nnmpc``/delta, ``nnmpc``/delta_rate
 at 30 m and 9.72 m) on the default ``pacejka`` plant and every batch size it measures, in one run
@@ -179,12 +179,13 @@ class RolloutTiming:
 
 
 def step_path(policy: Any, batch: int) -> str:
-    """What runs the forward loop's step of ``policy`` at ``batch`` in SC's rollout: the numpy
-    step's parts (C features and network, the path of record wherever a C compiler is), or
-    ``torch`` (the policy called every step).
+    """What runs the forward loop's step of ``policy`` at ``batch`` in SC's rollout: the
+    ``path`` of the step its ``numpy_step`` hook gives (for the built-in policies: C features
+    and network, the path of record wherever a C compiler is), or ``torch`` (the policy called
+    every step).
 
     Args:
-        policy: a built-in policy.
+        policy: a policy.
         batch: samples per step.
 
     Returns:
@@ -193,7 +194,7 @@ def step_path(policy: Any, batch: int) -> str:
     from mpcil import rollout
 
     layer = getattr(policy, "mpc", None)
-    recorder = rollout._RecordedMPC(layer) if layer is not None else None
+    recorder = rollout.RecordedMPC(layer) if layer is not None else None
     step = rollout.numpy_step(policy, batch, recorder)
     return "torch" if step is None else str(step.path)
 

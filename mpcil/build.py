@@ -18,6 +18,7 @@ import functools
 import inspect
 import math
 import os
+import re
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, cast
@@ -25,7 +26,14 @@ from typing import Any, cast
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from mpcil.configcheck import ConfigError, check_policy_size, check_targets, locate, raise_first
+from mpcil.configcheck import (
+    ConfigError,
+    Problem,
+    check_policy_size,
+    check_targets,
+    locate,
+    raise_first,
+)
 from mpcil.pipeline import Row
 
 __all__ = [
@@ -37,6 +45,9 @@ __all__ = [
     "validate",
     "INJECTED",
     "PARAM_EXCLUDE",
+    "PARAM_ALIASES",
+    "plant_factory",
+    "typed_key",
 ]
 
 INJECTED = {
@@ -49,6 +60,16 @@ INJECTED = {
 
 PARAM_EXCLUDE = ("hydra", "tracking", "info", "progress", "threads", "objective", "limits")
 """Top-level keys not logged as MLflow params (they do not change a run's result)."""
+
+PARAM_ALIASES = {
+    "action.name": "action",
+    "lookahead.d_la": "d_la",
+    "policy.backend": "backend",
+    "demos.path": "demos_path",
+    "demos.n_laps": "demos_laps",
+    "demos.seed": "demos_seed",
+}
+"""Config keys whose value is already a table-axis param (the axis is logged, not the key)."""
 
 SEED_LIMIT = 2**32
 
@@ -141,7 +162,17 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
 
     The axes: ``row, policy, algo, action, d_la, plant, backend, seed, budget, demos,
     demos_path, demos_laps, demos_seed``. Then each leaf, e.g. ``budget.ol_epochs``,
-    ``policy.lr``, ``plant.steer_lag`` (an interpolation is logged where it is defined).
+    ``policy.lr``, ``plant.steer_lag`` (an interpolation is logged where it is defined), each
+    value once: a key whose value is an axis (:data:`PARAM_ALIASES`, e.g. ``action.name``) and
+    the ``_target_`` class paths (the axes name the choices; ``config.yaml`` has the classes)
+    are left out.
+
+    Args:
+        cfg: the composed config.
+        choices: the group choices (default: :func:`choices_of`).
+
+    Returns:
+        The params, axes first.
     """
     ch = dict(choices or choices_of(cfg))
     c = _container(cfg)
@@ -166,8 +197,9 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
     raw = {k: v for k, v in _container(cfg, resolve=False).items() if k not in PARAM_EXCLUDE}
     res = {k: v for k, v in c.items() if k not in PARAM_EXCLUDE}
     for key, value in _leaves(raw, res, ""):
-        if key not in params:
-            params[key] = value
+        if key in params or key in PARAM_ALIASES or key.rsplit(".", 1)[-1] == "_target_":
+            continue
+        params[key] = value
     return params
 
 
@@ -177,6 +209,50 @@ def _policy_class(cfg: Any) -> Any:
         return locate(str(cfg.policy._target_))
     except Exception:  # noqa: BLE001 - reported by check_targets
         return None
+
+
+_INTERPOLATION = re.compile(r"^\$\{([A-Za-z_][\w.]*)\}$")
+
+
+def typed_key(raw: Mapping[str, Any], path: str) -> str:
+    """The key a user sets to change the value at ``path``: ``path`` itself, or the key it
+    interpolates (``policy.seed: ${seed}`` -> ``seed``, followed through chains).
+
+    Args:
+        raw: the unresolved config as plain dicts and lists.
+        path: a dotted key of it (list items by index).
+
+    Returns:
+        The dotted key to name in a message.
+    """
+    seen = {path}
+    while True:
+        node: Any = raw
+        for part in path.split("."):
+            if isinstance(node, Mapping) and part in node:
+                node = node[part]
+            elif isinstance(node, list) and part.isdigit() and int(part) < len(node):
+                node = node[int(part)]
+            else:
+                return path
+        match = _INTERPOLATION.match(node) if isinstance(node, str) else None
+        if match is None or match.group(1) in seen:
+            return path
+        path = match.group(1)
+        seen.add(path)
+
+
+def _as_typed(problem: Problem, raw: Mapping[str, Any]) -> Problem:
+    """``problem`` named by the key the user typed (:func:`typed_key`), the node it reached kept
+    in the message: ``seed: 'abc' is not an integer (...; used as policy.seed)``."""
+    key = typed_key(raw, problem.path) if problem.path else problem.path
+    if key == problem.path:
+        return problem
+    message = problem.message
+    message = message[:-1] + f"; used as {problem.path})" if message.endswith(")") else message
+    if problem.path not in message:
+        message += f" (used as {problem.path})"
+    return Problem(key, message)
 
 
 def _int_in(name: str, value: Any, low: int, high: int | None = None) -> None:
@@ -245,7 +321,10 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
             f"lookahead.d_la={d_la!r} must be a finite distance > 0 (m); "
             "e.g. lookahead=d30, lookahead=d9_72 or lookahead.d_la=15"
         )
-    raise_first(check_targets(resolved, injected=INJECTED))
+    problems = check_targets(resolved, injected=INJECTED)
+    if problems:  # named by the key the user typed, not the node an interpolation filled
+        raw = _container(cfg, resolve=False)
+        raise_first([_as_typed(p, raw) for p in problems])
     limits = check_limits(cfg)
     raise_first(check_policy_size(resolved, int(limits["policy_params"])))
     _int_in("seed", cfg.get("seed"), 0, SEED_LIMIT)
@@ -444,6 +523,34 @@ def _resolve_path(path: Any, base_dir: str | os.PathLike | None) -> str:
 
 
 # --------------------------------------------------------------------------- building
+def plant_factory(option: str) -> tuple[functools.partial, list[str]]:
+    """The plant of the app's ``plant=<option>``: a factory ``factory(track=..., **params)``
+    and the keys of its config node (``params`` override them).
+
+    The option is composed as the app composes it (:func:`mpcil.preflight.compose_job`), so
+    every option on the config search path is one: mpcil's, a plugin package's (a Hydra
+    search-path plugin) and a ``hydra.searchpath`` directory's alike.
+
+    Args:
+        option: an option of the ``plant`` group, e.g. ``pacejka``.
+
+    Returns:
+        ``(factory, keys)``: the partial of the plant's class with the node's values, and the
+        node's keys (``_target_`` aside).
+
+    Raises:
+        ConfigError: no such option (one line naming the options there are), or a node that
+            does not build.
+    """
+    from mpcil.preflight import compose_job
+
+    cfg = compose_job([f"plant={option}"])
+    factory = _instantiate(cfg.plant, "plant", _partial_=True)
+    if not isinstance(factory, functools.partial):
+        raise ConfigError(f"plant={option}: its _target_ must be a class that builds a plant")
+    return factory, [str(k) for k in cfg.plant if k != "_target_"]
+
+
 def build_row(
     cfg: Any, base_dir: str | os.PathLike | None = None, choices: Mapping[str, str] | None = None
 ) -> Row:

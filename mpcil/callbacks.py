@@ -37,6 +37,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from mpcil.search import Search, best_line, best_trial, search_of, tag_best
+from mpcil.store import results_commands
 from mpcil.tracking import (
     JOB_FILE,
     PARENT_ENV,
@@ -154,6 +155,8 @@ class MLflowSweepCallback(Callback):
             )
             search = None
         close_sweep(info, sweep_dir, recap="BasicLauncher" not in launcher, search=search)
+        for line in results_commands(info["uri"], info["experiment"], config.hydra.runtime.cwd):
+            print(line, flush=True)
 
 
 def close_sweep(
@@ -163,7 +166,8 @@ def close_sweep(
     recap: bool = False,
     search: Search | None = None,
 ) -> str:
-    """Set the parent's status from this launch's jobs, log Table 1, Figure 3 and the findings.
+    """Set the parent's status from this launch's jobs, log Table 1, Figure 3 and the findings,
+    and describe the experiment and the parent with links to them (:mod:`mpcil.mlflow_ui`).
 
     Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed
     (the line lists them), KILLED if interrupted or a job left no record, else FINISHED.
@@ -221,6 +225,16 @@ def close_sweep(
         except Exception as exc:  # noqa: BLE001 - the rows are recorded; the report is extra
             print(
                 f"mpcil: warning: the findings not logged to the parent run: {_one_line(exc)}",
+                file=sys.stderr,
+                flush=True,
+            )
+        try:  # the MLflow UI's way in: descriptions linking to Table 1 and the rows
+            from mpcil.mlflow_ui import describe_sweep
+
+            describe_sweep(tracker, info["run_id"])
+        except Exception as exc:  # noqa: BLE001 - the record is complete without them
+            print(
+                f"mpcil: warning: the sweep's description not written: {_one_line(exc)}",
                 file=sys.stderr,
                 flush=True,
             )

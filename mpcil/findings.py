@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -42,6 +41,7 @@ from mpcil.findings_rules import (
     SeedKey,
     evaluate_all,
 )
+from mpcil.store import open_store
 from mpcil.tracking import (
     KIND_ROW,
     KIND_SWEEP,
@@ -50,9 +50,9 @@ from mpcil.tracking import (
     Tracker,
     TrackingError,
     quiet_run_urls,
-    resolve_uri,
     with_retry,
 )
+from mpcil.where import check_where
 
 __all__ = [
     "ConditionReport",
@@ -65,8 +65,8 @@ __all__ = [
     "seed_key",
 ]
 
-FORMATS = ("text", "markdown", "json")
-REPORT_MD, REPORT_JSON = "findings.md", "findings.json"
+FORMATS = ("text", "markdown", "json", "html")
+REPORT_MD, REPORT_JSON, REPORT_HTML = "findings.md", "findings.json", "findings.html"
 
 
 def seed_key(rec: table.RunRecord) -> SeedKey:
@@ -389,9 +389,14 @@ def matrix(report: Report, fmt: str = "markdown") -> str:
 
 
 def format_report(report: Report, fmt: str = "text") -> str:
-    """The report as ``text``, ``markdown`` or ``json``."""
+    """The report as ``text``, ``markdown``, ``json`` or ``html`` (the Markdown report as a
+    self-contained page, which MLflow's artifact view shows whole)."""
     if fmt == "json":
         return json.dumps(report.as_dict(), indent=1) + "\n"
+    if fmt == "html":
+        from mpcil import htmlpage
+
+        return htmlpage.page("Findings", htmlpage.markdown(format_report(report, "markdown")))
     if fmt not in FORMATS:
         raise ValueError(f"unknown findings format {fmt!r}; accepted: {', '.join(FORMATS)}")
     lines: list[str] = []
@@ -463,12 +468,29 @@ def read_runs(
     tracker: Tracker, where: dict[str, str] | None = None, run_ids: set[str] | None = None
 ) -> tuple[list[table.RunRecord], dict[str, set[str]]]:
     """FINISHED row runs matching ``where`` (and among ``run_ids``), and per condition the rows
-    with any run at all."""
+    with any run at all.
+
+    Args:
+        tracker: the experiment's tracker.
+        where: param -> value filters (``--where``, ``condition`` aside).
+        run_ids: only these runs (one sweep's), or None for all.
+
+    Returns:
+        ``(records, attempted)``: the FINISHED runs' records, and per condition the rows with
+        any run.
+
+    Raises:
+        ValueError: a filter names a param no run has, or the filters keep no FINISHED run
+            (:func:`mpcil.where.check_where`).
+    """
     finished: list[table.RunRecord] = []
     attempted: dict[str, set[str]] = {}
-    for r in _row_runs(tracker, finished=False):
-        if run_ids is not None and r.info.run_id not in run_ids:
-            continue
+    runs = [
+        r for r in _row_runs(tracker, finished=False) if run_ids is None or r.info.run_id in run_ids
+    ]
+    done = [dict(r.data.params) for r in runs if r.info.status == "FINISHED"]
+    check_where(where or {}, done, table.param_matches)
+    for r in runs:
         params = dict(r.data.params)
         if where and not all(table.param_matches(params, k, v) for k, v in where.items()):
             continue
@@ -482,7 +504,8 @@ def read_runs(
 def log_to_parent(
     tracker: Tracker, parent_run_id: str, run_ids: Sequence[str], min_seeds: int = 3
 ) -> str:
-    """Log the findings of a sweep's runs to its parent: ``findings.md`` and ``findings.json``.
+    """Log the findings of a sweep's runs to its parent: ``findings.html``, ``findings.md`` and
+    ``findings.json``.
 
     Several conditions give the matrix and every condition's report. Returns what was logged.
     """
@@ -497,11 +520,12 @@ def log_to_parent(
     data = report.as_dict()
     data["run_ids"] = sorted(wanted)
     run = tracker.open_run(parent_run_id)
+    run.log_text(format_report(report, "html"), REPORT_HTML)
     run.log_text(format_report(report, "markdown"), REPORT_MD)
     run.log_text(json.dumps(data, indent=1) + "\n", REPORT_JSON)
     verdicts = [r.verdict for c in report.conditions for r in c.results]
     counts = ", ".join(f"{verdicts.count(v)} {v}" for v in (HOLDS, FAILS, UNDETERMINED))
-    return f"logged {REPORT_MD}/.json ({len(report.conditions)} condition(s): {counts})"
+    return f"logged {REPORT_HTML}/.md/.json ({len(report.conditions)} condition(s): {counts})"
 
 
 # --------------------------------------------------------------------------- app
@@ -551,15 +575,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     quiet_run_urls()
     try:
-        uri = resolve_uri(args.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI"))
-        if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///") :]).is_file():
-            raise TrackingError(
-                f"no MLflow store at {uri[len('sqlite:///') :]}; run "
-                "python -m mpcil.run -m experiment=table1 first, or pass --tracking-uri"
-            )
+        tracker = open_store(args.tracking_uri, args.experiment)
         if args.min_seeds < 1:
             raise ValueError(f"--min-seeds {args.min_seeds}: accepted: an integer >= 1")
-        tracker = Tracker(uri, args.experiment, create=False)
         parent = find_sweep(tracker, args.sweep) if args.sweep else None
         ids = _sweep_run_ids(tracker, parent) if parent is not None else None
         where = table.parse_where(args.where)

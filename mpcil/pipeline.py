@@ -188,7 +188,8 @@ def run_row(
             from mpcil.tracking import CurveLogger
 
             logger = CurveLogger(tracker)
-            tracker.log_params({f"data.{k}": v for k, v in datamodule.describe().items()})
+            counts = {k: v for k, v in datamodule.describe().items() if k != "action"}  # a param
+            tracker.log_params({f"data.{k}": v for k, v in counts.items()})
         t0 = time.perf_counter()
         training = fit(
             policy, stages, datamodule, prepared.plant, logger=logger, progress=row.progress
@@ -242,6 +243,8 @@ def _rollout_frame(rollouts: list[Any]) -> Any:
 
 
 def _provenance() -> dict[str, Any]:
+    from mpcil.numerics import numeric_environment
+    from mpcil.plugins import installed
     from mpcil.tracking import git_info, library_versions
 
     return {
@@ -249,6 +252,8 @@ def _provenance() -> dict[str, Any]:
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "libraries": library_versions(),
+        "plugins": installed(),  # every installed mpcil plugin package and its version
+        "numerics": numeric_environment(),  # CPU, BLAS path, threads, compiled paths
     }
 
 

@@ -20,6 +20,7 @@ import pandas as pd
 import pytest
 import torch
 import yaml
+from _params import duplicates, targets
 from conftest import app_env
 
 from mpcil.tracking import TAG_HASH, TAG_KIND, TAG_ROW, Tracker
@@ -109,9 +110,16 @@ def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
         p["budget"],
     ) == ("nnmpc", "sl", "delta_rate", "pacejka", "qp", "0", "smoke")
     assert float(p["d_la"]) == 30.0
-    # every config value is a param, overrides included (issue 8)
+    # every config value is a param, overrides included
     assert p["budget.ol_epochs"] == "3" and float(p["policy.lr"]) == 3e-4
     assert p["plant.steer_rate_limit"] == "none" and p["policy.mpc.lane_penalty_l1"] == "100.0"
+    # each value once, no class paths (config.yaml has them); the data's counts under data.
+    assert targets(p) == [] and duplicates(p) == [] and "action.name" not in p
+    assert p["data.ol_windows"].isdigit() and "data.action" not in p
+    # the MLflow UI opens the experiment as model training, not as a GenAI one
+    assert tracker.client.get_experiment(tracker.experiment_id).tags["mlflow.experimentKind"] == (
+        "custom_model_development"
+    )
     tags = run.data.tags
     assert tags[TAG_KIND] == "row" and tags[TAG_ROW] == "row4_nnmpc_sl_rate"
     assert len(tags[TAG_HASH]) == 64 and tags["mpcil.git_dirty"] in ("True", "False", "None")
@@ -122,7 +130,7 @@ def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
         assert key in m and math.isfinite(m[key]), key
     assert m["ol_error_std"] >= 0 and m["off_road"] >= 0 and m["srr"] >= 0
     assert 0 <= m["cl_likelihood"] < 10
-    # the diagnostics of an NN-MPC SL row (issue 9 item 3; docs/metrics.md)
+    # the diagnostics of an NN-MPC SL row (docs/metrics.md)
     for key in (
         "diag/sl_r2_d",
         "diag/sl_r2_d_copy",
@@ -165,6 +173,10 @@ def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
     assert config["row"] == "row4_nnmpc_sl_rate" and "hydra" not in config
     prov = json.loads(get("provenance.json").read_text())
     assert set(prov["git"]) == {"commit", "dirty"} and prov["libraries"]["torch"]
+    numerics = prov["numerics"]  # what the bits depend on (docs/development.md)
+    assert numerics["cpu"] and numerics["torch_threads"] == 1  # the app's one torch thread
+    assert numerics["blas_env"]["MKL_NUM_THREADS"] == "1"  # the test's environment, recorded
+    assert isinstance(numerics["compiled_network"], bool)
     data = json.loads(get("dataset.json").read_text())
     assert data["laps"] == 4 and data["digest"] == tags["mpcil.demos_digest"]
     roll = pd.read_csv(get("rollout.csv"))
@@ -223,7 +235,7 @@ def test_a_bad_demos_file_is_one_clear_error(python, python_env, workdir, mlflow
 def test_recompute_adds_a_new_metric_and_reproduces_the_logged_ones(
     smoke_row: Launch, tmp_path: Path
 ) -> None:
-    """A finished run's metrics are recomputed from its artifacts alone (issue 8, item 7)."""
+    """A finished run's metrics are recomputed from its artifacts alone."""
     from mpcil.metrics import registry
     from mpcil.recompute import recompute
 
