@@ -229,9 +229,12 @@ def close_sweep(
                 flush=True,
             )
         try:  # the MLflow UI's way in: descriptions linking to Table 1 and the rows
-            from mpcil.mlflow_ui import describe_sweep
+            from mpcil.mlflow_ui import describe_sweep, table1_page
 
             describe_sweep(tracker, info["run_id"])
+            page = table1_page(tracker, info["run_id"], str(info["uri"]))
+            if page is not None:
+                print(f"mpcil: Table 1 in the MLflow UI: {page}", flush=True)
         except Exception as exc:  # noqa: BLE001 - the record is complete without them
             print(
                 f"mpcil: warning: the sweep's description not written: {_one_line(exc)}",

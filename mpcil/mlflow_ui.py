@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from typing import Any
 from urllib.parse import quote, urlencode
 
-from mpcil.tracking import TAG_PARENT, Tracker, with_retry
+from mpcil.tracking import TAG_PARENT, Tracker, redact_uri, with_retry
 
 __all__ = [
     "TAG_NOTE",
@@ -29,6 +29,9 @@ __all__ = [
     "sweep_note",
     "describe_sweep",
     "note_digest",
+    "UI_ADDRESS",
+    "ui_page",
+    "table1_page",
 ]
 
 TAG_NOTE = "mlflow.note.content"
@@ -39,6 +42,8 @@ RUN_NAME_ORDER = "tags.`mlflow.runName`"
 """The runs table's sort key for the "Run Name" column."""
 _MODE = {"workflowType": "machine_learning"}
 """The UI's model-training mode (the sidebar's "Model training" switch)."""
+UI_ADDRESS = "http://127.0.0.1:5000"
+"""Where ``mlflow ui`` serves by default."""
 
 
 def runs_link(experiment_id: str, search: str = "", order_by: str = RUN_NAME_ORDER) -> str:
@@ -153,3 +158,37 @@ def describe_sweep(tracker: Tracker, parent_run_id: str) -> list[str]:
         tracker.open_run(parent_run_id).set_tags(tags)
         done.append("parent run")
     return done
+
+
+def ui_page(uri: str, link: str) -> str:
+    """The full address of a UI ``link`` for the store ``uri``: on the tracking server for an
+    http(s) store (its password left out), else on ``mlflow ui`` run here (:data:`UI_ADDRESS`).
+
+    Args:
+        uri: the tracking URI the runs went to.
+        link: a link of :func:`runs_link` or :func:`artifact_link`.
+
+    Returns:
+        e.g. ``http://127.0.0.1:5000/#/experiments/1/runs/<id>/artifacts/table1.html?...``.
+    """
+    scheme = uri.split(":", 1)[0].lower()
+    base = redact_uri(uri).rstrip("/") if scheme in ("http", "https") else UI_ADDRESS
+    return f"{base}/{link}"
+
+
+def table1_page(tracker: Tracker, parent_run_id: str, uri: str) -> str | None:
+    """The address of the sweep's Table 1 page in the UI (model-training mode), or None when
+    its parent run holds no ``table1.html``.
+
+    Args:
+        tracker: the experiment.
+        parent_run_id: the sweep's parent run.
+        uri: the tracking URI (for the address of the UI).
+
+    Returns:
+        The address, or None.
+    """
+    artifacts = [f.path for f in with_retry(tracker.client.list_artifacts, parent_run_id)]
+    if "table1.html" not in artifacts:
+        return None
+    return ui_page(uri, artifact_link(tracker.experiment_id, parent_run_id, "table1.html"))

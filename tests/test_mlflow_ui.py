@@ -14,6 +14,8 @@ from mpcil.mlflow_ui import (
     describe_sweep,
     note_digest,
     runs_link,
+    table1_page,
+    ui_page,
 )
 from mpcil.tracking import KIND_SWEEP, TAG_KIND, TAG_PARENT, Tracker
 
@@ -73,3 +75,22 @@ def test_a_finished_sweep_is_described_with_links_and_a_users_text_is_kept(
     assert describe_sweep(tracker, parent.run_id) == []
     assert tracker.client.get_experiment(eid).tags[TAG_NOTE] == "my study"
     assert tracker.client.get_run(parent.run_id).data.tags[TAG_NOTE] == "my parent"
+
+
+def test_the_table1_page_is_addressed_on_the_ui_that_serves_the_store(
+    mlflow_uri: str, tmp_path
+) -> None:
+    link = artifact_link("3", "abc", "table1.html")
+    assert ui_page("sqlite:///m.db", link) == f"http://127.0.0.1:5000/{link}"  # mlflow ui's
+    assert ui_page("https://u:pw@mlflow.lab.org/", link) == (
+        f"https://u:***@mlflow.lab.org/{link}"  # the server's own UI, no password printed
+    )
+    tracker = Tracker(mlflow_uri, "ui")
+    parent = tracker.start_run("sweep experiment=table1", {TAG_KIND: KIND_SWEEP})
+    assert table1_page(tracker, parent.run_id, mlflow_uri) is None  # no Table 1: no page
+    (tmp_path / "table1.html").write_text("x")
+    parent.log_file(tmp_path / "table1.html")
+    page = table1_page(tracker, parent.run_id, mlflow_uri)
+    assert page == "http://127.0.0.1:5000/" + artifact_link(
+        tracker.experiment_id, parent.run_id, "table1.html"
+    )

@@ -69,6 +69,13 @@ def test_table1_smoke_sweep_leaves_a_parent_nine_children_and_the_table(
     tracker = Tracker(mlflow_uri, "t1", create=False)
     runs = tracker.search()
     parents = [r for r in runs if r.data.tags.get(TAG_KIND) == "sweep"]
+    # and where Table 1 opens in the UI (model-training mode), one click away
+    page = next(x for x in sweep.stdout.splitlines() if x.startswith("mpcil: Table 1 in the"))
+    assert page == (
+        "mpcil: Table 1 in the MLflow UI: http://127.0.0.1:5000/#/experiments/"
+        f"{tracker.experiment_id}/runs/{parents[0].info.run_id}/artifacts/table1.html"
+        "?workflowType=machine_learning"
+    )
     children = [r for r in runs if r.data.tags.get(TAG_KIND) == "row"]
     assert len(parents) == 1 and parents[0].info.status == "FINISHED"
     assert {r.data.tags[TAG_ROW] for r in children} == ROWS and len(children) == 9
