@@ -132,7 +132,7 @@ class _Helper:
                 return
             try:
                 self._result = self._fn(*self._args)
-            except BaseException as err:  # handed to the waiting caller
+            except BaseException as err:  # noqa: BLE001 - handed to the waiting caller
                 self._error = err
             self._done.release()
 

@@ -340,7 +340,7 @@ def with_retry(
     for i in range(attempts):
         try:
             return fn(*args, **kwargs)
-        except Exception as exc:  # noqa: BLE001 - MlflowException, sqlalchemy OperationalError
+        except Exception as exc:  # MlflowException, sqlalchemy OperationalError: re-raised
             if not _is_locked(exc) or i == attempts - 1:
                 raise
             time.sleep(min(5.0, delay * 2**i) * (0.5 + random.random()))
@@ -561,7 +561,7 @@ class Tracker:
                 TAG_EXPERIMENT_KIND,
                 EXPERIMENT_KIND_TRAINING,
             )
-        except Exception:  # noqa: BLE001 - the tag only changes how the UI opens
+        except Exception:  # the tag only changes how the UI opens (re-raised if required)
             if required:
                 raise
             log.debug("mpcil: experiment %s not tagged as model training", experiment_id)

@@ -14,7 +14,7 @@ from mpcil.casadi_c import BatchFunction
 from mpcil.track import Track
 
 pytest.importorskip("vehiclemodels")
-from mpcil.plants.commonroad import CommonRoadPlant  # noqa: E402
+from mpcil.plants.commonroad import CommonRoadPlant
 
 BATCHES = (1, 2, 3, 10, 64)
 

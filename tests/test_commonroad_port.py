@@ -14,12 +14,12 @@ from mpcil.vehicle import V_X
 pytest.importorskip(
     "vehiclemodels", reason="commonroad-vehicle-models not installed (pip install mpcil[plants])"
 )
-from vehiclemodels.init_mb import init_mb  # noqa: E402
-from vehiclemodels.vehicle_dynamics_mb import vehicle_dynamics_mb  # noqa: E402
-from vehiclemodels.vehicle_parameters import setup_vehicle_parameters  # noqa: E402
+from vehiclemodels.init_mb import init_mb
+from vehiclemodels.vehicle_dynamics_mb import vehicle_dynamics_mb
+from vehiclemodels.vehicle_parameters import setup_vehicle_parameters
 
-from mpcil.plants import mb_dynamics  # noqa: E402
-from mpcil.plants.commonroad import CommonRoadPlant  # noqa: E402
+from mpcil.plants import mb_dynamics
+from mpcil.plants.commonroad import CommonRoadPlant
 
 TOL = 1e-12
 

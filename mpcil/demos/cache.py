@@ -98,7 +98,7 @@ def load(path: Path, track: Track) -> Demonstrations | None:
                 return None
             bounds = np.concatenate([[0], np.cumsum(data["lengths"])])
             cols = {name: data[name] for name in (*SIGNALS, "action")}
-    except Exception as exc:  # a truncated or foreign file is a miss, not a crash
+    except Exception as exc:  # noqa: BLE001 - a truncated or foreign file is a miss, not a crash
         warnings.warn(f"ignoring unreadable demonstrations cache {path}: {exc}", stacklevel=2)
         return None
     laps = []

@@ -20,7 +20,7 @@ import warnings
 from typing import Any
 
 # registers the built-in metrics, then the diag/ ones (in this order: the listing's)
-from mpcil.metrics import builtin, diag  # noqa: E402,F401
+from mpcil.metrics import builtin, diag  # noqa: F401
 from mpcil.metrics.context import MetricContext
 from mpcil.metrics.likelihood import HumanLateralModel, gaussian_density
 from mpcil.metrics.registry import (

@@ -111,7 +111,7 @@ def _load_entry_points() -> None:
     if _entry_points_loaded:
         return
     _entry_points_loaded = True
-    import mpcil.metrics.builtin  # noqa: F401  (the built-ins win name clashes)
+    import mpcil.metrics.builtin  # the built-ins first: they win name clashes
     import mpcil.metrics.diag  # noqa: F401  (then mpcil's diagnostics)
 
     for ep in sorted(_entry_points(), key=lambda e: e.name):
@@ -124,7 +124,7 @@ def _load_entry_points() -> None:
             func = ep.load()
             if not callable(func):
                 raise TypeError(f"{ep.value} is a {type(func).__name__}, not a callable")
-        except Exception as exc:  # a broken plugin must not disable mpcil
+        except Exception as exc:  # noqa: BLE001 - a broken plugin must not disable mpcil
             warnings.warn(
                 f"skipping metric entry point {ep.name!r} = {ep.value!r} from {dist}: {exc}",
                 RuntimeWarning,

@@ -446,7 +446,7 @@ class CasadiBackend(Backend):
     def __del__(self) -> None:  # pragma: no cover - interpreter shutdown order
         try:
             self.close()
-        except Exception:
+        except Exception:  # noqa: BLE001 - nothing to report to at interpreter shutdown
             pass
 
 

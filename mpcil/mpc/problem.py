@@ -158,7 +158,7 @@ class MPCProblem:
             (phi - phi_bar)^2 + W_u u^2.
         """
         if lib is None:
-            import casadi as lib  # noqa: N813
+            import casadi as lib
         d, phi = x_next[3], x_next[4]
         if self.cost == "weights":
             w_d, w_phi, w_u = lib.exp(theta[0]), lib.exp(theta[1]), lib.exp(theta[2])
