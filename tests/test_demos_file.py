@@ -383,3 +383,43 @@ def test_check_command_prints_one_line_for_unreadable_files(tmp_path, capsys) ->
         assert main(["check", str(target)]) == 2
         err = capsys.readouterr().err
         assert err.startswith("error: demonstrations file") and err.count("\n") == 1, err
+
+
+def test_file_replaced_while_a_run_starts_trains_what_was_fingerprinted(
+    demos, track, tmp_path, monkeypatch
+) -> None:
+    """The resume key and the laps come from one read of the file: a file replaced between the
+    fingerprint and the load still trains the fingerprinted bytes (before, the new file's laps
+    trained under the old file's key, and restoring the old file reused that run)."""
+    import hashlib
+
+    import mpcil.demos.file as demos_file
+    from mpcil.demos import FileDemos
+    from mpcil.tracking import config_hash
+
+    path = write_demos_file(demos, tmp_path / "laps.csv")
+    old_bytes = path.read_bytes()
+    other = Demonstrations(demos.laps[:1], track, source="test")
+    new_bytes = write_demos_file(other, tmp_path / "other.csv").read_bytes()
+    reads: list[str] = []
+    real = getattr(demos_file, "read_bytes", None)
+
+    def counted(*args, **kwargs):
+        reads.append(str(args[0]))
+        return real(*args, **kwargs)  # type: ignore[misc]
+
+    monkeypatch.setattr(demos_file, "read_bytes", counted, raising=False)
+    source = FileDemos(path)
+    config = {"demos": {"_target_": "mpcil.demos.FileDemos", "path": str(path)}}
+    key = config_hash(config, source.fingerprint())
+    path.write_bytes(new_bytes)  # the file is replaced between the fingerprint and the load
+    loaded = source.load(track)
+    assert loaded.digest == demos.digest  # the old file's laps, as its key says
+    assert len(reads) == 1  # one read per run: the fingerprint's bytes are the ones parsed
+    assert loaded.meta["sha256"] == hashlib.sha256(old_bytes).hexdigest()
+    assert source.fingerprint() == {"demos_file_sha256": loaded.meta["sha256"]}
+    assert key == config_hash(config, {"demos_file_sha256": hashlib.sha256(old_bytes).hexdigest()})
+    # the replaced file is a new run's: another key, its own laps
+    fresh = FileDemos(path)
+    assert config_hash(config, fresh.fingerprint()) != key
+    assert fresh.load(track).digest == other.digest

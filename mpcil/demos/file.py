@@ -26,6 +26,8 @@ what is accepted. Laps are also checked for kinematic consistency
 
 from __future__ import annotations
 
+import hashlib
+import io
 import re
 from pathlib import Path
 from typing import Any
@@ -115,6 +117,7 @@ def read_demos_file(
     kinematics: bool = True,
     max_mb: float = MAX_MB,
     limit_option: str = "max_mb=",
+    data: bytes | None = None,
 ) -> Demonstrations:
     """Read a user's laps (CSV or Parquet, by suffix) into :class:`Demonstrations`.
 
@@ -133,9 +136,11 @@ def read_demos_file(
             for Parquet also its uncompressed size (from its footer).
         limit_option: what raises ``max_mb``, named in the message (the app's
             ``limits.demos_file_mb=``, the command line's ``--max-mb ``).
+        data: the file's bytes, already read by the caller (:func:`read_bytes`), so that what
+            the caller fingerprinted is what is parsed; None reads ``path`` once here.
 
     Returns:
-        The laps.
+        The laps; ``meta["sha256"]`` is the sha256 of the bytes that were parsed.
 
     Raises:
         DemosFileError: the file cannot be used (one line: where, what, what is accepted).
@@ -149,14 +154,21 @@ def read_demos_file(
         raise r.fail(
             f"unsupported file type '{path.suffix or '(none)'}'", "a .csv, .parquet or .pq file"
         )
-    _check_size(path, r, max_mb, limit_option)
-    _probe(path, r)
-    _check_content(path, kind, r, max_mb, limit_option)
+    if data is None:
+        data = read_bytes(path, max_mb, limit_option)
+    else:
+        _check_bytes_size(len(data), r, max_mb, limit_option)
+    if not data:
+        raise r.fail(
+            "the file is empty",
+            f"a header with columns {', '.join(REQUIRED)} and at least one lap of rows",
+        )
+    _check_content(data, kind, r, max_mb, limit_option)
     try:
         if kind == "csv":
-            frame = pd.read_csv(path, skipinitialspace=True)
+            frame = pd.read_csv(io.BytesIO(data), skipinitialspace=True)
         else:
-            frame = pd.read_parquet(path)
+            frame = pd.read_parquet(io.BytesIO(data))
     except Exception as exc:  # pandas / pyarrow raise many types
         msg = _one_line(str(exc), 200) or type(exc).__name__
         raise r.fail(
@@ -197,6 +209,7 @@ def read_demos_file(
         source=f"file:{path.name}",
         meta={
             "path": str(path.resolve()),
+            "sha256": hashlib.sha256(data).hexdigest(),
             "columns": list(frame.columns),
             "computed": [c for c in OPTIONAL if c not in present],
             "steering_ratio_source": "file" if extra else "default",
@@ -206,8 +219,43 @@ def read_demos_file(
     )
 
 
+def read_bytes(path: str | Path, max_mb: float = MAX_MB, limit_option: str = "max_mb=") -> bytes:
+    """The whole file, read once, after the size limit and the file type are checked.
+
+    The caller hashes these bytes and parses the same bytes (:func:`read_demos_file`'s
+    ``data=``), so a file replaced while a run starts cannot give a run whose fingerprint is
+    one file's and whose laps are another's.
+
+    Raises:
+        DemosFileError: the file is missing, not a regular file, over ``max_mb`` or unreadable.
+    """
+    path = Path(path)
+    r = _Reader(path)
+    _check_size(path, r, max_mb, limit_option)
+    _probe(path, r)
+    try:
+        with path.open("rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise r.fail(
+            f"cannot be read ({exc.strerror or exc})",
+            "a .csv or .parquet file the current user can read",
+        ) from None
+    _check_bytes_size(len(data), r, max_mb, limit_option)  # it may have grown since the stat
+    return data
+
+
+def _check_bytes_size(size: int, r: _Reader, max_mb: float, option: str) -> None:
+    if size > max_mb * 1e6:
+        raise r.fail(
+            f"the file is {size / 1e6:.4g} MB ({size} bytes), over the limit of {max_mb:g} MB",
+            f"files up to {max_mb:g} MB (raise the limit with {option}<MB>)",
+        )
+
+
 def _probe(path: Path, r: _Reader) -> None:
-    """Fail with one line unless ``path`` is a readable, non-empty regular file."""
+    """Fail with one line unless ``path`` is a regular file (it is then read by
+    :func:`read_bytes`, which reports an unreadable one)."""
     import stat
 
     try:
@@ -236,19 +284,6 @@ def _probe(path: Path, r: _Reader) -> None:
             f"is {what}, not a regular file",
             "a regular .csv or .parquet file (copy a stream to a file first)",
         )
-    try:
-        with path.open("rb") as fh:
-            head = fh.read(1)
-    except OSError as exc:
-        raise r.fail(
-            f"cannot be read ({exc.strerror or exc})",
-            "a .csv or .parquet file the current user can read",
-        ) from None
-    if not head:
-        raise r.fail(
-            "the file is empty",
-            f"a header with columns {', '.join(REQUIRED)} and at least one lap of rows",
-        )
 
 
 def _check_size(path: Path, r: _Reader, max_mb: float, option: str) -> None:
@@ -268,16 +303,13 @@ def _check_size(path: Path, r: _Reader, max_mb: float, option: str) -> None:
         )
 
 
-def _check_content(path: Path, kind: str, r: _Reader, max_mb: float, option: str) -> None:
+def _check_content(data: bytes, kind: str, r: _Reader, max_mb: float, option: str) -> None:
     """Before parsing: a CSV must hold no NUL byte (binary data, or a sparse file's holes,
     which the CSV parser reads slowly as one huge field); a Parquet file's size in memory, from
     its footer (its row groups' uncompressed size, at least 8 bytes a value), must be within
     ``max_mb``."""
     if kind == "csv":
-        import mmap
-
-        with path.open("rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
-            at = data.find(b"\0")
+        at = data.find(b"\0")
         if at >= 0:
             raise r.fail(
                 f"cannot be parsed as CSV (a NUL byte at offset {at}: binary data, not text)",
@@ -285,9 +317,10 @@ def _check_content(path: Path, kind: str, r: _Reader, max_mb: float, option: str
             )
         return
     try:
+        import pyarrow as pa  # type: ignore[import-untyped]
         import pyarrow.parquet as pq  # type: ignore[import-untyped]
 
-        meta = pq.read_metadata(path)
+        meta = pq.read_metadata(pa.BufferReader(data))
         encoded = sum(meta.row_group(i).total_byte_size for i in range(meta.num_row_groups))
     except Exception:  # noqa: BLE001 - an unreadable footer is the parser's one line
         return

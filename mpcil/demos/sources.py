@@ -100,18 +100,30 @@ class FileDemos:
                 "file of laps (docs/demos.md)"
             )
         self.path = p.resolve()
+        self._data: bytes | None = None
+
+    def _bytes(self) -> bytes:
+        """The file's bytes, read once per object (so once per run) and kept: the fingerprint
+        and the laps come from the same bytes even if the file is replaced meanwhile."""
+        if self._data is None:
+            from mpcil.demos.file import read_bytes
+
+            self._data = read_bytes(self.path, self.max_mb, "limits.demos_file_mb=")
+        return self._data
 
     def load(self, track: Track, plant: Any = None, progress: bool = True) -> Demonstrations:
+        """Parse the laps from the bytes :meth:`fingerprint` hashed (read now if not yet)."""
         from mpcil.demos.file import read_demos_file
 
         return read_demos_file(
-            self.path, track, max_mb=self.max_mb, limit_option="limits.demos_file_mb="
+            self.path,
+            track,
+            max_mb=self.max_mb,
+            limit_option="limits.demos_file_mb=",
+            data=self._bytes(),
         )
 
     def fingerprint(self) -> dict[str, Any]:
-        """The file's sha256: an edited file is a new config (a new resume key)."""
-        h = hashlib.sha256()
-        with open(self.path, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
-        return {"demos_file_sha256": h.hexdigest()}
+        """The sha256 of the bytes :meth:`load` parses: an edited file is a new config (a new
+        resume key), and the key always belongs to the laps that train."""
+        return {"demos_file_sha256": hashlib.sha256(self._bytes()).hexdigest()}
