@@ -304,6 +304,13 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
     objects (budget, stage objectives, demonstration source) are built, and the checks that
     span groups are made.
     """
+    _validate(cfg, base_dir)
+
+
+def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> Any:
+    """:func:`validate`; returns the demonstration source it built, so that :func:`build_row`
+    uses the same object: a file source reads its file once per run (the bytes the window
+    check parsed are the ones fingerprinted and trained)."""
     if "path" in cfg.demos.keys() and OmegaConf.is_missing(cfg.demos, "path"):
         raise ConfigError("demos=file needs demos.path=<CSV or Parquet file> (docs/demos.md)")
     try:
@@ -410,6 +417,7 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
             "accepted: maximize, minimize"
         )
     check_experiment(cfg)
+    return demos
 
 
 def check_experiment(cfg: Any) -> None:
@@ -556,7 +564,7 @@ def build_row(
 ) -> Row:
     """Validate ``cfg`` and instantiate its row (the policy stays a factory: it is built
     after the demonstrations, which the Human row's policy needs)."""
-    validate(cfg, base_dir)
+    demos = _validate(cfg, base_dir)
     from mpcil.track import Track
 
     limits = check_limits(cfg)
@@ -576,9 +584,7 @@ def build_row(
         name=row_label(cfg, ch),
         policy=policy,
         plant=plant,
-        demos=_instantiate(
-            cfg.demos, "demos", **demos_kwargs, **_limit_objects(cfg.demos, "max_mb", limits)
-        ),
+        demos=demos,
         stages=_stage_objectives(cfg),
         budget=_instantiate(cfg.budget, "budget"),
         windows=_container(cfg.data) if "data" in cfg else {},

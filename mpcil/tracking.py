@@ -26,6 +26,7 @@ from typing import Any, TypeVar
 __all__ = [
     "DEFAULT_URI",
     "HASH_EXCLUDE",
+    "HASH_DEFAULTS",
     "KIND_ROW",
     "KIND_SWEEP",
     "KIND_REPORT",
@@ -96,6 +97,11 @@ PARENT_ENV = "MPCIL_PARENT_RUN_ID"
 HASH_EXCLUDE = ("hydra", "tracking", "threads", "progress", "info", "objective", "limits")
 """Top-level config keys that do not change a run's result (launcher, output paths, tracking,
 resources, display), hence left out of the resume hash."""
+
+HASH_DEFAULTS: dict[tuple[str, str], Any] = {("demos", "allow_constant"): []}
+"""Keys added after runs were recorded, left out of the resume hash while they hold their
+default (which computes what the runs before them did), so those finished runs are still
+reused; any other value enters the hash."""
 
 _LOCKED = ("database is locked", "database table is locked", "locked")
 _SERVER_SCHEMES = ("http", "https", "databricks", "postgresql", "mysql", "mssql")
@@ -302,6 +308,10 @@ def config_hash(
     """
     excluded = set(exclude)
     body = {k: v for k, v in config.items() if k not in excluded}
+    for (group, key), default in HASH_DEFAULTS.items():
+        node = body.get(group)
+        if isinstance(node, Mapping) and key in node and _canonical(node[key]) == default:
+            body[group] = {k: v for k, v in node.items() if k != key}
     if extra:
         body["__extra__"] = dict(extra)
     text = json.dumps(_canonical(body), sort_keys=True, default=str, separators=(",", ":"))

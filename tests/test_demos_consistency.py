@@ -240,3 +240,139 @@ def test_check_command_names_the_mistake(tmp_path, capsys) -> None:
     assert main(["check", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "column 'phi'" in err and "degrees instead of radians" in err
+
+
+# ------------------------------------------------------- dead, constant and lagged channels
+@pytest.fixture(scope="module")
+def paper_frame(tmp_path_factory) -> pd.DataFrame:
+    """Two laps of the calibrated human on the pacejka plant on the paper's road (cached)."""
+    from mpcil.demos import load_demos
+
+    demos = load_demos("synthetic", n_laps=2, progress=False)
+    return pd.read_csv(write_demos_file(demos, tmp_path_factory.mktemp("paper") / "laps.csv"))
+
+
+def _lagged(frame: pd.DataFrame, column: str, seconds: float) -> pd.DataFrame:
+    """``column`` recorded ``seconds`` late (each lap's first value held at its start)."""
+    out = frame.copy()
+    steps = int(round(seconds / 0.1))
+    first = out.groupby("lap")[column].transform("first")
+    out[column] = out.groupby("lap")[column].shift(steps).fillna(first)
+    return out
+
+
+def _refused(path: str, track: Track, column: str, *fragments: str, **kwargs) -> str:
+    with pytest.raises(DemosFileError) as info:
+        read_demos_file(path, track, **kwargs)
+    msg = str(info.value)
+    assert "\n" not in msg and path in msg and f"column '{column}', rows " in msg, msg
+    for fragment in fragments:
+        assert fragment in msg, (fragment, msg)
+    return msg
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "what"),
+    [
+        ("delta", 0.0, "0 (a dead channel)"),
+        ("phi", 0.0, "0 (a dead channel)"),
+        ("a_y", 0.0, "0 (a dead channel)"),
+        ("beta", 0.0, "0 (a dead channel)"),
+        ("yaw_rate", 0.0, "0 (a dead channel)"),
+        ("beta", 0.01, "0.01 (a constant channel)"),
+    ],
+)
+def test_dead_or_constant_channel_is_refused(column, value, what, frames, track, tmp_path) -> None:
+    """Before, the zeroed column's check was left out and the file trained without a word."""
+    frame = frames["pacejka"].copy()
+    frame[column] = value
+    path = _write(frame, tmp_path / f"{column}.csv")
+    _refused(
+        path,
+        track,
+        column,
+        f"{column} is {what} in every row of all 2 laps",
+        f"demos.allow_constant=[{column}]",
+        f"rows 1-{len(frame)}",
+    )
+    _refused(path, track, column, what, kinematics=False)  # not a kinematic matter
+    if column == "beta":  # the documented override, for a channel that may truly be constant
+        read_demos_file(path, track, allow_constant=[column])
+
+
+def test_channel_scaled_far_below_si_units_is_refused(frames, track, tmp_path) -> None:
+    """delta x 1e-9 carried too little signal to be measured, so its check was left out."""
+    frame = frames["pacejka"].copy()
+    frame["delta"] *= 1e-9
+    msg = _refused(
+        _write(frame, tmp_path / "tiny.csv"),
+        track,
+        "delta",
+        "carries almost no signal",
+        "the factor of 'delta' within 0.5-2",
+        "(in 2 of 2 laps)",
+    )
+    measured = float(msg.split("delta is x")[1].split()[0])
+    assert 0.5e-9 < measured < 2e-9, msg
+
+
+@pytest.mark.parametrize(
+    ("column", "against", "accepted"),
+    [
+        ("d", "phi", "-0.3 to 0.3 s"),
+        ("phi", "yaw_rate", "-0.3 to 0.3 s"),
+        ("a_y", "yaw_rate", "-0.3 to 0.3 s"),
+        ("delta", "yaw_rate", "-0.5 to 0.3 s"),
+        ("yaw_rate", "phi", "-0.3 to 0.3 s"),
+    ],
+)
+def test_lagged_channel_is_named_with_its_lag(
+    column, against, accepted, paper_frame, tmp_path
+) -> None:
+    """A channel recorded 1 s late passed every check (the factors are lag-blind); on the
+    paper's road (laps of 86 s: on laps of 14 s a lag of 1 s already fails a factor check)."""
+    path = _write(_lagged(paper_frame, column, 1.0), tmp_path / f"lag_{column}.csv")
+    msg = _refused(path, Track.paper(), column, f"s behind {against}", "a lagged channel", accepted)
+    lag = float(msg.split(f"{column} is ")[1].split(" s behind")[0])
+    assert 0.7 <= lag <= 1.2, msg  # delta leads the yaw rate by 0.1-0.2 s in honest laps
+
+
+def test_honest_lags_are_within_their_ranges(laps, track) -> None:
+    from mpcil.demos.consistency import LAG_CHECKS_BY_COLUMN, lags
+
+    for plant in PLANTS:
+        for lap in laps[plant].laps:
+            cols = {
+                k: getattr(lap, k)
+                for k in ("t", "sigma", "d", "phi", "delta", "beta", "yaw_rate", "a_y")
+            }
+            measured = lags(cols, track)
+            assert set(measured) == set(LAG_CHECKS_BY_COLUMN), measured
+            for name, lag in measured.items():
+                assert abs(lag) <= 0.2 + 1e-9, (plant, name, lag)
+
+
+def test_allow_constant_is_checked_and_reaches_the_source(frames, track, tmp_path) -> None:
+    from mpcil.demos import FileDemos
+
+    frame = frames["bicycle"].copy()
+    frame["beta"] = 0.0
+    path = _write(frame, tmp_path / "no_beta.csv")
+    demos = FileDemos(path, allow_constant=["beta"]).load(track)
+    assert demos.meta["allow_constant"] == ["beta"]
+    with pytest.raises(DemosFileError, match="dead channel"):
+        FileDemos(path).load(track)
+    with pytest.raises(ValueError, match="'sigma' is not a channel; accepted: a list of d, phi"):
+        FileDemos(path, allow_constant=["sigma"])
+
+
+def test_check_command_reports_dead_channels(frames, tmp_path, capsys) -> None:
+    from mpcil.demos.__main__ import main
+
+    frame = frames["pacejka"].copy()
+    frame["beta"] = 0.0
+    path = _write(frame, tmp_path / "zero_beta.csv")
+    assert main(["check", str(path), "--no-kinematics"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "column 'beta'" in err and "dead channel" in err, err
+    assert main(["check", str(path), "--no-kinematics", "--allow-constant", "beta"]) == 0

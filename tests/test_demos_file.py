@@ -423,3 +423,54 @@ def test_file_replaced_while_a_run_starts_trains_what_was_fingerprinted(
     fresh = FileDemos(path)
     assert config_hash(config, fresh.fingerprint()) != key
     assert fresh.load(track).digest == other.digest
+
+
+def test_a_dead_channel_is_refused_before_training(tmp_path) -> None:
+    """A file with ``delta`` zeroed trained to the end without a word; now the app's config
+    check refuses it with one line, and ``demos.allow_constant`` accepts a constant beta."""
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from mpcil.build import build_row
+    from mpcil.configcheck import ConfigError
+    from mpcil.demos import load_demos
+
+    frame = pd.read_csv(
+        write_demos_file(load_demos("synthetic", n_laps=1, progress=False), tmp_path / "laps.csv")
+    )
+    frame["delta"] = 0.0
+    frame.to_csv(tmp_path / "dead.csv", index=False, float_format="%.17g")
+    frame = pd.read_csv(tmp_path / "laps.csv")
+    frame["beta"] = 0.0
+    frame.to_csv(tmp_path / "no_beta.csv", index=False, float_format="%.17g")
+    conf = Path(__file__).resolve().parent.parent / "conf"
+
+    def row(*overrides: str):
+        with initialize_config_dir(str(conf), version_base="1.3"):
+            cfg = compose("config", overrides=["demos=file", *overrides])
+        return build_row(cfg, base_dir=tmp_path)
+
+    with pytest.raises(ConfigError) as info:
+        row("demos.path=dead.csv")
+    msg = str(info.value)
+    assert "\n" not in msg and "dead.csv" in msg and "column 'delta'" in msg, msg
+    assert "dead channel" in msg and "demos.allow_constant=[delta]" in msg, msg
+    with pytest.raises(ConfigError, match="column 'beta'"):
+        row("demos.path=no_beta.csv")
+    assert row("demos.path=no_beta.csv", "demos.allow_constant=[beta]").demos.allow_constant == (
+        "beta",
+    )
+
+
+def test_the_default_allow_constant_leaves_resume_keys_unchanged() -> None:
+    """``demos.allow_constant`` is new: at its default (empty) a finished run recorded before
+    it keeps its resume key; a non-empty value is another config."""
+    from mpcil.tracking import config_hash
+
+    before = {"demos": {"_target_": "mpcil.demos.FileDemos", "path": "/x/laps.csv"}, "seed": 0}
+    default = {"demos": {**before["demos"], "allow_constant": []}, "seed": 0}
+    beta = {"demos": {**before["demos"], "allow_constant": ["beta"]}, "seed": 0}
+    extra = {"demos_file_sha256": "0" * 64}
+    assert config_hash(default, extra) == config_hash(before, extra)
+    assert config_hash(beta, extra) != config_hash(before, extra)

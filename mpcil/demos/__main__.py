@@ -2,7 +2,7 @@
 
     python -m mpcil.demos export laps.csv [--plant pacejka] [--seed 0] [--n-laps 10]
     python -m mpcil.demos check my_laps.parquet [--resample] [--no-kinematics] [--factors]
-                                               [--max-mb 200]
+                                               [--max-mb 200] [--allow-constant beta]
 
 ``export`` writes the synthetic human's laps in the file schema (an example for your own data);
 ``check`` validates a file (schema, ranges, kinematic consistency: docs/demos.md) and prints
@@ -14,7 +14,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mpcil.demos.file import MAX_MB, DemosFileError, read_demos_file, write_demos_file
+from mpcil.demos.file import (
+    MAX_MB,
+    DemosFileError,
+    check_allow_constant,
+    read_demos_file,
+    write_demos_file,
+)
 from mpcil.track import Track
 
 
@@ -79,6 +85,13 @@ def main(argv: list[str] | None = None) -> int:
         default=MAX_MB,
         help=f"largest file read, in MB (default {MAX_MB:g})",
     )
+    ck.add_argument(
+        "--allow-constant",
+        action="append",
+        default=[],
+        metavar="COLUMN",
+        help="accept a channel that is truly constant (repeatable; demos.allow_constant)",
+    )
     args = ap.parse_args(argv)
     track = Track.paper()
     if args.cmd == "export":
@@ -91,6 +104,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not args.max_mb > 0:
             ap.error(f"--max-mb {args.max_mb:g} must be > 0")
+        try:
+            check_allow_constant(args.allow_constant)
+        except ValueError as exc:
+            ap.error(str(exc).replace("demos.allow_constant", "--allow-constant"))
         demos = read_demos_file(
             args.path,
             track,
@@ -98,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             kinematics=not args.no_kinematics,
             max_mb=args.max_mb,
             limit_option="--max-mb ",
+            allow_constant=args.allow_constant,
         )
     except DemosFileError as exc:
         print(f"error: {exc}", file=sys.stderr)

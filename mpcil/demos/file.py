@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import io
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -118,6 +119,7 @@ def read_demos_file(
     max_mb: float = MAX_MB,
     limit_option: str = "max_mb=",
     data: bytes | None = None,
+    allow_constant: Sequence[str] = (),
 ) -> Demonstrations:
     """Read a user's laps (CSV or Parquet, by suffix) into :class:`Demonstrations`.
 
@@ -138,6 +140,10 @@ def read_demos_file(
             ``limits.demos_file_mb=``, the command line's ``--max-mb ``).
         data: the file's bytes, already read by the caller (:func:`read_bytes`), so that what
             the caller fingerprinted is what is parsed; None reads ``path`` once here.
+        allow_constant: channels (of ``d, phi, delta, beta, yaw_rate, a_y``) accepted although
+            they hold one value in every row (a sensor that is truly constant); their own
+            kinematic and lag checks are left out. Any other dead or constant channel is
+            refused.
 
     Returns:
         The laps; ``meta["sha256"]`` is the sha256 of the bytes that were parsed.
@@ -149,6 +155,7 @@ def read_demos_file(
 
     path = Path(path)
     r = _Reader(path)
+    allow = check_allow_constant(allow_constant)
     kind = SUFFIXES.get(path.suffix.lower())
     if kind is None:
         raise r.fail(
@@ -194,14 +201,15 @@ def read_demos_file(
         _check_values(cols, r, track)
     except DemosFileError as out_of_range:
         if kinematics:  # a unit mistake the checks can name (with its factor) is the better line
-            _explain(cols, r, track, resample, steering_ratio)
+            _explain(cols, r, track, resample, steering_ratio, allow)
         raise out_of_range from None
     laps = [
         _lap_data(cols, rows, lap_id, r, resample) for lap_id, rows in _split_laps(cols["lap"], r)
     ]
     ratios = [_steering_ratio(lap, r, steering_ratio) for lap in laps]
+    _check_channels(laps, r, allow)
     if kinematics:
-        _check_kinematics(laps, ratios, r, track)
+        _check_kinematics(laps, ratios, r, track, allow)
     trajectories = [_trajectory(lap, ratio, track) for lap, ratio in zip(laps, ratios)]
     return Demonstrations(
         trajectories,
@@ -215,6 +223,7 @@ def read_demos_file(
             "steering_ratio_source": "file" if extra else "default",
             "resampled": bool(resample),
             "kinematics_checked": kinematics,
+            "allow_constant": list(allow),
         },
     )
 
@@ -534,6 +543,7 @@ def _explain(
     track: Track,
     resample: bool,
     steering_ratio: float | None,
+    allow: tuple[str, ...] = (),
 ) -> None:
     """After a range failure: raise the kinematic finding if a unit mistake explains it."""
     try:
@@ -544,16 +554,54 @@ def _explain(
         ratios = [_steering_ratio(lap, r, steering_ratio) for lap in laps]
     except DemosFileError:
         return  # the range error stays the message
-    finding = consistency.diagnose(laps, track, ratios)
+    finding = consistency.diagnose(laps, track, ratios, allow)
     if finding is not None and finding.correction is not None:
-        _check_kinematics(laps, ratios, r, track)
+        _check_kinematics(laps, ratios, r, track, allow)
 
 
-def _check_kinematics(laps: list[_Lap], ratios: list[float], r: _Reader, track: Track) -> None:
-    """Raise the first kinematic inconsistency, with its likely unit mistake (module doc)."""
-    finding = consistency.diagnose(laps, track, ratios)
+def check_allow_constant(names: Sequence[str] | str | None) -> tuple[str, ...]:
+    """``names`` as a tuple of channel names, each one of ``d, phi, delta, beta, yaw_rate,
+    a_y`` (a ``ValueError`` naming the accepted ones otherwise)."""
+    if names is None:
+        return ()
+    items = (names,) if isinstance(names, str) else tuple(str(n) for n in names)
+    bad = [n for n in items if n not in consistency.CHANNELS]
+    if bad:
+        raise ValueError(
+            f"demos.allow_constant: {', '.join(repr(b) for b in bad)} is not a channel; "
+            f"accepted: a list of {', '.join(consistency.CHANNELS)} (default empty)"
+        )
+    return tuple(dict.fromkeys(items))
+
+
+def _check_channels(laps: list[_Lap], r: _Reader, allow: tuple[str, ...]) -> None:
+    """Raise if a channel holds one value in every row of the file (dead or constant)."""
+    finding = consistency.constant_channel(laps, allow)
+    if finding is not None:
+        raise r.fail(
+            finding.problem, finding.accepted, finding.column, laps[0].first_row, laps[-1].last_row
+        )
+
+
+def _check_kinematics(
+    laps: list[_Lap], ratios: list[float], r: _Reader, track: Track, allow: tuple[str, ...] = ()
+) -> None:
+    """Raise the first kinematic inconsistency, with its likely unit mistake (module doc), then
+    the first lagged channel."""
+    finding = consistency.diagnose(laps, track, ratios, allow)
     if finding is None:
-        return
+        lagged = consistency.diagnose_lag(laps, track, allow)
+        if lagged is None:
+            return
+        lap = laps[lagged.lap_index]
+        laps_note = f" (in {lagged.n_laps} of {len(laps)} laps)" if len(laps) > 1 else ""
+        raise r.fail(
+            f"lap {lap.lap_id}: {lagged.problem}{laps_note}",
+            lagged.accepted,
+            lagged.column,
+            lap.first_row,
+            lap.last_row,
+        )
     lap = laps[finding.lap_index]
     problem, accepted = finding.describe()
     laps_note = f" (in {finding.n_failed_laps} of {len(laps)} laps)" if len(laps) > 1 else ""

@@ -10,7 +10,7 @@ and return :class:`mpcil.demos.base.Demonstrations` from :meth:`load`.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -83,13 +83,22 @@ class FileDemos:
     Args:
         path: the file; a relative path is taken from the directory the command was run in.
         max_mb: largest file read, in MB (the app passes ``limits.demos_file_mb``).
+        allow_constant: channels accepted although constant in every row (config
+            ``demos.allow_constant``, default empty: a dead or constant ``d, phi, delta, beta,
+            yaw_rate`` or ``a_y`` is refused).
     """
 
     source = "file"
 
-    def __init__(self, path: str | Path, max_mb: float | None = None) -> None:
-        from mpcil.demos.file import MAX_MB
+    def __init__(
+        self,
+        path: str | Path,
+        max_mb: float | None = None,
+        allow_constant: Sequence[str] | None = None,
+    ) -> None:
+        from mpcil.demos.file import MAX_MB, check_allow_constant
 
+        self.allow_constant = check_allow_constant(allow_constant)
         self.max_mb = MAX_MB if max_mb is None else float(max_mb)
         if not (self.max_mb > 0 and self.max_mb != float("inf")):
             raise ValueError(f"limits.demos_file_mb={max_mb!r} must be a number > 0 (MB)")
@@ -121,6 +130,7 @@ class FileDemos:
             max_mb=self.max_mb,
             limit_option="limits.demos_file_mb=",
             data=self._bytes(),
+            allow_constant=self.allow_constant,
         )
 
     def fingerprint(self) -> dict[str, Any]:
