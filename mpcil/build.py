@@ -29,9 +29,14 @@ from omegaconf import DictConfig, OmegaConf
 from mpcil.configcheck import (
     ConfigError,
     Problem,
+    Rule,
     check_policy_size,
     check_targets,
+    check_values,
+    integer_at_least,
     locate,
+    number_in,
+    one_of,
     raise_first,
 )
 from mpcil.pipeline import Row
@@ -43,6 +48,7 @@ __all__ = [
     "row_label",
     "row_params",
     "validate",
+    "value_rules",
     "INJECTED",
     "PARAM_EXCLUDE",
     "PARAM_ALIASES",
@@ -76,6 +82,109 @@ SEED_LIMIT = 2**32
 LIMITS = {"demos_file_mb": (float, "MB"), "policy_params": (int, "trainable parameters")}
 """The keys of the top-level ``limits`` node: size limits checked before a file is read or a
 network allocated. They refuse inputs and change no result (not in the resume hash)."""
+
+
+MAGNITUDE = 1e12
+"""Largest physical quantity accepted (kg, kg m^2, m, N/rad, ...): beyond it a value is a typo
+or an overflow in the making, never a car."""
+
+_PHYSICAL = number_in(0.0, MAGNITUDE)
+_POSITIVE = number_in(0.0)
+_LR = "a finite learning rate > 0 (a negative one ascends the loss)"
+_PLANT_PHYSICAL = (
+    "mass",
+    "yaw_inertia",
+    "lf",
+    "lr",
+    "track_front",
+    "track_rear",
+    "gravity",
+    "nominal_load",
+    "mu",
+    "stiffness_front",
+    "stiffness_rear",
+    "steering_ratio",
+    "max_wheel_angle",
+    "substep",
+)
+"""Keys of a plant node that are physical quantities > 0 (when the plant has them)."""
+
+
+def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
+    """The accepted ranges of the config's values, checked by :func:`validate`.
+
+    The first rule whose pattern matches a dotted key decides; keys no rule matches are
+    checked by their constructors only.
+
+    Args:
+        lap_seconds: the duration of one lap of the paper's road at the demonstrations' speed,
+            the longest training window.
+
+    Returns:
+        The rules: key pattern -> check and what is accepted.
+    """
+    from mpcil import metrics
+    from mpcil.mpc.qp_backend import QPBackend
+
+    physical = f"a finite number in (0, {MAGNITUDE:g}]"
+    window = f"a finite duration in (0, {lap_seconds:.4g}] s (one lap)"
+    return (
+        Rule("model.*", _PHYSICAL, physical),
+        *(Rule(f"plant.{key}", _PHYSICAL, physical) for key in _PLANT_PHYSICAL),
+        Rule(
+            "plant.steer_rate_limit",
+            number_in(0.0, nullable=True),
+            "a finite rate > 0 (rad/s) or null (no limit)",
+        ),
+        Rule(
+            "policy.mpc.limits.*",
+            _POSITIVE,
+            "a finite bound > 0 (each box |x| <= bound must leave room for a solution)",
+        ),
+        Rule("policy.mpc.lane_penalty_*", number_in(0.0, low_open=False), "a finite number >= 0"),
+        Rule(
+            "policy.mpc.qp.engine",
+            one_of(QPBackend.ENGINES),
+            ", ".join(QPBackend.ENGINES),
+            "is unknown",
+        ),
+        Rule("policy.mpc.qp.max_iter", integer_at_least(1), "an integer >= 1"),
+        Rule("policy.mpc.qp.tol*", _POSITIVE, "a finite tolerance > 0"),
+        Rule("policy.mpc.qp.table_step", _POSITIVE, "a finite step > 0 (m)"),
+        Rule("policy.mpc.casadi.*max_iter", integer_at_least(1), "an integer >= 1"),
+        Rule("policy.mpc.casadi.tol", _POSITIVE, "a finite tolerance > 0"),
+        Rule(
+            "policy.mpc.casadi.qp_tol",
+            number_in(0.0, nullable=True),
+            "a finite tolerance > 0, or null (tol / 100)",
+        ),
+        Rule("policy.lr", _POSITIVE, _LR),
+        Rule("policy.*_lr", _POSITIVE, _LR),
+        Rule("algo.stages.*.lr", _POSITIVE, _LR),
+        Rule("algo.stages.*.*_lr", _POSITIVE, _LR),
+        Rule("data.overlap", number_in(0.0, 1.0, low_open=False, high_open=True), "[0, 1)"),
+        Rule("data.ol_seconds", number_in(0.0, lap_seconds), window),
+        Rule("data.cl_seconds", number_in(0.0, lap_seconds), window),
+        Rule(
+            "objective.metric",
+            one_of(metrics.names()),
+            f"a registered metric (--info metrics): {', '.join(metrics.names())}",
+            "is not a metric",
+        ),
+        Rule(
+            "tracking.max_mpc_failure_share",
+            number_in(0.0, 1.0, low_open=False, nullable=True),
+            "a share in [0, 1] (0.05: 5 %), or null (no limit)",
+        ),
+    )
+
+
+def lap_seconds() -> float:
+    """One lap of the paper's road at the demonstrations' speed (s, rounded to 1 ns: 86.4)."""
+    from mpcil.track import Track
+    from mpcil.vehicle import V_X
+
+    return round(float(Track.paper().length / V_X), 9)
 
 
 # --------------------------------------------------------------------------- reading the config
@@ -323,6 +432,10 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
         )
     problems = check_targets(resolved, injected=INJECTED)
     if problems:  # named by the key the user typed, not the node an interpolation filled
+        raw = _container(cfg, resolve=False)
+        raise_first([_as_typed(p, raw) for p in problems])
+    problems = check_values(resolved, value_rules(lap_seconds()))
+    if problems:
         raw = _container(cfg, resolve=False)
         raise_first([_as_typed(p, raw) for p in problems])
     limits = check_limits(cfg)
@@ -587,4 +700,16 @@ def build_row(
         config=_logged_config(cfg, demos_kwargs),
         progress=bool(cfg.get("progress", True)),
         track=track,
+        max_mpc_failure_share=_failure_share(cfg),
     )
+
+
+def _failure_share(cfg: Any) -> float | None:
+    """``tracking.max_mpc_failure_share`` (default 5 %; null: no limit)."""
+    from mpcil.pipeline import MAX_MPC_FAILURE_SHARE
+
+    node = cfg.get("tracking") if hasattr(cfg, "get") else None
+    if node is None or "max_mpc_failure_share" not in node:
+        return MAX_MPC_FAILURE_SHARE
+    value = node.get("max_mpc_failure_share")
+    return None if value is None else float(value)

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import fnmatch
 import importlib
 import inspect
+import math
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -28,7 +30,9 @@ from typing import Any
 __all__ = [
     "ConfigError",
     "Problem",
+    "Rule",
     "check_targets",
+    "check_values",
     "did_you_mean",
     "locate",
     "raise_first",
@@ -301,6 +305,98 @@ def check_policy_size(
             f"accepted: at most {max_params:,} (raise the limit with {key}=<count>)",
         )
     ]
+
+
+# --------------------------------------------------------------------------- value ranges
+@dataclass(frozen=True)
+class Rule:
+    """The accepted range of the config values whose dotted keys match ``pattern``.
+
+    Attributes:
+        pattern: an :func:`fnmatch.fnmatchcase` pattern of dotted keys (``policy.mpc.limits.*``).
+        check: True when a value is accepted.
+        accepted: what is accepted, for the message (``a finite number > 0``).
+        refused: what a refused value is, for the message.
+    """
+
+    pattern: str
+    check: Callable[[Any], bool]
+    accepted: str
+    refused: str = "is out of range"
+
+
+def is_number(value: Any) -> bool:
+    """A finite int or float (not a bool)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def number_in(
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = True,
+    high_open: bool = False,
+    nullable: bool = False,
+) -> Callable[[Any], bool]:
+    """A check: a finite number in the interval ``(low, high]`` (open / closed as told).
+
+    Args:
+        low: lower bound (None: none).
+        high: upper bound (None: none).
+        low_open: ``low`` itself is refused.
+        high_open: ``high`` itself is refused.
+        nullable: None (``null``) is accepted too.
+
+    Returns:
+        The check, True for an accepted value.
+    """
+
+    def check(value: Any) -> bool:
+        if value is None:
+            return nullable
+        if not is_number(value):
+            return False
+        if low is not None and (value <= low if low_open else value < low):
+            return False
+        return not (high is not None and (value >= high if high_open else value > high))
+
+    return check
+
+
+def integer_at_least(low: int) -> Callable[[Any], bool]:
+    """A check: an int (not a bool) >= ``low``."""
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= low
+
+
+def one_of(choices: Iterable[Any]) -> Callable[[Any], bool]:
+    """A check: one of ``choices``."""
+    accepted = tuple(choices)
+    return lambda v: isinstance(v, (str, int, float)) and v in accepted
+
+
+def _flat(config: Any, path: str = "") -> Iterable[tuple[str, Any]]:
+    if isinstance(config, Mapping):
+        for key, value in config.items():
+            yield from _flat(value, f"{path}.{key}" if path else str(key))
+    else:
+        yield path, config
+
+
+def check_values(config: Mapping[str, Any], rules: Sequence[Rule]) -> list[Problem]:
+    """The values of ``config`` outside the range of the first rule their key matches.
+
+    Args:
+        config: a resolved config (nested dicts; lists are values).
+        rules: the table of rules, the first match of a key deciding.
+
+    Returns:
+        One problem per refused value, naming the key, the value and what is accepted.
+    """
+    problems: list[Problem] = []
+    for key, value in _flat(config):
+        rule = next((r for r in rules if fnmatch.fnmatchcase(key, r.pattern)), None)
+        if rule is not None and not rule.check(value):
+            problems.append(Problem(key, f"{value!r} {rule.refused}; accepted: {rule.accepted}"))
+    return problems
 
 
 def raise_first(problems: Sequence[Problem], context: str = "") -> None:

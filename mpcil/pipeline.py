@@ -27,7 +27,26 @@ import numpy as np
 
 from mpcil.configcheck import ConfigError
 
-__all__ = ["ConfigError", "Row", "Prepared", "RowResult", "prepare", "run_row", "call_with"]
+__all__ = [
+    "ConfigError",
+    "MAX_MPC_FAILURE_SHARE",
+    "MPCFailureError",
+    "Row",
+    "Prepared",
+    "RowResult",
+    "prepare",
+    "run_row",
+    "call_with",
+    "check_mpc_failures",
+]
+
+MAX_MPC_FAILURE_SHARE = 0.05
+"""Default of the largest share of the closed-loop lap's MPC solves that may fail
+(``tracking.max_mpc_failure_share``)."""
+
+
+class MPCFailureError(ValueError):
+    """Too many MPC solves of the closed-loop lap failed: the run is not a result."""
 
 
 @dataclass
@@ -51,6 +70,9 @@ class Row:
         config: the resolved app config, logged as ``config.yaml``.
         progress: show progress bars.
         track: the road (default ``Track.paper()``).
+        max_mpc_failure_share: largest share of the closed-loop MPC solves that may fail
+            before the row raises :class:`MPCFailureError` (the run ends FAILED); None: no
+            limit.
     """
 
     name: str
@@ -65,6 +87,7 @@ class Row:
     config: Mapping[str, Any] | None = None
     progress: bool = True
     track: Any = None
+    max_mpc_failure_share: float | None = MAX_MPC_FAILURE_SHARE
 
 
 def call_with(factory: Callable[..., Any], **available: Any) -> Any:
@@ -224,7 +247,38 @@ def run_row(
     if tracker is not None:
         _record(tracker, result, ctx, prepared)
         result.run_id = tracker.run_id
+    check_mpc_failures(row, rollouts)
     return result
+
+
+def check_mpc_failures(row: Row, rollouts: list[Any]) -> None:
+    """Refuse a row whose closed-loop MPC solves failed too often.
+
+    One solve per step of each rollout; a rollout counts its failed solves in
+    ``meta["mpc_failures"]`` (a policy without an MPC counts none). Called after the row is
+    recorded, so the failing run keeps its metrics and artifacts for a diagnosis.
+
+    Args:
+        row: the row (its ``name`` and ``max_mpc_failure_share``).
+        rollouts: the closed-loop trajectories.
+
+    Raises:
+        MPCFailureError: the share of failed solves is over ``row.max_mpc_failure_share``
+            (one line naming the count, the share and the key).
+    """
+    limit = row.max_mpc_failure_share
+    counted = [t for t in rollouts if "mpc_failures" in getattr(t, "meta", {})]
+    if limit is None or not counted:
+        return
+    failed = sum(int(t.meta["mpc_failures"]) for t in counted)
+    solves = sum(len(t) for t in counted)
+    share = failed / solves if solves else 0.0
+    if share > limit:
+        raise MPCFailureError(
+            f"{row.name}: {failed} of {solves} closed-loop MPC solves failed ({share:.1%}, over "
+            f"tracking.max_mpc_failure_share={limit:g}): the run is FAILED, its metrics are not "
+            "a result (check model, plant and policy.mpc values)"
+        )
 
 
 # --------------------------------------------------------------------------- artifacts

@@ -9,3 +9,7 @@ resume: true
 # a directory every machine reaches, or an object store (s3://bucket/path). null: beside the
 # SQLite file (mlartifacts/), or the server's choice for http(s)://.
 artifact_location: null
+# Largest share of the closed-loop lap's MPC solves that may fail: over it the run ends FAILED
+# (its metrics are no result), never FINISHED. A share in [0, 1]; null: no limit. Not part of
+# the resume hash (nor is the rest of tracking): a finished run stays reused.
+max_mpc_failure_share: 0.05
