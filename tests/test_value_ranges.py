@@ -9,17 +9,18 @@ range, exit code 1, and the store holds no run.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import pytest
 from _app import run_main
+from omegaconf import OmegaConf
 
 import mpcil.run
 from mpcil.build import lap_seconds, value_rules
 from mpcil.configcheck import ConfigError, Rule, check_values, number_in
 from mpcil.pipeline import MAX_MPC_FAILURE_SHARE, MPCFailureError, Row, check_mpc_failures
-from mpcil.preflight import check_command_line
-from mpcil.tracking import HASH_EXCLUDE, Tracker
+from mpcil.preflight import check_command_line, compose_job
+from mpcil.tracking import HASH_EXCLUDE, Tracker, config_hash
 
 SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]
 R1 = ["experiment=row1_nn_bc", *SMOKE]
@@ -178,7 +179,14 @@ def test_a_lap_within_the_share_passes() -> None:
 
 
 def test_the_failure_share_changes_no_resume_hash() -> None:
+    """Finished runs made before the key existed, or under another share, are still found."""
     assert "tracking" in HASH_EXCLUDE
+    cfg = cast(dict[str, Any], OmegaConf.to_container(compose_job(R5), resolve=False))
+    cfg.pop("hydra", None)
+    without = {**cfg, "tracking": {**cfg["tracking"]}}
+    del without["tracking"]["max_mpc_failure_share"]
+    other = {**cfg, "tracking": {**cfg["tracking"], "max_mpc_failure_share": 0.5}}
+    assert config_hash(cfg) == config_hash(without) == config_hash(other)
 
 
 def test_a_run_with_failed_solves_ends_failed(
