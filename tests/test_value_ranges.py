@@ -123,9 +123,9 @@ def test_meaningful_values_pass(override: str) -> None:
     assert check_command_line([*R5, override]) == 1
 
 
-def test_every_table1_row_and_study_condition_passes() -> None:
+def test_every_table1_row_passes() -> None:
+    """(The study's conditions: tests/test_sensitivity_config.py checks every job.)"""
     assert check_command_line(["-m", "experiment=table1"]) == 9
-    assert check_command_line(["-m", "experiment=sensitivity"]) >= 1
 
 
 def test_the_first_matching_rule_decides() -> None:
