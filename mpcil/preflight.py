@@ -325,11 +325,15 @@ def compose_command_line(argv: Sequence[str]) -> int:
             compose_job(job)
         except ConfigError as exc:
             if multirun:
-                raise ConfigError(
-                    f"job {i} of {len(jobs)} ({' '.join(job) or 'defaults'}): {exc}"
-                ) from None
+                raise _in_job(exc, i, jobs) from None
             raise
     return len(jobs)
+
+
+def _in_job(exc: ConfigError, i: int, jobs: Sequence[Sequence[str]]) -> ConfigError:
+    """``exc`` of a sweep's job ``i``, its line prefixed with the job and its overrides."""
+    job = jobs[i]
+    return ConfigError(f"job {i} of {len(jobs)} ({' '.join(job) or 'defaults'}): {exc}")
 
 
 def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None = None) -> int:
@@ -368,8 +372,6 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
             validate(cfg, base_dir)
         except ConfigError as exc:
             if multirun:
-                raise ConfigError(
-                    f"job {i} of {len(jobs)} ({' '.join(job) or 'defaults'}): {exc}"
-                ) from None
+                raise _in_job(exc, i, jobs) from None
             raise
     return len(jobs)
