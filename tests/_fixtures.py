@@ -90,3 +90,18 @@ def make_demos(n_laps: int = 3, seed: int = 0, track: Track | None = None) -> De
         laps.append(closed_loop(drv, plant))
     h = hashlib.sha256(b"".join(lap.d.tobytes() for lap in laps)).hexdigest()
     return Demos(laps, track, h)
+
+
+# preset -> (policy, algo, action, d_la): the paper's Table 1 rows.
+TABLE1_ROWS: dict[str, tuple[str, str, str, float]] = {
+    "row1_nn_bc": ("nn", "bc", "delta", 30.0),
+    "row2_mpc_bc": ("mpc", "bc", "delta", 30.0),
+    "row3_nnmpc_sl": ("nnmpc", "sl", "delta", 30.0),
+    "row4_nnmpc_sl_rate": ("nnmpc", "sl", "delta_rate", 30.0),
+    "row5_nnmpc_sl_rate_d9_72": ("nnmpc", "sl", "delta_rate", 9.72),
+    "row6_nnmpc_sl_bc_rate_d9_72": ("nnmpc", "sl_bc", "delta_rate", 9.72),
+    "row7_nn_bc_sc": ("nn", "bc_sc", "delta", 30.0),
+    "row8_nnmpc_sl_sc_rate_d9_72": ("nnmpc", "sl_sc", "delta_rate", 9.72),
+}
+"""The Table 1 presets -> (policy, algo, action, d_la), in the paper's order (tests of the
+config and of the table)."""

@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from _fixtures import TABLE1_ROWS
 from _params import duplicates, targets
 from hydra import compose, initialize_config_dir
 
@@ -17,17 +18,7 @@ from mpcil.table import PRESET_ROWS
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 
-# preset -> (policy, algo, action, d_la): the paper's Table 1 rows.
-ROWS = {
-    "row1_nn_bc": ("nn", "bc", "delta", 30.0),
-    "row2_mpc_bc": ("mpc", "bc", "delta", 30.0),
-    "row3_nnmpc_sl": ("nnmpc", "sl", "delta", 30.0),
-    "row4_nnmpc_sl_rate": ("nnmpc", "sl", "delta_rate", 30.0),
-    "row5_nnmpc_sl_rate_d9_72": ("nnmpc", "sl", "delta_rate", 9.72),
-    "row6_nnmpc_sl_bc_rate_d9_72": ("nnmpc", "sl_bc", "delta_rate", 9.72),
-    "row7_nn_bc_sc": ("nn", "bc_sc", "delta", 30.0),
-    "row8_nnmpc_sl_sc_rate_d9_72": ("nnmpc", "sl_sc", "delta_rate", 9.72),
-}
+ROWS = TABLE1_ROWS  # preset -> (policy, algo, action, d_la): the paper's Table 1 rows
 
 
 def _compose(*overrides: str, hydra: bool = True):

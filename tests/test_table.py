@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _fixtures import TABLE1_ROWS
 
 from mpcil import table
 from mpcil.resources import PAPER_ROWS, paper_table1
@@ -258,17 +259,7 @@ def test_run_labels_read_as_table1() -> None:
     assert len(labels) == 3 and all(len(x) <= 24 for x in labels)
 
 
-PRESET_PARAMS = {
-    "row1_nn_bc": ("nn", "bc", "delta", 30.0),
-    "row2_mpc_bc": ("mpc", "bc", "delta", 30.0),
-    "row3_nnmpc_sl": ("nnmpc", "sl", "delta", 30.0),
-    "row4_nnmpc_sl_rate": ("nnmpc", "sl", "delta_rate", 30.0),
-    "row5_nnmpc_sl_rate_d9_72": ("nnmpc", "sl", "delta_rate", 9.72),
-    "row6_nnmpc_sl_bc_rate_d9_72": ("nnmpc", "sl_bc", "delta_rate", 9.72),
-    "row7_nn_bc_sc": ("nn", "bc_sc", "delta", 30.0),
-    "row8_nnmpc_sl_sc_rate_d9_72": ("nnmpc", "sl_sc", "delta_rate", 9.72),
-    "human": ("human", "none", "delta", 30.0),
-}
+PRESET_PARAMS = {**TABLE1_ROWS, "human": ("human", "none", "delta", 30.0)}
 
 
 def _preset_params(row: str, seed: int = 0) -> dict:
