@@ -68,4 +68,4 @@ hydra:
     subdir: ${hydra:job.num}
   callbacks:
     mlflow_sweep:
-      _target_: mpcil.callbacks.MLflowSweepCallback
+      _target_: mpcil.app.callbacks.MLflowSweepCallback

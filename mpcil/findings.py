@@ -7,7 +7,7 @@
 
 Reads the FINISHED row runs of an MLflow experiment as :mod:`mpcil.table` does (``--where``
 filters, never mixing budgets, plants or backends), keeps the newest run per row, training seed
-and demonstration seed, and evaluates the predicates of :mod:`mpcil.findings_rules` seed by
+and demonstration seed, and evaluates the predicates of :mod:`mpcil.report.findings_rules` seed by
 seed. Runs carry a ``condition`` param (the sensitivity study's factor; ``baseline`` by default):
 one condition is reported at a time, or all of them as a matrix with ``--by condition``. In a
 condition, a row that has no run at all (the factor does not change it: e.g. ``sc_raw`` only
@@ -30,7 +30,8 @@ from pathlib import Path
 from typing import Any
 
 from mpcil import table
-from mpcil.findings_rules import (
+from mpcil.config.where import check_where
+from mpcil.report.findings_rules import (
     FAILS,
     FINDINGS,
     HOLDS,
@@ -41,7 +42,6 @@ from mpcil.findings_rules import (
     SeedKey,
     evaluate_all,
 )
-from mpcil.store import open_store
 from mpcil.tracking import (
     KIND_ROW,
     KIND_SWEEP,
@@ -52,7 +52,7 @@ from mpcil.tracking import (
     quiet_run_urls,
     with_retry,
 )
-from mpcil.where import check_where
+from mpcil.tracking.store import open_store
 
 __all__ = [
     "ConditionReport",
@@ -198,8 +198,8 @@ def factor_changes(row: str, condition: str) -> bool:
     """
     key = (row, condition)
     if key not in _FACTOR_CHANGES:
-        from mpcil.build import _container
-        from mpcil.preflight import CONFIG_DIR, compose_job
+        from mpcil.config.build import _container
+        from mpcil.config.preflight import CONFIG_DIR, compose_job
 
         exp = CONFIG_DIR / "experiment"
         if (
@@ -394,7 +394,7 @@ def format_report(report: Report, fmt: str = "text") -> str:
     if fmt == "json":
         return json.dumps(report.as_dict(), indent=1) + "\n"
     if fmt == "html":
-        from mpcil import htmlpage
+        from mpcil.report import htmlpage
 
         return htmlpage.page("Findings", htmlpage.markdown(format_report(report, "markdown")))
     if fmt not in FORMATS:
@@ -481,7 +481,7 @@ def read_runs(
 
     Raises:
         ValueError: a filter names a param no run has, or the filters keep no FINISHED run
-            (:func:`mpcil.where.check_where`).
+            (:func:`mpcil.config.where.check_where`).
     """
     finished: list[table.RunRecord] = []
     attempted: dict[str, set[str]] = {}

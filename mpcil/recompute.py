@@ -31,10 +31,10 @@ ROLLOUT_FILE = "rollout.csv"
 
 
 def read_rollouts(path: str | Path, steering_ratio: float) -> list[Any]:
-    """The laps of a run's ``rollout.csv`` as :class:`mpcil.trajectory.Trajectory` objects."""
+    """The laps of a run's ``rollout.csv`` as :class:`mpcil.core.trajectory.Trajectory` objects."""
     import pandas as pd
 
-    from mpcil.trajectory import SIGNALS, Trajectory
+    from mpcil.core.trajectory import SIGNALS, Trajectory
 
     frame = pd.read_csv(path)
     laps = []
@@ -61,8 +61,8 @@ def _context(tracker: Any, run_id: str, tmp: Path) -> Any:
     import yaml
     from hydra.utils import instantiate
 
+    from mpcil.core.track import Track
     from mpcil.metrics import MetricContext
-    from mpcil.track import Track
 
     client = tracker.client
     config = yaml.safe_load(
@@ -167,7 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         0, or 2 after one ``error:`` line for bad input (no store, an unknown run or metric),
         as in ``python -m mpcil.table`` and ``python -m mpcil.findings``.
     """
-    from mpcil.store import reader_uri
+    from mpcil.tracking.store import reader_uri
 
     parser = argparse.ArgumentParser(
         prog="python -m mpcil.recompute",

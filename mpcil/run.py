@@ -11,7 +11,7 @@ or not. Bad input ends with one ``error: ...`` line and exit code 1; a job whose
 already has a FINISHED run is skipped (docs/tracking.md). In a sweep a failing job ends FAILED
 with one line and the others go on (the command exits 1); Ctrl-C or SIGTERM ends the running
 job's run KILLED and exits 130. The job's tracking (lease, heartbeat, labels, records) lives in
-:mod:`mpcil.callbacks`.
+:mod:`mpcil.app.callbacks`.
 """
 
 from __future__ import annotations
@@ -27,11 +27,10 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from mpcil.build import build_row, row_label
-from mpcil.callbacks import JobContext, close_sweep, job_failed, run_job, sweep_failed
-from mpcil.configcheck import ConfigError
-from mpcil.pipeline import prepare, run_row
-from mpcil.store import results_commands
+from mpcil.app.callbacks import JobContext, close_sweep, job_failed, run_job, sweep_failed
+from mpcil.config.build import build_row, row_label
+from mpcil.config.check import ConfigError
+from mpcil.experiment.pipeline import prepare, run_row
 from mpcil.table import run_label
 from mpcil.tracking import (
     KIND_ROW,
@@ -42,6 +41,7 @@ from mpcil.tracking import (
     read_parent_file,
     resolve_uri,
 )
+from mpcil.tracking.store import results_commands
 
 CONFIG_PATH = "conf"
 """Relative to this file: ``mpcil/conf`` (-> the repository's ``conf/``)."""
@@ -180,7 +180,7 @@ def app(cfg: DictConfig) -> float | None:
     sweeper; errors of the library end as one ``error:`` line, exit code 1.
 
     In a sweep a failed job does not stop the others: it ends FAILED with one line and the
-    parent run lists it when the sweep ends (:mod:`mpcil.callbacks`).
+    parent run lists it when the sweep ends (:mod:`mpcil.app.callbacks`).
     """
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
@@ -205,7 +205,7 @@ def app(cfg: DictConfig) -> float | None:
 
 def print_results_commands(cfg: DictConfig) -> None:
     """Print the lines naming the table and the MLflow UI commands of the run's store
-    (:func:`mpcil.store.results_commands`).
+    (:func:`mpcil.tracking.store.results_commands`).
 
     Args:
         cfg: the job's config (its ``tracking`` node), inside the running app.
@@ -245,7 +245,7 @@ def _info_flag(argv: list[str]) -> str | None:
 
 def main() -> None:
     """Entry point: ``--info metrics`` is mpcil's; every job of the command line is validated
-    (:mod:`mpcil.preflight`) before Hydra launches it; every other argument goes to Hydra.
+    (:mod:`mpcil.config.preflight`) before Hydra launches it; every other argument goes to Hydra.
 
     ``--cfg job`` (``-c``) is checked as its launch would be: a job that does not compose is
     the one ``error:`` line; one that composes but would not run is printed, then the line;
@@ -253,7 +253,7 @@ def main() -> None:
     if _info_flag(sys.argv[1:]):
         _info("metrics")
         return
-    from mpcil.preflight import check_command_line, compose_command_line, prints_config
+    from mpcil.config.preflight import check_command_line, compose_command_line, prints_config
 
     argv = sys.argv[1:]
     showing = prints_config(argv)

@@ -32,10 +32,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mpcil import htmlpage
-from mpcil.htmlpage import Cell
+from mpcil.config.where import check_where
+from mpcil.report import htmlpage
+from mpcil.report.htmlpage import Cell
 from mpcil.resources import paper_table1
-from mpcil.store import open_store
 from mpcil.tracking import (
     KIND_REPORT,
     KIND_ROW,
@@ -46,7 +46,7 @@ from mpcil.tracking import (
     quiet_run_urls,
     with_retry,
 )
-from mpcil.where import check_where
+from mpcil.tracking.store import open_store
 
 __all__ = [
     "PRESET_ROWS",
@@ -225,7 +225,7 @@ def collect(tracker: Tracker, where: dict[str, str] | None = None) -> list[RunRe
 
     Raises:
         ValueError: a filter names a param no run has, or the filters keep no run
-            (:func:`mpcil.where.check_where`: one line naming what is accepted).
+            (:func:`mpcil.config.where.check_where`: one line naming what is accepted).
     """
     runs = tracker.search(f"tags.`{TAG_KIND}` = '{KIND_ROW}' and attributes.status = 'FINISHED'")
     records = [record_of(r) for r in runs]
@@ -560,7 +560,7 @@ def figure_label(st: RowStats) -> str:
 def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | None = None):
     """Figure 3: the closed-loop d over sigma of ``rows``, one panel each, against the human band.
 
-    The panels are stacked and share their axes (:func:`mpcil.figures.plot_rows`), so rows whose
+    The panels are stacked and share their axes (:func:`mpcil.report.figures.plot_rows`), so rows whose
     curves overlap (4, 5 and 8) are each seen against the band. Uses each run's ``rollout.csv``
     and ``human_band.csv`` artifacts (first seed of a row).
 
@@ -573,7 +573,7 @@ def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | N
     Returns:
         The matplotlib Figure, one Axes per row.
     """
-    from mpcil.figures import HumanBand, plot_rows
+    from mpcil.report.figures import HumanBand, plot_rows
 
     by_row = {st.row: st for st in stats}
     wanted = list(rows) if rows else [r for r in FIGURE_ROWS if r in by_row]

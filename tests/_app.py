@@ -14,7 +14,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
-PARENT_ENV = "MPCIL_PARENT_RUN_ID"  # mpcil.callbacks exports the sweep's parent run id
+PARENT_ENV = "MPCIL_PARENT_RUN_ID"  # mpcil.app.callbacks exports the sweep's parent run id
 
 
 def run_main(main: Callable[[], object], prog: str, args: Sequence[str]) -> int:

@@ -13,11 +13,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from mpcil.core.track import Curve, Track
+from mpcil.core.trajectory import Trajectory
+from mpcil.core.vehicle import V_X, VehicleParams
 from mpcil.plants import make_plant
-from mpcil.rollout import closed_loop
-from mpcil.track import Curve, Track
-from mpcil.trajectory import Trajectory
-from mpcil.vehicle import V_X, VehicleParams
+from mpcil.sim.rollout import closed_loop
 
 
 def small_track() -> Track:

@@ -55,8 +55,8 @@ def main(commit: str, rounds: int = 101, batch: int = 64) -> None:
 
         import mpcil.mpc.casadi_backend as new_ca
         import mpcil.mpc.qp_backend as new_qp
+        from mpcil.core.track import Track
         from mpcil.mpc.problem import MPCProblem
-        from mpcil.track import Track
 
         for action, cost, d_la in CONFIGS:
             pn = MPCProblem(Track.paper(), action, d_la, cost)

@@ -41,12 +41,12 @@ def record(out: Path) -> None:
     """Run the cases with the ``mpcil`` on ``sys.path`` and save their numbers to ``out``."""
     import torch
 
-    from mpcil import rollout
     from mpcil.algos.sc import StateCloning
-    from mpcil.bench_rollout import step_path
+    from mpcil.bench.rollout import step_path
+    from mpcil.core.track import Track
     from mpcil.plants import make_plant
     from mpcil.policies import make_policy
-    from mpcil.track import Track
+    from mpcil.sim import rollout
 
     track = Track.paper()
     plant = make_plant("pacejka", track)

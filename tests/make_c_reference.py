@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mpcil.core.track import Track
 from mpcil.mpc.casadi_backend import CasadiBackend
 from mpcil.mpc.problem import MPCProblem
 from mpcil.mpc.qp_backend import QPBackend
-from mpcil.track import Track
 
 CONFIGS = (
     ("delta", "weights", 30.0),

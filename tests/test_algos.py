@@ -17,7 +17,7 @@ from mpcil.algos import (
     make_stages,
     ol_predictions,
 )
-from mpcil.datamodule import DemoDataModule
+from mpcil.algos.datamodule import DemoDataModule
 from mpcil.plants import make_plant
 from mpcil.policies import make_policy
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import json
 
-from mpcil import bench, mlp_c
+from mpcil.bench import cli as bench
+from mpcil.policies import mlp_c
 
 
 def test_bench_reports_each_backend_batch_and_a_small_gradient_error(tmp_path, capsys) -> None:

@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from mpcil import bench, bench_plants
+from mpcil.bench import cli as bench
+from mpcil.bench import plants as bench_plants
 
 
 def test_plants_bench_reports_each_plant_and_batch(tmp_path, capsys):

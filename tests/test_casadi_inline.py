@@ -1,4 +1,4 @@
-""":func:`mpcil.casadi_c.inline_math`: CasADi's ``fmax``/``fmin`` helpers written out inline
+""":func:`mpcil.native.casadi_c.inline_math`: CasADi's ``fmax``/``fmin`` helpers written out inline
 give the C library's result for every pair of inputs, so every compiled CasADi function (the
 plants' steps, the model's Jacobians) computes the same numbers as before."""
 
@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mpcil.casadi_c import BatchFunction, inline_math
+from mpcil.native.casadi_c import BatchFunction, inline_math
 
 SPECIAL = [
     0.0,

@@ -1,4 +1,4 @@
-"""mpcil.casadi_simd: the lane-parallel C written from CasADi's instruction list.
+"""mpcil.native.casadi_simd: the lane-parallel C written from CasADi's instruction list.
 
 With scalar libm per lane it equals CasADi's own C (:class:`BatchFunction`) bit for bit, on
 every operation it covers (special values included) and on the commonroad substep; with libmvec
@@ -12,8 +12,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mpcil.casadi_c import BatchFunction
-from mpcil.casadi_simd import (
+from mpcil.native.casadi_c import BatchFunction
+from mpcil.native.casadi_simd import (
     SimdBatchFunction,
     batch_function,
     host_flags,
@@ -114,8 +114,8 @@ def test_libmvec_lanes_are_close_to_casadis_c_on_every_op():
 
 
 pytest.importorskip("vehiclemodels")
+from mpcil.core.track import Track  # noqa: E402
 from mpcil.plants.commonroad import CommonRoadPlant  # noqa: E402
-from mpcil.track import Track  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -192,7 +192,7 @@ def test_batch_function_falls_back_to_casadis_c_when_asked():
 
 
 def test_a_failed_simd_build_falls_back_to_casadis_c(monkeypatch):
-    import mpcil.casadi_simd as simd_mod
+    import mpcil.native.casadi_simd as simd_mod
 
     monkeypatch.setitem(simd_mod.ISA_FLAGS, 4, ("-mno-such-option-mpcil",))
     fn = _every_op()

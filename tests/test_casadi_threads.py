@@ -10,8 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from mpcil.casadi_c import BatchFunction
-from mpcil.track import Track
+from mpcil.core.track import Track
+from mpcil.native.casadi_c import BatchFunction
 
 pytest.importorskip("vehiclemodels")
 from mpcil.plants.commonroad import CommonRoadPlant

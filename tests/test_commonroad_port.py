@@ -8,8 +8,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from mpcil.track import Track
-from mpcil.vehicle import V_X
+from mpcil.core.track import Track
+from mpcil.core.vehicle import V_X
 
 pytest.importorskip(
     "vehiclemodels", reason="commonroad-vehicle-models not installed (pip install mpcil[plants])"

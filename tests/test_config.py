@@ -1,6 +1,6 @@
 """Config composition (Hydra compose API) for every preset, and impossible values rejected
-before any run exists: by the constructors' signatures (mpcil.configcheck), the cross-group
-checks (mpcil.build.validate) and the command-line pre-flight (mpcil.preflight)."""
+before any run exists: by the constructors' signatures (mpcil.config.check), the cross-group
+checks (mpcil.config.build.validate) and the command-line pre-flight (mpcil.config.preflight)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from _fixtures import TABLE1_ROWS
 from _params import duplicates, targets
 from hydra import compose, initialize_config_dir
 
-from mpcil.build import PARAM_ALIASES, build_row, row_params, validate
-from mpcil.configcheck import ConfigError
-from mpcil.preflight import check_command_line
+from mpcil.config.build import PARAM_ALIASES, build_row, row_params, validate
+from mpcil.config.check import ConfigError
+from mpcil.config.preflight import check_command_line
 from mpcil.table import PRESET_ROWS
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
@@ -92,14 +92,14 @@ def test_default_launcher_is_basic_and_tracking_is_sqlite(monkeypatch: pytest.Mo
     cfg = _compose()
     assert cfg.hydra.launcher._target_.endswith("BasicLauncher")
     assert cfg.tracking.uri == "sqlite:///mlflow.db"
-    assert cfg.hydra.callbacks.mlflow_sweep._target_ == "mpcil.callbacks.MLflowSweepCallback"
+    assert cfg.hydra.callbacks.mlflow_sweep._target_ == "mpcil.app.callbacks.MLflowSweepCallback"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://mlflow.example:5000")
     assert _compose().tracking.uri == "http://mlflow.example:5000"
 
 
 def test_overrides_reach_the_objects_and_the_params() -> None:
     """Overriding a value changes what is built, the logged params and the resume hash alike."""
-    from mpcil.build import _container
+    from mpcil.config.build import _container
     from mpcil.tracking import config_hash
 
     base = _compose("budget=smoke")
@@ -156,8 +156,8 @@ def test_overrides_reach_the_objects_and_the_params() -> None:
 
 
 def test_learning_rate_override_reaches_the_optimizer() -> None:
-    from mpcil.pipeline import call_with
-    from mpcil.track import Track
+    from mpcil.core.track import Track
+    from mpcil.experiment.pipeline import call_with
 
     row = build_row(_compose("experiment=row1_nn_bc", "policy.lr=3e-4", "policy.hidden=[8,4]"))
     policy = call_with(row.policy, track=Track.paper(), demos=None)
@@ -298,7 +298,7 @@ def test_a_bad_value_is_named_by_the_key_the_user_typed(argv: list[str], expecte
 
 
 def test_typed_key_follows_interpolations() -> None:
-    from mpcil.build import typed_key
+    from mpcil.config.build import typed_key
 
     raw = {"seed": 0, "a": {"b": "${seed}", "c": "${a.b}", "d": "x ${seed}"}, "l": ["${seed}"]}
     assert typed_key(raw, "a.b") == "seed" and typed_key(raw, "a.c") == "seed"
@@ -352,7 +352,7 @@ def test_a_job_is_composed_once_read_only_and_per_hydra_context() -> None:
     from omegaconf import OmegaConf
     from omegaconf.errors import ReadonlyConfigError
 
-    from mpcil.preflight import compose_job, compose_or_explain
+    from mpcil.config.preflight import compose_job, compose_or_explain
 
     job = ["+experiment@_global_=row1_nn_bc", "seed=3"]
     cfg = compose_job(job)

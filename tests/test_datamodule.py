@@ -5,7 +5,7 @@ import pytest
 import torch
 from _fixtures import make_demos
 
-from mpcil.datamodule import DemoDataModule, WindowIndex, window_index
+from mpcil.algos.datamodule import DemoDataModule, WindowIndex, window_index
 
 
 @pytest.fixture(scope="module")

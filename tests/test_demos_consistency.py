@@ -9,13 +9,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from mpcil.core.track import Curve, Track
 from mpcil.demos import Demonstrations
 from mpcil.demos.consistency import CHECKS, factors
 from mpcil.demos.file import DemosFileError, read_demos_file, write_demos_file
 from mpcil.human import HumanDriver
 from mpcil.human.params import calibrated_params
 from mpcil.plants import make_plant
-from mpcil.track import Curve, Track
 
 PLANTS = ("bicycle", "pacejka", "commonroad")
 # per-sample sensor noise (1 sigma) of a careful recording: lane camera, IMU, steering encoder

@@ -6,11 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from mpcil.core.track import Curve, Track
 from mpcil.demos import Demonstrations, load_demos
 from mpcil.demos.file import DemosFileError, read_demos_file, write_demos_file
 from mpcil.human import DriverParams, HumanDriver
 from mpcil.plants import make_plant
-from mpcil.track import Curve, Track
 
 
 @pytest.fixture(scope="module")
@@ -247,12 +247,12 @@ def test_human_row_metrics_survive_export_and_import(tmp_path, suffix) -> None:
     Human row equals the synthetic one (the pacejka plant's steering ratio is 15.5, not the
     reader's default 15, so the ratio must travel in the file)."""
     from mpcil import metrics
+    from mpcil.core.track import Track
     from mpcil.demos import FileDemos, SyntheticDemos
     from mpcil.demos.__main__ import main
-    from mpcil.pipeline import Row, run_row
+    from mpcil.experiment.pipeline import Row, run_row
     from mpcil.plants import PacejkaPlant
     from mpcil.policies import HumanPolicy
-    from mpcil.track import Track
 
     path = tmp_path / f"laps{suffix}"
     assert main(["export", str(path), "--plant", "pacejka", "--n-laps", "3"]) == 0
@@ -432,8 +432,8 @@ def test_a_dead_channel_is_refused_before_training(tmp_path) -> None:
 
     from hydra import compose, initialize_config_dir
 
-    from mpcil.build import build_row
-    from mpcil.configcheck import ConfigError
+    from mpcil.config.build import build_row
+    from mpcil.config.check import ConfigError
     from mpcil.demos import load_demos
 
     frame = pd.read_csv(

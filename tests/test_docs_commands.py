@@ -1,6 +1,6 @@
 """Every ``python -m mpcil.run`` command in README.md and docs/ composes and validates (the
 pre-flight the app runs before launching), and every documented error line is the error the
-command gets. docs/config.md's key reference is current (``python -m mpcil.configdoc --check``).
+command gets. docs/config.md's key reference is current (``python -m mpcil.config.doc --check``).
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from mpcil.configcheck import ConfigError
-from mpcil.preflight import check_command_line
+from mpcil.config.check import ConfigError
+from mpcil.config.preflight import check_command_line
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
@@ -105,6 +105,6 @@ def test_documented_command(
 
 
 def test_config_reference_is_current() -> None:
-    from mpcil.configdoc import main
+    from mpcil.config.doc import main
 
-    assert main(["--check"]) == 0, "run: python -m mpcil.configdoc --write"
+    assert main(["--check"]) == 0, "run: python -m mpcil.config.doc --write"

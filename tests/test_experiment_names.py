@@ -11,8 +11,8 @@ import pytest
 from _app import run_main
 
 import mpcil.run
-from mpcil.build import check_experiment
-from mpcil.configcheck import ConfigError
+from mpcil.config.build import check_experiment
+from mpcil.config.check import ConfigError
 from mpcil.tracking import Tracker, TrackingError, experiment_name_problem
 
 BAD = {

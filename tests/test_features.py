@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from mpcil.features import (
+from mpcil.core.features import (
     D_SCALE,
     FEATURE_NAMES,
     KAPPA_SCALE,
@@ -13,7 +13,7 @@ from mpcil.features import (
     PHI_SCALE,
     features,
 )
-from mpcil.track import Curve, Track
+from mpcil.core.track import Curve, Track
 
 
 @pytest.fixture

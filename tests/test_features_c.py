@@ -1,4 +1,4 @@
-"""The features in C (mpcil.features_c) give mpcil.features.features' numbers bit for bit, and
+"""The features in C (mpcil.core.features_c) give mpcil.core.features.features' numbers bit for bit, and
 the recorded rollout uses them where they do."""
 
 import warnings
@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-import mpcil.rollout as rollout
-from mpcil import features_c
-from mpcil.features import features
-from mpcil.mpc.cbuild import find_compiler
+import mpcil.sim.rollout as rollout
+from mpcil.core import features_c
+from mpcil.core.features import features
+from mpcil.core.track import Track
+from mpcil.native.cbuild import find_compiler
 from mpcil.policies import make_policy
 from mpcil.policies.fast_step import compiled_features
-from mpcil.track import Track
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 

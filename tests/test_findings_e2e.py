@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from mpcil.findings import main as findings_main
-from mpcil.findings_rules import FINDINGS, HOLDS, UNDETERMINED
+from mpcil.report.findings_rules import FINDINGS, HOLDS, UNDETERMINED
 from mpcil.table import main as table_main
 from mpcil.tracking import TAG_KIND, Tracker
 

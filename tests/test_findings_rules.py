@@ -11,7 +11,7 @@ import json
 import pytest
 
 from mpcil.findings import build_report, format_report, observations
-from mpcil.findings_rules import (
+from mpcil.report.findings_rules import (
     FAILS,
     FINDINGS,
     HOLDS,

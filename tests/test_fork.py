@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 import torch
 
-from mpcil.forksafe import ForkSafePool, fork_generation
+from mpcil.core.track import Track
 from mpcil.mpc import MPCLayer
-from mpcil.mpc.cbuild import find_compiler
-from mpcil.track import Track
+from mpcil.native.cbuild import find_compiler
+from mpcil.native.forksafe import ForkSafePool, fork_generation
 
 TIMEOUT = 120.0
 """Seconds a child may take before it counts as hung (its work takes milliseconds)."""
@@ -109,7 +109,7 @@ def test_a_forked_child_solves_with_the_parents_threaded_backend(track: Track, b
 
 @needs_cc
 def test_a_forked_child_steps_the_parents_threaded_plant(track: Track):
-    """The compiled plant's persistent helper threads (mpcil.casadi_c) in a child."""
+    """The compiled plant's persistent helper threads (mpcil.native.casadi_c) in a child."""
     from mpcil.plants import PacejkaPlant
 
     plant = PacejkaPlant(track, threads=2)

@@ -82,11 +82,11 @@ PUBLIC_API = [
     "mpcil.metrics.signals.butter_lowpass_filtfilt",
     "mpcil.metrics.likelihood.HumanLateralModel.cl_likelihood",
     # the pipeline and the road
-    "mpcil.pipeline.run_row",
-    "mpcil.track.Track",
-    "mpcil.track.Track.paper",
-    "mpcil.track.Track.from_curves",
-    "mpcil.track.Track.kappa",
+    "mpcil.experiment.pipeline.run_row",
+    "mpcil.core.track.Track",
+    "mpcil.core.track.Track.paper",
+    "mpcil.core.track.Track.from_curves",
+    "mpcil.core.track.Track.kappa",
 ]
 
 

@@ -11,6 +11,8 @@ import pytest
 from scipy.special import ndtr
 
 from mpcil import metrics
+from mpcil.core.track import Curve, Track
+from mpcil.core.vehicle import V_X, VehicleParams
 from mpcil.demos import Demonstrations, load_demos
 from mpcil.demos import cache as demo_cache
 from mpcil.demos.synthetic import generate
@@ -27,8 +29,6 @@ from mpcil.human.params import (
 )
 from mpcil.metrics.context import MetricContext
 from mpcil.plants import make_plant
-from mpcil.track import Curve, Track
-from mpcil.vehicle import V_X, VehicleParams
 
 QUIET = dict(acc_noise=0.0, motor_noise=0.0, offset_std=0.0, wander_std=0.0)
 

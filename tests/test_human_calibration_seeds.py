@@ -8,6 +8,7 @@ import warnings
 import numpy as np
 import pytest
 
+from mpcil.core.track import Curve, Track
 from mpcil.demos import SyntheticDemos
 from mpcil.demos.synthetic import generate
 from mpcil.human import DriverParams
@@ -21,7 +22,6 @@ from mpcil.human.params import (
     differing_plant_fields,
 )
 from mpcil.plants import make_plant
-from mpcil.track import Curve, Track
 
 
 @pytest.fixture(scope="module")

@@ -1,11 +1,11 @@
-"""mpcil.lazy_library.LazyLibrary builds and opens a library once, and not at all with
+"""mpcil.native.lazy_library.LazyLibrary builds and opens a library once, and not at all with
 ``MPCIL_CASADI_C=0``."""
 
 from __future__ import annotations
 
 import pytest
 
-from mpcil.lazy_library import LazyLibrary
+from mpcil.native.lazy_library import LazyLibrary
 
 
 def test_builds_and_opens_once_then_returns_the_same_library() -> None:

@@ -12,15 +12,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mpcil.build import build_row, check_limits, row_params
-from mpcil.configcheck import ConfigError
+from mpcil.config.build import build_row, check_limits, row_params
+from mpcil.config.check import ConfigError
+from mpcil.config.preflight import check_command_line, compose_job
+from mpcil.core.track import Track
 from mpcil.demos import file as file_module
 from mpcil.demos.__main__ import main as demos_main
 from mpcil.demos.file import MAX_MB, DemosFileError, read_demos_file
 from mpcil.policies import nn as nn_module
 from mpcil.policies.nn import MAX_PARAMS, NNPolicy
-from mpcil.preflight import check_command_line, compose_job
-from mpcil.track import Track
 from mpcil.tracking import HASH_EXCLUDE, config_hash
 
 HEADER = b"lap,t,sigma,d,phi,delta\n"
@@ -169,7 +169,7 @@ def test_bad_limits_are_one_line(override: str, fragment: str) -> None:
 def test_limits_change_no_hash_and_are_no_params() -> None:
     """Finished runs made before the limits existed are still found (their configs lack the
     node), and raising a limit reuses them."""
-    from mpcil.build import _container
+    from mpcil.config.build import _container
 
     cfg = compose_job(["budget=smoke"])
     resolved = _container(cfg)

@@ -8,8 +8,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from mpcil.core.trajectory import Trajectory
 from mpcil.metrics import MetricContext, registry
-from mpcil.trajectory import Trajectory
 
 BUILTINS = ["ol_error", "cl_likelihood", "off_road", "lateral_jerk", "lateral_deviation", "srr"]
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from mpcil import metrics
+from mpcil.core.trajectory import Trajectory
 from mpcil.metrics import HumanLateralModel, MetricContext
 from mpcil.metrics.signals import lateral_jerk_signal, steering_reversals
-from mpcil.trajectory import Trajectory
 
 DT = 0.1
 V = 50 / 3.6

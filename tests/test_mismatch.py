@@ -1,4 +1,4 @@
-"""mpcil.plants.mismatch: f against the plants (zero for bicycle, the understeer formula for
+"""mpcil.bench.mismatch: f against the plants (zero for bicycle, the understeer formula for
 pacejka's linear range)."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from mpcil.plants import mismatch
+from mpcil.bench import mismatch
+from mpcil.core.vehicle import V_X, VehicleParams
 from mpcil.plants.pacejka import PacejkaParams
-from mpcil.vehicle import V_X, VehicleParams
 
 
 def _linear_yaw_gain(m: float, lf: float, lr: float, cf: float, cr: float, v: float) -> float:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from urllib.parse import parse_qs, unquote, urlsplit
 
-from mpcil.mlflow_ui import (
+from mpcil.report.mlflow_ui import (
     RUN_NAME_ORDER,
     TAG_NOTE,
     TAG_OWN_NOTE,

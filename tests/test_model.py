@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from mpcil.model import MPCModel, check_action, state_names
-from mpcil.track import Track
-from mpcil.vehicle import V_X, VehicleParams
+from mpcil.core.model import MPCModel, check_action, state_names
+from mpcil.core.track import Track
+from mpcil.core.vehicle import V_X, VehicleParams
 
 P = VehicleParams()
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
+from mpcil.core.track import Track
 from mpcil.mpc import MPCLayer, MPCProblem, codegen
 from mpcil.mpc.casadi_backend import CasadiBackend
-from mpcil.track import Track
 
 TRACK = Track.paper()
 TIGHT = {"tol": 1e-10, "threads": 1}

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from mpcil.mpc import cbuild
+from mpcil.native import cbuild
 
 SOURCE = "double mpcil_twice(double x) { return 2.0 * x; }\n"
 FLAGS = ("-O2", "-fPIC", "-shared")
@@ -210,7 +210,7 @@ def test_damaged_qp_kernel_in_the_cache_is_rebuilt(tmp_path, capfd):
 _BUILD_IN_SUBPROCESS = """
 import sys
 from pathlib import Path
-from mpcil.mpc import cbuild
+from mpcil.native import cbuild
 lib = cbuild.build_shared_library({source!r}, "t", {flags!r}, directory=Path(sys.argv[1]))
 import ctypes
 f = ctypes.CDLL(str(lib)).mpcil_twice

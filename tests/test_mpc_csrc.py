@@ -13,12 +13,12 @@ import pytest
 from make_c_reference import CONFIGS, OUT, outputs
 
 import mpcil.mpc
+from mpcil.core.track import Track
 from mpcil.mpc import codegen, qp_kernel
 from mpcil.mpc.casadi_backend import CasadiBackend
-from mpcil.mpc.cbuild import find_compiler
 from mpcil.mpc.problem import MPCProblem
 from mpcil.mpc.qp_backend import QPBackend
-from mpcil.track import Track
+from mpcil.native.cbuild import find_compiler
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 MPC_DIR = Path(mpcil.mpc.__file__).parent

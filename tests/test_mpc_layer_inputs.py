@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
+from mpcil.core.track import Track
 from mpcil.mpc import MPCLayer
-from mpcil.track import Track
 
 BACKENDS = ("qp", "casadi", "cvxpylayers")
 

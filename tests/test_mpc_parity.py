@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
+from mpcil.core.track import Track
 from mpcil.mpc import MPCProblem, make_backend
-from mpcil.track import Track
 
 CONFIGS = [(a, c) for a in ("delta", "delta_rate") for c in ("weights", "setpoint")]
 pytestmark = pytest.mark.filterwarnings("ignore:__array__ implementation:DeprecationWarning")

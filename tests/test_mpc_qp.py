@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
+from mpcil.core.track import Track
 from mpcil.mpc import MPCLayer, MPCProblem, qp_kernel
 from mpcil.mpc.condense import Condenser, reference_numpy
 from mpcil.mpc.qp_backend import BatchedIPM, QPBackend
-from mpcil.track import Track
 
 CONFIGS = [(a, c) for a in ("delta", "delta_rate") for c in ("weights", "setpoint")]
 

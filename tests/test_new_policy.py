@@ -64,10 +64,10 @@ def extension(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def test_a_policy_in_one_module_and_one_yaml_validates_builds_and_trains(extension: Path) -> None:
-    from mpcil.build import build_row
-    from mpcil.configcheck import ConfigError
-    from mpcil.pipeline import run_row
-    from mpcil.preflight import check_command_line, compose
+    from mpcil.config.build import build_row
+    from mpcil.config.check import ConfigError
+    from mpcil.config.preflight import check_command_line, compose
+    from mpcil.experiment.pipeline import run_row
 
     search = f"hydra.searchpath=[file://{extension / 'conf'}]"
     base = [

@@ -1,11 +1,11 @@
-"""What provenance.json records of a run's arithmetic (mpcil.numerics)."""
+"""What provenance.json records of a run's arithmetic (mpcil.tracking.numerics)."""
 
 from __future__ import annotations
 
 import torch
 
-from mpcil import mlp_c
-from mpcil.numerics import cpu_model, numeric_environment
+from mpcil.policies import mlp_c
+from mpcil.tracking.numerics import cpu_model, numeric_environment
 
 
 def test_the_numeric_environment_names_cpu_blas_threads_and_the_compiled_paths(monkeypatch):

@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
+from mpcil.core.track import Track
+from mpcil.core.vehicle import V_X
 from mpcil.plants import BicyclePlant
 from mpcil.plants.pacejka import PacejkaParams, PacejkaPlant
-from mpcil.track import Track
-from mpcil.vehicle import V_X
 
 STRAIGHT = Track(np.array([0.0, 5000.0]), np.array([0.0, 0.0]), name="straight")
 

@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mpcil.core.track import Track
 from mpcil.plants import make_plant
 from mpcil.plants.pacejka import PacejkaPlant
-from mpcil.track import Track
 
 
 @pytest.fixture(scope="module")

@@ -9,11 +9,11 @@ import sys
 import numpy as np
 import pytest
 
-from mpcil.model import MPCModel
+from mpcil.core.model import MPCModel
+from mpcil.core.track import Track
+from mpcil.core.vehicle import V_X
 from mpcil.plants import PLANTS, BicyclePlant, make_plant
 from mpcil.plants.pacejka import PacejkaParams, PacejkaPlant, magic_formula
-from mpcil.track import Track
-from mpcil.vehicle import V_X
 
 STRAIGHT = Track(np.array([0.0, 5000.0]), np.array([0.0, 0.0]), name="straight")
 
@@ -241,7 +241,7 @@ def test_bicycle_bad_inputs_raise_clear_errors(track):
 
 @pytest.mark.parametrize("action", ["delta", "delta_rate"])
 def test_compiled_pacejka_step_equals_casadi_vm_bit_for_bit(track, action):
-    """The step compiled from CasADi's C (mpcil.casadi_c) against the mapped SX functions of
+    """The step compiled from CasADi's C (mpcil.native.casadi_c) against the mapped SX functions of
     up to CHUNK chained substeps (the VM path), for several dt (1, 5, 10, 14 substeps)."""
     plant = PacejkaPlant(track)
     rng = np.random.default_rng(7)

@@ -51,7 +51,7 @@ CHECK = textwrap.dedent("""
     from types import SimpleNamespace
     import numpy as np
     from mpcil import metrics
-    from mpcil.trajectory import Trajectory
+    from mpcil.core.trajectory import Trajectory
 
     t = np.arange(0, 60, 0.1)
     z = np.zeros(t.size)
@@ -59,7 +59,7 @@ CHECK = textwrap.dedent("""
     lap = Trajectory(t=t, beta=z, yaw_rate=z, sigma=13.9 * t, d=d, phi=z, delta=z, a_y=z)
     ctx = metrics.MetricContext([lap], SimpleNamespace(laps=[lap], track=None))
     src = {n: s for n, s, _ in metrics.describe()}
-    from mpcil.plugins import installed  # what a run's provenance.json records
+    from mpcil.tracking.plugins import installed  # what a run's provenance.json records
     print(json.dumps({"names": metrics.names(), "source": src.get("ttlc"),
                       "values": metrics.compute(ctx, ["ttlc"]),
                       "listing": metrics.format_listing(), "plugins": installed()}))

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from _venv import Venv, help_args
 
-from mpcil.track import Track
-from mpcil.vehicle import V_X
+from mpcil.core.track import Track
+from mpcil.core.vehicle import V_X
 
 REPO = Path(__file__).resolve().parents[1]
 PLUGIN = REPO / "plugins" / "mpcil-kinematic-plant"
@@ -230,7 +230,7 @@ COMPOSE = textwrap.dedent("""
     from hydra import compose, initialize_config_module
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
-    from mpcil.track import Track
+    from mpcil.core.track import Track
 
     from hydra.core.global_hydra import GlobalHydra
 
@@ -360,7 +360,7 @@ def test_provenance_lists_the_plugin_package_and_its_version(plugin_venv, tmp_pa
     """What a run records in provenance.json: the installed plugin package, found both by its
     metric's entry point and by its search-path plugin's config options."""
     proc = plugin_venv.run_python(
-        "import json; from mpcil.plugins import installed; print(json.dumps(installed()))",
+        "import json; from mpcil.tracking.plugins import installed; print(json.dumps(installed()))",
         cwd=tmp_path,
     )
     assert json.loads(proc.stdout.strip().splitlines()[-1]) == {

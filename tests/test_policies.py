@@ -5,7 +5,7 @@ import pytest
 import torch
 from _fixtures import make_demos, small_track
 
-from mpcil.features import D_SCALE, PHI_SCALE, features
+from mpcil.core.features import D_SCALE, PHI_SCALE, features
 from mpcil.policies import HumanPolicy, make_policy
 from mpcil.policies.nn import ACTION_SCALE
 

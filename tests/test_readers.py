@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 
 from mpcil import findings, recompute, table
-from mpcil.store import reader_uri, results_commands
+from mpcil.config.where import check_where
 from mpcil.tracking import KIND_ROW, TAG_KIND, TAG_ROW, Tracker, TrackingError
-from mpcil.where import check_where
+from mpcil.tracking.store import reader_uri, results_commands
 
 APPS = {"table": table.main, "findings": findings.main, "recompute": recompute.main}
 PARAMS = {

@@ -5,11 +5,11 @@ import pytest
 import torch
 from _fixtures import FeedbackDriver, small_track
 
+from mpcil.core.track import Track
+from mpcil.core.vehicle import DT, V_X
 from mpcil.plants import make_plant
 from mpcil.policies import make_policy
-from mpcil.rollout import closed_loop, differentiable_rollout, lap_steps, simulate
-from mpcil.track import Track
-from mpcil.vehicle import DT, V_X
+from mpcil.sim.rollout import closed_loop, differentiable_rollout, lap_steps, simulate
 
 
 @pytest.fixture(scope="module")

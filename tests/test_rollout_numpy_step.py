@@ -1,5 +1,5 @@
 """The recorded forward loop's numpy step (the policies' ``numpy_step`` hook) and the compiled
-network (mpcil.mlp_c) give the numbers of the torch path bit for bit."""
+network (mpcil.policies.mlp_c) give the numbers of the torch path bit for bit."""
 
 import warnings
 from fractions import Fraction
@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 import torch
 
-import mpcil.rollout as rollout
-from mpcil import bench_rollout, mlp_c
+import mpcil.sim.rollout as rollout
 from mpcil.algos.sc import StateCloning
-from mpcil.mpc.cbuild import find_compiler
+from mpcil.bench import rollout as bench_rollout
+from mpcil.core.track import Track
+from mpcil.native.cbuild import find_compiler
 from mpcil.plants import make_plant
-from mpcil.policies import MPCPolicy, NNMPCPolicy, NNPolicy, Policy, make_policy
+from mpcil.policies import MPCPolicy, NNMPCPolicy, NNPolicy, Policy, make_policy, mlp_c
 from mpcil.policies.fast_step import NumpyStep, compiled_features
 from mpcil.policies.nn import FeatureNetStep, mlp
 from mpcil.policies.nnmpc import SetpointStep
-from mpcil.track import Track
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
 
@@ -197,7 +197,7 @@ def _blas_rounds_as_the_c(policy, batch: int) -> bool:
 
 
 def test_features_numpy_equals_features_bit_for_bit(track) -> None:
-    from mpcil.features import features, features_numpy
+    from mpcil.core.features import features, features_numpy
 
     rng = np.random.default_rng(5)
     for batch in (1, 7, 10, 1000):

@@ -10,7 +10,7 @@ from _fixtures import small_track
 
 from mpcil.plants import make_plant
 from mpcil.policies import make_policy
-from mpcil.rollout import differentiable_rollout
+from mpcil.sim.rollout import differentiable_rollout
 
 N_STEPS = 8
 
@@ -83,7 +83,7 @@ def test_nnmpc_policy_gradient(track, action):
 
 def model_jacobian_gradient(policy, model, states, target_d):
     """The SC gradient of ``sum_t (d_t - target_t)^2`` (paper eq. 4 [eq:bptt]) computed
-    independently of :mod:`mpcil.rollout`: forward-mode tangents ``ds_{t+1}/dp = (A_t + B_t K_t)
+    independently of :mod:`mpcil.sim.rollout`: forward-mode tangents ``ds_{t+1}/dp = (A_t + B_t K_t)
     ds_t/dp + B_t da_t/dp`` along the recorded states, with the model's ``(A_t, B_t)`` at the visited
     ``(s_t, a_t)`` and the policy's ``K_t = da_t/ds_t``, one sample at a time."""
     params = [p for p in policy.parameters() if p.requires_grad]
@@ -108,8 +108,8 @@ def test_pacejka_backward_uses_model_jacobians(track):
     """On a mismatched plant the forward follows the plant and the backward the model (eq. 4
     [eq:bptt]): the rollout's states are the plant's closed loop, the model does not predict them, and the
     gradient equals the product of the model's Jacobians at the visited states."""
-    from mpcil.model import MPCModel
-    from mpcil.rollout import simulate
+    from mpcil.core.model import MPCModel
+    from mpcil.sim.rollout import simulate
 
     plant = make_plant("pacejka", track)
     policy = make_policy("nn", track, seed=3)
@@ -188,8 +188,8 @@ def reference_case(name: str) -> dict[str, np.ndarray]:
     """One case on the paper road: an SC loss over a 40-step rollout of 3 windows (the loss of
     :class:`mpcil.algos.sc.StateCloning`), its gradients and a no-grad :func:`simulate`."""
     from mpcil.algos.sc import StateCloning
-    from mpcil.rollout import simulate
-    from mpcil.track import Track
+    from mpcil.core.track import Track
+    from mpcil.sim.rollout import simulate
 
     kind, action, d_la, plant_name = REF_CASES[name]
     track = Track.paper()

@@ -12,8 +12,8 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from mpcil.callbacks import close_sweep
-from mpcil.search import (
+from mpcil.app.callbacks import close_sweep
+from mpcil.app.search import (
     TAG_BEST_OF,
     TAG_BEST_RUN,
     TAG_BEST_VALUE,

@@ -12,9 +12,9 @@ from typing import Any
 import pytest
 from omegaconf import OmegaConf
 
-from mpcil.build import _container, validate
+from mpcil.config.build import _container, validate
+from mpcil.config.preflight import CONFIG_DIR, compose_or_explain, job_overrides
 from mpcil.findings import factor_changes
-from mpcil.preflight import CONFIG_DIR, compose_or_explain, job_overrides
 
 SWEEP = "+experiment@_global_"
 FACTORS = {

@@ -502,7 +502,7 @@ def _figure_store(tracker: Tracker, tmp_path: Path) -> dict[str, np.ndarray]:
 
 def _band_limits(ax) -> list[tuple[float, float]]:
     """(min, max) of d of every human band (``fill_between``) on ``ax``."""
-    from mpcil.figures import BAND_LABEL
+    from mpcil.report.figures import BAND_LABEL
 
     out = []
     for coll in ax.collections:

@@ -7,8 +7,8 @@ import pytest
 import torch
 from scipy.integrate import quad, solve_ivp
 
-from mpcil.track import Curve, Track
-from mpcil.vehicle import V_X
+from mpcil.core.track import Curve, Track
+from mpcil.core.vehicle import V_X
 
 
 @pytest.fixture(scope="module")

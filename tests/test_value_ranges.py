@@ -16,10 +16,15 @@ from _app import run_main
 from omegaconf import OmegaConf
 
 import mpcil.run
-from mpcil.build import lap_seconds, value_rules
-from mpcil.configcheck import ConfigError, Rule, check_values, number_in
-from mpcil.pipeline import MAX_MPC_FAILURE_SHARE, MPCFailureError, Row, check_mpc_failures
-from mpcil.preflight import check_command_line, compose_job
+from mpcil.config.build import lap_seconds, value_rules
+from mpcil.config.check import ConfigError, Rule, check_values, number_in
+from mpcil.config.preflight import check_command_line, compose_job
+from mpcil.experiment.pipeline import (
+    MAX_MPC_FAILURE_SHARE,
+    MPCFailureError,
+    Row,
+    check_mpc_failures,
+)
 from mpcil.tracking import HASH_EXCLUDE, Tracker, config_hash
 
 SMOKE = ["budget=smoke", "demos.n_laps=4", "progress=false"]

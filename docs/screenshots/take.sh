@@ -6,7 +6,7 @@
 #   python -m mpcil.run -m experiment=table1 progress=false
 # Each page is opened at the address its link in the UI holds: the home page, the experiment
 # (a click on its name), and the pages linked from the experiment's description (a second
-# click), which the sweep wrote (mpcil.mlflow_ui).
+# click), which the sweep wrote (mpcil.report.mlflow_ui).
 set -euo pipefail
 DB="$1"
 EXPERIMENT="${2:-mpcil}"

@@ -43,7 +43,7 @@ def ol_predictions(policy: Any, datamodule: Any) -> tuple[np.ndarray, np.ndarray
 
     Args:
         policy: the trained policy.
-        datamodule: the :class:`mpcil.datamodule.DemoDataModule` of the run.
+        datamodule: the :class:`mpcil.algos.datamodule.DemoDataModule` of the run.
 
     Returns:
         ``(pred, target)``, flattened 1-D numpy arrays (rad or rad/s).

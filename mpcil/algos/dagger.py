@@ -33,8 +33,8 @@ import torch
 from torch.utils.data import DataLoader
 
 from mpcil.algos.bc import BehaviouralCloning
+from mpcil.core.vehicle import DT
 from mpcil.plants.base import Plant
-from mpcil.vehicle import DT
 
 RNG_STREAM = 9
 """Second seed word of DAgger's generator (window draws, mixture), beside the training seed."""
@@ -80,7 +80,7 @@ def labelled_rollout(
     """Roll the mixture ``beta * human + (1 - beta) * policy`` out on ``plant`` and label it.
 
     The plant is stepped at the driver's internal step (``driver.h``, 0.02 s): the policy's
-    action is held over each 0.1 s step (as in :func:`mpcil.rollout.simulate`), the human, on
+    action is held over each 0.1 s step (as in :func:`mpcil.sim.rollout.simulate`), the human, on
     the steps it drives (drawn per sample and step with probability ``beta``), steers its own
     wheel at every internal step (as in :meth:`mpcil.human.HumanDriver.drive`). Meanwhile a
     :class:`mpcil.human.shadow.ShadowDriver` perceives every internal step and gives the labels.
@@ -212,7 +212,7 @@ class _AggregateData:
     human's held-out OL windows to validate on."""
 
     def __init__(self, aggregate: Aggregate, datamodule: Any, batch: int, seed: int) -> None:
-        from mpcil.datamodule import _DictDataset
+        from mpcil.algos.datamodule import _DictDataset
 
         self.action, self.horizon = datamodule.action, datamodule.horizon
         self._train = _DictDataset(aggregate.tensors())

@@ -5,7 +5,7 @@ From the human's ``s*_0`` of each CL window, the policy drives the black-box pla
     L = sum_{t=1}^{T} (d_t - d*_t)^2      (mean over the windows of a batch)
 
 is backpropagated through time, with the plant's Jacobians replaced by the MPC model's at the
-visited ``(s_t, a_t)`` (:func:`mpcil.rollout.differentiable_rollout`).
+visited ``(s_t, a_t)`` (:func:`mpcil.sim.rollout.differentiable_rollout`).
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from mpcil.model import MPCModel
+from mpcil.core.model import MPCModel
+from mpcil.core.vehicle import VehicleParams
 from mpcil.plants.base import Plant
-from mpcil.rollout import differentiable_rollout
-from mpcil.vehicle import VehicleParams
+from mpcil.sim.rollout import differentiable_rollout
 
 D = 3  # column of d in the canonical state
 
@@ -38,7 +38,7 @@ class StateCloning:
         """Args:
         plant: the black box to roll out on (or :meth:`bind` it later).
         model: the car of the model f whose Jacobians replace the plant's in the backward
-            pass (:class:`mpcil.vehicle.VehicleParams` fields; None: the nominal car). A
+            pass (:class:`mpcil.core.vehicle.VehicleParams` fields; None: the nominal car). A
             policy with an MPC uses its own MPC model instead.
         """
         self.plant: Plant | None = None
@@ -83,7 +83,7 @@ class StateCloning:
 
     def loss(self, policy: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The SC loss of paper sec. 3.4 on CL windows, differentiable by BPTT with the model's
-        Jacobians (eq:bptt, :func:`mpcil.rollout.differentiable_rollout`).
+        Jacobians (eq:bptt, :func:`mpcil.sim.rollout.differentiable_rollout`).
 
         Args:
             policy: the policy being trained.

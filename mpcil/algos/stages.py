@@ -258,7 +258,7 @@ def make_datamodule(
     seed: int = 0,
     windows: Mapping[str, float] | None = None,
 ) -> Any:
-    """The :class:`mpcil.datamodule.DemoDataModule` for ``policy`` at ``budget``.
+    """The :class:`mpcil.algos.datamodule.DemoDataModule` for ``policy`` at ``budget``.
 
     Args:
         demos: the demonstrations.
@@ -271,7 +271,7 @@ def make_datamodule(
     Returns:
         The datamodule.
     """
-    from mpcil.datamodule import DemoDataModule
+    from mpcil.algos.datamodule import DemoDataModule
 
     budget = budget or Budget.paper()
     extra: dict[str, Any] = dict(windows or {})  # keywords of DemoDataModule (a typo raises)
@@ -430,7 +430,7 @@ def fit(
     Args:
         policy: a :class:`mpcil.policies.Policy`.
         stages: from :func:`make_stages`.
-        datamodule: a :class:`mpcil.datamodule.DemoDataModule` for the policy's action (and MPC
+        datamodule: a :class:`mpcil.algos.datamodule.DemoDataModule` for the policy's action (and MPC
             horizon when a stage is ``sl``).
         plant: the black-box simulator (needed by ``sc``).
         logger: a Lightning logger (e.g. ``MLFlowLogger``) receiving ``<stage>/train_loss``,

@@ -10,9 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from mpcil.core.track import Track
 from mpcil.demos.base import Demonstrations, laps_digest
 from mpcil.demos.sources import FileDemos, SyntheticDemos
-from mpcil.track import Track
 
 KINDS = ("synthetic", "file")
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from mpcil.core.track import Track
 from mpcil.demos.file import (
     MAX_MB,
     DemosFileError,
@@ -21,7 +22,6 @@ from mpcil.demos.file import (
     read_demos_file,
     write_demos_file,
 )
-from mpcil.track import Track
 
 
 def _stats(demos) -> str:

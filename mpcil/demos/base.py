@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from mpcil.track import Track
-from mpcil.trajectory import SIGNALS, Trajectory
+from mpcil.core.track import Track
+from mpcil.core.trajectory import SIGNALS, Trajectory
 
 
 def laps_digest(laps: list[Trajectory]) -> str:

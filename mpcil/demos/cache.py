@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from mpcil.core.track import Track
+from mpcil.core.trajectory import SIGNALS, Trajectory
 from mpcil.demos.base import Demonstrations
-from mpcil.track import Track
-from mpcil.trajectory import SIGNALS, Trajectory
 
 CACHE_ENV = "MPCIL_CACHE"
 FORMAT_VERSION = 1

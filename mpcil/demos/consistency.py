@@ -1,7 +1,7 @@
 """Kinematic consistency of recorded laps: catches unit mistakes and swapped columns.
 
 The Frenet kinematics of the model f (paper sec. 4.2, eq. 5 [eq:vehiclemodel];
-:func:`mpcil.model.bicycle_ode`) tie the columns of a lap together, with ``v_y = v tan(beta)`` and ``v = 50 km/h``::
+:func:`mpcil.core.model.bicycle_ode`) tie the columns of a lap together, with ``v_y = v tan(beta)`` and ``v = 50 km/h``::
 
     sigma_dot = v (cos(phi) - tan(beta) sin(phi)) / (1 - kappa(sigma) d)
     d_dot     = v (sin(phi) + tan(beta) cos(phi))
@@ -30,8 +30,8 @@ from typing import Callable
 
 import numpy as np
 
-from mpcil.track import Track
-from mpcil.vehicle import V_X, VehicleParams
+from mpcil.core.track import Track
+from mpcil.core.vehicle import V_X, VehicleParams
 
 WINDOW = 20  # samples (2 s at 10 Hz) over which increments are compared with integrals
 MIN_SAMPLES = 100  # 10 s: shorter laps measure their factors too loosely and are not checked

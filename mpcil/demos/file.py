@@ -35,11 +35,11 @@ from typing import Any
 
 import numpy as np
 
+from mpcil.core.track import Track
+from mpcil.core.trajectory import Trajectory
+from mpcil.core.vehicle import DT
 from mpcil.demos import consistency
 from mpcil.demos.base import Demonstrations
-from mpcil.track import Track
-from mpcil.trajectory import Trajectory
-from mpcil.vehicle import DT
 
 REQUIRED = ("lap", "t", "sigma", "d", "phi", "delta")
 OPTIONAL = ("beta", "yaw_rate", "a_y")

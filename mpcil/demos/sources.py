@@ -14,8 +14,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from mpcil.core.track import Track
 from mpcil.demos.base import Demonstrations
-from mpcil.track import Track
 
 
 class SyntheticDemos:

@@ -14,6 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import mpcil
+from mpcil.core.track import Track
+from mpcil.core.vehicle import DT
 from mpcil.demos import cache as _cache
 from mpcil.demos.base import Demonstrations
 from mpcil.human import driver as _driver
@@ -21,8 +23,6 @@ from mpcil.human import params as _params
 from mpcil.human.driver import INTERNAL_DT, HumanDriver
 from mpcil.human.params import DriverParams, calibrated_params
 from mpcil.plants import Plant, make_plant
-from mpcil.track import Track
-from mpcil.vehicle import DT
 
 
 def _source_hash(*objects: Any) -> str:

@@ -123,7 +123,7 @@ def measure(laps: list, track: Any) -> dict[str, float]:
 def rest_track() -> Any:
     """The guard's road: 100 m straight, a left curve (R 400 m, 60 m arc, 40 m clothoids),
     then a ``REST_STRAIGHT`` straight."""
-    from mpcil.track import Curve, Track
+    from mpcil.core.track import Curve, Track
 
     return Track.from_curves(
         [Curve(kappa=1 / 400.0, arc=60.0, entry=40.0, exit=40.0)],
@@ -328,7 +328,7 @@ def calibrate(
     from scipy.optimize import minimize
     from scipy.stats import qmc
 
-    from mpcil.track import Track
+    from mpcil.core.track import Track
 
     t_start = time.perf_counter()
     custom_track = track is not None
@@ -487,7 +487,7 @@ def check(
 ) -> dict[str, Any]:
     """Evaluate ``params`` (no search) on ``Track.paper()`` over ``seeds``, e.g. held-out ones:
     the mean statistics, their spread, each seed's and pass/fail, as in a calibration record."""
-    from mpcil.track import Track
+    from mpcil.core.track import Track
 
     seeds = as_seeds(seeds)
     plant = build_plant(plant_name, Track.paper(), plant_kwargs)
@@ -571,7 +571,7 @@ def parse_seeds(text: str) -> tuple[int, ...]:
 def build_plant(plant_name: str, track: Any, plant_kwargs: dict[str, Any] | None = None) -> Any:
     """The plant ``plant=<plant_name>`` of the app on ``track``, its keys overridden by
     ``plant_kwargs``: any option of the app's ``plant`` group, a plugin package's included
-    (:func:`mpcil.build.plant_factory`).
+    (:func:`mpcil.config.build.plant_factory`).
 
     Args:
         plant_name: an option of the app's ``plant`` group.
@@ -589,7 +589,7 @@ def build_plant(plant_name: str, track: Any, plant_kwargs: dict[str, Any] | None
 
 
 def _plant_factory(plant_name: str) -> tuple[Any, list[str]]:
-    from mpcil.build import plant_factory
+    from mpcil.config.build import plant_factory
 
     try:
         return plant_factory(plant_name)
@@ -601,7 +601,7 @@ def parse_plant_params(plant_name: str, items: Sequence[str]) -> dict[str, float
     """``["key=value", ...]`` -> plant keyword arguments: ``null``/``none`` is None (a field
     switched off, e.g. ``steer_rate_limit=null``), anything else a float. Unknown keys and
     values the plant rejects raise ``ValueError`` with one line naming the accepted fields."""
-    from mpcil.track import Track
+    from mpcil.core.track import Track
 
     out: dict[str, float | None] = {}
     for item in items:

@@ -40,11 +40,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtri
 
+from mpcil.core.track import Track
+from mpcil.core.trajectory import Trajectory
+from mpcil.core.vehicle import DT
 from mpcil.human.params import DriverParams, calibrated_params
 from mpcil.plants.base import Plant
-from mpcil.track import Track
-from mpcil.trajectory import Trajectory
-from mpcil.vehicle import DT
 
 INTERNAL_DT = 0.02
 RESPONSE_HORIZON = 4.0  # s, measured length of the car's impulse response (settled by ~1 s)

@@ -291,8 +291,8 @@ def calibration_key(
 
 def default_plant_config() -> dict[str, Any]:
     """``describe()`` of the default plant with its default parameters."""
+    from mpcil.core.track import Track
     from mpcil.plants import make_plant
-    from mpcil.track import Track
 
     return make_plant(DEFAULT_PLANT, Track.from_curves([], [10.0], name="probe")).describe()
 

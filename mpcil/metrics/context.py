@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from mpcil.core.trajectory import Trajectory
 from mpcil.metrics.likelihood import HumanLateralModel
-from mpcil.trajectory import Trajectory
 
 __all__ = ["MetricContext"]
 
@@ -57,7 +57,7 @@ class MetricContext:
             if not isinstance(r, Trajectory):
                 raise ValueError(
                     f"MetricContext.rollouts[{i}] is a {type(r).__name__}; expected "
-                    "mpcil.trajectory.Trajectory"
+                    "mpcil.core.trajectory.Trajectory"
                 )
             if len(r) < 2:
                 raise ValueError(f"MetricContext.rollouts[{i}] has {len(r)} samples; need >= 2")

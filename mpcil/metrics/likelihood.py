@@ -97,7 +97,7 @@ class HumanLateralModel:
     """Gaussian-process model of the human lateral deviation over arc length (paper sec. 4.4).
 
     Args:
-        laps: the human laps (``mpcil.trajectory.Trajectory``, or any objects with ``sigma`` and
+        laps: the human laps (``mpcil.core.trajectory.Trajectory``, or any objects with ``sigma`` and
             ``d`` arrays in metres).
         bin_width: sigma bin width (m) of the data the GPs are fitted on.
         max_bins: upper bound on the number of bins (the bin width grows for long data).
@@ -271,7 +271,7 @@ class HumanLateralModel:
         ``traj`` is one Trajectory or a list of them (their samples are pooled).
 
         Args:
-            traj: a :class:`mpcil.trajectory.Trajectory` or a list of them.
+            traj: a :class:`mpcil.core.trajectory.Trajectory` or a list of them.
 
         Returns:
             The CL likelihood (1/m).

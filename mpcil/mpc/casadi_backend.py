@@ -28,10 +28,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from mpcil.forksafe import ForkSafePool
 from mpcil.mpc import codegen
 from mpcil.mpc.backend import Backend, SolveStatus
 from mpcil.mpc.problem import MPCProblem
+from mpcil.native.forksafe import ForkSafePool
 
 DEFAULTS: dict[str, Any] = {
     "tol": 1e-8,  # SQP: defects and reduced gradient (or step) at convergence
@@ -125,7 +125,7 @@ class CasadiBackend(Backend):
             self._lib, self.window = codegen.compiled_solver(problem, opts["cache_dir"])
         self.engine = "c" if self._lib is not None else "ipopt"
         self._ref = _IpoptReference(problem, opts) if self._lib is None else None
-        # made again in a forked child (mpcil.forksafe): a copied executor would hang it
+        # made again in a forked child (mpcil.native.forksafe): a copied executor would hang it
         self._pool = ForkSafePool(int(opts["threads"])) if int(opts["threads"]) > 1 else None
         self._nis = 5 + 2 * int(np.isfinite(problem.x_max).sum())  # slots per stage (NIS in C)
         if self._lib is not None and self._lib.mpcil_nis() != self._nis:

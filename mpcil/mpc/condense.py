@@ -8,7 +8,7 @@ centreline in steady state,
 
 with ``delta_ss = kappa (L + m v_x^2 (l_r / c_f - l_f / c_r) / L)`` the linear-tyre steady-state
 steering. Along the horizon ``s_k = sigma_0 + k v_x dt`` (``sigma_0`` from ``x0``), and the RK4
-step of :class:`mpcil.model.MPCModel` is linearised about ``(x_ref(s_k), u_ref(s_k))``:
+step of :class:`mpcil.core.model.MPCModel` is linearised about ``(x_ref(s_k), u_ref(s_k))``:
 
     dx_{k+1} = A_k dx_k + B_k u_k + e_k,   dx_k = x_k - x_ref(s_k),
     e_k = f(x_ref(s_k), u_ref(s_k)) - x_ref(s_{k+1}) - B_k u_ref(s_k).

@@ -23,9 +23,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from mpcil.core.track import Track
 from mpcil.mpc.backend import Backend, SolveStatus
 from mpcil.mpc.problem import MPCProblem
-from mpcil.track import Track
 
 BACKENDS = {
     "casadi": ("mpcil.mpc.casadi_backend", "CasadiBackend"),

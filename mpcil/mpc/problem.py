@@ -1,7 +1,7 @@
 """The MPC problem of paper sec. 4.3, shared by every backend.
 
     min_{x, u, s}  sum_{k=0}^{N-1} l(x_{k+1}, u_k, theta) + sum_{k=1}^{N} (rho_1 s_k + rho_2 s_k^2)
-    s.t.           x_0 = s,   x_{k+1} = f(x_k, u_k)          (RK4, mpcil.model)
+    s.t.           x_0 = s,   x_{k+1} = f(x_k, u_k)          (RK4, mpcil.core.model)
                    |d_k| <= w/2 + s_k,  s_k >= 0             (soft lane, exact L1 penalty)
                    |u_k| <= u_max,  |x_k| <= x_max (k >= 1)  (hard physical boxes)
 
@@ -26,9 +26,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from mpcil.model import MPCModel, check_action
-from mpcil.track import Track
-from mpcil.vehicle import DT, V_X, Limits, VehicleParams
+from mpcil.core.model import MPCModel, check_action
+from mpcil.core.track import Track
+from mpcil.core.vehicle import DT, V_X, Limits, VehicleParams
 
 COSTS = ("weights", "setpoint")
 THETA_NAMES = {

@@ -33,11 +33,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from mpcil.forksafe import ForkSafePool
 from mpcil.mpc import qp_kernel
 from mpcil.mpc.backend import Backend, SolveStatus
 from mpcil.mpc.condense import CondensedQP, Condenser, steady_state_steer_gain
 from mpcil.mpc.problem import MPCProblem
+from mpcil.native.forksafe import ForkSafePool
 
 NO_KERNEL = (
     "the qp backend needs a working C compiler to build its kernel (none of $CC, cc, "
@@ -606,5 +606,5 @@ class QPBackend(Backend):
         return qp_kernel.load()
 
     def _make_pool(self) -> ForkSafePool | None:
-        """The helper threads (a pool made again in a forked child: :mod:`mpcil.forksafe`)."""
+        """The helper threads (a pool made again in a forked child: :mod:`mpcil.native.forksafe`)."""
         return ForkSafePool(self.threads - 1) if self.threads > 1 and self.engine == "c" else None

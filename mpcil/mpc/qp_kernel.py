@@ -13,7 +13,7 @@ The interface is two structs declared in ``csrc/mpcil_qp.h`` and mirrored here a
 :class:`ctypes.Structure` (:class:`QPConfig`: sizes, options and tables of a problem;
 :class:`QPIO`: the per-call arrays); :func:`load` checks their layout against the library's
 ``mpcil_qp_layout``. The library is compiled once per CPU with the machine's C compiler and
-cached in ``$MPCIL_CACHE`` (default ``~/.cache/mpcil``) ``/qp`` (:mod:`mpcil.mpc.cbuild`).
+cached in ``$MPCIL_CACHE`` (default ``~/.cache/mpcil``) ``/qp`` (:mod:`mpcil.native.cbuild`).
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mpcil.mpc.cbuild import build_shared_library, cpu_signature, find_compiler
-from mpcil.mpc.cbuild import cache_dir as _cache_dir
+from mpcil.native.cbuild import build_shared_library, cpu_signature, find_compiler
+from mpcil.native.cbuild import cache_dir as _cache_dir
 
 SOURCE_FILE = "mpcil_qp.c"
 HEADER_FILE = "mpcil_qp.h"

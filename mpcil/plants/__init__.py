@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
+from mpcil.core.track import Track
 from mpcil.plants.base import OBS_NAMES, Plant
 from mpcil.plants.bicycle import BicyclePlant
-from mpcil.track import Track
 
 
 def __getattr__(name: str) -> Any:

@@ -11,9 +11,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mpcil.model import check_action
-from mpcil.track import Track
-from mpcil.vehicle import DT, V_X
+from mpcil.core.model import check_action
+from mpcil.core.track import Track
+from mpcil.core.vehicle import DT, V_X
 
 OBS_NAMES = ("beta", "yaw_rate", "sigma", "d", "phi", "delta")
 

@@ -6,20 +6,20 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from mpcil.model import MPCModel
+from mpcil.core.model import MPCModel
+from mpcil.core.track import Track
+from mpcil.core.vehicle import DT, V_X, VehicleParams
 from mpcil.plants.base import Plant
-from mpcil.track import Track
-from mpcil.vehicle import DT, V_X, VehicleParams
 
 
 class BicyclePlant(Plant):
-    """``plant=bicycle``: steps exactly the RK4 of :class:`mpcil.model.MPCModel` (F = f, no
+    """``plant=bicycle``: steps exactly the RK4 of :class:`mpcil.core.model.MPCModel` (F = f, no
     mismatch, for tests); state = observation.
 
     Args:
         track: the road.
         v_x: longitudinal speed (m/s).
-        params: the car (:class:`mpcil.vehicle.VehicleParams`, a mapping of some fields, or None
+        params: the car (:class:`mpcil.core.vehicle.VehicleParams`, a mapping of some fields, or None
             for the MPC model's nominal car).
         **overrides: single fields of ``params``.
     """
@@ -55,7 +55,7 @@ class BicyclePlant(Plant):
             dt: step length (s).
 
         Returns:
-            The :class:`mpcil.model.MPCModel` (built once per action and dt).
+            The :class:`mpcil.core.model.MPCModel` (built once per action and dt).
         """
         key = (action, float(dt))
         if key not in self._models:

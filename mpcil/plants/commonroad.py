@@ -9,8 +9,8 @@ constraints) and a PI speed loop (its acceleration input holds ``v_x``), integra
 substeps, and converts its global pose to Frenet coordinates with the track (a local projection
 near the previous ``sigma``). The package's right-hand side is scalar Python; mpcil steps its
 array port (:mod:`mpcil.plants.mb_dynamics`) over the whole batch at once: one RK4 substep as a
-CasADi function compiled to C, 4 samples per AVX2 instruction (:mod:`mpcil.casadi_simd`; else
-CasADi's scalar C, :mod:`mpcil.casadi_c`), and applied to every sample in one call,
+CasADi function compiled to C, 4 samples per AVX2 instruction (:mod:`mpcil.native.casadi_simd`; else
+CasADi's scalar C, :mod:`mpcil.native.casadi_c`), and applied to every sample in one call,
 or CasADi's virtual machine without a compiler; :meth:`CommonRoadPlant.step_numpy` is the same
 step in numpy and :meth:`CommonRoadPlant.step_scalar` the package's own function sample by sample
 (the references of the tests).
@@ -33,14 +33,14 @@ from typing import Any, Callable
 import casadi as ca
 import numpy as np
 
-from mpcil.casadi_c import BatchFunction, check_threads
-from mpcil.casadi_simd import batch_function
+from mpcil.core.track import Track
+from mpcil.core.vehicle import DT, V_X
+from mpcil.native.casadi_c import BatchFunction, check_threads
+from mpcil.native.casadi_simd import batch_function
 from mpcil.plants.base import Plant
 from mpcil.plants.mb_dynamics import CASADI as MB_CASADI
 from mpcil.plants.mb_dynamics import N_MB, WHEEL_SPEEDS, init_mb_rows, mb_rhs
 from mpcil.plants.mb_dynamics import NUMPY as MB_NUMPY
-from mpcil.track import Track
-from mpcil.vehicle import DT, V_X
 
 VEHICLES = {"ford_escort": 1, "bmw_320i": 2, "vw_vanagon": 3}
 """The package's parameter sets for passenger cars (``parameters_vehicle<id>``)."""
@@ -126,7 +126,7 @@ class CommonRoadPlant(Plant):
             results as 1 bit for bit); default 2 like the qp backend. Not in :meth:`describe`,
             which lists what changes the numbers.
         simd: evaluate the substep 4 samples per AVX2 instruction with glibc's vector math
-            (:mod:`mpcil.casadi_simd`; a sample's share of a batch costs 2.5 x less CPU, a
+            (:mod:`mpcil.native.casadi_simd`; a sample's share of a batch costs 2.5 x less CPU, a
             batch of one 1.3 x more, docs/plants.md) where the host has AVX2 and libmvec;
             ``False``: CasADi's scalar C. The two differ in the last bits (libmvec's functions
             are within 4 ulp, not 1), like the virtual machine does; as the choice of compiled

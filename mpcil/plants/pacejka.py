@@ -1,7 +1,7 @@
 """``plant=pacejka`` (the default black box): a dynamic single-track car at constant speed with
 magic-formula lateral tyres, lateral load transfer, a steering actuator and fine RK4 integration.
 
-It is deliberately richer than the MPC model f (:mod:`mpcil.model`, paper sec. 4.2: linear tyres,
+It is deliberately richer than the MPC model f (:mod:`mpcil.core.model`, paper sec. 4.2: linear tyres,
 no actuator, RK4 at 0.1 s) and has its own C-segment car, so f is a genuine approximation of it:
 close in the linear range of the tyres, clearly apart at high lateral acceleration
 (see docs/plants.md for the equations and the measured differences).
@@ -25,10 +25,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from mpcil.casadi_c import BatchFunction, check_threads
+from mpcil.core.track import Track
+from mpcil.core.vehicle import DT, V_X, coerce_params
+from mpcil.native.casadi_c import BatchFunction, check_threads
 from mpcil.plants.base import Plant
-from mpcil.track import Track
-from mpcil.vehicle import DT, V_X, coerce_params
 
 INTERNAL_STATES = (
     "beta",
@@ -45,7 +45,7 @@ INTERNAL_STATES = (
 @dataclass(frozen=True)
 class PacejkaParams:
     """Vehicle, tyre and actuator of the Pacejka plant: a C-segment hatchback (Ford Focus class),
-    deliberately not identical to :class:`mpcil.vehicle.VehicleParams`.
+    deliberately not identical to :class:`mpcil.core.vehicle.VehicleParams`.
 
     Tyre: magic formula for pure lateral slip, ``Fy = D sin(C atan(B a - E (B a - atan(B a))))``
     with the peak ``D = mu(Fz) Fz``, ``mu(Fz) = mu (1 + mu_load_sensitivity (Fz - Fz0) / Fz0)``
@@ -254,7 +254,7 @@ class PacejkaPlant(Plant):
         params: vehicle, tyre and actuator parameters, or a mapping of some of their fields;
             the rest keep their defaults.
         threads: threads a batch's RK4 substeps are split over (contiguous row ranges,
-            :mod:`mpcil.casadi_c`; the same results as 1 bit for bit). Not in :meth:`describe`,
+            :mod:`mpcil.native.casadi_c`; the same results as 1 bit for bit). Not in :meth:`describe`,
             which lists what changes the numbers.
         **overrides: :class:`PacejkaParams` fields given one by one (``plant.steer_lag=0.1`` in a
             config), applied on top of ``params``.
@@ -341,7 +341,7 @@ class PacejkaPlant(Plant):
 
     def _substep_function(self, action: str, n: int) -> BatchFunction:
         """One RK4 substep ``(x, u, h) -> x_next`` compiled to C and applied ``n`` times per
-        sample (:mod:`mpcil.casadi_c`): the same operations as :meth:`_step_function`'s ``n``
+        sample (:mod:`mpcil.native.casadi_c`): the same operations as :meth:`_step_function`'s ``n``
         chained substeps, so the same numbers bit for bit."""
         key = (action, n)
         if key not in self._compiled:
@@ -419,7 +419,7 @@ class PacejkaPlant(Plant):
         self, action: str, batch: int, dt: float = DT
     ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         """See :meth:`Plant.stepper`: the compiled substeps called on buffers prepared once
-        (:meth:`mpcil.casadi_c.BatchFunction.for_batch`); the controls are still checked
+        (:meth:`mpcil.native.casadi_c.BatchFunction.for_batch`); the controls are still checked
         finite every step, and a state of another shape is refused by the copy."""
         action, dt = self._check_action(action), self._check_dt(dt)
         if type(self).step is not PacejkaPlant.step:  # a subclass steps otherwise

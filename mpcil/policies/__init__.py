@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
+from mpcil.core.track import Track
 from mpcil.policies.base import PROBLEM_KEYS, Policy
 from mpcil.policies.fast_step import NumpyStep
 from mpcil.policies.human import HumanPolicy
 from mpcil.policies.mpc import MPCPolicy
 from mpcil.policies.nn import HIDDEN, NNPolicy
 from mpcil.policies.nnmpc import NNMPCPolicy
-from mpcil.track import Track
 
 POLICIES = {"nn": NNPolicy, "mpc": MPCPolicy, "nnmpc": NNMPCPolicy, "human": HumanPolicy}
 DEFAULT_LR = {"nn": 1e-4, "mpc": 1e-2, "nnmpc": 1e-4}

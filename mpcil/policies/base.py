@@ -1,6 +1,6 @@
 """What every policy is: a LightningModule ``u = policy(s)`` that an algorithm can train.
 
-A policy maps canonical states ``s`` (B, nx) (``mpcil.model.state_names(action)``) to the action
+A policy maps canonical states ``s`` (B, nx) (``mpcil.core.model.state_names(action)``) to the action
 ``u`` (B, 1): the steering angle for ``action="delta"``, the steering rate for ``"delta_rate"``.
 It knows its own learning rates (``param_groups``) but not how it is trained: an algorithm from
 :mod:`mpcil.algos` is attached as ``policy.objective`` for the duration of a stage, and the
@@ -18,13 +18,13 @@ import lightning as L
 import numpy as np
 import torch
 
-from mpcil.model import check_action, state_names
-from mpcil.track import Track
+from mpcil.core.model import check_action, state_names
+from mpcil.core.track import Track
 
 if TYPE_CHECKING:
     from mpcil.mpc import MPCLayer
     from mpcil.policies.fast_step import NumpyStep
-    from mpcil.rollout import RecordedMPC
+    from mpcil.sim.rollout import RecordedMPC
 
 PROBLEM_KEYS = ("lane_penalty_l1", "lane_penalty_l2", "horizon_rounding", "limits", "vehicle")
 """Keys of the ``mpc`` config node that describe the problem (paper sec. 4.3); the others are
@@ -74,7 +74,7 @@ class Objective(Protocol):
 
         Args:
             policy: the policy being trained.
-            batch: the window tensors of :class:`mpcil.datamodule.DemoDataModule`.
+            batch: the window tensors of :class:`mpcil.algos.datamodule.DemoDataModule`.
 
         Returns:
             A scalar tensor on the policy's graph.
@@ -169,7 +169,7 @@ class Policy(L.LightningModule):
         """The policy's fast path through state cloning's recorded forward loop (paper sec.
         3.4): ``s_t -> a_t`` in numpy (or C), without a torch operation per step.
 
-        The rollout (:func:`mpcil.rollout.differentiable_rollout`) asks once per rollout and
+        The rollout (:func:`mpcil.sim.rollout.differentiable_rollout`) asks once per rollout and
         calls the step every time step; None (the default) has it call ``policy(s)`` instead.
         A step must give the numbers of ``forward`` to rounding, so an override returns None
         wherever it would not (another dtype or device, a subclass's own ``forward``). The
@@ -221,10 +221,10 @@ class Policy(L.LightningModule):
             progress: show a progress bar.
 
         Returns:
-            One :class:`mpcil.trajectory.Trajectory` per lap (the Human row returns the
+            One :class:`mpcil.core.trajectory.Trajectory` per lap (the Human row returns the
             demonstrations' laps instead).
         """
-        from mpcil.rollout import closed_loop
+        from mpcil.sim.rollout import closed_loop
 
         return [closed_loop(self, plant, progress=progress)]
 

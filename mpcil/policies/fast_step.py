@@ -4,7 +4,7 @@ State cloning (paper sec. 3.4) rolls a policy out on the black-box plant for T s
 backpropagates through time with the MPC model's Jacobians (paper eq. 4). The forward loop
 builds no autograd graph, so a policy may step it in numpy (and C) instead of torch: its
 :meth:`mpcil.policies.Policy.numpy_step` returns a :class:`NumpyStep`, or None to be called as
-``policy(s)`` every step. The rollout (:mod:`mpcil.rollout`) knows no policy class: it asks for
+``policy(s)`` every step. The rollout (:mod:`mpcil.sim.rollout`) knows no policy class: it asks for
 the step, calls it once per time step, and in the backward lets it replay the policy on all
 visited states at once where :meth:`NumpyStep.replays`.
 
@@ -23,12 +23,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from mpcil.core.track import Track
 from mpcil.policies.base import Policy
-from mpcil.track import Track
 
 if TYPE_CHECKING:
-    from mpcil.features_c import CompiledFeatures
-    from mpcil.mlp_c import CompiledMLP
+    from mpcil.core.features_c import CompiledFeatures
+    from mpcil.policies.mlp_c import CompiledMLP
 
 
 class NumpyStep(ABC):
@@ -118,7 +118,7 @@ class FeatureStep(NumpyStep):
     """What the numpy steps of the two policies with a network share (paper sec. 4.5): the
     check of the states, chi of every step kept for the backward's replay, and the features'
     part of ``K = d u / d s`` there, from the C VJP
-    (:meth:`mpcil.features_c.CompiledFeatures.vjp`, used where :meth:`replays`).
+    (:meth:`mpcil.core.features_c.CompiledFeatures.vjp`, used where :meth:`replays`).
 
     Args:
         policy: the policy (its ``nx`` columns, its ``check_states``).
@@ -190,7 +190,7 @@ _COMPILED_NETS: weakref.WeakKeyDictionary[object, CompiledMLP] = weakref.WeakKey
 def compiled_mlp(
     owner: object, net: torch.nn.Module, out_scale: float | np.ndarray, batch: int
 ) -> CompiledMLP | None:
-    """The C evaluator of ``out_scale * net`` (:class:`mpcil.mlp_c.CompiledMLP`), kept per
+    """The C evaluator of ``out_scale * net`` (:class:`mpcil.policies.mlp_c.CompiledMLP`), kept per
     ``owner`` (one network each; weakly, the owner is not kept alive) and rebuilt when the
     network's tensors or the scale change.
 
@@ -201,10 +201,10 @@ def compiled_mlp(
         batch: samples per call (the check against torch is per batch size).
 
     Returns:
-        The :class:`mpcil.mlp_c.CompiledMLP`, or None without the library or where it does
+        The :class:`mpcil.policies.mlp_c.CompiledMLP`, or None without the library or where it does
         not agree with torch.
     """
-    from mpcil import mlp_c
+    from mpcil.policies import mlp_c
 
     if not mlp_c.available():
         return None
@@ -233,10 +233,10 @@ def compiled_features(track: Track, nx: int) -> CompiledFeatures | None:
         nx: columns of the states.
 
     Returns:
-        The :class:`mpcil.features_c.CompiledFeatures`, or None where the C code does not take
+        The :class:`mpcil.core.features_c.CompiledFeatures`, or None where the C code does not take
         the road.
     """
-    from mpcil.features_c import CompiledFeatures
+    from mpcil.core.features_c import CompiledFeatures
 
     key = (id(track), nx)
     hit = _COMPILED_FEATURES.get(key)

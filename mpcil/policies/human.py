@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from mpcil.core.trajectory import Trajectory
 from mpcil.policies.base import Policy
-from mpcil.trajectory import Trajectory
 
 
 class HumanPolicy(Policy):

@@ -15,13 +15,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from mpcil.core.track import Track
 from mpcil.mpc import MPCLayer
 from mpcil.policies.base import Policy, layer_options
 from mpcil.policies.fast_step import NumpyStep, runs_in_numpy
-from mpcil.track import Track
 
 if TYPE_CHECKING:
-    from mpcil.rollout import RecordedMPC
+    from mpcil.sim.rollout import RecordedMPC
 
 
 class MPCPolicy(Policy):

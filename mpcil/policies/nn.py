@@ -1,6 +1,6 @@
 """``policy=nn``: the neural-network baseline (paper sec. 4.5).
 
-chi (9 features, :mod:`mpcil.features`) -> 4 dense layers with hidden sizes 64, 32, 16 and ReLU
+chi (9 features, :mod:`mpcil.core.features`) -> 4 dense layers with hidden sizes 64, 32, 16 and ReLU
 -> the steering angle. The network's output is multiplied by a fixed ``ACTION_SCALE`` so that
 it works with numbers of order one (lane keeping on the paper road needs ~0.01 rad).
 """
@@ -14,7 +14,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from mpcil.features import N_FEATURES, features
+from mpcil.core.features import N_FEATURES, features
+from mpcil.core.track import Track
 from mpcil.policies.base import Policy
 from mpcil.policies.fast_step import (
     FeatureStep,
@@ -23,12 +24,11 @@ from mpcil.policies.fast_step import (
     compiled_mlp,
     runs_in_numpy,
 )
-from mpcil.track import Track
 
 if TYPE_CHECKING:
-    from mpcil.features_c import CompiledFeatures
-    from mpcil.mlp_c import CompiledMLP
-    from mpcil.rollout import RecordedMPC
+    from mpcil.core.features_c import CompiledFeatures
+    from mpcil.policies.mlp_c import CompiledMLP
+    from mpcil.sim.rollout import RecordedMPC
 
 HIDDEN: tuple[int, ...] = (64, 32, 16)
 ACTION_SCALE: float = 0.01
@@ -219,7 +219,7 @@ class NNPolicy(Policy):
         return parameter_count((N_FEATURES, *check_hidden(hidden), 1))
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
-        """Steering angle from the road features (:func:`mpcil.features.features`).
+        """Steering angle from the road features (:func:`mpcil.core.features.features`).
 
         Args:
             s: canonical states (B, 5).
@@ -265,7 +265,7 @@ class NNPolicy(Policy):
 
 class FeatureNetStep(FeatureStep):
     """One forward step of the NN policy in numpy: the features in C written into the input of
-    its network, the whole network and the action scale in C (:class:`mpcil.mlp_c.CompiledMLP`),
+    its network, the whole network and the action scale in C (:class:`mpcil.policies.mlp_c.CompiledMLP`),
     the ops of ``policy(s)`` (paper sec. 4.5) to rounding.
 
     Args:

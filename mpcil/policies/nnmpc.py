@@ -20,7 +20,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from mpcil.features import D_SCALE, N_FEATURES, PHI_SCALE, features, features_numpy
+from mpcil.core.features import D_SCALE, N_FEATURES, PHI_SCALE, features, features_numpy
+from mpcil.core.track import Track
 from mpcil.mpc import MPCLayer
 from mpcil.policies.base import Policy, layer_options
 from mpcil.policies.fast_step import (
@@ -39,12 +40,11 @@ from mpcil.policies.nn import (
     mlp,
     parameter_count,
 )
-from mpcil.track import Track
 
 if TYPE_CHECKING:
-    from mpcil.features_c import CompiledFeatures
-    from mpcil.mlp_c import CompiledMLP
-    from mpcil.rollout import RecordedMPC
+    from mpcil.core.features_c import CompiledFeatures
+    from mpcil.policies.mlp_c import CompiledMLP
+    from mpcil.sim.rollout import RecordedMPC
 
 
 class NNMPCPolicy(Policy):
@@ -200,8 +200,8 @@ class NNMPCPolicy(Policy):
 
 class SetpointStep(FeatureStep):
     """One forward step of an NN-MPC policy in numpy: the features in one C call
-    (:class:`mpcil.features_c.CompiledFeatures`, else :func:`mpcil.features.features_numpy`),
-    the setpoint network and its scale in one C call (:class:`mpcil.mlp_c.CompiledMLP`, else
+    (:class:`mpcil.core.features_c.CompiledFeatures`, else :func:`mpcil.core.features.features_numpy`),
+    the setpoint network and its scale in one C call (:class:`mpcil.policies.mlp_c.CompiledMLP`, else
     torch), ``theta = (d_bar, phi_bar, log W_u)`` and the recorder's solve (paper sec. 3.3).
     The numbers of ``policy(s)`` to rounding.
 
@@ -273,7 +273,7 @@ class SetpointStep(FeatureStep):
     def replay(self, states: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
         """The backward's step 1 for all visited ``states`` (T*B, nx), in the recorder's replay
         mode: ``u = policy(states)`` with the graph from the network's inputs on (chi as
-        recorded by the forward: the same numbers :func:`mpcil.features.features` gives), and
+        recorded by the forward: the same numbers :func:`mpcil.core.features.features` gives), and
         ``K = d sum(u) / d states`` (T*B, nx) as autograd computes it through the features,
         whose part is :meth:`features_vjp`. Autograd sums three gradients into ``states``: the
         MPC's ``d u0 / d x0`` and the zero-filled ones of the two slices of the features

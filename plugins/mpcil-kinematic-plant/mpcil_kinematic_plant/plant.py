@@ -39,9 +39,9 @@ import math
 
 import numpy as np
 
+from mpcil.core.track import Track
+from mpcil.core.vehicle import DT, V_X
 from mpcil.plants import Plant
-from mpcil.track import Track
-from mpcil.vehicle import DT, V_X
 
 __all__ = ["INTERNAL_STATES", "KinematicPlant"]
 

@@ -42,7 +42,8 @@ def numeric_environment() -> dict[str, Any]:
     """
     import torch
 
-    from mpcil import features_c, mlp_c
+    from mpcil.core import features_c
+    from mpcil.policies import mlp_c
 
     config = torch.__config__.show()
     blas = next(

@@ -10,7 +10,7 @@ after the last job sets the parent's status from what each job of this launch di
 writes ``<job dir>/mpcil_job.json``), logs Table 1, Figure 3 and the findings report
 (:mod:`mpcil.findings`) to the parent and prints one line. A failure to reach the store there is fatal with one ``error:`` line.
 A sweeper's search (Optuna) also gets its best trial tagged on the parent and printed, and
-Table 1 and the findings only when it sampled the row presets (:mod:`mpcil.search`).
+Table 1 and the findings only when it sampled the row presets (:mod:`mpcil.app.search`).
 
 :class:`JobContext` and :func:`run_job` are one job's part: claim the config hash (a lease with
 a heartbeat, so a concurrent identical job waits instead of duplicating it), print a labelled
@@ -36,8 +36,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from mpcil.search import Search, best_line, best_trial, search_of, tag_best
-from mpcil.store import results_commands
+from mpcil.app.search import Search, best_line, best_trial, search_of, tag_best
 from mpcil.tracking import (
     JOB_FILE,
     PARENT_ENV,
@@ -53,6 +52,7 @@ from mpcil.tracking import (
     write_job_file,
     write_parent_file,
 )
+from mpcil.tracking.store import results_commands
 
 __all__ = [
     "MLflowSweepCallback",
@@ -167,11 +167,11 @@ def close_sweep(
     search: Search | None = None,
 ) -> str:
     """Set the parent's status from this launch's jobs, log Table 1, Figure 3 and the findings,
-    and describe the experiment and the parent with links to them (:mod:`mpcil.mlflow_ui`).
+    and describe the experiment and the parent with links to them (:mod:`mpcil.report.mlflow_ui`).
 
     Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed
     (the line lists them), KILLED if interrupted or a job left no record, else FINISHED.
-    A sweeper's ``search`` gets its best trial tagged and printed (:mod:`mpcil.search`), and
+    A sweeper's ``search`` gets its best trial tagged and printed (:mod:`mpcil.app.search`), and
     Table 1 and the findings only if it sampled the experiment presets.
     """
     jobs = read_job_files(sweep_dir)
@@ -229,7 +229,7 @@ def close_sweep(
                 flush=True,
             )
         try:  # the MLflow UI's way in: descriptions linking to Table 1 and the rows
-            from mpcil.mlflow_ui import describe_sweep, table1_page
+            from mpcil.report.mlflow_ui import describe_sweep, table1_page
 
             describe_sweep(tracker, info["run_id"])
             page = table1_page(tracker, info["run_id"], str(info["uri"]))

@@ -1,6 +1,6 @@
 """A CasADi function compiled to C that evaluates several samples per SIMD instruction.
 
-:class:`mpcil.casadi_c.BatchFunction` compiles the C CasADi generates, which is scalar: one
+:class:`mpcil.native.casadi_c.BatchFunction` compiles the C CasADi generates, which is scalar: one
 sample per call, one value per operation. :class:`SimdBatchFunction` instead writes C from the
 function's SX instruction list (``Function.instruction_id``, ``instruction_input``,
 ``instruction_output``, ``instruction_constant``), in CasADi's order, with every work variable
@@ -39,7 +39,7 @@ from typing import Any
 
 import casadi as ca
 
-from mpcil.casadi_c import CFLAGS, BatchFunction
+from mpcil.native.casadi_c import CFLAGS, BatchFunction
 
 ISA_FLAGS = {8: ("-mavx512f",), 4: ("-mavx2",)}
 """Compiler flags per vector width."""
@@ -75,7 +75,7 @@ _DRIVER: str | None = None
 def _driver_source() -> str:
     global _DRIVER
     if _DRIVER is None:
-        _DRIVER = resources.files("mpcil").joinpath("csrc/casadi_simd.c").read_text()
+        _DRIVER = resources.files("mpcil.native").joinpath("csrc/casadi_simd.c").read_text()
     return _DRIVER
 
 

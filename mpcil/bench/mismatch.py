@@ -1,8 +1,8 @@
 """How far the MPC model f is from a plant F: steady-state yaw gain, the human's lateral
 accelerations, and f's prediction error along a human lap (paper sec. 4.2; docs/plants.md).
 
-    python -m mpcil.plants.mismatch --plant pacejka
-    python -m mpcil.plants.mismatch --plant commonroad vehicle=bmw_320i   # plant options
+    python -m mpcil.bench.mismatch --plant pacejka
+    python -m mpcil.bench.mismatch --plant commonroad vehicle=bmw_320i   # plant options
 
 :func:`measure_mismatch` returns a :class:`Mismatch`; the CLI prints it as Markdown tables.
 
@@ -28,11 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from mpcil.model import MPCModel
+from mpcil.core.model import MPCModel
+from mpcil.core.track import Track
+from mpcil.core.vehicle import DT, V_X, VehicleParams
 from mpcil.plants import PLANTS, Plant, make_plant
 from mpcil.plants.bicycle import BicyclePlant
-from mpcil.track import Track
-from mpcil.vehicle import DT, V_X, VehicleParams
 
 A_Y_TARGETS = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
 """Lateral accelerations (m/s^2) of f at which the steady-state gains are compared."""
@@ -325,7 +325,7 @@ def _parse_option(text: str) -> tuple[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m mpcil.plants.mismatch", description=__doc__.split("\n\n")[0]
+        prog="python -m mpcil.bench.mismatch", description=__doc__.split("\n\n")[0]
     )
     ap.add_argument("--plant", default="pacejka", help=f"one of {', '.join(sorted(PLANTS))}")
     ap.add_argument("--laps", type=int, default=10, help="human laps (default 10)")

@@ -11,9 +11,9 @@ Prints a Markdown table; ``--json PATH`` writes all results.
                                           # no qp-torch
     python -m mpcil.bench --backends qp --batches 64 --configs delta_rate/setpoint/30
     python -m mpcil.bench --rollout       # one closed-loop step per policy, solve vs the rest
-                                          # (mpcil.bench_rollout; batches 1,10, 1 thread)
+                                          # (mpcil.bench.rollout; batches 1,10, 1 thread)
     python -m mpcil.bench --plants        # the plants' step time at batches 1,10 and the
-                                          # human's laps on them (mpcil.bench_plants;
+                                          # human's laps on them (mpcil.bench.plants;
                                           # --quick: no human laps)
 """
 
@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -30,29 +28,10 @@ from typing import Any
 
 import numpy as np
 
+from mpcil.bench.machine import machine
+
 DEFAULT_CONFIGS = ("delta/weights/30", "delta_rate/setpoint/30", "delta_rate/setpoint/9.72")
 BACKENDS = ("qp", "qp-torch", "casadi", "cvxpylayers")  # qp-torch: the qp backend's torch engine
-
-
-def machine() -> dict[str, Any]:
-    cpu = "unknown"
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    import torch
-
-    return {
-        "nproc": os.cpu_count(),
-        "cpu": cpu,
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "platform": platform.platform(),
-    }
 
 
 def parse_config(text: str) -> tuple[str, str, float]:
@@ -184,7 +163,7 @@ def make_layer(
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
-    from mpcil.track import Track
+    from mpcil.core.track import Track
 
     torch.set_num_threads(args.threads)
     track = Track.paper()
@@ -300,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--plants",
         action="store_true",
-        help="time the plants' step per batch size (mpcil.bench_plants)",
+        help="time the plants' step per batch size (mpcil.bench.plants)",
     )
     ap.add_argument(
         "--steps",
@@ -413,7 +392,7 @@ def _plant_threads(text: str) -> tuple[int, ...]:
 
 
 def _main_rollout(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    from mpcil import bench_rollout
+    from mpcil.bench import rollout as bench_rollout
 
     try:
         args.batches = [int(b) for b in args.batches.split(",") if b]
@@ -447,7 +426,7 @@ def _main_rollout(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
 
 
 def _main_plants(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    from mpcil import bench_plants
+    from mpcil.bench import plants as bench_plants
 
     try:
         batches = tuple(int(b) for b in args.batches.split(",") if b)
@@ -473,7 +452,3 @@ def _main_plants(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2)
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,12 +1,12 @@
 """Closed-loop simulation of a policy on a plant, plain or differentiable (paper sec. 3.4, 4.4).
 
 - :func:`closed_loop`: one lap for evaluation, from ``s0 = 0`` (centreline, sigma 0, at rest
-  laterally) to the road's end, recorded as a :class:`mpcil.trajectory.Trajectory`.
+  laterally) to the road's end, recorded as a :class:`mpcil.core.trajectory.Trajectory`.
 - :func:`simulate`: the same loop for a batch of start states, no autograd graph.
 - :func:`differentiable_rollout`: the rollout that state cloning backpropagates through. Forward
   steps the black-box plant (numpy); backward multiplies by the MPC model's Jacobians
   ``A = df/dx``, ``B = df/du`` at the visited ``(s_t, a_t)`` (paper eq. 4, eq:bptt). The policy state
-  is the MPC model state (``mpcil.model.state_names(action)``): the first 5 observation columns
+  is the MPC model state (``mpcil.core.model.state_names(action)``): the first 5 observation columns
   for ``action="delta"`` and all 6 (delta included, integrated exactly by both) for
   ``"delta_rate"``. The forward loop builds no graph; the backward is batched over all the
   steps (the model's Jacobians in one call, the policy replayed once on all visited states, the
@@ -14,7 +14,7 @@
   numpy through its own hook (:meth:`mpcil.policies.Policy.numpy_step`, the contract
   :class:`mpcil.policies.fast_step.NumpyStep`); the rollout asks for it without knowing the
   policy's class. The built-in policies' steps run no torch operation per step (the features
-  and networks in C: :mod:`mpcil.features_c`, :mod:`mpcil.mlp_c`), and the NN-MPC and NN
+  and networks in C: :mod:`mpcil.core.features_c`, :mod:`mpcil.policies.mlp_c`), and the NN-MPC and NN
   backwards replay the network from the recorded features, their VJP in C
   (:meth:`mpcil.policies.nnmpc.SetpointStep.replay`,
   :meth:`mpcil.policies.nn.FeatureNetStep.replay`).
@@ -32,11 +32,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from mpcil.model import MPCModel
+from mpcil.core.model import MPCModel
+from mpcil.core.track import Track
+from mpcil.core.trajectory import Trajectory
+from mpcil.core.vehicle import DT
 from mpcil.plants.base import OBS_NAMES, Plant
-from mpcil.track import Track
-from mpcil.trajectory import Trajectory
-from mpcil.vehicle import DT
 
 if TYPE_CHECKING:
     from mpcil.policies.fast_step import NumpyStep

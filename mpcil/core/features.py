@@ -2,7 +2,7 @@
 
     chi_t = (d_t, phi_t, kappa(sigma_t), kappa(sigma_t + 5), ..., kappa(sigma_t + 30))
 
-9 features computed from the canonical state ``s`` (``mpcil.model.state_names``: sigma is
+9 features computed from the canonical state ``s`` (``mpcil.core.model.state_names``: sigma is
 column 2, d column 3, phi column 4) with the track's differentiable ``Track.kappa_torch``, so
 that state cloning can backpropagate through chi into the state. Each feature is divided by a
 fixed scale (below) so that the network sees numbers of order one on the paper's road.
@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from mpcil.track import Track
+from mpcil.core.track import Track
 
 LOOKAHEAD_M: tuple[float, ...] = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 """Arc-length offsets (m) at which the curvature is sampled ahead of the car."""

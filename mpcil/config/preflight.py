@@ -3,7 +3,7 @@
 ``python -m mpcil.run [-m] overrides...`` first composes every job the command would run, the
 way Hydra's basic sweeper expands them (``a=1,2 b=x,y`` -> 4 jobs, plus the sweeper params of
 the config, e.g. ``experiment=table1``'s rows), and validates each with
-:func:`mpcil.build.validate`. One bad job stops the launch with one line naming its overrides,
+:func:`mpcil.config.build.validate`. One bad job stops the launch with one line naming its overrides,
 before a parent MLflow run exists. Sweeps that a sweeper samples (optuna's ``interval(a, b)``)
 are checked at the ends of each range and at every listed choice.
 """
@@ -20,7 +20,7 @@ from typing import Any, cast
 
 from omegaconf import OmegaConf
 
-from mpcil.configcheck import ConfigError, did_you_mean
+from mpcil.config.check import ConfigError, did_you_mean
 
 __all__ = [
     "CONFIG_DIR",
@@ -34,7 +34,7 @@ __all__ = [
     "prints_config",
 ]
 
-CONFIG_DIR = Path(__file__).resolve().parent / "conf"
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
 """The primary config directory (``mpcil/conf``, the repository's ``conf/``)."""
 
 # Hydra flags after which the next argument is the flag's value, not an override
@@ -347,7 +347,7 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
     Raises:
         ConfigError: one line naming the job (its overrides) and the problem.
     """
-    from mpcil.build import validate
+    from mpcil.config.build import validate
 
     check_modes(argv)
     overrides, multirun, info = split_argv(argv)

@@ -1,13 +1,13 @@
 """CasADi functions compiled to C and evaluated over a batch in one call.
 
-The plants and the model's batched numbers (:mod:`mpcil.plants.pacejka`, :mod:`mpcil.model`)
+The plants and the model's batched numbers (:mod:`mpcil.plants.pacejka`, :mod:`mpcil.core.model`)
 are CasADi ``SX`` functions. Called through ``Function.map`` they run in CasADi's virtual machine;
 :class:`BatchFunction` instead compiles the code CasADi generates for the same function, with
-the batch driver ``mpcil/csrc/casadi_batch.c``, and calls it with ctypes on row-major numpy
+the batch driver ``mpcil/native/csrc/casadi_batch.c``, and calls it with ctypes on row-major numpy
 arrays. The operations are CasADi's, in its order, built without floating-point contraction
 (``-ffp-contract=off``), so the results equal the virtual machine's bit for bit (tested in
 tests/test_plants.py and tests/test_model.py). Libraries are cached like the MPC kernels
-(:func:`mpcil.mpc.cbuild.build_shared_library`, keyed by the source, compiler and flags).
+(:func:`mpcil.native.cbuild.build_shared_library`, keyed by the source, compiler and flags).
 Without a C compiler the virtual machine is used, with the same results.
 
 ``threads=k`` splits a batch into ``k`` contiguous row ranges evaluated concurrently, each by its
@@ -42,7 +42,7 @@ _INLINE_CALLS = {
 
 def inline_math(source: str) -> str:
     """CasADi's generated source with its helpers ``casadi_fmax``/``casadi_fmin``/``casadi_sq``
-    made ``static`` and the first two calling ``mpcil/csrc/casadi_math.h``'s inline versions of
+    made ``static`` and the first two calling ``mpcil/native/csrc/casadi_math.h``'s inline versions of
     ``fmax``/``fmin`` (the C library's result for every pair of inputs,
     tests/test_casadi_inline.py), so that the compiler inlines them.
 
@@ -67,7 +67,7 @@ def inline_math(source: str) -> str:
 
 
 def _math_header() -> str:
-    return resources.files("mpcil").joinpath("csrc/casadi_math.h").read_text()
+    return resources.files("mpcil.native").joinpath("csrc/casadi_math.h").read_text()
 
 
 _DRIVER: str | None = None
@@ -75,7 +75,7 @@ _LIBS: dict[str, Any] = {}
 _DPTR = ctypes.POINTER(ctypes.c_double)
 MIN_ROWS_PER_THREAD = 1
 """Row blocks a thread gets at least: ``B`` rows in blocks of ``row_block`` (1; the SIMD width
-in :class:`mpcil.casadi_simd.SimdBatchFunction`) run on ``min(threads, blocks //
+in :class:`mpcil.native.casadi_simd.SimdBatchFunction`) run on ``min(threads, blocks //
 MIN_ROWS_PER_THREAD)`` threads (at least one). Waking a helper costs about 10 us and a
 commonroad sample 65 us a step in scalar C, so one row already pays; a function much cheaper
 per row should keep ``threads=1``."""
@@ -84,7 +84,7 @@ per row should keep ``threads=1``."""
 def _driver_source() -> str:
     global _DRIVER
     if _DRIVER is None:
-        _DRIVER = resources.files("mpcil").joinpath("csrc/casadi_batch.c").read_text()
+        _DRIVER = resources.files("mpcil.native").joinpath("csrc/casadi_batch.c").read_text()
     return _DRIVER
 
 
@@ -198,7 +198,7 @@ class BatchFunction:
         self._tried = True
         if not compiled_enabled():
             return None
-        from mpcil.mpc.cbuild import build_shared_library
+        from mpcil.native.cbuild import build_shared_library
 
         for source, name, flags, options in self._library_builds():
             key = "\n".join([source, *flags])
@@ -213,7 +213,7 @@ class BatchFunction:
 
     def _library_builds(self) -> Iterator[tuple[str, str, tuple[str, ...], dict[str, Any]]]:
         """The libraries to try in turn, each ``(source, name, flags, options)``: the arguments
-        of :func:`mpcil.mpc.cbuild.build_shared_library`, made when reached (a subclass yields
+        of :func:`mpcil.native.cbuild.build_shared_library`, made when reached (a subclass yields
         its own first)."""
         name = self.fn.name()
         gen = ca.CodeGenerator(
@@ -315,7 +315,7 @@ class BatchFunction:
 
     def _row_edges(self, batch: int) -> list[int]:
         """Boundaries of the threads' contiguous row ranges, in whole blocks of ``row_block``
-        rows (1 here; a block of SIMD lanes in :class:`mpcil.casadi_simd.SimdBatchFunction`)."""
+        rows (1 here; a block of SIMD lanes in :class:`mpcil.native.casadi_simd.SimdBatchFunction`)."""
         block = self.row_block
         blocks = -(-batch // block)
         parts = max(1, min(self.threads, blocks // MIN_ROWS_PER_THREAD))

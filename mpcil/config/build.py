@@ -2,13 +2,13 @@
 
     cfg = compose("config", overrides=["experiment=row4_nnmpc_sl_rate"], return_hydra_config=True)
     validate(cfg)                 # ConfigError naming the key and what is accepted, or nothing
-    row = build_row(cfg)          # a mpcil.pipeline.Row of plain objects
+    row = build_row(cfg)          # a mpcil.experiment.pipeline.Row of plain objects
     run_row(row, tracker)
 
-Validation is the constructors' signatures (:mod:`mpcil.configcheck`) plus the few checks that
+Validation is the constructors' signatures (:mod:`mpcil.config.check`) plus the few checks that
 span groups (a policy's supported actions, a stage that needs NN setpoints, the MPC horizon a
 look-ahead gives, demonstrations long enough for one window). It runs before any MLflow run
-exists, for every job of a sweep (:mod:`mpcil.preflight`). This module and :mod:`mpcil.run` are
+exists, for every job of a sweep (:mod:`mpcil.config.preflight`). This module and :mod:`mpcil.run` are
 the only places that know Hydra; the library gets plain objects.
 """
 
@@ -26,7 +26,7 @@ from typing import Any, cast
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from mpcil.configcheck import (
+from mpcil.config.check import (
     ConfigError,
     Problem,
     Rule,
@@ -39,7 +39,7 @@ from mpcil.configcheck import (
     one_of,
     raise_first,
 )
-from mpcil.pipeline import Row
+from mpcil.experiment.pipeline import Row
 
 __all__ = [
     "ConfigError",
@@ -181,8 +181,8 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
 
 def lap_seconds() -> float:
     """One lap of the paper's road at the demonstrations' speed (s, rounded to 1 ns: 86.4)."""
-    from mpcil.track import Track
-    from mpcil.vehicle import V_X
+    from mpcil.core.track import Track
+    from mpcil.core.vehicle import V_X
 
     return round(float(Track.paper().length / V_X), 9)
 
@@ -396,9 +396,9 @@ def _stage_objectives(cfg: Any) -> dict[str, Any]:
 
 
 def _window_counts(lengths: list[int], seconds: float, overlap: float, closed_loop: bool) -> int:
-    """Windows the data module cuts (:class:`mpcil.datamodule.DemoDataModule`): CL windows
+    """Windows the data module cuts (:class:`mpcil.algos.datamodule.DemoDataModule`): CL windows
     hold one sample more than their steps."""
-    from mpcil.vehicle import DT
+    from mpcil.core.vehicle import DT
 
     steps = int(round(seconds / DT))
     stride = max(1, int(round(steps * (1.0 - overlap))))
@@ -499,7 +499,7 @@ def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> Any:
     _instantiate(cfg.budget, "budget")
     plant_cls = locate(str(cfg.plant._target_))
     if getattr(plant_cls, "cheap_to_build", False):
-        from mpcil.track import Track
+        from mpcil.core.track import Track
 
         _instantiate(cfg.plant, "plant", track=Track.paper())  # its own range checks
     elif callable(getattr(plant_cls, "check_options", None)):
@@ -608,7 +608,7 @@ def _limit_objects(node: Any, name: str, limits: Mapping[str, float]) -> dict[st
 
 
 def _check_file_windows(demos: Any, windows: Mapping[str, float]) -> None:
-    from mpcil.track import Track
+    from mpcil.core.track import Track
 
     try:
         laps = demos.load(Track.paper(), None, progress=False).laps
@@ -648,7 +648,7 @@ def plant_factory(option: str) -> tuple[functools.partial, list[str]]:
     """The plant of the app's ``plant=<option>``: a factory ``factory(track=..., **params)``
     and the keys of its config node (``params`` override them).
 
-    The option is composed as the app composes it (:func:`mpcil.preflight.compose_job`), so
+    The option is composed as the app composes it (:func:`mpcil.config.preflight.compose_job`), so
     every option on the config search path is one: mpcil's, a plugin package's (a Hydra
     search-path plugin) and a ``hydra.searchpath`` directory's alike.
 
@@ -663,7 +663,7 @@ def plant_factory(option: str) -> tuple[functools.partial, list[str]]:
         ConfigError: no such option (one line naming the options there are), or a node that
             does not build.
     """
-    from mpcil.preflight import compose_job
+    from mpcil.config.preflight import compose_job
 
     cfg = compose_job([f"plant={option}"])
     factory = _instantiate(cfg.plant, "plant", _partial_=True)
@@ -678,7 +678,7 @@ def build_row(
     """Validate ``cfg`` and instantiate its row (the policy stays a factory: it is built
     after the demonstrations, which the Human row's policy needs)."""
     demos = _validate(cfg, base_dir)
-    from mpcil.track import Track
+    from mpcil.core.track import Track
 
     limits = check_limits(cfg)
     ch = dict(choices or choices_of(cfg))
@@ -712,7 +712,7 @@ def build_row(
 
 def _failure_share(cfg: Any) -> float | None:
     """``tracking.max_mpc_failure_share`` (default 5 %; null: no limit)."""
-    from mpcil.pipeline import MAX_MPC_FAILURE_SHARE
+    from mpcil.experiment.pipeline import MAX_MPC_FAILURE_SHARE
 
     node = cfg.get("tracking") if hasattr(cfg, "get") else None
     if node is None or "max_mpc_failure_share" not in node:

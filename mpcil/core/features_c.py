@@ -1,12 +1,12 @@
 """The NN-MPC and NN policies' features chi evaluated in C: the closed loop's path of record.
 
-A recorded closed-loop rollout (:func:`mpcil.rollout.numpy_step`) computes chi
-(:mod:`mpcil.features`, paper sec. 4.5) once per time step on a small batch: in numpy that is
+A recorded closed-loop rollout (:func:`mpcil.sim.rollout.numpy_step`) computes chi
+(:mod:`mpcil.core.features`, paper sec. 4.5) once per time step on a small batch: in numpy that is
 about ten array operations and one torch sum, some 15 us at batch 10. :class:`CompiledFeatures`
-computes it in one call of ``mpcil/csrc/features.c``, IEEE operations in a fixed order (torch's
+computes it in one call of ``mpcil/native/csrc/features.c``, IEEE operations in a fixed order (torch's
 operations in torch's order, the sum over the curvature knots in the order of torch's CPU sum
 kernel for a row of doubles), so its bits do not depend on the CPU. Wherever the library
-builds the rollout uses it; :func:`mpcil.features.features_numpy` is the fallback without a C
+builds the rollout uses it; :func:`mpcil.core.features.features_numpy` is the fallback without a C
 compiler or with ``MPCIL_CASADI_C=0``. :meth:`CompiledFeatures.agrees_with_torch` checks the
 build against torch to rounding; :meth:`CompiledFeatures.matches_torch` reports whether the
 two are also equal bit for bit (they are on the AMD and Intel hosts measured).
@@ -20,9 +20,9 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from mpcil.features import LOOKAHEAD_M, N_FEATURES, _constants, features
-from mpcil.lazy_library import ShippedLibrary
-from mpcil.track import Track
+from mpcil.core.features import LOOKAHEAD_M, N_FEATURES, _constants, features
+from mpcil.core.track import Track
+from mpcil.native.lazy_library import ShippedLibrary
 
 CFLAGS = (
     "-O2",
@@ -41,13 +41,13 @@ AGREEMENT_TOL = 1e-12
 :meth:`CompiledFeatures.agrees_with_torch`: a check of the build, not of the bits."""
 
 MAX_OFFSETS = 16
-"""``MPCIL_FEATURES_MAX_OFFSETS`` of ``mpcil/csrc/features.h``."""
+"""``MPCIL_FEATURES_MAX_OFFSETS`` of ``mpcil/native/csrc/features.h``."""
 MAX_KNOTS = 255
 """``MPCIL_FEATURES_MAX_KNOTS``: the C sum is torch's for rows of fewer than 256 values."""
 
 
 class FeatureSpec(ctypes.Structure):
-    """``mpcil_features`` of ``mpcil/csrc/features.h``: sizes and the road's tables."""
+    """``mpcil_features`` of ``mpcil/native/csrc/features.h``: sizes and the road's tables."""
 
     _fields_ = [
         ("nx", ctypes.c_int),
@@ -79,7 +79,7 @@ C_LIBRARY = ShippedLibrary(
     fallback="numpy computes the features (equal to rounding)",
     per_cpu=False,
 )
-"""``mpcil/csrc/features.c``: build (``C_LIBRARY.build``), load (``C_LIBRARY.open``)."""
+"""``mpcil/native/csrc/features.c``: build (``C_LIBRARY.build``), load (``C_LIBRARY.open``)."""
 library = C_LIBRARY.library
 """The loaded library, built on first use; None without a compiler or with
 ``MPCIL_CASADI_C=0``."""
@@ -87,7 +87,7 @@ library = C_LIBRARY.library
 
 class CompiledFeatures:
     """chi (B, 9) of float64 states (B, nx) on ``track``, normalised, as numpy arrays: the
-    numbers of :func:`mpcil.features.features` (checked by :meth:`agrees_with_torch`).
+    numbers of :func:`mpcil.core.features.features` (checked by :meth:`agrees_with_torch`).
 
     Args:
         track: the road (its curvature knots; at most :data:`MAX_KNOTS`).
@@ -151,7 +151,7 @@ class CompiledFeatures:
 
     def prepared(self, batch: int, out: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
         """chi for a loop that computes it on ``batch`` states many times, written straight
-        into ``out`` (for example the input buffer of :meth:`mpcil.mlp_c.CompiledMLP.prepared`):
+        into ``out`` (for example the input buffer of :meth:`mpcil.policies.mlp_c.CompiledMLP.prepared`):
         the same numbers as calling this object, without its per-call checks.
 
         Args:
@@ -189,7 +189,7 @@ class CompiledFeatures:
     def vjp(self, s: np.ndarray, g_chi: np.ndarray) -> np.ndarray:
         """``d/d(sigma, d, phi) sum(g_chi * chi(s))`` (B, 3) for states ``s`` (B, nx) and
         cotangents ``g_chi`` (B, 9), float64, as torch's autograd computes it through
-        :func:`mpcil.features.features` (checked by :meth:`vjp_agrees_with_torch`); the other
+        :func:`mpcil.core.features.features` (checked by :meth:`vjp_agrees_with_torch`); the other
         columns of ``s`` get no gradient from chi. Autograd returns each column plus ``+0.0``
         (it sums the zero-filled gradients of the two slices of ``s``, which turns a ``-0.0``
         into ``0.0``); this is the value before that sum."""
@@ -294,7 +294,7 @@ class CompiledFeatures:
         return out
 
     def agrees_with_torch(self, batch: int, trials: int = 4) -> bool:
-        """Does the C result equal :func:`mpcil.features.features` to rounding for batches of
+        """Does the C result equal :func:`mpcil.core.features.features` to rounding for batches of
         ``batch`` states (within :data:`AGREEMENT_TOL` of the largest magnitude, checked once
         per batch size)? A check of the build, not of the bits.
 
@@ -318,7 +318,7 @@ class CompiledFeatures:
         return self._agrees[batch]
 
     def matches_torch(self, batch: int, trials: int = 4) -> bool:
-        """Is the C result bit-identical to :func:`mpcil.features.features` for batches of
+        """Is the C result bit-identical to :func:`mpcil.core.features.features` for batches of
         ``batch`` states (random states along the whole road, before and after each knot,
         checked once per batch size)? Reported by the tests; the rollout does not depend on it.
 

@@ -3,7 +3,7 @@
 A closed-loop rollout evaluates the network of ``policy=nn`` and ``policy=nnmpc`` (paper sec.
 4.5) once per time step on a small batch, where each torch operation costs more in dispatch
 than in arithmetic. :class:`CompiledMLP` runs the whole network, and the fixed output scale, in
-one call of ``mpcil/csrc/mlp_forward.c``, reading the parameters in place (an optimiser step
+one call of ``mpcil/native/csrc/mlp_forward.c``, reading the parameters in place (an optimiser step
 is seen at the next call). Every output is the fused multiply-add chain over the inputs in
 order, then plus the bias: IEEE operations in a fixed order, so the result is the same bits on
 every x86-64 CPU, whatever BLAS torch was built with. Wherever the library builds, the rollout
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from mpcil.lazy_library import ShippedLibrary
+from mpcil.native.lazy_library import ShippedLibrary
 
 CFLAGS = (
     "-O3",
@@ -45,11 +45,11 @@ AGREEMENT_TOL = 1e-12
 build or layout is off by far more."""
 
 MAX_LAYERS = 8
-"""``MPCIL_MLP_MAX_LAYERS`` of ``mpcil/csrc/mlp_forward.h``."""
+"""``MPCIL_MLP_MAX_LAYERS`` of ``mpcil/native/csrc/mlp_forward.h``."""
 
 
 class MLPSpec(ctypes.Structure):
-    """``mpcil_mlp`` of ``mpcil/csrc/mlp_forward.h``: sizes and parameter addresses."""
+    """``mpcil_mlp`` of ``mpcil/native/csrc/mlp_forward.h``: sizes and parameter addresses."""
 
     _fields_ = [
         ("n_layers", ctypes.c_int),
@@ -75,7 +75,7 @@ C_LIBRARY = ShippedLibrary(
     fallback="torch evaluates the network (equal to rounding)",
     per_cpu=True,
 )
-"""``mpcil/csrc/mlp_forward.c``: build (``C_LIBRARY.build``), load (``C_LIBRARY.open``)."""
+"""``mpcil/native/csrc/mlp_forward.c``: build (``C_LIBRARY.build``), load (``C_LIBRARY.open``)."""
 library = C_LIBRARY.library
 """The loaded library, built on first use; None without a compiler or with
 ``MPCIL_CASADI_C=0``."""

@@ -8,7 +8,7 @@
 The steps (paper sec. 4): track -> plant -> demonstrations (cached) -> windows -> policy ->
 training stages -> one closed-loop lap from s0 = 0 -> metrics -> artifacts. The Human row is a
 policy like the others: it trains nothing and its laps are the demonstrations'. No Hydra here:
-the app builds a :class:`Row` from the composed config (:func:`mpcil.build.build_row`).
+the app builds a :class:`Row` from the composed config (:func:`mpcil.config.build.build_row`).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from mpcil.configcheck import ConfigError
+from mpcil.config.check import ConfigError
 
 __all__ = [
     "ConfigError",
@@ -53,7 +53,7 @@ class MPCFailureError(ValueError):
 class Row:
     """Everything one row (one MLflow run) is made of, as plain objects (paper sec. 4).
 
-    The app (:mod:`mpcil.run`, via :mod:`mpcil.build`) instantiates them from the config; a
+    The app (:mod:`mpcil.run`, via :mod:`mpcil.config.build`) instantiates them from the config; a
     Python user can build one by hand.
 
     Attributes:
@@ -155,7 +155,7 @@ def prepare(row: Row) -> Prepared:
 
     Bad demonstration files raise here, before a run is recorded.
     """
-    from mpcil.track import Track
+    from mpcil.core.track import Track
 
     t0 = time.perf_counter()
     track = row.track if row.track is not None else Track.paper()
@@ -297,9 +297,9 @@ def _rollout_frame(rollouts: list[Any]) -> Any:
 
 
 def _provenance() -> dict[str, Any]:
-    from mpcil.numerics import numeric_environment
-    from mpcil.plugins import installed
     from mpcil.tracking import git_info, library_versions
+    from mpcil.tracking.numerics import numeric_environment
+    from mpcil.tracking.plugins import installed
 
     return {
         "git": git_info(),
@@ -316,7 +316,7 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
     import pandas as pd
     import torch
 
-    from mpcil.figures import human_band, plot_lateral_deviation
+    from mpcil.report.figures import human_band, plot_lateral_deviation
 
     row, demos = result.row, prepared.demos
     replay = result.policy is None  # the Human row: the demonstrations' own laps

@@ -1,8 +1,8 @@
 """A compiled helper library built and loaded on first use, once per process.
 
-The closed-loop C paths (:mod:`mpcil.features_c`, :mod:`mpcil.mlp_c`) each compile one shared
-library (:func:`mpcil.mpc.cbuild.build_shared_library`) and load it with ctypes
-(:func:`mpcil.mpc.cbuild.load_library`). :class:`LazyLibrary` is their common memo: the first
+The closed-loop C paths (:mod:`mpcil.core.features_c`, :mod:`mpcil.policies.mlp_c`) each compile one shared
+library (:func:`mpcil.native.cbuild.build_shared_library`) and load it with ctypes
+(:func:`mpcil.native.cbuild.load_library`). :class:`LazyLibrary` is their common memo: the first
 call builds and opens it, every later call returns the same ``ctypes.CDLL``, or ``None`` where
 it could not be built (no C compiler) or ``MPCIL_CASADI_C=0`` turns compilation off (then the
 caller's numpy or torch path is used, with the same numbers). :class:`ShippedLibrary`
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
 
-from mpcil.casadi_c import compiled_enabled
+from mpcil.native.casadi_c import compiled_enabled
 
 
 class LazyLibrary:
@@ -47,7 +47,7 @@ class LazyLibrary:
 
 @dataclass(frozen=True)
 class ShippedLibrary:
-    """A C library shipped as ``mpcil/csrc/<stem>.c`` with its header ``<stem>.h``, whose
+    """A C library shipped as ``mpcil/native/csrc/<stem>.c`` with its header ``<stem>.h``, whose
     functions take a pointer to one typed struct (a ``ctypes.Structure`` that the header
     declares too): how to build it, open it and check the struct's layout, and, as
     :attr:`library`, the process's copy of it (:class:`LazyLibrary`).
@@ -78,13 +78,13 @@ class ShippedLibrary:
 
     def sources(self) -> dict[str, str]:
         """The C file and its header, by file name."""
-        root = resources.files("mpcil").joinpath("csrc")
+        root = resources.files("mpcil.native").joinpath("csrc")
         names = (f"{self.stem}.c", f"{self.stem}.h")
         return {name: root.joinpath(name).read_text() for name in names}
 
     def python_layout(self) -> list[int]:
         """``sizeof`` and the field offsets of :attr:`spec` as ctypes lays it out."""
-        from mpcil.mpc.cbuild import struct_layout
+        from mpcil.native.cbuild import struct_layout
 
         return struct_layout(self.spec)
 
@@ -95,7 +95,7 @@ class ShippedLibrary:
             cflags: other flags than :attr:`cflags` (a test adds ``-Werror``).
             directory: another cache directory.
         """
-        from mpcil.mpc.cbuild import build_shared_library, cpu_signature
+        from mpcil.native.cbuild import build_shared_library, cpu_signature
 
         files = self.sources()
         return build_shared_library(
@@ -104,7 +104,7 @@ class ShippedLibrary:
             self.cflags if cflags is None else cflags,
             extra_key=(cpu_signature(),) if self.per_cpu else (),
             directory=directory,
-            what=f"{self.what} (mpcil/csrc/{self.stem}.c)",
+            what=f"{self.what} (mpcil/native/csrc/{self.stem}.c)",
             fallback=self.fallback,
             stacklevel=4,
             includes={f"{self.stem}.h": files[f"{self.stem}.h"]},
@@ -113,7 +113,7 @@ class ShippedLibrary:
     def open(self, path: Any) -> Any:
         """Load the library at ``path``, declare :attr:`functions` and check that the C struct's
         layout is :meth:`python_layout` (``RuntimeError`` if not)."""
-        from mpcil.mpc.cbuild import load_library
+        from mpcil.native.cbuild import load_library
 
         return load_library(
             path, self.stem, self.functions, self.layout_symbol, self.python_layout()

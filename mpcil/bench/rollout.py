@@ -5,9 +5,9 @@ For every policy of Table 1 (``nn``/delta, ``mpc``/delta, ``nnmpc``/delta, ``nnm
 at 30 m and 9.72 m) on the default ``pacejka`` plant and every batch size it measures, in one run
 and interleaved, the median over repeats of the time per step of
 
-- **fwd**: :func:`mpcil.rollout.simulate` under ``no_grad`` (what an evaluation lap pays);
+- **fwd**: :func:`mpcil.sim.rollout.simulate` under ``no_grad`` (what an evaluation lap pays);
 - **fwd+bwd**: what state cloning runs (:class:`mpcil.algos.sc.StateCloning`): the loss over a
-  :func:`mpcil.rollout.differentiable_rollout` and its ``backward()`` (BPTT with the model's
+  :func:`mpcil.sim.rollout.differentiable_rollout` and its ``backward()`` (BPTT with the model's
   Jacobians, paper eq. 4, eq:bptt).
 
 The **solve** share is the wall time spent inside the MPC backend's ``solve`` and ``vjp`` (the
@@ -123,7 +123,7 @@ class RolloutTiming:
     def once(self, keep: bool = True) -> None:
         import torch
 
-        from mpcil.rollout import simulate
+        from mpcil.sim.rollout import simulate
 
         policy = self.policy
         policy.mpc_failures()
@@ -191,7 +191,7 @@ def step_path(policy: Any, batch: int) -> str:
     Returns:
         A short description, e.g. ``C features, C network``.
     """
-    from mpcil import rollout
+    from mpcil.sim import rollout
 
     layer = getattr(policy, "mpc", None)
     recorder = rollout.RecordedMPC(layer) if layer is not None else None
@@ -202,10 +202,10 @@ def step_path(policy: Any, batch: int) -> str:
 def run(args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
-    from mpcil.bench import machine
+    from mpcil.bench.machine import machine
+    from mpcil.core.track import Track
     from mpcil.plants import make_plant
     from mpcil.policies import make_policy
-    from mpcil.track import Track
 
     torch.set_num_threads(args.threads)
     track = Track.paper()

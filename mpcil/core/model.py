@@ -17,9 +17,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from mpcil.casadi_c import BatchFunction
-from mpcil.track import Track
-from mpcil.vehicle import DT, V_X, VehicleParams
+from mpcil.core.track import Track
+from mpcil.core.vehicle import DT, V_X, VehicleParams
+from mpcil.native.casadi_c import BatchFunction
 
 ACTIONS = ("delta", "delta_rate")
 BASE_STATES = ("beta", "yaw_rate", "sigma", "d", "phi")
@@ -156,7 +156,7 @@ class MPCModel:
         return state
 
     def _batch_function(self, which: str) -> BatchFunction:
-        """The step or the Jacobians compiled to C (:mod:`mpcil.casadi_c`; the same numbers as
+        """The step or the Jacobians compiled to C (:mod:`mpcil.native.casadi_c`; the same numbers as
         the mapped CasADi functions, bit for bit), outputs densified."""
         if which not in self._compiled:
             x = ca.SX.sym("x", self.nx)

@@ -26,9 +26,9 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from mpcil.model import check_action, state_names
+from mpcil.core.model import check_action, state_names
+from mpcil.core.vehicle import DT
 from mpcil.plants.base import OBS_NAMES
-from mpcil.vehicle import DT
 
 OL_SECONDS = 2.0
 CL_SECONDS = 10.0

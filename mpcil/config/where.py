@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 
-from mpcil.configcheck import did_you_mean
+from mpcil.config.check import did_you_mean
 
 __all__ = ["ALWAYS_KNOWN", "check_where"]
 

@@ -65,7 +65,7 @@ def entry_point_plugins() -> dict[str, dict[str, Any]]:
 
 
 def _mpcil_groups() -> set[str]:
-    from mpcil.preflight import CONFIG_DIR
+    from mpcil.config.preflight import CONFIG_DIR
 
     return {p.name for p in CONFIG_DIR.iterdir() if p.is_dir() and p.name not in _NOT_GROUPS}
 

@@ -72,9 +72,9 @@ def human_laps(
     (``*/package``: one lap, once: it costs seconds per lap)."""
     import warnings
 
+    from mpcil.core.track import Track
     from mpcil.human.driver import HumanDriver
     from mpcil.plants import make_plant
-    from mpcil.track import Track
 
     track = Track.paper()
     with warnings.catch_warnings():  # plants without a calibration borrow pacejka's
@@ -122,8 +122,8 @@ def run(
     """Median wall and CPU time per step (us) for each (plant, batch), the batch ratios and
     (``human``) the CPU time of the human's laps on each plant; ``plant_threads``: extra
     ``commonroad threads=t`` cases."""
-    from mpcil.bench import machine
-    from mpcil.track import Track
+    from mpcil.bench.machine import machine
+    from mpcil.core.track import Track
 
     if any(isinstance(t, bool) or not isinstance(t, int) or t < 1 for t in plant_threads):
         raise ValueError(f"plant threads must be integers >= 1, got {list(plant_threads)}")

@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from mpcil.model import state_names
-from mpcil.vehicle import DT
+from mpcil.core.model import state_names
+from mpcil.core.vehicle import DT
 
 SIGNALS = ("t", "beta", "yaw_rate", "sigma", "d", "phi", "delta", "a_y")
 
@@ -67,7 +67,7 @@ class Trajectory:
         return np.concatenate([rate, rate[-1:]]) if rate.size else np.zeros(1)
 
     def states(self, action: str) -> np.ndarray:
-        """Canonical state matrix ``(T, nx)`` for ``action`` (``mpcil.model.state_names``)."""
+        """Canonical state matrix ``(T, nx)`` for ``action`` (``mpcil.core.model.state_names``)."""
         return np.stack([getattr(self, n) for n in state_names(action)], axis=1)
 
     def actions(self, action: str) -> np.ndarray:

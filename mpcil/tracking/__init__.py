@@ -51,7 +51,7 @@ __all__ = [
     "read_job_files",
     "Tracker",
     "TrackedRun",
-    "CurveLogger",  # noqa: F822 - provided by __getattr__ (imported on first use)
+    "CurveLogger",
     "resolve_uri",
     "config_hash",
     "sweep_key",
@@ -81,7 +81,7 @@ TAG_EXPERIMENT_KIND = "mlflow.experimentKind"
 EXPERIMENT_KIND_TRAINING = "custom_model_development"
 """Its value for training runs (the UI's "Machine learning" / "Model training" kind); untagged,
 the UI guesses the kind. MLflow 3.18's per-browser "GenAI | Model training" switch takes
-precedence over the tag: :mod:`mpcil.mlflow_ui`'s links set that mode themselves."""
+precedence over the tag: :mod:`mpcil.report.mlflow_ui`'s links set that mode themselves."""
 HEARTBEAT_INTERVAL = 5.0
 """Seconds between two heartbeats of a live run."""
 HEARTBEAT_TIMEOUT = 60.0
@@ -413,7 +413,7 @@ def _quiet_mlflow_logs() -> None:
 
 
 class TrackedRun:
-    """One MLflow run written through a client with retries (what :mod:`mpcil.pipeline` logs to)."""
+    """One MLflow run written through a client with retries (what :mod:`mpcil.experiment.pipeline` logs to)."""
 
     def __init__(self, client: Any, run_id: str) -> None:
         self.client = client
@@ -954,7 +954,7 @@ def __getattr__(name: str) -> Any:
     """``CurveLogger`` is imported on first use: Lightning's loggers take seconds to import,
     which ``--help``, ``--cfg`` and the table would otherwise pay."""
     if name == "CurveLogger":
-        from mpcil.curves import CurveLogger
+        from mpcil.tracking.curves import CurveLogger
 
         return CurveLogger
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
