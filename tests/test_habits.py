@@ -35,7 +35,7 @@ PUBLIC_API = [
     "mpcil.policies.make_policy",
     "mpcil.policies.base.Policy",
     "mpcil.policies.base.Policy.act",
-    "mpcil.policies.base.Policy.rollouts",
+    "mpcil.policies.base.Policy.own_laps",
     "mpcil.policies.base.Policy.param_groups",
     "mpcil.policies.nn.NNPolicy",
     "mpcil.policies.nn.NNPolicy.forward",
@@ -45,7 +45,7 @@ PUBLIC_API = [
     "mpcil.policies.nnmpc.NNMPCPolicy.forward",
     "mpcil.policies.nnmpc.NNMPCPolicy.setpoints",
     "mpcil.policies.human.HumanPolicy",
-    "mpcil.policies.human.HumanPolicy.rollouts",
+    "mpcil.policies.human.HumanPolicy.own_laps",
     # the algorithms
     "mpcil.algos.bc.BehaviouralCloning.loss",
     "mpcil.algos.sl.SupervisedLearning.loss",

@@ -79,7 +79,7 @@ def test_human_replay():
     s = torch.tensor([[0, 0, mid, 0, 0, 0]], dtype=torch.float64)
     want = 0.5 * (lap.delta_rate[10] + lap.delta_rate[11])
     assert rate(s).item() == pytest.approx(want, rel=1e-12)
-    assert pol.rollouts() == demos.laps
+    assert pol.own_laps() == demos.laps
 
 
 @pytest.mark.parametrize("action", ["delta", "delta_rate"])

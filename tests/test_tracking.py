@@ -14,7 +14,6 @@ from mpcil.tracking import (
     TAG_HEARTBEAT,
     TAG_KIND,
     TAG_PARENT,
-    CurveLogger,
     Tracker,
     TrackingError,
     config_hash,
@@ -26,6 +25,7 @@ from mpcil.tracking import (
     with_retry,
     write_parent_file,
 )
+from mpcil.tracking.curves import CurveLogger
 
 
 # --------------------------------------------------------------------------- URIs

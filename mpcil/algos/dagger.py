@@ -24,7 +24,7 @@ Sizes come from the budget (``dagger_iterations``, ``dagger_epochs``, ``dagger_s
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -334,14 +334,27 @@ class DAgger:
         logger: Any = None,
         progress: bool = True,
         max_time: float | None = None,
+        *,
+        fit_stage: Callable[..., dict[str, Any]],
     ) -> tuple[dict[str, Any], dict[str, list[float]]]:
         """Run the DAgger iterations on ``policy`` (in place).
 
-        Returns the stage summary (with ``metrics``: ``dagger/labels``, ``dagger/iterations``,
-        ``dagger/label_gap``) and the per-epoch history (``dagger/train_loss``,
-        ``dagger/val_loss``; epochs counted over all iterations).
+        Args:
+            policy: the NN policy, trained in place.
+            datamodule: the demonstrations' windows (the aggregate starts from them).
+            logger: unused (the iterations log through the stage's history).
+            progress: show progress bars.
+            max_time: seconds left for the whole stage (None: no limit).
+            fit_stage: trains ``policy`` for one stage,
+                ``fit_stage(policy, name, epochs, max_batches, objective, datamodule, progress,
+                max_time)``; the stage runner (:func:`mpcil.algos.stages.fit`) passes it, so that
+                this module does not import the runner that imports it.
+
+        Returns:
+            The stage summary (with ``metrics``: ``dagger/labels``, ``dagger/iterations``,
+            ``dagger/label_gap``) and the per-epoch history (``dagger/train_loss``,
+            ``dagger/val_loss``; epochs counted over all iterations).
         """
-        from mpcil.algos.stages import Stage, fit
 
         if self.plant is None:
             raise RuntimeError("DAgger has no plant: bind(plant) before training")
@@ -379,14 +392,15 @@ class DAgger:
             d = np.abs(states[:, 3])
             added = aggregate.add(states, labels)
             remaining = None if max_time is None else max_time - (time.perf_counter() - t0)
-            out = fit(
+            out = fit_stage(
                 policy,
-                [Stage("dagger", epochs, self.max_batches, objective=AggregateBC())],
+                "dagger",
+                epochs,
+                self.max_batches,
+                AggregateBC(),
                 _AggregateData(aggregate, datamodule, batch, datamodule.seed + i),
-                plant,
-                logger=None,
-                progress=progress,
-                max_time=remaining,
+                progress,
+                remaining,
             )
             row = {
                 "dagger/labels": float(aggregate.n_labelled),

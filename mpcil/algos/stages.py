@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import logging
 import time
 import warnings
@@ -415,6 +416,25 @@ def _quiet_lightning():
             lg.setLevel(level)
 
 
+def _fit_one(
+    policy: Any,
+    name: str,
+    epochs: int,
+    max_batches: int | None,
+    objective: Any,
+    datamodule: Any,
+    progress: bool,
+    max_time: float | None,
+    *,
+    plant: Any,
+) -> dict[str, Any]:
+    """One stage of an interactive objective's own loop (DAgger's aggregated BC), by :func:`fit`."""
+    stage = Stage(name, epochs, max_batches, objective=objective)
+    return fit(
+        policy, [stage], datamodule, plant, logger=None, progress=progress, max_time=max_time
+    )
+
+
 def fit(
     policy: Any,
     stages: list[Stage],
@@ -461,7 +481,14 @@ def fit(
         objective = _objective(stage, plant)
         if getattr(objective, "interactive", False):  # runs its own loop (dagger)
             remaining = None if max_time is None else max_time - elapsed
-            summary, values = objective.run(policy, datamodule, logger, progress, remaining)
+            summary, values = objective.run(
+                policy,
+                datamodule,
+                logger,
+                progress,
+                remaining,
+                fit_stage=functools.partial(_fit_one, plant=plant),
+            )
             summaries.append(summary)
             history.update(values)
             continue

@@ -194,7 +194,9 @@ def step_path(policy: Any, batch: int) -> str:
     from mpcil.sim import rollout
 
     layer = getattr(policy, "mpc", None)
-    recorder = rollout.RecordedMPC(layer) if layer is not None else None
+    from mpcil.mpc.recorded import RecordedMPC
+
+    recorder = RecordedMPC(layer) if layer is not None else None
     step = rollout.numpy_step(policy, batch, recorder)
     return "torch" if step is None else str(step.path)
 

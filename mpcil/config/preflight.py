@@ -375,3 +375,31 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
                 raise _in_job(exc, i, jobs) from None
             raise
     return len(jobs)
+
+
+def plant_factory(option: str) -> tuple[functools.partial, list[str]]:
+    """The plant of the app's ``plant=<option>``: a factory ``factory(track=..., **params)``
+    and the keys of its config node (``params`` override them).
+
+    The option is composed as the app composes it (:func:`mpcil.config.preflight.compose_job`), so
+    every option on the config search path is one: mpcil's, a plugin package's (a Hydra
+    search-path plugin) and a ``hydra.searchpath`` directory's alike.
+
+    Args:
+        option: an option of the ``plant`` group, e.g. ``pacejka``.
+
+    Returns:
+        ``(factory, keys)``: the partial of the plant's class with the node's values, and the
+        node's keys (``_target_`` aside).
+
+    Raises:
+        ConfigError: no such option (one line naming the options there are), or a node that
+            does not build.
+    """
+    from mpcil.config.build import _instantiate
+
+    cfg = compose_job([f"plant={option}"])
+    factory = _instantiate(cfg.plant, "plant", _partial_=True)
+    if not isinstance(factory, functools.partial):
+        raise ConfigError(f"plant={option}: its _target_ must be a class that builds a plant")
+    return factory, [str(k) for k in cfg.plant if k != "_target_"]

@@ -25,10 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from mpcil.config.check import ConfigError
-
 __all__ = [
-    "ConfigError",
     "MAX_MPC_FAILURE_SHARE",
     "MPCFailureError",
     "Row",
@@ -208,7 +205,7 @@ def run_row(
         stages = make_stages(row.stages, row.budget)
         logger = None
         if tracker is not None:
-            from mpcil.tracking import CurveLogger
+            from mpcil.tracking.curves import CurveLogger
 
             logger = CurveLogger(tracker)
             counts = {k: v for k, v in datamodule.describe().items() if k != "action"}  # a param
@@ -219,7 +216,9 @@ def run_row(
         )
         seconds["train"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    rollouts = policy.rollouts(prepared.plant, progress=row.progress)
+    from mpcil.sim.rollout import row_laps
+
+    rollouts = row_laps(policy, prepared.plant, progress=row.progress)
     seconds["rollout"] = time.perf_counter() - t0
     if datamodule is not None:
         import torch

@@ -571,7 +571,7 @@ def parse_seeds(text: str) -> tuple[int, ...]:
 def build_plant(plant_name: str, track: Any, plant_kwargs: dict[str, Any] | None = None) -> Any:
     """The plant ``plant=<plant_name>`` of the app on ``track``, its keys overridden by
     ``plant_kwargs``: any option of the app's ``plant`` group, a plugin package's included
-    (:func:`mpcil.config.build.plant_factory`).
+    (:func:`mpcil.config.preflight.plant_factory`).
 
     Args:
         plant_name: an option of the app's ``plant`` group.
@@ -589,7 +589,7 @@ def build_plant(plant_name: str, track: Any, plant_kwargs: dict[str, Any] | None
 
 
 def _plant_factory(plant_name: str) -> tuple[Any, list[str]]:
-    from mpcil.config.build import plant_factory
+    from mpcil.config.preflight import plant_factory
 
     try:
         return plant_factory(plant_name)

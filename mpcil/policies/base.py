@@ -23,8 +23,8 @@ from mpcil.core.track import Track
 
 if TYPE_CHECKING:
     from mpcil.mpc import MPCLayer
+    from mpcil.mpc.recorded import RecordedMPC
     from mpcil.policies.fast_step import NumpyStep
-    from mpcil.sim.rollout import RecordedMPC
 
 PROBLEM_KEYS = ("lane_penalty_l1", "lane_penalty_l2", "horizon_rounding", "limits", "vehicle")
 """Keys of the ``mpc`` config node that describe the problem (paper sec. 4.3); the others are
@@ -212,21 +212,14 @@ class Policy(L.LightningModule):
         """
         return 0 if self.mpc is None else int(self.mpc.reset_failures())
 
-    def rollouts(self, plant: Any, progress: bool = False) -> list[Any]:
-        """The row's closed-loop data: one lap on ``plant`` from the centreline, ``s0 = 0``
-        (paper sec. 4.4).
-
-        Args:
-            plant: the black-box simulator to drive.
-            progress: show a progress bar.
+    def own_laps(self) -> list[Any] | None:
+        """Laps this policy brings instead of driving the plant (paper sec. 4.4).
 
         Returns:
-            One :class:`mpcil.core.trajectory.Trajectory` per lap (the Human row returns the
-            demonstrations' laps instead).
+            None (the row's closed-loop data is one lap on the plant,
+            :func:`mpcil.sim.rollout.row_laps`); the Human row returns its recorded laps.
         """
-        from mpcil.sim.rollout import closed_loop
-
-        return [closed_loop(self, plant, progress=progress)]
+        return None
 
     def mpc_parameters(self) -> list[torch.nn.Parameter]:
         """The MPC's learnable parameters theta (paper sec. 4.5), flattened in this order by

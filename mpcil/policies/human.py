@@ -1,6 +1,6 @@
 """``policy=human``: the demonstrations themselves (the Human row of Table 1).
 
-Nothing is trained. The row's closed-loop data are the recorded laps (:meth:`HumanPolicy.rollouts`).
+Nothing is trained. The row's closed-loop data are the recorded laps (:meth:`HumanPolicy.own_laps`).
 As a state -> action map the policy replays one lap by position: the recorded action at the
 state's arc length ``sigma`` (linear interpolation), which makes its open-loop prediction
 defined on any state (the paper reports "/" for the human's OL error).
@@ -60,14 +60,10 @@ class HumanPolicy(Policy):
         u = np.interp(sigma, self._sigma, self._actions)
         return torch.as_tensor(u, dtype=s.dtype, device=s.device).unsqueeze(1)
 
-    def rollouts(self, plant: Any = None, progress: bool = False) -> list[Trajectory]:
+    def own_laps(self) -> list[Trajectory]:
         """The recorded laps: the Human row's closed-loop data (paper sec. 4.4).
 
-        Args:
-            plant: not driven (accepted for the common interface).
-            progress: unused.
-
         Returns:
-            The demonstrations' laps.
+            The demonstrations' laps (the plant is not driven).
         """
         return list(self.laps)

@@ -21,7 +21,7 @@ from mpcil.policies.base import Policy, layer_options
 from mpcil.policies.fast_step import NumpyStep, runs_in_numpy
 
 if TYPE_CHECKING:
-    from mpcil.sim.rollout import RecordedMPC
+    from mpcil.mpc.recorded import RecordedMPC
 
 
 class MPCPolicy(Policy):

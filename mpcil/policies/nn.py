@@ -27,8 +27,8 @@ from mpcil.policies.fast_step import (
 
 if TYPE_CHECKING:
     from mpcil.core.features_c import CompiledFeatures
+    from mpcil.mpc.recorded import RecordedMPC
     from mpcil.policies.mlp_c import CompiledMLP
-    from mpcil.sim.rollout import RecordedMPC
 
 HIDDEN: tuple[int, ...] = (64, 32, 16)
 ACTION_SCALE: float = 0.01

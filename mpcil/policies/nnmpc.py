@@ -43,8 +43,8 @@ from mpcil.policies.nn import (
 
 if TYPE_CHECKING:
     from mpcil.core.features_c import CompiledFeatures
+    from mpcil.mpc.recorded import RecordedMPC
     from mpcil.policies.mlp_c import CompiledMLP
-    from mpcil.sim.rollout import RecordedMPC
 
 
 class NNMPCPolicy(Policy):

@@ -51,7 +51,6 @@ __all__ = [
     "read_job_files",
     "Tracker",
     "TrackedRun",
-    "CurveLogger",
     "resolve_uri",
     "config_hash",
     "sweep_key",
@@ -945,16 +944,3 @@ def read_parent_file(sweep_dir: str | os.PathLike) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     return json.loads(path.read_text())
-
-
-# --------------------------------------------------------------------------- Lightning
-
-
-def __getattr__(name: str) -> Any:
-    """``CurveLogger`` is imported on first use: Lightning's loggers take seconds to import,
-    which ``--help``, ``--cfg`` and the table would otherwise pay."""
-    if name == "CurveLogger":
-        from mpcil.tracking.curves import CurveLogger
-
-        return CurveLogger
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

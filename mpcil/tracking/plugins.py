@@ -65,9 +65,8 @@ def entry_point_plugins() -> dict[str, dict[str, Any]]:
 
 
 def _mpcil_groups() -> set[str]:
-    from mpcil.config.preflight import CONFIG_DIR
-
-    return {p.name for p in CONFIG_DIR.iterdir() if p.is_dir() and p.name not in _NOT_GROUPS}
+    config_dir = Path(__file__).resolve().parents[1] / "conf"  # mpcil/conf, the config root
+    return {p.name for p in config_dir.iterdir() if p.is_dir() and p.name not in _NOT_GROUPS}
 
 
 def _groups_of(path: str) -> set[str]:
