@@ -203,8 +203,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
     from mpcil.bench import machine
+    from mpcil.build import make_policy
     from mpcil.plants import make_plant
-    from mpcil.policies import make_policy
     from mpcil.track import Track
 
     torch.set_num_threads(args.threads)

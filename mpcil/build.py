@@ -14,6 +14,7 @@ the only places that know Hydra; the library gets plain objects.
 
 from __future__ import annotations
 
+import copy
 import functools
 import inspect
 import math
@@ -52,7 +53,9 @@ __all__ = [
     "INJECTED",
     "PARAM_EXCLUDE",
     "PARAM_ALIASES",
+    "make_policy",
     "plant_factory",
+    "policy_factory",
     "typed_key",
 ]
 
@@ -124,7 +127,6 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
         The rules: key pattern -> check and what is accepted.
     """
     from mpcil import metrics
-    from mpcil.mpc.qp_backend import QPBackend
 
     physical = f"a finite number in (0, {MAGNITUDE:g}]"
     window = f"a finite duration in (0, {lap_seconds:.4g}] s (one lap)"
@@ -136,6 +138,35 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
             number_in(0.0, nullable=True),
             "a finite rate > 0 (rad/s) or null (no limit)",
         ),
+        *policy_rules(),
+        Rule("algo.stages.*.lr", _POSITIVE, _LR),
+        Rule("algo.stages.*.*_lr", _POSITIVE, _LR),
+        Rule("data.overlap", number_in(0.0, 1.0, low_open=False, high_open=True), "[0, 1)"),
+        Rule("data.ol_seconds", number_in(0.0, lap_seconds), window),
+        Rule("data.cl_seconds", number_in(0.0, lap_seconds), window),
+        Rule(
+            "objective.metric",
+            one_of(metrics.names()),
+            f"a registered metric (--info metrics): {', '.join(metrics.names())}",
+            "is not a metric",
+        ),
+        Rule(
+            "tracking.max_mpc_failure_share",
+            number_in(0.0, 1.0, low_open=False, nullable=True),
+            "a share in [0, 1] (0.05: 5 %), or null (no limit)",
+        ),
+    )
+
+
+def policy_rules() -> tuple[Rule, ...]:
+    """The accepted ranges of the ``policy`` node's values (part of :func:`value_rules`).
+
+    Returns:
+        The rules of the keys ``policy.*``.
+    """
+    from mpcil.mpc.qp_backend import QPBackend
+
+    return (
         Rule(
             "policy.mpc.limits.*",
             _POSITIVE,
@@ -160,22 +191,6 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
         ),
         Rule("policy.lr", _POSITIVE, _LR),
         Rule("policy.*_lr", _POSITIVE, _LR),
-        Rule("algo.stages.*.lr", _POSITIVE, _LR),
-        Rule("algo.stages.*.*_lr", _POSITIVE, _LR),
-        Rule("data.overlap", number_in(0.0, 1.0, low_open=False, high_open=True), "[0, 1)"),
-        Rule("data.ol_seconds", number_in(0.0, lap_seconds), window),
-        Rule("data.cl_seconds", number_in(0.0, lap_seconds), window),
-        Rule(
-            "objective.metric",
-            one_of(metrics.names()),
-            f"a registered metric (--info metrics): {', '.join(metrics.names())}",
-            "is not a metric",
-        ),
-        Rule(
-            "tracking.max_mpc_failure_share",
-            number_in(0.0, 1.0, low_open=False, nullable=True),
-            "a share in [0, 1] (0.05: 5 %), or null (no limit)",
-        ),
     )
 
 
@@ -601,7 +616,7 @@ def _limit_objects(node: Any, name: str, limits: Mapping[str, float]) -> dict[st
     policy network), else ``{}``."""
     key = {"max_mb": "demos_file_mb", "max_params": "policy_params"}[name]
     try:
-        parameters = inspect.signature(locate(str(node._target_))).parameters
+        parameters = inspect.signature(locate(str(node["_target_"]))).parameters
     except (ConfigError, ImportError, TypeError, ValueError):
         return {}
     return {name: limits[key]} if name in parameters else {}
@@ -672,6 +687,169 @@ def plant_factory(option: str) -> tuple[functools.partial, list[str]]:
     return factory, [str(k) for k in cfg.plant if k != "_target_"]
 
 
+def _policy_partial(node: Any, limits: Mapping[str, float]) -> functools.partial:
+    """The policy node as a factory ``factory(track=..., demos=...)``, with the limit its
+    constructor checks (``max_params``) bound: what the app and :func:`make_policy` build."""
+    policy = _instantiate(node, "policy", _partial_=True)
+    if not isinstance(policy, functools.partial):
+        raise ConfigError("policy: its _target_ must be a class or function that builds a policy")
+    limit = _limit_objects(node, "max_params", limits)
+    if limit:
+        policy = functools.partial(policy.func, *policy.args, **{**policy.keywords, **limit})
+    return policy
+
+
+def policy_factory(
+    option: str,
+    action: str = "delta",
+    root: Mapping[str, Any] | None = None,
+    values: Mapping[str, Any] | None = None,
+) -> functools.partial:
+    """The policy of the app's ``policy=<option> action=<action>``, as a factory
+    ``factory(track=..., demos=...)``: the config node the app builds, changed where asked.
+
+    The option is composed as the app composes it (:func:`mpcil.preflight.compose_job`, so a
+    plugin package's option is one too), ``root`` is set before the node's interpolations
+    resolve (``policy.seed: ${seed}``), ``values`` are merged into the resolved node, and the
+    result is checked like a run's (:func:`mpcil.configcheck.check_targets`, the value rules,
+    the size limit) before it is instantiated.
+
+    Args:
+        option: an option of the ``policy`` group, e.g. ``nnmpc``.
+        action: the option of the ``action`` group (``delta``, ``delta_rate``).
+        root: config values by dotted key, e.g. ``{"seed": 3, "lookahead.d_la": 9.72}``.
+        values: keys of the policy node and their values, e.g. ``{"lr": 1e-3}``; a mapping
+            value is merged key by key into the node's (``{"mpc": {"qp": {"engine": "c"}}}``).
+
+    Returns:
+        The partial of the policy's class with the node's values.
+
+    Raises:
+        ConfigError: no such option, a key the node does not have, or a value out of range
+            (one line naming the key and what is accepted).
+    """
+    from mpcil.preflight import compose_job
+
+    cfg = compose_job([f"policy={option}", f"action={action}"])
+    if root:
+        cfg = copy.deepcopy(cfg)  # the composition is shared (read-only): change a copy
+        OmegaConf.set_readonly(cfg, False)
+        for key, value in root.items():
+            if OmegaConf.select(cfg, key, default=_ABSENT) is _ABSENT:
+                raise ConfigError(f"{key}: no such config key")
+            OmegaConf.update(cfg, key, value, merge=False)
+    node = _merged(_container(cfg.policy), dict(values or {}), "policy")
+    checked = {"policy": node}
+    raise_first(check_targets(checked, injected=INJECTED))
+    raise_first(check_values(checked, policy_rules()))
+    limits = check_limits(cfg)
+    raise_first(check_policy_size(checked, int(limits["policy_params"])))
+    return _policy_partial(node, limits)
+
+
+_ABSENT = object()
+
+
+def _merged(node: dict[str, Any], values: Mapping[str, Any], path: str) -> dict[str, Any]:
+    """``node`` with ``values`` set, mappings merged key by key; a key ``node`` lacks is an
+    error naming the keys it has."""
+    out = dict(node)
+    for key, value in values.items():
+        if key not in out:
+            keys = ", ".join(k for k in out if k != "_target_")
+            raise ConfigError(f"{path}.{key}: no such key; accepted keys of {path}: {keys}")
+        if isinstance(value, Mapping) and isinstance(out[key], Mapping):
+            out[key] = _merged(dict(out[key]), value, f"{path}.{key}")
+        else:
+            out[key] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def make_policy(
+    kind: str,
+    track: Any,
+    action: str = "delta",
+    d_la: float | None = None,
+    backend: str | None = None,
+    lr: float | None = None,
+    seed: int | None = None,
+    demos: Any = None,
+    mpc_lr: float | None = None,
+    hidden: tuple[int, ...] | None = None,
+    **mpc_options: Any,
+) -> Any:
+    """Build the policy of ``policy=<kind>`` from its config node, as the app does (paper sec.
+    4.5: NN, MPC or the hierarchical NN-MPC of sec. 3.3; or the Human replay).
+
+    Every default is the config's (``conf/policy/<kind>.yaml``, ``conf/mpc/paper.yaml``, the
+    top-level ``seed`` and ``lookahead``); an argument left at None keeps it. This is the
+    Python spelling of ``policy=<kind> action=<action> lookahead.d_la=<d_la> seed=<seed>
+    policy.lr=<lr> ...`` (:func:`policy_factory`).
+
+    Args:
+        kind: an option of the ``policy`` group: ``nn``, ``mpc``, ``nnmpc``, ``human`` or an
+            installed plugin's.
+        track: the road (features and the MPC's curvature).
+        action: ``delta`` or ``delta_rate`` (``nn`` accepts only ``delta``).
+        d_la: MPC look-ahead (m), ``lookahead.d_la``; policies without an MPC ignore it.
+        backend: ``policy.backend``, ``qp`` or ``casadi`` (policies with an MPC).
+        lr: ``policy.lr``, the Adam learning rate of the main parameters.
+        seed: the config's ``seed`` (the network's initialisation).
+        demos: the demonstrations (``human`` only).
+        mpc_lr: ``policy.mpc_lr`` (``nnmpc``: the learning rate of log W_u).
+        hidden: ``policy.hidden``, the network's hidden layer sizes.
+        **mpc_options: keys of the ``policy.mpc`` node: the problem's (``lane_penalty_l1``,
+            ``limits``, ..., ``params`` for ``vehicle``) and, for any other name, the
+            backend's (``engine=...`` is ``policy.mpc.qp.engine`` with ``backend="qp"``).
+
+    Returns:
+        The policy, a :class:`mpcil.policies.Policy` (a LightningModule, float64).
+
+    Raises:
+        ConfigError: an unknown kind or key, a value out of range (one line).
+        ValueError: what the policy's constructor refuses (an action it does not support).
+    """
+    from mpcil.pipeline import call_with
+
+    root: dict[str, Any] = {}
+    if d_la is not None:
+        root["lookahead.d_la"] = float(d_la)
+    if seed is not None:
+        root["seed"] = int(seed)
+    given = {"backend": backend, "lr": lr, "mpc_lr": mpc_lr, "hidden": hidden}
+    values: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
+    if mpc_options:
+        values["mpc"] = _mpc_values(kind, backend, mpc_options)
+    factory = policy_factory(kind, action, root, values)
+    return call_with(factory, track=track, demos=demos)
+
+
+def _mpc_values(kind: str, backend: str | None, options: Mapping[str, Any]) -> dict[str, Any]:
+    """Loose MPC layer options as keys of the ``policy.mpc`` node: the problem's at the top
+    (``params`` is ``vehicle``), the others under the backend's name."""
+    from mpcil.policies.base import PROBLEM_KEYS
+
+    node: dict[str, Any] = {}
+    rest: dict[str, Any] = {}
+    for key, value in options.items():
+        if key in PROBLEM_KEYS:
+            node[key] = value
+        elif key == "params":
+            node["vehicle"] = value
+        else:
+            rest[key] = value
+    if rest:
+        if backend is None:
+            from mpcil.preflight import compose_job
+
+            node_of = compose_job([f"policy={kind}"]).policy
+            if "backend" not in node_of:
+                raise ConfigError(f"policy={kind} takes no MPC options, got {sorted(options)}")
+            backend = str(node_of.backend)
+        node[backend] = rest
+    return node
+
+
 def build_row(
     cfg: Any, base_dir: str | os.PathLike | None = None, choices: Mapping[str, str] | None = None
 ) -> Row:
@@ -687,15 +865,9 @@ def build_row(
     demos_kwargs: dict[str, Any] = (
         {"path": _resolve_path(cfg.demos.path, base_dir)} if "path" in cfg.demos else {}
     )
-    policy = _instantiate(cfg.policy, "policy", _partial_=True)
-    if not isinstance(policy, functools.partial):
-        raise ConfigError("policy: its _target_ must be a class or function that builds a policy")
-    limit = _limit_objects(cfg.policy, "max_params", limits)
-    if limit:
-        policy = functools.partial(policy.func, *policy.args, **{**policy.keywords, **limit})
     return Row(
         name=row_label(cfg, ch),
-        policy=policy,
+        policy=_policy_partial(cfg.policy, limits),
         plant=plant,
         demos=demos,
         stages=_stage_objectives(cfg),

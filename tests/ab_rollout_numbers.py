@@ -44,8 +44,8 @@ def record(out: Path) -> None:
     from mpcil import rollout
     from mpcil.algos.sc import StateCloning
     from mpcil.bench_rollout import step_path
+    from mpcil.build import make_policy
     from mpcil.plants import make_plant
-    from mpcil.policies import make_policy
     from mpcil.track import Track
 
     track = Track.paper()

@@ -17,9 +17,9 @@ from mpcil.algos import (
     make_stages,
     ol_predictions,
 )
+from mpcil.build import make_policy
 from mpcil.datamodule import DemoDataModule
 from mpcil.plants import make_plant
-from mpcil.policies import make_policy
 
 
 class Recorder(Logger):

@@ -6,8 +6,7 @@ import pytest
 from _fixtures import make_demos
 
 from mpcil.algos import Budget, make_datamodule, make_stages
-from mpcil.build import ConfigError, validate
-from mpcil.policies import make_policy
+from mpcil.build import ConfigError, make_policy, validate
 
 
 @pytest.fixture(scope="module")

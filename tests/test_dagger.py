@@ -13,11 +13,11 @@ from test_e2e import METRICS, SMOKE, run_app
 
 from mpcil.algos import Budget, DAgger, fit, make_datamodule, make_stages
 from mpcil.algos.dagger import Aggregate, labelled_rollout
+from mpcil.build import make_policy
 from mpcil.demos.base import Demonstrations
 from mpcil.human import HumanDriver, calibrated_params
 from mpcil.human.shadow import ShadowDriver
 from mpcil.plants import make_plant
-from mpcil.policies import make_policy
 from mpcil.tracking import Tracker
 
 NOISE_FREE = dict(acc_noise=0.0, motor_noise=0.0, offset_std=0.0, wander_std=0.0)

@@ -13,6 +13,7 @@ from _fixtures import make_demos
 
 from mpcil import metrics
 from mpcil.algos import Budget, fit, make_datamodule, make_stages
+from mpcil.build import make_policy
 from mpcil.metrics import HumanLateralModel, MetricContext, registry
 from mpcil.metrics.diag_cl import d_distance, spread_ratio
 from mpcil.metrics.diag_mpc import saturated_steps, theta_change
@@ -20,7 +21,6 @@ from mpcil.metrics.diag_sl import r2_score, setpoint_gain
 from mpcil.model import state_names
 from mpcil.mpc.problem import MPCProblem
 from mpcil.plants import make_plant
-from mpcil.policies import make_policy
 from mpcil.trajectory import Trajectory
 
 DT = 0.1

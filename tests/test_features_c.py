@@ -10,9 +10,9 @@ import torch
 
 import mpcil.rollout as rollout
 from mpcil import features_c
+from mpcil.build import make_policy
 from mpcil.features import features
 from mpcil.mpc.cbuild import find_compiler
-from mpcil.policies import make_policy
 from mpcil.policies.fast_step import compiled_features
 from mpcil.track import Track
 

@@ -32,7 +32,7 @@ PUBLIC_API = [
     "mpcil.mpc.cvxpylayers_backend.CvxpyLayersBackend.solve",
     "mpcil.mpc.cvxpylayers_backend.CvxpyLayersBackend.vjp",
     # the policies
-    "mpcil.policies.make_policy",
+    "mpcil.build.make_policy",
     "mpcil.policies.base.Policy",
     "mpcil.policies.base.Policy.act",
     "mpcil.policies.base.Policy.rollouts",

@@ -5,8 +5,9 @@ import pytest
 import torch
 from _fixtures import make_demos, small_track
 
+from mpcil.build import make_policy
 from mpcil.features import D_SCALE, PHI_SCALE, features
-from mpcil.policies import HumanPolicy, make_policy
+from mpcil.policies import HumanPolicy
 from mpcil.policies.nn import ACTION_SCALE
 
 
@@ -57,7 +58,7 @@ def test_nn_seeding(track):
 def test_bad_input(track):
     with pytest.raises(ValueError, match="only action=delta"):
         make_policy("nn", track, action="delta_rate")
-    with pytest.raises(ValueError, match="unknown policy 'rnn'"):
+    with pytest.raises(ValueError, match="policy=rnn: no such option .*accepted: human, mpc, nn"):
         make_policy("rnn", track)
     with pytest.raises(ValueError, match=r"shape \(B, 5\)"):
         make_policy("nn", track)(torch.zeros(2, 6, dtype=torch.float64))
@@ -125,3 +126,41 @@ def test_learned_scalars_are_what_runs_log_as_learned_metrics(track):
     assert nnmpc.learned_scalars() == {"log_W_u": 0.0}
     info = mpc.describe()
     assert info["kind"] == "mpc" and info["d_bar"] == 0.0 and info["n_params"] == 4
+
+
+@pytest.mark.parametrize(
+    "kind, action, d_la", [("nn", "delta", 30.0), ("nnmpc", "delta_rate", 9.72)]
+)
+def test_make_policy_builds_the_apps_config_node(kind, action, d_la):
+    """One construction path: make_policy's factory is the row's (same class, same keyword
+    values, the YAML's defaults), and its arguments are the node's keys."""
+    from mpcil.build import build_row, policy_factory
+    from mpcil.preflight import compose_job
+
+    over = [f"policy={kind}", f"action={action}", f"lookahead.d_la={d_la}", "seed=2", "algo=bc"]
+    row = build_row(compose_job(over))
+    factory = policy_factory(kind, action, {"lookahead.d_la": d_la, "seed": 2})
+    assert factory.func is row.policy.func and factory.keywords == row.policy.keywords
+    assert factory.keywords["lr"] == 1e-4 and factory.keywords["hidden"] == [64, 32, 16]
+    changed = policy_factory(kind, action, {"seed": 2}, {"lr": 1e-3, "hidden": (8,)})
+    assert {k for k in changed.keywords if changed.keywords[k] != factory.keywords[k]} == {
+        "lr",
+        "hidden",
+    } | ({"d_la"} if kind == "nnmpc" else set())
+    assert changed.keywords["hidden"] == [8]
+
+
+def test_make_policy_arguments_are_config_keys(track):
+    pol = make_policy(
+        "nnmpc", track, action="delta_rate", d_la=9.72, lr=1e-3, mpc_lr=5e-2, engine="torch"
+    )
+    assert [g["lr"] for g in pol.param_groups()] == [1e-3, 5e-2]
+    assert pol.mpc.backend.engine == "torch" and pol.horizon == 7
+    with pytest.raises(ValueError, match="policy.backend: no such key; accepted keys of policy"):
+        make_policy("nn", track, backend="qp")
+    with pytest.raises(ValueError, match=r"policy=nn takes no MPC options, got \['engine'\]"):
+        make_policy("nn", track, engine="c")
+    with pytest.raises(ValueError, match="policy.lr: -1.0 is out of range; accepted: a finite"):
+        make_policy("mpc", track, lr=-1.0)
+    with pytest.raises(ValueError, match="policy.mpc.qp.engine: 'x' is unknown"):
+        make_policy("mpc", track, engine="x")

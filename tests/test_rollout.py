@@ -5,8 +5,8 @@ import pytest
 import torch
 from _fixtures import FeedbackDriver, small_track
 
+from mpcil.build import make_policy
 from mpcil.plants import make_plant
-from mpcil.policies import make_policy
 from mpcil.rollout import closed_loop, differentiable_rollout, lap_steps, simulate
 from mpcil.track import Track
 from mpcil.vehicle import DT, V_X

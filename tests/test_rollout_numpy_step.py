@@ -12,9 +12,10 @@ import torch
 import mpcil.rollout as rollout
 from mpcil import bench_rollout, mlp_c
 from mpcil.algos.sc import StateCloning
+from mpcil.build import make_policy
 from mpcil.mpc.cbuild import find_compiler
 from mpcil.plants import make_plant
-from mpcil.policies import MPCPolicy, NNMPCPolicy, NNPolicy, Policy, make_policy
+from mpcil.policies import MPCPolicy, NNMPCPolicy, NNPolicy, Policy
 from mpcil.policies.fast_step import NumpyStep, compiled_features
 from mpcil.policies.nn import FeatureNetStep, mlp
 from mpcil.policies.nnmpc import SetpointStep

@@ -8,8 +8,8 @@ import pytest
 import torch
 from _fixtures import small_track
 
+from mpcil.build import make_policy
 from mpcil.plants import make_plant
-from mpcil.policies import make_policy
 from mpcil.rollout import differentiable_rollout
 
 N_STEPS = 8
