@@ -407,7 +407,15 @@ def _stage_objectives(cfg: Any) -> dict[str, Any]:
             f"{{bc: {{_target_: mpcil.algos.BehaviouralCloning}}}}; got "
             f"{OmegaConf.to_container(stages) if OmegaConf.is_config(stages) else stages!r}"
         )
-    return {str(k): _instantiate(v, f"algo.stages.{k}") for k, v in stages.items()}
+    from mpcil.algos.stages import check_label
+
+    objectives = {str(k): _instantiate(v, f"algo.stages.{k}") for k, v in stages.items()}
+    for label, objective in objectives.items():
+        try:
+            check_label(label, objective)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    return objectives
 
 
 def _window_counts(lengths: list[int], seconds: float, overlap: float, closed_loop: bool) -> int:

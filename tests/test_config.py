@@ -213,6 +213,10 @@ def test_relative_demos_path_resolves_against_launch_dir(tmp_path: Path) -> None
             ["/nonexistent/laps.csv", "no such file"],
         ),
         (["+algo.stages.rl._target_=mpcil.algos.Reinforce"], ["algo.stages.rl", "cannot import"]),
+        (
+            ["algo=bc", "+algo.stages.l1._target_=mpcil.algos.BehaviouralCloning"],
+            ["algo stage 'l1'", "named 'bc'", "label must be the objective's name"],
+        ),
         (["threads=0"], ["threads=0", ">= 1"]),
         (["objective.direction=up"], ["objective.direction='up'", "maximize, minimize"]),
         (["policy.mpc.horizon_rounding=up"], ["horizon rounding", "ceil"]),

@@ -26,7 +26,7 @@ class BehaviouralCloning:
 
         Args:
             policy: the policy being trained.
-            batch: OL windows: ``states`` (B, T, nx) and ``actions`` (B, T).
+            batch: OL windows: ``states`` (B, T, nx) and ``actions`` (B, T, 1), float64.
 
         Returns:
             The scalar loss.

@@ -232,6 +232,7 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
         algo = {name: OBJECTIVES[name]() for name in ALGOS[key]}
     out = []
     for name, objective in algo.items():
+        check_label(name, objective)
         if hasattr(objective, "use_budget"):  # sizes itself from the budget (dagger)
             objective.use_budget(budget)
         if getattr(objective, "data", "ol") == "cl":
@@ -249,6 +250,27 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
             epochs = budget.epochs_of(objective)
             out.append(Stage(name, epochs, budget.max_ol_batches, objective=objective))
     return out
+
+
+def check_label(label: str, objective: Any) -> None:
+    """A stage's label (its key in ``algo.stages``) must be its objective's ``name``: the policy
+    logs the loss as ``<name>/train_loss`` and the stage reads it back (its history, the best
+    epoch) under ``<label>/``.
+
+    Args:
+        label: the stage's key.
+        objective: the loss object.
+
+    Raises:
+        ValueError: no ``name``, or another one (the message gives the label to use).
+    """
+    name = getattr(objective, "name", None)
+    if name != label:
+        raise ValueError(
+            f"algo stage {label!r}: its objective {type(objective).__name__} is named {name!r}; "
+            f"the stage's label must be the objective's name (use algo.stages.{name}, or set "
+            f"the class's name = {label!r})"
+        )
 
 
 def make_datamodule(
