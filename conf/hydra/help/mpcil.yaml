@@ -27,7 +27,7 @@ footer: |
     mpcil-run --hydra-help         Hydra's flags and groups (hydra/launcher, hydra/sweeper, ...)
 
   Docs: docs/ in the mpcil repository; start at docs/index.md. Every key with its default and
-  unit: docs/config.md; third-party plants, policies and metrics: docs/plugins.md.
+  unit: docs/config.md; third-party plants, policies, algorithms and metrics: docs/plugins.md.
 
 template: |
   ${hydra.help.header}
