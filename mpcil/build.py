@@ -10,6 +10,10 @@ span groups (a policy's supported actions, a stage that needs NN setpoints, the 
 look-ahead gives, demonstrations long enough for one window). It runs before any MLflow run
 exists, for every job of a sweep (:mod:`mpcil.preflight`). This module and :mod:`mpcil.run` are
 the only places that know Hydra; the library gets plain objects.
+
+Python callers build single objects from the same config nodes: :func:`make_policy` (and its
+factory form :func:`policy_factory`) and :func:`plant_factory` compose the option as the app
+does, so the object has a run's values: its YAML's, changed where asked.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import os
 import re
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
@@ -41,6 +45,10 @@ from mpcil.configcheck import (
     raise_first,
 )
 from mpcil.pipeline import Row
+
+if TYPE_CHECKING:
+    from mpcil.policies.base import Policy
+    from mpcil.track import Track
 
 __all__ = [
     "ConfigError",
@@ -775,7 +783,7 @@ def _merged(node: dict[str, Any], values: Mapping[str, Any], path: str) -> dict[
 
 def make_policy(
     kind: str,
-    track: Any,
+    track: Track,
     action: str = "delta",
     d_la: float | None = None,
     backend: str | None = None,
@@ -785,7 +793,7 @@ def make_policy(
     mpc_lr: float | None = None,
     hidden: tuple[int, ...] | None = None,
     **mpc_options: Any,
-) -> Any:
+) -> Policy:
     """Build the policy of ``policy=<kind>`` from its config node, as the app does (paper sec.
     4.5: NN, MPC or the hierarchical NN-MPC of sec. 3.3; or the Human replay).
 
@@ -829,7 +837,7 @@ def make_policy(
     if mpc_options:
         values["mpc"] = _mpc_values(kind, backend, mpc_options)
     factory = policy_factory(kind, action, root, values)
-    return call_with(factory, track=track, demos=demos)
+    return cast("Policy", call_with(factory, track=track, demos=demos))
 
 
 def _mpc_values(kind: str, backend: str | None, options: Mapping[str, Any]) -> dict[str, Any]:
