@@ -43,9 +43,9 @@ def record(out: Path) -> None:
 
     from mpcil.algos.sc import StateCloning
     from mpcil.bench.rollout import step_path
+    from mpcil.config.factories import make_policy
     from mpcil.core.track import Track
     from mpcil.plants import make_plant
-    from mpcil.policies import make_policy
     from mpcil.sim import rollout
 
     track = Track.paper()

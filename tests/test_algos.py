@@ -18,8 +18,8 @@ from mpcil.algos import (
     ol_predictions,
 )
 from mpcil.algos.datamodule import DemoDataModule
+from mpcil.config.factories import make_policy
 from mpcil.plants import make_plant
-from mpcil.policies import make_policy
 
 
 class Recorder(Logger):

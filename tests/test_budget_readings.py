@@ -7,7 +7,7 @@ from _fixtures import make_demos
 
 from mpcil.algos import Budget, make_datamodule, make_stages
 from mpcil.config.build import ConfigError, validate
-from mpcil.policies import make_policy
+from mpcil.config.factories import make_policy
 
 
 @pytest.fixture(scope="module")

@@ -9,11 +9,11 @@ import pytest
 import torch
 
 import mpcil.sim.rollout as rollout
+from mpcil.config.factories import make_policy
 from mpcil.core import features_c
 from mpcil.core.features import features
 from mpcil.core.track import Track
 from mpcil.native.cbuild import find_compiler
-from mpcil.policies import make_policy
 from mpcil.policies.fast_step import compiled_features
 
 needs_cc = pytest.mark.skipif(find_compiler() is None, reason="no C compiler")

@@ -12,10 +12,11 @@ import torch
 import mpcil.sim.rollout as rollout
 from mpcil.algos.sc import StateCloning
 from mpcil.bench import rollout as bench_rollout
+from mpcil.config.factories import make_policy
 from mpcil.core.track import Track
 from mpcil.native.cbuild import find_compiler
 from mpcil.plants import make_plant
-from mpcil.policies import MPCPolicy, NNMPCPolicy, NNPolicy, Policy, make_policy, mlp_c
+from mpcil.policies import MPCPolicy, NNMPCPolicy, NNPolicy, Policy, mlp_c
 from mpcil.policies.fast_step import NumpyStep, compiled_features
 from mpcil.policies.nn import FeatureNetStep, mlp
 from mpcil.policies.nnmpc import SetpointStep

@@ -194,9 +194,7 @@ def step_path(policy: Any, batch: int) -> str:
     from mpcil.sim import rollout
 
     layer = getattr(policy, "mpc", None)
-    from mpcil.mpc.recorded import RecordedMPC
-
-    recorder = RecordedMPC(layer) if layer is not None else None
+    recorder = rollout.RecordedMPC(layer) if layer is not None else None
     step = rollout.numpy_step(policy, batch, recorder)
     return "torch" if step is None else str(step.path)
 
@@ -205,9 +203,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
     from mpcil.bench.machine import machine
+    from mpcil.config.factories import make_policy
     from mpcil.core.track import Track
     from mpcil.plants import make_plant
-    from mpcil.policies import make_policy
 
     torch.set_num_threads(args.threads)
     track = Track.paper()

@@ -10,6 +10,9 @@ span groups (a policy's supported actions, a stage that needs NN setpoints, the 
 look-ahead gives, demonstrations long enough for one window). It runs before any MLflow run
 exists, for every job of a sweep (:mod:`mpcil.config.preflight`). This module and :mod:`mpcil.run` are
 the only places that know Hydra; the library gets plain objects.
+
+Python callers build single objects from the same config nodes through
+:mod:`mpcil.config.factories` (``make_policy``, ``policy_factory``, ``plant_factory``).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import os
 import re
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
@@ -40,6 +43,9 @@ from mpcil.config.check import (
     raise_first,
 )
 from mpcil.experiment.pipeline import Row
+
+if TYPE_CHECKING:
+    pass
 
 __all__ = [
     "ConfigError",
@@ -123,7 +129,6 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
         The rules: key pattern -> check and what is accepted.
     """
     from mpcil import metrics
-    from mpcil.mpc.qp_backend import QPBackend
 
     physical = f"a finite number in (0, {MAGNITUDE:g}]"
     window = f"a finite duration in (0, {lap_seconds:.4g}] s (one lap)"
@@ -135,6 +140,35 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
             number_in(0.0, nullable=True),
             "a finite rate > 0 (rad/s) or null (no limit)",
         ),
+        *policy_rules(),
+        Rule("algo.stages.*.lr", _POSITIVE, _LR),
+        Rule("algo.stages.*.*_lr", _POSITIVE, _LR),
+        Rule("data.overlap", number_in(0.0, 1.0, low_open=False, high_open=True), "[0, 1)"),
+        Rule("data.ol_seconds", number_in(0.0, lap_seconds), window),
+        Rule("data.cl_seconds", number_in(0.0, lap_seconds), window),
+        Rule(
+            "objective.metric",
+            one_of(metrics.names()),
+            f"a registered metric (--info metrics): {', '.join(metrics.names())}",
+            "is not a metric",
+        ),
+        Rule(
+            "tracking.max_mpc_failure_share",
+            number_in(0.0, 1.0, low_open=False, nullable=True),
+            "a share in [0, 1] (0.05: 5 %), or null (no limit)",
+        ),
+    )
+
+
+def policy_rules() -> tuple[Rule, ...]:
+    """The accepted ranges of the ``policy`` node's values (part of :func:`value_rules`).
+
+    Returns:
+        The rules of the keys ``policy.*``.
+    """
+    from mpcil.mpc.qp_backend import QPBackend
+
+    return (
         Rule(
             "policy.mpc.limits.*",
             _POSITIVE,
@@ -159,22 +193,6 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
         ),
         Rule("policy.lr", _POSITIVE, _LR),
         Rule("policy.*_lr", _POSITIVE, _LR),
-        Rule("algo.stages.*.lr", _POSITIVE, _LR),
-        Rule("algo.stages.*.*_lr", _POSITIVE, _LR),
-        Rule("data.overlap", number_in(0.0, 1.0, low_open=False, high_open=True), "[0, 1)"),
-        Rule("data.ol_seconds", number_in(0.0, lap_seconds), window),
-        Rule("data.cl_seconds", number_in(0.0, lap_seconds), window),
-        Rule(
-            "objective.metric",
-            one_of(metrics.names()),
-            f"a registered metric (--info metrics): {', '.join(metrics.names())}",
-            "is not a metric",
-        ),
-        Rule(
-            "tracking.max_mpc_failure_share",
-            number_in(0.0, 1.0, low_open=False, nullable=True),
-            "a share in [0, 1] (0.05: 5 %), or null (no limit)",
-        ),
     )
 
 
@@ -391,7 +409,15 @@ def _stage_objectives(cfg: Any) -> dict[str, Any]:
             f"{{bc: {{_target_: mpcil.algos.BehaviouralCloning}}}}; got "
             f"{OmegaConf.to_container(stages) if OmegaConf.is_config(stages) else stages!r}"
         )
-    return {str(k): _instantiate(v, f"algo.stages.{k}") for k, v in stages.items()}
+    from mpcil.algos.stages import check_label
+
+    objectives = {str(k): _instantiate(v, f"algo.stages.{k}") for k, v in stages.items()}
+    for label, objective in objectives.items():
+        try:
+            check_label(label, objective)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    return objectives
 
 
 def _window_counts(lengths: list[int], seconds: float, overlap: float, closed_loop: bool) -> int:
@@ -600,7 +626,7 @@ def _limit_objects(node: Any, name: str, limits: Mapping[str, float]) -> dict[st
     policy network), else ``{}``."""
     key = {"max_mb": "demos_file_mb", "max_params": "policy_params"}[name]
     try:
-        parameters = inspect.signature(locate(str(node._target_))).parameters
+        parameters = inspect.signature(locate(str(node["_target_"]))).parameters
     except (ConfigError, ImportError, TypeError, ValueError):
         return {}
     return {name: limits[key]} if name in parameters else {}
@@ -643,6 +669,18 @@ def _resolve_path(path: Any, base_dir: str | os.PathLike | None) -> str:
 
 
 # --------------------------------------------------------------------------- building
+def _policy_partial(node: Any, limits: Mapping[str, float]) -> functools.partial:
+    """The policy node as a factory ``factory(track=..., demos=...)``, with the limit its
+    constructor checks (``max_params``) bound: what the app and :func:`make_policy` build."""
+    policy = _instantiate(node, "policy", _partial_=True)
+    if not isinstance(policy, functools.partial):
+        raise ConfigError("policy: its _target_ must be a class or function that builds a policy")
+    limit = _limit_objects(node, "max_params", limits)
+    if limit:
+        policy = functools.partial(policy.func, *policy.args, **{**policy.keywords, **limit})
+    return policy
+
+
 def build_row(
     cfg: Any, base_dir: str | os.PathLike | None = None, choices: Mapping[str, str] | None = None
 ) -> Row:
@@ -658,15 +696,9 @@ def build_row(
     demos_kwargs: dict[str, Any] = (
         {"path": _resolve_path(cfg.demos.path, base_dir)} if "path" in cfg.demos else {}
     )
-    policy = _instantiate(cfg.policy, "policy", _partial_=True)
-    if not isinstance(policy, functools.partial):
-        raise ConfigError("policy: its _target_ must be a class or function that builds a policy")
-    limit = _limit_objects(cfg.policy, "max_params", limits)
-    if limit:
-        policy = functools.partial(policy.func, *policy.args, **{**policy.keywords, **limit})
     return Row(
         name=row_label(cfg, ch),
-        policy=policy,
+        policy=_policy_partial(cfg.policy, limits),
         plant=plant,
         demos=demos,
         stages=_stage_objectives(cfg),
