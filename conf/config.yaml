@@ -58,6 +58,16 @@ objective:
   metric: cl_likelihood     # any metric name of `--info metrics`
   direction: maximize       # maximize | minimize
 
+# The statistics of the findings report (python -m mpcil.findings and a sweep's parent run;
+# docs/findings.md). They read finished runs and change none: not part of the resume hash, not params.
+findings:
+  interval: bca             # bootstrap interval of a clause's mean difference: bca | percentile | basic
+  resamples: 9999           # bootstrap resamples (at least 100)
+  level: 0.95               # two-sided confidence level of the interval, in (0, 1)
+  rng_seed: 0               # seed of the bootstrap's random generator (a reproducible report)
+  score: cl_w1              # metric of the second verdict column, read where a clause reads cl_likelihood
+  score_direction: minimize # minimize (lower is better: cl_w1 is a distance, m) | maximize
+
 hydra:
   job:
     chdir: false

@@ -64,7 +64,16 @@ INJECTED = {
 }
 """Constructor arguments the app passes itself, per config group (not config keys)."""
 
-PARAM_EXCLUDE = ("hydra", "tracking", "info", "progress", "threads", "objective", "limits")
+PARAM_EXCLUDE = (
+    "hydra",
+    "tracking",
+    "info",
+    "progress",
+    "threads",
+    "objective",
+    "limits",
+    "findings",
+)
 """Top-level keys not logged as MLflow params (they do not change a run's result)."""
 
 PARAM_ALIASES = {
@@ -529,8 +538,35 @@ def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> Any:
             f"objective.direction={objective.get('direction')!r} is unknown; "
             "accepted: maximize, minimize"
         )
+    check_findings(cfg)
     check_experiment(cfg)
     return demos
+
+
+def check_findings(cfg: Any) -> None:
+    """The ``findings`` node (the report's statistics, :class:`mpcil.findings_stats.StatsConfig`).
+
+    Args:
+        cfg: a composed config.
+
+    Raises:
+        ConfigError: one line naming the value and what is accepted.
+    """
+    from mpcil.findings_stats import StatsConfig
+
+    node = cfg.get("findings") if hasattr(cfg, "get") else None
+    if node is None:
+        return
+    if isinstance(node, DictConfig):
+        node = OmegaConf.to_container(node, resolve=True)
+    if not isinstance(node, dict):
+        raise ConfigError(
+            f"findings={node!r}: accepted: a mapping of {', '.join(StatsConfig.__dataclass_fields__)}"
+        )
+    try:
+        StatsConfig.from_mapping(node)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def check_experiment(cfg: Any) -> None:

@@ -154,7 +154,14 @@ class MLflowSweepCallback(Callback):
                 flush=True,
             )
             search = None
-        close_sweep(info, sweep_dir, recap="BasicLauncher" not in launcher, search=search)
+        findings = config.get("findings")
+        close_sweep(
+            info,
+            sweep_dir,
+            recap="BasicLauncher" not in launcher,
+            search=search,
+            findings=None if findings is None else OmegaConf.to_container(findings, resolve=True),
+        )
         for line in results_commands(info["uri"], info["experiment"], config.hydra.runtime.cwd):
             print(line, flush=True)
 
@@ -165,6 +172,7 @@ def close_sweep(
     interrupted: bool = False,
     recap: bool = False,
     search: Search | None = None,
+    findings: Mapping[str, Any] | None = None,
 ) -> str:
     """Set the parent's status from this launch's jobs, log Table 1, Figure 3 and the findings,
     and describe the experiment and the parent with links to them (:mod:`mpcil.mlflow_ui`).
@@ -172,7 +180,8 @@ def close_sweep(
     Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed
     (the line lists them), KILLED if interrupted or a job left no record, else FINISHED.
     A sweeper's ``search`` gets its best trial tagged and printed (:mod:`mpcil.search`), and
-    Table 1 and the findings only if it sampled the experiment presets.
+    Table 1 and the findings only if it sampled the experiment presets. ``findings`` is the
+    sweep config's ``findings`` node (the report's statistics; None: the defaults).
     """
     jobs = read_job_files(sweep_dir)
     failed = [j for j in jobs if j.get("status") == "FAILED"]
@@ -220,7 +229,7 @@ def close_sweep(
             from mpcil.findings import log_to_parent as log_findings
 
             ids = [j["run_id"] for j in jobs if j.get("run_id")]
-            where = log_findings(tracker, info["run_id"], ids)
+            where = log_findings(tracker, info["run_id"], ids, findings)
             print(f"mpcil: sweep parent run {info['run_id']}: findings {where}", flush=True)
         except Exception as exc:  # noqa: BLE001 - the rows are recorded; the report is extra
             print(

@@ -3,12 +3,18 @@
     python -m mpcil.findings                              # after experiment=table1
     python -m mpcil.findings --by condition               # after experiment=sensitivity
     python -m mpcil.findings --sweep latest --format markdown
-    python -m mpcil.findings --where budget=paper --min-seeds 1 --format json
+    python -m mpcil.findings --where budget=paper --format json --plots docs/findings
+    python -m mpcil.findings --level 0.9 --resamples 1999 --interval percentile
 
 Reads the FINISHED row runs of an MLflow experiment as :mod:`mpcil.table` does (``--where``
 filters, never mixing budgets, plants or backends), keeps the newest run per row, training seed
-and demonstration seed, and evaluates the predicates of :mod:`mpcil.findings_rules` seed by
-seed. Runs carry a ``condition`` param (the sensitivity study's factor; ``baseline`` by default):
+and demonstration seed, reads them on one design (paired or crossed seeds,
+:mod:`mpcil.findings_design`: the runs left out are named with why) and evaluates the
+predicates of :mod:`mpcil.findings_rules` on the paired differences over runs (bootstrap
+interval and sign test, :mod:`mpcil.findings_stats`; their settings are the ``findings`` node
+of conf/config.yaml, overridden by the options). Every finding that reads the CL likelihood
+is evaluated a second time on a distributional score (``findings.score``), and each row's
+variance is split between the driver and the initialisation on a crossed design. Runs carry a ``condition`` param (the sensitivity study's factor; ``baseline`` by default):
 one condition is reported at a time, or all of them as a matrix with ``--by condition``. In a
 condition, a row that has no run at all (the factor does not change it: e.g. ``sc_raw`` only
 runs the SC rows) is read from ``condition=baseline``, and the report says so; a row with only
@@ -24,23 +30,32 @@ import json
 import math
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from mpcil import table
+from mpcil.findings_design import CROSSED, Design, Split, design_of, variance_split
 from mpcil.findings_rules import (
+    CL,
     FAILS,
     FINDINGS,
     HOLDS,
+    ROW,
     UNDETERMINED,
+    AbsDiff,
+    ClauseResult,
     Finding,
     FindingResult,
+    Metric,
     Observations,
     SeedKey,
+    Term,
     evaluate_all,
+    score_variant,
 )
+from mpcil.findings_stats import StatsConfig
 from mpcil.store import open_store
 from mpcil.tracking import (
     KIND_ROW,
@@ -63,10 +78,13 @@ __all__ = [
     "main",
     "observations",
     "seed_key",
+    "stats_defaults",
 ]
 
 FORMATS = ("text", "markdown", "json", "html")
 REPORT_MD, REPORT_JSON, REPORT_HTML = "findings.md", "findings.json", "findings.html"
+PLOT_DIR = "findings"
+"""Artifact directory of the forest plots in a sweep's parent run."""
 
 
 def seed_key(rec: table.RunRecord) -> SeedKey:
@@ -78,19 +96,44 @@ def _seed_free(records: Sequence[table.RunRecord]) -> frozenset[str]:
     return frozenset(r.row for r in records if r.params.get("policy") == "human")
 
 
+def stats_defaults() -> StatsConfig:
+    """The ``findings`` node of the packaged conf/config.yaml (the app's defaults).
+
+    Raises:
+        ValueError: a bad value or an unknown key in that node.
+    """
+    import yaml
+
+    from mpcil.preflight import CONFIG_DIR
+
+    node = yaml.safe_load((CONFIG_DIR / "config.yaml").read_text()).get("findings") or {}
+    return StatsConfig.from_mapping(node)
+
+
 def observations(records: Sequence[table.RunRecord]) -> Observations:
-    """The newest run per row and seed key, as metric values."""
+    """The newest run per row and seed key, as metric values (older ones noted)."""
     values: dict[str, dict[SeedKey, dict[str, float]]] = {}
     ids: dict[str, dict[SeedKey, str]] = {}
+    superseded = 0
     for rec in sorted(records, key=lambda r: (r.start_time, r.end_time)):
+        superseded += seed_key(rec) in values.get(rec.row, {})
         values.setdefault(rec.row, {})[seed_key(rec)] = dict(rec.metrics)
         ids.setdefault(rec.row, {})[seed_key(rec)] = rec.run_id
-    return Observations(values, _seed_free(records) | {"human"}, ids)
+    obs = Observations(values, _seed_free(records) | {"human"}, ids)
+    if superseded:
+        obs.notes["superseded"] = (
+            f"{superseded} older run(s) of the same row and seeds left out (the newest counts)"
+        )
+    return obs
 
 
 @dataclass
 class ConditionReport:
-    """The findings of one condition, and where its rows came from."""
+    """The findings of one condition, where its rows came from, its design and variance split.
+
+    ``score`` holds the second verdict column (the findings that read CL, on the score
+    ``StatsConfig.score``; None for the others), ``score_note`` why it is empty if it is.
+    """
 
     condition: str
     group: str
@@ -98,6 +141,11 @@ class ConditionReport:
     inherited: list[str] = field(default_factory=list)
     run_ids: list[str] = field(default_factory=list)
     n_runs: int = 0
+    design: Design = field(default_factory=lambda: Design("none", [], []))
+    splits: list[Split] = field(default_factory=list)
+    score: list[FindingResult | None] = field(default_factory=list)
+    score_note: str = ""
+    notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -106,7 +154,12 @@ class ConditionReport:
             "rows_from_baseline": self.inherited,
             "n_runs": self.n_runs,
             "run_ids": self.run_ids,
+            "design": self.design.as_dict(),
+            "notes": self.notes,
+            "variance_split": [s.as_dict() for s in self.splits],
             "findings": [r.as_dict() for r in self.results],
+            "score_note": self.score_note,
+            "score_findings": [None if r is None else r.as_dict() for r in self.score],
         }
 
 
@@ -115,15 +168,85 @@ class Report:
     """Findings per condition (one entry unless ``--by condition``), and what was read."""
 
     conditions: list[ConditionReport]
-    min_seeds: int
+    stats: StatsConfig
     messages: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         return {
-            "min_seeds": self.min_seeds,
+            "stats": self.stats.as_dict(),
             "conditions": [c.as_dict() for c in self.conditions],
             "messages": self.messages,
         }
+
+
+def _metric_terms(term: Term) -> list[Metric]:
+    if isinstance(term, Metric):
+        return [term]
+    if isinstance(term, AbsDiff):
+        return _metric_terms(term.a) + _metric_terms(term.b)
+    return []
+
+
+def _row_metrics(findings: Sequence[Finding]) -> dict[str, list[str]]:
+    """Row -> the metrics the findings' clauses read from it (diagnostics aside)."""
+    out: dict[str, set[str]] = {}
+    for f in findings:
+        for c in f.clauses:
+            for t in _metric_terms(c.left) + _metric_terms(c.right):
+                out.setdefault(t.row, set()).add(t.metric)
+    return {r: sorted(ms) for r, ms in out.items()}
+
+
+def _in_design(
+    use: Sequence[table.RunRecord], seed_free: frozenset[str]
+) -> tuple[list[table.RunRecord], Design]:
+    """The runs of the condition's design, and the design (left-out runs named)."""
+    keys: dict[str, set[SeedKey]] = {}
+    for rec in use:
+        keys.setdefault(rec.row, set()).add(seed_key(rec))
+    design = design_of(keys, seed_free)
+    kept = [r for r in use if design.in_design(seed_key(r), r.row in seed_free)]
+    return kept, design
+
+
+def _splits(obs: Observations, design: Design, findings: Sequence[Finding]) -> list[Split]:
+    """Per row and metric its findings read, the variance split over the crossed grid."""
+    if design.kind != CROSSED:
+        return []
+    order = list(ROW.values())
+    out = []
+    rows = _row_metrics(findings)
+    for row in sorted(rows, key=lambda r: (order.index(r) if r in order else len(order), r)):
+        for metric in rows[row]:
+            vals = {}
+            for s in design.seeds:
+                for d in design.demos:
+                    v = obs.get(row, metric, (s, d))  # the Human row: matched on the driver
+                    if v is not None and math.isfinite(v):
+                        vals[(s, d)] = v
+            split = variance_split(row, metric, vals, design.seeds, design.demos)
+            if split is not None:
+                out.append(split)
+    return out
+
+
+def _score_column(
+    obs: Observations, findings: Sequence[Finding], stats: StatsConfig
+) -> tuple[list[FindingResult | None], str]:
+    variants = [
+        score_variant(f, stats.score, stats.score_direction == "minimize") for f in findings
+    ]
+    has = any(stats.score in run for runs in obs.values.values() for run in runs.values())
+    if not has:
+        note = (
+            f"{stats.score}: not in these runs; add it: "
+            f"python -m mpcil.recompute --metrics {stats.score}"
+        )
+        return [None] * len(findings), note
+    out: list[FindingResult | None] = []
+    for v in variants:
+        out.append(None if v is None else evaluate_all(obs, [v], stats)[0])
+    return out, ""
 
 
 def _condition_report(
@@ -132,7 +255,7 @@ def _condition_report(
     baseline: Sequence[table.RunRecord],
     attempted: dict[str, set[str]],
     findings: Sequence[Finding],
-    min_seeds: int,
+    stats: StatsConfig,
 ) -> tuple[ConditionReport, str]:
     key, mine, message = table.pick_group(records)
     group = table.group_text(key) if key is not None else ""
@@ -154,13 +277,29 @@ def _condition_report(
             use += [r for r in same if r.row == row]
     for row in attempted.get(condition, set()) - {r.row for r in use}:
         why.setdefault(row, f"no FINISHED run of {row} under condition={condition}")
+    seed_free = _seed_free(use) | {"human"}
+    use, design = _in_design(use, seed_free)
     obs = observations(use)
     obs.missing_why.update(why)
+    notes = [obs.notes.pop("superseded")] if "superseded" in obs.notes else []
     for row in inherited:
         obs.notes[row] = f"from condition={table.BASELINE}"
-    results = evaluate_all(obs, findings, min_seeds)
+    results = evaluate_all(obs, findings, stats)
+    score, score_note = _score_column(obs, findings, stats)
     ids = sorted({r.run_id for r in use})
-    report = ConditionReport(condition, group, results, inherited, ids, len(use))
+    report = ConditionReport(
+        condition,
+        group,
+        results,
+        inherited,
+        ids,
+        len(use),
+        design,
+        _splits(obs, design, findings),
+        score,
+        score_note,
+        notes,
+    )
     return report, message.replace("mpcil.table", f"mpcil.findings: condition={condition}")
 
 
@@ -235,7 +374,7 @@ def build_report(
     records: Sequence[table.RunRecord],
     attempted: dict[str, set[str]] | None = None,
     by_condition: bool = False,
-    min_seeds: int = 3,
+    stats: StatsConfig | None = None,
     findings: Sequence[Finding] = FINDINGS,
     condition: str | None = None,
 ) -> Report:
@@ -246,11 +385,11 @@ def build_report(
         attempted: per condition, the rows with any run at all (any status); a row absent
             here has no run under that condition and is read from the baseline.
         by_condition: one report per condition (else the baseline's, or the only one).
-        min_seeds: seeds needed before a clause can hold or fail.
+        stats: interval method, resamples, level, seed and score (default
+            :func:`stats_defaults`).
         condition: report this condition only (its missing rows still read from the baseline).
     """
-    if min_seeds < 1:
-        raise ValueError(f"min_seeds={min_seeds}: accepted: an integer >= 1")
+    stats = stats or stats_defaults()
     attempted = attempted or {}
     by: dict[str, list[table.RunRecord]] = {}
     for rec in records:
@@ -281,11 +420,11 @@ def build_report(
     baseline = by.get(table.BASELINE, [])
     out = []
     for name in names:
-        rep, msg = _condition_report(name, by[name], baseline, attempted, findings, min_seeds)
+        rep, msg = _condition_report(name, by[name], baseline, attempted, findings, stats)
         out.append(rep)
         if msg:
             messages.append(msg)
-    return Report(out, min_seeds, messages)
+    return Report(out, stats, messages)
 
 
 # --------------------------------------------------------------------------- formatting
@@ -297,8 +436,8 @@ def _num(x: float) -> str:
     return f"{x:.3g}" if abs(x) < 100 else f"{x:.0f}"
 
 
-def _numbers(c: Any, limit: int = 9) -> str:
-    """``a op b`` per seed, e.g. ``0.11<0.89 (s0/d0)``; constants are shown once."""
+def _numbers(c: Any, limit: int = 10) -> str:
+    """``a op b`` per run, e.g. ``0.11 vs 0.89 (0/0)``; constants are shown once."""
     if not c.seeds:
         return ""
     const = c.constant
@@ -310,12 +449,111 @@ def _numbers(c: Any, limit: int = 9) -> str:
     return ", ".join(parts) + more
 
 
-def _text_condition(rep: ConditionReport) -> list[str]:
+def _p(p: float | None) -> str:
+    return "n/a" if p is None else (f"{p:.2g}" if p < 0.01 else f"{p:.3f}")
+
+
+def evidence_text(c: ClauseResult) -> str:
+    """``effect -0.6 [-0.7, -0.5] (BCa), n=10, sign 10/10 p=0.00098`` (what a clause rests on)."""
+    e = c.evidence
+    if e.effect is None:
+        return f"n={e.n}"
+    interval = (
+        f" [{_num(e.low)}, {_num(e.high)}] ({e.method})"
+        if e.low is not None and e.high is not None
+        else " (no interval: too few runs)"
+    )
+    return (
+        f"effect {_num(e.effect)}{interval}, n={e.n}, sign test {e.k}/{e.n_sign} p={_p(e.p_sign)}"
+    )
+
+
+def _text_design(rep: ConditionReport, limit: int = 12) -> list[str]:
+    lines = [f"design: {rep.design.text()}; {rep.n_runs} run(s) read"]
+    lines += [f"note: {n}" for n in rep.notes]
+    out = rep.design.left_out
+    for row, (s, d), why in out[:limit]:
+        lines.append(f"left out: {row} {s}/{d}: {why}")
+    if len(out) > limit:
+        lines.append(f"left out: ... ({len(out) - limit} more, listed in the JSON report)")
+    miss = rep.design.missing
+    if miss:
+        by_row: dict[str, list[str]] = {}
+        for row, (s, d) in miss:
+            by_row.setdefault(row, []).append(f"{s}/{d}")
+        for row, keys in by_row.items():
+            lines.append(
+                f"missing: {row} has no FINISHED run at {', '.join(keys)} (seed/demos seed); "
+                "its clauses read the other runs"
+            )
+    return lines
+
+
+def _split_rows(rep: ConditionReport) -> list[list[str]]:
+    def share(x: float | None) -> str:
+        return "-" if x is None else f"{100 * x:.0f} %"
+
+    rows = []
+    for s in rep.splits:
+        rows.append(
+            [
+                s.row,
+                s.metric,
+                str(s.n),
+                _num(s.mean),
+                _num(math.sqrt(s.var_driver)),
+                _num(math.sqrt(s.var_seed)),
+                _num(math.sqrt(s.var_resid)),
+                share(s.share(s.var_driver)),
+                share(s.share(s.var_seed)),
+                share(s.share(s.var_resid)),
+                s.note,
+            ]
+        )
+    return rows
+
+
+SPLIT_HEAD = [
+    "row",
+    "metric",
+    "n",
+    "mean",
+    "sd driver",
+    "sd init",
+    "sd resid",
+    "driver",
+    "init",
+    "resid",
+    "note",
+]
+SPLIT_TITLE = (
+    "variance split (crossed seeds; driver = demos.seed, init = seed, resid = their "
+    "interaction and noise; ANOVA estimates as sd and share of the variance)"
+)
+
+
+def _text_table(head: list[str], rows: list[list[str]]) -> list[str]:
+    width = [max(len(x) for x in col) for col in zip(head, *rows)]
+    return ["  ".join(x.ljust(w) for x, w in zip(r, width)).rstrip() for r in [head, *rows]]
+
+
+def _score_clauses(r: FindingResult, score: str) -> list[ClauseResult]:
+    return [c for c in r.clauses if f"{score}[" in c.clause]
+
+
+def _direction(stats: StatsConfig) -> str:
+    return "lower is better" if stats.score_direction == "minimize" else "higher is better"
+
+
+def _text_condition(rep: ConditionReport, stats: StatsConfig) -> list[str]:
     head = f"condition={rep.condition}" + (f" ({rep.group})" if rep.group else "")
     lines = [head, "=" * len(head)]
+    lines += _text_design(rep)
     if rep.inherited:
         lines.append(f"rows from condition={table.BASELINE}: {', '.join(rep.inherited)}")
-    for r in rep.results:
+    if rep.score_note:
+        lines.append(f"second column: {rep.score_note}")
+    for i, r in enumerate(rep.results):
         f = r.finding
         lines += [
             "",
@@ -326,66 +564,116 @@ def _text_condition(rep: ConditionReport) -> list[str]:
         ]
         for c in r.clauses:
             lines.append(f"  - {c.clause}: {c.verdict} ({c.why})")
+            lines.append(f"      {evidence_text(c)}")
             if c.seeds:
                 lines.append(f"      {_numbers(c)}")
         for c in r.diagnostics:
             lines.append(f"  diagnostic (not in the verdict): {c.clause}: {c.verdict} ({c.why})")
             if c.seeds:
-                lines.append(f"      {_numbers(c)}")
+                lines.append(f"      {evidence_text(c)}")
         if r.verdict != HOLDS:
             lines.append(f"  why: {r.why}")
+        second = rep.score[i] if i < len(rep.score) else None
+        if second is not None:
+            lines.append(
+                f"  second column, {stats.score} ({_direction(stats)}) [{second.verdict}] "
+                "(its other clauses as above)"
+            )
+            for c in _score_clauses(second, stats.score):
+                lines.append(f"  - {c.clause}: {c.verdict} ({c.why})")
+                lines.append(f"      {evidence_text(c)}")
+    if rep.splits:
+        lines += ["", SPLIT_TITLE, *_text_table(SPLIT_HEAD, _split_rows(rep))]
     return lines
 
 
-def _md_condition(rep: ConditionReport) -> list[str]:
+def _md_condition(rep: ConditionReport, stats: StatsConfig) -> list[str]:
     lines = [f"## condition={rep.condition}", ""]
     if rep.group:
         lines += [f"Runs: {rep.group}, {rep.n_runs} run(s).", ""]
+    lines += [f"- {ln}" for ln in _text_design(rep)] + [""]
     if rep.inherited:
         lines += [f"Rows from condition={table.BASELINE}: {', '.join(rep.inherited)}.", ""]
-    for r in rep.results:
+    if rep.score_note:
+        lines += [f"Second column: {rep.score_note}.", ""]
+    for i, r in enumerate(rep.results):
         f = r.finding
+        second = rep.score[i] if i < len(rep.score) else None
+        also = f"; {stats.score}: **{second.verdict}**" if second is not None else ""
         lines += [
-            f"### {f.key}: {f.title} — **{r.verdict}**",
+            f"### {f.key}: {f.title} — **{r.verdict}**{also}",
             "",
             f"{f.claim} ({f.source})",
             "",
-            "| clause | verdict | seeds true | numbers (seed/demos seed) |",
-            "|---|---|---|---|",
+            "| clause | verdict | effect | interval | n | sign test (k/n, p) | numbers (seed/demos seed) |",
+            "|---|---|---|---|---|---|---|",
         ]
-        for c in r.clauses:
-            lines.append(f"| `{c.clause}` | {c.verdict} | {c.tally} | {_numbers(c) or c.why} |")
-        for c in r.diagnostics:
+        shown = [(c, "") for c in r.clauses]
+        if second is not None:
+            shown += [(c, "second column ") for c in _score_clauses(second, stats.score)]
+        shown += [(c, "diagnostic ") for c in r.diagnostics]
+        for c, kind in shown:
+            e = c.evidence
+            effect = "" if e.effect is None else _num(e.effect)
+            interval = (
+                f"[{_num(e.low)}, {_num(e.high)}]"
+                if e.low is not None and e.high is not None
+                else "-"
+            )
+            sign = f"{e.k}/{e.n_sign}, {_p(e.p_sign)}" if e.effect is not None else "-"
+            verdict = c.verdict + (" (not in the verdict)" if kind == "diagnostic " else "")
             lines.append(
-                f"| diagnostic `{c.clause}` | {c.verdict} (not in the verdict) | {c.tally} | "
-                f"{_numbers(c) or c.why} |"
+                f"| {kind}`{c.clause}` | {verdict} | {effect} | {interval} | {e.n} | {sign} | "
+                f"{_numbers(c, 6) or c.why} |"
             )
         lines += ["", f"Verdict: **{r.verdict}** ({r.why}).", ""]
+        if second is not None:
+            lines += [f"Second column ({stats.score}): **{second.verdict}** ({second.why}).", ""]
+    if rep.splits:
+        lines += [f"**{SPLIT_TITLE[0].upper()}{SPLIT_TITLE[1:]}**", ""]
+        lines += ["| " + " | ".join(SPLIT_HEAD) + " |", "|---" * len(SPLIT_HEAD) + "|"]
+        lines += ["| " + " | ".join(r) + " |" for r in _split_rows(rep)]
+        lines += [""]
     return lines
 
 
-def _cell(r: FindingResult) -> str:
+def _cell(r: FindingResult, second: FindingResult | None, score: str) -> str:
     tallies = " ".join(c.tally for c in r.clauses)
-    return f"{r.verdict} ({tallies})"
+    cell = f"{r.verdict} ({tallies})"
+    if second is not None:
+        cell += f"; {score}: {second.verdict}"
+    return cell
 
 
 def matrix(report: Report, fmt: str = "markdown") -> str:
-    """Finding x condition -> verdict, with each clause's ``seeds true / seeds`` in brackets."""
+    """Finding x condition -> verdict, each clause's ``runs true / runs`` in brackets, and the
+    second column's verdict for the findings that read CL."""
     names = [c.condition for c in report.conditions]
+    score = report.stats.score
     rows = []
     for i, f in enumerate(report.conditions[0].results if report.conditions else []):
-        rows.append(
-            [f"{f.finding.key} {f.finding.title}"]
-            + [_cell(c.results[i]) for c in report.conditions]
-        )
+        cells = []
+        for c in report.conditions:
+            second = c.score[i] if i < len(c.score) else None
+            cells.append(_cell(c.results[i], second, score))
+        rows.append([f"{f.finding.key} {f.finding.title}", *cells])
     if fmt == "markdown":
         out = ["| finding | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
         out += ["| " + " | ".join(r) + " |" for r in rows]
         return "\n".join(out) + "\n"
-    width = [max(len(x) for x in col) for col in zip(["finding", *names], *rows)]
-    out = ["  ".join(x.ljust(w) for x, w in zip(["finding", *names], width))]
-    out += ["  ".join(x.ljust(w) for x, w in zip(r, width)) for r in rows]
-    return "\n".join(out) + "\n"
+    return "\n".join(_text_table(["finding", *names], rows)) + "\n"
+
+
+def _header(report: Report) -> str:
+    s = report.stats
+    return (
+        f"Each clause on the paired differences over runs: mean effect, its {s.level:g} "
+        f"bootstrap interval ({s.interval}, {s.resamples} resamples, rng seed {s.rng_seed}), "
+        f"n runs and the exact one-sided sign test (k of n on the claimed side). Holds when the "
+        f"interval lies on the claimed side, fails when on the other, else undetermined; "
+        f"undetermined below {s.min_runs} runs. Second column: {s.score} "
+        f"({_direction(s)}) where a clause reads {CL}."
+    )
 
 
 def format_report(report: Report, fmt: str = "text") -> str:
@@ -402,20 +690,20 @@ def format_report(report: Report, fmt: str = "text") -> str:
     lines: list[str] = []
     if fmt == "markdown":
         lines += ["# Findings", ""]
-        lines += [
-            f"Verdicts per seed (at least {report.min_seeds} seeds; `seeds true` = seeds in "
-            "which a clause is true / seeds with every value). Generated by "
-            "`python -m mpcil.findings`.",
-            "",
-        ]
+        lines += [_header(report) + " Generated by `python -m mpcil.findings`.", ""]
+    else:
+        lines += [_header(report), ""]
     if len(report.conditions) > 1:
         if fmt == "markdown":
             lines += ["## Matrix", "", matrix(report, "markdown")]
         else:
-            lines += ["findings x condition (verdict, seeds true per clause)", ""]
+            lines += ["findings x condition (verdict, runs true per clause; second column)", ""]
             lines += [matrix(report, "text")]
     for rep in report.conditions:
-        lines += _md_condition(rep) if fmt == "markdown" else _text_condition(rep) + [""]
+        if fmt == "markdown":
+            lines += _md_condition(rep, report.stats)
+        else:
+            lines += _text_condition(rep, report.stats) + [""]
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
@@ -502,13 +790,28 @@ def read_runs(
 
 
 def log_to_parent(
-    tracker: Tracker, parent_run_id: str, run_ids: Sequence[str], min_seeds: int = 3
+    tracker: Tracker,
+    parent_run_id: str,
+    run_ids: Sequence[str],
+    stats: StatsConfig | Mapping[str, Any] | None = None,
 ) -> str:
-    """Log the findings of a sweep's runs to its parent: ``findings.html``, ``findings.md`` and
-    ``findings.json``.
+    """Log the findings of a sweep's runs to its parent: ``findings.html``, ``findings.md``,
+    ``findings.json`` and one forest plot per finding, ``findings/forest_<key>.png``.
 
-    Several conditions give the matrix and every condition's report. Returns what was logged.
+    Args:
+        tracker: the experiment's tracker.
+        parent_run_id: the sweep's parent run.
+        run_ids: the sweep's runs (any status).
+        stats: the statistics' settings, or the sweep config's ``findings`` node
+            (default: :func:`stats_defaults`).
+
+    Returns:
+        What was logged, in one line.
     """
+    from mpcil.findings_plot import figures
+
+    if stats is not None and not isinstance(stats, StatsConfig):
+        stats = StatsConfig.from_mapping(stats)
     wanted = set(run_ids)
     runs = [with_retry(tracker.client.get_run, rid) for rid in dict.fromkeys(run_ids)]
     records = [table.record_of(r) for r in runs if r.info.status == "FINISHED"]
@@ -516,16 +819,23 @@ def log_to_parent(
     for r in runs:
         rec = table.record_of(r)
         attempted.setdefault(table.condition_of(rec), set()).add(rec.row)
-    report = build_report(records, attempted, by_condition=True, min_seeds=min_seeds)
+    report = build_report(records, attempted, by_condition=True, stats=stats)
     data = report.as_dict()
     data["run_ids"] = sorted(wanted)
     run = tracker.open_run(parent_run_id)
     run.log_text(format_report(report, "html"), REPORT_HTML)
     run.log_text(format_report(report, "markdown"), REPORT_MD)
     run.log_text(json.dumps(data, indent=1) + "\n", REPORT_JSON)
+    n_plots = 0
+    for name, fig in figures(report):
+        run.log_figure(fig, f"{PLOT_DIR}/{name}")
+        n_plots += 1
     verdicts = [r.verdict for c in report.conditions for r in c.results]
     counts = ", ".join(f"{verdicts.count(v)} {v}" for v in (HOLDS, FAILS, UNDETERMINED))
-    return f"logged {REPORT_HTML}/.md/.json ({len(report.conditions)} condition(s): {counts})"
+    return (
+        f"logged {REPORT_HTML}/.md/.json and {n_plots} forest plot(s) in {PLOT_DIR}/ "
+        f"({len(report.conditions)} condition(s): {counts})"
+    )
 
 
 # --------------------------------------------------------------------------- app
@@ -560,24 +870,67 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="one report per condition and the findings x condition matrix",
     )
+    stats = p.add_argument_group(
+        "statistics", "defaults: the findings node of conf/config.yaml (docs/findings.md)"
+    )
+    stats.add_argument(
+        "--interval", default=None, help="bootstrap interval: bca, percentile or basic"
+    )
+    stats.add_argument("--resamples", type=int, default=None, help="bootstrap resamples (>= 100)")
+    stats.add_argument("--level", type=float, default=None, help="confidence level, in (0, 1)")
+    stats.add_argument("--rng-seed", type=int, default=None, help="seed of the bootstrap")
+    stats.add_argument(
+        "--score", default=None, metavar="METRIC", help="metric of the second verdict column"
+    )
+    stats.add_argument(
+        "--score-direction", default=None, help="minimize (lower is better) or maximize"
+    )
     p.add_argument(
-        "--min-seeds",
-        type=int,
-        default=3,
-        help="seeds a clause needs before it holds or fails (default 3)",
+        "--plots",
+        default=None,
+        metavar="DIR",
+        help="also write one forest plot per finding here (forest_<key>.png)",
     )
     p.add_argument("--output", default=None, metavar="PATH", help="also write the report here")
     p.add_argument("--no-log", action="store_true", help="with --sweep: do not log the report")
     return p
 
 
+_OPTION = {
+    "interval": "--interval",
+    "resamples": "--resamples",
+    "level": "--level",
+    "rng_seed": "--rng-seed",
+    "score": "--score",
+    "score_direction": "--score-direction",
+}
+
+
+def _stats_of(args: argparse.Namespace) -> StatsConfig:
+    """The config's ``findings`` node with the options given on the command line.
+
+    Raises:
+        ValueError: one line naming the option (or config key) and what is accepted.
+    """
+    base = stats_defaults().as_dict()
+    base.pop("min_runs")
+    given = {k: getattr(args, k) for k in _OPTION if getattr(args, k) is not None}
+    try:
+        return StatsConfig(**{**base, **given})
+    except ValueError as exc:
+        msg = str(exc)
+        for key, option in _OPTION.items():
+            if key in given and msg.startswith(f"findings.{key}="):
+                msg = option + " " + msg.split("=", 1)[1]
+        raise ValueError(msg) from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     quiet_run_urls()
     try:
+        stats = _stats_of(args)  # refused before the store is opened
         tracker = open_store(args.tracking_uri, args.experiment)
-        if args.min_seeds < 1:
-            raise ValueError(f"--min-seeds {args.min_seeds}: accepted: an integer >= 1")
         parent = find_sweep(tracker, args.sweep) if args.sweep else None
         ids = _sweep_run_ids(tracker, parent) if parent is not None else None
         where = table.parse_where(args.where)
@@ -587,7 +940,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             records,
             attempted,
             by_condition=args.by == "condition",
-            min_seeds=args.min_seeds,
+            stats=stats,
             condition=condition,
         )
         for msg in report.messages:
@@ -595,10 +948,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         text = format_report(report, args.format)
         if args.output:
             Path(args.output).write_text(text)
+        if args.plots:
+            from mpcil.findings_plot import write_forest_plots
+
+            paths = write_forest_plots(report, args.plots)
+            print(f"mpcil.findings: {len(paths)} forest plot(s) in {args.plots}", file=sys.stderr)
         if parent is not None and not args.no_log:
-            logged_as = log_to_parent(
-                tracker, parent.info.run_id, sorted(ids or ()), min_seeds=args.min_seeds
-            )
+            logged_as = log_to_parent(tracker, parent.info.run_id, sorted(ids or ()), stats)
             print(
                 f"mpcil.findings: sweep parent run {parent.info.run_id}: {logged_as}",
                 file=sys.stderr,

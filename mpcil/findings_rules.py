@@ -1,14 +1,16 @@
-"""The paper's findings as predicates over per-seed run values (paper sec. 4.6, Table 1).
+"""The paper's findings as predicates over per-run values (paper sec. 4.6, Table 1).
 
 A finding is a claim (one sentence), the rows and metrics it reads, and clauses: comparisons
 such as ``off_road[row1_nn_bc] > 0`` or ``cl_likelihood[row5] < cl_likelihood[row4]``. Each
-clause is evaluated seed by seed (runs paired by training seed and demonstration seed), never on
-the mean alone:
+clause is read on the paired differences over runs (runs paired by training seed and
+demonstration seed; a clause against a constant reads the values themselves), never on the
+mean alone: :func:`mpcil.findings_stats.judge` gives the effect, its bootstrap interval, the
+sign test and the verdict:
 
-* **holds**: true in every seed with all values, and at least ``min_seeds`` such seeds;
-* **fails**: false in every such seed (and at least ``min_seeds`` of them);
-* **undetermined**: a row or metric is missing, too few seeds, or the seeds straddle the
-  threshold (true in some, false in others).
+* **holds**: the interval lies on the claimed side;
+* **fails**: it lies on the other side;
+* **undetermined**: a row or metric is missing, fewer runs than the test needs, or the
+  interval straddles the threshold.
 
 A finding is the conjunction of its clauses in three-valued logic: fails if any clause fails,
 else undetermined if any is, else holds. Plain Python, no MLflow (:mod:`mpcil.findings` reads
@@ -21,6 +23,8 @@ import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+from mpcil.findings_stats import FAILS, HOLDS, UNDETERMINED, Evidence, StatsConfig, judge
 
 __all__ = [
     "HOLDS",
@@ -41,9 +45,8 @@ __all__ = [
     "evaluate",
     "evaluate_all",
     "combine",
+    "score_variant",
 ]
-
-HOLDS, FAILS, UNDETERMINED = "holds", "fails", "undetermined"
 
 SeedKey = tuple[str, str]
 """(training seed, demonstration seed) of a run, as logged (params ``seed``, ``demos_seed``)."""
@@ -221,7 +224,7 @@ def m(row: str, metric: str) -> Metric:
 
 @dataclass
 class ClauseResult:
-    """A clause's verdict, why, and the per-seed numbers it used."""
+    """A clause's verdict, why, the per-run numbers it used and its evidence."""
 
     clause: str
     verdict: str
@@ -231,16 +234,25 @@ class ClauseResult:
     right: list[float]
     true: list[bool]
     constant: bool = False
+    evidence: Evidence = field(default_factory=lambda: Evidence(0))
+    op: str = "<"
 
     @property
     def tally(self) -> str:
         return f"{sum(self.true)}/{len(self.true)}"
+
+    @property
+    def diffs(self) -> list[float]:
+        """``left - right`` per run (the values minus the constant for a threshold)."""
+        return [a - b for a, b in zip(self.left, self.right)]
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "clause": self.clause,
             "verdict": self.verdict,
             "why": self.why,
+            "op": self.op,
+            **{k: v for k, v in self.evidence.as_dict().items()},
             "seeds": [f"{s}/{d}" for s, d in self.seeds],
             "left": self.left,
             "right": self.right,
@@ -266,13 +278,25 @@ def _seed_order(key: SeedKey) -> tuple[int, str, int, str]:
     return (len(s), s, len(d), d)
 
 
-def evaluate_clause(clause: Clause, obs: Observations, min_seeds: int = 3) -> ClauseResult:
-    """A clause's verdict over the seed keys where every term has a finite value."""
+def evaluate_clause(
+    clause: Clause, obs: Observations, stats: StatsConfig | None = None
+) -> ClauseResult:
+    """A clause's verdict over the run pairs where every term has a finite value.
+
+    Args:
+        clause: the comparison.
+        obs: the runs' values.
+        stats: interval method, resamples, level and seed (default :class:`StatsConfig`).
+
+    Returns:
+        The verdict, why, the numbers and the evidence (:func:`mpcil.findings_stats.judge`).
+    """
+    stats = stats or StatsConfig()
     const = isinstance(clause.right, Const)
     missing = sorted(r for r in clause.rows() if not obs.has_row(r))
     if missing:
         why = "; ".join(obs.missing_why.get(r, f"no FINISHED runs of {r}") for r in missing)
-        return ClauseResult(clause.text(), UNDETERMINED, why, [], [], [], [], const)
+        return ClauseResult(clause.text(), UNDETERMINED, why, [], [], [], [], const, op=clause.op)
     seeds, left, right, true = [], [], [], []
     skipped = 0
     for key in sorted(_keys(clause, obs), key=_seed_order):
@@ -284,22 +308,24 @@ def evaluate_clause(clause: Clause, obs: Observations, min_seeds: int = 3) -> Cl
         left.append(a)
         right.append(b)
         true.append(_OPS[clause.op](a, b))
-    n, k = len(true), sum(true)
-    lacking = f"; {skipped} seed(s) lack a value" if skipped else ""
-    if n == 0:
+    lacking = f"; {skipped} run(s) lack a value" if skipped else ""
+    if not true:
         metrics = ", ".join(sorted(clause.metrics()))
-        why = f"no seed with finite values of {metrics} in every row{lacking}"
-        verdict = UNDETERMINED
-    elif n < min_seeds:
-        verdict = UNDETERMINED
-        why = f"{n} seed(s), at least {min_seeds} needed (true in {k}){lacking}"
-    elif k == n:
-        verdict, why = HOLDS, f"true in all {n} seeds{lacking}"
-    elif k == 0:
-        verdict, why = FAILS, f"false in all {n} seeds{lacking}"
-    else:
-        verdict, why = UNDETERMINED, f"the seeds straddle it: true in {k} of {n}{lacking}"
-    return ClauseResult(clause.text(), verdict, why, seeds, left, right, true, const)
+        why = f"no run with finite values of {metrics} in every row{lacking}"
+        return ClauseResult(clause.text(), UNDETERMINED, why, [], [], [], [], const, op=clause.op)
+    verdict, why, evidence = judge([a - b for a, b in zip(left, right)], clause.op, stats)
+    return ClauseResult(
+        clause.text(),
+        verdict,
+        why + lacking,
+        seeds,
+        left,
+        right,
+        true,
+        const,
+        evidence,
+        clause.op,
+    )
 
 
 def combine(verdicts: Iterable[str]) -> str:
@@ -360,23 +386,58 @@ class FindingResult:
         }
 
 
-def evaluate(finding: Finding, obs: Observations, min_seeds: int = 3) -> FindingResult:
-    """The verdict of one finding on the runs ``obs``."""
-    results = [evaluate_clause(c, obs, min_seeds) for c in finding.clauses]
+def evaluate(
+    finding: Finding, obs: Observations, stats: StatsConfig | None = None
+) -> FindingResult:
+    """The verdict of one finding on the runs ``obs`` (``stats``: :func:`evaluate_clause`)."""
+    results = [evaluate_clause(c, obs, stats) for c in finding.clauses]
     verdict = combine(r.verdict for r in results)
     if verdict == HOLDS:
-        why = "every clause holds in every seed"
+        why = "every clause's interval lies on its claimed side"
     else:
         why = "; ".join(f"{r.clause}: {r.why}" for r in results if r.verdict == verdict)
-    diagnostics = [evaluate_clause(c, obs, min_seeds) for c in finding.diagnostics]
+    diagnostics = [evaluate_clause(c, obs, stats) for c in finding.diagnostics]
     return FindingResult(finding, verdict, why, results, diagnostics)
 
 
 def evaluate_all(
-    obs: Observations, findings: Sequence[Finding] | None = None, min_seeds: int = 3
+    obs: Observations,
+    findings: Sequence[Finding] | None = None,
+    stats: StatsConfig | None = None,
 ) -> list[FindingResult]:
     """Every finding of ``findings`` (default :data:`FINDINGS`) on ``obs``."""
-    return [evaluate(f, obs, min_seeds) for f in (FINDINGS if findings is None else findings)]
+    return [evaluate(f, obs, stats) for f in (FINDINGS if findings is None else findings)]
+
+
+def _swap(term: Term, metric: str, score: str) -> Term:
+    if isinstance(term, Metric) and term.metric == metric:
+        return Metric(term.row, score)
+    if isinstance(term, AbsDiff):
+        return AbsDiff(_swap(term.a, metric, score), _swap(term.b, metric, score))
+    return term
+
+
+_FLIP = {"<": ">", ">": "<", "==": "=="}
+
+
+def score_variant(
+    finding: Finding, score: str, minimize: bool, metric: str = "cl_likelihood"
+) -> Finding | None:
+    """The finding with ``metric`` (higher is better) read as the score ``score``.
+
+    Each clause on ``metric`` reads ``score`` instead, its comparison flipped when lower is
+    better (``CL[a] > CL[b]`` becomes ``W1[a] < W1[b]``); the other clauses stay. None when
+    no clause reads ``metric``. The claim itself is unchanged: this is its second column.
+    """
+    if not any(metric in c.metrics() for c in finding.clauses):
+        return None
+    clauses = []
+    for c in finding.clauses:
+        if metric in c.metrics():
+            op = _FLIP[c.op] if minimize else c.op
+            c = Clause(_swap(c.left, metric, score), op, _swap(c.right, metric, score))
+        clauses.append(c)
+    return Finding(finding.key, finding.title, finding.claim, finding.source, tuple(clauses))
 
 
 CL, OFF, OL, JERK, SRR = "cl_likelihood", "off_road", "ol_error_mean", "lateral_jerk_mean", "srr"

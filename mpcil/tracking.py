@@ -94,7 +94,16 @@ PARENT_FILE = "mlflow_parent_run.json"
 PARENT_ENV = "MPCIL_PARENT_RUN_ID"
 """Environment variable carrying the parent run id to local (joblib) workers."""
 
-HASH_EXCLUDE = ("hydra", "tracking", "threads", "progress", "info", "objective", "limits")
+HASH_EXCLUDE = (
+    "hydra",
+    "tracking",
+    "threads",
+    "progress",
+    "info",
+    "objective",
+    "limits",
+    "findings",
+)
 """Top-level config keys that do not change a run's result (launcher, output paths, tracking,
 resources, display), hence left out of the resume hash."""
 
@@ -320,7 +329,7 @@ def config_hash(
 
 def sweep_overrides(overrides: Iterable[str]) -> list[str]:
     """The overrides that define what a sweep computes (no launcher, tracking, resources)."""
-    skip = ("hydra.", "hydra/", "tracking.", "threads=", "progress=")
+    skip = ("hydra.", "hydra/", "tracking.", "threads=", "progress=", "findings.")
     return [o for o in overrides if not o.lstrip("+~").startswith(skip)]
 
 

@@ -1,7 +1,9 @@
 """The findings' predicates on synthetic run records with known verdicts.
 
-Every finding is shown to hold, to fail and to be undetermined (a missing row, too few seeds,
-seeds straddling its threshold), from per-seed values written here by hand.
+Every finding is shown to hold, to fail and to be undetermined (a missing row, too few runs,
+an interval containing its threshold), from per-run values written here by hand; six runs,
+the fewest a clause needs at the default level (tests/test_findings_stats.py tests the
+statistics themselves).
 """
 
 from __future__ import annotations
@@ -26,9 +28,10 @@ from mpcil.findings_rules import (
     lt,
     m,
 )
+from mpcil.findings_stats import StatsConfig
 from mpcil.table import RunRecord
 
-SEEDS = ("0", "1", "2")
+SEEDS = ("0", "1", "2", "3", "4", "5")
 
 # A table in which every finding holds, in every seed (seed i adds 0.01 i to CL).
 GOOD: dict[str, dict[str, float]] = {
@@ -77,33 +80,36 @@ def table(overrides: dict[tuple[str, str], list[float]] | None = None, seeds=SEE
     return Observations(values)
 
 
-def verdict(key: str, obs: Observations, min_seeds: int = 3) -> str:
-    return evaluate(by_key()[key], obs, min_seeds).verdict
+STATS = StatsConfig(resamples=999)
+
+
+def verdict(key: str, obs: Observations) -> str:
+    return evaluate(by_key()[key], obs, STATS).verdict
 
 
 ALL = [f.key for f in FINDINGS]
 
-# One per-seed change per finding that makes it fail in every seed, and one that makes the
-# seeds straddle a threshold (true in some seeds, false in others).
+# One per-run change per finding that puts a clause's interval on the wrong side, and one that
+# makes it contain the threshold (true in some runs, false in others, a mean near it).
 FAIL = {
-    "F1": {("1", "off_road"): [0, 0, 0]},
-    "F2": {("2", "learned/d_bar"): [0.3, 0.2, 0.1]},
-    "F3": {("4", "lateral_jerk_mean"): [2.0, 2.0, 2.0]},
-    "F4": {("5", "cl_likelihood"): [1.4, 1.3, 1.5]},
-    "F5": {("7", "off_road"): [5, 1, 9]},
-    "F6": {("10", "cl_likelihood"): [1.0, 1.1, 1.2]},
-    "F7": {("8", "srr"): [80.0, 90.0, 77.0]},
-    "Q1": {("9", "off_road"): [10, 20, 30]},
+    "F1": {("1", "off_road"): [0, 0, 0, 0, 0, 0]},
+    "F2": {("2", "learned/d_bar"): [0.3, 0.2, 0.1, 0.25, 0.15, 0.2]},
+    "F3": {("4", "lateral_jerk_mean"): [2.0, 2.0, 2.1, 1.9, 2.0, 2.2]},
+    "F4": {("5", "cl_likelihood"): [1.4, 1.3, 1.5, 1.35, 1.45, 1.4]},
+    "F5": {("7", "off_road"): [5, 1, 9, 4, 6, 3]},
+    "F6": {("10", "cl_likelihood"): [1.0, 1.1, 1.2, 1.05, 1.15, 1.1]},
+    "F7": {("8", "srr"): [80.0, 90.0, 77.0, 85.0, 88.0, 79.0]},
+    "Q1": {("9", "off_road"): [10, 20, 30, 15, 25, 20]},
 }
 STRADDLE = {
-    "F1": {("1", "off_road"): [604, 0, 684]},
-    "F2": {("2", "off_road"): [0, 0, 3]},
-    "F3": {("4", "cl_likelihood"): [1.2, 0.01, 1.2]},
-    "F4": {("6", "off_road"): [0, 678, 0]},
-    "F5": {("8", "cl_likelihood"): [1.5, 0.3, 1.5]},
-    "F6": {("10", "off_road"): [300, 0, 0]},
-    "F7": {("8", "lateral_jerk_mean"): [0.07, 0.5, 0.07]},
-    "Q1": {("9", "cl_likelihood"): [0.9, 0.01, 0.9]},
+    "F1": {("1", "off_road"): [0, 0, 0, 0, 0, 684]},
+    "F2": {("2", "off_road"): [0, 0, 0, 0, 0, 3]},
+    "F3": {("4", "cl_likelihood"): [1.2, 0.01, 1.2, 0.01, 0.02, 0.05]},
+    "F4": {("6", "off_road"): [0, 0, 0, 0, 0, 678]},
+    "F5": {("8", "cl_likelihood"): [1.5, 0.3, 1.5, 0.3, 0.35, 0.5]},
+    "F6": {("10", "off_road"): [300, 0, 0, 0, 0, 0]},
+    "F7": {("8", "lateral_jerk_mean"): [0.07, 0.5, 0.07, 0.09, 0.2, 0.05]},
+    "Q1": {("9", "cl_likelihood"): [0.9, 0.01, 0.9, 0.01, 0.02, 0.05]},
 }
 NEEDS = {"F1": "1", "F2": "2", "F3": "3", "F4": "6", "F5": "7", "F6": "10", "F7": "8", "Q1": "9"}
 
@@ -121,30 +127,35 @@ def test_each_finding_fails_when_a_clause_is_false_in_every_seed(key):
 
 
 @pytest.mark.parametrize("key", ALL)
-def test_each_finding_is_undetermined_when_the_seeds_straddle(key):
-    res = evaluate(by_key()[key], table(STRADDLE[key]))
+def test_each_finding_is_undetermined_when_an_interval_contains_the_threshold(key):
+    res = evaluate(by_key()[key], table(STRADDLE[key]), STATS)
     assert res.verdict == UNDETERMINED
-    assert "straddle" in res.why
+    assert "contains 0" in res.why or "not only 0" in res.why, res.why
 
 
 @pytest.mark.parametrize("key", ALL)
-def test_each_finding_is_undetermined_without_its_row_or_with_one_seed(key):
+def test_each_finding_is_undetermined_without_its_row_or_with_too_few_runs(key):
     obs = table()
     del obs.values[ROW[NEEDS[key]]]
-    res = evaluate(by_key()[key], obs)
+    res = evaluate(by_key()[key], obs, STATS)
     assert res.verdict == UNDETERMINED and f"no FINISHED runs of {ROW[NEEDS[key]]}" in res.why
-    one = table(seeds=("0",))
-    assert verdict(key, one) == UNDETERMINED and verdict(key, one, min_seeds=1) == HOLDS
+    five = evaluate(by_key()[key], table(seeds=SEEDS[:5]), STATS)  # all true, but 5 < 6 runs
+    assert five.verdict == UNDETERMINED and "5 run(s), at least 6 needed" in five.why
 
 
 def test_a_false_clause_beats_an_undetermined_one_and_mean_alone_never_decides():
     assert combine([HOLDS, UNDETERMINED, FAILS]) == FAILS
     assert combine([HOLDS, UNDETERMINED]) == UNDETERMINED and combine([HOLDS, HOLDS]) == HOLDS
-    # mean CL of row 5 (0.50) is below row 4's (0.61) but seed 1 has it above: undetermined
-    obs = table({("4", "cl_likelihood"): [1.0, 0.3, 0.55], ("5", "cl_likelihood"): [0.5, 0.5, 0.5]})
-    res = evaluate_clause(lt(m("5", "cl_likelihood"), m("4", "cl_likelihood")), obs)
-    assert res.verdict == UNDETERMINED and res.true == [True, False, True]
-    assert res.left == [0.5, 0.5, 0.5] and res.right == [1.0, 0.3, 0.55]
+    # mean CL of row 5 (0.50) is below row 4's (0.63) but runs 1 and 4 have it above, and the
+    # interval of the mean difference contains 0: undetermined
+    row4 = [1.0, 0.3, 0.55, 0.9, 0.2, 0.85]
+    obs = table({("4", "cl_likelihood"): row4, ("5", "cl_likelihood"): [0.5] * 6})
+    res = evaluate_clause(lt(m("5", "cl_likelihood"), m("4", "cl_likelihood")), obs, STATS)
+    assert res.verdict == UNDETERMINED and res.true == [True, False, True, True, False, True]
+    assert res.left == [0.5] * 6 and res.right == row4
+    e = res.evidence
+    assert e.low < 0 < e.high and e.effect == pytest.approx(0.5 - sum(row4) / 6)
+    assert (e.k, e.n_sign) == (4, 6)
 
 
 def test_seeds_pair_runs_and_the_human_row_matches_on_the_demos_seed_only():
@@ -154,21 +165,21 @@ def test_seeds_pair_runs_and_the_human_row_matches_on_the_demos_seed_only():
             "human": {("0", "0"): {"x": 2.0}, ("0", "1"): {"x": 4.0}},
         }
     )
-    res = evaluate_clause(lt(m("a", "x"), m("human", "x")), obs, min_seeds=1)
+    res = evaluate_clause(lt(m("a", "x"), m("human", "x")), obs, STATS)
     assert res.seeds == [("0", "0"), ("0", "1"), ("1", "0")]
     assert res.right == [2.0, 4.0, 2.0] and res.true == [True, False, True]
     # unpaired seeds are left out: b has seed 2 only, a has 0 and 1 -> nothing to compare
     obs.values["b"] = {("2", "0"): {"x": 0.0}}
-    res = evaluate_clause(gt(m("a", "x"), m("b", "x")), obs, min_seeds=1)
-    assert res.verdict == UNDETERMINED and res.seeds == [] and "no seed" in res.why
+    res = evaluate_clause(gt(m("a", "x"), m("b", "x")), obs, STATS)
+    assert res.verdict == UNDETERMINED and res.seeds == [] and "no run" in res.why
 
 
 def test_a_missing_or_nan_metric_is_skipped_not_counted():
-    obs = table({("2", "learned/d_bar"): [None, float("nan"), -0.5]})
-    res = evaluate(by_key()["F2"], obs)
+    obs = table({("2", "learned/d_bar"): [None, float("nan"), -0.5, -0.4, -0.6, -0.5]})
+    res = evaluate(by_key()["F2"], obs, STATS)
     clause = res.clauses[1]
-    assert clause.seeds == [("2", "0")] and "2 seed(s) lack a value" in clause.why
-    assert res.verdict == UNDETERMINED and evaluate(by_key()["F2"], obs, 1).verdict == HOLDS
+    assert clause.seeds == [(s, "0") for s in "2345"] and "2 run(s) lack a value" in clause.why
+    assert clause.evidence.n == 4 and res.verdict == UNDETERMINED
 
 
 def _rec(row, seed, metrics, condition=None, start=0, status_plant="pacejka", demos="0"):
@@ -198,9 +209,9 @@ def records_of(obs: Observations, condition=None, rows=None, start=0):
 def test_a_condition_reads_the_rows_it_does_not_run_from_the_baseline():
     base = records_of(table(), "baseline")
     sc_rows = {ROW["7"], ROW["8"], ROW["10"]}
-    raw = records_of(table({("8", "cl_likelihood"): [0.1, 0.1, 0.1]}), "sc_raw", sc_rows, 10)
+    raw = records_of(table({("8", "cl_likelihood"): [0.1] * 6}), "sc_raw", sc_rows, 10)
     attempted = {"baseline": {r.row for r in base}, "sc_raw": set(sc_rows)}
-    report = build_report(base + raw, attempted, by_condition=True)
+    report = build_report(base + raw, attempted, by_condition=True, stats=STATS)
     assert [c.condition for c in report.conditions] == ["baseline", "sc_raw"]
     baseline, sc_raw = report.conditions
     assert all(r.verdict == HOLDS for r in baseline.results)
@@ -209,7 +220,7 @@ def test_a_condition_reads_the_rows_it_does_not_run_from_the_baseline():
     assert got["F5"] == FAILS and got["F1"] == HOLDS  # row 8's CL < row 5's in every seed
     # a row the condition tried but did not finish is missing, not inherited
     attempted["sc_raw"].add(ROW["5"])
-    report = build_report(base + raw, attempted, by_condition=True)
+    report = build_report(base + raw, attempted, by_condition=True, stats=STATS)
     sc_raw = report.conditions[1]
     assert ROW["5"] not in sc_raw.inherited
     f5 = next(r for r in sc_raw.results if r.finding.key == "F5")
@@ -218,39 +229,47 @@ def test_a_condition_reads_the_rows_it_does_not_run_from_the_baseline():
     f4 = next(r for r in sc_raw.results if r.finding.key == "F4")
     assert f4.verdict == UNDETERMINED and "under condition=sc_raw" in f4.why
     # one condition by name (--where condition=sc_raw) still reads the baseline's rows
-    only = build_report(base + raw, attempted, condition="sc_raw")
+    only = build_report(base + raw, attempted, stats=STATS, condition="sc_raw")
     assert [c.condition for c in only.conditions] == ["sc_raw"]
     assert ROW["1"] in only.conditions[0].inherited
     with pytest.raises(ValueError, match="condition=nope: no FINISHED runs; conditions with"):
-        build_report(base + raw, attempted, condition="nope")
+        build_report(base + raw, attempted, stats=STATS, condition="nope")
     # without --by: the baseline only, the other condition named on stderr
-    single = build_report(base + raw, attempted)
+    single = build_report(base + raw, attempted, stats=STATS)
     assert [c.condition for c in single.conditions] == ["baseline"]
     assert "sc_raw" in single.messages[0]
 
 
 def test_newest_run_per_row_and_seed_counts_and_runs_without_a_condition_are_baseline():
-    old = records_of(table({("1", "off_road"): [0, 0, 0]}), None, start=0)
+    old = records_of(table({("1", "off_road"): [0] * 6}), None, start=0)
     new = records_of(table(), None, start=5)
     obs = observations(old + new)
     assert obs.get(ROW["1"], "off_road", ("1", "0")) == 600
-    report = build_report(old + new)
+    report = build_report(old + new, stats=STATS)
     assert report.conditions[0].condition == "baseline"
     assert all(r.verdict == HOLDS for r in report.conditions[0].results)
+    assert "66 older run(s) of the same row and seeds left out" in report.conditions[0].notes[0]
 
 
 def test_reports_name_claim_numbers_and_verdict_in_every_format():
-    report = build_report(records_of(table()))
+    report = build_report(records_of(table()), stats=STATS)
     text = format_report(report, "text")
     for f in FINDINGS:
         assert f"{f.key} [holds] {f.title}" in text and f.claim in text
-    assert "off_road[row1_nn_bc] > 0: holds (true in all 3 seeds)" in text
-    assert "600 (0/0)" in text  # the numbers used, per seed
+    assert "off_road[row1_nn_bc] > 0: holds (0.95 interval [600, 600] above 0)" in text
+    assert "effect 600 [600, 600] (none (no spread)), n=6, sign test 6/6 p=0.016" in text
+    assert "600 (0/0)" in text  # the numbers used, per run
+    assert "design: training seeds {0, 1, 2, 3, 4, 5} x demonstration seeds {0}" in text
     md = format_report(report, "markdown")
     assert "### F4: " in md and "| `cl_likelihood[row5_nnmpc_sl_rate_d9_72] < " in md
+    assert "| effect | interval | n | sign test (k/n, p) |" in md
     data = json.loads(format_report(report, "json"))
     f1 = data["conditions"][0]["findings"][0]
-    assert f1["verdict"] == HOLDS and f1["clauses"][0]["left"] == [600, 600, 600]
+    assert f1["verdict"] == HOLDS and f1["clauses"][0]["left"] == [600] * 6
+    c = f1["clauses"][1]  # CL[1] < CL[2]: 0.05 against 0.9 in every run
+    assert c["effect"] == pytest.approx(-0.85) and c["low"] == c["high"] == pytest.approx(-0.85)
+    assert (c["n"], c["k"], c["n_sign"], c["p_sign"]) == (6, 6, 6, 0.5**6)
+    assert data["stats"]["min_runs"] == 6 and data["stats"]["resamples"] == 999
     page = format_report(report, "html")  # the Markdown report as a page MLflow shows whole
     assert page.startswith("<!DOCTYPE html>") and "<h1>Findings</h1>" in page
     for f in FINDINGS:
@@ -259,35 +278,33 @@ def test_reports_name_claim_numbers_and_verdict_in_every_format():
     assert page.count("<table>") == len(report.conditions[0].results)
     with pytest.raises(ValueError, match="accepted: text, markdown, json, html"):
         format_report(report, "rst")
-    with pytest.raises(ValueError, match="min_seeds=0"):
-        build_report(records_of(table()), min_seeds=0)
 
 
 def test_the_matrix_has_one_cell_per_finding_and_condition():
     base = records_of(table(), "baseline")
     other = records_of(table(FAIL["F4"]), "long_preview", start=10)
-    report = build_report(base + other, by_condition=True)
+    report = build_report(base + other, by_condition=True, stats=STATS)
     md = format_report(report, "markdown")
     assert "| finding | baseline | long_preview |" in md
     line = next(ln for ln in md.splitlines() if ln.startswith("| F4 "))
-    assert "holds (3/3 3/3 3/3)" in line and "fails (0/3 3/3 3/3)" in line
+    assert "holds (6/6 6/6 6/6)" in line and "fails (0/6 6/6 6/6)" in line
 
 
 def test_diagnostics_are_reported_but_never_change_the_verdict():
     obs = table(
         {
-            ("4", "diag/sl_gain_d"): [0.1, 0.1, 0.1],
-            ("5", "diag/sl_gain_d"): [0.05, 0.9, 0.97],
-            ("5", "diag/sl_r2_d"): [0.58, 0.6, 0.5],
-            ("5", "diag/sl_r2_d_copy"): [0.975, 0.97, 0.98],
+            ("4", "diag/sl_gain_d"): [0.1] * 6,
+            ("5", "diag/sl_gain_d"): [0.05, 0.9, 0.97, 0.02, 0.04, 0.03],
+            ("5", "diag/sl_r2_d"): [0.58, 0.6, 0.5, 0.55, 0.62, 0.57],
+            ("5", "diag/sl_r2_d_copy"): [0.975, 0.97, 0.98, 0.96, 0.97, 0.975],
         }
     )
-    res = evaluate(by_key()["F4"], obs)
+    res = evaluate(by_key()["F4"], obs, STATS)
     assert res.verdict == HOLDS
     assert [d.verdict for d in res.diagnostics] == [UNDETERMINED, HOLDS]
-    assert res.diagnostics[0].true == [False, True, True]
-    assert evaluate(by_key()["F4"], table()).diagnostics[0].why.startswith("no seed")
-    text = format_report(build_report(records_of(obs)), "text")
+    assert res.diagnostics[0].true == [False, True, True, False, False, False]
+    assert evaluate(by_key()["F4"], table(), STATS).diagnostics[0].why.startswith("no run")
+    text = format_report(build_report(records_of(obs), stats=STATS), "text")
     assert "diagnostic (not in the verdict): diag/sl_r2_d[row5_nnmpc_sl_rate_d9_72] <" in text
 
 
@@ -302,8 +319,6 @@ def test_bad_input_is_one_line_naming_what_is_accepted(tmp_path, mlflow_uri, cap
     run.log_params({"seed": 0, "demos_seed": 0, "budget": "smoke", "plant": "pacejka"})
     run.finish("FINISHED")
     base = ["--tracking-uri", mlflow_uri, "--experiment", "bad"]
-    assert findings.main([*base, "--min-seeds", "0"]) == 2
-    assert capsys.readouterr().err.strip() == "error: --min-seeds 0: accepted: an integer >= 1"
     assert findings.main([*base, "--sweep", "nosuch"]) == 2
     assert "error: no sweep parent runs in this experiment" in capsys.readouterr().err
     assert findings.main([*base, "--where", "budget"]) == 2
@@ -313,6 +328,7 @@ def test_bad_input_is_one_line_naming_what_is_accepted(tmp_path, mlflow_uri, cap
         "error: --where budget=paper: no FINISHED row run matches; accepted values of budget: "
         "smoke\n"
     )
-    assert findings.main([*base, "--min-seeds", "1"]) == 0
+    assert findings.main([*base, "--resamples", "999"]) == 0
     out = capsys.readouterr().out
     assert "F1 [undetermined]" in out and "no FINISHED runs of row2_mpc_bc" in out
+    assert "second column: cl_w1: not in these runs; add it: python -m mpcil.recompute" in out
