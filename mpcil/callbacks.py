@@ -154,13 +154,14 @@ class MLflowSweepCallback(Callback):
                 flush=True,
             )
             search = None
-        findings = config.get("findings")
+        node = config.get("findings")
+        findings = OmegaConf.to_container(node, resolve=True) if node is not None else None
         close_sweep(
             info,
             sweep_dir,
             recap="BasicLauncher" not in launcher,
             search=search,
-            findings=None if findings is None else OmegaConf.to_container(findings, resolve=True),
+            findings=cast("dict[str, Any]", findings) if isinstance(findings, dict) else None,
         )
         for line in results_commands(info["uri"], info["experiment"], config.hydra.runtime.cwd):
             print(line, flush=True)

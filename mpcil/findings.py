@@ -564,8 +564,8 @@ def _text_condition(rep: ConditionReport, stats: StatsConfig) -> list[str]:
         ]
         for c in r.clauses:
             lines.append(f"  - {c.clause}: {c.verdict} ({c.why})")
-            lines.append(f"      {evidence_text(c)}")
             if c.seeds:
+                lines.append(f"      {evidence_text(c)}")
                 lines.append(f"      {_numbers(c)}")
         for c in r.diagnostics:
             lines.append(f"  diagnostic (not in the verdict): {c.clause}: {c.verdict} ({c.why})")
@@ -581,7 +581,8 @@ def _text_condition(rep: ConditionReport, stats: StatsConfig) -> list[str]:
             )
             for c in _score_clauses(second, stats.score):
                 lines.append(f"  - {c.clause}: {c.verdict} ({c.why})")
-                lines.append(f"      {evidence_text(c)}")
+                if c.seeds:
+                    lines.append(f"      {evidence_text(c)}")
     if rep.splits:
         lines += ["", SPLIT_TITLE, *_text_table(SPLIT_HEAD, _split_rows(rep))]
     return lines

@@ -37,10 +37,12 @@ def _panels(
     panels: dict[str, list[tuple[str, ClauseResult]]] = {}
     for condition, res, second in per_condition:
         clauses = list(res.clauses)
-        if second is not None:
-            clauses += [c for c in second.clauses if f"{score}[" in c.clause]
         for c in clauses:
             panels.setdefault(c.clause, []).append((condition, c))
+        if second is not None:
+            for c in second.clauses:
+                if f"{score}[" in c.clause:
+                    panels.setdefault(f"second column: {c.clause}", []).append((condition, c))
     return list(panels.items())
 
 

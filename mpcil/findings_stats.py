@@ -23,7 +23,7 @@ import math
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Literal, cast
 
 import numpy as np
 from scipy import stats
@@ -155,14 +155,14 @@ def _interval(d: np.ndarray, cfg: StatsConfig) -> tuple[float, float, str]:
     if float(np.ptp(d)) == 0.0:  # every run the same: no resample can differ
         return float(d[0]), float(d[0]), "none (no spread)"
     method = INTERVALS[cfg.interval]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # BCa's degenerate cases are handled below
+    with warnings.catch_warnings():  # BCa's degenerate cases are handled below
+        warnings.simplefilter("ignore")
         res = stats.bootstrap(
             (d,),
             np.mean,
             n_resamples=cfg.resamples,
             confidence_level=cfg.level,
-            method=method,
+            method=cast(Literal["percentile", "basic", "BCa"], method),
             rng=np.random.default_rng(cfg.rng_seed),
         )
         low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
