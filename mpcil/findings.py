@@ -672,7 +672,8 @@ def _header(report: Report) -> str:
         f"bootstrap interval ({s.interval}, {s.resamples} resamples, rng seed {s.rng_seed}), "
         f"n runs and the exact one-sided sign test (k of n on the claimed side). Holds when the "
         f"interval lies on the claimed side, fails when on the other, else undetermined; "
-        f"undetermined below {s.min_runs} runs. Second column: {s.score} "
+        f"undetermined below {s.min_runs} runs (the fewest with which the sign test can reach "
+        f"p <= {s.alpha:g}). Second column: {s.score} "
         f"({_direction(s)}) where a clause reads {CL}."
     )
 

@@ -79,6 +79,11 @@ class Design:
                 f"paired: training seed i with demonstration seed i, i in {s} (driver and "
                 "initialisation confounded; no variance split)"
             )
+        if self.kind == GRID and len(self.seeds) == len(self.demos) == 1:
+            return (
+                f"one run per row: training seed {self.seeds[0]}, demonstration seed "
+                f"{self.demos[0]} (no variance split)"
+            )
         if self.kind == GRID:
             return f"training seeds {s} x demonstration seeds {d} (no variance split)"
         if self.kind == NONE:

@@ -63,13 +63,22 @@ def forest(
     """
     finding = per_condition[0][1].finding
     panels = _panels(per_condition, score)
-    heights = [0.5 + 0.32 * len(rows) for _, rows in panels]
+    heights = [0.5 + 0.32 * len(rows) for _, rows in panels]  # inches per panel
+    gap, top, bottom = 0.6, 0.7, 0.6  # inches: between panels (a title), above, below
+    total = top + bottom + sum(heights) + gap * (len(panels) - 1)
     fig, axes = plt.subplots(
         len(panels),
         1,
-        figsize=(7.5, 0.9 + sum(heights) + 0.35 * len(panels)),
+        figsize=(7.5, total),
         gridspec_kw={"height_ratios": heights},
         squeeze=False,
+    )
+    fig.subplots_adjust(  # fixed margins: no layout pass, one draw per figure
+        left=0.2,
+        right=0.84,
+        top=1 - top / total,
+        bottom=bottom / total,
+        hspace=gap / (sum(heights) / len(panels)),
     )
     for ax, (text, rows) in zip(axes[:, 0], panels):
         for y, (condition, c) in enumerate(rows):
@@ -113,8 +122,9 @@ def forest(
         f"difference left - right (value - threshold), mean and {level:g} interval; dots: runs",
         fontsize=8,
     )
-    fig.suptitle(f"{finding.key}: {finding.title}", fontsize=10, x=0.02, ha="left")
-    fig.tight_layout(rect=(0, 0, 0.9, 1))
+    fig.suptitle(
+        f"{finding.key}: {finding.title}", fontsize=10, x=0.02, y=1 - 0.15 / total, ha="left"
+    )
     return fig
 
 

@@ -211,11 +211,7 @@ def judge(diffs: Sequence[float], op: str, cfg: StatsConfig) -> tuple[str, str, 
     ev.effect = float(np.mean(d))
     ev.k, ev.n_sign, ev.p_sign = _sign_test(d, op)
     if n < cfg.min_runs:
-        why = (
-            f"{n} run(s), at least {cfg.min_runs} needed (the fewest with which a sign test "
-            f"can reach p <= {cfg.alpha:g})"
-        )
-        return UNDETERMINED, why, ev
+        return UNDETERMINED, f"{n} run(s), at least {cfg.min_runs} needed", ev
     ev.low, ev.high, ev.method = _interval(d, cfg)
     lo, hi = ev.low, ev.high
     if op == "<":
