@@ -54,7 +54,8 @@ def test_a_smoke_sweep_logs_its_findings_and_the_app_prints_a_verdict_per_claim(
         "tracking.experiment=f",
         f"hydra.sweep.dir={workdir / 'ms'}",
     )
-    assert "findings logged findings.html/.md/.json (1 condition(s):" in sweep.stdout
+    logged = f"findings logged findings.html/.md/.json and {len(FINDINGS)} forest plot(s) in"
+    assert f"{logged} findings/ (1 condition(s):" in sweep.stdout, sweep.stdout + sweep.stderr
     tracker = Tracker(mlflow_uri, "f", create=False)
     parent = next(r for r in tracker.search() if r.data.tags.get(TAG_KIND) == "sweep")
     arts = {a.path for a in tracker.client.list_artifacts(parent.info.run_id)}
