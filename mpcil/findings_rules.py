@@ -10,7 +10,7 @@ sign test and the verdict:
 * **holds**: the interval lies on the claimed side;
 * **fails**: it lies on the other side;
 * **undetermined**: a row or metric is missing, fewer runs than the test needs, or the
-  interval straddles the threshold.
+  interval contains the threshold.
 
 A finding is the conjunction of its clauses in three-valued logic: fails if any clause fails,
 else undetermined if any is, else holds. Plain Python, no MLflow (:mod:`mpcil.findings` reads
