@@ -81,7 +81,8 @@ def test_diag_metrics_are_registered_after_the_builtins_in_order():
         "lateral_deviation",
         "srr",
     ]
-    assert names[6 : 6 + len(DIAG)] == DIAG
+    assert names[6] == "cl_w1"  # the distributional CL score (tests/test_ceiling.py)
+    assert names[7 : 7 + len(DIAG)] == DIAG
     listing = metrics.format_listing()
     assert all(name in listing for name in DIAG)
 

@@ -19,8 +19,11 @@ from __future__ import annotations
 import warnings
 from typing import Any
 
-# registers the built-in metrics, then the diag/ ones (in this order: the listing's)
-from mpcil.metrics import builtin, diag  # noqa: F401
+# registers the built-in metrics, cl_w1, then the diag/ ones (in this order: the listing's)
+# isort: off
+from mpcil.metrics import builtin, wasserstein, diag  # noqa: F401
+
+# isort: on
 from mpcil.metrics.context import MetricContext
 from mpcil.metrics.likelihood import HumanLateralModel, gaussian_density
 from mpcil.metrics.registry import (

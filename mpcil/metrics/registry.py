@@ -111,8 +111,8 @@ def _load_entry_points() -> None:
     if _entry_points_loaded:
         return
     _entry_points_loaded = True
-    import mpcil.metrics.builtin  # the built-ins first: they win name clashes
-    import mpcil.metrics.diag  # noqa: F401  (then mpcil's diagnostics)
+    # the built-ins first (they win name clashes), then cl_w1 and the diagnostics
+    import mpcil.metrics  # noqa: F401
 
     for ep in sorted(_entry_points(), key=lambda e: e.name):
         owner = getattr(ep, "dist", None)
