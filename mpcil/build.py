@@ -171,6 +171,8 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
             f"a registered metric (--info metrics): {', '.join(metrics.names())}",
             "is not a metric",
         ),
+        Rule("ceiling.laps", integer_at_least(0), "an integer >= 0 (0: no same-driver ceiling)"),
+        Rule("ceiling.drivers", integer_at_least(0), "an integer >= 0 (0: no population ceiling)"),
         Rule(
             "tracking.max_mpc_failure_share",
             number_in(0.0, 1.0, low_open=False, nullable=True),
@@ -707,7 +709,16 @@ def build_row(
         progress=bool(cfg.get("progress", True)),
         track=track,
         max_mpc_failure_share=_failure_share(cfg),
+        ceiling=_ceiling(cfg),
     )
+
+
+def _ceiling(cfg: Any) -> dict[str, int] | None:
+    """``ceiling.laps`` and ``ceiling.drivers`` (the Human row's noise ceiling), or None."""
+    node = cfg.get("ceiling") if hasattr(cfg, "get") else None
+    if node is None:
+        return None
+    return {"laps": int(node.get("laps", 0)), "drivers": int(node.get("drivers", 0))}
 
 
 def _failure_share(cfg: Any) -> float | None:

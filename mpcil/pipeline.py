@@ -38,6 +38,7 @@ __all__ = [
     "run_row",
     "call_with",
     "check_mpc_failures",
+    "ceiling_metrics",
 ]
 
 MAX_MPC_FAILURE_SHARE = 0.05
@@ -73,6 +74,11 @@ class Row:
         max_mpc_failure_share: largest share of the closed-loop MPC solves that may fail
             before the row raises :class:`MPCFailureError` (the run ends FAILED); None: no
             limit.
+        ceiling: ``{"laps": n, "drivers": k}``: a row whose policy replays the demonstrations
+            (the Human row) also scores the noise ceiling, ``n`` held-out laps of its driver
+            and ``k`` other drivers (:mod:`mpcil.metrics.ceiling`; config ``ceiling``); None
+            (the default) or demonstrations that cannot drive other laps (``demos=file``):
+            none.
     """
 
     name: str
@@ -88,6 +94,7 @@ class Row:
     progress: bool = True
     track: Any = None
     max_mpc_failure_share: float | None = MAX_MPC_FAILURE_SHARE
+    ceiling: Mapping[str, int] | None = None
 
 
 def call_with(factory: Callable[..., Any], **available: Any) -> Any:
@@ -241,6 +248,10 @@ def run_row(
     )
     values = metrics_mod.compute(ctx)
     seconds["metrics"] = time.perf_counter() - t0
+    if row.ceiling is not None and getattr(policy, "replays_demonstrations", False):
+        t0 = time.perf_counter()
+        values.update(ceiling_metrics(row.demos, demos, prepared, row.ceiling))
+        seconds["ceiling"] = time.perf_counter() - t0
     result = RowResult(
         row, values, rollouts, policy if trainable else None, training, seconds=seconds
     )
@@ -249,6 +260,35 @@ def run_row(
         result.run_id = tracker.run_id
     check_mpc_failures(row, rollouts)
     return result
+
+
+def ceiling_metrics(
+    source: Any, demos: Any, prepared: Prepared, ceiling: Mapping[str, int]
+) -> dict[str, float]:
+    """The noise ceiling of the driver of ``demos`` (:func:`mpcil.metrics.ceiling.noise_ceiling`).
+
+    Args:
+        source: where the demonstrations came from; it must have ``with_seed`` and ``seed``
+            (:class:`mpcil.demos.sources.SyntheticDemos`), else there is no ceiling.
+        demos: the run's demonstrations.
+        prepared: the run's track and plant (the other laps are driven on them).
+        ceiling: ``{"laps": n, "drivers": k}`` (config ``ceiling``).
+
+    Returns:
+        The ``ceiling/`` metrics, or ``{}`` for demonstrations that cannot drive other laps.
+    """
+    from mpcil.metrics.ceiling import noise_ceiling
+
+    if not (hasattr(source, "with_seed") and hasattr(source, "seed")):
+        return {}
+
+    def drive(seed: int, n_laps: int) -> Any:
+        other = source.with_seed(seed, n_laps)
+        return other.load(prepared.track, prepared.plant, progress=False)
+
+    return noise_ceiling(
+        demos, drive, int(source.seed), int(ceiling["laps"]), int(ceiling["drivers"])
+    )
 
 
 def check_mpc_failures(row: Row, rollouts: list[Any]) -> None:

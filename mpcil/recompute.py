@@ -3,6 +3,7 @@
     python -m mpcil.recompute                         # every FINISHED row run: missing metrics
     python -m mpcil.recompute --metrics srr,ttlc      # these metrics, recomputed and overwritten
     python -m mpcil.recompute --run RUN_ID --dry-run  # print what would be logged
+    python -m mpcil.recompute --ceiling               # the Human runs' noise ceiling, overwritten
 
 A row run logs its closed-loop laps (``rollout.csv``), its open-loop predictions
 (``ol_predictions.csv``) and its resolved config (``config.yaml``), so every metric of paper
@@ -11,6 +12,11 @@ config (the synthetic driver's cache, or the file), the laps are read back exact
 17 significant digits) and the registered metrics, plugins included, run on them. Resuming a
 sweep keeps a finished run as it is; this command is how a newly installed metric reaches the
 runs already made. Each run it updates gets the tag ``mpcil.recomputed``.
+
+The Human row's noise ceiling (``ceiling/`` metrics, :mod:`mpcil.metrics.ceiling`) is driven
+again from the run's config (its ``ceiling`` node, or the defaults for runs made before it):
+added to the Human runs that lack it when no ``--metrics`` are named, recomputed with
+``--ceiling``.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import numpy as np
 
 __all__ = ["recompute", "read_rollouts", "main"]
 
+CEILING_PREFIX = "ceiling/"
 OL_FILE = "ol_predictions.csv"
 ROLLOUT_FILE = "rollout.csv"
 
@@ -56,12 +63,20 @@ def read_rollouts(path: str | Path, steering_ratio: float) -> list[Any]:
     return laps
 
 
-def _context(tracker: Any, run_id: str, tmp: Path) -> Any:
+CEILING_DEFAULTS = {"laps": 10, "drivers": 4}
+"""The ``ceiling`` of a run recorded before the config had one (conf/config.yaml's defaults)."""
+
+
+def _context(
+    tracker: Any, run_id: str, tmp: Path, ceiling: bool = False
+) -> tuple[Any, dict[str, float]]:
+    """The run's metric context and, if ``ceiling``, its noise ceiling (``{}`` without one)."""
     import pandas as pd
     import yaml
     from hydra.utils import instantiate
 
     from mpcil.metrics import MetricContext
+    from mpcil.pipeline import Prepared, ceiling_metrics
     from mpcil.track import Track
 
     client = tracker.client
@@ -70,7 +85,14 @@ def _context(tracker: Any, run_id: str, tmp: Path) -> Any:
     )
     track = Track.paper()
     plant = instantiate(config["plant"], _convert_="all", _partial_=True)(track=track)
-    demos = instantiate(config["demos"], _convert_="all").load(track, plant, progress=False)
+    source = instantiate(config["demos"], _convert_="all")
+    demos = source.load(track, plant, progress=False)
+    limits = {**CEILING_DEFAULTS, **(config.get("ceiling") or {})}
+    extra = (
+        ceiling_metrics(source, demos, Prepared(track, plant, demos, 0.0), limits)
+        if ceiling
+        else {}
+    )
     rollouts = read_rollouts(
         client.download_artifacts(run_id, ROLLOUT_FILE, str(tmp)), plant.steering_ratio
     )
@@ -79,7 +101,11 @@ def _context(tracker: Any, run_id: str, tmp: Path) -> Any:
     if OL_FILE in names:
         frame = pd.read_csv(client.download_artifacts(run_id, OL_FILE, str(tmp)))
         ol = (frame["pred"].to_numpy(float), frame["target"].to_numpy(float))
-    return MetricContext(rollouts, demos, ol)
+    return MetricContext(rollouts, demos, ol), extra
+
+
+def _is_human(run: Any) -> bool:
+    return run.data.params.get("policy") == "human"
 
 
 def _get_run(tracker: Any, run_id: str) -> Any:
@@ -102,6 +128,7 @@ def recompute(
     metrics: Sequence[str] | None = None,
     dry_run: bool = False,
     out: Any = None,
+    ceiling: bool | None = None,
 ) -> dict[str, dict[str, float]]:
     """Recompute metrics of row runs and log them; returns ``{run_id: {metric: value}}``.
 
@@ -112,6 +139,9 @@ def recompute(
             that a run does not have yet, e.g. a newly installed plugin's).
         dry_run: compute and print, log nothing.
         out: where progress lines go (default stdout).
+        ceiling: the Human runs' noise ceiling (``ceiling/`` metrics): True recomputes it,
+            False leaves it, None (default) adds it where it is missing unless ``metrics``
+            are named.
     """
     from mpcil import metrics as registry
     from mpcil.tracking import KIND_ROW, TAG_KIND, Tracker
@@ -140,12 +170,24 @@ def recompute(
                 for n in registry.names()
                 if n not in have and not any(k.startswith(f"{n}_") for k in have)
             ]
-        if not wanted:
+        with_ceiling = _is_human(run) and (
+            ceiling
+            if ceiling is not None
+            else not metrics and not any(k.startswith(CEILING_PREFIX) for k in have)
+        )
+        if metrics is None and ceiling:
+            wanted = []  # --ceiling alone: only the ceiling
+        if not wanted and not with_ceiling:
             print(f"mpcil: {run.info.run_name}: nothing to recompute (run {run_id})", file=out)
             continue
         with tempfile.TemporaryDirectory(prefix="mpcil-recompute-") as tmp:
-            ctx = _context(tracker, run_id, Path(tmp))
-        values = registry.compute(ctx, wanted)
+            ctx, extra = _context(tracker, run_id, Path(tmp), ceiling=with_ceiling)
+        values = {**registry.compute(ctx, wanted), **extra} if wanted else dict(extra)
+        if not values:
+            print(f"mpcil: {run.info.run_name}: no ceiling for these demonstrations", file=out)
+            continue
+        if with_ceiling:
+            wanted = [*wanted, "ceiling"]
         results[run_id] = values
         shown = " ".join(f"{k}={v:.4g}" for k, v in values.items())
         verb = "would log" if dry_run else "logged"
@@ -184,12 +226,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--metrics", default=None, help="comma-separated metric names to recompute and overwrite"
     )
+    parser.add_argument(
+        "--ceiling",
+        action="store_true",
+        help="recompute (overwrite) the Human runs' noise ceiling (ceiling/ metrics)",
+    )
     parser.add_argument("--dry-run", action="store_true")
     args = parser.parse_args(argv)
     names = [m for m in (args.metrics or "").split(",") if m] or None
     try:
         uri = reader_uri(args.tracking_uri)  # an existing store: nothing is created
-        recompute(uri, args.experiment, args.runs, names, args.dry_run)
+        recompute(
+            uri, args.experiment, args.runs, names, args.dry_run, ceiling=args.ceiling or None
+        )
     except (ValueError, OSError) as exc:  # TrackingError is a ValueError
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

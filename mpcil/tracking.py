@@ -98,10 +98,15 @@ HASH_EXCLUDE = ("hydra", "tracking", "threads", "progress", "info", "objective",
 """Top-level config keys that do not change a run's result (launcher, output paths, tracking,
 resources, display), hence left out of the resume hash."""
 
-HASH_DEFAULTS: dict[tuple[str, str], Any] = {("demos", "allow_constant"): []}
+HASH_DEFAULTS: dict[tuple[str, str], Any] = {
+    ("demos", "allow_constant"): [],
+    ("ceiling", "laps"): 10,
+    ("ceiling", "drivers"): 4,
+}
 """Keys added after runs were recorded, left out of the resume hash while they hold their
-default (which computes what the runs before them did), so those finished runs are still
-reused; any other value enters the hash."""
+default (which computes what the runs before them did, or what ``mpcil.recompute`` adds to
+them), so those finished runs are still reused; any other value enters the hash. A group
+left empty by this (``ceiling`` at its defaults) is left out too."""
 
 _LOCKED = ("database is locked", "database table is locked", "locked")
 _SERVER_SCHEMES = ("http", "https", "databricks", "postgresql", "mysql", "mssql")
@@ -311,7 +316,11 @@ def config_hash(
     for (group, key), default in HASH_DEFAULTS.items():
         node = body.get(group)
         if isinstance(node, Mapping) and key in node and _canonical(node[key]) == default:
-            body[group] = {k: v for k, v in node.items() if k != key}
+            rest = {k: v for k, v in node.items() if k != key}
+            if rest:
+                body[group] = rest
+            else:
+                del body[group]
     if extra:
         body["__extra__"] = dict(extra)
     text = json.dumps(_canonical(body), sort_keys=True, default=str, separators=(",", ":"))

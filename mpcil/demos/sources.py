@@ -58,6 +58,20 @@ class SyntheticDemos:
         self.n_laps, self.seed = n_laps, seed
         self.calibration = None if calibration is None else str(calibration)
 
+    def with_seed(self, seed: int, n_laps: int | None = None) -> "SyntheticDemos":
+        """The same driver (parameters, calibration) with another seed: other laps.
+
+        Args:
+            seed: the seed of the laps.
+            n_laps: how many laps (default: this source's).
+
+        Returns:
+            A new source; the noise ceiling's held-out laps and other drivers
+            (:mod:`mpcil.metrics.ceiling`).
+        """
+        laps = self.n_laps if n_laps is None else n_laps
+        return SyntheticDemos(laps, int(seed), self.driver or None, self.calibration)
+
     def load(self, track: Track, plant: Any, progress: bool = True) -> Demonstrations:
         """Drive ``plant`` on ``track`` (or read the laps from the on-disk cache)."""
         from mpcil.demos.synthetic import generate
