@@ -59,6 +59,8 @@ __all__ = [
     "html_table",
     "figure3",
     "figure_label",
+    "ceiling_rows",
+    "with_ceilings",
     "main",
     "run_label",
     "groups",
@@ -104,6 +106,14 @@ GROUPS: tuple[tuple[str, str, str | None], ...] = (
     ("d", "lateral_deviation_mean", "lateral_deviation_std"),
     ("SRR", "srr", None),
 )
+W1 = ("W1", "cl_w1", "CL")
+"""The column of ``cl_w1`` (ours only, the paper has no such score): header, metric, and the
+group it follows."""
+CEILING_ROWS: tuple[tuple[str, str], ...] = (
+    ("same_driver", "human (held-out, same driver)"),
+    ("population", "human (held-out, population)"),
+)
+"""The Human (held-out) rows: the ``ceiling/<set>_`` metrics of the Human runs, and their label."""
 _PAPER_COL = dict(METRICS)
 _POLICY = {"nn": "NN", "mpc": "MPC", "nnmpc": "NN-MPC", "human": "Human"}
 HUMAN_LABEL = "rH Human"
@@ -421,9 +431,19 @@ def _paper(st: RowStats, key: str, std_key: str | None, pm: str) -> str:
 def _cells(st: RowStats, latex: bool) -> list[str]:
     pm = r"$\pm$" if latex else "±"
     cells = _config_cells(st, latex)
-    for _, key, std_key in GROUPS:
+    for name, key, std_key in GROUPS:
         cells += [_ours(st, key, std_key, pm), _paper(st, key, std_key, pm)]
+        if name == W1[2]:
+            cells.append(_ours(st, W1[1], None, pm))
     return cells + [str(st.n_seeds)]
+
+
+def _column_kinds() -> list[str]:
+    """Per number column: ``ours``, ``paper`` or ``w1`` (ours, without a paper column)."""
+    kinds = []
+    for name, _, _ in GROUPS:
+        kinds += ["ours", "paper"] + (["w1"] if name == W1[2] else [])
+    return kinds
 
 
 def _headers(latex: bool) -> list[str]:
@@ -431,8 +451,11 @@ def _headers(latex: bool) -> list[str]:
     if latex:
         head = ["Row", "Policy", "Algorithm", "$a$", "$d_{la}$"]
     for name, _, _ in GROUPS:
+        group = name
         name = "$j_y$" if latex and name == "j_y" else ("$d$" if latex and name == "d" else name)
         head += [name, f"{name} (paper)"]
+        if group == W1[2]:
+            head.append("$W_1$" if latex else W1[0])
     return head + ["seeds"]
 
 
@@ -452,6 +475,8 @@ def to_frame(stats: Sequence[RowStats]) -> pd.DataFrame:
             rec[f"{paper}_paper"] = (
                 float(table.loc[st.paper_key][paper]) if st.paper_key is not None else math.nan
             )
+        rec[W1[1]] = st.mean.get(W1[1], math.nan)
+        rec[f"{W1[1]}_seed_std"] = st.std.get(W1[1], math.nan)
         rec["run_ids"] = " ".join(st.run_ids)
         records.append(rec)
     return pd.DataFrame.from_records(records)
@@ -473,19 +498,28 @@ def html_table(stats: Sequence[RowStats], caption: str = "") -> str:
         The HTML document.
     """
     first = [Cell(h, rowspan=2) for h in _headers(False)[:5]]
-    first += [Cell(name, colspan=2) for name, _, _ in GROUPS] + [Cell("seeds", rowspan=2)]
+    for name, _, _ in GROUPS:
+        first.append(Cell(name, colspan=2))
+        if name == W1[2]:
+            first.append(Cell(W1[0], rowspan=2))
+    first.append(Cell("seeds", rowspan=2))
     second = [c for _ in GROUPS for c in (Cell("ours"), Cell("paper", css="paper"))]
+    kinds = _column_kinds()
     rows = []
-    for st in stats:
+    for st in with_ceilings(stats):
         cells = _cells(st, False)
         config, numbers = cells[:5], cells[5:-1]
         label = {None: st.row, "human": "Human"}.get(st.paper_key, st.paper_key)
+        if st.paper_key is None and st.params.get("policy") == "human":
+            label = st.row.replace("human", "Human", 1)  # the held-out rows
         row = [Cell(str(label), css="text", title=st.row)]  # the paper's row label
         row += [Cell(c, css="text") for c in config[1:]]
-        row += [Cell(c, css="paper" if i % 2 else "") for i, c in enumerate(numbers)]
+        row += [Cell(c, css="paper" if k == "paper" else "") for k, c in zip(kinds, numbers)]
         rows.append(row + [Cell(cells[-1])])
     legend = (
-        "OL: open-loop error (rad, or rad/s for δ̇); CL: closed-loop likelihood (1/m); "
+        "OL: open-loop error (rad, or rad/s for δ̇); CL: closed-loop likelihood (1/m); W1: "
+        "mean per-station Wasserstein distance of d to the human laps' (m, lower is closer; "
+        "the Human (held-out) rows: what one unseen human lap scores); "
         "Off-road: time steps; j_y: lateral jerk (m/s^3); d: lateral deviation (m); SRR: "
         "steering reversals per minute (docs/metrics.md). With several seeds each number is "
         "the mean over seeds and ± (or the brackets) the spread over seeds. /: not defined. "
@@ -497,10 +531,43 @@ def html_table(stats: Sequence[RowStats], caption: str = "") -> str:
     return htmlpage.page("Table 1", body)
 
 
+def ceiling_rows(st: RowStats) -> list[RowStats]:
+    """The Human (held-out) rows of a Human row: its ``ceiling/<set>_`` metrics as a row each.
+
+    Args:
+        st: the Human row (its runs logged the noise ceiling, :mod:`mpcil.metrics.ceiling`).
+
+    Returns:
+        One row per ceiling of :data:`CEILING_ROWS` that has a finite value (none for runs
+        made before the ceiling or on ``demos=file``), aggregated over the Human row's seeds.
+    """
+    out = []
+    for name, label in CEILING_ROWS:
+        prefix = f"ceiling/{name}_"
+        mean = {k[len(prefix) :]: v for k, v in st.mean.items() if k.startswith(prefix)}
+        if not any(math.isfinite(v) for v in mean.values()):
+            continue
+        std = {k[len(prefix) :]: v for k, v in st.std.items() if k.startswith(prefix)}
+        out.append(RowStats(label, dict(st.params), list(st.run_ids), mean, std, list(st.seeds)))
+    return out
+
+
+def with_ceilings(stats: Sequence[RowStats]) -> list[RowStats]:
+    """``stats`` with the Human (held-out) rows (:func:`ceiling_rows`) after each Human row."""
+    out: list[RowStats] = []
+    for st in stats:
+        out.append(st)
+        if st.params.get("policy") == "human" and st.paper_key is not None:
+            out += ceiling_rows(st)
+    return out
+
+
 def format_table(stats: Sequence[RowStats], fmt: str = "markdown") -> str:
-    """Table 1 as ``markdown``, ``latex``, ``csv`` or ``html`` text."""
+    """Table 1 as ``markdown``, ``latex``, ``csv`` or ``html`` text, with the Human
+    (held-out) rows after the Human row (:func:`with_ceilings`)."""
     if fmt == "html":
         return html_table(stats)
+    stats = with_ceilings(stats)
     if fmt == "csv":
         buf = io.StringIO()
         to_frame(stats).to_csv(buf, index=False, float_format="%.6g")
@@ -512,7 +579,7 @@ def format_table(stats: Sequence[RowStats], fmt: str = "markdown") -> str:
         return "\n".join(lines) + "\n"
     if fmt == "latex":
         head = _headers(True)
-        spec = "lllll|" + "|".join(["cc"] * len(GROUPS)) + "|c"
+        spec = "lllll|" + "|".join("ccc" if n == W1[2] else "cc" for n, _, _ in GROUPS) + "|c"
         lines = [r"\begin{tabular}{" + spec + "}", r"\hline", " & ".join(head) + r" \\", r"\hline"]
         lines += [" & ".join(_cells(st, True)) + r" \\" for st in stats]
         lines += [r"\hline", r"\end{tabular}"]
