@@ -13,7 +13,8 @@ are never mixed, nor runs of different study conditions (param ``condition``; th
 is shown unless ``--where condition=NAME``): the table shows one such group and says on stderr
 which, and how to pick another (``--where budget=paper --where plant=pacejka --where
 backend=qp``). A sweep logs its
-own Table 1 and Figure 3 to its parent run when it ends (:func:`log_to_parent`); ``--log``
+own Table 1, Figure 3 and the ceiling figure to its parent run when it ends
+(:func:`log_to_parent`); ``--log``
 also writes them to a report run (``mpcil.kind = report``). See docs/reproduce.md.
 """
 
@@ -60,6 +61,7 @@ __all__ = [
     "figure3",
     "figure_label",
     "ceiling_rows",
+    "figure_ceiling",
     "with_ceilings",
     "main",
     "run_label",
@@ -677,6 +679,63 @@ def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | N
     )
 
 
+def figure_ceiling(stats: Sequence[RowStats]):
+    """The rows' CL and W1 against the Human (held-out) rows: one dot per row, the ceilings shaded.
+
+    Args:
+        stats: the table's rows (from :func:`aggregate`); the Human row must have logged the
+            noise ceiling (:mod:`mpcil.metrics.ceiling`).
+
+    Returns:
+        A matplotlib Figure with two Axes, CL (1/m) and ``cl_w1`` (m, log scale), a row per
+        line; each Axes shades, per ceiling, the mean over its laps +- their spread.
+
+    Raises:
+        ValueError: no Human row with a ceiling, or no other row.
+    """
+    import matplotlib.pyplot as plt
+
+    human = next((st for st in stats if st.params.get("policy") == "human"), None)
+    ceilings = ceiling_rows(human) if human is not None else []
+    rows = [st for st in stats if st.params.get("policy") != "human"]
+    if not ceilings or not rows:
+        raise ValueError(
+            "the ceiling figure needs a Human row that logged the noise ceiling (python -m "
+            "mpcil.recompute --ceiling) and at least one other row"
+        )
+    labels = [f"row {st.paper_key}" if st.paper_key is not None else st.row for st in rows]
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 1.6 + 0.42 * len(rows)), dpi=120, sharey=True)
+    y = np.arange(len(rows))
+    shades = ("tab:green", "tab:blue")
+    for ax, (key, unit) in zip(axes, (("cl_likelihood", "1/m"), ("cl_w1", "m"))):
+        for (name, _), ceiling, color in zip(CEILING_ROWS, ceilings, shades):
+            mid = ceiling.mean.get(key, math.nan)
+            half = ceiling.mean.get(f"{key}_lap_std", 0.0)
+            if math.isfinite(mid):
+                label = f"one held-out lap, {name.replace('_', ' ')} (mean ± std over laps)"
+                ax.axvspan(max(mid - half, 1e-3), mid + half, color=color, alpha=0.15, label=label)
+                ax.axvline(mid, color=color, lw=1.0)
+        values = [st.mean.get(key, math.nan) for st in rows]
+        ax.plot(values, y, "o", color="black", label="the row's closed-loop lap")
+        ax.set_xlabel(f"{'CL' if key == 'cl_likelihood' else 'W1'} ({unit})")
+        ax.grid(axis="x", alpha=0.3)
+        if key == "cl_w1":
+            from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+            ax.set_xscale("log")
+            ax.xaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_formatter(NullFormatter())
+    axes[0].set_yticks(y, labels)
+    axes[0].invert_yaxis()
+    axes[0].set_title("CL: higher = nearer the human mean", fontsize=9)
+    axes[1].set_title("W1: lower = nearer the human laps", fontsize=9)
+    axes[1].legend(loc="lower right", fontsize=7)
+    fig.suptitle("Closed loop against the noise ceiling: what one unseen human lap scores")
+    fig.tight_layout()
+    return fig
+
+
 # --------------------------------------------------------------------------- app
 def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) -> str:
     """Log a sweep's Table 1 and Figure 3 to its parent run; returns what was logged.
@@ -712,6 +771,11 @@ def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) 
             run.log_figure(fig, f"figure3{suffix}.png")
             plt.close(fig)
             logged.append(f"figure3{suffix}.png")
+            if any(ceiling_rows(st) for st in stats if st.params.get("policy") == "human"):
+                fig = figure_ceiling(stats)
+                run.log_figure(fig, f"ceiling{suffix}.png")
+                plt.close(fig)
+                logged.append(f"ceiling{suffix}.png")
     return "logged " + ", ".join(logged)
 
 
@@ -770,6 +834,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help=f"rows of the figure (default: {', '.join(FIGURE_ROWS)})",
     )
+    p.add_argument(
+        "--ceiling-figure",
+        default=None,
+        metavar="PATH",
+        help="write the rows' CL and W1 against the noise ceiling (png/pdf/svg)",
+    )
     p.add_argument("--output", default=None, metavar="PATH", help="also write the table here")
     p.add_argument(
         "--log",
@@ -807,6 +877,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             figure_path = Path(args.figure)
             figure_path.parent.mkdir(parents=True, exist_ok=True)
             fig.savefig(figure_path)
+        if args.ceiling_figure:
+            path = Path(args.ceiling_figure)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            figure_ceiling(stats).savefig(path)
+            print(f"ceiling figure written to {path}", file=sys.stderr)
         if args.output:
             Path(args.output).write_text(text)
         if args.log and not args.no_log:

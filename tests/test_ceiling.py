@@ -231,11 +231,31 @@ def test_recompute_adds_the_ceiling_and_the_table_prints_the_held_out_rows(
     assert values["ceiling/population_laps"] == 10  # one other driver of 10 laps
     again = recompute(mlflow_uri, "ceiling", out=open(tmp_path / "log2.txt", "w"))
     assert again == {}  # nothing missing any more
+    row2 = tracker.start_run("row2_mpc_bc", {TAG_KIND: KIND_ROW, TAG_ROW: "row2_mpc_bc"})
+    row2.log_params(
+        {
+            "policy": "mpc",
+            "algo": "bc",
+            "action": "delta",
+            "d_la": 30.0,
+            "budget": "paper",
+            "seed": "0",
+            "demos_seed": "0",
+        }
+    )
+    row2.log_metrics({**base, "cl_likelihood": 0.9, "cl_w1": 0.33})
+    row2.finish("FINISHED")
     stats = table.aggregate(table.collect(tracker))
+    assert [st.row for st in stats] == ["row2_mpc_bc", "human"]
+    fig = table.figure_ceiling(stats)
+    cl_ax, w1_ax = fig.axes
+    assert [t.get_text() for t in cl_ax.get_yticklabels()] == ["row 2"]
+    assert len(w1_ax.patches) == 2 and w1_ax.lines[-1].get_xdata()[0] == 0.33  # 2 ceilings
     md = table.format_table(stats, "markdown").splitlines()
     head = [c.strip() for c in md[0].strip("|").split("|")]
     assert head.index("W1") == head.index("CL (paper)") + 1
-    rows = [dict(zip(head, (c.strip() for c in line.strip("|").split("|")))) for line in md[2:]]
+    rows = [dict(zip(head, (c.strip() for c in line.strip("|").split("|")))) for line in md[3:]]
+    assert md[2].startswith("| row2_mpc_bc | MPC | BC | δ | 30 |") and "| 0.93 | 0.33 |" in md[2]
     assert [r["Row"] for r in rows] == [
         "human",
         "human (held-out, same driver)",
@@ -248,5 +268,5 @@ def test_recompute_adds_the_ceiling_and_the_table_prints_the_held_out_rows(
     page = table.format_table(stats, "html")
     assert "Human (held-out, same driver)" in page and ">W1</th>" in page
     frame = pd.read_csv(pd.io.common.StringIO(table.format_table(stats, "csv")))
-    assert list(frame["row"]) == [r["Row"] for r in rows]
-    assert frame["cl_w1"].iloc[2] == pytest.approx(StepDriver.SHIFT)
+    assert list(frame["row"]) == ["row2_mpc_bc"] + [r["Row"] for r in rows]
+    assert frame["cl_w1"].iloc[3] == pytest.approx(StepDriver.SHIFT)
