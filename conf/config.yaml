@@ -53,13 +53,6 @@ limits:
   demos_file_mb: 200.0      # MB (10^6 bytes), largest demos=file file read (the paper's 10 laps: 1.6 MB)
   policy_params: 10000000   # most trainable parameters of a policy network (the paper's NN: 3,265)
 
-# The Human row's noise ceiling (docs/metrics.md): held-out human laps scored, one lap at a time,
-# by the same metrics as a policy's lap; logged under ceiling/ and printed as Table 1's Human
-# (held-out) rows. Read by the Human row only (policy=human); 0 switches a ceiling off.
-ceiling:
-  laps: 10                  # fresh laps of the run's driver (demos.seed's parameters, new lap noise)
-  drivers: 4                # other drivers of the population: the first seeds 0, 1, ... but demos.seed, demos.n_laps laps each
-
 # What a job returns to a sweeper (hydra/sweeper=optuna): a metric of the run and its sense.
 objective:
   metric: cl_likelihood     # any metric name of `--info metrics`

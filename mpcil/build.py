@@ -79,6 +79,9 @@ PARAM_ALIASES = {
 
 SEED_LIMIT = 2**32
 
+CEILING_DEFAULTS = {"laps": 10, "drivers": 4}
+"""The paper budget's noise ceiling (``budget.ceiling_laps``, ``budget.ceiling_drivers``)."""
+
 LIMITS = {"demos_file_mb": (float, "MB"), "policy_params": (int, "trainable parameters")}
 """The keys of the top-level ``limits`` node: size limits checked before a file is read or a
 network allocated. They refuse inputs and change no result (not in the resume hash)."""
@@ -171,8 +174,7 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
             f"a registered metric (--info metrics): {', '.join(metrics.names())}",
             "is not a metric",
         ),
-        Rule("ceiling.laps", integer_at_least(0), "an integer >= 0 (0: no same-driver ceiling)"),
-        Rule("ceiling.drivers", integer_at_least(0), "an integer >= 0 (0: no population ceiling)"),
+        Rule("budget.ceiling_*", integer_at_least(0), "an integer >= 0 (0: no such ceiling)"),
         Rule(
             "tracking.max_mpc_failure_share",
             number_in(0.0, 1.0, low_open=False, nullable=True),
@@ -709,16 +711,19 @@ def build_row(
         progress=bool(cfg.get("progress", True)),
         track=track,
         max_mpc_failure_share=_failure_share(cfg),
-        ceiling=_ceiling(cfg),
+        ceiling=ceiling_of(cfg.get("budget") if hasattr(cfg, "get") else None),
     )
 
 
-def _ceiling(cfg: Any) -> dict[str, int] | None:
-    """``ceiling.laps`` and ``ceiling.drivers`` (the Human row's noise ceiling), or None."""
-    node = cfg.get("ceiling") if hasattr(cfg, "get") else None
-    if node is None:
-        return None
-    return {"laps": int(node.get("laps", 0)), "drivers": int(node.get("drivers", 0))}
+def ceiling_of(budget: Any) -> dict[str, int]:
+    """``{"laps", "drivers"}`` of the noise ceiling from a budget node (``budget.ceiling_laps``,
+    ``budget.ceiling_drivers``; a budget without them, e.g. a run's config from before them:
+    :data:`CEILING_DEFAULTS`)."""
+    node = budget if budget is not None else {}
+    return {
+        "laps": int(node.get("ceiling_laps", CEILING_DEFAULTS["laps"])),
+        "drivers": int(node.get("ceiling_drivers", CEILING_DEFAULTS["drivers"])),
+    }
 
 
 def _failure_share(cfg: Any) -> float | None:

@@ -76,7 +76,8 @@ class Row:
             limit.
         ceiling: ``{"laps": n, "drivers": k}``: a row whose policy replays the demonstrations
             (the Human row) also scores the noise ceiling, ``n`` held-out laps of its driver
-            and ``k`` other drivers (:mod:`mpcil.metrics.ceiling`; config ``ceiling``); None
+            and ``k`` other drivers (:mod:`mpcil.metrics.ceiling`; ``budget.ceiling_laps``,
+            ``budget.ceiling_drivers``); None
             (the default) or demonstrations that cannot drive other laps (``demos=file``):
             none.
     """
@@ -272,7 +273,7 @@ def ceiling_metrics(
             (:class:`mpcil.demos.sources.SyntheticDemos`), else there is no ceiling.
         demos: the run's demonstrations.
         prepared: the run's track and plant (the other laps are driven on them).
-        ceiling: ``{"laps": n, "drivers": k}`` (config ``ceiling``).
+        ceiling: ``{"laps": n, "drivers": k}`` (``budget.ceiling_laps``, ``ceiling_drivers``).
 
     Returns:
         The ``ceiling/`` metrics, or ``{}`` for demonstrations that cannot drive other laps.

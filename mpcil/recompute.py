@@ -14,7 +14,8 @@ sweep keeps a finished run as it is; this command is how a newly installed metri
 runs already made. Each run it updates gets the tag ``mpcil.recomputed``.
 
 The Human row's noise ceiling (``ceiling/`` metrics, :mod:`mpcil.metrics.ceiling`) is driven
-again from the run's config (its ``ceiling`` node, or the defaults for runs made before it):
+again from the run's config (``budget.ceiling_laps`` and ``budget.ceiling_drivers``, or the
+paper budget's for runs made before them):
 added to the Human runs that lack it when no ``--metrics`` are named, recomputed with
 ``--ceiling``.
 """
@@ -63,10 +64,6 @@ def read_rollouts(path: str | Path, steering_ratio: float) -> list[Any]:
     return laps
 
 
-CEILING_DEFAULTS = {"laps": 10, "drivers": 4}
-"""The ``ceiling`` of a run recorded before the config had one (conf/config.yaml's defaults)."""
-
-
 def _context(
     tracker: Any, run_id: str, tmp: Path, ceiling: bool = False
 ) -> tuple[Any, dict[str, float]]:
@@ -75,6 +72,7 @@ def _context(
     import yaml
     from hydra.utils import instantiate
 
+    from mpcil.build import ceiling_of
     from mpcil.metrics import MetricContext
     from mpcil.pipeline import Prepared, ceiling_metrics
     from mpcil.track import Track
@@ -87,7 +85,7 @@ def _context(
     plant = instantiate(config["plant"], _convert_="all", _partial_=True)(track=track)
     source = instantiate(config["demos"], _convert_="all")
     demos = source.load(track, plant, progress=False)
-    limits = {**CEILING_DEFAULTS, **(config.get("ceiling") or {})}
+    limits = ceiling_of(config.get("budget"))
     extra = (
         ceiling_metrics(source, demos, Prepared(track, plant, demos, 0.0), limits)
         if ceiling
@@ -184,7 +182,11 @@ def recompute(
             ctx, extra = _context(tracker, run_id, Path(tmp), ceiling=with_ceiling)
         values = {**registry.compute(ctx, wanted), **extra} if wanted else dict(extra)
         if not values:
-            print(f"mpcil: {run.info.run_name}: no ceiling for these demonstrations", file=out)
+            print(
+                f"mpcil: {run.info.run_name}: no ceiling (demos=file, or budget.ceiling_laps "
+                f"and budget.ceiling_drivers are 0) (run {run_id})",
+                file=out,
+            )
             continue
         if with_ceiling:
             wanted = [*wanted, "ceiling"]

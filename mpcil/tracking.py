@@ -100,13 +100,12 @@ resources, display), hence left out of the resume hash."""
 
 HASH_DEFAULTS: dict[tuple[str, str], Any] = {
     ("demos", "allow_constant"): [],
-    ("ceiling", "laps"): 10,
-    ("ceiling", "drivers"): 4,
+    ("budget", "ceiling_laps"): 10,
+    ("budget", "ceiling_drivers"): 4,
 }
 """Keys added after runs were recorded, left out of the resume hash while they hold their
 default (which computes what the runs before them did, or what ``mpcil.recompute`` adds to
-them), so those finished runs are still reused; any other value enters the hash. A group
-left empty by this (``ceiling`` at its defaults) is left out too."""
+them), so those finished runs are still reused; any other value enters the hash."""
 
 _LOCKED = ("database is locked", "database table is locked", "locked")
 _SERVER_SCHEMES = ("http", "https", "databricks", "postgresql", "mysql", "mssql")
@@ -316,11 +315,7 @@ def config_hash(
     for (group, key), default in HASH_DEFAULTS.items():
         node = body.get(group)
         if isinstance(node, Mapping) and key in node and _canonical(node[key]) == default:
-            rest = {k: v for k, v in node.items() if k != key}
-            if rest:
-                body[group] = rest
-            else:
-                del body[group]
+            body[group] = {k: v for k, v in node.items() if k != key}
     if extra:
         body["__extra__"] = dict(extra)
     text = json.dumps(_canonical(body), sort_keys=True, default=str, separators=(",", ":"))

@@ -142,8 +142,10 @@ def test_the_ceiling_of_a_tiny_synthetic_driver() -> None:
     assert values["ceiling/same_driver_off_road"] == 0.0
     per_lap = [w1([one], demos.laps) for one in demos.laps]
     assert values["ceiling/same_driver_cl_w1_lap_std"] == pytest.approx(np.std(per_lap))
-    none = noise_ceiling(demos, lambda s, n: source.with_seed(s, n).load(), 0, laps=0, drivers=0)
-    assert none["ceiling/same_driver_laps"] == 0 and math.isnan(none["ceiling/population_cl_w1"])
+    drive = lambda s, n: source.with_seed(s, n).load()  # noqa: E731
+    assert noise_ceiling(demos, drive, 0, laps=0, drivers=0) == {}  # budget=smoke: none
+    one = noise_ceiling(demos, drive, 0, laps=0, drivers=1)
+    assert one["ceiling/same_driver_laps"] == 0 and math.isnan(one["ceiling/same_driver_cl_w1"])
     file_like = SimpleNamespace(laps=demos.laps)  # demos=file: it cannot drive other laps
     assert (
         ceiling_metrics(
@@ -153,22 +155,27 @@ def test_the_ceiling_of_a_tiny_synthetic_driver() -> None:
     )
 
 
-def test_the_default_ceiling_is_neutral_for_the_resume_hash_and_checked() -> None:
-    from mpcil.build import _container, value_rules
+def test_the_paper_ceiling_is_neutral_for_the_resume_hash_smoke_has_none_and_checked() -> None:
+    from mpcil.algos import Budget
+    from mpcil.build import CEILING_DEFAULTS, ceiling_of, value_rules
     from mpcil.configcheck import check_values
-    from mpcil.recompute import CEILING_DEFAULTS
     from mpcil.tracking import config_hash
 
-    conf = yaml.safe_load((Path(table.__file__).parent / "conf" / "config.yaml").read_text())
-    assert conf["ceiling"] == CEILING_DEFAULTS  # runs made before the key get these
-    body = {"seed": 0, "demos": {"seed": 0}, "ceiling": dict(CEILING_DEFAULTS)}
-    before = {k: v for k, v in body.items() if k != "ceiling"}
-    assert config_hash(_container(body)) == config_hash(before)
-    assert config_hash({**body, "ceiling": {"laps": 3, "drivers": 4}}) != config_hash(before)
-    (problem,) = check_values({"ceiling": {"laps": -1, "drivers": 0}}, value_rules(86.4))
+    conf = Path(table.__file__).parent / "conf" / "budget"
+    paper = yaml.safe_load((conf / "paper.yaml").read_text())
+    smoke = yaml.safe_load((conf / "smoke.yaml").read_text())
+    assert ceiling_of(paper) == CEILING_DEFAULTS == ceiling_of({})  # older runs get these
+    assert ceiling_of(smoke) == {"laps": 0, "drivers": 0} and Budget.smoke().ceiling_laps == 0
+    before = {k: v for k, v in paper.items() if not k.startswith("ceiling_")}
+    assert config_hash({"seed": 0, "budget": paper}) == config_hash({"seed": 0, "budget": before})
+    other = {**paper, "ceiling_laps": 3}
+    assert config_hash({"seed": 0, "budget": other}) != config_hash({"seed": 0, "budget": before})
+    (problem,) = check_values({"budget": {"ceiling_laps": -1}}, value_rules(86.4))
     assert str(problem) == (
-        "ceiling.laps: -1 is out of range; accepted: an integer >= 0 (0: no same-driver ceiling)"
+        "budget.ceiling_laps: -1 is out of range; accepted: an integer >= 0 (0: no such ceiling)"
     )
+    with pytest.raises(ValueError, match="ceiling_drivers must be an integer >= 0"):
+        Budget(ceiling_drivers=-2)
 
 
 # ---------------------------------------------------------------- recompute and Table 1
@@ -191,7 +198,7 @@ def _human_run(tracker: Tracker, tmp: Path, metrics_: dict[str, float]) -> str:
     config = {
         "plant": {"_target_": "mpcil.plants.BicyclePlant"},
         "demos": {"_target_": f"{__name__}.StepDriver"},
-        "ceiling": {"laps": 10, "drivers": 1},
+        "budget": {"ceiling_laps": 10, "ceiling_drivers": 1},
     }
     (tmp / "config.yaml").write_text(yaml.safe_dump(config))
     frames = [

@@ -20,3 +20,7 @@ dagger_iterations: 4       # algo=dagger: rounds of roll out, label, aggregate, 
 dagger_epochs: 5           # algo=dagger: BC epochs on the aggregate per round
 dagger_steps: 100          # algo=dagger: policy steps (0.1 s) per rollout (a CL window)
 dagger_windows: null       # algo=dagger: start windows per round (null: all CL training windows)
+# The Human row's noise ceiling (docs/metrics.md): held-out human laps, each scored alone by the
+# same metrics as a policy's lap (policy=human only; 0 switches a set off).
+ceiling_laps: 10           # fresh laps of the run's driver (demos.seed's parameters, new lap noise)
+ceiling_drivers: 4         # other drivers: the first seeds 0, 1, ... but demos.seed, demos.n_laps laps each

@@ -1,4 +1,4 @@
-# A tiny budget for tests and CI: 2 OL epochs of 2 batches, 1 SC epoch of 1 batch.
+# A tiny budget for tests and CI: 2 OL epochs of 2 batches, 1 SC epoch of 1 batch, no noise ceiling.
 _target_: mpcil.algos.Budget
 ol_epochs: 2
 sl_epochs: null
@@ -17,3 +17,5 @@ dagger_iterations: 1
 dagger_epochs: 1
 dagger_steps: 20
 dagger_windows: 4
+ceiling_laps: 0
+ceiling_drivers: 0

@@ -61,6 +61,10 @@ class Budget:
       per epoch (35), each batch about 20 of mpcil's windows.
 
     docs/choices.md argues the default; docs/findings.md measures what the choice changes.
+
+    ``ceiling_laps`` and ``ceiling_drivers`` size the Human row's noise ceiling (held-out laps
+    of its driver, other drivers of the population, :mod:`mpcil.metrics.ceiling`; 0: none),
+    the only evaluation a budget sizes; they train nothing.
     """
 
     ol_epochs: int = 25
@@ -80,6 +84,8 @@ class Budget:
     sl_epochs: int | None = None
     ol_batching: str = "samples"
     ol_samples: int = 2257
+    ceiling_laps: int = 10
+    ceiling_drivers: int = 4
 
     def __post_init__(self) -> None:
         if self.ol_batching not in OL_BATCHINGS:
@@ -93,6 +99,10 @@ class Budget:
             )
         for name, value in asdict(self).items():
             if (name.startswith("sc_") and name != "sc_epochs") or name == "ol_batching":
+                continue
+            if name.startswith("ceiling_"):
+                if int(value) != value or value < 0:
+                    raise ValueError(f"budget {name} must be an integer >= 0, got {value!r}")
                 continue
             if value is not None and (int(value) != value or value < 1):
                 raise ValueError(
@@ -112,7 +122,7 @@ class Budget:
     @classmethod
     def smoke(cls) -> "Budget":
         """A tiny budget for tests and CI: 2 OL epochs of 2 batches of 16 windows (16 held out),
-        1 SC epoch of 1 batch of 4 windows (4 held out).
+        1 SC epoch of 1 batch of 4 windows (4 held out), no noise ceiling.
 
         Returns:
             The budget.
@@ -131,6 +141,8 @@ class Budget:
             dagger_epochs=1,
             dagger_steps=20,
             dagger_windows=4,
+            ceiling_laps=0,
+            ceiling_drivers=0,
         )
 
     def epochs_of(self, objective: Any) -> int:

@@ -138,7 +138,8 @@ def noise_ceiling(
     lap is scored alone with :data:`CEILING_METRICS` against ``demos`` and the mean over the
     laps is logged as ``ceiling/<set>_<key>``, with ``ceiling/<set>_<metric>_lap_std`` (the
     spread over laps, ddof 0) for CL and ``cl_w1``, ``ceiling/<set>_joint_cl_w1`` (all laps of
-    the set judged together) and ``ceiling/<set>_laps`` (how many). A set of no laps is NaN.
+    the set judged together) and ``ceiling/<set>_laps`` (how many). A set of no laps is NaN;
+    neither set: no metrics.
 
     Args:
         demos: the run's demonstrations (``.laps``).
@@ -148,10 +149,12 @@ def noise_ceiling(
         drivers: other drivers, >= 0.
 
     Returns:
-        The ``ceiling/`` metrics.
+        The ``ceiling/`` metrics (``{}`` if ``laps`` and ``drivers`` are 0).
     """
     if laps < 0 or drivers < 0:
         raise ValueError(f"ceiling laps and drivers must be >= 0, got {laps} and {drivers}")
+    if laps == 0 and drivers == 0:
+        return {}
     same = list(drive(heldout_seed(seed), laps).laps) if laps else []
     n_laps = len(demos.laps)
     others = [lap for s in population_seeds(seed, drivers) for lap in drive(s, n_laps).laps]
