@@ -277,3 +277,18 @@ def test_recompute_adds_the_ceiling_and_the_table_prints_the_held_out_rows(
     frame = pd.read_csv(pd.io.common.StringIO(table.format_table(stats, "csv")))
     assert list(frame["row"]) == ["row2_mpc_bc"] + [r["Row"] for r in rows]
     assert frame["cl_w1"].iloc[3] == pytest.approx(StepDriver.SHIFT)
+
+
+def test_the_human_row_logs_its_ceiling_and_a_policy_row_none() -> None:
+    """``run_row``'s hook: a policy that replays the demonstrations scores the ceiling of its
+    driver; the same row without ``ceiling`` (a hand-built Row) logs none."""
+    from mpcil.pipeline import Row, run_row
+    from mpcil.policies import HumanPolicy
+
+    row = Row("human", HumanPolicy, None, StepDriver(), progress=False, track=object())
+    plain = run_row(row)
+    assert not any(k.startswith("ceiling/") for k in plain.metrics) and plain.metrics["cl_w1"] == 0
+    row.ceiling = {"laps": 10, "drivers": 1}
+    values = run_row(row).metrics
+    assert values["ceiling/population_cl_w1"] == pytest.approx(StepDriver.SHIFT)
+    assert values["ceiling/same_driver_laps"] == 10 and "ceiling/population_drivers" in values
