@@ -106,10 +106,14 @@ HASH_EXCLUDE = (
 """Top-level config keys that do not change a run's result (launcher, output paths, tracking,
 resources, display), hence left out of the resume hash."""
 
-HASH_DEFAULTS: dict[tuple[str, str], Any] = {("demos", "allow_constant"): []}
+HASH_DEFAULTS: dict[tuple[str, str], Any] = {
+    ("demos", "allow_constant"): [],
+    ("budget", "ceiling_laps"): 10,
+    ("budget", "ceiling_drivers"): 4,
+}
 """Keys added after runs were recorded, left out of the resume hash while they hold their
-default (which computes what the runs before them did), so those finished runs are still
-reused; any other value enters the hash."""
+default (which computes what the runs before them did, or what ``mpcil.recompute`` adds to
+them), so those finished runs are still reused; any other value enters the hash."""
 
 _LOCKED = ("database is locked", "database table is locked", "locked")
 _SERVER_SCHEMES = ("http", "https", "databricks", "postgresql", "mysql", "mssql")
