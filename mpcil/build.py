@@ -172,6 +172,21 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
             "is not a metric",
         ),
         Rule(
+            "budget.stop_patience",
+            lambda v: v is None or integer_at_least(1)(v),
+            "a number of epochs >= 1, or null (no stopping rule)",
+        ),
+        Rule(
+            "budget.stop_min_change",
+            number_in(0.0, 1.0, low_open=False, high_open=True),
+            "a fraction in [0, 1) of the best validation loss (0.01: 1 %)",
+        ),
+        Rule(
+            "budget.val_share",
+            number_in(0.0, 1.0, high_open=True, nullable=True),
+            "a share in (0, 1) of the windows (0.2: 20 %), or null (val_windows, cl_val_windows)",
+        ),
+        Rule(
             "tracking.max_mpc_failure_share",
             number_in(0.0, 1.0, low_open=False, nullable=True),
             "a share in [0, 1] (0.05: 5 %), or null (no limit)",

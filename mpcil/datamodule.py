@@ -115,6 +115,8 @@ class DemoDataModule(L.LightningDataModule):
             :attr:`mpcil.algos.Budget.ol_batching`.
         val_windows, cl_val_windows: windows held out (default: one batch of each kind, at most
             half the windows when the demonstrations are tiny).
+        val_share: when set, the share in (0, 1) of the OL and of the CL windows held out
+            (rounded, at least one), instead of ``val_windows`` / ``cl_val_windows``.
         seed: seeds the validation draw and the shuffling.
         kind: which windows ``train_dataloader`` / ``val_dataloader`` serve: ``"ol"`` or ``"cl"``
             (:func:`mpcil.algos.fit` sets it per stage).
@@ -132,6 +134,7 @@ class DemoDataModule(L.LightningDataModule):
         cl_val_windows: int | None = None,
         seed: int = 0,
         kind: str = "ol",
+        val_share: float | None = None,
         ol_seconds: float = OL_SECONDS,
         cl_seconds: float = CL_SECONDS,
         overlap: float = 0.5,
@@ -187,6 +190,13 @@ class DemoDataModule(L.LightningDataModule):
             )
         if ol_batches is not None:
             self.ol_batch = max(1, int(round(len(ol_all) / int(ol_batches))))
+        if val_share is not None:
+            if not 0.0 < float(val_share) < 1.0:
+                raise ValueError(f"val_share={val_share!r} must be a share in (0, 1)")
+            if val_windows is not None or cl_val_windows is not None:
+                raise ValueError("val_share and val_windows / cl_val_windows are exclusive")
+            val_windows = max(1, int(round(val_share * len(ol_all))))
+            cl_val_windows = max(1, int(round(val_share * len(cl_all))))
         self.index = {}
         self.index["ol_train"], self.index["ol_val"] = split_windows(
             ol_all, val_windows or min(self.ol_batch, len(ol_all) // 2), rng

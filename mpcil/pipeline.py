@@ -360,6 +360,14 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
             },
             "training.json",
         )
+        if result.training.get("history"):  # train / validation loss (and theta) per epoch
+            from mpcil.curves import plot_learning_curves
+
+            curves = plot_learning_curves(result.training, title=f"{row.name}: learning curves")
+            tracker.log_figure(curves, "learning_curves.png")
+            import matplotlib.pyplot as plt
+
+            plt.close(curves)
     band = human_band(ctx.human_model)
     curves = {
         row.name if not replay else f"lap {i}": (t.sigma, t.d)

@@ -98,7 +98,12 @@ HASH_EXCLUDE = ("hydra", "tracking", "threads", "progress", "info", "objective",
 """Top-level config keys that do not change a run's result (launcher, output paths, tracking,
 resources, display), hence left out of the resume hash."""
 
-HASH_DEFAULTS: dict[tuple[str, str], Any] = {("demos", "allow_constant"): []}
+HASH_DEFAULTS: dict[tuple[str, str], Any] = {
+    ("demos", "allow_constant"): [],
+    ("budget", "stop_patience"): None,
+    ("budget", "stop_min_change"): 0.0,
+    ("budget", "val_share"): None,
+}
 """Keys added after runs were recorded, left out of the resume hash while they hold their
 default (which computes what the runs before them did), so those finished runs are still
 reused; any other value enters the hash."""

@@ -161,6 +161,7 @@ def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
         "rollout.csv",
         "human_band.csv",
         "lateral_deviation.png",
+        "learning_curves.png",
         "policy_state_dict.pt",
         "training.json",
     } <= arts
@@ -190,6 +191,7 @@ def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
     state = torch.load(get("policy_state_dict.pt"), weights_only=True)
     assert state and all(torch.is_tensor(v) for v in state.values())
     assert get("lateral_deviation.png").read_bytes()[:4] == b"\x89PNG"
+    assert get("learning_curves.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_info_metrics_lists_the_installed_metrics(monkeypatch, capsys):

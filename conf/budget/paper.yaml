@@ -20,3 +20,10 @@ dagger_iterations: 4       # algo=dagger: rounds of roll out, label, aggregate, 
 dagger_epochs: 5           # algo=dagger: BC epochs on the aggregate per round
 dagger_steps: 100          # algo=dagger: policy steps (0.1 s) per rollout (a CL window)
 dagger_windows: null       # algo=dagger: start windows per round (null: all CL training windows)
+# The stopping rule (docs/algorithms.md "Training to convergence"), off by default: every stage
+# runs its epochs, as the paper's. With stop_patience set, a stage (BC, SL, SC, each DAgger round's
+# BC) stops after stop_patience epochs whose validation loss is not below (1 - stop_min_change)
+# times the best so far, and keeps its best validation epoch's weights (SC: sc_restore_best).
+stop_patience: null        # epochs without improvement before a stage stops (null: no rule)
+stop_min_change: 0.0       # relative decrease of the validation loss that counts (0.01: 1 %)
+val_share: null            # share of the OL and of the CL windows held out (null: val_windows)

@@ -17,3 +17,6 @@ dagger_iterations: 1
 dagger_epochs: 1
 dagger_steps: 20
 dagger_windows: 4
+stop_patience: null
+stop_min_change: 0.0
+val_share: null

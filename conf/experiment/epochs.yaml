@@ -3,9 +3,9 @@
 # with the amount of open-loop training, at the paper budget, over the epochs of a stage:
 #   rows 3 and 4 (SL only)   OL/SL epochs 25, 50, 100, under both readings of the OL batches
 #                            (ol_batching=samples, the default: 35 steps per epoch; windows: 11)
-#   row 8 (SL + SC)          OL epochs 25, 50, 100 at 100 SC epochs, and SC epochs 200 at 25
-# Seeds paired (training seed i on demonstration seed i), i = 0, 1: 32 jobs, about 20 min of
-# wall time on 2 shared cores. A finished job is reused when the sweep is run again.
+#   row 8 (SL + SC)          SC epochs 100 and 200 (last: the longest jobs)
+# Seeds paired (training seed i on demonstration seed i), i = 0, 1: 28 jobs. A finished job is
+# reused when the sweep is run again (an interrupted study resumes).
 #
 #   python -m mpcil.run -m experiment=epochs progress=false
 #   python -m mpcil.curves --where budget=paper --rows row3_nnmpc_sl ... (docs/algorithms.md)
@@ -22,12 +22,11 @@ hydra:
   sweeper:
     params:
       +experiment@_global_: >-
-        row8_nnmpc_sl_sc_rate_d9_72,[row8_nnmpc_sl_sc_rate_d9_72,epochs/sc200],
-        [row8_nnmpc_sl_sc_rate_d9_72,epochs/ol50],[row8_nnmpc_sl_sc_rate_d9_72,epochs/ol100],
         row3_nnmpc_sl,[row3_nnmpc_sl,epochs/ol50],[row3_nnmpc_sl,epochs/ol100],
         row4_nnmpc_sl_rate,[row4_nnmpc_sl_rate,epochs/ol50],[row4_nnmpc_sl_rate,epochs/ol100],
         [row3_nnmpc_sl,sens/batching_windows],[row3_nnmpc_sl,sens/batching_windows,epochs/ol50],
         [row3_nnmpc_sl,sens/batching_windows,epochs/ol100],
         [row4_nnmpc_sl_rate,sens/batching_windows],[row4_nnmpc_sl_rate,sens/batching_windows,epochs/ol50],
-        [row4_nnmpc_sl_rate,sens/batching_windows,epochs/ol100]
+        [row4_nnmpc_sl_rate,sens/batching_windows,epochs/ol100],
+        row8_nnmpc_sl_sc_rate_d9_72,[row8_nnmpc_sl_sc_rate_d9_72,epochs/sc200]
       seed: 0,1

@@ -277,6 +277,7 @@ class DAgger:
             "windows": windows,
         }
         self.max_batches: int | None = None
+        self.stopping: dict[str, Any] = {}  # the budget's stopping rule for each round's BC
         self.plant: Plant | None = None
         self._bc = AggregateBC()
 
@@ -291,12 +292,20 @@ class DAgger:
         return self
 
     def use_budget(self, budget: Any) -> "DAgger":
-        """Take the sizes not given explicitly from ``budget`` (``dagger_*``) and the batch cap
-        of OL stages (``max_ol_batches``)."""
+        """Take the sizes not given explicitly from ``budget`` (``dagger_*``), the batch cap
+        of OL stages (``max_ol_batches``) and the stopping rule (``stop_patience``,
+        ``stop_min_change``: each round's BC epochs stop and restore as an OL stage's)."""
         for key in self.sizes:
             if self.sizes[key] is None:
                 self.sizes[key] = getattr(budget, f"dagger_{key}")
         self.max_batches = budget.max_ol_batches
+        patience = getattr(budget, "stop_patience", None)
+        if patience is not None:
+            self.stopping = {
+                "patience": patience,
+                "min_change": budget.stop_min_change,
+                "restore_best": True,
+            }
         return self
 
     def beta(self, iteration: int) -> float:
@@ -360,7 +369,7 @@ class DAgger:
         epochs, iterations = int(self.sizes["epochs"]), int(self.sizes["iterations"])
         history: dict[str, list[float]] = {}
         per_iteration: list[dict[str, float]] = []
-        done = 0
+        done, ran = 0, 0
         for i in range(1, iterations + 1):
             if max_time is not None and time.perf_counter() - t0 >= max_time:
                 break
@@ -381,7 +390,15 @@ class DAgger:
             remaining = None if max_time is None else max_time - (time.perf_counter() - t0)
             out = fit(
                 policy,
-                [Stage("dagger", epochs, self.max_batches, objective=AggregateBC())],
+                [
+                    Stage(
+                        "dagger",
+                        epochs,
+                        self.max_batches,
+                        objective=AggregateBC(),
+                        **self.stopping,
+                    )
+                ],
                 _AggregateData(aggregate, datamodule, batch, datamodule.seed + i),
                 plant,
                 logger=None,
@@ -396,6 +413,9 @@ class DAgger:
                 "dagger/off_road_fraction": float(np.mean(d > plant.track.lane_width / 2)),
                 "dagger/dataset": float(len(aggregate)),
             }
+            ran += int(out["stages"][0]["epochs"])
+            if self.stopping:  # the round's BC epochs, which the stopping rule may cut short
+                row["dagger/epochs"] = float(out["stages"][0]["epochs"])
             for key, values in out["history"].items():
                 if values:
                     row[key.replace("dagger/", "dagger/iter_")] = values[-1]
@@ -412,7 +432,7 @@ class DAgger:
             done = i
         summary = {
             "name": self.name,
-            "epochs": done * epochs,
+            "epochs": ran,
             "iterations": done,
             "time_s": time.perf_counter() - t0,
             "skipped": False,
@@ -423,6 +443,7 @@ class DAgger:
                 "dagger/labels": float(aggregate.n_labelled),
                 "dagger/iterations": float(done),
                 "dagger/label_gap": per_iteration[-1]["dagger/label_gap"] if done else float("nan"),
+                **({"train/dagger/epochs": float(ran)} if self.stopping else {}),
             },
         }
         for key, values in history.items():

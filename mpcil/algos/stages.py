@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import logging
+import math
 import time
 import warnings
 from collections.abc import Mapping
@@ -17,6 +18,7 @@ from datetime import timedelta
 from typing import Any
 
 import lightning as L
+from lightning.pytorch.callbacks import EarlyStopping
 
 from mpcil.algos.bc import BehaviouralCloning
 from mpcil.algos.dagger import DAgger
@@ -37,6 +39,42 @@ ALGOS: dict[str, tuple[str, ...]] = {
 
 OL_BATCHINGS = ("windows", "samples")
 """Readings of the paper's OL batch size (:attr:`Budget.ol_batching`)."""
+
+
+_NOT_COUNTS = ("ol_batching", "stop_patience", "stop_min_change", "val_share")
+"""Budget fields that are not positive counts (checked by :func:`_check_stopping` or apart)."""
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _check_stopping(budget: "Budget") -> None:
+    """The stopping rule's values: patience >= 1 (or None), min change in [0, 1), share in
+    (0, 1) and not beside explicit validation counts."""
+    patience, change, share = budget.stop_patience, budget.stop_min_change, budget.val_share
+    if patience is not None and not (
+        isinstance(patience, int) and not isinstance(patience, bool) and patience >= 1
+    ):
+        raise ValueError(
+            f"budget stop_patience must be a number of epochs >= 1, or None (no stopping rule), "
+            f"got {patience!r}"
+        )
+    if not (_number(change) and 0.0 <= change < 1.0):
+        raise ValueError(
+            f"budget stop_min_change must be a fraction in [0, 1) of the best validation loss "
+            f"(0.01: 1 %), got {change!r}"
+        )
+    if share is not None and not (_number(share) and 0.0 < share < 1.0):
+        raise ValueError(
+            f"budget val_share must be a share in (0, 1) of the windows (0.2: 20 %) or None, "
+            f"got {share!r}"
+        )
+    if share is not None and (budget.val_windows is not None or budget.cl_val_windows is not None):
+        raise ValueError(
+            "budget val_share and val_windows / cl_val_windows both size the validation "
+            "windows; set one (val_windows=null cl_val_windows=null with val_share)"
+        )
 
 
 @dataclass(frozen=True)
@@ -61,6 +99,14 @@ class Budget:
       per epoch (35), each batch about 20 of mpcil's windows.
 
     docs/choices.md argues the default; docs/findings.md measures what the choice changes.
+
+    The stopping rule (off by default: every stage runs its epochs): with ``stop_patience`` set,
+    a stage stops after ``stop_patience`` epochs in a row whose validation loss is not below
+    ``(1 - stop_min_change)`` times the best so far (a relative decrease, so one value serves
+    every stage's loss units), and keeps the weights of its best validation epoch (SC: as
+    ``sc_restore_best`` says). ``val_share`` holds out that share of the OL and of the CL
+    windows (``None``: ``val_windows`` / ``cl_val_windows``), a larger validation set for the
+    rule to read. docs/algorithms.md "Training to convergence".
     """
 
     ol_epochs: int = 25
@@ -80,6 +126,9 @@ class Budget:
     sl_epochs: int | None = None
     ol_batching: str = "samples"
     ol_samples: int = 2257
+    stop_patience: int | None = None
+    stop_min_change: float = 0.0
+    val_share: float | None = None
 
     def __post_init__(self) -> None:
         if self.ol_batching not in OL_BATCHINGS:
@@ -91,8 +140,9 @@ class Budget:
             raise ValueError(
                 f"budget sc_grad_clip must be positive (or None), got {self.sc_grad_clip!r}"
             )
+        _check_stopping(self)
         for name, value in asdict(self).items():
-            if (name.startswith("sc_") and name != "sc_epochs") or name == "ol_batching":
+            if (name.startswith("sc_") and name != "sc_epochs") or name in _NOT_COUNTS:
                 continue
             if value is not None and (int(value) != value or value < 1):
                 raise ValueError(
@@ -177,6 +227,8 @@ class Stage:
     grad_clip: float | None = None
     restore_best: bool = False
     objective: Any = None  # the loss object; None: the built-in one named ``name``
+    patience: int | None = None  # the stopping rule (Budget.stop_patience); None: all epochs
+    min_change: float = 0.0  # relative decrease that counts as an improvement
 
     def __post_init__(self) -> None:
         if self.objective is None:
@@ -216,7 +268,9 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
             ``bc_sc``, ``sl_sc``; ``none`` for no training).
         budget: epochs and caps; OL stages get ``ol_epochs`` (SL: ``sl_epochs`` when set),
             CL stages ``sc_epochs`` with
-            the SC gradient clip and best-epoch restore.
+            the SC gradient clip and best-epoch restore; every stage gets the stopping rule
+            (``stop_patience``, ``stop_min_change``), with which OL stages also restore their
+            best validation epoch.
 
     Returns:
         The :class:`Stage` list (empty for ``none``).
@@ -231,6 +285,7 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
             raise ValueError(f"unknown algo {algo!r}; accepted: {', '.join(ALGOS)}")
         algo = {name: OBJECTIVES[name]() for name in ALGOS[key]}
     out = []
+    patience, change = budget.stop_patience, budget.stop_min_change
     for name, objective in algo.items():
         if hasattr(objective, "use_budget"):  # sizes itself from the budget (dagger)
             objective.use_budget(budget)
@@ -243,11 +298,23 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
                     grad_clip=budget.sc_grad_clip,
                     restore_best=budget.sc_restore_best,
                     objective=objective,
+                    patience=patience,
+                    min_change=change,
                 )
             )
         else:
             epochs = budget.epochs_of(objective)
-            out.append(Stage(name, epochs, budget.max_ol_batches, objective=objective))
+            out.append(
+                Stage(
+                    name,
+                    epochs,
+                    budget.max_ol_batches,
+                    restore_best=patience is not None,
+                    objective=objective,
+                    patience=patience,
+                    min_change=change,
+                )
+            )
     return out
 
 
@@ -284,6 +351,7 @@ def make_datamodule(
         cl_batch=budget.cl_batch,
         val_windows=budget.val_windows,
         cl_val_windows=budget.cl_val_windows,
+        val_share=budget.val_share,
         seed=seed,
         **extra,
     )
@@ -396,6 +464,27 @@ class _RestoreBest(L.Callback):
         return {"best_epoch": self.best_epoch, "best_val_loss": self.best}
 
 
+class _Stopping(EarlyStopping):
+    """Lightning's ``EarlyStopping`` on ``<stage>/val_loss`` with a relative minimum change.
+
+    An epoch improves when its validation loss is below ``(1 - min_change)`` times the best so
+    far (Lightning's ``min_delta`` is absolute: it is set from the best before every check);
+    after ``patience`` epochs in a row without improvement the Trainer stops. A non-finite loss
+    is no improvement (it counts towards the patience, it does not stop by itself).
+    """
+
+    def __init__(self, monitor: str, patience: int, min_change: float) -> None:
+        super().__init__(
+            monitor=monitor, patience=patience, min_delta=0.0, mode="min", check_finite=False
+        )
+        self.min_change = float(min_change)
+
+    def _evaluate_stopping_criteria(self, current: Any) -> tuple[bool, str | None]:
+        best = float(self.best_score)
+        self.min_delta = -self.min_change * abs(best) if math.isfinite(best) else 0.0
+        return super()._evaluate_stopping_criteria(current)
+
+
 @contextlib.contextmanager
 def _quiet_lightning():
     """Hide Lightning's start-up banners (accelerator, tips) and known-harmless warnings."""
@@ -475,6 +564,10 @@ def fit(
         theta = _ThetaHistory(stage.name) if has_theta else None
         if theta is not None:
             callbacks.append(theta)
+        stopping = None
+        if stage.patience is not None:
+            stopping = _Stopping(f"{stage.name}/val_loss", stage.patience, stage.min_change)
+            callbacks.append(stopping)
         ts = time.perf_counter()
         with _quiet_lightning():
             trainer = L.Trainer(
@@ -505,14 +598,22 @@ def fit(
         extra = best.restore(policy) if best is not None else {}
         if theta is not None:
             thetas.append(theta.record(_theta_names(policy)))
+        ran = int(trainer.current_epoch)
+        stop = {}
+        if stopping is not None:  # the epoch it stopped at (1-based: epochs run), as a metric
+            stop = {
+                "stopped_early": stopping.stopped_epoch > 0,
+                "metrics": {f"train/{stage.name}/epochs": float(ran)},
+            }
         summaries.append(
             {
                 "name": stage.name,
-                "epochs": int(trainer.current_epoch),
+                "epochs": ran,
                 "time_s": time.perf_counter() - ts,
                 "skipped": False,
                 **last,
                 **extra,
+                **stop,
             }
         )
     metrics = {k: v for s in summaries for k, v in (s.get("metrics") or {}).items()}
