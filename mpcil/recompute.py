@@ -5,8 +5,10 @@
     python -m mpcil.recompute --run RUN_ID --dry-run  # print what would be logged
 
 A row run logs its closed-loop laps (``rollout.csv``), its open-loop predictions
-(``ol_predictions.csv``) and its resolved config (``config.yaml``), so every metric of paper
-sec. 4.4 can be evaluated again without training: the demonstrations are rebuilt from the
+(``ol_predictions.csv``), its resolved config (``config.yaml``) and its trained weights
+(``policy_state_dict.pt``, rebuilt into the policy for the diagnostics that read it, e.g.
+``diag/sl_gain_d_cl``), so every metric of paper sec. 4.4 can be evaluated again without
+training: the demonstrations are rebuilt from the
 config (the synthetic driver's cache, or the file), the laps are read back exactly (CSV with
 17 significant digits) and the registered metrics, plugins included, run on them. Resuming a
 sweep keeps a finished run as it is; this command is how a newly installed metric reaches the
@@ -28,6 +30,7 @@ __all__ = ["recompute", "read_rollouts", "main"]
 
 OL_FILE = "ol_predictions.csv"
 ROLLOUT_FILE = "rollout.csv"
+WEIGHTS_FILE = "policy_state_dict.pt"
 
 
 def read_rollouts(path: str | Path, steering_ratio: float) -> list[Any]:
@@ -79,7 +82,18 @@ def _context(tracker: Any, run_id: str, tmp: Path) -> Any:
     if OL_FILE in names:
         frame = pd.read_csv(client.download_artifacts(run_id, OL_FILE, str(tmp)))
         ol = (frame["pred"].to_numpy(float), frame["target"].to_numpy(float))
-    return MetricContext(rollouts, demos, ol)
+    policy = None
+    if WEIGHTS_FILE in names:  # the trained policy, for the diagnostics that read it
+        import torch
+
+        from mpcil.pipeline import call_with
+
+        factory = instantiate(config["policy"], _convert_="all", _partial_=True)
+        policy = call_with(factory, track=track, demos=demos)
+        weights = client.download_artifacts(run_id, WEIGHTS_FILE, str(tmp))
+        policy.load_state_dict(torch.load(weights, weights_only=True))
+        policy.eval()
+    return MetricContext(rollouts, demos, ol, policy=policy)
 
 
 def _get_run(tracker: Any, run_id: str) -> Any:

@@ -29,6 +29,7 @@ SL = ["diag/sl_r2_d", "diag/sl_r2_d_copy", "diag/sl_r2_phi", "diag/sl_r2_phi_cop
 DIAG = [
     *SL,
     "diag/sl_gain_d",
+    "diag/sl_gain_d_cl",
     "diag/theta_change",
     "diag/theta_change_stage",
     "diag/saturated_fraction",
@@ -173,6 +174,24 @@ def test_sl_gain_of_a_network_returning_its_d_input_is_exactly_one(human):
     out = sl_values(FakeSetpoints(), batch, human)
     assert out["diag/sl_gain_d"] == 1.0
     assert out["diag/sl_r2_d"] == out["diag/sl_r2_d_copy"] == 1.0
+
+
+def test_sl_gain_on_the_closed_loop_lap_is_the_known_slope(human):
+    demos, model = human
+    sigma = np.arange(50) * DT * V
+    d = 0.3 * np.sin(sigma / 20)
+    d[7] = np.nan  # a non-finite state is left out, not propagated
+    lap = make_traj(d, sigma)
+    ctx = MetricContext([lap], demos, policy=FakeSetpoints(0.7), human_model=model)
+    assert metrics.compute(ctx, ["diag/sl_gain_d_cl"])["diag/sl_gain_d_cl"] == pytest.approx(
+        0.7, abs=1e-15
+    )
+    for policy in (None, SimpleNamespace(has_setpoints=False)):
+        ctx = MetricContext([lap], demos, policy=policy, human_model=model)
+        assert np.isnan(metrics.compute(ctx, ["diag/sl_gain_d_cl"])["diag/sl_gain_d_cl"])
+    diverged = make_traj(np.full(5, np.nan), sigma[:5])
+    ctx = MetricContext([diverged], demos, policy=FakeSetpoints(0.7), human_model=model)
+    assert np.isnan(metrics.compute(ctx, ["diag/sl_gain_d_cl"])["diag/sl_gain_d_cl"])
 
 
 def test_sl_gain_matches_central_finite_differences():

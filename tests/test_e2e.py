@@ -137,6 +137,7 @@ def test_smoke_row_reaches_mlflow(smoke_row: Launch, tmp_path: Path) -> None:
         "diag/sl_r2_phi",
         "diag/sl_r2_phi_copy",
         "diag/sl_gain_d",
+        "diag/sl_gain_d_cl",
         "diag/saturated_fraction",
         "diag/cl_gap",
         "diag/d_spread_ratio",
@@ -259,7 +260,9 @@ def test_recompute_adds_a_new_metric_and_reproduces_the_logged_ones(
         again = recompute(
             mlflow_uri,
             "e2e",
-            metrics=["cl_likelihood", "srr", "ol_error", "lateral_jerk", "off_road"],
+            # diag/sl_gain_d_cl reads the policy rebuilt from its logged weights
+            metrics=["cl_likelihood", "srr", "ol_error", "lateral_jerk", "off_road"]
+            + ["diag/sl_gain_d_cl"],
         )
     finally:
         registry._REGISTRY.pop("max_abs_d", None)

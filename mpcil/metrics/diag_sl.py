@@ -5,6 +5,9 @@ the MPC horizon) as the setpoints ``(d_bar_t, phi_bar_t)``. On the held-out OL w
 metrics compare that prediction with the simplest one, copying the current pose, and measure
 how much the d setpoint follows the current d input: a gain ``d(d_bar)/d(d)`` near 1 means the
 network copies its input, the signature of causal confusion (paper sec. 5, finding on 9.72 m).
+``diag/sl_gain_d_cl`` is the same gain on the states the closed-loop lap visited: where it
+differs from the held-out one, the lap took the network to states unlike the demonstrations'
+(covariate shift), where it behaves otherwise.
 
 Not applicable (NaN): policies without setpoints (``nn``, ``mpc``, ``human``) and contexts
 without the held-out OL windows (a run rebuilt from artifacts by ``mpcil.recompute``).
@@ -22,7 +25,7 @@ import torch
 from mpcil.metrics.context import MetricContext
 from mpcil.metrics.registry import register
 
-__all__ = ["r2_score", "SetpointData", "setpoint_data", "setpoint_gain"]
+__all__ = ["r2_score", "SetpointData", "setpoint_data", "setpoint_gain", "rollout_states"]
 
 NAN = float("nan")
 
@@ -133,4 +136,35 @@ def sl_gain_d(ctx: MetricContext) -> float:
     if data is None:
         return NAN
     gain = setpoint_gain(ctx.policy, data.states, data.d_column)
+    return gain if math.isfinite(gain) else NAN
+
+
+def rollout_states(policy: Any, rollouts: Any) -> torch.Tensor:
+    """The finite states ``(n, nx)`` of the closed-loop ``rollouts`` in the policy's columns.
+
+    Args:
+        policy: the policy (its ``state_names``).
+        rollouts: trajectories with those signals.
+
+    Returns:
+        The states, rows with a non-finite value left out.
+    """
+    names = list(policy.state_names)
+    rows = [np.stack([np.asarray(getattr(t, n), dtype=float) for n in names], 1) for t in rollouts]
+    states = np.concatenate(rows) if rows else np.empty((0, len(names)))
+    states = states[np.all(np.isfinite(states), axis=1)]
+    return torch.as_tensor(states, dtype=getattr(policy, "param_dtype", torch.float64))
+
+
+@register("diag/sl_gain_d_cl")
+def sl_gain_d_cl(ctx: MetricContext) -> float:
+    """diag/sl_gain_d on the closed-loop lap's (finite) states instead of the held-out OL
+    windows: the gain where the policy actually drove; NaN without setpoints."""
+    policy = ctx.policy
+    if policy is None or not getattr(policy, "has_setpoints", False):
+        return NAN
+    states = rollout_states(policy, ctx.rollouts)
+    if states.shape[0] == 0:
+        return NAN
+    gain = setpoint_gain(policy, states, list(policy.state_names).index("d"))
     return gain if math.isfinite(gain) else NAN
