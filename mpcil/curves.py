@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import tempfile
 from collections.abc import Mapping, Sequence
@@ -28,7 +29,15 @@ import numpy as np
 
 from mpcil.tracking import TrackedRun
 
-__all__ = ["CurveLogger", "CurveSet", "plot_learning_curves", "plot_runs", "stage_names", "main"]
+__all__ = [
+    "CurveLogger",
+    "CurveSet",
+    "main",
+    "plot_learning_curves",
+    "plot_runs",
+    "stage_names",
+    "summary_rows",
+]
 
 LOSS = ("train_loss", "val_loss")
 """The per-epoch loss keys of a stage (``<stage>/train_loss``, ``<stage>/val_loss``)."""
@@ -206,6 +215,11 @@ def _theta(tracker: Any, run_id: str) -> list[Mapping[str, Any]]:
         return list(json.loads(Path(path).read_text()).get("theta") or [])
 
 
+def _natural(text: str) -> list[Any]:
+    """Sort key that orders ``ol_epochs=25`` before ``ol_epochs=100``."""
+    return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", text)]
+
+
 def _label(params: Mapping[str, str], keys: Sequence[str]) -> str:
     return ", ".join(f"{k.rsplit('.', 1)[-1]}={params.get(k, '?')}" for k in keys) or "run"
 
@@ -236,8 +250,58 @@ def build_parser() -> argparse.ArgumentParser:
         help="params that name a run in the legend (default: seed)",
     )
     p.add_argument("--title", default="", help="the figure's title")
-    p.add_argument("--output", required=True, metavar="PATH", help="the figure (png/pdf/svg)")
+    p.add_argument("--output", default=None, metavar="PATH", help="the figure (png/pdf/svg)")
+    p.add_argument(
+        "--metrics",
+        nargs="*",
+        default=None,
+        metavar="METRIC",
+        help="print a Markdown table of the runs' curves (lowest validation loss and its epoch, "
+        "last validation and train loss per stage) and these run metrics",
+    )
     return p
+
+
+def summary_rows(runs: Sequence[CurveSet]) -> list[dict[str, Any]]:
+    """Per run and stage: epochs, the lowest validation loss and its epoch (1-based), the
+    last validation and training loss.
+
+    Args:
+        runs: the runs' curves.
+
+    Returns:
+        One dict per (run, stage).
+    """
+    out = []
+    for label, history, _ in runs:
+        for stage in stage_names(history):
+            val = np.asarray(history.get(f"{stage}/val_loss", []), dtype=float)
+            train = np.asarray(history.get(f"{stage}/train_loss", []), dtype=float)
+            finite = np.isfinite(val).any()
+            out.append(
+                {
+                    "run": label,
+                    "stage": stage,
+                    "epochs": int(val.size),
+                    "best_epoch": int(np.nanargmin(val)) + 1 if finite else 0,
+                    "val_min": float(np.nanmin(val)) if finite else float("nan"),
+                    "val_last": float(val[-1]) if val.size else float("nan"),
+                    "train_last": float(train[-1]) if train.size else float("nan"),
+                }
+            )
+    return out
+
+
+def _table(rows: Sequence[Mapping[str, Any]], metrics: Mapping[str, Mapping[str, float]]) -> str:
+    names = sorted({k for m in metrics.values() for k in m})
+    head = ["run", "stage", "epochs", "best epoch", "val min", "val last", "train last", *names]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        extra = [f"{metrics.get(r['run'], {}).get(n, float('nan')):.3g}" for n in names]
+        cells = [r["run"], r["stage"], str(r["epochs"]), str(r["best_epoch"])]
+        cells += [f"{r[k]:.4g}" for k in ("val_min", "val_last", "train_last")]
+        lines.append("| " + " | ".join(cells + extra) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -255,23 +319,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         newest: dict[str, Any] = {}
         for rec in sorted(records, key=lambda r: r.start_time):
             newest[_label(rec.params, args.label)] = rec
+        if args.output is None and args.metrics is None:
+            raise ValueError("nothing to do; accepted: --output PATH (a figure), --metrics [...]")
         runs: list[CurveSet] = []
-        for label, rec in sorted(newest.items()):
+        values: dict[str, dict[str, float]] = {}
+        for label, rec in sorted(newest.items(), key=lambda kv: _natural(kv[0])):
             history = _history(tracker, rec)
             if not history:
                 continue
             runs.append((label, history, _theta(tracker, rec.run_id)))
+            values[label] = {m: rec.metrics.get(m, float("nan")) for m in args.metrics or ()}
         if not runs:
             raise ValueError(f"no run of row {args.row} has learning curves (train/<stage>/*)")
     except (ValueError, TrackingError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    fig = plot_runs(runs, args.title or args.row)
-    out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    print(f"figure written to {out} ({len(runs)} runs)", file=sys.stderr)
+    if args.metrics is not None:
+        sys.stdout.write(_table(summary_rows(runs), values))
+    if args.output is not None:
+        fig = plot_runs(runs, args.title or args.row)
+        out = Path(args.output)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=110)
+        plt.close(fig)
+        print(f"figure written to {out} ({len(runs)} runs)", file=sys.stderr)
     return 0
 
 
