@@ -123,7 +123,7 @@ def plot_runs(runs: Sequence[CurveSet], title: str = "") -> Any:
     with_theta = [s for s in stages if any(s in _learned(th) for _, _, th in runs)]
     cols = max(1, len(stages))
     rows = 2 if with_theta else 1
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.4 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.4 * rows), dpi=80, squeeze=False)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for j, stage in enumerate(stages):
         ax = axes[0][j]
@@ -143,7 +143,7 @@ def plot_runs(runs: Sequence[CurveSet], title: str = "") -> Any:
         ax.set_xlabel("epoch")
         ax.set_ylabel("loss")
         ax.grid(alpha=0.3)
-        if j == 0 and runs:
+        if j == 0 and any(label for label, _, _ in runs):
             ax.legend(fontsize=7)
         if rows == 2:
             tax = axes[1][j]
@@ -173,7 +173,16 @@ def plot_runs(runs: Sequence[CurveSet], title: str = "") -> Any:
             tax.legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    # fixed margins: tight_layout would cost as much again as drawing (a figure per run)
+    width, height = 4.6 * cols, 3.4 * rows  # inches
+    fig.subplots_adjust(
+        left=0.85 / width,
+        right=1 - 0.15 / width,
+        bottom=0.5 / height,
+        top=1 - 0.55 / height,
+        wspace=0.35,
+        hspace=0.45,
+    )
     return fig
 
 
