@@ -2,13 +2,15 @@
 # The epoch study (docs/algorithms.md "Training to convergence"): the rows whose verdicts move
 # with the amount of open-loop training, at the paper budget, over the epochs of a stage:
 #   rows 3 and 4 (SL only)   OL/SL epochs 25, 50, 100, under both readings of the OL batches
-#                            (ol_batching=samples, the default: 35 steps per epoch; windows: 11)
+#                            (ol_batching=samples, the default: 33 Adam steps per epoch; windows: 11)
 #   row 8 (SL + SC)          SC epochs 100 and 200 (last: the longest jobs)
 # Seeds paired (training seed i on demonstration seed i), i = 0, 1: 28 jobs. A finished job is
-# reused when the sweep is run again (an interrupted study resumes).
+# reused when the sweep is run again (an interrupted study resumes). Measured on 2 shared cores
+# (load 12-15): the 24 jobs of rows 3 and 4 in 29 min; a row 8 job at 100 SC epochs ~25 min.
 #
 #   python -m mpcil.run -m experiment=epochs progress=false
-#   python -m mpcil.curves --where budget=paper --rows row3_nnmpc_sl ... (docs/algorithms.md)
+#   python -m mpcil.curves --row row3_nnmpc_sl --label budget.ol_batching budget.ol_epochs seed \
+#       --metrics cl_likelihood diag/sl_gain_d                 # its numbers (docs/algorithms.md)
 #
 # `[row, epochs/ol50]` composes the row preset, then the epoch preset of conf/experiment/epochs/;
 # a bare row preset is the paper's 25 OL and 100 SC epochs.
