@@ -203,16 +203,21 @@ def plot_learning_curves(training: Mapping[str, Any], title: str = "") -> Any:
 # --------------------------------------------------------------------------- stored runs
 def _history(tracker: Any, run: Any) -> dict[str, list[float]]:
     """The per-epoch ``train/<stage>/{train,val}_loss`` curves of a stored run."""
-    out: dict[str, list[float]] = {}
+    found: list[tuple[int, str, list[float]]] = []
     for key in sorted(run.metrics):
         if not key.startswith("train/"):
             continue
         name = key[len("train/") :]
         if name.partition("/")[2] not in LOSS:
             continue
-        points = tracker.client.get_metric_history(run.run_id, key)
-        out[name] = [p.value for p in sorted(points, key=lambda p: (p.step, p.timestamp))]
-    return out
+        points = sorted(
+            tracker.client.get_metric_history(run.run_id, key),
+            key=lambda p: (p.step, p.timestamp),
+        )
+        if points:
+            first = min(p.timestamp for p in points)
+            found.append((first, name, [p.value for p in points]))
+    return {name: values for _, name, values in sorted(found)}  # stages in training order
 
 
 def _theta(tracker: Any, run_id: str) -> list[Mapping[str, Any]]:
