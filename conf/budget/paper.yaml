@@ -24,3 +24,10 @@ dagger_windows: null       # algo=dagger: start windows per round (null: all CL 
 # same metrics as a policy's lap (policy=human only; 0 switches a set off).
 ceiling_laps: 10           # fresh laps of the run's driver (demos.seed's parameters, new lap noise)
 ceiling_drivers: 4         # other drivers: the first seeds 0, 1, ... but demos.seed, demos.n_laps laps each
+# The stopping rule (docs/algorithms.md "Training to convergence"), off by default: every stage
+# runs its epochs, as the paper's. With stop_patience set, a stage (BC, SL, SC, each DAgger round's
+# BC) stops after stop_patience epochs whose validation loss is not below (1 - stop_min_change)
+# times the best so far, and keeps its best validation epoch's weights (SC: sc_restore_best).
+stop_patience: null        # epochs without improvement before a stage stops (null: no rule)
+stop_min_change: 0.0       # relative decrease of the validation loss that counts (0.01: 1 %)
+val_share: null            # share of the OL and of the CL windows held out (null: val_windows)

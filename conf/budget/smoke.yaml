@@ -19,3 +19,6 @@ dagger_steps: 20
 dagger_windows: 4
 ceiling_laps: 0
 ceiling_drivers: 0
+stop_patience: null
+stop_min_change: 0.0
+val_share: null

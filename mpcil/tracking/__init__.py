@@ -110,6 +110,9 @@ HASH_DEFAULTS: dict[tuple[str, str], Any] = {
     ("demos", "allow_constant"): [],
     ("budget", "ceiling_laps"): 10,
     ("budget", "ceiling_drivers"): 4,
+    ("budget", "stop_patience"): None,
+    ("budget", "stop_min_change"): 0.0,
+    ("budget", "val_share"): None,
 }
 """Keys added after runs were recorded, left out of the resume hash while they hold their
 default (which computes what the runs before them did, or what ``mpcil.recompute`` adds to

@@ -1,4 +1,6 @@
-"""Training curves from Lightning into an MLflow run (kept apart: Lightning is slow to import)."""
+"""Training curves from Lightning into an MLflow run: :class:`CurveLogger` writes every stage's
+per-epoch values (kept apart from :mod:`mpcil.tracking`: Lightning is slow to import). The
+figures are :mod:`mpcil.report.curves`; ``python -m mpcil.curves`` draws stored runs."""
 
 from __future__ import annotations
 
