@@ -41,12 +41,14 @@ from mpcil.store import results_commands
 from mpcil.tracking import (
     JOB_FILE,
     PARENT_ENV,
+    TAG_PARENT,
     Tracker,
     claim_row,
     read_job_files,
     read_parent_file,
     redact_uri,
     resolve_uri,
+    store_fault,
     sweep_key,
     sweep_overrides,
     with_retry,
@@ -62,10 +64,14 @@ __all__ = [
     "sweep_key_of",
     "sweep_failed",
     "fatal",
+    "close_open_sweep",
+    "write_traceback",
 ]
 
-SWEEP_STATE: dict[str, Any] = {"failed": [], "closed": False}
-"""Set by :meth:`MLflowSweepCallback.on_multirun_end` in the launcher: jobs that failed."""
+SWEEP_STATE: dict[str, Any] = {"failed": [], "closed": False, "sweep_dir": None, "runs": []}
+"""The launcher's sweep: its directory once the parent run is open (``sweep_dir``), whether it
+was closed, the jobs that failed (set by :meth:`MLflowSweepCallback.on_multirun_end`), the
+runs this process started (``runs``)."""
 
 
 def fatal(message: str) -> None:
@@ -90,7 +96,8 @@ def sweep_key_of(config: DictConfig) -> tuple[str, list[str]]:
 
 
 def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split()) or type(exc).__name__
+    fault = store_fault(exc)  # a full disk, a read-only or damaged store
+    text = fault or " ".join(str(exc).split()) or type(exc).__name__
     if isinstance(exc, ModuleNotFoundError) and exc.name in ("psycopg", "psycopg2"):
         text += " (the PostgreSQL driver: pip install 'mpcil[postgres]')"
     return text if len(text) < 400 else text[:400] + "..."
@@ -131,7 +138,7 @@ class MLflowSweepCallback(Callback):
             artifact_location=artifacts,
         )
         os.environ[PARENT_ENV] = run.run_id
-        SWEEP_STATE.update(failed=[], closed=False)
+        SWEEP_STATE.update(failed=[], closed=False, sweep_dir=sweep_dir)
         verb = "resuming" if reused else "created"
         print(
             f"mpcil: sweep parent run {run.run_id} ({verb}); tracking {redact_uri(uri)}", flush=True
@@ -261,6 +268,34 @@ def close_sweep(
     return status
 
 
+def close_open_sweep() -> str | None:
+    """After an interrupt of the launcher: close the parent run it opened and did not close.
+
+    Whenever the signal came (between jobs, in a joblib sweep whose workers the launcher
+    killed, while the sweep was being closed), the children left RUNNING by a process that is
+    gone are marked KILLED and the parent ends KILLED (FAILED if a job failed); a parent
+    already closed is left as it is.
+
+    Returns:
+        What was done, for the interrupt's line, or None (no open parent).
+    """
+    sweep_dir = SWEEP_STATE.get("sweep_dir")
+    if not sweep_dir or SWEEP_STATE.get("closed"):
+        return None
+    try:
+        info = read_parent_file(sweep_dir)
+        if info is None:
+            return None
+        tracker = Tracker(
+            info["uri"], info["experiment"], artifact_location=info.get("artifact_location")
+        )
+        killed = tracker.kill_stale(f"tags.`{TAG_PARENT}` = '{info['run_id']}'")
+        status = close_sweep(info, sweep_dir, interrupted=True)
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - the interrupt is still reported
+        return f"the sweep's parent run not closed ({_one_line(exc)})"
+    return f"sweep parent run {info['run_id']} {status}, {len(killed)} unfinished job run(s) KILLED"
+
+
 def _report_best(
     tracker: Tracker, parent_run_id: str, done: list[dict[str, Any]], search: Search
 ) -> None:
@@ -306,6 +341,8 @@ class JobContext:
         parent_run_id: the sweep's parent run.
         watch_launcher: this process is a worker started by the launcher on this machine
             (joblib/loky, submitit_local): it exits when the launcher dies.
+        launcher_pid: the launcher's pid (from the sweep's parent file), watched from the
+            job's start.
     """
 
     multirun: bool
@@ -314,6 +351,7 @@ class JobContext:
     overrides: list[str]
     parent_run_id: str | None
     watch_launcher: bool
+    launcher_pid: int | None = None
 
     @classmethod
     def from_hydra(cls) -> "JobContext":
@@ -335,6 +373,7 @@ class JobContext:
             list(hc.overrides.task),
             parent,
             watch,
+            int(launcher) if watch and launcher is not None else None,
         )
 
     @property
@@ -369,6 +408,9 @@ class _Interrupts:
 
     def _handler(self, signum: int, frame: Any) -> None:
         self.signum = signum
+        previous = self._previous.get(signum)
+        if callable(previous) and previous is not signal.default_int_handler:
+            previous(signum, frame)  # the app's own handler (it remembers the signal too)
         raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
 
     def __exit__(self, *exc: Any) -> None:
@@ -416,9 +458,15 @@ def run_job(
         ctx.record(row=row, label=name, run_id=done.info.run_id, status="FINISHED", reused=True)
         return {"row": row, "run_id": done.info.run_id, "reused": True, "result": None}
     assert run is not None  # claim_row returns a new run or a finished one
+    SWEEP_STATE["runs"].append(run.run_id)
     print(f"mpcil: {label}: started run {run.run_id}", flush=True)
     interrupts = _Interrupts()
-    with Heartbeat(run, watch_parent=ctx.watch_launcher, label=label) as beat, interrupts:
+    with (
+        Heartbeat(
+            run, watch_parent=ctx.watch_launcher, label=label, launcher_pid=ctx.launcher_pid
+        ) as beat,
+        interrupts,
+    ):
         try:
             result = work(run)
         except BaseException as exc:
@@ -443,14 +491,28 @@ def job_failed(ctx: JobContext, exc: BaseException, row: str | None = None) -> d
 
     The other jobs of the sweep go on; the parent ends FAILED listing this job.
     """
-    where = Path(ctx.output_dir) / "error.txt"
-    try:
-        where.parent.mkdir(parents=True, exist_ok=True)
-        where.write_text("".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
-        note = f" (traceback: {where})"
-    except OSError:
-        note = ""
+    note = write_traceback(ctx.output_dir, exc)
     print(f"error: {ctx.label(row or 'job')}: {_one_line(exc)}{note}", file=sys.stderr, flush=True)
     if not (Path(ctx.output_dir) / JOB_FILE).is_file():  # failed before a run existed
         ctx.record(row=row, label=row, run_id=None, status="FAILED", error=_one_line(exc))
     return {"row": row, "status": "FAILED", "error": _one_line(exc)}
+
+
+def write_traceback(output_dir: str | os.PathLike, exc: BaseException) -> str:
+    """Write ``exc``'s traceback to ``<output_dir>/error.txt``.
+
+    Args:
+        output_dir: the job's output directory.
+        exc: the exception.
+
+    Returns:
+        `` (traceback: <path>)`` to append to the job's error line, or ``""`` if it could
+        not be written (a full or read-only disk).
+    """
+    where = Path(output_dir) / "error.txt"
+    try:
+        where.parent.mkdir(parents=True, exist_ok=True)
+        where.write_text("".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
+    except OSError:
+        return ""
+    return f" (traceback: {where})"

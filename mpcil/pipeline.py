@@ -247,36 +247,56 @@ def run_row(
     if tracker is not None:
         _record(tracker, result, ctx, prepared)
         result.run_id = tracker.run_id
-    check_mpc_failures(row, rollouts)
+    check_mpc_failures(row, rollouts, _training_solves(policy) if row.stages else None)
     return result
 
 
-def check_mpc_failures(row: Row, rollouts: list[Any]) -> None:
-    """Refuse a row whose closed-loop MPC solves failed too often.
+def _training_solves(policy: Any) -> tuple[int, int] | None:
+    count = getattr(policy, "training_mpc_solves", None)
+    return count() if callable(count) else None
 
-    One solve per step of each rollout; a rollout counts its failed solves in
-    ``meta["mpc_failures"]`` (a policy without an MPC counts none). Called after the row is
-    recorded, so the failing run keeps its metrics and artifacts for a diagnosis.
+
+def check_mpc_failures(
+    row: Row, rollouts: list[Any], training: tuple[int, int] | None = None
+) -> None:
+    """Refuse a row whose MPC solves failed too often, in training or in closed loop.
+
+    Closed loop: one solve per step of each rollout; a rollout counts its failed solves in
+    ``meta["mpc_failures"]`` (a policy without an MPC counts none). Training: every sample
+    the MPC layer solved in the training and validation steps (``training``, from the
+    policy's ``training_mpc_solves()``), held to the same share: a policy trained on
+    fallback controls is not a result either. Called after the row is recorded, so the
+    failing run keeps its metrics and artifacts for a diagnosis.
 
     Args:
         row: the row (its ``name`` and ``max_mpc_failure_share``).
         rollouts: the closed-loop trajectories.
+        training: ``(failed, all)`` MPC solves of the training, or None (not trained).
 
     Raises:
-        MPCFailureError: the share of failed solves is over ``row.max_mpc_failure_share``
-            (one line naming the count, the share and the key).
+        MPCFailureError: a share of failed solves is over ``row.max_mpc_failure_share``
+            (one line naming the counts, the shares and the key).
     """
     limit = row.max_mpc_failure_share
-    counted = [t for t in rollouts if "mpc_failures" in getattr(t, "meta", {})]
-    if limit is None or not counted:
+    if limit is None:
         return
+    counted = [t for t in rollouts if "mpc_failures" in getattr(t, "meta", {})]
+    over = f"over tracking.max_mpc_failure_share={limit:g}"
+    parts = []
     failed = sum(int(t.meta["mpc_failures"]) for t in counted)
     solves = sum(len(t) for t in counted)
-    share = failed / solves if solves else 0.0
-    if share > limit:
+    if solves and failed / solves > limit:
+        parts.append(
+            f"{failed} of {solves} closed-loop MPC solves failed ({failed / solves:.1%}, {over})"
+        )
+    if training is not None and training[1] > 0 and training[0] / training[1] > limit:
+        share = training[0] / training[1]
+        parts.append(
+            f"{training[0]} of {training[1]} MPC solves in training failed ({share:.1%}, {over})"
+        )
+    if parts:
         raise MPCFailureError(
-            f"{row.name}: {failed} of {solves} closed-loop MPC solves failed ({share:.1%}, over "
-            f"tracking.max_mpc_failure_share={limit:g}): the run is FAILED, its metrics are not "
+            f"{row.name}: {' and '.join(parts)}: the run is FAILED, its metrics are not "
             "a result (check model, plant and policy.mpc values)"
         )
 

@@ -356,9 +356,12 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
             compose_command_line(argv)
         return 0
     jobs = job_overrides(overrides, multirun)
+    places: dict[tuple[str, str], int] = {}  # (what, value) -> the first job naming it
     for i, job in enumerate(jobs):
         try:
             cfg = compose_job(job)
+            for place in _places(cfg, multirun):
+                places.setdefault(place, i)
             if (
                 not multirun
                 and OmegaConf.select(cfg, "hydra.runtime.choices.experiment") == "table1"
@@ -374,4 +377,79 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
             if multirun:
                 raise _in_job(exc, i, jobs) from None
             raise
+    for (what, value), i in places.items():
+        try:
+            check_place(what, value, base_dir)
+        except ConfigError as exc:
+            if multirun and len(jobs) > 1 and len({v for w, v in places if w == what}) > 1:
+                raise _in_job(exc, i, jobs) from None
+            raise
     return len(jobs)
+
+
+def _places(cfg: Any, multirun: bool) -> list[tuple[str, str]]:
+    """Where a job writes: its store (``tracking.uri``) and Hydra's output directory."""
+    out = []
+    uri = OmegaConf.select(cfg, "tracking.uri", default=None)
+    if uri is not None:
+        out.append(("tracking.uri", str(uri)))
+    key = "hydra.sweep.dir" if multirun else "hydra.run.dir"
+    try:
+        folder = OmegaConf.select(cfg, key, default=None)
+    except Exception:  # noqa: BLE001 - an interpolation Hydra resolves only at launch
+        folder = None
+    if folder is not None:
+        out.append((key, str(folder)))
+    return out
+
+
+def check_place(what: str, value: str, base_dir: str | os.PathLike | None = None) -> None:
+    """Refuse a store or an output directory nothing can be written to, before any run.
+
+    ``tracking.uri``: :func:`mpcil.tracking.store_problem` (a directory, a damaged, truncated
+    or read-only SQLite file, a full disk). ``hydra.run.dir`` / ``hydra.sweep.dir``: its
+    nearest existing directory must take a new directory (probed by making and removing an
+    empty one) on a file system with free space. Nothing is left behind.
+
+    Args:
+        what: ``tracking.uri``, ``hydra.run.dir`` or ``hydra.sweep.dir``.
+        value: its composed value.
+        base_dir: the launch directory relative paths are in (default: the current one).
+
+    Raises:
+        ConfigError: one line naming the key, the value, what is wrong and what is accepted.
+    """
+    from mpcil.tracking import TrackingError, resolve_uri, store_problem
+
+    base = Path(base_dir) if base_dir is not None else Path.cwd()
+    if what == "tracking.uri":
+        try:
+            problem = store_problem(resolve_uri(value, base, make_dirs=False))
+        except TrackingError as exc:
+            raise ConfigError(str(exc)) from None
+        if problem is not None:
+            raise ConfigError(problem)
+        return
+    path = Path(value).expanduser()
+    path = path if path.is_absolute() else base / path
+    existing = path
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    accepted = (
+        f"accepted: a directory this user can write, on a file system with free space, "
+        f"e.g. {what}=outputs/my-run"
+    )
+    if not existing.is_dir():
+        raise ConfigError(f"{what}={value}: {existing} is not a directory; {accepted}")
+    import tempfile
+
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".mpcil-probe-", dir=existing))
+    except OSError as exc:
+        raise ConfigError(
+            f"{what}={value}: nothing can be written in {existing} ({exc.strerror or exc}); "
+            f"{accepted}"
+        ) from None
+    st = os.statvfs(existing)
+    if st.f_bavail == 0 and st.f_blocks > 0:
+        raise ConfigError(f"{what}={value}: {existing} is on a full file system; {accepted}")

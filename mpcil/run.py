@@ -9,16 +9,29 @@ The config root is ``conf/`` at the repository root, shipped inside the package 
 ``mpcil/conf`` (a symlink in the source tree, a copy in a wheel), so the app finds it installed
 or not. Bad input ends with one ``error: ...`` line and exit code 1; a job whose resolved config
 already has a FINISHED run is skipped (docs/tracking.md). In a sweep a failing job ends FAILED
-with one line and the others go on (the command exits 1); Ctrl-C or SIGTERM ends the running
-job's run KILLED and exits 130. The job's tracking (lease, heartbeat, labels, records) lives in
+with one line and the others go on (the command exits 1); Ctrl-C or SIGTERM, at any moment,
+ends the running job's run and an open sweep's parent KILLED with one line and exits 130
+(SIGINT) or 143 (SIGTERM). A store or disk fault is one line too (docs/reliability.md). The job's tracking (lease, heartbeat, labels, records) lives in
 :mod:`mpcil.callbacks`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
+import signal
 import sys
+
+if __name__ == "__main__":  # the imports below take seconds: an interrupt there is one line
+
+    def _interrupted_at_start(signum: int, frame: object) -> None:
+        name = signal.Signals(signum).name
+        os.write(2, f"error: interrupted ({name}) while starting; no run was made\n".encode())
+        os._exit(128 + signum)
+
+    signal.signal(signal.SIGINT, _interrupted_at_start)
+    signal.signal(signal.SIGTERM, _interrupted_at_start)
+
+import dataclasses
 from typing import Any, cast
 
 import hydra
@@ -28,7 +41,16 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from mpcil.build import build_row, row_label
-from mpcil.callbacks import JobContext, close_sweep, job_failed, run_job, sweep_failed
+from mpcil.callbacks import (
+    SWEEP_STATE,
+    JobContext,
+    close_open_sweep,
+    close_sweep,
+    job_failed,
+    run_job,
+    sweep_failed,
+    write_traceback,
+)
 from mpcil.configcheck import ConfigError
 from mpcil.pipeline import prepare, run_row
 from mpcil.store import results_commands
@@ -41,6 +63,7 @@ from mpcil.tracking import (
     config_hash,
     read_parent_file,
     resolve_uri,
+    store_fault,
 )
 
 CONFIG_PATH = "conf"
@@ -197,6 +220,9 @@ def app(cfg: DictConfig) -> float | None:
         if multirun:
             job_failed(JobContext.from_hydra(), exc, _row_name(cfg))
             return float("nan")
+        fault = store_fault(exc, _uri_of(cfg))
+        if fault is not None:  # a full disk, a read-only or damaged store: one line
+            _fail(fault + write_traceback(HydraConfig.get().runtime.output_dir, exc))
         if isinstance(exc, _errors()):
             _fail(str(exc))
         raise
@@ -214,6 +240,13 @@ def print_results_commands(cfg: DictConfig) -> None:
     uri = resolve_uri(cfg.tracking.uri, cwd)
     for line in results_commands(uri, str(cfg.tracking.experiment), cwd):
         print(line, flush=True)
+
+
+def _uri_of(cfg: DictConfig) -> str | None:
+    try:
+        return resolve_uri(cfg.tracking.uri, HydraConfig.get().runtime.cwd, make_dirs=False)
+    except Exception:  # noqa: BLE001 - the line then names no store
+        return None
 
 
 def _row_name(cfg: DictConfig) -> str | None:
@@ -250,6 +283,43 @@ def main() -> None:
     ``--cfg job`` (``-c``) is checked as its launch would be: a job that does not compose is
     the one ``error:`` line; one that composes but would not run is printed, then the line;
     the command exits 1 either way."""
+    received: list[int] = []
+
+    def interrupt(signum: int, frame: Any) -> None:
+        received.append(signum)
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    import threading
+
+    previous: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():  # SIGTERM as Ctrl-C, throughout
+        for watched in (signal.SIGINT, signal.SIGTERM):
+            previous[int(watched)] = signal.signal(watched, interrupt)
+    try:
+        _main()
+    except KeyboardInterrupt:
+        signum = received[-1] if received else int(signal.SIGINT)
+        for number in previous:  # the record is closed once
+            signal.signal(number, signal.SIG_IGN)
+        sweep = close_open_sweep()
+        if sweep is None and not SWEEP_STATE["runs"] and not SWEEP_STATE["sweep_dir"]:
+            done = "no run was made"
+        else:
+            done = (f"{sweep}; " if sweep else "") + (
+                "an unfinished run is marked KILLED and reruns on the next launch"
+            )
+        print(
+            f"error: interrupted ({signal.Signals(signum).name}); {done}",
+            file=sys.stderr,
+            flush=True,
+        )
+        raise SystemExit(128 + signum) from None
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+
+
+def _main() -> None:
     if _info_flag(sys.argv[1:]):
         _info("metrics")
         return
@@ -269,15 +339,7 @@ def main() -> None:
         if not showing:
             _fail(str(exc))
         invalid = str(exc)  # printed after the config the user asked to see
-    try:
-        app()
-    except KeyboardInterrupt:
-        print(
-            "error: interrupted; the unfinished run is marked KILLED and reruns on the next launch",
-            file=sys.stderr,
-            flush=True,
-        )
-        raise SystemExit(130) from None
+    app()
     if invalid is not None:
         _fail(f"{invalid} (the config printed above does not run: a launch stops here)")
     if sweep_failed():

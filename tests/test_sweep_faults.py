@@ -118,7 +118,7 @@ def test_a_failed_job_does_not_stop_the_sweep_and_a_good_resume_finishes_the_par
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM])
-def test_an_interrupt_during_training_records_killed_and_exits_130(
+def test_an_interrupt_during_training_records_killed_and_exits_128_plus_the_signal(
     python, fault_env, workdir, mlflow_uri, signum
 ):
     # the interrupt lands inside Lightning's Trainer.fit, which catches KeyboardInterrupt and
@@ -151,8 +151,11 @@ def test_an_interrupt_during_training_records_killed_and_exits_130(
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130, err[-3000:]
-    assert "error: interrupted; the unfinished run is marked KILLED" in err
+    assert proc.returncode == 128 + signum, err[-3000:]  # 143 for SIGTERM, 130 for SIGINT
+    assert err.strip().splitlines() == [
+        f"error: interrupted ({signal.Signals(signum).name}); an unfinished run is marked KILLED "
+        "and reruns on the next launch"
+    ], err[-3000:]
     assert _rows(Tracker(mlflow_uri, "f", create=False)) == [("row1_nn_bc", "KILLED")]
 
 
@@ -164,9 +167,22 @@ def _pid_gone(pid: int) -> bool:
     return state in ("Z", "X")
 
 
+def _family(pid: int) -> list[int]:
+    """The processes ``pid`` started: loky workers and the two resource trackers."""
+    try:
+        text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
+    except OSError:
+        return []
+    return [int(p) for p in text.split()]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGTERM])
 def test_killing_only_the_launcher_ends_its_workers_and_their_runs_killed(
-    python, fault_env, workdir, mlflow_uri
+    python, fault_env, workdir, mlflow_uri, signum
 ):
+    """SIGKILL: each worker's watchdog ends its run KILLED. SIGTERM: before, exit -15 with no
+    line, the parent left RUNNING, a loky worker and two resource trackers alive for
+    minutes; now the launcher closes everything, one line, exit 143."""
     env = {**fault_env, "MPCIL_TEST_FIT": "sleep:300"}
     proc = subprocess.Popen(
         [
@@ -183,7 +199,8 @@ def test_killing_only_the_launcher_ends_its_workers_and_their_runs_killed(
         cwd=workdir,
         env=env,
         stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         box: dict = {}
@@ -200,10 +217,19 @@ def test_killing_only_the_launcher_ends_its_workers_and_their_runs_killed(
             if r.data.tags.get(TAG_KIND) == "row"
         ]
         assert proc.pid not in owners  # the jobs run in worker processes
-        os.kill(proc.pid, signal.SIGKILL)  # only the launcher, not its process group
-        proc.wait(30)
-        _wait(lambda: all(_pid_gone(p) for p in owners), 60, "the workers to exit")
+        family = _family(proc.pid)
+        assert set(owners) <= set(family) and len(family) >= 4  # + the resource trackers
+        os.kill(proc.pid, signum)  # only the launcher, not its process group
+        err = proc.communicate(timeout=60)[1]
+        _wait(lambda: all(_pid_gone(p) for p in family), 60, "the launcher's processes to end")
         assert _rows(tracker) == [("row1_nn_bc", "KILLED")] * 2
+        if signum == signal.SIGTERM:
+            assert proc.returncode == 143, err[-3000:]
+            (line,) = [ln for ln in err.splitlines() if ln.startswith("error:")]
+            assert line.startswith("error: interrupted (SIGTERM); sweep parent run ")
+            assert "Traceback" not in err
+            (parent,) = _parents(tracker)
+            assert parent.info.status == "KILLED"
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -107,6 +107,7 @@ class Policy(L.LightningModule):
         self.nx = len(self.state_names)
         self.mpc: MPCLayer | None = None  # an MPCLayer for MPC-based policies
         self.objective: Objective | None = None
+        self._training_solves = [0, 0]  # MPC solves of the training steps: failed, all
 
     # ------------------------------------------------------------------ interface
     @property
@@ -212,6 +213,15 @@ class Policy(L.LightningModule):
         """
         return 0 if self.mpc is None else int(self.mpc.reset_failures())
 
+    def training_mpc_solves(self) -> tuple[int, int]:
+        """The MPC solves of every training and validation step so far (Lightning's).
+
+        Returns:
+            ``(failed, all)`` samples solved; ``(0, 0)`` without an MPC.
+        """
+        failed, solves = getattr(self, "_training_solves", (0, 0))
+        return int(failed), int(solves)
+
     def rollouts(self, plant: Any, progress: bool = False) -> list[Any]:
         """The row's closed-loop data: one lap on ``plant`` from the centreline, ``s0 = 0``
         (paper sec. 4.4).
@@ -275,9 +285,14 @@ class Policy(L.LightningModule):
             prog_bar=split == "train",
         )
         if self.mpc is not None:
+            solves = int(self.mpc.solves)
+            failed = self.mpc_failures()
+            tally = self.__dict__.setdefault("_training_solves", [0, 0])
+            tally[0] += failed
+            tally[1] += solves
             self.log(
                 f"{obj.name}/{split}_mpc_failures",
-                float(self.mpc_failures()),
+                float(failed),
                 on_step=False,
                 on_epoch=True,
                 reduce_fx="sum",
