@@ -315,8 +315,9 @@ def main() -> None:
         )
         raise SystemExit(128 + signum) from None
     finally:
-        for number, handler in previous.items():
-            signal.signal(number, handler)
+        for number, handler in previous.items():  # not the start's: the app has started
+            started = getattr(handler, "__name__", "") == "_interrupted_at_start"
+            signal.signal(number, signal.SIG_DFL if started else handler)
 
 
 def _main() -> None:

@@ -326,7 +326,7 @@ def _read_only_fs(path: Path) -> bool:
 
 
 def store_problem(uri: str) -> str | None:
-    """What keeps the SQLite store ``uri`` from recording runs, or None (no write, no lock).
+    """What keeps the SQLite store ``uri`` from recording runs, or None (nothing written).
 
     Checked before any run exists (the preflight): the path is a directory or not a regular
     file, the file is not a SQLite database or is shorter than its header says (truncated),

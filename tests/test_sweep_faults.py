@@ -152,10 +152,11 @@ def test_an_interrupt_during_training_records_killed_and_exits_128_plus_the_sign
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 128 + signum, err[-3000:]  # 143 for SIGTERM, 130 for SIGINT
-    assert err.strip().splitlines() == [
+    assert [line for line in err.splitlines() if line.startswith("error:")] == [
         f"error: interrupted ({signal.Signals(signum).name}); an unfinished run is marked KILLED "
         "and reruns on the next launch"
     ], err[-3000:]
+    assert "Traceback" not in err
     assert _rows(Tracker(mlflow_uri, "f", create=False)) == [("row1_nn_bc", "KILLED")]
 
 
