@@ -28,8 +28,9 @@ if __name__ == "__main__":  # the imports below take seconds: an interrupt there
         os.write(2, f"error: interrupted ({name}) while starting; no run was made\n".encode())
         os._exit(128 + signum)
 
-    signal.signal(signal.SIGINT, _interrupted_at_start)
-    signal.signal(signal.SIGTERM, _interrupted_at_start)
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(_sig) is not signal.SIG_IGN:  # ignored by the parent: left so
+            signal.signal(_sig, _interrupted_at_start)
 
 import dataclasses
 from typing import Any, cast
@@ -294,7 +295,8 @@ def main() -> None:
     previous: dict[int, Any] = {}
     if threading.current_thread() is threading.main_thread():  # SIGTERM as Ctrl-C, throughout
         for watched in (signal.SIGINT, signal.SIGTERM):
-            previous[int(watched)] = signal.signal(watched, interrupt)
+            if signal.getsignal(watched) is not signal.SIG_IGN:  # ignored by the parent: left so
+                previous[int(watched)] = signal.signal(watched, interrupt)
     try:
         _main()
     except KeyboardInterrupt:
