@@ -174,17 +174,7 @@ def _sqlite_error(message: str) -> Exception:
         return exc
 
 
-@pytest.mark.parametrize(
-    ("message", "what"),
-    [
-        ("database or disk is full", "the disk holding the store is full"),
-        ("attempt to write a readonly database", "the store is read-only"),
-        ("database disk image is malformed", "the store is damaged (truncated or overwritten)"),
-    ],
-)
 def test_a_store_fault_during_a_run_is_one_line_with_the_traceback_kept(
-    message: str,
-    what: str,
     workdir: Path,
     mlflow_uri: str,
     capfd: pytest.CaptureFixture[str],
@@ -192,6 +182,7 @@ def test_a_store_fault_during_a_run_is_one_line_with_the_traceback_kept(
 ) -> None:
     """The disk fills while the run logs its metrics (injected at the write). Before: the
     ``error:`` line was MLflow's dump of the SQL statement and its parameters."""
+    message, what = "database or disk is full", "the disk holding the store is full"
 
     def log_metrics(self: Any, metrics: Any, step: Any = None) -> None:
         raise _sqlite_error(message)
@@ -206,6 +197,20 @@ def test_a_store_fault_during_a_run_is_one_line_with_the_traceback_kept(
     assert "Traceback" in (out / "error.txt").read_text()
     (run,) = Tracker(mlflow_uri, "mpcil").search()
     assert run.info.status == "FAILED"
+
+
+@pytest.mark.parametrize(
+    ("message", "what"),
+    [
+        ("attempt to write a readonly database", "the store is read-only"),
+        ("database disk image is malformed", "the store is damaged (truncated or overwritten)"),
+        ("file is not a database", "the store is not a SQLite database"),
+    ],
+)
+def test_store_fault_names_sqlites_errors_in_one_line(message: str, what: str) -> None:
+    assert store_fault(_sqlite_error(message), "sqlite:////s/mlflow.db") == (
+        f"tracking.uri=sqlite:////s/mlflow.db: {what} ({message}); {tracking._STORE_ACCEPTED}"
+    )
 
 
 def test_store_fault_names_os_errors_and_leaves_others_alone() -> None:
