@@ -47,7 +47,9 @@ __all__ = [
     "choices_of",
     "row_label",
     "row_params",
+    "resume_key",
     "validate",
+    "validate_reused",
     "value_rules",
     "INJECTED",
     "PARAM_EXCLUDE",
@@ -108,6 +110,13 @@ _PLANT_PHYSICAL = (
     "substep",
 )
 """Keys of a plant node that are physical quantities > 0 (when the plant has them)."""
+
+
+_FAILURE_SHARE = Rule(
+    "tracking.max_mpc_failure_share",
+    number_in(0.0, 1.0, low_open=False, nullable=True),
+    "a share in [0, 1] (0.05: 5 %), or null (no limit)",
+)
 
 
 def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
@@ -171,11 +180,7 @@ def value_rules(lap_seconds: float) -> tuple[Rule, ...]:
             f"a registered metric (--info metrics): {', '.join(metrics.names())}",
             "is not a metric",
         ),
-        Rule(
-            "tracking.max_mpc_failure_share",
-            number_in(0.0, 1.0, low_open=False, nullable=True),
-            "a share in [0, 1] (0.05: 5 %), or null (no limit)",
-        ),
+        _FAILURE_SHARE,
     )
 
 
@@ -510,16 +515,7 @@ def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> Any:
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"plant ({plant_cls.__name__}): {exc}") from None
     windows = _container(cfg.data) if "data" in cfg else {}
-    demos = (
-        _instantiate(cfg.demos, "demos", **_limit_objects(cfg.demos, "max_mb", limits))
-        if "path" not in cfg.demos
-        else _instantiate(
-            cfg.demos,
-            "demos",
-            path=_resolve_path(cfg.demos.path, base_dir),
-            **_limit_objects(cfg.demos, "max_mb", limits),
-        )
-    )
+    demos = _demos_source(cfg, base_dir, limits)
     trains = bool(objectives) or not getattr(policy_cls, "replays_demonstrations", False)
     if trains and getattr(demos, "source", "") == "file":
         _check_file_windows(demos, windows)
@@ -531,6 +527,69 @@ def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> Any:
         )
     check_experiment(cfg)
     return demos
+
+
+def _demos_source(cfg: Any, base_dir: str | os.PathLike | None, limits: Mapping[str, float]) -> Any:
+    """The demonstration source of ``cfg`` (a file's path taken from ``base_dir``)."""
+    if "path" not in cfg.demos:
+        return _instantiate(cfg.demos, "demos", **_limit_objects(cfg.demos, "max_mb", limits))
+    return _instantiate(
+        cfg.demos,
+        "demos",
+        path=_resolve_path(cfg.demos.path, base_dir),
+        **_limit_objects(cfg.demos, "max_mb", limits),
+    )
+
+
+def resume_key(cfg: Any, base_dir: str | os.PathLike | None = None) -> str:
+    """The job's resume key: :func:`mpcil.tracking.config_hash` of the resolved config and of
+    what its demonstration source adds (a file's digest), as the job that trains computes it.
+
+    Cheap: no policy, plant or store is touched (a job knows whether it can skip before it
+    imports what training needs; :mod:`mpcil.resume`).
+
+    Args:
+        cfg: the composed config (the app's task config, or a composition with its ``hydra``
+            node, which the hash leaves out).
+        base_dir: the directory a relative ``demos.path`` is taken from.
+
+    Returns:
+        The sha256 hex digest.
+    """
+    from mpcil.demos.file import MAX_MB
+    from mpcil.tracking import config_hash
+
+    limits = {"demos_file_mb": MAX_MB, **_given_limits(cfg)}
+    demos = _demos_source(cfg, base_dir, limits)
+    return config_hash(_container(cfg), demos.fingerprint() or None)
+
+
+def validate_reused(cfg: Any) -> None:
+    """Check only the keys a resume hash leaves out (:data:`mpcil.tracking.HASH_EXCLUDE`).
+
+    For a job whose hash has a FINISHED run, which is reused: every other key holds the values
+    a run validated and finished with. ``limits`` are checked as values; what they bound (a
+    network's size) is not, since a reused run allocates nothing.
+
+    Args:
+        cfg: a composed config.
+
+    Raises:
+        ConfigError: one line naming the key and what is accepted.
+    """
+    from mpcil.tracking import HASH_EXCLUDE
+
+    _given_limits(cfg)
+    _int_in("threads", cfg.get("threads", 1), 1)
+    objective = cfg.get("objective") or {}
+    if objective.get("direction", "maximize") not in ("maximize", "minimize"):
+        raise ConfigError(
+            f"objective.direction={objective.get('direction')!r} is unknown; "
+            "accepted: maximize, minimize"
+        )
+    outside = {k: v for k, v in _container(cfg).items() if k in HASH_EXCLUDE}
+    raise_first(check_values(outside, (_FAILURE_SHARE,)))  # objective.metric: by the reused run
+    check_experiment(cfg)
 
 
 def check_experiment(cfg: Any) -> None:
@@ -571,6 +630,11 @@ def check_limits(cfg: Any) -> dict[str, float]:
     from mpcil.demos.file import MAX_MB
     from mpcil.policies.nn import MAX_PARAMS
 
+    return {"demos_file_mb": MAX_MB, "policy_params": MAX_PARAMS, **_given_limits(cfg)}
+
+
+def _given_limits(cfg: Any) -> dict[str, float]:
+    """The values the config gives under ``limits``, checked (:func:`check_limits`)."""
     node = cfg.get("limits") if hasattr(cfg, "get") else None
     given = _container(node) if isinstance(node, DictConfig) else dict(node or {})
     unknown = sorted(set(given) - set(LIMITS))
@@ -578,7 +642,7 @@ def check_limits(cfg: Any) -> dict[str, float]:
         raise ConfigError(
             f"limits.{unknown[0]}: no such limit; accepted keys of limits: {', '.join(LIMITS)}"
         )
-    values: dict[str, float] = {"demos_file_mb": MAX_MB, "policy_params": MAX_PARAMS}
+    values: dict[str, float] = {}
     for key, value in given.items():
         kind, unit = LIMITS[key]
         ok = (

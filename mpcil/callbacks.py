@@ -58,6 +58,7 @@ __all__ = [
     "MLflowSweepCallback",
     "JobContext",
     "run_job",
+    "reuse_run",
     "job_failed",
     "sweep_key_of",
     "sweep_failed",
@@ -376,6 +377,28 @@ class _Interrupts:
             signal.signal(sig, handler)
 
 
+def reuse_run(ctx: JobContext, name: str, row: str, run_id: str, key: str) -> dict[str, Any]:
+    """A job whose config hash ``key`` has the FINISHED run ``run_id``: one labelled line, the
+    job recorded as reused; nothing is written to the store.
+
+    Args:
+        ctx: the job.
+        name: its run name.
+        row: its row label.
+        run_id: the finished run.
+        key: the config hash.
+
+    Returns:
+        ``{"row", "run_id", "reused": True, "result": None}``, as :func:`run_job`.
+    """
+    print(
+        f"mpcil: {ctx.label(name)}: reused run {run_id} (FINISHED, same config hash {key[:12]})",
+        flush=True,
+    )
+    ctx.record(row=row, label=name, run_id=run_id, status="FINISHED", reused=True)
+    return {"row": row, "run_id": run_id, "reused": True, "result": None}
+
+
 def run_job(
     ctx: JobContext,
     tracker: Tracker,
@@ -408,13 +431,7 @@ def run_job(
         tracker, key, name, tags, ctx.parent_run_id, resume=resume, on_wait=waiting
     )
     if done is not None:
-        print(
-            f"mpcil: {label}: reused run {done.info.run_id} (FINISHED, same config hash "
-            f"{key[:12]})",
-            flush=True,
-        )
-        ctx.record(row=row, label=name, run_id=done.info.run_id, status="FINISHED", reused=True)
-        return {"row": row, "run_id": done.info.run_id, "reused": True, "result": None}
+        return reuse_run(ctx, name, row, str(done.info.run_id), key)
     assert run is not None  # claim_row returns a new run or a finished one
     print(f"mpcil: {label}: started run {run.run_id}", flush=True)
     interrupts = _Interrupts()

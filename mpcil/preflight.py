@@ -5,7 +5,9 @@ way Hydra's basic sweeper expands them (``a=1,2 b=x,y`` -> 4 jobs, plus the swee
 the config, e.g. ``experiment=table1``'s rows), and validates each with
 :func:`mpcil.build.validate`. One bad job stops the launch with one line naming its overrides,
 before a parent MLflow run exists. Sweeps that a sweeper samples (optuna's ``interval(a, b)``)
-are checked at the ends of each range and at every listed choice.
+are checked at the ends of each range and at every listed choice. A job whose config hash
+already has a FINISHED run in a SQLite store (it will be reused) has only the keys outside the
+hash checked (:func:`mpcil.build.validate_reused`): skipping it costs no import of training.
 """
 
 from __future__ import annotations
@@ -336,6 +338,24 @@ def _in_job(exc: ConfigError, i: int, jobs: Sequence[Sequence[str]]) -> ConfigEr
     return ConfigError(f"job {i} of {len(jobs)} ({' '.join(job) or 'defaults'}): {exc}")
 
 
+def _reused(cfg: Any, base_dir: str | os.PathLike | None) -> bool:
+    """Whether the job's config hash has a FINISHED run in its SQLite store, which the job will
+    reuse (:mod:`mpcil.resume`): then only the keys outside the hash are checked, and nothing
+    that training needs is imported. Any other store, or any doubt: False (checked in full)."""
+    if not OmegaConf.select(cfg, "tracking.resume", default=True):
+        return False
+    try:
+        from mpcil.build import resume_key
+        from mpcil.resume import sqlite_finished
+        from mpcil.tracking import resolve_uri
+
+        uri = resolve_uri(cfg.tracking.uri, base_dir)
+        key = resume_key(cfg, base_dir)
+        return sqlite_finished(uri, str(cfg.tracking.experiment), key) is not None
+    except Exception:  # noqa: BLE001 - validated in full, which says what is wrong
+        return False
+
+
 def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None = None) -> int:
     """Validate every job of ``argv``; return the number of jobs validated.
 
@@ -347,7 +367,7 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
     Raises:
         ConfigError: one line naming the job (its overrides) and the problem.
     """
-    from mpcil.build import validate
+    from mpcil.build import validate, validate_reused
 
     check_modes(argv)
     overrides, multirun, info = split_argv(argv)
@@ -369,7 +389,10 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
                 )
             if cfg.get("info"):
                 continue
-            validate(cfg, base_dir)
+            if _reused(cfg, base_dir):
+                validate_reused(cfg)
+            else:
+                validate(cfg, base_dir)
         except ConfigError as exc:
             if multirun:
                 raise _in_job(exc, i, jobs) from None

@@ -27,10 +27,18 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from mpcil.build import build_row, row_label
-from mpcil.callbacks import JobContext, close_sweep, job_failed, run_job, sweep_failed
+from mpcil.build import build_row, resume_key, row_label, row_params, validate_reused
+from mpcil.callbacks import (
+    JobContext,
+    close_sweep,
+    job_failed,
+    reuse_run,
+    run_job,
+    sweep_failed,
+)
 from mpcil.configcheck import ConfigError
 from mpcil.pipeline import prepare, run_row
+from mpcil.resume import Finished, sqlite_finished
 from mpcil.store import results_commands
 from mpcil.table import run_label
 from mpcil.tracking import (
@@ -78,19 +86,22 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
             "e.g. python -m mpcil.run -m experiment=table1"
         )
     cwd = hc.runtime.cwd
-    row = build_row(cfg, cwd, choices=hc.runtime.choices)
     job = JobContext.from_hydra()
+    uri = resolve_uri(cfg.tracking.uri, cwd)
+    resume = bool(cfg.tracking.get("resume", True))
+    tracker = None
+    if resume:
+        reused, tracker = _reuse(cfg, job, uri)
+        if reused is not None:
+            return reused
+    row = build_row(cfg, cwd, choices=hc.runtime.choices)
     if not job.owns_terminal:  # several jobs share the console: labelled lines, no bars
         row = dataclasses.replace(row, progress=False)
     name = run_label(row.params)
     torch_threads(int(cfg.threads))
-    uri = resolve_uri(cfg.tracking.uri, cwd)
-    tracker = Tracker(
-        uri, str(cfg.tracking.experiment), artifact_location=cfg.tracking.get("artifact_location")
-    )
+    tracker = tracker or _tracker(cfg, uri)
     resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))  # a DictConfig
     key = config_hash(resolved, row.demos.fingerprint() or None)
-    resume = bool(cfg.tracking.get("resume", True))
     prepared = None
     if not (resume and tracker.find_finished(key) is not None):
         prepared = prepare(row)  # bad demos files fail here, before a run exists
@@ -114,6 +125,56 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
         except Exception:  # noqa: BLE001 - the objective then reports what is missing
             pass
     return out
+
+
+def _tracker(cfg: DictConfig, uri: str) -> Tracker:
+    artifacts = cfg.tracking.get("artifact_location")
+    return Tracker(uri, str(cfg.tracking.experiment), artifact_location=artifacts)
+
+
+def _reuse(cfg: DictConfig, job: JobContext, uri: str) -> tuple[dict[str, Any] | None, Any]:
+    """The skip of a job whose config hash has a FINISHED run, decided before anything that
+    training needs (torch, Lightning, the plants, the MPC) is imported: the resume key
+    (:func:`mpcil.build.resume_key`), then one read of a SQLite store (:mod:`mpcil.resume`),
+    else :meth:`Tracker.find_finished` on any other store.
+
+    Returns:
+        ``(summary, tracker)``: the reused job's summary (None: the job runs, through
+        :func:`run_job`, which claims its hash whatever was found here) and the tracker made
+        on the way (None if none).
+    """
+    hc = HydraConfig.get()
+    experiment = str(cfg.tracking.experiment)
+    tracker = None
+    try:
+        key = resume_key(cfg, hc.runtime.cwd)
+        try:
+            done = sqlite_finished(uri, experiment, key)
+        except LookupError:  # not a SQLite file it can read: ask the store through MLflow
+            tracker = _tracker(cfg, uri)
+            run = tracker.find_finished(key)
+            done = None
+            if run is not None:
+                tags = run.data.tags
+                done = Finished(
+                    run.info.run_id, dict(run.data.metrics), run.info.run_name, tags.get(TAG_ROW)
+                )
+        if done is None:
+            return None, tracker
+        if cfg.get("row"):  # the job's own label, as a job that trains names its run
+            params = row_params(cfg, hc.runtime.choices)
+            name, row = run_label(params), str(params["row"])
+        elif done.row is not None:  # derived from the policy's class: the finished run's label
+            name, row = done.name, done.row
+        else:
+            return None, tracker
+    except Exception:  # noqa: BLE001 - the way of record says what is wrong, in its order
+        return None, tracker
+    validate_reused(cfg)
+    out = reuse_run(job, name, row, done.run_id, key)
+    out.pop("result")
+    out["metrics"] = done.metrics
+    return out, tracker
 
 
 def torch_threads(n: int) -> None:

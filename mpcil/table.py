@@ -27,10 +27,9 @@ import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from mpcil import htmlpage
 from mpcil.htmlpage import Cell
@@ -47,6 +46,9 @@ from mpcil.tracking import (
     with_retry,
 )
 from mpcil.where import check_where
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "PRESET_ROWS",
@@ -438,6 +440,8 @@ def _headers(latex: bool) -> list[str]:
 
 def to_frame(stats: Sequence[RowStats]) -> pd.DataFrame:
     """Machine-readable table: config, then per metric ours, seed std and the paper's value."""
+    import pandas as pd
+
     table = paper_table1()
     records = []
     for st in stats:
@@ -526,6 +530,8 @@ def _artifact_csv(tracker: Tracker, run_id: str, name: str, dst: str) -> pd.Data
         path = with_retry(tracker.client.download_artifacts, run_id, name, dst)
     except Exception:  # noqa: BLE001 - artifact missing (an older run)
         return None
+    import pandas as pd
+
     return pd.read_csv(path)
 
 

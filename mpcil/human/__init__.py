@@ -6,8 +6,31 @@
 ``python -m mpcil.human.calibrate`` refits the parameters to the paper's human row.
 """
 
-from mpcil.human.driver import HumanDriver, steady_state_gain
-from mpcil.human.params import FREE_PARAMETERS, DriverParams, calibrated_params
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mpcil.human.driver import HumanDriver, steady_state_gain
+    from mpcil.human.params import FREE_PARAMETERS, DriverParams, calibrated_params
+
+_HOMES = {
+    "HumanDriver": "mpcil.human.driver",
+    "steady_state_gain": "mpcil.human.driver",
+    "FREE_PARAMETERS": "mpcil.human.params",
+    "DriverParams": "mpcil.human.params",
+    "calibrated_params": "mpcil.human.params",
+}
+"""Where each name lives: imported on first use, so that the parameters (what a demonstration
+source checks) do not import the driver's plant and solver stack."""
+
+
+def __getattr__(name: str) -> Any:
+    if name in _HOMES:
+        return getattr(importlib.import_module(_HOMES[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "FREE_PARAMETERS",

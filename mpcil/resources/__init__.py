@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from importlib import resources
+from typing import TYPE_CHECKING
 
-import pandas as pd
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["PAPER_ROWS", "paper_table1", "resource_path"]
 
@@ -24,6 +26,8 @@ def paper_table1() -> pd.DataFrame:
     cl_likelihood, off_road_steps, jerk_mean, jerk_std, d_mean, d_std, srr_per_min. Empty cells
     (the paper's "/" and blanks) are NaN.
     """
+    import pandas as pd
+
     with resource_path("paper_table1.csv").open("r") as fh:
         table = pd.read_csv(fh, dtype={"row": str})
     return table.set_index("row")
