@@ -15,6 +15,9 @@ Prints a Markdown table; ``--json PATH`` writes all results.
     python -m mpcil.bench --plants        # the plants' step time at batches 1,10 and the
                                           # human's laps on them (mpcil.bench_plants;
                                           # --quick: no human laps)
+    python -m mpcil.bench --startup       # a job's fixed cost: skip a finished row, launch to
+                                          # the first training step, a no-op 27-job sweep
+                                          # (mpcil.bench_startup; --quick: no sweep)
 """
 
 from __future__ import annotations
@@ -308,6 +311,19 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="--rollout: steps of the timed window (default 100, an SC window)",
     )
+    ap.add_argument(
+        "--startup",
+        action="store_true",
+        help="time a job's fixed cost: skip a finished row, launch to the first training "
+        "step, a no-op rerun of a finished 27-job sweep (mpcil.bench_startup)",
+    )
+    ap.add_argument(
+        "--store",
+        metavar="DIR",
+        default=None,
+        help="--startup: the scratch directory, kept (its finished runs are reused by the next "
+        "call; default: a temporary one)",
+    )
     ap.add_argument("--plant", default="pacejka", help="--rollout: the plant (default pacejka)")
     ap.add_argument(
         "--cases",
@@ -350,7 +366,10 @@ def main(argv: list[str] | None = None) -> int:
         help="comma list of action/cost/d_la (default: %(default)s)",
     )
     ap.add_argument(
-        "--repeats", type=int, default=None, help="timing repeats (default 15, quick 3)"
+        "--repeats",
+        type=int,
+        default=None,
+        help="timing repeats (default 15, quick 3; --startup: launches per figure, default 3)",
     )
     ap.add_argument(
         "--cvxpy-max-batch",
@@ -368,6 +387,8 @@ def main(argv: list[str] | None = None) -> int:
         args.threads = 1 if args.rollout else 2
     if args.batches is None:
         args.batches = "1,10" if args.rollout or args.plants else "1,10,64"
+    if args.startup:
+        return _main_startup(ap, args)
     if args.rollout:
         return _main_rollout(ap, args)
     if args.plants:
@@ -440,6 +461,24 @@ def _main_rollout(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         args.repeats = 3 if args.quick else 9
     report = bench_rollout.run(args)
     print(bench_rollout.markdown(report))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=2)
+    return 0
+
+
+def _main_startup(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mpcil import bench_startup
+
+    repeats = 3 if args.repeats is None else args.repeats
+    if repeats < 1:
+        ap.error("--repeats must be >= 1")
+    store = Path(args.store) if args.store else None
+    report = bench_startup.run(repeats, store, sweep=not args.quick)
+    report["command"] = ("python -m mpcil.bench " + " ".join(sys.argv[1:])).strip()
+    print(bench_startup.markdown(report))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2)

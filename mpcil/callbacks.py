@@ -20,6 +20,7 @@ and exits), turn SIGINT/SIGTERM into KILLED, and record any failure as the job's
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -36,6 +37,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+from mpcil.joblog import active_log, log_traceback
 from mpcil.search import Search, best_line, best_trial, search_of, tag_best
 from mpcil.store import results_commands
 from mpcil.tracking import (
@@ -137,6 +139,10 @@ class MLflowSweepCallback(Callback):
         print(
             f"mpcil: sweep parent run {run.run_id} ({verb}); tracking {redact_uri(uri)}", flush=True
         )
+        launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
+        if any(name in launcher for name in WATCHED_LAUNCHERS):
+            self._watcher = JobWatcher(sweep_dir, _job_count(config))
+            self._watcher.start()
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         if config.get("info"):
@@ -145,6 +151,10 @@ class MLflowSweepCallback(Callback):
         info = read_parent_file(sweep_dir)
         if info is None:
             return
+        watcher = getattr(self, "_watcher", None)
+        if watcher is not None:
+            watcher.stop()
+            self._watcher = None
         launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
         try:
             search = search_of(config)
@@ -158,6 +168,78 @@ class MLflowSweepCallback(Callback):
         close_sweep(info, sweep_dir, recap="BasicLauncher" not in launcher, search=search)
         for line in results_commands(info["uri"], info["experiment"], config.hydra.runtime.cwd):
             print(line, flush=True)
+
+
+WATCHED_LAUNCHERS = ("submitit", "ray")
+"""Launchers whose jobs' consoles are not the launcher's (files of a cluster's jobs): the
+launcher prints a line per job as it ends (:class:`JobWatcher`)."""
+
+
+def _job_count(config: DictConfig) -> int | None:
+    """The number of jobs of the sweep: a sampler's trials, else its grid (None if unknown)."""
+    trials = OmegaConf.select(config, "hydra.sweeper.n_trials")
+    if trials is not None:
+        return int(trials)
+    try:
+        from mpcil.preflight import job_overrides
+
+        return len(job_overrides(list(config.hydra.overrides.task), multirun=True))
+    except Exception:  # noqa: BLE001 - the count is extra; the lines go on without it
+        return None
+
+
+class JobWatcher:
+    """Print, in the launcher, one line per job of the sweep as its ``mpcil_job.json`` appears
+    (what it did, its run and its summary) and the count ``finished N / M``.
+
+    Args:
+        sweep_dir: the sweep's directory.
+        total: the number of jobs (None: the count alone).
+        poll: seconds between two looks at the directory.
+    """
+
+    def __init__(self, sweep_dir: str, total: int | None, poll: float = 1.0) -> None:
+        self.sweep_dir, self.total, self.poll = sweep_dir, total, poll
+        self.seen: set[Path] = set()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="mpcil-jobs", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop watching, after a last look (the jobs that ended since the previous one)."""
+        self._stop.set()
+        self._thread.join(timeout=10)
+        self.scan()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.poll):
+            self.scan()
+
+    def scan(self) -> list[str]:
+        """Print (and return) the lines of the jobs that ended since the last scan."""
+        lines = []
+        for path in sorted(Path(self.sweep_dir).rglob(JOB_FILE)):
+            if path in self.seen:
+                continue
+            try:
+                job = json.loads(path.read_text())
+            except (OSError, ValueError):  # being written: read it next time
+                continue
+            self.seen.add(path)
+            job.setdefault("job", str(path.parent.relative_to(self.sweep_dir)))
+            what = job.get("summary") or job.get("error") or ""
+            count = f"{len(self.seen)} / {self.total}" if self.total else str(len(self.seen))
+            lines.append(
+                f"mpcil: finished {count}: [job {job.get('job')}] "
+                f"{job.get('label') or job.get('row')}: {job.get('status')}"
+                f"{' (reused)' if job.get('reused') else ''} run {job.get('run_id')}"
+                f"{': ' + what if what else ''}"
+            )
+        for line in lines:
+            print(line, flush=True)
+        return lines
 
 
 def close_sweep(
@@ -443,6 +525,9 @@ def run_job(
             status = "KILLED" if killed else "FAILED"
             beat.finish(status)
             ctx.record(row=row, label=name, run_id=run.run_id, status=status, error=_one_line(exc))
+            if not killed:
+                log_traceback(exc)
+            _log_console(run)
             if killed and not isinstance(exc, KeyboardInterrupt):
                 raise KeyboardInterrupt(str(exc)) from None
             raise
@@ -452,7 +537,24 @@ def run_job(
         row=row, label=name, run_id=run.run_id, status="FINISHED", reused=False, summary=text
     )
     print(f"mpcil: {label}: finished run {run.run_id}: {text}", flush=True)
+    _log_console(run)
     return {"row": row, "run_id": run.run_id, "reused": False, "result": result}
+
+
+def _log_console(run: Any) -> None:
+    """The job's log file (:mod:`mpcil.joblog`) as the artifact ``run.log`` of its run."""
+    log = active_log()
+    if log is None or not log.path.is_file():
+        return
+    log.flush()
+    try:
+        run.log_file(log.path)
+    except Exception as exc:  # noqa: BLE001 - the run is recorded; its console is extra
+        print(
+            f"mpcil: warning: {log.path.name} not logged to run {run.run_id}: {_one_line(exc)}",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def job_failed(ctx: JobContext, exc: BaseException, row: str | None = None) -> dict[str, Any]:
@@ -460,6 +562,7 @@ def job_failed(ctx: JobContext, exc: BaseException, row: str | None = None) -> d
 
     The other jobs of the sweep go on; the parent ends FAILED listing this job.
     """
+    log_traceback(exc)
     where = Path(ctx.output_dir) / "error.txt"
     try:
         where.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
+from pathlib import Path
 from typing import Any, cast
 
 import hydra
@@ -37,6 +38,7 @@ from mpcil.callbacks import (
     sweep_failed,
 )
 from mpcil.configcheck import ConfigError
+from mpcil.joblog import JobLog
 from mpcil.pipeline import prepare, run_row
 from mpcil.resume import Finished, sqlite_finished
 from mpcil.store import results_commands
@@ -244,24 +246,39 @@ def app(cfg: DictConfig) -> float | None:
     parent run lists it when the sweep ends (:mod:`mpcil.callbacks`).
     """
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
-    try:
-        summary = execute(cfg)
-        value = objective_value(cfg, summary)
-        if not multirun and summary.get("run_id"):  # a sweep says it when it ends
-            print_results_commands(cfg)
-        return value
-    except KeyboardInterrupt:
-        if multirun:
-            _close_interrupted_sweep()
-        raise
-    except Exception as exc:
-        if multirun:
-            job_failed(JobContext.from_hydra(), exc, _row_name(cfg))
-            return float("nan")
-        if isinstance(exc, _errors()):
-            _fail(str(exc))
-        raise
+    with JobLog(job_log_path()) as log:  # the job's console and traceback in its run.log
+        try:
+            summary = execute(cfg)
+            value = objective_value(cfg, summary)
+            if not multirun and summary.get("run_id"):  # a sweep says it when it ends
+                print_results_commands(cfg)
+            return value
+        except KeyboardInterrupt:
+            if multirun:
+                _close_interrupted_sweep()
+            raise
+        except Exception as exc:
+            log.traceback(exc)
+            if multirun:
+                job_failed(JobContext.from_hydra(), exc, _row_name(cfg))
+                return float("nan")
+            if isinstance(exc, _errors()):
+                _fail(str(exc))
+            raise
     raise AssertionError("unreachable")
+
+
+def job_log_path() -> Path:
+    """The running job's log file: the file of Hydra's job logging, ``<job dir>/run.log``
+    (``<output dir>/<job name>.log`` when job logging has no file handler)."""
+    hc = HydraConfig.get()
+    try:
+        name = OmegaConf.select(hc.job_logging, "handlers.file.filename", throw_on_missing=True)
+        if name:
+            return Path(str(name))
+    except Exception:  # noqa: BLE001 - an interpolation that only Hydra's logging resolves
+        pass
+    return Path(str(hc.runtime.output_dir)) / f"{hc.job.name}.log"
 
 
 def print_results_commands(cfg: DictConfig) -> None:
