@@ -69,6 +69,8 @@ __all__ = [
 
 SWEEP_STATE: dict[str, Any] = {"failed": [], "closed": False}
 """Set by :meth:`MLflowSweepCallback.on_multirun_end` in the launcher: jobs that failed."""
+WATCHERS: dict[str, "JobWatcher"] = {}
+"""The launcher's :class:`JobWatcher` of each running sweep, by sweep directory."""
 
 
 def fatal(message: str) -> None:
@@ -141,20 +143,20 @@ class MLflowSweepCallback(Callback):
         )
         launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
         if any(name in launcher for name in WATCHED_LAUNCHERS):
-            self._watcher = JobWatcher(sweep_dir, _job_count(config))
-            self._watcher.start()
+            watcher = JobWatcher(sweep_dir, _job_count(config))
+            WATCHERS[sweep_dir] = watcher  # not on self: the launcher pickles its callbacks
+            watcher.start()
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         if config.get("info"):
             return
         sweep_dir = str(config.hydra.sweep.dir)
+        watcher = WATCHERS.pop(sweep_dir, None)
+        if watcher is not None:
+            watcher.stop()
         info = read_parent_file(sweep_dir)
         if info is None:
             return
-        watcher = getattr(self, "_watcher", None)
-        if watcher is not None:
-            watcher.stop()
-            self._watcher = None
         launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
         try:
             search = search_of(config)
