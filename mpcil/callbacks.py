@@ -207,6 +207,7 @@ class JobWatcher:
         self._thread = threading.Thread(target=self._loop, name="mpcil-jobs", daemon=True)
 
     def start(self) -> None:
+        """Look at the directory every ``poll`` seconds, in a daemon thread."""
         self._thread.start()
 
     def stop(self) -> None:

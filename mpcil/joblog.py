@@ -78,8 +78,8 @@ class JobLog:
         except OSError:  # an unwritable job directory: the console alone
             return self
         self._streams = (sys.stdout, sys.stderr)
-        sys.stdout = _Tee(sys.stdout, self)  # type: ignore[assignment]
-        sys.stderr = _Tee(sys.stderr, self)  # type: ignore[assignment]
+        sys.stdout = _Tee(sys.stdout, self)
+        sys.stderr = _Tee(sys.stderr, self)
         _ACTIVE.append(self)
         return self
 

@@ -273,7 +273,8 @@ def job_log_path() -> Path:
     (``<output dir>/<job name>.log`` when job logging has no file handler)."""
     hc = HydraConfig.get()
     try:
-        name = OmegaConf.select(hc.job_logging, "handlers.file.filename", throw_on_missing=True)
+        logging_cfg = cast(DictConfig, hc.job_logging)  # a node of the Hydra config
+        name = OmegaConf.select(logging_cfg, "handlers.file.filename", throw_on_missing=True)
         if name:
             return Path(str(name))
     except Exception:  # noqa: BLE001 - an interpolation that only Hydra's logging resolves
