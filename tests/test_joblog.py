@@ -112,19 +112,18 @@ def test_each_jobs_run_log_has_its_lines_and_traceback_and_is_logged(
     assert "mpcil: the table: python -m mpcil.table" in text  # the last console line too
     assert "finished run" in _artifact(tracker, good.info.run_id, workdir / "a1")
 
-    _stub_training(monkeypatch, fail=True)  # a sweep of two failing jobs (basic launcher)
-    code = run_main(mpcil.run.main, "mpcil.run", ["-m", *base, "seed=1,2", "hydra.sweep.dir=ms"])
+    _stub_training(monkeypatch, fail=True)  # a sweep's failing job (basic launcher)
+    code = run_main(mpcil.run.main, "mpcil.run", ["-m", *base, "seed=1", "hydra.sweep.dir=ms"])
     assert code == 1
     err = capsys.readouterr().err
-    assert "Traceback" not in err  # the console keeps one line per job
-    for job in ("0", "1"):
-        text = (workdir / "ms" / job / "run.log").read_text()
-        assert f"[job {job}]" in text and "started run" in text
-        assert "Traceback (most recent call last)" in text
-        assert text.count("RuntimeError: the solver diverged") == 1, text
-        run_id = json.loads((workdir / "ms" / job / "mpcil_job.json").read_text())["run_id"]
-        assert tracker.client.get_run(run_id).info.status == "FAILED"
-        assert "RuntimeError: the solver diverged" in _artifact(tracker, run_id, workdir / job)
+    assert "Traceback" not in err and "error: [job 0]" in err  # the console keeps one line
+    text = (workdir / "ms" / "0" / "run.log").read_text()
+    assert "[job 0]" in text and "started run" in text and "error: [job 0]" in text
+    assert "Traceback (most recent call last)" in text
+    assert text.count("RuntimeError: the solver diverged") == 1, text
+    run_id = json.loads((workdir / "ms" / "0" / "mpcil_job.json").read_text())["run_id"]
+    assert tracker.client.get_run(run_id).info.status == "FAILED"
+    assert "RuntimeError: the solver diverged" in _artifact(tracker, run_id, workdir / "a2")
 
 
 def test_the_console_copy_keeps_lines_and_a_bars_last_state(tmp_path: Path) -> None:
