@@ -10,12 +10,16 @@ after the last job sets the parent's status from what each job of this launch di
 writes ``<job dir>/mpcil_job.json``), logs Table 1, Figure 3 and the findings report
 (:mod:`mpcil.findings`) to the parent and prints one line. A failure to reach the store there is fatal with one ``error:`` line.
 A sweeper's search (Optuna) also gets its best trial tagged on the parent and printed, and
-Table 1 and the findings only when it sampled the row presets (:mod:`mpcil.search`).
+Table 1 and the findings only when it sampled the row presets (:mod:`mpcil.search`). With a
+launcher whose jobs run in other processes or on other machines (submitit, ray), a
+:class:`JobWatcher` in the launcher prints a line per job as it ends, with the count
+``finished N / M``.
 
 :class:`JobContext` and :func:`run_job` are one job's part: claim the config hash (a lease with
 a heartbeat, so a concurrent identical job waits instead of duplicating it), print a labelled
 start and finish line, watch the launcher (a worker whose launcher died marks its run KILLED
-and exits), turn SIGINT/SIGTERM into KILLED, and record any failure as the job's FAILED run.
+and exits), turn SIGINT/SIGTERM into KILLED, record any failure as the job's FAILED run, and
+log the job's ``run.log`` (:mod:`mpcil.joblog`) to its run when it ends.
 """
 
 from __future__ import annotations
