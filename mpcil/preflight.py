@@ -347,11 +347,19 @@ def _reused(cfg: Any, base_dir: str | os.PathLike | None) -> bool:
     try:
         from mpcil.build import resume_key
         from mpcil.resume import sqlite_finished
-        from mpcil.tracking import resolve_uri
 
-        uri = resolve_uri(cfg.tracking.uri, base_dir)
+        uri = str(cfg.tracking.uri).strip()
+        if not uri.startswith("sqlite:///"):
+            return False
+        db = Path(uri[len("sqlite:///") :])  # as resolve_uri makes it, without its mkdir
+        db = db if db.is_absolute() else Path(base_dir or os.getcwd()) / db
+        if not db.is_file():
+            return False
         key = resume_key(cfg, base_dir)
-        return sqlite_finished(uri, str(cfg.tracking.experiment), key) is not None
+        return (
+            sqlite_finished(f"sqlite:///{db.resolve()}", str(cfg.tracking.experiment), key)
+            is not None
+        )
     except Exception:  # noqa: BLE001 - validated in full, which says what is wrong
         return False
 
