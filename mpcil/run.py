@@ -33,6 +33,7 @@ if __name__ == "__main__":  # the imports below take seconds: an interrupt there
             signal.signal(_sig, _interrupted_at_start)
 
 import dataclasses
+from pathlib import Path
 from typing import Any, cast
 
 import hydra
@@ -47,11 +48,13 @@ from mpcil.app.callbacks import (
     close_open_sweep,
     close_sweep,
     job_failed,
+    reuse_run,
     run_job,
     sweep_failed,
     write_traceback,
 )
-from mpcil.config.build import build_row, row_label
+from mpcil.app.joblog import JobLog
+from mpcil.config.build import build_row, resume_key, row_label, row_params, validate_reused
 from mpcil.config.check import ConfigError
 from mpcil.experiment.pipeline import prepare, run_row
 from mpcil.table import run_label
@@ -65,6 +68,7 @@ from mpcil.tracking import (
     resolve_uri,
     store_fault,
 )
+from mpcil.tracking.resume import Finished, sqlite_finished
 from mpcil.tracking.store import results_commands
 
 CONFIG_PATH = "conf"
@@ -102,19 +106,22 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
             "e.g. python -m mpcil.run -m experiment=table1"
         )
     cwd = hc.runtime.cwd
-    row = build_row(cfg, cwd, choices=hc.runtime.choices)
     job = JobContext.from_hydra()
+    uri = resolve_uri(cfg.tracking.uri, cwd)
+    resume = bool(cfg.tracking.get("resume", True))
+    tracker = None
+    if resume:
+        reused, tracker = _reuse(cfg, job, uri)
+        if reused is not None:
+            return reused
+    row = build_row(cfg, cwd, choices=hc.runtime.choices)
     if not job.owns_terminal:  # several jobs share the console: labelled lines, no bars
         row = dataclasses.replace(row, progress=False)
     name = run_label(row.params)
     torch_threads(int(cfg.threads))
-    uri = resolve_uri(cfg.tracking.uri, cwd)
-    tracker = Tracker(
-        uri, str(cfg.tracking.experiment), artifact_location=cfg.tracking.get("artifact_location")
-    )
+    tracker = tracker or _tracker(cfg, uri)
     resolved = cast(dict[str, Any], OmegaConf.to_container(cfg, resolve=True))  # a DictConfig
     key = config_hash(resolved, row.demos.fingerprint() or None)
-    resume = bool(cfg.tracking.get("resume", True))
     prepared = None
     if not (resume and tracker.find_finished(key) is not None):
         prepared = prepare(row)  # bad demos files fail here, before a run exists
@@ -138,6 +145,56 @@ def execute(cfg: DictConfig) -> dict[str, Any]:
         except Exception:  # noqa: BLE001 - the objective then reports what is missing
             pass
     return out
+
+
+def _tracker(cfg: DictConfig, uri: str) -> Tracker:
+    artifacts = cfg.tracking.get("artifact_location")
+    return Tracker(uri, str(cfg.tracking.experiment), artifact_location=artifacts)
+
+
+def _reuse(cfg: DictConfig, job: JobContext, uri: str) -> tuple[dict[str, Any] | None, Any]:
+    """The skip of a job whose config hash has a FINISHED run, decided before anything that
+    training needs (torch, Lightning, the plants, the MPC) is imported: the resume key
+    (:func:`mpcil.config.build.resume_key`), then one read of a SQLite store (:mod:`mpcil.tracking.resume`),
+    else :meth:`Tracker.find_finished` on any other store.
+
+    Returns:
+        ``(summary, tracker)``: the reused job's summary (None: the job runs, through
+        :func:`run_job`, which claims its hash whatever was found here) and the tracker made
+        on the way (None if none).
+    """
+    hc = HydraConfig.get()
+    experiment = str(cfg.tracking.experiment)
+    tracker = None
+    try:
+        key = resume_key(cfg, hc.runtime.cwd)
+        try:
+            done = sqlite_finished(uri, experiment, key)
+        except LookupError:  # not a SQLite file it can read: ask the store through MLflow
+            tracker = _tracker(cfg, uri)
+            run = tracker.find_finished(key)
+            done = None
+            if run is not None:
+                tags = run.data.tags
+                done = Finished(
+                    run.info.run_id, dict(run.data.metrics), run.info.run_name, tags.get(TAG_ROW)
+                )
+        if done is None:
+            return None, tracker
+        if cfg.get("row"):  # the job's own label, as a job that trains names its run
+            params = row_params(cfg, hc.runtime.choices)
+            name, row = run_label(params), str(params["row"])
+        elif done.row is not None:  # derived from the policy's class: the finished run's label
+            name, row = done.name, done.row
+        else:
+            return None, tracker
+    except Exception:  # noqa: BLE001 - the way of record says what is wrong, in its order
+        return None, tracker
+    validate_reused(cfg)
+    out = reuse_run(job, name, row, done.run_id, key)
+    out.pop("result")
+    out["metrics"] = done.metrics
+    return out, tracker
 
 
 def torch_threads(n: int) -> None:
@@ -207,27 +264,43 @@ def app(cfg: DictConfig) -> float | None:
     parent run lists it when the sweep ends (:mod:`mpcil.app.callbacks`).
     """
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
-    try:
-        summary = execute(cfg)
-        value = objective_value(cfg, summary)
-        if not multirun and summary.get("run_id"):  # a sweep says it when it ends
-            print_results_commands(cfg)
-        return value
-    except KeyboardInterrupt:
-        if multirun:
-            _close_interrupted_sweep()
-        raise
-    except Exception as exc:
-        if multirun:
-            job_failed(JobContext.from_hydra(), exc, _row_name(cfg))
-            return float("nan")
-        fault = store_fault(exc, _uri_of(cfg))
-        if fault is not None:  # a full disk, a read-only or damaged store: one line
-            _fail(fault + write_traceback(HydraConfig.get().runtime.output_dir, exc))
-        if isinstance(exc, _errors()):
-            _fail(str(exc))
-        raise
+    with JobLog(job_log_path()) as log:  # the job's console and traceback in its run.log
+        try:
+            summary = execute(cfg)
+            value = objective_value(cfg, summary)
+            if not multirun and summary.get("run_id"):  # a sweep says it when it ends
+                print_results_commands(cfg)
+            return value
+        except KeyboardInterrupt:
+            if multirun:
+                _close_interrupted_sweep()
+            raise
+        except Exception as exc:
+            log.traceback(exc)
+            if multirun:
+                job_failed(JobContext.from_hydra(), exc, _row_name(cfg))
+                return float("nan")
+            fault = store_fault(exc, _uri_of(cfg))
+            if fault is not None:  # a full disk, a read-only or damaged store: one line
+                _fail(fault + write_traceback(HydraConfig.get().runtime.output_dir, exc))
+            if isinstance(exc, _errors()):
+                _fail(str(exc))
+            raise
     raise AssertionError("unreachable")
+
+
+def job_log_path() -> Path:
+    """The running job's log file: the file of Hydra's job logging, ``<job dir>/run.log``
+    (``<output dir>/<job name>.log`` when job logging has no file handler)."""
+    hc = HydraConfig.get()
+    try:
+        logging_cfg = cast(DictConfig, hc.job_logging)  # a node of the Hydra config
+        name = OmegaConf.select(logging_cfg, "handlers.file.filename", throw_on_missing=True)
+        if name:
+            return Path(str(name))
+    except Exception:  # noqa: BLE001 - an interpolation that only Hydra's logging resolves
+        pass
+    return Path(str(hc.runtime.output_dir)) / f"{hc.job.name}.log"
 
 
 def print_results_commands(cfg: DictConfig) -> None:

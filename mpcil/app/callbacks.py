@@ -10,16 +10,21 @@ after the last job sets the parent's status from what each job of this launch di
 writes ``<job dir>/mpcil_job.json``), logs Table 1, Figure 3 and the findings report
 (:mod:`mpcil.findings`) to the parent and prints one line. A failure to reach the store there is fatal with one ``error:`` line.
 A sweeper's search (Optuna) also gets its best trial tagged on the parent and printed, and
-Table 1 and the findings only when it sampled the row presets (:mod:`mpcil.app.search`).
+Table 1 and the findings only when it sampled the row presets (:mod:`mpcil.app.search`). With a
+launcher whose jobs run in other processes or on other machines (submitit, ray), a
+:class:`JobWatcher` in the launcher prints a line per job as it ends, with the count
+``finished N / M``.
 
 :class:`JobContext` and :func:`run_job` are one job's part: claim the config hash (a lease with
 a heartbeat, so a concurrent identical job waits instead of duplicating it), print a labelled
 start and finish line, watch the launcher (a worker whose launcher died marks its run KILLED
-and exits), turn SIGINT/SIGTERM into KILLED, and record any failure as the job's FAILED run.
+and exits), turn SIGINT/SIGTERM into KILLED, record any failure as the job's FAILED run, and
+log the job's ``run.log`` (:mod:`mpcil.app.joblog`) to its run when it ends.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -36,6 +41,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+from mpcil.app.joblog import active_log, log_traceback
 from mpcil.app.search import Search, best_line, best_trial, search_of, tag_best
 from mpcil.tracking import (
     JOB_FILE,
@@ -60,6 +66,7 @@ __all__ = [
     "MLflowSweepCallback",
     "JobContext",
     "run_job",
+    "reuse_run",
     "job_failed",
     "sweep_key_of",
     "sweep_failed",
@@ -72,6 +79,8 @@ SWEEP_STATE: dict[str, Any] = {"failed": [], "closed": False, "sweep_dir": None,
 """The launcher's sweep: its directory once the parent run is open (``sweep_dir``), whether it
 was closed, the jobs that failed (set by :meth:`MLflowSweepCallback.on_multirun_end`), the
 runs this process started (``runs``)."""
+WATCHERS: dict[str, "JobWatcher"] = {}
+"""The launcher's :class:`JobWatcher` of each running sweep, by sweep directory."""
 
 
 def fatal(message: str) -> None:
@@ -143,11 +152,19 @@ class MLflowSweepCallback(Callback):
         print(
             f"mpcil: sweep parent run {run.run_id} ({verb}); tracking {redact_uri(uri)}", flush=True
         )
+        launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
+        if any(name in launcher for name in WATCHED_LAUNCHERS):
+            watcher = JobWatcher(sweep_dir, _job_count(config))
+            WATCHERS[sweep_dir] = watcher  # not on self: the launcher pickles its callbacks
+            watcher.start()
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         if config.get("info"):
             return
         sweep_dir = str(config.hydra.sweep.dir)
+        watcher = WATCHERS.pop(sweep_dir, None)
+        if watcher is not None:
+            watcher.stop()
         info = read_parent_file(sweep_dir)
         if info is None:
             return
@@ -172,6 +189,79 @@ class MLflowSweepCallback(Callback):
         )
         for line in results_commands(info["uri"], info["experiment"], config.hydra.runtime.cwd):
             print(line, flush=True)
+
+
+WATCHED_LAUNCHERS = ("submitit", "ray")
+"""Launchers whose jobs' consoles are not the launcher's (files of a cluster's jobs): the
+launcher prints a line per job as it ends (:class:`JobWatcher`)."""
+
+
+def _job_count(config: DictConfig) -> int | None:
+    """The number of jobs of the sweep: a sampler's trials, else its grid (None if unknown)."""
+    trials = OmegaConf.select(config, "hydra.sweeper.n_trials")
+    if trials is not None:
+        return int(trials)
+    try:
+        from mpcil.config.preflight import job_overrides
+
+        return len(job_overrides(list(config.hydra.overrides.task), multirun=True))
+    except Exception:  # noqa: BLE001 - the count is extra; the lines go on without it
+        return None
+
+
+class JobWatcher:
+    """Print, in the launcher, one line per job of the sweep as its ``mpcil_job.json`` appears
+    (what it did, its run and its summary) and the count ``finished N / M``.
+
+    Args:
+        sweep_dir: the sweep's directory.
+        total: the number of jobs (None: the count alone).
+        poll: seconds between two looks at the directory.
+    """
+
+    def __init__(self, sweep_dir: str, total: int | None, poll: float = 1.0) -> None:
+        self.sweep_dir, self.total, self.poll = sweep_dir, total, poll
+        self.seen: set[Path] = set()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="mpcil-jobs", daemon=True)
+
+    def start(self) -> None:
+        """Look at the directory every ``poll`` seconds, in a daemon thread."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop watching, after a last look (the jobs that ended since the previous one)."""
+        self._stop.set()
+        self._thread.join(timeout=10)
+        self.scan()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.poll):
+            self.scan()
+
+    def scan(self) -> list[str]:
+        """Print (and return) the lines of the jobs that ended since the last scan."""
+        lines = []
+        for path in sorted(Path(self.sweep_dir).rglob(JOB_FILE)):
+            if path in self.seen:
+                continue
+            try:
+                job = json.loads(path.read_text())
+            except (OSError, ValueError):  # being written: read it next time
+                continue
+            self.seen.add(path)
+            job.setdefault("job", str(path.parent.relative_to(self.sweep_dir)))
+            what = job.get("summary") or job.get("error") or ""
+            count = f"{len(self.seen)} / {self.total}" if self.total else str(len(self.seen))
+            lines.append(
+                f"mpcil: finished {count}: [job {job.get('job')}] "
+                f"{job.get('label') or job.get('row')}: {job.get('status')}"
+                f"{' (reused)' if job.get('reused') else ''} run {job.get('run_id')}"
+                f"{': ' + what if what else ''}"
+            )
+        for line in lines:
+            print(line, flush=True)
+        return lines
 
 
 def close_sweep(
@@ -428,6 +518,28 @@ class _Interrupts:
             signal.signal(sig, handler)
 
 
+def reuse_run(ctx: JobContext, name: str, row: str, run_id: str, key: str) -> dict[str, Any]:
+    """A job whose config hash ``key`` has the FINISHED run ``run_id``: one labelled line, the
+    job recorded as reused; nothing is written to the store.
+
+    Args:
+        ctx: the job.
+        name: its run name.
+        row: its row label.
+        run_id: the finished run.
+        key: the config hash.
+
+    Returns:
+        ``{"row", "run_id", "reused": True, "result": None}``, as :func:`run_job`.
+    """
+    print(
+        f"mpcil: {ctx.label(name)}: reused run {run_id} (FINISHED, same config hash {key[:12]})",
+        flush=True,
+    )
+    ctx.record(row=row, label=name, run_id=run_id, status="FINISHED", reused=True)
+    return {"row": row, "run_id": run_id, "reused": True, "result": None}
+
+
 def run_job(
     ctx: JobContext,
     tracker: Tracker,
@@ -460,13 +572,7 @@ def run_job(
         tracker, key, name, tags, ctx.parent_run_id, resume=resume, on_wait=waiting
     )
     if done is not None:
-        print(
-            f"mpcil: {label}: reused run {done.info.run_id} (FINISHED, same config hash "
-            f"{key[:12]})",
-            flush=True,
-        )
-        ctx.record(row=row, label=name, run_id=done.info.run_id, status="FINISHED", reused=True)
-        return {"row": row, "run_id": done.info.run_id, "reused": True, "result": None}
+        return reuse_run(ctx, name, row, str(done.info.run_id), key)
     assert run is not None  # claim_row returns a new run or a finished one
     SWEEP_STATE["runs"].append(run.run_id)
     print(f"mpcil: {label}: started run {run.run_id}", flush=True)
@@ -484,6 +590,9 @@ def run_job(
             status = "KILLED" if killed else "FAILED"
             beat.finish(status)
             ctx.record(row=row, label=name, run_id=run.run_id, status=status, error=_one_line(exc))
+            if not killed:
+                log_traceback(exc)
+            _log_console(run)
             if killed and not isinstance(exc, KeyboardInterrupt):
                 raise KeyboardInterrupt(str(exc)) from None
             raise
@@ -493,7 +602,24 @@ def run_job(
         row=row, label=name, run_id=run.run_id, status="FINISHED", reused=False, summary=text
     )
     print(f"mpcil: {label}: finished run {run.run_id}: {text}", flush=True)
+    _log_console(run)
     return {"row": row, "run_id": run.run_id, "reused": False, "result": result}
+
+
+def _log_console(run: Any) -> None:
+    """The job's log file (:mod:`mpcil.app.joblog`) as the artifact ``run.log`` of its run."""
+    log = active_log()
+    if log is None or not log.path.is_file():
+        return
+    log.flush()
+    try:
+        run.log_file(log.path)
+    except Exception as exc:  # noqa: BLE001 - the run is recorded; its console is extra
+        print(
+            f"mpcil: warning: {log.path.name} not logged to run {run.run_id}: {_one_line(exc)}",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def job_failed(ctx: JobContext, exc: BaseException, row: str | None = None) -> dict[str, Any]:
@@ -501,6 +627,7 @@ def job_failed(ctx: JobContext, exc: BaseException, row: str | None = None) -> d
 
     The other jobs of the sweep go on; the parent ends FAILED listing this job.
     """
+    log_traceback(exc)
     note = write_traceback(ctx.output_dir, exc)
     print(f"error: {ctx.label(row or 'job')}: {_one_line(exc)}{note}", file=sys.stderr, flush=True)
     if not (Path(ctx.output_dir) / JOB_FILE).is_file():  # failed before a run existed
