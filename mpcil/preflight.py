@@ -25,6 +25,7 @@ from mpcil.configcheck import ConfigError, did_you_mean
 __all__ = [
     "CONFIG_DIR",
     "check_command_line",
+    "check_launcher",
     "check_modes",
     "compose",
     "compose_command_line",
@@ -375,3 +376,35 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
                 raise _in_job(exc, i, jobs) from None
             raise
     return len(jobs)
+
+
+def check_launcher(argv: Sequence[str], base_dir: str | os.PathLike | None = None) -> None:
+    """Check, before a sweep is submitted, that its launcher's scheduler and the tracking
+    store answer (:func:`mpcil.launchcheck.check_launch`); a plain run or a command that only
+    prints is not checked.
+
+    Args:
+        argv: the command line after the program.
+        base_dir: the launch directory (a relative SQLite path is resolved against it).
+
+    Raises:
+        ConfigError: one line naming the key and what is accepted.
+    """
+    from mpcil.launchcheck import check_launch
+    from mpcil.tracking import TrackingError, resolve_uri
+
+    overrides, multirun, info = split_argv(argv)
+    if not multirun or info:
+        return
+    cfg = compose_job(job_overrides(overrides, multirun)[0])
+    if cfg.get("info"):
+        return
+    try:
+        launcher = OmegaConf.to_container(cfg.hydra.launcher, resolve=True)
+    except Exception:  # noqa: BLE001 - an interpolation of the run's own: checked as written
+        launcher = OmegaConf.to_container(cfg.hydra.launcher, resolve=False)
+    try:
+        uri = resolve_uri(cfg.tracking.uri, base_dir)
+    except TrackingError as exc:
+        raise ConfigError(str(exc)) from None
+    check_launch({"hydra": {"launcher": launcher}}, uri)

@@ -269,6 +269,13 @@ def main() -> None:
         if not showing:
             _fail(str(exc))
         invalid = str(exc)  # printed after the config the user asked to see
+    if invalid is None and not showing:
+        from mpcil.preflight import check_launcher
+
+        try:
+            check_launcher(argv, os.getcwd())  # the cluster and the store answer
+        except ConfigError as exc:
+            _fail(str(exc))
     try:
         app()
     except KeyboardInterrupt:

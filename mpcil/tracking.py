@@ -61,6 +61,7 @@ __all__ = [
     "with_retry",
     "quiet_run_urls",
     "is_database_uri",
+    "probe_server",
     "redact_uri",
     "write_parent_file",
     "read_parent_file",
@@ -196,6 +197,36 @@ def probe_database(uri: str, timeout: float = 10.0) -> None:
         ) from None
     finally:
         engine.dispose()
+
+
+def probe_server(uri: str, timeout: float = 10.0) -> None:
+    """Ask a tracking server once (``GET <uri>/health``); a TrackingError if nothing answers.
+
+    MLflow's client retries a server that does not answer for minutes (7 tries with back-off)
+    before its first error. Any HTTP answer, even an error status (a proxy asking for
+    credentials), counts as reachable: only a refused or timed-out connection fails here.
+
+    Args:
+        uri: an ``http(s)://`` tracking URI.
+        timeout: seconds to wait for the answer.
+
+    Raises:
+        TrackingError: one line with the reason.
+    """
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=timeout):
+            return
+    except urllib.error.HTTPError:
+        return  # it answered
+    except (OSError, ValueError) as exc:
+        reason = getattr(exc, "reason", None) or exc
+        raise TrackingError(
+            f"cannot reach the tracking server {redact_uri(uri)}: "
+            f"{' '.join(str(reason).split())[:300]}"
+        ) from None
 
 
 def redact_uri(uri: str) -> str:
@@ -512,6 +543,8 @@ class Tracker:
             )
         if is_database_uri(uri):
             probe_database(uri)
+        elif uri.startswith(("http:", "https:")):
+            probe_server(uri)
         self.uri = uri
         self.artifact_location = artifact_location
         self.experiment_name = experiment
