@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from _services import postgres as start_postgres
+from _services import postgres_problem
 
 from mpcil.table import main as table_main
 from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
@@ -225,71 +227,15 @@ def test_a_database_store_needs_an_artifact_location(python, python_env, workdir
 
 
 # --------------------------------------------------------------------------- PostgreSQL
-def _pg_bin() -> Path | None:
-    found = shutil.which("pg_ctl")
-    if found:
-        return Path(found).resolve().parent
-    for candidate in sorted(Path("/usr/lib/postgresql").glob("*/bin"), reverse=True):
-        if (candidate / "pg_ctl").is_file():
-            return candidate
-    return None
-
-
 @pytest.fixture
-def postgres(tmp_path: Path):
-    """A throw-away PostgreSQL cluster on 127.0.0.1:<free port>, stopped by its PID."""
-    pytest.importorskip("psycopg", reason="the postgres extra (psycopg[binary]) is not installed")
-    bindir = _pg_bin()
-    if bindir is None:
-        pytest.skip(
-            "PostgreSQL binaries (initdb, pg_ctl) not installed; on Debian: "
-            "apt-get install -y postgresql"
-        )
-    import tempfile
-
-    base = Path(tempfile.mkdtemp(prefix="mpcil-pg-"))  # pytest's tmp is private to its user
-    data = base / "pgdata"
-    prefix: list[str] = []
-    if os.geteuid() == 0:  # initdb refuses to run as root: use the postgres account
-        if shutil.which("runuser") is None:
-            pytest.skip("running as root without runuser: cannot start PostgreSQL")
-        prefix = ["runuser", "-u", "postgres", "--"]
-        data.mkdir()
-        shutil.chown(data, "postgres")
-        os.chmod(base, 0o755)
-    port = _free_port()
-    subprocess.run(
-        [*prefix, str(bindir / "initdb"), "-D", str(data), "-U", "mpcil", "--auth=trust"],
-        check=True,
-        capture_output=True,
-        timeout=120,
-    )
-    subprocess.run(
-        [
-            *prefix,
-            str(bindir / "pg_ctl"),
-            "-D",
-            str(data),
-            "-w",
-            "-l",
-            str(data / "server.log"),
-            "-o",
-            f"-p {port} -c listen_addresses=127.0.0.1 -k {data}",
-            "start",
-        ],
-        check=True,
-        capture_output=True,
-        timeout=120,
-    )
-    pid = int((data / "postmaster.pid").read_text().split()[0])
-    try:
-        yield f"postgresql://mpcil@127.0.0.1:{port}/postgres"
-    finally:
-        os.kill(pid, signal.SIGINT)  # "fast shutdown" of the postmaster, by its PID
-        deadline = time.monotonic() + 30
-        while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
-        shutil.rmtree(base, ignore_errors=True)
+def postgres():
+    """A throw-away PostgreSQL cluster on 127.0.0.1:<free port>, stopped by its PID
+    (:func:`_services.postgres`, which tests/test_cluster.py's server uses too)."""
+    problem = postgres_problem()
+    if problem:
+        pytest.skip(problem)
+    with start_postgres() as uri:
+        yield uri
 
 
 def test_a_sweep_against_a_postgresql_store(python, python_env, workdir, postgres):
