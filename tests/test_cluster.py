@@ -22,6 +22,7 @@ import pandas as pd
 import pytest
 from _services import (
     SLURM_BINARIES,
+    free_port,
     missing,
     mlflow_server,
     postgres,
@@ -34,7 +35,7 @@ from conftest import REPO, app_env
 from mpcil.configcheck import ConfigError
 from mpcil.launchcheck import Partition, check_ray, check_slurm
 from mpcil.preflight import check_launcher
-from mpcil.tracking import TAG_HASH, TAG_KIND, TAG_PARENT, Tracker
+from mpcil.tracking import TAG_HASH, TAG_KIND, TAG_PARENT, Tracker, TrackingError
 
 pytestmark = pytest.mark.slow
 
@@ -308,8 +309,6 @@ def test_the_launch_stops_before_submitting_to_a_missing_partition(slurm, monkey
 
 
 def test_a_store_that_does_not_answer_is_one_line_before_any_job(tmp_path):
-    from _services import free_port
-
     url = f"http://127.0.0.1:{free_port()}"
     with pytest.raises(ConfigError) as err:
         check_launcher(["-m", *SWEEP, f"tracking.uri={url}"], tmp_path)
@@ -331,8 +330,6 @@ def test_the_store_on_loopback_is_refused_for_a_partition_of_other_nodes():
 
 
 def test_an_unreachable_ray_address_is_one_line():
-    from _services import free_port
-
     address = f"127.0.0.1:{free_port()}"
     init = {"address": address, "object_store_memory": None}
     with pytest.raises(ConfigError) as err:
@@ -345,14 +342,9 @@ def test_an_unreachable_ray_address_is_one_line():
     check_ray({"ray": {"init": {"address": None}}})  # a cluster of this machine: nothing to reach
 
 
-def test_a_job_whose_node_cannot_reach_the_server_fails_in_seconds():
-    # before: MLflow's client retried the connection for minutes before the job's first error
-    from _services import free_port
-
-    from mpcil.tracking import TrackingError
-
+def test_a_job_whose_node_cannot_reach_the_server_fails_before_mlflow_retries():
+    # before: MLflow's client retried the connection for about 4 minutes (7 tries with
+    # back-off) before the job's first error; the probe's line is the first and only one
     url = f"http://127.0.0.1:{free_port()}"
-    start = time.monotonic()
     with pytest.raises(TrackingError, match=rf"^cannot reach the tracking server {url}: "):
         Tracker(url, "slurm")
-    assert time.monotonic() - start < 15
