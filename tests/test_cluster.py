@@ -33,7 +33,7 @@ from _services import (
 from conftest import REPO, app_env
 
 from mpcil.configcheck import ConfigError
-from mpcil.launchcheck import Partition, check_ray, check_slurm
+from mpcil.launchcheck import Partition, check_ray, check_slurm, slurm_partitions
 from mpcil.preflight import check_launcher
 from mpcil.tracking import TAG_HASH, TAG_KIND, TAG_PARENT, Tracker, TrackingError
 
@@ -348,3 +348,15 @@ def test_a_job_whose_node_cannot_reach_the_server_fails_before_mlflow_retries():
     url = f"http://127.0.0.1:{free_port()}"
     with pytest.raises(TrackingError, match=rf"^cannot reach the tracking server {url}: "):
         Tracker(url, "slurm")
+
+
+def test_sinfo_lines_are_read_as_partitions():
+    lines = "debug*|1:00:00|localhost\ngpu|2-00:30:00|n1\ngpu|2-00:30:00|n2\nlong|infinite|n3\n"
+    parts = slurm_partitions(run=lambda cmd: lines)
+    assert parts == [
+        Partition("debug", True, 60.0, ("localhost",)),
+        Partition("gpu", False, 2 * 1440 + 30.0, ("n1", "n2")),
+        Partition("long", False, None, ("n3",)),
+    ]
+    with pytest.raises(ConfigError, match=r"over the time limit of partition gpu \(2910 min\)"):
+        check_slurm({"partition": "gpu", "timeout_min": 3000}, "sqlite:////x.db", parts)
