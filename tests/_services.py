@@ -357,6 +357,12 @@ PartitionName={partition} Nodes=localhost Default=YES MaxTime=60 State=UP
         wait_for(idle, "the node did not come up idle", daemons, timeout=60)
         yield slurm
     finally:
+        if len(pids) == 3:  # jobs left by a failing test: their slurmstepd would outlive slurmd
+            with contextlib.suppress(Exception):
+                slurm.run("scancel", f"--partition={partition}")
+                wait_for(
+                    lambda: not slurm.run("squeue", "-h").stdout.strip(), "jobs left", None, 30
+                )
         for pid in reversed(pids):  # slurmd, slurmctld, munged
             stop_pid(pid)
 
