@@ -415,6 +415,13 @@ def _main() -> None:
         if not showing:
             _fail(str(exc))
         invalid = str(exc)  # printed after the config the user asked to see
+    if invalid is None and not showing:
+        from mpcil.config.preflight import check_launcher
+
+        try:
+            check_launcher(argv, os.getcwd())  # the cluster and the store answer
+        except ConfigError as exc:
+            _fail(str(exc))
     app()
     if invalid is not None:
         _fail(f"{invalid} (the config printed above does not run: a launch stops here)")
