@@ -8,6 +8,8 @@ defaults:
   - algo: sl
   - action: delta_rate
   - lookahead: d30
+  - track: paper          # the road trained on: paper | mirrored | generated (docs/track.md)
+  - track@eval_track: null   # held-out road a trained policy is also evaluated on: null (none) | an option of track, e.g. track@eval_track=generated
   - plant: pacejka
   - demos: synthetic
   - budget: paper

@@ -216,6 +216,8 @@ def choices_of(cfg: Any) -> dict[str, str]:
         except (ValueError, ImportError):
             node = None
     chosen = {str(k): str(v) for k, v in (node or {}).items() if v is not None}
+    if f"track@{EVAL_TRACK}" in chosen:  # the held-out road: the track group at eval_track
+        chosen[EVAL_TRACK] = chosen.pop(f"track@{EVAL_TRACK}")
     c = _container(cfg)
 
     def attr(group: str, name: str, default: str) -> str:
@@ -231,8 +233,35 @@ def choices_of(cfg: Any) -> dict[str, str]:
         "algo": "_".join((c.get("algo") or {}).get("stages") or {}) or "none",
         "action": str((c.get("action") or {}).get("name", "")),
         "budget": "custom",
+        "track": road_name(c.get("track", _PAPER_ROAD)),
+        EVAL_TRACK: road_name(c.get(EVAL_TRACK)),
     }
-    return {**derived, **{k: v for k, v in chosen.items() if k in derived}}
+    out = {**derived, **{k: v for k, v in chosen.items() if k in derived}}
+    if c.get(EVAL_TRACK) is None:  # eval_track=null: no held-out evaluation
+        out[EVAL_TRACK] = "none"
+    return out
+
+
+_PAPER_ROAD = {"_target_": "mpcil.track.Track.paper"}
+"""The road of a config without a ``track`` node (a library caller's): the paper's."""
+
+EVAL_TRACK = "eval_track"
+"""The config key of the held-out road (a node of the ``track`` group, or null: none)."""
+
+
+def road_name(node: Any) -> str:
+    """The option of the ``track`` group a road node is (``paper``, ``mirrored``,
+    ``generated``: the name of its ``_target_``), or ``none`` for no node.
+
+    Args:
+        node: a road's config node (a mapping with ``_target_``), or None.
+
+    Returns:
+        The road's option name.
+    """
+    if not isinstance(node, Mapping):
+        return "none"
+    return str(node.get("_target_", "custom")).rsplit(".", 1)[-1]
 
 
 def row_label(cfg: Any, choices: Mapping[str, str] | None = None) -> str:
@@ -270,7 +299,8 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
     """The run's MLflow params: the table axes plus every config value under its dotted key.
 
     The axes: ``row, policy, algo, action, d_la, plant, backend, seed, budget, demos,
-    demos_path, demos_laps, demos_seed``. Then each leaf, e.g. ``budget.ol_epochs``,
+    demos_path, demos_laps, demos_seed, track, eval_track`` (the roads' option names; ``none``:
+    no held-out road). Then each leaf, e.g. ``budget.ol_epochs``,
     ``policy.lr``, ``plant.steer_lag`` (an interpolation is logged where it is defined), each
     value once: a key whose value is an axis (:data:`PARAM_ALIASES`, e.g. ``action.name``) and
     the ``_target_`` class paths (the axes name the choices; ``config.yaml`` has the classes)
@@ -302,6 +332,8 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
         "demos_path": str(demos.get("path")) if is_file else "none",
         "demos_laps": demos.get("n_laps", "file"),
         "demos_seed": demos.get("seed", "file"),
+        "track": ch.get("track", "paper"),
+        EVAL_TRACK: ch.get(EVAL_TRACK, "none"),
     }
     raw = {k: v for k, v in _container(cfg, resolve=False).items() if k not in PARAM_EXCLUDE}
     res = {k: v for k, v in c.items() if k not in PARAM_EXCLUDE}
@@ -416,10 +448,11 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
     _validate(cfg, base_dir)
 
 
-def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> Any:
+def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> tuple[Any, tuple[Any, Any]]:
     """:func:`validate`; returns the demonstration source it built, so that :func:`build_row`
-    uses the same object: a file source reads its file once per run (the bytes the window
-    check parsed are the ones fingerprinted and trained)."""
+    uses the same object (a file source reads its file once per run: the bytes the window
+    check parsed are the ones fingerprinted and trained), and the roads
+    (:func:`check_roads`)."""
     if "path" in cfg.demos.keys() and OmegaConf.is_missing(cfg.demos, "path"):
         raise ConfigError("demos=file needs demos.path=<CSV or Parquet file> (docs/demos.md)")
     try:
@@ -441,7 +474,8 @@ def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> Any:
     if problems:  # named by the key the user typed, not the node an interpolation filled
         raw = _container(cfg, resolve=False)
         raise_first([_as_typed(p, raw) for p in problems])
-    problems = check_values(resolved, value_rules(lap_seconds()))
+    roads = check_roads(cfg)
+    problems = check_values(resolved, value_rules(roads[0].length / _speed()))
     if problems:
         raw = _container(cfg, resolve=False)
         raise_first([_as_typed(p, raw) for p in problems])
@@ -522,7 +556,7 @@ def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> Any:
     )
     trains = bool(objectives) or not getattr(policy_cls, "replays_demonstrations", False)
     if trains and getattr(demos, "source", "") == "file":
-        _check_file_windows(demos, windows)
+        _check_file_windows(demos, windows, roads[0])
     objective = cfg.get("objective") or {}
     if objective.get("direction", "maximize") not in ("maximize", "minimize"):
         raise ConfigError(
@@ -530,7 +564,141 @@ def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> Any:
             "accepted: maximize, minimize"
         )
     check_experiment(cfg)
-    return demos
+    return demos, roads
+
+
+def _speed() -> float:
+    from mpcil.vehicle import V_X
+
+    return float(V_X)
+
+
+def build_road(node: Any, where: str) -> Any:
+    """The road of a ``track`` group node (``track`` or ``eval_track``).
+
+    Args:
+        node: the node (``_target_`` a :class:`mpcil.track.Track` constructor), or None for the
+            paper's road.
+        where: its config key, for messages.
+
+    Returns:
+        The :class:`mpcil.track.Track`.
+
+    Raises:
+        ConfigError: the constructor refused a value (one line naming ``where.<key>``).
+    """
+    from mpcil.track import Track
+
+    if node is None:
+        return Track.paper()
+    try:
+        return instantiate(node, _convert_="all")
+    except Exception as exc:  # noqa: BLE001 - one line naming the node
+        cause = exc.__cause__ or exc
+        text = str(cause)
+        key = text.split("=", 1)[0]
+        named = key.isidentifier() and key in node
+        raise ConfigError(f"{where}.{text}" if named else f"{where}: {text}") from None
+
+
+def lateral_limit(cfg: Any) -> float:
+    """The largest lateral acceleration the car can drive (m/s^2): the tyres' peak friction
+    ``mu * gravity`` of the plant node, or of the default Pacejka car for a plant without them.
+
+    Args:
+        cfg: a composed config.
+
+    Returns:
+        ``mu g`` (m/s^2).
+    """
+    from mpcil.plants.pacejka import PacejkaParams
+
+    plant = cfg.get("plant") or {}
+    default = PacejkaParams()
+    mu, g = plant.get("mu", default.mu), plant.get("gravity", default.gravity)
+    try:
+        return float(mu) * float(g)
+    except (TypeError, ValueError):
+        return default.mu * default.gravity
+
+
+def _check_room(length: Any, where: str, d_la: float) -> None:
+    if isinstance(length, (int, float)) and not isinstance(length, bool) and length <= d_la:
+        raise ConfigError(
+            f"{where}.length={length:g} m leaves no room for the {d_la:g} m look-ahead "
+            f"(lookahead.d_la); accepted: a road longer than the look-ahead"
+        )
+
+
+def check_road(track: Any, where: str, node: Any, d_la: float, a_max: float) -> None:
+    """Refuse a road the task cannot be driven on (docs/track.md).
+
+    Args:
+        track: the built road.
+        where: its config key (``track`` or ``eval_track``).
+        node: its config node (for the generator's ``kappa_max``), or None.
+        d_la: the look-ahead (m).
+        a_max: the largest lateral acceleration of the car (m/s^2, :func:`lateral_limit`).
+
+    Raises:
+        ConfigError: one line naming the value and what is accepted: a road no longer than the
+            look-ahead, a curvature above ``a_max / v^2`` at the human's speed, or lanes that
+            overlap (the road crosses itself).
+    """
+    import numpy as np
+
+    v = _speed()
+    _check_room(track.length, where, d_la)
+    limit = a_max / v**2
+    bound = (node or {}).get("kappa_max")
+    if isinstance(bound, (int, float)) and not isinstance(bound, bool) and bound > limit:
+        raise ConfigError(
+            f"{where}.kappa_max={bound:g} 1/m is too tight: at {v * 3.6:g} km/h it needs "
+            f"{bound * v**2:.3g} m/s^2, above the tyres' peak mu g = {a_max:.3g} m/s^2; "
+            f"accepted: a curvature <= {limit:.4g} 1/m (radius >= {1 / limit:.1f} m)"
+        )
+    kappa = float(np.max(np.abs(track.knots_kappa)))
+    if kappa > limit:
+        raise ConfigError(
+            f"{where}: road {track.name} has a curve of radius {1 / kappa:.1f} m, too tight at "
+            f"{v * 3.6:g} km/h ({kappa * v**2:.3g} m/s^2 > mu g = {a_max:.3g} m/s^2); accepted: "
+            f"radii >= {1 / limit:.1f} m"
+        )
+    crossing = track.self_crossing()
+    if crossing is not None:
+        raise ConfigError(
+            f"{where}: road {track.name} crosses itself (its lanes overlap at sigma "
+            f"{crossing[0]:.0f} m and {crossing[1]:.0f} m); accepted: a road whose lanes stay "
+            f"{track.lane_width:g} m apart: fewer, gentler or shorter curves, or another seed"
+        )
+
+
+def check_roads(cfg: Any) -> tuple[Any, Any]:
+    """Build and check the training road ``track`` and the held-out road ``eval_track``.
+
+    Args:
+        cfg: a composed config.
+
+    Returns:
+        ``(track, eval_track)``; the paper's road for a config without ``track``, None for
+        ``eval_track: null`` (no held-out evaluation).
+
+    Raises:
+        ConfigError: a bad road (:func:`build_road`, :func:`check_road`).
+    """
+    d_la = float(cfg.lookahead.d_la)
+    a_max = lateral_limit(cfg)
+    node = cfg.get("track")
+    _check_room((node or {}).get("length"), "track", d_la)
+    track = build_road(node, "track")
+    check_road(track, "track", node, d_la, a_max)
+    held = cfg.get(EVAL_TRACK)
+    if held is None:
+        return track, None
+    _check_room(held.get("length"), EVAL_TRACK, d_la)
+    heldout = build_road(held, EVAL_TRACK)
+    check_road(heldout, EVAL_TRACK, held, d_la, a_max)
+    return track, heldout
 
 
 def check_experiment(cfg: Any) -> None:
@@ -607,11 +775,9 @@ def _limit_objects(node: Any, name: str, limits: Mapping[str, float]) -> dict[st
     return {name: limits[key]} if name in parameters else {}
 
 
-def _check_file_windows(demos: Any, windows: Mapping[str, float]) -> None:
-    from mpcil.track import Track
-
+def _check_file_windows(demos: Any, windows: Mapping[str, float], track: Any) -> None:
     try:
-        laps = demos.load(Track.paper(), None, progress=False).laps
+        laps = demos.load(track, None, progress=False).laps
     except (ValueError, OSError) as exc:
         raise ConfigError(str(exc)) from None
     lengths = [len(lap) for lap in laps]
@@ -677,13 +843,15 @@ def build_row(
 ) -> Row:
     """Validate ``cfg`` and instantiate its row (the policy stays a factory: it is built
     after the demonstrations, which the Human row's policy needs)."""
-    demos = _validate(cfg, base_dir)
-    from mpcil.track import Track
-
+    demos, (track, eval_track) = _validate(cfg, base_dir)
     limits = check_limits(cfg)
     ch = dict(choices or choices_of(cfg))
-    track = Track.paper()
     plant = _instantiate(cfg.plant, "plant", track=track)
+    heldout = None
+    if eval_track is not None:
+        from mpcil.heldout import HeldOut
+
+        heldout = HeldOut(eval_track, _instantiate(cfg.plant, "plant", _partial_=True))
     demos_kwargs: dict[str, Any] = (
         {"path": _resolve_path(cfg.demos.path, base_dir)} if "path" in cfg.demos else {}
     )
@@ -707,6 +875,7 @@ def build_row(
         progress=bool(cfg.get("progress", True)),
         track=track,
         max_mpc_failure_share=_failure_share(cfg),
+        heldout=heldout,
     )
 
 

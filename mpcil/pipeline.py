@@ -6,7 +6,8 @@
     result.metrics["cl_likelihood"]
 
 The steps (paper sec. 4): track -> plant -> demonstrations (cached) -> windows -> policy ->
-training stages -> one closed-loop lap from s0 = 0 -> metrics -> artifacts. The Human row is a
+training stages -> one closed-loop lap from s0 = 0 -> metrics -> artifacts (-> the same lap and
+metrics on a held-out road, :mod:`mpcil.heldout`). The Human row is a
 policy like the others: it trains nothing and its laps are the demonstrations'. No Hydra here:
 the app builds a :class:`Row` from the composed config (:func:`mpcil.build.build_row`).
 """
@@ -73,6 +74,8 @@ class Row:
         max_mpc_failure_share: largest share of the closed-loop MPC solves that may fail
             before the row raises :class:`MPCFailureError` (the run ends FAILED); None: no
             limit.
+        heldout: the held-out road the trained policy is also evaluated on
+            (:class:`mpcil.heldout.HeldOut`; metrics ``heldout/*``), or None.
     """
 
     name: str
@@ -88,6 +91,7 @@ class Row:
     progress: bool = True
     track: Any = None
     max_mpc_failure_share: float | None = MAX_MPC_FAILURE_SHARE
+    heldout: Any = None
 
 
 def call_with(factory: Callable[..., Any], **available: Any) -> Any:
@@ -172,7 +176,9 @@ def run_row(
     of the demonstrations, driven for one closed-loop lap from s0 = 0 on the plant (a policy
     that replays the demonstrations, the Human row, returns their laps instead), and scored by
     every registered metric (the ``diag/`` diagnostics also see the trained policy, the
-    held-out OL windows and the training record: docs/metrics.md).
+    held-out OL windows and the training record: docs/metrics.md). With ``row.heldout`` the
+    trained policy and the human are then driven on the held-out road too, its metrics under
+    ``heldout/`` (:mod:`mpcil.heldout`).
 
     Args:
         row: the row's objects.
@@ -248,6 +254,14 @@ def run_row(
         _record(tracker, result, ctx, prepared)
         result.run_id = tracker.run_id
     check_mpc_failures(row, rollouts)
+    if row.heldout is not None:  # after the row's own metrics: they do not depend on it
+        from mpcil import heldout as heldout_mod
+
+        held = heldout_mod.evaluate(row, policy)
+        result.metrics.update(held.metrics)
+        result.seconds["heldout"] = held.seconds
+        if tracker is not None:
+            heldout_mod.record(tracker, held, row.name)
     return result
 
 

@@ -3,6 +3,7 @@
     python -m mpcil.table                                  # Markdown to stdout
     python -m mpcil.table --format latex --figure fig3.png
     python -m mpcil.table --where budget=paper --where plant=pacejka --rows row4_nnmpc_sl_rate
+    python -m mpcil.table --track heldout                  # the rows on their held-out road
 
 Reads the FINISHED row runs of an MLflow experiment. Per row and seed (training seed and
 demonstration seed) the newest run counts;
@@ -63,6 +64,7 @@ __all__ = [
     "run_label",
     "groups",
     "pick_group",
+    "pick_road",
     "log_to_parent",
 ]
 
@@ -358,6 +360,96 @@ def aggregate(records: Sequence[RunRecord], rows: Sequence[str] | None = None) -
     return out
 
 
+ROADS = ("train", "heldout")
+"""``--track``: each run's metrics on the road it was trained on, or on its held-out road."""
+HELDOUT = "heldout/"
+"""Prefix of the held-out road's metrics (:mod:`mpcil.heldout`)."""
+_PAPER_ROAD = {
+    "track": "paper",
+    "track.seed": "0",
+    "track.length": "1200.0",
+    "track.lane_width": "3.5",
+}
+"""The training-road params of a run recorded before roads were a config group."""
+
+
+def _road(params: Mapping[str, str], key: str) -> tuple[tuple[str, str], ...]:
+    """A road's identity in a run's params: its option (``key``) and its ``key.*`` values."""
+    if key == "track" and "track" not in params:
+        params = {**_PAPER_ROAD, **params}
+    return tuple(
+        sorted((k, str(v)) for k, v in params.items() if k == key or k.startswith(f"{key}."))
+    )
+
+
+def pick_road(records: Sequence[RunRecord], track: str = "train") -> tuple[list[RunRecord], str]:
+    """The runs of one road, their metrics on it (``--track``).
+
+    ``train``: every run's own metrics, of the runs trained on one road (params ``track`` and
+    ``track.*``; runs before roads were a config group: the paper's). ``heldout``: the runs
+    with ``heldout/`` metrics, those metrics under their plain names (so the table reads them
+    as Table 1's), of one training road and one held-out road (params ``eval_track.*``).
+    Several roads are never mixed: the one with the newest run is shown.
+
+    Args:
+        records: the runs.
+        track: ``train`` or ``heldout``.
+
+    Returns:
+        ``(records, message)``: the message (for stderr) names the road shown and the others,
+        empty when there is nothing to say.
+
+    Raises:
+        ValueError: an unknown ``track``, or ``heldout`` without runs evaluated on a held-out
+            road (one line saying how to make them).
+    """
+    if track not in ROADS:
+        raise ValueError(f"--track {track!r} is unknown; accepted: {', '.join(ROADS)}")
+    keys = ("track",) if track == "train" else ("track", "eval_track")
+    recs = list(records)
+    if track == "heldout":
+        recs = [
+            RunRecord(
+                r.run_id,
+                r.row,
+                r.params,
+                {k[len(HELDOUT) :]: v for k, v in r.metrics.items() if k.startswith(HELDOUT)},
+                r.start_time,
+                r.end_time,
+            )
+            for r in recs
+            if any(k.startswith(HELDOUT) for k in r.metrics)
+        ]
+        if not recs:
+            raise ValueError(
+                "--track heldout: no run has heldout/ metrics; run the rows with a held-out "
+                "road, e.g. python -m mpcil.run track@eval_track=generated (docs/track.md)"
+            )
+    found: dict[tuple[Any, ...], list[RunRecord]] = {}
+    for r in recs:
+        found.setdefault(tuple(_road(r.params, k) for k in keys), []).append(r)
+    if len(found) <= 1 and track == "train":
+        return recs, ""
+    key = max(found, key=lambda k: max(r.start_time for r in found[k]))
+
+    def text(road: tuple[Any, ...]) -> str:
+        return " / ".join(
+            ", ".join(f"{k}={v}" for k, v in part if k in ("track", "eval_track") or "seed" in k)
+            for part in road
+        )
+
+    msg = f"mpcil.table: --track {track}: {text(key)}"
+    if track == "heldout":
+        msg += " (the paper's columns are the paper's road's)"
+    others = [k for k in found if k != key]
+    if others:
+        listed = "; ".join(f"{text(k)} ({len(found[k])} runs)" for k in others)
+        msg += (
+            f". Other roads, not mixed in: {listed}. Pick one with --where, e.g. --where track=NAME"
+        )
+    return found[key], msg
+
+
 # --------------------------------------------------------------------------- formatting
 def _num(x: float | None, digits: int = 2) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
@@ -557,7 +649,12 @@ def figure_label(st: RowStats) -> str:
     return text
 
 
-def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | None = None):
+def figure3(
+    tracker: Tracker,
+    stats: Sequence[RowStats],
+    rows: Sequence[str] | None = None,
+    artifacts: str = "",
+):
     """Figure 3: the closed-loop d over sigma of ``rows``, one panel each, against the human band.
 
     The panels are stacked and share their axes (:func:`mpcil.figures.plot_rows`), so rows whose
@@ -569,6 +666,7 @@ def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | N
         stats: the table's rows.
         rows: the rows to plot, top to bottom (default: 4, 5 and 8 when present, else the first
             three rows that are not the Human row).
+        artifacts: the runs' artifact directory of the laps (``heldout/``: the held-out road's).
 
     Returns:
         The matplotlib Figure, one Axes per row.
@@ -591,9 +689,9 @@ def figure3(tracker: Tracker, stats: Sequence[RowStats], rows: Sequence[str] | N
             dst = Path(tmp) / run_id
             dst.mkdir()
             if band is None:
-                b = _artifact_csv(tracker, run_id, "human_band.csv", str(dst))
+                b = _artifact_csv(tracker, run_id, f"{artifacts}human_band.csv", str(dst))
                 band = HumanBand.from_columns(b) if b is not None else None
-            roll = _artifact_csv(tracker, run_id, "rollout.csv", str(dst))
+            roll = _artifact_csv(tracker, run_id, f"{artifacts}rollout.csv", str(dst))
             if roll is None:
                 raise ValueError(f"run {run_id} of row {row} has no rollout.csv artifact")
             if "lap" in roll:
@@ -696,6 +794,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PARAM=VALUE",
         help="keep runs whose param matches, e.g. --where budget=paper (repeatable)",
     )
+    p.add_argument(
+        "--track",
+        choices=ROADS,
+        default="train",
+        help="train: the metrics on the road each run was trained on (default); heldout: on its "
+        "held-out road (metrics heldout/*, docs/track.md)",
+    )
     p.add_argument("--figure", default=None, metavar="PATH", help="write Figure 3 (png/pdf/svg)")
     p.add_argument(
         "--figure-rows",
@@ -726,6 +831,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         tracker = open_store(args.tracking_uri, args.experiment)
         records = collect(tracker, parse_where(args.where))
+        records, message = pick_road(records, args.track)
+        if message:
+            print(message, file=sys.stderr, flush=True)
         records, message = pick_condition(records)
         if message:
             print(message, file=sys.stderr, flush=True)
@@ -736,7 +844,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         text = format_table(stats, args.format)
         figure_path = None
         if args.figure:
-            fig = figure3(tracker, stats, args.figure_rows)
+            where = HELDOUT if args.track == "heldout" else ""
+            fig = figure3(tracker, stats, args.figure_rows, artifacts=where)
             figure_path = Path(args.figure)
             figure_path.parent.mkdir(parents=True, exist_ok=True)
             fig.savefig(figure_path)

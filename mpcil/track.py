@@ -282,13 +282,159 @@ class Track:
         curve_len = sum(c.arc + c.entry + c.exit for c in curves)
         free = length - curve_len
         if free <= 0:
-            raise ValueError("curves longer than the road")
+            raise ValueError(
+                f"length={length:g} m is shorter than the {n} curves drawn ({curve_len:.1f} m); "
+                f"accepted: a length > {curve_len:.1f} m for seed {seed}"
+            )
         w = rng.uniform(0.6, 1.4, n + 1)
         w[0] = w[-1] = 1.0  # start and finish straights of ordinary length
         straights = (free * w / w.sum()).tolist()
         track = cls.from_curves(curves, straights, lane_width=lane_width, name=f"paper-seed{seed}")
         track.meta["seed"] = seed
         return track
+
+    def mirror(self) -> "Track":
+        """The same road mirrored left-right: every curvature negated, lengths kept.
+
+        Returns:
+            A new road, named ``mirrored-<name>`` (a left curve becomes a right one).
+        """
+        meta = {**self.meta, "mirrored": True}
+        return Track(
+            self.knots_sigma.copy(),
+            -self.knots_kappa,
+            lane_width=self.lane_width,
+            name=f"mirrored-{self.name}",
+            meta=meta,
+        )
+
+    @classmethod
+    def mirrored(cls, seed: int = 0, length: float = 1200.0, lane_width: float = 3.5) -> "Track":
+        """The paper's road :meth:`paper` mirrored: the same curves turning the other way.
+
+        Args:
+            seed: the paper road's draw.
+            length: total length (m).
+            lane_width: ``w`` (m).
+
+        Returns:
+            ``Track.paper(seed, length, lane_width).mirror()``.
+        """
+        return cls.paper(seed=seed, length=length, lane_width=lane_width).mirror()
+
+    @classmethod
+    def generated(
+        cls,
+        seed: int = 1,
+        curves: int = 7,
+        kappa_min: float = 0.001,
+        kappa_max: float = 1.0 / 330.0,
+        arc_min: float = 25.0,
+        arc_max: float = 80.0,
+        clothoid_min: float = 35.0,
+        clothoid_max: float = 60.0,
+        straight_spread: float = 0.4,
+        length: float = 1200.0,
+        lane_width: float = 3.5,
+    ) -> "Track":
+        """A road of the paper road's family drawn from ``seed`` (paper sec. 4.1; docs/track.md).
+
+        ``curves`` curves, each a clothoid entry, an arc and a symmetric clothoid exit, joined by
+        straights. The draw is the paper road's (:meth:`paper`): radii uniform in
+        ``[1 / kappa_max, 1 / kappa_min]``, arcs in ``[arc_min, arc_max]``, clothoids in
+        ``[clothoid_min, clothoid_max]``, the straights sharing the rest of ``length`` in
+        proportions drawn in ``1 +- straight_spread`` (start and finish straights 1); then,
+        unlike the paper road, each curve's direction is drawn (left or right, even odds). So
+        with the paper's ranges and seed 0 the curves have the paper road's radii and lengths.
+
+        Args:
+            seed: the draw (an integer >= 0).
+            curves: number of curves (>= 1).
+            kappa_min: smallest curvature magnitude of an arc (1/m, > 0).
+            kappa_max: largest curvature magnitude of an arc (1/m, >= kappa_min).
+            arc_min: shortest constant-curvature arc (m, >= 0).
+            arc_max: longest arc (m, >= arc_min).
+            clothoid_min: shortest clothoid (m, > 0).
+            clothoid_max: longest clothoid (m, >= clothoid_min).
+            straight_spread: relative spread of the straights' shares (in [0, 1)).
+            length: total length (m).
+            lane_width: ``w`` (m).
+
+        Returns:
+            The road, named ``generated-seed<seed>`` (deterministic per argument set).
+
+        Raises:
+            ValueError: a value out of its range, or curves longer than the road (one line
+                naming the key and what is accepted).
+        """
+        _check_generator(
+            seed,
+            curves,
+            kappa_min,
+            kappa_max,
+            arc_min,
+            arc_max,
+            clothoid_min,
+            clothoid_max,
+            straight_spread,
+            length,
+            lane_width,
+        )
+        rng = np.random.default_rng(int(seed))
+        n = int(curves)
+        radius = rng.uniform(1.0 / kappa_max, 1.0 / kappa_min, n)
+        arcs = rng.uniform(arc_min, arc_max, n)
+        clothoids = rng.uniform(clothoid_min, clothoid_max, n)
+        w = rng.uniform(1.0 - straight_spread, 1.0 + straight_spread, n + 1)
+        w[0] = w[-1] = 1.0
+        signs = rng.choice(np.array([-1.0, 1.0]), n)
+        longest = n * (arc_max + 2.0 * clothoid_max)
+        curve_len = float(np.sum(arcs + 2.0 * clothoids))
+        free = length - curve_len
+        if free <= 0:
+            raise ValueError(
+                f"length={length:g} m is shorter than the {n} curves drawn ({curve_len:.1f} m); "
+                f"accepted: a length > curves * (arc_max + 2 clothoid_max) = {longest:g} m"
+            )
+        straights = (free * w / w.sum()).tolist()
+        built = [
+            Curve(kappa=float(sg / r), arc=float(a), entry=float(c), exit=float(c))
+            for sg, r, a, c in zip(signs, radius, arcs, clothoids)
+        ]
+        track = cls.from_curves(
+            built, straights, lane_width=lane_width, name=f"generated-seed{seed}"
+        )
+        track.meta["seed"] = int(seed)
+        return track
+
+    def self_crossing(self, step: float = 1.0) -> tuple[float, float] | None:
+        """Two places far apart along the road whose lanes overlap, if any.
+
+        The centreline is sampled every ``step`` m; two samples more than ``2 w`` apart along
+        the road but less than ``w`` apart in the plane have overlapping lanes (``|d| <= w/2``
+        each): the road crosses or grazes itself, and a car's Frenet position is ambiguous.
+
+        Args:
+            step: sampling of the centreline (m).
+
+        Returns:
+            ``(sigma_1, sigma_2)`` (m) of the closest such pair, or None.
+        """
+        from scipy.spatial import cKDTree
+
+        s = np.arange(0.0, self.length + step, step)
+        x, y = self.to_cartesian(s, 0.0)
+        pts = np.column_stack([x, y])
+        pairs = cKDTree(pts).query_pairs(self.lane_width, output_type="ndarray")
+        if pairs.size == 0:
+            return None
+        far = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]]) > 2.0 * self.lane_width
+        if not np.any(far):
+            return None
+        pairs = pairs[far]
+        dist = np.hypot(*(pts[pairs[:, 0]] - pts[pairs[:, 1]]).T)
+        i, j = pairs[int(np.argmin(dist))]
+        return float(s[i]), float(s[j])
 
     def describe(self) -> dict[str, Any]:
         """A JSON-able summary (logged with every run).
@@ -303,3 +449,55 @@ class Track:
             "knots_sigma": self.knots_sigma.tolist(),
             "knots_kappa": self.knots_kappa.tolist(),
         }
+
+
+def _check_generator(
+    seed: Any,
+    curves: Any,
+    kappa_min: float,
+    kappa_max: float,
+    arc_min: float,
+    arc_max: float,
+    clothoid_min: float,
+    clothoid_max: float,
+    straight_spread: float,
+    length: float,
+    lane_width: float,
+) -> None:
+    """One line naming the first argument of :meth:`Track.generated` out of its range."""
+
+    def integer(value: Any) -> bool:
+        return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+    def finite(value: Any) -> bool:
+        return (
+            isinstance(value, (int, float, np.number))
+            and not isinstance(value, bool)
+            and bool(np.isfinite(value))
+        )
+
+    if not integer(seed) or seed < 0:
+        raise ValueError(f"seed={seed!r}: accepted: an integer >= 0")
+    if not integer(curves) or curves < 1:
+        raise ValueError(f"curves={curves!r}: accepted: an integer >= 1 (curves on the road)")
+    if not finite(kappa_min) or kappa_min <= 0:
+        raise ValueError(f"kappa_min={kappa_min!r}: accepted: a curvature > 0 (1/m)")
+    if not finite(kappa_max) or kappa_max < kappa_min:
+        raise ValueError(
+            f"kappa_max={kappa_max!r}: accepted: a curvature >= kappa_min={kappa_min:g} (1/m)"
+        )
+    for low_name, low, high_name, high, floor in (
+        ("arc_min", arc_min, "arc_max", arc_max, 0.0),
+        ("clothoid_min", clothoid_min, "clothoid_max", clothoid_max, None),
+    ):
+        if not finite(low) or (low < 0 if floor == 0.0 else low <= 0):
+            bound = ">= 0" if floor == 0.0 else "> 0"
+            raise ValueError(f"{low_name}={low!r}: accepted: a length {bound} (m)")
+        if not finite(high) or high < low:
+            raise ValueError(f"{high_name}={high!r}: accepted: a length >= {low_name}={low:g} (m)")
+    if not finite(straight_spread) or not 0 <= straight_spread < 1:
+        raise ValueError(f"straight_spread={straight_spread!r}: accepted: a share in [0, 1)")
+    if not finite(length) or length <= 0:
+        raise ValueError(f"length={length!r}: accepted: a length > 0 (m)")
+    if not finite(lane_width) or lane_width <= 0:
+        raise ValueError(f"lane_width={lane_width!r}: accepted: a width > 0 (m)")

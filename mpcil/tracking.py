@@ -98,10 +98,19 @@ HASH_EXCLUDE = ("hydra", "tracking", "threads", "progress", "info", "objective",
 """Top-level config keys that do not change a run's result (launcher, output paths, tracking,
 resources, display), hence left out of the resume hash."""
 
-HASH_DEFAULTS: dict[tuple[str, str], Any] = {("demos", "allow_constant"): []}
-"""Keys added after runs were recorded, left out of the resume hash while they hold their
-default (which computes what the runs before them did), so those finished runs are still
-reused; any other value enters the hash."""
+HASH_DEFAULTS: dict[tuple[str, ...], Any] = {
+    ("demos", "allow_constant"): [],
+    ("track",): {
+        "_target_": "mpcil.track.Track.paper",
+        "seed": 0,
+        "length": 1200.0,
+        "lane_width": 3.5,
+    },
+}
+"""Keys added after runs were recorded, by their path in the config (``(group, key)``, or
+``(key,)`` for a top-level key), left out of the resume hash while they hold their default
+(which computes what the runs before them did), so those finished runs are still reused; any
+other value enters the hash. ``track``: the paper's road (docs/track.md)."""
 
 _LOCKED = ("database is locked", "database table is locked", "locked")
 _SERVER_SCHEMES = ("http", "https", "databricks", "postgresql", "mysql", "mssql")
@@ -297,6 +306,23 @@ def _canonical(obj: Any) -> Any:
     return obj
 
 
+def _without_default(node: Mapping[str, Any], path: tuple[str, ...], default: Any) -> Any:
+    """``node`` without the key at ``path`` if that key holds ``default`` (copies, no edit)."""
+    head, rest = path[0], path[1:]
+    if head not in node:
+        return node
+    if not rest:
+        return (
+            node
+            if _canonical(node[head]) != default
+            else {k: v for k, v in node.items() if k != head}
+        )
+    child = node[head]
+    if not isinstance(child, Mapping):
+        return node
+    return {**node, head: _without_default(child, rest, default)}
+
+
 def config_hash(
     config: Mapping[str, Any],
     extra: Mapping[str, Any] | None = None,
@@ -308,10 +334,8 @@ def config_hash(
     """
     excluded = set(exclude)
     body = {k: v for k, v in config.items() if k not in excluded}
-    for (group, key), default in HASH_DEFAULTS.items():
-        node = body.get(group)
-        if isinstance(node, Mapping) and key in node and _canonical(node[key]) == default:
-            body[group] = {k: v for k, v in node.items() if k != key}
+    for path, default in HASH_DEFAULTS.items():
+        body = _without_default(body, path, _canonical(default))
     if extra:
         body["__extra__"] = dict(extra)
     text = json.dumps(_canonical(body), sort_keys=True, default=str, separators=(",", ":"))

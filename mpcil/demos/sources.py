@@ -35,6 +35,7 @@ class SyntheticDemos:
     """
 
     source = "synthetic"
+    any_road = True  # the human drives whatever road it is given (e.g. a held-out one)
 
     def __init__(
         self,
@@ -89,6 +90,7 @@ class FileDemos:
     """
 
     source = "file"
+    any_road = False  # recorded laps exist on one road only
 
     def __init__(
         self,
