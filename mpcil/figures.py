@@ -148,3 +148,34 @@ def plot_rows(
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def plot_roads(tracks: Mapping[str, object], step: float = 1.0):
+    """The roads from above and their curvature over sigma (docs/track.md).
+
+    Args:
+        tracks: label -> :class:`mpcil.track.Track`.
+        step: sampling of the centrelines (m).
+
+    Returns:
+        A matplotlib Figure: left the centrelines in the plane (equal axes, start at the
+        origin heading along +x), right ``kappa(sigma)`` in 1/m.
+    """
+    fig, (top, right) = plt.subplots(1, 2, figsize=(11.0, 3.8), dpi=120)
+    for label, track in tracks.items():
+        sigma = np.arange(0.0, track.length + step, step)  # type: ignore[attr-defined]
+        x, y = track.to_cartesian(sigma, 0.0)  # type: ignore[attr-defined]
+        (line,) = top.plot(x, y, lw=1.2, label=label)
+        top.plot(x[0], y[0], "o", color=line.get_color(), ms=3)
+        right.plot(sigma, 1e3 * track.kappa(sigma), lw=1.0, label=label)  # type: ignore[attr-defined]
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    top.set_title("centrelines (start: dot)")
+    right.set_xlabel(r"$\sigma$ (m)")
+    right.set_ylabel(r"$\kappa$ (1/km)")
+    right.axhline(0.0, color="0.6", lw=0.6)
+    right.set_title("curvature")
+    top.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    return fig

@@ -145,3 +145,30 @@ def test_smoke_row_logs_heldout_metrics_and_the_table_shows_them(mlflow_uri, cap
         out = capsys.readouterr().out
         assert code == 0 and "row1_nn_bc" in out
         assert f"{logged.metrics[key]:.2f}" in out.split("row1_nn_bc", 1)[1].split("|")[7]
+
+
+def test_label_matched_bc_row_has_as_many_human_labels_as_dagger() -> None:
+    """row11's laps: row 9's demonstrations plus DAgger's labels (iterations x CL training
+    windows x steps), counted from row 9's own config, in laps of the human."""
+    from omegaconf import OmegaConf
+
+    from mpcil.algos import make_datamodule
+    from mpcil.pipeline import call_with, prepare
+
+    dagger = build_row(compose_job(["experiment=row9_nn_dagger", "progress=false"]))
+    prepared = prepare(dagger)
+    policy = call_with(dagger.policy, track=prepared.track, demos=prepared.demos)
+    data = make_datamodule(prepared.demos, policy, dagger.budget, windows=dagger.windows)
+    budget = dagger.budget
+    windows = data.describe()["cl_train"]
+    if budget.dagger_windows is not None:
+        windows = min(windows, budget.dagger_windows)
+    samples = sum(len(lap) for lap in prepared.demos.laps)
+    labels = samples + budget.dagger_iterations * windows * budget.dagger_steps
+    per_lap = samples / len(prepared.demos.laps)
+    matched = compose_job(["experiment=row11_nn_bc_labels"])
+    validate(matched)
+    assert OmegaConf.select(matched, "algo.stages.bc") is not None
+    assert "dagger" not in matched.algo.stages and matched.policy._target_.endswith("NNPolicy")
+    assert matched.demos.n_laps == round(labels / per_lap)
+    assert abs(matched.demos.n_laps * per_lap - labels) / labels < 0.01
