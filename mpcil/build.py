@@ -74,6 +74,8 @@ PARAM_ALIASES = {
     "demos.path": "demos_path",
     "demos.n_laps": "demos_laps",
     "demos.seed": "demos_seed",
+    "track.seed": "track_seed",
+    "eval_track.seed": "eval_track_seed",
 }
 """Config keys whose value is already a table-axis param (the axis is logged, not the key)."""
 
@@ -299,8 +301,8 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
     """The run's MLflow params: the table axes plus every config value under its dotted key.
 
     The axes: ``row, policy, algo, action, d_la, plant, backend, seed, budget, demos,
-    demos_path, demos_laps, demos_seed, track, eval_track`` (the roads' option names; ``none``:
-    no held-out road). Then each leaf, e.g. ``budget.ol_epochs``,
+    demos_path, demos_laps, demos_seed, track, track_seed, eval_track, eval_track_seed`` (the
+    roads' option names and seeds; ``none``: no held-out road). Then each leaf, e.g. ``budget.ol_epochs``,
     ``policy.lr``, ``plant.steer_lag`` (an interpolation is logged where it is defined), each
     value once: a key whose value is an axis (:data:`PARAM_ALIASES`, e.g. ``action.name``) and
     the ``_target_`` class paths (the axes name the choices; ``config.yaml`` has the classes)
@@ -333,7 +335,9 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
         "demos_laps": demos.get("n_laps", "file"),
         "demos_seed": demos.get("seed", "file"),
         "track": ch.get("track", "paper"),
+        "track_seed": (c.get("track") or {}).get("seed", "none"),
         EVAL_TRACK: ch.get(EVAL_TRACK, "none"),
+        "eval_track_seed": (c.get(EVAL_TRACK) or {}).get("seed", "none"),
     }
     raw = {k: v for k, v in _container(cfg, resolve=False).items() if k not in PARAM_EXCLUDE}
     res = {k: v for k, v in c.items() if k not in PARAM_EXCLUDE}
@@ -474,8 +478,11 @@ def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> tuple[Any,
     if problems:  # named by the key the user typed, not the node an interpolation filled
         raw = _container(cfg, resolve=False)
         raise_first([_as_typed(p, raw) for p in problems])
-    roads = check_roads(cfg)
-    problems = check_values(resolved, value_rules(roads[0].length / _speed()))
+    try:  # the windows fit in one lap of the training road
+        lap = build_road(cfg.get("track"), "track").length / _speed()
+    except ConfigError:  # a road that does not build is reported by check_roads below
+        lap = lap_seconds()
+    problems = check_values(resolved, value_rules(lap))
     if problems:
         raw = _container(cfg, resolve=False)
         raise_first([_as_typed(p, raw) for p in problems])
@@ -514,6 +521,7 @@ def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> tuple[Any,
             horizon_for(float(cfg.policy.d_la), rounding=rounding)
         except ValueError as exc:
             raise ConfigError(f"lookahead.d_la={cfg.policy.d_la!r}: {exc}") from None
+    roads = check_roads(cfg)
     objectives = _stage_objectives(cfg)
     if objectives and getattr(policy_cls, "replays_demonstrations", False):
         raise ConfigError(

@@ -366,7 +366,7 @@ HELDOUT = "heldout/"
 """Prefix of the held-out road's metrics (:mod:`mpcil.heldout`)."""
 _PAPER_ROAD = {
     "track": "paper",
-    "track.seed": "0",
+    "track_seed": "0",
     "track.length": "1200.0",
     "track.lane_width": "3.5",
 }
@@ -378,17 +378,22 @@ def _road(params: Mapping[str, str], key: str) -> tuple[tuple[str, str], ...]:
     if key == "track" and "track" not in params:
         params = {**_PAPER_ROAD, **params}
     return tuple(
-        sorted((k, str(v)) for k, v in params.items() if k == key or k.startswith(f"{key}."))
+        sorted(
+            (k, str(v))
+            for k, v in params.items()
+            if k in (key, f"{key}_seed") or k.startswith(f"{key}.")
+        )
     )
 
 
 def pick_road(records: Sequence[RunRecord], track: str = "train") -> tuple[list[RunRecord], str]:
     """The runs of one road, their metrics on it (``--track``).
 
-    ``train``: every run's own metrics, of the runs trained on one road (params ``track`` and
-    ``track.*``; runs before roads were a config group: the paper's). ``heldout``: the runs
+    ``train``: every run's own metrics, of the runs trained on one road (params ``track``,
+    ``track_seed`` and ``track.*``; runs before roads were a config group: the paper's). ``heldout``: the runs
     with ``heldout/`` metrics, those metrics under their plain names (so the table reads them
-    as Table 1's), of one training road and one held-out road (params ``eval_track.*``).
+    as Table 1's), of one training road and one held-out road (params ``eval_track``,
+    ``eval_track_seed``, ``eval_track.*``).
     Several roads are never mixed: the one with the newest run is shown.
 
     Args:

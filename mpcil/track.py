@@ -283,8 +283,8 @@ class Track:
         free = length - curve_len
         if free <= 0:
             raise ValueError(
-                f"length={length:g} m is shorter than the {n} curves drawn ({curve_len:.1f} m); "
-                f"accepted: a length > {curve_len:.1f} m for seed {seed}"
+                f"length={length:g} m: the {n} curves drawn ({curve_len:.1f} m) are longer than "
+                f"the road; accepted: a length > {curve_len:.1f} m for seed {seed}"
             )
         w = rng.uniform(0.6, 1.4, n + 1)
         w[0] = w[-1] = 1.0  # start and finish straights of ordinary length
@@ -393,8 +393,9 @@ class Track:
         free = length - curve_len
         if free <= 0:
             raise ValueError(
-                f"length={length:g} m is shorter than the {n} curves drawn ({curve_len:.1f} m); "
-                f"accepted: a length > curves * (arc_max + 2 clothoid_max) = {longest:g} m"
+                f"length={length:g} m: the {n} curves drawn ({curve_len:.1f} m) are longer than "
+                f"the road; accepted: a length > curves * (arc_max + 2 clothoid_max) = "
+                f"{longest:g} m"
             )
         straights = (free * w / w.sum()).tolist()
         built = [

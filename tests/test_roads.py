@@ -75,7 +75,7 @@ def test_generated_road_is_reproducible_within_its_ranges_and_of_the_paper_famil
         ),
         (
             ["track@eval_track=generated", "eval_track.length=300"],
-            "eval_track.length=300 m is shorter than the 7 curves drawn",
+            "eval_track.length=300 m: the 7 curves drawn",
         ),
         (
             ["track@eval_track=generated", "eval_track.kappa_min=0"],
@@ -124,7 +124,7 @@ def test_smoke_row_logs_heldout_metrics_and_the_table_shows_them(mlflow_uri, cap
     )
     row = build_row(cfg)
     assert row.heldout is not None and row.heldout.track.name == "generated-seed1"
-    assert row.params["eval_track"] == "generated" and row.params["eval_track.seed"] == 1
+    assert row.params["eval_track"] == "generated" and row.params["eval_track_seed"] == 1
     tracker = Tracker(mlflow_uri, "roads")
     run = tracker.start_run("r1", {TAG_KIND: KIND_ROW, TAG_ROW: row.name})
     result = run_row(row, run)
