@@ -334,9 +334,9 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
         "demos_path": str(demos.get("path")) if is_file else "none",
         "demos_laps": demos.get("n_laps", "file"),
         "demos_seed": demos.get("seed", "file"),
-        "track": ch.get("track", "paper"),
-        "track_seed": (c.get("track") or {}).get("seed", "none"),
-        EVAL_TRACK: ch.get(EVAL_TRACK, "none"),
+        "track": road_name(c.get("track", _PAPER_ROAD)),  # from the node: Hydra names
+        "track_seed": (c.get("track") or {}).get("seed", "none"),  # it track@eval_track
+        EVAL_TRACK: road_name(c.get(EVAL_TRACK)),
         "eval_track_seed": (c.get(EVAL_TRACK) or {}).get("seed", "none"),
     }
     raw = {k: v for k, v in _container(cfg, resolve=False).items() if k not in PARAM_EXCLUDE}

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mpcil.build import _container, build_row, validate
+from mpcil.build import _container, build_row, row_params, validate
 from mpcil.configcheck import ConfigError
 from mpcil.preflight import compose_job
 from mpcil.track import Track
@@ -103,6 +103,10 @@ def test_default_road_keeps_the_resume_hash_and_other_roads_change_it() -> None:
     row = build_row(compose_job(["experiment=row1_nn_bc", "track=mirrored"]))
     assert row.track.name == "mirrored-paper-seed0" and row.heldout is None
     assert row.params["track"] == "mirrored" and row.params["eval_track"] == "none"
+    # the app passes Hydra's own choices (the held-out road's is named track@eval_track)
+    held = compose_job(["experiment=row1_nn_bc", "track@eval_track=mirrored"])
+    params = row_params(held, choices=dict(held.hydra.runtime.choices))
+    assert params["eval_track"] == "mirrored" and params["eval_track_seed"] == 0
     # the tightest curve the car can drive at 50 km/h is the tyres' mu g over v^2
     assert 0.9 * 9.81 / V_X**2 == pytest.approx(0.04577, abs=1e-5)
 
