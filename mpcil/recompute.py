@@ -61,14 +61,14 @@ def _context(tracker: Any, run_id: str, tmp: Path) -> Any:
     import yaml
     from hydra.utils import instantiate
 
+    from mpcil.build import build_road
     from mpcil.metrics import MetricContext
-    from mpcil.track import Track
 
     client = tracker.client
     config = yaml.safe_load(
         Path(client.download_artifacts(run_id, "config.yaml", str(tmp))).read_text()
     )
-    track = Track.paper()
+    track = build_road(config.get("track"), "track")  # the run's road (older runs: the paper's)
     plant = instantiate(config["plant"], _convert_="all", _partial_=True)(track=track)
     demos = instantiate(config["demos"], _convert_="all").load(track, plant, progress=False)
     rollouts = read_rollouts(
