@@ -479,7 +479,7 @@ def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> tuple[Any,
         raw = _container(cfg, resolve=False)
         raise_first([_as_typed(p, raw) for p in problems])
     try:  # the windows fit in one lap of the training road
-        lap = build_road(cfg.get("track"), "track").length / _speed()
+        lap = round(build_road(cfg.get("track"), "track").length / _speed(), 9)  # as lap_seconds
     except ConfigError:  # a road that does not build is reported by check_roads below
         lap = lap_seconds()
     problems = check_values(resolved, value_rules(lap))
