@@ -117,16 +117,22 @@ def test_smoke_row_logs_heldout_metrics_and_the_table_shows_them(mlflow_uri, cap
     from mpcil.table import main as table_main
     from mpcil.tracking import KIND_ROW, TAG_KIND, TAG_ROW, Tracker
 
+    short = ["curves=2", "length=450"]  # laps of 324 steps: a third of the paper road's cost
     cfg = compose_job(
         [
             "experiment=row1_nn_bc",
             "budget=smoke",
             "demos.n_laps=2",
+            "track=generated",
+            "track.seed=2",
+            *(f"track.{o}" for o in short),
             "track@eval_track=generated",
+            *(f"eval_track.{o}" for o in short),
             "progress=false",
         ]
     )
     row = build_row(cfg)
+    assert row.track.name == "generated-seed2" and row.track.length == pytest.approx(450.0)
     assert row.heldout is not None and row.heldout.track.name == "generated-seed1"
     assert row.params["eval_track"] == "generated" and row.params["eval_track_seed"] == 1
     tracker = Tracker(mlflow_uri, "roads")
