@@ -75,8 +75,7 @@ def _context(
     import yaml
     from hydra.utils import instantiate
 
-    from mpcil.config.build import ceiling_of
-    from mpcil.core.track import Track
+    from mpcil.config.build import build_road, ceiling_of
     from mpcil.experiment.pipeline import Prepared, ceiling_metrics
     from mpcil.metrics import MetricContext
 
@@ -84,7 +83,7 @@ def _context(
     config = yaml.safe_load(
         Path(client.download_artifacts(run_id, "config.yaml", str(tmp))).read_text()
     )
-    track = Track.paper()
+    track = build_road(config.get("track"), "track")  # the run's road (older runs: the paper's)
     plant = instantiate(config["plant"], _convert_="all", _partial_=True)(track=track)
     source = instantiate(config["demos"], _convert_="all")
     demos = source.load(track, plant, progress=False)

@@ -6,7 +6,8 @@
     result.metrics["cl_likelihood"]
 
 The steps (paper sec. 4): track -> plant -> demonstrations (cached) -> windows -> policy ->
-training stages -> one closed-loop lap from s0 = 0 -> metrics -> artifacts. The Human row is a
+training stages -> one closed-loop lap from s0 = 0 -> metrics -> artifacts (-> the same lap and
+metrics on a held-out road, :mod:`mpcil.experiment.heldout`). The Human row is a
 policy like the others: it trains nothing and its laps are the demonstrations'. No Hydra here:
 the app builds a :class:`Row` from the composed config (:func:`mpcil.config.build.build_row`).
 """
@@ -24,6 +25,8 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+
+from mpcil.experiment.records import call_with, rollout_frame
 
 __all__ = [
     "MAX_MPC_FAILURE_SHARE",
@@ -77,6 +80,8 @@ class Row:
             ``budget.ceiling_drivers``); None
             (the default) or demonstrations that cannot drive other laps (``demos=file``):
             none.
+        heldout: the held-out road the trained policy is also evaluated on
+            (:class:`mpcil.experiment.heldout.HeldOut`; metrics ``heldout/*``), or None.
     """
 
     name: str
@@ -93,20 +98,7 @@ class Row:
     track: Any = None
     max_mpc_failure_share: float | None = MAX_MPC_FAILURE_SHARE
     ceiling: Mapping[str, int] | None = None
-
-
-def call_with(factory: Callable[..., Any], **available: Any) -> Any:
-    """Call ``factory`` with the arguments of ``available`` its signature names (``**kwargs``
-    does not count: those go to e.g. the MPC layer)."""
-    import functools
-    import inspect
-
-    fn = factory.func if isinstance(factory, functools.partial) else factory
-    params = inspect.signature(fn.__init__ if inspect.isclass(fn) else fn).parameters
-    named = {k for k, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
-    bound = getattr(factory, "keywords", {}) or {}
-    kwargs = {k: v for k, v in available.items() if k in named and k not in bound}
-    return factory(**kwargs)
+    heldout: Any = None
 
 
 # --------------------------------------------------------------------------- recorder
@@ -177,7 +169,9 @@ def run_row(
     of the demonstrations, driven for one closed-loop lap from s0 = 0 on the plant (a policy
     that replays the demonstrations, the Human row, returns their laps instead), and scored by
     every registered metric (the ``diag/`` diagnostics also see the trained policy, the
-    held-out OL windows and the training record: docs/metrics.md).
+    held-out OL windows and the training record: docs/metrics.md). With ``row.heldout`` the
+    trained policy and the human are then driven on the held-out road too, its metrics under
+    ``heldout/`` (:mod:`mpcil.experiment.heldout`).
 
     Args:
         row: the row's objects.
@@ -259,6 +253,14 @@ def run_row(
         _record(tracker, result, ctx, prepared)
         result.run_id = tracker.run_id
     check_mpc_failures(row, rollouts, _training_solves(policy) if row.stages else None)
+    if row.heldout is not None:  # after the row's own metrics: they do not depend on it
+        from mpcil.experiment import heldout as heldout_mod
+
+        held = heldout_mod.evaluate(row, policy)
+        result.metrics.update(held.metrics)
+        result.seconds["heldout"] = held.seconds
+        if tracker is not None:
+            heldout_mod.record(tracker, held, row.name)
     return result
 
 
@@ -342,20 +344,6 @@ def check_mpc_failures(
 
 
 # --------------------------------------------------------------------------- artifacts
-def _rollout_frame(rollouts: list[Any]) -> Any:
-    import pandas as pd
-
-    frames = []
-    for i, traj in enumerate(rollouts):
-        cols = traj.to_dict()
-        frame = pd.DataFrame(cols)
-        frame.insert(0, "lap", i)
-        frame["lane_width"] = traj.lane_width
-        frame["steering_ratio"] = traj.steering_ratio
-        frames.append(frame)
-    return pd.concat(frames, ignore_index=True)
-
-
 def _provenance() -> dict[str, Any]:
     from mpcil.tracking import git_info, library_versions
     from mpcil.tracking.numerics import numeric_environment
@@ -445,7 +433,7 @@ def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) 
     plt.close(fig)
     with tempfile.TemporaryDirectory(prefix="mpcil-") as tmp:
         roll = Path(tmp) / "rollout.csv"
-        _rollout_frame(result.rollouts).to_csv(roll, index=False, float_format="%.17g")
+        rollout_frame(result.rollouts).to_csv(roll, index=False, float_format="%.17g")
         tracker.log_file(roll)
         if ctx.ol is not None:  # what mpcil.recompute needs for the OL metrics
             olf = Path(tmp) / "ol_predictions.csv"
