@@ -435,7 +435,7 @@ def ray_cluster(python: str, env: dict[str, str], log_dir: Path) -> Iterator[Ray
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGTERM)
             try:
-                p.wait(30)
+                p.wait(5)  # a throw-away cluster: a short grace, then its whole group
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait(30)

@@ -210,6 +210,10 @@ def test_a_slurm_sweep_tracks_its_jobs_and_artifacts_through_the_server(slurm_sw
     frame = _table(sys.executable, s["url"], "slurm", s["cwd"], s["env"])
     assert list(frame["row"]) == ["row1_nn_bc"] and list(frame["n_seeds"]) == [3], frame
     assert re.search(r"FINISHED: 3 finished \(0 reused\), 0 failed, 0 killed", s["stdout"])
+    rows = [ln for ln in s["stdout"].splitlines() if ln.startswith("mpcil: [job ")]
+    assert len(rows) == 3 and all(  # the recap: one line per job with its row and summary
+        "r1 NN BC δ: FINISHED run " in ln and "cl_likelihood=" in ln for ln in rows
+    ), s["stdout"][-3000:]
 
 
 def test_a_requeued_slurm_job_resumes_and_is_counted_once(slurm_sweep, slurm):

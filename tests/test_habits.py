@@ -196,3 +196,17 @@ def test_the_reference_check_sees_each_kind() -> None:
     }
     for line, hits in samples.items():
         assert len(_unfollowable("x.md", line)) == hits, line
+
+
+DOCSTRING_SHARE_FLOOR = 0.50
+"""The share of public definitions with a Google-style docstring may only rise (measured: 479 of
+955 when this floor was set; the aim is 90 %). Raise the floor as docstrings are added."""
+
+
+def test_the_share_of_google_style_docstrings_does_not_fall() -> None:
+    defs = definitions(ROOT / "mpcil")
+    share = sum(not d.missing for d in defs) / len(defs)
+    assert share >= DOCSTRING_SHARE_FLOOR, (
+        f"{share:.1%} of {len(defs)} public definitions have a Google-style docstring, below the "
+        f"floor {DOCSTRING_SHARE_FLOOR:.0%}: python tests/docstring_coverage.py --missing mpcil"
+    )

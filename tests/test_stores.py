@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from _services import SLURM_BINARIES, missing, postgres_problem
 from _services import postgres as start_postgres
-from _services import postgres_problem
 
 from mpcil.table import main as table_main
 from mpcil.tracking import TAG_KIND, TAG_PARENT, TAG_ROW, Tracker
@@ -178,6 +178,11 @@ def test_submitit_local_sweep_links_children_and_prints_each_rows_summary(
     python, python_env, workdir, mlflow_uri
 ):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    if not missing(SLURM_BINARIES):
+        pytest.skip(
+            "the same launcher plugin's real-scheduler sweep (submitit_slurm) runs in "
+            "test_cluster.py with these checks; submitit_local is tested where SLURM is absent"
+        )
     sweep = _sweep(
         python,
         python_env,
