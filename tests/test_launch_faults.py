@@ -215,7 +215,7 @@ def test_a_store_fault_during_a_run_is_one_line_with_the_traceback_kept(
 )
 def test_store_fault_names_sqlites_errors_in_one_line(message: str, what: str) -> None:
     assert store_fault(_sqlite_error(message), "sqlite:////s/mlflow.db") == (
-        f"tracking.uri=sqlite:////s/mlflow.db: {what} ({message}); {tracking._STORE_ACCEPTED}"
+        f"tracking.uri=sqlite:////s/mlflow.db: {what} ({message}); {tracking.faults._STORE_ACCEPTED}"
     )
 
 
@@ -224,7 +224,7 @@ def test_store_fault_names_os_errors_and_leaves_others_alone() -> None:
     full.filename = "/store/mlartifacts/x/table.png"
     assert store_fault(full, "sqlite:////store/mlflow.db") == (
         "tracking.uri=sqlite:////store/mlflow.db: the disk holding the store is full (No space "
-        "left on device: /store/mlartifacts/x/table.png); " + tracking._STORE_ACCEPTED
+        "left on device: /store/mlartifacts/x/table.png); " + tracking.faults._STORE_ACCEPTED
     )
     assert store_fault(OSError(30, "Read-only file system")).startswith(
         "the store is on a read-only file system (Read-only file system); accepted: "
