@@ -5,13 +5,20 @@ figures are :mod:`mpcil.report.curves`; ``python -m mpcil.curves`` draws stored 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Protocol
 
 import lightning.pytorch.loggers as pl_loggers
 
-from mpcil.tracking import TrackedRun
+__all__ = ["CurveLogger", "MetricSink"]
 
-__all__ = ["CurveLogger"]
+
+class MetricSink(Protocol):
+    """What the logger writes to: a run with an id that takes metrics by step
+    (:class:`mpcil.tracking.TrackedRun`, or any recorder of a row)."""
+
+    run_id: str
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None: ...
 
 
 class CurveLogger(pl_loggers.Logger):
@@ -25,7 +32,7 @@ class CurveLogger(pl_loggers.Logger):
     with ``prefix`` (``train/sl/train_loss``), so that curves sit apart from Table 1's metrics.
     """
 
-    def __init__(self, run: TrackedRun, prefix: str = "train/") -> None:
+    def __init__(self, run: MetricSink, prefix: str = "train/") -> None:
         super().__init__()
         self.run = run
         self.prefix = prefix
