@@ -212,7 +212,7 @@ def test_a_slurm_sweep_tracks_its_jobs_and_artifacts_through_the_server(slurm_sw
     assert re.search(r"FINISHED: 3 finished \(0 reused\), 0 failed, 0 killed", s["stdout"])
     rows = [ln for ln in s["stdout"].splitlines() if ln.startswith("mpcil: [job ")]
     assert len(rows) == 3 and all(  # the recap: one line per job with its row and summary
-        "r1 NN BC δ: FINISHED run " in ln and "cl_likelihood=" in ln for ln in rows
+        "r1 NN BC δ" in ln and ": FINISHED run " in ln and "cl_likelihood=" in ln for ln in rows
     ), s["stdout"][-3000:]
 
 

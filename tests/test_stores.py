@@ -144,6 +144,11 @@ def mlflow_server(tmp_path: Path, _empty_mlflow_db: Path):
         log.close()
 
 
+@pytest.mark.skipif(
+    not missing(SLURM_BINARIES),
+    reason="test_cluster.py's sweep runs against a real mlflow server (PostgreSQL, proxied "
+    "artifacts) and reads its CSV table; this one runs where SLURM is absent",
+)
 def test_a_sweep_against_a_real_mlflow_server_and_a_csv_table_pandas_reads(
     python, python_env, workdir, mlflow_server, capsys
 ):
@@ -174,15 +179,15 @@ def test_a_sweep_against_a_real_mlflow_server_and_a_csv_table_pandas_reads(
         assert "budget=smoke" in err  # which group the table shows
 
 
+@pytest.mark.skipif(
+    not missing(SLURM_BINARIES),
+    reason="the same launcher plugin's real-scheduler sweep (submitit_slurm) runs in "
+    "test_cluster.py with these checks; submitit_local is tested where SLURM is absent",
+)
 def test_submitit_local_sweep_links_children_and_prints_each_rows_summary(
     python, python_env, workdir, mlflow_uri
 ):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
-    if not missing(SLURM_BINARIES):
-        pytest.skip(
-            "the same launcher plugin's real-scheduler sweep (submitit_slurm) runs in "
-            "test_cluster.py with these checks; submitit_local is tested where SLURM is absent"
-        )
     sweep = _sweep(
         python,
         python_env,
