@@ -105,7 +105,7 @@ def _context(
     if WEIGHTS_FILE in names:  # the trained policy, for the diagnostics that read it
         import torch
 
-        from mpcil.experiment.pipeline import call_with
+        from mpcil.experiment.records import call_with
 
         factory = instantiate(config["policy"], _convert_="all", _partial_=True)
         policy = call_with(factory, track=track, demos=demos)

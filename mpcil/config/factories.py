@@ -30,7 +30,7 @@ from mpcil.config.check import (
     raise_first,
 )
 from mpcil.config.preflight import compose_job
-from mpcil.experiment.pipeline import call_with
+from mpcil.experiment.records import call_with
 
 if TYPE_CHECKING:
     from mpcil.core.track import Track
