@@ -5,6 +5,11 @@ Each is a context manager that starts its daemons at free ports with their state
 temp directory, waits until they answer, yields what a client needs, and stops them by their
 PIDs (never by name). :class:`Daemons` keeps the logs so a failing test can print their tails.
 Without the binaries the caller skips with the reason (:func:`missing`).
+
+Run as a script, it holds a SLURM cluster for a study outside the tests (docs/tracking.md,
+"A local SLURM cluster") until Ctrl-C or SIGTERM::
+
+    python tests/_services.py slurm /tmp/mpcil-slurm --max-time 180
 """
 
 from __future__ import annotations
@@ -266,7 +271,7 @@ class Slurm:
 
 
 @contextlib.contextmanager
-def slurm_cluster(root: Path, partition: str = "debug") -> Iterator[Slurm]:
+def slurm_cluster(root: Path, partition: str = "debug", max_time_min: int = 60) -> Iterator[Slurm]:
     """munged, slurmctld and slurmd on 127.0.0.1 (node ``localhost`` with this machine's CPUs
     and memory, one partition), state and logs in a temp dir; stopped by their PIDs.
 
@@ -316,7 +321,7 @@ JobRequeue=1
 KillWait=10
 MailProg=/bin/true
 NodeName=localhost NodeAddr=127.0.0.1 CPUs={cpus} RealMemory={memory} State=UNKNOWN
-PartitionName={partition} Nodes=localhost Default=YES MaxTime=60 State=UP
+PartitionName={partition} Nodes=localhost Default=YES MaxTime={max_time_min} State=UP
 """
     )
     daemons.logs = {n: root / f"{n}.log" for n in ("munged", "slurmctld", "slurmd")}
@@ -440,3 +445,41 @@ def ray_cluster(python: str, env: dict[str, str], log_dir: Path) -> Iterator[Ray
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait(30)
         shutil.rmtree(temp, ignore_errors=True)
+
+
+# --------------------------------------------------------------------------- script
+def main(argv: list[str] | None = None) -> int:
+    """``python tests/_services.py slurm ROOT [--partition P] [--max-time MIN]``: start the
+    single-node cluster, print the ``SLURM_CONF`` its clients need, hold it until SIGINT or
+    SIGTERM, then stop its daemons by their PIDs."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python tests/_services.py", description=main.__doc__)
+    parser.add_argument("service", choices=["slurm"])
+    parser.add_argument("root", type=Path, help="a new directory for its state and logs")
+    parser.add_argument("--partition", default="debug")
+    parser.add_argument("--max-time", type=int, default=60, help="the partition's limit (min)")
+    args = parser.parse_args(argv)
+    absent = missing(SLURM_BINARIES)
+    if absent:
+        print(f"error: SLURM not installed ({', '.join(absent)} missing)", file=sys.stderr)
+        return 1
+    if args.root.exists() and any(args.root.iterdir()):
+        print(f"error: {args.root} is not empty; give a new directory", file=sys.stderr)
+        return 1
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    with slurm_cluster(args.root.resolve(), args.partition, args.max_time) as cluster:
+        print(f"export SLURM_CONF={cluster.conf}", flush=True)
+        print(
+            f"partition {args.partition} (MaxTime {args.max_time} min); Ctrl-C stops it", flush=True
+        )
+        try:
+            while True:
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -100,6 +100,10 @@ def _live_row_run(tracker: Tracker, seed: str) -> object | None:
     return None
 
 
+def _status(tracker: Tracker, run_id: str) -> str:
+    return str(tracker.client.get_run(run_id).info.status)
+
+
 def _slurm_job_of(pid: int) -> str:
     """The SLURM job id (``<array>_<task>``) of a job's process, from its environment."""
     env = dict(
@@ -111,10 +115,17 @@ def _slurm_job_of(pid: int) -> str:
 @pytest.fixture(scope="module")
 def slurm_sweep(slurm, server, tmp_path_factory, mpcil_cache):
     """The 3-job sweep through ``hydra/launcher=slurm``; the job of seed 1 is requeued once
-    its run is live (its training started: the run exists, with its heartbeat)."""
+    its run is live (its training started: the run exists, with its heartbeat).
+
+    The jobs hold inside training (tests/hooks/sitecustomize.py, ``sleep`` until a release
+    file exists) until the requeued run has ended KILLED: a smoke job trains in under a second,
+    and would otherwise finish before SLURM's SIGTERM reaches it."""
     url = server[0]
     cwd = tmp_path_factory.mktemp("slurm-sweep")
+    release = cwd / "release"
     env = _env(slurm.env, mpcil_cache)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "tests" / "hooks"), env["PYTHONPATH"]])
+    env.update(MPCIL_TEST_FIT="sleep:300", MPCIL_TEST_FIT_RELEASE=str(release))
     start = time.monotonic()
     proc = _launch(
         sys.executable,
@@ -143,8 +154,13 @@ def slurm_sweep(slurm, server, tmp_path_factory, mpcil_cache):
             out = slurm.run("scontrol", "requeue", job)
             assert out.returncode == 0, out.stderr + slurm.daemons.tails()
             requeued.update(job=job, run_id=run.info.run_id)
+            ended = time.monotonic() + 120  # until SIGTERM has ended the held run
+            while time.monotonic() < ended and _status(tracker, run.info.run_id) == "RUNNING":
+                time.sleep(0.3)
+        release.touch()  # the held jobs go on; the requeued one trains without holding
         stdout, stderr = proc.communicate(timeout=max(1, deadline - time.monotonic()))
     except BaseException:
+        release.touch()
         proc.kill()
         proc.communicate()
         raise

@@ -12,6 +12,8 @@ The sweep tests put this directory on ``PYTHONPATH`` (see ``tests/conftest.py``,
 
 ``MPCIL_TEST_FIT_MARK=<path>``: a file the hook creates when it starts sleeping, so a test
 acts as soon as the jobs are inside the sleep instead of after a guessed delay.
+``MPCIL_TEST_FIT_RELEASE=<path>``: the sleep ends as soon as this file exists (and is skipped
+when it exists already), so a test holds jobs RUNNING exactly until it has acted on them.
 """
 
 import os
@@ -27,12 +29,17 @@ if _SPEC:
     _real_fit = _algos.fit
     _parts = _SPEC.split(":")
     _MARK = os.environ.get("MPCIL_TEST_FIT_MARK")
+    _RELEASE = os.environ.get("MPCIL_TEST_FIT_RELEASE")
 
     def _sleep(seconds: float) -> None:
         if _MARK:
             with open(_MARK, "a") as mark:
                 mark.write(f"{os.getpid()}\n")
-        time.sleep(seconds)
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            if _RELEASE and os.path.exists(_RELEASE):
+                return
+            time.sleep(min(0.2, max(0.0, end - time.monotonic())))
 
     def _fit(policy, *args, **kwargs):
         if _parts[0] == "fail" and getattr(policy, "kind", None) == _parts[1]:
