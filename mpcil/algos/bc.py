@@ -8,10 +8,13 @@ same predictions on the held-out batch give the OL error metric (:func:`ol_predi
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from mpcil.policies.base import Policy
 
 
 class BehaviouralCloning:
@@ -20,7 +23,7 @@ class BehaviouralCloning:
     name = "bc"
     data = "ol"
 
-    def loss(self, policy: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def loss(self, policy: Policy, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Mean squared action error ``(pi(s*_t) - a*_t)^2`` over the steps of OL windows (BC, paper
         sec. 4.5).
 
@@ -37,7 +40,7 @@ class BehaviouralCloning:
 
 
 @torch.no_grad()
-def ol_predictions(policy: Any, datamodule: Any) -> tuple[np.ndarray, np.ndarray]:
+def ol_predictions(policy: Policy, datamodule: Any) -> tuple[np.ndarray, np.ndarray]:
     """Policy actions ``pi(s*_t)`` and human actions ``a*_t`` on every step of the held-out OL
     windows (input of the ``ol_error`` metric, paper sec. 4.4).
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -35,6 +35,9 @@ from torch.utils.data import DataLoader
 from mpcil.algos.bc import BehaviouralCloning
 from mpcil.core.vehicle import DT
 from mpcil.plants.base import Plant
+
+if TYPE_CHECKING:
+    from mpcil.policies.base import Policy
 
 RNG_STREAM = 9
 """Second seed word of DAgger's generator (window draws, mixture), beside the training seed."""
@@ -69,7 +72,7 @@ class Labelled:
 
 @torch.no_grad()
 def labelled_rollout(
-    policy: Any,
+    policy: Policy,
     plant: Plant,
     driver: Any,
     obs0: np.ndarray,
@@ -312,7 +315,7 @@ class DAgger:
         """``beta_i`` of iteration ``i >= 1``."""
         return self.beta0 * self.beta_decay ** (iteration - 1)
 
-    def loss(self, policy: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def loss(self, policy: Policy, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return self._bc.loss(policy, batch)
 
     def labeller(self, plant: Plant, laps: list[Any]) -> Any:
@@ -338,7 +341,7 @@ class DAgger:
     # ------------------------------------------------------------------ the stage
     def run(
         self,
-        policy: Any,
+        policy: Policy,
         datamodule: Any,
         logger: Any = None,
         progress: bool = True,
@@ -460,7 +463,7 @@ class DAgger:
 
 
 @torch.no_grad()
-def _label_gap(policy: Any, states: np.ndarray, labels: np.ndarray) -> float:
+def _label_gap(policy: Policy, states: np.ndarray, labels: np.ndarray) -> float:
     """Mean |pi(s) - a_human(s)| on the newly labelled states (before retraining on them): the
     learner's error on its own state distribution, which DAgger drives down."""
     if states.shape[0] == 0:

@@ -11,7 +11,7 @@ visited ``(s_t, a_t)`` (:func:`mpcil.sim.rollout.differentiable_rollout`).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -20,6 +20,9 @@ from mpcil.core.model import MPCModel
 from mpcil.core.vehicle import VehicleParams
 from mpcil.plants.base import Plant
 from mpcil.sim.rollout import differentiable_rollout
+
+if TYPE_CHECKING:
+    from mpcil.policies.base import Policy
 
 D = 3  # column of d in the canonical state
 
@@ -48,7 +51,7 @@ class StateCloning:
         if plant is not None:
             self.bind(plant)
 
-    def _model(self, policy: Any) -> MPCModel | None:
+    def _model(self, policy: Policy) -> MPCModel | None:
         """f for the backward pass of a policy without an MPC (None: the policy's own MPC)."""
         if getattr(policy, "mpc", None) is not None:
             return None
@@ -81,7 +84,7 @@ class StateCloning:
         self.plant = plant
         return self
 
-    def loss(self, policy: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def loss(self, policy: Policy, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The SC loss of paper sec. 3.4 on CL windows, differentiable by BPTT with the model's
         Jacobians (eq:bptt, :func:`mpcil.sim.rollout.differentiable_rollout`).
 

@@ -9,9 +9,12 @@ writes the loss; steps whose ``t + N`` lies past the end of the lap are left out
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import torch
+
+if TYPE_CHECKING:
+    from mpcil.policies.base import Policy
 
 
 class SupervisedLearning:
@@ -34,7 +37,7 @@ class SupervisedLearning:
             raise ValueError("SL weight_d and weight_phi are both 0: nothing would be learned")
         self.weights = (float(weight_d), float(weight_phi))
 
-    def loss(self, policy: Any, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def loss(self, policy: Policy, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The weighted squared setpoint error to the human pose N steps ahead (module docstring).
 
         Args:

@@ -16,7 +16,7 @@ import warnings
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from datetime import timedelta
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import lightning as L
 from lightning.pytorch.callbacks import EarlyStopping
@@ -25,6 +25,9 @@ from mpcil.algos.bc import BehaviouralCloning
 from mpcil.algos.dagger import DAgger
 from mpcil.algos.sc import StateCloning, same_road
 from mpcil.algos.sl import SupervisedLearning
+
+if TYPE_CHECKING:
+    from mpcil.policies.base import Policy
 
 ALGOS: dict[str, tuple[str, ...]] = {
     "none": (),
@@ -354,7 +357,7 @@ def check_label(label: str, objective: Any) -> None:
 
 def make_datamodule(
     demos: Any,
-    policy: Any,
+    policy: Policy,
     budget: Budget | None = None,
     seed: int = 0,
     windows: Mapping[str, float] | None = None,
@@ -398,7 +401,7 @@ def _objective(stage: Stage, plant: Any) -> Any:
     return objective
 
 
-def _check(policy: Any, stages: list[Stage], datamodule: Any, plant: Any) -> None:
+def _check(policy: Policy, stages: list[Stage], datamodule: Any, plant: Any) -> None:
     if not stages:
         return
     if not any(True for _ in policy.parameters()):
@@ -491,7 +494,7 @@ class _RestoreBest(L.Callback):
             self.best, self.best_epoch = value, int(trainer.current_epoch)
             self.state = copy.deepcopy(pl_module.state_dict())
 
-    def restore(self, policy: Any) -> dict[str, Any]:
+    def restore(self, policy: Policy) -> dict[str, Any]:
         if self.state is None:
             return {}
         policy.load_state_dict(self.state)
@@ -539,7 +542,7 @@ def _quiet_lightning():
 
 
 def _fit_one(
-    policy: Any,
+    policy: Policy,
     name: str,
     epochs: int,
     max_batches: int | None,
@@ -560,7 +563,7 @@ def _fit_one(
 
 
 def fit(
-    policy: Any,
+    policy: Policy,
     stages: list[Stage],
     datamodule: Any,
     plant: Any = None,
@@ -688,7 +691,7 @@ def fit(
     }
 
 
-def _theta_names(policy: Any) -> list[str]:
+def _theta_names(policy: Policy) -> list[str]:
     """Names of the flattened ``mpc_parameters()``: the learned scalars' when they match one to
     one (the MPC's theta names, NN-MPC's log_W_u), else ``theta_0, theta_1, ...``."""
     n = sum(p.numel() for p in policy.mpc_parameters())

@@ -21,9 +21,12 @@ import argparse
 import statistics
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from mpcil.policies.base import Policy
 
 ROLLOUT_CASES = (  # (policy, action, d_la, Table 1 rows)
     ("nn", "delta", 30.0, "1, 7"),
@@ -90,7 +93,7 @@ class RolloutTiming:
     """One (policy, batch) case, timed one repeat at a time."""
 
     def __init__(
-        self, policy: Any, plant: Any, obs0: np.ndarray, n_steps: int, clock: SolveClock | None
+        self, policy: Policy, plant: Any, obs0: np.ndarray, n_steps: int, clock: SolveClock | None
     ) -> None:
         import torch
 
@@ -178,7 +181,7 @@ class RolloutTiming:
         }
 
 
-def step_path(policy: Any, batch: int) -> str:
+def step_path(policy: Policy, batch: int) -> str:
     """What runs the forward loop's step of ``policy`` at ``batch`` in SC's rollout: the
     ``path`` of the step its ``numpy_step`` hook gives (for the built-in policies: C features
     and network, the path of record wherever a C compiler is), or ``torch`` (the policy called

@@ -22,11 +22,15 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from mpcil.experiment.records import call_with, rollout_frame
+
+if TYPE_CHECKING:
+    from mpcil.core.trajectory import Trajectory
+    from mpcil.policies.base import Policy
 
 __all__ = [
     "MAX_MPC_FAILURE_SHARE",
@@ -132,8 +136,8 @@ class RowResult:
 
     row: Row
     metrics: dict[str, float]
-    rollouts: list[Any]
-    policy: Any = None
+    rollouts: list[Trajectory]
+    policy: Policy | None = None
     training: dict[str, Any] | None = None
     run_id: str | None = None
     seconds: dict[str, float] = field(default_factory=dict)
@@ -293,13 +297,13 @@ def ceiling_metrics(
     )
 
 
-def _training_solves(policy: Any) -> tuple[int, int] | None:
+def _training_solves(policy: Policy) -> tuple[int, int] | None:
     count = getattr(policy, "training_mpc_solves", None)
     return count() if callable(count) else None
 
 
 def check_mpc_failures(
-    row: Row, rollouts: list[Any], training: tuple[int, int] | None = None
+    row: Row, rollouts: list[Trajectory], training: tuple[int, int] | None = None
 ) -> None:
     """Refuse a row whose MPC solves failed too often, in training or in closed loop.
 

@@ -5,12 +5,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mpcil.core.trajectory import Trajectory
 from mpcil.metrics.likelihood import HumanLateralModel
+
+if TYPE_CHECKING:
+    from mpcil.policies.base import Policy
 
 __all__ = ["MetricContext"]
 
@@ -44,7 +47,7 @@ class MetricContext:
         ol: tuple[Any, Any] | None = None,
         human_model: HumanLateralModel | None = None,
         *,
-        policy: Any = None,
+        policy: Policy | None = None,
         ol_batch: Mapping[str, Any] | None = None,
         training: Mapping[str, Any] | None = None,
     ) -> None:

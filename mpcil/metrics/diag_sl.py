@@ -16,14 +16,18 @@ without the held-out OL windows (a run rebuilt from artifacts by ``mpcil.recompu
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Iterable, Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
+from mpcil.core.trajectory import Trajectory
 from mpcil.metrics.context import MetricContext
 from mpcil.metrics.registry import register
+
+if TYPE_CHECKING:
+    from mpcil.policies.base import Policy
 
 __all__ = ["r2_score", "SetpointData", "setpoint_data", "setpoint_gain", "rollout_states"]
 
@@ -59,7 +63,7 @@ class SetpointData:
         d_column: column of d in ``states``.
     """
 
-    def __init__(self, policy: Any, ol_batch: Mapping[str, Any]) -> None:
+    def __init__(self, policy: Policy, ol_batch: Mapping[str, Any]) -> None:
         states = torch.as_tensor(ol_batch["states"])
         nx = states.shape[-1]
         valid = torch.as_tensor(ol_batch["pose_valid"]).reshape(-1).bool()
@@ -88,7 +92,7 @@ def setpoint_data(ctx: MetricContext) -> SetpointData | None:
     return cached
 
 
-def setpoint_gain(policy: Any, states: torch.Tensor, column: int) -> float:
+def setpoint_gain(policy: Policy, states: torch.Tensor, column: int) -> float:
     """Mean over ``states`` (n, nx) of ``d(d_bar)/d(s[:, column])`` by autograd.
 
     Each sample's setpoint depends on its own state only, so one backward pass of the sum
@@ -133,13 +137,13 @@ def sl_r2_phi_copy(ctx: MetricContext) -> float:
 def sl_gain_d(ctx: MetricContext) -> float:
     """Mean gain d(d_bar)/d(d) of the setpoint network (autograd); ~1: it copies its input."""
     data = setpoint_data(ctx)
-    if data is None:
+    if data is None or ctx.policy is None:
         return NAN
     gain = setpoint_gain(ctx.policy, data.states, data.d_column)
     return gain if math.isfinite(gain) else NAN
 
 
-def rollout_states(policy: Any, rollouts: Any) -> torch.Tensor:
+def rollout_states(policy: Policy, rollouts: Iterable[Trajectory]) -> torch.Tensor:
     """The finite states ``(n, nx)`` of the closed-loop ``rollouts`` in the policy's columns.
 
     Args:

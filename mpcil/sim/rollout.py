@@ -40,10 +40,11 @@ from mpcil.mpc.recorded import RecordedMPC
 from mpcil.plants.base import OBS_NAMES, Plant
 
 if TYPE_CHECKING:
+    from mpcil.policies.base import Policy
     from mpcil.policies.fast_step import NumpyStep
 
 
-def row_laps(policy: Any, plant: Plant, progress: bool = False) -> list[Trajectory]:
+def row_laps(policy: Policy, plant: Plant, progress: bool = False) -> list[Trajectory]:
     """A row's closed-loop data (paper sec. 4.4): the policy's own laps if it brings them
     (:meth:`mpcil.policies.Policy.own_laps`, the Human row), else one lap on ``plant`` from the
     centreline, ``s0 = 0``.
@@ -84,7 +85,7 @@ def _as_obs(s0: Any, n_batch: int | None = None) -> np.ndarray:
 
 @torch.no_grad()
 def simulate(
-    policy: Any, plant: Plant, s0: Any = None, n_steps: int | None = None, progress: bool = False
+    policy: Policy, plant: Plant, s0: Any = None, n_steps: int | None = None, progress: bool = False
 ) -> dict[str, np.ndarray]:
     """Run ``policy`` on ``plant`` from ``s0`` (B, 5 or 6) for ``n_steps`` steps.
 
@@ -126,7 +127,7 @@ def simulate(
 
 
 def closed_loop(
-    policy: Any,
+    policy: Policy,
     plant: Plant,
     track: Track | None = None,
     s0: Any = None,
@@ -261,7 +262,7 @@ class _Recording:
 
     def __init__(
         self,
-        policy: Any,
+        policy: Policy,
         plant: Plant,
         model: MPCModel,
         obs0: np.ndarray,
@@ -282,7 +283,7 @@ class _Recording:
             yield
             return
         layer = self.policy.mpc
-        self.policy.mpc = self.mpc
+        setattr(self.policy, "mpc", self.mpc)  # the recorder stands in for the layer it wraps
         try:
             yield
         finally:
@@ -348,7 +349,7 @@ class _Recording:
         return list(grads)
 
 
-def numpy_step(policy: Any, batch: int, mpc: RecordedMPC | None) -> NumpyStep | None:
+def numpy_step(policy: Policy, batch: int, mpc: RecordedMPC | None) -> NumpyStep | None:
     """The policy's numpy step for the recorded forward loop: what its ``numpy_step`` hook
     returns (:meth:`mpcil.policies.Policy.numpy_step`), or None for a policy without the hook
     (the loop then calls ``policy``). The rollout knows no policy class; the built-in policies
@@ -367,7 +368,7 @@ def numpy_step(policy: Any, batch: int, mpc: RecordedMPC | None) -> NumpyStep | 
 
 
 def differentiable_rollout(
-    policy: Any, plant: Plant, obs0: Any, n_steps: int, model: MPCModel | None = None
+    policy: Policy, plant: Plant, obs0: Any, n_steps: int, model: MPCModel | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Roll ``policy`` out on ``plant`` from observations ``obs0`` (B, 6) for ``n_steps``.
 
@@ -383,7 +384,7 @@ def differentiable_rollout(
     if model is None:
         model = _model_for(policy, plant)
     dtype = next((p.dtype for p in policy.parameters()), torch.float64)
-    params = [p for p in policy.parameters() if p.requires_grad]
+    params: list[torch.Tensor] = [p for p in policy.parameters() if p.requires_grad]
     differentiate = torch.is_grad_enabled() and bool(params)
     run = _Recording(policy, plant, model, obs0, int(n_steps), params, dtype, differentiate)
     if differentiate:
@@ -394,7 +395,7 @@ def differentiable_rollout(
     return states, torch.as_tensor(run.sim.valid)
 
 
-def _model_for(policy: Any, plant: Plant) -> MPCModel:
+def _model_for(policy: Policy, plant: Plant) -> MPCModel:
     """The MPC model f used for the backward pass: the policy's own when it has an MPC, else
     the nominal model on the plant's road (built once and kept on the policy)."""
     mpc = getattr(policy, "mpc", None)
@@ -403,5 +404,5 @@ def _model_for(policy: Any, plant: Plant) -> MPCModel:
     model = getattr(policy, "_backward_model", None)
     if model is None or model.track is not plant.track or model.v_x != plant.v_x:
         model = MPCModel(plant.track, policy.action, v_x=plant.v_x)
-        policy._backward_model = model
+        setattr(policy, "_backward_model", model)  # kept on the policy, not its state_dict
     return model
