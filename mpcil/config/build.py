@@ -244,7 +244,7 @@ def lap_seconds() -> float:
 
 
 # --------------------------------------------------------------------------- reading the config
-def _container(cfg: Any, resolve: bool = True) -> dict[str, Any]:
+def _container(cfg: DictConfig | Mapping[str, Any], resolve: bool = True) -> dict[str, Any]:
     """``cfg`` as plain dicts and lists, without the ``hydra`` node (whose interpolations only
     resolve inside a running app)."""
     if isinstance(cfg, DictConfig):
@@ -257,7 +257,7 @@ def _container(cfg: Any, resolve: bool = True) -> dict[str, Any]:
     return out
 
 
-def choices_of(cfg: Any) -> dict[str, str]:
+def choices_of(cfg: DictConfig | Mapping[str, Any]) -> dict[str, str]:
     """The group choices of a composed config (``policy: nnmpc``, ...).
 
     From ``cfg.hydra.runtime.choices`` (compose with ``return_hydra_config=True``), else from
@@ -320,7 +320,7 @@ def road_name(node: Any) -> str:
     return str(node.get("_target_", "custom")).rsplit(".", 1)[-1]
 
 
-def row_label(cfg: Any, choices: Mapping[str, str] | None = None) -> str:
+def row_label(cfg: DictConfig, choices: Mapping[str, str] | None = None) -> str:
     """``cfg.row``, or one derived from the choices (e.g. ``nnmpc_sl_delta_rate_d30``)."""
     if cfg.get("row"):
         return str(cfg.row)
@@ -351,7 +351,7 @@ def _leaves(raw: Any, res: Any, prefix: str) -> Iterator[tuple[str, Any]]:
         yield prefix, res
 
 
-def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, Any]:
+def row_params(cfg: DictConfig, choices: Mapping[str, str] | None = None) -> dict[str, Any]:
     """The run's MLflow params: the table axes plus every config value under its dotted key.
 
     The axes: ``row, policy, algo, action, d_la, plant, backend, seed, budget, demos,
@@ -403,7 +403,7 @@ def row_params(cfg: Any, choices: Mapping[str, str] | None = None) -> dict[str, 
 
 
 # --------------------------------------------------------------------------- validation
-def _policy_class(cfg: Any) -> Any:
+def _policy_class(cfg: DictConfig) -> Any:
     try:
         return locate(str(cfg.policy._target_))
     except Exception:  # noqa: BLE001 - reported by check_targets
@@ -474,7 +474,7 @@ def _instantiate(node: Any, where: str, _partial_: bool = False, **objects: Any)
         raise ConfigError(f"{where}: {cause}") from None
 
 
-def _stage_objectives(cfg: Any) -> dict[str, Any]:
+def _stage_objectives(cfg: DictConfig) -> dict[str, Any]:
     stages = cfg.algo.get("stages") or {}
     if not isinstance(stages, Mapping):
         raise ConfigError(
@@ -504,7 +504,7 @@ def _window_counts(lengths: list[int], seconds: float, overlap: float, closed_lo
     return sum((n - length) // stride + 1 for n in lengths if n >= length)
 
 
-def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
+def validate(cfg: DictConfig, base_dir: str | os.PathLike | None = None) -> None:
     """Check a composed config; raise :class:`ConfigError` (one line) on the first problem.
 
     Nothing is trained, solved or recorded: constructors are checked by signature, the cheap
@@ -514,7 +514,9 @@ def validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> None:
     _validate(cfg, base_dir)
 
 
-def _validate(cfg: Any, base_dir: str | os.PathLike | None = None) -> tuple[Any, tuple[Any, Any]]:
+def _validate(
+    cfg: DictConfig, base_dir: str | os.PathLike | None = None
+) -> tuple[Any, tuple[Any, Any]]:
     """:func:`validate`; returns the demonstration source it built, so that :func:`build_row`
     uses the same object (a file source reads its file once per run: the bytes the window
     check parsed are the ones fingerprinted and trained), and the roads
@@ -663,7 +665,7 @@ def build_road(node: Any, where: str) -> Any:
         raise ConfigError(f"{where}.{text}" if named else f"{where}: {text}") from None
 
 
-def lateral_limit(cfg: Any) -> float:
+def lateral_limit(cfg: DictConfig) -> float:
     """The largest lateral acceleration the car can drive (m/s^2): the tyres' peak friction
     ``mu * gravity`` of the plant node, or of the default Pacejka car for a plant without them.
 
@@ -735,7 +737,7 @@ def check_road(track: Any, where: str, node: Any, d_la: float, a_max: float) -> 
         )
 
 
-def check_roads(cfg: Any) -> tuple[Any, Any]:
+def check_roads(cfg: DictConfig) -> tuple[Any, Any]:
     """Build and check the training road ``track`` and the held-out road ``eval_track``.
 
     Args:
@@ -763,7 +765,7 @@ def check_roads(cfg: Any) -> tuple[Any, Any]:
     return track, heldout
 
 
-def check_findings(cfg: Any) -> None:
+def check_findings(cfg: DictConfig) -> None:
     """The ``findings`` node (the report's statistics, :class:`mpcil.report.findings_stats.StatsConfig`).
 
     Args:
@@ -789,7 +791,9 @@ def check_findings(cfg: Any) -> None:
         raise ConfigError(str(exc)) from None
 
 
-def _demos_source(cfg: Any, base_dir: str | os.PathLike | None, limits: Mapping[str, float]) -> Any:
+def _demos_source(
+    cfg: DictConfig, base_dir: str | os.PathLike | None, limits: Mapping[str, float]
+) -> Any:
     """The demonstration source of ``cfg`` (a file's path taken from ``base_dir``)."""
     if "path" not in cfg.demos:
         return _instantiate(cfg.demos, "demos", **_limit_objects(cfg.demos, "max_mb", limits))
@@ -801,7 +805,7 @@ def _demos_source(cfg: Any, base_dir: str | os.PathLike | None, limits: Mapping[
     )
 
 
-def resume_key(cfg: Any, base_dir: str | os.PathLike | None = None) -> str:
+def resume_key(cfg: DictConfig, base_dir: str | os.PathLike | None = None) -> str:
     """The job's resume key: :func:`mpcil.tracking.config_hash` of the resolved config and of
     what its demonstration source adds (a file's digest), as the job that trains computes it.
 
@@ -824,7 +828,7 @@ def resume_key(cfg: Any, base_dir: str | os.PathLike | None = None) -> str:
     return config_hash(_container(cfg), demos.fingerprint() or None)
 
 
-def validate_reused(cfg: Any) -> None:
+def validate_reused(cfg: DictConfig) -> None:
     """Check only the keys a resume hash leaves out (:data:`mpcil.tracking.HASH_EXCLUDE`).
 
     For a job whose hash has a FINISHED run, which is reused: every other key holds the values
@@ -852,7 +856,7 @@ def validate_reused(cfg: Any) -> None:
     check_experiment(cfg)
 
 
-def check_experiment(cfg: Any) -> None:
+def check_experiment(cfg: DictConfig | Mapping[str, Any]) -> None:
     """``tracking.experiment`` must be a name, not a path: a new experiment's artifacts go to
     ``<artifact root>/<name>`` (:func:`mpcil.tracking.check_experiment_name`).
 
@@ -865,7 +869,7 @@ def check_experiment(cfg: Any) -> None:
     from mpcil.tracking import TrackingError, check_experiment_name
 
     if not isinstance(cfg, DictConfig):
-        cfg = OmegaConf.create(cfg)
+        cfg = OmegaConf.create(dict(cfg))
     experiment = OmegaConf.select(cfg, "tracking.experiment", default=None)
     if experiment is None and "tracking" not in cfg:
         return  # a config without tracking (a library caller): nothing is recorded
@@ -875,7 +879,7 @@ def check_experiment(cfg: Any) -> None:
         raise ConfigError(str(exc)) from None
 
 
-def check_limits(cfg: Any) -> dict[str, float]:
+def check_limits(cfg: DictConfig) -> dict[str, float]:
     """The ``limits`` node's values (defaults for absent keys), each checked to be > 0.
 
     Args:
@@ -893,7 +897,7 @@ def check_limits(cfg: Any) -> dict[str, float]:
     return {"demos_file_mb": MAX_MB, "policy_params": MAX_PARAMS, **_given_limits(cfg)}
 
 
-def _given_limits(cfg: Any) -> dict[str, float]:
+def _given_limits(cfg: DictConfig | Mapping[str, Any]) -> dict[str, float]:
     """The values the config gives under ``limits``, checked (:func:`check_limits`)."""
     node = cfg.get("limits") if hasattr(cfg, "get") else None
     given = _container(node) if isinstance(node, DictConfig) else dict(node or {})
@@ -952,7 +956,7 @@ def _check_file_windows(demos: Any, windows: Mapping[str, float], track: Any) ->
             )
 
 
-def _logged_config(cfg: Any, demos_kwargs: Mapping[str, Any]) -> dict[str, Any]:
+def _logged_config(cfg: DictConfig, demos_kwargs: Mapping[str, Any]) -> dict[str, Any]:
     """The resolved config as logged (``config.yaml``): a file's path made absolute, so that
     ``python -m mpcil.recompute`` finds the demonstrations from anywhere."""
     out = _container(cfg)
@@ -979,7 +983,9 @@ def _policy_partial(node: Any, limits: Mapping[str, float]) -> functools.partial
 
 
 def build_row(
-    cfg: Any, base_dir: str | os.PathLike | None = None, choices: Mapping[str, str] | None = None
+    cfg: DictConfig,
+    base_dir: str | os.PathLike | None = None,
+    choices: Mapping[str, str] | None = None,
 ) -> Row:
     """Validate ``cfg`` and instantiate its row (the policy stays a factory: it is built
     after the demonstrations, which the Human row's policy needs)."""
@@ -1025,7 +1031,7 @@ def ceiling_of(budget: Any) -> dict[str, int]:
     }
 
 
-def _failure_share(cfg: Any) -> float | None:
+def _failure_share(cfg: DictConfig) -> float | None:
     """``tracking.max_mpc_failure_share`` (default 5 %; null: no limit)."""
     from mpcil.experiment.pipeline import MAX_MPC_FAILURE_SHARE
 

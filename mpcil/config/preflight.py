@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, cast
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
 from mpcil.config.check import ConfigError, did_you_mean
 
@@ -147,7 +147,7 @@ def prints_config(argv: Sequence[str]) -> bool:
     return bool(_flags(argv) & _CFG_FLAGS)
 
 
-def compose(overrides: Sequence[str], hydra_config: bool = True) -> Any:
+def compose(overrides: Sequence[str], hydra_config: bool = True) -> DictConfig:
     """Compose the app's config with ``overrides`` through Hydra's compose API."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
@@ -202,7 +202,7 @@ def _accepted_keys(overrides: Sequence[str], failing: str) -> str:
     return f"{close}; accepted keys of {parent or 'the config'}: {', '.join(keys)}"
 
 
-def compose_or_explain(overrides: Sequence[str]) -> Any:
+def compose_or_explain(overrides: Sequence[str]) -> DictConfig:
     """Compose, turning a composition error into a one-line :class:`ConfigError`."""
     try:
         return compose(overrides)
@@ -226,7 +226,7 @@ JOB_CACHE = 64
 """Compositions :func:`compose_job` keeps (the most recent)."""
 
 
-def compose_job(overrides: Sequence[str]) -> Any:
+def compose_job(overrides: Sequence[str]) -> DictConfig:
     """The config of one job, :func:`compose_or_explain` of ``overrides``, read-only: the one
     composition the preflight (every job of a sweep) and the findings
     (:func:`mpcil.findings.factor_changes`, a row with and without a factor) both use.
@@ -244,7 +244,7 @@ def compose_job(overrides: Sequence[str]) -> Any:
 
 
 @functools.lru_cache(maxsize=JOB_CACHE)
-def _compose_job(overrides: tuple[str, ...], in_app: bool) -> Any:
+def _compose_job(overrides: tuple[str, ...], in_app: bool) -> DictConfig:
     del in_app  # part of the cache key only
     cfg = compose_or_explain(overrides)
     OmegaConf.set_readonly(cfg, True)  # shared by every caller: nobody may change it
@@ -339,7 +339,7 @@ def _in_job(exc: ConfigError, i: int, jobs: Sequence[Sequence[str]]) -> ConfigEr
     return ConfigError(f"job {i} of {len(jobs)} ({' '.join(job) or 'defaults'}): {exc}")
 
 
-def _reused(cfg: Any, base_dir: str | os.PathLike | None) -> bool:
+def _reused(cfg: DictConfig, base_dir: str | os.PathLike | None) -> bool:
     """Whether the job's config hash has a FINISHED run in its SQLite store, which the job will
     reuse (:mod:`mpcil.tracking.resume`): then only the keys outside the hash are checked, and nothing
     that training needs is imported. Any other store, or any doubt: False (checked in full)."""
@@ -419,7 +419,7 @@ def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None =
     return len(jobs)
 
 
-def _places(cfg: Any, multirun: bool) -> list[tuple[str, str]]:
+def _places(cfg: DictConfig, multirun: bool) -> list[tuple[str, str]]:
     """Where a job writes: its store (``tracking.uri``) and Hydra's output directory."""
     out = []
     uri = OmegaConf.select(cfg, "tracking.uri", default=None)

@@ -24,7 +24,16 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from mpcil.core.track import Track
+    from mpcil.core.trajectory import Trajectory
+    from mpcil.demos.base import Demonstrations
+    from mpcil.experiment.pipeline import Recorder, Row
+    from mpcil.metrics.context import MetricContext
+    from mpcil.plants.base import Plant
+    from mpcil.policies.base import Policy
 
 __all__ = ["PREFIX", "HeldOut", "HeldOutResult", "evaluate", "record"]
 
@@ -42,8 +51,8 @@ class HeldOut:
             parameters on the held-out road), or a plant already built on ``track``.
     """
 
-    track: Any
-    plant: Callable[..., Any] | Any
+    track: Track
+    plant: Callable[..., Plant] | Plant
 
 
 @dataclass
@@ -61,15 +70,15 @@ class HeldOutResult:
     """
 
     metrics: dict[str, float] = field(default_factory=dict)
-    rollouts: list[Any] = field(default_factory=list)
-    demos: Any = None
-    context: Any = None
-    track: Any = None
+    rollouts: list[Trajectory] = field(default_factory=list)
+    demos: Demonstrations | None = None
+    context: MetricContext | None = None
+    track: Track | None = None
     seconds: float = 0.0
     skipped: str | None = None
 
 
-def _plant_on(heldout: HeldOut) -> Any:
+def _plant_on(heldout: HeldOut) -> Plant:
     from mpcil.plants import Plant
 
     if isinstance(heldout.plant, Plant) or not callable(heldout.plant):
@@ -79,7 +88,7 @@ def _plant_on(heldout: HeldOut) -> Any:
     return heldout.plant(track=heldout.track)
 
 
-def _policy_on(row: Any, trained: Any, track: Any, demos: Any) -> Any:
+def _policy_on(row: Row, trained: Policy, track: Track, demos: Demonstrations) -> Policy:
     """The row's policy built on ``track`` with ``trained``'s weights and mode."""
     from mpcil.experiment.records import call_with
 
@@ -92,7 +101,7 @@ def _policy_on(row: Any, trained: Any, track: Any, demos: Any) -> Any:
     return policy
 
 
-def _metrics(ctx: Any) -> dict[str, float]:
+def _metrics(ctx: MetricContext) -> dict[str, float]:
     """Every registered metric on ``ctx``; one that fails (a lap far off the road can make a
     filter's input non-finite) is NaN with a warning, not an error."""
     from mpcil import metrics as metrics_mod
@@ -107,7 +116,7 @@ def _metrics(ctx: Any) -> dict[str, float]:
     return out
 
 
-def evaluate(row: Any, trained: Any) -> HeldOutResult:
+def evaluate(row: Row, trained: Policy) -> HeldOutResult:
     """Drive ``trained`` (the row's policy after training) and the human on ``row.heldout``.
 
     Args:
@@ -119,6 +128,9 @@ def evaluate(row: Any, trained: Any) -> HeldOutResult:
     Returns:
         The :class:`HeldOutResult`; ``skipped`` says why nothing ran when the demonstration
         source cannot drive another road (``demos=file``: recorded laps exist on one road).
+
+    Raises:
+        ValueError: the row has no held-out road (``row.heldout`` is None).
     """
     import torch
 
@@ -126,6 +138,8 @@ def evaluate(row: Any, trained: Any) -> HeldOutResult:
 
     t0 = time.perf_counter()
     heldout = row.heldout
+    if heldout is None:
+        raise ValueError(f"row {row.name!r} has no held-out road (row.heldout is None)")
     if not getattr(row.demos, "any_road", False):
         return HeldOutResult(
             track=heldout.track,
@@ -158,7 +172,7 @@ def evaluate(row: Any, trained: Any) -> HeldOutResult:
     )
 
 
-def record(tracker: Any, result: HeldOutResult, row_name: str) -> None:
+def record(tracker: Recorder, result: HeldOutResult, row_name: str) -> None:
     """Log a held-out evaluation into the row's run.
 
     Metrics ``heldout/*`` and ``time/heldout_s``; tags ``mpcil.heldout_track`` (the road's
@@ -181,16 +195,18 @@ def record(tracker: Any, result: HeldOutResult, row_name: str) -> None:
     if result.skipped is not None:
         tracker.set_tags({"mpcil.experiment.heldout": f"skipped: {result.skipped}"})
         return
+    track, context = result.track, result.context
+    assert track is not None and context is not None, "an evaluated result has both"
     tracker.log_metrics({**result.metrics, "time/heldout_s": result.seconds})
     tracker.set_tags(
         {
-            "mpcil.heldout_track": result.track.name,
+            "mpcil.heldout_track": track.name,
             "mpcil.heldout_demos_digest": getattr(result.demos, "digest", ""),
         }
     )
-    tracker.log_dict(result.track.describe(), f"{PREFIX}track.json")
-    band = human_band(result.context.human_model)
-    replay = getattr(result.context.policy, "replays_demonstrations", False)
+    tracker.log_dict(track.describe(), f"{PREFIX}track.json")
+    band = human_band(context.human_model)
+    replay = getattr(context.policy, "replays_demonstrations", False)
     curves = {
         row_name if not replay else f"lap {i}": (t.sigma, t.d)
         for i, t in enumerate(result.rollouts if replay else result.rollouts[:1])
@@ -198,8 +214,8 @@ def record(tracker: Any, result: HeldOutResult, row_name: str) -> None:
     fig = plot_lateral_deviation(
         band,
         curves,
-        lane_width=result.track.lane_width,
-        title=f"{row_name} on the held-out road {result.track.name}: d vs human mean ± 2 std",
+        lane_width=track.lane_width,
+        title=f"{row_name} on the held-out road {track.name}: d vs human mean ± 2 std",
     )
     tracker.log_figure(fig, f"{PREFIX}lateral_deviation.png")
     plt.close(fig)

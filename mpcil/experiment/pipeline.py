@@ -14,6 +14,7 @@ the app builds a :class:`Row` from the composed config (:func:`mpcil.config.buil
 
 from __future__ import annotations
 
+import os
 import platform
 import random
 import sys
@@ -29,12 +30,22 @@ import numpy as np
 from mpcil.experiment.records import call_with, rollout_frame
 
 if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+    from mpcil.algos.stages import Budget
+    from mpcil.core.track import Track
     from mpcil.core.trajectory import Trajectory
-    from mpcil.policies.base import Policy
+    from mpcil.demos.base import Demonstrations
+    from mpcil.experiment.heldout import HeldOut
+    from mpcil.metrics.context import MetricContext
+    from mpcil.plants.base import Plant
+    from mpcil.policies.base import Objective, Policy
 
 __all__ = [
     "MAX_MPC_FAILURE_SHARE",
+    "DemoSource",
     "MPCFailureError",
+    "Recorder",
     "Row",
     "Prepared",
     "RowResult",
@@ -89,23 +100,50 @@ class Row:
     """
 
     name: str
-    policy: Callable[..., Any]
-    plant: Any
-    demos: Any
-    stages: Mapping[str, Any] = field(default_factory=dict)
-    budget: Any = None
+    policy: Callable[..., Policy]
+    plant: Plant
+    demos: DemoSource
+    stages: Mapping[str, Objective] = field(default_factory=dict)
+    budget: Budget | None = None
     windows: Mapping[str, float] = field(default_factory=dict)
     seed: int = 0
     params: Mapping[str, Any] = field(default_factory=dict)
     config: Mapping[str, Any] | None = None
     progress: bool = True
-    track: Any = None
+    track: Track | None = None
     max_mpc_failure_share: float | None = MAX_MPC_FAILURE_SHARE
     ceiling: Mapping[str, int] | None = None
-    heldout: Any = None
+    heldout: HeldOut | None = None
 
 
-# --------------------------------------------------------------------------- recorder
+# --------------------------------------------------------------------------- protocols
+class DemoSource(Protocol):
+    """Where a row's demonstrations come from (:class:`mpcil.demos.sources.SyntheticDemos`,
+    :class:`mpcil.demos.sources.FileDemos` or a plugin's)."""
+
+    def load(self, track: Track, plant: Plant, progress: bool = True) -> Demonstrations:
+        """The demonstrations on ``track``.
+
+        Args:
+            track: the road the laps are driven (or were recorded) on.
+            plant: the black box a synthetic driver drives; a file source ignores it.
+            progress: show a progress bar.
+
+        Returns:
+            The demonstrations.
+        """
+        ...
+
+    def fingerprint(self) -> dict[str, Any]:
+        """What the resume key needs beyond the config (a file's sha256; ``{}`` when the
+        config says it all).
+
+        Returns:
+            JSON-able values, merged into the run's config hash.
+        """
+        ...
+
+
 class Recorder(Protocol):
     """Where a row is recorded (:class:`mpcil.tracking.TrackedRun` implements it)."""
 
@@ -114,9 +152,9 @@ class Recorder(Protocol):
     def log_params(self, params: Mapping[str, Any]) -> None: ...
     def set_tags(self, tags: Mapping[str, Any]) -> None: ...
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None: ...
-    def log_file(self, local_path: Any, artifact_path: str | None = None) -> None: ...
+    def log_file(self, local_path: str | os.PathLike, artifact_path: str | None = None) -> None: ...
     def log_dict(self, obj: Mapping[str, Any], artifact_file: str) -> None: ...
-    def log_figure(self, figure: Any, artifact_file: str) -> None: ...
+    def log_figure(self, figure: Figure, artifact_file: str) -> None: ...
 
 
 # --------------------------------------------------------------------------- steps
@@ -124,9 +162,9 @@ class Recorder(Protocol):
 class Prepared:
     """The inputs of a row that exist before training: the road, the plant, the demos."""
 
-    track: Any
-    plant: Any
-    demos: Any
+    track: Track
+    plant: Plant
+    demos: Demonstrations
     seconds: float
 
 
@@ -269,7 +307,7 @@ def run_row(
 
 
 def ceiling_metrics(
-    source: Any, demos: Any, prepared: Prepared, ceiling: Mapping[str, int]
+    source: DemoSource, demos: Demonstrations, prepared: Prepared, ceiling: Mapping[str, int]
 ) -> dict[str, float]:
     """The noise ceiling of the driver of ``demos`` (:func:`mpcil.metrics.ceiling.noise_ceiling`).
 
@@ -288,7 +326,7 @@ def ceiling_metrics(
     if not (hasattr(source, "with_seed") and hasattr(source, "seed")):
         return {}
 
-    def drive(seed: int, n_laps: int) -> Any:
+    def drive(seed: int, n_laps: int) -> Demonstrations:
         other = source.with_seed(seed, n_laps)
         return other.load(prepared.track, prepared.plant, progress=False)
 
@@ -363,7 +401,7 @@ def _provenance() -> dict[str, Any]:
     }
 
 
-def _record(tracker: Recorder, result: RowResult, ctx: Any, prepared: Prepared) -> None:
+def _record(tracker: Recorder, result: RowResult, ctx: MetricContext, prepared: Prepared) -> None:
     """Metrics, provenance and artifacts of a finished row."""
     import pandas as pd
     import torch

@@ -17,13 +17,17 @@ the run's demonstrations. The Human row's job logs them under ``ceiling/`` and
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mpcil.metrics.context import MetricContext
 from mpcil.metrics.registry import compute
 from mpcil.metrics.wasserstein import station_w1
+
+if TYPE_CHECKING:
+    from mpcil.core.trajectory import Trajectory
+    from mpcil.demos.base import Demonstrations
 
 __all__ = [
     "CEILING_METRICS",
@@ -83,7 +87,7 @@ def population_seeds(seed: int, drivers: int) -> list[int]:
 
 
 def score_laps(
-    laps: Sequence[Any], demos: Any, names: Sequence[str] = CEILING_METRICS
+    laps: Sequence[Trajectory], demos: Demonstrations, names: Sequence[str] = CEILING_METRICS
 ) -> list[dict[str, float]]:
     """Each lap scored alone against ``demos`` by the registered metrics ``names``.
 
@@ -98,7 +102,7 @@ def score_laps(
     return [compute(MetricContext([lap], demos), names) for lap in laps]
 
 
-def _summary(name: str, laps: Sequence[Any], demos: Any) -> dict[str, float]:
+def _summary(name: str, laps: Sequence[Trajectory], demos: Demonstrations) -> dict[str, float]:
     key = f"{PREFIX}{name}"
     scores = score_laps(laps, demos)
     if not scores:
@@ -125,8 +129,8 @@ def compute_keys() -> list[str]:
 
 
 def noise_ceiling(
-    demos: Any,
-    drive: Callable[[int, int], Any],
+    demos: Demonstrations,
+    drive: Callable[[int, int], Demonstrations],
     seed: int,
     laps: int = 10,
     drivers: int = 4,

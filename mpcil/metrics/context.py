@@ -13,6 +13,8 @@ from mpcil.core.trajectory import Trajectory
 from mpcil.metrics.likelihood import HumanLateralModel
 
 if TYPE_CHECKING:
+    from mpcil.core.track import Track
+    from mpcil.demos.base import Demonstrations
     from mpcil.policies.base import Policy
 
 __all__ = ["MetricContext"]
@@ -43,7 +45,7 @@ class MetricContext:
     def __init__(
         self,
         rollouts: list[Trajectory] | Trajectory,
-        demos: Any,
+        demos: Demonstrations,
         ol: tuple[Any, Any] | None = None,
         human_model: HumanLateralModel | None = None,
         *,
@@ -107,7 +109,7 @@ class MetricContext:
         return HumanLateralModel.shared(self.demos.laps)
 
     @property
-    def track(self) -> Any:
+    def track(self) -> Track | None:
         """The demonstrations' track (``None`` if the demos object has none)."""
         return getattr(self.demos, "track", None)
 

@@ -21,7 +21,7 @@ with non-finite d (a diverged rollout, counted by ``off_road``) are left out of 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.stats import wasserstein_distance
@@ -30,25 +30,30 @@ from mpcil.metrics.context import MetricContext
 from mpcil.metrics.likelihood import HumanLateralModel
 from mpcil.metrics.registry import register
 
+if TYPE_CHECKING:
+    from mpcil.core.trajectory import Trajectory
+
 __all__ = ["residuals", "spread_ratio", "d_distance"]
 
 NAN = float("nan")
 
 
-def _pooled(trajs: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
+def _pooled(trajs: Sequence[Trajectory]) -> tuple[np.ndarray, np.ndarray]:
     sigma = np.concatenate([np.asarray(t.sigma, dtype=float).reshape(-1) for t in trajs])
     d = np.concatenate([np.asarray(t.d, dtype=float).reshape(-1) for t in trajs])
     ok = np.isfinite(sigma) & np.isfinite(d)
     return sigma[ok], d[ok]
 
 
-def residuals(model: HumanLateralModel, trajs: Sequence[Any]) -> np.ndarray:
+def residuals(model: HumanLateralModel, trajs: Sequence[Trajectory]) -> np.ndarray:
     """``d_t - mu(sigma_t)`` of the finite samples of ``trajs`` under the human model (m)."""
     sigma, d = _pooled(trajs)
     return d - model.mean(sigma) if d.size else d
 
 
-def spread_ratio(model: HumanLateralModel, trajs: Sequence[Any], laps: Sequence[Any]) -> float:
+def spread_ratio(
+    model: HumanLateralModel, trajs: Sequence[Trajectory], laps: Sequence[Trajectory]
+) -> float:
     """RMS of ``d - mu(sigma)`` of ``trajs`` over that of the human ``laps`` (NaN if either
     has no finite sample or the laps have no spread)."""
     num, den = residuals(model, trajs), residuals(model, laps)
@@ -58,7 +63,7 @@ def spread_ratio(model: HumanLateralModel, trajs: Sequence[Any], laps: Sequence[
     return float(np.sqrt(np.mean(num**2))) / den_rms if den_rms > 0 else NAN
 
 
-def d_distance(trajs: Sequence[Any], laps: Sequence[Any]) -> float:
+def d_distance(trajs: Sequence[Trajectory], laps: Sequence[Trajectory]) -> float:
     """1-D Wasserstein distance (m) between the finite d of ``trajs`` and of ``laps``."""
     _, d = _pooled(trajs)
     _, d_human = _pooled(laps)

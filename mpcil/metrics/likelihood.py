@@ -28,9 +28,12 @@ import hashlib
 import warnings
 from collections import OrderedDict
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from mpcil.core.trajectory import Trajectory
 
 __all__ = ["HumanLateralModel", "gaussian_density"]
 
@@ -118,7 +121,7 @@ class HumanLateralModel:
 
     def __init__(
         self,
-        laps: Sequence[Any],
+        laps: Sequence[Trajectory],
         bin_width: float = 5.0,
         max_bins: int = 400,
         mean_length_scale: float = 20.0,
@@ -173,7 +176,7 @@ class HumanLateralModel:
         self.residual_std = float(np.sqrt(resid2.mean()))
 
     @classmethod
-    def shared(cls, laps: Sequence[Any], **options: Any) -> "HumanLateralModel":
+    def shared(cls, laps: Sequence[Trajectory], **options: Any) -> "HumanLateralModel":
         """The model of ``laps``, fitted once per process and reused (same laps, same options).
 
         The fit is deterministic and the model is never changed after it, so a run that reuses
@@ -265,7 +268,7 @@ class HumanLateralModel:
             out[ok] = gaussian_density(dd[ok], self.mean(s[ok]), self.var(s[ok]))
         return out
 
-    def cl_likelihood(self, traj: Any) -> float:
+    def cl_likelihood(self, traj: Trajectory | Sequence[Trajectory]) -> float:
         """Mean density of the trajectory's d_t at its sigma_t (paper sec. 4.4), in 1/m.
 
         ``traj`` is one Trajectory or a list of them (their samples are pooled).

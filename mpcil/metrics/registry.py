@@ -22,7 +22,10 @@ import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from importlib import metadata
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from mpcil.metrics.context import MetricContext
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -39,7 +42,7 @@ ENTRY_POINT_GROUP = "mpcil.metrics"
 _NAME = re.compile(r"^([a-z][a-z0-9_]*/)?[a-z][a-z0-9_]*$")
 """A metric name: lower-case identifier, optionally under one namespace (``diag/cl_gap``)."""
 
-Metric = Callable[[Any], "float | dict[str, float]"]
+Metric = Callable[["MetricContext"], "float | dict[str, float]"]
 
 
 class MetricError(RuntimeError):
@@ -173,7 +176,7 @@ def _as_float(name: str, key: str, value: Any) -> float:
     return out
 
 
-def compute(ctx: Any, names: Iterable[str] | None = None) -> dict[str, float]:
+def compute(ctx: MetricContext, names: Iterable[str] | None = None) -> dict[str, float]:
     """Evaluate metrics on ``ctx`` into a flat ``{key: float}`` dict.
 
     A float result is logged under the metric's name, a dict result as ``<name>_<key>`` per

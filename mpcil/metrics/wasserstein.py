@@ -19,7 +19,7 @@ median, which is less than a typical human lap scores (docs/metrics.md, "The noi
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.stats import wasserstein_distance
@@ -27,20 +27,23 @@ from scipy.stats import wasserstein_distance
 from mpcil.metrics.context import MetricContext
 from mpcil.metrics.registry import register
 
+if TYPE_CHECKING:
+    from mpcil.core.trajectory import Trajectory
+
 __all__ = ["BIN_WIDTH_M", "station_edges", "station_w1", "cl_w1"]
 
 BIN_WIDTH_M = 5.0
 """Width (m) of the sigma bins that are ``cl_w1``'s stations (the human model's bin width)."""
 
 
-def _finite(trajs: Sequence[Any]) -> tuple[np.ndarray, np.ndarray]:
+def _finite(trajs: Sequence[Trajectory]) -> tuple[np.ndarray, np.ndarray]:
     sigma = np.concatenate([np.asarray(t.sigma, dtype=float).reshape(-1) for t in trajs])
     d = np.concatenate([np.asarray(t.d, dtype=float).reshape(-1) for t in trajs])
     ok = np.isfinite(sigma) & np.isfinite(d)
     return sigma[ok], d[ok]
 
 
-def station_edges(laps: Sequence[Any], bin_width: float = BIN_WIDTH_M) -> np.ndarray:
+def station_edges(laps: Sequence[Trajectory], bin_width: float = BIN_WIDTH_M) -> np.ndarray:
     """Bin edges (m) over the human laps' sigma range, ``ceil(range / bin_width)`` equal bins.
 
     Args:
@@ -71,7 +74,9 @@ def _bins(sigma: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return idx
 
 
-def station_w1(trajs: Sequence[Any], laps: Sequence[Any], bin_width: float = BIN_WIDTH_M) -> float:
+def station_w1(
+    trajs: Sequence[Trajectory], laps: Sequence[Trajectory], bin_width: float = BIN_WIDTH_M
+) -> float:
     """Mean over sigma bins of W1(d of ``trajs`` in the bin, d of ``laps`` in the bin), in m.
 
     Args:
