@@ -8,12 +8,13 @@ same predictions on the held-out batch give the OL error metric (:func:`ol_predi
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 if TYPE_CHECKING:
+    from mpcil.algos.datamodule import DemoDataModule
     from mpcil.policies.base import Policy
 
 
@@ -40,7 +41,7 @@ class BehaviouralCloning:
 
 
 @torch.no_grad()
-def ol_predictions(policy: Policy, datamodule: Any) -> tuple[np.ndarray, np.ndarray]:
+def ol_predictions(policy: Policy, datamodule: DemoDataModule) -> tuple[np.ndarray, np.ndarray]:
     """Policy actions ``pi(s*_t)`` and human actions ``a*_t`` on every step of the held-out OL
     windows (input of the ``ol_error`` metric, paper sec. 4.4).
 

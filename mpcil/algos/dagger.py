@@ -37,6 +37,12 @@ from mpcil.core.vehicle import DT
 from mpcil.plants.base import Plant
 
 if TYPE_CHECKING:
+    from lightning.pytorch.loggers import Logger
+
+    from mpcil.algos.datamodule import DemoDataModule
+    from mpcil.algos.stages import Budget
+    from mpcil.core.trajectory import Trajectory
+    from mpcil.human.driver import HumanDriver
     from mpcil.policies.base import Policy
 
 RNG_STREAM = 9
@@ -74,7 +80,7 @@ class Labelled:
 def labelled_rollout(
     policy: Policy,
     plant: Plant,
-    driver: Any,
+    driver: HumanDriver,
     obs0: np.ndarray,
     n_steps: int,
     beta: float = 0.0,
@@ -214,7 +220,9 @@ class _AggregateData:
     """What :func:`mpcil.algos.fit` needs of a data module: the aggregate to train on, the
     human's held-out OL windows to validate on."""
 
-    def __init__(self, aggregate: Aggregate, datamodule: Any, batch: int, seed: int) -> None:
+    def __init__(
+        self, aggregate: Aggregate, datamodule: DemoDataModule, batch: int, seed: int
+    ) -> None:
         from mpcil.algos.datamodule import _DictDataset
 
         self.action, self.horizon = datamodule.action, datamodule.horizon
@@ -294,7 +302,7 @@ class DAgger:
         self.plant = plant
         return self
 
-    def use_budget(self, budget: Any) -> "DAgger":
+    def use_budget(self, budget: Budget) -> "DAgger":
         """Take the sizes not given explicitly from ``budget`` (``dagger_*``), the batch cap
         of OL stages (``max_ol_batches``) and the stopping rule (``stop_patience``,
         ``stop_min_change``: each round's BC epochs stop and restore as an OL stage's)."""
@@ -318,7 +326,7 @@ class DAgger:
     def loss(self, policy: Policy, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return self._bc.loss(policy, batch)
 
-    def labeller(self, plant: Plant, laps: list[Any]) -> Any:
+    def labeller(self, plant: Plant, laps: list[Trajectory]) -> HumanDriver:
         """The synthetic human of the demonstrations, on ``plant``."""
         from mpcil.human import HumanDriver, calibrated_params
 
@@ -342,8 +350,8 @@ class DAgger:
     def run(
         self,
         policy: Policy,
-        datamodule: Any,
-        logger: Any = None,
+        datamodule: DemoDataModule,
+        logger: Logger | None = None,
         progress: bool = True,
         max_time: float | None = None,
         *,

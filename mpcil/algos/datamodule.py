@@ -18,8 +18,9 @@ kind are dropped, so no training sample is also a validation sample. The action 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import lightning as L
 import numpy as np
@@ -29,6 +30,10 @@ from torch.utils.data import DataLoader, Dataset
 from mpcil.core.model import check_action, state_names
 from mpcil.core.vehicle import DT
 from mpcil.plants.base import OBS_NAMES
+
+if TYPE_CHECKING:
+    from mpcil.core.trajectory import Trajectory
+    from mpcil.demos.base import Demonstrations
 
 OL_SECONDS = 2.0
 CL_SECONDS = 10.0
@@ -124,7 +129,7 @@ class DemoDataModule(L.LightningDataModule):
 
     def __init__(
         self,
-        demos: Any,
+        demos: Demonstrations | Sequence[Trajectory],
         action: str = "delta",
         horizon: int = 0,
         ol_batch: int = 64,
@@ -157,7 +162,7 @@ class DemoDataModule(L.LightningDataModule):
         self.ol_batch, self.cl_batch = int(ol_batch), int(cl_batch)
         self.seed = int(seed)
         self.kind = kind
-        laps = list(getattr(demos, "laps", demos))
+        laps = list(demos) if isinstance(demos, Sequence) else list(demos.laps)
         if not laps:
             raise ValueError("demonstrations contain no laps")
         for i, lap in enumerate(laps):

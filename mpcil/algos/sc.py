@@ -11,7 +11,7 @@ visited ``(s_t, a_t)`` (:func:`mpcil.sim.rollout.differentiable_rollout`).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -22,6 +22,7 @@ from mpcil.plants.base import Plant
 from mpcil.sim.rollout import differentiable_rollout
 
 if TYPE_CHECKING:
+    from mpcil.core.track import Track
     from mpcil.policies.base import Policy
 
 D = 3  # column of d in the canonical state
@@ -113,7 +114,7 @@ class StateCloning:
         return (err * w).sum() / w.sum().clamp_min(1.0)
 
 
-def same_road(a: Any, b: Any) -> bool:
+def same_road(a: Track, b: Track) -> bool:
     """Whether two tracks have the same curvature knots.
 
     Args:

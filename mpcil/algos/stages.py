@@ -13,10 +13,10 @@ import logging
 import math
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, replace
 from datetime import timedelta
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import lightning as L
 from lightning.pytorch.callbacks import EarlyStopping
@@ -27,7 +27,13 @@ from mpcil.algos.sc import StateCloning, same_road
 from mpcil.algos.sl import SupervisedLearning
 
 if TYPE_CHECKING:
-    from mpcil.policies.base import Policy
+    import torch
+    from lightning.pytorch.loggers import Logger
+
+    from mpcil.algos.datamodule import DemoDataModule
+    from mpcil.demos.base import Demonstrations
+    from mpcil.plants.base import Plant
+    from mpcil.policies.base import Objective, Policy
 
 ALGOS: dict[str, tuple[str, ...]] = {
     "none": (),
@@ -39,6 +45,27 @@ ALGOS: dict[str, tuple[str, ...]] = {
     "sl_sc": ("sl", "sc"),
     "dagger": ("bc", "dagger"),
 }
+
+
+class _BindsPlant(Protocol):
+    """An objective that drives the plant (``needs_plant = True``, :class:`StateCloning`)."""
+
+    def bind(self, plant: Plant | None) -> object: ...
+
+
+class _Interactive(Protocol):
+    """An objective that runs its own loop (``interactive = True``, :class:`DAgger`)."""
+
+    def run(
+        self,
+        policy: Policy,
+        datamodule: DemoDataModule,
+        logger: Logger | None,
+        progress: bool,
+        max_time: float | None,
+        *,
+        fit_stage: Callable[..., dict[str, Any]],
+    ) -> tuple[dict[str, Any], dict[str, list[float]]]: ...
 
 
 OL_BATCHINGS = ("windows", "samples")
@@ -198,7 +225,7 @@ class Budget:
             ceiling_drivers=0,
         )
 
-    def epochs_of(self, objective: Any) -> int:
+    def epochs_of(self, objective: Objective | None) -> int:
         """Epochs of an OL stage with ``objective``: ``sl_epochs`` for SL (objectives that set
         ``epochs_key = "sl_epochs"``), ``ol_epochs`` for the others."""
         key = getattr(objective, "epochs_key", "ol_epochs")
@@ -241,7 +268,7 @@ class Stage:
     max_batches: int | None = None
     grad_clip: float | None = None
     restore_best: bool = False
-    objective: Any = None  # the loss object; None: the built-in one named ``name``
+    objective: Objective | None = None  # the loss object; None: the built-in one named ``name``
     patience: int | None = None  # the stopping rule (Budget.stop_patience); None: all epochs
     min_change: float = 0.0  # relative decrease that counts as an improvement
 
@@ -334,7 +361,7 @@ def make_stages(algo: str | Mapping[str, Any] | None, budget: Budget | None = No
     return out
 
 
-def check_label(label: str, objective: Any) -> None:
+def check_label(label: str, objective: Objective) -> None:
     """A stage's label (its key in ``algo.stages``) must be its objective's ``name``: the policy
     logs the loss as ``<name>/train_loss`` and the stage reads it back (its history, the best
     epoch) under ``<label>/``.
@@ -356,12 +383,12 @@ def check_label(label: str, objective: Any) -> None:
 
 
 def make_datamodule(
-    demos: Any,
+    demos: Demonstrations,
     policy: Policy,
     budget: Budget | None = None,
     seed: int = 0,
     windows: Mapping[str, float] | None = None,
-) -> Any:
+) -> DemoDataModule:
     """The :class:`mpcil.algos.datamodule.DemoDataModule` for ``policy`` at ``budget``.
 
     Args:
@@ -394,14 +421,17 @@ def make_datamodule(
     )
 
 
-def _objective(stage: Stage, plant: Any) -> Any:
+def _objective(stage: Stage, plant: Plant | None) -> Objective:
     objective = stage.objective
+    assert objective is not None, "Stage.__post_init__ sets the built-in one"
     if getattr(objective, "needs_plant", False):
-        objective.bind(plant)
+        cast("_BindsPlant", objective).bind(plant)
     return objective
 
 
-def _check(policy: Policy, stages: list[Stage], datamodule: Any, plant: Any) -> None:
+def _check(
+    policy: Policy, stages: list[Stage], datamodule: DemoDataModule, plant: Plant | None
+) -> None:
     if not stages:
         return
     if not any(True for _ in policy.parameters()):
@@ -443,10 +473,10 @@ class _History(L.Callback):
             if key.startswith(f"{self.prefix}/{split}_"):
                 self.values.setdefault(key, []).append(float(value))
 
-    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: Any) -> None:
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._grab(trainer, "val")
 
-    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: Any) -> None:
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._grab(trainer, "train")
 
 
@@ -459,15 +489,15 @@ class _ThetaHistory(L.Callback):
         self.learned = False
         self.values: list[list[float]] = []
 
-    def _snapshot(self, pl_module: Any) -> None:
-        params = pl_module.mpc_parameters()
+    def _snapshot(self, pl_module: L.LightningModule) -> None:
+        params = cast("Policy", pl_module).mpc_parameters()
         self.values.append([float(v) for p in params for v in p.detach().reshape(-1)])
 
-    def on_train_start(self, trainer: L.Trainer, pl_module: Any) -> None:
-        self.learned = any(p.requires_grad for p in pl_module.mpc_parameters())
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.learned = any(p.requires_grad for p in cast("Policy", pl_module).mpc_parameters())
         self._snapshot(pl_module)
 
-    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: Any) -> None:
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._snapshot(pl_module)
 
     def record(self, names: list[str]) -> dict[str, Any]:
@@ -485,7 +515,7 @@ class _RestoreBest(L.Callback):
         self.best_epoch = -1
         self.state: dict[str, Any] | None = None
 
-    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: Any) -> None:
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         metric = trainer.callback_metrics.get(self.monitor)
         if metric is None:
             return
@@ -516,7 +546,7 @@ class _Stopping(EarlyStopping):
         )
         self.min_change = float(min_change)
 
-    def _evaluate_stopping_criteria(self, current: Any) -> tuple[bool, str | None]:
+    def _evaluate_stopping_criteria(self, current: torch.Tensor) -> tuple[bool, str | None]:
         best = float(self.best_score)
         self.min_delta = -self.min_change * abs(best) if math.isfinite(best) else 0.0
         return super()._evaluate_stopping_criteria(current)
@@ -546,12 +576,12 @@ def _fit_one(
     name: str,
     epochs: int,
     max_batches: int | None,
-    objective: Any,
-    datamodule: Any,
+    objective: Objective,
+    datamodule: DemoDataModule,
     progress: bool,
     max_time: float | None,
     *,
-    plant: Any,
+    plant: Plant | None,
     **stage_options: Any,
 ) -> dict[str, Any]:
     """One stage of an interactive objective's own loop (DAgger's aggregated BC), by :func:`fit`;
@@ -565,9 +595,9 @@ def _fit_one(
 def fit(
     policy: Policy,
     stages: list[Stage],
-    datamodule: Any,
-    plant: Any = None,
-    logger: Any = None,
+    datamodule: DemoDataModule,
+    plant: Plant | None = None,
+    logger: Logger | None = None,
     progress: bool = True,
     max_time: float | None = None,
 ) -> dict[str, Any]:
@@ -608,7 +638,7 @@ def fit(
         objective = _objective(stage, plant)
         if getattr(objective, "interactive", False):  # runs its own loop (dagger)
             remaining = None if max_time is None else max_time - elapsed
-            summary, values = objective.run(
+            summary, values = cast("_Interactive", objective).run(
                 policy,
                 datamodule,
                 logger,
