@@ -13,17 +13,21 @@ import sys
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mpcil.report.curves import LOSS, CurveSet, plot_runs, stage_names
 
+if TYPE_CHECKING:
+    from mpcil.table import RunRecord
+    from mpcil.tracking.runs import Tracker
+
 __all__ = ["build_parser", "main", "summary_rows"]
 
 
 # --------------------------------------------------------------------------- stored runs
-def _history(tracker: Any, run: Any) -> dict[str, list[float]]:
+def _history(tracker: Tracker, run: RunRecord) -> dict[str, list[float]]:
     """The per-epoch ``train/<stage>/{train,val}_loss`` curves of a stored run."""
     found: list[tuple[int, str, list[float]]] = []
     for key in sorted(run.metrics):

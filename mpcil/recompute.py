@@ -29,9 +29,16 @@ import sys
 import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from mlflow.entities import Run
+
+    from mpcil.core.trajectory import Trajectory
+    from mpcil.metrics.context import MetricContext
+    from mpcil.tracking.runs import Tracker
 
 __all__ = ["recompute", "read_rollouts", "main"]
 
@@ -41,7 +48,7 @@ ROLLOUT_FILE = "rollout.csv"
 WEIGHTS_FILE = "policy_state_dict.pt"
 
 
-def read_rollouts(path: str | Path, steering_ratio: float) -> list[Any]:
+def read_rollouts(path: str | Path, steering_ratio: float) -> list[Trajectory]:
     """The laps of a run's ``rollout.csv`` as :class:`mpcil.core.trajectory.Trajectory` objects."""
     import pandas as pd
 
@@ -68,8 +75,8 @@ def read_rollouts(path: str | Path, steering_ratio: float) -> list[Any]:
 
 
 def _context(
-    tracker: Any, run_id: str, tmp: Path, ceiling: bool = False
-) -> tuple[Any, dict[str, float]]:
+    tracker: Tracker, run_id: str, tmp: Path, ceiling: bool = False
+) -> tuple[MetricContext, dict[str, float]]:
     """The run's metric context and, if ``ceiling``, its noise ceiling (``{}`` without one)."""
     import pandas as pd
     import yaml
@@ -115,11 +122,11 @@ def _context(
     return MetricContext(rollouts, demos, ol, policy=policy), extra
 
 
-def _is_human(run: Any) -> bool:
+def _is_human(run: Run) -> bool:
     return run.data.params.get("policy") == "human"
 
 
-def _get_run(tracker: Any, run_id: str) -> Any:
+def _get_run(tracker: Tracker, run_id: str) -> Run:
     from mlflow.exceptions import MlflowException
 
     try:
@@ -138,7 +145,7 @@ def recompute(
     run_ids: Iterable[str] | None = None,
     metrics: Sequence[str] | None = None,
     dry_run: bool = False,
-    out: Any = None,
+    out: TextIO | None = None,
     ceiling: bool | None = None,
 ) -> dict[str, dict[str, float]]:
     """Recompute metrics of row runs and log them; returns ``{run_id: {metric: value}}``.

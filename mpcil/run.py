@@ -34,7 +34,7 @@ if __name__ == "__main__":  # the imports below take seconds: an interrupt there
 
 import dataclasses
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -70,6 +70,9 @@ from mpcil.tracking import (
 )
 from mpcil.tracking.resume import Finished, sqlite_finished
 from mpcil.tracking.store import results_commands
+
+if TYPE_CHECKING:
+    from types import FrameType
 
 CONFIG_PATH = "conf"
 """Relative to this file: ``mpcil/conf`` (-> the repository's ``conf/``)."""
@@ -359,7 +362,7 @@ def main() -> None:
     the command exits 1 either way."""
     received: list[int] = []
 
-    def interrupt(signum: int, frame: Any) -> None:
+    def interrupt(signum: int, frame: FrameType | None) -> None:
         received.append(signum)
         raise KeyboardInterrupt(signal.Signals(signum).name)
 

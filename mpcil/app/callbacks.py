@@ -34,7 +34,7 @@ import traceback
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
@@ -61,6 +61,13 @@ from mpcil.tracking import (
     write_parent_file,
 )
 from mpcil.tracking.store import results_commands
+
+if TYPE_CHECKING:
+    from types import FrameType
+
+    from mlflow.entities import Run
+
+    from mpcil.tracking.runs import TrackedRun
 
 __all__ = [
     "MLflowSweepCallback",
@@ -506,7 +513,7 @@ class _Interrupts:
                 self._previous[sig] = signal.signal(sig, self._handler)
         return self
 
-    def _handler(self, signum: int, frame: Any) -> None:
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
         self.signum = signum
         previous = self._previous.get(signum)
         if callable(previous) and previous is not signal.default_int_handler:
@@ -547,7 +554,7 @@ def run_job(
     name: str,
     row: str,
     tags: Mapping[str, Any],
-    work: Callable[[Any], Any],
+    work: Callable[[TrackedRun], Any],
     *,
     resume: bool = True,
     summary: Callable[[Any], str] = lambda result: "",
@@ -561,7 +568,7 @@ def run_job(
 
     label = ctx.label(name)
 
-    def waiting(owner: Any) -> None:
+    def waiting(owner: Run) -> None:
         print(
             f"mpcil: {label}: the same config is running in run {owner.info.run_id} (another "
             "launch); waiting for it",
@@ -606,7 +613,7 @@ def run_job(
     return {"row": row, "run_id": run.run_id, "reused": False, "result": result}
 
 
-def _log_console(run: Any) -> None:
+def _log_console(run: TrackedRun) -> None:
     """The job's log file (:mod:`mpcil.app.joblog`) as the artifact ``run.log`` of its run."""
     log = active_log()
     if log is None or not log.path.is_file():

@@ -22,6 +22,8 @@ from mpcil.tracking.tags import (
 )
 
 if TYPE_CHECKING:  # annotations only: runs imports this module
+    from mlflow.entities import Run
+
     from mpcil.tracking.runs import TrackedRun, Tracker
 
 __all__ = [
@@ -39,17 +41,19 @@ __all__ = [
 log = logging.getLogger("mpcil.tracking")
 
 
-def _age_key(run: Any) -> tuple[int, str]:
+def _age_key(run: Run) -> tuple[int, str]:
     return (int(run.info.start_time or 0), str(run.info.run_id))
 
 
-def heartbeat_of(run: Any) -> float:
+def heartbeat_of(run: Run) -> float:
     """Unix time (s) of a run's last heartbeat: its ``mpcil.heartbeat`` tag, else its start."""
     value = run.data.tags.get(TAG_HEARTBEAT)
     try:
-        return float(value)
-    except (TypeError, ValueError):
-        return (run.info.start_time or 0) / 1000.0
+        if value is not None:
+            return float(value)
+    except ValueError:
+        pass
+    return (run.info.start_time or 0) / 1000.0
 
 
 def owner_tag() -> str:
@@ -72,7 +76,7 @@ def _pid_dead(pid: int) -> bool:
         return False
 
 
-def owner_gone(run: Any) -> bool:
+def owner_gone(run: Run) -> bool:
     """True if the run's owner (tag ``mpcil.owner``) is a process of this host that has ended."""
     import socket
 
@@ -82,7 +86,7 @@ def owner_gone(run: Any) -> bool:
     return int(pid) != os.getpid() and _pid_dead(int(pid))
 
 
-def is_stale(run: Any, timeout: float = HEARTBEAT_TIMEOUT, now: float | None = None) -> bool:
+def is_stale(run: Run, timeout: float = HEARTBEAT_TIMEOUT, now: float | None = None) -> bool:
     """True if a RUNNING run is no longer held by a live job.
 
     Either its heartbeat is older than ``timeout`` seconds (any machine), or its owner is a
@@ -103,8 +107,8 @@ def claim_row(
     resume: bool = True,
     timeout: float = HEARTBEAT_TIMEOUT,
     poll: float = HEARTBEAT_INTERVAL,
-    on_wait: Callable[[Any], None] | None = None,
-) -> tuple[TrackedRun | None, Any]:
+    on_wait: Callable[[Run], None] | None = None,
+) -> tuple[TrackedRun | None, Run | None]:
     """Claim the job with config hash ``key``: at most one live run per hash, anywhere.
 
     Returns ``(run, None)`` with a new RUNNING run (tag ``mpcil.heartbeat`` set; keep it alive

@@ -8,7 +8,7 @@ import os
 import random
 import time
 from collections.abc import Iterable, Iterator, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mpcil.tracking.leases import _age_key, is_stale
 from mpcil.tracking.names import check_experiment_name
@@ -31,6 +31,11 @@ from mpcil.tracking.uri import (
     probe_server,
     redact_uri,
 )
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+    from mlflow import MlflowClient
+    from mlflow.entities import Run, RunInfo
 
 __all__ = ["TrackedRun", "Tracker", "quiet_run_urls"]
 
@@ -88,7 +93,7 @@ def _drop_raised(record: logging.LogRecord) -> bool:
 class TrackedRun:
     """One MLflow run written through a client with retries (what :mod:`mpcil.experiment.pipeline` logs to)."""
 
-    def __init__(self, client: Any, run_id: str) -> None:
+    def __init__(self, client: MlflowClient, run_id: str) -> None:
         self.client = client
         self.run_id = run_id
 
@@ -135,7 +140,7 @@ class TrackedRun:
         """JSON, or YAML when ``artifact_file`` ends in .yaml/.yml."""
         with_retry(self.client.log_dict, self.run_id, dict(obj), artifact_file)
 
-    def log_figure(self, figure: Any, artifact_file: str) -> None:
+    def log_figure(self, figure: Figure, artifact_file: str) -> None:
         with_retry(self.client.log_figure, self.run_id, figure, artifact_file)
 
     # lifecycle
@@ -144,7 +149,7 @@ class TrackedRun:
         with_retry(self.client.set_terminated, self.run_id, status)
 
     @property
-    def info(self) -> Any:
+    def info(self) -> RunInfo:
         return with_retry(self.client.get_run, self.run_id).info
 
 
@@ -254,7 +259,7 @@ class Tracker:
     # ------------------------------------------------------------------ queries
     def search(
         self, filter_string: str = "", max_results: int = 5000, order_by: list[str] | None = None
-    ) -> list[Any]:
+    ) -> list[Run]:
         """Runs of the experiment matching an MLflow filter string (newest first)."""
         return with_retry(
             self.client.search_runs,
@@ -264,7 +269,7 @@ class Tracker:
             order_by=order_by or ["attributes.start_time DESC"],
         )
 
-    def find_finished(self, config_hash_value: str) -> Any | None:
+    def find_finished(self, config_hash_value: str) -> Run | None:
         """The newest FINISHED row run with this config hash, or None."""
         runs = self.search(
             f"tags.`{TAG_HASH}` = '{config_hash_value}' and attributes.status = 'FINISHED'",
@@ -272,14 +277,14 @@ class Tracker:
         )
         return runs[0] if runs else None
 
-    def find_sweep(self, key: str) -> Any | None:
+    def find_sweep(self, key: str) -> Run | None:
         runs = self.search(
             f"tags.`{TAG_SWEEP_KEY}` = '{key}' and tags.`{TAG_KIND}` = '{KIND_SWEEP}'",
             max_results=1,
         )
         return runs[0] if runs else None
 
-    def children(self, parent_run_id: str) -> list[Any]:
+    def children(self, parent_run_id: str) -> list[Run]:
         return self.search(f"tags.`{TAG_PARENT}` = '{parent_run_id}'")
 
     def run_count(self) -> int:
@@ -356,7 +361,7 @@ class Tracker:
         self.set_status(run_id, "RUNNING")
         return TrackedRun(self.client, run_id), True
 
-    def _sweeps(self, key: str) -> list[Any]:
+    def _sweeps(self, key: str) -> list[Run]:
         runs = self.search(
             f"tags.`{TAG_SWEEP_KEY}` = '{key}' and tags.`{TAG_KIND}` = '{KIND_SWEEP}'",
             order_by=["attributes.start_time ASC"],
