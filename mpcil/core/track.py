@@ -13,9 +13,10 @@ look-ahead features and MPC horizons past the finish line see ``kappa = 0``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeGuard
 
 import numpy as np
+import numpy.typing as npt
 
 if TYPE_CHECKING:
     import torch
@@ -70,7 +71,7 @@ class Track:
         """Length of the road (m), from the first knot to the last."""
         return float(self.knots_sigma[-1] - self.knots_sigma[0])
 
-    def kappa(self, sigma: Any) -> np.ndarray:
+    def kappa(self, sigma: npt.ArrayLike) -> np.ndarray:
         """Curvature at arc length(s) ``sigma`` (vectorised numpy).
 
         Args:
@@ -127,7 +128,7 @@ class Track:
         y = np.concatenate([[0.0], np.cumsum(0.5 * (sn[1:] + sn[:-1]) * h)])
         return {"sigma": s, "psi": psi, "x": x, "y": y}
 
-    def heading(self, sigma: Any) -> np.ndarray:
+    def heading(self, sigma: npt.ArrayLike) -> np.ndarray:
         """Heading of the centreline (rad) at ``sigma``; straight beyond both ends.
 
         Args:
@@ -139,7 +140,7 @@ class Track:
         g = self._geometry
         return np.interp(np.asarray(sigma, dtype=float), g["sigma"], g["psi"])
 
-    def to_cartesian(self, sigma: Any, d: Any) -> tuple[np.ndarray, np.ndarray]:
+    def to_cartesian(self, sigma: npt.ArrayLike, d: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Frenet ``(sigma, d)`` to Cartesian ``(x, y)``; ``d`` positive to the left.
 
         Args:
@@ -159,7 +160,11 @@ class Track:
         return x - d * np.sin(psi), y + d * np.cos(psi)
 
     def to_frenet(
-        self, x: Any, y: Any, sigma_guess: Any = None, iterations: int = 4
+        self,
+        x: npt.ArrayLike,
+        y: npt.ArrayLike,
+        sigma_guess: npt.ArrayLike | None = None,
+        iterations: int = 4,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Cartesian ``(x, y)`` to Frenet ``(sigma, d)``, vectorised (inverse of
         :meth:`to_cartesian`).
@@ -453,8 +458,8 @@ class Track:
 
 
 def _check_generator(
-    seed: Any,
-    curves: Any,
+    seed: object,
+    curves: object,
     kappa_min: float,
     kappa_max: float,
     arc_min: float,
@@ -467,10 +472,10 @@ def _check_generator(
 ) -> None:
     """One line naming the first argument of :meth:`Track.generated` out of its range."""
 
-    def integer(value: Any) -> bool:
+    def integer(value: object) -> TypeGuard[int | np.integer]:
         return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
-    def finite(value: Any) -> bool:
+    def finite(value: object) -> bool:
         return (
             isinstance(value, (int, float, np.number))
             and not isinstance(value, bool)

@@ -21,6 +21,7 @@ import importlib
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import torch
 
 from mpcil.core.track import Track
@@ -54,7 +55,7 @@ def make_backend(name: str, problem: MPCProblem, **options: Any) -> Backend:
     return getattr(importlib.import_module(module), cls)(problem, **options)
 
 
-def _as_float(value: Any, name: str) -> torch.Tensor:
+def _as_float(value: npt.ArrayLike | torch.Tensor, name: str) -> torch.Tensor:
     """``value`` as a floating tensor: floats unchanged, integers/bools/array-likes as float64."""
     if not isinstance(value, torch.Tensor):
         try:

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import torch
 
 from mpcil.mpc import qp_kernel
@@ -338,7 +339,7 @@ class QPBackend(Backend):
         self._inject: np.ndarray | None = None
         self._set_constants()
 
-    def inject_failure(self, samples: Any) -> None:
+    def inject_failure(self, samples: npt.ArrayLike) -> None:
         """Make the next :meth:`solve` fail on ``samples`` (indices or a boolean mask): their QP
         data are poisoned with NaN after the layer's input checks, so the real failure path
         (detection, fallback control, zero gradient, status flags) runs. For tests.

@@ -7,10 +7,13 @@ numpy step (:meth:`mpcil.policies.Policy.numpy_step`) solves through the same re
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from mpcil.mpc.layer import MPCLayer
 
 __all__ = ["RecordedMPC"]
 
@@ -30,7 +33,7 @@ class RecordedMPC(torch.nn.Module):
         layer: the policy's :class:`mpcil.mpc.MPCLayer` (its other attributes are read through).
     """
 
-    def __init__(self, layer: Any) -> None:
+    def __init__(self, layer: MPCLayer) -> None:
         super().__init__()
         object.__setattr__(self, "layer", layer)  # not a submodule: no double registration
         self.u0: list[np.ndarray] = []

@@ -22,6 +22,7 @@ from mpcil.core.model import check_action, state_names
 from mpcil.core.track import Track
 
 if TYPE_CHECKING:
+    from mpcil.core.trajectory import Trajectory
     from mpcil.mpc import MPCLayer
     from mpcil.mpc.recorded import RecordedMPC
     from mpcil.policies.fast_step import NumpyStep
@@ -222,7 +223,7 @@ class Policy(L.LightningModule):
         failed, solves = getattr(self, "_training_solves", (0, 0))
         return int(failed), int(solves)
 
-    def own_laps(self) -> list[Any] | None:
+    def own_laps(self) -> list[Trajectory] | None:
         """Laps this policy brings instead of driving the plant (paper sec. 4.4).
 
         Returns:

@@ -8,13 +8,16 @@ defined on any state (the paper reports "/" for the human's OL error).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from mpcil.core.trajectory import Trajectory
 from mpcil.policies.base import Policy
+
+if TYPE_CHECKING:
+    from mpcil.demos.base import Demonstrations
 
 
 class HumanPolicy(Policy):
@@ -29,7 +32,7 @@ class HumanPolicy(Policy):
     kind = "human"
     replays_demonstrations = True  # trains nothing: its laps are the demonstrations'
 
-    def __init__(self, demos: Any, action: str = "delta", lap: int = 0) -> None:
+    def __init__(self, demos: Demonstrations, action: str = "delta", lap: int = 0) -> None:
         laps = list(getattr(demos, "laps", []) or [])
         if not laps:
             raise ValueError("policy=human needs demonstrations with at least one lap (demos=...)")

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import torch
 
 from mpcil.native.lazy_library import ShippedLibrary
@@ -99,7 +100,7 @@ class CompiledMLP:
         out_scale: the fixed factors of the outputs (a float or one per output).
     """
 
-    def __init__(self, net: Any, out_scale: Any) -> None:
+    def __init__(self, net: Any, out_scale: npt.ArrayLike) -> None:
         layers = list(net.layers)
         if not 1 <= len(layers) <= MAX_LAYERS:
             raise ValueError(f"CompiledMLP takes 1 to {MAX_LAYERS} layers, got {len(layers)}")

@@ -7,6 +7,7 @@ it works with numbers of order one (lane keeping on the paper road needs ~0.01 r
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -68,7 +69,7 @@ class MLP(nn.Module):
         return x
 
 
-def check_hidden(hidden: Any) -> tuple[int, ...]:
+def check_hidden(hidden: object) -> tuple[int, ...]:
     """Validate hidden layer sizes (paper: 64, 32, 16).
 
     Args:
@@ -109,7 +110,7 @@ def parameter_count(sizes: tuple[int, ...]) -> int:
 
 def check_size(
     n_in: int,
-    hidden: Any,
+    hidden: object,
     n_out: int,
     max_params: int = MAX_PARAMS,
     option: str = "max_params=",
@@ -203,7 +204,7 @@ class NNPolicy(Policy):
         self.double()
 
     @classmethod
-    def parameter_count(cls, hidden: Any = HIDDEN, **_: Any) -> int:
+    def parameter_count(cls, hidden: Sequence[int] = HIDDEN, **_: Any) -> int:
         """Trainable parameters of the policy these config values build (before building it).
 
         Args:

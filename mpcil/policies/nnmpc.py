@@ -13,7 +13,7 @@ two outputs are multiplied by fixed scales (``D_SCALE`` m, ``PHI_SCALE`` rad) of
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -97,7 +97,7 @@ class NNMPCPolicy(Policy):
         self.double()
 
     @classmethod
-    def parameter_count(cls, hidden: Any = HIDDEN, **_: Any) -> int:
+    def parameter_count(cls, hidden: Sequence[int] = HIDDEN, **_: Any) -> int:
         """Trainable parameters of the policy these config values build (before building it):
         the setpoint network's and log W_u.
 

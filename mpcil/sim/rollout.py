@@ -27,9 +27,10 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterable, Iterator
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+import numpy.typing as npt
 import torch
 
 from mpcil.core.model import MPCModel
@@ -40,6 +41,7 @@ from mpcil.mpc.recorded import RecordedMPC
 from mpcil.plants.base import OBS_NAMES, Plant
 
 if TYPE_CHECKING:
+    from mpcil.mpc.layer import MPCLayer
     from mpcil.policies.base import Policy
     from mpcil.policies.fast_step import NumpyStep
 
@@ -69,7 +71,7 @@ def lap_steps(track: Track, v_x: float, sigma0: float = 0.0, dt: float = DT) -> 
     return n
 
 
-def _as_obs(s0: Any, n_batch: int | None = None) -> np.ndarray:
+def _as_obs(s0: npt.ArrayLike | torch.Tensor | None, n_batch: int | None = None) -> np.ndarray:
     """Start states as plant observations (B, 6); 5-column states get ``delta = 0``."""
     if s0 is None:
         return np.zeros((n_batch or 1, len(OBS_NAMES)))
@@ -85,7 +87,11 @@ def _as_obs(s0: Any, n_batch: int | None = None) -> np.ndarray:
 
 @torch.no_grad()
 def simulate(
-    policy: Policy, plant: Plant, s0: Any = None, n_steps: int | None = None, progress: bool = False
+    policy: Policy,
+    plant: Plant,
+    s0: npt.ArrayLike | torch.Tensor | None = None,
+    n_steps: int | None = None,
+    progress: bool = False,
 ) -> dict[str, np.ndarray]:
     """Run ``policy`` on ``plant`` from ``s0`` (B, 5 or 6) for ``n_steps`` steps.
 
@@ -130,7 +136,7 @@ def closed_loop(
     policy: Policy,
     plant: Plant,
     track: Track | None = None,
-    s0: Any = None,
+    s0: npt.ArrayLike | torch.Tensor | None = None,
     n_steps: int | None = None,
     progress: bool = False,
 ) -> Trajectory:
@@ -274,7 +280,11 @@ class _Recording:
         self.policy, self.params, self.dtype = policy, params, dtype
         self.sim = _Simulation(plant, model, obs0, policy.nx, n_steps)
         layer = getattr(policy, "mpc", None)
-        self.mpc = RecordedMPC(layer) if record and isinstance(layer, torch.nn.Module) else None
+        self.mpc = (
+            RecordedMPC(cast("MPCLayer", layer))
+            if record and isinstance(layer, torch.nn.Module)
+            else None
+        )
 
     @contextlib.contextmanager
     def _swapped(self) -> Iterator[None]:
@@ -368,7 +378,7 @@ def numpy_step(policy: Policy, batch: int, mpc: RecordedMPC | None) -> NumpyStep
 
 
 def differentiable_rollout(
-    policy: Policy, plant: Plant, obs0: Any, n_steps: int, model: MPCModel | None = None
+    policy: Policy, plant: Plant, obs0: npt.ArrayLike, n_steps: int, model: MPCModel | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Roll ``policy`` out on ``plant`` from observations ``obs0`` (B, 6) for ``n_steps``.
 
