@@ -27,11 +27,15 @@ import json
 import statistics
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mpcil.bench.machine import machine
+
+if TYPE_CHECKING:
+    from mpcil.core.track import Track
+    from mpcil.mpc.problem import MPCProblem
 
 DEFAULT_CONFIGS = ("delta/weights/30", "delta_rate/setpoint/30", "delta_rate/setpoint/9.72")
 BACKENDS = ("qp", "qp-torch", "casadi", "cvxpylayers")  # qp-torch: the qp backend's torch engine
@@ -48,7 +52,7 @@ def parse_config(text: str) -> tuple[str, str, float]:
         raise ValueError(f"config {text!r}: d_la must be a number of metres") from None
 
 
-def states(problem: Any, batch: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def states(problem: MPCProblem, batch: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Representative inputs: starts near the centreline all along the track, theta near the
     paper's initial value."""
     rng = np.random.default_rng(seed)
@@ -149,7 +153,7 @@ def gradient_error(backend: Any, x0: np.ndarray, theta: np.ndarray, h: float = 1
 
 
 def make_layer(
-    track: Any, action: str, cost: str, d_la: float, name: str, threads: int, casadi_warm: bool
+    track: Track, action: str, cost: str, d_la: float, name: str, threads: int, casadi_warm: bool
 ) -> Any:
     from mpcil.mpc import MPCLayer
 

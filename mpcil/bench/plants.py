@@ -19,15 +19,18 @@ from __future__ import annotations
 import os
 import statistics
 import time
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from mpcil.core.track import Track
 
 PLANT_CASES = ("bicycle", "pacejka", "commonroad", "commonroad/package")
 STEPS = 20
 
 
-def _stepper(name: str, track: Any) -> tuple[Any, Callable[..., np.ndarray]]:
+def _stepper(name: str, track: Track) -> tuple[Any, Callable[..., np.ndarray]]:
     """The plant of a case name (``commonroad threads=1``: that option) and its step."""
     from mpcil.plants import make_plant
 
@@ -42,7 +45,7 @@ def _threads(plant: Any, name: str) -> int:
     return 1 if name.endswith("/package") else int(getattr(plant, "threads", 1))
 
 
-def _package_stepped(track: Any) -> Any:
+def _package_stepped(track: Track) -> Any:
     """``commonroad`` whose step and a_y are the package's scalar functions, per sample (what
     the plant was before it was batched), for the human-lap timing."""
     from mpcil.plants.commonroad import CommonRoadPlant

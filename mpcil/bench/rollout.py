@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
+    from mpcil.core.track import Track
+    from mpcil.plants.base import Plant
     from mpcil.policies.base import Policy
 
 ROLLOUT_CASES = (  # (policy, action, d_la, Table 1 rows)
@@ -75,7 +77,7 @@ def case_name(kind: str, action: str, d_la: float) -> str:
     return f"{kind}/{action}/{d_la:g}"
 
 
-def start_states(track: Any, batch: int, action: str, seed: int = 0) -> np.ndarray:
+def start_states(track: Track, batch: int, action: str, seed: int = 0) -> np.ndarray:
     """Start observations (B, 6) near the centreline, spread along the first part of the road
     (so that a 100-step window stays on it)."""
     rng = np.random.default_rng(seed)
@@ -93,7 +95,7 @@ class RolloutTiming:
     """One (policy, batch) case, timed one repeat at a time."""
 
     def __init__(
-        self, policy: Policy, plant: Any, obs0: np.ndarray, n_steps: int, clock: SolveClock | None
+        self, policy: Policy, plant: Plant, obs0: np.ndarray, n_steps: int, clock: SolveClock | None
     ) -> None:
         import torch
 

@@ -25,7 +25,7 @@ import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeGuard
 
 __all__ = [
     "ConfigError",
@@ -320,12 +320,12 @@ class Rule:
     """
 
     pattern: str
-    check: Callable[[Any], bool]
+    check: Callable[[object], bool]
     accepted: str
     refused: str = "is out of range"
 
 
-def is_number(value: Any) -> bool:
+def is_number(value: object) -> TypeGuard[int | float]:
     """A finite int or float (not a bool)."""
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -336,7 +336,7 @@ def number_in(
     low_open: bool = True,
     high_open: bool = False,
     nullable: bool = False,
-) -> Callable[[Any], bool]:
+) -> Callable[[object], bool]:
     """A check: a finite number in the interval ``(low, high]`` (open / closed as told).
 
     Args:
@@ -350,7 +350,7 @@ def number_in(
         The check, True for an accepted value.
     """
 
-    def check(value: Any) -> bool:
+    def check(value: object) -> bool:
         if value is None:
             return nullable
         if not is_number(value):
@@ -362,12 +362,12 @@ def number_in(
     return check
 
 
-def integer_at_least(low: int) -> Callable[[Any], bool]:
+def integer_at_least(low: int) -> Callable[[object], bool]:
     """A check: an int (not a bool) >= ``low``."""
     return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= low
 
 
-def one_of(choices: Iterable[Any]) -> Callable[[Any], bool]:
+def one_of(choices: Iterable[object]) -> Callable[[object], bool]:
     """A check: one of ``choices``."""
     accepted = tuple(choices)
     return lambda v: isinstance(v, (str, int, float)) and v in accepted
