@@ -34,7 +34,14 @@ SIGMA, D, PHI = 2, 3, 4  # columns of the canonical state
 
 
 def feature_scales(dtype: torch.dtype = torch.float64) -> torch.Tensor:
-    """The fixed divisors of the 9 features, in ``FEATURE_NAMES`` order."""
+    """The fixed divisors of the 9 features, in ``FEATURE_NAMES`` order (paper sec. 4.5).
+
+    Args:
+        dtype: the tensor's dtype.
+
+    Returns:
+        ``(D_SCALE, PHI_SCALE, KAPPA_SCALE x 7)`` as a (9,) tensor (m, rad, 1/m).
+    """
     return torch.tensor([D_SCALE, PHI_SCALE] + [KAPPA_SCALE] * len(LOOKAHEAD_M), dtype=dtype)
 
 
@@ -78,9 +85,21 @@ def _constants(track: Track, s: torch.Tensor) -> _Constants:
 
 
 def features(s: torch.Tensor, track: Track, normalise: bool = True) -> torch.Tensor:
-    """chi from states ``s`` (B, nx) with nx >= 5 -> (B, 9); differentiable in ``s``.
+    """The feature vector chi of states ``s`` (paper sec. 4.5), differentiable in ``s``.
 
-    With ``normalise=False`` the features are in physical units (m, rad, 1/m).
+    ``chi = (d, phi, kappa(sigma), kappa(sigma + 5), ..., kappa(sigma + 30))``, each divided by
+    its scale unless ``normalise`` is False (then in m, rad and 1/m).
+
+    Args:
+        s: canonical states (B, nx) with nx >= 5 (columns beta, yaw_rate, sigma, d, phi[, delta]).
+        track: the road whose curvature is looked ahead.
+        normalise: divide by :func:`feature_scales`.
+
+    Returns:
+        chi (B, 9), the dtype and device of ``s``.
+
+    Raises:
+        ValueError: ``s`` is not (B, nx >= 5).
     """
     if s.dim() != 2 or s.shape[1] < 5:
         raise ValueError(
@@ -96,12 +115,22 @@ def features(s: torch.Tensor, track: Track, normalise: bool = True) -> torch.Ten
 
 
 def features_numpy(s: np.ndarray, track: Track) -> np.ndarray:
-    """:func:`features` (normalised) of float64 states ``s`` (B, nx>=5) as a numpy array, the
-    same numbers bit for bit and a few times faster on a small batch (a rollout's step).
+    """:func:`features` (normalised) of float64 states ``s`` as a numpy array, the same numbers
+    bit for bit and a few times faster on a small batch (a rollout's step).
 
     The element-wise operations are the same IEEE operations in numpy, in the same order; the
     sum over the knots, whose order of additions is torch's own, is done by torch on the same
     contiguous (B, 7, n_knots) array.
+
+    Args:
+        s: canonical states (B, nx >= 5), float64.
+        track: the road.
+
+    Returns:
+        chi (B, 9), float64.
+
+    Raises:
+        ValueError: ``s`` is not (B, nx >= 5).
     """
     if s.ndim != 2 or s.shape[1] < 5:
         raise ValueError(

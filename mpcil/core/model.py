@@ -26,13 +26,35 @@ BASE_STATES = ("beta", "yaw_rate", "sigma", "d", "phi")
 
 
 def check_action(action: str) -> str:
+    """The action ``action`` if it is one the models know (:data:`ACTIONS`).
+
+    Args:
+        action: ``"delta"`` (steering angle) or ``"delta_rate"`` (steering rate).
+
+    Returns:
+        ``action`` unchanged.
+
+    Raises:
+        ValueError: any other name (the message lists the accepted ones).
+    """
     if action not in ACTIONS:
         raise ValueError(f"unknown action {action!r}; accepted: {', '.join(ACTIONS)}")
     return action
 
 
 def state_names(action: str) -> tuple[str, ...]:
-    """Names of the canonical state for ``action`` (see docs/architecture.md)."""
+    """Names of the canonical state for ``action`` (docs/architecture.md).
+
+    Args:
+        action: ``"delta"`` or ``"delta_rate"``.
+
+    Returns:
+        ``(beta, yaw_rate, sigma, d, phi)``, plus ``delta`` for ``delta_rate`` (the steering
+        angle is then a state and its rate the input).
+
+    Raises:
+        ValueError: an unknown action.
+    """
     check_action(action)
     return BASE_STATES + (("delta",) if action == "delta_rate" else ())
 
@@ -40,9 +62,23 @@ def state_names(action: str) -> tuple[str, ...]:
 def bicycle_ode(
     x: Any, delta: Any, kappa: Any, p: VehicleParams, v_x: float, lib: Any = ca
 ) -> list[Any]:
-    """Continuous dynamics of ``(beta, yaw_rate, sigma, d, phi)`` for steering ``delta``.
+    """Continuous dynamics of ``(beta, yaw_rate, sigma, d, phi)`` for steering ``delta``: the
+    linear-tyre single-track car in road-aligned (Frenet) coordinates at constant speed (paper
+    eq. 5 [eq:vehiclemodel], sec. 4.2).
 
-    ``lib`` is ``casadi`` or ``numpy``; ``x`` is indexable by state (rows).
+    The same formula serves CasADi (symbolic) and numpy (batched, ``x`` a (5, B) array).
+
+    Args:
+        x: the state, indexable by row: side-slip beta (rad), yaw rate (rad/s), arc length
+            sigma (m), lateral deviation d (m), heading error phi (rad).
+        delta: road-wheel steering angle (rad).
+        kappa: road curvature at ``sigma`` (1/m).
+        p: the vehicle parameters (mass, inertia, axle distances, cornering stiffnesses).
+        v_x: longitudinal speed (m/s).
+        lib: ``casadi`` or ``numpy`` (their ``tan``, ``arctan``, ``sin``, ``cos``).
+
+    Returns:
+        ``[beta_dot, yaw_rate_dot, sigma_dot, d_dot, phi_dot]`` in ``lib``'s type.
     """
     beta, r, _sigma, d, phi = x[0], x[1], x[2], x[3], x[4]
     v_y = v_x * lib.tan(beta)
@@ -92,7 +128,15 @@ class MPCModel:
 
     # ------------------------------------------------------------------ symbolic
     def ode(self, x: Any, u: Any) -> Any:
-        """Continuous-time ``x_dot = f_c(x, u)`` as a CasADi column (SX or MX)."""
+        """Continuous-time ``x_dot = f_c(x, u)`` as a CasADi column (paper eq. 5).
+
+        Args:
+            x: the state (nx,), CasADi SX or MX; for ``delta_rate`` its last entry is delta.
+            u: the input (1,): delta (rad) or its rate (rad/s).
+
+        Returns:
+            ``x_dot`` (nx,), the same CasADi type.
+        """
         delta = x[5] if self.action == "delta_rate" else u[0]
         kappa = self.track.kappa_casadi(x[2])
         rhs = bicycle_ode(x, delta, kappa, self.params, self.v_x, ca)
@@ -101,7 +145,15 @@ class MPCModel:
         return ca.vertcat(*rhs)
 
     def rk4(self, x: Any, u: Any) -> Any:
-        """One RK4 step of length ``dt`` (paper eq. 7 [mpc:discrmodel]), ``u`` held over it."""
+        """One RK4 step of length ``dt`` (paper eq. 7 [mpc:discrmodel]), ``u`` held over it.
+
+        Args:
+            x: the state (nx,), CasADi SX or MX.
+            u: the input (1,), held constant over the step.
+
+        Returns:
+            ``x_{t+1}`` (nx,), the same CasADi type.
+        """
         h = self.dt
         k1 = self.ode(x, u)
         k2 = self.ode(x + h / 2 * k1, u)
@@ -127,10 +179,19 @@ class MPCModel:
         )
 
     def step_function(self) -> ca.Function:
-        """CasADi ``Function('f', [x, u], [x_next])`` (SX, RK4)."""
+        """CasADi ``Function('f', [x, u], [x_next])`` of the RK4 step (paper eq. 7).
+
+        Returns:
+            The SX function, built once per model.
+        """
         return self._step_fn
 
     def continuous_function(self) -> ca.Function:
+        """CasADi ``Function('f_c', [x, u], [x_dot])`` of the continuous dynamics (paper eq. 5).
+
+        Returns:
+            A new SX function.
+        """
         x = ca.SX.sym("x", self.nx)
         u = ca.SX.sym("u", self.nu)
         return ca.Function("f_c", [x, u], [self.ode(x, u)], ["x", "u"], ["x_dot"])
@@ -170,7 +231,18 @@ class MPCModel:
         return self._compiled[which]
 
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Batched RK4 step: ``x`` (B, nx), ``u`` (B, nu) -> (B, nx)."""
+        """Batched RK4 step ``x_{t+1} = f(x_t, u_t)`` (paper eq. 7), in compiled C when available.
+
+        Args:
+            x: states (B, nx).
+            u: inputs (B, nu) or (B,).
+
+        Returns:
+            Next states (B, nx).
+
+        Raises:
+            ValueError: ``x`` without ``nx`` columns.
+        """
         x, u = self._check(x, u)
         fn = self._batch_function("step")
         if fn.compiled():
@@ -179,7 +251,16 @@ class MPCModel:
         return np.asarray(out).T.reshape(x.shape)
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Batched ``(A, B) = (d f / d x, d f / d u)`` of the RK4 step: (B,nx,nx), (B,nx,nu)."""
+        """Batched Jacobians ``(A, B) = (d f / d x, d f / d u)`` of the RK4 step (the MPC's
+        linearisation, paper sec. 4.3).
+
+        Args:
+            x: states (B, nx).
+            u: inputs (B, nu) or (B,).
+
+        Returns:
+            ``(A, B)`` of shapes (B, nx, nx) and (B, nx, nu).
+        """
         x, u = self._check(x, u)
         b = x.shape[0]
         fn = self._batch_function("jac")
@@ -195,7 +276,15 @@ class MPCModel:
         return a, bu
 
     def lateral_acceleration(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """``a_y = v_x (beta_dot + yaw_rate)`` (m/s^2) at ``(x, u)``, batched."""
+        """Lateral acceleration ``a_y = v_x (beta_dot + yaw_rate)`` at ``(x, u)``, batched.
+
+        Args:
+            x: states (B, nx).
+            u: inputs (B, nu) or (B,); for ``delta`` the steering angle (rad).
+
+        Returns:
+            ``a_y`` (B,) in m/s^2.
+        """
         x, u = self._check(x, u)
         delta = x[:, 5] if self.action == "delta_rate" else u[:, 0]
         kappa = self.track.kappa(x[:, 2])

@@ -53,6 +53,7 @@ class Trajectory:
 
     @property
     def duration(self) -> float:
+        """Length of the lap in seconds (samples x ``dt``)."""
         return len(self) * self.dt
 
     @property
@@ -67,14 +68,38 @@ class Trajectory:
         return np.concatenate([rate, rate[-1:]]) if rate.size else np.zeros(1)
 
     def states(self, action: str) -> np.ndarray:
-        """Canonical state matrix ``(T, nx)`` for ``action`` (``mpcil.core.model.state_names``)."""
+        """Canonical state matrix for ``action`` (:func:`mpcil.core.model.state_names`).
+
+        Args:
+            action: ``"delta"`` or ``"delta_rate"`` (the latter adds the column delta).
+
+        Returns:
+            The states (T, nx), one row per sample.
+        """
         return np.stack([getattr(self, n) for n in state_names(action)], axis=1)
 
     def actions(self, action: str) -> np.ndarray:
-        """The demonstrated action for ``action``: ``delta`` or its rate (T,)."""
+        """The demonstrated action for ``action``.
+
+        Args:
+            action: ``"delta"`` (the steering angle, rad) or ``"delta_rate"`` (its finite-difference
+                rate, rad/s).
+
+        Returns:
+            A copy of the action signal (T,).
+        """
         return self.delta.copy() if action == "delta" else self.delta_rate
 
     def slice(self, start: int, stop: int) -> "Trajectory":
+        """The samples ``start:stop`` as a new trajectory (same ``dt``, lane width, ratio, meta).
+
+        Args:
+            start: first sample index.
+            stop: one past the last sample index.
+
+        Returns:
+            The sliced :class:`Trajectory`.
+        """
         kw = {n: getattr(self, n)[start:stop] for n in SIGNALS}
         act = None if self.action is None else self.action[start:stop]
         return Trajectory(
@@ -87,6 +112,11 @@ class Trajectory:
         )
 
     def to_dict(self) -> dict[str, np.ndarray]:
+        """The signals as arrays by name (``SIGNALS``, plus ``action`` when recorded).
+
+        Returns:
+            ``{name: (T,) array}``; the arrays are the trajectory's own, not copies.
+        """
         out = {n: getattr(self, n) for n in SIGNALS}
         if self.action is not None:
             out["action"] = self.action

@@ -23,9 +23,22 @@ V_X: float = 50.0 / 3.6
 
 
 def coerce_params(cls: type[_P], value: Any = None, **overrides: float) -> _P:
-    """``value`` (an instance, a mapping of some fields, or None) with ``overrides`` applied;
-    unknown field names are an error that lists the accepted ones. Values become floats,
-    except ``None`` (an optional field switched off, e.g. a plant's rate limit)."""
+    """``value`` (an instance, a mapping of some fields, or None) with ``overrides`` applied.
+
+    Values become floats, except ``None`` (an optional field switched off, e.g. a plant's rate
+    limit).
+
+    Args:
+        cls: the parameter dataclass, e.g. :class:`VehicleParams`.
+        value: an instance, a mapping of some of its fields, or None (the defaults).
+        **overrides: field values that replace ``value``'s.
+
+    Returns:
+        An instance of ``cls`` (``value`` itself when it is one and nothing is overridden).
+
+    Raises:
+        ValueError: an unknown field name (the message lists the accepted ones).
+    """
     if isinstance(value, cls) and not overrides:
         return value
     base = asdict(value) if isinstance(value, cls) else dict(value or {})
@@ -50,11 +63,23 @@ class VehicleParams:
     steering_ratio: float = 15.0  # steering-wheel angle / road-wheel angle
 
     def as_dict(self) -> dict[str, float]:
+        """The fields as ``{name: value}`` (SI units)."""
         return asdict(self)
 
     @classmethod
     def coerce(cls, value: Any = None, **overrides: float) -> Any:
-        """An instance from an instance, a mapping of some fields or None, plus ``overrides``."""
+        """An instance from an instance, a mapping of some fields or None, plus ``overrides``.
+
+        Args:
+            value: an instance, a mapping of some fields, or None (the defaults).
+            **overrides: field values (kg, kg m^2, m, N/rad) that replace ``value``'s.
+
+        Returns:
+            The :class:`VehicleParams`.
+
+        Raises:
+            ValueError: an unknown field name.
+        """
         return coerce_params(cls, value, **overrides)
 
 
@@ -72,9 +97,21 @@ class Limits:
     phi: float = 0.8  # |phi| (rad)
 
     def as_dict(self) -> dict[str, float]:
+        """The limits as ``{name: value}`` (rad, rad/s)."""
         return asdict(self)
 
     @classmethod
     def coerce(cls, value: Any = None, **overrides: float) -> Any:
-        """An instance from an instance, a mapping of some fields or None, plus ``overrides``."""
+        """An instance from an instance, a mapping of some fields or None, plus ``overrides``.
+
+        Args:
+            value: an instance, a mapping of some limits, or None (the defaults).
+            **overrides: limits (rad, rad/s) that replace ``value``'s.
+
+        Returns:
+            The :class:`Limits`.
+
+        Raises:
+            ValueError: an unknown limit name.
+        """
         return coerce_params(cls, value, **overrides)
