@@ -71,7 +71,12 @@ class Labelled:
     valid: np.ndarray
 
     def pairs(self) -> tuple[np.ndarray, np.ndarray]:
-        """The valid (state, label) pairs, flattened: (N, nx) and (N,)."""
+        """The valid (state, label) pairs, flattened.
+
+        Returns:
+            ``(states, labels)`` of shapes (N, nx) and (N,), the samples of rollouts that stayed
+            finite.
+        """
         s, a = self.states[self.valid], self.labels[self.valid]
         return s.reshape(-1, s.shape[-1]), a.reshape(-1)
 
@@ -102,6 +107,12 @@ def labelled_rollout(
         n_steps: policy steps of ``DT`` (the rollout length).
         beta: probability that the human drives a step.
         rng: draws the mixture (needed if ``0 < beta < 1``).
+
+    Returns:
+        The visited states and the human's labels there (:class:`Labelled`).
+
+    Raises:
+        ValueError: ``beta`` outside [0, 1], or ``n_steps`` not an integer >= 1.
     """
     from mpcil.human.shadow import ShadowDriver
 
@@ -178,6 +189,12 @@ class Aggregate:
     """The growing DAgger dataset: (state, action) pairs, the human's demonstrations first."""
 
     def __init__(self, states: np.ndarray, actions: np.ndarray) -> None:
+        """Start the dataset from the human's demonstrated pairs.
+
+        Args:
+            states: demonstrated states (N, nx).
+            actions: the human's actions there (N,).
+        """
         self.states: list[np.ndarray] = []
         self.actions: list[np.ndarray] = []
         self.n_demonstrated = 0
@@ -185,7 +202,18 @@ class Aggregate:
         self.n_demonstrated = len(self)
 
     def add(self, states: np.ndarray, actions: np.ndarray) -> int:
-        """Append pairs (N, nx), (N,); returns N."""
+        """Append (state, action) pairs.
+
+        Args:
+            states: states (N, nx), with the dataset's number of columns.
+            actions: actions (N,).
+
+        Returns:
+            N, the number of pairs added.
+
+        Raises:
+            ValueError: shapes that do not pair up, or another number of state columns.
+        """
         states = np.asarray(states, dtype=float)
         actions = np.asarray(actions, dtype=float).reshape(-1)
         if states.ndim != 2 or states.shape[0] != actions.size:
@@ -210,6 +238,11 @@ class Aggregate:
         return len(self) - self.n_demonstrated
 
     def tensors(self) -> dict[str, torch.Tensor]:
+        """The whole dataset as the training batches' tensors.
+
+        Returns:
+            ``{"states": (N, nx), "actions": (N, 1)}``, float64, demonstrations first.
+        """
         return {
             "states": torch.as_tensor(np.concatenate(self.states), dtype=torch.float64),
             "actions": torch.as_tensor(np.concatenate(self.actions), dtype=torch.float64)[:, None],
@@ -294,7 +327,17 @@ class DAgger:
 
     # ------------------------------------------------------------------ configuration
     def bind(self, plant: Plant) -> "DAgger":
-        """Roll out on ``plant`` (the training loop binds the row's plant before the stage)."""
+        """Roll out on ``plant`` (the training loop binds the row's plant before the stage).
+
+        Args:
+            plant: the row's black box.
+
+        Returns:
+            This objective.
+
+        Raises:
+            ValueError: ``plant`` is not a :class:`mpcil.plants.Plant`.
+        """
         if not isinstance(plant, Plant):
             raise ValueError(
                 f"dagger needs a mpcil.plants.Plant to roll out on, got {type(plant).__name__}"
@@ -303,9 +346,16 @@ class DAgger:
         return self
 
     def use_budget(self, budget: Budget) -> "DAgger":
-        """Take the sizes not given explicitly from ``budget`` (``dagger_*``), the batch cap
-        of OL stages (``max_ol_batches``) and the stopping rule (``stop_patience``,
-        ``stop_min_change``: each round's BC epochs stop and restore as an OL stage's)."""
+        """Take the sizes not given explicitly from ``budget`` (``dagger_*``), the batch cap of OL
+        stages (``max_ol_batches``) and the stopping rule (``stop_patience``, ``stop_min_change``:
+        each round's BC epochs stop and restore as an OL stage's).
+
+        Args:
+            budget: the row's training budget.
+
+        Returns:
+            This objective.
+        """
         for key in self.sizes:
             if self.sizes[key] is None:
                 self.sizes[key] = getattr(budget, f"dagger_{key}")
@@ -320,14 +370,42 @@ class DAgger:
         return self
 
     def beta(self, iteration: int) -> float:
-        """``beta_i`` of iteration ``i >= 1``."""
+        """The mixture probability of iteration ``i``: ``beta_i = beta0 * beta_decay^(i - 1)``.
+
+        Args:
+            iteration: the iteration, from 1.
+
+        Returns:
+            The probability that the human drives a step of that iteration's rollouts.
+        """
         return self.beta0 * self.beta_decay ** (iteration - 1)
 
     def loss(self, policy: Policy, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Behavioural-cloning loss on the aggregate's pairs (as BC, paper sec. 4.5).
+
+        Args:
+            policy: the policy being trained.
+            batch: ``states`` (B, nx) and ``actions`` (B, 1) of the aggregate.
+
+        Returns:
+            The scalar mean squared action error.
+        """
         return self._bc.loss(policy, batch)
 
     def labeller(self, plant: Plant, laps: list[Trajectory]) -> HumanDriver:
-        """The synthetic human of the demonstrations, on ``plant``."""
+        """The synthetic human of the demonstrations, on ``plant``.
+
+        Args:
+            plant: the black box DAgger rolls out on.
+            laps: the demonstrations (their ``meta`` says who drove them, on which plant).
+
+        Returns:
+            A :class:`mpcil.human.HumanDriver` with the calibrated parameters of ``plant`` and the
+            objective's driver overrides.
+
+        Raises:
+            ValueError: demonstrations that are not synthetic, or driven on another plant.
+        """
         from mpcil.human import HumanDriver, calibrated_params
 
         sources = {str(lap.meta.get("source", "")) for lap in laps}

@@ -52,7 +52,14 @@ class WindowIndex:
         return int(self.lap.size)
 
     def overlaps(self, other: "WindowIndex") -> np.ndarray:
-        """Boolean (len(self),): does window i share a sample with any window of ``other``?"""
+        """Which windows share a sample with any window of ``other`` (same lap, intersecting spans).
+
+        Args:
+            other: windows of the same laps.
+
+        Returns:
+            A boolean mask (len(self),).
+        """
         out = np.zeros(len(self), dtype=bool)
         for lap, start in zip(other.lap, other.start):
             same = self.lap == lap
@@ -60,11 +67,32 @@ class WindowIndex:
         return out
 
     def subset(self, mask_or_idx: np.ndarray) -> "WindowIndex":
+        """The windows selected by a boolean mask or an index array.
+
+        Args:
+            mask_or_idx: a mask (len(self),) or integer indices.
+
+        Returns:
+            A new :class:`WindowIndex` of the same window length.
+        """
         return WindowIndex(self.lap[mask_or_idx], self.start[mask_or_idx], self.length)
 
 
 def window_index(lap_lengths: list[int], length: int, stride: int) -> WindowIndex:
-    """All windows of ``length`` samples every ``stride`` samples that fit inside each lap."""
+    """All windows of ``length`` samples every ``stride`` samples that fit inside each lap
+    (paper sec. 4.1: OL and CL windows of the demonstrations).
+
+    Args:
+        lap_lengths: samples per lap.
+        length: samples per window.
+        stride: samples between the starts of consecutive windows.
+
+    Returns:
+        The windows' laps and starts.
+
+    Raises:
+        ValueError: ``length`` or ``stride`` below 1.
+    """
     if length < 1 or stride < 1:
         raise ValueError(f"window length and stride must be >= 1, got {length}, {stride}")
     laps, starts = [], []
@@ -90,7 +118,20 @@ class _DictDataset(Dataset):
 def split_windows(
     index: WindowIndex, n_val: int, rng: np.random.Generator
 ) -> tuple[WindowIndex, WindowIndex]:
-    """Hold out ``n_val`` random windows; drop training windows overlapping them."""
+    """Hold out ``n_val`` random windows; drop the training windows that overlap them (so no
+    validation sample is trained on).
+
+    Args:
+        index: all windows of one kind.
+        n_val: windows to hold out.
+        rng: draws the held-out windows.
+
+    Returns:
+        ``(train, val)`` windows.
+
+    Raises:
+        ValueError: ``n_val`` not in ``[1, len(index))``, or no training window left.
+    """
     if n_val < 1 or n_val >= len(index):
         raise ValueError(
             f"cannot hold out {n_val} of {len(index)} windows; need 1 <= n_val < "
@@ -254,7 +295,19 @@ class DemoDataModule(L.LightningDataModule):
         return kind
 
     def loader(self, kind: str, split: str) -> DataLoader:
-        """A DataLoader over the ``kind`` ("ol"/"cl") windows of ``split`` ("train"/"val")."""
+        """A DataLoader over the ``kind`` windows of ``split``: shuffled batches (seeded) for
+        training, the whole held-out set as one batch for validation.
+
+        Args:
+            kind: ``"ol"`` or ``"cl"``.
+            split: ``"train"`` or ``"val"``.
+
+        Returns:
+            The loader of dicts of tensors (``states``, ``actions``, ...).
+
+        Raises:
+            ValueError: an unknown kind or split.
+        """
         kind = self._check_kind(kind)
         if split not in ("train", "val"):
             raise ValueError(f"unknown split {split!r}; accepted: train, val")
@@ -266,18 +319,43 @@ class DemoDataModule(L.LightningDataModule):
         return DataLoader(data, batch_size=batch, shuffle=True, generator=gen)
 
     def train_dataloader(self) -> DataLoader:
+        """Lightning's training loader: the windows of the current stage's kind (:attr:`kind`).
+
+        Returns:
+            :meth:`loader` ``(kind, "train")``.
+        """
         return self.loader(self.kind, "train")
 
     def val_dataloader(self) -> DataLoader:
+        """Lightning's validation loader: the held-out windows of the current stage's kind.
+
+        Returns:
+            :meth:`loader` ``(kind, "val")``.
+        """
         return self.loader(self.kind, "val")
 
     def validation_batch(self, kind: str = "ol") -> dict[str, torch.Tensor]:
-        """The whole held-out batch of ``kind`` windows."""
+        """The whole held-out batch of ``kind`` windows.
+
+        Args:
+            kind: ``"ol"`` or ``"cl"``.
+
+        Returns:
+            Its tensors by name (``states`` (B, T, nx), ``actions`` (B, T, 1), ...).
+
+        Raises:
+            ValueError: an unknown kind.
+        """
         return self.data[f"{self._check_kind(kind)}_val"]
 
     # ------------------------------------------------------------------ summary
     def describe(self) -> dict[str, Any]:
-        """Window counts (logged with a run)."""
+        """Window counts (logged with a run).
+
+        Returns:
+            The action, horizon, laps, window lengths (steps) and the OL and CL windows in all,
+            for training and held out.
+        """
         return {
             "action": self.action,
             "horizon": self.horizon,

@@ -226,15 +226,26 @@ class Budget:
         )
 
     def epochs_of(self, objective: Objective | None) -> int:
-        """Epochs of an OL stage with ``objective``: ``sl_epochs`` for SL (objectives that set
-        ``epochs_key = "sl_epochs"``), ``ol_epochs`` for the others."""
+        """Epochs of an OL stage with ``objective``.
+
+        Args:
+            objective: the stage's objective; one that sets ``epochs_key = "sl_epochs"`` (SL) reads
+                ``sl_epochs``, the others (or None) ``ol_epochs``.
+
+        Returns:
+            The number of epochs.
+        """
         key = getattr(objective, "epochs_key", "ol_epochs")
         value = getattr(self, key, None) if key in asdict(self) else None
         return int(self.ol_epochs if value is None else value)
 
     def ol_batches(self) -> int | None:
-        """Batches the OL windows are cut into (validation included) under the ``samples``
-        reading, ``ceil(ol_samples / ol_batch)``; ``None`` under ``windows``."""
+        """Batches the OL windows are cut into (validation included) under the ``samples`` reading
+        of the paper's OL batch size, ``ceil(ol_samples / ol_batch)``.
+
+        Returns:
+            The number of batches, or None under the ``windows`` reading.
+        """
         if self.ol_batching == "windows":
             return None
         return -(-self.ol_samples // self.ol_batch)

@@ -233,8 +233,12 @@ class Policy(L.LightningModule):
         return None
 
     def mpc_parameters(self) -> list[torch.nn.Parameter]:
-        """The MPC's learnable parameters theta (paper sec. 4.5), flattened in this order by
-        the ``diag/theta_change`` record; none for a policy without an MPC."""
+        """The MPC's learnable parameters theta (paper sec. 4.5), flattened in this order by the
+        ``diag/theta_change`` record.
+
+        Returns:
+            The parameters; empty for a policy without an MPC.
+        """
         return []
 
     def learned_scalars(self) -> dict[str, float]:

@@ -127,8 +127,15 @@ class CompiledMLP:
         self._bufs: dict[int, tuple[np.ndarray, np.ndarray, tuple[int, ...]]] = {}
 
     def bound_to(self, net: Any) -> bool:
-        """Is this the evaluator of ``net`` as it is now (same layers and parameter tensors,
-        still float64, contiguous, on the CPU)?"""
+        """Whether this is the evaluator of ``net`` as it is now (same layers and parameter
+        tensors, still float64, contiguous, on the CPU).
+
+        Args:
+            net: the policy's network (its ``layers``).
+
+        Returns:
+            True when the compiled evaluator still reads ``net``'s parameters in place.
+        """
         current = [t for layer in net.layers for t in (layer.weight, layer.bias)]
         return (
             net is self.net
@@ -208,8 +215,15 @@ class CompiledMLP:
         return x, run
 
     def torch_forward(self, x: np.ndarray) -> np.ndarray:
-        """The same in torch (``net(x) * out_scale``): the fallback where there is no library,
-        and the reference of :meth:`agrees_with_torch`."""
+        """The same in torch (``net(x) * out_scale``): the fallback where there is no library, and
+        the reference of :meth:`agrees_with_torch`.
+
+        Args:
+            x: inputs (B, n_in), float64.
+
+        Returns:
+            Outputs (B, n_out), float64.
+        """
         with torch.no_grad():
             out = self.net(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64)))
             return (out * torch.from_numpy(self.scale)).numpy()

@@ -95,6 +95,11 @@ class MPCPolicy(Policy):
         return [{"params": [self.theta], "lr": self.lr}]
 
     def mpc_parameters(self) -> list[nn.Parameter]:
+        """The MPC's parameters: theta = (log W_d, log W_phi, log W_u, d_bar) (paper sec. 4.5).
+
+        Returns:
+            ``[theta]``, one (4,) parameter shared by every state.
+        """
         return [self.theta]
 
     def learned_scalars(self) -> dict[str, float]:

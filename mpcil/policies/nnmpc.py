@@ -187,6 +187,12 @@ class NNMPCPolicy(Policy):
         ]
 
     def mpc_parameters(self) -> list[nn.Parameter]:
+        """The MPC's parameters: the input weight log W_u (learned by SC, paper sec. 3.4 and 4.5;
+        the network gives the setpoints).
+
+        Returns:
+            ``[log_w_u]``, one (1,) parameter.
+        """
         return [self.log_w_u]
 
     def learned_scalars(self) -> dict[str, float]:

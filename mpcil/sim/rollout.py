@@ -64,7 +64,20 @@ def row_laps(policy: Policy, plant: Plant, progress: bool = False) -> list[Traje
 
 
 def lap_steps(track: Track, v_x: float, sigma0: float = 0.0, dt: float = DT) -> int:
-    """Steps from ``sigma0`` to the road's end: ``round((length - sigma0) / (v_x dt))``."""
+    """Steps from ``sigma0`` to the road's end: ``round((length - sigma0) / (v_x dt))``.
+
+    Args:
+        track: the road.
+        v_x: longitudinal speed (m/s).
+        sigma0: start arc length (m).
+        dt: sampling time (s).
+
+    Returns:
+        The number of steps of one lap, >= 1.
+
+    Raises:
+        ValueError: ``sigma0`` is at or past the road's end.
+    """
     n = int(round((track.length - sigma0) / (v_x * dt)))
     if n < 1:
         raise ValueError(f"start sigma0={sigma0} m is at or past the road's end ({track.length} m)")
@@ -93,12 +106,25 @@ def simulate(
     n_steps: int | None = None,
     progress: bool = False,
 ) -> dict[str, np.ndarray]:
-    """Run ``policy`` on ``plant`` from ``s0`` (B, 5 or 6) for ``n_steps`` steps.
+    """Run ``policy`` on ``plant`` from ``s0`` for ``n_steps`` steps, a batch of laps at once.
 
-    Returns arrays ``obs`` (B, T, 6) at the sampling instants ``t = 0 .. T-1``, ``action``
-    (B, T) applied over ``[t, t+1)``, ``a_y`` (B, T) from the plant's dynamics at ``t`` and
-    ``delta`` (B, T), the commanded road-wheel angle over ``[t, t+1)`` (for ``delta_rate``: the
-    angle at ``t``, from which the command ramps).
+    Args:
+        policy: the policy (``u = policy(s)`` on its ``nx`` state columns).
+        plant: the black-box simulator.
+        s0: start states (B, 5 or 6) ``(beta, yaw_rate, sigma, d, phi[, delta])``; None: one
+            lap from rest at the road's start.
+        n_steps: steps to run; None: until the road's end from the smallest start sigma
+            (:func:`lap_steps`).
+        progress: show a progress bar.
+
+    Returns:
+        Arrays ``obs`` (B, T, 6) at the sampling instants ``t = 0 .. T-1``, ``action`` (B, T)
+        applied over ``[t, t+1)``, ``a_y`` (B, T, m/s^2) from the plant's dynamics at ``t`` and
+        ``delta`` (B, T, rad), the commanded road-wheel angle over ``[t, t+1)`` (for
+        ``delta_rate``: the angle at ``t``, from which the command ramps).
+
+    Raises:
+        ValueError: a bad ``s0`` (columns, non-finite values) or ``n_steps < 1``.
     """
     obs0 = _as_obs(s0)
     n = (
@@ -147,8 +173,17 @@ def closed_loop(
             ``nx`` and ``kind``).
         plant: the black-box simulator; its track is used unless ``track`` is given (they must
             be the same road).
+        track: the plant's road, or None.
         s0: start state, 5 or 6 values ``(beta, yaw_rate, sigma, d, phi[, delta])``; default 0.
         n_steps: default: until the road's end, ``round((length - sigma0) / (v_x dt))``.
+        progress: show a progress bar.
+
+    Returns:
+        The lap as a :class:`mpcil.core.trajectory.Trajectory` sampled every ``DT``; its
+        ``meta`` holds the policy kind and the lap's MPC solve failures.
+
+    Raises:
+        ValueError: ``track`` is not the plant's, or ``s0`` holds more than one state.
     """
     if track is not None and track is not plant.track:
         raise ValueError("closed_loop: track differs from the plant's track; pass the plant's road")
@@ -380,13 +415,29 @@ def numpy_step(policy: Policy, batch: int, mpc: RecordedMPC | None) -> NumpyStep
 def differentiable_rollout(
     policy: Policy, plant: Plant, obs0: npt.ArrayLike, n_steps: int, model: MPCModel | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Roll ``policy`` out on ``plant`` from observations ``obs0`` (B, 6) for ``n_steps``.
+    """Roll ``policy`` out on ``plant`` from observations ``obs0`` for ``n_steps``, differentiably
+    (state cloning, paper sec. 3.4 and eq. 4 [eq:bptt]).
 
-    Returns ``(states, valid)``: the policy states ``s_0 .. s_T`` as a tensor (B, T+1, nx) that
-    backpropagates into the policy's parameters through time with the model's Jacobians, and a
-    boolean mask (B,) of the samples that stayed finite (a sample whose plant state blew up is
-    frozen at its last finite state and gets no gradient). The policy's actions must depend on
-    each sample's own state only (true of every policy: one state in, one action out).
+    The forward pass steps the black-box plant; the backward pass propagates through time with
+    the Jacobians of the model f (``model``). The policy's actions must depend on each sample's own
+    state only (true of every policy: one state in, one action out).
+
+    Args:
+        policy: the policy whose parameters receive the gradient.
+        plant: the black-box simulator.
+        obs0: start observations (B, 6).
+        n_steps: steps T >= 1.
+        model: the model f of the backward pass; None: the policy's MPC model, else the nominal
+            model on the plant's road.
+
+    Returns:
+        ``(states, valid)``: the policy states ``s_0 .. s_T`` as a tensor (B, T+1, nx) that
+        backpropagates into the policy's parameters, and a boolean mask (B,) of the samples that
+        stayed finite (a sample whose plant state blew up is frozen at its last finite state and
+        gets no gradient).
+
+    Raises:
+        ValueError: bad ``obs0`` or ``n_steps < 1``.
     """
     obs0 = _as_obs(obs0)
     if n_steps < 1:
