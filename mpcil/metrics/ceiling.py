@@ -118,7 +118,12 @@ def _summary(name: str, laps: Sequence[Trajectory], demos: Demonstrations) -> di
 
 
 def compute_keys() -> list[str]:
-    """The logged keys of :data:`CEILING_METRICS` (``lateral_jerk_mean``, ...), in order."""
+    """The logged keys of :data:`CEILING_METRICS`, in order.
+
+    Returns:
+        The keys, ``lateral_jerk_mean``, ``lateral_jerk_std``, ... (a mean and a std for the
+        metrics that are a lap's mean and spread).
+    """
     keys = []
     for name in CEILING_METRICS:
         if name in ("lateral_jerk", "lateral_deviation"):

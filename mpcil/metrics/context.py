@@ -53,6 +53,21 @@ class MetricContext:
         ol_batch: Mapping[str, Any] | None = None,
         training: Mapping[str, Any] | None = None,
     ) -> None:
+        """Check the inputs (one line naming the first bad one) and hold them.
+
+        Args:
+            rollouts: the attribute (a single Trajectory is a list of one).
+            demos: the attribute.
+            ol: the attribute.
+            human_model: the attribute; None: fitted on first use.
+            policy: the attribute.
+            ol_batch: the attribute.
+            training: the attribute.
+
+        Raises:
+            ValueError: no rollout, a rollout that is not a Trajectory of >= 2 samples, demos
+                without ``.laps``, or an ``ol`` that is not a pair of equal shapes.
+        """
         if isinstance(rollouts, Trajectory):
             rollouts = [rollouts]
         rollouts = list(rollouts)

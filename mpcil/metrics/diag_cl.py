@@ -46,7 +46,15 @@ def _pooled(trajs: Sequence[Trajectory]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def residuals(model: HumanLateralModel, trajs: Sequence[Trajectory]) -> np.ndarray:
-    """``d_t - mu(sigma_t)`` of the finite samples of ``trajs`` under the human model (m)."""
+    """``d_t - mu(sigma_t)`` of the finite samples of ``trajs`` under the human model.
+
+    Args:
+        model: the human lateral model (its mean profile ``mu(sigma)``, paper sec. 4.4).
+        trajs: the laps, pooled.
+
+    Returns:
+        The residuals (m), one per finite sample.
+    """
     sigma, d = _pooled(trajs)
     return d - model.mean(sigma) if d.size else d
 
@@ -54,8 +62,17 @@ def residuals(model: HumanLateralModel, trajs: Sequence[Trajectory]) -> np.ndarr
 def spread_ratio(
     model: HumanLateralModel, trajs: Sequence[Trajectory], laps: Sequence[Trajectory]
 ) -> float:
-    """RMS of ``d - mu(sigma)`` of ``trajs`` over that of the human ``laps`` (NaN if either
-    has no finite sample or the laps have no spread)."""
+    """RMS of ``d - mu(sigma)`` of ``trajs`` over that of the human ``laps``.
+
+    Args:
+        model: the human lateral model.
+        trajs: the laps judged (closed-loop rollouts).
+        laps: the human's laps.
+
+    Returns:
+        The ratio: 1 as spread as the human, < 1 closer to the mean profile; NaN if either has no
+        finite sample or the laps have no spread.
+    """
     num, den = residuals(model, trajs), residuals(model, laps)
     if num.size == 0 or den.size == 0:
         return NAN
@@ -64,7 +81,15 @@ def spread_ratio(
 
 
 def d_distance(trajs: Sequence[Trajectory], laps: Sequence[Trajectory]) -> float:
-    """1-D Wasserstein distance (m) between the finite d of ``trajs`` and of ``laps``."""
+    """1-D Wasserstein distance between the pooled finite d of ``trajs`` and of ``laps``.
+
+    Args:
+        trajs: the laps judged.
+        laps: the human's laps.
+
+    Returns:
+        The distance (m); NaN if either has no finite sample.
+    """
     _, d = _pooled(trajs)
     _, d_human = _pooled(laps)
     if d.size == 0 or d_human.size == 0:
@@ -74,9 +99,15 @@ def d_distance(trajs: Sequence[Trajectory], laps: Sequence[Trajectory]) -> float
 
 @register("diag/cl_gap")
 def cl_gap(ctx: MetricContext) -> float:
-    """CL likelihood minus the human laps' own CL (1/m); > 0: more average than the human.
+    """CL likelihood minus the human laps' own CL; > 0: more average than the human.
 
     Not a gain in human-likeness: the CL density peaks on the human mean (paper sec. 4.4).
+
+    Args:
+        ctx: the row's rollouts and demonstrations.
+
+    Returns:
+        The difference (1/m).
     """
     model = ctx.human_model
     return model.cl_likelihood(ctx.rollouts) - model.cl_likelihood(ctx.demos.laps)
@@ -84,11 +115,26 @@ def cl_gap(ctx: MetricContext) -> float:
 
 @register("diag/d_spread_ratio")
 def d_spread_ratio(ctx: MetricContext) -> float:
-    """RMS of d about the human mean profile over the human's own: 1 as human, < 1 too average."""
+    """RMS of d about the human mean profile over the human's own (:func:`spread_ratio`).
+
+    Args:
+        ctx: the row's rollouts and demonstrations.
+
+    Returns:
+        1 as human, < 1 too average; NaN without finite samples.
+    """
     return spread_ratio(ctx.human_model, ctx.rollouts, ctx.demos.laps)
 
 
 @register("diag/d_wasserstein")
 def d_wasserstein(ctx: MetricContext) -> float:
-    """1-D Wasserstein distance (m) between the rollouts' d and the human laps' d, pooled."""
+    """1-D Wasserstein distance between the rollouts' d and the human laps' d, pooled
+    (:func:`d_distance`).
+
+    Args:
+        ctx: the row's rollouts and demonstrations.
+
+    Returns:
+        The distance (m).
+    """
     return d_distance(ctx.rollouts, ctx.demos.laps)

@@ -33,8 +33,19 @@ SATURATION_RTOL = 1e-3
 
 
 def theta_change(values: Sequence[Sequence[float]], k: int = THETA_CHANGE_EPOCHS) -> float:
-    """``||values[-1] - values[-1 - min(k, E)]||_2`` for the ``E + 1`` snapshots ``values``
-    (theta before the first epoch and after each); NaN with fewer than two snapshots."""
+    """How much theta moved over the last ``k`` epochs:
+    ``||values[-1] - values[-1 - min(k, E)]||_2``.
+
+    Args:
+        values: the ``E + 1`` snapshots of theta (before the first epoch and after each).
+        k: epochs of the lag.
+
+    Returns:
+        The Euclidean norm of the change; NaN with fewer than two snapshots.
+
+    Raises:
+        ValueError: ``k`` is not a positive integer.
+    """
     if int(k) != k or k < 1:
         raise ValueError(f"theta_change: k={k!r} must be a positive number of epochs")
     arr = np.asarray(values, dtype=float)
@@ -51,9 +62,15 @@ def _theta_records(ctx: MetricContext) -> list[Mapping[str, Any]]:
 
 @register("diag/theta_change")
 def theta_change_metric(ctx: MetricContext) -> float:
-    """||theta(last) - theta(last - 5 epochs)||, last stage that learned the MPC's theta.
+    """||theta(last) - theta(last - 5 epochs)|| of the last stage that learned the MPC's theta.
 
     ~0: converged; comparable to the stage's whole change: still moving (paper sec. 4.5).
+
+    Args:
+        ctx: the row's training record (``ctx.training["theta"]``).
+
+    Returns:
+        The change (units of theta); NaN when no stage learned theta.
     """
     learned = [r for r in _theta_records(ctx) if r.get("learned")]
     return theta_change(learned[-1]["values"]) if learned else NAN
@@ -65,7 +82,14 @@ def _stage_key(name: str) -> str:
 
 @register("diag/theta_change_stage")
 def theta_change_stage(ctx: MetricContext) -> float | dict[str, float]:
-    """diag/theta_change of every trained stage (NaN where theta was fixed); NaN untrained."""
+    """``diag/theta_change`` of every trained stage.
+
+    Args:
+        ctx: the row's training record.
+
+    Returns:
+        ``{stage: change}`` (NaN where theta was fixed), or NaN for an untrained row.
+    """
     records = _theta_records(ctx)
     if not records:
         return NAN
@@ -82,8 +106,22 @@ def saturated_steps(
     delta_max: float | None = None,
     rtol: float = SATURATION_RTOL,
 ) -> tuple[int, int]:
-    """``(saturated, steps)``: steps with finite ``action`` and ``|action| >= (1 - rtol) u_max``
-    or (``delta_max`` given) ``|delta| >= (1 - rtol) delta_max``."""
+    """Steps whose control sits at its bound: finite ``action`` and
+    ``|action| >= (1 - rtol) u_max`` or (``delta_max`` given) ``|delta| >= (1 - rtol) delta_max``.
+
+    Args:
+        action: the applied controls (T,).
+        delta: the road-wheel angles (T,, rad).
+        u_max: the control's bound (rad or rad/s).
+        delta_max: the angle's bound (rad) for ``delta_rate``; None: not checked.
+        rtol: relative tolerance of "at the bound" (solver accuracy).
+
+    Returns:
+        ``(saturated, steps)``: saturated steps and finite steps.
+
+    Raises:
+        ValueError: ``action`` and ``delta`` of different sizes, or a bound <= 0.
+    """
     u = np.asarray(action, dtype=float).reshape(-1)
     d = np.asarray(delta, dtype=float).reshape(-1)
     if u.shape != d.shape:
@@ -102,6 +140,12 @@ def saturated_fraction(ctx: MetricContext) -> float:
     """Share of closed-loop steps with the control (or delta_rate's angle) at the MPC's bound.
 
     How often the MPC's physical boxes (paper sec. 4.3) shape the drive rather than its cost.
+
+    Args:
+        ctx: the row's rollouts and policy (its MPC's limits).
+
+    Returns:
+        The share in [0, 1]; NaN for a policy without an MPC or without recorded actions.
     """
     problem = getattr(getattr(ctx.policy, "mpc", None), "problem", None)
     if problem is None:

@@ -37,8 +37,16 @@ NAN = float("nan")
 def r2_score(pred: np.ndarray, target: np.ndarray) -> float:
     """Coefficient of determination ``1 - sum (y - y_hat)^2 / sum (y - mean y)^2``.
 
-    1 for a perfect predictor, 0 for predicting the mean, negative for worse; NaN when the
-    target does not vary (or there are no samples).
+    Args:
+        pred: predictions y_hat, any shape (flattened).
+        target: targets y, as many samples.
+
+    Returns:
+        1 for a perfect predictor, 0 for predicting the mean, negative for worse; NaN when the
+        target does not vary (or there are no samples).
+
+    Raises:
+        ValueError: ``pred`` and ``target`` of different sizes.
     """
     pred = np.asarray(pred, dtype=float).reshape(-1)
     target = np.asarray(target, dtype=float).reshape(-1)
@@ -64,6 +72,12 @@ class SetpointData:
     """
 
     def __init__(self, policy: Policy, ol_batch: Mapping[str, Any]) -> None:
+        """Evaluate the policy's setpoints on the valid steps of ``ol_batch``.
+
+        Args:
+            policy: a policy with setpoints (SL, paper sec. 3.2): ``setpoints``, ``state_names``.
+            ol_batch: the held-out OL windows: ``states``, ``pose`` and ``pose_valid``.
+        """
         states = torch.as_tensor(ol_batch["states"])
         nx = states.shape[-1]
         valid = torch.as_tensor(ol_batch["pose_valid"]).reshape(-1).bool()
@@ -78,7 +92,15 @@ class SetpointData:
 
 
 def setpoint_data(ctx: MetricContext) -> SetpointData | None:
-    """The :class:`SetpointData` of the context (cached on it), or None when not applicable."""
+    """The :class:`SetpointData` of the context, cached on it.
+
+    Args:
+        ctx: the row's policy and held-out OL batch.
+
+    Returns:
+        The data, or None when not applicable (no policy with setpoints, or no valid SL target in
+        the batch).
+    """
     policy, batch = ctx.policy, ctx.ol_batch
     if policy is None or not getattr(policy, "has_setpoints", False):
         return None
@@ -93,10 +115,18 @@ def setpoint_data(ctx: MetricContext) -> SetpointData | None:
 
 
 def setpoint_gain(policy: Policy, states: torch.Tensor, column: int) -> float:
-    """Mean over ``states`` (n, nx) of ``d(d_bar)/d(s[:, column])`` by autograd.
+    """Mean over ``states`` of ``d(d_bar)/d(s[:, column])`` by autograd.
 
-    Each sample's setpoint depends on its own state only, so one backward pass of the sum
-    gives every sample's derivative.
+    Each sample's setpoint depends on its own state only, so one backward pass of the sum gives
+    every sample's derivative.
+
+    Args:
+        policy: a policy with setpoints.
+        states: states (n, nx) in the policy's dtype.
+        column: the state column differentiated (that of d).
+
+    Returns:
+        The mean gain (dimensionless; ~1: the setpoint copies its input).
     """
     with torch.enable_grad():
         s = states.detach().clone().requires_grad_(True)
@@ -107,35 +137,72 @@ def setpoint_gain(policy: Policy, states: torch.Tensor, column: int) -> float:
 
 @register("diag/sl_r2_d")
 def sl_r2_d(ctx: MetricContext) -> float:
-    """R^2 of the d setpoint d_bar_t against the human's d*_{t+N} on the held-out OL windows."""
+    """R^2 of the d setpoint d_bar_t against the human's d*_{t+N} on the held-out OL windows
+    (how well SL's target is met, paper sec. 3.2).
+
+    Args:
+        ctx: the row's policy and held-out OL batch.
+
+    Returns:
+        The R^2; NaN without setpoints.
+    """
     data = setpoint_data(ctx)
     return NAN if data is None else r2_score(data.setpoints[:, 0], data.target[:, 0])
 
 
 @register("diag/sl_r2_d_copy")
 def sl_r2_d_copy(ctx: MetricContext) -> float:
-    """R^2 of the copy baseline d*_t (the current d) against d*_{t+N}: what SL must beat."""
+    """R^2 of the copy baseline d*_t (the current d) against d*_{t+N}: what SL must beat.
+
+    Args:
+        ctx: the row's policy and held-out OL batch.
+
+    Returns:
+        The R^2; NaN without setpoints.
+    """
     data = setpoint_data(ctx)
     return NAN if data is None else r2_score(data.current[:, 0], data.target[:, 0])
 
 
 @register("diag/sl_r2_phi")
 def sl_r2_phi(ctx: MetricContext) -> float:
-    """R^2 of the heading setpoint phi_bar_t against the human's phi*_{t+N} (held-out OL)."""
+    """R^2 of the heading setpoint phi_bar_t against the human's phi*_{t+N} (held-out OL).
+
+    Args:
+        ctx: the row's policy and held-out OL batch.
+
+    Returns:
+        The R^2; NaN without setpoints.
+    """
     data = setpoint_data(ctx)
     return NAN if data is None else r2_score(data.setpoints[:, 1], data.target[:, 1])
 
 
 @register("diag/sl_r2_phi_copy")
 def sl_r2_phi_copy(ctx: MetricContext) -> float:
-    """R^2 of the copy baseline phi*_t against phi*_{t+N} on the held-out OL windows."""
+    """R^2 of the copy baseline phi*_t against phi*_{t+N} on the held-out OL windows.
+
+    Args:
+        ctx: the row's policy and held-out OL batch.
+
+    Returns:
+        The R^2; NaN without setpoints.
+    """
     data = setpoint_data(ctx)
     return NAN if data is None else r2_score(data.current[:, 1], data.target[:, 1])
 
 
 @register("diag/sl_gain_d")
 def sl_gain_d(ctx: MetricContext) -> float:
-    """Mean gain d(d_bar)/d(d) of the setpoint network (autograd); ~1: it copies its input."""
+    """Mean gain d(d_bar)/d(d) of the setpoint network (autograd) on the held-out OL windows;
+    ~1: it copies its input.
+
+    Args:
+        ctx: the row's policy and held-out OL batch.
+
+    Returns:
+        The gain; NaN without setpoints or when not finite.
+    """
     data = setpoint_data(ctx)
     if data is None or ctx.policy is None:
         return NAN
@@ -162,8 +229,15 @@ def rollout_states(policy: Policy, rollouts: Iterable[Trajectory]) -> torch.Tens
 
 @register("diag/sl_gain_d_cl")
 def sl_gain_d_cl(ctx: MetricContext) -> float:
-    """diag/sl_gain_d on the closed-loop lap's (finite) states instead of the held-out OL
-    windows: the gain where the policy actually drove; NaN without setpoints."""
+    """``diag/sl_gain_d`` on the closed-loop lap's (finite) states instead of the held-out OL
+    windows: the gain where the policy actually drove.
+
+    Args:
+        ctx: the row's policy and rollouts.
+
+    Returns:
+        The gain; NaN without setpoints, finite states or a finite gain.
+    """
     policy = ctx.policy
     if policy is None or not getattr(policy, "has_setpoints", False):
         return NAN
