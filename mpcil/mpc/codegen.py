@@ -77,26 +77,45 @@ class SQPOptions(ctypes.Structure):
 
 
 def python_layout() -> list[int]:
-    """``sizeof`` and field offsets of :class:`SQPOptions`, in the order of ``mpcil_sqp_layout``."""
+    """``sizeof`` and field offsets of :class:`SQPOptions` as ctypes lays them out.
+
+    Returns:
+        ``[sizeof, offset_0, offset_1, ...]`` (bytes), in the order of ``mpcil_sqp_layout``.
+    """
     return [ctypes.sizeof(SQPOptions)] + [
         getattr(SQPOptions, n).offset for n, *_ in SQPOptions._fields_
     ]
 
 
 def c_layout(lib: ctypes.CDLL) -> list[int]:
-    """The same numbers as the compiler laid them out (``mpcil_sqp_layout``)."""
+    """The same numbers as the C compiler laid them out (``mpcil_sqp_layout``).
+
+    Args:
+        lib: the loaded solver library.
+
+    Returns:
+        ``[sizeof, offset_0, ...]`` (bytes); equal to :func:`python_layout` for a usable library.
+    """
     buf = (ctypes.c_size_t * 32)()
     return list(buf[: lib.mpcil_sqp_layout(buf, 32)])
 
 
 def solver_files() -> dict[str, str]:
-    """The hand-written solver's C files (package data in ``mpcil/mpc/csrc``): name -> text."""
+    """The hand-written solver's C files (package data in ``mpcil/mpc/csrc``).
+
+    Returns:
+        ``{file name: source text}`` of the solver and its header.
+    """
     root = resources.files("mpcil.mpc") / "csrc"
     return {name: (root / name).read_text() for name in (SOLVER_FILE, HEADER_FILE)}
 
 
 def cache_dir() -> Path:
-    """``$MPCIL_CACHE`` or ``~/.cache/mpcil``, plus ``casadi``."""
+    """Where the compiled solvers are cached.
+
+    Returns:
+        ``$MPCIL_CACHE`` or ``~/.cache/mpcil``, plus ``casadi``.
+    """
     return _cache_dir("casadi")
 
 
@@ -115,8 +134,16 @@ class CurvatureWindow:
 
     @classmethod
     def for_problem(cls, problem: MPCProblem) -> "CurvatureWindow":
-        """Window covering every reachable ``sigma`` of the horizon: ``sigma_dot <= 1.3 v_x``
-        under the box limits (|beta| <= 0.25 gives |v_y| <= 0.26 v_x, ``1/(1 - kappa d)`` ~ 1)."""
+        """The window covering every reachable ``sigma`` of the horizon: ``sigma_dot <= 1.3 v_x``
+        under the box limits (|beta| <= 0.25 gives |v_y| <= 0.26 v_x, ``1/(1 - kappa d)`` ~ 1).
+
+        Args:
+            problem: the MPC problem (road, horizon, speed, step).
+
+        Returns:
+            The window: 2 m behind the start, the horizon's reach plus 5 m ahead, and the largest
+            number of curvature knots any such window holds.
+        """
         track = problem.track
         back = 2.0
         ahead = 1.3 * problem.horizon * problem.v_x * problem.dt + 5.0
@@ -149,10 +176,19 @@ class CurvatureWindow:
 
     @property
     def n_params(self) -> int:
+        """Length of a window's coefficient row: ``2 + 2 n_knots``."""
         return 2 + 2 * self.n_knots
 
     def coefficients(self, sigma0: np.ndarray) -> np.ndarray:
-        """``(B, 2 + 2K)`` rows ``(a, b, c_1..c_K, s_1..s_K)`` for windows starting at ``sigma0``."""
+        """Coefficients of the windows starting at ``sigma0``: inside each,
+        ``kappa(sigma) = a + b sigma + sum_j c_j max(0, sigma - s_j)`` exactly.
+
+        Args:
+            sigma0: start arc lengths (B,) in m.
+
+        Returns:
+            Rows ``(a, b, c_1..c_K, s_1..s_K)`` (B, 2 + 2K); unused knots have ``c = 0``.
+        """
         sigma0 = np.asarray(sigma0, dtype=float).reshape(-1)
         lo = sigma0 - self.back
         hi = sigma0 + self.ahead
@@ -173,12 +209,29 @@ class CurvatureWindow:
         return out
 
     def contains(self, sigma0: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-        """Per sample: all ``sigma`` (B, M) inside the window started at ``sigma0`` (B,)."""
+        """Whether every ``sigma`` of a sample lies inside the window started at its ``sigma0``.
+
+        Args:
+            sigma0: window starts (B,) in m.
+            sigma: arc lengths (B, M) in m, e.g. a solution's predicted states.
+
+        Returns:
+            A boolean mask (B,).
+        """
         lo = sigma0[:, None] - self.back
         hi = sigma0[:, None] + self.ahead
         return np.all((sigma >= lo) & (sigma <= hi), axis=1)
 
     def kappa_symbolic(self, sigma: Any, kp: Any) -> Any:
+        """The window's curvature at ``sigma`` as a CasADi expression (see :meth:`coefficients`).
+
+        Args:
+            sigma: arc length, a CasADi scalar.
+            kp: the coefficient row, a CasADi vector of :attr:`n_params`.
+
+        Returns:
+            ``kappa(sigma)`` (1/m), CasADi.
+        """
         k = self.n_knots
         out = kp[0] + kp[1] * sigma
         for j in range(k):
@@ -188,8 +241,17 @@ class CurvatureWindow:
 
 # ---------------------------------------------------------------------- model functions
 def model_functions(problem: MPCProblem, window: CurvatureWindow) -> tuple[ca.Function, ...]:
-    """``mpc_f(x, u, kp) -> x_next``, ``mpc_jac(x, u, kp) -> (x_next, [A B])`` and
-    ``mpc_jh(x, u, lam, kp) -> (x_next, [A B], nabla^2_(x,u) lam^T x_next)``, dense, SX."""
+    """The model f's CasADi functions the C solver calls (RK4 of paper eq. 5 with the window's
+    curvature; dense SX, common subexpressions eliminated).
+
+    Args:
+        problem: the MPC problem.
+        window: its curvature window.
+
+    Returns:
+        ``mpc_f(x, u, kp) -> x_next``, ``mpc_jac(x, u, kp) -> (x_next, [A B])`` and
+        ``mpc_jh(x, u, lam, kp) -> (x_next, [A B], nabla^2_(x,u) lam^T x_next)``.
+    """
     nx = problem.nx
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", 1)
@@ -221,8 +283,16 @@ def model_functions(problem: MPCProblem, window: CurvatureWindow) -> tuple[ca.Fu
 
 
 def library_source(problem: MPCProblem, window: CurvatureWindow) -> str:
-    """The generated C translation unit for ``problem``: the CasADi model functions, the sizes,
-    then ``#include "mpcil_sqp.c"`` (the solver, :func:`solver_files`)."""
+    """The generated C translation unit for ``problem``.
+
+    Args:
+        problem: the MPC problem.
+        window: its curvature window.
+
+    Returns:
+        The C source: the CasADi model functions, the sizes as ``#define``, then
+        ``#include "mpcil_sqp.c"`` (the solver, :func:`solver_files`).
+    """
     functions = model_functions(problem, window)
     with tempfile.TemporaryDirectory() as tmp:  # an absolute prefix: no change of directory
         cg = ca.CodeGenerator("mpc_model.c", {"with_header": False})
@@ -257,9 +327,17 @@ def library_source(problem: MPCProblem, window: CurvatureWindow) -> str:
 def build_library(
     source: str, cflags: tuple[str, ...] | None = None, directory: Path | None = None
 ) -> Path | None:
-    """Compile ``source`` (:func:`library_source`) with the solver's files into a shared library
-    (cached, :mod:`mpcil.native.cbuild`) with ``cflags`` (default :data:`CFLAGS`). ``None`` with a
-    warning when no C compiler works."""
+    """Compile ``source`` (:func:`library_source`) with the solver's files into a shared library,
+    cached by content (:mod:`mpcil.native.cbuild`).
+
+    Args:
+        source: the translation unit.
+        cflags: compiler flags (default :data:`CFLAGS`).
+        directory: the cache directory (default :func:`cache_dir`).
+
+    Returns:
+        The library's path, or None (with a warning) when no C compiler works.
+    """
     return build_shared_library(
         source,
         "mpcil_sqp",
@@ -277,7 +355,17 @@ def build_library(
 def load_library(path: Path) -> ctypes.CDLL:
     """Load the compiled solver, declare its entry points (arrays are passed as addresses of
     C-contiguous float64 / int32 buffers, options as :class:`SQPOptions`; see
-    ``csrc/mpcil_sqp.h``) and check the options' layout."""
+    ``csrc/mpcil_sqp.h``) and check the options' layout.
+
+    Args:
+        path: the shared library.
+
+    Returns:
+        The loaded library.
+
+    Raises:
+        RuntimeError: the C layout of the options differs from :class:`SQPOptions`'s.
+    """
     lib = ctypes.CDLL(str(path))
     c_int, ptr, opts = ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(SQPOptions)
     lib.mpcil_solve.argtypes = [
@@ -314,7 +402,15 @@ def load_library(path: Path) -> ctypes.CDLL:
 def compiled_solver(
     problem: MPCProblem, directory: Path | None = None
 ) -> tuple[ctypes.CDLL | None, CurvatureWindow]:
-    """The loaded library for ``problem`` (``None`` if it cannot be compiled) and its window."""
+    """The loaded solver library for ``problem`` and its curvature window.
+
+    Args:
+        problem: the MPC problem.
+        directory: the cache directory (default :func:`cache_dir`).
+
+    Returns:
+        ``(library, window)``; the library is None if it cannot be compiled.
+    """
     window = CurvatureWindow.for_problem(problem)
     path = build_library(library_source(problem, window), directory=directory)
     return (load_library(path) if path is not None else None), window

@@ -46,15 +46,31 @@ CHANNELS = {
 
 
 def steady_state_steer_gain(problem: MPCProblem) -> float:
-    """``delta_ss / kappa`` of the linear-tyre bicycle at ``v_x`` (Ackermann plus understeer)."""
+    """``delta_ss / kappa`` of the linear-tyre bicycle at ``v_x`` (Ackermann plus understeer).
+
+    Args:
+        problem: the MPC problem (its nominal vehicle parameters and speed).
+
+    Returns:
+        ``L + m v_x^2 (l_r / c_f - l_f / c_r) / L`` (m): the road-wheel angle (rad) per unit
+        curvature (1/m) in steady cornering.
+    """
     p, v = problem.params, problem.v_x
     wheelbase = p.lf + p.lr
     return wheelbase + p.mass * v**2 * (p.lr / p.cf - p.lf / p.cr) / wheelbase
 
 
 def reference(problem: MPCProblem, sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Centreline steady-state reference ``(x_ref (..., nx), u_ref (...))`` at arc lengths
-    ``sigma`` (torch, differentiable)."""
+    """Centreline steady-state reference at arc lengths ``sigma`` (torch, differentiable).
+
+    Args:
+        problem: the MPC problem (road, action, vehicle).
+        sigma: arc lengths (...,) in m.
+
+    Returns:
+        ``(x_ref, u_ref)`` of shapes (..., nx) and (...,): the state driving the centreline in
+        steady state, and its input (``delta_ss``, or 0 for ``delta_rate``).
+    """
     kappa = problem.track.kappa_torch(sigma)
     delta_ss = steady_state_steer_gain(problem) * kappa
     zero = torch.zeros_like(sigma)
@@ -68,6 +84,15 @@ def reference(problem: MPCProblem, sigma: torch.Tensor) -> tuple[torch.Tensor, t
 
 
 def reference_numpy(problem: MPCProblem, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`reference` on numpy arrays.
+
+    Args:
+        problem: the MPC problem.
+        sigma: arc lengths (...,) in m.
+
+    Returns:
+        ``(x_ref, u_ref)`` as float64 arrays.
+    """
     x, u = reference(problem, torch.as_tensor(np.asarray(sigma, dtype=float)))
     return x.numpy(), u.numpy()
 
@@ -80,6 +105,15 @@ class LinearisationTable:
     """
 
     def __init__(self, problem: MPCProblem, ds: float = 0.25) -> None:
+        """Tabulate the linearisation along the whole road plus a margin of three steps.
+
+        Args:
+            problem: the MPC problem (its model f, road, speed and step).
+            ds: grid step (m).
+
+        Raises:
+            ValueError: ``ds`` not positive.
+        """
         if not ds > 0:
             raise ValueError(f"table step ds must be positive (m), got {ds!r}")
         self.problem = problem
@@ -106,7 +140,14 @@ class LinearisationTable:
         self.values_np, self.slopes_np = table, slopes
 
     def interp(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(A (..., nx, nx), B (..., nx), e (..., nx))`` at arc lengths ``s`` (differentiable)."""
+        """The linearisation at arc lengths ``s``, interpolated linearly (differentiable in ``s``).
+
+        Args:
+            s: arc lengths (...,) in m; values beyond the table are clamped (exact there).
+
+        Returns:
+            ``(A, B, e)`` of shapes (..., nx, nx), (..., nx) and (..., nx).
+        """
         nx = self.problem.nx
         pos = ((s - self.s_min) / self.ds).clamp(0.0, self.n - 1.0)
         idx = pos.detach().floor().long().clamp(max=self.n - 1)
@@ -138,13 +179,20 @@ class CondensedQP:
 
     @property
     def batch(self) -> int:
+        """Number of QPs B."""
         return self.Y.shape[0]
 
     @property
     def horizon(self) -> int:
+        """Horizon N (controls per QP)."""
         return self.Y.shape[2]
 
     def detached(self) -> "CondensedQP":
+        """The same QPs with no autograd history (for a solver that does not differentiate).
+
+        Returns:
+            A new :class:`CondensedQP` whose tensors are detached.
+        """
         return CondensedQP(
             self.Y.detach(),
             self.y0.detach(),
@@ -162,6 +210,12 @@ class Condenser:
     autograd flows to ``x0`` and ``theta``, including through the linearisation point)."""
 
     def __init__(self, problem: MPCProblem, table_step: float = 0.25) -> None:
+        """Tabulate the linearisation and fix the rows and bounds of the problem's QP.
+
+        Args:
+            problem: the MPC problem.
+            table_step: grid step of the :class:`LinearisationTable` (m).
+        """
         self.problem = problem
         self.table = LinearisationTable(problem, table_step)
         n, nx = problem.horizon, problem.nx
@@ -188,12 +242,28 @@ class Condenser:
         self.kappa_slopes = np.concatenate([[0.0], np.diff(kp) / np.diff(kn), [0.0]])
 
     def row_slices(self) -> dict[str, slice]:
+        """The rows of ``V`` of each channel.
+
+        Returns:
+            ``{channel: slice}``: ``d``, ``phi``, ``beta``, ``yaw_rate`` (``delta``) and ``u``, N rows
+            each, in that order.
+        """
         n = self.problem.horizon
         names = list(self.channels) + ["u"]
         return {c: slice(i * n, (i + 1) * n) for i, c in enumerate(names)}
 
     def weights(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-row cost weights ``c`` and targets ``tau`` (B, nv) from ``theta``."""
+        """Per-row cost weights ``c`` and targets ``tau`` from ``theta`` (paper sec. 4.3 cost).
+
+        ``cost="weights"``: ``theta = (log W_d, log W_phi, log W_u, d_bar)``; ``cost="setpoint"``:
+        ``theta = (d_bar, phi_bar, log W_u)`` with unit state weights (NN-MPC, paper sec. 3.3).
+
+        Args:
+            theta: (B, n_theta) parameters.
+
+        Returns:
+            ``(c, tau)``, each (B, nv).
+        """
         p, n = self.problem, self.problem.horizon
         b = theta.shape[0]
         ones = theta.new_ones(b, 1)
@@ -214,9 +284,16 @@ class Condenser:
         return c.repeat_interleave(n, 1), tau.repeat_interleave(n, 1)
 
     def primitives(self, x0: torch.Tensor, theta: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The per-sample data that define the QP, differentiable in ``x0`` and ``theta``:
-        ``A`` (B, N, nx, nx), ``Bu``, ``e`` (B, N, nx), ``ref`` (B, N+1, nx) = x_ref(s_k),
-        ``dx0`` (B, nx) = x0 - x_ref(sigma_0), ``c``, ``tau`` (B, nv)."""
+        """The per-sample data that define the QP, differentiable in ``x0`` and ``theta``.
+
+        Args:
+            x0: initial states (B, nx).
+            theta: cost parameters (B, n_theta).
+
+        Returns:
+            ``A`` (B, N, nx, nx), ``Bu``, ``e`` (B, N, nx), ``ref`` (B, N+1, nx) = x_ref(s_k),
+            ``dx0`` (B, nx) = x0 - x_ref(sigma_0), ``c``, ``tau`` (B, nv).
+        """
         p = self.problem
         sigma = x0[:, 2:3] + self.k_steps  # (B, N+1)
         x_ref, _ = reference(p, sigma)
@@ -228,7 +305,14 @@ class Condenser:
         return self.condense(self.primitives(x0, theta))
 
     def condense(self, prim: dict[str, torch.Tensor]) -> CondensedQP:
-        """``V = Y u + y0`` from :meth:`primitives` (torch, differentiable)."""
+        """Eliminate the states: ``V = Y u + y0`` from :meth:`primitives` (torch, differentiable).
+
+        Args:
+            prim: what :meth:`primitives` returned.
+
+        Returns:
+            The batch of condensed QPs.
+        """
         p = self.problem
         n, nx = p.horizon, self.nx
         a, bu, e, x_ref, dx0 = prim["A"], prim["Bu"], prim["e"], prim["ref"], prim["dx0"]
@@ -252,7 +336,15 @@ class Condenser:
         )
 
     def predict(self, x0: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """States ``x_1..x_N`` (B, N, nx) of the linearised model under controls ``u`` (B, N)."""
+        """States of the linearised model under controls ``u`` (the QP's own prediction).
+
+        Args:
+            x0: initial states (B, nx).
+            u: controls (B, N).
+
+        Returns:
+            States ``x_1..x_N`` (B, N, nx).
+        """
         p = self.problem
         n = p.horizon
         sigma = x0[:, 2:3] + self.k_steps

@@ -77,6 +77,18 @@ class BatchedIPM:
         tol_gap: float = 1e-11,
         step_fraction: float = 0.99,
     ) -> None:
+        """Set the stopping rule and step fraction.
+
+        Args:
+            max_iter: iterations at most (>= 1).
+            tol: tolerance of the primal and stationarity residuals.
+            tol_gap: tolerance of the complementarity gap mu.
+            step_fraction: the smallest fraction of the step to the boundary taken (the fraction
+                rises to 1 as mu -> 0).
+
+        Raises:
+            ValueError: ``max_iter < 1`` or a tolerance <= 0.
+        """
         if max_iter < 1:
             raise ValueError(f"max_iter must be >= 1, got {max_iter}")
         if not tol > 0 or not tol_gap > 0:
@@ -110,6 +122,15 @@ class BatchedIPM:
         Eliminating a lane slack ``s`` couples ``w_+``, ``w_-`` and ``w_s``; the reduced weight
         ``c + w_+ + w_- - (w_- - w_+)^2 / k`` is evaluated without cancellation as
         ``c + (q (w_+ + w_-) + 4 w_+ w_-) / k`` with ``q = 2 rho_2 + w_s``, ``k = q + w_+ + w_-``.
+
+        Args:
+            qp: the batch of QPs.
+            t: constraint slacks (B, m).
+            lam: multipliers (B, m).
+
+        Returns:
+            ``(w, Omega, (1/k, beta, g_+, g_-))``: the weights (B, m), the reduced diagonal (B, nv)
+            and the lane-slack coupling terms (B, n_lane) each.
         """
         nv, nl = qp.Y.shape[1], qp.n_lane
         w = lam / t
@@ -126,12 +147,33 @@ class BatchedIPM:
 
     @staticmethod
     def factor(qp: CondensedQP, yt: torch.Tensor, omega: torch.Tensor):
+        """Cholesky factor of the reduced Newton matrix ``K = Y^T diag(Omega) Y`` (B, N, N).
+
+        Args:
+            qp: the batch of QPs.
+            yt: ``Y^T`` (B, N, nv), contiguous.
+            omega: the reduced diagonal (B, nv).
+
+        Returns:
+            ``(L, info)``: the factors and torch's per-sample status (0: positive definite).
+        """
         k = torch.bmm(yt, omega.unsqueeze(2) * qp.Y)
         chol, info = torch.linalg.cholesky_ex(k)
         return chol, info
 
     # ------------------------------------------------------------------ solve
     def solve(self, qp: CondensedQP, active: torch.Tensor | None = None) -> IPMResult:
+        """Solve the batch by Mehrotra's predictor-corrector; samples converge and freeze one by one.
+
+        Args:
+            qp: the batch of condensed QPs.
+            active: samples to solve (B,); the others are frozen at ``u = 0`` and reported as not
+                converged. None: all.
+
+        Returns:
+            The primal and dual solution and each sample's convergence and iterations
+            (:class:`IPMResult`).
+        """
         y, y0, c, tau, b = qp.Y, qp.y0, qp.cost, qp.target, qp.bound
         bsz, nv, n = y.shape
         nl = qp.n_lane
@@ -221,7 +263,18 @@ class BatchedIPM:
 
     # ------------------------------------------------------------------ adjoint
     def vjp_data(self, qp: CondensedQP, res: IPMResult, grad_u: torch.Tensor):
-        """Gradients of ``L = grad_u . u*`` w.r.t. ``(Y, y0, c, tau)`` at the solution."""
+        """Gradients of ``L = grad_u . u*`` with respect to the QP data at the solution (implicit
+        differentiation of the KKT conditions, paper sec. 4.3).
+
+        Args:
+            qp: the batch of QPs.
+            res: their solution.
+            grad_u: ``dL/du*`` (B, N).
+
+        Returns:
+            ``((g_Y, g_y0, g_c, g_tau), ok)``: the gradients, shaped as ``Y``, ``y0``, ``cost`` and
+            ``target``, and a mask (B,) of the samples whose reduced matrix factored.
+        """
         y, nv = qp.Y, qp.Y.shape[1]
         yt = y.transpose(1, 2).contiguous()
         _, omega, _ = self.weights(qp, res.t, res.lam)

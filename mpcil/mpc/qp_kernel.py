@@ -120,8 +120,13 @@ class QPIO(ctypes.Structure):
 
 
 def python_layout() -> list[int]:
-    """``sizeof`` and field offsets of :class:`QPConfig` then :class:`QPIO`, in the order of
-    the C function ``mpcil_qp_layout``."""
+    """``sizeof`` and field offsets of :class:`QPConfig` then :class:`QPIO` as ctypes lays them
+    out.
+
+    Returns:
+        ``[sizeof, offsets..., sizeof, offsets...]`` (bytes), in the order of the C function
+        ``mpcil_qp_layout``.
+    """
     out: list[int] = []
     for struct in (QPConfig, QPIO):
         out += [ctypes.sizeof(struct)] + [getattr(struct, n).offset for n, *_ in struct._fields_]
@@ -129,28 +134,51 @@ def python_layout() -> list[int]:
 
 
 def c_layout(dll: ctypes.CDLL) -> list[int]:
-    """The same numbers as the compiler laid them out (``mpcil_qp_layout``)."""
+    """The same numbers as the C compiler laid them out (``mpcil_qp_layout``).
+
+    Args:
+        dll: the loaded kernel.
+
+    Returns:
+        The sizes and offsets (bytes); equal to :func:`python_layout` for a usable kernel.
+    """
     buf = (ctypes.c_size_t * 64)()
     n = dll.mpcil_qp_layout(buf, 64)
     return list(buf[:n])
 
 
 def sources() -> dict[str, str]:
-    """The kernel's C files (package data in ``mpcil/mpc/csrc``): name -> text."""
+    """The kernel's C files (package data in ``mpcil/mpc/csrc``).
+
+    Returns:
+        ``{file name: source text}`` of the kernel and its header.
+    """
     root = resources.files("mpcil.mpc") / "csrc"
     return {name: (root / name).read_text() for name in (SOURCE_FILE, HEADER_FILE)}
 
 
 def cache_dir() -> Path:
-    """``$MPCIL_CACHE`` or ``~/.cache/mpcil``, plus ``qp``."""
+    """Where the compiled kernels are cached.
+
+    Returns:
+        ``$MPCIL_CACHE`` or ``~/.cache/mpcil``, plus ``qp``.
+    """
     return _cache_dir("qp")
 
 
 def build(
     lanes: int = LANES, cflags: tuple[str, ...] = CFLAGS, directory: Path | None = None
 ) -> Path | None:
-    """Compile the kernel with ``lanes`` samples per block (cached; ``None`` with a warning
-    when no C compiler works)."""
+    """Compile the kernel with ``lanes`` samples per block (cached by content).
+
+    Args:
+        lanes: samples solved side by side in one block (SIMD lanes).
+        cflags: compiler flags.
+        directory: the cache directory (default :func:`cache_dir`).
+
+    Returns:
+        The library's path, or None (with a warning) when no C compiler works.
+    """
     files = sources()
     flags = tuple(cflags) if lanes == LANES else tuple(cflags) + (f"-DLB={int(lanes)}",)
     return build_shared_library(
@@ -168,7 +196,19 @@ def build(
 
 
 def open_library(path: Path, lanes: int) -> ctypes.CDLL:
-    """Load a built kernel, declare its entry points and check its lanes and struct layout."""
+    """Load a built kernel, declare its entry points and check its lanes and struct layout.
+
+    Args:
+        path: the shared library.
+        lanes: the lanes it was built with.
+
+    Returns:
+        The loaded library.
+
+    Raises:
+        RuntimeError: other lanes, or a struct layout that differs from :class:`QPConfig` /
+            :class:`QPIO`.
+    """
     dll = ctypes.CDLL(str(path))
     dll.mpcil_qp_solve_blocks.argtypes = [
         ctypes.c_int,
@@ -193,8 +233,15 @@ _LIBS: dict[int, ctypes.CDLL | None] = {}
 
 
 def load(lanes: int = LANES) -> ctypes.CDLL | None:
-    """The compiled kernel with ``lanes`` samples per block (8, or 1 for small remainders),
-    built on first use and cached, or ``None`` with a warning (no working compiler)."""
+    """The compiled kernel with ``lanes`` samples per block, built on first use and kept for the
+    process.
+
+    Args:
+        lanes: 8 (:data:`LANES`), or 1 for small remainders.
+
+    Returns:
+        The library, or None (with a warning) when no compiler works.
+    """
     if lanes not in _LIBS:
         path = build(lanes)
         _LIBS[lanes] = open_library(path, lanes) if path is not None else None
@@ -202,7 +249,17 @@ def load(lanes: int = LANES) -> ctypes.CDLL | None:
 
 
 def addr(a: np.ndarray) -> int:
-    """Address of a C-contiguous float64 / int32 buffer (cheaper than ``a.ctypes.data``)."""
+    """Address of a C-contiguous float64 / int32 buffer (cheaper than ``a.ctypes.data``).
+
+    Args:
+        a: the array handed to the kernel.
+
+    Returns:
+        Its data pointer as an int.
+
+    Raises:
+        TypeError: a buffer that is not C-contiguous float64 or int32 (an internal error).
+    """
     if not a.flags.c_contiguous or a.dtype not in (np.float64, np.int32):
         raise TypeError(
             f"internal error: kernel buffers must be C-contiguous float64/int32, "
