@@ -1,6 +1,7 @@
-"""What people read from the tracked runs: the d-over-sigma figures, the paper's findings as
-predicates, the HTML pages of MLflow's artifact view and the UI's links into a sweep. The apps
-:mod:`mpcil.table` and :mod:`mpcil.findings` print them.
+"""What people read from the tracked runs: Table 1's rows, selection, text formats and figures
+(``table_*``), the d-over-sigma figures, the paper's findings as predicates, the HTML pages of
+MLflow's artifact view and the UI's links into a sweep. The apps :mod:`mpcil.table` and
+:mod:`mpcil.findings` print them.
 
 May import: :mod:`mpcil.tracking`, :mod:`mpcil.metrics`, :mod:`mpcil.core`.
 """
