@@ -147,13 +147,21 @@ def collect(tracker: Tracker, where: dict[str, str] | None = None) -> list[RunRe
 
 # --------------------------------------------------------------------------- app
 def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) -> str:
-    """Log a sweep's Table 1 and Figure 3 to its parent run; returns what was logged.
+    """Log a sweep's Table 1 and Figure 3 to its parent run.
 
     ``table1.html`` (the page the UI's artifact view shows whole: :func:`html_table`),
-    ``table1.md``, ``table1.csv`` and ``table1.json`` (``mlflow.log_table``: the UI's
-    artifact view shows it as a table) from the FINISHED runs ``run_ids``, and
-    ``figure3.png`` if at least one of them is not the Human row. A sweep over several
-    budgets, plants or backends gets one table per group, suffixed with the group.
+    ``table1.md``, ``table1.csv`` and ``table1.json`` (``mlflow.log_table``: the UI's artifact view
+    shows it as a table) from the FINISHED runs ``run_ids``, and ``figure3.png`` if at least one of
+    them is not the Human row. A sweep over several budgets, plants or backends gets one table per
+    group, suffixed with the group.
+
+    Args:
+        tracker: the sweep's experiment.
+        parent_run_id: the sweep's parent run.
+        run_ids: the sweep's row runs.
+
+    Returns:
+        A line saying what was logged.
     """
     records = [record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)]
     found: dict[tuple[str, ...], Any] = {}
@@ -204,7 +212,17 @@ def _log_report(tracker: Tracker, texts: dict[str, str], figure_path: Path | Non
 
 
 def parse_where(items: Sequence[str]) -> dict[str, str]:
-    """``--where PARAM=VALUE`` items as a dict (ValueError on an item without ``=``)."""
+    """``--where PARAM=VALUE`` items as a dict.
+
+    Args:
+        items: the ``--where`` values.
+
+    Returns:
+        ``{param: value}``, both stripped.
+
+    Raises:
+        ValueError: an item without ``=``.
+    """
     out = {}
     for item in items:
         if "=" not in item:
@@ -215,6 +233,11 @@ def parse_where(items: Sequence[str]) -> dict[str, str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m mpcil.table`` (docs/tracking.md).
+
+    Returns:
+        The argument parser.
+    """
     p = argparse.ArgumentParser(prog="python -m mpcil.table", description=__doc__.split("\n")[0])
     p.add_argument("--format", choices=("markdown", "latex", "csv", "html"), default="markdown")
     p.add_argument("--experiment", default="mpcil", help="MLflow experiment (default: mpcil)")
@@ -271,6 +294,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Print Table 1 of a store's runs (and write or log its figures when asked).
+
+    Args:
+        argv: the arguments (default: ``sys.argv[1:]``).
+
+    Returns:
+        The exit status: 0, or 2 with one ``error:`` line on stderr (a bad option, a store
+        fault, no such rows).
+    """
     import os
 
     args = build_parser().parse_args(argv)

@@ -112,7 +112,15 @@ def _headers(latex: bool) -> list[str]:
 
 
 def to_frame(stats: Sequence[RowStats]) -> pd.DataFrame:
-    """Machine-readable table: config, then per metric ours, seed std and the paper's value."""
+    """Machine-readable table: config, then per metric ours, its spread over seeds and the
+    paper's value.
+
+    Args:
+        stats: the rows.
+
+    Returns:
+        A DataFrame, one row per table row (the columns of ``--format csv``).
+    """
     import pandas as pd
 
     table = paper_table1()
@@ -207,7 +215,14 @@ def ceiling_rows(st: RowStats) -> list[RowStats]:
 
 
 def with_ceilings(stats: Sequence[RowStats]) -> list[RowStats]:
-    """``stats`` with the Human (held-out) rows (:func:`ceiling_rows`) after each Human row."""
+    """``stats`` with the Human (held-out) rows (:func:`ceiling_rows`) after each Human row.
+
+    Args:
+        stats: the rows.
+
+    Returns:
+        The rows with the ceiling rows inserted.
+    """
     out: list[RowStats] = []
     for st in stats:
         out.append(st)
@@ -217,8 +232,18 @@ def with_ceilings(stats: Sequence[RowStats]) -> list[RowStats]:
 
 
 def format_table(stats: Sequence[RowStats], fmt: str = "markdown") -> str:
-    """Table 1 as ``markdown``, ``latex``, ``csv`` or ``html`` text, with the Human
-    (held-out) rows after the Human row (:func:`with_ceilings`)."""
+    """Table 1 as text, with the Human (held-out) rows after the Human row (:func:`with_ceilings`).
+
+    Args:
+        stats: the rows (from :func:`mpcil.report.table_select.aggregate`).
+        fmt: ``markdown``, ``latex``, ``csv`` or ``html``.
+
+    Returns:
+        The table's text.
+
+    Raises:
+        ValueError: an unknown format.
+    """
     if fmt == "html":
         return html_table(stats)
     stats = with_ceilings(stats)

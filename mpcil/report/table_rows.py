@@ -12,9 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mpcil.tracking import TAG_ROW
+
+if TYPE_CHECKING:
+    from mlflow.entities import Run
 
 PRESET_ROWS: dict[str, str] = {
     "row1_nn_bc": "1",
@@ -117,6 +120,10 @@ def run_label(params: Mapping[str, Any]) -> str:
 
 @dataclass
 class RunRecord:
+    """One FINISHED row run as the table reads it: its id, row, params, metrics and times (ms since
+    the epoch; the newest run per seed counts).
+    """
+
     run_id: str
     row: str
     params: dict[str, str]
@@ -138,15 +145,24 @@ class RowStats:
 
     @property
     def paper_key(self) -> str | None:
+        """The paper's Table 1 row key of a preset row (``"1"`` ... ``"8"``, ``"human"``), else None."""
         return PRESET_ROWS.get(self.row)
 
     @property
     def n_seeds(self) -> int:
+        """Number of seeds (runs) the row aggregates."""
         return len(self.run_ids)
 
 
-def record_of(r: Any) -> RunRecord:
-    """The :class:`RunRecord` of an MLflow run (its row tag, or its name when untagged)."""
+def record_of(r: Run) -> RunRecord:
+    """The :class:`RunRecord` of an MLflow run.
+
+    Args:
+        r: the run (its info, params, metrics and tags).
+
+    Returns:
+        The record; its row is the run's ``mpcil.row`` tag, or its name when untagged.
+    """
     row = r.data.tags.get(TAG_ROW) or r.info.run_name
     return RunRecord(
         r.info.run_id,
@@ -159,7 +175,19 @@ def record_of(r: Any) -> RunRecord:
 
 
 def param_matches(params: dict[str, str], key: str, value: str) -> bool:
-    """Whether a run's ``params[key]`` is ``value`` (``--where key=value``)."""
+    """Whether a run's ``params[key]`` is ``value`` (``--where key=value``).
+
+    Rows without an MPC (backend ``none``: NN, Human) match every ``backend``; runs without a
+    ``condition`` param (older runs) are the baseline's.
+
+    Args:
+        params: the run's params.
+        key: the param.
+        value: the value asked for.
+
+    Returns:
+        True when the run matches.
+    """
     got = params.get(key, "")
     if key == "backend":  # rows without an MPC (NN, Human) belong to every backend's table
         return got in (str(value), "none", "")

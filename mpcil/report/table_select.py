@@ -23,8 +23,14 @@ def _backend(rec: RunRecord) -> str:
 def groups(records: Sequence[RunRecord]) -> dict[tuple[str, str, str], list[RunRecord]]:
     """Runs by (budget, plant, backend), the runs of different tables never mixed.
 
-    Rows without an MPC (backend ``none``: NN, Human) join every backend's group of their
-    budget and plant, as in the paper's table.
+    Rows without an MPC (backend ``none``: NN, Human) join every backend's group of their budget
+    and plant, as in the paper's table.
+
+    Args:
+        records: the runs.
+
+    Returns:
+        ``{(budget, plant, backend): records}``.
     """
     by_bp: dict[tuple[str, str], list[RunRecord]] = {}
     for rec in records:
@@ -40,6 +46,14 @@ def groups(records: Sequence[RunRecord]) -> dict[tuple[str, str, str], list[RunR
 
 
 def group_text(key: tuple[str, str, str]) -> str:
+    """A group key as ``budget=... plant=... backend=...`` (``?`` for an empty value).
+
+    Args:
+        key: ``(budget, plant, backend)``.
+
+    Returns:
+        The text.
+    """
     return " ".join(f"{k}={v or '?'}" for k, v in zip(GROUP_KEYS, key))
 
 
@@ -48,8 +62,12 @@ def pick_group(
 ) -> tuple[tuple[str, str, str] | None, list[RunRecord], str]:
     """The group to show (the one with the newest run) and a line saying which, and the others.
 
-    Returns ``(key, records, message)``; the message names the other groups and the
-    ``--where`` options that pick them.
+    Args:
+        records: the runs.
+
+    Returns:
+        ``(key, records, message)``: the group's key (None without runs) and runs, and a line for
+        stderr naming the other groups and the ``--where`` options that pick them.
     """
     found = groups(records)
     if not found:
@@ -66,13 +84,27 @@ def pick_group(
 
 
 def condition_of(rec: RunRecord) -> str:
-    """A run's ``condition`` param (the sensitivity study's factor); older runs are baseline."""
+    """A run's ``condition`` param (the sensitivity study's factor).
+
+    Args:
+        rec: the run.
+
+    Returns:
+        The condition; :data:`BASELINE` for runs without one (older runs).
+    """
     value = rec.params.get("condition", "")
     return value if value not in ("", "none", "None") else BASELINE
 
 
 def by_condition(records: Sequence[RunRecord]) -> dict[str, list[RunRecord]]:
-    """Runs per condition, the baseline first (conditions are never mixed in one table)."""
+    """Runs per condition, the baseline first (conditions are never mixed in one table).
+
+    Args:
+        records: the runs.
+
+    Returns:
+        ``{condition: records}``, the baseline first, then by name.
+    """
     out: dict[str, list[RunRecord]] = {}
     for rec in records:
         out.setdefault(condition_of(rec), []).append(rec)
@@ -80,8 +112,15 @@ def by_condition(records: Sequence[RunRecord]) -> dict[str, list[RunRecord]]:
 
 
 def pick_condition(records: Sequence[RunRecord]) -> tuple[list[RunRecord], str]:
-    """The runs of one condition: the baseline's if any, else the only or the newest one; and a
-    line naming the others and how to pick them (empty if there is one condition)."""
+    """The runs of one condition: the baseline's if any, else the newest one's.
+
+    Args:
+        records: the runs.
+
+    Returns:
+        ``(records, message)``: the message names the others and how to pick them (empty if
+        there is one condition).
+    """
     found = by_condition(records)
     if len(found) <= 1:
         return list(records), ""
@@ -103,12 +142,22 @@ def _order(rows: Iterable[str]) -> list[str]:
 
 
 def aggregate(records: Sequence[RunRecord], rows: Sequence[str] | None = None) -> list[RowStats]:
-    """Group by row; the newest run per seed; mean and std (ddof=1, 0 for one seed) over seeds.
+    """Group by row; the newest run per seed; mean and std (ddof=1, 0 for one seed) over seeds
+    (our columns' ``± std`` or brackets).
 
     A seed is the pair (training seed, demonstration seed): runs of several ``demos.seed`` all
     count, and their seeds read ``<seed>/d<demos seed>``.
 
-    A row asked for in ``rows`` but without runs raises a ValueError naming what exists.
+    Args:
+        records: the runs of one table.
+        rows: the rows to show, in order (default: every row found, the presets in the paper's
+            order first).
+
+    Returns:
+        One :class:`RowStats` per row.
+
+    Raises:
+        ValueError: a row asked for in ``rows`` has no runs (the message names those that do).
     """
     by_row: dict[str, dict[tuple[str, str], RunRecord]] = {}
     for rec in sorted(records, key=lambda r: (r.start_time, r.end_time)):

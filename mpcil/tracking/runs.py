@@ -94,11 +94,22 @@ class TrackedRun:
     """One MLflow run written through a client with retries (what :mod:`mpcil.experiment.pipeline` logs to)."""
 
     def __init__(self, client: MlflowClient, run_id: str) -> None:
+        """Write to the run ``run_id`` through ``client``.
+
+        Args:
+            client: the store's MLflow client.
+            run_id: an existing run.
+        """
         self.client = client
         self.run_id = run_id
 
     # params / tags / metrics
     def log_params(self, params: Mapping[str, Any]) -> None:
+        """Log params, 100 per batch call (MLflow's limit); values as strings, None as ``none``.
+
+        Args:
+            params: param name -> value.
+        """
         from mlflow.entities import Param
 
         items = [Param(str(k), "none" if v is None else str(v)) for k, v in params.items()]
@@ -106,6 +117,11 @@ class TrackedRun:
             with_retry(self.client.log_batch, self.run_id, params=items[i : i + 100])
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
+        """Set tags in one batch call; values as strings.
+
+        Args:
+            tags: tag name -> value.
+        """
         from mlflow.entities import RunTag
 
         items = [RunTag(str(k), str(v)) for k, v in tags.items()]
@@ -113,6 +129,12 @@ class TrackedRun:
             with_retry(self.client.log_batch, self.run_id, tags=items)
 
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        """Log metrics at one step and the current time, 500 per batch call.
+
+        Args:
+            metrics: metric name -> value (as float).
+            step: the step of every value (None: 0).
+        """
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
@@ -121,7 +143,13 @@ class TrackedRun:
             with_retry(self.client.log_batch, self.run_id, metrics=items[i : i + 500])
 
     def log_curve(self, name: str, values: Iterable[float], start_step: int = 0) -> None:
-        """A training curve: ``values[i]`` at step ``start_step + i``."""
+        """A training curve: ``values[i]`` at step ``start_step + i``, 500 points per batch call.
+
+        Args:
+            name: the metric name, e.g. ``train/bc/val_loss``.
+            values: the curve's values.
+            start_step: the step of the first value.
+        """
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
@@ -131,25 +159,53 @@ class TrackedRun:
 
     # artifacts
     def log_file(self, local_path: str | os.PathLike, artifact_path: str | None = None) -> None:
+        """Copy a local file into the run's artifacts.
+
+        Args:
+            local_path: the file.
+            artifact_path: the artifact directory (None: the root).
+        """
         with_retry(self.client.log_artifact, self.run_id, str(local_path), artifact_path)
 
     def log_text(self, text: str, artifact_file: str) -> None:
+        """Write ``text`` as the artifact ``artifact_file``.
+
+        Args:
+            text: the file's content.
+            artifact_file: its path in the run's artifacts.
+        """
         with_retry(self.client.log_text, self.run_id, text, artifact_file)
 
     def log_dict(self, obj: Mapping[str, Any], artifact_file: str) -> None:
-        """JSON, or YAML when ``artifact_file`` ends in .yaml/.yml."""
+        """Write ``obj`` as JSON, or YAML when ``artifact_file`` ends in .yaml/.yml.
+
+        Args:
+            obj: a JSON-able mapping.
+            artifact_file: its path in the run's artifacts.
+        """
         with_retry(self.client.log_dict, self.run_id, dict(obj), artifact_file)
 
     def log_figure(self, figure: Figure, artifact_file: str) -> None:
+        """Save a matplotlib figure as an image artifact (PNG for ``.png``).
+
+        Args:
+            figure: the figure.
+            artifact_file: its path in the run's artifacts.
+        """
         with_retry(self.client.log_figure, self.run_id, figure, artifact_file)
 
     # lifecycle
     def finish(self, status: str = "FINISHED") -> None:
-        """End the run as FINISHED, FAILED or KILLED."""
+        """End the run.
+
+        Args:
+            status: ``FINISHED``, ``FAILED`` or ``KILLED``.
+        """
         with_retry(self.client.set_terminated, self.run_id, status)
 
     @property
     def info(self) -> RunInfo:
+        """The run's current :class:`mlflow.entities.RunInfo` (status, times, name), read from the store."""
         return with_retry(self.client.get_run, self.run_id).info
 
 
@@ -260,7 +316,16 @@ class Tracker:
     def search(
         self, filter_string: str = "", max_results: int = 5000, order_by: list[str] | None = None
     ) -> list[Run]:
-        """Runs of the experiment matching an MLflow filter string (newest first)."""
+        """Runs of the experiment matching an MLflow filter string.
+
+        Args:
+            filter_string: an MLflow search filter, e.g. ``tags.`mpcil.kind` = 'row'`` ("": all).
+            max_results: at most this many runs.
+            order_by: MLflow order clauses (default: newest first).
+
+        Returns:
+            The runs.
+        """
         return with_retry(
             self.client.search_runs,
             [self.experiment_id],
@@ -270,7 +335,14 @@ class Tracker:
         )
 
     def find_finished(self, config_hash_value: str) -> Run | None:
-        """The newest FINISHED row run with this config hash, or None."""
+        """The newest FINISHED row run with this config hash (the resume lookup).
+
+        Args:
+            config_hash_value: the run's config hash (:func:`mpcil.tracking.keys.config_hash`).
+
+        Returns:
+            The run, or None.
+        """
         runs = self.search(
             f"tags.`{TAG_HASH}` = '{config_hash_value}' and attributes.status = 'FINISHED'",
             max_results=1,
@@ -278,6 +350,14 @@ class Tracker:
         return runs[0] if runs else None
 
     def find_sweep(self, key: str) -> Run | None:
+        """The newest parent run of the sweep ``key``.
+
+        Args:
+            key: the sweep key (:func:`mpcil.tracking.keys.sweep_key`).
+
+        Returns:
+            The run, or None.
+        """
         runs = self.search(
             f"tags.`{TAG_SWEEP_KEY}` = '{key}' and tags.`{TAG_KIND}` = '{KIND_SWEEP}'",
             max_results=1,
@@ -285,16 +365,38 @@ class Tracker:
         return runs[0] if runs else None
 
     def children(self, parent_run_id: str) -> list[Run]:
+        """The runs whose parent is ``parent_run_id`` (a sweep's rows).
+
+        Args:
+            parent_run_id: the parent run.
+
+        Returns:
+            The runs, newest first.
+        """
         return self.search(f"tags.`{TAG_PARENT}` = '{parent_run_id}'")
 
     def run_count(self) -> int:
+        """Number of runs in the experiment (any kind, any status).
+
+        Returns:
+            The count.
+        """
         return len(self.search())
 
     # ------------------------------------------------------------------ lifecycle
     def start_run(
         self, name: str, tags: Mapping[str, Any] | None = None, parent_run_id: str | None = None
     ) -> TrackedRun:
-        """Create a RUNNING run (a child of ``parent_run_id`` if given)."""
+        """Create a RUNNING run.
+
+        Args:
+            name: the run name.
+            tags: its tags.
+            parent_run_id: its parent (tag ``mlflow.parentRunId``), or None.
+
+        Returns:
+            The new run.
+        """
         all_tags = {str(k): str(v) for k, v in (tags or {}).items()}
         if parent_run_id:
             all_tags[TAG_PARENT] = parent_run_id
@@ -302,9 +404,23 @@ class Tracker:
         return TrackedRun(self.client, run.info.run_id)
 
     def open_run(self, run_id: str) -> TrackedRun:
+        """An existing run to write to.
+
+        Args:
+            run_id: the run.
+
+        Returns:
+            A :class:`TrackedRun` on the experiment's client.
+        """
         return TrackedRun(self.client, run_id)
 
     def set_status(self, run_id: str, status: str) -> None:
+        """Set a run's status (``RUNNING`` again, or terminated).
+
+        Args:
+            run_id: the run.
+            status: ``RUNNING``, ``FINISHED``, ``FAILED`` or ``KILLED``.
+        """
         if status == "RUNNING":
             with_retry(self.client.update_run, run_id, status="RUNNING")
         else:
@@ -317,6 +433,14 @@ class Tracker:
 
         A run whose heartbeat (tag ``mpcil.heartbeat``, else its start time) is younger than
         ``timeout`` seconds belongs to a live job, maybe of a concurrent launch, and is kept.
+
+        Args:
+            filter_string: an MLflow filter ("": every RUNNING run).
+            keep: run ids never killed.
+            timeout: heartbeat age (s) beyond which a run is stale.
+
+        Returns:
+            The ids of the runs marked KILLED.
         """
         keep = set(keep)
         stale = self.search(
@@ -330,7 +454,11 @@ class Tracker:
         return ids
 
     def delete(self, run_id: str) -> None:
-        """Delete a run (it leaves the experiment's listings; MLflow keeps it restorable)."""
+        """Delete a run (it leaves the experiment's listings; MLflow keeps it restorable).
+
+        Args:
+            run_id: the run.
+        """
         with_retry(self.client.delete_run, run_id)
 
     def open_sweep(
@@ -338,10 +466,21 @@ class Tracker:
     ) -> tuple[TrackedRun, bool]:
         """The parent run of the sweep ``key``: reused (set RUNNING again) or created.
 
-        Returns ``(run, reused)``. On reuse, children still RUNNING with a stale heartbeat (a
-        sweep killed part-way) are marked KILLED; they do not count and their rows run again.
-        Two launches of the same sweep at once end with one parent: a launch that sees another
-        parent with this key after creating its own deletes its own and uses the other.
+        On reuse, children still RUNNING with a stale heartbeat (a sweep killed part-way) are marked
+        KILLED; they do not count and their rows run again. Two launches of the same sweep at once end
+        with one parent: a launch that sees another parent with this key after creating its own
+        deletes its own and uses the other.
+
+        Args:
+            key: the sweep key.
+            name: the run name of a new parent.
+            tags: more tags of a new parent.
+
+        Returns:
+            ``(run, reused)``.
+
+        Raises:
+            TrackingError: no parent could be settled in 20 attempts.
         """
         for attempt in range(20):
             found = self._sweeps(key)
