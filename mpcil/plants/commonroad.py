@@ -200,6 +200,7 @@ class CommonRoadPlant(Plant):
 
     @property
     def steering_ratio(self) -> float:
+        """Steering-wheel angle over road-wheel angle (the ``steering_ratio`` option)."""
         return self._steering_ratio
 
     def __getstate__(self) -> dict[str, Any]:
@@ -284,8 +285,19 @@ class CommonRoadPlant(Plant):
         return state
 
     def initial_state(self, s0: np.ndarray) -> np.ndarray:
-        """Place the car at ``(beta, yaw_rate, sigma, d, phi, delta)`` (B, 6) with body
-        longitudinal speed ``v_x``, suspension and wheels as on a settled straight run."""
+        """Place the car at the observed pose with body longitudinal speed ``v_x``, suspension and
+        wheels as on a settled straight run.
+
+        Args:
+            s0: observations ``(beta, yaw_rate, sigma, d, phi, delta)`` (B, 6).
+
+        Returns:
+            The internal states (B, 3 + 29): sigma, the commanded angle, the speed controller's
+            integral, then the multi-body model's 29 states.
+
+        Raises:
+            ValueError: a wrong shape or non-finite values.
+        """
         s0 = self._as_batch(s0, 6, "s0 (beta, yaw_rate, sigma, d, phi, delta)")
         if not np.all(np.isfinite(s0)):
             raise ValueError("s0 contains non-finite values")
@@ -315,16 +327,40 @@ class CommonRoadPlant(Plant):
         return out
 
     def step(self, state: np.ndarray, u: np.ndarray, action: str, dt: float = DT) -> np.ndarray:
-        """Advance ``dt`` s; ``action="delta"`` holds the command ``u``, ``"delta_rate"`` ramps
-        it at ``u`` rad/s; the servo drives the road wheels towards the command. The whole batch
-        is stepped at once (compiled RK4 substeps of at most ``substep`` s)."""
+        """Advance ``dt`` s; ``action="delta"`` holds the command ``u``, ``"delta_rate"`` ramps it at
+        ``u`` rad/s; the servo drives the road wheels towards the command. The whole batch is stepped
+        at once (compiled RK4 substeps of at most ``substep`` s), then sigma is found again by
+        projecting the position on the road.
+
+        Args:
+            state: internal states (B, 32).
+            u: controls (B,): rad or rad/s.
+            action: ``"delta"`` or ``"delta_rate"``.
+            dt: step length (s).
+
+        Returns:
+            The next internal states (B, 32).
+
+        Raises:
+            ValueError: a bad state shape, non-finite controls, an unknown action or ``dt <= 0``.
+        """
         state, u, dt = self._check_step_inputs(state, u, action, dt)
         return self._with_frenet(self._advance(state, u, action, dt), state)
 
     def step_numpy(
         self, state: np.ndarray, u: np.ndarray, action: str, dt: float = DT
     ) -> np.ndarray:
-        """The same step with the right-hand side in numpy over the batch (a reference)."""
+        """The same step with the right-hand side in numpy over the batch (a reference).
+
+        Args:
+            state: internal states (B, 32).
+            u: controls (B,).
+            action: ``"delta"`` or ``"delta_rate"``.
+            dt: step length (s).
+
+        Returns:
+            The next internal states (B, 32).
+        """
         state, u, dt = self._check_step_inputs(state, u, action, dt)
         z = state.T.copy()
         rate = np.zeros_like(u) if action == "delta" else u
@@ -350,8 +386,18 @@ class CommonRoadPlant(Plant):
     def step_scalar(
         self, state: np.ndarray, u: np.ndarray, action: str, dt: float = DT
     ) -> np.ndarray:
-        """The same step with the package's own scalar ``vehicle_dynamics_mb``, one sample after
-        the other (the reference of the tests; about 4 s per sample and lap)."""
+        """The same step with the package's own scalar ``vehicle_dynamics_mb``, one sample after the
+        other (the reference of the tests; about 4 s per sample and lap).
+
+        Args:
+            state: internal states (B, 32).
+            u: controls (B,).
+            action: ``"delta"`` or ``"delta_rate"``.
+            dt: step length (s).
+
+        Returns:
+            The next internal states (B, 32).
+        """
         state, u, dt = self._check_step_inputs(state, u, action, dt)
         _, vehicle_dynamics_mb, _ = _import_commonroad()
         n = self._substeps(dt)
@@ -382,6 +428,15 @@ class CommonRoadPlant(Plant):
         return self._with_frenet(out, state)
 
     def observe(self, state: np.ndarray) -> np.ndarray:
+        """The policy's observation of the multi-body state (see :meth:`Plant.observe`).
+
+        Args:
+            state: internal states (B, 32).
+
+        Returns:
+            ``(beta, yaw_rate, sigma, d, phi, delta)`` (B, 6): side slip from the body velocities,
+            d and phi about the road at the state's sigma, ``delta`` the command.
+        """
         state = self._as_state(state)
         mb = state[:, _HEAD:]
         # sigma is the foot point found by initial_state / step: project once for d
@@ -394,16 +449,37 @@ class CommonRoadPlant(Plant):
         return np.stack([beta, mb[:, 5], sigma, d, phi, state[:, 1]], axis=1)
 
     def wheel_angle(self, state: np.ndarray) -> np.ndarray:
-        """Actual road-wheel angle (B,) (the MB steering state, behind the servo)."""
+        """Actual road-wheel angle (the MB steering state, behind the servo).
+
+        Args:
+            state: internal states (B, 32).
+
+        Returns:
+            The angles (B,) in rad.
+        """
         return self._as_state(state)[:, _HEAD + 2].copy()
 
     def speed(self, state: np.ndarray) -> np.ndarray:
-        """Body longitudinal velocity (B,) in m/s."""
+        """Body longitudinal velocity.
+
+        Args:
+            state: internal states (B, 32).
+
+        Returns:
+            The speeds (B,) in m/s.
+        """
         return self._as_state(state)[:, _HEAD + 3].copy()
 
     def lateral_acceleration(self, state: np.ndarray) -> np.ndarray:
-        """Lateral acceleration of the sprung mass in the body frame, ``dv_y/dt + r v_x``
-        (m/s^2), from the MB model's own right-hand side."""
+        """Lateral acceleration of the sprung mass in the body frame, ``dv_y/dt + r v_x``, from the
+        MB model's own right-hand side (compiled on first use).
+
+        Args:
+            state: internal states (B, 32).
+
+        Returns:
+            ``a_y`` (B,) in m/s^2.
+        """
         state = self._as_state(state)
         if "a_y" not in self._compiled:
             z = ca.SX.sym("z", _HEAD + N_MB)
@@ -413,7 +489,14 @@ class CommonRoadPlant(Plant):
         return self._compiled["a_y"](state)[0][:, 0]
 
     def lateral_acceleration_numpy(self, state: np.ndarray) -> np.ndarray:
-        """:meth:`lateral_acceleration` in numpy (a reference)."""
+        """:meth:`lateral_acceleration` in numpy (a reference).
+
+        Args:
+            state: internal states (B, 32).
+
+        Returns:
+            ``a_y`` (B,) in m/s^2.
+        """
         z = self._as_state(state).T
         with np.errstate(divide="ignore", invalid="ignore"):  # unselected branches only
             return np.asarray(self._lateral_acceleration_rows(z, MB_NUMPY), dtype=float)
@@ -423,6 +506,13 @@ class CommonRoadPlant(Plant):
         return f[_HEAD + 10] + z[_HEAD + 5] * z[_HEAD + 3]
 
     def describe(self) -> dict[str, Any]:
+        """What the run logs about the plant (docs/plants.md).
+
+        Returns:
+            The model and package version, the vehicle, speed (m/s), servo lag (s), speed gains,
+            substep (s), steering ratio, mass (kg), wheelbase (m), steering rate limit (rad/s) and
+            tyre offsets.
+        """
         return {
             "name": self.name,
             "v_x": self.v_x,

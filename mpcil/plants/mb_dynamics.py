@@ -61,7 +61,17 @@ CASADI = SimpleNamespace(
 
 def steering_constraints(angle: Any, rate: Any, p: Any, lib: Any) -> Any:
     """``vehiclemodels.utils.steering_constraints``: no rate beyond the angle limits, the rate
-    clipped to ``[v_min, v_max]``."""
+    clipped to ``[v_min, v_max]``.
+
+    Args:
+        angle: road-wheel steering angle (rad).
+        rate: the asked steering rate (rad/s).
+        p: the package's steering parameters (``min``, ``max``, ``v_min``, ``v_max``).
+        lib: :data:`NUMPY` or :data:`CASADI`.
+
+    Returns:
+        The steering rate applied (rad/s).
+    """
     at_limit = lib.logical_or(
         lib.logical_and(angle <= p.min, rate <= 0), lib.logical_and(angle >= p.max, rate >= 0)
     )
@@ -71,7 +81,17 @@ def steering_constraints(angle: Any, rate: Any, p: Any, lib: Any) -> Any:
 
 def acceleration_constraints(velocity: Any, accel: Any, p: Any, lib: Any) -> Any:
     """``vehiclemodels.utils.acceleration_constraints``: engine power limit above ``v_switch``,
-    ``|a| <= a_max``, no acceleration beyond the speed limits."""
+    ``|a| <= a_max``, no acceleration beyond the speed limits.
+
+    Args:
+        velocity: longitudinal speed (m/s).
+        accel: the asked acceleration (m/s^2).
+        p: the package's longitudinal parameters.
+        lib: :data:`NUMPY` or :data:`CASADI`.
+
+    Returns:
+        The acceleration applied (m/s^2).
+    """
     pos_limit = lib.where(velocity > p.v_switch, p.a_max * p.v_switch / velocity, p.a_max)
     at_limit = lib.logical_or(
         lib.logical_and(velocity <= p.v_min, accel <= 0),
@@ -84,7 +104,18 @@ def acceleration_constraints(velocity: Any, accel: Any, p: Any, lib: Any) -> Any
 
 
 def formula_longitudinal(kappa: Any, gamma: Any, fz: Any, p: Any, lib: Any) -> Any:
-    """Pure longitudinal slip force (``tire_model.formula_longitudinal``)."""
+    """Pure longitudinal slip force (``tire_model.formula_longitudinal``, Pacejka's magic formula).
+
+    Args:
+        kappa: longitudinal slip.
+        gamma: camber angle (rad).
+        fz: vertical load (N).
+        p: the package's tyre parameters.
+        lib: :data:`NUMPY` or :data:`CASADI`.
+
+    Returns:
+        ``F_x0`` (N).
+    """
     kappa = -kappa
     s_hx = p.p_hx1
     s_vx = fz * p.p_vx1
@@ -101,7 +132,18 @@ def formula_longitudinal(kappa: Any, gamma: Any, fz: Any, p: Any, lib: Any) -> A
 
 
 def formula_lateral(alpha: Any, gamma: Any, fz: Any, p: Any, lib: Any) -> tuple[Any, Any]:
-    """Pure lateral slip force and friction ``(F_y, mu_y)`` (``tire_model.formula_lateral``)."""
+    """Pure lateral slip force and friction (``tire_model.formula_lateral``).
+
+    Args:
+        alpha: slip angle (rad).
+        gamma: camber angle (rad).
+        fz: vertical load (N).
+        p: the package's tyre parameters.
+        lib: :data:`NUMPY` or :data:`CASADI`.
+
+    Returns:
+        ``(F_y0, mu_y)``: the force (N) and the lateral friction coefficient.
+    """
     s_hy = lib.sign(gamma) * (p.p_hy1 + p.p_hy3 * lib.fabs(gamma))
     s_vy = lib.sign(gamma) * fz * (p.p_vy1 + p.p_vy3 * lib.fabs(gamma))
     alpha_y = alpha + s_hy
@@ -120,7 +162,18 @@ def formula_lateral(alpha: Any, gamma: Any, fz: Any, p: Any, lib: Any) -> tuple[
 
 
 def formula_longitudinal_comb(kappa: Any, alpha: Any, f0_x: Any, p: Any, lib: Any) -> Any:
-    """Combined-slip longitudinal force (``tire_model.formula_longitudinal_comb``)."""
+    """Combined-slip longitudinal force (``tire_model.formula_longitudinal_comb``).
+
+    Args:
+        kappa: longitudinal slip.
+        alpha: slip angle (rad).
+        f0_x: the pure-slip force (N).
+        p: the package's tyre parameters.
+        lib: :data:`NUMPY` or :data:`CASADI`.
+
+    Returns:
+        ``F_x`` (N).
+    """
     s_hxalpha = p.r_hx1
     alpha_s = alpha + s_hxalpha
     b_xalpha = p.r_bx1 * lib.cos(lib.atan(p.r_bx2 * kappa))
@@ -146,7 +199,21 @@ def formula_longitudinal_comb(kappa: Any, alpha: Any, f0_x: Any, p: Any, lib: An
 def formula_lateral_comb(
     kappa: Any, alpha: Any, gamma: Any, mu_y: Any, fz: Any, f0_y: Any, p: Any, lib: Any
 ) -> Any:
-    """Combined-slip lateral force (``tire_model.formula_lateral_comb``)."""
+    """Combined-slip lateral force (``tire_model.formula_lateral_comb``).
+
+    Args:
+        kappa: longitudinal slip.
+        alpha: slip angle (rad).
+        gamma: camber angle (rad).
+        mu_y: lateral friction coefficient (from :func:`formula_lateral`).
+        fz: vertical load (N).
+        f0_y: the pure-slip force (N).
+        p: the package's tyre parameters.
+        lib: :data:`NUMPY` or :data:`CASADI`.
+
+    Returns:
+        ``F_y`` (N).
+    """
     s_hykappa = p.r_hy1
     kappa_s = kappa + s_hykappa
     b_ykappa = p.r_by1 * lib.cos(lib.atan(p.r_by2 * (alpha - p.r_by3)))
@@ -443,8 +510,21 @@ def mb_rhs(x: Any, u_init: Any, p: Any, lib: Any = NUMPY) -> list[Any]:
 def init_mb_rows(
     sx: Any, sy: Any, delta: Any, vel: Any, yaw: Any, yaw_rate: Any, beta: Any, p: Any
 ) -> np.ndarray:
-    """``vehiclemodels.init_mb`` over a batch: the (29, B) initial state for the core states
-    (global position, steering angle, speed, yaw, yaw rate, slip angle)."""
+    """``vehiclemodels.init_mb`` over a batch: the multi-body initial state for the core states.
+
+    Args:
+        sx: global x position (m).
+        sy: global y position (m).
+        delta: road-wheel steering angle (rad).
+        vel: speed (m/s).
+        yaw: yaw angle (rad).
+        yaw_rate: yaw rate (rad/s).
+        beta: side-slip angle (rad).
+        p: the package's ``VehicleParameters``.
+
+    Returns:
+        The (29, B) initial states, suspension at its static deflection and wheels rolling.
+    """
     arrays = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (sx, sy, delta, vel)))
     sx, sy, delta, vel = arrays
     yaw, yaw_rate, beta = (

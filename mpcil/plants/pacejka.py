@@ -123,16 +123,25 @@ class PacejkaParams:
 
     @property
     def wheelbase(self) -> float:
+        """Wheelbase ``lf + lr`` (m)."""
         return self.lf + self.lr
 
     def static_wheel_loads(self) -> tuple[float, float]:
-        """Static vertical load (N) of one front and one rear wheel."""
+        """Static vertical load of one front and one rear wheel.
+
+        Returns:
+            ``(Fz_front, Fz_rear)`` in N.
+        """
         w = self.mass * self.gravity / self.wheelbase
         return 0.5 * w * self.lr, 0.5 * w * self.lf
 
     def axle_stiffness(self) -> tuple[float, float]:
-        """Linear cornering stiffness (N/rad) of the front and rear axle at the static loads:
-        ``2 K(Fz)`` of the magic formula (its slope at zero slip)."""
+        """Linear cornering stiffness of the front and rear axle at the static loads: ``2 K(Fz)`` of
+        the magic formula (its slope at zero slip).
+
+        Returns:
+            ``(C_f, C_r)`` in N/rad.
+        """
         fzf, fzr = self.static_wheel_loads()
         fz0 = self.nominal_load
 
@@ -142,19 +151,35 @@ class PacejkaParams:
         return 2.0 * tyre(fzf, self.stiffness_front), 2.0 * tyre(fzr, self.stiffness_rear)
 
     def yaw_rate_gain(self, v_x: float, front_scale: float = 1.0) -> float:
-        """Steady-state linear yaw-rate gain ``r / delta = v / (L + K_us v^2)`` (1/s), with the
-        understeer gradient ``K_us = m (lr / C_f - lf / C_r) / L`` (Milliken and Milliken 1995,
-        ch. 5) and the front axle stiffness scaled by ``front_scale``."""
+        """Steady-state linear yaw-rate gain ``r / delta = v / (L + K_us v^2)``, with the understeer
+        gradient ``K_us = m (lr / C_f - lf / C_r) / L`` (Milliken and Milliken 1995, ch. 5).
+
+        Args:
+            v_x: speed (m/s).
+            front_scale: factor on the front axle stiffness.
+
+        Returns:
+            The gain (1/s).
+        """
         cf, cr = self.axle_stiffness()
         k_us = self.mass * (self.lr / (front_scale * cf) - self.lf / cr) / self.wheelbase
         return v_x / (self.wheelbase + k_us * v_x**2)
 
     def understeer_scale(self, v_x: float) -> float:
         """Factor on ``stiffness_front`` that makes the linear yaw-rate gain at ``v_x``
-        ``(1 - yaw_gain_mismatch)`` times the nominal car's: the plant understeers more than the
-        MPC model f expects (f and the nominal car agree within 0.2 %, docs/plants.md), so f
-        over-predicts the yaw response in the lane-keeping range, as a simple model of a real car
-        does. 1 when ``yaw_gain_mismatch`` is 0."""
+        ``(1 - yaw_gain_mismatch)`` times the nominal car's: the plant understeers more than the MPC
+        model f expects (f and the nominal car agree within 0.2 %, docs/plants.md), so f over-predicts
+        the yaw response in the lane-keeping range, as a simple model of a real car does.
+
+        Args:
+            v_x: speed (m/s).
+
+        Returns:
+            The factor; 1 when ``yaw_gain_mismatch`` is 0.
+
+        Raises:
+            ValueError: a mismatch no front axle can give at ``v_x``.
+        """
         if self.yaw_gain_mismatch == 0.0:
             return 1.0
         cf, cr = self.axle_stiffness()
@@ -169,21 +194,40 @@ class PacejkaParams:
         return (self.lr / cf) / denominator
 
     def dynamics(self, v_x: float) -> "PacejkaParams":
-        """The parameters the equations of motion use at ``v_x``: these, with
-        ``stiffness_front`` scaled by :meth:`understeer_scale` (the same object when no
-        mismatch is asked for, so the nominal plant's arithmetic is unchanged)."""
+        """The parameters the equations of motion use at ``v_x``: these, with ``stiffness_front``
+        scaled by :meth:`understeer_scale` (the same object when no mismatch is asked for, so the
+        nominal plant's arithmetic is unchanged).
+
+        Args:
+            v_x: speed (m/s).
+
+        Returns:
+            The parameters of the plant's dynamics.
+        """
         scale = self.understeer_scale(v_x)
         if scale == 1.0:
             return self
         return replace(self, stiffness_front=self.stiffness_front * scale, yaw_gain_mismatch=0.0)
 
     def as_dict(self) -> dict[str, float]:
+        """The fields as ``{name: value}`` (SI units; the plant's config node)."""
         return asdict(self)
 
 
 def magic_formula(alpha: Any, fz: Any, stiffness: float, p: PacejkaParams, lib: Any = np) -> Any:
-    """Lateral force (N) of one tyre at slip angle ``alpha`` (rad) and vertical load ``fz`` (N);
-    positive force for positive slip. ``lib`` is ``numpy`` (broadcasts) or ``casadi``."""
+    """Lateral force of one tyre by the magic formula (Pacejka), load-dependent peak and
+    stiffness; positive force for positive slip.
+
+    Args:
+        alpha: slip angle (rad).
+        fz: vertical load (N), floored at 1 N (a lifted wheel carries almost nothing).
+        stiffness: ``p_Ky1`` of the axle.
+        p: the plant's parameters (``mu``, ``shape_c``, ``curvature_e``, loads).
+        lib: ``numpy`` (broadcasts) or ``casadi``.
+
+    Returns:
+        The force (N), in ``lib``'s type.
+    """
     fz = lib.fmax(fz, 1.0)  # a lifted wheel carries (almost) nothing
     fz0 = p.nominal_load
     peak = p.mu * (1.0 + p.mu_load_sensitivity * (fz - fz0) / fz0) * fz
@@ -193,11 +237,19 @@ def magic_formula(alpha: Any, fz: Any, stiffness: float, p: PacejkaParams, lib: 
 
 
 def axle_forces(x: Any, p: PacejkaParams, v_x: float, lib: Any = np) -> tuple[Any, Any, Any]:
-    """Front axle force along the body y axis, rear axle force (N) and lateral velocity (m/s).
+    """Axle forces with lateral load transfer: each axle is two tyres at the same slip angle and
+    different vertical loads, the static load plus or minus ``m h a_y_lt share / track`` (a left
+    turn loads the right wheels).
 
-    Each axle is two tyres at the same slip angle and different vertical loads: the static load
-    plus or minus the lateral load transfer ``m h a_y_lt share / track`` (a left turn loads the
-    right wheels). ``x`` is indexable by the rows of ``INTERNAL_STATES``.
+    Args:
+        x: the state, indexable by the rows of ``INTERNAL_STATES``.
+        p: the plant's parameters.
+        v_x: speed (m/s).
+        lib: ``numpy`` or ``casadi``.
+
+    Returns:
+        ``(F_front, F_rear, v_y)``: the front axle force along the body y axis and the rear
+        axle force (N), and the lateral velocity (m/s).
     """
     beta, r, delta_act, ay_lt = x[0], x[1], x[6], x[7]
     v_y = v_x * lib.tan(beta)
@@ -218,11 +270,22 @@ def axle_forces(x: Any, p: PacejkaParams, v_x: float, lib: Any = np) -> tuple[An
 def pacejka_ode(
     x: Any, cmd_rate: Any, kappa: Any, p: PacejkaParams, v_x: float, lib: Any = np
 ) -> list[Any]:
-    """Continuous dynamics of ``INTERNAL_STATES`` (``lib`` = ``numpy`` or ``casadi``).
+    """Continuous dynamics of ``INTERNAL_STATES``.
 
-    Dynamic single track at constant ``v_x`` (``v_y = v_x tan(beta)``), Frenet kinematics of
-    paper eq. 5 [eq:vehiclemodel] with the road curvature ``kappa`` at ``sigma``, a rate-limited
+    Dynamic single track at constant ``v_x`` (``v_y = v_x tan(beta)``), Frenet kinematics of paper
+    eq. 5 [eq:vehiclemodel] with the road curvature ``kappa`` at ``sigma``, a rate-limited
     first-order steering actuator and a first-order roll lag of the load transfer.
+
+    Args:
+        x: the state rows ``(beta, r, sigma, d, phi, delta_cmd, delta_act, a_y_lt)``.
+        cmd_rate: rate of the commanded road-wheel angle (rad/s; 0 for ``delta``).
+        kappa: road curvature at ``sigma`` (1/m).
+        p: the plant's parameters.
+        v_x: speed (m/s).
+        lib: ``numpy`` or ``casadi``.
+
+    Returns:
+        The 8 time derivatives, in ``lib``'s type.
     """
     beta, r, _sigma, d, phi, delta_cmd, delta_act, ay_lt = (x[i] for i in range(8))
     fyf, fyr, v_y = axle_forces(x, p, v_x, lib)
@@ -401,6 +464,18 @@ class PacejkaPlant(Plant):
 
         ``action="delta"``: the commanded angle jumps to ``u`` and is held; ``"delta_rate"``: the
         commanded angle ramps at ``u`` rad/s. The actuator moves the wheel towards the command.
+
+        Args:
+            state: internal states (B, 8).
+            u: controls (B,): rad or rad/s.
+            action: ``"delta"`` or ``"delta_rate"``.
+            dt: step length (s).
+
+        Returns:
+            The next internal states (B, 8).
+
+        Raises:
+            ValueError: a bad state shape, non-finite controls, an unknown action or ``dt <= 0``.
         """
         state, u, dt = self._check_step_inputs(state, u, action, dt)
         b = state.shape[0]
@@ -418,9 +493,19 @@ class PacejkaPlant(Plant):
     def stepper(
         self, action: str, batch: int, dt: float = DT
     ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-        """See :meth:`Plant.stepper`: the compiled substeps called on buffers prepared once
-        (:meth:`mpcil.native.casadi_c.BatchFunction.for_batch`); the controls are still checked
-        finite every step, and a state of another shape is refused by the copy."""
+        """:meth:`step` for one action and batch as a rollout calls it every step (see
+        :meth:`Plant.stepper`): the compiled substeps called on buffers prepared once
+        (:meth:`mpcil.native.casadi_c.BatchFunction.for_batch`); the controls are still checked finite
+        every step, and a state of another shape is refused by the copy.
+
+        Args:
+            action: ``"delta"`` or ``"delta_rate"``.
+            batch: samples per call.
+            dt: step length (s).
+
+        Returns:
+            ``step(state, u) -> next state``.
+        """
         action, dt = self._check_action(action), self._check_dt(dt)
         if type(self).step is not PacejkaPlant.step:  # a subclass steps otherwise
             return super().stepper(action, batch, dt)
@@ -440,7 +525,17 @@ class PacejkaPlant(Plant):
     def step_numpy(
         self, state: np.ndarray, u: np.ndarray, action: str, dt: float = DT
     ) -> np.ndarray:
-        """The same RK4 step in plain numpy (reference for :meth:`step`; slower)."""
+        """The same RK4 step in plain numpy (reference for :meth:`step`; slower).
+
+        Args:
+            state: internal states (B, 8).
+            u: controls (B,).
+            action: ``"delta"`` or ``"delta_rate"``.
+            dt: step length (s).
+
+        Returns:
+            The next internal states (B, 8).
+        """
         state, u, dt = self._check_step_inputs(state, u, action, dt)
         x = state.T.copy()
         rate = np.zeros_like(u) if action == "delta" else u
