@@ -63,7 +63,11 @@ class VehicleParams:
     steering_ratio: float = 15.0  # steering-wheel angle / road-wheel angle
 
     def as_dict(self) -> dict[str, float]:
-        """The fields as ``{name: value}`` (SI units)."""
+        """The fields by name.
+
+        Returns:
+            ``{name: value}`` (kg, kg m^2, m, N/rad).
+        """
         return asdict(self)
 
     @classmethod
@@ -97,7 +101,11 @@ class Limits:
     phi: float = 0.8  # |phi| (rad)
 
     def as_dict(self) -> dict[str, float]:
-        """The limits as ``{name: value}`` (rad, rad/s)."""
+        """The limits by name.
+
+        Returns:
+            ``{name: value}`` (rad, rad/s).
+        """
         return asdict(self)
 
     @classmethod

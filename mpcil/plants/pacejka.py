@@ -210,7 +210,11 @@ class PacejkaParams:
         return replace(self, stiffness_front=self.stiffness_front * scale, yaw_gain_mismatch=0.0)
 
     def as_dict(self) -> dict[str, float]:
-        """The fields as ``{name: value}`` (SI units; the plant's config node)."""
+        """The fields by name (the plant's config node).
+
+        Returns:
+            ``{name: value}`` in SI units.
+        """
         return asdict(self)
 
 

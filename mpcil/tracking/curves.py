@@ -18,7 +18,14 @@ class MetricSink(Protocol):
 
     run_id: str
 
-    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None: ...
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        """Log metrics at one step.
+
+        Args:
+            metrics: metric name -> value.
+            step: the step (None: 0).
+        """
+        ...
 
 
 class CurveLogger(pl_loggers.Logger):
@@ -33,22 +40,42 @@ class CurveLogger(pl_loggers.Logger):
     """
 
     def __init__(self, run: MetricSink, prefix: str = "train/") -> None:
+        """Write to ``run`` with keys prefixed by ``prefix``.
+
+        Args:
+            run: where the curves go (a :class:`MetricSink`).
+            prefix: prepended to every key (``train/``).
+        """
         super().__init__()
         self.run = run
         self.prefix = prefix
 
     @property
     def name(self) -> str:
+        """The logger's name for Lightning (``mpcil``)."""
         return "mpcil"
 
     @property
     def version(self) -> str:
+        """The run's id (Lightning's version of the logger)."""
         return self.run.run_id
 
     def log_hyperparams(self, params: Any, *args: Any, **kwargs: Any) -> None:
-        """Hyper-parameters are logged by the pipeline as run params; nothing to do here."""
+        """Hyper-parameters are logged by the pipeline as run params; nothing to do here.
+
+        Args:
+            params: Lightning's hyper-parameters (ignored).
+            *args: ignored.
+            **kwargs: ignored.
+        """
 
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        """Log Lightning's metrics, at the epoch when they carry one (``epoch`` is dropped).
+
+        Args:
+            metrics: metric name -> value.
+            step: Lightning's global step, used when there is no ``epoch`` key.
+        """
         epoch = metrics.get("epoch")
         step = int(epoch) if epoch is not None else int(step or 0)
         clean = {f"{self.prefix}{k}": float(v) for k, v in metrics.items() if k != "epoch"}

@@ -17,7 +17,15 @@ def write_parent_file(
 ) -> Path:
     """Write the parent run's id where the sweep's jobs (local or on a cluster) find it.
 
-    ``extra`` adds plain values, e.g. the launcher's pid and host and the artifact location.
+    Args:
+        sweep_dir: the sweep's directory.
+        run_id: the parent run.
+        uri: the store's tracking URI.
+        experiment: the experiment's name.
+        **extra: plain values, e.g. the launcher's pid and host and the artifact location.
+
+    Returns:
+        The file's path.
     """
     path = Path(sweep_dir) / PARENT_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -26,6 +34,14 @@ def write_parent_file(
 
 
 def read_parent_file(sweep_dir: str | os.PathLike) -> dict[str, Any] | None:
+    """What :func:`write_parent_file` wrote for a sweep directory.
+
+    Args:
+        sweep_dir: the sweep's directory.
+
+    Returns:
+        The record (``run_id``, ``uri``, ``experiment``, extras), or None without the file.
+    """
     path = Path(sweep_dir) / PARENT_FILE
     if not path.is_file():
         return None

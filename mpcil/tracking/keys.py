@@ -74,7 +74,17 @@ def config_hash(
 ) -> str:
     """sha256 of a resolved config without ``exclude`` keys, plus ``extra`` (e.g. a file digest).
 
-    Two jobs with the same hash compute the same result, so a FINISHED run with it is reused.
+    Two jobs with the same hash compute the same result, so a FINISHED run with it is reused. Keys
+    of :data:`HASH_DEFAULTS` at their default are left out, so a key added with a neutral default
+    keeps the hashes of older runs.
+
+    Args:
+        config: the resolved config.
+        extra: what the result depends on beyond the config (a demonstrations file's sha256).
+        exclude: top-level keys that change no result.
+
+    Returns:
+        The hex digest.
     """
     excluded = set(exclude)
     body = {k: v for k, v in config.items() if k not in excluded}
@@ -87,7 +97,14 @@ def config_hash(
 
 
 def sweep_overrides(overrides: Iterable[str]) -> list[str]:
-    """The overrides that define what a sweep computes (no launcher, tracking, resources)."""
+    """The overrides that define what a sweep computes (no launcher, tracking, resources).
+
+    Args:
+        overrides: the command line's overrides.
+
+    Returns:
+        Those that count, in order.
+    """
     skip = ("hydra.", "hydra/", "tracking.", "threads=", "progress=", "findings.")
     return [o for o in overrides if not o.lstrip("+~").startswith(skip)]
 
@@ -96,6 +113,13 @@ def sweep_key(overrides: Iterable[str], params: Mapping[str, Any] | None = None)
     """Key of a sweep: its command-line overrides and sweeper params, minus launcher/tracking.
 
     The same command run again (after an interruption, or when finished) finds its parent run.
+
+    Args:
+        overrides: the command line's overrides.
+        params: the sweeper's params.
+
+    Returns:
+        The hex digest.
     """
     kept = sorted(sweep_overrides(overrides))
     body = {

@@ -46,7 +46,14 @@ def _age_key(run: Run) -> tuple[int, str]:
 
 
 def heartbeat_of(run: Run) -> float:
-    """Unix time (s) of a run's last heartbeat: its ``mpcil.heartbeat`` tag, else its start."""
+    """Unix time of a run's last heartbeat.
+
+    Args:
+        run: the run.
+
+    Returns:
+        Its ``mpcil.heartbeat`` tag (s), else its start time (s).
+    """
     value = run.data.tags.get(TAG_HEARTBEAT)
     try:
         if value is not None:
@@ -57,7 +64,11 @@ def heartbeat_of(run: Run) -> float:
 
 
 def owner_tag() -> str:
-    """``host:pid`` of this process: the tag ``mpcil.owner`` of the runs it holds."""
+    """The tag ``mpcil.owner`` of the runs this process holds.
+
+    Returns:
+        ``host:pid``.
+    """
     import socket
 
     return f"{socket.gethostname()}:{os.getpid()}"
@@ -77,7 +88,15 @@ def _pid_dead(pid: int) -> bool:
 
 
 def owner_gone(run: Run) -> bool:
-    """True if the run's owner (tag ``mpcil.owner``) is a process of this host that has ended."""
+    """Whether the run's owner (tag ``mpcil.owner``) is a process of this host that has ended.
+
+    Args:
+        run: the run.
+
+    Returns:
+        True for an ended (or zombie) process of this host; False for another host's, this
+        process or a run without the tag.
+    """
     import socket
 
     host, _, pid = str(run.data.tags.get(TAG_OWNER, "")).rpartition(":")
@@ -87,10 +106,18 @@ def owner_gone(run: Run) -> bool:
 
 
 def is_stale(run: Run, timeout: float = HEARTBEAT_TIMEOUT, now: float | None = None) -> bool:
-    """True if a RUNNING run is no longer held by a live job.
+    """Whether a RUNNING run is no longer held by a live job.
 
-    Either its heartbeat is older than ``timeout`` seconds (any machine), or its owner is a
-    process of this machine that has ended (a SIGKILLed job is taken over at once).
+    Either its heartbeat is older than ``timeout`` seconds (any machine), or its owner is a process
+    of this machine that has ended (a SIGKILLed job is taken over at once).
+
+    Args:
+        run: the run.
+        timeout: heartbeat age (s) beyond which the run is stale.
+        now: the current Unix time (s); None: the clock's.
+
+    Returns:
+        True when another job may take the run's place.
     """
     if (time.time() if now is None else now) - heartbeat_of(run) > timeout:
         return True
@@ -111,14 +138,29 @@ def claim_row(
 ) -> tuple[TrackedRun | None, Run | None]:
     """Claim the job with config hash ``key``: at most one live run per hash, anywhere.
 
-    Returns ``(run, None)`` with a new RUNNING run (tag ``mpcil.heartbeat`` set; keep it alive
-    with :class:`Heartbeat`), or ``(None, finished)`` when a FINISHED run with this hash exists
-    (``resume``) or appears while waiting. The lease: create a run, then look at every live
-    RUNNING run with this hash; if there is none, this run owns the job; otherwise it is deleted
-    and its job waits for the oldest other (``on_wait(owner)`` is called once), polling every
-    ``poll`` seconds until that run ends (FINISHED: reused; FAILED, KILLED, deleted because it
-    yielded too, or a heartbeat older than ``timeout``: claim again after a jittered back-off). Runs with a stale heartbeat are marked KILLED first. This
-    needs only a store that sees its own writes (SQLite, a server, a database), no lock service.
+    The lease: create a run, then look at every live RUNNING run with this hash; if there is none,
+    this run owns the job; otherwise it is deleted and its job waits for the oldest other
+    (``on_wait(owner)`` is called once), polling every ``poll`` seconds until that run ends
+    (FINISHED: reused; FAILED, KILLED, deleted because it yielded too, or a heartbeat older than
+    ``timeout``: claim again after a jittered back-off). Runs with a stale heartbeat are marked
+    KILLED first. This needs only a store that sees its own writes (SQLite, a server, a
+    database), no lock service.
+
+    Args:
+        tracker: the experiment.
+        key: the row's config hash.
+        name: the run name of a new run.
+        tags: more tags of a new run.
+        parent_run_id: the sweep's parent run, or None.
+        resume: reuse a FINISHED run with this hash.
+        timeout: heartbeat age (s) beyond which a run is stale.
+        poll: seconds between looks while waiting.
+        on_wait: called once with the run this job waits for.
+
+    Returns:
+        ``(run, None)`` with a new RUNNING run (tag ``mpcil.heartbeat`` set; keep it alive with
+        :class:`Heartbeat`), or ``(None, finished)`` when a FINISHED run with this hash exists
+        (``resume``) or appears while waiting.
     """
     hash_filter = f"tags.`{TAG_HASH}` = '{key}'"
     waited_for: set[str] = set()
@@ -212,7 +254,14 @@ class Heartbeat:
         self._thread.join(timeout=30)
 
     def finish(self, status: str) -> bool:
-        """End the run as ``status`` unless it already ended; True if this call ended it."""
+        """End the run as ``status`` unless it already ended.
+
+        Args:
+            status: ``FINISHED``, ``FAILED`` or ``KILLED``.
+
+        Returns:
+            True if this call ended it.
+        """
         with self._lock:
             if self.status is not None:
                 return False
@@ -221,8 +270,12 @@ class Heartbeat:
             return True
 
     def orphaned(self) -> bool:
-        """True once the launcher is gone: this process was re-parented (a child of the
-        launcher), or the launcher's pid is no process of this machine's (any other)."""
+        """Whether the launcher is gone: this process was re-parented (a child of the launcher), or
+        the launcher's pid is no process of this machine's (any other).
+
+        Returns:
+            True once the job has no launcher to report to.
+        """
         if self._ppid is None:
             return False
         if self._child:
@@ -266,7 +319,14 @@ class Heartbeat:
 
 
 def latest_attempts(runs: Iterable[Any]) -> dict[str, Any]:
-    """The newest run per config hash (``mpcil.config_hash``) among ``runs``."""
+    """The newest run per config hash (``mpcil.config_hash``) among ``runs``.
+
+    Args:
+        runs: MLflow runs.
+
+    Returns:
+        ``{config hash (or run id when untagged): run}``.
+    """
     out: dict[str, Any] = {}
     for r in sorted(runs, key=_age_key):
         out[r.data.tags.get(TAG_HASH, r.info.run_id)] = r
@@ -274,7 +334,15 @@ def latest_attempts(runs: Iterable[Any]) -> dict[str, Any]:
 
 
 def write_job_file(output_dir: str | os.PathLike, **record: Any) -> Path:
-    """Record what one sweep job did (row, run_id, status, error) in its output directory."""
+    """Record what one sweep job did in its output directory (``mpcil_job.json``).
+
+    Args:
+        output_dir: the job's Hydra output directory.
+        **record: the row, run_id, status, error, ... (JSON; other values as strings).
+
+    Returns:
+        The file's path.
+    """
     path = Path(output_dir) / JOB_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(record, default=str))
@@ -282,7 +350,15 @@ def write_job_file(output_dir: str | os.PathLike, **record: Any) -> Path:
 
 
 def read_job_files(sweep_dir: str | os.PathLike) -> list[dict[str, Any]]:
-    """Every job record of a sweep directory, in job order (``<sweep>/<num>/mpcil_job.json``)."""
+    """Every job record of a sweep directory (``<sweep>/<num>/mpcil_job.json``).
+
+    Args:
+        sweep_dir: the sweep's directory.
+
+    Returns:
+        The records in job order, each with its ``job`` (the subdirectory); unreadable files are
+        left out.
+    """
     out = []
     for path in Path(sweep_dir).rglob(JOB_FILE):
         try:

@@ -32,7 +32,11 @@ LIBRARIES = (
 def git_info(path: str | os.PathLike | None = None) -> dict[str, Any]:
     """Commit and dirty flag of the git checkout holding ``path`` (mpcil's source by default).
 
-    Outside a checkout, or without git, returns ``{"commit": None, "dirty": None}``.
+    Args:
+        path: a file or directory in the checkout.
+
+    Returns:
+        ``{"commit": sha, "dirty": bool}``; both None outside a checkout or without git.
     """
     where = Path(path) if path is not None else Path(__file__).resolve().parent
     try:
@@ -56,7 +60,14 @@ def git_info(path: str | os.PathLike | None = None) -> dict[str, Any]:
 
 
 def library_versions(names: Iterable[str] = LIBRARIES) -> dict[str, str | None]:
-    """Installed versions of the libraries a result depends on (None if absent)."""
+    """Installed versions of the libraries a result depends on.
+
+    Args:
+        names: distribution names (default :data:`LIBRARIES`).
+
+    Returns:
+        ``{name: version}``, None for an absent one.
+    """
     out: dict[str, str | None] = {}
     for name in names:
         try:

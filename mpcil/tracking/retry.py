@@ -22,7 +22,22 @@ def _is_locked(exc: BaseException) -> bool:
 def with_retry(
     fn: Callable[..., T], *args: Any, attempts: int = 12, delay: float = 0.1, **kwargs: Any
 ) -> T:
-    """Call ``fn``, retrying with jittered exponential back-off while SQLite says it is locked."""
+    """Call ``fn``, retrying with jittered exponential back-off while SQLite says it is locked.
+
+    Args:
+        fn: the call.
+        *args: its positional arguments.
+        attempts: calls at most.
+        delay: first back-off (s), doubled per attempt up to 5 s, times a jitter in [0.5, 1.5).
+        **kwargs: its keyword arguments.
+
+    Returns:
+        What ``fn`` returned.
+
+    Raises:
+        Exception: what ``fn`` raised, at once unless it is a locked database, else after the
+            last attempt.
+    """
     for i in range(attempts):
         try:
             return fn(*args, **kwargs)

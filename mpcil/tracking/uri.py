@@ -31,9 +31,20 @@ def resolve_uri(
     """Return an MLflow tracking URI with a relative SQLite path made absolute.
 
     ``sqlite:///mlflow.db`` is relative to ``base_dir`` (default: the current directory): the
-    directory the command was launched from, never a job's output directory. Server and
-    database URIs pass through. A bare path or ``file:`` URI is rejected (MLflow 3 refuses file
-    stores). With ``make_dirs`` a SQLite file's missing directories are created.
+    directory the command was launched from, never a job's output directory. Server and database
+    URIs pass through. A bare path or ``file:`` URI is rejected (MLflow 3 refuses file stores).
+
+    Args:
+        uri: the URI (None: :data:`DEFAULT_URI`).
+        base_dir: the directory a relative SQLite path is taken from.
+        make_dirs: create a SQLite file's missing directories.
+
+    Returns:
+        The resolved URI.
+
+    Raises:
+        TrackingError: a malformed or in-memory SQLite URI, or an unsupported scheme (one line
+            naming the accepted ones).
     """
     uri = (uri or DEFAULT_URI).strip()
     base = Path(base_dir) if base_dir is not None else Path.cwd()
@@ -67,7 +78,15 @@ def resolve_uri(
 
 
 def is_database_uri(uri: str) -> bool:
-    """True for a database store (``postgresql://``, ``mysql://``, ``mssql://``), not a server."""
+    """Whether ``uri`` is a database store (``postgresql://``, ``mysql://``, ``mssql://``), not a
+    server.
+
+    Args:
+        uri: a tracking URI.
+
+    Returns:
+        True for a database URI.
+    """
     scheme = uri.split(":", 1)[0].split("+", 1)[0].lower() if ":" in uri else ""
     return scheme in ("postgresql", "mysql", "mssql")
 
@@ -75,8 +94,15 @@ def is_database_uri(uri: str) -> bool:
 def probe_database(uri: str, timeout: float = 10.0) -> None:
     """Connect once to a database store; a TrackingError at once if it cannot be reached.
 
-    MLflow itself retries a failing database for about 100 s, logging a traceback each time.
-    A missing driver raises ModuleNotFoundError (the ``postgres`` extra installs psycopg).
+    MLflow itself retries a failing database for about 100 s, logging a traceback each time. A
+    missing driver raises ModuleNotFoundError (the ``postgres`` extra installs psycopg).
+
+    Args:
+        uri: a database URI.
+        timeout: seconds to wait for the connection (PostgreSQL).
+
+    Raises:
+        TrackingError: one line with the reason (the password redacted).
     """
     import sqlalchemy
 
@@ -125,7 +151,14 @@ def probe_server(uri: str, timeout: float = 10.0) -> None:
 
 
 def redact_uri(uri: str) -> str:
-    """A URI without its password (``postgresql://user:***@host/db``)."""
+    """A URI without its password, for messages and logs.
+
+    Args:
+        uri: a tracking URI.
+
+    Returns:
+        The URI with the password replaced by ``***`` (``postgresql://user:***@host/db``).
+    """
 
     return re.sub(r"(//[^:/@]+):[^@/]*@", r"\1:***@", uri)
 
