@@ -236,7 +236,11 @@ def policy_rules() -> tuple[Rule, ...]:
 
 
 def lap_seconds() -> float:
-    """One lap of the paper's road at the demonstrations' speed (s, rounded to 1 ns: 86.4)."""
+    """One lap of the paper's road at the demonstrations' speed.
+
+    Returns:
+        The lap's duration in s, rounded to 1 ns (86.4).
+    """
     from mpcil.core.track import Track
     from mpcil.core.vehicle import V_X
 
@@ -260,8 +264,14 @@ def _container(cfg: DictConfig | Mapping[str, Any], resolve: bool = True) -> dic
 def choices_of(cfg: DictConfig | Mapping[str, Any]) -> dict[str, str]:
     """The group choices of a composed config (``policy: nnmpc``, ...).
 
-    From ``cfg.hydra.runtime.choices`` (compose with ``return_hydra_config=True``), else from
-    the running Hydra app, else derived from the targets (``kind`` / ``name`` of the classes).
+    From ``cfg.hydra.runtime.choices`` (compose with ``return_hydra_config=True``), else from the
+    running Hydra app, else derived from the targets (``kind`` / ``name`` of the classes).
+
+    Args:
+        cfg: a composed config, or its plain mapping.
+
+    Returns:
+        ``{group: option}``; the held-out road's choice under ``eval_track``.
     """
     node = OmegaConf.select(cfg, "hydra.runtime.choices") if isinstance(cfg, DictConfig) else None
     if node is None:
@@ -321,7 +331,15 @@ def road_name(node: Any) -> str:
 
 
 def row_label(cfg: DictConfig, choices: Mapping[str, str] | None = None) -> str:
-    """``cfg.row``, or one derived from the choices (e.g. ``nnmpc_sl_delta_rate_d30``)."""
+    """A row's label: ``cfg.row``, or one derived from the choices.
+
+    Args:
+        cfg: a composed config.
+        choices: its group choices (default: :func:`choices_of`).
+
+    Returns:
+        The label, e.g. ``nnmpc_sl_delta_rate_d30`` (``human`` for the replay policy).
+    """
     if cfg.get("row"):
         return str(cfg.row)
     ch = dict(choices or choices_of(cfg))
@@ -508,8 +526,15 @@ def validate(cfg: DictConfig, base_dir: str | os.PathLike | None = None) -> None
     """Check a composed config; raise :class:`ConfigError` (one line) on the first problem.
 
     Nothing is trained, solved or recorded: constructors are checked by signature, the cheap
-    objects (budget, stage objectives, demonstration source) are built, and the checks that
-    span groups are made.
+    objects (budget, stage objectives, demonstration source) are built, and the checks that span
+    groups are made.
+
+    Args:
+        cfg: a composed config.
+        base_dir: the launch directory (relative paths of a demonstrations file).
+
+    Raises:
+        ConfigError: the first problem, naming the key and what is accepted.
     """
     _validate(cfg, base_dir)
 
@@ -987,8 +1012,20 @@ def build_row(
     base_dir: str | os.PathLike | None = None,
     choices: Mapping[str, str] | None = None,
 ) -> Row:
-    """Validate ``cfg`` and instantiate its row (the policy stays a factory: it is built
-    after the demonstrations, which the Human row's policy needs)."""
+    """Validate ``cfg`` and instantiate its row (the policy stays a factory: it is built after the
+    demonstrations, which the Human row's policy needs).
+
+    Args:
+        cfg: a composed config.
+        base_dir: the launch directory (relative paths).
+        choices: its group choices (default: :func:`choices_of`).
+
+    Returns:
+        The :class:`mpcil.experiment.pipeline.Row` of plain objects.
+
+    Raises:
+        ConfigError: what :func:`validate` refuses.
+    """
     demos, (track, eval_track) = _validate(cfg, base_dir)
     limits = check_limits(cfg)
     ch = dict(choices or choices_of(cfg))
@@ -1021,9 +1058,16 @@ def build_row(
 
 
 def ceiling_of(budget: Any) -> dict[str, int]:
-    """``{"laps", "drivers"}`` of the noise ceiling from a budget node (``budget.ceiling_laps``,
-    ``budget.ceiling_drivers``; a budget without them, e.g. a run's config from before them:
-    :data:`CEILING_DEFAULTS`)."""
+    """The noise ceiling's sizes from a budget node (``budget.ceiling_laps``,
+    ``budget.ceiling_drivers``).
+
+    Args:
+        budget: the budget node, or None; a budget without them (a run's config from before
+            them) takes :data:`CEILING_DEFAULTS`.
+
+    Returns:
+        ``{"laps": n, "drivers": k}``.
+    """
     node = budget if budget is not None else {}
     return {
         "laps": int(node.get("ceiling_laps", CEILING_DEFAULTS["laps"])),

@@ -58,7 +58,18 @@ class Problem:
 
 
 def locate(dotted: str) -> Any:
-    """The object a ``_target_`` names (``pkg.module.Name`` or ``pkg.module.Class.attr``)."""
+    """The object a ``_target_`` names (``pkg.module.Name`` or ``pkg.module.Class.attr``).
+
+    Args:
+        dotted: the dotted path.
+
+    Returns:
+        The class, function or attribute.
+
+    Raises:
+        ConfigError: an empty path, or nothing importable by that name.
+        ModuleNotFoundError: the module exists but imports something missing.
+    """
     if not isinstance(dotted, str) or not dotted.strip():
         raise ConfigError(
             f"_target_={dotted!r} must be a dotted path such as mpcil.plants.PacejkaPlant"
@@ -95,11 +106,19 @@ def _hints(target: Any) -> dict[str, Any]:
 
 
 def target_fields(target: Any, injected: Iterable[str] = ()) -> tuple[dict[str, Any], bool]:
-    """Accepted keys of a node for ``target`` -> (name -> annotation or Any, open-ended?).
+    """Accepted keys of a node for ``target``.
 
-    ``injected`` are the arguments the app passes itself (``track``, ``demos``); they are not
-    config keys. ``**kwargs`` adds the fields of ``target.config_schema`` when it is a dataclass,
-    else makes the node open-ended (any key accepted).
+    ``**kwargs`` adds the fields of ``target.config_schema`` when it is a dataclass, else makes the
+    node open-ended (any key accepted).
+
+    Args:
+        target: the class or function a ``_target_`` names.
+        injected: the arguments the app passes itself (``track``, ``demos``); they are not config
+            keys.
+
+    Returns:
+        ``(fields, open_ended)``: key -> annotation (``Any`` where there is none), and whether any
+        other key is accepted too.
     """
     sig = inspect.signature(_callable_of(target))
     hints = _hints(target)
@@ -193,7 +212,17 @@ def _describe(fields: Mapping[str, Any]) -> str:
 
 # --------------------------------------------------------------------------- walk
 def check_node(node: Mapping[str, Any], path: str, injected: Iterable[str] = ()) -> list[Problem]:
-    """Problems of one ``_target_`` node (and of the target nodes nested in it)."""
+    """Problems of one ``_target_`` node (and of the target nodes nested in it): an unknown key
+    (with a "did you mean"), a value of the wrong type, a target that does not import.
+
+    Args:
+        node: the node, resolved.
+        path: its dotted path (for the messages).
+        injected: arguments the app passes itself.
+
+    Returns:
+        The problems, empty for a good node.
+    """
     try:
         target = locate(node["_target_"])
     except ConfigError as exc:
@@ -240,6 +269,9 @@ def check_targets(
         path: the dotted path of ``config`` itself (for the messages).
         injected: per top-level key, the constructor arguments the app supplies (e.g.
             ``{"policy": ("track", "demos")}``); they are not expected in the config.
+
+    Returns:
+        The problems of every node (:func:`check_node`), empty for a good config.
     """
     injected = injected or {}
     problems: list[Problem] = []
@@ -326,7 +358,14 @@ class Rule:
 
 
 def is_number(value: object) -> TypeGuard[int | float]:
-    """A finite int or float (not a bool)."""
+    """A finite int or float (not a bool).
+
+    Args:
+        value: any config value.
+
+    Returns:
+        True for a finite number.
+    """
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
@@ -363,12 +402,26 @@ def number_in(
 
 
 def integer_at_least(low: int) -> Callable[[object], bool]:
-    """A check: an int (not a bool) >= ``low``."""
+    """A check: an int (not a bool) >= ``low``.
+
+    Args:
+        low: the smallest accepted value.
+
+    Returns:
+        The check, True for an accepted value.
+    """
     return lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= low
 
 
 def one_of(choices: Iterable[object]) -> Callable[[object], bool]:
-    """A check: one of ``choices``."""
+    """A check: one of ``choices`` (a string or number).
+
+    Args:
+        choices: the accepted values.
+
+    Returns:
+        The check, True for an accepted value.
+    """
     accepted = tuple(choices)
     return lambda v: isinstance(v, (str, int, float)) and v in accepted
 
@@ -400,7 +453,15 @@ def check_values(config: Mapping[str, Any], rules: Sequence[Rule]) -> list[Probl
 
 
 def raise_first(problems: Sequence[Problem], context: str = "") -> None:
-    """Raise :class:`ConfigError` for the first problem (the rest are counted)."""
+    """Raise :class:`ConfigError` for the first problem (the rest are counted).
+
+    Args:
+        problems: the problems found.
+        context: a prefix of the message (e.g. the command line's job).
+
+    Raises:
+        ConfigError: ``problems`` is not empty.
+    """
     if not problems:
         return
     more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""

@@ -46,7 +46,15 @@ def _comment(rest: str) -> tuple[str, str]:
 
 
 def yaml_keys(path: Path) -> Iterator[tuple[str, str, str]]:
-    """(dotted key, value text, comment) of every key line of a YAML file (not the defaults)."""
+    """Every key line of a YAML config file (not the ``defaults`` list), with its comment.
+
+    Args:
+        path: the YAML file.
+
+    Yields:
+        ``(dotted key, value text, comment)``; the comment is the line's, else the block right
+        above the key.
+    """
     stack: list[tuple[int, str]] = []
     above: list[str] = []  # the comment block right above a key
     for line in path.read_text().splitlines():
@@ -100,7 +108,15 @@ def _annotation(tp: Any) -> str:
 
 
 def option_rows(path: Path) -> list[tuple[str, str, str, str]]:
-    """(key, default, type, meaning) of one config file."""
+    """The reference rows of one config file (an option of a group).
+
+    Args:
+        path: the option's YAML file.
+
+    Returns:
+        ``(key, default, type, meaning)`` per key: the type from the target's signature where
+        there is one, else from the value.
+    """
     data = yaml.safe_load(path.read_text()) or {}
     fields: dict[str, Any] = {}
     if isinstance(data, dict) and "_target_" in data:
@@ -132,7 +148,14 @@ def _table(rows: list[tuple[str, str, str, str]], prefix: str) -> list[str]:
 
 
 def reference(conf: Path = CONF) -> str:
-    """The generated Markdown reference."""
+    """The generated Markdown reference of every config key (docs/config.md, between its markers).
+
+    Args:
+        conf: the config directory.
+
+    Returns:
+        The Markdown text.
+    """
     lines = [
         BEGIN,
         "",
@@ -183,6 +206,14 @@ def _spliced(doc: str, generated: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Print, write (``--write``) or check (``--check``) docs/config.md's key reference.
+
+    Args:
+        argv: the arguments (default: ``sys.argv[1:]``).
+
+    Returns:
+        The exit status: 0, or 1 when ``--check`` finds the file stale.
+    """
     parser = argparse.ArgumentParser(
         prog="python -m mpcil.config.doc",
         description=__doc__,

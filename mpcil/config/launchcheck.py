@@ -63,7 +63,14 @@ class Partition:
 
 
 def launcher_kind(launcher: Mapping[str, Any] | None) -> str | None:
-    """``"slurm"``, ``"ray"``, ``"local"`` (this machine's processes) or None (unknown)."""
+    """What kind of launcher a ``hydra.launcher`` node is.
+
+    Args:
+        launcher: the node (its ``_target_``), or None.
+
+    Returns:
+        ``"slurm"``, ``"ray"``, ``"local"`` (this machine's processes) or None (unknown).
+    """
     target = str((launcher or {}).get("_target_") or "")
     if target.endswith("SlurmLauncher"):
         return "slurm"
@@ -98,6 +105,10 @@ def slurm_partitions(run: Callable[[list[str]], str] | None = None) -> list[Part
 
     Args:
         run: runs a command and returns its stdout (default: the real ``sinfo``).
+
+    Returns:
+        One :class:`Partition` per partition: its time limit, whether it is the default, its
+        nodes.
 
     Raises:
         ConfigError: ``sinfo`` is missing or fails (the controller does not answer).

@@ -80,7 +80,15 @@ def _flags(argv: Sequence[str]) -> set[str]:
 
 
 def split_argv(argv: Sequence[str]) -> tuple[list[str], bool, bool]:
-    """(overrides, multirun?, only printing?) of a Hydra command line."""
+    """What a Hydra command line asks for.
+
+    Args:
+        argv: the arguments after the program name.
+
+    Returns:
+        ``(overrides, multirun, info)``: the config overrides, whether ``-m`` is given, and
+        whether the command only prints (``--cfg``, ``--help``, ``--info``, ...).
+    """
     overrides, multirun, info = [], False, False
     skip = False
     for i, arg in enumerate(argv):
@@ -148,7 +156,16 @@ def prints_config(argv: Sequence[str]) -> bool:
 
 
 def compose(overrides: Sequence[str], hydra_config: bool = True) -> DictConfig:
-    """Compose the app's config with ``overrides`` through Hydra's compose API."""
+    """Compose the app's config with ``overrides`` through Hydra's compose API (inside a running
+    app, its search path; else the package's config directory).
+
+    Args:
+        overrides: Hydra overrides, e.g. ``["policy=nnmpc", "seed=3"]``.
+        hydra_config: include the ``hydra`` node (its runtime choices).
+
+    Returns:
+        The composed config.
+    """
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
@@ -160,7 +177,14 @@ def compose(overrides: Sequence[str], hydra_config: bool = True) -> DictConfig:
 
 
 def one_line(exc: BaseException) -> str:
-    """A Hydra / OmegaConf composition error as one line naming the key and what is accepted."""
+    """A Hydra / OmegaConf composition error as one line naming the key and what is accepted.
+
+    Args:
+        exc: the error Hydra raised.
+
+    Returns:
+        The line, e.g. ``policy=nmpc: no such option (did you mean nnmpc?); accepted: ...``.
+    """
     text = str(exc).strip()
     if exc.__cause__ is not None and str(exc.__cause__).strip() not in text:
         text += "\n" + str(exc.__cause__).strip()
@@ -203,7 +227,18 @@ def _accepted_keys(overrides: Sequence[str], failing: str) -> str:
 
 
 def compose_or_explain(overrides: Sequence[str]) -> DictConfig:
-    """Compose, turning a composition error into a one-line :class:`ConfigError`."""
+    """Compose, turning a composition error into a one-line :class:`ConfigError`.
+
+    Args:
+        overrides: Hydra overrides.
+
+    Returns:
+        The composed config.
+
+    Raises:
+        ConfigError: an unknown option or key (with the close matches and the accepted ones), or
+            a key given with ``+`` that exists.
+    """
     try:
         return compose(overrides)
     except Exception as exc:  # noqa: BLE001 - Hydra raises several types; all are config errors
@@ -231,9 +266,15 @@ def compose_job(overrides: Sequence[str]) -> DictConfig:
     composition the preflight (every job of a sweep) and the findings
     (:func:`mpcil.findings.factor_changes`, a row with and without a factor) both use.
 
-    Composed once per process for the same overrides and Hydra context (in a running app or
-    not: the config search path may differ), the last :data:`JOB_CACHE` kept: the findings ask
-    for a row's config once per condition, and each composition costs tens of milliseconds.
+    Composed once per process for the same overrides and Hydra context (in a running app or not:
+    the config search path may differ), the last :data:`JOB_CACHE` kept: the findings ask for a
+    row's config once per condition, and each composition costs tens of milliseconds.
+
+    Args:
+        overrides: the job's overrides.
+
+    Returns:
+        The composed config (read-only, shared by every caller).
 
     Raises:
         ConfigError: the composition fails (one line; nothing is kept).
@@ -272,7 +313,19 @@ def _expand(override: Any) -> list[str] | None:
 
 
 def job_overrides(overrides: Sequence[str], multirun: bool) -> list[list[str]]:
-    """The override list of every job the command line runs (one for a plain run)."""
+    """The override list of every job the command line runs (one for a plain run).
+
+    Args:
+        overrides: the command line's overrides.
+        multirun: whether it is a sweep (``-m``).
+
+    Returns:
+        One list of overrides per job, the sweep expanded (command-line and
+        ``hydra.sweeper.params`` sweeps, as Hydra's basic sweeper does).
+
+    Raises:
+        ConfigError: more than :data:`MAX_JOBS` jobs.
+    """
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     if not multirun:
@@ -366,12 +419,18 @@ def _reused(cfg: DictConfig, base_dir: str | os.PathLike | None) -> bool:
 
 
 def check_command_line(argv: Sequence[str], base_dir: str | os.PathLike | None = None) -> int:
-    """Validate every job of ``argv``; return the number of jobs validated.
+    """Validate every job of ``argv`` before anything is launched.
 
-    A command that prints the composed config (``--cfg job``) is checked as its launch would
-    be; one that prints something else about the config (``--help``, ``--info``) is only
-    composed (0 jobs validated); ``--version``, ``--hydra-help`` and shell completion are not
-    checked.
+    A command that prints the composed config (``--cfg job``) is checked as its launch would be;
+    one that prints something else about the config (``--help``, ``--info``) is only composed (0
+    jobs validated); ``--version``, ``--hydra-help`` and shell completion are not checked.
+
+    Args:
+        argv: the arguments after the program name.
+        base_dir: the launch directory (relative paths, the SQLite store).
+
+    Returns:
+        The number of jobs validated.
 
     Raises:
         ConfigError: one line naming the job (its overrides) and the problem.
