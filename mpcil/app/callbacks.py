@@ -92,19 +92,37 @@ WATCHERS: dict[str, "JobWatcher"] = {}
 
 def fatal(message: str) -> None:
     """One ``error:`` line, then exit 1 (SystemExit: Hydra turns a callback's Exception into a
-    warning and goes on, so that every job would then fail on its own)."""
+    warning and goes on, so that every job would then fail on its own).
+
+    Args:
+        message: the line, without ``error:``.
+
+    Raises:
+        SystemExit: always, with status 1.
+    """
     sys.stdout.flush()
     print(f"error: {message}", file=sys.stderr, flush=True)
     raise SystemExit(1)
 
 
 def sweep_failed() -> list[str]:
-    """The failed jobs of the sweep this process launched (empty if none, or no sweep)."""
+    """The failed jobs of the sweep this process launched.
+
+    Returns:
+        Their names; empty if none, or no sweep.
+    """
     return list(SWEEP_STATE["failed"])
 
 
 def sweep_key_of(config: DictConfig) -> tuple[str, list[str]]:
-    """The sweep key and the overrides it is made of, from a multirun's primary config."""
+    """The sweep key and the overrides it is made of, from a multirun's primary config.
+
+    Args:
+        config: the launcher's config (its ``hydra.overrides.task`` and sweeper params).
+
+    Returns:
+        ``(key, overrides)`` (:func:`mpcil.tracking.keys.sweep_key`).
+    """
     overrides = list(config.hydra.overrides.task)
     node = OmegaConf.select(config, "hydra.sweeper.params")
     params = OmegaConf.to_container(node, resolve=True) if node is not None else {}
@@ -123,6 +141,13 @@ class MLflowSweepCallback(Callback):
     """Parent MLflow run of a sweep; children are the jobs (tag ``mlflow.parentRunId``)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        """Open the sweep's parent run (reused when the same sweep ran before), hand its id to the
+        jobs through the sweep directory, and watch a launcher's jobs as they end.
+
+        Args:
+            config: the launcher's composed config.
+            **kwargs: Hydra's (unused).
+        """
         if config.get("info"):
             return
         uri = str(config.tracking.uri)
@@ -166,6 +191,13 @@ class MLflowSweepCallback(Callback):
             watcher.start()
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        """Close the sweep: the parent's status from the jobs' records, Table 1, Figure 3 and the
+        findings logged to it, the recap printed (:func:`close_sweep`).
+
+        Args:
+            config: the launcher's composed config.
+            **kwargs: Hydra's (unused).
+        """
         if config.get("info"):
             return
         sweep_dir = str(config.hydra.sweep.dir)
@@ -247,7 +279,11 @@ class JobWatcher:
             self.scan()
 
     def scan(self) -> list[str]:
-        """Print (and return) the lines of the jobs that ended since the last scan."""
+        """Print the lines of the jobs that ended since the last scan.
+
+        Returns:
+            The lines printed.
+        """
         lines = []
         for path in sorted(Path(self.sweep_dir).rglob(JOB_FILE)):
             if path in self.seen:
@@ -282,11 +318,22 @@ def close_sweep(
     """Set the parent's status from this launch's jobs, log Table 1, Figure 3 and the findings,
     and describe the experiment and the parent with links to them (:mod:`mpcil.report.mlflow_ui`).
 
-    Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed
-    (the line lists them), KILLED if interrupted or a job left no record, else FINISHED.
-    A sweeper's ``search`` gets its best trial tagged and printed (:mod:`mpcil.app.search`), and
-    Table 1 and the findings only if it sampled the experiment presets. ``findings`` is the
-    sweep config's ``findings`` node (the report's statistics; None: the defaults).
+    Each job's latest attempt is what its ``mpcil_job.json`` says: FAILED if any job failed (the
+    line lists them), KILLED if interrupted or a job left no record, else FINISHED. A sweeper's
+    ``search`` gets its best trial tagged and printed (:mod:`mpcil.app.search`), and Table 1 and
+    the findings only if it sampled the experiment presets.
+
+    Args:
+        info: the sweep's parent file (``run_id``, ``uri``, ``experiment``, ...).
+        sweep_dir: the sweep's directory (the jobs' records).
+        interrupted: the launch was interrupted.
+        recap: print the closing recap.
+        search: the sweeper's search, or None for a grid sweep.
+        findings: the sweep config's ``findings`` node (the report's statistics; None: the
+            defaults).
+
+    Returns:
+        The parent's status: ``FINISHED``, ``FAILED`` or ``KILLED``.
     """
     jobs = read_job_files(sweep_dir)
     failed = [j for j in jobs if j.get("status") == "FAILED"]
@@ -462,6 +509,11 @@ class JobContext:
 
     @classmethod
     def from_hydra(cls) -> "JobContext":
+        """The running job's context, read from Hydra's config and the sweep's parent file.
+
+        Returns:
+            The context; ``watch_launcher`` when the launcher is another process of this machine.
+        """
         hc = HydraConfig.get()
         multirun = hc.mode == RunMode.MULTIRUN
         info = read_parent_file(hc.sweep.dir) if multirun else None
@@ -489,9 +541,22 @@ class JobContext:
         return not (self.multirun and self.watch_launcher)
 
     def label(self, name: str) -> str:
+        """A line's label: ``[job N] name`` in a sweep, ``name`` alone otherwise.
+
+        Args:
+            name: the row's label.
+
+        Returns:
+            The label.
+        """
         return f"[job {self.num}] {name}" if self.num is not None else name
 
     def record(self, **fields: Any) -> None:
+        """Write the job's record (``mpcil_job.json``) in a sweep; nothing for a single run.
+
+        Args:
+            **fields: the row, label, run_id, status, error, ...
+        """
         if self.multirun:
             write_job_file(self.output_dir, job=self.num, overrides=self.overrides, **fields)
 
@@ -561,8 +626,22 @@ def run_job(
 ) -> dict[str, Any]:
     """Claim the config hash ``key``, run ``work(run)`` under a heartbeat, end the run.
 
-    Returns ``{"row", "run_id", "reused", "result"}``. A KeyboardInterrupt or SIGTERM ends the
-    run KILLED and raises KeyboardInterrupt; any other exception ends it FAILED and is raised.
+    A KeyboardInterrupt or SIGTERM ends the run KILLED and raises KeyboardInterrupt; any other
+    exception ends it FAILED and is raised.
+
+    Args:
+        ctx: the job's context.
+        tracker: the experiment.
+        key: the row's config hash.
+        name: the run name.
+        row: the row's label (for the records).
+        tags: the run's tags.
+        work: computes the row into the run it is given.
+        resume: reuse a FINISHED run with this hash.
+        summary: a line about ``work``'s result for the job's record.
+
+    Returns:
+        ``{"row", "run_id", "reused", "result"}``.
     """
     from mpcil.tracking import Heartbeat
 
@@ -633,6 +712,14 @@ def job_failed(ctx: JobContext, exc: BaseException, row: str | None = None) -> d
     """A sweep job's failure: one ``error:`` line (traceback to ``error.txt``), the job recorded.
 
     The other jobs of the sweep go on; the parent ends FAILED listing this job.
+
+    Args:
+        ctx: the job's context.
+        exc: what the job raised.
+        row: the row's label, if known.
+
+    Returns:
+        ``{"row", "status": "FAILED", "error"}``.
     """
     log_traceback(exc)
     note = write_traceback(ctx.output_dir, exc)

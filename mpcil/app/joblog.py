@@ -13,6 +13,7 @@ from __future__ import annotations
 import sys
 import threading
 import traceback
+from collections.abc import Iterable
 from pathlib import Path
 from typing import IO, Any
 
@@ -98,8 +99,12 @@ class JobLog:
                 self._file.close()
                 self._file = None
 
-    def write_lines(self, lines: Any) -> None:
-        """Append ``lines`` (without their newlines) to the file."""
+    def write_lines(self, lines: Iterable[str]) -> None:
+        """Append ``lines`` (without their newlines) to the file; nothing once it is closed.
+
+        Args:
+            lines: an iterable of strings.
+        """
         with self._lock:
             if self._file is None:
                 return
@@ -108,7 +113,11 @@ class JobLog:
             self._file.flush()
 
     def traceback(self, exc: BaseException) -> None:
-        """Append ``exc``'s traceback to the file (once per exception; not to the console)."""
+        """Append ``exc``'s traceback to the file (once per exception; not to the console).
+
+        Args:
+            exc: the exception.
+        """
         if id(exc) in self._logged:
             return
         self._logged.add(id(exc))
@@ -128,12 +137,20 @@ class JobLog:
 
 
 def active_log() -> JobLog | None:
-    """The innermost :class:`JobLog` in use in this process, or None."""
+    """The innermost :class:`JobLog` in use in this process.
+
+    Returns:
+        The log, or None outside a job.
+    """
     return _ACTIVE[-1] if _ACTIVE else None
 
 
 def log_traceback(exc: BaseException) -> None:
-    """Add ``exc``'s traceback to the running job's log file, if there is one (once)."""
+    """Add ``exc``'s traceback to the running job's log file, if there is one (once).
+
+    Args:
+        exc: the exception.
+    """
     log = active_log()
     if log is not None:
         log.traceback(exc)

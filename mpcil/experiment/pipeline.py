@@ -149,12 +149,57 @@ class Recorder(Protocol):
 
     run_id: str
 
-    def log_params(self, params: Mapping[str, Any]) -> None: ...
-    def set_tags(self, tags: Mapping[str, Any]) -> None: ...
-    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None: ...
-    def log_file(self, local_path: str | os.PathLike, artifact_path: str | None = None) -> None: ...
-    def log_dict(self, obj: Mapping[str, Any], artifact_file: str) -> None: ...
-    def log_figure(self, figure: Figure, artifact_file: str) -> None: ...
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        """Log params (the table axes and every config value).
+
+        Args:
+            params: param name -> value.
+        """
+        ...
+
+    def set_tags(self, tags: Mapping[str, Any]) -> None:
+        """Set tags (row, config hash, provenance).
+
+        Args:
+            tags: tag name -> value.
+        """
+        ...
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        """Log metrics at one step.
+
+        Args:
+            metrics: metric name -> value.
+            step: the step (None: 0).
+        """
+        ...
+
+    def log_file(self, local_path: str | os.PathLike, artifact_path: str | None = None) -> None:
+        """Copy a local file into the run's artifacts.
+
+        Args:
+            local_path: the file.
+            artifact_path: the artifact directory (None: the root).
+        """
+        ...
+
+    def log_dict(self, obj: Mapping[str, Any], artifact_file: str) -> None:
+        """Write a mapping as a JSON (or YAML) artifact.
+
+        Args:
+            obj: the mapping.
+            artifact_file: its path in the run's artifacts.
+        """
+        ...
+
+    def log_figure(self, figure: Figure, artifact_file: str) -> None:
+        """Save a figure as an image artifact.
+
+        Args:
+            figure: the matplotlib figure.
+            artifact_file: its path in the run's artifacts (``.png``).
+        """
+        ...
 
 
 # --------------------------------------------------------------------------- steps
@@ -190,9 +235,16 @@ def _seed_everything(seed: int) -> None:
 
 
 def prepare(row: Row) -> Prepared:
-    """Build the track and load the demonstrations (cached when synthetic).
+    """Take the road (the paper's by default) and load the demonstrations on it with the row's
+    plant (cached when synthetic).
 
     Bad demonstration files raise here, before a run is recorded.
+
+    Args:
+        row: the row.
+
+    Returns:
+        The road, the plant, the demonstrations and the seconds it took (:class:`Prepared`).
     """
     from mpcil.core.track import Track
 

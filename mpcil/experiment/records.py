@@ -12,7 +12,15 @@ __all__ = ["call_with", "rollout_frame"]
 
 def call_with(factory: Callable[..., Any], **available: Any) -> Any:
     """Call ``factory`` with the arguments of ``available`` its signature names (``**kwargs``
-    does not count: those go to e.g. the MPC layer)."""
+    does not count: those go to e.g. the MPC layer), the partial's own keywords aside.
+
+    Args:
+        factory: a class, function or ``functools.partial``.
+        **available: the arguments it may take (``track=``, ``demos=``).
+
+    Returns:
+        What ``factory`` returned.
+    """
     import functools
 
     fn = factory.func if isinstance(factory, functools.partial) else factory
@@ -24,6 +32,15 @@ def call_with(factory: Callable[..., Any], **available: Any) -> Any:
 
 
 def rollout_frame(rollouts: list[Any]) -> Any:
+    """The laps as the table a run logs (``rollout.csv``).
+
+    Args:
+        rollouts: the laps (:class:`mpcil.core.trajectory.Trajectory`).
+
+    Returns:
+        A DataFrame: column ``lap`` (0, 1, ...), the signals, ``lane_width`` (m) and
+        ``steering_ratio``, one row per sample.
+    """
     import pandas as pd
 
     frames = []
