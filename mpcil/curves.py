@@ -65,6 +65,11 @@ def _label(params: Mapping[str, str], keys: Sequence[str]) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m mpcil.curves`` (docs/algorithms.md).
+
+    Returns:
+        The argument parser.
+    """
     p = argparse.ArgumentParser(
         prog="python -m mpcil.tracking.curves",
         description="Learning curves (train and validation loss, theta per epoch) of stored runs.",
@@ -145,8 +150,15 @@ def _table(rows: Sequence[Mapping[str, Any]], metrics: Mapping[str, Mapping[str,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m mpcil.tracking.curves``: one figure of the learning curves of a row's stored runs
-    (the newest FINISHED run per label). Exit 0, or 2 with one ``error:`` line."""
+    """One figure of the learning curves of a row's stored runs (the newest FINISHED run per
+    label), and their summary table.
+
+    Args:
+        argv: the arguments (default: ``sys.argv[1:]``).
+
+    Returns:
+        The exit status: 0, or 2 with one ``error:`` line.
+    """
     from mpcil.table import collect, parse_where
     from mpcil.tracking import TrackingError, quiet_run_urls
     from mpcil.tracking.store import open_store

@@ -49,7 +49,15 @@ WEIGHTS_FILE = "policy_state_dict.pt"
 
 
 def read_rollouts(path: str | Path, steering_ratio: float) -> list[Trajectory]:
-    """The laps of a run's ``rollout.csv`` as :class:`mpcil.core.trajectory.Trajectory` objects."""
+    """The laps of a run's ``rollout.csv`` as :class:`mpcil.core.trajectory.Trajectory` objects.
+
+    Args:
+        path: the downloaded file.
+        steering_ratio: the ratio of laps logged before the file had the column.
+
+    Returns:
+        One trajectory per ``lap``, with the file's sampling time, lane width and ratio.
+    """
     import pandas as pd
 
     from mpcil.core.trajectory import SIGNALS, Trajectory
@@ -148,10 +156,11 @@ def recompute(
     out: TextIO | None = None,
     ceiling: bool | None = None,
 ) -> dict[str, dict[str, float]]:
-    """Recompute metrics of row runs and log them; returns ``{run_id: {metric: value}}``.
+    """Recompute metrics of row runs from their logged laps and config, and log them.
 
     Args:
-        uri: the tracking URI. experiment: the MLflow experiment.
+        uri: the tracking URI.
+        experiment: the MLflow experiment.
         run_ids: the runs (default: every FINISHED row run of the experiment).
         metrics: registered metric names to recompute and overwrite (default: the metrics
             that a run does not have yet, e.g. a newly installed plugin's).
@@ -160,6 +169,9 @@ def recompute(
         ceiling: the Human runs' noise ceiling (``ceiling/`` metrics): True recomputes it,
             False leaves it, None (default) adds it where it is missing unless ``metrics``
             are named.
+
+    Returns:
+        ``{run_id: {metric: value}}`` of what was (or, with ``dry_run``, would be) logged.
     """
     from mpcil import metrics as registry
     from mpcil.tracking import KIND_ROW, TAG_KIND, Tracker

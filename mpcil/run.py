@@ -98,7 +98,18 @@ def _summary(metrics: dict[str, float]) -> str:
 
 
 def execute(cfg: DictConfig) -> dict[str, Any]:
-    """One job: validate, reuse a finished run or run the row, record it. Returns a summary."""
+    """One job: validate, reuse a finished run or run the row, record it.
+
+    Args:
+        cfg: the job's composed config.
+
+    Returns:
+        The job's summary: ``row``, ``run_id``, ``reused`` and ``metrics`` (``info`` for
+        ``info=metrics``, which lists the metrics and runs nothing).
+
+    Raises:
+        ConfigError: a bad config, or ``experiment=table1`` without ``-m``.
+    """
     hc = HydraConfig.get()
     if cfg.get("info"):
         return {"info": _info(str(cfg.info))}
@@ -201,6 +212,11 @@ def _reuse(cfg: DictConfig, job: JobContext, uri: str) -> tuple[dict[str, Any] |
 
 
 def torch_threads(n: int) -> None:
+    """Set torch's intra-op threads (the ``threads`` config value).
+
+    Args:
+        n: threads, >= 1.
+    """
     import torch
 
     torch.set_num_threads(n)
@@ -228,7 +244,18 @@ def objective_value(cfg: DictConfig, summary: dict[str, Any]) -> float | None:
     """The job's objective for a sweeper: ``metrics[objective.metric]``, oriented for the
     sweeper's own ``direction`` when it has one (optuna minimises by default: a maximised
     objective is returned negated, so ``hydra/sweeper=optuna`` needs no further keys).
-    A failed job returns NaN (optuna records the trial as failed)."""
+
+    Args:
+        cfg: the job's config (``objective.metric``, ``objective.direction``).
+        summary: what :func:`execute` returned.
+
+    Returns:
+        The value; NaN for a failed job (optuna records the trial as failed); None when the job
+        computed no metrics.
+
+    Raises:
+        ConfigError: ``objective.metric`` is not a metric of the run.
+    """
     if summary.get("failed"):
         return float("nan")
     if "metrics" not in summary:
@@ -263,8 +290,14 @@ def app(cfg: DictConfig) -> float | None:
     """The Hydra task: runs one job and returns its objective (``objective.metric``) for a
     sweeper; errors of the library end as one ``error:`` line, exit code 1.
 
-    In a sweep a failed job does not stop the others: it ends FAILED with one line and the
-    parent run lists it when the sweep ends (:mod:`mpcil.app.callbacks`).
+    In a sweep a failed job does not stop the others: it ends FAILED with one line and the parent
+    run lists it when the sweep ends (:mod:`mpcil.app.callbacks`).
+
+    Args:
+        cfg: the job's config, composed by Hydra.
+
+    Returns:
+        The objective (:func:`objective_value`).
     """
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     with JobLog(job_log_path()) as log:  # the job's console and traceback in its run.log
@@ -293,8 +326,12 @@ def app(cfg: DictConfig) -> float | None:
 
 
 def job_log_path() -> Path:
-    """The running job's log file: the file of Hydra's job logging, ``<job dir>/run.log``
-    (``<output dir>/<job name>.log`` when job logging has no file handler)."""
+    """The running job's log file.
+
+    Returns:
+        The file of Hydra's job logging, ``<job dir>/run.log`` (``<output dir>/<job name>.log``
+        when job logging has no file handler).
+    """
     hc = HydraConfig.get()
     try:
         logging_cfg = cast(DictConfig, hc.job_logging)  # a node of the Hydra config

@@ -15,16 +15,24 @@ PAPER_ROWS = ("1", "2", "3", "4", "5", "6", "7", "8", "human")
 
 
 def resource_path(name: str):
-    """A :class:`importlib.resources` traversable for the packaged file ``name``."""
+    """A :class:`importlib.resources` traversable for the packaged file ``name``.
+
+    Args:
+        name: the file's name in ``mpcil/resources``.
+
+    Returns:
+        The traversable (``open``, ``read_text``).
+    """
     return resources.files(__name__).joinpath(name)
 
 
 def paper_table1() -> pd.DataFrame:
     """The paper's Table 1, indexed by row key (``"1"``..``"8"``, ``"human"``).
 
-    Columns: policy, algorithm, action, d_la_m and the metrics ol_error_mean, ol_error_std,
-    cl_likelihood, off_road_steps, jerk_mean, jerk_std, d_mean, d_std, srr_per_min. Empty cells
-    (the paper's "/" and blanks) are NaN.
+    Returns:
+        A DataFrame with the columns policy, algorithm, action, d_la_m and the metrics
+        ol_error_mean, ol_error_std, cl_likelihood, off_road_steps, jerk_mean, jerk_std, d_mean,
+        d_std, srr_per_min. Empty cells (the paper's "/" and blanks) are NaN.
     """
     import pandas as pd
 
