@@ -187,12 +187,24 @@ class CompiledFeatures:
         return run
 
     def vjp(self, s: np.ndarray, g_chi: np.ndarray) -> np.ndarray:
-        """``d/d(sigma, d, phi) sum(g_chi * chi(s))`` (B, 3) for states ``s`` (B, nx) and
-        cotangents ``g_chi`` (B, 9), float64, as torch's autograd computes it through
-        :func:`mpcil.core.features.features` (checked by :meth:`vjp_agrees_with_torch`); the other
-        columns of ``s`` get no gradient from chi. Autograd returns each column plus ``+0.0``
-        (it sums the zero-filled gradients of the two slices of ``s``, which turns a ``-0.0``
-        into ``0.0``); this is the value before that sum."""
+        """Vector-Jacobian product of the features, in C: ``d/d(sigma, d, phi) sum(g_chi * chi(s))``.
+
+        As torch's autograd computes it through :func:`mpcil.core.features.features` (checked by
+        :meth:`vjp_agrees_with_torch`); the other columns of ``s`` get no gradient from chi. Autograd
+        returns each column plus ``+0.0`` (it sums the zero-filled gradients of the two slices of
+        ``s``, which turns a ``-0.0`` into ``0.0``); this is the value before that sum.
+
+        Args:
+            s: states (B, nx), float64.
+            g_chi: cotangents of chi (B, 9), float64.
+
+        Returns:
+            The gradient (B, 3) with respect to ``(sigma, d, phi)``.
+
+        Raises:
+            ValueError: wrong shapes.
+            RuntimeError: the C call failed.
+        """
         lib = library()
         if s.ndim != 2 or s.shape[1] != self.nx or g_chi.shape != (s.shape[0], N_FEATURES):
             raise ValueError(
@@ -215,7 +227,15 @@ class CompiledFeatures:
         return out
 
     def torch_vjp(self, s: np.ndarray, g_chi: np.ndarray) -> np.ndarray:
-        """The same by torch's autograd (the reference of :meth:`vjp_agrees_with_torch`)."""
+        """The same by torch's autograd (the reference of :meth:`vjp_agrees_with_torch`).
+
+        Args:
+            s: states (B, nx), float64.
+            g_chi: cotangents of chi (B, 9), float64.
+
+        Returns:
+            The gradient (B, 3) with respect to ``(sigma, d, phi)``.
+        """
         st = torch.from_numpy(np.ascontiguousarray(s, dtype=np.float64)).requires_grad_(True)
         with torch.enable_grad():
             chi = features(st, self.track)

@@ -89,7 +89,12 @@ def _driver_source() -> str:
 
 
 def compiled_enabled() -> bool:
-    """``MPCIL_CASADI_C=0`` turns compilation off (the VM is used; results are the same)."""
+    """Whether CasADi functions are compiled to C (``MPCIL_CASADI_C=0`` turns it off: the VM is
+    used; results are the same).
+
+    Returns:
+        False only when the variable is ``0``.
+    """
     return os.environ.get("MPCIL_CASADI_C", "1") != "0"
 
 
@@ -167,6 +172,16 @@ class BatchFunction:
     """
 
     def __init__(self, fn: ca.Function, iterate: int = 1, threads: int = 1) -> None:
+        """Wrap ``fn``; its C library is built on first use.
+
+        Args:
+            fn: a CasADi Function with dense vector inputs and outputs.
+            iterate: applications per sample, output 0 feeding input 0.
+            threads: threads the batch is split over.
+
+        Raises:
+            ValueError: ``threads`` not an integer >= 1.
+        """
         self.threads = check_threads(threads)
         self.fn = fn
         self.iterate = int(iterate)
@@ -323,7 +338,11 @@ class BatchFunction:
 
     # ------------------------------------------------------------------ evaluate
     def compiled(self) -> bool:
-        """Is the C library available (else :meth:`__call__` runs CasADi's VM)?"""
+        """Whether the C library is available (else :meth:`__call__` runs CasADi's VM).
+
+        Returns:
+            True when compiled and loaded.
+        """
         return self._load() is not None
 
     def __call__(self, *inputs: Any) -> list[np.ndarray]:

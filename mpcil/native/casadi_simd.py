@@ -81,7 +81,11 @@ def _driver_source() -> str:
 
 @lru_cache(maxsize=1)
 def host_flags() -> frozenset[str]:
-    """The CPU's feature flags (``/proc/cpuinfo``; empty where there is none)."""
+    """The CPU's feature flags (``/proc/cpuinfo``).
+
+    Returns:
+        The flags; empty where there is no such file.
+    """
     try:
         with open("/proc/cpuinfo") as fh:
             line = next((line for line in fh if line.startswith("flags")), "")
@@ -91,10 +95,13 @@ def host_flags() -> frozenset[str]:
 
 
 def host_lanes() -> int | None:
-    """Default vector width on this host: 4 (AVX2), else ``None`` (no SIMD build: the scalar
-    :class:`BatchFunction`). 8 lanes (AVX-512) is an option, not the default: on mpcil's
-    commonroad substep a block of 8 costs 1.45 x a block of 4, so a batch of 1 pays more
-    (docs/plants.md)."""
+    """Default vector width on this host. 8 lanes (AVX-512) is an option, not the default: on
+    mpcil's commonroad substep a block of 8 costs 1.45 x a block of 4, so a batch of 1 pays more
+    (docs/plants.md).
+
+    Returns:
+        4 (AVX2), else None (no SIMD build: the scalar :class:`BatchFunction`).
+    """
     if platform.machine() not in ("x86_64", "AMD64"):
         return None
     return 4 if "avx2" in host_flags() else None
@@ -102,7 +109,12 @@ def host_lanes() -> int | None:
 
 @lru_cache(maxsize=1)
 def libmvec_available() -> bool:
-    """glibc >= 2.35 on x86-64 (the release whose libmvec has ``atan``, ``tan``, ...)."""
+    """Whether the C library has the vector math the SIMD code calls: glibc >= 2.35 on x86-64
+    (the release whose libmvec has ``atan``, ``tan``, ...).
+
+    Returns:
+        True when available.
+    """
     if platform.machine() not in ("x86_64", "AMD64"):
         return False
     name, version = platform.libc_ver()
@@ -126,6 +138,14 @@ def _literal(value: float) -> str:
 
 def simd_source(fn: ca.Function, lanes: int, vector_math: bool) -> str:
     """C source of ``fn`` over ``lanes`` samples per vector, with the batch driver.
+
+    Args:
+        fn: a CasADi SX Function.
+        lanes: samples per vector (4 or 8).
+        vector_math: call libmvec's vector ``sin``, ``atan``, ... (else scalar calls per lane).
+
+    Returns:
+        The C translation unit.
 
     Raises:
         ValueError: ``fn`` is not an SX function, or uses an operation not covered here.
@@ -232,8 +252,18 @@ def simd_source(fn: ca.Function, lanes: int, vector_math: bool) -> str:
 def batch_function(
     fn: ca.Function, iterate: int = 1, threads: int = 1, simd: bool = True
 ) -> BatchFunction:
-    """:class:`SimdBatchFunction` where the host has AVX2 and libmvec (and ``simd``), else
-    the scalar :class:`BatchFunction`."""
+    """The fastest batch evaluator of ``fn`` this host has.
+
+    Args:
+        fn: a CasADi SX Function.
+        iterate: applications per sample.
+        threads: threads the batch is split over.
+        simd: allow the SIMD build.
+
+    Returns:
+        :class:`SimdBatchFunction` where the host has AVX2 and libmvec (and ``simd``), else the
+        scalar :class:`BatchFunction`.
+    """
     if simd and host_lanes() is not None and libmvec_available():
         return SimdBatchFunction(fn, iterate=iterate, threads=threads)
     return BatchFunction(fn, iterate=iterate, threads=threads)

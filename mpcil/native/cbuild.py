@@ -35,7 +35,10 @@ import tempfile
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import ctypes
 
 COMPILERS = ("cc", "gcc", "clang")
 """Compiler commands tried after ``$CC``, in order."""
@@ -47,7 +50,17 @@ _PRIVATE_DIRS: dict[Path, Path] = {}
 
 
 def cache_dir(kind: str) -> Path:
-    """``$MPCIL_CACHE`` (default ``~/.cache/mpcil``) ``/ kind``."""
+    """Where the compiled libraries of one kind are cached.
+
+    Args:
+        kind: a directory name (``qp``, ``casadi``, ...).
+
+    Returns:
+        ``$MPCIL_CACHE`` (default ``~/.cache/mpcil``) ``/ kind``.
+
+    Raises:
+        ValueError: an empty name or one with a path separator.
+    """
     if not kind or os.sep in kind:
         raise ValueError(f"cache kind must be a non-empty directory name, got {kind!r}")
     root = os.environ.get("MPCIL_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mpcil")
@@ -55,8 +68,11 @@ def cache_dir(kind: str) -> Path:
 
 
 def cpu_signature() -> str:
-    """The CPU's machine type, model name and feature flags: part of the cache key of libraries
-    built with ``-march=native``."""
+    """Part of the cache key of libraries built with ``-march=native``.
+
+    Returns:
+        The CPU's machine type, model name and feature flags.
+    """
     try:
         with open("/proc/cpuinfo") as f:
             lines = [ln for ln in f if ln.startswith(("model name", "flags"))][:2]
@@ -66,7 +82,11 @@ def cpu_signature() -> str:
 
 
 def find_compiler() -> str | None:
-    """The first of ``$CC``, ``cc``, ``gcc``, ``clang`` on ``PATH``, or ``None``."""
+    """The C compiler to build with.
+
+    Returns:
+        The first of ``$CC``, ``cc``, ``gcc``, ``clang`` on ``PATH``, or None.
+    """
     for cc in (os.environ.get("CC"), *COMPILERS):
         if cc and shutil.which(cc):
             return cc
@@ -74,7 +94,14 @@ def find_compiler() -> str | None:
 
 
 def compiler_version(cc: str) -> str:
-    """First line of ``cc --version`` (``"unknown"`` if it cannot be run)."""
+    """The compiler's version line (part of the cache key).
+
+    Args:
+        cc: the compiler command.
+
+    Returns:
+        The first line of ``cc --version``; ``"unknown"`` if it cannot be run.
+    """
     try:
         return subprocess.run(
             [cc, "--version"], capture_output=True, text=True, timeout=30
@@ -205,7 +232,14 @@ def _writable_dir(directory: Path) -> Path:
 
 
 def checksum_path(lib: Path) -> Path:
-    """Where the SHA-256 of ``lib`` is recorded (``<stem>.sha256``, sha256sum format)."""
+    """Where the SHA-256 of ``lib`` is recorded.
+
+    Args:
+        lib: the library's path.
+
+    Returns:
+        ``<stem>.sha256`` beside it (sha256sum format).
+    """
     return lib.with_suffix(".sha256")
 
 
@@ -219,9 +253,16 @@ def _sha256(path: Path) -> str:
 
 
 def verify_library(lib: Path) -> str | None:
-    """Why the cached ``lib`` must not be loaded, or ``None`` if it verifies: its checksum file
-    exists, both are regular files owned by the current user and not group- or world-writable,
-    and the recorded SHA-256 matches the library's bytes."""
+    """Why the cached ``lib`` must not be loaded: it verifies when its checksum file exists, both
+    are regular files owned by the current user and not group- or world-writable, and the
+    recorded SHA-256 matches the library's bytes.
+
+    Args:
+        lib: the cached library.
+
+    Returns:
+        The reason, or None if it verifies.
+    """
     sums = checksum_path(lib)
     uid = os.getuid()
     for path in (lib, sums):
@@ -289,6 +330,25 @@ def build_shared_library(
     ("no C compiler ... found: <fallback>" or "compiling <what> with <cc> failed: <fallback>"
     with the compiler's errors), attributed ``stacklevel`` frames up from the caller as in
     :func:`warnings.warn`, and ``None``.
+
+    Args:
+        source: the C translation unit.
+        name: the library's name (letters, digits, ``_``).
+        cflags: compiler flags (part of the key).
+        extra_key: more strings of the cache key (e.g. :func:`cpu_signature`).
+        directory: the cache directory (default ``cache_dir(name)``).
+        compiler: see above.
+        what: the library, for messages.
+        fallback: what happens without it, for messages.
+        stacklevel: frames up from the caller of the warning.
+        includes: see above.
+        libs: see above.
+
+    Returns:
+        The library's path, or None without a working compiler.
+
+    Raises:
+        ValueError: a bad ``name`` or include file name.
     """
     if not name or not name.replace("_", "").isalnum():
         raise ValueError(f"library name must be letters, digits and '_', got {name!r}")
@@ -379,7 +439,7 @@ def load_library(
     functions: Mapping[str, tuple[object, Sequence[object]]],
     layout_symbol: str,
     expected_layout: Sequence[int],
-) -> object:
+) -> ctypes.CDLL:
     """Load a built library with ctypes, declare its functions and check its struct layout.
 
     Args:
@@ -418,8 +478,15 @@ def load_library(
 
 
 def struct_layout(spec: Any) -> list[int]:
-    """``sizeof`` and the field offsets of a ``ctypes.Structure`` subclass, in field order: what
-    a C ``*_layout(size_t *out)`` writes for the same struct (:func:`load_library` compares)."""
+    """``sizeof`` and the field offsets of a ``ctypes.Structure`` subclass, in field order: what a
+    C ``*_layout(size_t *out)`` writes for the same struct (:func:`load_library` compares).
+
+    Args:
+        spec: the Structure subclass.
+
+    Returns:
+        ``[sizeof, offset_0, offset_1, ...]`` (bytes).
+    """
     import ctypes
 
     return [ctypes.sizeof(spec)] + [getattr(spec, field[0]).offset for field in spec._fields_]

@@ -15,6 +15,7 @@ import ctypes
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from mpcil.native.casadi_c import compiled_enabled
@@ -77,23 +78,36 @@ class ShippedLibrary:
         object.__setattr__(self, "library", LazyLibrary(self.build, self.open))
 
     def sources(self) -> dict[str, str]:
-        """The C file and its header, by file name."""
+        """The C file and its header (package data in ``mpcil/native/csrc``).
+
+        Returns:
+            ``{file name: source text}``.
+        """
         root = resources.files("mpcil.native").joinpath("csrc")
         names = (f"{self.stem}.c", f"{self.stem}.h")
         return {name: root.joinpath(name).read_text() for name in names}
 
     def python_layout(self) -> list[int]:
-        """``sizeof`` and the field offsets of :attr:`spec` as ctypes lays it out."""
+        """``sizeof`` and the field offsets of :attr:`spec` as ctypes lays it out.
+
+        Returns:
+            ``[sizeof, offset_0, ...]`` (bytes).
+        """
         from mpcil.native.cbuild import struct_layout
 
         return struct_layout(self.spec)
 
-    def build(self, cflags: tuple[str, ...] | None = None, directory: Any = None) -> Any:
-        """Compile (or reuse from the cache) the library; its path, or None without a compiler.
+    def build(
+        self, cflags: tuple[str, ...] | None = None, directory: Path | None = None
+    ) -> Path | None:
+        """Compile (or reuse from the cache) the library.
 
         Args:
             cflags: other flags than :attr:`cflags` (a test adds ``-Werror``).
             directory: another cache directory.
+
+        Returns:
+            The library's path, or None without a working compiler.
         """
         from mpcil.native.cbuild import build_shared_library, cpu_signature
 
@@ -110,9 +124,19 @@ class ShippedLibrary:
             includes={f"{self.stem}.h": files[f"{self.stem}.h"]},
         )
 
-    def open(self, path: Any) -> Any:
+    def open(self, path: Path) -> ctypes.CDLL:
         """Load the library at ``path``, declare :attr:`functions` and check that the C struct's
-        layout is :meth:`python_layout` (``RuntimeError`` if not)."""
+        layout is :meth:`python_layout`.
+
+        Args:
+            path: the built library.
+
+        Returns:
+            The loaded library.
+
+        Raises:
+            RuntimeError: the C struct's layout differs.
+        """
         from mpcil.native.cbuild import load_library
 
         return load_library(

@@ -36,15 +36,37 @@ class HumanBand:
     std: np.ndarray
 
     def to_columns(self) -> dict[str, np.ndarray]:
+        """The band as columns (``human_band.csv``, logged with a run).
+
+        Returns:
+            ``{"sigma", "mean", "std"}`` arrays (m).
+        """
         return {"sigma": self.sigma, "mean": self.mean, "std": self.std}
 
     @classmethod
     def from_columns(cls, cols: Mapping[str, np.ndarray] | pd.DataFrame) -> "HumanBand":
+        """The band read back from its columns.
+
+        Args:
+            cols: a mapping or DataFrame with ``sigma``, ``mean`` and ``std``.
+
+        Returns:
+            The :class:`HumanBand`.
+        """
         return cls(*(np.asarray(cols[k], dtype=float) for k in ("sigma", "mean", "std")))
 
 
 def human_band(model, step: float = 1.0) -> HumanBand:
-    """Sample a fitted ``HumanLateralModel`` every ``step`` metres over its sigma range."""
+    """Sample a fitted ``HumanLateralModel`` every ``step`` metres over its sigma range (the
+    human band of paper Fig. 3).
+
+    Args:
+        model: the fitted human lateral model (``sigma_range``, ``mean``, ``var``).
+        step: grid step (m).
+
+    Returns:
+        The band: its mean and lap-to-lap std of d on the grid.
+    """
     lo, hi = model.sigma_range
     sigma = np.arange(lo, hi + 0.5 * step, step)
     return HumanBand(sigma, model.mean(sigma), np.sqrt(model.var(sigma)))
@@ -57,10 +79,18 @@ def plot_lateral_deviation(
     title: str = "",
     d_limit: float | None = None,
 ):
-    """Figure of d over sigma for each ``label -> (sigma, d)`` against the human mean +- 2 std.
+    """Figure of d over sigma for each curve against the human mean +- 2 std.
 
-    ``d_limit`` clips the y axis (default: the lane edges plus a margin, so a policy that
-    leaves the road does not flatten the band). Returns a matplotlib Figure.
+    Args:
+        band: the human band.
+        curves: ``label -> (sigma, d)`` (m).
+        lane_width: draws the lane edges (m), or None.
+        title: the axes' title.
+        d_limit: clips the y axis (m); default: the lane edges plus a margin, so a policy that
+            leaves the road does not flatten the band.
+
+    Returns:
+        The matplotlib Figure.
     """
     fig, ax = plt.subplots(figsize=(9.0, 3.6), dpi=120)
     _draw_band(ax, band, lane_width)
