@@ -42,6 +42,17 @@ BACKENDS = ("qp", "qp-torch", "casadi", "cvxpylayers")  # qp-torch: the qp backe
 
 
 def parse_config(text: str) -> tuple[str, str, float]:
+    """One benchmark configuration ``action/cost/d_la``.
+
+    Args:
+        text: e.g. ``delta_rate/setpoint/30``.
+
+    Returns:
+        ``(action, cost, d_la)`` with ``d_la`` in m.
+
+    Raises:
+        ValueError: not three parts, or a ``d_la`` that is not a number.
+    """
     parts = text.split("/")
     if len(parts) != 3:
         raise ValueError(f"config {text!r} must read action/cost/d_la, e.g. delta_rate/setpoint/30")
@@ -54,7 +65,16 @@ def parse_config(text: str) -> tuple[str, str, float]:
 
 def states(problem: MPCProblem, batch: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Representative inputs: starts near the centreline all along the track, theta near the
-    paper's initial value."""
+    paper's initial value.
+
+    Args:
+        problem: the MPC problem.
+        batch: samples B.
+        seed: the draw's seed.
+
+    Returns:
+        ``(x0, theta)`` of shapes (B, nx) and (B, n_theta).
+    """
     rng = np.random.default_rng(seed)
     x0 = np.zeros((batch, problem.nx))
     x0[:, 2] = rng.uniform(0.0, problem.track.length, batch)
@@ -75,6 +95,13 @@ class Timing:
     repeats over several passes of the whole run)."""
 
     def __init__(self, layer: Any, x0: np.ndarray, theta: np.ndarray) -> None:
+        """Prepare the case's inputs as tensors.
+
+        Args:
+            layer: the MPC layer timed.
+            x0: initial states (B, nx).
+            theta: parameters (B, n_theta).
+        """
         import torch
 
         self.layer, self.n = layer, len(x0)
@@ -87,8 +114,12 @@ class Timing:
         self.u: Any = None
 
     def once(self, keep: bool = True) -> None:
-        """One repeat: a no-grad forward (what a rollout pays), a forward that prepares the
-        backward, and forward + backward (wall and process time). ``keep=False`` warms up."""
+        """One repeat: a no-grad forward (what a rollout pays), a forward that prepares the backward,
+        and forward + backward (wall and process time).
+
+        Args:
+            keep: record the times; False warms up.
+        """
         import torch
 
         layer, xt, tt = self.layer, self.xt, self.tt
@@ -112,6 +143,13 @@ class Timing:
             self.cpu.append(c3 - c2)
 
     def summary(self) -> dict[str, Any]:
+        """The case's medians and minima per sample.
+
+        Returns:
+            ``fwd_us``, ``fwd_bwd_us``, ``fwd_nograd_us`` (medians, microseconds per sample), their
+            minima, the CPU time of forward + backward, the mean solver iterations, the failures and
+            whether the last ``u0`` was finite.
+        """
         n, med = self.n, statistics.median
         return {
             "fwd_us": 1e6 * med(self.fwd) / n,
@@ -127,8 +165,18 @@ class Timing:
 
 
 def gradient_error(backend: Any, x0: np.ndarray, theta: np.ndarray, h: float = 1e-4) -> float:
-    """Worst per-sample ``max |g - g_fd| / max |g_fd|`` over ``x0`` and ``theta`` (central
-    differences of ``u0`` with step ``h``)."""
+    """How far a backend's VJP is from central differences of ``u0``.
+
+    Args:
+        backend: the backend (``solve``, ``vjp``).
+        x0: initial states (B, nx).
+        theta: parameters (B, n_theta).
+        h: the difference step.
+
+    Returns:
+        The worst per-sample ``max |g - g_fd| / max |g_fd|`` over ``x0`` and ``theta``; NaN when
+        no sample has a nonzero gradient.
+    """
     u0, status, ctx = backend.solve(x0, theta)
     gx, gth = backend.vjp(ctx, np.ones((len(x0), 1)))
     grad = np.concatenate([gx, gth], 1)
@@ -155,6 +203,21 @@ def gradient_error(backend: Any, x0: np.ndarray, theta: np.ndarray, h: float = 1
 def make_layer(
     track: Track, action: str, cost: str, d_la: float, name: str, threads: int, casadi_warm: bool
 ) -> Any:
+    """The MPC layer of one benchmark case.
+
+    Args:
+        track: the road.
+        action: ``delta`` or ``delta_rate``.
+        cost: ``weights`` or ``setpoint``.
+        d_la: look-ahead (m).
+        name: the backend (``qp``, ``qp-torch``: the qp backend's torch engine, ``casadi``,
+            ``cvxpylayers``).
+        threads: the backend's threads.
+        casadi_warm: warm-start the CasADi backend.
+
+    Returns:
+        The :class:`mpcil.mpc.MPCLayer`.
+    """
     from mpcil.mpc import MPCLayer
 
     opts: dict[str, Any] = {}
@@ -168,6 +231,15 @@ def make_layer(
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Time every (configuration, backend, batch) case, the repeats spread over :data:`PASSES`
+    passes of the whole run, and check each backend's gradient against finite differences.
+
+    Args:
+        args: the parsed command line.
+
+    Returns:
+        The report: the command, the machine, the settings and one result per case.
+    """
     import torch
 
     from mpcil.core.track import Track
@@ -250,6 +322,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def markdown(report: dict[str, Any]) -> str:
+    """The report as the Markdown table of docs/benchmarks.md.
+
+    Args:
+        report: what :func:`run` returned.
+
+    Returns:
+        The Markdown text.
+    """
     m = report["machine"]
     lines = [
         f"`{report['command']}`",
@@ -276,6 +356,15 @@ def markdown(report: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m mpcil.bench``: time the MPC backends (or, with ``--rollout``, ``--plants`` or
+    ``--startup``, the other benchmarks) and print or write the report.
+
+    Args:
+        argv: the arguments (default: ``sys.argv[1:]``).
+
+    Returns:
+        The exit status.
+    """
     ap = argparse.ArgumentParser(prog="python -m mpcil.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument(
         "--rollout",

@@ -8,7 +8,11 @@ from typing import Any
 
 
 def machine() -> dict[str, Any]:
-    """The CPU, core count, Python, torch and platform of this machine (a report's header)."""
+    """The CPU, core count, Python, torch and platform of this machine (a report's header).
+
+    Returns:
+        ``{"cpu", "nproc", "python", "torch", "platform"}``.
+    """
     cpu = "unknown"
     try:
         with open("/proc/cpuinfo") as f:

@@ -96,6 +96,11 @@ class Mismatch:
     one_second_d_rms: float
 
     def as_dict(self) -> dict[str, Any]:
+        """The measurement as plain values (the report's JSON).
+
+        Returns:
+            The dataclass's fields, nested dataclasses as dicts.
+        """
         return asdict(self)
 
 
@@ -124,10 +129,25 @@ def steady_gains(
     plant_kwargs: dict[str, Any] | None = None,
     v_x: float = V_X,
 ) -> tuple[float, tuple[GainPoint, ...]]:
-    """The small-angle gain ratio and one :class:`GainPoint` per target of f's ``a_y``, for
-    the plant ``plant`` (a name of ``mpcil.plants.PLANTS``) with options ``plant_kwargs``.
+    """The small-angle gain ratio and one :class:`GainPoint` per target of f's ``a_y``, for the
+    plant ``plant`` against f (the bicycle plant with ``model_params``).
 
     Both cars run on a straight road (the yaw rate does not depend on the road).
+
+    Args:
+        plant: a name of ``mpcil.plants.PLANTS``.
+        model_params: f's car (default ``VehicleParams()``).
+        a_y_targets: f's steady lateral accelerations compared (m/s^2).
+        settle: seconds each angle is held (>= 2: the last second is checked for steadiness).
+        plant_kwargs: the plant's options.
+        v_x: speed (m/s).
+
+    Returns:
+        ``(ratio, points)``: the plant's yaw-rate gain over f's at a small angle, and per target
+        the angle, both cars' yaw rate and a_y, their ratio and whether both were steady.
+
+    Raises:
+        ValueError: ``settle < 2``.
     """
     if settle < 2.0:
         raise ValueError(
@@ -196,8 +216,17 @@ class _Recorder(Plant):
 
 
 def human_laps(plant: Plant, n_laps: int, seed: int) -> tuple[list[Any], list[np.ndarray]]:
-    """The calibrated human's laps on ``plant`` and, per lap, the plant's internal state at
-    each recorded sample (T, n_internal)."""
+    """The calibrated human's laps on ``plant`` and the plant's internal states along them.
+
+    Args:
+        plant: the plant.
+        n_laps: laps.
+        seed: the driver's seed.
+
+    Returns:
+        ``(laps, states)``: the laps, and per lap the plant's internal state at each recorded
+        sample (T, n_internal).
+    """
     from mpcil.human.driver import HumanDriver
 
     recorder = _Recorder(plant)
@@ -213,8 +242,19 @@ def human_laps(plant: Plant, n_laps: int, seed: int) -> tuple[list[Any], list[np
 def prediction_errors(
     plant: Plant, states: np.ndarray, commands: np.ndarray, model: MPCModel, horizon: int = 10
 ) -> tuple[float, float, float, float]:
-    """RMS errors (yaw rate, d) of f against the plant after one step and after ``horizon``
-    steps, from every state of one lap, the recorded commands held over each step."""
+    """RMS errors of f against the plant after one step and after ``horizon`` steps, from every
+    state of one lap, the recorded commands held over each step.
+
+    Args:
+        plant: the plant.
+        states: its internal states along the lap (T, n_internal).
+        commands: the steering commands (T,, rad).
+        model: f.
+        horizon: steps of the longer prediction.
+
+    Returns:
+        ``(yaw_1, d_1, yaw_N, d_N)``: RMS yaw-rate (rad/s) and d (m) errors after 1 and N steps.
+    """
     obs = plant.observe(states)
     n = states.shape[0] - horizon
     x_p = states[:n]
@@ -249,6 +289,12 @@ def measure_mismatch(
         n_laps, seed: the human's laps (all give the a_y range; the first the prediction errors).
         plant_kwargs: the plant's options when ``plant`` is a name.
         a_y_targets: f's lateral accelerations of the steady-state comparison (m/s^2).
+
+    Returns:
+        The :class:`Mismatch`: steady-state gains, the laps' a_y range and f's prediction errors.
+
+    Raises:
+        ValueError: ``n_laps < 1``.
     """
     if n_laps < 1:
         raise ValueError(f"n_laps must be >= 1, got {n_laps}")
@@ -280,7 +326,14 @@ def measure_mismatch(
 
 
 def markdown(m: Mismatch) -> str:
-    """The measurement as two Markdown tables."""
+    """The measurement as two Markdown tables (docs/plants.md).
+
+    Args:
+        m: the measurement.
+
+    Returns:
+        The Markdown text.
+    """
     lines = [
         f"plant `{m.plant.get('name')}` against f at v_x = {m.v_x * 3.6:.0f} km/h; "
         f"small-angle yaw-gain ratio {m.small_angle_ratio:.4f}",
@@ -324,6 +377,15 @@ def _parse_option(text: str) -> tuple[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m mpcil.bench.mismatch``: measure f against a plant, print the tables (and write
+    the JSON with ``--json``).
+
+    Args:
+        argv: the arguments (default: ``sys.argv[1:]``).
+
+    Returns:
+        The exit status.
+    """
     ap = argparse.ArgumentParser(
         prog="python -m mpcil.bench.mismatch", description=__doc__.split("\n\n")[0]
     )

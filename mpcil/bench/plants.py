@@ -72,7 +72,16 @@ def human_laps(
     plants: tuple[str, ...] = PLANT_CASES, laps: tuple[int, ...] = (1, 10), repeats: int = 3
 ) -> dict[str, dict[int, float]]:
     """Median CPU seconds of the calibrated human driving ``laps`` laps (batched) on each plant
-    (``*/package``: one lap, once: it costs seconds per lap)."""
+    (``*/package``: one lap, once: it costs seconds per lap).
+
+    Args:
+        plants: the plant cases.
+        laps: batch sizes (laps driven at once).
+        repeats: repeats of each case.
+
+    Returns:
+        ``{plant: {laps: seconds}}``.
+    """
     import warnings
 
     from mpcil.core.track import Track
@@ -122,9 +131,23 @@ def run(
     human: bool = True,
     plant_threads: tuple[int, ...] = (),
 ) -> dict[str, Any]:
-    """Median wall and CPU time per step (us) for each (plant, batch), the batch ratios and
-    (``human``) the CPU time of the human's laps on each plant; ``plant_threads``: extra
-    ``commonroad threads=t`` cases."""
+    """Time the plants' step: median wall and CPU time per step (us) for each (plant, batch), the
+    batch ratios and (``human``) the CPU time of the human's laps on each plant.
+
+    Args:
+        plants: the plant cases.
+        batches: batch sizes.
+        repeats: repeats of each case.
+        steps: steps per repeat.
+        human: also time the human's laps.
+        plant_threads: extra ``commonroad threads=t`` cases.
+
+    Returns:
+        The report: the machine, the settings and the figures per case.
+
+    Raises:
+        ValueError: a thread count that is not an integer >= 1.
+    """
     from mpcil.bench.machine import machine
     from mpcil.core.track import Track
 
@@ -180,7 +203,14 @@ def run(
 
 
 def markdown(report: dict[str, Any]) -> str:
-    """The report as a Markdown table."""
+    """The report as a Markdown table (docs/plants.md).
+
+    Args:
+        report: what :func:`run` returned.
+
+    Returns:
+        The Markdown text.
+    """
     bs = report["batches"]
     head = " | ".join(f"B={b} (us)" for b in bs)
     ratio = " | ".join(f"B={b} / B={bs[0]}" for b in bs[1:])

@@ -46,6 +46,11 @@ class SolveClock:
     (instance attributes that shadow the methods; :meth:`remove` restores them)."""
 
     def __init__(self, backend: Any) -> None:
+        """Install the timers on ``backend`` (instance attributes over ``solve`` and ``vjp``).
+
+        Args:
+            backend: the policy's MPC backend.
+        """
         self.backend, self.seconds, self.cpu_seconds, self.calls = backend, 0.0, 0.0, 0
 
         def timed(method: Any) -> Any:
@@ -64,22 +69,46 @@ class SolveClock:
         backend.vjp = timed(type(backend).vjp.__get__(backend))
 
     def take(self) -> tuple[float, float]:
-        """Wall and process (CPU, all threads) seconds accumulated since the last call."""
+        """Wall and process (CPU, all threads) seconds accumulated since the last call.
+
+        Returns:
+            ``(wall, cpu)`` in s.
+        """
         s, c, self.seconds, self.cpu_seconds = self.seconds, self.cpu_seconds, 0.0, 0.0
         return s, c
 
     def remove(self) -> None:
+        """Restore the backend's own ``solve`` and ``vjp``."""
         del self.backend.solve, self.backend.vjp
 
 
 def case_name(kind: str, action: str, d_la: float) -> str:
-    """``policy/action/d_la`` as ``--cases`` takes it, e.g. ``nnmpc/delta_rate/9.72``."""
+    """A case as ``--cases`` takes it.
+
+    Args:
+        kind: the policy (``nn``, ``mpc``, ``nnmpc``).
+        action: ``delta`` or ``delta_rate``.
+        d_la: look-ahead (m).
+
+    Returns:
+        ``policy/action/d_la``, e.g. ``nnmpc/delta_rate/9.72``.
+    """
     return f"{kind}/{action}/{d_la:g}"
 
 
 def start_states(track: Track, batch: int, action: str, seed: int = 0) -> np.ndarray:
-    """Start observations (B, 6) near the centreline, spread along the first part of the road
-    (so that a 100-step window stays on it)."""
+    """Start observations near the centreline, spread along the first part of the road (so that a
+    100-step window stays on it).
+
+    Args:
+        track: the road.
+        batch: samples B.
+        action: the policy's action (``delta_rate`` also draws delta).
+        seed: the draw's seed.
+
+    Returns:
+        Observations (B, 6).
+    """
     rng = np.random.default_rng(seed)
     obs = np.zeros((batch, 6))
     obs[:, 2] = rng.uniform(0.0, track.length - 400.0, batch)
@@ -97,6 +126,16 @@ class RolloutTiming:
     def __init__(
         self, policy: Policy, plant: Plant, obs0: np.ndarray, n_steps: int, clock: SolveClock | None
     ) -> None:
+        """Prepare one case: the policy, the plant, the start states and an SC batch from them (a
+        target at d = -0.3 m).
+
+        Args:
+            policy: the policy timed.
+            plant: the plant.
+            obs0: start observations (B, 6).
+            n_steps: steps per rollout.
+            clock: the MPC backend's solve clock, or None (no MPC).
+        """
         import torch
 
         from mpcil.algos.sc import StateCloning
@@ -126,6 +165,15 @@ class RolloutTiming:
         return (0.0, 0.0) if self.clock is None else self.clock.take()
 
     def once(self, keep: bool = True) -> None:
+        """One repeat: a no-grad closed-loop rollout (what evaluation pays), then the SC loss forward
+        and backward (what training pays), each split into the MPC solve and the rest.
+
+        Args:
+            keep: record the times; False warms up.
+
+        Raises:
+            RuntimeError: a non-finite SC loss.
+        """
         import torch
 
         from mpcil.sim.rollout import simulate
@@ -161,6 +209,12 @@ class RolloutTiming:
                 self.times[k].append(v / self.n)
 
     def summary(self) -> dict[str, Any]:
+        """The case's medians per step.
+
+        Returns:
+            Microseconds per step of the forward and forward + backward, their MPC-solve and other
+            shares (the other share per repeat, then its median), the CPU times and the failures.
+        """
         med = statistics.median
         us = {k: 1e6 * med(v) for k, v in self.times.items()}
         # "other" per repeat, then the median (not the difference of two medians)
@@ -205,6 +259,15 @@ def step_path(policy: Policy, batch: int) -> str:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Time one closed-loop step per (policy case, batch), the repeats spread over the passes of
+    the run (paper sec. 4.5: SC windows of 100 steps).
+
+    Args:
+        args: the parsed command line.
+
+    Returns:
+        The report: the command, the machine, the settings and one result per case.
+    """
     import torch
 
     from mpcil.bench.machine import machine
@@ -274,6 +337,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def markdown(report: dict[str, Any]) -> str:
+    """The report as the Markdown table of docs/benchmarks.md.
+
+    Args:
+        report: what :func:`run` returned.
+
+    Returns:
+        The Markdown text.
+    """
     m = report["machine"]
     lines = [
         f"`{report['command']}`",

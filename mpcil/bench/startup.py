@@ -182,7 +182,14 @@ def run(repeats: int, work: Path | None = None, sweep: bool = True) -> dict[str,
 
 
 def markdown(report: dict[str, Any]) -> str:
-    """The figures as a Markdown table (seconds)."""
+    """The figures as a Markdown table (seconds).
+
+    Args:
+        report: the startup measurement.
+
+    Returns:
+        The Markdown text.
+    """
     load = ", ".join(f"{x:.1f}" for x in report["load"])
     lines = [
         f"nproc {report['nproc']}, load average at the end {load}; medians of "
