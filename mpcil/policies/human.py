@@ -8,16 +8,13 @@ defined on any state (the paper reports "/" for the human's OL error).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 import torch
 
 from mpcil.core.trajectory import Trajectory
 from mpcil.policies.base import Policy
-
-if TYPE_CHECKING:
-    from mpcil.demos.base import Demonstrations
 
 
 class HumanPolicy(Policy):
@@ -32,7 +29,9 @@ class HumanPolicy(Policy):
     kind = "human"
     replays_demonstrations = True  # trains nothing: its laps are the demonstrations'
 
-    def __init__(self, demos: Demonstrations, action: str = "delta", lap: int = 0) -> None:
+    # ``demos`` stays Any: the config checks read this signature's hints at run time
+    # (typing.get_type_hints), where a name imported for annotations only does not resolve.
+    def __init__(self, demos: Any, action: str = "delta", lap: int = 0) -> None:
         laps = list(getattr(demos, "laps", []) or [])
         if not laps:
             raise ValueError("policy=human needs demonstrations with at least one lap (demos=...)")
