@@ -31,7 +31,6 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 from mpcil.config.where import check_where
 from mpcil.report.table_figures import figure3, figure_ceiling, figure_label
@@ -164,7 +163,7 @@ def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) 
         A line saying what was logged.
     """
     records = [record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)]
-    found: dict[tuple[str, ...], Any] = {}
+    found: dict[tuple[str, ...], list[RunRecord]] = {}
     conditions = by_condition(records)
     for cond, recs_of in conditions.items():
         for key, recs in groups(recs_of).items():

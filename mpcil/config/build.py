@@ -42,10 +42,11 @@ from mpcil.config.check import (
     one_of,
     raise_first,
 )
-from mpcil.experiment.pipeline import Row
+from mpcil.experiment.pipeline import DemoSource, Row
 
 if TYPE_CHECKING:
-    pass
+    from mpcil.core.track import Track
+    from mpcil.demos.sources import FileDemos
 
 __all__ = [
     "ConfigError",
@@ -541,7 +542,7 @@ def validate(cfg: DictConfig, base_dir: str | os.PathLike | None = None) -> None
 
 def _validate(
     cfg: DictConfig, base_dir: str | os.PathLike | None = None
-) -> tuple[Any, tuple[Any, Any]]:
+) -> tuple[DemoSource, tuple[Track, Track | None]]:
     """:func:`validate`; returns the demonstration source it built, so that :func:`build_row`
     uses the same object (a file source reads its file once per run: the bytes the window
     check parsed are the ones fingerprinted and trained), and the roads
@@ -662,7 +663,7 @@ def _speed() -> float:
     return float(V_X)
 
 
-def build_road(node: Any, where: str) -> Any:
+def build_road(node: Any, where: str) -> Track:
     """The road of a ``track`` group node (``track`` or ``eval_track``).
 
     Args:
@@ -719,7 +720,7 @@ def _check_room(length: Any, where: str, d_la: float) -> None:
         )
 
 
-def check_road(track: Any, where: str, node: Any, d_la: float, a_max: float) -> None:
+def check_road(track: Track, where: str, node: Any, d_la: float, a_max: float) -> None:
     """Refuse a road the task cannot be driven on (docs/track.md).
 
     Args:
@@ -762,7 +763,7 @@ def check_road(track: Any, where: str, node: Any, d_la: float, a_max: float) -> 
         )
 
 
-def check_roads(cfg: DictConfig) -> tuple[Any, Any]:
+def check_roads(cfg: DictConfig) -> tuple[Track, Track | None]:
     """Build and check the training road ``track`` and the held-out road ``eval_track``.
 
     Args:
@@ -960,7 +961,7 @@ def _limit_objects(node: Any, name: str, limits: Mapping[str, float]) -> dict[st
     return {name: limits[key]} if name in parameters else {}
 
 
-def _check_file_windows(demos: Any, windows: Mapping[str, float], track: Any) -> None:
+def _check_file_windows(demos: FileDemos, windows: Mapping[str, float], track: Track) -> None:
     try:
         laps = demos.load(track, None, progress=False).laps
     except (ValueError, OSError) as exc:
@@ -1057,7 +1058,7 @@ def build_row(
     )
 
 
-def ceiling_of(budget: Any) -> dict[str, int]:
+def ceiling_of(budget: Mapping[str, Any] | None) -> dict[str, int]:
     """The noise ceiling's sizes from a budget node (``budget.ceiling_laps``,
     ``budget.ceiling_drivers``).
 

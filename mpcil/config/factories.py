@@ -34,6 +34,7 @@ from mpcil.experiment.records import call_with
 
 if TYPE_CHECKING:
     from mpcil.core.track import Track
+    from mpcil.demos.base import Demonstrations
     from mpcil.policies.base import Policy
 
 __all__ = ["make_policy", "plant_factory", "policy_factory"]
@@ -137,7 +138,7 @@ def make_policy(
     backend: str | None = None,
     lr: float | None = None,
     seed: int | None = None,
-    demos: Any = None,
+    demos: Demonstrations | None = None,
     mpc_lr: float | None = None,
     hidden: tuple[int, ...] | None = None,
     **mpc_options: Any,

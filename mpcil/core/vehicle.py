@@ -71,7 +71,7 @@ class VehicleParams:
         return asdict(self)
 
     @classmethod
-    def coerce(cls, value: Any = None, **overrides: float) -> Any:
+    def coerce(cls, value: Any = None, **overrides: float) -> VehicleParams:
         """An instance from an instance, a mapping of some fields or None, plus ``overrides``.
 
         Args:
@@ -109,7 +109,7 @@ class Limits:
         return asdict(self)
 
     @classmethod
-    def coerce(cls, value: Any = None, **overrides: float) -> Any:
+    def coerce(cls, value: Any = None, **overrides: float) -> Limits:
         """An instance from an instance, a mapping of some fields or None, plus ``overrides``.
 
         Args:

@@ -4,8 +4,13 @@ laps as the table a run logs (``rollout.csv``)."""
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from mpcil.core.trajectory import Trajectory
 
 __all__ = ["call_with", "rollout_frame"]
 
@@ -31,7 +36,7 @@ def call_with(factory: Callable[..., Any], **available: Any) -> Any:
     return factory(**kwargs)
 
 
-def rollout_frame(rollouts: list[Any]) -> Any:
+def rollout_frame(rollouts: Sequence[Trajectory]) -> pd.DataFrame:
     """The laps as the table a run logs (``rollout.csv``).
 
     Args:

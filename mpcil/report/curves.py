@@ -6,13 +6,16 @@ several runs' curves in one figure (:mod:`mpcil.curves`)."""
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["LOSS", "CurveSet", "plot_learning_curves", "plot_runs", "stage_names"]
 
@@ -45,7 +48,7 @@ def _learned(theta: Sequence[Mapping[str, Any]]) -> dict[str, Mapping[str, Any]]
     return {str(r["stage"]): r for r in theta if r.get("learned") and r.get("values")}
 
 
-def plot_runs(runs: Sequence[CurveSet], title: str = "") -> Any:
+def plot_runs(runs: Sequence[CurveSet], title: str = "") -> Figure:
     """Learning curves of several runs: per stage, train (dashed) and validation (solid) loss
     per epoch (log scale, the lowest validation epoch marked), and below, where a stage learned
     the MPC parameters, theta per epoch (epoch 0: the stage's start).

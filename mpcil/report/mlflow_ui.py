@@ -15,10 +15,13 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING
 from urllib.parse import quote, urlencode
 
 from mpcil.tracking import TAG_PARENT, Tracker, redact_uri, with_retry
+
+if TYPE_CHECKING:
+    from mlflow.entities import Experiment
 
 __all__ = [
     "TAG_NOTE",
@@ -148,7 +151,7 @@ def describe_sweep(tracker: Tracker, parent_run_id: str) -> list[str]:
     artifacts = [f.path for f in with_retry(client.list_artifacts, parent_run_id)]
     text = sweep_note(tracker.experiment_id, parent_run_id, str(parent.info.run_name), artifacts)
     done = []
-    experiment: Any = with_retry(client.get_experiment, tracker.experiment_id)
+    experiment: Experiment = with_retry(client.get_experiment, tracker.experiment_id)
     tags = {TAG_NOTE: text, TAG_OWN_NOTE: note_digest(text)}
     if _writable(dict(experiment.tags or {})):
         for key, value in tags.items():
