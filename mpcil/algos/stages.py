@@ -76,7 +76,7 @@ _NOT_COUNTS = ("ol_batching", "stop_patience", "stop_min_change", "val_share")
 """Budget fields that are not positive counts (checked by :func:`_check_stopping` or apart)."""
 
 
-def _number(value: Any) -> bool:
+def _number(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 

@@ -353,7 +353,7 @@ def row_label(cfg: DictConfig, choices: Mapping[str, str] | None = None) -> str:
     return f"{ch['policy']}_{ch['algo']}_{ch['action']}_d{d_la}"
 
 
-def _is_interpolation(value: Any) -> bool:
+def _is_interpolation(value: object) -> bool:
     return isinstance(value, str) and value.startswith("${") and value.endswith("}")
 
 
@@ -473,9 +473,9 @@ def _as_typed(problem: Problem, raw: Mapping[str, Any]) -> Problem:
     return Problem(key, message)
 
 
-def _int_in(name: str, value: Any, low: int, high: int | None = None) -> None:
+def _int_in(name: str, value: object, low: int, high: int | None = None) -> None:
     ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
-    if ok and high is not None:
+    if ok and high is not None and isinstance(value, int):
         ok = value < high
     if not ok:
         span = f">= {low}" if high is None else f"in [{low}, {high})"
@@ -712,7 +712,7 @@ def lateral_limit(cfg: DictConfig) -> float:
         return default.mu * default.gravity
 
 
-def _check_room(length: Any, where: str, d_la: float) -> None:
+def _check_room(length: object, where: str, d_la: float) -> None:
     if isinstance(length, (int, float)) and not isinstance(length, bool) and length <= d_la:
         raise ConfigError(
             f"{where}.length={length:g} m leaves no room for the {d_la:g} m look-ahead "

@@ -98,7 +98,7 @@ def compiled_enabled() -> bool:
     return os.environ.get("MPCIL_CASADI_C", "1") != "0"
 
 
-def check_threads(threads: Any, who: str = "") -> int:
+def check_threads(threads: object, who: str = "") -> int:
     """``threads`` as the thread count of a batch split (:class:`BatchFunction`), or
     ``ValueError`` naming ``who`` (e.g. ``"pacejka "``) and what is accepted.
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-from typing import Any
 
 from mpcil.tracking.uri import TrackingError
 
@@ -13,7 +12,7 @@ EXPERIMENT_NAME_BYTES = 255
 """Longest experiment name (UTF-8 bytes): one directory name on common file systems."""
 
 
-def experiment_name_problem(name: Any) -> str | None:
+def experiment_name_problem(name: object) -> str | None:
     """Why ``name`` cannot be an experiment's name, or ``None``.
 
     A new experiment's artifacts go to ``<artifact root>/<name>`` (``mlartifacts/`` beside a
@@ -39,7 +38,7 @@ def experiment_name_problem(name: Any) -> str | None:
     return None
 
 
-def check_experiment_name(name: Any, key: str = "tracking.experiment") -> str:
+def check_experiment_name(name: object, key: str = "tracking.experiment") -> str:
     """``name`` if it is a usable experiment name (:func:`experiment_name_problem`).
 
     Args:
@@ -62,4 +61,5 @@ def check_experiment_name(name: Any, key: str = "tracking.experiment") -> str:
             f"or '..', no control characters, at most {EXPERIMENT_NAME_BYTES} bytes), e.g. "
             f"{key}=mpcil or {key}=my-study_2"
         )
+    assert isinstance(name, str)  # experiment_name_problem refuses anything else
     return name
