@@ -99,7 +99,7 @@ def d_distance(trajs: Sequence[Trajectory], laps: Sequence[Trajectory]) -> float
 
 @register("diag/cl_gap")
 def cl_gap(ctx: MetricContext) -> float:
-    """CL likelihood minus the human laps' own CL; > 0: more average than the human.
+    """CL likelihood minus the human laps' own CL (1/m); > 0: more average than the human.
 
     Not a gain in human-likeness: the CL density peaks on the human mean (paper sec. 4.4).
 
@@ -115,7 +115,9 @@ def cl_gap(ctx: MetricContext) -> float:
 
 @register("diag/d_spread_ratio")
 def d_spread_ratio(ctx: MetricContext) -> float:
-    """RMS of d about the human mean profile over the human's own (:func:`spread_ratio`).
+    """RMS of d about the human mean profile over the human's own: 1 as human, < 1 too average.
+
+    See :func:`spread_ratio`.
 
     Args:
         ctx: the row's rollouts and demonstrations.
@@ -128,8 +130,9 @@ def d_spread_ratio(ctx: MetricContext) -> float:
 
 @register("diag/d_wasserstein")
 def d_wasserstein(ctx: MetricContext) -> float:
-    """1-D Wasserstein distance between the rollouts' d and the human laps' d, pooled
-    (:func:`d_distance`).
+    """1-D Wasserstein distance (m) between the rollouts' d and the human laps' d, pooled.
+
+    See :func:`d_distance`.
 
     Args:
         ctx: the row's rollouts and demonstrations.

@@ -62,7 +62,7 @@ def _theta_records(ctx: MetricContext) -> list[Mapping[str, Any]]:
 
 @register("diag/theta_change")
 def theta_change_metric(ctx: MetricContext) -> float:
-    """||theta(last) - theta(last - 5 epochs)|| of the last stage that learned the MPC's theta.
+    """||theta(last) - theta(last - 5 epochs)||, last stage that learned the MPC's theta.
 
     ~0: converged; comparable to the stage's whole change: still moving (paper sec. 4.5).
 
@@ -82,7 +82,7 @@ def _stage_key(name: str) -> str:
 
 @register("diag/theta_change_stage")
 def theta_change_stage(ctx: MetricContext) -> float | dict[str, float]:
-    """``diag/theta_change`` of every trained stage.
+    """diag/theta_change of every trained stage (NaN where theta was fixed); NaN untrained.
 
     Args:
         ctx: the row's training record.

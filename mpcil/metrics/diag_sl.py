@@ -137,8 +137,9 @@ def setpoint_gain(policy: Policy, states: torch.Tensor, column: int) -> float:
 
 @register("diag/sl_r2_d")
 def sl_r2_d(ctx: MetricContext) -> float:
-    """R^2 of the d setpoint d_bar_t against the human's d*_{t+N} on the held-out OL windows
-    (how well SL's target is met, paper sec. 3.2).
+    """R^2 of the d setpoint d_bar_t against the human's d*_{t+N} on the held-out OL windows.
+
+    How well SL's target is met (paper sec. 3.2).
 
     Args:
         ctx: the row's policy and held-out OL batch.
@@ -194,8 +195,9 @@ def sl_r2_phi_copy(ctx: MetricContext) -> float:
 
 @register("diag/sl_gain_d")
 def sl_gain_d(ctx: MetricContext) -> float:
-    """Mean gain d(d_bar)/d(d) of the setpoint network (autograd) on the held-out OL windows;
-    ~1: it copies its input.
+    """Mean gain d(d_bar)/d(d) of the setpoint network (autograd); ~1: it copies its input.
+
+    On the held-out OL windows' states.
 
     Args:
         ctx: the row's policy and held-out OL batch.
@@ -229,7 +231,7 @@ def rollout_states(policy: Policy, rollouts: Iterable[Trajectory]) -> torch.Tens
 
 @register("diag/sl_gain_d_cl")
 def sl_gain_d_cl(ctx: MetricContext) -> float:
-    """``diag/sl_gain_d`` on the closed-loop lap's (finite) states instead of the held-out OL
+    """diag/sl_gain_d on the closed-loop lap's (finite) states instead of the held-out OL
     windows: the gain where the policy actually drove.
 
     Args:
