@@ -37,6 +37,13 @@ from typing import Any
 
 from mpcil import table
 from mpcil.config.where import check_where
+from mpcil.report.findings_ceiling import (
+    CeilingResult,
+    ceiling_levels,
+    ceiling_markdown,
+    ceiling_results,
+    ceiling_text,
+)
 from mpcil.report.findings_design import CROSSED, Design, Split, design_of, variance_split
 from mpcil.report.findings_rules import (
     CL,
@@ -146,6 +153,8 @@ class ConditionReport:
     score: list[FindingResult | None] = field(default_factory=list)
     score_note: str = ""
     notes: list[str] = field(default_factory=list)
+    ceiling: list[CeilingResult] = field(default_factory=list)
+    ceiling_levels: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -160,6 +169,10 @@ class ConditionReport:
             "findings": [r.as_dict() for r in self.results],
             "score_note": self.score_note,
             "score_findings": [None if r is None else r.as_dict() for r in self.score],
+            "noise_ceiling": {
+                "levels": self.ceiling_levels,
+                "rows": [c.as_dict() for c in self.ceiling],
+            },
         }
 
 
@@ -299,6 +312,8 @@ def _condition_report(
         score,
         score_note,
         notes,
+        ceiling_results(obs, stats),
+        ceiling_levels(obs),
     )
     return report, message.replace("mpcil.table", f"mpcil.findings: condition={condition}")
 
@@ -583,6 +598,8 @@ def _text_condition(rep: ConditionReport, stats: StatsConfig) -> list[str]:
                 lines.append(f"  - {c.clause}: {c.verdict} ({c.why})")
                 if c.seeds:
                     lines.append(f"      {evidence_text(c)}")
+    if rep.ceiling:
+        lines += ["", *ceiling_text(rep.ceiling), *rep.ceiling_levels]
     if rep.splits:
         lines += ["", SPLIT_TITLE, *_text_table(SPLIT_HEAD, _split_rows(rep))]
     return lines
@@ -630,6 +647,9 @@ def _md_condition(rep: ConditionReport, stats: StatsConfig) -> list[str]:
         lines += ["", f"Verdict: **{r.verdict}** ({r.why}).", ""]
         if second is not None:
             lines += [f"Second column ({stats.score}): **{second.verdict}** ({second.why}).", ""]
+    if rep.ceiling:
+        lines += ceiling_markdown(rep.ceiling)
+        lines += [f"- {ln}" for ln in rep.ceiling_levels] + [""]
     if rep.splits:
         lines += [f"**{SPLIT_TITLE[0].upper()}{SPLIT_TITLE[1:]}**", ""]
         lines += ["| " + " | ".join(SPLIT_HEAD) + " |", "|---" * len(SPLIT_HEAD) + "|"]
