@@ -45,6 +45,16 @@ from mpcil.report.findings_ceiling import (
     ceiling_text,
 )
 from mpcil.report.findings_design import CROSSED, Design, Split, design_of, variance_split
+from mpcil.report.findings_questions import (
+    NO_RUNS,
+    Q2,
+    Q3,
+    Q4,
+    QuestionResult,
+    compare_families,
+    q3_verdict,
+    rank_agreement,
+)
 from mpcil.report.findings_rules import (
     CL,
     FAILS,
@@ -60,6 +70,7 @@ from mpcil.report.findings_rules import (
     Observations,
     SeedKey,
     Term,
+    evaluate,
     evaluate_all,
     score_variant,
 )
@@ -77,9 +88,12 @@ from mpcil.tracking import (
 from mpcil.tracking.store import open_store
 
 __all__ = [
+    "DEFAULT_DRIVER",
+    "DRIVER_PARAM",
     "ConditionReport",
     "Report",
     "build_report",
+    "driver_of",
     "format_report",
     "log_to_parent",
     "main",
@@ -97,6 +111,17 @@ PLOT_DIR = "findings"
 def seed_key(rec: table.RunRecord) -> SeedKey:
     """(training seed, demonstration seed) of a run (``file`` demonstrations: ``file``)."""
     return (str(rec.params.get("seed", "0")), str(rec.params.get("demos_seed", "0")))
+
+
+DRIVER_PARAM = "demos.driver"
+"""The param naming a run's driver family (the config key ``demos.driver``)."""
+DEFAULT_DRIVER = "donges"
+"""The driver family of a run without that param: the two-level Donges model of docs/human.md."""
+
+
+def driver_of(rec: table.RunRecord) -> str:
+    """The driver family of a run (:data:`DRIVER_PARAM`, default :data:`DEFAULT_DRIVER`)."""
+    return str(rec.params.get(DRIVER_PARAM, DEFAULT_DRIVER))
 
 
 def _seed_free(records: Sequence[table.RunRecord]) -> frozenset[str]:
@@ -155,6 +180,8 @@ class ConditionReport:
     notes: list[str] = field(default_factory=list)
     ceiling: list[CeilingResult] = field(default_factory=list)
     ceiling_levels: list[str] = field(default_factory=list)
+    questions: list[QuestionResult] = field(default_factory=list)
+    """Q2, Q3 and Q4 on this condition's runs (:mod:`mpcil.report.findings_questions`)."""
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -173,6 +200,7 @@ class ConditionReport:
                 "levels": self.ceiling_levels,
                 "rows": [c.as_dict() for c in self.ceiling],
             },
+            "questions": [q.as_dict() for q in self.questions],
         }
 
 
@@ -269,6 +297,7 @@ def _condition_report(
     attempted: dict[str, set[str]],
     findings: Sequence[Finding],
     stats: StatsConfig,
+    questions: bool = True,
 ) -> tuple[ConditionReport, str]:
     key, mine, message = table.pick_group(records)
     group = table.group_text(key) if key is not None else ""
@@ -315,7 +344,108 @@ def _condition_report(
         ceiling_results(obs, stats),
         ceiling_levels(obs),
     )
+    if questions:  # Q3 is added by build_report, which has every driver family's runs
+        report.questions = [_q2(use, stats), _q4(obs, stats)]
     return report, message.replace("mpcil.table", f"mpcil.findings: condition={condition}")
+
+
+STUDY = "python -m mpcil.run -m experiment=generalisation"
+"""The command that makes the runs of Q2-Q4 (docs/findings.md)."""
+
+
+def _q2(use: Sequence[table.RunRecord], stats: StatsConfig) -> QuestionResult:
+    """Q2 on the condition's runs that have ``heldout/`` metrics, of one held-out road."""
+    q = QuestionResult(Q2.key, Q2.title, Q2.claim, Q2.source, NO_RUNS, "")
+    try:
+        held, _ = table.pick_road(use, "heldout")
+    except ValueError:
+        q.why = f"no run has {table.HELDOUT} metrics; make them: {STUDY}"
+        return q
+    ids = {r.run_id for r in held}
+    kept = [r for r in use if r.run_id in ids]
+    p = kept[-1].params
+    q.road = (
+        f"track={p.get('track', 'paper')}, eval_track={p.get('eval_track', '?')}, "
+        f"eval_track_seed={p.get('eval_track_seed', 'none')}"
+    )
+    other = sum(
+        1
+        for r in use
+        if r.run_id not in ids and any(k.startswith(table.HELDOUT) for k in r.metrics)
+    )
+    if other:
+        q.road += f"; {other} run(s) on another road left out"
+    obs = observations(kept)
+    order = list(ROW.values())
+    rows = sorted(
+        (r for r in obs.values if r not in obs.seed_free),
+        key=lambda r: (order.index(r) if r in order else len(order), r),
+    )
+    has_score = any(f"{table.HELDOUT}{stats.score}" in r.metrics for r in kept)
+    metrics = [CL, stats.score] if has_score else [CL]
+    for metric in metrics:
+        held_metric = f"{table.HELDOUT}{metric}"
+        pairs = {}
+        for row in rows:
+            vals = [(run.get(metric), run.get(held_metric)) for run in obs.values[row].values()]
+            pairs[row] = [
+                (float(a), float(b))
+                for a, b in vals
+                if a is not None and b is not None and math.isfinite(a) and math.isfinite(b)
+            ]
+        q.ranks.append(rank_agreement(pairs, metric, held_metric, stats))
+    q.verdict, q.why = q.ranks[0].verdict, q.ranks[0].why
+    return q
+
+
+def _q4(obs: Observations, stats: StatsConfig) -> QuestionResult:
+    """Q4 on the condition's runs: a finding (:data:`Q4`), or no runs without its rows."""
+    q = QuestionResult(Q4.key, Q4.title, Q4.claim, Q4.source, NO_RUNS, "")
+    absent = [r for r in Q4.rows() if not obs.has_row(r) and r not in obs.missing_why]
+    if absent:
+        q.why = f"no FINISHED runs of {', '.join(absent)}; make them: {STUDY}"
+        return q
+    q.finding = evaluate(Q4, obs, stats)
+    second, _ = _score_column(obs, [Q4], stats)
+    q.score = second[0]
+    q.verdict, q.why = q.finding.verdict, q.finding.why
+    return q
+
+
+def _q3(
+    condition: str,
+    reference: ConditionReport,
+    families: Mapping[str, Sequence[table.RunRecord]],
+    main: str,
+    attempted: dict[str, set[str]],
+    findings: Sequence[Finding],
+    stats: StatsConfig,
+) -> QuestionResult:
+    """Q3: the findings on each other driver family's runs of ``condition``, against the
+    reference family's (``reference``, already evaluated)."""
+    q = QuestionResult(Q3.key, Q3.title, Q3.claim, Q3.source, NO_RUNS, "")
+    results = {main: reference.results}
+    score = {main: reference.score}
+    q.families = [(main, reference.n_runs)]
+    for family in sorted(set(families) - {main}):
+        recs = [r for r in families[family] if table.condition_of(r) == condition]
+        if not recs:
+            continue
+        base = [r for r in families[family] if table.condition_of(r) == table.BASELINE]
+        rep, _ = _condition_report(
+            condition, recs, base, attempted, findings, stats, questions=False
+        )
+        results[family], score[family] = rep.results, rep.score
+        q.families.append((family, rep.n_runs))
+    if len(results) < 2:
+        q.why = (
+            f"only {DRIVER_PARAM}={main} runs; make the second family's: {STUDY} "
+            f"{DRIVER_PARAM}=NAME"
+        )
+        return q
+    q.agreements = compare_families(results, score)
+    q.verdict, q.why = q3_verdict(q.agreements)
+    return q
 
 
 _FACTOR_CHANGES: dict[tuple[str, str], bool] = {}
@@ -406,12 +536,26 @@ def build_report(
     """
     stats = stats or stats_defaults()
     attempted = attempted or {}
-    by: dict[str, list[table.RunRecord]] = {}
+    families: dict[str, list[table.RunRecord]] = {}
     for rec in records:
+        families.setdefault(driver_of(rec), []).append(rec)
+    messages = []
+    main = DEFAULT_DRIVER
+    if families and main not in families:
+        main = max(families, key=lambda f: max(r.start_time for r in families[f]))
+    if len(families) > 1:
+        others = ", ".join(
+            f"{DRIVER_PARAM}={f} ({len(families[f])} runs)" for f in sorted(set(families) - {main})
+        )
+        messages.append(
+            f"mpcil.findings: the findings read {DRIVER_PARAM}={main}; {others} are compared "
+            "by Q3 (one family alone: --where demos.driver=NAME)"
+        )
+    by: dict[str, list[table.RunRecord]] = {}
+    for rec in families.get(main, []):
         by.setdefault(table.condition_of(rec), []).append(rec)
     if not by:
         raise ValueError("no FINISHED row runs match; run python -m mpcil.run -m experiment=table1")
-    messages = []
     if condition is not None:
         if condition not in by:
             raise ValueError(
@@ -436,6 +580,8 @@ def build_report(
     out = []
     for name in names:
         rep, msg = _condition_report(name, by[name], baseline, attempted, findings, stats)
+        q3 = _q3(name, rep, families, main, attempted, findings, stats)
+        rep.questions.insert(1, q3)
         out.append(rep)
         if msg:
             messages.append(msg)
@@ -560,6 +706,156 @@ def _direction(stats: StatsConfig) -> str:
     return "lower is better" if stats.score_direction == "minimize" else "higher is better"
 
 
+def _text_finding(r: FindingResult, second: FindingResult | None, stats: StatsConfig) -> list[str]:
+    """One finding's lines: claim, clauses with their evidence and numbers, the second column."""
+    lines: list[str] = []
+    f = r.finding
+    lines += [
+        "",
+        f"{f.key} [{r.verdict}] {f.title}",
+        f"  claim: {f.claim}",
+        f"  source: {f.source}",
+        f"  rows: {', '.join(f.rows())}; metrics: {', '.join(f.metrics())}",
+    ]
+    for c in r.clauses:
+        lines.append(f"  - {c.clause}: {c.verdict} ({c.why})")
+        if c.seeds:
+            lines.append(f"      {evidence_text(c)}")
+            lines.append(f"      {_numbers(c)}")
+    for c in r.diagnostics:
+        lines.append(f"  diagnostic (not in the verdict): {c.clause}: {c.verdict} ({c.why})")
+        if c.seeds:
+            lines.append(f"      {evidence_text(c)}")
+    if r.verdict != HOLDS:
+        lines.append(f"  why: {r.why}")
+    if second is not None:
+        lines.append(
+            f"  second column, {stats.score} ({_direction(stats)}) [{second.verdict}] "
+            "(its other clauses as above)"
+        )
+        for c in _score_clauses(second, stats.score):
+            lines.append(f"  - {c.clause}: {c.verdict} ({c.why})")
+            if c.seeds:
+                lines.append(f"      {evidence_text(c)}")
+    return lines
+
+
+def _interval_text(e: Any) -> str:
+    if e.low is None or e.high is None:
+        return "-"
+    return f"[{_num(e.low)}, {_num(e.high)}]"
+
+
+def _rank_text(r: Any) -> str:
+    """``tau 0.82 [0.6, 0.95] (BCa), n=72 runs in 12 rows, 60 concordant / 6 discordant pairs``."""
+    e = r.evidence
+    tau = "undefined" if e.effect is None else _num(e.effect)
+    method = f" ({e.method})" if e.method else " (no interval)"
+    return (
+        f"tau {tau} {_interval_text(e)}{method}, n={e.n} runs in {len(r.rows)} rows, "
+        f"{r.concordant} concordant / {r.discordant} discordant row pairs"
+    )
+
+
+def _rank_rows(r: Any) -> str:
+    """Each row's mean on the training road -> on the held-out road (its runs)."""
+    return ", ".join(f"{t.row} {_num(t.train)} -> {_num(t.heldout)} ({t.n})" for t in r.rows)
+
+
+def _side_by_side(c: Any) -> str:
+    e = c.evidence
+    effect = "-" if e.effect is None else _num(e.effect)
+    return f"{c.verdict}, {effect} {_interval_text(e)} n={e.n}"
+
+
+def _text_questions(rep: ConditionReport, stats: StatsConfig) -> list[str]:
+    """Q2-Q4 of a condition as text lines (:mod:`mpcil.report.findings_questions`)."""
+    lines: list[str] = []
+    for q in rep.questions:
+        if q.key == "Q4" and q.finding is not None:
+            lines += _text_finding(q.finding, q.score, stats)
+            continue
+        lines += ["", f"{q.key} [{q.verdict}] {q.title}", f"  claim: {q.claim}"]
+        lines.append(f"  source: {q.source}")
+        if q.verdict == NO_RUNS:
+            lines.append(f"  why: {q.why}")
+            continue
+        if q.key == "Q2":
+            lines.append(f"  roads: {q.road}")
+            for i, r in enumerate(q.ranks):
+                kind = "" if i == 0 else "second column: "
+                lines.append(f"  - {kind}{r.clause}: {r.verdict} ({r.why})")
+                lines.append(f"      {_rank_text(r)}")
+                lines.append(f"      {_rank_rows(r)}")
+        if q.key == "Q3":
+            fams = [f for f, _ in q.families]
+            lines.append(
+                "  families: "
+                + ", ".join(f"{DRIVER_PARAM}={f} ({n} runs)" for f, n in q.families)
+                + f"; {fams[0]} is the reference"
+            )
+            for a in q.agreements:
+                said = " | ".join(f"{f} {a.results[f].verdict}" for f in fams)
+                second = f"; {stats.score}: {a.score_verdict}" if a.score_verdict else ""
+                lines.append(f"  - {a.finding.key}: {said} -> {a.verdict}{second}")
+                for i, c in enumerate(a.results[fams[0]].clauses):
+                    cells = " | ".join(
+                        f"{f} {_side_by_side(a.results[f].clauses[i])}" for f in fams
+                    )
+                    lines.append(f"      {c.clause}: {cells}")
+            if q.verdict != HOLDS:
+                lines.append(f"  why: {q.why}")
+    return lines
+
+
+def _md_questions(rep: ConditionReport, stats: StatsConfig) -> list[str]:
+    """Q2-Q4 of a condition as Markdown sections."""
+    lines: list[str] = []
+    for q in rep.questions:
+        if q.key == "Q4" and q.finding is not None:
+            lines += _md_finding(q.finding, q.score, stats)
+            continue
+        lines += [f"### {q.key}: {q.title} — **{q.verdict}**", "", f"{q.claim} ({q.source})", ""]
+        if q.verdict == NO_RUNS:
+            lines += [f"No runs: {q.why}.", ""]
+            continue
+        if q.key == "Q2":
+            lines += [f"Roads: {q.road}.", ""]
+            lines += [
+                "| clause | verdict | tau | interval | n | rows: training -> held-out (runs) |",
+                "|---|---|---|---|---|---|",
+            ]
+            for i, r in enumerate(q.ranks):
+                kind = "" if i == 0 else "second column "
+                e = r.evidence
+                tau = "-" if e.effect is None else _num(e.effect)
+                lines.append(
+                    f"| {kind}`{r.clause}` | {r.verdict} | {tau} | {_interval_text(e)} | "
+                    f"{e.n} | {_rank_rows(r)} |"
+                )
+            lines += [""]
+        if q.key == "Q3":
+            fams = [f for f, _ in q.families]
+            runs = ", ".join(f"`{DRIVER_PARAM}={f}` ({n} runs)" for f, n in q.families)
+            lines += [f"Families: {runs}; `{fams[0]}` is the reference.", ""]
+            lines += [
+                "| finding | clause | " + " | ".join(fams) + " | agree |",
+                "|---|---|" + "---|" * len(fams) + "---|",
+            ]
+            for a in q.agreements:
+                second = f"; {stats.score}: {a.score_verdict}" if a.score_verdict else ""
+                verdicts = " | ".join(f"**{a.results[f].verdict}**" for f in fams)
+                lines.append(
+                    f"| {a.finding.key} | (verdict) | {verdicts} | **{a.verdict}**{second} |"
+                )
+                for i, c in enumerate(a.results[fams[0]].clauses):
+                    cells = " | ".join(_side_by_side(a.results[f].clauses[i]) for f in fams)
+                    lines.append(f"| {a.finding.key} | `{c.clause}` | {cells} | |")
+            lines += [""]
+        lines += [f"Verdict: **{q.verdict}** ({q.why}).", ""]
+    return lines
+
+
 def _text_condition(rep: ConditionReport, stats: StatsConfig) -> list[str]:
     head = f"condition={rep.condition}" + (f" ({rep.group})" if rep.group else "")
     lines = [head, "=" * len(head)]
@@ -569,39 +865,47 @@ def _text_condition(rep: ConditionReport, stats: StatsConfig) -> list[str]:
     if rep.score_note:
         lines.append(f"second column: {rep.score_note}")
     for i, r in enumerate(rep.results):
-        f = r.finding
-        lines += [
-            "",
-            f"{f.key} [{r.verdict}] {f.title}",
-            f"  claim: {f.claim}",
-            f"  source: {f.source}",
-            f"  rows: {', '.join(f.rows())}; metrics: {', '.join(f.metrics())}",
-        ]
-        for c in r.clauses:
-            lines.append(f"  - {c.clause}: {c.verdict} ({c.why})")
-            if c.seeds:
-                lines.append(f"      {evidence_text(c)}")
-                lines.append(f"      {_numbers(c)}")
-        for c in r.diagnostics:
-            lines.append(f"  diagnostic (not in the verdict): {c.clause}: {c.verdict} ({c.why})")
-            if c.seeds:
-                lines.append(f"      {evidence_text(c)}")
-        if r.verdict != HOLDS:
-            lines.append(f"  why: {r.why}")
-        second = rep.score[i] if i < len(rep.score) else None
-        if second is not None:
-            lines.append(
-                f"  second column, {stats.score} ({_direction(stats)}) [{second.verdict}] "
-                "(its other clauses as above)"
-            )
-            for c in _score_clauses(second, stats.score):
-                lines.append(f"  - {c.clause}: {c.verdict} ({c.why})")
-                if c.seeds:
-                    lines.append(f"      {evidence_text(c)}")
+        lines += _text_finding(r, rep.score[i] if i < len(rep.score) else None, stats)
     if rep.ceiling:
         lines += ["", *ceiling_text(rep.ceiling), *rep.ceiling_levels]
+    lines += _text_questions(rep, stats)
     if rep.splits:
         lines += ["", SPLIT_TITLE, *_text_table(SPLIT_HEAD, _split_rows(rep))]
+    return lines
+
+
+def _md_finding(r: FindingResult, second: FindingResult | None, stats: StatsConfig) -> list[str]:
+    """One finding as a Markdown section: claim, a table of its clauses, its verdicts."""
+    lines: list[str] = []
+    f = r.finding
+    also = f"; {stats.score}: **{second.verdict}**" if second is not None else ""
+    lines += [
+        f"### {f.key}: {f.title} — **{r.verdict}**{also}",
+        "",
+        f"{f.claim} ({f.source})",
+        "",
+        "| clause | verdict | effect | interval | n | sign test (k/n, p) | numbers (seed/demos seed) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    shown = [(c, "") for c in r.clauses]
+    if second is not None:
+        shown += [(c, "second column ") for c in _score_clauses(second, stats.score)]
+    shown += [(c, "diagnostic ") for c in r.diagnostics]
+    for c, kind in shown:
+        e = c.evidence
+        effect = "" if e.effect is None else _num(e.effect)
+        interval = (
+            f"[{_num(e.low)}, {_num(e.high)}]" if e.low is not None and e.high is not None else "-"
+        )
+        sign = f"{e.k}/{e.n_sign}, {_p(e.p_sign)}" if e.effect is not None else "-"
+        verdict = c.verdict + (" (not in the verdict)" if kind == "diagnostic " else "")
+        lines.append(
+            f"| {kind}`{c.clause}` | {verdict} | {effect} | {interval} | {e.n} | {sign} | "
+            f"{_numbers(c, 6) or c.why} |"
+        )
+    lines += ["", f"Verdict: **{r.verdict}** ({r.why}).", ""]
+    if second is not None:
+        lines += [f"Second column ({stats.score}): **{second.verdict}** ({second.why}).", ""]
     return lines
 
 
@@ -615,41 +919,11 @@ def _md_condition(rep: ConditionReport, stats: StatsConfig) -> list[str]:
     if rep.score_note:
         lines += [f"Second column: {rep.score_note}.", ""]
     for i, r in enumerate(rep.results):
-        f = r.finding
-        second = rep.score[i] if i < len(rep.score) else None
-        also = f"; {stats.score}: **{second.verdict}**" if second is not None else ""
-        lines += [
-            f"### {f.key}: {f.title} — **{r.verdict}**{also}",
-            "",
-            f"{f.claim} ({f.source})",
-            "",
-            "| clause | verdict | effect | interval | n | sign test (k/n, p) | numbers (seed/demos seed) |",
-            "|---|---|---|---|---|---|---|",
-        ]
-        shown = [(c, "") for c in r.clauses]
-        if second is not None:
-            shown += [(c, "second column ") for c in _score_clauses(second, stats.score)]
-        shown += [(c, "diagnostic ") for c in r.diagnostics]
-        for c, kind in shown:
-            e = c.evidence
-            effect = "" if e.effect is None else _num(e.effect)
-            interval = (
-                f"[{_num(e.low)}, {_num(e.high)}]"
-                if e.low is not None and e.high is not None
-                else "-"
-            )
-            sign = f"{e.k}/{e.n_sign}, {_p(e.p_sign)}" if e.effect is not None else "-"
-            verdict = c.verdict + (" (not in the verdict)" if kind == "diagnostic " else "")
-            lines.append(
-                f"| {kind}`{c.clause}` | {verdict} | {effect} | {interval} | {e.n} | {sign} | "
-                f"{_numbers(c, 6) or c.why} |"
-            )
-        lines += ["", f"Verdict: **{r.verdict}** ({r.why}).", ""]
-        if second is not None:
-            lines += [f"Second column ({stats.score}): **{second.verdict}** ({second.why}).", ""]
+        lines += _md_finding(r, rep.score[i] if i < len(rep.score) else None, stats)
     if rep.ceiling:
         lines += ceiling_markdown(rep.ceiling)
         lines += [f"- {ln}" for ln in rep.ceiling_levels] + [""]
+    lines += _md_questions(rep, stats)
     if rep.splits:
         lines += [f"**{SPLIT_TITLE[0].upper()}{SPLIT_TITLE[1:]}**", ""]
         lines += ["| " + " | ".join(SPLIT_HEAD) + " |", "|---" * len(SPLIT_HEAD) + "|"]
@@ -668,7 +942,7 @@ def _cell(r: FindingResult, second: FindingResult | None, score: str) -> str:
 
 def matrix(report: Report, fmt: str = "markdown") -> str:
     """Finding x condition -> verdict, each clause's ``runs true / runs`` in brackets, and the
-    second column's verdict for the findings that read CL."""
+    second column's verdict for the findings that read CL; then Q2-Q4's verdicts."""
     names = [c.condition for c in report.conditions]
     score = report.stats.score
     rows = []
@@ -678,6 +952,9 @@ def matrix(report: Report, fmt: str = "markdown") -> str:
             second = c.score[i] if i < len(c.score) else None
             cells.append(_cell(c.results[i], second, score))
         rows.append([f"{f.finding.key} {f.finding.title}", *cells])
+    for i, q in enumerate(report.conditions[0].questions if report.conditions else []):
+        cells = [c.questions[i].verdict if i < len(c.questions) else "-" for c in report.conditions]
+        rows.append([f"{q.key} {q.title}", *cells])
     if fmt == "markdown":
         out = ["| finding | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
         out += ["| " + " | ".join(r) + " |" for r in rows]

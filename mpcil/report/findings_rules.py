@@ -62,9 +62,10 @@ ROW = {
     "8": "row8_nnmpc_sl_sc_rate_d9_72",
     "9": "row9_nn_dagger",
     "10": "row10_nnmpc_sc_rate_d9_72",
+    "11": "row11_nn_bc_labels",
     "human": "human",
 }
-"""Short row keys -> experiment presets (rows 9 and 10 are mpcil's, beyond the paper's table)."""
+"""Short row keys -> experiment presets (rows 9-11 are mpcil's, beyond the paper's table)."""
 
 
 @dataclass

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Literal, cast
 
@@ -38,6 +38,8 @@ __all__ = [
     "StatsConfig",
     "Evidence",
     "judge",
+    "decide",
+    "bootstrap_interval",
 ]
 
 HOLDS, FAILS, UNDETERMINED = "holds", "fails", "undetermined"
@@ -150,34 +152,50 @@ class Evidence:
 _SIDE = {"<": "below 0", ">": "above 0", "==": "exactly 0"}
 
 
+def bootstrap_interval(
+    samples: Sequence[np.ndarray], statistic: Callable[..., Any], cfg: StatsConfig
+) -> tuple[float, float, str]:
+    """(low, high, method used) of the seeded bootstrap interval of ``statistic``.
+
+    Args:
+        samples: one array per sample; each is resampled on its own (one sample: the
+            differences of a clause; several: the runs of each row, resampled within rows).
+        statistic: ``statistic(*samples, axis=-1)``, vectorised over leading batch axes
+            (:func:`scipy.stats.bootstrap` with ``vectorized=True``).
+        cfg: interval method, resamples, level and seed.
+
+    Returns:
+        The interval and the method; where the configured one is undefined (BCa on a
+        degenerate or discrete statistic) the percentile interval, named so.
+    """
+    method = INTERVALS[cfg.interval]
+
+    def run(how: str) -> tuple[float, float]:
+        res = stats.bootstrap(
+            tuple(samples),
+            statistic,
+            n_resamples=cfg.resamples,
+            confidence_level=cfg.level,
+            method=cast(Literal["percentile", "basic", "BCa"], how),
+            vectorized=True,
+            rng=np.random.default_rng(cfg.rng_seed),
+        )
+        return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+    with warnings.catch_warnings():  # BCa's degenerate cases are handled below
+        warnings.simplefilter("ignore")
+        low, high = run(method)
+        if not (math.isfinite(low) and math.isfinite(high)) and method != "percentile":
+            low, high = run("percentile")
+            method = f"percentile ({method} undefined)"
+    return low, high, method
+
+
 def _interval(d: np.ndarray, cfg: StatsConfig) -> tuple[float, float, str]:
     """(low, high, method used) of the bootstrap interval of the mean of ``d``."""
     if float(np.ptp(d)) == 0.0:  # every run the same: no resample can differ
         return float(d[0]), float(d[0]), "none (no spread)"
-    method = INTERVALS[cfg.interval]
-    with warnings.catch_warnings():  # BCa's degenerate cases are handled below
-        warnings.simplefilter("ignore")
-        res = stats.bootstrap(
-            (d,),
-            np.mean,
-            n_resamples=cfg.resamples,
-            confidence_level=cfg.level,
-            method=cast(Literal["percentile", "basic", "BCa"], method),
-            rng=np.random.default_rng(cfg.rng_seed),
-        )
-        low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
-        if not (math.isfinite(low) and math.isfinite(high)) and method != "percentile":
-            res = stats.bootstrap(
-                (d,),
-                np.mean,
-                n_resamples=cfg.resamples,
-                confidence_level=cfg.level,
-                method="percentile",
-                rng=np.random.default_rng(cfg.rng_seed),
-            )
-            low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
-            method = f"percentile ({method} undefined)"
-    return low, high, method
+    return bootstrap_interval((d,), np.mean, cfg)
 
 
 def _sign_test(d: np.ndarray, op: str) -> tuple[int, int, float | None]:
@@ -213,7 +231,24 @@ def judge(diffs: Sequence[float], op: str, cfg: StatsConfig) -> tuple[str, str, 
     if n < cfg.min_runs:
         return UNDETERMINED, f"{n} run(s), at least {cfg.min_runs} needed", ev
     ev.low, ev.high, ev.method = _interval(d, cfg)
-    lo, hi = ev.low, ev.high
+    verdict, why = decide(ev.low, ev.high, op, cfg)
+    return verdict, why, ev
+
+
+def decide(low: float, high: float, op: str, cfg: StatsConfig) -> tuple[str, str]:
+    """The verdict of a claim ``x op 0`` from the interval ``[low, high]`` of ``x``.
+
+    Args:
+        low: the interval's lower end.
+        high: its upper end.
+        op: ``<``, ``>`` or ``==``.
+        cfg: its level (named in the reason).
+
+    Returns:
+        ``(verdict, why)``: holds when the interval lies on the claimed side, fails when on the
+        other, else undetermined.
+    """
+    lo, hi = low, high
     if op == "<":
         claimed, other = hi < 0, lo >= 0
     elif op == ">":
@@ -222,10 +257,10 @@ def judge(diffs: Sequence[float], op: str, cfg: StatsConfig) -> tuple[str, str, 
         claimed, other = lo == 0 == hi, lo > 0 or hi < 0
     where = f"{cfg.level:g} interval [{_g(lo)}, {_g(hi)}]"
     if claimed:
-        return HOLDS, f"{where} {_SIDE[op]}", ev
+        return HOLDS, f"{where} {_SIDE[op]}"
     if other:
-        return FAILS, f"{where} {'excludes 0' if op == '==' else 'on the other side of 0'}", ev
-    return UNDETERMINED, f"{where} contains 0" if op != "==" else f"{where}: not only 0", ev
+        return FAILS, f"{where} {'excludes 0' if op == '==' else 'on the other side of 0'}"
+    return UNDETERMINED, f"{where} contains 0" if op != "==" else f"{where}: not only 0"
 
 
 def _g(x: float) -> str:
