@@ -12,8 +12,10 @@ every metric, so CL, the distributional diagnostics and the open-loop error (on 
 held-out windows) exist on the held-out road as on the training road. Every registered metric
 is logged as ``heldout/<name>``; a lap that leaves the road is a result (``heldout/off_road``),
 and its failed MPC solves are counted (``heldout/rollout/mpc_failures``), never an error. The
-training-road metrics are computed and recorded before, so they do not depend on it
-(docs/track.md).
+Human row with a noise ceiling (``row.ceiling``) scores it on the held-out road too, as
+``heldout/ceiling/...`` (held-out laps of its driver and laps of other drivers there, against
+its laps there). The training-road metrics are computed and recorded before, so they do not
+depend on it (docs/track.md).
 """
 
 from __future__ import annotations
@@ -151,8 +153,14 @@ def evaluate(row: Any, trained: Any) -> HeldOutResult:
         ol_batch = datamodule.validation_batch("ol")
     ctx = MetricContext(rollouts, demos, ol, policy=policy, ol_batch=ol_batch)
     values = {f"{PREFIX}{k}": v for k, v in _metrics(ctx).items()}
-    if not getattr(policy, "replays_demonstrations", False) and "mpc_failures" in rollouts[0].meta:
+    replay = getattr(policy, "replays_demonstrations", False)
+    if not replay and "mpc_failures" in rollouts[0].meta:
         values[f"{PREFIX}rollout/mpc_failures"] = float(rollouts[0].meta["mpc_failures"])
+    if replay and row.ceiling is not None:  # the Human (held-out) rows on this road
+        from mpcil.experiment.records import noise_ceiling_on
+
+        ceiling = noise_ceiling_on(row.demos, demos, heldout.track, plant, row.ceiling)
+        values.update({f"{PREFIX}{k}": v for k, v in ceiling.items()})
     return HeldOutResult(
         values, rollouts, demos, ctx, heldout.track, time.perf_counter() - t0, None
     )

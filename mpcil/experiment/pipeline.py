@@ -26,7 +26,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from mpcil.experiment.records import call_with, rollout_frame
+from mpcil.experiment.records import call_with, noise_ceiling_on, rollout_frame
 
 __all__ = [
     "MAX_MPC_FAILURE_SHARE",
@@ -279,18 +279,7 @@ def ceiling_metrics(
     Returns:
         The ``ceiling/`` metrics, or ``{}`` for demonstrations that cannot drive other laps.
     """
-    from mpcil.metrics.ceiling import noise_ceiling
-
-    if not (hasattr(source, "with_seed") and hasattr(source, "seed")):
-        return {}
-
-    def drive(seed: int, n_laps: int) -> Any:
-        other = source.with_seed(seed, n_laps)
-        return other.load(prepared.track, prepared.plant, progress=False)
-
-    return noise_ceiling(
-        demos, drive, int(source.seed), int(ceiling["laps"]), int(ceiling["drivers"])
-    )
+    return noise_ceiling_on(source, demos, prepared.track, prepared.plant, ceiling)
 
 
 def _training_solves(policy: Any) -> tuple[int, int] | None:

@@ -1,13 +1,13 @@
-"""Small pieces a row's steps share: a factory called with the keywords it accepts, and the
-laps as the table a run logs (``rollout.csv``)."""
+"""Small pieces a row's steps share: a factory called with the keywords it accepts, the laps as
+the table a run logs (``rollout.csv``), and the noise ceiling of a driver on a road."""
 
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
-__all__ = ["call_with", "rollout_frame"]
+__all__ = ["call_with", "noise_ceiling_on", "rollout_frame"]
 
 
 def call_with(factory: Callable[..., Any], **available: Any) -> Any:
@@ -35,3 +35,32 @@ def rollout_frame(rollouts: list[Any]) -> Any:
         frame["steering_ratio"] = traj.steering_ratio
         frames.append(frame)
     return pd.concat(frames, ignore_index=True)
+
+
+def noise_ceiling_on(
+    source: Any, demos: Any, track: Any, plant: Any, ceiling: Mapping[str, int]
+) -> dict[str, float]:
+    """The noise ceiling of the driver of ``demos`` on ``track``
+    (:func:`mpcil.metrics.ceiling.noise_ceiling`): the other laps are driven on ``plant``.
+
+    Args:
+        source: where the demonstrations came from; it must have ``with_seed`` and ``seed``
+            (:class:`mpcil.demos.sources.SyntheticDemos`), else there is no ceiling.
+        demos: the demonstrations on ``track`` (the laps judge the others).
+        track: the road; plant: the plant built on it.
+        ceiling: ``{"laps": n, "drivers": k}`` (``budget.ceiling_laps``, ``ceiling_drivers``).
+
+    Returns:
+        The ``ceiling/`` metrics, or ``{}`` for demonstrations that cannot drive other laps.
+    """
+    from mpcil.metrics.ceiling import noise_ceiling
+
+    if not (hasattr(source, "with_seed") and hasattr(source, "seed")):
+        return {}
+
+    def drive(seed: int, n_laps: int) -> Any:
+        return source.with_seed(seed, n_laps).load(track, plant, progress=False)
+
+    return noise_ceiling(
+        demos, drive, int(source.seed), int(ceiling["laps"]), int(ceiling["drivers"])
+    )
