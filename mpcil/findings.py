@@ -18,8 +18,12 @@ variance is split between the driver and the initialisation on a crossed design.
 one condition is reported at a time, or all of them as a matrix with ``--by condition``. In a
 condition, a row that has no run at all (the factor does not change it: e.g. ``sc_raw`` only
 runs the SC rows) is read from ``condition=baseline``, and the report says so; a row with only
-FAILED, KILLED or RUNNING runs is missing. A sweep logs its report to its parent run when it
-ends (:func:`log_to_parent`); ``--sweep`` rereads one sweep's runs and logs there again.
+FAILED, KILLED or RUNNING runs is missing. After the findings, each condition reports Q2-Q4
+(:mod:`mpcil.report.findings_questions`): the rows' CL ranking on the held-out road against the
+training road, each verdict per driver family (the param ``demos.driver``; the findings
+themselves read the default family, :data:`DEFAULT_DRIVER`), and DAgger against BC at equal
+labels; a question without its runs is ``no runs``. A sweep logs its report to its parent run
+when it ends (:func:`log_to_parent`); ``--sweep`` rereads one sweep's runs and logs there again.
 See docs/findings.md.
 """
 
