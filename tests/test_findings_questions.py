@@ -218,3 +218,16 @@ def test_the_generalisation_study_has_every_row_at_six_runs_and_a_heldout_road()
     cfg, generated = compose_job(jobs[0]), compose_job(["track@eval_track=generated"])
     assert cfg.eval_track == generated.eval_track and cfg.eval_track.seed == 1  # held-out road
     assert cfg.track == generated.track  # trained on the paper road
+
+
+def test_q2_and_q4_have_plots_where_their_runs_are(tmp_path):
+    from mpcil.report.findings_plot import write_forest_plots
+
+    recs = _runs(lambda r, i: 1.5 - CL_OF[r] + 0.01 * i)
+    recs += [_rec(ROW["11"], str(i), {"cl_likelihood": 0.5, "cl_w1": 0.9}) for i in range(6)]
+    report = build_report(recs, stats=STATS, findings=())  # the questions' plots alone
+    names = [p.name for p in write_forest_plots(report, tmp_path)]
+    assert names == ["forest_Q4.png", "rank_Q2.png"]
+    assert (tmp_path / "rank_Q2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bare = [_rec(ROW["1"], str(i), {"cl_likelihood": 0.1}) for i in range(6)]
+    assert write_forest_plots(build_report(bare, stats=STATS, findings=()), tmp_path / "b") == []

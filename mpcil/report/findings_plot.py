@@ -5,13 +5,16 @@ condition: the effect (mean of ``left - right`` over the paired runs, or of the 
 the threshold), its bootstrap interval, coloured by the clause's verdict, and the runs'
 differences as dots. The dashed line is 0, the claim's threshold. A finding's second column
 (the distributional score where a clause reads CL) adds its score clauses as panels. Rendered
-with the Agg backend (docs/findings.md, "Reading the forest plot").
+with the Agg backend (docs/findings.md, "Reading the forest plot"). Q4 has a forest plot of its
+own, and Q2 a scatter of the rows' means on the training road against the held-out road
+(:func:`rank_plot`).
 """
 
 from __future__ import annotations
 
 import textwrap
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +26,7 @@ import numpy as np
 
 from mpcil.report.findings_rules import FAILS, HOLDS, ClauseResult, FindingResult
 
-__all__ = ["COLOURS", "figures", "forest", "write_forest_plots"]
+__all__ = ["COLOURS", "figures", "forest", "rank_plot", "write_forest_plots"]
 
 COLOURS = {HOLDS: "tab:green", FAILS: "tab:red"}
 """Verdict -> colour (undetermined: grey)."""
@@ -128,13 +131,82 @@ def forest(
     return fig
 
 
+def rank_plot(per_condition: Sequence[tuple[str, Any]], level: float) -> Any:
+    """Q2: each row's mean on the training road (x) against the held-out road (y).
+
+    Args:
+        per_condition: ``(condition, Q2 result)`` with rankings
+            (:class:`mpcil.report.findings_questions.QuestionResult`).
+        level: the intervals' confidence level (in the titles).
+
+    Returns:
+        One panel per metric ranked (CL, then the second column's score); each row a labelled
+        dot per condition; the title gives tau, its interval and the verdict, coloured by it.
+    """
+    metrics = list(dict.fromkeys(r.metric for _, q in per_condition for r in q.ranks))
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 4.6), squeeze=False)
+    markers = "osD^v<>"
+    for ax, metric in zip(axes[0], metrics):
+        titles = []
+        for k, (condition, q) in enumerate(per_condition):
+            for r in q.ranks:
+                if r.metric != metric or not r.rows:
+                    continue
+                colour = COLOURS.get(r.verdict, _GREY)
+                x = [t.train for t in r.rows]
+                y = [t.heldout for t in r.rows]
+                ax.scatter(x, y, color=colour, marker=markers[k % len(markers)], label=condition)
+                for t in r.rows:
+                    ax.annotate(t.row.split("_")[0], (t.train, t.heldout), fontsize=7)
+                e = r.evidence
+                tau = "undefined" if e.effect is None else f"{e.effect:.2f}"
+                ends = f" [{e.low:.2f}, {e.high:.2f}]" if e.low is not None else ""
+                titles.append(f"{condition}: tau {tau}{ends}, {r.verdict}")
+        ax.set_xlabel(f"{metric}, training road (row mean)")
+        ax.set_ylabel(f"heldout/{metric} (row mean)")
+        ax.set_title("\n".join(titles), fontsize=8)
+        if len(per_condition) > 1:
+            ax.legend(fontsize=7)
+    fig.suptitle(
+        f"Q2: the rows on the training road and on the held-out road ({level:g} intervals)"
+    )
+    fig.tight_layout()
+    return fig
+
+
 def figures(report: Any) -> Iterator[tuple[str, Any]]:
     """``(file name, figure)`` per finding of ``report`` (:class:`mpcil.findings.Report`):
-    ``forest_<key>.png``. Each figure is closed when the next is made."""
+    ``forest_<key>.png``; then ``forest_Q4.png`` and ``rank_Q2.png`` where a condition has
+    their runs. Each figure is closed when the next is made."""
+    stats = report.stats
+    made: list[tuple[str, Callable[[], Any]]] = []
     for i, key in enumerate(r.finding.key for r in report.conditions[0].results):
-        fig = forest(_per_condition(report, i), report.stats.score, report.stats.level)
+        made.append(
+            (
+                f"forest_{key}.png",
+                partial(forest, _per_condition(report, i), stats.score, stats.level),
+            )
+        )
+    q4 = [
+        (c.condition, q.finding, q.score)
+        for c in report.conditions
+        for q in c.questions
+        if q.key == "Q4" and q.finding is not None
+    ]
+    if q4:
+        made.append(("forest_Q4.png", partial(forest, q4, stats.score, stats.level)))
+    q2 = [
+        (c.condition, q)
+        for c in report.conditions
+        for q in c.questions
+        if q.key == "Q2" and q.ranks
+    ]
+    if q2:
+        made.append(("rank_Q2.png", partial(rank_plot, q2, stats.level)))
+    for name, make in made:
+        fig = make()
         try:
-            yield f"forest_{key}.png", fig
+            yield name, fig
         finally:
             plt.close(fig)
 
