@@ -754,9 +754,9 @@ def _rank_text(r: Any) -> str:
     """``tau 0.82 [0.6, 0.95] (BCa), n=72 runs in 12 rows, 60 concordant / 6 discordant pairs``."""
     e = r.evidence
     tau = "undefined" if e.effect is None else _num(e.effect)
-    method = f" ({e.method})" if e.method else " (no interval)"
+    interval = f" {_interval_text(e)} ({e.method})" if e.method else " (no interval)"
     return (
-        f"tau {tau} {_interval_text(e)}{method}, n={e.n} runs in {len(r.rows)} rows, "
+        f"tau {tau}{interval}, n={e.n} runs in {len(r.rows)} rows, "
         f"{r.concordant} concordant / {r.discordant} discordant row pairs"
     )
 
