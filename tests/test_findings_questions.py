@@ -118,8 +118,13 @@ def test_q3_compares_each_verdict_under_each_driver_family():
     assert [r.verdict for r in same.conditions[0].results] == [HOLDS] * 8  # donges alone
     # under the second family NN + BC never leaves the road: F1 fails there, holds here
     other = records(table({("1", "off_road"): [0] * 6}), "second", 5)
-    q3 = _q(build_report(donges + other, stats=STATS), "Q3")
+    report = build_report(donges + other, stats=STATS)
+    q3 = _q(report, "Q3")
     f1 = q3.agreements[0]
+    data = json.loads(format_report(report, "json"))["conditions"][0]["questions"][1]
+    off = data["agreements"][0]["clauses"][0]  # off_road[row1_nn_bc] > 0
+    assert data["verdict"] == FAILS and data["agreements"][0]["verdicts"]["second"] == FAILS
+    assert off["by_driver"]["donges"]["effect"] == 600 and off["by_driver"]["second"]["effect"] == 0
     assert q3.verdict == FAILS and f1.finding.key == "F1" and f1.verdict == FAILS
     assert {f: r.verdict for f, r in f1.results.items()} == {"donges": HOLDS, "second": FAILS}
     assert f1.why == "holds under demos.driver=donges, fails under demos.driver=second"

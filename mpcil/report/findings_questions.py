@@ -259,7 +259,7 @@ class Agreement:
             "clauses": [
                 {
                     "clause": c.clause,
-                    **{
+                    "by_driver": {
                         f: {"verdict": fc.verdict, **fc.evidence.as_dict()}
                         for f in self.families
                         for fc in [self.results[f].clauses[i]]
