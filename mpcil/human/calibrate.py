@@ -52,11 +52,12 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from mpcil.human.driver import HumanDriver, steady_state_gain
+from mpcil.human.families import DEFAULT_FAMILY, FAMILIES, Family, family, family_of
 from mpcil.human.params import (
     DEFAULT_PLANT,
     FREE_PARAMETERS,
-    DriverParams,
     FreeParameter,
+    entry_family,
     load_calibration,
     params_path,
 )
@@ -107,6 +108,7 @@ FAILED_COST = 1e4
 REST_STRAIGHT = 600.0  # m, straight after the guard's curve
 REST_WINDOW = 300.0  # m, final part of it on which the noise-free driver must be (nearly) still
 REST_ALLOWED = 1  # corrections allowed there (a tolerated residual drift may trigger one)
+REST_GAP_DEG = 1.0  # deg at the wheel: a reversal of the two-point driver's wheel on the guard
 DEFAULT_SEEDS = (0, 1, 2, 3, 4)  # driver seeds each candidate drives (10 laps each)
 
 
@@ -132,13 +134,35 @@ def rest_track() -> Any:
     )
 
 
-def late_corrections(params: DriverParams, plant: Any, gain: float) -> int:
+def late_corrections(params: Any, plant: Any, gain: float) -> int:
     """Corrections of the noise-free driver (no accumulator/motor noise, no drift, one lap) on
-    the last ``REST_WINDOW`` m of :func:`rest_track` (``plant`` must be on that road)."""
+    the last ``REST_WINDOW`` m of :func:`rest_track` (``plant`` must be on that road).
+
+    The two-point driver (:mod:`mpcil.human.two_point`) corrects at every update, so its
+    corrections are counted as the reversals of its wheel angle larger than ``REST_GAP_DEG``
+    (unfiltered) there, its updates regular and noise-free."""
+    if family_of(params).name == "two_point":
+        return late_reversals(params, plant)
     quiet = params.with_values(acc_noise=0.0, motor_noise=0.0, offset_std=0.0, wander_std=0.0)
     lap = HumanDriver(plant, quiet, gain=gain).drive(1, seed=0)[0]
     start = plant.track.length - REST_WINDOW
     return int(sum(s >= start for s in lap.meta["correction_sigma"]))
+
+
+def late_reversals(params: Any, plant: Any) -> int:
+    """Wheel reversals above ``REST_GAP_DEG`` of the noise-free two-point driver (regular
+    updates, no motor or steering noise, no drift, one lap) on the last ``REST_WINDOW`` m of
+    :func:`rest_track` (``plant`` must be on that road)."""
+    from mpcil.human.two_point import TwoPointDriver
+    from mpcil.metrics.signals import steering_reversals
+
+    quiet = params.with_values(
+        motor_noise=0.0, steer_noise=0.0, update_cv=0.0, offset_std=0.0, wander_std=0.0
+    )
+    lap = TwoPointDriver(plant, quiet).drive(1, seed=0)[0]
+    late = np.asarray(lap.sigma) >= plant.track.length - REST_WINDOW
+    wheel = np.asarray(lap.wheel_angle)[late]
+    return int(steering_reversals(wheel, lap.dt, gap_deg=REST_GAP_DEG, cutoff_hz=None))
 
 
 def loss(stats: dict[str, float], tgts: tuple[Target, ...] | None = None) -> float:
@@ -169,9 +193,7 @@ def from_unit(u: float, p: FreeParameter) -> float:
     return p.low + u * (p.high - p.low)
 
 
-def make_params(
-    u: np.ndarray, base: DriverParams, free: tuple[FreeParameter, ...] = FREE_PARAMETERS
-) -> DriverParams:
+def make_params(u: np.ndarray, base: Any, free: tuple[FreeParameter, ...] = FREE_PARAMETERS) -> Any:
     return base.with_values(**{p.name: from_unit(x, p) for x, p in zip(u, free)})
 
 
@@ -181,7 +203,7 @@ class Evaluation:
     """One candidate: its parameters, the mean statistics over the seeds (``None`` if a lap did
     not finish), the loss of those means, the wall time, and each seed's own statistics."""
 
-    params: DriverParams
+    params: Any
     stats: dict[str, float] | None
     loss: float
     seconds: float
@@ -217,7 +239,7 @@ def spread(per_seed: dict[int, dict[str, float]]) -> dict[str, dict[str, float]]
 
 
 def evaluate(
-    params: DriverParams,
+    params: Any,
     plant: Any,
     gain: float,
     n_laps: int,
@@ -227,12 +249,13 @@ def evaluate(
     """Drive ``n_laps`` laps per seed with ``params`` (common random numbers: the same seeds for
     every candidate), measure each seed's laps, and judge the mean over the seeds
     (:func:`mean_statistics`); with ``rest_plant`` (a plant on :func:`rest_track`) also the
-    guard's ``late_corrections``. Seeds run one after the other (deterministic, one core)."""
+    guard's ``late_corrections``. Seeds run one after the other (deterministic, one core).
+    ``params`` of either driver family (:mod:`mpcil.human.families`) drive that family."""
     t0 = time.perf_counter()
     per_seed: dict[int, dict[str, float]] = {}
     try:
         for seed in as_seeds(seeds):
-            laps = HumanDriver(plant, params, gain=gain).drive(n_laps, seed=seed)
+            laps = family_of(params).driver(plant, params, gain=gain).drive(n_laps, seed=seed)
             per_seed[seed] = measure(laps, plant.track)
         late = late_corrections(params, rest_plant, gain) if rest_plant is not None else 0
     except RuntimeError:
@@ -268,33 +291,29 @@ class SearchStage:
     method: str = "nelder-mead"
 
 
-STEERING = (
-    "far_time",
-    "anticipation",
-    "acc_gain",
-    "acc_noise",
-    "acc_leak",
-    "refractory",
-    "correction_gain",
-    "motor_noise",
-    "pulse_duration",
-    "lateral_pulse",
-)
-POSITION = ("offset_mean", "offset_std", "cut_gain", "wander_std")
+STEERING = FAMILIES["donges"].steering
+POSITION = FAMILIES["donges"].position
 STEERING_KEYS = ("srr", "lateral_jerk_mean", "lateral_jerk_std")
 POSITION_KEYS = ("lateral_deviation_mean", "lateral_deviation_std", "cl_likelihood")
 
-STAGES: tuple[SearchStage, ...] = (
-    SearchStage("explore", STEERING, STEERING_KEYS, 0.25, method="sobol"),
-    SearchStage("steering", STEERING, STEERING_KEYS, 0.3),
-    SearchStage("position", POSITION, POSITION_KEYS, 0.25),
-    SearchStage(
-        "joint",
-        tuple(p.name for p in FREE_PARAMETERS),
-        tuple(t.key for t in targets() if t.tolerance > 0),
-        0.2,
-    ),
-)
+
+def stages_of(fam: Family) -> tuple[SearchStage, ...]:
+    """The search stages of a driver family: explore and fit its steering parameters, fit its
+    position parameters, then all of its free parameters (shares 25/30/25/20 %)."""
+    return (
+        SearchStage("explore", fam.steering, STEERING_KEYS, 0.25, method="sobol"),
+        SearchStage("steering", fam.steering, STEERING_KEYS, 0.3),
+        SearchStage("position", fam.position, POSITION_KEYS, 0.25),
+        SearchStage(
+            "joint",
+            tuple(p.name for p in fam.free),
+            tuple(t.key for t in targets() if t.tolerance > 0),
+            0.2,
+        ),
+    )
+
+
+STAGES: tuple[SearchStage, ...] = stages_of(FAMILIES["donges"])
 
 
 def calibrate(
@@ -302,15 +321,16 @@ def calibrate(
     seeds: int | Sequence[int] = DEFAULT_SEEDS,
     budget: int = 100,
     n_laps: int = 10,
-    start: DriverParams | None = None,
+    start: Any = None,
     log: Callable[[str], None] = print,
-    free: tuple[FreeParameter, ...] = FREE_PARAMETERS,
+    free: tuple[FreeParameter, ...] | None = None,
     track: Any = None,
     history_path: str | Path | None = None,
-    stages: tuple[SearchStage, ...] = STAGES,
+    stages: tuple[SearchStage, ...] | None = None,
     explore: bool | None = None,
     plant_kwargs: dict[str, Any] | None = None,
     command: str | None = None,
+    driver: str = DEFAULT_FAMILY,
 ) -> dict[str, Any]:
     """Fit the free driver parameters within ``budget`` evaluations.
 
@@ -324,13 +344,22 @@ def calibrate(
     :func:`build_plant`); ``track`` defaults to ``Track.paper()``; ``plant_kwargs`` are the
     plant's parameters (e.g. ``{"yaw_gain_mismatch": 0.1}``); ``history_path`` (optional)
     receives one JSON line per evaluation; ``command`` is recorded as the command that made the
-    record. Returns the calibration record (what :func:`write` stores)."""
+    record. ``driver`` is the driver family (:mod:`mpcil.human.families`; its free parameters
+    and stages unless ``free``/``stages`` are given; ``start`` must be of that family).
+    Returns the calibration record (what :func:`write` stores)."""
     from scipy.optimize import minimize
     from scipy.stats import qmc
 
     from mpcil.core.track import Track
 
     t_start = time.perf_counter()
+    fam = family(driver)
+    free = fam.free if free is None else free
+    stages = stages_of(fam) if stages is None else stages
+    if start is not None and family_of(start) is not fam:
+        raise ValueError(
+            f"start parameters {type(start).__name__} are not of the {fam.name} driver family"
+        )
     custom_track = track is not None
     track = track if custom_track else Track.paper()
     seeds = as_seeds(seeds)
@@ -338,7 +367,7 @@ def calibrate(
     rest_plant = build_plant(plant_name, rest_track(), plant_kwargs)
     gain = steady_state_gain(plant)
     explore = start is None if explore is None else explore
-    current = (start or DriverParams()).validate()
+    current = (start or fam.params()).validate()
     tgts = targets()
     by_name = {p.name: p for p in free}
     history: list[Evaluation] = []
@@ -359,7 +388,7 @@ def calibrate(
             break
         base = current
         x0 = np.clip([to_unit(getattr(base, p.name), p) for p in params], 0.0, 1.0)
-        stage_best: list[tuple[float, DriverParams]] = []
+        stage_best: list[tuple[float, Any]] = []
         log(
             f"-- stage {stage.name!r}: {', '.join(names)} -> {', '.join(stage.keys)} "
             f"({stage_budget} evaluations, {stage.method})"
@@ -435,7 +464,8 @@ def calibrate(
     if command is None:
         command = (
             f"python -m mpcil.human.calibrate --plant {plant_name} "
-            f"--seeds {','.join(map(str, seeds))} --budget {budget} --n-laps {n_laps}"
+            + ("" if fam.name == DEFAULT_FAMILY else f"--driver {fam.name} ")
+            + f"--seeds {','.join(map(str, seeds))} --budget {budget} --n-laps {n_laps}"
             + "".join(
                 f" --plant-param {k}={'null' if v is None else v}"
                 for k, v in (plant_kwargs or {}).items()
@@ -443,6 +473,7 @@ def calibrate(
             + (" --from-nominal" if start is None else "")
         )
     return {
+        "family": fam.name,
         "params": ev.params.as_dict(),
         "free": [p.name for p in free],
         "bounds": {p.name: [p.low, p.high] for p in free},
@@ -479,7 +510,7 @@ def calibrate(
 
 
 def check(
-    params: DriverParams,
+    params: Any,
     plant_name: str = "pacejka",
     seeds: int | Sequence[int] = DEFAULT_SEEDS,
     n_laps: int = 10,
@@ -654,6 +685,13 @@ def main(argv: list[str] | None = None) -> int:
         help="plant to calibrate on: an option of the app's plant group, a plugin package's "
         "included (python -m mpcil.run --help lists them; default pacejka)",
     )
+    ap.add_argument(
+        "--driver",
+        default=DEFAULT_FAMILY,
+        help="driver family to calibrate (demos.driver): "
+        + ", ".join(f"{f.name} ({f.summary})" for f in FAMILIES.values())
+        + f"; default {DEFAULT_FAMILY}",
+    )
     which = ap.add_mutually_exclusive_group()
     which.add_argument(
         "--seeds",
@@ -675,9 +713,17 @@ def main(argv: list[str] | None = None) -> int:
         "--entry",
         default=None,
         help="key of the entry in the JSON file to start from and to write (default: the "
-        "plant's name, e.g. pacejka; see docs/human.md for the shipped keys)",
+        "plant's name, e.g. pacejka, and PLANT@two_point for --driver two_point; see "
+        "docs/human.md for the shipped keys)",
     )
     ap.add_argument("--budget", type=int, default=100, help="max objective evaluations")
+    ap.add_argument(
+        "--stages",
+        default=",".join(st.name for st in STAGES),
+        help="search stages to run, comma-separated, in this order: explore (only from the "
+        "nominal values), steering, position, joint; a small --budget goes further with fewer "
+        "(default: all)",
+    )
     ap.add_argument(
         "--n-laps", type=int, default=10, help="laps per seed and evaluation (paper: 10)"
     )
@@ -698,8 +744,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--from-nominal",
         action="store_true",
-        help="start at DriverParams() (with the exploration stage) even if a "
-        "calibration of this plant exists",
+        help="start at the family's nominal parameters (DriverParams(), TwoPointParams()) with "
+        "the exploration stage, even if a calibration of this plant exists",
     )
     args = ap.parse_args(argv)
     if args.budget < 2 or args.n_laps < 2:
@@ -708,17 +754,31 @@ def main(argv: list[str] | None = None) -> int:
         seeds = (args.seed,) if args.seed is not None else parse_seeds(args.seeds)
         seeds = as_seeds(seeds)
         plant_kwargs = parse_plant_params(args.plant, args.plant_param)
+        fam = family(args.driver)
+        names = [x.strip() for x in args.stages.split(",") if x.strip()]
+        known_stages = [st.name for st in stages_of(fam)]
+        if not names or any(n not in known_stages for n in names):
+            raise ValueError(
+                f"--stages {args.stages!r}: accepted: a comma-separated subset of "
+                f"{', '.join(known_stages)}"
+            )
+        stages = tuple(st for st in stages_of(fam) if st.name in names)
     except ValueError as err:
-        ap.error(str(err))
-    entry = args.entry or args.plant
-    known = load_calibration(args.output)["calibrations"]
+        ap.error(str(err).replace("demos.driver=", "--driver "))
+    entry = args.entry or fam.entry_key(args.plant)
+    known = {
+        k: v
+        for k, v in load_calibration(args.output)["calibrations"].items()
+        if entry_family(v) == fam.name
+    }
     if args.check:
         if entry not in known:
             ap.error(
-                f"--check: no entry {entry!r} in the calibration file; accepted: {sorted(known)}"
+                f"--check: no entry {entry!r} of the {fam.name} driver in the calibration file; "
+                f"accepted: {sorted(known)}"
             )
         record = check(
-            DriverParams.from_dict(known[entry]["params"]),
+            fam.params.from_dict(known[entry]["params"]),
             args.plant,
             seeds,
             args.n_laps,
@@ -732,9 +792,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nnoise-free driver comes to rest: {record['comes_to_rest']}")
         return 0
     start = None
-    origin = entry if entry in known else DEFAULT_PLANT
+    origin = entry if entry in known else fam.entry_key(DEFAULT_PLANT)
     if origin in known and not args.from_nominal:
-        start = DriverParams.from_dict(known[origin]["params"])
+        start = fam.params.from_dict(known[origin]["params"])
         print(
             f"starting from the existing {origin!r} calibration "
             f"(use --from-nominal to start at the literature nominal values)"
@@ -750,6 +810,8 @@ def main(argv: list[str] | None = None) -> int:
         history_path=args.history,
         plant_kwargs=plant_kwargs,
         command=command,
+        driver=fam.name,
+        stages=stages,
     )
     path = write(record, args.output, key=entry)
     print()

@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from mpcil.human.free import FreeParameter
+
 PARAMS_FILE = "human_params.json"
 DEFAULT_PLANT = "pacejka"
 
@@ -97,17 +99,6 @@ class DriverParams:
                 f"the predicted error), got {self.correction_gain}"
             )
         return self
-
-
-@dataclass(frozen=True)
-class FreeParameter:
-    """A calibrated parameter: bounds from the literature (or the paper) and where they come from."""
-
-    name: str
-    low: float
-    high: float
-    log: bool
-    source: str
 
 
 FREE_PARAMETERS: tuple[FreeParameter, ...] = (
@@ -251,28 +242,38 @@ def differing_plant_fields(
     return out
 
 
+def entry_family(record: Mapping[str, Any]) -> str:
+    """The driver family a calibration entry was made for (entries without one: ``donges``)."""
+    return str(record.get("family", "donges"))
+
+
 def calibration_key(
     plant: str = DEFAULT_PLANT,
     plant_config: Mapping[str, Any] | None = None,
     entry: str | None = None,
     path: str | Path | None = None,
+    family: str = "donges",
 ) -> str | None:
     """The key of the calibration entry a driver on ``plant`` uses (None: there is none).
 
-    ``entry`` names one explicitly (an unknown key is an error listing the shipped ones).
-    Otherwise, with ``plant_config`` (the plant's ``describe()``), the first entry made on this
-    plant with exactly these parameters (the plant's own key first, then the others, e.g.
+    ``entry`` names one explicitly (an unknown key, or one of another driver family, is an
+    error listing the shipped ones of ``family``). Otherwise, among the entries of ``family``
+    and with ``plant_config`` (the plant's ``describe()``), the first entry made on this plant
+    with exactly these parameters (the plant's own key first, then the others, e.g.
     ``pacejka@rate-limited``); else the plant's own key; else the default plant's."""
-    cal = load_calibration(path)["calibrations"]
+    cal = {
+        k: v for k, v in load_calibration(path)["calibrations"].items() if entry_family(v) == family
+    }
     if entry is not None:
         if entry not in cal:
             raise ValueError(
-                f"demos.calibration={entry!r}: no such human calibration; accepted: "
-                f"null (the one made on this plant) or one of {sorted(cal)}"
+                f"demos.calibration={entry!r}: no such human calibration of the {family} "
+                f"driver; accepted: null (the one made on this plant) or one of {sorted(cal)}"
             )
         return entry
+    own = plant if family == "donges" else f"{plant}@{family}"
     same_plant = sorted(
-        (k for k, v in cal.items() if v.get("plant", k) == plant), key=lambda k: (k != plant, k)
+        (k for k, v in cal.items() if v.get("plant", k) == plant), key=lambda k: (k != own, k)
     )
     if plant_config is not None:
         for k in same_plant:
@@ -286,7 +287,7 @@ def calibration_key(
     ):
         return None
     # another plant borrows the calibration of the default plant as it is configured by default
-    return calibration_key(DEFAULT_PLANT, default_plant_config(), path=path)
+    return calibration_key(DEFAULT_PLANT, default_plant_config(), path=path, family=family)
 
 
 def default_plant_config() -> dict[str, Any]:
@@ -302,25 +303,37 @@ def calibrated_params(
     path: str | Path | None = None,
     plant_config: Mapping[str, Any] | None = None,
     entry: str | None = None,
-) -> DriverParams:
+    family: str = "donges",
+) -> Any:
     """The driver parameters calibrated on ``plant`` (entry chosen by :func:`calibration_key`).
 
     Warns (one line, without failing) when the entry was made on another plant, or, given
     ``plant_config`` (the plant's ``describe()``), on plant parameters that differ (naming
     the differing fields); the literature nominal values (with a warning) if nothing was
-    calibrated."""
-    key = calibration_key(plant, plant_config, entry, path)
+    calibrated. ``family`` is the driver family (:mod:`mpcil.human.families`): ``donges``
+    returns :class:`DriverParams`, ``two_point`` ``TwoPointParams``."""
+    from mpcil.human.two_point_params import TwoPointParams
+
+    classes: dict[str, type] = {"donges": DriverParams, "two_point": TwoPointParams}
+    if family not in classes:
+        raise ValueError(f"unknown driver family {family!r}; accepted: {', '.join(classes)}")
+    cls: Any = classes[family]
+    key = calibration_key(plant, plant_config, entry, path, family)
     if key is None:
+        which = "" if family == "donges" else f" of the {family} driver"
         warnings.warn(
-            "no human calibration found; using literature nominal driver parameters", stacklevel=2
+            f"no human calibration{which} found; using literature nominal driver parameters",
+            stacklevel=2,
         )
-        return DriverParams()
+        return cls()
     record = load_calibration(path)["calibrations"][key]
     made_on = record.get("plant", key)
     if made_on != plant:
         warnings.warn(
             f"no human calibration for plant {plant!r}; using the {key!r} "
-            f"calibration (run python -m mpcil.human.calibrate --plant {plant})",
+            f"calibration (run python -m mpcil.human.calibrate --plant {plant}"
+            + ("" if family == "donges" else f" --driver {family}")
+            + ")",
             stacklevel=2,
         )
     elif plant_config is not None and "plant_config" in record:
@@ -333,7 +346,7 @@ def calibrated_params(
                 PlantMismatchWarning,
                 stacklevel=2,
             )
-    return DriverParams.from_dict(record["params"]).validate()
+    return cls.from_dict(record["params"]).validate()
 
 
 class PlantMismatchWarning(UserWarning):
