@@ -112,7 +112,11 @@ def labelled_rollout(
         if rng is None:
             raise ValueError("a beta strictly between 0 and 1 needs an rng to draw the mixture")
         expert = rng.random((b, n)) < beta
-    shadow = ShadowDriver(driver, obs0, n * every + 1)
+    shadow = (
+        driver.shadow(obs0, n * every + 1)
+        if hasattr(driver, "shadow")  # a driver family with a shadow mode of its own
+        else ShadowDriver(driver, obs0, n * every + 1)
+    )
     state = plant.initial_state(obs0)
     obs = plant.observe(state)
     states = np.empty((b, n, nx))
@@ -233,7 +237,9 @@ class DAgger:
         beta0: probability that the human drives a step in iteration 1 (0: the learner alone).
         beta_decay: ``beta_i = beta0 * beta_decay ** (i - 1)``.
         driver: overrides of the calibrated driver parameters (the ``demos.driver`` node: the
-            labeller is the driver that made the demonstrations); None values are ignored.
+            labeller is the driver that made the demonstrations); None values are ignored. A
+            driver family's name (``demos.driver=two_point``) labels with that family, with the
+            parameters its laps were driven with.
         iterations, epochs, steps, windows: the budget's ``dagger_*`` values unless given
             (iterations K; BC epochs on the aggregate per iteration; policy steps of a rollout;
             start windows per iteration, None: every CL training window).
@@ -248,7 +254,7 @@ class DAgger:
         self,
         beta0: float = 0.0,
         beta_decay: float = 0.5,
-        driver: Mapping[str, float] | None = None,
+        driver: Mapping[str, float] | str | None = None,
         iterations: int | None = None,
         epochs: int | None = None,
         steps: int | None = None,
@@ -267,6 +273,11 @@ class DAgger:
             if value is not None and (isinstance(value, bool) or int(value) != value or value < 1):
                 raise ValueError(f"dagger {key}={value!r} must be a positive integer (or null)")
         self.beta0, self.beta_decay = float(beta0), float(beta_decay)
+        if isinstance(driver, str):
+            from mpcil.human.families import family
+
+            family(driver)  # an unknown name: one line naming the accepted ones
+            driver = None
         self.driver_overrides = {
             k: float(v) for k, v in dict(driver or {}).items() if v is not None
         }
@@ -332,6 +343,14 @@ class DAgger:
                 f"the demonstrations were driven on plant {sorted(plants)}, DAgger rolls out on "
                 f"{plant.name!r}; the labeller must drive the demonstrations' car"
             )
+        families = {str(lap.meta.get("driver", "donges")) for lap in laps}
+        if families != {"donges"}:
+            from mpcil.human.families import family
+
+            if len(families) > 1 or "driver_params" not in laps[0].meta:
+                raise ValueError(f"the demonstrations come from several drivers {families}")
+            fam = family(families.pop())
+            return fam.driver(plant, fam.params.from_dict(laps[0].meta["driver_params"]))
         params = calibrated_params(plant.name).with_values(**self.driver_overrides)
         return HumanDriver(plant, params)
 

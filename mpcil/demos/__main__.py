@@ -1,6 +1,7 @@
 """Demonstrations from the command line (docs/demos.md).
 
     python -m mpcil.demos export laps.csv [--plant pacejka] [--seed 0] [--n-laps 10]
+                                          [--driver donges]
     python -m mpcil.demos check my_laps.parquet [--resample] [--no-kinematics] [--factors]
                                                [--max-mb 200] [--allow-constant beta]
 
@@ -66,6 +67,11 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--plant", default="pacejka")
     ex.add_argument("--seed", type=int, default=0)
     ex.add_argument("--n-laps", type=int, default=10)
+    ex.add_argument(
+        "--driver",
+        default="donges",
+        help="driver family (demos.driver): donges (default) or two_point (docs/human.md)",
+    )
     ck = sub.add_parser("check", help="validate a demonstrations file and print its statistics")
     ck.add_argument("path")
     ck.add_argument("--resample", action="store_true", help="resample linearly to 10 Hz")
@@ -96,8 +102,13 @@ def main(argv: list[str] | None = None) -> int:
     track = Track.paper()
     if args.cmd == "export":
         from mpcil.demos.synthetic import generate
+        from mpcil.human.families import family
 
-        demos = generate(track, args.plant, n_laps=args.n_laps, seed=args.seed)
+        try:
+            driver = family(args.driver).name
+        except ValueError as exc:
+            ap.error(str(exc).replace("demos.driver=", "--driver "))
+        demos = generate(track, args.plant, n_laps=args.n_laps, seed=args.seed, driver=driver)
         path = write_demos_file(demos, args.path)
         print(f"wrote {len(demos)} laps ({demos.n_samples} rows) to {path}")
         return 0

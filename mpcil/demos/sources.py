@@ -24,9 +24,14 @@ class SyntheticDemos:
     Args:
         n_laps: laps to drive (paper: 10).
         seed: the driver's seed (its noise and per-lap offsets), separate from the training seed.
-        driver: overrides of the driver parameters calibrated on the plant
-            (:class:`mpcil.human.DriverParams` field names; None values and missing keys keep
-            the calibrated value).
+        driver: the driver: a mapping of overrides of the default (``donges``) driver's
+            parameters calibrated on the plant (:class:`mpcil.human.DriverParams` field names;
+            None values and missing keys keep the calibrated value), or the name of a driver
+            family (:data:`mpcil.human.families.FAMILIES`: ``donges``, ``two_point``) with its
+            calibrated parameters.
+        two_point: overrides of the ``two_point`` driver's calibrated parameters
+            (:class:`mpcil.human.two_point_params.TwoPointParams` field names; None keeps the
+            calibrated value); only with ``driver="two_point"``.
         calibration: key of the human calibration entry to start from
             (``mpcil/resources/human_params.json``, e.g. ``"pacejka@rate-limited"``: the seed-0
             calibration on the rate-limited plant of the first Table 1); ``None``: the entry
@@ -41,21 +46,39 @@ class SyntheticDemos:
         self,
         n_laps: int = 10,
         seed: int = 0,
-        driver: Mapping[str, float] | None = None,
+        driver: Mapping[str, float] | str | None = None,
         calibration: str | None = None,
+        two_point: Mapping[str, float] | None = None,
     ) -> None:
         if isinstance(n_laps, bool) or not isinstance(n_laps, int) or n_laps < 1:
             raise ValueError(f"demos.n_laps={n_laps!r} must be an integer >= 1 (the paper: 10)")
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
             raise ValueError(f"demos.seed={seed!r} must be an integer in [0, 2^32)")
-        from mpcil.human.params import DriverParams
+        from mpcil.human.families import DEFAULT_FAMILY, family
 
-        self.driver = {k: v for k, v in dict(driver or {}).items() if v is not None}
-        DriverParams.from_dict({**DriverParams().as_dict(), **self.driver}).validate()
+        if isinstance(driver, str):
+            self.family = family(driver).name
+            overrides: Mapping[str, Any] | None = None
+        else:
+            self.family = DEFAULT_FAMILY
+            overrides = driver
+        given = {k: v for k, v in dict(two_point or {}).items() if v is not None}
+        family("two_point").params.from_dict(given)  # an unknown key: one line naming the keys
+        if given and self.family != "two_point":
+            raise ValueError(
+                f"demos.two_point.{sorted(given)[0]} is set but demos.driver is the "
+                f"{self.family} driver; accepted: demos.two_point.* with demos.driver=two_point"
+            )
+        if self.family == "two_point":
+            overrides = given
+        cls = family(self.family).params
+        self.driver = {k: v for k, v in dict(overrides or {}).items() if v is not None}
+        cls.from_dict({**cls().as_dict(), **self.driver}).validate()
         if calibration is not None:
             from mpcil.human.params import calibration_key
 
-            calibration_key(entry=str(calibration))  # unknown key: one line listing the known
+            # unknown key (or one of another family): one line listing the known
+            calibration_key(entry=str(calibration), family=self.family)
         self.n_laps, self.seed = n_laps, seed
         self.calibration = None if calibration is None else str(calibration)
 
@@ -71,7 +94,11 @@ class SyntheticDemos:
             (:mod:`mpcil.metrics.ceiling`).
         """
         laps = self.n_laps if n_laps is None else n_laps
-        return SyntheticDemos(laps, int(seed), self.driver or None, self.calibration)
+        if self.family == "donges":
+            return SyntheticDemos(laps, int(seed), self.driver or None, self.calibration)
+        return SyntheticDemos(
+            laps, int(seed), self.family, self.calibration, two_point=self.driver or None
+        )
 
     def load(self, track: Track, plant: Any, progress: bool = True) -> Demonstrations:
         """Drive ``plant`` on ``track`` (or read the laps from the on-disk cache)."""
@@ -85,6 +112,7 @@ class SyntheticDemos:
             params=self.driver or None,
             progress=progress,
             calibration=self.calibration,
+            driver=self.family,
         )
 
     def fingerprint(self) -> dict[str, Any]:

@@ -24,6 +24,27 @@ resources, display), hence left out of the resume hash."""
 
 HASH_DEFAULTS: dict[tuple[str, ...], Any] = {
     ("demos", "allow_constant"): [],
+    ("demos", "two_point"): {
+        k: None
+        for k in (
+            "k_far",
+            "k_near",
+            "k_int",
+            "far_time",
+            "near_distance",
+            "update_interval",
+            "update_cv",
+            "motor_noise",
+            "steer_noise",
+            "delay",
+            "tau_nm",
+            "offset_mean",
+            "offset_std",
+            "wander_std",
+            "wander_tau",
+            "edge_margin",
+        )
+    },
     ("track",): {
         "_target_": "mpcil.core.track.Track.paper",
         "seed": 0,
@@ -39,7 +60,8 @@ HASH_DEFAULTS: dict[tuple[str, ...], Any] = {
 """Keys added after runs were recorded, by their path in the config (``(group, key)``, or
 ``(key,)`` for a top-level key), left out of the resume hash while they hold their default
 (which computes what the runs before them did, or what ``mpcil.recompute`` adds to them), so those finished runs are still reused; any
-other value enters the hash. ``track``: the paper's road (docs/track.md)."""
+other value enters the hash. ``track``: the paper's road (docs/track.md). ``demos.two_point``:
+the second driver family's parameters, all calibrated (null) unless set (docs/human.md)."""
 
 
 def _canonical(obj: Any) -> Any:
