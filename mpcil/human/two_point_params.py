@@ -25,20 +25,20 @@ class TwoPointParams:
     # -- two-point steering (Salvucci & Gray 2004)
     k_far: float = 0.12  # rad/rad: steering per change of the far point's visual angle
     k_near: float = 0.72  # rad/rad: steering per change of the near point's visual angle
-    k_int: float = 0.016  # 1/s: steering rate per rad of the near point's visual angle
+    k_int: float = 0.042  # 1/s: steering rate per rad of the near point's visual angle
     far_time: float = 2.2  # s, time headway of the far point (at the preferred position)
-    near_distance: float = 20.0  # m, distance of the near point ahead
+    near_distance: float = 23.0  # m, distance of the near point ahead
     # -- intermittent control updates (held between them)
     update_interval: float = 0.1  # s, mean time between control updates
     update_cv: float = 0.5  # coefficient of variation of the interval (gamma distributed)
     # -- motor noise
     motor_noise: float = 0.3  # relative std of an update's steering change (signal-dependent)
-    steer_noise: float = 0.0013  # rad, std of the error of the held steering (per update)
+    steer_noise: float = 0.0015  # rad, std of the error of the held steering (per update)
     # -- timing
     delay: float = 0.1  # s, perception-action delay
     tau_nm: float = 0.1  # s, first-order neuromuscular lag
     # -- preferred lateral position (the near and far points lie on it)
-    offset_mean: float = -0.62  # m, preferred offset (negative = right of the centreline)
+    offset_mean: float = -0.64  # m, preferred offset (negative = right of the centreline)
     offset_std: float = 0.15  # m, spread of the per-lap preferred offset
     wander_std: float = 0.12  # m, stationary std of the slow drift of the preferred position
     wander_tau: float = 8.0  # s, time constant of that drift (Ornstein-Uhlenbeck)
