@@ -75,7 +75,7 @@ def test_calibrated_driver_stays_on_the_paper_road_and_reproduces_its_calibratio
     driver is held to; the noise-free driver comes to rest on the guard's road."""
     key = calibration_key("pacejka", default_plant_config(), family="two_point")
     rec = load_calibration()["calibrations"][key]
-    assert rec["family"] == "two_point" and rec["seeds"] == [0, 1, 2]
+    assert rec["family"] == "two_point" and rec["seeds"] == [0, 1, 2, 3, 4]
     stats = metrics.compute(MetricContext(paper_laps.laps, paper_laps), cal.METRIC_NAMES)
     assert stats["off_road"] == 0.0
     for lap in paper_laps.laps:
@@ -94,7 +94,7 @@ def test_its_demonstrations_pass_the_file_checks(paper_laps, tmp_path):
     """Same channels and file format as the donges driver's: written and read back by
     ``python -m mpcil.demos check``'s reader (schema, ranges, kinematic consistency)."""
     path = tmp_path / "two_point.csv"
-    write_demos_file(paper_laps.laps[:3], path)
+    write_demos_file(Demonstrations(paper_laps.laps[:3], Track.paper(), source="two_point"), path)
     back = read_demos_file(path, Track.paper())
     assert len(back.laps) == 3
     for lap, ref in zip(back.laps, paper_laps.laps):
