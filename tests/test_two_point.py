@@ -185,7 +185,9 @@ def test_the_new_keys_are_hash_neutral_at_their_defaults() -> None:
 
     def resolved(*overrides: str) -> dict:
         with initialize_config_dir(str(CONF), version_base="1.3"):
-            return OmegaConf.to_container(compose("config", overrides=list(overrides)), resolve=True)
+            return OmegaConf.to_container(
+                compose("config", overrides=list(overrides)), resolve=True
+            )
 
     now = resolved()
     before = copy.deepcopy(now)
