@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             driver = family(args.driver).name
         except ValueError as exc:
-            ap.error(str(exc).replace("demos.driver=", "--driver "))
+            ap.error(str(exc).replace("demos.driver=", "--driver ").split(" (or a mapping")[0])
         demos = generate(track, args.plant, n_laps=args.n_laps, seed=args.seed, driver=driver)
         path = write_demos_file(demos, args.path)
         print(f"wrote {len(demos)} laps ({demos.n_samples} rows) to {path}")

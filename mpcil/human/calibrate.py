@@ -764,7 +764,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         stages = tuple(st for st in stages_of(fam) if st.name in names)
     except ValueError as err:
-        ap.error(str(err).replace("demos.driver=", "--driver "))
+        ap.error(str(err).replace("demos.driver=", "--driver ").split(" (or a mapping")[0])
     entry = args.entry or fam.entry_key(args.plant)
     known = {
         k: v
