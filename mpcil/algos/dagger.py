@@ -347,9 +347,14 @@ class DAgger:
         if families != {"donges"}:
             from mpcil.human.families import family
 
-            if len(families) > 1 or "driver_params" not in laps[0].meta:
-                raise ValueError(f"the demonstrations come from several drivers {families}")
+            if len(families) > 1:
+                raise ValueError(f"the demonstrations come from several drivers {sorted(families)}")
             fam = family(families.pop())
+            if "driver_params" not in laps[0].meta:
+                raise ValueError(
+                    f"the {fam.name} laps do not carry their driver's parameters "
+                    "(meta['driver_params']); accepted: laps of mpcil.demos.synthetic.generate"
+                )
             return fam.driver(plant, fam.params.from_dict(laps[0].meta["driver_params"]))
         params = calibrated_params(plant.name).with_values(**self.driver_overrides)
         return HumanDriver(plant, params)
