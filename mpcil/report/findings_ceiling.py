@@ -10,9 +10,9 @@ differences over runs matched by demonstration seed (the ceiling depends on the 
 
 reads "the row's closed loop is further from the human, in W1, than a held-out lap of its own
 driver". Its verdict says which of three a row is: **worse** than the ceiling (holds: told
-apart from the human), **better** than it (fails: it scores better than a lap of a human,
-which for CL is the sign of a car that drives the average), or **within** the noise
-(undetermined). The statistics are the findings' own
+apart from the human), **better** than it (fails: it scores better than a lap of a human
+does, which for one deterministic lap, with CL and with W1 alike, is the mark of a car that
+drives the average), or **within** the noise (undetermined). The statistics are the findings' own
 (:func:`mpcil.report.findings_rules.evaluate_clause`); nothing here is a verdict on a claim of
 the paper. docs/findings.md, "The noise ceiling".
 """
@@ -180,7 +180,7 @@ def _table(results: Sequence[CeilingResult]) -> tuple[list[str], list[list[str]]
 INTRO = (
     "noise ceiling: each row's score minus the Human row's ceiling of the same driver seed "
     "(effect [interval] (n)); worse: told apart from a human lap, better: scores better than "
-    "one (for CL, a car driving the average), within: inside the noise"
+    "a human lap does (more average, not more human), within: inside the noise"
 )
 
 
