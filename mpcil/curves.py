@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
         The argument parser.
     """
     p = argparse.ArgumentParser(
-        prog="python -m mpcil.tracking.curves",
+        prog="python -m mpcil.curves",
         description="Learning curves (train and validation loss, theta per epoch) of stored runs.",
     )
     p.add_argument("--experiment", default="mpcil", help="MLflow experiment (default: mpcil)")

@@ -435,6 +435,23 @@ def main() -> None:
             signal.signal(number, signal.SIG_DFL if started else handler)
 
 
+def _trust_the_preflight() -> None:
+    """Skip the basic sweeper's second composition of every job.
+
+    Hydra's basic sweeper composes each job of a batch once more before launching it
+    (``Sweeper.validate_batch_is_legal``) only to see that it composes; the preflight has just
+    composed and validated every one of those jobs, from the same overrides and search path
+    (``mpcil.config.preflight.job_overrides`` expands the sweep as the basic sweeper does). The
+    repeat was a quarter of a no-op rerun's time (docs/benchmarks.md, "Fixed cost per job"). Other
+    sweepers (Optuna: trials the preflight cannot know) keep their validation."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+
+    def validated_by_the_preflight(self: BasicSweeper, batch: object) -> None:
+        del self, batch
+
+    BasicSweeper.validate_batch_is_legal = validated_by_the_preflight  # type: ignore[method-assign]
+
+
 def _main() -> None:
     if _info_flag(sys.argv[1:]):
         _info("metrics")
@@ -450,7 +467,7 @@ def _main() -> None:
     except ConfigError as exc:
         _fail(str(exc))
     try:
-        check_command_line(argv, os.getcwd())
+        validated = check_command_line(argv, os.getcwd())
     except ConfigError as exc:
         if not showing:
             _fail(str(exc))
@@ -462,6 +479,8 @@ def _main() -> None:
             check_launcher(argv, os.getcwd())  # the cluster and the store answer
         except ConfigError as exc:
             _fail(str(exc))
+        if validated:
+            _trust_the_preflight()
     app()
     if invalid is not None:
         _fail(f"{invalid} (the config printed above does not run: a launch stops here)")

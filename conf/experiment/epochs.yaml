@@ -9,7 +9,7 @@
 # (load 12-15): the 24 jobs of rows 3 and 4 in 29 min; a row 8 job at 100 SC epochs ~25 min.
 #
 #   python -m mpcil.run -m experiment=epochs progress=false
-#   python -m mpcil.tracking.curves --row row3_nnmpc_sl --label budget.ol_batching budget.ol_epochs seed \
+#   python -m mpcil.curves --row row3_nnmpc_sl --label budget.ol_batching budget.ol_epochs seed \
 #       --metrics cl_likelihood diag/sl_gain_d                 # its numbers (docs/algorithms.md)
 #
 # `[row, epochs/ol50]` composes the row preset, then the epoch preset of conf/experiment/epochs/;

@@ -281,7 +281,14 @@ def compose_job(overrides: Sequence[str]) -> DictConfig:
     """
     from hydra.core.global_hydra import GlobalHydra
 
-    return _compose_job(tuple(overrides), GlobalHydra.instance().is_initialized())
+    in_app = GlobalHydra.instance().is_initialized()
+    split = _split_values(overrides)
+    if split is not None:
+        try:
+            return _compose_with_values(split[0], split[1], tuple(overrides), in_app)
+        except Exception:  # noqa: BLE001 - composed in full below, which explains any error
+            pass
+    return _compose_job(tuple(overrides), in_app)
 
 
 @functools.lru_cache(maxsize=JOB_CACHE)
@@ -290,6 +297,88 @@ def _compose_job(overrides: tuple[str, ...], in_app: bool) -> DictConfig:
     cfg = compose_or_explain(overrides)
     OmegaConf.set_readonly(cfg, True)  # shared by every caller: nobody may change it
     return cfg
+
+
+@functools.lru_cache(maxsize=1)
+def _top_level_scalars() -> frozenset[str]:
+    """The keys that ``conf/config.yaml`` itself sets to a scalar (``seed``, ``progress``, ...):
+    an override of one of them sets a value, it never selects a config group."""
+    import yaml
+
+    primary = yaml.safe_load((CONFIG_DIR / "config.yaml").read_text()) or {}
+    return frozenset(
+        str(k) for k, v in primary.items() if k != "defaults" and not isinstance(v, dict | list)
+    )
+
+
+def _split_values(overrides: Sequence[str]) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
+    """``overrides`` as (the ones that shape the composition, plain value changes), or None
+    when there is no value change to split off.
+
+    A value change is ``key=value`` without a prefix (``+``, ``++``, ``~``) or a package (``@``)
+    whose key is dotted (``demos.seed``, ``hydra.launcher.partition``) or a scalar of the
+    primary config (``seed``). Hydra applies such overrides after it has composed the defaults
+    list (config groups), in their command-line order, so composing the rest once and applying
+    them after gives the same config: the jobs of a sweep that differ only in seeds share one
+    composition.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.core.override_parser.types import OverrideType
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except Exception:  # noqa: BLE001 - composed in full, which reports the syntax error
+        return None
+    scalars = _top_level_scalars()
+    base, values = [], []
+    for text, o in zip(overrides, parsed):
+        key = o.key_or_group
+        plain = o.type == OverrideType.CHANGE and o.package is None and not o.is_sweep_override()
+        if plain and "/" not in key and ("." in key or key in scalars):
+            values.append(text)
+        else:
+            base.append(text)
+    return (tuple(base), tuple(values)) if values else None
+
+
+@functools.lru_cache(maxsize=JOB_CACHE)
+def _compose_with_values(
+    base: tuple[str, ...], values: tuple[str, ...], overrides: tuple[str, ...], in_app: bool
+) -> DictConfig:
+    """:func:`_compose_job` of ``base``, then the value changes applied as Hydra applies
+    them (``OmegaConf.update`` with ``merge=True``); an unknown key raises, and the caller
+    composes in full, which names it."""
+    import copy
+
+    from hydra._internal.config_loader_impl import get_overrides_dirname
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import open_dict
+
+    cfg = copy.deepcopy(_compose_job(base, in_app))
+    OmegaConf.set_readonly(cfg, False)
+    parser = OverridesParser.create()
+    for o in parser.parse_overrides(list(values)):
+        if OmegaConf.select(cfg, o.key_or_group, default=_ABSENT) is _ABSENT:
+            raise KeyError(o.key_or_group)  # Hydra: "Could not override"
+        OmegaConf.update(cfg, o.key_or_group, o.value(), merge=True)
+    if "hydra" in cfg:  # what Hydra records of the command line, in its order
+        parsed = parser.parse_overrides(list(overrides))
+        app = [o for o in parsed if not o.is_hydra_override()]
+        dirname = cfg.hydra.job.config.override_dirname
+        with open_dict(cfg):
+            cfg.hydra.overrides.task = [o.input_line for o in app]
+            cfg.hydra.overrides.hydra = [o.input_line for o in parsed if o.is_hydra_override()]
+            cfg.hydra.job.override_dirname = get_overrides_dirname(
+                overrides=app,
+                exclude_keys=list(dirname.exclude_keys),
+                item_sep=dirname.item_sep,
+                kv_sep=dirname.kv_sep,
+            )
+    OmegaConf.set_readonly(cfg, True)
+    return cfg
+
+
+_ABSENT = object()
 
 
 def _expand(override: Any) -> list[str] | None:
