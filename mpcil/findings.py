@@ -113,7 +113,15 @@ PLOT_DIR = "findings"
 
 
 def seed_key(rec: table.RunRecord) -> SeedKey:
-    """(training seed, demonstration seed) of a run (``file`` demonstrations: ``file``)."""
+    """(training seed, demonstration seed) of a run (``file`` demonstrations: ``file``).
+
+    Args:
+        rec: a tracked row run; its ``seed`` and ``demos_seed`` params are read (``"0"`` when
+            absent).
+
+    Returns:
+        The two seeds as strings, the key under which runs of one row are paired.
+    """
     return (str(rec.params.get("seed", "0")), str(rec.params.get("demos_seed", "0")))
 
 
@@ -124,7 +132,14 @@ DEFAULT_DRIVER = "donges"
 
 
 def driver_of(rec: table.RunRecord) -> str:
-    """The driver family of a run (:data:`DRIVER_PARAM`, default :data:`DEFAULT_DRIVER`)."""
+    """The driver family of a run (:data:`DRIVER_PARAM`, default :data:`DEFAULT_DRIVER`).
+
+    Args:
+        rec: a tracked row run.
+
+    Returns:
+        The family name, e.g. ``donges`` or ``two_point``.
+    """
     return str(rec.params.get(DRIVER_PARAM, DEFAULT_DRIVER))
 
 
@@ -134,6 +149,10 @@ def _seed_free(records: Sequence[table.RunRecord]) -> frozenset[str]:
 
 def stats_defaults() -> StatsConfig:
     """The ``findings`` node of the packaged conf/config.yaml (the app's defaults).
+
+    Returns:
+        The statistics settings (interval method, resamples, level, rng seed, score) that
+        :func:`build_report` uses when none are given.
 
     Raises:
         ValueError: a bad value or an unknown key in that node.
@@ -147,7 +166,16 @@ def stats_defaults() -> StatsConfig:
 
 
 def observations(records: Sequence[table.RunRecord]) -> Observations:
-    """The newest run per row and seed key, as metric values (older ones noted)."""
+    """The newest run per row and seed key, as metric values (older ones noted).
+
+    Args:
+        records: FINISHED row runs, in any order; for a repeated (row, seed key) the run with
+            the latest start (then end) time wins.
+
+    Returns:
+        The metric values per row and seed key, with the human row treated as seed-free and
+        the count of superseded runs in its ``notes``.
+    """
     values: dict[str, dict[SeedKey, dict[str, float]]] = {}
     ids: dict[str, dict[SeedKey, str]] = {}
     superseded = 0
@@ -188,6 +216,12 @@ class ConditionReport:
     """Q2, Q3 and Q4 on this condition's runs (:mod:`mpcil.report.findings_questions`)."""
 
     def as_dict(self) -> dict[str, Any]:
+        """The condition's report as JSON-ready values (the ``conditions`` of findings.json).
+
+        Returns:
+            Its design, notes, variance split, findings, second-column score findings, noise
+            ceiling and Q2-Q4 answers, keyed as in findings.json.
+        """
         return {
             "condition": self.condition,
             "group": self.group,
@@ -217,6 +251,11 @@ class Report:
     messages: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
+        """The whole report as JSON-ready values (what ``--format json`` writes).
+
+        Returns:
+            The statistics settings, one entry per condition and the messages printed on reading.
+        """
         return {
             "stats": self.stats.as_dict(),
             "conditions": [c.as_dict() for c in self.conditions],
@@ -481,8 +520,16 @@ def factor_changes(row: str, condition: str) -> bool:
     """Does the factor preset ``sens/<condition>`` change the config of the row preset ``row``?
 
     Both are composed (``[row,sens/<condition>]`` against ``row``) and compared, ``condition``
-    aside. A row it does not change may be read from the baseline; one it changes may not. False
-    when either preset does not exist (a user's own condition: its rows are read as before).
+    aside. A row it does not change may be read from the baseline; one it changes may not.
+
+    Args:
+        row: a row preset name under conf/experiment (a Table 1 row).
+        condition: a factor preset name under conf/experiment/sens.
+
+    Returns:
+        True when the composed configs differ (the result is cached per pair); False when they
+        are equal or when either preset does not exist (a user's own condition: its rows are
+        read as before).
     """
     key = (row, condition)
     if key not in _FACTOR_CHANGES:
@@ -536,7 +583,12 @@ def build_report(
         by_condition: one report per condition (else the baseline's, or the only one).
         stats: interval method, resamples, level, seed and score (default
             :func:`stats_defaults`).
+        findings: the findings to evaluate (default: the paper's, :data:`FINDINGS`).
         condition: report this condition only (its missing rows still read from the baseline).
+
+    Returns:
+        One :class:`ConditionReport` per condition read (or one in all), with the statistics
+        used and the messages to print.
     """
     stats = stats or stats_defaults()
     attempted = attempted or {}
@@ -619,7 +671,15 @@ def _p(p: float | None) -> str:
 
 
 def evidence_text(c: ClauseResult) -> str:
-    """``effect -0.6 [-0.7, -0.5] (BCa), n=10, sign 10/10 p=0.00098`` (what a clause rests on)."""
+    """``effect -0.6 [-0.7, -0.5] (BCa), n=10, sign 10/10 p=0.00098`` (what a clause rests on).
+
+    Args:
+        c: an evaluated clause with its evidence over runs.
+
+    Returns:
+        The mean paired effect, its bootstrap interval and method, the number of runs and the
+        one-sided sign test; only ``n=<runs>`` when there is no effect to show.
+    """
     e = c.evidence
     if e.effect is None:
         return f"n={e.n}"
@@ -946,7 +1006,15 @@ def _cell(r: FindingResult, second: FindingResult | None, score: str) -> str:
 
 def matrix(report: Report, fmt: str = "markdown") -> str:
     """Finding x condition -> verdict, each clause's ``runs true / runs`` in brackets, and the
-    second column's verdict for the findings that read CL; then Q2-Q4's verdicts."""
+    second column's verdict for the findings that read CL; then Q2-Q4's verdicts.
+
+    Args:
+        report: a report with one or more conditions (their findings in the same order).
+        fmt: ``markdown`` for a Markdown table; anything else gives an aligned text table.
+
+    Returns:
+        The table, ending in a newline.
+    """
     names = [c.condition for c in report.conditions]
     score = report.stats.score
     rows = []
@@ -981,7 +1049,18 @@ def _header(report: Report) -> str:
 
 def format_report(report: Report, fmt: str = "text") -> str:
     """The report as ``text``, ``markdown``, ``json`` or ``html`` (the Markdown report as a
-    self-contained page, which MLflow's artifact view shows whole)."""
+    self-contained page, which MLflow's artifact view shows whole).
+
+    Args:
+        report: the report to render.
+        fmt: one of :data:`FORMATS`.
+
+    Returns:
+        The rendered report, ending in a newline.
+
+    Raises:
+        ValueError: ``fmt`` is not one of :data:`FORMATS`.
+    """
     if fmt == "json":
         return json.dumps(report.as_dict(), indent=1) + "\n"
     if fmt == "html":
@@ -1018,7 +1097,19 @@ def _row_runs(tracker: Tracker, finished: bool) -> list[Any]:
 
 def find_sweep(tracker: Tracker, which: str) -> Any:
     """The parent run ``which``: a run id, ``latest``, or an experiment preset name (the
-    newest sweep whose overrides contain ``experiment=<name>``)."""
+    newest sweep whose overrides contain ``experiment=<name>``).
+
+    Args:
+        tracker: the open MLflow store of the experiment.
+        which: ``latest``, a parent run id or an experiment preset name.
+
+    Returns:
+        The MLflow run of that sweep's parent.
+
+    Raises:
+        ValueError: the experiment has no sweep parent runs, or none matches ``which`` (the
+            line lists up to ten that exist).
+    """
     sweeps = tracker.search(f"tags.`{TAG_KIND}` = '{KIND_SWEEP}'")
     if not sweeps:
         raise ValueError("no sweep parent runs in this experiment; run python -m mpcil.run -m ...")
@@ -1143,6 +1234,11 @@ def log_to_parent(
 
 # --------------------------------------------------------------------------- app
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m mpcil.findings`` (format, store, sweep, filters, stats).
+
+    Returns:
+        The parser; its statistics options override the ``findings`` config node.
+    """
     p = argparse.ArgumentParser(prog="python -m mpcil.findings", description=__doc__.split("\n")[0])
     p.add_argument("--format", choices=FORMATS, default="text")
     p.add_argument("--experiment", default="mpcil", help="MLflow experiment (default: mpcil)")
@@ -1229,6 +1325,15 @@ def _stats_of(args: argparse.Namespace) -> StatsConfig:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Read the runs, evaluate the findings, print the report and log it to the sweep's parent.
+
+    Args:
+        argv: command-line arguments (default: ``sys.argv[1:]``).
+
+    Returns:
+        0 on success; 2 after printing one ``error:`` line for a bad option or an unreadable
+        store.
+    """
     args = build_parser().parse_args(argv)
     quiet_run_urls()
     try:

@@ -33,7 +33,30 @@ def load_demos(
 ) -> Demonstrations:
     """The demonstrations of group ``demos``: ``"synthetic"`` (generated once, then cached) or
     ``"file"`` (``path`` to a CSV/Parquet file, docs/demos.md). ``track`` defaults to
-    ``Track.paper()``."""
+    ``Track.paper()``.
+
+    Args:
+        kind: ``synthetic`` or ``file`` (:data:`KINDS`).
+        track: the road the laps are (or were) driven on.
+        path: the demonstrations file (``file`` only).
+        plant: the simulator the synthetic driver steers (``synthetic`` only, as are the
+            arguments below).
+        n_laps: laps to drive.
+        seed: seed of the driver's random draws.
+        params: the driver's parameters, or None for those calibrated on ``plant``.
+        plant_kwargs: the plant's parameters (e.g. its speed ``v_x`` in m/s).
+        progress: show a progress bar while the laps are driven.
+        cache: read and write the on-disk cache (:mod:`mpcil.demos.cache`).
+        calibration: a calibration entry key, or None for the one made on this plant.
+
+    Returns:
+        The laps with their digest and provenance.
+
+    Raises:
+        ValueError: an unknown ``kind``, or a ``path`` given to ``synthetic`` or missing for
+            ``file``.
+        DemosFileError: the file cannot be used (:func:`mpcil.demos.file.read_demos_file`).
+    """
     track = track if track is not None else Track.paper()
     if kind == "synthetic":
         if path is not None:

@@ -16,6 +16,12 @@ def laps_digest(laps: list[Trajectory]) -> str:
     """sha256 over the lap arrays (every signal, the action, dt), in lap order.
 
     Equal digests mean bit-identical data; the digest is logged with every run.
+
+    Args:
+        laps: the laps, in order (their order changes the digest).
+
+    Returns:
+        The hex digest (64 characters).
     """
     h = hashlib.sha256()
     h.update(f"{len(laps)} laps;".encode())
@@ -63,14 +69,25 @@ class Demonstrations:
 
     @property
     def n_samples(self) -> int:
+        """Total samples over the laps (each lap's length summed; logged by :meth:`describe`)."""
         return sum(len(lap) for lap in self.laps)
 
     def verify(self) -> bool:
-        """True if ``digest`` matches the data."""
+        """True if ``digest`` matches the data.
+
+        Returns:
+            Whether :func:`laps_digest` of the laps equals the stored ``digest`` (False: the
+            arrays were changed since it was taken).
+        """
         return laps_digest(self.laps) == self.digest
 
     def describe(self) -> dict[str, Any]:
-        """A JSON-able summary (logged with every run)."""
+        """A JSON-able summary (logged with every run).
+
+        Returns:
+            The source, digest, lap and sample counts, sampling step (s), each lap's duration
+            (s) and the provenance.
+        """
         return {
             "source": self.source,
             "digest": self.digest,

@@ -26,7 +26,15 @@ FORMAT_VERSION = 1
 
 
 def cache_dir(root: str | Path | None = None) -> Path:
-    """Directory of the demonstrations cache (``root`` overrides the environment)."""
+    """Directory of the demonstrations cache (``root`` overrides the environment).
+
+    Args:
+        root: the directory to use, or None for ``$MPCIL_CACHE/demos`` (default
+            ``~/.cache/mpcil/demos``).
+
+    Returns:
+        The directory (not created here).
+    """
     if root is not None:
         return Path(root)
     env = os.environ.get(CACHE_ENV)
@@ -35,7 +43,18 @@ def cache_dir(root: str | Path | None = None) -> Path:
 
 
 def cache_key(config: dict[str, Any]) -> str:
-    """sha256 of the canonical JSON of ``config`` (sorted keys, floats by ``repr``)."""
+    """sha256 of the canonical JSON of ``config`` (sorted keys, floats by ``repr``).
+
+    Args:
+        config: everything the generated laps depend on (plant, driver parameters, seed, ...);
+            NumPy arrays and scalars are allowed.
+
+    Returns:
+        The hex digest that names the cache file.
+
+    Raises:
+        TypeError: a value cannot be put in JSON.
+    """
     text = json.dumps(config, sort_keys=True, default=_json_default, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -49,7 +68,13 @@ def _json_default(obj: Any) -> Any:
 
 
 def save(demos: Demonstrations, path: Path, config: dict[str, Any]) -> None:
-    """Write ``demos`` to ``path`` (npz) atomically."""
+    """Write ``demos`` to ``path`` (npz) atomically.
+
+    Args:
+        demos: the laps to store, with their digest and provenance.
+        path: the cache file (its directory is created).
+        config: the generating config, stored in the header.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     # Any: np.savez's stub types **kwds like its keyword allow_pickle (bool)
     arrays: dict[str, Any] = {
@@ -88,7 +113,16 @@ def save(demos: Demonstrations, path: Path, config: dict[str, Any]) -> None:
 
 
 def load(path: Path, track: Track) -> Demonstrations | None:
-    """Read a cached file; ``None`` if it is absent, unreadable or fails its digest check."""
+    """Read a cached file; ``None`` if it is absent, unreadable or fails its digest check.
+
+    Args:
+        path: the cache file written by :func:`save`.
+        track: the road the laps were driven on (not stored in the file).
+
+    Returns:
+        The demonstrations, or None (a miss: absent, another format version, unreadable or
+        a failed digest check, the last two with a warning).
+    """
     if not path.exists():
         return None
     try:

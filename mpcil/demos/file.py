@@ -235,6 +235,15 @@ def read_bytes(path: str | Path, max_mb: float = MAX_MB, limit_option: str = "ma
     ``data=``), so a file replaced while a run starts cannot give a run whose fingerprint is
     one file's and whose laps are another's.
 
+    Args:
+        path: the ``.csv``, ``.parquet`` or ``.pq`` file.
+        max_mb: largest file accepted, in MB (10^6 bytes), checked on the stat and again on the
+            bytes read.
+        limit_option: what raises ``max_mb``, named in the message.
+
+    Returns:
+        The file's bytes.
+
     Raises:
         DemosFileError: the file is missing, not a regular file, over ``max_mb`` or unreadable.
     """

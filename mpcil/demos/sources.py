@@ -101,7 +101,16 @@ class SyntheticDemos:
         )
 
     def load(self, track: Track, plant: Any, progress: bool = True) -> Demonstrations:
-        """Drive ``plant`` on ``track`` (or read the laps from the on-disk cache)."""
+        """Drive ``plant`` on ``track`` (or read the laps from the on-disk cache).
+
+        Args:
+            track: the road the synthetic human drives.
+            plant: the plant name or object it steers.
+            progress: show a progress bar while the laps are driven.
+
+        Returns:
+            ``n_laps`` laps of this source's driver family, seed and calibration.
+        """
         from mpcil.demos.synthetic import generate
 
         return generate(
@@ -116,7 +125,11 @@ class SyntheticDemos:
         )
 
     def fingerprint(self) -> dict[str, Any]:
-        """What the resume key needs beyond the config (nothing: the config says it all)."""
+        """What the resume key needs beyond the config (nothing: the config says it all).
+
+        Returns:
+            An empty mapping: the laps follow from the config's seed, driver and calibration.
+        """
         return {}
 
 
@@ -165,7 +178,19 @@ class FileDemos:
         return self._data
 
     def load(self, track: Track, plant: Any = None, progress: bool = True) -> Demonstrations:
-        """Parse the laps from the bytes :meth:`fingerprint` hashed (read now if not yet)."""
+        """Parse the laps from the bytes :meth:`fingerprint` hashed (read now if not yet).
+
+        Args:
+            track: the road the laps were driven on (their ``sigma`` must lie on it).
+            plant: unused (recorded laps need no simulator); kept for the source interface.
+            progress: unused, as ``plant``.
+
+        Returns:
+            The file's laps, checked as docs/demos.md describes.
+
+        Raises:
+            DemosFileError: the file cannot be used (one line: where, what, what is accepted).
+        """
         from mpcil.demos.file import read_demos_file
 
         return read_demos_file(
@@ -179,5 +204,12 @@ class FileDemos:
 
     def fingerprint(self) -> dict[str, Any]:
         """The sha256 of the bytes :meth:`load` parses: an edited file is a new config (a new
-        resume key), and the key always belongs to the laps that train."""
+        resume key), and the key always belongs to the laps that train.
+
+        Returns:
+            ``{"demos_file_sha256": <hex digest>}``.
+
+        Raises:
+            DemosFileError: the file is larger than ``max_mb`` or cannot be read.
+        """
         return {"demos_file_sha256": hashlib.sha256(self._bytes()).hexdigest()}

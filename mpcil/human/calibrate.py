@@ -88,7 +88,16 @@ def _paper_human_row() -> dict[str, float]:
 
 
 def targets() -> tuple[Target, ...]:
-    """The calibration targets: the paper's human row with mpcil's tolerances."""
+    """The calibration targets: the paper's human row with mpcil's tolerances.
+
+    Returns:
+        One :class:`Target` per statistic of Table 1's human row (d mean and std in m, SRR in
+        1/min, jerk mean and std in m/s^3, CL likelihood in 1/m, off-road steps with weight 0:
+        its cost is :data:`OFF_ROAD_COST`).
+
+    Raises:
+        RuntimeError: the packaged paper_table1.csv has no ``human`` row.
+    """
     h = _paper_human_row()
     return (
         Target("lateral_deviation_mean", "d mean (m)", h["d_mean"], 0.05),
@@ -113,7 +122,16 @@ DEFAULT_SEEDS = (0, 1, 2, 3, 4)  # driver seeds each candidate drives (10 laps e
 
 
 def measure(laps: list, track: Any) -> dict[str, float]:
-    """The human statistics of ``laps`` with mpcil's registered metrics (laps judge themselves)."""
+    """The human statistics of ``laps`` with mpcil's registered metrics (laps judge themselves).
+
+    Args:
+        laps: the driver's laps (:class:`~mpcil.core.trajectory.Trajectory`).
+        track: the road they were driven on.
+
+    Returns:
+        The values of :data:`METRIC_NAMES` by statistic key (e.g. ``srr``,
+        ``lateral_jerk_mean``), as the Table 1 rows are measured.
+    """
     from mpcil import metrics
     from mpcil.demos.base import Demonstrations
     from mpcil.metrics.context import MetricContext
@@ -124,7 +142,12 @@ def measure(laps: list, track: Any) -> dict[str, float]:
 
 def rest_track() -> Any:
     """The guard's road: 100 m straight, a left curve (R 400 m, 60 m arc, 40 m clothoids),
-    then a ``REST_STRAIGHT`` straight."""
+    then a ``REST_STRAIGHT`` straight.
+
+    Returns:
+        The road on which :func:`late_corrections` checks that the noise-free driver comes to
+        rest after a curve.
+    """
     from mpcil.core.track import Curve, Track
 
     return Track.from_curves(
@@ -140,7 +163,17 @@ def late_corrections(params: Any, plant: Any, gain: float) -> int:
 
     The two-point driver (:mod:`mpcil.human.two_point`) corrects at every update, so its
     corrections are counted as the reversals of its wheel angle larger than ``REST_GAP_DEG``
-    (unfiltered) there, its updates regular and noise-free."""
+    (unfiltered) there, its updates regular and noise-free.
+
+    Args:
+        params: the candidate's parameters (either family).
+        plant: a plant on :func:`rest_track`.
+        gain: m, the car's steady-state steering gain (Donges driver only).
+
+    Returns:
+        The number of corrections (or reversals) in the final window; more than
+        :data:`REST_ALLOWED` costs :data:`REST_COST` each in :func:`loss`.
+    """
     if family_of(params).name == "two_point":
         return late_reversals(params, plant)
     quiet = params.with_values(acc_noise=0.0, motor_noise=0.0, offset_std=0.0, wander_std=0.0)
@@ -152,7 +185,15 @@ def late_corrections(params: Any, plant: Any, gain: float) -> int:
 def late_reversals(params: Any, plant: Any) -> int:
     """Wheel reversals above ``REST_GAP_DEG`` of the noise-free two-point driver (regular
     updates, no motor or steering noise, no drift, one lap) on the last ``REST_WINDOW`` m of
-    :func:`rest_track` (``plant`` must be on that road)."""
+    :func:`rest_track` (``plant`` must be on that road).
+
+    Args:
+        params: two-point driver parameters.
+        plant: a plant on :func:`rest_track`.
+
+    Returns:
+        The number of wheel-angle reversals in the final window.
+    """
     from mpcil.human.two_point import TwoPointDriver
     from mpcil.metrics.signals import steering_reversals
 
@@ -166,7 +207,17 @@ def late_reversals(params: Any, plant: Any) -> int:
 
 
 def loss(stats: dict[str, float], tgts: tuple[Target, ...] | None = None) -> float:
-    """Weighted normalised squared error + off-road and guard costs (module docstring)."""
+    """Weighted normalised squared error + off-road and guard costs (module docstring).
+
+    Args:
+        stats: the candidate's statistics by key (with ``off_road`` and, optionally,
+            ``late_corrections``).
+        tgts: the targets judged (default: :func:`targets`); a zero tolerance drops a target.
+
+    Returns:
+        ``sum w ((stat - paper) / tolerance)^2 + OFF_ROAD_COST * off_road + REST_COST *
+        max(0, late_corrections - REST_ALLOWED)`` (0 at the paper's values, on road and at rest).
+    """
     total = 0.0
     for t in tgts or targets():
         if t.tolerance > 0:
@@ -176,17 +227,44 @@ def loss(stats: dict[str, float], tgts: tuple[Target, ...] | None = None) -> flo
 
 
 def passes(stats: dict[str, float], t: Target) -> bool:
+    """Whether a statistic is within its target's tolerance of the paper's value.
+
+    Args:
+        stats: statistics by key.
+        t: the target, whose ``key`` must be in ``stats``.
+
+    Returns:
+        ``|stats[t.key] - t.paper| <= t.tolerance`` (with 1e-12 of slack for rounding).
+    """
     return abs(stats[t.key] - t.paper) <= t.tolerance + 1e-12
 
 
 # ---------------------------------------------------------------------- parameter mapping
 def to_unit(value: float, p: FreeParameter) -> float:
+    """Map a parameter value into the search's unit interval (log-scaled if ``p.log``).
+
+    Args:
+        value: the parameter's value, in its own unit.
+        p: the free parameter, with its bounds.
+
+    Returns:
+        0 at ``p.low``, 1 at ``p.high`` (outside them: beyond [0, 1], not clipped).
+    """
     if p.log:
         return (math.log(value) - math.log(p.low)) / (math.log(p.high) - math.log(p.low))
     return (value - p.low) / (p.high - p.low)
 
 
 def from_unit(u: float, p: FreeParameter) -> float:
+    """Map a point of the unit interval back to a parameter value (inverse of :func:`to_unit`).
+
+    Args:
+        u: the search coordinate; clipped to [0, 1], so the value stays within the bounds.
+        p: the free parameter, with its bounds.
+
+    Returns:
+        The value in the parameter's own unit, between ``p.low`` and ``p.high``.
+    """
     u = min(1.0, max(0.0, float(u)))
     if p.log:
         return math.exp(math.log(p.low) + u * (math.log(p.high) - math.log(p.low)))
@@ -194,6 +272,16 @@ def from_unit(u: float, p: FreeParameter) -> float:
 
 
 def make_params(u: np.ndarray, base: Any, free: tuple[FreeParameter, ...] = FREE_PARAMETERS) -> Any:
+    """The candidate parameters at search point ``u``.
+
+    Args:
+        u: unit-interval coordinates, one per entry of ``free``.
+        base: the parameters the others are taken from.
+        free: the parameters being fitted.
+
+    Returns:
+        ``base`` with each free parameter set to :func:`from_unit` of its coordinate.
+    """
     return base.with_values(**{p.name: from_unit(x, p) for x, p in zip(u, free)})
 
 
@@ -211,7 +299,17 @@ class Evaluation:
 
 
 def as_seeds(seeds: int | Sequence[int]) -> tuple[int, ...]:
-    """``seeds`` as a non-empty tuple of distinct integers (one int: that one seed)."""
+    """``seeds`` as a non-empty tuple of distinct integers (one int: that one seed).
+
+    Args:
+        seeds: one seed or a sequence of them.
+
+    Returns:
+        The seeds as ints, in the order given.
+
+    Raises:
+        ValueError: no seed, a repeated seed or a negative one.
+    """
     out = (int(seeds),) if isinstance(seeds, (int, np.integer)) else tuple(int(s) for s in seeds)
     if not out or len(set(out)) != len(out) or min(out) < 0:
         raise ValueError(f"seeds={seeds!r}: accepted: distinct integers >= 0, at least one")
@@ -220,7 +318,14 @@ def as_seeds(seeds: int | Sequence[int]) -> tuple[int, ...]:
 
 def mean_statistics(per_seed: dict[int, dict[str, float]]) -> dict[str, float]:
     """The statistics the loss judges over several driver seeds: the mean over seeds of each
-    statistic, except ``off_road``, summed (off-road steps counted over all seeds' laps)."""
+    statistic, except ``off_road``, summed (off-road steps counted over all seeds' laps).
+
+    Args:
+        per_seed: each seed's statistics by key (the same keys for every seed).
+
+    Returns:
+        The statistics by key, as :func:`loss` reads them.
+    """
     keys = next(iter(per_seed.values())).keys()
     out = {k: float(np.mean([s[k] for s in per_seed.values()])) for k in keys}
     if "off_road" in out:
@@ -229,7 +334,14 @@ def mean_statistics(per_seed: dict[int, dict[str, float]]) -> dict[str, float]:
 
 
 def spread(per_seed: dict[int, dict[str, float]]) -> dict[str, dict[str, float]]:
-    """Per statistic: ``std`` (population, ddof 0), ``min`` and ``max`` over the seeds."""
+    """Per statistic: ``std`` (population, ddof 0), ``min`` and ``max`` over the seeds.
+
+    Args:
+        per_seed: each seed's statistics by key (the same keys for every seed).
+
+    Returns:
+        ``{key: {"std": ..., "min": ..., "max": ...}}``, in each statistic's unit.
+    """
     keys = next(iter(per_seed.values())).keys()
     out = {}
     for k in keys:
@@ -250,7 +362,21 @@ def evaluate(
     every candidate), measure each seed's laps, and judge the mean over the seeds
     (:func:`mean_statistics`); with ``rest_plant`` (a plant on :func:`rest_track`) also the
     guard's ``late_corrections``. Seeds run one after the other (deterministic, one core).
-    ``params`` of either driver family (:mod:`mpcil.human.families`) drive that family."""
+    ``params`` of either driver family (:mod:`mpcil.human.families`) drive that family.
+
+    Args:
+        params: the candidate's parameters.
+        plant: the plant the laps are driven on.
+        gain: m, the car's steady-state steering gain
+            (:func:`~mpcil.human.driver.steady_state_gain`).
+        n_laps: laps per seed.
+        seeds: the driver seeds (:func:`as_seeds`).
+        rest_plant: a plant on :func:`rest_track` for the guard, or None to skip it.
+
+    Returns:
+        The candidate's evaluation; a lap that does not finish (the driver raises
+        ``RuntimeError``) gives no statistics and the loss :data:`FAILED_COST`.
+    """
     t0 = time.perf_counter()
     per_seed: dict[int, dict[str, float]] = {}
     try:
@@ -299,7 +425,16 @@ POSITION_KEYS = ("lateral_deviation_mean", "lateral_deviation_std", "cl_likeliho
 
 def stages_of(fam: Family) -> tuple[SearchStage, ...]:
     """The search stages of a driver family: explore and fit its steering parameters, fit its
-    position parameters, then all of its free parameters (shares 25/30/25/20 %)."""
+    position parameters, then all of its free parameters (shares 25/30/25/20 %).
+
+    Args:
+        fam: the driver family, whose ``steering``, ``position`` and ``free`` name the
+            parameters of each stage.
+
+    Returns:
+        The four stages: a Sobol exploration, then Nelder-Mead fits of the steering
+        statistics, the position statistics and every statistic with a tolerance.
+    """
     return (
         SearchStage("explore", fam.steering, STEERING_KEYS, 0.25, method="sobol"),
         SearchStage("steering", fam.steering, STEERING_KEYS, 0.3),
@@ -517,7 +652,23 @@ def check(
     plant_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``params`` (no search) on ``Track.paper()`` over ``seeds``, e.g. held-out ones:
-    the mean statistics, their spread, each seed's and pass/fail, as in a calibration record."""
+    the mean statistics, their spread, each seed's and pass/fail, as in a calibration record.
+
+    Args:
+        params: the driver parameters to check (either family).
+        plant_name: an option of the app's ``plant`` group.
+        seeds: the driver seeds (:func:`as_seeds`).
+        n_laps: laps per seed.
+        plant_kwargs: the plant's parameters.
+
+    Returns:
+        ``achieved``, ``per_seed``, ``spread``, ``pass`` per target, ``comes_to_rest`` (the
+        guard), ``loss``, ``seeds`` and ``plant_config``.
+
+    Raises:
+        RuntimeError: a lap did not finish.
+        ValueError: bad seeds, an unknown plant or parameters the plant rejects.
+    """
     from mpcil.core.track import Track
 
     seeds = as_seeds(seeds)
@@ -539,7 +690,19 @@ def check(
 
 
 def write(record: dict[str, Any], path: str | Path | None = None, key: str | None = None) -> Path:
-    """Store ``record`` under ``key`` (default: its plant's name), keeping the other entries."""
+    """Store ``record`` under ``key`` (default: its plant's name), keeping the other entries.
+
+    Args:
+        record: a calibration record (:func:`calibrate`), with its ``plant``.
+        path: the calibration file (default: the shipped one, :func:`params_path`).
+        key: the entry key, e.g. ``pacejka@two_point``.
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: the existing file is not a calibration file.
+    """
     path = Path(path) if path is not None else params_path()
     data = load_calibration(path)
     data.setdefault("calibrations", {})[key or record["plant"]] = record
@@ -556,7 +719,14 @@ def write(record: dict[str, Any], path: str | Path | None = None, key: str | Non
 
 def table(record: dict[str, Any]) -> str:
     """The calibration table (Markdown): paper, the mean over the seeds, its spread (std, min,
-    max over the seeds; off-road: the total and the per-seed range), tolerance, pass/fail."""
+    max over the seeds; off-road: the total and the per-seed range), tolerance, pass/fail.
+
+    Args:
+        record: a calibration record or a :func:`check` result.
+
+    Returns:
+        One Markdown row per target of Table 1's human row (docs/human.md shows it).
+    """
     n = len(record.get("seeds", [record.get("seed", 0)]))
     lines = [
         f"| statistic | paper | mean (n={n} seeds) | std | min | max | tolerance | pass |",
@@ -578,7 +748,14 @@ def table(record: dict[str, Any]) -> str:
 
 
 def per_seed_table(record: dict[str, Any]) -> str:
-    """One row per seed (Markdown): that seed's statistics."""
+    """One row per seed (Markdown): that seed's statistics.
+
+    Args:
+        record: a calibration record or a :func:`check` result, with ``per_seed``.
+
+    Returns:
+        The table, one column per target; only its header when there are no seeds.
+    """
     tgts = targets()
     lines = [
         "| seed | " + " | ".join(t.label for t in tgts) + " |",
@@ -590,7 +767,17 @@ def per_seed_table(record: dict[str, Any]) -> str:
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
-    """``"0,1,2"`` -> ``(0, 1, 2)``; a clear error for anything else."""
+    """``"0,1,2"`` -> ``(0, 1, 2)``; a clear error for anything else.
+
+    Args:
+        text: the ``--seeds`` option's value.
+
+    Returns:
+        The seeds (:func:`as_seeds`).
+
+    Raises:
+        ValueError: not distinct integers >= 0 separated by commas.
+    """
     try:
         return as_seeds([int(x) for x in text.split(",") if x.strip()])
     except ValueError:
@@ -631,7 +818,19 @@ def _plant_factory(plant_name: str) -> tuple[Any, list[str]]:
 def parse_plant_params(plant_name: str, items: Sequence[str]) -> dict[str, float | None]:
     """``["key=value", ...]`` -> plant keyword arguments: ``null``/``none`` is None (a field
     switched off, e.g. ``steer_rate_limit=null``), anything else a float. Unknown keys and
-    values the plant rejects raise ``ValueError`` with one line naming the accepted fields."""
+    values the plant rejects raise ``ValueError`` with one line naming the accepted fields.
+
+    Args:
+        plant_name: an option of the app's ``plant`` group.
+        items: the ``--plant-param`` values, each ``key=value``.
+
+    Returns:
+        The plant's keyword arguments, checked by building the plant on a short probe road.
+
+    Raises:
+        ValueError: an item that is not ``key=value``, a value that is not a number or null,
+            an unknown plant or key, or a value the plant rejects.
+    """
     from mpcil.core.track import Track
 
     out: dict[str, float | None] = {}

@@ -68,25 +68,71 @@ class RoadPreview:
 
     @classmethod
     def of(cls, track: Track, beyond: float = 300.0, ds: float = 0.25) -> "RoadPreview":
+        """Tabulate ``track``'s curvature and its integral ``K1`` (trapezoidal rule).
+
+        Args:
+            track: the road the driver previews.
+            beyond: m, how far past the road's end the tables reach (the look-ahead near the
+                finish reads there).
+            ds: m, grid step along the centreline.
+
+        Returns:
+            The tables on the grid ``0, ds, ..., length + beyond``.
+        """
         s = np.arange(0.0, track.length + beyond + ds, ds)
         k = track.kappa(s)
         k1 = np.concatenate([[0.0], np.cumsum(0.5 * (k[1:] + k[:-1]) * ds)])
         return cls(s, k1, k)
 
     def K1(self, s: np.ndarray) -> np.ndarray:
+        """``K1(s) = int_0^s kappa`` (rad), the road's heading change, interpolated at ``s``.
+
+        Args:
+            s: m, arc lengths along the centreline.
+
+        Returns:
+            The heading change from the start to each ``s`` (rad), shaped as ``s``.
+        """
         return np.interp(s, self.sigma, self.k1)
 
     def mean_kappa(self, s: np.ndarray, length: float) -> np.ndarray:
-        """Mean curvature over ``[s, s + length]``."""
+        """Mean curvature over ``[s, s + length]``.
+
+        Args:
+            s: m, window starts along the centreline.
+            length: m, window length (> 0).
+
+        Returns:
+            ``(K1(s + length) - K1(s)) / length`` (1/m), shaped as ``s``.
+        """
         return (self.K1(s + length) - self.K1(s)) / length
 
     def kappa_at(self, s: np.ndarray) -> np.ndarray:
+        """The road's curvature at ``s``, interpolated on the grid.
+
+        Args:
+            s: m, arc lengths along the centreline.
+
+        Returns:
+            Curvature (1/m, positive to the left), shaped as ``s``.
+        """
         return np.interp(s, self.sigma, self.kappa)
 
 
 def heading_pulse(duration: float, dt: float) -> np.ndarray:
     """Per-step wheel angle of a unit heading pulse: ``sin^2(pi t / T)`` sampled at step centres
-    over ``duration`` (peak 1; its rate is two bell-like lobes of ``T/2``)."""
+    over ``duration`` (peak 1; its rate is two bell-like lobes of ``T/2``).
+
+    Args:
+        duration: s, the pulse length ``T`` (the driver's ``pulse_duration``).
+        dt: s, the driver's step.
+
+    Returns:
+        ``round(duration / dt)`` wheel angles of the pulse (peak 1; scaled by its amplitude).
+
+    Raises:
+        ValueError: the pulse spans fewer than 2 steps.
+    """
     n = int(round(duration / dt))
     if n < 2:
         raise ValueError(f"pulse duration {duration} s must span at least 2 steps of {dt} s")
@@ -96,7 +142,19 @@ def heading_pulse(duration: float, dt: float) -> np.ndarray:
 
 def lateral_pulse(duration: float, dt: float) -> np.ndarray:
     """Per-step wheel angle of a unit lateral pulse: the zero-area doublet
-    ``d/dt sin^4(pi t / T)`` (out one way, then the other; peak |.| 1, zero rate at both ends)."""
+    ``d/dt sin^4(pi t / T)`` (out one way, then the other; peak |.| 1, zero rate at both ends).
+
+    Args:
+        duration: s, the pulse length ``T`` (the driver's ``lateral_pulse``).
+        dt: s, the driver's step.
+
+    Returns:
+        ``round(duration / dt)`` wheel angles of the doublet, with zero mean and peak
+        magnitude 1.
+
+    Raises:
+        ValueError: the pulse spans fewer than 4 steps.
+    """
     n = int(round(duration / dt))
     if n < 4:
         raise ValueError(
@@ -112,7 +170,21 @@ def steady_state_gain(
     plant: Plant, delta: float = 0.004, settle: float = 6.0, dt: float = INTERNAL_DT
 ) -> float:
     """The car's steady-state steering gain ``G = v delta / r`` (m): road-wheel angle per unit
-    path curvature, measured by holding ``delta`` on the plant (the driver knows its car)."""
+    path curvature, measured by holding ``delta`` on the plant (the driver knows its car).
+
+    Args:
+        plant: the car, driven at its constant speed ``v_x``.
+        delta: rad, the road-wheel angle held (small: the linear range).
+        settle: s, how long it is held before the yaw rate is read.
+        dt: s, the simulation step.
+
+    Returns:
+        ``G`` in m (rad of wheel angle per 1/m of path curvature), the anticipatory steering's
+        gain.
+
+    Raises:
+        RuntimeError: the plant gave no positive yaw rate for the left steer.
+    """
     state = plant.initial_state(np.zeros((1, 6)))
     for _ in range(int(round(settle / dt))):
         state = plant.step(state, np.array([delta]), "delta", dt=dt)
@@ -147,6 +219,21 @@ class CarResponse:
         horizon: float = RESPONSE_HORIZON,
         size: float = 1e-3,
     ) -> "CarResponse":
+        """Measure the response on ``plant``: two runs past the finish, one with an impulse.
+
+        Args:
+            plant: the car the driver knows.
+            tau_nm: s, the neuromuscular lag between motor command and wheel.
+            dt: s, the simulation step.
+            horizon: s, how long after the impulse the response is measured.
+            size: rad s, the impulse's area (small: the linear range).
+
+        Returns:
+            The course and lateral responses per unit impulse area on ``0, dt, ..., horizon``.
+
+        Raises:
+            RuntimeError: the plant gave no positive course response to a left steer.
+        """
         n = int(round(horizon / dt))
         lag = 1.0 - np.exp(-dt / tau_nm)
         s0 = np.zeros((2, 6))
@@ -166,9 +253,26 @@ class CarResponse:
         return cls(np.arange(n + 1) * dt, chi, d, plant.v_x)
 
     def chi(self, x: np.ndarray) -> np.ndarray:
+        """Course response ``chi`` (rad per rad s) ``x`` s after a unit impulse.
+
+        Args:
+            x: s, times after the impulse (before it: 0; past the horizon: the settled value).
+
+        Returns:
+            The change of ``phi + beta`` per unit impulse area, shaped as ``x``.
+        """
         return np.interp(x, self.t, self.g_chi, left=0.0)
 
     def d(self, x: np.ndarray) -> np.ndarray:
+        """Lateral response ``d`` (m per rad s) ``x`` s after a unit impulse.
+
+        Args:
+            x: s, times after the impulse (before it: 0; past the horizon: extrapolated as
+                growing at ``v chi``).
+
+        Returns:
+            The change of lateral position per unit impulse area, shaped as ``x``.
+        """
         x = np.asarray(x, dtype=float)
         tail = self.g_d[-1] + self.v * self.g_chi[-1] * (x - self.t[-1])
         return np.where(x <= self.t[-1], np.interp(x, self.t, self.g_d, left=0.0), tail)
@@ -178,14 +282,37 @@ class CarResponse:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Weights ``(w_chi, w_d)`` over the motor commands from ``n_past`` steps before the seen
         instant to ``n_future`` after it: the change of course and of ``d`` (beyond ``v chi T``)
-        that they cause between the seen instant and ``horizon`` s later."""
+        that they cause between the seen instant and ``horizon`` s later.
+
+        Args:
+            horizon: s, how far ahead of the seen instant the errors are predicted.
+            n_past: commands before the seen instant (already launched, still acting).
+            n_future: commands after it (up to the prediction's end).
+            dt: s, the driver's step.
+
+        Returns:
+            ``w_chi`` (rad of course per rad of command) and ``w_d`` (m per rad), each of length
+            ``n_past + n_future``: dotted with the commands, the predicted change of course and
+            of lateral position.
+        """
         tr = (np.arange(-n_past, n_future) + 0.5) * dt  # command times after the seen instant
         w_chi = (self.chi(horizon - tr) - self.chi(-tr)) * dt
         w_d = (self.d(horizon - tr) - self.d(-tr) - self.v * horizon * self.chi(-tr)) * dt
         return w_chi, w_d
 
     def effect(self, pulse: np.ndarray, start: float, horizon: float, dt: float) -> np.ndarray:
-        """``(course, d)`` change at ``horizon`` of a unit ``pulse`` of commands from ``start``."""
+        """``(course, d)`` change at ``horizon`` of a unit ``pulse`` of commands from ``start``.
+
+        Args:
+            pulse: per-step motor commands of the unit pulse (:func:`heading_pulse` or
+                :func:`lateral_pulse`).
+            start: s, when the pulse starts.
+            horizon: s, when its effect is read.
+            dt: s, the driver's step.
+
+        Returns:
+            The change of course (rad) and of lateral position (m) at ``horizon``, shape (2,).
+        """
         tt = start + (np.arange(pulse.size) + 0.5) * dt
         return (
             np.array([np.sum(pulse * self.chi(horizon - tt)), np.sum(pulse * self.d(horizon - tt))])
@@ -269,17 +396,43 @@ class HumanDriver:
 
     def preferred_offset(self, sigma: np.ndarray, offset: np.ndarray) -> np.ndarray:
         """``d_ref``: per-lap offset (+ drift, passed in ``offset``) plus curve cutting, kept
-        ``edge_margin`` inside the lane line."""
+        ``edge_margin`` inside the lane line.
+
+        Args:
+            sigma: m, the laps' arc lengths along the centreline.
+            offset: m, each lap's offset plus its current drift (positive: left).
+
+        Returns:
+            The preferred lateral position ``d_ref`` (m), shaped as ``sigma``.
+        """
         return self._edge_limit(offset + np.interp(sigma, self.preview.sigma, self._cut))[0]
 
     def anticipatory_steering(self, sigma: np.ndarray) -> np.ndarray:
-        """``delta_ff = G * mean path curvature over the next v * far_time`` m (Donges 1978)."""
+        """``delta_ff = G * mean path curvature over the next v * far_time`` m (Donges 1978).
+
+        Args:
+            sigma: m, the laps' arc lengths along the centreline.
+
+        Returns:
+            The anticipatory (open-loop) road-wheel angle (rad), shaped as ``sigma``.
+        """
         return self.gain * np.interp(sigma, self.preview.sigma, self._ff_kappa)
 
     def errors(
         self, obs: np.ndarray, offset: np.ndarray, offset_rate: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Course error ``phi + beta - d_ref'`` (rad) and lateral error ``d - d_ref`` (m)."""
+        """Course error ``phi + beta - d_ref'`` (rad) and lateral error ``d - d_ref`` (m).
+
+        Args:
+            obs: the plant's observations of the laps, shape ``(laps, 6)`` (as seen by the
+                driver, after its delay).
+            offset: m, each lap's offset plus drift.
+            offset_rate: m/s, the drift's rate (it turns the preferred path).
+
+        Returns:
+            The course error (rad) and lateral error (m) per lap, the compensatory part's
+            inputs.
+        """
         sigma = obs[:, 2]
         d_ref, slope = self._edge_limit(offset + np.interp(sigma, self.preview.sigma, self._cut))
         e_d = obs[:, 3] - d_ref
@@ -299,7 +452,20 @@ class HumanDriver:
 
         The per-lap offsets are drawn by stratified sampling (each lap's offset is marginally
         ``N(offset_mean, offset_std)``; the strata spread them evenly over the laps).
-        Returns one :class:`Trajectory` per lap at ``record_dt``, ``action`` = recorded delta.
+        The laps are the demonstrations of paper sec. 4.1.
+
+        Args:
+            n_laps: laps driven, as one batch (>= 1).
+            seed: seed of the laps' random draws (offsets, drift, accumulator and motor noise).
+            progress: show a progress bar over the road's length.
+            max_time: s, the simulated time limit (default: 1.25 times the lap time at ``v_x``
+                plus 5 s).
+
+        Returns:
+            One :class:`Trajectory` per lap at ``record_dt``, ``action`` = recorded delta.
+
+        Raises:
+            ValueError: ``n_laps`` is below 1.
         """
         if n_laps < 1:
             raise ValueError(f"n_laps must be >= 1, got {n_laps}")

@@ -39,16 +39,36 @@ class Family:
     summary: str
 
     def driver_class(self) -> type:
-        """The driver class (imported on first use: it pulls in the plant stack)."""
+        """The driver class (imported on first use: it pulls in the plant stack).
+
+        Returns:
+            The class named by ``driver_path``, e.g. :class:`mpcil.human.driver.HumanDriver`.
+        """
         module, _, name = self.driver_path.rpartition(".")
         return getattr(importlib.import_module(module), name)
 
     def driver(self, plant: Any, params: Any = None, **kwargs: Any) -> Any:
-        """A driver of this family on ``plant`` with ``params`` (None: calibrated on it)."""
+        """A driver of this family on ``plant`` with ``params`` (None: calibrated on it).
+
+        Args:
+            plant: the vehicle model the driver steers (``mpcil.plants``).
+            params: this family's parameters, or None for those calibrated on ``plant``.
+            **kwargs: passed on to the driver class (e.g. its random seed).
+
+        Returns:
+            The driver, ready to drive laps.
+        """
         return self.driver_class()(plant, params, **kwargs)
 
     def entry_key(self, plant: str) -> str:
-        """The default calibration entry key of this family on ``plant``."""
+        """The default calibration entry key of this family on ``plant``.
+
+        Args:
+            plant: a plant name, e.g. ``pacejka``.
+
+        Returns:
+            The plant name plus this family's ``entry_suffix`` (``pacejka@two_point``).
+        """
         return f"{plant}{self.entry_suffix}"
 
 
@@ -107,7 +127,18 @@ def family(name: Any) -> Family:
 
 
 def family_of(params: Any) -> Family:
-    """The family whose parameter class ``params`` is an instance of."""
+    """The family whose parameter class ``params`` is an instance of.
+
+    Args:
+        params: a driver's parameters (:class:`~mpcil.human.params.DriverParams` or
+            ``TwoPointParams``).
+
+    Returns:
+        The family those parameters belong to.
+
+    Raises:
+        ValueError: ``params`` is no family's parameter class (the line lists the accepted).
+    """
     for fam in FAMILIES.values():
         if isinstance(params, fam.params):
             return fam

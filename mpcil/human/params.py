@@ -50,11 +50,27 @@ class DriverParams:
     edge_margin: float = 0.4  # m, the preferred position stays this far inside the lane line
 
     def as_dict(self) -> dict[str, float]:
+        """Every parameter by field name, as floats (the ``params`` of a calibration entry).
+
+        Returns:
+            A mapping that :meth:`from_dict` turns back into these parameters.
+        """
         return {k: float(v) for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> "DriverParams":
-        """Build from a mapping; unknown keys are an error that lists the accepted ones."""
+        """Build from a mapping; unknown keys are an error that lists the accepted ones.
+
+        Args:
+            values: parameter name -> value (in the field's unit: s, m, rad, ...); fields not
+                given keep their nominal values.
+
+        Returns:
+            The parameters (not yet validated: see :meth:`validate`).
+
+        Raises:
+            ValueError: a key is not a parameter name.
+        """
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - names)
         if unknown:
@@ -62,10 +78,26 @@ class DriverParams:
         return cls(**{k: float(v) for k, v in values.items()})
 
     def with_values(self, **values: float) -> "DriverParams":
+        """A copy with the given parameters replaced (the calibrator's candidate points).
+
+        Args:
+            **values: parameter name -> new value, in the field's unit.
+
+        Returns:
+            New parameters; this instance is unchanged.
+        """
         return replace(self, **values)
 
     def validate(self) -> "DriverParams":
-        """Raise ``ValueError`` if a parameter is outside its physically meaningful range."""
+        """Raise ``ValueError`` if a parameter is outside its physically meaningful range.
+
+        Returns:
+            These parameters, unchanged, so that a call can be chained.
+
+        Raises:
+            ValueError: a parameter that must be positive is not, or another is out of range
+                (the line names it and the range accepted).
+        """
         positive = (
             "far_time",
             "tau_nm",
@@ -199,6 +231,17 @@ FREE_PARAMETERS: tuple[FreeParameter, ...] = (
 
 
 def free_parameter(name: str) -> FreeParameter:
+    """The calibration's free parameter ``name``, with its bounds.
+
+    Args:
+        name: a :class:`DriverParams` field among :data:`FREE_PARAMETERS`.
+
+    Returns:
+        That free parameter.
+
+    Raises:
+        ValueError: ``name`` is not a free parameter (the line lists them).
+    """
     for p in FREE_PARAMETERS:
         if p.name == name:
             return p
@@ -208,12 +251,26 @@ def free_parameter(name: str) -> FreeParameter:
 
 
 def params_path() -> Path:
-    """Location of the shipped calibration file (package data)."""
+    """Location of the shipped calibration file (package data).
+
+    Returns:
+        The path of :data:`PARAMS_FILE` under ``mpcil/resources`` (it may not exist).
+    """
     return Path(__file__).resolve().parent.parent / "resources" / PARAMS_FILE
 
 
 def load_calibration(path: str | Path | None = None) -> dict[str, Any]:
-    """The calibration record ``{"calibrations": {plant: {...}}}``; empty if the file is absent."""
+    """The calibration record ``{"calibrations": {plant: {...}}}``; empty if the file is absent.
+
+    Args:
+        path: a calibration JSON file (default: the shipped one, :func:`params_path`).
+
+    Returns:
+        The parsed record; ``{"calibrations": {}}`` when the file does not exist.
+
+    Raises:
+        ValueError: the file has no ``calibrations`` mapping.
+    """
     path = Path(path) if path is not None else params_path()
     if not path.exists():
         return {"calibrations": {}}
@@ -228,7 +285,16 @@ def differing_plant_fields(
     calibrated_on: Mapping[str, Any], plant_config: Mapping[str, Any]
 ) -> list[str]:
     """``"field: A (calibration) vs B (plant)"`` for each field of the two plant descriptions
-    (``Plant.describe()``) that differs; a field one of them lacks counts as differing."""
+    (``Plant.describe()``) that differs; a field one of them lacks counts as differing.
+
+    Args:
+        calibrated_on: the plant description stored with a calibration entry.
+        plant_config: the description of the plant the driver is about to drive.
+
+    Returns:
+        One line per differing field, sorted by name (numbers equal to 1e-12 relative are the
+        same); empty when the two descriptions agree.
+    """
     out = []
     for name in sorted(set(calibrated_on) | set(plant_config), key=str):
         a, b = calibrated_on.get(name, "absent"), plant_config.get(name, "absent")
@@ -243,7 +309,14 @@ def differing_plant_fields(
 
 
 def entry_family(record: Mapping[str, Any]) -> str:
-    """The driver family a calibration entry was made for (entries without one: ``donges``)."""
+    """The driver family a calibration entry was made for (entries without one: ``donges``).
+
+    Args:
+        record: one entry of the ``calibrations`` mapping.
+
+    Returns:
+        The family name (:mod:`mpcil.human.families`).
+    """
     return str(record.get("family", "donges"))
 
 
@@ -260,7 +333,21 @@ def calibration_key(
     error listing the shipped ones of ``family``). Otherwise, among the entries of ``family``
     and with ``plant_config`` (the plant's ``describe()``), the first entry made on this plant
     with exactly these parameters (the plant's own key first, then the others, e.g.
-    ``pacejka@rate-limited``); else the plant's own key; else the default plant's."""
+    ``pacejka@rate-limited``); else the plant's own key; else the default plant's.
+
+    Args:
+        plant: the plant name (``mpcil.plants``).
+        plant_config: the plant's ``describe()``, to prefer an entry made on exactly it.
+        entry: an entry key chosen by the user (config ``demos.calibration``), or None.
+        path: the calibration file (default: the shipped one).
+        family: the driver family whose entries are considered.
+
+    Returns:
+        The entry key, or None when neither this plant nor the default plant has one.
+
+    Raises:
+        ValueError: ``entry`` is not an entry of ``family`` (the line lists those shipped).
+    """
     cal = {
         k: v for k, v in load_calibration(path)["calibrations"].items() if entry_family(v) == family
     }
@@ -291,7 +378,11 @@ def calibration_key(
 
 
 def default_plant_config() -> dict[str, Any]:
-    """``describe()`` of the default plant with its default parameters."""
+    """``describe()`` of the default plant with its default parameters.
+
+    Returns:
+        The plant description a calibration borrowed from the default plant is matched against.
+    """
     from mpcil.core.track import Track
     from mpcil.plants import make_plant
 
@@ -311,7 +402,21 @@ def calibrated_params(
     ``plant_config`` (the plant's ``describe()``), on plant parameters that differ (naming
     the differing fields); the literature nominal values (with a warning) if nothing was
     calibrated. ``family`` is the driver family (:mod:`mpcil.human.families`): ``donges``
-    returns :class:`DriverParams`, ``two_point`` ``TwoPointParams``."""
+    returns :class:`DriverParams`, ``two_point`` ``TwoPointParams``.
+
+    Args:
+        plant: the plant name.
+        path: the calibration file (default: the shipped one).
+        plant_config: the plant's ``describe()``, to pick and check the entry.
+        entry: an entry key chosen by the user, or None (see :func:`calibration_key`).
+        family: ``donges`` or ``two_point``.
+
+    Returns:
+        The family's validated parameters from the chosen entry, or its nominal values.
+
+    Raises:
+        ValueError: an unknown family, an unknown ``entry``, or a bad calibration file.
+    """
     from mpcil.human.two_point_params import TwoPointParams
 
     classes: dict[str, type] = {"donges": DriverParams, "two_point": TwoPointParams}

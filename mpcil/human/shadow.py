@@ -104,7 +104,18 @@ class ShadowDriver:
         """One internal step: see ``obs`` (B, 6) (the car now; the driver acts on what it saw
         ``delay`` s ago), maybe launch a correction, and return the wheel angle (B,) it commands
         over the step. The same operations as one step of :meth:`HumanDriver.drive` with its
-        noise terms at zero."""
+        noise terms at zero.
+
+        Args:
+            obs: the plant's observations now, ``(beta, yaw_rate, sigma, d, phi, delta_cmd)``
+                per lap, shape (B, 6).
+
+        Returns:
+            The commanded road-wheel angle (rad) per lap, shape (B,).
+
+        Raises:
+            RuntimeError: called more often than the internal steps it was sized for.
+        """
         if self.k >= self.n_max:
             raise RuntimeError(f"the shadow driver was sized for {self.n_max} internal steps")
         d, p, h, v, k = self.driver, self.driver.params, self.driver.h, self.v, self.k

@@ -157,18 +157,44 @@ class TwoPointDriver:
 
     # ------------------------------------------------------------------ control
     def preferred(self, offset: np.ndarray) -> np.ndarray:
-        """The preferred lateral position (m) for a per-lap offset plus drift ``offset``."""
+        """The preferred lateral position (m) for a per-lap offset plus drift ``offset``.
+
+        Args:
+            offset: m, per-lap offset plus drift (B,) (positive: left).
+
+        Returns:
+            ``offset`` bent softly to stay ``edge_margin`` inside the lane line (m), shape (B,).
+        """
         return edge_limit(offset, self.track.lane_width, self.params.edge_margin)
 
     def angles(self, seen: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(theta_near, theta_far)`` of what the driver sees, the points on its preferred
-        position."""
+        position.
+
+        Args:
+            seen: the observations the driver sees (B, 6), ``delay`` s old.
+            offset: m, per-lap offset plus drift (B,).
+
+        Returns:
+            The visual angles (rad) of the near point (``near_distance`` m ahead) and of the far
+            point (``v_x * far_time`` m ahead), each shape (B,) (Salvucci & Gray 2004).
+        """
         p = self.params
         far = self.plant.v_x * p.far_time
         return visual_angles(self.track, seen, self.preferred(offset), p.near_distance, far)
 
     def start(self, seen: np.ndarray, offset: np.ndarray, wheel: np.ndarray) -> ControlState:
-        """The controller at ``t = 0``: the first update is due, the command held at ``wheel``."""
+        """The controller at ``t = 0``: the first update is due, the command held at ``wheel``.
+
+        Args:
+            seen: the first observations the driver sees (B, 6).
+            offset: m, per-lap offset plus drift (B,).
+            wheel: rad, the road-wheel angle at the start (B,).
+
+        Returns:
+            The controller's memory: the current visual angles, update times at 0, the
+            intended angle, command and wheel at ``wheel``, and no updates yet.
+        """
         near, far = self.angles(seen, offset)
         b = seen.shape[0]
         return ControlState(
@@ -229,7 +255,15 @@ class TwoPointDriver:
 
     def intervals(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
         """Gamma-distributed update intervals (s): mean ``update_interval``, coefficient of
-        variation ``update_cv`` (0: regular), at least one internal step."""
+        variation ``update_cv`` (0: regular), at least one internal step.
+
+        Args:
+            rng: the laps' random generator.
+            shape: shape of the draws (e.g. steps x laps).
+
+        Returns:
+            The intervals (s), each at least the internal step ``h``.
+        """
         p = self.params
         if p.update_cv == 0:
             raw = np.full(shape, p.update_interval)
@@ -239,7 +273,15 @@ class TwoPointDriver:
         return np.maximum(raw, self.h)
 
     def shadow(self, obs0: np.ndarray, n_steps: int) -> "TwoPointShadow":
-        """This driver in shadow mode (DAgger's labeller): :class:`TwoPointShadow`."""
+        """This driver in shadow mode (DAgger's labeller): :class:`TwoPointShadow`.
+
+        Args:
+            obs0: the observations where the shadow starts (B, 6).
+            n_steps: the internal steps it will be asked for (a positive integer).
+
+        Returns:
+            A noise-free copy of this driver's control that labels the states a policy visits.
+        """
         return TwoPointShadow(self, obs0, n_steps)
 
     # ------------------------------------------------------------------ driving
@@ -407,7 +449,17 @@ class TwoPointShadow:
 
     def perceive(self, obs: np.ndarray) -> np.ndarray:
         """One internal step: see ``obs`` (B, 6) (the car now; the driver acts on what it saw
-        ``delay`` s ago) and return the wheel angle (B,) it commands over the step."""
+        ``delay`` s ago) and return the wheel angle (B,) it commands over the step.
+
+        Args:
+            obs: the plant's observations now, shape (B, 6).
+
+        Returns:
+            The commanded road-wheel angle (rad) per lap, shape (B,).
+
+        Raises:
+            RuntimeError: called more often than the ``n_steps`` it was sized for.
+        """
         if self.k >= self.n_max:
             raise RuntimeError(f"the shadow driver was sized for {self.n_max} internal steps")
         k, n = self.k, self.n_delay

@@ -45,7 +45,12 @@ class TwoPointParams:
     edge_margin: float = 0.4  # m, the preferred position stays this far inside the lane line
 
     def as_dict(self) -> dict[str, float]:
-        """The parameters as ``{name: value}``."""
+        """The parameters as ``{name: value}``.
+
+        Returns:
+            Every field as a float (the ``params`` of a calibration entry), which
+            :meth:`from_dict` reads back.
+        """
         return {k: float(v) for k, v in asdict(self).items()}
 
     @classmethod
@@ -67,11 +72,26 @@ class TwoPointParams:
         return cls(**{k: float(v) for k, v in values.items()})
 
     def with_values(self, **values: float) -> "TwoPointParams":
-        """A copy with ``values`` replaced."""
+        """A copy with ``values`` replaced.
+
+        Args:
+            **values: parameter name -> new value, in the field's unit (s, m, 1/s, ...).
+
+        Returns:
+            New parameters; this instance is unchanged.
+        """
         return replace(self, **values)
 
     def validate(self) -> "TwoPointParams":
-        """Raise ``ValueError`` (one line) if a parameter is outside its meaningful range."""
+        """Raise ``ValueError`` (one line) if a parameter is outside its meaningful range.
+
+        Returns:
+            These parameters, unchanged, so that a call can be chained.
+
+        Raises:
+            ValueError: a gain, time or distance that must be positive is not, or another
+                parameter is out of its range (the line names it and the value).
+        """
         for name in (
             "k_far",
             "k_near",

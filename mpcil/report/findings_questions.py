@@ -150,9 +150,16 @@ class RankResult:
 
     @property
     def clause(self) -> str:
+        """The claim tested, as text: ``kendall_tau(<metric>, <heldout metric>) > 0``."""
         return f"kendall_tau({self.metric}, {self.heldout_metric}) > 0"
 
     def as_dict(self) -> dict[str, Any]:
+        """The ranking's result as JSON-ready values (an entry of Q2's ``ranks``).
+
+        Returns:
+            Its clause, metrics, verdict and reason, each row's means, the tau with its interval
+            and the concordant and discordant pair counts.
+        """
         return {
             "clause": self.clause,
             "metric": self.metric,
@@ -246,6 +253,12 @@ class Agreement:
     score_verdict: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
+        """The agreement as JSON-ready values (an entry of Q3's ``agreements``).
+
+        Returns:
+            The finding's key and title, the agreement's verdict and reason, and each family's
+            verdict on the finding (and on its second column).
+        """
         return {
             "key": self.finding.key,
             "title": self.finding.title,
@@ -347,6 +360,12 @@ class QuestionResult:
     score: FindingResult | None = None
 
     def as_dict(self) -> dict[str, Any]:
+        """The question's result as JSON-ready values (an entry of findings.json's ``questions``).
+
+        Returns:
+            The question, its verdict and reason, and what only that question has: Q2 its road
+            and rankings, Q3 its families and agreements, Q4 its finding's results.
+        """
         out: dict[str, Any] = {
             "key": self.key,
             "title": self.title,
@@ -368,7 +387,15 @@ class QuestionResult:
 
 
 def q3_verdict(agreements: Sequence[Agreement]) -> tuple[str, str]:
-    """Q3 over every finding: the three-valued conjunction of their agreements."""
+    """Q3 over every finding: the three-valued conjunction of their agreements.
+
+    Args:
+        agreements: one per finding, each across the driver families read.
+
+    Returns:
+        The verdict (holds only when every agreement holds) and its reason: the disagreeing
+        findings' reasons, joined, when it does not hold.
+    """
     verdict = combine(a.verdict for a in agreements)
     if verdict == HOLDS:
         return verdict, "every finding reaches the same verdict under every family"
