@@ -198,10 +198,11 @@ def test_the_reference_check_sees_each_kind() -> None:
         assert len(_unfollowable("x.md", line)) == hits, line
 
 
-DOCSTRING_SHARE_FLOOR = 0.84
-"""The share of public definitions with a Google-style docstring may only rise (measured: 836 of
-985 when this floor was set, every public definition outside mpcil/human, mpcil/demos and the
-findings modules; the aim is 90 %). Raise the floor as docstrings are added."""
+DOCSTRING_SHARE_FLOOR = 0.93
+"""The share of public definitions with a Google-style docstring may only rise (measured: 947 of
+1016, 93.2 %, when this floor was set; most of the rest are in mpcil/report/findings_rules.py,
+the other findings_* modules and mpcil/demos/consistency.py). Raise the floor as docstrings are
+added."""
 
 
 def test_the_share_of_google_style_docstrings_does_not_fall() -> None:
