@@ -444,9 +444,12 @@ def _trust_the_preflight() -> None:
     (``mpcil.config.preflight.job_overrides`` expands the sweep as the basic sweeper does). The
     repeat was a quarter of a no-op rerun's time (docs/benchmarks.md, "Fixed cost per job"). Other
     sweepers (Optuna: trials the preflight cannot know) keep their validation."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from collections.abc import Sequence
 
-    def validated_by_the_preflight(self: BasicSweeper, batch: object) -> None:
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.plugins.sweeper import Sweeper
+
+    def validated_by_the_preflight(self: Sweeper, batch: Sequence[Sequence[str]]) -> None:
         del self, batch
 
     BasicSweeper.validate_batch_is_legal = validated_by_the_preflight  # type: ignore[method-assign]
