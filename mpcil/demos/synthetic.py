@@ -19,6 +19,8 @@ from mpcil.core.vehicle import DT
 from mpcil.demos import cache as _cache
 from mpcil.demos.base import Demonstrations
 from mpcil.human import driver as _driver
+from mpcil.human import laps as _laps
+from mpcil.human import param_set as _param_set
 from mpcil.human import params as _params
 from mpcil.human import two_point as _two_point
 from mpcil.human import two_point_params as _two_point_params
@@ -54,11 +56,11 @@ def generation_config(
         The configuration; a driver family other than ``donges`` adds ``"family"`` and its
         modules' source to the code hash.
     """
-    modules: tuple[Any, ...] = (_driver, _params)
+    modules: tuple[Any, ...] = (_driver, _params, _laps, _param_set)
     extra: dict[str, Any] = {}
     if family_of(params).name != DEFAULT_FAMILY:
         extra = {"family": family_of(params).name}
-        modules = (_driver, _params, _two_point, _two_point_params)
+        modules = (*modules, _two_point, _two_point_params)
     return {
         "kind": "synthetic",
         "track": {

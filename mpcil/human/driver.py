@@ -38,11 +38,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtri
 
 from mpcil.core.track import Track
 from mpcil.core.trajectory import Trajectory
 from mpcil.core.vehicle import DT
+from mpcil.human import laps
 from mpcil.human.params import DriverParams, calibrated_params
 from mpcil.plants.base import Plant
 
@@ -467,20 +467,11 @@ class HumanDriver:
         Raises:
             ValueError: ``n_laps`` is below 1.
         """
-        if n_laps < 1:
-            raise ValueError(f"n_laps must be >= 1, got {n_laps}")
         p, h, b = self.params, self.h, int(n_laps)
-        rng = np.random.default_rng(seed)
         length, v = self.track.length, self.plant.v_x
-        horizon = max_time if max_time is not None else 1.25 * length / v + 5.0
-        n_max = int(np.ceil(horizon / h))
-
-        strata = (rng.permutation(b) + rng.uniform(size=b)) / b
-        lap_offset = p.offset_mean + p.offset_std * ndtri(strata)
-        # drift = OU process low-passed once more (both time constant tau_w): a smooth path
-        # whose stationary std is wander_std; started in its stationary distribution
-        wander = p.wander_std * rng.standard_normal(b)
-        wander_drive = wander + p.wander_std * rng.standard_normal(b)
+        horizon, n_max = laps.time_limit(n_laps, length, v, h, max_time)
+        rng = np.random.default_rng(seed)
+        lap_offset, wander, wander_drive = laps.draw_population(rng, p, b)
         wander_rate = np.zeros(b)
         acc_noise = rng.standard_normal((n_max, b))
         motor_noise = rng.standard_normal((n_max, 2, b))
@@ -504,8 +495,7 @@ class HumanDriver:
         sizing = -p.correction_gain * np.linalg.inv(effect)  # amplitudes from (course, d) errors
 
         lag = 1.0 - np.exp(-h / p.tau_nm)
-        w_decay = np.exp(-h / p.wander_tau)
-        w_kick = np.sqrt(2.0) * p.wander_std * np.sqrt(1.0 - w_decay**2)
+        drift = laps.Wander(p, h)
         n_refractory = int(round(p.refractory / h))
 
         s0 = np.zeros((b, 6))
@@ -522,11 +512,7 @@ class HumanDriver:
         records: list[np.ndarray] = []
         decision_sigma: list[list[float]] = [[] for _ in range(b)]
 
-        bar = None
-        if progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=round(length), desc=f"human laps x{b}", unit="m", leave=False)
+        bar = laps.Progress(progress, length, f"human laps x{b}")
         for k in range(n_max):
             seen = history[(k - n_delay) % (n_delay + 1)] if n_delay else obs
             offset = lap_offset + wander
@@ -568,25 +554,11 @@ class HumanDriver:
             obs = self.plant.observe(state)
             if n_delay:
                 history[(k + 1) % (n_delay + 1)] = obs
-            step = (1.0 - w_decay) * (wander_drive - wander)
-            wander += step
+            step, wander_drive = drift.step(wander, wander_drive, wander_noise[k])
             wander_rate = step / h
-            wander_drive = wander_drive * w_decay + w_kick * wander_noise[k]
-            if bar is not None and k % 50 == 0:
-                bar.n = int(min(length, obs[:, 2].min()))
-                bar.refresh()
-        if bar is not None:
-            bar.n = round(length)
-            bar.close()
-        data = np.stack(records, axis=1)  # (B, T, 7)
-        if not (np.all(np.isfinite(data)) and np.all(data[:, -1, 2] >= length)):
-            finite = np.where(np.isfinite(data[:, :, 2]), data[:, :, 2], -np.inf)
-            worst = int(np.argmin(finite.max(axis=1)))
-            raise RuntimeError(
-                f"lap {worst} did not reach the road's end ({length:.0f} m) within {horizon:.0f} s:"
-                f" it stopped at sigma = {finite[worst].max():.1f} m with max |d| = "
-                f"{np.nanmax(np.abs(data[worst, :, 3])):.2f} m (driver parameters {p.as_dict()})"
-            )
+            bar.update(k, obs[:, 2])
+        bar.close()
+        data = laps.stack_records(records, length, horizon, "driver", p)
         return [
             self._trajectory(data[i], i, seed, lap_offset[i], decision_sigma[i]) for i in range(b)
         ]
@@ -594,9 +566,6 @@ class HumanDriver:
     def _trajectory(
         self, rec: np.ndarray, lap: int, seed: int, offset: float, decisions: list[float]
     ) -> Trajectory:
-        n = int(np.searchsorted(rec[:, 2], self.track.length, side="right"))
-        rec = rec[: max(n, 2)]
-        t = np.arange(rec.shape[0]) * self.record_dt
         meta = {
             "source": "synthetic",
             "lap": lap,
@@ -606,18 +575,4 @@ class HumanDriver:
             "n_corrections": len(decisions),
             "correction_sigma": [round(x, 2) for x in decisions],
         }
-        return Trajectory(
-            t=t,
-            beta=rec[:, 0],
-            yaw_rate=rec[:, 1],
-            sigma=rec[:, 2],
-            d=rec[:, 3],
-            phi=rec[:, 4],
-            delta=rec[:, 5],
-            a_y=rec[:, 6],
-            action=rec[:, 5].copy(),
-            dt=self.record_dt,
-            lane_width=self.track.lane_width,
-            steering_ratio=self.plant.steering_ratio,
-            meta=meta,
-        )
+        return laps.lap_trajectory(rec, self.track, self.plant, self.record_dt, meta)

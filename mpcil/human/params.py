@@ -11,19 +11,22 @@ import json
 import math
 import warnings
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from mpcil.human.free import FreeParameter
+from mpcil.human.param_set import ParamSet
 
 PARAMS_FILE = "human_params.json"
 DEFAULT_PLANT = "pacejka"
 
 
 @dataclass(frozen=True)
-class DriverParams:
+class DriverParams(ParamSet):
     """All parameters of :class:`mpcil.human.driver.HumanDriver` (SI units, road-wheel rad)."""
+
+    LABEL = "driver"
 
     # -- anticipatory steering (Donges 1978; far point, Salvucci & Gray 2004)
     far_time: float = 1.2  # s, preview window of the path curvature steered open loop
@@ -49,45 +52,6 @@ class DriverParams:
     wander_tau: float = 8.0  # s, time constant of that drift (Ornstein-Uhlenbeck)
     edge_margin: float = 0.4  # m, the preferred position stays this far inside the lane line
 
-    def as_dict(self) -> dict[str, float]:
-        """Every parameter by field name, as floats (the ``params`` of a calibration entry).
-
-        Returns:
-            A mapping that :meth:`from_dict` turns back into these parameters.
-        """
-        return {k: float(v) for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "DriverParams":
-        """Build from a mapping; unknown keys are an error that lists the accepted ones.
-
-        Args:
-            values: parameter name -> value (in the field's unit: s, m, rad, ...); fields not
-                given keep their nominal values.
-
-        Returns:
-            The parameters (not yet validated: see :meth:`validate`).
-
-        Raises:
-            ValueError: a key is not a parameter name.
-        """
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(f"unknown driver parameters {unknown}; accepted: {sorted(names)}")
-        return cls(**{k: float(v) for k, v in values.items()})
-
-    def with_values(self, **values: float) -> "DriverParams":
-        """A copy with the given parameters replaced (the calibrator's candidate points).
-
-        Args:
-            **values: parameter name -> new value, in the field's unit.
-
-        Returns:
-            New parameters; this instance is unchanged.
-        """
-        return replace(self, **values)
-
     def validate(self) -> "DriverParams":
         """Raise ``ValueError`` if a parameter is outside its physically meaningful range.
 
@@ -98,33 +62,30 @@ class DriverParams:
             ValueError: a parameter that must be positive is not, or another is out of range
                 (the line names it and the range accepted).
         """
-        positive = (
-            "far_time",
-            "tau_nm",
-            "acc_gain",
-            "pulse_duration",
-            "lateral_pulse",
-            "wander_tau",
-            "cut_preview",
-            "correction_gain",
+        self.check_ranges(
+            positive=(
+                "far_time",
+                "tau_nm",
+                "acc_gain",
+                "pulse_duration",
+                "lateral_pulse",
+                "wander_tau",
+                "cut_preview",
+                "correction_gain",
+            ),
+            non_negative=(
+                "acc_noise",
+                "acc_leak",
+                "refractory",
+                "anticipation",
+                "motor_noise",
+                "offset_std",
+                "wander_std",
+                "delay",
+                "cut_gain",
+                "edge_margin",
+            ),
         )
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"driver parameter {name} must be > 0, got {getattr(self, name)}")
-        for name in (
-            "acc_noise",
-            "acc_leak",
-            "refractory",
-            "anticipation",
-            "motor_noise",
-            "offset_std",
-            "wander_std",
-            "delay",
-            "cut_gain",
-            "edge_margin",
-        ):
-            if getattr(self, name) < 0:
-                raise ValueError(f"driver parameter {name} must be >= 0, got {getattr(self, name)}")
         if self.correction_gain > 1.0:
             raise ValueError(
                 f"correction_gain must be in (0, 1] (a correction removes at most "

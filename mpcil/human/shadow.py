@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mpcil.human import laps
 from mpcil.human.driver import PAST_WINDOW, SETTLE, HumanDriver
 
 
@@ -55,14 +56,7 @@ class ShadowDriver:
     """
 
     def __init__(self, driver: HumanDriver, obs0: np.ndarray, n_steps: int) -> None:
-        obs0 = np.atleast_2d(np.asarray(obs0, dtype=float))
-        if obs0.ndim != 2 or obs0.shape[1] != 6 or not np.all(np.isfinite(obs0)):
-            raise ValueError(
-                f"obs0 must be finite plant observations of shape (B, 6) "
-                f"(beta, yaw_rate, sigma, d, phi, delta), got shape {obs0.shape}"
-            )
-        if int(n_steps) != n_steps or n_steps < 1:
-            raise ValueError(f"n_steps must be a positive number of internal steps, got {n_steps}")
+        obs0 = laps.shadow_start(obs0, n_steps)
         self.driver = driver
         p, h, v = driver.params, driver.h, driver.plant.v_x
         b = obs0.shape[0]

@@ -31,11 +31,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtri
 
 from mpcil.core.track import Track
 from mpcil.core.trajectory import Trajectory
 from mpcil.core.vehicle import DT
+from mpcil.human import laps
 from mpcil.human.two_point_params import TwoPointParams
 from mpcil.plants.base import Plant
 
@@ -304,24 +304,16 @@ class TwoPointDriver:
         Returns:
             One :class:`Trajectory` per lap at ``record_dt``, ``action`` = recorded delta.
         """
-        if n_laps < 1:
-            raise ValueError(f"n_laps must be >= 1, got {n_laps}")
         p, h, b = self.params, self.h, int(n_laps)
-        rng = np.random.default_rng(seed)
         length, v = self.track.length, self.plant.v_x
-        horizon = max_time if max_time is not None else 1.25 * length / v + 5.0
-        n_max = int(np.ceil(horizon / h))
-
-        strata = (rng.permutation(b) + rng.uniform(size=b)) / b
-        lap_offset = p.offset_mean + p.offset_std * ndtri(strata)
-        wander = p.wander_std * rng.standard_normal(b)
-        wander_drive = wander + p.wander_std * rng.standard_normal(b)
+        horizon, n_max = laps.time_limit(n_laps, length, v, h, max_time)
+        rng = np.random.default_rng(seed)
+        lap_offset, wander, wander_drive = laps.draw_population(rng, p, b)
         wander_noise = rng.standard_normal((n_max, b))
         intervals = self.intervals(rng, (n_max, b))
         motor_noise = rng.standard_normal((n_max, b))
         steer_noise = rng.standard_normal((n_max, b))
-        w_decay = np.exp(-h / p.wander_tau)
-        w_kick = np.sqrt(2.0) * p.wander_std * np.sqrt(1.0 - w_decay**2)
+        drift = laps.Wander(p, h)
         n_delay = int(round(p.delay / h))
 
         s0 = np.zeros((b, 6))
@@ -331,11 +323,7 @@ class TwoPointDriver:
         history = np.repeat(obs[None], n_delay + 1, axis=0)
         ctl = self.start(obs, lap_offset + wander, np.zeros(b))
         records: list[np.ndarray] = []
-        bar = None
-        if progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=round(length), desc=f"two-point laps x{b}", unit="m", leave=False)
+        bar = laps.Progress(progress, length, f"two-point laps x{b}")
         for k in range(n_max):
             seen = history[(k - n_delay) % (n_delay + 1)] if n_delay else obs
             j = np.minimum(ctl.updates, n_max - 1)
@@ -358,24 +346,10 @@ class TwoPointDriver:
             obs = self.plant.observe(state)
             if n_delay:
                 history[(k + 1) % (n_delay + 1)] = obs
-            wander += (1.0 - w_decay) * (wander_drive - wander)
-            wander_drive = wander_drive * w_decay + w_kick * wander_noise[k]
-            if bar is not None and k % 50 == 0:
-                bar.n = int(min(length, obs[:, 2].min()))
-                bar.refresh()
-        if bar is not None:
-            bar.n = round(length)
-            bar.close()
-        data = np.stack(records, axis=1)  # (B, T, 7)
-        if not (np.all(np.isfinite(data)) and np.all(data[:, -1, 2] >= length)):
-            finite = np.where(np.isfinite(data[:, :, 2]), data[:, :, 2], -np.inf)
-            worst = int(np.argmin(finite.max(axis=1)))
-            raise RuntimeError(
-                f"lap {worst} did not reach the road's end ({length:.0f} m) within {horizon:.0f} s:"
-                f" it stopped at sigma = {finite[worst].max():.1f} m with max |d| = "
-                f"{np.nanmax(np.abs(data[worst, :, 3])):.2f} m (two_point driver parameters "
-                f"{p.as_dict()})"
-            )
+            _, wander_drive = drift.step(wander, wander_drive, wander_noise[k])
+            bar.update(k, obs[:, 2])
+        bar.close()
+        data = laps.stack_records(records, length, horizon, "two_point driver", p)
         return [
             self._trajectory(data[i], i, seed, lap_offset[i], int(ctl.updates[i])) for i in range(b)
         ]
@@ -383,8 +357,6 @@ class TwoPointDriver:
     def _trajectory(
         self, rec: np.ndarray, lap: int, seed: int, offset: float, updates: int
     ) -> Trajectory:
-        n = int(np.searchsorted(rec[:, 2], self.track.length, side="right"))
-        rec = rec[: max(n, 2)]
         meta = {
             "source": "synthetic",
             "driver": FAMILY,
@@ -394,21 +366,7 @@ class TwoPointDriver:
             "lap_offset": float(offset),
             "n_updates": updates,
         }
-        return Trajectory(
-            t=np.arange(rec.shape[0]) * self.record_dt,
-            beta=rec[:, 0],
-            yaw_rate=rec[:, 1],
-            sigma=rec[:, 2],
-            d=rec[:, 3],
-            phi=rec[:, 4],
-            delta=rec[:, 5],
-            a_y=rec[:, 6],
-            action=rec[:, 5].copy(),
-            dt=self.record_dt,
-            lane_width=self.track.lane_width,
-            steering_ratio=self.plant.steering_ratio,
-            meta=meta,
-        )
+        return laps.lap_trajectory(rec, self.track, self.plant, self.record_dt, meta)
 
 
 class TwoPointShadow:
@@ -429,14 +387,7 @@ class TwoPointShadow:
     """
 
     def __init__(self, driver: TwoPointDriver, obs0: np.ndarray, n_steps: int) -> None:
-        obs0 = np.atleast_2d(np.asarray(obs0, dtype=float))
-        if obs0.ndim != 2 or obs0.shape[1] != 6 or not np.all(np.isfinite(obs0)):
-            raise ValueError(
-                f"obs0 must be finite plant observations of shape (B, 6) "
-                f"(beta, yaw_rate, sigma, d, phi, delta), got shape {obs0.shape}"
-            )
-        if int(n_steps) != n_steps or n_steps < 1:
-            raise ValueError(f"n_steps must be a positive number of internal steps, got {n_steps}")
+        obs0 = laps.shadow_start(obs0, n_steps)
         p = driver.params
         self.driver, self.n_max, self.k = driver, int(n_steps), 0
         b = obs0.shape[0]

@@ -8,19 +8,21 @@ default. The model: :mod:`mpcil.human.two_point`.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from dataclasses import dataclass
 
 from mpcil.human.free import FreeParameter
+from mpcil.human.param_set import ParamSet
 
 
 @dataclass(frozen=True)
-class TwoPointParams:
+class TwoPointParams(ParamSet):
     """All parameters of :class:`mpcil.human.two_point.TwoPointDriver` (SI units, road-wheel rad).
 
     Gains are in road-wheel radians per radian of visual angle (``k_far``, ``k_near``) and per
     radian-second (``k_int``, 1/s).
     """
+
+    LABEL = "two_point driver"
 
     # -- two-point steering (Salvucci & Gray 2004)
     k_far: float = 0.12  # rad/rad: steering per change of the far point's visual angle
@@ -44,44 +46,6 @@ class TwoPointParams:
     wander_tau: float = 8.0  # s, time constant of that drift (Ornstein-Uhlenbeck)
     edge_margin: float = 0.4  # m, the preferred position stays this far inside the lane line
 
-    def as_dict(self) -> dict[str, float]:
-        """The parameters as ``{name: value}``.
-
-        Returns:
-            Every field as a float (the ``params`` of a calibration entry), which
-            :meth:`from_dict` reads back.
-        """
-        return {k: float(v) for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "TwoPointParams":
-        """Build from a mapping; unknown keys are an error that lists the accepted ones.
-
-        Args:
-            values: parameter values by name.
-
-        Returns:
-            The parameters.
-        """
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(
-                f"unknown two_point driver parameters {unknown}; accepted: {sorted(names)}"
-            )
-        return cls(**{k: float(v) for k, v in values.items()})
-
-    def with_values(self, **values: float) -> "TwoPointParams":
-        """A copy with ``values`` replaced.
-
-        Args:
-            **values: parameter name -> new value, in the field's unit (s, m, 1/s, ...).
-
-        Returns:
-            New parameters; this instance is unchanged.
-        """
-        return replace(self, **values)
-
     def validate(self) -> "TwoPointParams":
         """Raise ``ValueError`` (one line) if a parameter is outside its meaningful range.
 
@@ -92,33 +56,27 @@ class TwoPointParams:
             ValueError: a gain, time or distance that must be positive is not, or another
                 parameter is out of its range (the line names it and the value).
         """
-        for name in (
-            "k_far",
-            "k_near",
-            "far_time",
-            "near_distance",
-            "update_interval",
-            "tau_nm",
-            "wander_tau",
-        ):
-            if not getattr(self, name) > 0:
-                raise ValueError(
-                    f"two_point driver parameter {name} must be > 0, got {getattr(self, name)}"
-                )
-        for name in (
-            "k_int",
-            "update_cv",
-            "motor_noise",
-            "steer_noise",
-            "delay",
-            "offset_std",
-            "wander_std",
-            "edge_margin",
-        ):
-            if not getattr(self, name) >= 0:
-                raise ValueError(
-                    f"two_point driver parameter {name} must be >= 0, got {getattr(self, name)}"
-                )
+        self.check_ranges(
+            positive=(
+                "k_far",
+                "k_near",
+                "far_time",
+                "near_distance",
+                "update_interval",
+                "tau_nm",
+                "wander_tau",
+            ),
+            non_negative=(
+                "k_int",
+                "update_cv",
+                "motor_noise",
+                "steer_noise",
+                "delay",
+                "offset_std",
+                "wander_std",
+                "edge_margin",
+            ),
+        )
         if self.update_cv > 2.0:
             raise ValueError(
                 f"two_point driver parameter update_cv must be in [0, 2], got {self.update_cv}"
