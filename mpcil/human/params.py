@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mpcil.human.free import FreeParameter
+from mpcil.human.free import OFFSET_MEAN, OFFSET_STD, WANDER_STD, FreeParameter
 from mpcil.human.param_set import ParamSet
 
 PARAMS_FILE = "human_params.json"
@@ -95,16 +95,8 @@ class DriverParams(ParamSet):
 
 
 FREE_PARAMETERS: tuple[FreeParameter, ...] = (
-    FreeParameter(
-        "offset_mean", -1.0, 0.0, False, "paper Table 1 human d mean -0.54 m (drivers keep right)"
-    ),
-    FreeParameter(
-        "offset_std",
-        0.0,
-        0.35,
-        False,
-        "lap-to-lap spread of preferred lane position; SDLP 0.15-0.30 m (Verster & Roth 2011)",
-    ),
+    OFFSET_MEAN,
+    OFFSET_STD,
     FreeParameter(
         "cut_gain",
         0.0,
@@ -112,13 +104,7 @@ FREE_PARAMETERS: tuple[FreeParameter, ...] = (
         False,
         "curve cutting towards the inside (Spacek 2005), up to ~1 m on tight curves",
     ),
-    FreeParameter(
-        "wander_std",
-        0.0,
-        0.3,
-        False,
-        "slow lane-position drift, SDLP 0.15-0.30 m (Verster & Roth 2011)",
-    ),
+    WANDER_STD,
     FreeParameter(
         "far_time",
         0.5,

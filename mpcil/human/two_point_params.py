@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mpcil.human.free import FreeParameter
+from mpcil.human.free import OFFSET_MEAN, OFFSET_STD, WANDER_STD, FreeParameter
 from mpcil.human.param_set import ParamSet
 
 
@@ -85,23 +85,9 @@ class TwoPointParams(ParamSet):
 
 
 FREE_PARAMETERS: tuple[FreeParameter, ...] = (
-    FreeParameter(
-        "offset_mean", -1.0, 0.0, False, "paper Table 1 human d mean -0.54 m (drivers keep right)"
-    ),
-    FreeParameter(
-        "offset_std",
-        0.0,
-        0.35,
-        False,
-        "lap-to-lap spread of preferred lane position; SDLP 0.15-0.30 m (Verster & Roth 2011)",
-    ),
-    FreeParameter(
-        "wander_std",
-        0.0,
-        0.3,
-        False,
-        "slow lane-position drift, SDLP 0.15-0.30 m (Verster & Roth 2011)",
-    ),
+    OFFSET_MEAN,
+    OFFSET_STD,
+    WANDER_STD,
     FreeParameter(
         "k_far",
         0.02,
