@@ -3,7 +3,9 @@
     from mpcil.human import HumanDriver, DriverParams, calibrated_params
     laps = HumanDriver(make_plant("pacejka", Track.paper())).drive(n_laps=10, seed=0)
 
-``python -m mpcil.human.calibrate`` refits the parameters to the paper's human row.
+``python -m mpcil.human.calibrate`` refits the parameters to the paper's human row: its targets,
+loss and rest guard are in ``calibration_targets``, its search in ``calibration_search``, the
+record it writes and the tables it prints in ``calibration_record``.
 """
 
 from __future__ import annotations
