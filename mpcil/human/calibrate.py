@@ -41,7 +41,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from typing import Sequence
+from pathlib import Path
+from typing import Any, Sequence
 
 from mpcil.human.calibration_record import per_seed_table, table, write
 from mpcil.human.calibration_search import (
@@ -84,7 +85,7 @@ from mpcil.human.calibration_targets import (
     rest_track,
     targets,
 )
-from mpcil.human.families import DEFAULT_FAMILY, FAMILIES, family
+from mpcil.human.families import DEFAULT_FAMILY, FAMILIES, Family, family
 from mpcil.human.params import DEFAULT_PLANT, entry_family, load_calibration
 
 __all__ = [
@@ -210,6 +211,39 @@ def parse_plant_params(plant_name: str, items: Sequence[str]) -> dict[str, float
 
 
 def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
+    args = ap.parse_args(argv)
+    seeds, plant_kwargs, fam, stages = _checked_options(ap, args)
+    entry = args.entry or fam.entry_key(args.plant)
+    known = {
+        k: v
+        for k, v in load_calibration(args.output)["calibrations"].items()
+        if entry_family(v) == fam.name
+    }
+    if args.check:
+        return _check_entry(ap, args, entry, known, fam, seeds, plant_kwargs)
+    start = _start_params(args, entry, known, fam)
+    command = "python -m mpcil.human.calibrate " + " ".join(sys.argv[1:] if argv is None else argv)
+    t0 = time.perf_counter()
+    record = calibrate(
+        args.plant,
+        seeds,
+        args.budget,
+        args.n_laps,
+        start=start,
+        history_path=args.history,
+        plant_kwargs=plant_kwargs,
+        command=command,
+        driver=fam.name,
+        stages=stages,
+    )
+    path = write(record, args.output, key=entry)
+    _print_calibration(record, path, entry, t0)
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    """The command's parser: what to calibrate (plant, driver, seeds, entry), then how."""
     ap = argparse.ArgumentParser(
         prog="python -m mpcil.human.calibrate",
         description=__doc__,
@@ -252,6 +286,12 @@ def main(argv: list[str] | None = None) -> int:
         "plant's name, e.g. pacejka, and PLANT@two_point for --driver two_point; see "
         "docs/human.md for the shipped keys)",
     )
+    _add_search_options(ap)
+    return ap
+
+
+def _add_search_options(ap: argparse.ArgumentParser) -> None:
+    """The options of the search (budget, stages, laps), its files, --check and --from-nominal."""
     ap.add_argument("--budget", type=int, default=100, help="max objective evaluations")
     ap.add_argument(
         "--stages",
@@ -283,7 +323,13 @@ def main(argv: list[str] | None = None) -> int:
         help="start at the family's nominal parameters (DriverParams(), TwoPointParams()) with "
         "the exploration stage, even if a calibration of this plant exists",
     )
-    args = ap.parse_args(argv)
+
+
+def _checked_options(
+    ap: argparse.ArgumentParser, args: argparse.Namespace
+) -> tuple[tuple[int, ...], dict[str, float | None], Family, tuple[SearchStage, ...]]:
+    """The seeds, plant parameters, driver family and stages of ``args``; bad ones end the
+    command with one line (``ap.error``)."""
     if args.budget < 2 or args.n_laps < 2:
         ap.error("--budget and --n-laps must be at least 2")
     try:
@@ -301,32 +347,43 @@ def main(argv: list[str] | None = None) -> int:
         stages = tuple(st for st in stages_of(fam) if st.name in names)
     except ValueError as err:
         ap.error(str(err).replace("demos.driver=", "--driver ").split(" (or a mapping")[0])
-    entry = args.entry or fam.entry_key(args.plant)
-    known = {
-        k: v
-        for k, v in load_calibration(args.output)["calibrations"].items()
-        if entry_family(v) == fam.name
-    }
-    if args.check:
-        if entry not in known:
-            ap.error(
-                f"--check: no entry {entry!r} of the {fam.name} driver in the calibration file; "
-                f"accepted: {sorted(known)}"
-            )
-        record = check(
-            fam.params.from_dict(known[entry]["params"]),
-            args.plant,
-            seeds,
-            args.n_laps,
-            plant_kwargs,
+    return seeds, plant_kwargs, fam, stages
+
+
+def _check_entry(
+    ap: argparse.ArgumentParser,
+    args: argparse.Namespace,
+    entry: str,
+    known: dict[str, Any],
+    fam: Family,
+    seeds: tuple[int, ...],
+    plant_kwargs: dict[str, float | None],
+) -> int:
+    """``--check``: evaluate the entry on the seeds and print its tables (nothing written)."""
+    if entry not in known:
+        ap.error(
+            f"--check: no entry {entry!r} of the {fam.name} driver in the calibration file; "
+            f"accepted: {sorted(known)}"
         )
-        print(f"entry {entry!r} on seeds {','.join(map(str, seeds))} (loss {record['loss']:.3f})")
-        print()
-        print(table(record))
-        print()
-        print(per_seed_table(record))
-        print(f"\nnoise-free driver comes to rest: {record['comes_to_rest']}")
-        return 0
+    record = check(
+        fam.params.from_dict(known[entry]["params"]),
+        args.plant,
+        seeds,
+        args.n_laps,
+        plant_kwargs,
+    )
+    print(f"entry {entry!r} on seeds {','.join(map(str, seeds))} (loss {record['loss']:.3f})")
+    print()
+    print(table(record))
+    print()
+    print(per_seed_table(record))
+    print(f"\nnoise-free driver comes to rest: {record['comes_to_rest']}")
+    return 0
+
+
+def _start_params(args: argparse.Namespace, entry: str, known: dict[str, Any], fam: Family) -> Any:
+    """The search's start: the entry's calibration, else the default plant's, else (or with
+    ``--from-nominal``) None, the family's nominal values."""
     start = None
     origin = entry if entry in known else fam.entry_key(DEFAULT_PLANT)
     if origin in known and not args.from_nominal:
@@ -335,21 +392,11 @@ def main(argv: list[str] | None = None) -> int:
             f"starting from the existing {origin!r} calibration "
             f"(use --from-nominal to start at the literature nominal values)"
         )
-    command = "python -m mpcil.human.calibrate " + " ".join(sys.argv[1:] if argv is None else argv)
-    t0 = time.perf_counter()
-    record = calibrate(
-        args.plant,
-        seeds,
-        args.budget,
-        args.n_laps,
-        start=start,
-        history_path=args.history,
-        plant_kwargs=plant_kwargs,
-        command=command,
-        driver=fam.name,
-        stages=stages,
-    )
-    path = write(record, args.output, key=entry)
+    return start
+
+
+def _print_calibration(record: dict[str, Any], path: Path, entry: str, t0: float) -> None:
+    """Print the calibration's tables, its guard, its parameters and where it was written."""
     print()
     print(table(record))
     print()
@@ -367,7 +414,6 @@ def main(argv: list[str] | None = None) -> int:
         f"wrote {path} entry {entry!r}  ({record['evaluations']} evaluations, "
         f"{time.perf_counter() - t0:.0f} s wall)"
     )
-    return 0
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from mpcil.human.calibration_targets import (
     DEFAULT_SEEDS,
     FAILED_COST,
     REST_ALLOWED,
+    Target,
     late_corrections,
     loss,
     measure,
@@ -275,9 +276,6 @@ def calibrate(
     record. ``driver`` is the driver family (:mod:`mpcil.human.families`; its free parameters
     and stages unless ``free``/``stages`` are given; ``start`` must be of that family).
     Returns the calibration record (what :func:`write` stores)."""
-    from scipy.optimize import minimize
-    from scipy.stats import qmc
-
     from mpcil.core.track import Track
 
     t_start = time.perf_counter()
@@ -293,118 +291,238 @@ def calibrate(
     seeds = as_seeds(seeds)
     plant = build_plant(plant_name, track, plant_kwargs)
     rest_plant = build_plant(plant_name, rest_track(), plant_kwargs)
-    gain = steady_state_gain(plant)
+    search = _Search(
+        plant, rest_plant, steady_state_gain(plant), n_laps, seeds, budget, free, log, history_path
+    )
     explore = start is None if explore is None else explore
-    current = (start or fam.params()).validate()
-    tgts = targets()
-    by_name = {p.name: p for p in free}
-    history: list[Evaluation] = []
-    best: list[Evaluation] = []  # lowest full loss so far
     active = [st for st in stages if st.method != "sobol" or explore]
+    _run_stages(search, active, (start or fam.params()).validate())
+    if not search.best or search.best[0].stats is None:
+        raise RuntimeError("calibration failed: no candidate drove the laps to the end")
+    wall = time.perf_counter() - t_start
+    if command is None:
+        command = _default_command(plant_name, fam, search, plant_kwargs, start)
+    track_name = track.name if custom_track else "Track.paper(seed=0)"
+    return _record(search, fam, plant_name, track_name, active, wall, command)
+
+
+@dataclass
+class _Search:
+    """What the stages of one :func:`calibrate` run share: what an evaluation drives, every
+    evaluation so far (``history``) and the one with the lowest full loss (``best``)."""
+
+    plant: Any
+    rest_plant: Any
+    gain: float
+    n_laps: int
+    seeds: tuple[int, ...]
+    budget: int
+    free: tuple[FreeParameter, ...]
+    log: Callable[[str], None]
+    history_path: str | Path | None
+    history: list[Evaluation] = field(default_factory=list)
+    best: list[Evaluation] = field(default_factory=list)  # lowest full loss so far
+
+    def objective(
+        self,
+        stage: SearchStage,
+        base: Any,
+        params: tuple[FreeParameter, ...],
+        stage_targets: tuple[Target, ...],
+        stage_best: list[tuple[float, Any]],
+    ) -> Callable[[np.ndarray], float]:
+        """The stage's objective: evaluate ``base`` with ``params`` at the search point, record
+        it (history, best, ``stage_best``, log line, history file) and return its stage loss.
+
+        Args:
+            stage: the stage being run.
+            base: the parameters the others are taken from.
+            params: the stage's free parameters.
+            stage_targets: the statistics the stage's loss judges.
+            stage_best: ``[(stage loss, params)]`` of the stage's best so far, updated in place.
+
+        Returns:
+            The objective of a search point in the unit cube.
+        """
+
+        def objective(u: np.ndarray) -> float:
+            ev = evaluate(
+                make_params(u, base, params),
+                self.plant,
+                self.gain,
+                self.n_laps,
+                self.seeds,
+                self.rest_plant,
+            )
+            self.history.append(ev)
+            if not self.best or ev.loss < self.best[0].loss:
+                self.best[:] = [ev]
+            part = FAILED_COST if ev.stats is None else loss(ev.stats, stage_targets)
+            if not stage_best or part < stage_best[0][0]:
+                stage_best[:] = [(part, ev.params)]
+            self.log(_progress_line(len(self.history), self.budget, ev, self.best[0].loss))
+            if self.history_path is not None:
+                self.append_history(self.history_path, stage, ev, part)
+            return part
+
+        return objective
+
+    def append_history(
+        self, path: str | Path, stage: SearchStage, ev: Evaluation, part: float
+    ) -> None:
+        """Append the latest evaluation as one JSON line to the history file.
+
+        Args:
+            path: the history file.
+            stage: the stage it belongs to.
+            ev: the evaluation.
+            part: its stage loss.
+        """
+        with open(path, "a", encoding="utf-8") as fh:
+            fh.write(
+                json.dumps(
+                    {
+                        "eval": len(self.history),
+                        "stage": stage.name,
+                        "loss": ev.loss,
+                        "stage_loss": part,
+                        "params": {p.name: getattr(ev.params, p.name) for p in self.free},
+                        "stats": ev.stats,
+                        "per_seed": {str(k): v for k, v in ev.per_seed.items()},
+                    }
+                )
+                + "\n"
+            )
+
+
+def _run_stages(search: _Search, active: list[SearchStage], current: Any) -> None:
+    """Run the ``active`` stages in order, each from the previous stage's best (first:
+    ``current``), sharing ``search.budget``; a stage too small to search ends the search."""
+    tgts = targets()
+    by_name = {p.name: p for p in search.free}
     shares = sum(st.share for st in active)
     n_done = 0
-
     for stage in active:
         names = [n for n in stage.params if n in by_name]
         if not names:
             continue
         params = tuple(by_name[n] for n in names)
         stage_targets = tuple(t for t in tgts if t.key in stage.keys)
-        stage_budget = max(len(names) + 2, int(round(stage.share / shares * budget)))
-        stage_budget = min(stage_budget, budget - n_done)
+        stage_budget = max(len(names) + 2, int(round(stage.share / shares * search.budget)))
+        stage_budget = min(stage_budget, search.budget - n_done)
         if stage_budget < min(len(names) + 2, 4):
             break
-        base = current
-        x0 = np.clip([to_unit(getattr(base, p.name), p) for p in params], 0.0, 1.0)
+        x0 = np.clip([to_unit(getattr(current, p.name), p) for p in params], 0.0, 1.0)
         stage_best: list[tuple[float, Any]] = []
-        log(
+        search.log(
             f"-- stage {stage.name!r}: {', '.join(names)} -> {', '.join(stage.keys)} "
             f"({stage_budget} evaluations, {stage.method})"
         )
-
-        def objective(u: np.ndarray) -> float:
-            ev = evaluate(make_params(u, base, params), plant, gain, n_laps, seeds, rest_plant)
-            history.append(ev)
-            if not best or ev.loss < best[0].loss:
-                best[:] = [ev]
-            part = FAILED_COST if ev.stats is None else loss(ev.stats, stage_targets)
-            if not stage_best or part < stage_best[0][0]:
-                stage_best[:] = [(part, ev.params)]
-            log(_progress_line(len(history), budget, ev, best[0].loss))
-            if history_path is not None:
-                with open(history_path, "a", encoding="utf-8") as fh:
-                    fh.write(
-                        json.dumps(
-                            {
-                                "eval": len(history),
-                                "stage": stage.name,
-                                "loss": ev.loss,
-                                "stage_loss": part,
-                                "params": {p.name: getattr(ev.params, p.name) for p in free},
-                                "stats": ev.stats,
-                                "per_seed": {str(k): v for k, v in ev.per_seed.items()},
-                            }
-                        )
-                        + "\n"
-                    )
-            return part
-
-        if stage.method == "sobol":
-            # the first n points of a base-2 block: the same points as .random(n), balanced
-            n_points = stage_budget - 1
-            block = math.ceil(math.log2(max(n_points, 1)))
-            points = qmc.Sobol(len(params), scramble=True, seed=seeds[0]).random_base2(block)[
-                :n_points
-            ]
-            for u in np.vstack([x0[None], points]):
-                objective(u)
-        elif stage.method == "nelder-mead":
-            # initial simplex: the start plus 0.15 of the unit range along each axis (inwards)
-            simplex = [x0]
-            for i in range(len(params)):
-                x = x0.copy()
-                x[i] = x[i] + 0.15 if x[i] <= 0.85 else x[i] - 0.15
-                simplex.append(x)
-            minimize(
-                objective,
-                x0,
-                method="Nelder-Mead",
-                bounds=[(0.0, 1.0)] * len(params),
-                options={
-                    "maxfev": stage_budget,
-                    "initial_simplex": np.array(simplex),
-                    "xatol": 2e-3,
-                    "fatol": 1e-3,
-                    "adaptive": True,
-                },
-            )
-        else:
-            raise ValueError(
-                f"stage {stage.name!r}: unknown method {stage.method!r}; "
-                f"accepted: 'sobol', 'nelder-mead'"
-            )
-        n_done = len(history)
+        objective = search.objective(stage, current, params, stage_targets, stage_best)
+        _run_method(stage, objective, x0, stage_budget, search.seeds[0])
+        n_done = len(search.history)
         current = stage_best[0][1]
-    ev = best[0] if best else None
-    if ev is None or ev.stats is None:
-        raise RuntimeError("calibration failed: no candidate drove the laps to the end")
-    wall = time.perf_counter() - t_start
-    if command is None:
-        command = (
-            f"python -m mpcil.human.calibrate --plant {plant_name} "
-            + ("" if fam.name == DEFAULT_FAMILY else f"--driver {fam.name} ")
-            + f"--seeds {','.join(map(str, seeds))} --budget {budget} --n-laps {n_laps}"
-            + "".join(
-                f" --plant-param {k}={'null' if v is None else v}"
-                for k, v in (plant_kwargs or {}).items()
-            )
-            + (" --from-nominal" if start is None else "")
+
+
+def _run_method(
+    stage: SearchStage,
+    objective: Callable[[np.ndarray], float],
+    x0: np.ndarray,
+    stage_budget: int,
+    seed: int,
+) -> None:
+    """Search with the stage's method from ``x0`` within ``stage_budget`` evaluations."""
+    if stage.method == "sobol":
+        _explore(objective, x0, stage_budget, seed)
+    elif stage.method == "nelder-mead":
+        _nelder_mead(objective, x0, stage_budget)
+    else:
+        raise ValueError(
+            f"stage {stage.name!r}: unknown method {stage.method!r}; "
+            f"accepted: 'sobol', 'nelder-mead'"
         )
+
+
+def _explore(
+    objective: Callable[[np.ndarray], float], x0: np.ndarray, stage_budget: int, seed: int
+) -> None:
+    """Evaluate ``x0``, then scrambled-Sobol points (seeded by ``seed``) of the unit cube."""
+    from scipy.stats import qmc
+
+    # the first n points of a base-2 block: the same points as .random(n), balanced
+    n_points = stage_budget - 1
+    block = math.ceil(math.log2(max(n_points, 1)))
+    points = qmc.Sobol(len(x0), scramble=True, seed=seed).random_base2(block)[:n_points]
+    for u in np.vstack([x0[None], points]):
+        objective(u)
+
+
+def _nelder_mead(
+    objective: Callable[[np.ndarray], float], x0: np.ndarray, stage_budget: int
+) -> None:
+    """Bounded Nelder-Mead in the unit cube from ``x0`` within ``stage_budget`` evaluations."""
+    from scipy.optimize import minimize
+
+    # initial simplex: the start plus 0.15 of the unit range along each axis (inwards)
+    simplex = [x0]
+    for i in range(len(x0)):
+        x = x0.copy()
+        x[i] = x[i] + 0.15 if x[i] <= 0.85 else x[i] - 0.15
+        simplex.append(x)
+    minimize(
+        objective,
+        x0,
+        method="Nelder-Mead",
+        bounds=[(0.0, 1.0)] * len(x0),
+        options={
+            "maxfev": stage_budget,
+            "initial_simplex": np.array(simplex),
+            "xatol": 2e-3,
+            "fatol": 1e-3,
+            "adaptive": True,
+        },
+    )
+
+
+def _default_command(
+    plant_name: str,
+    fam: Family,
+    search: _Search,
+    plant_kwargs: dict[str, Any] | None,
+    start: Any,
+) -> str:
+    """The command line that repeats a :func:`calibrate` call made without a ``command``."""
+    return (
+        f"python -m mpcil.human.calibrate --plant {plant_name} "
+        + ("" if fam.name == DEFAULT_FAMILY else f"--driver {fam.name} ")
+        + f"--seeds {','.join(map(str, search.seeds))} --budget {search.budget} "
+        + f"--n-laps {search.n_laps}"
+        + "".join(
+            f" --plant-param {k}={'null' if v is None else v}"
+            for k, v in (plant_kwargs or {}).items()
+        )
+        + (" --from-nominal" if start is None else "")
+    )
+
+
+def _record(
+    search: _Search,
+    fam: Family,
+    plant_name: str,
+    track_name: str,
+    active: list[SearchStage],
+    wall: float,
+    command: str,
+) -> dict[str, Any]:
+    """The calibration record of a finished search: its best evaluation and how it was made."""
+    ev = search.best[0]
+    assert ev.stats is not None  # calibrate raised otherwise
+    tgts = targets()
     return {
         "family": fam.name,
         "params": ev.params.as_dict(),
-        "free": [p.name for p in free],
-        "bounds": {p.name: [p.low, p.high] for p in free},
+        "free": [p.name for p in search.free],
+        "bounds": {p.name: [p.low, p.high] for p in search.free},
         "achieved": ev.stats,
         "per_seed": {str(k): v for k, v in ev.per_seed.items()},
         "spread": spread(ev.per_seed),
@@ -414,26 +532,28 @@ def calibrate(
         "comes_to_rest": ev.stats["late_corrections"] <= REST_ALLOWED,
         "loss": ev.loss,
         "plant": plant_name,
-        "plant_config": plant.describe(),
-        "steady_state_gain_m": gain,
-        "track": track.name if custom_track else "Track.paper(seed=0)",
-        "seeds": list(seeds),
-        "n_laps": n_laps,
-        "evaluations": len(history),
-        "budget": budget,
-        "stages": [
-            {
-                "name": st.name,
-                "params": list(st.params),
-                "statistics": list(st.keys),
-                "share": st.share,
-                "method": st.method,
-            }
-            for st in active
-        ],
+        "plant_config": search.plant.describe(),
+        "steady_state_gain_m": search.gain,
+        "track": track_name,
+        "seeds": list(search.seeds),
+        "n_laps": search.n_laps,
+        "evaluations": len(search.history),
+        "budget": search.budget,
+        "stages": [_stage_record(st) for st in active],
         "wall_time_s": round(wall, 1),
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "command": command,
+    }
+
+
+def _stage_record(st: SearchStage) -> dict[str, Any]:
+    """A stage as the calibration record lists it."""
+    return {
+        "name": st.name,
+        "params": list(st.params),
+        "statistics": list(st.keys),
+        "share": st.share,
+        "method": st.method,
     }
 
 
