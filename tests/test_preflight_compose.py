@@ -74,3 +74,12 @@ def test_an_unknown_dotted_key_is_the_full_compositions_one_line():
     with pytest.raises(ConfigError) as fast:
         preflight.compose_job(job)
     assert "policy.lrr: no such config key" in str(fast.value) and "policy.lr" in str(fast.value)
+
+
+def test_a_composition_made_in_another_directory_is_not_reused(tmp_path, monkeypatch):
+    job = ["experiment=row5_nnmpc_sl_rate_d9_72", "budget=smoke", "seed=1"]
+    before = preflight.compose_job(job)
+    monkeypatch.chdir(tmp_path)  # Hydra records the working directory (hydra.runtime.cwd)
+    after = preflight.compose_job(job)
+    assert after.hydra.runtime.cwd == str(tmp_path) != before.hydra.runtime.cwd
+    assert _plain(after) == _plain(preflight.compose_or_explain(job))

@@ -266,8 +266,8 @@ def compose_job(overrides: Sequence[str]) -> DictConfig:
     composition the preflight (every job of a sweep) and the findings
     (:func:`mpcil.findings.factor_changes`, a row with and without a factor) both use.
 
-    Composed once per process for the same overrides and Hydra context (in a running app or not:
-    the config search path may differ), the last :data:`JOB_CACHE` kept: the findings ask for a
+    Composed once per process for the same overrides, Hydra context (in a running app or not:
+    the config search path may differ) and working directory, the last :data:`JOB_CACHE` kept: the findings ask for a
     row's config once per condition, and each composition costs tens of milliseconds.
 
     Args:
@@ -281,19 +281,20 @@ def compose_job(overrides: Sequence[str]) -> DictConfig:
     """
     from hydra.core.global_hydra import GlobalHydra
 
-    in_app = GlobalHydra.instance().is_initialized()
+    # the Hydra context and the working directory (Hydra records it: hydra.runtime.cwd)
+    context = (GlobalHydra.instance().is_initialized(), os.getcwd())
     split = _split_values(overrides)
     if split is not None:
         try:
-            return _compose_with_values(split[0], split[1], tuple(overrides), in_app)
+            return _compose_with_values(split[0], split[1], tuple(overrides), context)
         except Exception:  # noqa: BLE001 - composed in full below, which explains any error
             pass
-    return _compose_job(tuple(overrides), in_app)
+    return _compose_job(tuple(overrides), context)
 
 
 @functools.lru_cache(maxsize=JOB_CACHE)
-def _compose_job(overrides: tuple[str, ...], in_app: bool) -> DictConfig:
-    del in_app  # part of the cache key only
+def _compose_job(overrides: tuple[str, ...], context: tuple[bool, str]) -> DictConfig:
+    del context  # part of the cache key only
     cfg = compose_or_explain(overrides)
     OmegaConf.set_readonly(cfg, True)  # shared by every caller: nobody may change it
     return cfg
@@ -343,7 +344,10 @@ def _split_values(overrides: Sequence[str]) -> tuple[tuple[str, ...], tuple[str,
 
 @functools.lru_cache(maxsize=JOB_CACHE)
 def _compose_with_values(
-    base: tuple[str, ...], values: tuple[str, ...], overrides: tuple[str, ...], in_app: bool
+    base: tuple[str, ...],
+    values: tuple[str, ...],
+    overrides: tuple[str, ...],
+    context: tuple[bool, str],
 ) -> DictConfig:
     """:func:`_compose_job` of ``base``, then the value changes applied as Hydra applies
     them (``OmegaConf.update`` with ``merge=True``); an unknown key raises, and the caller
@@ -354,7 +358,7 @@ def _compose_with_values(
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from omegaconf import open_dict
 
-    cfg = copy.deepcopy(_compose_job(base, in_app))
+    cfg = copy.deepcopy(_compose_job(base, context))
     OmegaConf.set_readonly(cfg, False)
     parser = OverridesParser.create()
     for o in parser.parse_overrides(list(values)):
