@@ -2,7 +2,7 @@
 
 - ``MPCIL_CACHE`` points at one temp directory for the whole session (autouse), so tests never
   read or write ``~/.cache/mpcil`` and generated demonstrations and compiled kernels are shared
-  between tests, and between the pytest-xdist workers of one session (the default ``-n 2``; every
+  between tests, and between the pytest-xdist workers of one session (the default ``-n 3``; every
   cache entry is written to a temp file and moved into place with
   ``os.replace``, so two workers building the same entry at once both end with a complete one).
   Set ``MPCIL_TEST_CACHE=/some/dir`` to keep that cache across sessions.

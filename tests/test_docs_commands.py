@@ -18,6 +18,11 @@ from mpcil.config.preflight import check_command_line
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 PREFIX = "python -m mpcil.run"
+# the study presets that sweep the training and demonstration seeds (conf/experiment/)
+CROSSED_STUDIES = {
+    f"experiment={name}"
+    for name in ("sensitivity", "evidence", "evidence_conditions", "generalisation", "epochs")
+}
 # launcher / sweeper plugins a command may need, by the option that selects them
 PLUGINS = {
     "hydra/launcher=submitit": "hydra_plugins.hydra_submitit_launcher",
@@ -91,9 +96,11 @@ def test_documented_command(
             pytest.skip(f"{where}: needs {module} (an optional extra)")
     monkeypatch.chdir(launch_dir)
     argv = shlex.split(command)[len(PREFIX.split()) :]
-    if "experiment=sensitivity" in argv and not any(a.startswith("seed=") for a in argv):
-        # the 603-job study differs from its one-seed variant only in its seeds (3 x 3); every
-        # element of it is composed and validated by tests/test_sensitivity_config.py
+    if CROSSED_STUDIES & set(argv) and not any(a.startswith("seed=") for a in argv):
+        # a study crossed over seeds differs from its one-seed variant only in two integers the
+        # preflight range-checks (the 603 jobs of experiment=sensitivity are all composed and
+        # validated by tests/test_sensitivity_config.py; each row of the others at any seed by
+        # the table and sweep tests): composing the 110 or 144 jobs here would only repeat that
         argv += ["seed=0", "demos.seed=0"]
     argv = [re.sub(r"^demos\.path=.*laps\.csv$", "demos.path=my_laps.csv", a) for a in argv]
     if error is None:

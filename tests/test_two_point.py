@@ -7,10 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from _app import run_main
 from _fixtures import small_track
 from hydra import compose, initialize_config_dir
 from test_config import CONF
-from test_e2e import METRICS, run_app
+from test_e2e import METRICS
 
 from mpcil import metrics
 from mpcil.algos.dagger import DAgger, labelled_rollout
@@ -222,21 +223,27 @@ def test_calibrate_fits_the_two_point_family(tmp_path) -> None:
         cal.main(["--driver", "salvucci", "--check"])
 
 
-def test_smoke_row_trains_on_the_two_point_driver(python, python_env, workdir, mlflow_uri):
-    proc = run_app(
-        python,
-        python_env,
-        workdir,
-        "experiment=row1_nn_bc",
-        "budget=smoke",
-        "demos.n_laps=4",
-        "demos.driver=two_point",
-        "progress=false",
-        f"tracking.uri={mlflow_uri}",
-        "tracking.experiment=e2e_two_point",
-        f"hydra.run.dir={workdir / 'out'}",
+def test_smoke_row_trains_on_the_two_point_driver(workdir, mlflow_uri, capsys):
+    """In this process (``run_main``): the command line of a training run is launched as a
+    user does in test_e2e.py; what differs here is the driver family only."""
+    import mpcil.run
+
+    code = run_main(
+        mpcil.run.main,
+        "mpcil.run",
+        [
+            "experiment=row1_nn_bc",
+            "budget=smoke",
+            "demos.n_laps=4",
+            "demos.driver=two_point",
+            "progress=false",
+            f"tracking.uri={mlflow_uri}",
+            "tracking.experiment=e2e_two_point",
+            f"hydra.run.dir={workdir / 'out'}",
+        ],
     )
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    out = capsys.readouterr()
+    assert code == 0, out.out[-3000:] + out.err[-3000:]
     (run,) = Tracker(mlflow_uri, "e2e_two_point").search()
     assert run.data.params["row"] == "row1_nn_bc"
     assert run.data.params["demos.driver"] == "two_point"
