@@ -125,22 +125,9 @@ def seed_key(rec: table.RunRecord) -> SeedKey:
     return (str(rec.params.get("seed", "0")), str(rec.params.get("demos_seed", "0")))
 
 
-DRIVER_PARAM = "demos.driver"
-"""The param naming a run's driver family (the config key ``demos.driver``)."""
-DEFAULT_DRIVER = "donges"
-"""The driver family of a run without that param: the two-level Donges model of docs/human.md."""
-
-
-def driver_of(rec: table.RunRecord) -> str:
-    """The driver family of a run (:data:`DRIVER_PARAM`, default :data:`DEFAULT_DRIVER`).
-
-    Args:
-        rec: a tracked row run.
-
-    Returns:
-        The family name, e.g. ``donges`` or ``two_point``.
-    """
-    return str(rec.params.get(DRIVER_PARAM, DEFAULT_DRIVER))
+DRIVER_PARAM = table.DRIVER_PARAM
+DEFAULT_DRIVER = table.DEFAULT_DRIVER
+driver_of = table.driver_of
 
 
 def _seed_free(records: Sequence[table.RunRecord]) -> frozenset[str]:
@@ -592,13 +579,9 @@ def build_report(
     """
     stats = stats or stats_defaults()
     attempted = attempted or {}
-    families: dict[str, list[table.RunRecord]] = {}
-    for rec in records:
-        families.setdefault(driver_of(rec), []).append(rec)
+    families = table.by_driver(records)
     messages = []
-    main = DEFAULT_DRIVER
-    if families and main not in families:
-        main = max(families, key=lambda f: max(r.start_time for r in families[f]))
+    main = table.main_driver(families) if families else DEFAULT_DRIVER
     if len(families) > 1:
         others = ", ".join(
             f"{DRIVER_PARAM}={f} ({len(families[f])} runs)" for f in sorted(set(families) - {main})

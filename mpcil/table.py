@@ -44,6 +44,8 @@ from mpcil.report.table_format import (
 from mpcil.report.table_rows import (
     BASELINE,
     CEILING_ROWS,
+    DEFAULT_DRIVER,
+    DRIVER_PARAM,
     FIGURE_ROWS,
     GROUP_KEYS,
     GROUPS,
@@ -62,10 +64,14 @@ from mpcil.report.table_select import (
     ROADS,
     aggregate,
     by_condition,
+    by_driver,
     condition_of,
+    driver_of,
     group_text,
     groups,
+    main_driver,
     pick_condition,
+    pick_driver,
     pick_group,
     pick_road,
 )
@@ -97,6 +103,12 @@ __all__ = [
     "main",
     "run_label",
     "groups",
+    "pick_driver",
+    "by_driver",
+    "driver_of",
+    "main_driver",
+    "DRIVER_PARAM",
+    "DEFAULT_DRIVER",
     "pick_group",
     "pick_road",
     "log_to_parent",
@@ -165,15 +177,21 @@ def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) 
     records = [record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)]
     found: dict[tuple[str, ...], list[RunRecord]] = {}
     conditions = by_condition(records)
+    drivers = by_driver(records)
     for cond, recs_of in conditions.items():
-        for key, recs in groups(recs_of).items():
-            found[(*key, cond) if len(conditions) > 1 else key] = recs
+        for driver, recs_by in by_driver(recs_of).items():
+            for key, recs in groups(recs_by).items():
+                extra = ((cond,) if len(conditions) > 1 else ()) + (
+                    (driver,) if len(drivers) > 1 else ()
+                )
+                found[key + extra] = recs
     run = tracker.open_run(parent_run_id)
     logged = []
     for group, recs in found.items():
         suffix = "" if len(found) == 1 else "_" + "_".join(v or "none" for v in group)
         stats = aggregate(recs)
-        caption = " ".join(f"{k}={v or '?'}" for k, v in zip((*GROUP_KEYS, "condition"), group))
+        names = GROUP_KEYS + (("condition",) if len(conditions) > 1 else ()) + (DRIVER_PARAM,)
+        caption = " ".join(f"{k}={v or '?'}" for k, v in zip(names, group))
         caption += f": {len(stats)} row(s) from {len(recs)} run(s)"
         run.log_text(html_table(stats, caption), f"table1{suffix}.html")
         run.log_text(format_table(stats, "markdown"), f"table1{suffix}.md")
@@ -314,6 +332,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if message:
             print(message, file=sys.stderr, flush=True)
         records, message = pick_condition(records)
+        if message:
+            print(message, file=sys.stderr, flush=True)
+        records, message = pick_driver(records)
         if message:
             print(message, file=sys.stderr, flush=True)
         _, records, message = pick_group(records)

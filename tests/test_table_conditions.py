@@ -1,5 +1,5 @@
 """Table 1 over a sensitivity study: every demonstration seed counts, conditions never mix,
-``--where condition=X`` picks one. Before this, the newest run per training
+``--where condition=X`` picks one; driver families (``demos.driver``) never mix either. Before this, the newest run per training
 seed hid the other demonstration seeds, and the conditions' runs were mixed by age."""
 
 from __future__ import annotations
@@ -24,7 +24,13 @@ MPC = {
 
 
 def _log(
-    tracker: Tracker, seed: int, demos: int, cl: float, condition: str | None, row="row2_mpc_bc"
+    tracker: Tracker,
+    seed: int,
+    demos: int,
+    cl: float,
+    condition: str | None,
+    row="row2_mpc_bc",
+    driver: str | None = None,
 ) -> str:
     run = tracker.start_run(row, {TAG_KIND: KIND_ROW, TAG_ROW: row})
     params = {**MPC, "seed": seed, "demos_seed": demos}
@@ -32,6 +38,8 @@ def _log(
         params.update(policy="human", algo="none", backend="none")
     if condition is not None:
         params["condition"] = condition
+    if driver is not None:
+        params["demos.driver"] = driver
     run.log_params(params)
     run.log_metrics({"cl_likelihood": cl, "off_road": 0.0})
     run.finish("FINISHED")
@@ -89,3 +97,36 @@ def test_a_sweep_of_several_conditions_logs_one_table_per_condition(tracker):
     arts = {a.path for a in tracker.client.list_artifacts(parent.run_id)}
     assert "table1_paper_pacejka_none_baseline.csv" in arts, arts
     assert "table1_paper_pacejka_none_long_preview.csv" in arts and "(1 rows)" in text
+
+
+def test_driver_families_are_not_mixed_and_the_default_family_is_shown(tracker, capsys):
+    """A generalisation study holds both families' runs of every row: a mean over both would be
+    a number of neither. Runs without the param (before the second family) are Donges's."""
+    _log(tracker, 0, 0, 0.6, None)
+    _log(tracker, 1, 0, 0.8, None, driver="donges")
+    for s in range(3):
+        _log(tracker, s, 0, 2.0, None, driver="two_point")  # newer: still not the default
+    frame, err = _csv(capsys, tracker.uri)
+    assert frame["n_seeds"][0] == 2 and frame["cl_likelihood"][0] == pytest.approx(0.7)
+    assert (
+        "demos.driver=donges; other driver families, not mixed in: two_point (3 runs). "
+        "Pick one with --where demos.driver=NAME" in err
+    )
+    frame, err = _csv(capsys, tracker.uri, "demos.driver=two_point")
+    assert frame["n_seeds"][0] == 3 and frame["cl_likelihood"][0] == 2.0
+    assert "other driver families" not in err
+    frame, _ = _csv(capsys, tracker.uri, "demos.driver=donges")  # the run without the param too
+    assert frame["n_seeds"][0] == 2
+
+
+def test_a_sweep_of_two_driver_families_logs_one_table_per_family(tracker):
+    ids = [
+        _log(tracker, 0, 0, 1.2, None, row="human"),
+        _log(tracker, 0, 0, 0.9, None, row="human", driver="two_point"),
+    ]
+    parent = tracker.start_run("sweep", {TAG_KIND: "sweep"})
+    table.log_to_parent(tracker, parent.run_id, ids)
+    arts = {a.path for a in tracker.client.list_artifacts(parent.run_id)}
+    assert {"table1_paper_pacejka_none_donges.csv", "table1_paper_pacejka_none_two_point.csv"} <= (
+        arts
+    ), arts

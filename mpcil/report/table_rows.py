@@ -71,6 +71,12 @@ HUMAN_LABEL = "rH Human"
 """The Human row's run name: after ``r1`` ... ``r8`` when names are sorted."""
 _ACTION = {"delta": "δ", "delta_rate": "δ̇"}
 GROUP_KEYS = ("budget", "plant", "backend")
+
+DRIVER_PARAM = "demos.driver"
+"""The param naming a run's driver family (the config key ``demos.driver``, docs/human.md)."""
+
+DEFAULT_DRIVER = "donges"
+"""The driver family of a run without that param: the two-level Donges model (docs/human.md)."""
 """Params that split the runs into tables that must not be mixed (and ``condition``)."""
 BASELINE = "baseline"
 """The ``condition`` of runs with the default choices (docs/findings.md)."""
@@ -178,7 +184,8 @@ def param_matches(params: dict[str, str], key: str, value: str) -> bool:
     """Whether a run's ``params[key]`` is ``value`` (``--where key=value``).
 
     Rows without an MPC (backend ``none``: NN, Human) match every ``backend``; runs without a
-    ``condition`` param (older runs) are the baseline's.
+    ``condition`` param (older runs) are the baseline's, runs without a ``demos.driver`` param
+    the default family's (:data:`DEFAULT_DRIVER`).
 
     Args:
         params: the run's params.
@@ -193,4 +200,6 @@ def param_matches(params: dict[str, str], key: str, value: str) -> bool:
         return got in (str(value), "none", "")
     if key == "condition" and got in ("", "none", "None"):  # older runs: the baseline's
         return str(value) == BASELINE
+    if key == DRIVER_PARAM and got == "":  # runs from before the second family: Donges's
+        return str(value) == DEFAULT_DRIVER
     return got == str(value)

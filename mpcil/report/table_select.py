@@ -1,7 +1,8 @@
 """Which runs make a table, and their statistics: groups, conditions, roads, seeds.
 
 Runs of different budgets, plants or MPC backends (:func:`groups`), study conditions
-(:func:`by_condition`) or roads (:func:`pick_road`) are never mixed; :func:`aggregate` takes the
+(:func:`by_condition`), driver families (:func:`by_driver`) or roads (:func:`pick_road`) are
+never mixed; :func:`aggregate` takes the
 newest run per seed and the mean and spread over seeds of each row (paper sec. 4: Table 1).
 """
 
@@ -13,7 +14,15 @@ from typing import Any
 
 import numpy as np
 
-from mpcil.report.table_rows import BASELINE, GROUP_KEYS, PRESET_ROWS, RowStats, RunRecord
+from mpcil.report.table_rows import (
+    BASELINE,
+    DEFAULT_DRIVER,
+    DRIVER_PARAM,
+    GROUP_KEYS,
+    PRESET_ROWS,
+    RowStats,
+    RunRecord,
+)
 
 
 def _backend(rec: RunRecord) -> str:
@@ -133,6 +142,69 @@ def pick_condition(records: Sequence[RunRecord]) -> tuple[list[RunRecord], str]:
     return found[name], (
         f"mpcil.table: condition={name}; other conditions, not mixed in: {others}. "
         "Pick one with --where condition=NAME"
+    )
+
+
+def driver_of(rec: RunRecord) -> str:
+    """The driver family of a run (:data:`DRIVER_PARAM`, default :data:`DEFAULT_DRIVER`).
+
+    Args:
+        rec: a tracked row run.
+
+    Returns:
+        The family name, e.g. ``donges`` or ``two_point``.
+    """
+    return str(rec.params.get(DRIVER_PARAM, "") or DEFAULT_DRIVER)
+
+
+def by_driver(records: Sequence[RunRecord]) -> dict[str, list[RunRecord]]:
+    """Runs per driver family, the default family first (families are never mixed in a table:
+    a row's mean over two families would be a number of neither).
+
+    Args:
+        records: the runs.
+
+    Returns:
+        ``{family: records}``, :data:`DEFAULT_DRIVER` first, then by name.
+    """
+    out: dict[str, list[RunRecord]] = {}
+    for rec in records:
+        out.setdefault(driver_of(rec), []).append(rec)
+    return dict(sorted(out.items(), key=lambda kv: (kv[0] != DEFAULT_DRIVER, kv[0])))
+
+
+def main_driver(found: Mapping[str, Sequence[RunRecord]]) -> str:
+    """The family a report reads: :data:`DEFAULT_DRIVER` if it has runs, else the newest run's.
+
+    Args:
+        found: runs per family (:func:`by_driver`), not empty.
+
+    Returns:
+        The family's name.
+    """
+    if DEFAULT_DRIVER in found:
+        return DEFAULT_DRIVER
+    return max(found, key=lambda f: max(r.start_time for r in found[f]))
+
+
+def pick_driver(records: Sequence[RunRecord]) -> tuple[list[RunRecord], str]:
+    """The runs of one driver family (:func:`main_driver`) and a line naming the others.
+
+    Args:
+        records: the runs.
+
+    Returns:
+        ``(records, message)``: the message names the other families and how to pick one
+        (empty if there is one family).
+    """
+    found = by_driver(records)
+    if len(found) <= 1:
+        return list(records), ""
+    name = main_driver(found)
+    others = ", ".join(f"{f} ({len(v)} runs)" for f, v in found.items() if f != name)
+    return found[name], (
+        f"mpcil.table: {DRIVER_PARAM}={name}; other driver families, not mixed in: {others}. "
+        f"Pick one with --where {DRIVER_PARAM}=NAME"
     )
 
 
