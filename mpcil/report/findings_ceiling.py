@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from mpcil.report.findings_observations import row_order
 from mpcil.report.findings_rules import (
     FAILS,
     HOLDS,
@@ -85,9 +86,9 @@ class CeilingResult:
         }
 
 
-def _worse(metric: str, direction: str) -> str:
-    """The operator that reads "the row scores worse than the ceiling" on ``metric``."""
-    return ">" if direction == "minimize" else "<"
+def _key(ceiling: str, metric: str) -> str:
+    """The Human row's metric that logs ``ceiling`` on ``metric``."""
+    return f"ceiling/{ceiling}_{metric}"
 
 
 def ceiling_results(
@@ -109,15 +110,15 @@ def ceiling_results(
     human = obs.values.get(HUMAN, {})
     logged = set().union(*(set(v) for v in human.values())) if human else set()
     out: list[CeilingResult] = []
-    rows = sorted((r for r in obs.values if r not in obs.seed_free), key=_row_order)
+    rows = sorted((r for r in obs.values if r not in obs.seed_free), key=row_order)
     for row in rows:
         for metric, direction in metrics:
+            worse = gt if direction == "minimize" else lt  # the row scores worse than the ceiling
             for name, _ in CEILING_SETS:
-                key = f"ceiling/{name}_{metric}"
+                key = _key(name, metric)
                 if key not in logged:
                     continue
-                left, right = Metric(row, metric), Metric(HUMAN, key)
-                clause = gt(left, right) if _worse(metric, direction) == ">" else lt(left, right)
+                clause = worse(Metric(row, metric), Metric(HUMAN, key))
                 result = evaluate_clause(clause, obs, stats)
                 out.append(
                     CeilingResult(row, metric, name, _PLACE.get(result.verdict, WITHIN), result)
@@ -135,7 +136,7 @@ def ceiling_levels(
     for name, what in CEILING_SETS:
         parts = []
         for metric in metrics:
-            key = f"ceiling/{name}_{metric}"
+            key = _key(name, metric)
             vals = [float(run[key]) for run in human.values() if math.isfinite(run.get(key, NAN))]
             if vals:
                 mean = sum(vals) / len(vals)
@@ -143,11 +144,6 @@ def ceiling_levels(
         if parts:
             lines.append(f"{name} ({what}, {len(human)} Human run(s)): " + ", ".join(parts))
     return lines
-
-
-def _row_order(row: str) -> tuple[int, str]:
-    digits = "".join(ch for ch in row.removeprefix("row").split("_")[0] if ch.isdigit())
-    return (int(digits) if digits else 99, row)
 
 
 def _interval(c: ClauseResult) -> str:
@@ -160,7 +156,7 @@ def _interval(c: ClauseResult) -> str:
 
 
 def _table(results: Sequence[CeilingResult]) -> tuple[list[str], list[list[str]]]:
-    cols = sorted({(r.metric, r.ceiling) for r in results}, key=lambda mc: (mc[0], mc[1]))
+    cols = sorted({(r.metric, r.ceiling) for r in results})
     head = ["row"] + [f"{metric} vs {ceiling}" for metric, ceiling in cols]
     by_row: dict[str, dict[tuple[str, str], CeilingResult]] = {}
     for r in results:
