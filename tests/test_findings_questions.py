@@ -214,10 +214,10 @@ def test_the_generalisation_study_has_every_row_at_six_runs_and_a_heldout_road()
 
     jobs = job_overrides(["experiment=generalisation"], multirun=True)
     swept = compose_job(["experiment=generalisation"]).hydra.sweeper.params
-    families = len(str(swept.get("demos.driver", "one")).split(","))  # commented until it exists
-    assert len(jobs) == 72 * families
+    families = str(swept["demos.driver"]).split(",")
+    assert families == ["donges", "two_point"] and len(jobs) == 72 * 2
     rows = [o.split("=", 1)[1] for j in jobs for o in j if o.startswith("+experiment@_global_=")]
-    assert {r: rows.count(r) for r in set(rows)} == {r: 6 * families for r in [*ROW.values()]}
+    assert {r: rows.count(r) for r in set(rows)} == {r: 6 * 2 for r in [*ROW.values()]}
     cells = {tuple(o for o in j if o.startswith(("seed=", "demos.seed="))) for j in jobs}
     assert len(cells) == 6  # 2 training seeds x 3 demonstration seeds, crossed
     cfg, generated = compose_job(jobs[0]), compose_job(["track@eval_track=generated"])
