@@ -428,11 +428,24 @@ def main() -> None:
             file=sys.stderr,
             flush=True,
         )
+        _forget_the_interrupt()
         raise SystemExit(128 + signum) from None
     finally:
         for number, handler in previous.items():  # not the start's: the app has started
             started = getattr(handler, "__name__", "") == "_interrupted_at_start"
             signal.signal(number, signal.SIG_DFL if started else handler)
+
+
+def _forget_the_interrupt() -> None:
+    """Let the handled interrupt end the process with its exit code, not by the signal.
+
+    Under ``python -m``, CPython remembers a KeyboardInterrupt that escaped a string's
+    ``exec`` (dataclasses and namedtuples make their methods so, at import) and, once the
+    interpreter has finished, kills the process with SIGINT even when the program went on to
+    handle it: the exit status was -2 instead of 130 when Ctrl-C landed in such an ``exec``. A
+    string ``exec`` that completes clears that memory; this one runs after the interrupt was
+    handled."""
+    exec("")
 
 
 def _trust_the_preflight() -> None:

@@ -257,6 +257,41 @@ def test_an_interrupt_before_the_parent_run_exists_is_one_line_and_exit_130(
     assert Tracker(mlflow_uri, "mpcil").run_count() == 0
 
 
+def test_an_interrupt_inside_a_string_exec_still_exits_130(
+    python: str, fault_env: dict[str, str], workdir: Path, mlflow_uri: str
+) -> None:
+    """Ctrl-C while code made by ``exec`` runs (dataclasses, namedtuples at import). Before:
+    the one line, then exit -2: CPython's ``-m`` runner killed the process with the signal."""
+    mark = workdir / "in-exec"
+    env = {
+        **fault_env,
+        "MPCIL_TEST_FIT": "preflight-exec-sleep:60",
+        "MPCIL_TEST_FIT_MARK": str(mark),
+    }
+    proc = subprocess.Popen(
+        [python, "-m", "mpcil.run", "-m", *HUMAN, f"tracking.uri={mlflow_uri}"],
+        cwd=workdir,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not mark.exists():
+            assert proc.poll() is None, proc.communicate()[1][-3000:]
+            assert time.monotonic() < deadline, "timed out waiting for the preflight"
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        err = proc.communicate(timeout=60)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-3000:]
+    assert err.strip() == "error: interrupted (SIGINT); no run was made", err[-3000:]
+    assert Tracker(mlflow_uri, "mpcil").run_count() == 0
+
+
 def test_an_interrupt_while_a_sweep_closes_leaves_no_parent_running(
     workdir: Path,
     mlflow_uri: str,

@@ -8,7 +8,9 @@ The sweep tests put this directory on ``PYTHONPATH`` (see ``tests/conftest.py``,
   RuntimeError; e.g. ``fail:mpc:ValueError``), a runtime failure after the run exists;
 - ``sleep:<seconds>``: training first sleeps, so a test can act while jobs are RUNNING;
 - ``trainer-sleep:<seconds>``: the sleep happens inside Lightning's ``Trainer.fit`` (which
-  catches KeyboardInterrupt itself and calls ``sys.exit(1)``).
+  catches KeyboardInterrupt itself and calls ``sys.exit(1)``);
+- ``preflight-exec-sleep:<seconds>``: the launcher's preflight check first sleeps inside the
+  ``exec`` of a string (as code made by dataclasses runs), before any run exists.
 
 ``MPCIL_TEST_FIT_MARK=<path>``: a file the hook creates when it starts sleeping, so a test
 acts as soon as the jobs are inside the sleep instead of after a guessed delay.
@@ -61,3 +63,14 @@ if _SPEC:
             return _real_fit_impl(self, *args, **kwargs)
 
         _pl.Trainer._fit_impl = _fit_impl
+
+    if _parts[0] == "preflight-exec-sleep":
+        import mpcil.config.preflight as _preflight
+
+        _real_check_launcher = _preflight.check_launcher
+
+        def _check_launcher(*args, **kwargs):
+            exec("_sleep(float(_parts[1]))", {"_sleep": _sleep, "_parts": _parts})
+            return _real_check_launcher(*args, **kwargs)
+
+        _preflight.check_launcher = _check_launcher
