@@ -60,8 +60,13 @@ def _runs(tracker: Tracker) -> dict[str, list]:
 
 
 def _kill_during_second_job(
-    python: str, env: dict, cwd: Path, uri: str, sweep_dir: Path
+    python: str, fault_env: dict, cwd: Path, uri: str, sweep_dir: Path
 ) -> Tracker:
+    """SIGKILL the sweep's process group while its second job trains. The job is held inside
+    its training (``MPCIL_TEST_FIT=sleep``, tests/hooks/sitecustomize.py) until the kill, so
+    the test does not have to catch a smoke job that trains in a second or two."""
+    mark = cwd / "in-training"
+    env = {**fault_env, "MPCIL_TEST_FIT": "sleep:300", "MPCIL_TEST_FIT_MARK": str(mark)}
     proc = subprocess.Popen(
         [python, "-m", "mpcil.run", *_args(uri, sweep_dir)],
         cwd=cwd,
@@ -80,7 +85,7 @@ def _kill_during_second_job(
                     tracker = Tracker(uri, "sweep", create=False)
                 except Exception:  # noqa: BLE001 - the experiment does not exist yet
                     tracker = None
-            if tracker is not None:
+            if tracker is not None and mark.exists():
                 status = {
                     r.data.tags[TAG_ROW]: r.info.status for r in _runs(tracker).get("row", [])
                 }
@@ -94,10 +99,10 @@ def _kill_during_second_job(
 
 
 def test_killed_sweep_resumes_then_a_rerun_adds_no_runs(
-    python, python_env, workdir, mlflow_uri, capsys
+    python, python_env, fault_env, workdir, mlflow_uri, capsys
 ):
     # 1. kill -9 while the second job (row1_nn_bc) is running: parent and child stay RUNNING
-    tracker = _kill_during_second_job(python, python_env, workdir, mlflow_uri, workdir / "ms1")
+    tracker = _kill_during_second_job(python, fault_env, workdir, mlflow_uri, workdir / "ms1")
     runs = _runs(tracker)
     assert len(runs["sweep"]) == 1 and runs["sweep"][0].info.status == "RUNNING"
     parent_id = runs["sweep"][0].info.run_id
