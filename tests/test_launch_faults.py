@@ -234,6 +234,24 @@ def test_store_fault_names_os_errors_and_leaves_others_alone() -> None:
 
 
 # --------------------------------------------------------------------- signals and launchers
+def _wait_for_the_start_handler(proc: subprocess.Popen[str], timeout: float = 60) -> None:
+    """Wait until ``mpcil.run`` has set its start-up handlers: the kernel then reports SIGTERM
+    caught (``SigCgt`` in ``/proc/<pid>/status``), which CPython itself never catches. A signal
+    sent earlier lands in the interpreter's own start (a fixed sleep did, on a loaded host)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        assert proc.poll() is None, "the app ended before it started"
+        fields = dict(
+            line.split(":", 1)
+            for line in Path(f"/proc/{proc.pid}/status").read_text().splitlines()
+            if ":" in line
+        )
+        if int(fields["SigCgt"], 16) >> (signal.SIGTERM - 1) & 1:
+            return
+        assert time.monotonic() < deadline, "timed out waiting for the app's start-up handlers"
+        time.sleep(0.01)
+
+
 def test_an_interrupt_before_the_parent_run_exists_is_one_line_and_exit_130(
     python: str, python_env: dict[str, str], workdir: Path, mlflow_uri: str
 ) -> None:
@@ -246,10 +264,10 @@ def test_an_interrupt_before_the_parent_run_exists_is_one_line_and_exit_130(
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(0.5)  # importing: seconds before the preflight, let alone the parent run
+    _wait_for_the_start_handler(proc)  # then the app imports: seconds before the preflight
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err[-3000:]
+    assert proc.returncode == 130, f"stderr: {err[-3000:]}\nstdout: {out[-3000:]}"
     assert (
         err.strip().splitlines() == ["error: interrupted (SIGINT) while starting; no run was made"]
         or err.strip() == "error: interrupted (SIGINT); no run was made"
