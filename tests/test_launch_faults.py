@@ -234,6 +234,20 @@ def test_store_fault_names_os_errors_and_leaves_others_alone() -> None:
 
 
 # --------------------------------------------------------------------- signals and launchers
+def _launch_human_sweep(
+    python: str, env: dict[str, str], workdir: Path, mlflow_uri: str
+) -> subprocess.Popen[str]:
+    """``python -m mpcil.run -m experiment=human`` at the smoke budget, as a user starts it."""
+    return subprocess.Popen(
+        [python, "-m", "mpcil.run", "-m", *HUMAN, f"tracking.uri={mlflow_uri}"],
+        cwd=workdir,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
 def _wait_for_the_start_handler(proc: subprocess.Popen[str], timeout: float = 60) -> None:
     """Wait until ``mpcil.run`` has set its start-up handlers: the kernel then reports SIGTERM
     caught (``SigCgt`` in ``/proc/<pid>/status``), which CPython itself never catches. A signal
@@ -256,14 +270,7 @@ def test_an_interrupt_before_the_parent_run_exists_is_one_line_and_exit_130(
     python: str, python_env: dict[str, str], workdir: Path, mlflow_uri: str
 ) -> None:
     """Before: 118 lines of traceback and exit -2 (the process died of the signal)."""
-    proc = subprocess.Popen(
-        [python, "-m", "mpcil.run", "-m", *HUMAN, f"tracking.uri={mlflow_uri}"],
-        cwd=workdir,
-        env=python_env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _launch_human_sweep(python, python_env, workdir, mlflow_uri)
     _wait_for_the_start_handler(proc)  # then the app imports: seconds before the preflight
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
@@ -286,14 +293,7 @@ def test_an_interrupt_inside_a_string_exec_still_exits_130(
         "MPCIL_TEST_FIT": "preflight-exec-sleep:60",
         "MPCIL_TEST_FIT_MARK": str(mark),
     }
-    proc = subprocess.Popen(
-        [python, "-m", "mpcil.run", "-m", *HUMAN, f"tracking.uri={mlflow_uri}"],
-        cwd=workdir,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _launch_human_sweep(python, env, workdir, mlflow_uri)
     try:
         deadline = time.monotonic() + 120
         while not mark.exists():
