@@ -21,7 +21,8 @@ runs the SC rows) is read from ``condition=baseline``, and the report says so; a
 FAILED, KILLED or RUNNING runs is missing. After the findings, each condition reports Q2-Q4
 (:mod:`mpcil.report.findings_questions`): the rows' CL ranking on the held-out road against the
 training road, each verdict per driver family (the param ``demos.driver``; the findings
-themselves read the default family, :data:`DEFAULT_DRIVER`), and DAgger against BC at equal
+themselves read the default family,
+:data:`mpcil.report.table_rows.DEFAULT_DRIVER`), and DAgger against BC at equal
 labels; a question without its runs is ``no runs``. A sweep logs its report to its parent run
 when it ends (:func:`log_to_parent`); ``--sweep`` rereads one sweep's runs and logs there again.
 
@@ -68,8 +69,6 @@ from mpcil.tracking import (
 from mpcil.tracking.store import open_store
 
 __all__ = [
-    "DEFAULT_DRIVER",
-    "DRIVER_PARAM",
     "FORMATS",
     "SPLIT_HEAD",
     "SPLIT_TITLE",
@@ -77,7 +76,6 @@ __all__ = [
     "ConditionReport",
     "Report",
     "build_report",
-    "driver_of",
     "evidence_text",
     "factor_changes",
     "find_sweep",
@@ -94,10 +92,6 @@ __all__ = [
 REPORT_MD, REPORT_JSON, REPORT_HTML = "findings.md", "findings.json", "findings.html"
 PLOT_DIR = "findings"
 """Artifact directory of the forest plots in a sweep's parent run."""
-
-DRIVER_PARAM = table.DRIVER_PARAM
-DEFAULT_DRIVER = table.DEFAULT_DRIVER
-driver_of = table.driver_of
 
 
 def stats_defaults() -> StatsConfig:

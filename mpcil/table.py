@@ -44,7 +44,6 @@ from mpcil.report.table_format import (
 from mpcil.report.table_rows import (
     BASELINE,
     CEILING_ROWS,
-    DEFAULT_DRIVER,
     DRIVER_PARAM,
     FIGURE_ROWS,
     GROUP_KEYS,
@@ -66,10 +65,8 @@ from mpcil.report.table_select import (
     by_condition,
     by_driver,
     condition_of,
-    driver_of,
     group_text,
     groups,
-    main_driver,
     pick_condition,
     pick_driver,
     pick_group,
@@ -103,12 +100,6 @@ __all__ = [
     "main",
     "run_label",
     "groups",
-    "pick_driver",
-    "by_driver",
-    "driver_of",
-    "main_driver",
-    "DRIVER_PARAM",
-    "DEFAULT_DRIVER",
     "pick_group",
     "pick_road",
     "log_to_parent",
@@ -175,23 +166,24 @@ def log_to_parent(tracker: Tracker, parent_run_id: str, run_ids: Sequence[str]) 
         A line saying what was logged.
     """
     records = [record_of(with_retry(tracker.client.get_run, rid)) for rid in dict.fromkeys(run_ids)]
-    found: dict[tuple[str, ...], list[RunRecord]] = {}
+    found: dict[tuple[tuple[str, str], ...], list[RunRecord]] = {}
     conditions = by_condition(records)
-    drivers = by_driver(records)
+    several_drivers = len(by_driver(records)) > 1
     for cond, recs_of in conditions.items():
         for driver, recs_by in by_driver(recs_of).items():
             for key, recs in groups(recs_by).items():
-                extra = ((cond,) if len(conditions) > 1 else ()) + (
-                    (driver,) if len(drivers) > 1 else ()
-                )
-                found[key + extra] = recs
+                labels = list(zip(GROUP_KEYS, key))
+                if len(conditions) > 1:
+                    labels.append(("condition", cond))
+                if several_drivers:
+                    labels.append((DRIVER_PARAM, driver))
+                found[tuple(labels)] = recs
     run = tracker.open_run(parent_run_id)
     logged = []
     for group, recs in found.items():
-        suffix = "" if len(found) == 1 else "_" + "_".join(v or "none" for v in group)
+        suffix = "" if len(found) == 1 else "_" + "_".join(v or "none" for _, v in group)
         stats = aggregate(recs)
-        names = GROUP_KEYS + (("condition",) if len(conditions) > 1 else ()) + (DRIVER_PARAM,)
-        caption = " ".join(f"{k}={v or '?'}" for k, v in zip(names, group))
+        caption = " ".join(f"{k}={v or '?'}" for k, v in group)
         caption += f": {len(stats)} row(s) from {len(recs)} run(s)"
         run.log_text(html_table(stats, caption), f"table1{suffix}.html")
         run.log_text(format_table(stats, "markdown"), f"table1{suffix}.md")

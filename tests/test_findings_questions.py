@@ -13,9 +13,10 @@ import pytest
 from scipy import stats as sps
 from test_findings_rules import STATS, _rec, table
 
-from mpcil.findings import DRIVER_PARAM, build_report, format_report
+from mpcil.findings import build_report, format_report
 from mpcil.report.findings_questions import NO_RUNS, kendall_tau_b, rank_agreement
 from mpcil.report.findings_rules import FAILS, HOLDS, ROW, UNDETERMINED
+from mpcil.report.table_rows import DRIVER_PARAM
 from mpcil.table import RunRecord
 
 ROWS = [ROW[k] for k in ("1", "2", "4", "7", "9")]

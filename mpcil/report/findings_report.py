@@ -29,6 +29,7 @@ from mpcil.report.findings_questions import QuestionResult
 from mpcil.report.findings_rules import Finding, FindingResult, evaluate_all
 from mpcil.report.findings_stats import StatsConfig
 from mpcil.report.table_rows import BASELINE, DEFAULT_DRIVER, DRIVER_PARAM, RunRecord
+from mpcil.report.table_select import by_condition as runs_by_condition
 from mpcil.report.table_select import by_driver, condition_of, group_text, main_driver, pick_group
 
 __all__ = ["ConditionReport", "FactorChanges", "Report", "build_report", "condition_report"]
@@ -330,9 +331,7 @@ def build_report(
     families = by_driver(records)
     main = main_driver(families) if families else DEFAULT_DRIVER
     messages = _families_note(families, main)
-    by: dict[str, list[RunRecord]] = {}
-    for rec in families.get(main, []):
-        by.setdefault(condition_of(rec), []).append(rec)
+    by = runs_by_condition(families.get(main, []))
     if not by:
         raise ValueError("no FINISHED row runs match; run python -m mpcil.run -m experiment=table1")
     names, left_out = _condition_names(by, condition, by_condition)

@@ -71,13 +71,13 @@ HUMAN_LABEL = "rH Human"
 """The Human row's run name: after ``r1`` ... ``r8`` when names are sorted."""
 _ACTION = {"delta": "δ", "delta_rate": "δ̇"}
 GROUP_KEYS = ("budget", "plant", "backend")
+"""Params that split the runs into tables that must not be mixed (and ``condition``)."""
 
 DRIVER_PARAM = "demos.driver"
 """The param naming a run's driver family (the config key ``demos.driver``, docs/human.md)."""
 
 DEFAULT_DRIVER = "donges"
 """The driver family of a run without that param: the two-level Donges model (docs/human.md)."""
-"""Params that split the runs into tables that must not be mixed (and ``condition``)."""
 BASELINE = "baseline"
 """The ``condition`` of runs with the default choices (docs/findings.md)."""
 
